@@ -6,7 +6,12 @@
    when the chunk holding the telegram's last byte arrived) to the moment the
    SET_POSITION_TARGET_LOCAL_NED datagram it caused is handed to the UDP socket ("accel" and
    "hold" scans). Also, for every scan, the time to the end of its processing. Target p99 <= 3 ms
-   over >= 1000 commanded scans.
+   over >= 1000 commanded scans. Where the time goes (p50/p99/max per stage, every scan, ms):
+   ``wait`` the scan's last byte -> DaemonCore.on_scan (telegram decode, the queue hop, whatever
+   else the event loop ran first), ``prep`` health and poses, ``perception``, ``solver`` (solver
+   and command policy), ``send`` the link's actions (the setpoint leaves), ``record`` poses and
+   the decision record, ``after`` OBSTACLE_DISTANCE and the recorder's flush; and the garbage
+   collector's pauses during the run (count, max, by generation).
 2. CPU: the daemon as its own process, 75 scans a second (180 deg at 1 deg, 500 kBd) with ten
    balls in view (the median number of confirmed tracks is printed); its user+system CPU time
    over wall time (/proc) from 4 s to 10 s. Target <= 15 % of a core.
@@ -18,6 +23,8 @@ Each figure prints PASS or FAIL against its target.
 from __future__ import annotations
 
 import asyncio
+import gc
+import itertools
 import json
 import math
 import os
@@ -142,7 +149,72 @@ LATENCY_SAMPLES = 1000
 LATENCY_MAX_S = 35.0
 
 
-def latency(workdir: Path) -> tuple[list[float], list[float], Path, dict[str, int]]:
+STAGES = ("wait", "prep", "perception", "solver", "send", "record", "after")
+
+
+class _StageClock:
+    """time.monotonic for the stage stamps (the service's clock: comparable with ``scan_s``),
+    noting this thread's CPU time at each stamp too: wall minus CPU is time spent preempted."""
+
+    def __init__(self) -> None:
+        self.cpu_s: list[float] = []
+
+    def __call__(self) -> float:
+        self.cpu_s.append(time.thread_time())
+        return time.monotonic()
+
+
+def _stage_durations(core: Any, scan_s: float) -> tuple[float, ...]:
+    """The last scan's stage durations (s), in STAGES order (see the module docstring)."""
+    st = core.last_stages
+    ps = core.pipeline.stages
+    return (
+        st["entry"] - scan_s,
+        ps.start_s - st["entry"],
+        ps.perception_s - ps.start_s,
+        ps.solver_s - ps.perception_s,
+        st["sent"] - ps.solver_s,
+        st["recorded"] - st["sent"],
+        st["end"] - st["recorded"],
+    )
+
+
+def _stage_cpu(cpu_s: list[float]) -> tuple[float, ...] | None:
+    """CPU time of the stages after ``wait`` (the 7 stamps of one scan), else None."""
+    if len(cpu_s) != 7:
+        return None
+    return tuple(b - a for a, b in itertools.pairwise(cpu_s))
+
+
+class _GcPauses:
+    """The collector's pauses (s) by generation, while installed."""
+
+    def __init__(self) -> None:
+        self.pauses: dict[int, list[float]] = {0: [], 1: [], 2: []}
+        self._start = 0.0
+
+    def __call__(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._start = time.perf_counter()
+        else:
+            self.pauses[info["generation"]].append(time.perf_counter() - self._start)
+
+
+class LatencyRun:
+    """What the latency run measured."""
+
+    def __init__(self) -> None:
+        self.samples: list[float] = []
+        self.done: list[float] = []
+        self.commands: dict[str, int] = {}
+        self.stages: list[tuple[float, ...]] = []
+        self.commanded_stages: list[tuple[float, ...]] = []
+        self.stage_cpu: list[tuple[float, ...]] = []
+        self.commanded_cpu: list[tuple[float, ...]] = []
+        self.gc = _GcPauses()
+
+
+def latency(workdir: Path) -> tuple[LatencyRun, Path]:
     """Scan -> setpoint latency of every scan that made the daemon send a setpoint ("accel" and
     "hold" both stream one), until LATENCY_SAMPLES or LATENCY_MAX_S of flight; and, for every
     scan, the latency to the end of its processing (decision made, setpoint sent if any,
@@ -164,19 +236,30 @@ def latency(workdir: Path) -> tuple[list[float], list[float], Path, dict[str, in
     timed = _TimedTransport(transport_for_url(url))
     record = workdir / "latency.mcap"
     service = Service(config, record_file=str(record), devices=Devices(link_transport=timed))
-    samples: list[float] = []
-    done: list[float] = []
-    commands: dict[str, int] = {}
+    run = LatencyRun()
+    samples, done, commands = run.samples, run.done, run.commands
 
     async def main() -> int:
         task = asyncio.create_task(service.run())
         while service.core is None:
             await asyncio.sleep(0.01)
         core = service.core
+        # the service's clock is time.monotonic: stage times are on the same clock as scan_s
+        stage_clock = _StageClock()
+        core.stage_clock = stage_clock
+        core.pipeline.stage_clock = stage_clock
+        gc.callbacks.append(run.gc)
         seen = [0]
 
         def on_step(result: Any) -> None:
-            done.append(time.monotonic() - float(result.record["scan_s"]))
+            scan_s = float(result.record["scan_s"])
+            done.append(time.monotonic() - scan_s)
+            stages = _stage_durations(core, scan_s)
+            run.stages.append(stages)
+            cpu = _stage_cpu(stage_clock.cpu_s)
+            stage_clock.cpu_s.clear()
+            if cpu is not None:
+                run.stage_cpu.append(cpu)
             new = timed.setpoints_s[seen[0] :]
             seen[0] = len(timed.setpoints_s)
             command = str(result.record["command"])
@@ -185,6 +268,9 @@ def latency(workdir: Path) -> tuple[list[float], list[float], Path, dict[str, in
                 # the last setpoint before this step is the scan's own (earlier ones in
                 # ``new`` are the streamer's repeats, sent before the scan arrived)
                 samples.append(new[-1] - float(result.record["scan_s"]))
+                run.commanded_stages.append(stages)
+                if cpu is not None:
+                    run.commanded_cpu.append(cpu)
 
         core.on_step = on_step
         t_end = time.monotonic() + LATENCY_MAX_S
@@ -196,9 +282,11 @@ def latency(workdir: Path) -> tuple[list[float], list[float], Path, dict[str, in
     try:
         asyncio.run(main())
     finally:
+        if run.gc in gc.callbacks:
+            gc.callbacks.remove(run.gc)
         sim.send_signal(signal.SIGTERM)
         sim.wait(20)
-    return samples, done, record, commands
+    return run, record
 
 
 def _proc_cpu_s(pid: int) -> float:
@@ -259,7 +347,35 @@ def main() -> None:
         work = Path(tmp)
         (work / "lat").mkdir()
         (work / "cpu").mkdir()
-        samples, done, record, commands = latency(work / "lat")
+        run, record = latency(work / "lat")
+        samples, done, commands = run.samples, run.done, run.commands
+        if run.stages and run.stage_cpu:
+            print(
+                f"stages, p50/p99/max in ms: wall over all {len(run.stages)} scans | wall over "
+                f"the {len(run.commanded_stages)} commanded ones | CPU (this thread) over all | "
+                "CPU over the commanded ones (wall - CPU = preempted: other processes ran)"
+            )
+            for i, name in enumerate(STAGES):
+                cells = []
+                columns = (
+                    (run.stages, i),
+                    (run.commanded_stages, i),
+                    (run.stage_cpu, i - 1),
+                    (run.commanded_cpu, i - 1),
+                )
+                for rows, k in columns:
+                    if k < 0 or not rows:
+                        cells.append(" " * 26)
+                        continue
+                    p50, p99, top = _percentiles([row[k] for row in rows])
+                    cells.append(f"{p50:6.3f} {p99:6.3f} {top:7.3f}   ")
+                print(f"  {name:<10} " + "| ".join(cells))
+        for gen, pauses in run.gc.pauses.items():
+            if pauses:
+                print(
+                    f"gc generation {gen}: {len(pauses)} collections, "
+                    f"max {1e3 * max(pauses):.2f} ms, total {1e3 * sum(pauses):.1f} ms"
+                )
         if done:
             p50, p99, top = _percentiles(done)
             print(

@@ -7,6 +7,11 @@ A sphere (radius 0.5 m) crosses the field of view at 2 m/s at 5, 15 and 30 m ran
 3D, against World.obstacle_states, from 0.5 s after the track is confirmed.
 Targets (issue 5): velocity RMS <= 0.25 m/s, position RMS <= 0.10 m, <= 1 ms median per
 361-value scan with 10 tracks on one core.
+
+Per-scan cost (issue 6): ``stream_run`` feeds a 75 scans/s stream of 361-value scans of ten
+balls (each scan cast at its own beam times) and reports the median CPU time of
+``Perception.process_scan`` and of its stages; target <= 0.35 ms per scan. (Issue-6 work on
+perception: ``timing_run``'s median went from 0.83 to ~0.5 ms CPU on the shared 2-core dev VM.)
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ from companion.perception import (
     TiltSource,
 )
 from companion.perception import ScannerMount as PerceptionMount
+from companion.perception.points import scan_to_points
+from companion.perception.segmentation import segment_scan
 from companion.types import PoseSample
 from drivers.encoder.profile import SweepProfile
 from drivers.lms2xx.scan import Scan
@@ -141,6 +148,60 @@ def timing_run(n_obstacles: int = 10, n_scans: int = 300) -> tuple[float, float,
     )
 
 
+def _ten_balls(seed: int = 7) -> World:
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for i in range(10):
+        bearing = np.radians(10 + 160 * i / 9)  # spread across the field
+        r = rng.uniform(6.0, 30.0)
+        pos = [r * np.sin(bearing), -r * np.cos(bearing), -10.0]
+        obstacles.append(sphere(f"s{i}", 0.5, pos, rng.normal(0.0, 0.5, 3) * [1, 1, 0]))
+    return World(tuple(obstacles), ground_down_m=0.0)
+
+
+def stream_run(n_scans: int = 400, rate_hz: float = 75.0, seed: int = 3) -> dict[str, float]:
+    """Median CPU microseconds per scan: process_scan, snapshot, and the stages on their own
+    (points, segmentation; tracking = the rest of process_scan)."""
+    world = _ten_balls()
+    model = SensorModel(rng=np.random.default_rng(seed))
+    pose_at = ScannerMount().pose_fn(_vehicle_at)
+    scans: list[Scan] = []
+    for k in range(n_scans):
+        start = 0.01 + k / rate_hz  # a new 361-value scan every 1/75 s, cast at its beam times
+        hits, _ = cast_scan(world, VARIANT, start, pose_at, None)
+        r, codes = model.measure_m(hits, "cm")
+        received = start + VARIANT.completion_offset_s + WIRE_S
+        scans.append(Scan(np.round(r, 2), codes, VARIANT.angles_rad(), "cm", 0x10, received))
+    poses = [_poses_until(s.received_s) for s in scans]
+    cfg = PerceptionConfig(timing=BeamTimingModel(baud=BAUD))
+    mount = PerceptionMount()
+    per = Perception([mount], cfg)
+    cpu = time.process_time
+    rows = []
+    for i, (scan, pz) in enumerate(zip(scans, poses, strict=True)):
+        t0 = cpu()
+        per.process_scan(scan, pz)
+        t1 = cpu()
+        per.snapshot(scan.received_s, pz)
+        t2 = cpu()
+        pts = scan_to_points(scan, mount, pz, cfg.timing, cfg.max_pose_extrapolation_s)
+        t3 = cpu()
+        segment_scan(pts, cfg.segmentation)
+        t4 = cpu()
+        if i >= 20:  # once the tracks are confirmed
+            rows.append((t1 - t0, t2 - t1, t3 - t2, t4 - t3))
+    med = np.median(np.array(rows), axis=0) * 1e6
+    n_tracks = len(per.snapshot(scans[-1].received_s, poses[-1]).tracks)
+    return {
+        "process_us": float(med[0]),
+        "snapshot_us": float(med[1]),
+        "points_us": float(med[2]),
+        "segment_us": float(med[3]),
+        "tracking_us": float(med[0] - med[2] - med[3]),
+        "tracks": float(n_tracks),
+    }
+
+
 def main() -> None:
     print("sphere r=0.5 m crossing at 2 m/s, LMS291 0.5 deg cm mode (mock optics + sensor model)")
     print(f"{'range':>6} {'seeds':>5} {'v RMS m/s':>10} {'p RMS m':>8} {'confirm s':>10}")
@@ -174,4 +235,14 @@ def main() -> None:
         f"processing per 361-value scan with {n} tracks: median {med:.3f} ms CPU "
         f"(wall {med_wall:.3f} ms; with snapshot {med_snap:.3f} ms CPU) (target <= 1 ms): "
         f"{'PASS' if med <= 1.0 else 'FAIL'}"
+    )
+    st = stream_run()
+    print(
+        f"process_scan on a 75 scans/s stream of 361-value scans, {st['tracks']:.0f} tracks: "
+        f"median {st['process_us'] / 1e3:.3f} ms CPU (target <= 0.35 ms): "
+        f"{'PASS' if st['process_us'] <= 350.0 else 'FAIL'}"
+    )
+    print(
+        f"  stages: points {st['points_us']:.0f} us, segmentation {st['segment_us']:.0f} us, "
+        f"tracking {st['tracking_us']:.0f} us; snapshot {st['snapshot_us']:.0f} us"
     )

@@ -128,8 +128,10 @@ class PymavlinkLink(AutopilotLink):
         self._flush()
 
     def _flush(self) -> None:
-        for packet in self.session.data_to_send():
+        # Write first, record after: the recorder's tap is not on the scan -> setpoint path.
+        for packet in self.session.data_to_send(defer_taps=True):
             write_to(self, packet)
+        self.session.release_taps()
 
     # -- AutopilotLink -------------------------------------------------------------------------
     @property

@@ -13,8 +13,10 @@ answers the parameter protocol; publishes OBSTACLE_DISTANCE and STATUSTEXT.
 
 from __future__ import annotations
 
+import binascii
 import logging
 import math
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -61,6 +63,98 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MSG_ID_ATTITUDE = 30
 MSG_ID_LOCAL_POSITION_NED = 32
 POSE_SKEW_FLOOR_S = 0.1  # position and attitude this far apart still make one pose
+MSG_ID_SET_POSITION_TARGET_LOCAL_NED = 84
+CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED = 143  # from the message definition (pymavlink's too)
+
+# SET_POSITION_TARGET_LOCAL_NED's payload in wire order (fields sorted by size): time_boot_ms,
+# x y z vx vy vz afx afy afz yaw yaw_rate, type_mask, target_system, target_component, frame.
+_SETPOINT_PAYLOAD = struct.Struct("<I11fHBBB")
+MSG_ID_OBSTACLE_DISTANCE = 330
+CRC_EXTRA_OBSTACLE_DISTANCE = 23
+# time_usec, distances[72], min_distance, max_distance, sensor_type, increment, then the
+# extensions (in definition order): increment_f, angle_offset, frame
+_OBSTACLE_PAYLOAD = struct.Struct("<Q72HHHBBffB")
+_V2_HEADER = struct.Struct("<BBBBBBBHB")
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+
+
+def mcrf4xx_crc(data: bytes, crc: int = 0xFFFF) -> int:
+    """MAVLink's X.25 checksum (CRC-16/MCRF4XX), in C speed.
+
+    CRC-16/MCRF4XX is the bit-reflected form of binascii's CRC-CCITT (poly 0x1021): running
+    ``crc_hqx`` over bit-reversed bytes from the bit-reversed start value and reversing the
+    result gives the same value as pymavlink's byte loop, ~20x faster.
+    """
+    rev = (_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8]
+    c = binascii.crc_hqx(data.translate(_REV8), rev)
+    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
+
+
+def frame_v2(
+    msg_id: int, crc_extra: int, payload: bytes, *, seq: int, system_id: int, component_id: int
+) -> bytes:
+    """One unsigned MAVLink 2 frame, byte for byte what pymavlink's ``msg.pack`` makes from the
+    same packed payload (trailing zero bytes dropped, CRC over header and payload plus the
+    message's crc_extra), without its per-message objects: setpoints and OBSTACLE_DISTANCE go
+    out on every scan's path."""
+    payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 payload truncation
+    header = _V2_HEADER.pack(
+        0xFD, len(payload), 0, 0, seq & 0xFF, system_id, component_id, msg_id & 0xFFFF,
+        msg_id >> 16,
+    )  # fmt: skip
+    body = header + payload
+    crc = mcrf4xx_crc(bytes((crc_extra,)), mcrf4xx_crc(body[1:]))
+    return body + crc.to_bytes(2, "little")
+
+
+def encode_setpoint_v2(
+    fields: dict[str, float | int], *, seq: int, system_id: int, component_id: int
+) -> bytes:
+    """SET_POSITION_TARGET_LOCAL_NED (see :func:`frame_v2`); ``fields`` as
+    :func:`~companion.autopilot.setpoints.setpoint_fields` returns them."""
+    f = fields
+    payload = _SETPOINT_PAYLOAD.pack(
+        int(f["time_boot_ms"]),
+        f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"],
+        f["afx"], f["afy"], f["afz"], f["yaw"], f["yaw_rate"],
+        int(f["type_mask"]), int(f["target_system"]), int(f["target_component"]),
+        int(f["coordinate_frame"]),
+    )  # fmt: skip
+    return frame_v2(
+        MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+        CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED,
+        payload,
+        seq=seq,
+        system_id=system_id,
+        component_id=component_id,
+    )
+
+
+def encode_obstacle_distance_v2(
+    obstacles: ObstacleDistance, time_usec: int, *, seq: int, system_id: int, component_id: int
+) -> bytes:
+    """OBSTACLE_DISTANCE (see :func:`frame_v2`), the fields as :meth:`MavlinkSession.
+    publish_obstacles` gives them to pymavlink."""
+    inc = obstacles.increment_deg
+    payload = _OBSTACLE_PAYLOAD.pack(
+        time_usec,
+        *obstacles.distances_cm.tolist(),
+        obstacles.min_distance_cm,
+        obstacles.max_distance_cm,
+        obstacles.sensor_type,
+        int(inc) if float(inc).is_integer() and inc >= 1 else 0,
+        float(inc),
+        float(obstacles.angle_offset_deg),
+        obstacles.frame,
+    )
+    return frame_v2(
+        MSG_ID_OBSTACLE_DISTANCE,
+        CRC_EXTRA_OBSTACLE_DISTANCE,
+        payload,
+        seq=seq,
+        system_id=system_id,
+        component_id=component_id,
+    )
 
 
 @dataclass(slots=True)
@@ -102,6 +196,7 @@ class MavlinkSession:
         self._start_s = now_s
         self._out: list[bytes] = []
         self._taps: list[TapCallback] = []
+        self._tapped_out: list[tuple[float, bytes]] = []  # sent, not yet shown to the taps
         self._state: VehicleState | None = None
         self._lost = True  # no heartbeat yet counts as lost
         self._next_heartbeat_s = now_s
@@ -129,15 +224,29 @@ class MavlinkSession:
         """Called for every takeover event (start, end, refusal), after its STATUSTEXT."""
         self._notify_hooks.append(hook)
 
-    def data_to_send(self) -> list[bytes]:
+    def data_to_send(self, *, defer_taps: bool = False) -> list[bytes]:
+        """The packets to send, oldest first. The "out" taps see them here, before they are
+        returned; with ``defer_taps`` only at :meth:`release_taps`, so a caller on the latency
+        path (the asyncio link) writes first and records after."""
+        if not defer_taps:
+            self.release_taps()
         out, self._out = self._out, []
         return out
 
+    def release_taps(self) -> None:
+        """Show the "out" taps every packet handed out so far (with its send time)."""
+        pending, self._tapped_out = self._tapped_out, []
+        for now_s, data in pending:
+            for tap in self._taps:
+                tap("out", now_s, data)
+
     def _send(self, msg: Any, now_s: float) -> None:
-        data = self.codec.encode(msg)
+        self._emit(self.codec.encode(msg), now_s)
+
+    def _emit(self, data: bytes, now_s: float) -> None:
         self.stats.packets_out += 1
-        for tap in self._taps:
-            tap("out", now_s, data)
+        if self._taps:
+            self._tapped_out.append((now_s, data))
         self._out.append(data)
 
     def _boot_ms(self, now_s: float) -> int:
@@ -506,7 +615,15 @@ class MavlinkSession:
             target_system=st.system_id,
             target_component=st.component_id,
         )
-        self._send(mavlink.MAVLink_set_position_target_local_ned_message(**fields), now_s)
+        mav = self.codec.mav
+        if mav.signing.sign_outgoing:
+            self._send(mavlink.MAVLink_set_position_target_local_ned_message(**fields), now_s)
+        else:  # the common case, on every scan's path: the prebuilt encoder (same bytes)
+            data = encode_setpoint_v2(
+                fields, seq=mav.seq, system_id=mav.srcSystem, component_id=mav.srcComponent
+            )
+            mav.seq = (mav.seq + 1) % 256
+            self._emit(data, now_s)
         self._last_setpoint_s = now_s
         self.stats.setpoints_sent += 1
 
@@ -526,9 +643,19 @@ class MavlinkSession:
 
     def publish_obstacles(self, obstacles: ObstacleDistance, now_s: float) -> None:
         inc = obstacles.increment_deg
+        time_usec = int((now_s - self._start_s) * 1e6)
+        mav = self.codec.mav
+        if not mav.signing.sign_outgoing:  # the prebuilt encoder: same bytes, ~20x faster
+            data = encode_obstacle_distance_v2(
+                obstacles, time_usec, seq=mav.seq, system_id=mav.srcSystem,
+                component_id=mav.srcComponent,
+            )  # fmt: skip
+            mav.seq = (mav.seq + 1) % 256
+            self._emit(data, now_s)
+            return
         self._send(
             mavlink.MAVLink_obstacle_distance_message(
-                time_usec=int((now_s - self._start_s) * 1e6),
+                time_usec=time_usec,
                 sensor_type=obstacles.sensor_type,
                 distances=[int(d) for d in obstacles.distances_cm],
                 increment=int(inc) if float(inc).is_integer() and inc >= 1 else 0,

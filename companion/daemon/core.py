@@ -23,7 +23,7 @@ from companion.autopilot.link import AutopilotLink
 from companion.autopilot.obstacles import obstacle_bins_from_bearings
 from companion.autopilot.statustext import Severity
 from companion.daemon.health import HealthSupervisor
-from companion.daemon.pipeline import ScanPipeline, StepResult, scan_bearings_body
+from companion.daemon.pipeline import Decision, ScanPipeline, StepResult, scan_bearings_body
 from companion.daemon.policy import (
     Accelerate,
     Announce,
@@ -149,11 +149,11 @@ class SafeRecorder:
             self._skip("a pose sample", exc)
         return 0
 
-    def tick(self, now_s: float | None = None) -> None:
+    def tick(self, now_s: float | None = None, *, idle: bool = False) -> None:
         if not self.active:
             return
         try:
-            self.recorder.tick(now_s)
+            self.recorder.tick(now_s, idle=idle)
         except (RecordingError, OSError) as exc:
             self._fail(exc)
 
@@ -233,6 +233,9 @@ class DaemonCore:
         self.decisions: list[dict[str, Any]] = []  # kept only when keep_decisions is set
         self.keep_decisions = False
         self.on_step: Callable[[StepResult], None] | None = None
+        # a clock to time each scan's stages with (the daemon bench); None: not timed
+        self.stage_clock: Callable[[], float] | None = None
+        self.last_stages: dict[str, float] = {}  # stage -> clock at its end, for the last scan
         self.processing_error: str | None = None  # the last scan failed: set until a good one
         self._keepalive: bool | None = None  # what set_keepalive was last told
         self._sync_keepalive()
@@ -297,49 +300,73 @@ class DaemonCore:
     def on_scan(self, scanner: str, scan: Scan) -> StepResult | None:
         """A complete scan arrived: decide and act at once.
 
+        Send first: health, perception, solver, policy, then the link's actions (the setpoint
+        leaves here); only then the bookkeeping that is not needed to act: the new pose
+        samples and the decision record go to the recording (in that order, before anything
+        of the next scan, which is all replay needs), OBSTACLE_DISTANCE, the recorder's flush.
+
         A scan the pipeline cannot process (a bug, or input no stage expected) is a health
         problem, "processing error": the command is cancelled at once, one STATUSTEXT says so,
         it is logged (throttled), counted and recorded as a ``pipeline_error`` event with the
         scan's ``scan_s`` and ``seq`` (so replay can process that scan too), and the service
         stays up: the next scan processed recovers.
         """
+        clock = self.stage_clock
+        stages = self.last_stages
+        if clock is not None:
+            stages["entry"] = clock()
         now_s = self.clock()
-        if self.recorder is not None:
-            # the poses this decision is made from, before the decision (replay feeds them back)
-            self.recorder.poses(self.link.poses.samples(), now_s)
+        samples = self.link.poses.samples()
         self.last_scan_s[scanner] = scan.received_s
         self._update_health(now_s)
         # in control, or on the way there (the switch shows only with the next heartbeat)
         commanding = self.link.takeover_phase.value in ("entering", "active")
         try:
-            result = self.pipeline.on_scan(
+            decision = self.pipeline.decide(
                 scanner,
                 scan,
                 now_s=now_s,
-                poses=recent_poses(self.link.poses.samples(), scan.received_s - POSE_WINDOW_S),
+                poses=recent_poses(samples, scan.received_s - POSE_WINDOW_S),
                 healthy=self.health.ok,
                 problems=self.health.problems,
                 link_commanding=commanding,
             )
         except Exception as exc:  # one bad scan must not take the service down
+            if self.recorder is not None:
+                self.recorder.poses(samples, now_s)  # before the event replay re-runs it at
             self._pipeline_failed(scanner, scan, now_s, exc)
             return None
         if self.processing_error is not None:
             self.processing_error = None
             self._health_note(now_s, f"SP: {PROCESSING_ERROR}: recovered", lost=False,
                               source="processing")  # fmt: skip
-        self._act(result, now_s)
+        self._act(decision, now_s)
         self._sync_keepalive()
+        if clock is not None:
+            stages["sent"] = clock()
+        # -- after acting: nothing below is on the scan -> setpoint path --------------------
         self.stats.scans += 1
-        if result.verdict.threat:
+        if decision.verdict.threat:
             self.stats.decisions_threat += 1
+        result = self.pipeline.result(decision)
         if self.recorder is not None:
+            # the poses this decision was made from, then the decision (replay feeds them back
+            # in this order; only the samples not recorded yet are written)
+            self.recorder.poses(samples, now_s)
             self.recorder.json(topics.DECISIONS, result.record, now_s)
         if self.keep_decisions:
             self.decisions.append(result.record)
+        if clock is not None:
+            stages["recorded"] = clock()
         if now_s >= self._next_od_s:
             self._next_od_s = now_s + self._od_interval_s
             self._publish_obstacles(scanner, scan)
+        if self.recorder is not None:
+            # the idle moment right after a scan: close and write out the chunk here when due,
+            # rather than in the middle of the next scan
+            self.recorder.tick(now_s, idle=True)
+        if clock is not None:
+            stages["end"] = clock()
         if self.on_step is not None:
             self.on_step(result)
         return result
@@ -370,9 +397,9 @@ class DaemonCore:
             self._health_note(now_s, f"SP: {PROCESSING_ERROR}", lost=True, source="processing")
         self._sync_keepalive()
 
-    def _act(self, result: StepResult, now_s: float) -> None:
+    def _act(self, decision: Decision, now_s: float) -> None:
         refused = False
-        for action in result.actions:
+        for action in decision.actions:
             if isinstance(action, Accelerate):
                 if refused:
                     continue  # the link would not take control: there is nothing to command
@@ -388,8 +415,8 @@ class DaemonCore:
                     self.pipeline.policy.takeover_refused(now_s)
                     self._event(now_s, "takeover_refused", action.reason)
                     # the record says what happened: no command, not engaged
-                    result.record["command"] = "none"
-                    result.record["engaged"] = False
+                    decision.command = "none"
+                    decision.engaged = False
                     refused = True
                     continue
                 log.warning("self-protection: taking over (%s)", action.reason)

@@ -12,7 +12,7 @@ policy (:mod:`companion.daemon.policy`) -> actions for the link.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -45,7 +45,13 @@ def _round(x: float | None, nd: int = 6) -> float | None:
 
 
 def _vec(v: Sequence[float] | F64, nd: int = 6) -> list[float | None]:
-    return [_round(float(c), nd) for c in v]
+    # tolist(): Python floats at once, not one numpy scalar per element (this runs per track)
+    if isinstance(v, np.ndarray):
+        values: list[float] = np.asarray(v, dtype=np.float64).tolist()
+    else:
+        values = [float(c) for c in v]
+    isfinite = math.isfinite
+    return [round(c, nd) if isfinite(c) else None for c in values]
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,6 +65,43 @@ class StepResult:
 
 
 @dataclass(slots=True)
+class Decision:
+    """One scan decided, its record not built yet (:meth:`ScanPipeline.record` builds it).
+
+    The daemon sends the setpoint between the two: the record (rounding, a dict per track) is
+    not on the scan -> setpoint path. ``command`` and ``engaged`` may be corrected by the caller
+    before the record is built (a takeover the link refused: nothing commanded, not engaged).
+    """
+
+    seq: int
+    scanner: str
+    scan_s: float
+    now_s: float
+    healthy: bool
+    problems: tuple[str, ...]
+    accepted: bool
+    n_points: int
+    snapshot: PerceptionSnapshot
+    verdict: Verdict
+    actions: list[PolicyAction]
+    command: str
+    engaged: bool
+    resume_clear: bool | None  # None: not checked this scan
+    mode: str
+    pose: PoseSample | None
+    n_poses: int
+
+
+@dataclass(slots=True)
+class StageTimes:
+    """Where one scan's time went, on an injected clock (seconds at each stage's end)."""
+
+    start_s: float = 0.0
+    perception_s: float = 0.0
+    solver_s: float = 0.0
+
+
+@dataclass(slots=True)
 class ScanPipeline:
     """Perception + solver + command policy, for every configured scanner."""
 
@@ -68,6 +111,9 @@ class ScanPipeline:
     ground_down_m: float = 0.0
     seq: int = 0
     scans_in: dict[str, int] = field(default_factory=dict)
+    # a clock to time the stages with (bench); None: not timed
+    stage_clock: Callable[[], float] | None = None
+    stages: StageTimes = field(default_factory=StageTimes)
 
     def on_scan(
         self,
@@ -81,10 +127,38 @@ class ScanPipeline:
         link_commanding: bool = False,
     ) -> StepResult:
         """Process one complete scan. ``poses`` is the pose history up to ``now_s``."""
+        d = self.decide(
+            scanner,
+            scan,
+            now_s=now_s,
+            poses=poses,
+            healthy=healthy,
+            problems=problems,
+            link_commanding=link_commanding,
+        )
+        return self.result(d)
+
+    def decide(
+        self,
+        scanner: str,
+        scan: Scan,
+        *,
+        now_s: float,
+        poses: Sequence[PoseSample],
+        healthy: bool,
+        problems: tuple[str, ...] = (),
+        link_commanding: bool = False,
+    ) -> Decision:
+        """Perception, solver and policy for one complete scan: the actions, no record yet."""
+        clock = self.stage_clock
+        if clock is not None:
+            self.stages.start_s = clock()
         self.seq += 1
         self.scans_in[scanner] = self.scans_in.get(scanner, 0) + 1
         result = self.perception.process_scan(scan, poses, scanner)
         snapshot = self.perception.snapshot(now_s, poses)
+        if clock is not None:
+            self.stages.perception_s = clock()
         pose = poses[-1] if poses else None
         all_problems = tuple(problems)
         if not snapshot.ok:
@@ -127,15 +201,45 @@ class ScanPipeline:
             policy.resume_velocity_ned_m_s = (float(v[0]), float(v[1]), float(v[2]))
         elif not policy.engaged:
             policy.resume_velocity_ned_m_s = None
+        if clock is not None:
+            self.stages.solver_s = clock()
+        return Decision(
+            seq=self.seq,
+            scanner=scanner,
+            scan_s=scan.received_s,
+            now_s=now_s,
+            healthy=healthy_now,
+            problems=all_problems,
+            accepted=result.accepted,
+            n_points=result.n_points,
+            snapshot=snapshot,
+            verdict=verdict,
+            actions=actions,
+            command=command,
+            engaged=policy.engaged,
+            resume_clear=resume_clear if resume_checked else None,
+            mode=policy.mode,
+            pose=pose,
+            n_poses=len(poses),
+        )
+
+    def result(self, d: Decision) -> StepResult:
+        """The decision with its record (see :meth:`record`)."""
+        return StepResult(self.record(d), d.actions, d.snapshot, d.verdict)
+
+    @staticmethod
+    def record(d: Decision) -> dict[str, Any]:
+        """The decision as the JSON-ready /decisions record (replay compares these)."""
+        verdict = d.verdict
         record: dict[str, Any] = {
-            "seq": self.seq,
-            "scanner": scanner,
-            "scan_s": _round(scan.received_s, 9),
-            "time_s": _round(now_s, 9),
-            "status": "ok" if healthy_now else "unknown",
-            "problems": list(all_problems),
-            "accepted": result.accepted,
-            "n_points": result.n_points,
+            "seq": d.seq,
+            "scanner": d.scanner,
+            "scan_s": _round(d.scan_s, 9),
+            "time_s": _round(d.now_s, 9),
+            "status": "ok" if d.healthy else "unknown",
+            "problems": list(d.problems),
+            "accepted": d.accepted,
+            "n_points": d.n_points,
             "tracks": [
                 {
                     "id": t.track_id,
@@ -143,7 +247,7 @@ class ScanPipeline:
                     "v_obstacle_ned_m_s": _vec(t.v_obstacle_ned_m_s, 4),
                     "radius_m": _round(t.radius_m, 4),
                 }
-                for t in snapshot.tracks
+                for t in d.snapshot.tracks
             ],
             "threat": verdict.threat,
             "feasible": verdict.feasible,
@@ -153,17 +257,18 @@ class ScanPipeline:
             "d_cpa_new_m": _round(verdict.d_cpa_new_m),
             "rotation_deg": _round(verdict.rotation_deg),
             "reason": verdict.reason,
-            "command": command,
-            "engaged": self.policy.engaged,
-            "resume_clear": resume_clear if resume_checked else None,
-            "mode": self.policy.mode,
+            "command": d.command,
+            "engaged": d.engaged,
+            "resume_clear": d.resume_clear,
+            "mode": d.mode,
         }
+        pose = d.pose
         if pose is not None:
             record["pose_s"] = _round(pose.time_s, 9)  # the newest pose used (replay checks)
-            record["poses"] = len(poses)
+            record["poses"] = d.n_poses
             record["vehicle_ned_m"] = _vec(pose.position_ned_m, 4)
             record["vehicle_v_ned_m_s"] = _vec(pose.velocity_ned_m_s, 4)
-        return StepResult(record, actions, snapshot, verdict)
+        return record
 
 
 def comparable(record: dict[str, Any]) -> dict[str, Any]:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import json
 import logging
 import signal
@@ -60,6 +61,21 @@ TICK_S = 0.05
 HAND_BACK_WAIT_S = 1.5
 CONNECT_RETRY_MAX_S = 8.0
 MB = 1_000_000  # recording.max_total_mb / min_free_mb are decimal megabytes
+GC_THRESHOLDS = (20_000, 50, 100)
+"""The collector's thresholds once running (CPython's default: 700, 10, 10). Per scan the
+pipeline makes a few thousand short-lived objects, nearly all freed by reference counting; with
+the default, a young-generation collection ran every few scans and an older one every few dozen,
+each landing in the middle of some scan. Fewer, and with the start-up objects frozen out of every
+collection (:func:`tune_gc`), the pauses are rarer and shorter. Cyclic garbage is still freed,
+a young collection every few scans instead of every scan or two."""
+
+
+def tune_gc() -> None:
+    """After start-up: collect once, freeze what exists (modules, config, the built stages: never
+    garbage, so never scanned again) and raise the thresholds (:data:`GC_THRESHOLDS`)."""
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(*GC_THRESHOLDS)
 
 
 def scanner_options(sc: ScannerConfig) -> Lms2xxOptions:
@@ -117,6 +133,19 @@ class Devices:
     encoder_pump: Callable[[EncoderReader], Coroutine[Any, Any, None]] | None = None
     sleep: Callable[[float], Awaitable[None]] = asyncio.sleep
     signals: bool = True  # install SIGTERM/SIGINT handlers
+    # tune the garbage collector for latency (:func:`tune_gc`); None: when ``signals`` (a real
+    # service process, not one of many runs in a simulator or a test process)
+    tune_gc: bool | None = None
+
+
+def monotonic_s() -> float:
+    """The service's clock: time.monotonic() cut to whole nanoseconds.
+
+    A recording stores times in nanoseconds; a clock with finer bits would let a threshold
+    met at the very instant in flight fall one scan later in replay. Whole nanoseconds survive
+    the round trip exactly, so replay reproduces every decision.
+    """
+    return time.monotonic_ns() / 1e9
 
 
 class Service:
@@ -127,7 +156,7 @@ class Service:
         config: Config,
         *,
         record_file: str | None = None,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Callable[[], float] = monotonic_s,
         notifier: Notifier | None = None,
         devices: Devices | None = None,
     ) -> None:
@@ -207,7 +236,7 @@ class Service:
             def tap(direction: str, data: bytes, t: float) -> None:
                 recorder.raw(rx if direction == "rx" else tx, data, t)
 
-            return TappedTransport(inner, tap, self.clock)
+            return TappedTransport(inner, tap, self.clock, coalesce=True)
 
         return factory
 
@@ -333,6 +362,9 @@ class Service:
             status_rate_s=cfg.health.status_rate_s,
         )
         self.core = core
+        tune = self.devices.tune_gc
+        if tune or (tune is None and self.devices.signals):
+            tune_gc()
         code = 0
         try:
             await link.connect()

@@ -15,6 +15,7 @@ from typing import Any
 from companion.recording import read_recording, topics
 
 OFFBOARD_MODES = ("OFFBOARD", "GUIDED")
+_MSG_SETPOINT = 84  # SET_POSITION_TARGET_LOCAL_NED
 
 
 @dataclass(slots=True)
@@ -118,6 +119,13 @@ def activations(history: list[tuple[float, str]]) -> tuple[int, float | None, fl
     return count, first, end
 
 
+def _other_v2_packet(data: bytes) -> bool:
+    """``data`` is exactly one unsigned MAVLink 2 packet, and not a setpoint."""
+    if len(data) < 12 or data[0] != 0xFD or data[2] & 0x01:
+        return False
+    return len(data) == 12 + data[1] and int.from_bytes(data[7:10], "little") != _MSG_SETPOINT
+
+
 def setpoint_stats(recording: Path | None) -> tuple[int, float, int, int]:
     """(setpoints sent, largest |a| sent, decisions, threat decisions) from a recording.
 
@@ -127,12 +135,14 @@ def setpoint_stats(recording: Path | None) -> tuple[int, float, int, int]:
         return 0, 0.0, 0, 0
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-    rec = read_recording(recording)
+    rec = read_recording(recording, topics=(topics.MAVLINK_TX, topics.DECISIONS))
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     n = 0
     amax = 0.0
     for m in rec.topic(topics.MAVLINK_TX):
+        if _other_v2_packet(m.data):
+            continue  # a heartbeat, OBSTACLE_DISTANCE, ...: not worth a parse
         try:
             msgs = parser.parse_buffer(m.data) or []
         except mavlink.MAVError:

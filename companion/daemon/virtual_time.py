@@ -15,19 +15,28 @@ import selectors
 from collections.abc import Mapping
 from typing import Any
 
+CLOCK_RESOLUTION_S = 1e-9
+"""Simulated time moves in whole nanoseconds: the resolution of a recording's timestamps."""
+
 
 class SimClock:
-    """Simulated seconds; callable, so it can be injected wherever a ``clock`` is wanted."""
+    """Simulated seconds; callable, so it can be injected wherever a ``clock`` is wanted.
+
+    The time is always a whole number of nanoseconds (the nearest double to it): a recording
+    stores times in nanoseconds, and a stamp like 0.56 + 0.005 = 0.5650000000000001 that the
+    recording can only give back as 0.565 would let replay decide differently at a threshold
+    the live run met exactly (a track confirmed one scan later).
+    """
 
     def __init__(self, start_s: float = 0.0) -> None:
-        self.now_s = start_s
+        self.now_s = round(start_s, 9)
 
     def __call__(self) -> float:
         return self.now_s
 
     def advance(self, dt_s: float) -> None:
         if dt_s > 0:
-            self.now_s += dt_s
+            self.now_s = round(self.now_s + dt_s, 9)
 
 
 class VirtualTimeDeadlockError(RuntimeError):
@@ -49,6 +58,11 @@ class _VirtualSelector(selectors.BaseSelector):
         return self._real.modify(fileobj, events, data)
 
     def select(self, timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
+        if timeout == 0:
+            # callbacks are ready and run now anyway: real descriptors (the loop's self-pipe, a
+            # thread's result) are looked at before simulated time next moves, one system call
+            # fewer per turn of the loop
+            return []
         ready = self._real.select(0)
         if ready:
             return ready
@@ -72,7 +86,7 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
     def __init__(self, clock: SimClock) -> None:
         super().__init__(selector=_VirtualSelector(clock))
         self.sim_clock = clock
-        self._clock_resolution = 1e-9
+        self._clock_resolution = CLOCK_RESOLUTION_S  # timers within a nanosecond are due
 
     def time(self) -> float:
         return self.sim_clock.now_s

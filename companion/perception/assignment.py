@@ -67,7 +67,13 @@ def assign(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
     n, m = cost.shape
     if n == 0 or m == 0:
         return []
-    gated = np.isfinite(cost) & (cost <= gate)
+    gated = np.isfinite(cost) & (cost <= gate) if not math.isfinite(gate) else cost <= gate
+    rows, cols = np.nonzero(gated)
+    rows_l, cols_l = rows.tolist(), cols.tolist()
+    if len(set(rows_l)) == len(rows_l) and len(set(cols_l)) == len(cols_l):
+        # No row or column gated with two others (obstacles apart): every group is one pair,
+        # and np.nonzero lists them sorted.
+        return list(zip(rows_l, cols_l, strict=True))
     parent = list(range(n + m))
 
     def find(a: int) -> int:
@@ -76,15 +82,14 @@ def assign(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
             a = parent[a]
         return a
 
-    rows, cols = np.nonzero(gated)
-    for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
+    for i, j in zip(rows_l, cols_l, strict=True):
         ra, rb = find(i), find(n + j)
         if ra != rb:
             parent[ra] = rb
     groups: dict[int, tuple[list[int], list[int]]] = {}
-    for i in set(rows.tolist()):
+    for i in set(rows_l):
         groups.setdefault(find(i), ([], []))[0].append(i)
-    for j in set(cols.tolist()):
+    for j in set(cols_l):
         groups.setdefault(find(n + j), ([], []))[1].append(j)
     pairs: list[tuple[int, int]] = []
     for g_rows, g_cols in groups.values():

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from companion.errors import ConfigError
 from companion.types import PoseSample
-from drivers.lms2xx.scan import Scan
+from drivers.lms2xx.scan import Scan, SpecialValue
 
 from .geometry import position_velocity_at
 from .mount import ScannerMount
@@ -27,6 +27,8 @@ from .timing import BeamTimingModel
 from .tracker import Track, Tracker, TrackerConfig, TrackStatus, predict_many
 
 F64 = NDArray[np.float64]
+_ONES3 = np.ones(3)
+_MEASURED = int(SpecialValue.MEASURED)
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,7 +142,7 @@ class Perception:
         tilt_problem = st.mount.tilt.problem(scan.received_s)
         if tilt_problem:
             return self._reject(st, tilt_problem, points)
-        n_valid = int(np.count_nonzero(scan.valid))
+        n_valid = int(np.count_nonzero(scan.codes == _MEASURED))  # scan.valid, minus the enum
         if points.n_untimed > 0.5 * max(n_valid, 1):
             return self._reject(
                 st,
@@ -151,10 +153,8 @@ class Perception:
         if ground_down_m is not None:
             seg_cfg = dataclasses.replace(seg_cfg, ground_down_m=ground_down_m)
         measurements = segment_scan(points, seg_cfg)
-        angles = scan.angles_rad
-        assoc = self.tracker.process(
-            measurements, points, float(np.min(angles)), float(np.max(angles))
-        )
+        angles = np.asarray(scan.angles_rad, dtype=np.float64)
+        assoc = self.tracker.process(measurements, points, float(angles.min()), float(angles.max()))
         st.last_accepted_s = scan.received_s
         st.problem = ""
         return ScanResult(
@@ -170,36 +170,37 @@ class Perception:
         if k == 0:
             return ()
         tcfg = self.config.tracker
-        X = np.stack([tr.x for tr in chosen])
-        P = np.stack([tr.P for tr in chosen])
+        X = np.array([tr.x for tr in chosen], dtype=np.float64)
+        P = np.array([tr.P for tr in chosen], dtype=np.float64)
         dt = now_s - np.array([tr.time_s for tr in chosen])
         Xp, Pp = predict_many(X, P, dt, tcfg.accel_noise_m2_s3)
         p_rel = Xp[:, 0:3] - p_veh
         v = Xp[:, 3:6]
         v_rel = v - v_veh
         # sqrt(trace) bounds the largest axis of the position uncertainty from above.
-        trace = np.einsum("kii->k", Pp[:, 0:3, 0:3])
+        trace = Pp[:, 0, 0] + Pp[:, 1, 1] + Pp[:, 2, 2]
         confident = (np.sqrt(np.maximum(trace, 0.0)) <= tcfg.confident_position_sigma_m).tolist()
-        static = (np.linalg.norm(v, axis=1) < tcfg.static_speed_m_s).tolist()
-        order = np.argsort(np.linalg.norm(p_rel, axis=1), kind="stable").tolist()
+        static = (np.sqrt((v * v) @ _ONES3) < tcfg.static_speed_m_s).tolist()
+        order = np.argsort(np.sqrt((p_rel * p_rel) @ _ONES3), kind="stable").tolist()
+        # Positional, in TrackEstimate's field order (keywords cost a third more per track).
         return tuple(
             TrackEstimate(
-                track_id=chosen[n].track_id,
-                position_ned_m=Xp[n, 0:3],
-                p_rel_ned_m=p_rel[n],
-                v_obstacle_ned_m_s=v[n],
-                v_rel_ned_m_s=v_rel[n],
-                radius_m=chosen[n].radius_m(),
-                position_cov_m2=Pp[n, 0:3, 0:3],
-                velocity_cov_m2_s2=Pp[n, 3:6, 3:6],
-                covariance=Pp[n],
-                age_s=now_s - chosen[n].born_s,
-                since_update_s=now_s - chosen[n].last_update_s,
-                updates=chosen[n].updates,
-                confident=confident[n],
-                static=static[n],
+                tr.track_id,
+                Xp[n, 0:3],  # position_ned_m
+                p_rel[n],
+                v[n],  # v_obstacle_ned_m_s
+                v_rel[n],
+                tr.radius_m(),
+                Pp[n, 0:3, 0:3],  # position_cov_m2
+                Pp[n, 3:6, 3:6],  # velocity_cov_m2_s2
+                Pp[n],  # covariance
+                now_s - tr.born_s,  # age_s
+                now_s - tr.last_update_s,  # since_update_s
+                tr.updates,
+                confident[n],
+                static[n],
             )
-            for n in order
+            for n, tr in ((n, chosen[n]) for n in order)
         )
 
     def snapshot(self, now_s: float, poses: Sequence[PoseSample]) -> PerceptionSnapshot:

@@ -156,22 +156,31 @@ def remove_ground(points: ScanPoints, cfg: SegmentationConfig) -> NDArray[np.boo
 
 def _segment_bounds(p: F64, r: F64, step_rad: float, cfg: SegmentationConfig) -> NDArray[np.intp]:
     """Start indices of the segments (and pieces of long ones), plus the end: shape (K + 1,)."""
+    return _bounds_and_chords(p, r, step_rad, cfg)[0]
+
+
+def _bounds_and_chords(
+    p: F64, r: F64, step_rad: float, cfg: SegmentationConfig
+) -> tuple[NDArray[np.intp], F64]:
+    """:func:`_segment_bounds` and each segment's chord (first to last return), (K,)."""
     n = p.shape[0]
     if n == 0:
-        return np.zeros(1, dtype=np.intp)
-    gaps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        return np.zeros(1, dtype=np.intp), np.zeros(0)
+    d = p[1:] - p[:-1]
+    gaps = np.sqrt(np.einsum("ij,ij->i", d, d))
     limit = cfg.gap_m + cfg.gap_beams * np.minimum(r[1:], r[:-1]) * step_rad
-    bounds = np.concatenate([[0], np.flatnonzero(gaps > limit) + 1, [n]]).astype(np.intp)
-    chord = np.linalg.norm(p[bounds[1:] - 1] - p[bounds[:-1]], axis=1)
-    long = np.flatnonzero(chord > cfg.max_segment_m)
+    bounds: NDArray[np.intp] = np.concatenate(([0], np.nonzero(gaps > limit)[0] + 1, [n]))
+    chord = _norm_rows(p[bounds[1:] - 1] - p[bounds[:-1]])
+    long = np.nonzero(chord > cfg.max_segment_m)[0]
     if long.size:
         extra: list[int] = []
-        for k in long:  # rare (walls): cut into equal pieces
+        for k in long.tolist():  # rare (walls): cut into equal pieces
             pieces = math.ceil(float(chord[k]) / cfg.max_segment_m)
             a, b = int(bounds[k]), int(bounds[k + 1])
             extra.extend(a + (b - a) * j // pieces for j in range(1, pieces))
         bounds = np.unique(np.concatenate([bounds, np.asarray(extra, dtype=np.intp)]))
-    return bounds
+        chord = _norm_rows(p[bounds[1:] - 1] - p[bounds[:-1]])
+    return bounds, chord
 
 
 def _norm_rows(a: F64) -> F64:
@@ -185,34 +194,64 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     keep = remove_ground(points, cfg)
     # One array for every per-return quantity: a single gather, a single segment sum.
     # columns: 0:3 point, 3 range, 4:7 plane normal, 7:10 scanner origin, 10 time, 11 beam
-    cols: F64 = np.column_stack(
-        (
-            points.points_ned_m,
-            points.range_m,
-            points.plane_normal_ned,
-            points.origin_ned_m,
-            points.time_s,
-            points.beam_index.astype(np.float64),
+    cols = points.columns
+    if cols is None:
+        cols = np.column_stack(
+            (
+                points.points_ned_m,
+                points.range_m,
+                points.plane_normal_ned,
+                points.origin_ned_m,
+                points.time_s,
+                points.beam_index,
+            )
         )
-    )[keep]
+    if not keep.all():
+        cols = cols[keep]
     p = cols[:, 0:3]
     r = cols[:, 3]
     step = points.angle_step_rad
-    bounds = _segment_bounds(p, r, step, cfg)
+    bounds, chord = _bounds_and_chords(p, r, step, cfg)
     all_starts = bounds[:-1]
-    count = bounds[1:] - all_starts
-    ok = count >= cfg.min_points
+    all_count = bounds[1:] - all_starts
+    ok = all_count >= cfg.min_points
     if not ok.any():
         return _no_measurements()
-    starts, ends, count = all_starts[ok], bounds[1:][ok], count[ok]
-    # reduceat runs from one start to the next, so reduce over every segment, then select.
-    means = np.add.reduceat(cols[:, 0:11], all_starts, axis=0)[ok] / count[:, None]
+    n_seg = all_starts.shape[0]
+    # Partly hidden: the return just beyond an edge (within two beams) is nearer by > 0.3 m.
+    # Segments are contiguous, so each inner boundary b (between returns b - 1 and b) can hide
+    # the end of the segment before it or the start of the one after it.
+    occluded = [False] * n_seg
+    if n_seg > 1:
+        # in Python floats: a few comparisons per boundary, cheaper than a dozen array calls
+        r_l = r.tolist()
+        beam_l = cols[:, 11].tolist()
+        for k, b in enumerate(all_starts[1:].tolist()):
+            if abs(beam_l[b] - beam_l[b - 1]) <= 2:
+                r_after, r_before = r_l[b], r_l[b - 1]
+                if r_before < r_after - 0.3:
+                    occluded[k + 1] = True
+                if r_after < r_before - 0.3:
+                    occluded[k] = True
+    all_ok = bool(ok.all())
+    if not all_ok:
+        # Drop the short segments' returns; the rest keep their order and boundaries.
+        occluded = [o for o, keep_k in zip(occluded, ok.tolist(), strict=True) if keep_k]
+        chord, count = chord[ok], all_count[ok]
+        cols = cols[np.repeat(ok, all_count)]
+        p = cols[:, 0:3]
+        starts = np.zeros(count.shape[0], dtype=np.intp)
+        np.cumsum(count[:-1], out=starts[1:])
+    else:
+        count, starts = all_count, all_starts
+    ends = starts + count
+    means = np.add.reduceat(cols[:, 0:11], starts, axis=0) / count[:, None]
     centroid = means[:, 0:3]
     mean_range = means[:, 3]
     n = means[:, 4:7]
     o_mean = means[:, 7:10]
     t_mean = means[:, 10]
-    rho = 0.5 * (_norm_rows(p[ends - 1] - p[starts]) + mean_range * step)
+    rho = 0.5 * (chord + mean_range * step)
     n /= np.maximum(_norm_rows(n), 1e-9)[:, None]
     los = centroid - o_mean
     # Keep the offset in the scan plane (the line of sight is in it up to noise).
@@ -221,12 +260,11 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     center = centroid + los * ((math.pi / 4.0) * rho)[:, None]
     # Depth of the nearest return along the line of sight: for a sphere the centre lies one
     # radius behind it, whichever beams happened to hit (the tracker uses its steadier radius).
-    seg_of_point = np.repeat(np.arange(all_starts.shape[0]), bounds[1:] - all_starts)
-    # per point, against its own segment's origin and sight line (dropped segments: any row)
-    k_of_point = np.cumsum(ok)[seg_of_point] - 1
-    depth = np.einsum("ij,ij->i", p - o_mean[k_of_point], los[k_of_point])
+    # Per return, against its own segment's origin and sight line.
+    seg_of_point = np.repeat(np.arange(count.shape[0]), count)
+    depth = np.einsum("ij,ij->i", p - o_mean[seg_of_point], los[seg_of_point])
     d_all = np.column_stack((depth, p[:, 2], -p[:, 2]))
-    mins = np.minimum.reduceat(d_all, all_starts, axis=0)[ok]
+    mins = np.minimum.reduceat(d_all, starts, axis=0)
     near_depth, d_min, d_max = mins[:, 0], mins[:, 1], -mins[:, 2]
     centroid_depth = np.einsum("ij,ij->i", centroid - o_mean, los)
     near_point = centroid + los * (near_depth - centroid_depth)[:, None]
@@ -234,49 +272,67 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     # a tilted plane also shifts a sphere cut off-centre horizontally.
     sig_in2 = cfg.range_sigma_m**2 + (0.5 * mean_range * step) ** 2 / 3.0 + (0.1 * rho) ** 2
     var = sig_in2 + rho**2 * (n[:, 0] ** 2 + n[:, 1] ** 2) / 3.0
-    # Partly hidden: the return just beyond an edge (within two beams) is nearer by > 0.3 m.
-    beams = cols[:, 11]
-    close = np.abs(np.diff(beams)) <= 2
-    nearer_before = np.concatenate(([False], close & (r[:-1] < r[1:] - 0.3)))
-    nearer_after = np.concatenate((close & (r[1:] < r[:-1] - 0.3), [False]))
-    occluded = nearer_before[starts] | nearer_after[ends - 1]
-    k_n = starts.size
+    k_n = starts.shape[0]
     cov = np.zeros((k_n, 2, 2))
     cov[:, 0, 0] = cov[:, 1, 1] = var
-    for k in np.flatnonzero(occluded).tolist():
-        # The centroid and the chord are off by up to the hidden part, mostly across the
-        # line of sight, and the depth offset (from the chord) with it.
-        along = los[k, :2] / max(float(np.linalg.norm(los[k, :2])), 1e-9)
-        across = np.array([-along[1], along[0]])
-        big = max(float(rho[k]), 0.5)
-        cov[k] += big**2 * np.outer(across, across) + (0.5 * big) ** 2 * np.outer(along, along)
+    occ_l = occluded
+    if any(occ_l):
+        for k in [k for k, o in enumerate(occ_l) if o]:
+            # The centroid and the chord are off by up to the hidden part, mostly across the
+            # line of sight, and the depth offset (from the chord) with it.
+            ln, le = los[k, 0:2].tolist()
+            norm = max(math.sqrt(ln * ln + le * le), 1e-9)
+            an, ae = ln / norm, le / norm  # along the sight line; across it: (-ae, an)
+            big = max(float(rho[k]), 0.5)
+            b2, h2 = big**2, (0.5 * big) ** 2
+            cross = b2 * (-ae * an) + h2 * (an * ae)
+            cov[k] += (
+                (b2 * (ae * ae) + h2 * (an * an), cross),
+                (cross, b2 * (an * an) + h2 * (ae * ae)),
+            )
     out = Measurements()
-    # Python scalars once, not numpy scalars per field.
-    rows = np.column_stack(
-        (t_mean, rho, near_depth, mean_range, d_min, d_max, starts, ends, count)
-    ).tolist()
-    occ_l = occluded.tolist()
+    # Python scalars once, not numpy scalars per field; rows as views by iteration.
     p_ne = p[:, 0:2]
     scanner = points.scanner
-    for k, (t_k, rho_k, near_k, rng_k, dmin_k, dmax_k, s_k, e_k, c_k) in enumerate(rows):
+    for s_k, e_k, c_k, occ_k, t_k, rho_k, near_k, rng_k, dmin_k, dmax_k, *rows_k in zip(
+        starts.tolist(),
+        ends.tolist(),
+        count.tolist(),
+        occ_l,
+        t_mean.tolist(),
+        rho.tolist(),
+        near_depth.tolist(),
+        mean_range.tolist(),
+        d_min.tolist(),
+        d_max.tolist(),
+        center,
+        centroid,
+        o_mean,
+        los,
+        near_point,
+        cov,
+        strict=True,
+    ):
+        center_k, centroid_k, origin_k, los_k, near_point_k, cov_k = rows_k
+        # Positional, in the field order (keywords cost a third more per measurement).
         out.append(
             Measurement(
-                time_s=t_k,
-                center_ned_m=center[k],
-                centroid_ned_m=centroid[k],
-                origin_ned_m=o_mean[k],
-                los_ned=los[k],
-                near_depth_m=near_k,
-                near_point_ned_m=near_point[k],
-                points_ne_m=p_ne[int(s_k) : int(e_k)],
-                horizontal_cov_m2=cov[k],
-                radius_m=rho_k,
-                n_points=int(c_k),
-                scanner=scanner,
-                range_m=rng_k,
-                down_min_m=dmin_k,
-                down_max_m=dmax_k,
-                occluded=occ_l[k],
+                t_k,  # time_s
+                center_k,  # center_ned_m
+                cov_k,  # horizontal_cov_m2
+                rho_k,  # radius_m
+                c_k,  # n_points
+                scanner,
+                rng_k,  # range_m
+                dmin_k,  # down_min_m
+                dmax_k,  # down_max_m
+                occ_k,  # occluded
+                centroid_k,  # centroid_ned_m
+                origin_k,  # origin_ned_m
+                los_k,  # los_ned
+                near_k,  # near_depth_m
+                p_ne[s_k:e_k],  # points_ne_m
+                near_point_k,  # near_point_ned_m
             )
         )
     out.arrays = MeasurementArrays(

@@ -56,6 +56,15 @@ class BeamTimingModel:
         end = self.scan_end_s(received_s, n)
         if n == 0:
             return np.zeros(0)
+        out: NDArray[np.float64] = end - self.beam_lags_s(angles_rad)
+        return out
+
+    def beam_lags_s(self, angles_rad: NDArray[np.float64]) -> NDArray[np.float64]:
+        """How long before the scan's end each beam fired (>= 0): beam_times_s is
+        scan_end_s - this, and it depends on the angles only (cache it per angle grid)."""
+        n = angles_rad.shape[0]
+        if n == 0:
+            return np.zeros(0)
         k = self.turns_per_scan
         if k is None:
             span = abs(float(angles_rad[-1] - angles_rad[0]))
@@ -63,5 +72,5 @@ class BeamTimingModel:
             k = max(1, round(1.0 / step_deg)) if step_deg > 0 else 1
         T = self.mirror_period_s
         offset = (np.arange(n) % k) * T + angles_rad * (T / (2.0 * math.pi))
-        out: NDArray[np.float64] = end - (float(offset.max()) - offset)
+        out: NDArray[np.float64] = float(offset.max()) - offset
         return out

@@ -102,25 +102,49 @@ _EYE3 = np.eye(3)
 _EYE2 = np.eye(2)
 
 
+_QS = np.stack([_Q_PP, _Q_PV, _Q_VV]).reshape(3, 36)
+_F_ROWS, _F_COLS = np.array([0, 1, 2]), np.array([3, 4, 5])
+
+
 def predict_many(X: F64, P: F64, dt_s: F64, q: float) -> tuple[F64, F64]:
     """:func:`predict` for K tracks at once: X (K, 6), P (K, 6, 6), dt_s (K,).
 
-    F P F^T written out by 3x3 blocks (P = [[A, B], [B^T, C]]):
-    [[A + dt (B + B^T) + dt^2 C, B + dt C], [B^T + dt C, C]], plus q Q (see the module docstring).
+    F P F^T as two stacked products (cheaper than the 3x3 blocks written out: each numpy call
+    costs more than its arithmetic here), plus q Q (see the module docstring) as one product of
+    each track's three coefficients with the three fixed patterns of Q.
     """
-    d = dt_s[:, None, None]
-    a = np.abs(d)
-    A, B, C = P[:, 0:3, 0:3], P[:, 0:3, 3:6], P[:, 3:6, 3:6]
-    Bt = P[:, 3:6, 0:3]
-    dC = d * C
-    Pp = np.empty_like(P)
-    Pp[:, 0:3, 0:3] = A + d * (B + Bt) + d * dC + (q / 3.0) * a**3 * _EYE3
-    Pp[:, 0:3, 3:6] = B + dC + (q / 2.0) * a**2 * _EYE3
-    Pp[:, 3:6, 0:3] = Bt + dC + (q / 2.0) * a**2 * _EYE3
-    Pp[:, 3:6, 3:6] = C + q * a * _EYE3
+    k = X.shape[0]
+    F = np.repeat(_I6[None], k, axis=0)
+    F[:, _F_ROWS, _F_COLS] = dt_s[:, None]
+    a = np.abs(dt_s)
+    coef = np.empty((k, 3))  # q |dt|^3 / 3, q dt^2 / 2, q |dt|
+    coef[:, 2] = q * a
+    coef[:, 1] = coef[:, 2] * a * 0.5
+    coef[:, 0] = coef[:, 1] * a * (2.0 / 3.0)
+    Pp: F64 = F @ P @ F.transpose(0, 2, 1) + (coef @ _QS).reshape(k, 6, 6)
     Xp = X.copy()
     Xp[:, 0:3] += dt_s[:, None] * X[:, 3:6]
     return Xp, Pp
+
+
+def inv_sym3(S: F64) -> F64:
+    """Inverses of a stack of symmetric 3x3 matrices (K, 3, 3) by cofactors: a handful of
+    elementwise calls on all six cofactors at once instead of a batched LAPACK solve (which
+    costs tens of microseconds for a few small matrices)."""
+    Sf = S.reshape(-1, 9)
+    # c00, c01, c02, c11, c12, c22, e.g. c00 = s11 s22 - s12 s12
+    cof = Sf[:, _COF_A] * Sf[:, _COF_B] - Sf[:, _COF_C] * Sf[:, _COF_D]
+    det = (Sf[:, 0:3] * cof[:, 0:3]).sum(axis=1)  # s00 c00 + s01 c01 + s02 c02
+    out: F64 = (cof[:, _COF_FULL] * (1.0 / det)[:, None]).reshape(-1, 3, 3)
+    return out
+
+
+# Flattened 3x3 indices: cofactor k = S[A] S[B] - S[C] S[D]; _COF_FULL spreads the six over 3x3.
+_COF_A = np.array([4, 2, 1, 0, 1, 0])
+_COF_B = np.array([8, 5, 5, 8, 2, 4])
+_COF_C = np.array([5, 1, 2, 2, 0, 1])
+_COF_D = np.array([5, 8, 4, 2, 5, 1])
+_COF_FULL = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
 
 
 def update(x: F64, P: F64, z: F64, R: F64, H: F64 = _H) -> tuple[F64, F64]:
@@ -230,40 +254,54 @@ def fit_circles(
         for n, m in enumerate(measurements)
         if m.points_ne_m is not None and m.points_ne_m.shape[0] >= 3 and not m.occluded
     ]
-    out = start_ne_m.copy()
     if not use:
-        return out
+        return start_ne_m.copy()
     pts_list = [q for q in (measurements[n].points_ne_m for n in use) if q is not None]
     pts = np.concatenate(pts_list)
     sizes = [q.shape[0] for q in pts_list]
-    ids = np.repeat(np.arange(len(use)), sizes)
-    first = np.concatenate(([0], np.cumsum(sizes)[:-1]))  # each pair's returns are contiguous
+    # Which pair each return belongs to, as a (pairs, returns) 0/1 matrix: one product sums
+    # per pair, its transpose copies each pair's centre to its returns (exactly: 1 x c + 0s).
+    member = np.repeat(np.eye(len(use)), sizes, axis=1)
+    every = len(use) == len(measurements)  # the usual case: no index arrays needed
     if cut_radius_m is None:
         radius = np.array([cut_radius(tracks[n], measurements[n]) for n in use])
     else:
-        radius = cut_radius_m[use]
-    c0 = start_ne_m[use]
-    c = c0.copy()
-    r_pts = radius[ids]
+        radius = cut_radius_m if every else cut_radius_m[use]
+    c0 = start_ne_m if every else start_ne_m[use]
+    c = c0
+    c_l: list[list[float]] = c0.tolist()
+    r_pts = np.repeat(radius, sizes)
+    jr = np.empty((pts.shape[0], 3))
     for _ in range(iterations):
-        d = pts - c[ids]
-        dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-9)
-        # rows [j0, j1, res]: the Jacobian -d/dist and the residual; one sum of the outer
-        # products per pair gives the normal equations (J^T J, J^T r)
-        jr = np.empty((pts.shape[0], 3))
-        jr[:, 0:2] = -d / dist[:, None]
-        jr[:, 2] = dist - r_pts
-        sums = np.add.reduceat(np.einsum("ni,nj->nij", jr, jr), first, axis=0)
-        a00, a01, a11 = sums[:, 0, 0], sums[:, 0, 1], sums[:, 1, 1]
-        b0, b1 = sums[:, 0, 2], sums[:, 1, 2]
-        det = a00 * a11 - a01 * a01
-        good = det > 1e-6
-        safe = np.where(good, det, 1.0)
-        c[:, 0] -= np.where(good, (a11 * b0 - a01 * b1) / safe, 0.0)
-        c[:, 1] -= np.where(good, (a00 * b1 - a01 * b0) / safe, 0.0)
-    moved = np.hypot(*(c - c0).T)
-    out[use] = np.where((moved <= 0.5 * radius)[:, None], c, c0)
+        d = pts - member.T @ c
+        dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+        # rows [j0, j1, res]: the Jacobian -d/dist and the residual; the per-pair sums of their
+        # products give the normal equations (J^T J, J^T r)
+        np.divide(d, -dist[:, None], out=jr[:, 0:2])
+        np.subtract(dist, r_pts, out=jr[:, 2])
+        sums = member @ (jr[:, _NE_I] * jr[:, _NE_J])
+        # The 2x2 solves in Python floats: a few per pair, cheaper than a dozen array calls.
+        for cn, (a00, a01, a11, b0, b1) in zip(c_l, sums.tolist(), strict=True):
+            det = a00 * a11 - a01 * a01
+            if det > 1e-6:
+                cn[0] -= (a11 * b0 - a01 * b1) / det
+                cn[1] -= (a00 * b1 - a01 * b0) / det
+        c = np.array(c_l)
+    keep = [
+        math.hypot(cn[0] - sn[0], cn[1] - sn[1]) <= 0.5 * r
+        for cn, sn, r in zip(c_l, c0.tolist(), radius.tolist(), strict=True)
+    ]
+    fitted: F64 = np.where(np.array(keep)[:, None], c, c0)
+    if every:
+        return fitted
+    out = start_ne_m.copy()
+    out[use] = fitted
     return out
+
+
+# a00, a01, a11, b0, b1 of the normal equations: products of the columns [j0, j1, res]
+_NE_I = np.array([0, 0, 1, 0, 1])
+_NE_J = np.array([0, 1, 1, 2, 2])
 
 
 def visible_in_scan(
@@ -307,13 +345,22 @@ class _TrackStack:
             dtype=np.float64,
         )
         return _TrackStack(
-            np.stack([tr.x for tr in tracks]),
-            np.stack([tr.P for tr in tracks]),
+            np.array([tr.x for tr in tracks], dtype=np.float64),
+            np.array([tr.P for tr in tracks], dtype=np.float64),
             scalars[:, 0],
             scalars[:, 1],
             scalars[:, 2],
             scalars[:, 3],
         )
+
+
+# Entries of a flattened 6x6 covariance: n-n, n-e, e-e (horizontal block) and d-d, with the
+# matching position-velocity, velocity-position and velocity-velocity entries.
+_G_POS = np.array([0, 1, 7, 14])
+_G_POS_VEL = np.array([3, 4, 10, 17])
+_G_VEL_POS = np.array([18, 19, 25, 32])
+_G_VEL = np.array([21, 22, 28, 35])
+_G_DIAG = np.array([0, 2, 3])
 
 
 class Tracker:
@@ -364,18 +411,24 @@ class Tracker:
             ):
                 tr.opportunities.append(False)
             tr.expire_radii(t_mid - cfg.radius_window_s)
-        existing = [(pred_pos[i], tr.radius_m()) for i, tr in enumerate(self.tracks)]
-        for j, m in enumerate(measurements):
-            if j in matched_meas:
-                continue
-            near = any(
-                float(np.linalg.norm(m.center_ned_m - c)) < r + m.radius_m + cfg.spawn_separation_m
-                for c, r in existing
-            )
-            if near:
-                continue
-            self._spawn(m)
-            existing.append((m.center_ned_m, m.radius_m))
+        unmatched = [j for j in range(len(measurements)) if j not in matched_meas]
+        if unmatched:
+            # (centre, radius) of every track and new track, in Python floats
+            existing = [
+                (c, tr.radius_m()) for c, tr in zip(pred_pos.tolist(), self.tracks, strict=True)
+            ]
+            for j in unmatched:
+                m = measurements[j]
+                cn, ce, cd = m.center_ned_m.tolist()
+                r_m, sep = m.radius_m, cfg.spawn_separation_m
+                if any(
+                    math.sqrt((cn - c[0]) ** 2 + (ce - c[1]) ** 2 + (cd - c[2]) ** 2)
+                    < r + r_m + sep
+                    for c, r in existing
+                ):
+                    continue
+                self._spawn(m)
+                existing.append(((cn, ce, cd), m.radius_m))
         self._confirm_and_prune(t_mid)
         return result
 
@@ -395,34 +448,54 @@ class Tracker:
         q = cfg.accel_noise_m2_s3
         arr = arrays if arrays is not None else measurement_arrays(measurements)
         st = stack if stack is not None else _TrackStack.of(self.tracks)
-        ti = np.array([i for i, _ in pairs], dtype=np.intp)
-        mj = np.array([j for _, j in pairs], dtype=np.intp)
-        trs = [self.tracks[i] for i, _ in pairs]
-        ms = [measurements[j] for _, j in pairs]
+        ti_l = [i for i, _ in pairs]
+        mj_l = [j for _, j in pairs]
+        # Every track with the measurement of the same index (tracks are born in scan order, so
+        # this is the usual steady state): views instead of gathers.
+        ti: slice | NDArray[np.intp] = (
+            slice(None) if ti_l == list(range(len(self.tracks))) else np.array(ti_l, dtype=np.intp)
+        )
+        mj: slice | NDArray[np.intp] = (
+            slice(None) if mj_l == list(range(len(measurements))) else np.array(mj_l, dtype=np.intp)
+        )
+        trs = [self.tracks[i] for i in ti_l]
+        ms = [measurements[j] for j in mj_l]
         k = len(pairs)
         X = st.x[ti]
-        dt = arr.time_s[mj] - st.time_s[ti]
-        Xp, Pp = predict_many(X, st.P[ti], dt, q)
-        # cut_radius and center_for_radius of every pair at once
-        r_m = arr.radius_m[mj]
-        r_big = np.maximum(st.radius_m[ti], r_m)
-        h = 0.5 * (arr.down_min_m[mj] + arr.down_max_m[mj]) - X[:, 2]
-        cut = np.sqrt(np.maximum(r_big * r_big - h * h, r_m * r_m))
-        bands = [height_band(tr, m, cfg.height_window_s) for tr, m in zip(trs, ms, strict=True)]
+        Xp, Pp = predict_many(X, st.P[ti], arr.time_s[mj] - st.time_s[ti], q)
+        # Per pair in Python floats (a few operations each): the height band's middle and
+        # variance, and cut_radius (the circle this scan plane cuts from the track's sphere).
+        z_d: list[float] = []
+        var_d: list[float] = []
+        cut_l: list[float] = []
+        window = cfg.height_window_s
+        for tr, m, r_t, x_d in zip(
+            trs, ms, st.radius_m[ti].tolist(), X[:, 2].tolist(), strict=True
+        ):
+            mid, var = height_band(tr, m, window)
+            z_d.append(mid)
+            var_d.append(var)
+            r_m = m.radius_m
+            r_big = max(r_t, r_m)
+            h = 0.5 * (m.down_min_m + m.down_max_m) - x_d
+            cut_l.append(math.sqrt(max(r_big * r_big - h * h, r_m * r_m)))
+        cut = np.array(cut_l)
         z = np.empty((k, 3))
-        z[:, 0:2] = arr.near_ne_m[mj] + cut[:, None] * arr.los_ne[mj]
-        z[:, 2] = [b[0] for b in bands]
-        R = np.zeros((k, 3, 3))
-        R[:, 0:2, 0:2] = arr.horizontal_cov_m2[mj]
-        R[:, 2, 2] = [b[1] for b in bands]
-        z[:, 0:2] = fit_circles(z[:, 0:2], trs, ms, cut_radius_m=cut)
-        S = Pp[:, 0:3, 0:3] + R
-        K = np.linalg.solve(S, Pp[:, 0:3, :]).transpose(0, 2, 1)  # (k, 6, 3); S symmetric
-        Xn = Xp + np.einsum("kij,kj->ki", K, z - Xp[:, 0:3])
+        # center_for_radius(cut) of every pair at once, then the circle fits
+        z[:, 0:2] = fit_circles(
+            arr.near_ne_m[mj] + cut[:, None] * arr.los_ne[mj], trs, ms, cut_radius_m=cut
+        )
+        z[:, 2] = z_d
+        # S = H Pp H^T + R, R = [[horizontal_cov, 0], [0, band variance]]
+        S = Pp[:, 0:3, 0:3].copy()
+        S[:, 0:2, 0:2] += arr.horizontal_cov_m2[mj]
+        S[:, 2, 2] += var_d
+        K = Pp[:, :, 0:3] @ inv_sym3(S)  # (k, 6, 3) = P H^T S^-1
+        Xn = Xp + (K @ (z - Xp[:, 0:3])[:, :, None])[:, :, 0]
         Pn = Pp - K @ Pp[:, 0:3, :]  # K S K^T = K (H Pp), as K S = Pp H^T
         Pn = 0.5 * (Pn + Pn.transpose(0, 2, 1))
-        for n, tr in enumerate(trs):
-            tr.x, tr.P = Xn[n], Pn[n]
+        for tr, x_n, P_n in zip(trs, Xn, Pn, strict=True):
+            tr.x, tr.P = x_n, P_n
 
     def _gated_costs(
         self,
@@ -446,30 +519,30 @@ class Tracker:
         if n_m == 0:
             return pos, np.zeros((n_t, 0))
         arr = arrays if arrays is not None else measurement_arrays(measurements)
-        # Horizontal block of F P F^T + Q for each track.
-        d2 = dt[:, None, None]
-        Pp = (
-            P[:, 0:2, 0:2]
-            + d2 * (P[:, 0:2, 3:5] + P[:, 3:5, 0:2])
-            + d2**2 * P[:, 3:5, 3:5]
-            + (q * a**3 / 3.0)[:, None, None] * _EYE2
+        # Horizontal block of F P F^T + Q for each track (P is symmetric: three entries) and the
+        # vertical variance, as four columns: P_ij + dt (P_i,j+3 + P_i+3,j) + dt^2 P_i+3,j+3.
+        Pf = P.reshape(n_t, 36)
+        pp = (
+            Pf[:, _G_POS]
+            + dt[:, None] * (Pf[:, _G_POS_VEL] + Pf[:, _G_VEL_POS])
+            + (dt * dt)[:, None] * Pf[:, _G_VEL]
         )
-        var_d = P[:, 2, 2] + 2 * dt * P[:, 2, 5] + dt**2 * P[:, 5, 5] + q * a**3 / 3.0
+        pp[:, _G_DIAG] += (q * a**3 / 3.0)[:, None]
         # Each track's radius gives its own reading of each segment's centre.
         # center_for_radius(r) = base + los * r, vectorised over tracks x measurements.
-        r_t = st.radius_m
-        r_tm = np.where(r_t[:, None] > 0, r_t[:, None], arr.radius_m[None, :])
-        Z = arr.near_ne_m[None, :, :] + r_tm[:, :, None] * arr.los_ne[None, :, :]
-        R = arr.horizontal_cov_m2
-        y = Z - pos[:, None, 0:2]
-        S = Pp[:, None] + R[None]
-        det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
-        maha = (
-            y[..., 0] ** 2 * S[..., 1, 1]
-            - y[..., 0] * y[..., 1] * (S[..., 0, 1] + S[..., 1, 0])
-            + y[..., 1] ** 2 * S[..., 0, 0]
-        ) / det
-        margin = cfg.height_gate_m + 3.0 * np.sqrt(np.maximum(var_d, 0.0))
+        r_t = st.radius_m[:, None]
+        r_tm = np.where(r_t > 0, r_t, arr.radius_m[None, :])
+        y = arr.near_ne_m[None, :, :] + r_tm[:, :, None] * arr.los_ne[None, :, :]
+        y -= pos[:, None, 0:2]
+        y0, y1 = y[:, :, 0], y[:, :, 1]
+        # S = Pp + R (symmetric 2x2 per track and measurement) and y^T S^-1 y by cofactors
+        Rf = arr.horizontal_cov_m2.reshape(n_m, 4)
+        s00 = pp[:, 0:1] + Rf[None, :, 0]
+        s01 = pp[:, 1:2] + Rf[None, :, 1]
+        s11 = pp[:, 2:3] + Rf[None, :, 3]
+        det = s00 * s11 - s01 * s01
+        maha = (y0**2 * s11 - y0 * y1 * (s01 + s01) + y1**2 * s00) / det
+        margin = cfg.height_gate_m + 3.0 * np.sqrt(np.maximum(pp[:, 3], 0.0))
         lo = st.band_lo_m - margin
         hi = st.band_hi_m + margin
         apart = (arr.down_max_m[None, :] < lo[:, None]) | (arr.down_min_m[None, :] > hi[:, None])

@@ -6,9 +6,11 @@ For benchmarks, Monte Carlo tables and replay. Row i is one encounter: the obsta
 altitude limits here; several obstacles and floor/ceiling go through :func:`decide`.
 
 The paper's mode with the least-rotation tangent follows :func:`cone.min_rotation_fast`'s
-arithmetic row by row (so it equals :func:`decide` to rounding); rows the fast path cannot take
-(an obstacle as fast as the robot, no bracketed optimum) go to :func:`cone.min_rotation_zoom`, and
-rows with no safe velocity to :func:`cone.escape_tangent`. Work is done in cache-sized chunks.
+arithmetic row by row for obstacles slower than the robot (so it equals :func:`decide` to
+rounding). Faster obstacles go to :func:`cone.min_rotation_arc_batch` (the tangent curve
+unfolded), the few rows it declines to :func:`cone.min_rotation_fold_batch`; rows no fast path
+takes go to :func:`cone.min_rotation_zoom`, and rows with no safe velocity to
+:func:`cone.escape_tangent`. Work is done in cache-sized chunks.
 """
 
 from __future__ import annotations
@@ -23,7 +25,9 @@ from companion.protection.config import ProtectionConfig
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
-CHUNK = 4096
+# rows per chunk: fewer chunks cost less Python overhead, but past 16384 the (rows, 16) grids
+# leave the cache (throughput halves at 32768 on the 2-core test machine)
+CHUNK = 8192
 _TINY = 1e-12
 
 
@@ -81,6 +85,19 @@ def _outside_cone(p: FloatArray, v_o: FloatArray, v: FloatArray, r: FloatArray) 
     return np.asarray((pn > r) & ((wn <= _TINY) | (ang >= alpha - 1e-9)), dtype=np.bool_)
 
 
+def _fold_rows(
+    p: FloatArray, v_r: FloatArray, v_o: FloatArray, r: FloatArray, speed: FloatArray
+) -> tuple[FloatArray, BoolArray]:
+    """Least rotation for obstacles as fast as the robot or faster; (v, ok)."""
+    v, ok = cone.min_rotation_arc_batch(p, v_r, v_o, r, speed)
+    if not ok.all():
+        j = np.flatnonzero(~ok)
+        vj, okj = cone.min_rotation_fold_batch(p[j], v_r[j], v_o[j], r[j], speed[j])
+        v[j] = vj
+        ok[j] = okj
+    return v, ok
+
+
 def least_rotation_at_speed(
     p: FloatArray, v_r: FloatArray, v_o: FloatArray, r: FloatArray, speed: FloatArray
 ) -> tuple[FloatArray, BoolArray]:
@@ -92,8 +109,9 @@ def least_rotation_at_speed(
     is_fold = _dot(v_o, v_o) >= speed * speed * (1.0 - 1e-9)
     for rows, solver in (
         (np.flatnonzero(~is_fold), cone.min_rotation_batch),
-        # obstacles as fast or faster: Newton on both branches of eq. (1) where it is smooth
-        (np.flatnonzero(is_fold), cone.min_rotation_fold_batch),
+        # obstacles as fast or faster: Newton along the unfolded tangent curve, then (rows it
+        # cannot take) on both branches of eq. (1) where it is smooth
+        (np.flatnonzero(is_fold), _fold_rows),
     ):
         if rows.size == n:  # one kind only (common in practice): no gathered copies
             v, ok = solver(p, v_r, v_o, r, speed)
@@ -153,20 +171,47 @@ def assess(
     )
 
 
+def _miss(p: FloatArray, w: FloatArray) -> FloatArray:
+    """:func:`assess`'s closest approach only (same arithmetic), for the new velocities."""
+    p2 = _dot(p, p)
+    pw = _dot(p, w)
+    w2 = _dot(w, w)
+    moving = w2 > 1e-18
+    t = np.where(moving, np.maximum(-pw / np.where(moving, w2, 1.0), 0.0), 0.0)
+    return np.asarray(np.sqrt(np.maximum(p2 + t * (2.0 * pw + w2 * t), 0.0)), dtype=np.float64)
+
+
 def _chunk(
-    p: FloatArray, v_r: FloatArray, v_o: FloatArray, r: FloatArray, cfg: ProtectionConfig
-) -> tuple[FloatArray | BoolArray, ...]:
-    n = p.shape[0]
+    p: FloatArray,
+    v_r: FloatArray,
+    v_o: FloatArray,
+    r: FloatArray,
+    cfg: ProtectionConfig,
+    out: BatchDecisions,
+    lo: int,
+    hi: int,
+) -> None:
+    """Decide rows lo:hi (p etc. are those rows), writing straight into ``out``'s arrays."""
     w = v_o - v_r
     t_cpa, d_cpa, threat, has_c, t_c = assess(p, w, r, cfg.horizon_s)
-    v_new = v_r.copy()
-    feas = np.ones(n, dtype=np.bool_)
-    accel = np.zeros((n, 3))
-    rot = np.zeros(n)
-    d_new = d_cpa.copy()
+    out.threat[lo:hi] = threat
+    out.t_cpa_s[lo:hi] = t_cpa
+    out.d_cpa_m[lo:hi] = d_cpa
+    out.has_contact[lo:hi] = has_c
+    out.t_contact_s[lo:hi] = t_c
+    v_new = out.v_new_m_s[lo:hi]
+    feas = out.feasible[lo:hi]
+    accel = out.accel_m_s2[lo:hi]
+    rot = out.rotation_deg[lo:hi]
+    d_new = out.d_cpa_new_m[lo:hi]
+    # rows that are no threat keep their velocity: no command, no rotation, same miss
+    v_new[...] = v_r
+    feas[...] = True
+    accel[...] = 0.0
+    rot[...] = 0.0
+    d_new[...] = d_cpa
     idx = np.flatnonzero(threat)
     if idx.size:
-        # rows that are no threat keep their velocity: no command, no rotation, same miss
         pi, vri, voi = p[idx], v_r[idx], v_o[idx]
         vn, fe = _solve_rows(pi, vri, voi, r[idx], cfg)
         v_new[idx] = vn
@@ -177,23 +222,17 @@ def _chunk(
         accel[idx] = dv * lim[:, None]
         a_n = _rownorm(vri)
         b_n = _rownorm(vn)
-        cross = _rownorm(np.cross(vri, vn))
+        ax, ay, az = vri[:, 0], vri[:, 1], vri[:, 2]
+        bx, by, bz = vn[:, 0], vn[:, 1], vn[:, 2]
+        # |a x b| by components: np.cross costs several times more on (n, 3) rows
+        cx = ay * bz - az * by
+        cy = az * bx - ax * bz
+        cz = ax * by - ay * bx
+        cross = np.sqrt(cx * cx + cy * cy + cz * cz)
         rot[idx] = np.where(
             (a_n > _TINY) & (b_n > _TINY), np.degrees(np.arctan2(cross, _dot(vri, vn))), 0.0
         )
-        d_new[idx] = assess(pi, voi - vn, r[idx], cfg.horizon_s)[1]
-    return (
-        threat,
-        feas,
-        v_new,
-        accel,
-        rot,
-        t_cpa,
-        d_cpa,
-        d_new,
-        has_c,
-        t_c,
-    )
+        d_new[idx] = _miss(pi, voi - vn)
 
 
 def _solve_rows(
@@ -296,7 +335,9 @@ def solve_batch(
     v_r = np.ascontiguousarray(v_robot_m_s, dtype=np.float64).reshape(-1, 3)
     v_o = np.ascontiguousarray(v_obstacle_m_s, dtype=np.float64).reshape(-1, 3)
     n = p.shape[0]
-    r = np.broadcast_to(np.asarray(radius_m, dtype=np.float64), (n,)).copy()
+    r = np.asarray(radius_m, dtype=np.float64)
+    if r.shape != (n,):  # a scalar (or other broadcastable shape); rows are only read
+        r = np.broadcast_to(r, (n,)).copy()
     out = BatchDecisions(
         threat=np.empty(n, dtype=np.bool_),
         feasible=np.empty(n, dtype=np.bool_),
@@ -309,15 +350,9 @@ def solve_batch(
         has_contact=np.empty(n, dtype=np.bool_),
         t_contact_s=np.empty(n),
     )
-    names = (
-        "threat", "feasible", "v_new_m_s", "accel_m_s2", "rotation_deg", "t_cpa_s", "d_cpa_m",
-        "d_cpa_new_m", "has_contact", "t_contact_s",
-    )  # fmt: skip
     for i in range(0, n, CHUNK):
         j = min(i + CHUNK, n)
-        cols = _chunk(p[i:j], v_r[i:j], v_o[i:j], r[i:j], cfg)
-        for name, col in zip(names, cols, strict=True):
-            getattr(out, name)[i:j] = col  # results go straight into the output arrays
+        _chunk(p[i:j], v_r[i:j], v_o[i:j], r[i:j], cfg, out, i, j)
     return out
 
 

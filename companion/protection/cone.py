@@ -18,6 +18,10 @@ The least rotation maximises v·d (d = old velocity direction) over psi: a smoot
 V_o < V_R (one root, always positive). It is solved by a fixed grid of ``GRID`` azimuths and a few
 Illinois (regula falsi) steps on the analytic derivative, in plain floats for one encounter and in
 numpy for many; both follow the same arithmetic so they agree to rounding.
+
+A faster obstacle (V_o > V_R) has two roots wherever it has any, on an arc of azimuths whose ends
+fold the curve; :func:`min_rotation_arc_batch` reparametrises it so it has no fold and solves it
+the same way (grid + Newton).
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ _GRID_PSI = [2.0 * math.pi * k / GRID for k in range(GRID)]
 _GRID_COS = [math.cos(x) for x in _GRID_PSI]
 _GRID_SIN = [math.sin(x) for x in _GRID_PSI]
 _GRID_CS = list(zip(_GRID_COS, _GRID_SIN, strict=True))
+_GRID_BASIS = np.stack([np.ones(GRID), np.asarray(_GRID_COS), np.asarray(_GRID_SIN)])
 _TINY = 1e-12
 
 
@@ -217,10 +222,15 @@ def perp_unit(a: FloatArray, hint1: FloatArray, hint2: FloatArray) -> FloatArray
 
 
 def cone_frames(
-    p: FloatArray, w: FloatArray, d: FloatArray, radius_m: FloatArray
+    p: FloatArray,
+    w: FloatArray,
+    d: FloatArray,
+    radius_m: FloatArray,
+    pn: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Row-wise (a, e1, e2, cos alpha, sin alpha); rows need |p| > R > 0."""
-    pn = _rownorm(p)
+    """Row-wise (a, e1, e2, cos alpha, sin alpha); rows need |p| > R > 0. ``pn``: |p| if known."""
+    if pn is None:
+        pn = _rownorm(p)
     a = -p / np.where(pn > _TINY, pn, 1.0)[:, None]
     e1 = perp_unit(a, w, d)
     e2 = np.empty_like(a)
@@ -296,7 +306,7 @@ def _newton_steps(
 # Newton steps every row takes; rows whose last step is still above _SETTLED_RAD take the rest
 # of NEWTON_STEPS. Newton converges quadratically: a last step under 1e-6 rad leaves an error
 # near 1e-12 rad, far below the 1e-9 agreement with the one-encounter path (tested)
-_FIRST_STEPS = 3
+_FIRST_STEPS = 2
 _SETTLED_RAD = 1e-6
 
 
@@ -351,11 +361,12 @@ def _coefficients(
     sa: FloatArray,
 ) -> FloatArray:
     """Rows (cA, sB1, sB2, cD0, sD1, sD2): v_o·u and d·u are linear in (1, cos psi, sin psi)."""
+    # stacked as (6, n) and returned transposed: each coefficient's column is contiguous, which
+    # the Newton steps (coef.T) and the grid's matrix products read without copies
     return np.stack(
         [ca * _dot(v_o, a), sa * _dot(v_o, e1), sa * _dot(v_o, e2),
          ca * _dot(d, a), sa * _dot(d, e1), sa * _dot(d, e2)],
-        axis=1,
-    )  # fmt: skip
+    ).T  # fmt: skip
 
 
 FOLD_GRID = 48
@@ -430,6 +441,17 @@ def min_rotation_fold_batch(
     return np.asarray(v_o - sv[:, None] * u, dtype=np.float64), np.asarray(ok, dtype=np.bool_)
 
 
+def _grid_peaks(f: FloatArray) -> BoolArray:
+    """Local maxima of each row of f around the circle: f[k] >= f[k-1] and f[k] > f[k+1]."""
+    pk = np.empty(f.shape, dtype=np.bool_)
+    mid = f[:, 1:-1]
+    np.greater_equal(mid, f[:, :-2], out=pk[:, 1:-1])
+    pk[:, 1:-1] &= mid > f[:, 2:]  # slices, not shifted copies of f
+    pk[:, 0] = (f[:, 0] >= f[:, -1]) & (f[:, 0] > f[:, 1])
+    pk[:, -1] = (f[:, -1] >= f[:, -2]) & (f[:, -1] > f[:, 0])
+    return pk
+
+
 def min_rotation_batch(
     p: FloatArray, v_r: FloatArray, v_o: FloatArray, radius_m: FloatArray, speed_m_s: FloatArray
 ) -> tuple[FloatArray, BoolArray]:
@@ -439,15 +461,15 @@ def min_rotation_batch(
     vr2 = speed_m_s * speed_m_s
     d, vn = _unit(v_r)
     w = v_o - v_r
-    a, e1, e2, ca, sa = cone_frames(p, w, d, radius_m)
+    p2 = _dot(p, p)
+    a, e1, e2, ca, sa = cone_frames(p, w, d, radius_m, np.sqrt(p2))
     ok = (speed_m_s > 0.0) & (vo2 < vr2 * (1.0 - 1e-9)) & (vn > _TINY)
-    ok &= _dot(p, p) > radius_m * radius_m
+    ok &= p2 > radius_m * radius_m
     k0 = np.where(ok, vr2 - vo2, 1.0)
     coef = _coefficients(v_o, d, a, e1, e2, ca, sa)
     # grid: q = v_o·u and m = d·u at every azimuth, as two small matrix products
-    basis = np.stack([np.ones(GRID), np.asarray(_GRID_COS), np.asarray(_GRID_SIN)])
-    q = coef[:, 0:3] @ basis
-    m = coef[:, 3:6] @ basis
+    q = coef[:, 0:3] @ _GRID_BASIS
+    m = coef[:, 3:6] @ _GRID_BASIS
     f = q * q
     f += k0[:, None]
     np.sqrt(f, out=f)
@@ -455,29 +477,31 @@ def min_rotation_batch(
     f *= m
     np.negative(f, out=f)
     rows = np.arange(n)
-    left = np.empty_like(f)  # f at k - 1 and k + 1, around the circle (np.roll is slower)
-    left[:, 1:] = f[:, :-1]
-    left[:, 0] = f[:, -1]
-    right = np.empty_like(f)
-    right[:, :-1] = f[:, 1:]
-    right[:, -1] = f[:, 0]
-    peak = (f >= left) & (f > right)
+    peak = _grid_peaks(f)
     k1 = np.argmax(f, axis=1)
     grid_psi = np.asarray(_GRID_PSI)
-    around = np.array([-1, 0, 1])
+    flat = f.ravel()
 
     def neighbours(r: NDArray[np.intp], k: NDArray[np.intp]) -> FloatArray:
-        return np.asarray(f[r[:, None], (k[:, None] + around) % GRID], dtype=np.float64)
+        """f at k - 1, k, k + 1 of rows r, by flat index (cheaper than 2-D fancy indexing)."""
+        base = r * GRID
+        out = np.empty((r.shape[0], 3))
+        out[:, 0] = flat[base + (k - 1) % GRID]
+        out[:, 1] = flat[base + k]
+        out[:, 2] = flat[base + (k + 1) % GRID]
+        return out
 
     psi, fx, conv = _refine_batch(coef, k0, grid_psi[k1], neighbours(rows, k1))
     ok &= conv
-    # the second peak, where the grid shows one
-    fo = np.where(peak, f, -np.inf)
-    fo[rows, k1] = -np.inf
-    k2 = np.argmax(fo, axis=1)
-    two = np.isfinite(fo[rows, k2]) & ok
-    if two.any():
-        idx = np.flatnonzero(two)
+    # the second peak, where the grid shows one (rare: only those rows are looked at again)
+    peak[rows, k1] = False
+    idx = np.flatnonzero(peak.any(axis=1) & ok)
+    if idx.size:
+        fo = np.where(peak[idx], f[idx], -np.inf)
+        k2 = np.zeros(n, dtype=np.intp)
+        k2[idx] = np.argmax(fo, axis=1)
+        idx = idx[np.isfinite(f[idx, k2[idx]])]
+    if idx.size:
         psi2, f2, conv2 = _refine_batch(
             coef[idx], k0[idx], grid_psi[k2[idx]], neighbours(idx, k2[idx])
         )
@@ -625,3 +649,248 @@ def min_rotation_zoom(
     sv1 = q1 + best_root * np.sqrt(np.maximum(k0[:, 0] + q1 * q1, 0.0))
     found = np.isfinite(best_f)
     return np.asarray(v_o - sv1[:, None] * u, dtype=np.float64), np.asarray(found, dtype=np.bool_)
+
+
+ARC_GRID = 16
+# near cos(delta) = -1 the two roots of eq. (1) nearly meet opposite psi_c (a pinch in the
+# curve) that a 16-sample grid does not resolve: rows with |cos(delta) + 1| < 0.2 go to
+# min_rotation_fold_batch. (Over 1.2 million seeded rows the grid still found the optimum at
+# 0.05 from the pinch and missed it at 0.01; 0.2 keeps a margin.)
+_PINCH_COS = -0.8
+_ARC_STEP = 2.0 * math.pi / ARC_GRID
+# half a step off 0 and pi: the grid never sits on a fold, where the root of eq. (1) is zero
+_ARC_T = (np.arange(ARC_GRID) + 0.5) * _ARC_STEP
+_ARC_COS_T = np.cos(_ARC_T)
+
+
+def _arc_newton(
+    cf: FloatArray, x: FloatArray, lo: FloatArray, hi: FloatArray, steps: int
+) -> tuple[FloatArray, FloatArray]:
+    """Newton steps on F'(t) = 0 along the unfolded tangent curve; (x, the last step's x).
+
+    ``cf`` rows are (cA, rho, qe, cD0, M1, M2, delta): q = cA + rho cos(theta),
+    m = cD0 + M1 cos(theta) + M2 sin(theta), theta = delta cos(t), and the root of eq. (1)
+    R = sign(sin t) sqrt(q² - qe²), so S = q + R and F = -S m (see :func:`min_rotation_arc_batch`).
+    """
+    cA, rho, qe, cD0, m1, m2, delta = cf
+    quarter = 0.25 * _ARC_STEP
+    last = x
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for _ in range(steps):
+            last = x
+            ct, st = np.cos(x), np.sin(x)
+            th = delta * ct
+            cth, sth = np.cos(th), np.sin(th)
+            q = cA + rho * cth
+            m = cD0 + m1 * cth + m2 * sth
+            root = np.copysign(np.sqrt(np.maximum((q - qe) * (q + qe), 0.0)), st)
+            d1 = -delta * st  # theta'
+            q_th = -rho * sth
+            m_th = m2 * cth - m1 * sth
+            dq = q_th * d1
+            dm = m_th * d1
+            ddq = (cA - q) * d1 * d1 - q_th * th  # theta'' = -theta
+            ddm = (cD0 - m) * d1 * d1 - m_th * th
+            dr = q * dq / root
+            ddr = (dq * dq + q * ddq - dr * dr) / root
+            s = q + root
+            ds = dq + dr
+            dds = ddq + ddr
+            big_g = ds * m + s * dm  # -F'
+            big_h = dds * m + 2.0 * ds * dm + s * ddm  # -F''
+            good = (big_h > 0.0) & np.isfinite(big_g)
+            x = np.where(
+                good, x - big_g / np.where(good, big_h, 1.0), x + np.copysign(quarter, -big_g)
+            )
+            np.clip(x, lo, hi, out=x)
+    return x, last
+
+
+def _arc_values(
+    cf: FloatArray, t: FloatArray, cos_t: FloatArray | None = None
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(F, S, theta) at parameters t (rows of cf broadcast against t's leading axis)."""
+    extra = (slice(None),) + (None,) * (t.ndim - 1)
+    cA, rho, qe, cD0, m1, m2, delta = (c[extra] for c in cf)
+    th = delta * (np.cos(t) if cos_t is None else cos_t)
+    cth, sth = np.cos(th), np.sin(th)
+    q = cA + rho * cth
+    root = np.sqrt(np.maximum((q - qe) * (q + qe), 0.0))
+    s = q + np.where(np.sin(t) < 0.0, -root, root)
+    f = -s * (cD0 + m1 * cth + m2 * sth)
+    return f, s, th
+
+
+def min_rotation_arc_batch(
+    p: FloatArray, v_r: FloatArray, v_o: FloatArray, radius_m: FloatArray, speed_m_s: FloatArray
+) -> tuple[FloatArray, BoolArray]:
+    """Least rotation for an obstacle faster than the robot, without a fold; (v, ok).
+
+    With V_o > V_R eq. (1) has real roots only where q = v_o·u >= qe = sqrt(V_o² - V_R²), with
+    q = cA + rho cos(psi - psi_c): the arc |psi - psi_c| <= delta, cos(delta) = (qe - cA)/rho.
+    Over it the two roots q ± sqrt(q² - qe²) meet at the ends (the folds), where psi is a bad
+    parameter. psi = psi_c + delta cos(t), with the root's sign that of sin(t), walks the whole
+    closed curve once, smoothly, as t goes round: a 16-sample grid in t and Newton steps (as for a
+    slower obstacle) find the optimum. When cos(delta) <= -1 every azimuth has both roots and
+    each root is its own smooth loop over psi (:func:`_two_loops`). Rows not ok (no real root,
+    near the pinch between those cases, or no convergence) need :func:`min_rotation_fold_batch`.
+    """
+    n = p.shape[0]
+    d, vn = _unit(v_r)
+    w = v_o - v_r
+    a, e1, e2, ca, sa = cone_frames(p, w, d, radius_m)
+    k0 = speed_m_s * speed_m_s - _dot(v_o, v_o)
+    coef = _coefficients(v_o, d, a, e1, e2, ca, sa)
+    cA, b1, b2 = coef[:, 0], coef[:, 1], coef[:, 2]
+    rho = np.hypot(b1, b2)
+    qe = np.sqrt(np.maximum(-k0, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cos_delta = (qe - cA) / rho
+    usable = (k0 < 0.0) & (vn > _TINY) & (_dot(p, p) > radius_m * radius_m)
+    arc = np.flatnonzero(
+        usable & (rho > _TINY) & (cos_delta > _PINCH_COS) & (cos_delta < 1.0 - 1e-12)
+    )
+    loops = np.flatnonzero(
+        usable
+        & np.where(rho > _TINY, cos_delta <= -_PINCH_COS - 2.0, cA > qe * (1.0 + 1e-9) + _TINY)
+    )
+    ok = np.zeros(n, dtype=np.bool_)
+    s = np.zeros(n)
+    c = np.ones(n)
+    s_ = np.zeros(n)
+    if arc.size:
+        ra = rho[arc]
+        cpc, spc = b1[arc] / ra, b2[arc] / ra
+        # rotate the azimuth origin to psi_c: m = cD0 + M1 cos(theta) + M2 sin(theta)
+        d1, d2 = coef[arc, 4], coef[arc, 5]
+        cf = np.stack(
+            [cA[arc], ra, qe[arc], coef[arc, 3], d1 * cpc + d2 * spc, d2 * cpc - d1 * spc,
+             np.arccos(cos_delta[arc])]
+        )  # fmt: skip
+        _, s_a, th, ok_a = _arc_optimum(cf)
+        cth, sth = np.cos(th), np.sin(th)
+        c[arc] = cpc * cth - spc * sth
+        s_[arc] = spc * cth + cpc * sth
+        s[arc] = s_a
+        ok[arc] = ok_a
+    if loops.size:
+        cl = coef[loops]
+        psi, sign, ok_l = _two_loops(cl, k0[loops])
+        cp, sp = np.cos(psi), np.sin(psi)
+        ql = cl[:, 0] + cp * cl[:, 1] + sp * cl[:, 2]
+        s[loops] = ql + sign * np.sqrt(np.maximum(k0[loops] + ql * ql, 0.0))
+        c[loops] = cp
+        s_[loops] = sp
+        ok[loops] = ok_l
+    u = ca[:, None] * a + sa[:, None] * (c[:, None] * e1 + s_[:, None] * e2)
+    v = v_o - s[:, None] * u
+    return np.asarray(v, dtype=np.float64), ok
+
+
+def _arc_optimum(cf: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+    """(t, S, theta, converged) of the best point on each row's unfolded curve (cf is (7, n))."""
+    n = cf.shape[1]
+    f, _, _ = _arc_values(cf, np.broadcast_to(_ARC_T, (n, ARC_GRID)), _ARC_COS_T[None, :])
+    rows = np.arange(n)
+    peak = _grid_peaks(f)
+    k1 = np.argmax(f, axis=1)
+    fo = np.where(peak, f, -np.inf)
+    fo[rows, k1] = -np.inf
+    k2 = np.argmax(fo, axis=1)
+    ok = np.isfinite(f[rows, k1])
+    best_t = _ARC_T[k1]
+    best_f = f[rows, k1]
+    for rank, kp in enumerate((k1, k2)):
+        sel = rows if rank == 0 else np.flatnonzero(np.isfinite(fo[rows, k2]) & ok)
+        if sel.size == 0:
+            continue
+        kk = kp[sel]
+        fm, f0, fp = f[sel, (kk - 1) % ARC_GRID], f[sel, kk], f[sel, (kk + 1) % ARC_GRID]
+        t0 = _ARC_T[kk]
+        den = fm - 2.0 * f0 + fp
+        x = t0 + np.where(
+            den < 0.0, 0.5 * _ARC_STEP * (fm - fp) / np.where(den < 0.0, den, -1.0), 0.0
+        )
+        lo, hi = t0 - _ARC_STEP, t0 + _ARC_STEP
+        cfs = cf if rank == 0 else cf[:, sel]
+        x, last = _arc_newton(cfs, x, lo, hi, _FIRST_STEPS)
+        more = np.flatnonzero(np.abs(x - last) > _SETTLED_RAD)
+        if more.size:
+            xm, lm = _arc_newton(
+                cfs[:, more], x[more], lo[more], hi[more], NEWTON_STEPS - _FIRST_STEPS
+            )
+            x[more] = xm
+            last[more] = lm
+        conv = np.abs(x - last) <= CONVERGED_RAD
+        fx = _arc_values(cfs, x)[0]
+        fx = np.where(np.isfinite(fx), fx, -np.inf)
+        keep = fx >= f0  # never worse than the grid
+        x = np.where(keep, x, t0)
+        fx = np.where(keep, fx, f0)
+        if rank == 0:
+            ok &= conv
+            best_t, best_f = x, fx
+        else:
+            ok[sel[~conv]] = False
+            take = fx > best_f[sel]
+            best_t[sel[take]] = x[take]
+            best_f[sel[take]] = fx[take]
+    _, s, th = _arc_values(cf, best_t)
+    return best_t, s, th, np.asarray(ok & np.isfinite(best_f), dtype=np.bool_)
+
+
+_LOOP_GAIN = 0.1
+
+
+def _two_loops(coef: FloatArray, k0: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Both roots of eq. (1) real at every azimuth: (psi, root sign, converged) per row.
+
+    Each root then traces its own smooth closed curve over psi: a ``GRID`` grid on both, the
+    best sample and the best other peak refined by Newton on their own branch.
+    """
+    n = coef.shape[0]
+    q = coef[:, 0:3] @ _GRID_BASIS
+    m = coef[:, 3:6] @ _GRID_BASIS
+    # both roots are real and positive at every azimuth here (q >= qe + rho / 2 > qe)
+    root = q * q
+    root += k0[:, None]
+    np.sqrt(root, out=root)
+    flat = np.empty((n, 2 * GRID))  # the + branch's samples, then the - branch's
+    f_plus, f_minus = flat[:, :GRID], flat[:, GRID:]
+    np.add(q, root, out=f_plus)
+    f_plus *= m
+    np.negative(f_plus, out=f_plus)
+    np.subtract(q, root, out=f_minus)
+    f_minus *= m
+    np.negative(f_minus, out=f_minus)
+    f = flat.reshape(n, 2, GRID)
+    peak = _grid_peaks(flat.reshape(2 * n, GRID)).reshape(n, 2 * GRID)
+    rows = np.arange(n)
+    k1 = np.argmax(flat, axis=1)
+    fo = np.where(peak, flat, -np.inf)
+    fo[rows, k1] = -np.inf
+    k2 = np.argmax(fo, axis=1)
+    grid_psi = np.asarray(_GRID_PSI)
+    around = np.array([-1, 0, 1])
+
+    def refine(
+        r: NDArray[np.intp], k: NDArray[np.intp]
+    ) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray]:
+        branch, j = k // GRID, k % GRID
+        nb = f[r[:, None], branch[:, None], (j[:, None] + around) % GRID]
+        sign = np.where(branch == 0, 1.0, -1.0)
+        psi, fx, conv = _refine_batch(coef[r], k0[r], grid_psi[j], nb, sign)
+        return psi, fx, conv, sign
+
+    psi, fx, conv, sign = refine(rows, k1)
+    # Newton gains little over a grid sample here (under 0.022 sqrt(V_o² - V_R² + 1) in 200,000
+    # seeded encounters): the other peak is refined only if it could win with 5 times that
+    reach = _LOOP_GAIN * np.sqrt(1.0 - k0)
+    two = np.flatnonzero((fo[rows, k2] > fx - reach) & conv)
+    if two.size:
+        psi2, f2, conv2, sign2 = refine(two, k2[two])
+        conv[two[~conv2]] = False
+        take = (f2 > fx[two]) & conv2
+        psi[two[take]] = psi2[take]
+        sign[two[take]] = sign2[take]
+    return psi, sign, np.asarray(conv & np.isfinite(fx), dtype=np.bool_)

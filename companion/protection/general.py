@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.protection.cone import cone_frames, escape_tangent
+from companion.protection.cone import cone_frame, cone_frames, escape_tangent
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -170,13 +170,23 @@ class _Curves:
         cone_speeds = [s for s in pr.speeds_m_s if s > 0.0]
         idx = np.tile(np.arange(m), len(cone_speeds))
         spd = np.repeat(np.asarray(cone_speeds, dtype=np.float64), m)
-        p = pr.p_rel_m[idx]
         vo = pr.v_obstacle_m_s[idx]
-        w = vo - pr.v_robot_m_s[None, :]
-        d = np.broadcast_to(direction, p.shape)
-        a, e1, e2, ca, sa = cone_frames(p, w, d, pr.radius_m[idx])
-        # u(psi) = U0 + cos(psi) U1 + sin(psi) U2; q = v_o·u is linear in (1, cos, sin) too
-        u = np.stack([ca[:, None] * a, sa[:, None] * e1, sa[:, None] * e2], axis=1)
+        # u(psi) = U0 + cos(psi) U1 + sin(psi) U2; q = v_o·u is linear in (1, cos, sin) too.
+        # The frames of these few cones in plain floats: cone.cone_frame is the same arithmetic
+        # as cone.cone_frames (rows here have |p| > R), without numpy's per-call cost
+        d = (float(direction[0]), float(direction[1]), float(direction[2]))
+        v_r = pr.v_robot_m_s.tolist()
+        frames = []
+        for p, vo_i, r in zip(
+            pr.p_rel_m.tolist(), pr.v_obstacle_m_s.tolist(), pr.radius_m.tolist(), strict=True
+        ):
+            w = (vo_i[0] - v_r[0], vo_i[1] - v_r[1], vo_i[2] - v_r[2])
+            a, e1, e2, ca, sa = cone_frame((p[0], p[1], p[2]), w, d, r)
+            frames.append(
+                [[ca * a[0], ca * a[1], ca * a[2]], [sa * e1[0], sa * e1[1], sa * e1[2]],
+                 [sa * e2[0], sa * e2[1], sa * e2[2]]]
+            )  # fmt: skip
+        u = np.array(frames * len(cone_speeds), dtype=np.float64).reshape(-1, 3, 3)
         q = np.einsum("cji,ci->cj", u, vo)
         k0 = spd * spd - np.einsum("ci,ci->c", vo, vo)
         circles = []
@@ -203,6 +213,14 @@ class _Curves:
         self.sign = np.where(np.arange(rows.shape[0]) < k0.shape[0], 1.0, -1.0)
         self.u, self.q, self.k0, self.vo = u[rows], q[rows], k0[rows], vo[rows]
         self.n = int(rows.shape[0])
+
+    def take(self, rows: NDArray[np.intp]) -> _Curves:
+        """The branch rows ``rows`` only (gathered once for the zoom levels)."""
+        sub = object.__new__(_Curves)
+        sub.u, sub.q, sub.k0 = self.u[rows], self.q[rows], self.k0[rows]
+        sub.vo, sub.sign = self.vo[rows], self.sign[rows]
+        sub.n = int(rows.shape[0])
+        return sub
 
     def points(self, params: FloatArray, rows: NDArray[np.intp] | None = None) -> FloatArray:
         """params (r, k) for branch rows ``rows`` (r,), all by default -> points (r, k, 3).
@@ -247,6 +265,13 @@ def _points(pr: Problem) -> FloatArray:
     return np.asarray(pts, dtype=np.float64).reshape(-1, 3)
 
 
+# per-call constants of search, made once (numpy's per-call cost matters at these sizes)
+_STEP0 = 2.0 * math.pi / SAMPLES
+_PARAMS0 = np.arange(SAMPLES, dtype=np.float64) * _STEP0
+_SAMPLE_INDEX = np.arange(SAMPLES)[None, :]
+_ZOOM_OFFSETS = np.linspace(-1.0, 1.0, ZOOM_SAMPLES)
+
+
 def search(pr: Problem) -> FloatArray | None:
     """The lowest-cost safe velocity, or None when the sampled boundary holds nothing safe.
 
@@ -260,8 +285,8 @@ def search(pr: Problem) -> FloatArray | None:
         return None
     pts = _points(pr)
     curves = _Curves(pr, chk.direction)
-    step0 = 2.0 * math.pi / SAMPLES
-    params0 = np.broadcast_to(np.arange(SAMPLES, dtype=np.float64) * step0, (curves.n, SAMPLES))
+    step0 = _STEP0
+    params0 = np.broadcast_to(_PARAMS0, (curves.n, SAMPLES))
     # the special points and every curve's samples in one evaluation
     raw = curves.points(params0)
     flat = np.concatenate([pts, raw.reshape(-1, 3)])
@@ -278,7 +303,7 @@ def search(pr: Problem) -> FloatArray | None:
     v0 = raw
     n = SAMPLES
     k1 = np.argmin(c0, axis=1)
-    gap = np.abs(np.arange(n)[None, :] - k1[:, None])
+    gap = np.abs(_SAMPLE_INDEX - k1[:, None])
     gap = np.minimum(gap, n - gap)
     k2 = np.argmin(np.where(gap >= 3, c0, np.inf), axis=1)
     starts = np.stack([k1, k2], axis=1)  # (curves, 2)
@@ -294,12 +319,13 @@ def search(pr: Problem) -> FloatArray | None:
     t = params0[ci, starts[ci, si]].copy()
     v = v0[ci, starts[ci, si]].copy()
     c = cur_c[ci, si].copy()
-    offsets = np.linspace(-1.0, 1.0, ZOOM_SAMPLES)
+    offsets = _ZOOM_OFFSETS
     step = step0
     j_all = np.arange(t.shape[0])
+    zoomed = curves.take(ci)
     for _ in range(ZOOM_LEVELS):
         params = t[:, None] + step * offsets[None, :]
-        cs, vs = _costs(chk, curves, params, ci)
+        cs, vs = _costs(chk, zoomed, params, None)
         j = np.argmin(cs, axis=1)
         cj = cs[j_all, j]
         better = cj < c

@@ -100,19 +100,12 @@ def _threat(p: Vec, w: Vec, r: float, horizon_s: float) -> _Threat:
     return _Threat(t, d, dh < r, has, tc)
 
 
-def _miss(p: Vec, w: Vec) -> float:
-    """Closest approach (m) over all future time, as in :func:`_threat`."""
-    w2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    pw = p[0] * w[0] + p[1] * w[1] + p[2] * w[2]
-    p2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
-    t = max(-pw / w2, 0.0) if w2 > 1e-18 else 0.0
-    return math.sqrt(max(p2 + 2.0 * pw * t + w2 * t * t, 0.0))
-
-
 def _vec(x: Any, name: str, index: int | None = None) -> Vec:
     """Three finite floats from x; ``name`` (of obstacle ``index``) only for the error message."""
     try:
-        a, b, c = x
+        # an ndarray's tolist() gives Python numbers in one call: unpacking it element by element
+        # makes a numpy scalar each (decide() reads two vectors per obstacle every scan)
+        a, b, c = x.tolist() if type(x) is np.ndarray and x.shape == (3,) else x
         v = (float(a), float(b), float(c))
     except (TypeError, ValueError):
         v = (math.nan, math.nan, math.nan)
@@ -196,7 +189,15 @@ def decide(
         vos.append(vo)
         rs.append(r)
         w = (vo[0] - v_r[0], vo[1] - v_r[1], vo[2] - v_r[2])
-        threats.append(_threat(p, w, r, cfg.horizon_s))
+        pw = p[0] * w[0] + p[1] * w[1] + p[2] * w[2]
+        if pw >= 0.0:
+            # receding or passing now: closest approach is now (what _threat gives, cheaper;
+            # most obstacles of a cluttered scene are such)
+            p2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
+            d = math.sqrt(p2)
+            threats.append(_Threat(0.0, d, d < r, p2 - r * r <= 0.0, 0.0))
+        else:
+            threats.append(_threat(p, w, r, cfg.horizon_s))
     ids = tuple([ob.track_id for ob in obstacles])
     if not ps:
         return Decision(
@@ -247,9 +248,18 @@ def decide(
     v_new, feasible, reason = _solve(v_r, ps, vos, rs, hot, altitude_m, cfg)
     accel = _command(v_new, v_r, cfg)
     d_new = math.inf
+    vx, vy, vz = v_new
     for p, vo in zip(ps, vos, strict=True):
-        w = (vo[0] - v_new[0], vo[1] - v_new[1], vo[2] - v_new[2])
-        d_new = min(d_new, _miss(p, w))
+        # closest approach over all future time, as in _threat (inlined: every obstacle of
+        # every commanded scan)
+        wx, wy, wz = vo[0] - vx, vo[1] - vy, vo[2] - vz
+        w2 = wx * wx + wy * wy + wz * wz
+        pw = p[0] * wx + p[1] * wy + p[2] * wz
+        p2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
+        t = max(-pw / w2, 0.0) if w2 > 1e-18 else 0.0
+        d = math.sqrt(max(p2 + 2.0 * pw * t + w2 * t * t, 0.0))
+        if d < d_new:
+            d_new = d
     return Decision(
         threat=True,
         feasible=feasible,
@@ -294,35 +304,55 @@ def _solve(
         got = min_rotation_fast(ps[0], v_r, vos[0], rs[0], speed)
         if got is not None and vd_min - 1e-9 <= got[0][2] <= vd_max + 1e-9:
             return got[0], True, "turned onto the tangent of obstacle 0's safety cone"
-    inside = [i for i in range(len(ps)) if _norm(ps[i]) <= rs[i]]
+    pns = [math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) for p in ps]  # _norm, inlined
+    vons = [math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) for v in vos]
+    inside = [i for i in range(len(ps)) if pns[i] <= rs[i]]
     vmax = speed if paper_mode else cfg.speed_max_m_s
-    faster = [i for i in hot if _norm(vos[i]) >= vmax]
+    faster = [i for i in hot if vons[i] >= vmax]
     # obstacles that could matter within the horizon, whatever we do
+    hot_set = set(hot)
     reach = [
         i
         for i in range(len(ps))
-        if i in hot or _norm(ps[i]) - rs[i] <= (_norm(vos[i]) + vmax) * cfg.horizon_s
+        if i in hot_set or pns[i] - rs[i] <= (vons[i] + vmax) * cfg.horizon_s
     ]
     if paper_mode and cfg.tangent == "plane":
         return _plane(v_r, ps[k], vos[k], rs[k], k, speed, inside)
     if paper_mode and not inside and len(ps) > 1 and cfg.tangent == "min_rotation":
         # a threat's own least rotation, if it keeps the altitude limits and clears every other
         # cone, is the answer: the whole safe set lies inside that threat's safe set
-        cands: list[Vec] = []
-        owners: list[int] = []
+        # lazily, in order of urgency: the first candidate that clears every cone in reach wins
+        # (its own cone it touches); most scenes stop at the first threat's candidate
+        cones: dict[int, _Cone] = {}
         for kk in hot:
             got = min_rotation_fast(ps[kk], v_r, vos[kk], rs[kk], speed)
-            if got is not None and vd_min - 1e-9 <= got[0][2] <= vd_max + 1e-9:
-                cands.append(got[0])
-                owners.append(kk)
-        if cands:
-            # every candidate against every obstacle in reach at once; its own cone it touches
-            fine = _clears(cands, [ps[i] for i in reach], [vos[i] for i in reach],
-                           [rs[i] for i in reach])  # fmt: skip
-            for j, kk in enumerate(owners):
-                if all(ok or i == kk for i, ok in zip(reach, fine[j].tolist(), strict=True)):
-                    return cands[j], True, f"turned onto the tangent of obstacle {kk}'s safety cone"
+            if got is None or not vd_min - 1e-9 <= got[0][2] <= vd_max + 1e-9:
+                continue
+            v = got[0]
+            fine = True
+            for i in reach:
+                if i == kk:
+                    continue
+                if pns[i] <= rs[i]:  # inside a safety sphere: no velocity clears it
+                    fine = False
+                    break
+                p, vo = ps[i], vos[i]
+                if (v[0] - vo[0]) * p[0] + (v[1] - vo[1]) * p[1] + (v[2] - vo[2]) * p[2] <= 0.0:
+                    continue  # w = vo - v points away from the robot's side: outside any cone
+                cone = cones.get(i)
+                if cone is None:
+                    cone = cones[i] = _cone(ps[i], rs[i])
+                if not _clear(v, cone, vos[i]):
+                    fine = False
+                    break
+            if fine:
+                return v, True, f"turned onto the tangent of obstacle {kk}'s safety cone"
     found = _search_lazily(v_r, ps, vos, rs, hot, reach, inside, vd_min, vd_max, cfg)
+    names = ", ".join(str(i) for i in hot)
+    if found is not None:
+        v = (float(found[0]), float(found[1]), float(found[2]))
+        how = "turned" if cfg.mode == "paper" else "changed velocity"
+        return v, True, f"{how} to pass obstacle(s) {names} on or outside their safety cones"
     pr = _problem(
         v_r,
         [ps[i] for i in reach],
@@ -332,11 +362,6 @@ def _solve(
         vd_max,
         cfg,
     )
-    names = ", ".join(str(i) for i in hot)
-    if found is not None:
-        v = (float(found[0]), float(found[1]), float(found[2]))
-        how = "turned" if cfg.mode == "paper" else "changed velocity"
-        return v, True, f"{how} to pass obstacle(s) {names} on or outside their safety cones"
     esc = general.escape(pr)
     v = (float(esc[0]), float(esc[1]), float(esc[2]))
     if inside:
@@ -348,23 +373,36 @@ def _solve(
     return v, False, f"no safe velocity ({why}): best escape, largest smallest clearance"
 
 
-def _clears(vs: list[Vec], ps: list[Vec], vos: list[Vec], rs: list[float]) -> BoolArray:
-    """(candidates, obstacles): whether flying each v keeps each relative velocity off its cone.
+_Cone = tuple[bool, float, float, float, float]  # (outside, axis x, y, z, cos limit)
 
-    The same test, with the same angle tolerance, as :func:`general.safe_mask`.
-    """
-    p = np.array(ps, dtype=np.float64).reshape(-1, 3)
-    r = np.array(rs, dtype=np.float64)
-    v = np.array(vs, dtype=np.float64).reshape(-1, 3)
-    w = np.array(vos, dtype=np.float64).reshape(-1, 3)[None, :, :] - v[:, None, :]
-    pn = np.sqrt(np.einsum("mi,mi->m", p, p))
-    axes = -p / np.where(pn > _TINY, pn, 1.0)[:, None]
-    sa = np.clip(r / np.where(pn > _TINY, pn, 1.0), 0.0, 1.0)
-    cos_limit = np.cos(np.maximum(np.arcsin(sa) - general.ANGLE_TOL_RAD, 0.0))
-    wn = np.sqrt(np.einsum("kmi,kmi->km", w, w))
-    along = np.einsum("kmi,mi->km", w, axes)
-    out = (pn > r)[None, :] & ((wn <= _TINY) | (along <= cos_limit[None, :] * wn))
-    return np.asarray(out, dtype=np.bool_)
+
+def _cone(p: Vec, r: float) -> _Cone:
+    """An obstacle's cone for :func:`_clear`: the same test and angle tolerance as
+    :func:`general.safe_mask`, in plain floats (a few candidates and obstacles: numpy's per-call
+    cost would dominate)."""
+    pn = _norm(p)
+    if pn <= r:
+        return (False, 0.0, 0.0, 0.0, 0.0)
+    sa = min(max(r / pn, 0.0), 1.0) if pn > _TINY else 0.0
+    cos_limit = math.cos(max(math.asin(sa) - general.ANGLE_TOL_RAD, 0.0))
+    pd = pn if pn > _TINY else 1.0
+    return (True, -p[0] / pd, -p[1] / pd, -p[2] / pd, cos_limit)
+
+
+def _clear(v: Vec, cone: _Cone, vo: Vec) -> bool:
+    """Whether flying v keeps the obstacle's relative velocity off its cone."""
+    outside, ax, ay, az, cl = cone
+    if not outside:
+        return False
+    wx, wy, wz = vo[0] - v[0], vo[1] - v[1], vo[2] - v[2]
+    wn = math.sqrt(wx * wx + wy * wy + wz * wz)
+    return wn <= _TINY or wx * ax + wy * ay + wz * az <= cl * wn
+
+
+def _clears(vs: list[Vec], ps: list[Vec], vos: list[Vec], rs: list[float]) -> list[list[bool]]:
+    """[candidate][obstacle]: :func:`_clear` for every pair."""
+    cones = [_cone(p, r) for p, r in zip(ps, rs, strict=True)]
+    return [[_clear(v, c, vo) for c, vo in zip(cones, vos, strict=True)] for v in vs]
 
 
 def _search_lazily(
@@ -405,7 +443,7 @@ def _search_lazily(
             break
         v = (float(found[0]), float(found[1]), float(found[2]))
         fine = _clears([v], [ps[i] for i in rest], [vos[i] for i in rest], [rs[i] for i in rest])
-        bad = [i for i, ok in zip(rest, fine[0].tolist(), strict=True) if not ok]
+        bad = [i for i, ok in zip(rest, fine[0], strict=True) if not ok]
         if not bad:
             return found
         active = sorted(set(active) | set(bad))

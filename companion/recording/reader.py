@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import struct
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,8 +52,14 @@ class Recording:
         return {m.topic for m in self.messages}
 
 
-def read_recording(path: str | Path) -> Recording:
-    """Read every complete record of an MCAP file (tolerant of a cut-short end)."""
+def read_recording(path: str | Path, topics: Collection[str] | None = None) -> Recording:
+    """Read every complete record of an MCAP file (tolerant of a cut-short end).
+
+    ``topics``: keep only the messages of these topics (None: all). Every record is still read
+    and checked (a damaged chunk ends the readable part either way); only the others' messages
+    are not kept, which is what makes a summary that needs two topics of ten cheap.
+    """
+    wanted = None if topics is None else frozenset(topics)
     p = Path(path)
     try:
         f = open(p, "rb")  # noqa: SIM115 (closed below)
@@ -61,24 +67,22 @@ def read_recording(path: str | Path) -> Recording:
         raise RecordingError(f"cannot open recording {p}: {exc.strerror or exc}") from exc
     result = Recording()
     channels: dict[int, Channel] = {}
+    kept: dict[int, tuple[str, str] | None] = {}  # channel id -> (topic, encoding) if wanted
+    messages = result.messages
     with f:
         reader = StreamReader(f, validate_crcs=True, record_size_limit=256 * 2**20)
         try:
             for record in reader.records:
-                if isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Message):
-                    ch = channels.get(record.channel_id)
-                    if ch is None:
-                        continue
-                    result.messages.append(
-                        RecordedMessage(
-                            ch.topic,
-                            record.log_time / 1e9,
-                            bytes(record.data),
-                            ch.message_encoding,
+                if isinstance(record, Message):  # the common case first
+                    ch = kept.get(record.channel_id)
+                    if ch is not None:
+                        messages.append(
+                            RecordedMessage(ch[0], record.log_time / 1e9, bytes(record.data), ch[1])
                         )
-                    )
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                    use = wanted is None or record.topic in wanted
+                    kept[record.id] = (record.topic, record.message_encoding) if use else None
                 elif isinstance(record, Metadata):
                     result.metadata[record.name] = dict(record.metadata)
             result.complete = True

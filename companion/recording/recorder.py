@@ -9,6 +9,13 @@ can re-index it with ``mcap recover``).
 The recorder does no I/O of its own besides the file: callers hand it bytes and the companion-
 clock time (seconds) at which they crossed the wire, and call :meth:`Recorder.tick` now and then
 (the daemon does so from a task; the --fast simulator from its loop).
+
+Keeping it off the scan -> setpoint path: raw bytes (:meth:`Recorder.raw`) are queued and written
+just before the next message of any other kind, at a tick or at close (the file order is the call
+order, which is what replay relies on: a scan's bytes always precede its decision); a chunk is
+closed and compressed only in :meth:`Recorder.tick`, which the daemon calls right after each scan
+(``idle=True``: the moment the next scan is furthest away) and from its timer. The writer's own
+size limit is a backstop at ``CHUNK_BACKSTOP`` times the chunk size for callers that never tick.
 """
 
 from __future__ import annotations
@@ -136,6 +143,16 @@ def decode_can_frame(payload: bytes) -> tuple[int, bool, bytes]:
     return arbitration_id, bool(flags & 1), payload[_CAN_HEADER.size :]
 
 
+CHUNK_BACKSTOP = 4
+"""The MCAP writer closes a chunk by itself only beyond this many times ``chunk_size_bytes``."""
+IDLE_FLUSH_FRACTION = 0.8
+"""At an idle tick (right after a scan) a chunk is closed once this much of the flush interval
+has passed, so that while scans flow the timer's tick (at the full interval) finds nothing to do
+and a flush never lands in the middle of a scan."""
+MAX_PENDING_RAW = 256  # raw messages queued at most before they are written anyway
+_MESSAGE_OVERHEAD_BYTES = 31  # an MCAP message record's header, for the chunk size estimate
+
+
 def _ns(time_s: float) -> int:
     # MCAP times are unsigned: a clock that starts below zero (a test's) is clamped, not wrapped.
     return max(0, round(time_s * 1e9))
@@ -170,7 +187,10 @@ class Recorder:
         else:
             self._file = output  # type: ignore[assignment]
         kind = CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE
-        self._writer = Writer(self._file, chunk_size=chunk_size_bytes, compression=kind)
+        self._chunk_size = chunk_size_bytes
+        self._writer = Writer(
+            self._file, chunk_size=CHUNK_BACKSTOP * chunk_size_bytes, compression=kind
+        )
         self._writer.start(profile="", library="selfprotect")
         self._channels: dict[str, int] = {}
         self._flush_interval_s = flush_interval_s
@@ -178,6 +198,8 @@ class Recorder:
         self._sequence = 0
         self._closed = False
         self._last_pose: PoseSample | None = None
+        self._pending_raw: list[tuple[str, bytes, float]] = []
+        self._chunk_bytes = 0  # in the chunk in progress (estimate)
         self.messages = 0
         self.bytes_recorded = 0
         if metadata:
@@ -207,6 +229,16 @@ class Recorder:
     def _add(self, topic: str, payload: bytes, time_s: float) -> None:
         if self._closed:
             return
+        if self._pending_raw:
+            self._write_pending_raw()
+        self._write(topic, payload, time_s)
+
+    def _write_pending_raw(self) -> None:
+        pending, self._pending_raw = self._pending_raw, []
+        for topic, data, time_s in pending:
+            self._write(topic, data, time_s)
+
+    def _write(self, topic: str, payload: bytes, time_s: float) -> None:
         t_ns = _ns(time_s)
         self._sequence += 1
         try:
@@ -221,11 +253,15 @@ class Recorder:
             raise RecordingError(f"writing the recording failed: {exc}") from exc
         self.messages += 1
         self.bytes_recorded += len(payload)
+        self._chunk_bytes += len(payload) + _MESSAGE_OVERHEAD_BYTES
 
     def raw(self, topic: str, data: bytes, time_s: float) -> None:
-        """Record bytes that crossed a wire at companion time ``time_s``."""
-        if data:
-            self._add(topic, bytes(data), time_s)
+        """Record bytes that crossed a wire at companion time ``time_s`` (queued: written before
+        the next message of another kind, at the next tick or at close, in call order)."""
+        if data and not self._closed:
+            self._pending_raw.append((topic, bytes(data), time_s))
+            if len(self._pending_raw) >= MAX_PENDING_RAW:
+                self._write_pending_raw()
 
     def can_frame(
         self, arbitration_id: int, data: bytes, time_s: float, *, is_extended_id: bool = False
@@ -264,11 +300,19 @@ class Recorder:
             self._writer.flush()  # type: ignore[no-untyped-call]
         except OSError as exc:
             raise RecordingError(f"flushing the recording failed: {exc}") from exc
+        self._chunk_bytes = 0
 
-    def tick(self, now_s: float | None = None) -> None:
-        """Close the chunk in progress and write it out when the flush interval has passed."""
+    def tick(self, now_s: float | None = None, *, idle: bool = False) -> None:
+        """Write queued raw bytes; close the chunk in progress and write it out when the flush
+        interval has passed (or, ``idle``: right after a scan, when most of it has or the chunk
+        is full; see the module docstring)."""
+        if self._closed:
+            return
         now = self._clock() if now_s is None else now_s
-        if not self._closed and now - self._last_flush_s >= self._flush_interval_s:
+        if self._pending_raw:
+            self._write_pending_raw()
+        interval = self._flush_interval_s * (IDLE_FLUSH_FRACTION if idle else 1.0)
+        if now - self._last_flush_s >= interval or (idle and self._chunk_bytes >= self._chunk_size):
             self._flush()
             self._last_flush_s = now
 
@@ -276,6 +320,11 @@ class Recorder:
         """Write the summary (indexes) and close: the file is then a complete, indexed MCAP."""
         if self._closed:
             return
+        pending_error: RecordingError | None = None
+        try:
+            self._write_pending_raw()
+        except RecordingError as exc:  # closed below as far as it goes, then reported
+            pending_error = exc
         self._closed = True
         try:
             self._writer.finish()  # type: ignore[no-untyped-call]
@@ -285,6 +334,8 @@ class Recorder:
                 self._file.close()
         except OSError as exc:
             raise RecordingError(f"closing the recording failed: {exc}") from exc
+        if pending_error is not None:
+            raise pending_error
         log.info("recording closed: %d messages, %d bytes", self.messages, self.bytes_recorded)
 
     def __enter__(self) -> Recorder:

@@ -220,6 +220,9 @@ class Replayer:
 
     def _advance(self, t: float) -> None:
         """Run the link's timer and the daemon's tick up to ``t``, as the live loop did."""
+        if t < self._next_link_s and t < self._next_tick_s:
+            self.now_s = t  # the common case: nothing due between two messages
+            return
         while self._next_link_s <= t:
             self.now_s = self._next_link_s
             self.link.step(self.now_s)
@@ -265,17 +268,22 @@ class Replayer:
         wall0 = time.perf_counter()
         t0 = msgs[0].time_s if msgs else 0.0
         last_mode: str | None = None
+        # each topic's scanner decoder (None: not a scanner we replay), looked up once
+        scanner_of: dict[str, tuple[str, _ScannerDecoder] | None] = {}
         for m in msgs:
             if speed is not None and speed > 0:
                 lag = (m.time_s - t0) / speed - (time.perf_counter() - wall0)
                 if lag > 0:
                     time.sleep(lag)
             self._advance(m.time_s)
-            name = topics.scanner_name(m.topic)
-            if name is not None and m.topic.endswith("/rx"):
-                dec = self._scanners.get(name)
-                if dec is None:
-                    continue
+            if m.topic not in scanner_of:
+                name = topics.scanner_name(m.topic)
+                rx = name is not None and m.topic.endswith("/rx")
+                dec = self._scanners.get(name) if rx and name is not None else None
+                scanner_of[m.topic] = None if name is None or dec is None else (name, dec)
+            own = scanner_of[m.topic]
+            if own is not None:
+                name, dec = own
                 for scan in dec.feed(m.data, m.time_s):
                     result.scans_decoded += 1
                     if has_decisions:

@@ -2,7 +2,11 @@
 
 Raw byte channels carry exactly the bytes that crossed the wire, one MCAP message per read or
 write, ``log_time`` = the companion-clock time (ns) at which they arrived or left; their message
-encoding is ``application/octet-stream`` with no schema. Encoder frames use a small binary layout
+encoding is ``application/octet-stream`` with no schema. Scanner ``rx`` reads that complete no
+telegram are joined to the next read that does (one message per telegram, roughly, stamped with
+the arrival of its last byte: the stamp the live reader gave it; see
+:mod:`companion.daemon.taps`); older recordings have one message per read, and both replay the
+same way. Encoder frames use a small binary layout
 (:func:`companion.recording.recorder.encode_can_frame`). Decisions and events are JSON with a JSON
 schema, so log viewers show them as fields.
 """

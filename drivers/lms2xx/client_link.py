@@ -16,6 +16,7 @@ one on every (re)connect and keeps the codec and the health counters across them
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import dataclasses
 import logging
@@ -68,6 +69,71 @@ class LinkLost:
     error: DeviceError
 
 
+class _ScanQueue:
+    """The scan queue: a deque and at most one waiting reader, handed each item directly.
+
+    An asyncio.Queue read with a timeout costs two tasks (the get and the timer), an
+    asyncio.wait and their cancellations per scan, and three event-loop turns between a scan's
+    last byte and its reader; here the reader's future is resolved by the put itself. With the
+    stock ``asyncio.sleep`` the timeout is a loop timer (what asyncio.sleep is made of); any
+    other injected sleep (a test's) runs in a task, as before.
+    """
+
+    def __init__(self) -> None:
+        self._items: collections.deque[Scan | LinkLost] = collections.deque()
+        self._waiter: asyncio.Future[None] | None = None
+
+    def qsize(self) -> int:
+        return len(self._items)
+
+    def empty(self) -> bool:
+        return not self._items
+
+    def put_nowait(self, item: Scan | LinkLost) -> None:
+        self._items.append(item)
+        waiter = self._waiter
+        if waiter is not None and not waiter.done():
+            waiter.set_result(None)
+
+    def get_nowait(self) -> Scan | LinkLost:
+        if not self._items:
+            raise asyncio.QueueEmpty
+        return self._items.popleft()
+
+    async def get(self, timeout_s: float, sleep: Sleep) -> Scan | LinkLost | None:
+        """The next item, or None after ``timeout_s`` on ``sleep``."""
+        if self._items:
+            return self._items.popleft()
+        loop = asyncio.get_running_loop()
+        waiter: asyncio.Future[None] = loop.create_future()
+        self._waiter = waiter
+        handle: asyncio.TimerHandle | None = None
+        timer: asyncio.Future[None] | None = None
+        if sleep is asyncio.sleep:
+            handle = loop.call_later(max(0.0, timeout_s), _expire, waiter)
+        else:
+            timer = asyncio.ensure_future(_expire_after(sleep, timeout_s, waiter))
+        try:
+            await waiter
+        finally:
+            self._waiter = None
+            if handle is not None:
+                handle.cancel()
+            if timer is not None:
+                timer.cancel()
+        return self._items.popleft() if self._items else None
+
+
+def _expire(waiter: asyncio.Future[None]) -> None:
+    if not waiter.done():
+        waiter.set_result(None)
+
+
+async def _expire_after(sleep: Sleep, timeout_s: float, waiter: asyncio.Future[None]) -> None:
+    await sleep(max(0.0, timeout_s))
+    _expire(waiter)
+
+
 @dataclasses.dataclass(frozen=True, slots=True)
 class _Rx:
     event: Event
@@ -100,7 +166,7 @@ class Lms2xxLink:
         self.route_scans = False  # B0h telegrams go to the scan queue (set just before 20h 24h)
         self._replies: asyncio.Queue[_Rx | LinkLost] = asyncio.Queue()
         self._awaiting_reply = False  # a request() is in progress: replies are kept for it
-        self._scans: asyncio.Queue[Scan | LinkLost] = asyncio.Queue()
+        self._scans = _ScanQueue()
         self._reader: asyncio.Task[None] | None = None
 
     @property
@@ -126,12 +192,18 @@ class Lms2xxLink:
 
     # -- the reader --------------------------------------------------------------------------
     async def _pump(self) -> None:
+        # A transport may want to know which chunks completed something (a recording tap
+        # joins the others to the next one that does): an optional ``events_completed()``.
+        completed: Callable[[], None] | None = getattr(self.transport, "events_completed", None)
         try:
             while True:
                 chunk = await self.transport.read()
                 now_s = self.clock()
-                for event in self.codec.feed(chunk):
+                events = self.codec.feed(chunk)
+                for event in events:
                     self._dispatch(event, now_s)
+                if events and completed is not None:
+                    completed()
         except TransportError as exc:
             lost = LinkLost(exc)
             self.health.last_error = str(exc)
@@ -216,7 +288,7 @@ class Lms2xxLink:
 
     async def next_scan(self, timeout_s: float) -> Scan | LinkLost | None:
         """The next scan, a LinkLost marker, or None after ``timeout_s`` without either."""
-        return await self._get(self._scans, timeout_s)
+        return await self._scans.get(timeout_s, self.sleep)
 
     def drain_replies(self) -> None:
         """Drop stale replies before a new request, keeping a link-lost marker."""

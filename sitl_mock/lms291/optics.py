@@ -62,24 +62,48 @@ class Variant:
 
     def beam_offsets_s(self) -> FloatArray:
         """Time of each beam after the scan's first turn starts."""
-        return _tables(self)[0].copy()
+        return _tables(self).offsets_s.copy()
 
     @property
     def completion_offset_s(self) -> float:
         """When the scan's last beam fires, after the scan starts."""
-        return float(np.max(_tables(self)[0]))
+        return _tables(self).last_offset_s
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _Tables:
+    """Everything about a variant's beams that is the same on every scan (computed once).
+
+    The pose is sampled at _POSE_SAMPLES evenly spaced instants from the first to the last beam;
+    ``segment``/``weight`` place each beam between two samples (its origin is interpolated
+    linearly between them).
+    """
+
+    offsets_s: FloatArray  # beam time after the scan starts
+    directions_s: FloatArray  # (N, 3) beam directions in S at zero tilt
+    first_offset_s: float
+    last_offset_s: float
+    segment: NDArray[np.intp]  # (N,) sample index j: the beam lies between samples j and j + 1
+    weight: FloatArray  # (N, 1) its position between them, 0..1
+    rows: NDArray[np.intp]  # (N,) 0..N-1
 
 
 @lru_cache(maxsize=16)
-def _tables(v: Variant) -> tuple[FloatArray, FloatArray]:
-    """(beam time offsets, beam directions in S) of a variant, computed once (read-only)."""
+def _tables(v: Variant) -> _Tables:
     i = np.arange(v.n_values)
     angle_deg = v.start_deg + i * (v.resolution_cdeg / 100.0)
     offsets: FloatArray = ((i % v.turns) + angle_deg / 360.0) * MIRROR_PERIOD_S
     d_s = beam_directions_scanner(np.radians(angle_deg))
-    offsets.flags.writeable = False
-    d_s.flags.writeable = False
-    return offsets, d_s
+    lo, hi = float(offsets.min()), float(offsets.max())
+    span = max(hi - lo, 1e-12)
+    u = (offsets - lo) / span * (_POSE_SAMPLES - 1)  # 0 .. samples-1
+    segment = np.clip(np.floor(u), 0, _POSE_SAMPLES - 2).astype(np.intp)
+    weight = (u - segment)[:, None]
+    for a in (offsets, d_s, segment, weight):
+        a.flags.writeable = False
+    rows = np.arange(v.n_values)
+    rows.flags.writeable = False
+    return _Tables(offsets, d_s, lo, hi, segment, weight, rows)
 
 
 def _tilts_rad(tilt_at: TiltFn, times: FloatArray) -> FloatArray:
@@ -110,23 +134,29 @@ def cast_scan(
 
     Convention (drivers/lms2xx/scan.py): d_NED = R_ned_from_scanner @ R_y(tilt) @ d_S(a).
     """
-    offsets, d_s = _tables(variant)
-    times = scan_start_s + offsets
-    t_lo, t_hi = float(times.min()), float(times.max())
-    sample_t = np.linspace(t_lo, t_hi, _POSE_SAMPLES)
-    poses = [pose_at(float(t)) for t in sample_t]
-    origins = np.stack([p.origin_ned_m for p in poses])
-    beam_origin = np.stack([np.interp(times, sample_t, origins[:, k]) for k in range(3)], axis=1)
-    nearest = np.clip(
-        np.rint((times - t_lo) / max(t_hi - t_lo, 1e-12) * (_POSE_SAMPLES - 1)),
-        0,
-        _POSE_SAMPLES - 1,
-    )
-    rotations = np.stack([p.rotation_ned_from_scanner for p in poses])[nearest.astype(np.intp)]
+    tab = _tables(variant)
+    d_s = tab.directions_s
+    times = scan_start_s + tab.offsets_s
+    # the same instants as np.linspace(first beam, last beam, _POSE_SAMPLES)
+    t_lo = scan_start_s + tab.first_offset_s
+    t_hi = scan_start_s + tab.last_offset_s
+    step = (t_hi - t_lo) / (_POSE_SAMPLES - 1)
+    sample_t = [t_lo + j * step for j in range(_POSE_SAMPLES - 1)] + [t_hi]
+    poses = [pose_at(t) for t in sample_t]
+    origins = np.array([p.origin_ned_m for p in poses])  # (S, 3)
+    seg = tab.segment
+    beam_origin = origins[seg] + tab.weight * (origins[seg + 1] - origins[seg])
+    rotations = np.array([p.rotation_ned_from_scanner for p in poses])  # (S, 3, 3)
     if tilt_at is not None:
         # R_y(t) @ [x, y, 0] = [x cos t, y, -x sin t]
         tilt = _tilts_rad(tilt_at, times)
         x = d_s[:, 0]
         d_s = np.stack([x * np.cos(tilt), d_s[:, 1], -x * np.sin(tilt)], axis=1)
-    d_ned = np.einsum("nij,nj->ni", rotations, d_s)
+    # The nearest sample, from this scan's own times (as always: a beam midway between two
+    # samples goes the way its rounded time says). Every beam through every sampled
+    # orientation ((S, N, 3), a few microseconds), then each beam's own: cheaper than one 3x3
+    # product per beam.
+    u = (times - t_lo) / max(t_hi - t_lo, 1e-12) * (_POSE_SAMPLES - 1)
+    nearest = np.clip(np.rint(u), 0, _POSE_SAMPLES - 1).astype(np.intp)
+    d_ned = (d_s @ rotations.transpose(0, 2, 1))[nearest, tab.rows]
     return world.raycast_hits(beam_origin, d_ned, times), times

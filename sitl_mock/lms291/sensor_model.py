@@ -25,6 +25,7 @@ from sitl_mock.world import RayHits
 DATASHEET_SIGMA_M = {"mm": 0.010, "cm": 0.010}
 DATASHEET_SYSTEMATIC_M = {"mm": 0.035, "cm": 0.050}
 REACH_AT_10_PERCENT_M = 30.0
+_MEASURED, _NO_ECHO = int(SpecialValue.MEASURED), int(SpecialValue.NO_ECHO)  # enum lookups are slow
 
 
 def reach_m(reflectivity: NDArray[np.float64], max_range_m: float) -> NDArray[np.float64]:
@@ -68,7 +69,7 @@ class SensorModel:
             r = r + self.bias_m(unit) + self.rng.normal(0.0, sigma, n)
         if self.dropout_rate > 0.0:
             echo &= self.rng.random(n) >= self.dropout_rate
-        codes = np.where(echo, SpecialValue.MEASURED, SpecialValue.NO_ECHO).astype(np.uint8)
+        codes = np.where(echo, _MEASURED, _NO_ECHO).astype(np.uint8)
         r = np.where(echo, np.maximum(r, 0.0), np.nan)
         return r, codes
 

@@ -9,6 +9,8 @@ object would.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -47,8 +49,21 @@ def rotation_y_many(angle_rad: FloatArray) -> FloatArray:
 
 
 def rotation_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatArray:
-    """Aerospace ZYX Euler rotation R = Rz(yaw) Ry(pitch) Rx(roll): body (FRD) -> NED."""
-    return rotation_z(yaw_rad) @ rotation_y(pitch_rad) @ rotation_x(roll_rad)
+    """Aerospace ZYX Euler rotation R = Rz(yaw) Ry(pitch) Rx(roll): body (FRD) -> NED.
+
+    The product written out (one array instead of three and two products: the mock scanner
+    needs three of these per scan).
+    """
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def ray_plane_down(

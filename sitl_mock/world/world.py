@@ -8,6 +8,7 @@ LMS291 ray-casts it with :meth:`World.raycast`, and perception tests read
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -126,9 +127,13 @@ class World:
         """Like :meth:`raycast`, also saying which object each ray hit and its reflectivity."""
         d = np.atleast_2d(np.asarray(directions_ned, dtype=np.float64))
         n_rays = d.shape[0]
-        d = d / np.linalg.norm(d, axis=1, keepdims=True)
-        o = np.broadcast_to(np.asarray(origins_ned_m, dtype=np.float64), (n_rays, 3))
-        t = np.broadcast_to(np.asarray(time_s, dtype=np.float64), (n_rays,))
+        d = d / np.sqrt(np.add.reduce(d * d, axis=1))[:, None]  # = np.linalg.norm, cheaper
+        o = np.asarray(origins_ned_m, dtype=np.float64)
+        if o.shape != (n_rays, 3):
+            o = np.broadcast_to(o, (n_rays, 3))
+        t = np.asarray(time_s, dtype=np.float64)
+        if t.shape != (n_rays,):
+            t = np.broadcast_to(t, (n_rays,))
         n_obj = len(self.obstacles)
         # Row j of `cand` is the range to object j for every ray; the ground is the last row.
         cand = np.full((n_obj + 1, n_rays), np.inf)
@@ -223,8 +228,11 @@ class _Bundle:
     @staticmethod
     def of(o: FloatArray, t: FloatArray) -> _Bundle:
         t_lo, t_hi = float(t.min()), float(t.max())
-        o_bar = o.mean(axis=0)
-        spread = float(np.sqrt(np.max(np.sum((o - o_bar) ** 2, axis=1))))
+        # every origin lies within half the diagonal of their bounding box from its center
+        o_lo, o_hi = o.min(axis=0), o.max(axis=0)
+        o_bar = 0.5 * (o_lo + o_hi)
+        half = 0.5 * (o_hi - o_lo)
+        spread = math.sqrt(float(half @ half))
         return _Bundle(0.5 * (t_lo + t_hi), 0.5 * (t_hi - t_lo), o_bar, spread)
 
 
@@ -236,6 +244,7 @@ class _Group:
     motions: tuple[Motion, ...]
     starts: FloatArray  # (M, 3); zeros for waypoint motions (their centers are interpolated)
     vels: FloatArray  # (M, 3)
+    speeds: FloatArray  # (M,) |vels|
     moving: tuple[int, ...]  # k of the waypoint motions
     bound_m: FloatArray  # (M,) bounding-sphere radius
     radii: FloatArray | None  # spheres
@@ -254,16 +263,20 @@ class _Group:
             [m.velocity_ned_m_s if c else np.zeros(3) for m, c in zip(motions, const, strict=True)]
         )
         moving = tuple(k for k, c in enumerate(const) if not c)
+        speeds = np.linalg.norm(vels, axis=1)
         if isinstance(obs[0], Sphere):
             radii = np.array([ob.radius_m for ob in obs if isinstance(ob, Sphere)])
+            bound = radii.copy()
             return _Group(
-                np.array(rows), motions, starts, vels, moving, radii.copy(), radii, None, None
+                np.array(rows), motions, starts, vels, speeds, moving, bound, radii, None, None
             )
         half = np.array([ob.half_extents_m for ob in obs if isinstance(ob, Box)])
         yaw = np.array([ob.yaw_rad for ob in obs if isinstance(ob, Box)])
         bound = np.linalg.norm(half, axis=1)
         yaw_or_none = yaw if np.any(yaw != 0.0) else None
-        return _Group(np.array(rows), motions, starts, vels, moving, bound, None, half, yaw_or_none)
+        return _Group(
+            np.array(rows), motions, starts, vels, speeds, moving, bound, None, half, yaw_or_none
+        )
 
     def cast(
         self,
@@ -283,13 +296,13 @@ class _Group:
         """
         traj = {k: self.motions[k].position_ned_m(t) for k in self.moving}
         c_mid = self.starts + bundle.t_mid * self.vels
-        slack = np.linalg.norm(self.vels, axis=1) * bundle.half_span_s
+        slack = self.speeds * bundle.half_span_s
         for k, path in traj.items():
             c_mid[k] = self.motions[k].position_ned_m(bundle.t_mid)
             slack[k] = float(np.max(np.linalg.norm(path - c_mid[k], axis=1)))
         r_eff = (self.bound_m + slack + bundle.o_spread_m) * (1.0 + 1e-9) + 1e-9
         rel = c_mid - bundle.o_bar
-        dist = np.linalg.norm(rel, axis=1)
+        dist = np.sqrt(np.add.reduce(rel * rel, axis=1))
         inside = dist <= r_eff
         with np.errstate(divide="ignore", invalid="ignore"):
             u = np.where(inside[:, None], 0.0, rel / dist[:, None])

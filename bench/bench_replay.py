@@ -1,0 +1,108 @@
+"""Replay speed on every shipped scenario and on ten balls; where a replayed scan's time goes.
+
+Each scenario is flown once by ``sim --fast`` with protection on and its recording kept; that
+recording is then replayed (``selfprotect replay FILE --fast``: the same driver, perception,
+solver and link code, every recorded decision compared). Printed per recording: simulated seconds
+per wall second of the replay (target >= 100x), whether every decision was reproduced, and the
+wall time split into the pipeline (perception + solver + command, ``DaemonCore.on_scan``) and
+everything else replay does (decoding the recorded scanner and MAVLink bytes, the link's timers,
+the comparison); and the speed on the process's CPU time (about what the figure would be on an
+idle machine: on a loaded one the replay is preempted, and wall time counts that). The file is
+read before the clock starts (as ``selfprotect replay`` reports); its read time is printed apart.
+The flights' own ``sim --fast`` speed (with the recorder on) is printed too. The ten-ball
+recording here comes from ``sim --fast``; the headline figure, on the real-time latency
+recording, is bench_daemon's.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from companion.daemon.sim_fast import FastRun, fly_fast
+from companion.recording.replay import Replayer
+from sitl_mock.scenario import load_scenario
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "sitl_mock" / "scenarios"
+TARGET_X = 100.0
+TEN_BALLS_S = 15.0
+
+
+def _ten_balls(workdir: Path) -> Path:
+    from bench.bench_daemon import _ten_balls_toml  # the latency bench's wall of ten balls
+
+    path = workdir / "ten_balls_closing.toml"
+    path.write_text(_ten_balls_toml(TEN_BALLS_S, closing=True))
+    return path
+
+
+def _replay(record: Path) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    replayer = Replayer(record)
+    read_s = time.perf_counter() - t0
+    core = replayer.core
+    inner: Callable[..., Any] = core.on_scan
+    pipeline_s = [0.0]
+
+    def timed(*args: Any) -> Any:
+        t = time.perf_counter()
+        try:
+            return inner(*args)
+        finally:
+            pipeline_s[0] += time.perf_counter() - t
+
+    core.on_scan = timed  # type: ignore[method-assign,assignment]
+    cpu0 = time.process_time()
+    result = replayer.run()
+    cpu_s = time.process_time() - cpu0
+    n = max(1, len(result.decisions))
+    return {
+        "decisions": len(result.decisions),
+        "duration_s": result.duration_s,
+        "wall_s": result.wall_s,
+        "speed_x": result.speed_x,
+        "cpu_x": result.duration_s / cpu_s if cpu_s > 0 else float("inf"),
+        "reproduced": result.reproduced,
+        "read_s": read_s,
+        "pipeline_ms": 1e3 * pipeline_s[0] / n,
+        "rest_ms": 1e3 * (result.wall_s - pipeline_s[0]) / n,
+    }
+
+
+def _line(name: str, r: dict[str, Any]) -> str:
+    ok = r["speed_x"] >= TARGET_X and r["reproduced"]
+    return (
+        f"replay {name:<20s} {r['decisions']:5d} decisions, {r['duration_s']:5.1f} s in "
+        f"{r['wall_s']:5.2f} s = {r['speed_x']:5.1f}x (target >= {TARGET_X:.0f}x): "
+        f"{'PASS' if ok else 'FAIL'}, reproduced: {r['reproduced']}; {r['cpu_x']:.1f}x on this "
+        f"process's CPU time; per scan: pipeline "
+        f"{r['pipeline_ms']:.2f} ms, rest of replay {r['rest_ms']:.2f} ms; file read "
+        f"{r['read_s']:.2f} s"
+    )
+
+
+def main() -> None:
+    logging.disable(logging.WARNING)  # the replayed daemon's "taking over" lines
+    try:
+        with tempfile.TemporaryDirectory(prefix="bench-replay-") as tmp:
+            work = Path(tmp)
+            flights = [(p.stem, p) for p in sorted(SCENARIOS.glob("*.toml"))]
+            flights.append(("ten_balls (fast sim)", _ten_balls(work)))
+            for i, (name, path) in enumerate(flights):
+                record = work / f"{i}.mcap"
+                fast = fly_fast(FastRun(load_scenario(str(path)), protect=True, record_file=record))
+                print(
+                    f"sim --fast {name:<20s} {fast.sim_s:5.1f} s in {fast.wall_s:5.2f} s = "
+                    f"{fast.speed_x:5.1f}x (recording on), {fast.decisions} decisions"
+                )
+                print(_line(name, _replay(record)), flush=True)
+    finally:
+        logging.disable(logging.NOTSET)
+
+
+if __name__ == "__main__":
+    main()

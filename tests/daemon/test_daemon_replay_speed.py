@@ -1,0 +1,152 @@
+"""What the replay and sim --fast speed-ups must not change: exact reproduction, same summaries.
+
+- simulated time moves in whole nanoseconds (what a recording can store), so a fast-sim recording
+  replays exactly even when a threshold is met at the very instant (ten balls: a track confirmed
+  at 0.565 s, which the clock had as 0.5650000000000001 and the recording as 0.565);
+- reading only some topics gives exactly those messages of a full read;
+- the summary's setpoint figures (which skip parsing packets that cannot be setpoints) equal a
+  full parse of every packet sent;
+- ``selfprotect replay``'s pacing flags.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.cli import replay_cmd
+from companion.daemon.sim_fast import FastRun, fly_fast
+from companion.daemon.sim_summary import setpoint_stats
+from companion.daemon.virtual_time import SimClock, run_virtual
+from companion.errors import ConfigError
+from companion.recording import read_recording, topics
+from companion.recording.replay import replay_file
+from sitl_mock.scenario import load_scenario
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _ten_balls(duration_s: float) -> str:
+    """Ten overlapping balls 25 m ahead, two of them closing, 75 scans/s (bench_daemon's)."""
+    text = f"""
+name = "ten-balls"
+duration_s = {duration_s}
+autopilot = "px4"
+seed = 7
+[vehicle]
+start_ned_m = [0.0, 0.0, -10.0]
+cruise_velocity_ned_m_s = [3.0, 0.0, 0.0]
+[[scanner]]
+name = "front"
+position_body_m = [0.2, 0.0, 0.05]
+angle_deg = 180
+resolution_deg = 1.0
+unit = "cm"
+[world]
+ground_down_m = 0.0
+"""
+    for i in range(10):
+        vn = -2.0 if i in (4, 5) else 0.0
+        text += (
+            f'[[obstacle]]\nname = "ball{i}"\nshape = "sphere"\nradius_m = 2.2\n'
+            f"start_ned_m = [25.0, {-18.0 + 4.0 * i}, -10.0]\n"
+            f"velocity_ned_m_s = [{vn}, 0.0, 0.0]\n"
+        )
+    return text
+
+
+@pytest.fixture(scope="module")
+def ten_balls(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("ten_balls")
+    scen = d / "ten_balls.toml"
+    scen.write_text(_ten_balls(1.5))
+    record = d / "ten_balls.mcap"
+    out = fly_fast(FastRun(load_scenario(str(scen)), protect=True, record_file=record))
+    assert out.decisions > 50
+    return record
+
+
+def test_sim_clock_stays_on_whole_nanoseconds() -> None:
+    clock = SimClock(0.1)
+    for _ in range(1000):
+        clock.advance(0.005)
+        assert clock() == round(clock(), 9)
+    assert clock() == pytest.approx(5.1, abs=1e-12)
+    clock.advance(0.0)
+    clock.advance(-1.0)  # never backwards
+    assert clock() == pytest.approx(5.1, abs=1e-12)
+
+
+def test_virtual_loop_times_are_whole_nanoseconds() -> None:
+    clock = SimClock(0.0)
+    seen: list[float] = []
+
+    async def main() -> None:
+        for _ in range(300):
+            await asyncio.sleep(0.005)
+            seen.append(clock())
+            await asyncio.sleep(0.0033)
+            seen.append(clock())
+
+    run_virtual(main(), clock)
+    assert all(t == round(t, 9) for t in seen)
+    assert seen[-1] == pytest.approx(300 * 0.0083, abs=1e-9)
+
+
+def test_ten_balls_fast_recording_replays_exactly(ten_balls: Path) -> None:
+    result = replay_file(ten_balls)
+    assert result.recorded and len(result.decisions) == len(result.recorded)
+    assert result.mismatches == []
+    assert result.reproduced
+    assert any(d["tracks"] for d in result.decisions)  # the balls were tracked
+    # every recorded time is already a whole nanosecond (nothing was lost in the file)
+    assert all(d["scan_s"] == round(d["scan_s"], 9) for d in result.recorded)
+
+
+def test_reading_some_topics_gives_exactly_those_messages(ten_balls: Path) -> None:
+    full = read_recording(ten_balls)
+    wanted = (topics.MAVLINK_TX, topics.DECISIONS)
+    some = read_recording(ten_balls, topics=wanted)
+    assert some.complete and some.metadata == full.metadata
+    assert some.messages == [m for m in full.messages if m.topic in wanted]
+    assert some.topics() == set(wanted)
+    assert read_recording(ten_balls, topics=()).messages == []
+
+
+def test_setpoint_stats_equal_a_full_parse(ten_balls: Path) -> None:
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    n, amax = 0, 0.0
+    rec = read_recording(ten_balls)
+    for m in rec.topic(topics.MAVLINK_TX):
+        for msg in parser.parse_buffer(m.data) or []:
+            if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                n += 1
+                amax = max(amax, math.sqrt(msg.afx**2 + msg.afy**2 + msg.afz**2))
+    decisions = rec.topic(topics.DECISIONS)
+    threats = sum(1 for d in decisions if d.json().get("threat"))
+    assert n > 0
+    assert setpoint_stats(ten_balls) == (n, amax, len(decisions), threats)
+
+
+def _replay_args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    replay_cmd.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_replay_flags(ten_balls: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert _replay_args([str(ten_balls)]).speed is None  # as fast as it goes by default
+    assert _replay_args([str(ten_balls), "--fast"]).fast
+    assert _replay_args([str(ten_balls), "--speed", "20"]).speed == 20.0
+    with pytest.raises(SystemExit):
+        _replay_args([str(ten_balls), "--fast", "--speed", "2"])  # one or the other
+    with pytest.raises(ConfigError, match="--speed must be > 0"):
+        replay_cmd.run(_replay_args([str(ten_balls), "--speed", "0"]))
+    assert replay_cmd.run(_replay_args([str(ten_balls), "--fast", "--quiet"])) == 0
+    assert "reproduces the recorded decisions exactly" in capsys.readouterr().out
