@@ -24,7 +24,10 @@ sphere off its centre, a tall box at any height of the sweep), so a measurement 
 obstacle's horizontal position (north, east) only; its covariance adds, for a tilted plane, the
 horizontal shift of a sphere cut off-centre (rho * |horizontal part of the plane normal|, uniform).
 The height comes from the band of heights the returns covered (``down_min_m`` .. ``down_max_m``),
-which the tracker accumulates over a sweep (tracker.py).
+which the tracker accumulates over a sweep, or, for a sphere-like track, from the cut itself: the
+plane (``plane_normal_ned``) and the cut circle's own radius, fitted to the returns' arc in the
+plane (``measurement_arcs``, from ``points_uv_m``) give the centre's offset from the plane
+(tracker.sphere_centre_from_cut).
 """
 
 from __future__ import annotations
@@ -84,6 +87,12 @@ class Measurement:
 
     near_point_ned_m: F64 | None = None  # the centroid moved along the sight line to the
     # nearest return's depth: center_for_radius(r) = near_point_ned_m + r * los_ned
+    plane_normal_ned: F64 | None = None  # (3,) unit normal of the scan plane over the returns
+    inplane_var_m2: float = math.nan  # variance of the cut's centre along each in-plane axis
+    # The returns in the scan plane: along the line of sight and across it, from the centroid
+    # (measurement_arcs fits the cut circle's own radius to them; only the tracker's
+    # sphere-like tracks need it, so it is not computed for every segment).
+    points_uv_m: F64 | None = None
 
     def center_for_radius(self, radius_m: float) -> F64:
         """The centre if the object is a sphere of ``radius_m``: lateral from the centroid,
@@ -106,21 +115,29 @@ class MeasurementArrays:
     horizontal_cov_m2: F64  # (M, 2, 2)
     down_min_m: F64  # (M,)
     down_max_m: F64  # (M,)
+    # For the tracker's sphere-cut height (tracker.sphere_centre_from_cut); a measurement
+    # without them (hand-made) has a zero normal, so its height comes from the band.
+    near_down_m: F64  # (M,) near_point_ned_m's down (center_ned_m's without one)
+    normal_ned: F64  # (M, 3) the scan plane's unit normal (zero when unknown)
+    inplane_var_m2: F64  # (M,)
+    occluded: NDArray[np.bool_]  # (M,)
 
     @staticmethod
     def of(measurements: Sequence[Measurement]) -> MeasurementArrays:
         """Stacked from Measurement objects (segment_scan's result carries them ready)."""
         ms = measurements
         has = [m.near_point_ned_m is not None and m.los_ned is not None for m in ms]
-        near = [
-            (m.near_point_ned_m if h and m.near_point_ned_m is not None else m.center_ned_m)[0:2]
+        near3 = [
+            m.near_point_ned_m if h and m.near_point_ned_m is not None else m.center_ned_m
             for m, h in zip(ms, has, strict=True)
         ]
+        near = [q[0:2] for q in near3]
         los = [
             m.los_ned[0:2] if h and m.los_ned is not None else np.zeros(2)
             for m, h in zip(ms, has, strict=True)
         ]
         k = len(ms)
+        normal = [m.plane_normal_ned if m.plane_normal_ned is not None else np.zeros(3) for m in ms]
         return MeasurementArrays(
             time_s=np.array([m.time_s for m in ms], dtype=np.float64),
             center_ned_m=np.array([m.center_ned_m for m in ms], dtype=np.float64).reshape(k, 3),
@@ -132,6 +149,10 @@ class MeasurementArrays:
             ),
             down_min_m=np.array([m.down_min_m for m in ms], dtype=np.float64),
             down_max_m=np.array([m.down_max_m for m in ms], dtype=np.float64),
+            near_down_m=np.array([q[2] for q in near3], dtype=np.float64),
+            normal_ned=np.array(normal, dtype=np.float64).reshape(k, 3),
+            inplane_var_m2=np.array([m.inplane_var_m2 for m in ms], dtype=np.float64),
+            occluded=np.array([m.occluded for m in ms], dtype=bool),
         )
 
 
@@ -273,6 +294,14 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     sig_in2 = cfg.range_sigma_m**2 + (0.5 * mean_range * step) ** 2 / 3.0 + (0.1 * rho) ** 2
     var = sig_in2 + rho**2 * (n[:, 0] ** 2 + n[:, 1] ** 2) / 3.0
     k_n = starts.shape[0]
+    # The returns in the plane (for the cut circle's own radius, measurement_arcs).
+    d_pts = p - centroid[seg_of_point]
+    uv = np.column_stack(
+        (
+            np.einsum("ij,ij->i", d_pts, los[seg_of_point]),
+            np.einsum("ij,ij->i", d_pts, np.cross(n, los)[seg_of_point]),
+        )
+    )
     cov = np.zeros((k_n, 2, 2))
     cov[:, 0, 0] = cov[:, 1, 1] = var
     occ_l = occluded
@@ -294,7 +323,7 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     # Python scalars once, not numpy scalars per field; rows as views by iteration.
     p_ne = p[:, 0:2]
     scanner = points.scanner
-    for s_k, e_k, c_k, occ_k, t_k, rho_k, near_k, rng_k, dmin_k, dmax_k, *rows_k in zip(
+    for s_k, e_k, c_k, occ_k, t_k, rho_k, near_k, rng_k, dmin_k, dmax_k, vin_k, *rows_k in zip(
         starts.tolist(),
         ends.tolist(),
         count.tolist(),
@@ -305,15 +334,17 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
         mean_range.tolist(),
         d_min.tolist(),
         d_max.tolist(),
+        sig_in2.tolist(),
         center,
         centroid,
         o_mean,
         los,
         near_point,
         cov,
+        n,
         strict=True,
     ):
-        center_k, centroid_k, origin_k, los_k, near_point_k, cov_k = rows_k
+        center_k, centroid_k, origin_k, los_k, near_point_k, cov_k, normal_k = rows_k
         # Positional, in the field order (keywords cost a third more per measurement).
         out.append(
             Measurement(
@@ -333,6 +364,9 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
                 near_k,  # near_depth_m
                 p_ne[s_k:e_k],  # points_ne_m
                 near_point_k,  # near_point_ned_m
+                normal_k,  # plane_normal_ned
+                vin_k,  # inplane_var_m2
+                uv[s_k:e_k],  # points_uv_m
             )
         )
     out.arrays = MeasurementArrays(
@@ -344,8 +378,95 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
         horizontal_cov_m2=cov,
         down_min_m=d_min,
         down_max_m=d_max,
+        near_down_m=near_point[:, 2],
+        normal_ned=n,
+        inplane_var_m2=sig_in2,
+        occluded=np.array(occluded, dtype=bool),
     )
     return out
+
+
+def fit_arcs(
+    u_m: F64,
+    v_m: F64,
+    all_starts: NDArray[np.intp],
+    ok: NDArray[np.bool_],
+    min_points: int,
+    sigma_m: float,
+) -> tuple[F64, F64]:
+    """Radius and its variance of a circle fitted to each segment's returns in its scan plane.
+
+    ``u_m``, ``v_m``: every kept return's in-plane coordinates (along the line of sight and
+    across it, from its segment's centroid), segments contiguous from ``all_starts``; the result
+    is for the segments selected by ``ok``. An algebraic (Kasa) fit, u^2 + v^2 + D u + E v + F
+    = 0 by linear least squares, then one Gauss-Newton step on the distances; the variance is
+    s^2 (J^T J)^-1 of the radius, s^2 the residuals' variance (at least sigma_m^2). Unlike half
+    the chord, the arc's depth profile gives the radius even when beams at the edges miss (a
+    grazing return, two interleaved mirror turns at different tilts). NaN for segments with
+    fewer than ``min_points`` returns or a degenerate fit.
+    """
+    k = int(np.count_nonzero(ok))
+    nan = np.full(k, np.nan)
+    if k == 0 or u_m.shape[0] == 0:
+        return nan, nan.copy()
+    ones = np.ones_like(u_m)
+    w2 = u_m * u_m + v_m * v_m
+    rows = np.column_stack((u_m, v_m, ones, -w2))
+    sums = np.add.reduceat(np.einsum("ni,nj->nij", rows, rows), all_starts, axis=0)[ok]
+    count = sums[:, 2, 2]
+    A = sums[:, 0:3, 0:3]
+    b = sums[:, 0:3, 3]
+    det = np.linalg.det(A)
+    good = (count >= max(min_points, 4)) & (np.abs(det) > 1e-12)
+    A = np.where(good[:, None, None], A, np.eye(3))
+    sol = np.linalg.solve(A, np.where(good[:, None], b, 0.0)[:, :, None])[:, :, 0]
+    a_c, b_c = -0.5 * sol[:, 0], -0.5 * sol[:, 1]
+    r = np.sqrt(np.maximum(a_c * a_c + b_c * b_c - sol[:, 2], 0.0))
+    # One Gauss-Newton step on the geometric distances, then the covariance at the result.
+    seg = np.cumsum(ok) - 1  # row of each selected segment
+    seg_of_point = np.repeat(
+        np.arange(all_starts.shape[0]), np.diff(np.append(all_starts, len(u_m)))
+    )
+    row = seg[seg_of_point]
+    for final in (False, True):
+        du, dv = u_m - a_c[row], v_m - b_c[row]
+        dist = np.maximum(np.hypot(du, dv), 1e-9)
+        jr = np.column_stack((-du / dist, -dv / dist, -ones, dist - r[row]))
+        nrm = np.add.reduceat(np.einsum("ni,nj->nij", jr, jr), all_starts, axis=0)[ok]
+        JtJ = np.where(good[:, None, None], nrm[:, 0:3, 0:3], np.eye(3))
+        good &= np.abs(np.linalg.det(JtJ)) > 1e-12
+        JtJ = np.where(good[:, None, None], JtJ, np.eye(3))
+        if final:
+            dof = np.maximum(count - 3.0, 1.0)
+            s2 = np.maximum(nrm[:, 3, 3] / dof, sigma_m * sigma_m)
+            var_r = s2 * np.linalg.inv(JtJ)[:, 2, 2]
+            break
+        step = np.linalg.solve(JtJ, np.where(good[:, None], nrm[:, 0:3, 3], 0.0)[:, :, None])
+        a_c, b_c, r = a_c - step[:, 0, 0], b_c - step[:, 1, 0], r - step[:, 2, 0]
+    good &= np.isfinite(r) & (r > 0) & np.isfinite(var_r)
+    r_out: F64 = np.where(good, r, np.nan)
+    var_out: F64 = np.where(good, var_r, np.nan)
+    return r_out, var_out
+
+
+def measurement_arcs(
+    measurements: Sequence[Measurement], min_points: int = 4, sigma_m: float = 0.03
+) -> tuple[F64, F64]:
+    """:func:`fit_arcs` of these measurements' returns (``points_uv_m``): the cut circles'
+    radii and their variances (NaN without enough returns)."""
+    k = len(measurements)
+    uvs = [m.points_uv_m if m.points_uv_m is not None else np.zeros((0, 2)) for m in measurements]
+    sizes = np.array([q.shape[0] for q in uvs], dtype=np.intp)
+    has = sizes > 0
+    if k == 0 or not has.any():
+        return np.full(k, np.nan), np.full(k, np.nan)
+    uv = np.concatenate([q for q in uvs if q.shape[0]])
+    starts = np.concatenate(([0], np.cumsum(sizes[has])[:-1])).astype(np.intp)
+    r_has, var_has = fit_arcs(uv[:, 0], uv[:, 1], starts, np.ones(starts.shape[0], bool),
+                              min_points, sigma_m)  # fmt: skip
+    r, var = np.full(k, np.nan), np.full(k, np.nan)
+    r[has], var[has] = r_has, var_has
+    return r, var
 
 
 def _no_measurements() -> Measurements:

@@ -5,12 +5,21 @@ white-acceleration process noise of spectral density q (m^2/s^3) per axis:
     F = [[I, dt I], [0, I]],  Q = q [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]].
 Measurements are obstacle centres in the horizontal (segmentation.Measurement: north, east with
 their 2x2 covariance), refined per track by a least-squares circle fit of the radius in which the
-scan plane cuts the track's sphere (``fit_circles``, ``cut_radius``). The height comes from the
-same update's third row: the middle of the band of heights (NED down) the track's returns
-covered over the last ``height_window_s`` (a nod period). A nodding scanner cuts a tall object
-at every height of its sweep, and those cuts would otherwise look like vertical motion; the
-band's middle does not move. A sphere smaller than the
-sweep band gives its true centre height once the sweep has crossed it.
+scan plane cuts the track's sphere (``fit_circles``, ``cut_radius``). The height, two ways:
+
+- Sphere-cut (``sphere_centre_from_cut``), for a sphere-like track cut by planes at different
+  heights (a nodding or tilted scanner, a pitching vehicle): a plane at signed distance h from
+  the centre of a sphere of radius R cuts a circle of radius r = sqrt(R^2 - h^2) centred at the
+  centre's projection onto the plane, so centre = cut centre + s h n (n the plane's normal; r
+  fitted to the cut's arc, segmentation.fit_arcs; R the track's radius; the side s weighed by
+  the track's prediction). The update then uses the full 3D centre (north, east, down).
+- The band: the middle of the band of heights (NED down) the track's returns covered over the
+  last ``height_window_s`` (a nod period). A nodding scanner cuts a tall object at every height
+  of its sweep, and those cuts would otherwise look like vertical motion; the band's middle does
+  not move. Used when the band says the track is not sphere-like: it spans much more than 2 R
+  (plus its vertical motion over the window: a wall, a pole), or less than half R (the cutting
+  planes pass at one height, a level scanner: the centre's height is not observable and is
+  the plane's, h ~ 0), and for tracks younger than the window (the band is not known yet).
 
 A track is an "opportunity" in a scan when its predicted centre lies in that scan's field of view
 (within its radius of the scan plane, inside the angle span and range): only then does a miss
@@ -37,7 +46,7 @@ from companion.errors import ConfigError
 
 from .assignment import assign
 from .points import ScanPoints
-from .segmentation import Measurement, MeasurementArrays, measurement_arrays
+from .segmentation import Measurement, MeasurementArrays, measurement_arcs, measurement_arrays
 
 F64 = NDArray[np.float64]
 _H = np.hstack([np.eye(3), np.zeros((3, 3))])
@@ -60,6 +69,16 @@ class TrackerConfig:
     spawn_separation_m: float = 0.5  # no new track this close to an existing track's surface
     radius_window_s: float = 2.0  # radius = largest cross-section seen over this window
     height_window_s: float = 1.0  # >= the nod period: the band of heights seen over it
+    # The height of a sphere-like track from its cut (sphere_centre_from_cut) when the band of
+    # heights over height_window_s spans at least this fraction of its radius (the cutting
+    # planes pass at different heights: a tilted or nodding scanner) ...
+    sphere_min_span_fraction: float = 0.5
+    # ... and at most 2 R + this + its vertical speed (up to the allowance) times the window:
+    # returns spread farther apart vertically are a tall object (wall, pole), cut at every height.
+    tall_margin_m: float = 0.5
+    tall_speed_allowance_m_s: float = 3.0
+    band_fit_fraction: float = 0.25  # ... unless 2 R (1 - f .. 1 + f / 2) tall, still: band
+    sphere_gate_chi2: float = 11.34  # 3 degrees of freedom, 99 %: the cut's centre vs the track
     max_range_m: float = 80.0
     confident_position_sigma_m: float = 0.5
     static_speed_m_s: float = 0.3
@@ -156,6 +175,74 @@ def update(x: F64, P: F64, z: F64, R: F64, H: F64 = _H) -> tuple[F64, F64]:
     IKH = np.eye(6) - K @ H
     P_new = IKH @ P @ IKH.T + K @ R @ K.T
     return x_new, 0.5 * (P_new + P_new.T)
+
+
+def sphere_centre_from_cut(
+    cut_centre_ned_m: F64,
+    normal_ned: F64,
+    cut_radius_m: F64,
+    cut_radius_var_m2: F64,
+    radius_m: F64,
+    radius_var_m2: F64,
+    inplane_var_m2: F64,
+    predicted_ned_m: F64,
+    predicted_cov_m2: F64,
+) -> tuple[F64, F64, F64, F64]:
+    """The centre of a sphere of radius R from its cut by a scan plane, for K cuts at once.
+
+    A plane at signed distance h from the centre cuts a circle of radius r = sqrt(R^2 - h^2)
+    centred at the centre's projection onto the plane, so the centre is
+    cut_centre + s h n, h = sqrt(max(R^2 - r^2, 0)), n the plane's unit normal (NED), s = +-1.
+    Shapes: cut_centre_ned_m, normal_ned, predicted_ned_m (K, 3); predicted_cov_m2 (K, 3, 3);
+    the rest (K,). Returns (centre_ned_m (K, 3), covariance_m2 (K, 3, 3), weight_plus (K,),
+    the smaller of the two hypotheses' Mahalanobis distances (K,): a validation gate for the cut).
+
+    Variance of h: from h^2 = R^2 - r^2, var(h^2) = 4 r^2 var(r) + 4 R^2 var(R) and
+    h dh = r dr - R dR; near h = 0 (a plane through the centre, where the linearisation fails)
+    h is taken as |dh| <~ sqrt(sd(h^2)) with var sd(h^2) / 4; capped at R^2 / 3 (h anywhere).
+    The sign: each hypothesis's Mahalanobis distance m+- to the track's predicted centre
+    (innovation covariance S = predicted_cov + measurement cov) weighs it, w+ = 1 / (1 +
+    exp((m+ - m-) / 2)); the two are merged by moments: centre cut_centre + (w+ - w-) h n,
+    and (1 - (w+ - w-)^2) h^2 more variance along n. A clear choice (one hypothesis far less
+    likely) gives that hypothesis; close ones (h small against the uncertainty, or a track
+    whose height is not known yet) give the cut's centre with the variance of both.
+    """
+    r2 = cut_radius_m * cut_radius_m
+    big2 = radius_m * radius_m
+    h2 = np.maximum(big2 - r2, 0.0)
+    sd_h2 = np.sqrt(4.0 * r2 * cut_radius_var_m2 + 4.0 * big2 * radius_var_m2)
+    h = np.sqrt(h2)
+    known = np.isfinite(sd_h2)  # an infinite radius variance: h unknown, anywhere in [-R, R]
+    sd = np.where(known, sd_h2, 0.0)
+    var_h = np.where(
+        known, np.minimum(sd**2 / (4.0 * np.maximum(h2, sd) + 1e-12), big2 / 3.0), big2 / 3.0
+    )
+    var_h = np.maximum(var_h, 1e-4)
+    nn = np.einsum("ki,kj->kij", normal_ned, normal_ned)
+    # In the plane: the cut centre's own (isotropic) uncertainty; along n: that of h.
+    cov = inplane_var_m2[:, None, None] * (np.eye(3) - nn) + var_h[:, None, None] * nn
+    S = predicted_cov_m2 + cov
+    y0 = cut_centre_ned_m - predicted_ned_m
+    Sy = np.linalg.solve(S, np.stack((y0, normal_ned), axis=2))  # S^-1 [y0 n]
+    a = np.einsum("ki,ki->k", normal_ned, Sy[:, :, 0])
+    maha0 = np.einsum("ki,ki->k", y0, Sy[:, :, 0])
+    b = np.einsum("ki,ki->k", normal_ned, Sy[:, :, 1])
+    maha_min: F64 = maha0 - 2.0 * h * np.abs(a) + h2 * b  # m+- = y0' S^-1 y0 +- 2 h a + h^2 b
+    # m+ - m- = 4 h n^T S^-1 y0 = 4 h a, so w+ = sigmoid(-2 h a) and w+ - w- = tanh(-h a).
+    e = np.tanh(-h * a)
+    centre: F64 = cut_centre_ned_m + (e * h)[:, None] * normal_ned
+    cov_out: F64 = cov + ((1.0 - e * e) * h2)[:, None, None] * nn
+    weight_plus: F64 = 0.5 * (1.0 + e)
+    return centre, cov_out, weight_plus, maha_min
+
+
+def in_plane_down_m(ne_m: F64, point_ned_m: F64, normal_ned: F64) -> F64:
+    """The down of the point at (north, east) ``ne_m`` (K, 2) in each plane through
+    ``point_ned_m`` (K, 3) with unit normal ``normal_ned`` (K, 3) (its down part not ~0)."""
+    dn = ne_m - point_ned_m[:, 0:2]
+    n_d = np.where(np.abs(normal_ned[:, 2]) > 1e-9, normal_ned[:, 2], 1e-9)
+    out: F64 = point_ned_m[:, 2] - np.einsum("ki,ki->k", normal_ned[:, 0:2], dn) / n_d
+    return out
 
 
 def height_band(tr: Track, m: Measurement, window_s: float) -> tuple[float, float]:
@@ -439,9 +526,11 @@ class Tracker:
         arrays: MeasurementArrays | None = None,
         stack: _TrackStack | None = None,
     ) -> None:
-        """Predict each matched track to its measurement's time and update it with (north, east)
-        of the cross-section and the middle of the height band: the arithmetic of predict() and
-        update() with H = [I3 0], stacked over the pairs."""
+        """Predict each matched track to its measurement's time and update it with its centre:
+        from the cut (sphere_centre_from_cut: north, east and down) when the track is
+        sphere-like and its cuts are at different heights, else the cross-section's (north,
+        east) and the middle of the height band. The arithmetic of predict() and update() with
+        H = [I3 0], stacked over the pairs."""
         if not pairs:
             return
         cfg = self.config
@@ -462,35 +551,89 @@ class Tracker:
         ms = [measurements[j] for j in mj_l]
         k = len(pairs)
         X = st.x[ti]
-        Xp, Pp = predict_many(X, st.P[ti], arr.time_s[mj] - st.time_s[ti], q)
-        # Per pair in Python floats (a few operations each): the height band's middle and
-        # variance, and cut_radius (the circle this scan plane cuts from the track's sphere).
-        z_d: list[float] = []
-        var_d: list[float] = []
-        cut_l: list[float] = []
-        window = cfg.height_window_s
-        for tr, m, r_t, x_d in zip(
-            trs, ms, st.radius_m[ti].tolist(), X[:, 2].tolist(), strict=True
-        ):
-            mid, var = height_band(tr, m, window)
-            z_d.append(mid)
-            var_d.append(var)
-            r_m = m.radius_m
-            r_big = max(r_t, r_m)
-            h = 0.5 * (m.down_min_m + m.down_max_m) - x_d
-            cut_l.append(math.sqrt(max(r_big * r_big - h * h, r_m * r_m)))
-        cut = np.array(cut_l)
-        z = np.empty((k, 3))
-        # center_for_radius(cut) of every pair at once, then the circle fits
-        z[:, 0:2] = fit_circles(
-            arr.near_ne_m[mj] + cut[:, None] * arr.los_ne[mj], trs, ms, cut_radius_m=cut
+        dt = arr.time_s[mj] - st.time_s[ti]
+        Xp, Pp = predict_many(X, st.P[ti], dt, q)
+        # cut_radius and center_for_radius of every pair at once
+        r_m = arr.radius_m[mj]
+        r_big = np.maximum(st.radius_m[ti], r_m)
+        h = 0.5 * (arr.down_min_m[mj] + arr.down_max_m[mj]) - X[:, 2]
+        cut = np.sqrt(np.maximum(r_big * r_big - h * h, r_m * r_m))
+        bands = [height_band(tr, m, cfg.height_window_s) for tr, m in zip(trs, ms, strict=True)]
+        # Sphere-like (see TrackerConfig): the band spans more than the cutting planes' own
+        # spread and not much more than the sphere, and the plane is not steep.
+        span = np.array([tr.band_hi_m - tr.band_lo_m for tr in trs])
+        normal = arr.normal_ned[mj]
+        allowance = cfg.tall_margin_m + cfg.height_window_s * np.minimum(
+            np.abs(Xp[:, 5]), cfg.tall_speed_allowance_m_s
         )
-        z[:, 2] = z_d
-        # S = H Pp H^T + R, R = [[horizontal_cov, 0], [0, band variance]]
-        S = Pp[:, 0:3, 0:3].copy()
-        S[:, 0:2, 0:2] += arr.horizontal_cov_m2[mj]
-        S[:, 2, 2] += var_d
-        K = Pp[:, :, 0:3] @ inv_sym3(S)  # (k, 6, 3) = P H^T S^-1
+        # The band tells a sphere from a tall object only once the sweep has had a whole
+        # window to cross the track; younger tracks keep the band's height.
+        age = arr.time_s[mj] - np.array([tr.born_s for tr in trs])
+        # A band about as tall as the sphere (the returns near its poles graze and go missing)
+        # of a track not moving vertically is a sphere the sweep covered whole: the band's
+        # middle is its centre, steadier than any one cut.
+        whole = (
+            (span >= 2.0 * (1.0 - cfg.band_fit_fraction) * r_big)
+            & (span <= 2.0 * (1.0 + 0.5 * cfg.band_fit_fraction) * r_big)
+            & (np.abs(Xp[:, 5]) * cfg.height_window_s <= 0.5 * r_big)
+        )
+        sphere = (
+            (age >= cfg.height_window_s)
+            & (span >= cfg.sphere_min_span_fraction * r_big)
+            & (span <= 2.0 * r_big + allowance)
+            & ~whole
+            & (np.abs(normal[:, 2]) >= 0.5)
+            & np.isfinite(arr.inplane_var_m2[mj])
+        )
+        # The cut's own radius, fitted to its arc, where there is one (partly hidden: none):
+        # the cut's centre is that far behind its nearest return.
+        arc_r = np.full(k, np.nan)
+        arc_var = np.full(k, np.nan)
+        if sphere.any():
+            sj = np.flatnonzero(sphere)
+            arc_r[sj], arc_var[sj] = measurement_arcs([ms[n] for n in sj.tolist()])
+        arc_ok = sphere & np.isfinite(arc_var) & ~arr.occluded[mj]
+        cut = np.where(arc_ok, np.minimum(np.nan_to_num(arc_r), r_big), cut)
+        z = np.empty((k, 3))
+        z[:, 0:2] = arr.near_ne_m[mj] + cut[:, None] * arr.los_ne[mj]
+        z[:, 2] = [b[0] for b in bands]
+        R = np.zeros((k, 3, 3))
+        R[:, 0:2, 0:2] = arr.horizontal_cov_m2[mj]
+        R[:, 2, 2] = [b[1] for b in bands]
+        z[:, 0:2] = fit_circles(z[:, 0:2], trs, ms, cut_radius_m=cut)
+        if sphere.any():
+            sj = np.flatnonzero(sphere)
+            ms_j = np.array(mj_l, dtype=np.intp)[sj]
+            cut_centre = np.empty((sj.shape[0], 3))
+            cut_centre[:, 0:2] = z[sj, 0:2]
+            near3 = np.column_stack((arr.near_ne_m[ms_j], arr.near_down_m[ms_j]))
+            cut_centre[:, 2] = in_plane_down_m(z[sj, 0:2], near3, normal[sj])
+            # The radius's variance adds the in-plane one (beam spacing, range noise, shape) to
+            # the fit's; without a fit, infinite (h unknown).
+            inplane = arr.inplane_var_m2[ms_j]
+            ok_j = arc_ok[sj]
+            r_cut = cut[sj].copy()
+            r_var = np.where(ok_j, arc_var[sj] + inplane, np.inf)
+            args = (cut_centre, normal[sj], r_cut, r_var, r_big[sj], inplane, inplane)
+            zs, Rs, _, maha = sphere_centre_from_cut(*args, Xp[sj, 0:3], Pp[sj, 0:3, 0:3])
+            # No radius, or one that fits neither side (a fragment, an arc of two interleaved
+            # cuts): the plane still cuts the sphere, so its centre is within R of the cut's
+            # centre (h unknown: variance R^2 / 3 along n).
+            bad = ~(ok_j & (maha <= cfg.sphere_gate_chi2))
+            if bad.any():
+                r_cut[bad], r_var[bad] = r_big[sj][bad], np.inf
+                args = (cut_centre, normal[sj], r_cut, r_var, r_big[sj], inplane, inplane)
+                zb, Rb, _, _ = sphere_centre_from_cut(*args, Xp[sj, 0:3], Pp[sj, 0:3, 0:3])
+                zs[bad], Rs[bad] = zb[bad], Rb[bad]
+            # The fitted radius's error moves the cut's centre along the line of sight too.
+            los3 = np.column_stack((arr.los_ne[ms_j], np.zeros(sj.shape[0])))
+            los3[:, 2] = -np.einsum("ki,ki->k", normal[sj, 0:2], los3[:, 0:2]) / normal[sj, 2]
+            los3 /= np.maximum(np.linalg.norm(los3, axis=1), 1e-9)[:, None]
+            var_los = np.where(ok_j, arc_var[sj], 0.0)
+            Rs += var_los[:, None, None] * np.einsum("ki,kj->kij", los3, los3)
+            z[sj], R[sj] = zs, Rs
+        S = Pp[:, 0:3, 0:3] + R
+        K = Pp[:, :, 0:3] @ inv_sym3(S)  # (k, 6, 3) = P H^T S^-1 (S symmetric)
         Xn = Xp + (K @ (z - Xp[:, 0:3])[:, :, None])[:, :, 0]
         Pn = Pp - K @ Pp[:, 0:3, :]  # K S K^T = K (H Pp), as K S = Pp H^T
         Pn = 0.5 * (Pn + Pn.transpose(0, 2, 1))

@@ -231,6 +231,9 @@ def test_field_orders_the_positional_constructors_rely_on() -> None:
         "near_depth_m",
         "points_ne_m",
         "near_point_ned_m",
+        "plane_normal_ned",
+        "inplane_var_m2",
+        "points_uv_m",
     ]
     assert [f.name for f in dataclasses.fields(TrackEstimate)] == [
         "track_id",
