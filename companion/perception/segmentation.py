@@ -296,12 +296,13 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     k_n = starts.shape[0]
     # The returns in the plane (for the cut circle's own radius, measurement_arcs).
     d_pts = p - centroid[seg_of_point]
-    uv = np.column_stack(
-        (
-            np.einsum("ij,ij->i", d_pts, los[seg_of_point]),
-            np.einsum("ij,ij->i", d_pts, np.cross(n, los)[seg_of_point]),
-        )
-    )
+    across = np.empty_like(n)  # n x los by components (np.cross is ~50 us of generic checks)
+    across[:, 0] = n[:, 1] * los[:, 2] - n[:, 2] * los[:, 1]
+    across[:, 1] = n[:, 2] * los[:, 0] - n[:, 0] * los[:, 2]
+    across[:, 2] = n[:, 0] * los[:, 1] - n[:, 1] * los[:, 0]
+    uv = np.empty((d_pts.shape[0], 2))
+    uv[:, 0] = np.einsum("ij,ij->i", d_pts, los[seg_of_point])
+    uv[:, 1] = np.einsum("ij,ij->i", d_pts, across[seg_of_point])
     cov = np.zeros((k_n, 2, 2))
     cov[:, 0, 0] = cov[:, 1, 1] = var
     occ_l = occluded
