@@ -1,7 +1,9 @@
 """Solver benchmark: one solve, batch throughput, and the Monte Carlo table against baselines.
 
 Targets (issue 3): one solve <= 20 us median; batch >= 1,000,000 encounters/s on one core;
-a seeded Monte Carlo over >= 100,000 encounters by family.
+a seeded Monte Carlo over >= 100,000 encounters by family. Issue 6: the solver's share of the
+scan -> setpoint p99 (<= 3 ms) should be <= ~0.5 ms: the "sequence" figure, decide() over 75 Hz
+scan sequences with and without the last scan's hint (warm start).
 """
 
 from __future__ import annotations
@@ -17,8 +19,13 @@ from companion.protection import montecarlo
 from companion.protection.batch import solve_batch
 from companion.protection.cone import min_rotation_fast
 from companion.protection.config import ProtectionConfig
-from companion.protection.scenarios import SINGLE_FAMILIES, generate, ten_obstacle_encounters
-from companion.protection.solver import ObstacleEstimate, decide
+from companion.protection.scenarios import (
+    SINGLE_FAMILIES,
+    generate,
+    ten_obstacle_encounters,
+    ten_obstacle_sequences,
+)
+from companion.protection.solver import Hint, ObstacleEstimate, decide
 
 SEED = 20261213
 MC_PER_FAMILY = 19_600  # x 5 single-obstacle families + 2,000 'several' = 100,000
@@ -115,7 +122,69 @@ def _throughput() -> list[tuple[str, float, float]]:
     return out
 
 
+SEQ_N = 40  # sequences of
+SEQ_STEPS = 75  # scans, 1/75 s apart: one second of a closing ten-obstacle scene each
+
+
+def _percentiles(us: list[float]) -> str:
+    a = np.asarray(us)
+    p50, p99 = np.percentile(a, [50, 99])
+    return f"p50 {p50:6.0f}  p99 {p99:6.0f}  max {a.max():6.0f} us"
+
+
+def _sequence() -> list[str]:
+    """decide() per scan over 75 Hz sequences, CPU time per call, without and with hints."""
+    cfg = ProtectionConfig()
+    seqs = ten_obstacle_sequences(
+        SEQ_N, SEQ_STEPS, SEED + 3, cfg, radius_offset_m=-1.5, filler_range_m=(6.0, 30.0),
+        filler_radius_m=(0.2, 1.0),
+    )  # fmt: skip
+    cold: list[float] = []
+    warm: list[float] = []
+    searched_cold: list[float] = []
+    searched_warm: list[float] = []
+    warm_ok: list[float] = []
+    warm_escape: list[float] = []
+    kinds: dict[str, int] = {}
+    gap_deg = 0.0
+    clock = time.process_time
+    for seq in seqs:
+        hint: Hint | None = None
+        for v_r, obs in seq:
+            t0 = clock()
+            g = decide(v_r, obs, 20.0, cfg)
+            t1 = clock()
+            d = decide(v_r, obs, 20.0, cfg, hint=hint)
+            t2 = clock()
+            hint = d.hint
+            cold.append((t1 - t0) * 1e6)
+            warm.append((t2 - t1) * 1e6)
+            kinds[d.search or "none"] = kinds.get(d.search or "none", 0) + 1
+            if g.search:
+                searched_cold.append((t1 - t0) * 1e6)
+                searched_warm.append((t2 - t1) * 1e6)
+            if d.search == "warm":
+                (warm_ok if d.feasible else warm_escape).append((t2 - t1) * 1e6)
+            if d.search == "warm" and d.feasible:
+                gap_deg = max(gap_deg, abs(d.rotation_deg - g.rotation_deg))
+    share = ", ".join(f"{k} {v}" for k, v in sorted(kinds.items()))
+    return [
+        f"sequence: {SEQ_N} x {SEQ_STEPS} scans at 75 Hz, 10 obstacles (1-3 threats) closing, "
+        f"floor; CPU time per decide() call; with hints: {share}",
+        f"  every scan, no hint (global)        {_percentiles(cold)}",
+        f"  every scan, last scan's hint        {_percentiles(warm)}",
+        f"  search scans ({len(searched_cold)}), no hint       {_percentiles(searched_cold)}",
+        f"  search scans ({len(searched_warm)}), with hint     {_percentiles(searched_warm)}"
+        "   target p99 <= ~500 us",
+        f"  warm answers only ({len(warm_ok)})            {_percentiles(warm_ok or [0.0])}",
+        f"  warm escapes only ({len(warm_escape)})            {_percentiles(warm_escape or [0.0])}",
+        f"  warm vs global rotation: at most {gap_deg:.4f} deg apart",
+    ]
+
+
 def main() -> None:
+    for line in _sequence():
+        print(line)
     core, full, hot, multi, ten = _single_solve_us()
     print("one solve (single obstacle, head-on family, 3000 calls, median CPU time per call):")
     print(f"  least-rotation core (fast path)  {core:7.1f} us   target <= 20 us")

@@ -32,7 +32,7 @@ from companion.perception import (
     TiltSource,
 )
 from companion.protection.config import ProtectionConfig
-from companion.protection.solver import ObstacleEstimate, decide
+from companion.protection.solver import Hint, ObstacleEstimate, decide
 from companion.types import PoseSample, Vec3
 from drivers.encoder.history import TiltHistory
 from drivers.encoder.profile import SweepProfile
@@ -47,6 +47,9 @@ class Solver:
         self.config = config
         self.ground_down_m = ground_down_m
         self.refused = 0
+        # The last scan's answer: the solver refines around it (verified, and a global search
+        # at least every GLOBAL_EVERY_SCANS scans), which bounds its time per scan at 75 Hz.
+        self.hint: Hint | None = None
 
     def __call__(
         self,
@@ -56,7 +59,10 @@ class Solver:
     ) -> Verdict:
         """The verdict for the vehicle's velocity (or ``velocity_ned_m_s``: "what if we flew
         this?", used to check that the mission's course is clear before handing back)."""
+        what_if = velocity_ned_m_s is not None
         if not snapshot.tracks:
+            if not what_if:
+                self.hint = None
             return Verdict(False, True, (0.0, 0.0, 0.0), reason="no obstacles")
         obstacles = [
             ObstacleEstimate(
@@ -72,12 +78,17 @@ class Solver:
             altitude_m = self.ground_down_m - float(snapshot.vehicle_position_ned_m[2])
         try:
             v = snapshot.vehicle_velocity_ned_m_s if velocity_ned_m_s is None else velocity_ned_m_s
-            d = decide(v, obstacles, altitude_m, self.config)
+            # the "what if" check neither uses nor replaces the hint of the real decision
+            d = decide(v, obstacles, altitude_m, self.config, hint=None if what_if else self.hint)
         except LocalUsageError as exc:
             # Perception handed over something the solver cannot use: say so, command nothing.
+            if not what_if:
+                self.hint = None
             self.refused += 1
             log.warning("solver refused the snapshot: %s", exc)
             return Verdict(False, False, (0.0, 0.0, 0.0), reason=f"solver refused: {exc}")
+        if not what_if:
+            self.hint = d.hint
         accel = np.asarray(d.accel_ned_m_s2, dtype=np.float64).reshape(3)
         return Verdict(
             threat=bool(d.threat),

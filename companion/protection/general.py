@@ -111,6 +111,21 @@ def clearance(pr: Problem, v: FloatArray) -> FloatArray:
     return out
 
 
+def _clearance_all(pr: Problem, v: FloatArray) -> FloatArray:
+    """:func:`clearance` in one evaluation over candidates x obstacles (about 3x faster).
+
+    Same formulas, other rounding (einsum against the loop's matmul): the warm escape uses it;
+    the global escape keeps :func:`clearance` so its answers stay bit for bit the recorded ones.
+    """
+    w = pr.v_obstacle_m_s[None, :, :] - v[:, None, :]  # (k, m, 3)
+    w2 = np.einsum("kmi,kmi->km", w, w)
+    wp = np.einsum("kmi,mi->km", w, pr.p_rel_m)
+    t = np.where(w2 > _TINY, np.maximum(-wp / np.where(w2 > _TINY, w2, 1.0), 0.0), 0.0)
+    x = pr.p_rel_m[None, :, :] + w * t[:, :, None]
+    d = np.sqrt(np.einsum("kmi,kmi->km", x, x))
+    return np.asarray((d - pr.radius_m[None, :]).min(axis=1), dtype=np.float64)
+
+
 class _Checker:
     """:func:`safe_mask` and :func:`cost_of` with the per-problem parts computed once."""
 
@@ -384,14 +399,25 @@ def _costs(
     return c, pts
 
 
-def escape(pr: Problem) -> FloatArray:
-    """No safe velocity: the one that maximises the smallest clearance, limits kept if possible."""
-    dirs = fibonacci_sphere(ESCAPE_DIRECTIONS)
+def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
+    """No safe velocity: the one that maximises the smallest clearance, limits kept if possible.
+
+    ``start`` (warm start: the last scan's escape) replaces the ``ESCAPE_DIRECTIONS`` sphere of
+    candidates; the refinement around the best candidate is the same.
+    """
     speeds = sorted({s for s in pr.speeds_m_s if s >= 0.0})
     cands: list[FloatArray] = [np.zeros((1, 3))] if 0.0 in speeds else []
+    if start is not None:
+        n0 = float(np.sqrt(start @ start))
+        target0 = min(max(n0, min(speeds)), max(speeds)) if pr.cost == "dv" else speeds[0]
+        cands.append(np.asarray(start * (target0 / (n0 if n0 > _TINY else 1.0)))[None, :])
+        dirs = np.zeros((0, 3))
+    else:
+        dirs = fibonacci_sphere(ESCAPE_DIRECTIONS)
     for s in speeds:
         if s > 0.0:
-            cands.append(np.asarray(s * dirs, dtype=np.float64))
+            if start is None:
+                cands.append(np.asarray(s * dirs, dtype=np.float64))
             fast = np.linalg.norm(pr.v_obstacle_m_s, axis=1) > s
             if fast.any():
                 cands.append(
@@ -403,10 +429,11 @@ def escape(pr: Problem) -> FloatArray:
                     )
                 )
     v = np.concatenate(cands, axis=0)
+    clear = clearance if start is None else _clearance_all
 
     def score(x: FloatArray) -> FloatArray:
         viol = np.maximum(pr.vd_min_m_s - x[:, 2], 0.0) + np.maximum(x[:, 2] - pr.vd_max_m_s, 0.0)
-        return np.asarray(clearance(pr, x) - 1e6 * viol, dtype=np.float64)
+        return np.asarray(clear(pr, x) - 1e6 * viol, dtype=np.float64)
 
     sc = score(v)
     k = int(np.argmax(sc))
@@ -425,3 +452,101 @@ def escape(pr: Problem) -> FloatArray:
             best, best_s = trial[j], float(ts[j])
         spread *= 0.5
     return np.asarray(best, dtype=np.float64)
+
+
+# warm start (temporal coherence): consecutive scans 1/75 s apart move the answer little
+WARM_CONE_RAD = 0.2  # a cone may be active near the hint: w within this angle of its surface
+WARM_NEAR = 0.1  # a warm answer is within this share of the speed of the hint, or not taken
+WARM_WINDOW_RAD = 0.3  # half-window of each curve's parameter around the hint's
+WARM_ZOOM_LEVELS = 1  # the window's 48 samples are already close: one zoom level
+_WARM_OFFSETS = np.linspace(-1.0, 1.0, ZOOM_SAMPLES)
+
+
+def refine(pr: Problem, v_hint: FloatArray) -> FloatArray | None:
+    """The lowest-cost safe velocity near ``v_hint`` (the last scan's answer), or None.
+
+    :func:`search`'s boundary walk restricted to the cones whose surface passes within
+    ``WARM_CONE_RAD`` of the hint's relative velocity (and the altitude circles), each over
+    ``WARM_WINDOW_RAD`` either side of the hint's parameter (the angle of the hint's relative
+    velocity around the cone axis; for an altitude circle, its azimuth), then zoomed as
+    :func:`search` does. Every candidate goes through the same safety check as :func:`search`.
+    None (the caller then searches globally) when nothing safe is found, when the best sample
+    sits on a window's edge even after widening it four times (the optimum may lie beyond),
+    or when the answer is not within ``WARM_NEAR`` x speed of the hint (it jumped: a global
+    search should say where).
+    """
+    chk = _Checker(pr)
+    if chk.inside or not np.isfinite(v_hint).all():
+        return None
+    # _Curves makes each cone's frame in Python: only the cones that may be active near the
+    # hint (the angle of w = v_o - v_hint to the cone's surface is small)
+    w_h = pr.v_obstacle_m_s - v_hint[None, :]
+    wn = np.sqrt(np.einsum("mi,mi->m", w_h, w_h))
+    cos_w = np.einsum("mi,mi->m", w_h, chk.axes) / np.where(wn > _TINY, wn, 1.0)
+    off_rad = np.abs(np.arccos(np.clip(cos_w, -1.0, 1.0)) - np.arccos(chk.cos_limit))
+    keep = np.flatnonzero(off_rad <= WARM_CONE_RAD)
+    sub = Problem(
+        pr.v_robot_m_s,
+        pr.p_rel_m[keep],
+        pr.v_obstacle_m_s[keep],
+        pr.radius_m[keep],
+        pr.speeds_m_s,
+        pr.speed_min_m_s,
+        pr.speed_max_m_s,
+        pr.vd_min_m_s,
+        pr.vd_max_m_s,
+        pr.cost,
+    )
+    curves = _Curves(sub, chk.direction)
+    pts = _points(pr)
+    n_pts = pts.shape[0]
+    # the hint's parameter on every curve: u(psi) = U0 + cos psi U1 + sin psi U2 with U1, U2
+    # orthogonal to U0 and of equal length, so psi is the angle of w = v_o - v in (U1, U2)
+    w = curves.vo - v_hint[None, :]
+    psi = np.arctan2(
+        np.einsum("ci,ci->c", w, curves.u[:, 2, :]), np.einsum("ci,ci->c", w, curves.u[:, 1, :])
+    )
+    window = WARM_WINDOW_RAD
+    j_all = np.arange(curves.n)
+    for _ in range(2):
+        params = psi[:, None] + window * _WARM_OFFSETS[None, :]
+        raw = curves.points(params)
+        flat = np.concatenate([pts, raw.reshape(-1, 3)])
+        c_all = np.where(chk.safe(flat), chk.cost(flat), np.inf)
+        cs = c_all[n_pts:].reshape(curves.n, ZOOM_SAMPLES)
+        j = np.argmin(cs, axis=1)
+        c = cs[j_all, j]
+        kk = int(np.argmin(c)) if curves.n else 0
+        if curves.n == 0 or not (j[kk] == 0 or j[kk] == ZOOM_SAMPLES - 1):
+            break
+        window = 4.0 * WARM_WINDOW_RAD
+    else:
+        return None  # the best lies beyond even the widened window: search globally
+    best_v: FloatArray | None = None
+    best_c = math.inf
+    k = int(np.argmin(c_all[:n_pts]))
+    if np.isfinite(c_all[k]):
+        best_v, best_c = pts[k], float(c_all[k])
+    if curves.n and np.isfinite(c).any():
+        t = params[j_all, j]
+        v = raw[j_all, j].copy()
+        step = 2.0 * window / (ZOOM_SAMPLES - 1)
+        for _ in range(WARM_ZOOM_LEVELS):
+            params = t[:, None] + step * _ZOOM_OFFSETS[None, :]
+            cs, vs = _costs(chk, curves, params, None)
+            j = np.argmin(cs, axis=1)
+            cj = cs[j_all, j]
+            better = cj < c
+            t = np.where(better, params[j_all, j], t)
+            c = np.where(better, cj, c)
+            v[better] = vs[j_all, j][better]
+            step = 2.0 * step / (ZOOM_SAMPLES - 1)
+        k = int(np.argmin(c))
+        if c[k] < best_c:
+            best_v = v[k]
+    if best_v is None:
+        return None
+    gap = best_v - v_hint
+    if float(np.sqrt(gap @ gap)) > WARM_NEAR * max(float(np.sqrt(v_hint @ v_hint)), 1.0):
+        return None
+    return np.asarray(best_v, dtype=np.float64)

@@ -185,3 +185,51 @@ def ten_obstacle_encounters(
                 keep.append(ob)
         out.append((v_r, [keep[k] for k in rng.permutation(10)]))
     return out
+
+
+def ten_obstacle_sequences(
+    n: int,
+    steps: int,
+    seed: int,
+    config: ProtectionConfig,
+    *,
+    dt_s: float = 1.0 / 75.0,
+    radius_offset_m: float = 0.0,
+    filler_range_m: tuple[float, float] = (5.0, 25.0),
+    filler_radius_m: tuple[float, float] = (1.0, 2.5),
+) -> list[list[tuple[FloatArray, list[ObstacleEstimate]]]]:
+    """n scan sequences (``steps`` scans ``dt_s`` apart) of :func:`ten_obstacle_encounters`.
+
+    Each encounter is flown forward open loop (the robot keeps its velocity, every obstacle its
+    own): the scene a solver sees at 75 scans/s while a threat closes. Track ids are the
+    obstacles' indices, so a solver can tell that the threats stayed the same.
+    """
+    cases = ten_obstacle_encounters(
+        n,
+        seed,
+        config,
+        radius_offset_m=radius_offset_m,
+        filler_range_m=filler_range_m,
+        filler_radius_m=filler_radius_m,
+    )
+    out: list[list[tuple[FloatArray, list[ObstacleEstimate]]]] = []
+    for v_r, obs in cases:
+        seq = []
+        for k in range(steps):
+            t = k * dt_s
+            seq.append(
+                (
+                    v_r,
+                    [
+                        ObstacleEstimate(
+                            np.asarray(ob.p_rel_ned_m + (ob.v_obstacle_ned_m_s - v_r) * t),
+                            ob.v_obstacle_ned_m_s,
+                            ob.radius_m,
+                            j,
+                        )
+                        for j, ob in enumerate(obs)
+                    ],
+                )
+            )
+        out.append(seq)
+    return out

@@ -25,6 +25,24 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 Vec = tuple[float, float, float]
 _TINY = 1e-12
+# a warm start is refreshed by a global search at least this often (scans; 75 scans/s): a
+# better basin than the hint's is missed for at most this long
+GLOBAL_EVERY_SCANS = 32
+
+
+@dataclass(frozen=True, slots=True)
+class Hint:
+    """What one scan's decision hands to the next :func:`decide` (``Decision.hint``).
+
+    ``threat_key`` names the threats (track ids, else ``-1 - index``): when the next scan's
+    threats differ, the hint is ignored. ``scans_since_global`` counts the warm answers since
+    the last global search.
+    """
+
+    v_new_ned_m_s: Vec
+    feasible: bool
+    threat_key: tuple[int, ...]
+    scans_since_global: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,6 +85,10 @@ class Decision:
     mode: str
     safety_radius_m: float = 0.0
     track_ids: tuple[int | None, ...] = field(default=())
+    # "warm": the answer refined around the hint; "global": the full search (or escape) ran;
+    # "": neither was needed (no threat, or a threat's own tangent cleared everything)
+    search: str = ""
+    hint: Hint | None = None  # pass to the next scan's decide()
 
 
 class _Threat(NamedTuple):
@@ -159,6 +181,8 @@ def decide(
     obstacles: Sequence[ObstacleEstimate],
     altitude_m: float | None = None,
     config: ProtectionConfig | None = None,
+    *,
+    hint: Hint | None = None,
 ) -> Decision:
     """Assess every obstacle and, if one is a threat, the velocity to fly and its command.
 
@@ -168,6 +192,14 @@ def decide(
     velocity, ``feasible`` is False and the velocity is the best escape (largest smallest
     clearance). The acceleration command is eq. (13)'s velocity change over the time constant,
     bounded to ``accel_max_m_s2``.
+
+    ``hint`` is the last scan's ``Decision.hint``. With it, when the general search would run,
+    the answer is first refined locally around the hint (:func:`general.refine`) and, if that
+    passes the same safety check against every obstacle in reach and the altitude limits, it is
+    returned (``search == "warm"``); the global search runs without a hint, when the threats
+    changed, when the refinement finds nothing, and every ``GLOBAL_EVERY_SCANS`` scans; with no
+    safe velocity the escape starts from the hint's. Paper mode only (in speed mode the hint is
+    ignored). Without a hint the result is the same as before warm starts existed.
     """
     cfg = config if config is not None else ProtectionConfig()
     v_r = _vec(v_robot_ned_m_s, "v_robot_ned_m_s")
@@ -245,7 +277,12 @@ def decide(
             rs[k],
             ids,
         )
-    v_new, feasible, reason = _solve(v_r, ps, vos, rs, hot, altitude_m, cfg)
+    key = tuple(sorted([-1 - i if (tid := ids[i]) is None else tid for i in hot]))
+    if hint is not None and (
+        hint.threat_key != key or hint.scans_since_global + 1 >= GLOBAL_EVERY_SCANS
+    ):
+        hint = None  # new threats, or time for a global search
+    v_new, feasible, reason, how = _solve(v_r, ps, vos, rs, hot, altitude_m, cfg, hint)
     accel = _command(v_new, v_r, cfg)
     d_new = math.inf
     vx, vy, vz = v_new
@@ -276,6 +313,13 @@ def decide(
         mode=cfg.mode,
         safety_radius_m=rs[k],
         track_ids=ids,
+        search=how,
+        hint=Hint(
+            v_new,
+            feasible,
+            key,
+            hint.scans_since_global + 1 if hint is not None and how == "warm" else 0,
+        ),
     )
 
 
@@ -287,7 +331,9 @@ def _solve(
     hot: list[int],
     altitude_m: float | None,
     cfg: ProtectionConfig,
-) -> tuple[Vec, bool, str]:
+    hint: Hint | None = None,
+) -> tuple[Vec, bool, str, str]:
+    """(v_new, feasible, reason, search) as in :class:`Decision`."""
     speed = _norm(v_r)
     vd_min, vd_max = vertical_limits(altitude_m, cfg)
     k = hot[0]
@@ -298,12 +344,13 @@ def _solve(
             False,
             "the robot is not moving and the paper's mode keeps the speed, so it cannot turn "
             "(use mode 'speed' for a hover-capable vehicle)",
+            "",
         )
     if paper_mode and len(ps) == 1 and cfg.tangent == "min_rotation":
         # the common case first, before any bookkeeping (the daemon calls this every scan)
         got = min_rotation_fast(ps[0], v_r, vos[0], rs[0], speed)
         if got is not None and vd_min - 1e-9 <= got[0][2] <= vd_max + 1e-9:
-            return got[0], True, "turned onto the tangent of obstacle 0's safety cone"
+            return got[0], True, "turned onto the tangent of obstacle 0's safety cone", ""
     pns = [math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) for p in ps]  # _norm, inlined
     vons = [math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) for v in vos]
     inside = [i for i in range(len(ps)) if pns[i] <= rs[i]]
@@ -317,7 +364,7 @@ def _solve(
         if i in hot_set or pns[i] - rs[i] <= (vons[i] + vmax) * cfg.horizon_s
     ]
     if paper_mode and cfg.tangent == "plane":
-        return _plane(v_r, ps[k], vos[k], rs[k], k, speed, inside)
+        return (*_plane(v_r, ps[k], vos[k], rs[k], k, speed, inside), "")
     if paper_mode and not inside and len(ps) > 1 and cfg.tangent == "min_rotation":
         # a threat's own least rotation, if it keeps the altitude limits and clears every other
         # cone, is the answer: the whole safe set lies inside that threat's safe set
@@ -346,13 +393,20 @@ def _solve(
                     fine = False
                     break
             if fine:
-                return v, True, f"turned onto the tangent of obstacle {kk}'s safety cone"
-    found = _search_lazily(v_r, ps, vos, rs, hot, reach, inside, vd_min, vd_max, cfg)
+                return v, True, f"turned onto the tangent of obstacle {kk}'s safety cone", ""
     names = ", ".join(str(i) for i in hot)
+    turned = "turned" if cfg.mode == "paper" else "changed velocity"
+    passed = f"{turned} to pass obstacle(s) {names} on or outside their safety cones"
+    if hint is not None and hint.feasible and not inside and paper_mode:
+        # paper mode only: in speed mode the search's threats-first shortcut is cheaper than a
+        # refinement against every obstacle in reach on three speed spheres (measured)
+        warm = _refine(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
+        if warm is not None:
+            return warm, True, passed, "warm"
+    found = _search_lazily(v_r, ps, vos, rs, hot, reach, inside, vd_min, vd_max, cfg)
     if found is not None:
         v = (float(found[0]), float(found[1]), float(found[2]))
-        how = "turned" if cfg.mode == "paper" else "changed velocity"
-        return v, True, f"{how} to pass obstacle(s) {names} on or outside their safety cones"
+        return v, True, passed, "global"
     pr = _problem(
         v_r,
         [ps[i] for i in reach],
@@ -362,7 +416,10 @@ def _solve(
         vd_max,
         cfg,
     )
-    esc = general.escape(pr)
+    start = (
+        None if hint is None or hint.feasible or not paper_mode else np.array(hint.v_new_ned_m_s)
+    )
+    esc = general.escape(pr, start)
     v = (float(esc[0]), float(esc[1]), float(esc[2]))
     if inside:
         why = f"already inside the safety radius of obstacle(s) {', '.join(map(str, inside))}"
@@ -370,7 +427,8 @@ def _solve(
         why = f"obstacle(s) {', '.join(map(str, faster))} faster than the allowed speed"
     else:
         why = "no velocity at the allowed speeds clears every safety sphere and altitude limit"
-    return v, False, f"no safe velocity ({why}): best escape, largest smallest clearance"
+    how = "global" if start is None else "warm"
+    return v, False, f"no safe velocity ({why}): best escape, largest smallest clearance", how
 
 
 _Cone = tuple[bool, float, float, float, float]  # (outside, axis x, y, z, cos limit)
@@ -460,6 +518,49 @@ def _search_lazily(
             cfg,
         )
     )
+
+
+def _refine(
+    v_r: Vec,
+    ps: list[Vec],
+    vos: list[Vec],
+    rs: list[float],
+    reach: list[int],
+    vd_min: float,
+    vd_max: float,
+    cfg: ProtectionConfig,
+    v_hint: Vec,
+) -> Vec | None:
+    """:func:`general.refine` around the hint over the obstacles in reach, verified.
+
+    The verification is the global answer's: off every cone in reach (:func:`_clears`), inside
+    the altitude limits and the speed bounds (paper mode: the robot's speed).
+    """
+    pr = _problem(
+        v_r,
+        [ps[i] for i in reach],
+        [vos[i] for i in reach],
+        [rs[i] for i in reach],
+        vd_min,
+        vd_max,
+        cfg,
+    )
+    got = general.refine(pr, np.array(v_hint))
+    if got is None:
+        return None
+    v = (float(got[0]), float(got[1]), float(got[2]))
+    if not vd_min - 1e-9 <= v[2] <= vd_max + 1e-9:
+        return None
+    spd = _norm(v)
+    if not pr.speed_min_m_s - 1e-9 <= spd <= pr.speed_max_m_s + 1e-9:
+        return None
+    rows = _clears([v], _rows(pr.p_rel_m), _rows(pr.v_obstacle_m_s), pr.radius_m.tolist())
+    return v if all(rows[0]) else None
+
+
+def _rows(a: FloatArray) -> list[Vec]:
+    """Rows of an (m, 3) array as plain-float triples."""
+    return [(r[0], r[1], r[2]) for r in a.tolist()]
 
 
 def _problem(
