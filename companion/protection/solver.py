@@ -407,15 +407,7 @@ def _solve(
     if found is not None:
         v = (float(found[0]), float(found[1]), float(found[2]))
         return v, True, passed, "global"
-    pr = _problem(
-        v_r,
-        [ps[i] for i in reach],
-        [vos[i] for i in reach],
-        [rs[i] for i in reach],
-        vd_min,
-        vd_max,
-        cfg,
-    )
+    pr = _subproblem(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg)
     start = (
         None if hint is None or hint.feasible or not paper_mode else np.array(hint.v_new_ned_m_s)
     )
@@ -486,15 +478,7 @@ def _search_lazily(
         return None
     active = list(hot)
     while True:
-        sub = _problem(
-            v_r,
-            [ps[i] for i in active],
-            [vos[i] for i in active],
-            [rs[i] for i in active],
-            vd_min,
-            vd_max,
-            cfg,
-        )
+        sub = _subproblem(v_r, ps, vos, rs, active, vd_min, vd_max, cfg)
         found = general.search(sub)
         rest = [i for i in reach if i not in active]
         if found is None or not rest:
@@ -507,17 +491,7 @@ def _search_lazily(
         active = sorted(set(active) | set(bad))
     if found is not None or len(active) == len(reach):
         return found
-    return general.search(
-        _problem(
-            v_r,
-            [ps[i] for i in reach],
-            [vos[i] for i in reach],
-            [rs[i] for i in reach],
-            vd_min,
-            vd_max,
-            cfg,
-        )
-    )
+    return general.search(_subproblem(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg))
 
 
 def _refine(
@@ -536,15 +510,7 @@ def _refine(
     The verification is the global answer's: off every cone in reach (:func:`_clears`), inside
     the altitude limits and the speed bounds (paper mode: the robot's speed).
     """
-    pr = _problem(
-        v_r,
-        [ps[i] for i in reach],
-        [vos[i] for i in reach],
-        [rs[i] for i in reach],
-        vd_min,
-        vd_max,
-        cfg,
-    )
+    pr = _subproblem(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg)
     got = general.refine(pr, np.array(v_hint))
     if got is None:
         return None
@@ -561,6 +527,22 @@ def _refine(
 def _rows(a: FloatArray) -> list[Vec]:
     """Rows of an (m, 3) array as plain-float triples."""
     return [(r[0], r[1], r[2]) for r in a.tolist()]
+
+
+def _subproblem(
+    v_r: Vec,
+    ps: list[Vec],
+    vos: list[Vec],
+    rs: list[float],
+    idx: list[int],
+    vd_min: float,
+    vd_max: float,
+    cfg: ProtectionConfig,
+) -> general.Problem:
+    """:func:`_problem` over the obstacles ``idx`` only."""
+    return _problem(
+        v_r, [ps[i] for i in idx], [vos[i] for i in idx], [rs[i] for i in idx], vd_min, vd_max, cfg
+    )
 
 
 def _problem(
