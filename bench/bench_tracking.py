@@ -12,6 +12,9 @@ Per-scan cost (issue 6): ``stream_run`` feeds a 75 scans/s stream of 361-value s
 balls (each scan cast at its own beam times) and reports the median CPU time of
 ``Perception.process_scan`` and of its stages; target <= 0.35 ms per scan. (Issue-6 work on
 perception: ``timing_run``'s median went from 0.83 to ~0.5 ms CPU on the shared 2-core dev VM.)
+The p99 of the same stream is printed for information, and ``nodding_run`` times the ten balls
+seen by a nodding mount (+-4 deg at 1 Hz), where tilted scan planes make most tracks
+sphere-like: the cost of the sphere-cut height model (arc fits, sphere_centre_from_cut).
 """
 
 from __future__ import annotations
@@ -194,10 +197,39 @@ def stream_run(n_scans: int = 400, rate_hz: float = 75.0, seed: int = 3) -> dict
     n_tracks = len(per.snapshot(scans[-1].received_s, poses[-1]).tracks)
     return {
         "process_us": float(med[0]),
+        "process_p99_us": float(np.percentile([r[0] for r in rows], 99) * 1e6),
         "snapshot_us": float(med[1]),
         "points_us": float(med[2]),
         "segment_us": float(med[3]),
         "tracking_us": float(med[0] - med[2] - med[3]),
+        "tracks": float(n_tracks),
+    }
+
+
+def nodding_run(duration_s: float = 6.0, seed: int = 5) -> dict[str, float]:
+    """CPU microseconds of ``Perception.process_scan`` per scan (median, p99) on the ten balls
+    seen by a nodding mount (+-4 deg at 1 Hz): tilted scan planes make most tracks sphere-like,
+    so this is the cost of the sphere-cut height model (arc fits, sphere_centre_from_cut)."""
+    nod = SweepProfile(amplitude_deg=4.0, period_s=1.0)
+    scans = _scans(_ten_balls(), seed, duration_s, nod)
+    poses = [_poses_until(s.received_s) for s in scans]
+    per = Perception(
+        [PerceptionMount(tilt=ProfileTilt(nod))],
+        PerceptionConfig(timing=BeamTimingModel(baud=BAUD)),
+    )
+    cpu = time.process_time
+    times = []
+    for i, (scan, pz) in enumerate(zip(scans, poses, strict=True)):
+        t0 = cpu()
+        per.process_scan(scan, pz)
+        t1 = cpu()
+        if i >= 20:  # once the tracks are confirmed
+            times.append(t1 - t0)
+    us = np.array(times) * 1e6
+    n_tracks = len(per.snapshot(scans[-1].received_s, poses[-1]).tracks)
+    return {
+        "process_us": float(np.median(us)),
+        "process_p99_us": float(np.percentile(us, 99)),
         "tracks": float(n_tracks),
     }
 
@@ -242,7 +274,14 @@ def main() -> None:
         f"median {st['process_us'] / 1e3:.3f} ms CPU (target <= 0.35 ms): "
         f"{'PASS' if st['process_us'] <= 350.0 else 'FAIL'}"
     )
+    print(f"  p99 {st['process_p99_us'] / 1e3:.3f} ms CPU (information)")
     print(
         f"  stages: points {st['points_us']:.0f} us, segmentation {st['segment_us']:.0f} us, "
         f"tracking {st['tracking_us']:.0f} us; snapshot {st['snapshot_us']:.0f} us"
+    )
+    nd = nodding_run()
+    print(
+        f"nodding 10 balls (+-4 deg at 1 Hz, sphere-cut heights), {nd['tracks']:.0f} tracks: "
+        f"process_scan median {nd['process_us'] / 1e3:.3f} ms, p99 "
+        f"{nd['process_p99_us'] / 1e3:.3f} ms CPU (information)"
     )

@@ -32,9 +32,10 @@ plane (``measurement_arcs``, from ``points_uv_m``) give the centre's offset from
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
@@ -101,6 +102,81 @@ class Measurement:
             return self.center_ned_m
         out: F64 = self.near_point_ned_m + radius_m * self.los_ned
         return out
+
+
+# segment_scan makes every Measurement: a frozen dataclass's __init__ sets each field through
+# object.__setattr__ (~4 us for 19 fields); the slots' own setters take a third of that. The
+# instances are the same (frozen to their users).
+_FIELDS = (
+    "time_s",
+    "center_ned_m",
+    "horizontal_cov_m2",
+    "radius_m",
+    "n_points",
+    "scanner",
+    "range_m",
+    "down_min_m",
+    "down_max_m",
+    "occluded",
+    "centroid_ned_m",
+    "origin_ned_m",
+    "los_ned",
+    "near_depth_m",
+    "points_ne_m",
+    "near_point_ned_m",
+    "plane_normal_ned",
+    "inplane_var_m2",
+    "points_uv_m",
+)
+if tuple(f.name for f in fields(Measurement)) != _FIELDS:  # pragma: no cover - a guard
+    raise ImportError("segmentation._new_measurement is out of step with Measurement's fields")
+_SET = tuple(Measurement.__dict__[name].__set__ for name in _FIELDS)
+_NEW = object.__new__
+
+
+def _new_measurement(
+    time_s: float,
+    center_ned_m: F64,
+    horizontal_cov_m2: F64,
+    radius_m: float,
+    n_points: int,
+    scanner: str,
+    range_m: float,
+    down_min_m: float,
+    down_max_m: float,
+    occluded: bool,
+    centroid_ned_m: F64 | None,
+    origin_ned_m: F64 | None,
+    los_ned: F64 | None,
+    near_depth_m: float,
+    points_ne_m: F64 | None,
+    near_point_ned_m: F64 | None,
+    plane_normal_ned: F64 | None,
+    inplane_var_m2: float,
+    points_uv_m: F64 | None,
+) -> Measurement:
+    """``Measurement(*fields)`` (positional, in field order) without the frozen __init__."""
+    m: Measurement = _NEW(Measurement)
+    _SET[0](m, time_s)
+    _SET[1](m, center_ned_m)
+    _SET[2](m, horizontal_cov_m2)
+    _SET[3](m, radius_m)
+    _SET[4](m, n_points)
+    _SET[5](m, scanner)
+    _SET[6](m, range_m)
+    _SET[7](m, down_min_m)
+    _SET[8](m, down_max_m)
+    _SET[9](m, occluded)
+    _SET[10](m, centroid_ned_m)
+    _SET[11](m, origin_ned_m)
+    _SET[12](m, los_ned)
+    _SET[13](m, near_depth_m)
+    _SET[14](m, points_ne_m)
+    _SET[15](m, near_point_ned_m)
+    _SET[16](m, plane_normal_ned)
+    _SET[17](m, inplane_var_m2)
+    _SET[18](m, points_uv_m)
+    return m
 
 
 @dataclass(frozen=True, slots=True)
@@ -204,6 +280,11 @@ def _bounds_and_chords(
     return bounds, chord
 
 
+# Rolled component orders: (a x b)_i = a[i+1] b[i+2] - a[i+2] b[i+1]
+_ROT1 = np.array([1, 2, 0])
+_ROT2 = np.array([2, 0, 1])
+
+
 def _norm_rows(a: F64) -> F64:
     out: F64 = np.sqrt(np.einsum("ij,ij->i", a, a))
     return out
@@ -296,13 +377,12 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     k_n = starts.shape[0]
     # The returns in the plane (for the cut circle's own radius, measurement_arcs).
     d_pts = p - centroid[seg_of_point]
-    across = np.empty_like(n)  # n x los by components (np.cross is ~50 us of generic checks)
-    across[:, 0] = n[:, 1] * los[:, 2] - n[:, 2] * los[:, 1]
-    across[:, 1] = n[:, 2] * los[:, 0] - n[:, 0] * los[:, 2]
-    across[:, 2] = n[:, 0] * los[:, 1] - n[:, 1] * los[:, 0]
-    uv = np.empty((d_pts.shape[0], 2))
-    uv[:, 0] = np.einsum("ij,ij->i", d_pts, los[seg_of_point])
-    uv[:, 1] = np.einsum("ij,ij->i", d_pts, across[seg_of_point])
+    # n x los from rolled columns (np.cross is ~50 us of generic checks); the two axes side by
+    # side, so one gather and one product give both coordinates of every return.
+    axes = np.empty((k_n, 2, 3))
+    axes[:, 0] = los
+    axes[:, 1] = n[:, _ROT1] * los[:, _ROT2] - n[:, _ROT2] * los[:, _ROT1]
+    uv = np.einsum("ij,ikj->ik", d_pts, axes[seg_of_point])
     cov = np.zeros((k_n, 2, 2))
     cov[:, 0, 0] = cov[:, 1, 1] = var
     occ_l = occluded
@@ -348,7 +428,7 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
         center_k, centroid_k, origin_k, los_k, near_point_k, cov_k, normal_k = rows_k
         # Positional, in the field order (keywords cost a third more per measurement).
         out.append(
-            Measurement(
+            _new_measurement(
                 t_k,  # time_s
                 center_k,  # center_ned_m
                 cov_k,  # horizontal_cov_m2
@@ -387,6 +467,36 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     return out
 
 
+def _solve_sym3(
+    a00: float,
+    a01: float,
+    a02: float,
+    a11: float,
+    a12: float,
+    a22: float,
+    b0: float,
+    b1: float,
+    b2: float,
+) -> tuple[float, float, float, float, float]:
+    """A symmetric 3x3 system by cofactors, in Python floats (a few segments per scan: cheaper
+    than any batched array call): (x0, x1, x2, det, c22), c22 / det the (2, 2) entry of the
+    inverse; x = 0 when det is 0."""  # fmt: skip
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0 or not math.isfinite(det):
+        return 0.0, 0.0, 0.0, det, c22
+    inv = 1.0 / det
+    x0 = (c00 * b0 + c01 * b1 + c02 * b2) * inv
+    x1 = (c01 * b0 + c11 * b1 + c12 * b2) * inv
+    x2 = (c02 * b0 + c12 * b1 + c22 * b2) * inv
+    return x0, x1, x2, det, c22
+
+
 def fit_arcs(
     u_m: F64,
     v_m: F64,
@@ -405,49 +515,93 @@ def fit_arcs(
     the chord, the arc's depth profile gives the radius even when beams at the edges miss (a
     grazing return, two interleaved mirror turns at different tilts). NaN for segments with
     fewer than ``min_points`` returns or a degenerate fit.
+
+    All segments at once: per pass one segment sum (``reduceat``) of the normal equations'
+    distinct products; the 3x3 solves (symmetric, by cofactors) in Python floats.
     """
     k = int(np.count_nonzero(ok))
-    nan = np.full(k, np.nan)
-    if k == 0 or u_m.shape[0] == 0:
-        return nan, nan.copy()
-    ones = np.ones_like(u_m)
-    w2 = u_m * u_m + v_m * v_m
-    rows = np.column_stack((u_m, v_m, ones, -w2))
-    sums = np.add.reduceat(np.einsum("ni,nj->nij", rows, rows), all_starts, axis=0)[ok]
-    count = sums[:, 2, 2]
-    A = sums[:, 0:3, 0:3]
-    b = sums[:, 0:3, 3]
-    det = np.linalg.det(A)
-    good = (count >= max(min_points, 4)) & (np.abs(det) > 1e-12)
-    A = np.where(good[:, None, None], A, np.eye(3))
-    sol = np.linalg.solve(A, np.where(good[:, None], b, 0.0)[:, :, None])[:, :, 0]
-    a_c, b_c = -0.5 * sol[:, 0], -0.5 * sol[:, 1]
-    r = np.sqrt(np.maximum(a_c * a_c + b_c * b_c - sol[:, 2], 0.0))
+    n_all = u_m.shape[0]
+    if k == 0 or n_all == 0:
+        return np.full(k, np.nan), np.full(k, np.nan)
+    sizes = np.diff(np.append(all_starts, n_all))
+    if k == all_starts.shape[0]:
+        u, v, starts, count = u_m, v_m, all_starts, sizes
+    else:  # only the selected segments' returns
+        pick = np.repeat(ok, sizes)
+        u, v, count = u_m[pick], v_m[pick], sizes[ok]
+        starts = np.zeros(k, dtype=np.intp)
+        np.cumsum(count[:-1], out=starts[1:])
+        if u.shape[0] == 0:
+            return np.full(k, np.nan), np.full(k, np.nan)
+    n = u.shape[0]
+    cnt_l = count.tolist()
+    need = max(min_points, 4)
+    good = [c >= need for c in cnt_l]
+    # Kasa: rows (u, v, 1, -w2); the normal equations A [D E F] = b from the distinct sums
+    # (plain 1-D products: cheaper than a broadcast outer product at these sizes).
+    w2 = u * u + v * v
+    q = np.empty((n, 8))
+    np.multiply(u, u, out=q[:, 0])
+    np.multiply(u, v, out=q[:, 1])
+    q[:, 2] = u
+    np.multiply(v, v, out=q[:, 3])
+    q[:, 4] = v
+    np.multiply(u, w2, out=q[:, 5])
+    np.multiply(v, w2, out=q[:, 6])
+    q[:, 7] = w2
+    a_l, b_l, r_l = [0.0] * k, [0.0] * k, [0.0] * k
+    for i, (suu, suv, su, svv, sv, suw, svw, sw) in enumerate(
+        np.add.reduceat(q, starts, axis=0).tolist()
+    ):
+        c = float(cnt_l[i])
+        d_k, e_k, f_k, det, _ = _solve_sym3(suu, suv, su, svv, sv, c, -suw, -svw, -sw)
+        good[i] = good[i] and abs(det) > 1e-12
+        if good[i]:  # else start at 0 (the result is NaN)
+            a_c, b_c = -0.5 * d_k, -0.5 * e_k
+            a_l[i], b_l[i] = a_c, b_c
+            r_l[i] = math.sqrt(max(a_c * a_c + b_c * b_c - f_k, 0.0))
     # One Gauss-Newton step on the geometric distances, then the covariance at the result.
-    seg = np.cumsum(ok) - 1  # row of each selected segment
-    seg_of_point = np.repeat(
-        np.arange(all_starts.shape[0]), np.diff(np.append(all_starts, len(u_m)))
-    )
-    row = seg[seg_of_point]
+    # Jacobian rows [j0, j1, -1] and residual res, with (du, dv) / dist = -(j0, j1): the sums
+    # of the distinct products of (du / dist, dv / dist, -1, res) give J^T J and J^T res.
+    jq = np.empty((n, 9))
+    var_l = [math.nan] * k
+    seg = np.repeat(np.arange(k), count)
     for final in (False, True):
-        du, dv = u_m - a_c[row], v_m - b_c[row]
+        centre = np.array([a_l, b_l, r_l])[:, seg]  # (3, n): a, b, r of each return's segment
+        du = u - centre[0]
+        dv = v - centre[1]
         dist = np.maximum(np.hypot(du, dv), 1e-9)
-        jr = np.column_stack((-du / dist, -dv / dist, -ones, dist - r[row]))
-        nrm = np.add.reduceat(np.einsum("ni,nj->nij", jr, jr), all_starts, axis=0)[ok]
-        JtJ = np.where(good[:, None, None], nrm[:, 0:3, 0:3], np.eye(3))
-        good &= np.abs(np.linalg.det(JtJ)) > 1e-12
-        JtJ = np.where(good[:, None, None], JtJ, np.eye(3))
-        if final:
-            dof = np.maximum(count - 3.0, 1.0)
-            s2 = np.maximum(nrm[:, 3, 3] / dof, sigma_m * sigma_m)
-            var_r = s2 * np.linalg.inv(JtJ)[:, 2, 2]
-            break
-        step = np.linalg.solve(JtJ, np.where(good[:, None], nrm[:, 0:3, 3], 0.0)[:, :, None])
-        a_c, b_c, r = a_c - step[:, 0, 0], b_c - step[:, 1, 0], r - step[:, 2, 0]
-    good &= np.isfinite(r) & (r > 0) & np.isfinite(var_r)
-    r_out: F64 = np.where(good, r, np.nan)
-    var_out: F64 = np.where(good, var_r, np.nan)
-    return r_out, var_out
+        j0 = np.divide(du, dist, out=jq[:, 2])  # -j0
+        j1 = np.divide(dv, dist, out=jq[:, 4])  # -j1
+        res = np.subtract(dist, centre[2], out=jq[:, 7])  # -(j2 res)
+        np.multiply(j0, j0, out=jq[:, 0])
+        np.multiply(j0, j1, out=jq[:, 1])
+        np.multiply(j1, j1, out=jq[:, 3])
+        np.multiply(j0, res, out=jq[:, 5])  # -(j0 res)
+        np.multiply(j1, res, out=jq[:, 6])  # -(j1 res)
+        np.multiply(res, res, out=jq[:, 8])
+        for i, (g00, g01, g02, g11, g12, g0r, g1r, g2r, grr) in enumerate(
+            np.add.reduceat(jq, starts, axis=0).tolist()
+        ):
+            if not good[i]:
+                continue
+            c = float(cnt_l[i])
+            x0, x1, x2, det, c22 = _solve_sym3(g00, g01, g02, g11, g12, c, -g0r, -g1r, -g2r)
+            if not abs(det) > 1e-12:
+                good[i] = False
+            elif final:
+                s2 = max(grr / max(c - 3.0, 1.0), sigma_m * sigma_m)
+                var_l[i] = s2 * (c22 / det)
+            else:
+                a_l[i] -= x0
+                b_l[i] -= x1
+                r_l[i] -= x2
+    r_out = [
+        r if g and math.isfinite(r) and r > 0 and math.isfinite(var) else math.nan
+        for r, var, g in zip(r_l, var_l, good, strict=True)
+    ]
+    var_out = [var if not math.isnan(r) else math.nan for r, var in zip(r_out, var_l, strict=True)]
+    return np.array(r_out), np.array(var_out)
 
 
 def measurement_arcs(
@@ -456,15 +610,17 @@ def measurement_arcs(
     """:func:`fit_arcs` of these measurements' returns (``points_uv_m``): the cut circles'
     radii and their variances (NaN without enough returns)."""
     k = len(measurements)
-    uvs = [m.points_uv_m if m.points_uv_m is not None else np.zeros((0, 2)) for m in measurements]
-    sizes = np.array([q.shape[0] for q in uvs], dtype=np.intp)
-    has = sizes > 0
-    if k == 0 or not has.any():
+    uvs = [q for q in (m.points_uv_m for m in measurements) if q is not None and q.shape[0]]
+    if not uvs:
         return np.full(k, np.nan), np.full(k, np.nan)
-    uv = np.concatenate([q for q in uvs if q.shape[0]])
-    starts = np.concatenate(([0], np.cumsum(sizes[has])[:-1])).astype(np.intp)
-    r_has, var_has = fit_arcs(uv[:, 0], uv[:, 1], starts, np.ones(starts.shape[0], bool),
+    sizes = [q.shape[0] for q in uvs]
+    uv = np.concatenate(uvs)
+    starts = np.array(list(itertools.accumulate(sizes[:-1], initial=0)), dtype=np.intp)
+    r_has, var_has = fit_arcs(uv[:, 0], uv[:, 1], starts, np.ones(len(uvs), bool),
                               min_points, sigma_m)  # fmt: skip
+    if len(uvs) == k:
+        return r_has, var_has
+    has = np.array([m.points_uv_m is not None and m.points_uv_m.shape[0] > 0 for m in measurements])
     r, var = np.full(k, np.nan), np.full(k, np.nan)
     r[has], var[has] = r_has, var_has
     return r, var

@@ -236,6 +236,19 @@ def sphere_centre_from_cut(
     return centre, cov_out, weight_plus, maha_min
 
 
+def sphere_centre_unknown_height(
+    cut_centre_ned_m: F64, normal_ned: F64, radius_m: F64, inplane_var_m2: F64
+) -> tuple[F64, F64]:
+    """:func:`sphere_centre_from_cut` of cuts whose height is unknown (cut radius R, infinite
+    variance: h = 0, so neither side is chosen), written out: the cut's centre, with the
+    in-plane variance across n and R^2 / 3 (h anywhere in [-R, R]) along it. (centre (K, 3),
+    covariance (K, 3, 3)); the general function's numbers without its prediction terms."""
+    nn = normal_ned[:, :, None] * normal_ned[:, None, :]
+    var_h = np.maximum(radius_m * radius_m / 3.0, 1e-4)
+    cov: F64 = inplane_var_m2[:, None, None] * (_EYE3 - nn) + var_h[:, None, None] * nn
+    return cut_centre_ned_m.copy(), cov
+
+
 def in_plane_down_m(ne_m: F64, point_ned_m: F64, normal_ned: F64) -> F64:
     """The down of the point at (north, east) ``ne_m`` (K, 2) in each plane through
     ``point_ned_m`` (K, 3) with unit normal ``normal_ned`` (K, 3) (its down part not ~0)."""
@@ -400,13 +413,20 @@ def visible_in_scan(
     max_range_m: float,
 ) -> bool:
     """Whether a sphere at ``center_ned_m`` should have been seen by ``scan``."""
-    s = scan.R_ned_from_scanner_mid.T @ (center_ned_m - scan.origin_mid_ned_m)
-    rng = float(np.linalg.norm(s))
+    # In Python floats: a 3-vector through a 3x3 rotation costs less than one array call.
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = scan.R_ned_from_scanner_mid.tolist()
+    c0, c1, c2 = center_ned_m.tolist()
+    o0, o1, o2 = scan.origin_mid_ned_m.tolist()
+    d0, d1, d2 = c0 - o0, c1 - o1, c2 - o2
+    s0 = r00 * d0 + r10 * d1 + r20 * d2  # s = R^T d (scanner frame)
+    s1 = r01 * d0 + r11 * d1 + r21 * d2
+    s2 = r02 * d0 + r12 * d1 + r22 * d2
+    rng = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
     if rng > max_range_m or rng < 1e-6:
         return False
-    if abs(s[2]) > max(0.7 * radius_m, 0.1):
+    if abs(s2) > max(0.7 * radius_m, 0.1):
         return False
-    angle = math.atan2(s[0], s[1])  # d_S(a) = [sin a, cos a, 0]
+    angle = math.atan2(s0, s1)  # d_S(a) = [sin a, cos a, 0]
     return angle_min_rad <= angle <= angle_max_rad
 
 
@@ -448,6 +468,7 @@ _G_POS_VEL = np.array([3, 4, 10, 17])
 _G_VEL_POS = np.array([18, 19, 25, 32])
 _G_VEL = np.array([21, 22, 28, 35])
 _G_DIAG = np.array([0, 2, 3])
+_G_ALL = np.concatenate((_G_POS, _G_POS_VEL, _G_VEL_POS, _G_VEL))
 
 
 class Tracker:
@@ -587,13 +608,15 @@ class Tracker:
         )
         # The cut's own radius, fitted to its arc, where there is one (partly hidden: none):
         # the cut's centre is that far behind its nearest return.
-        arc_r = np.full(k, np.nan)
-        arc_var = np.full(k, np.nan)
-        if sphere.any():
-            sj = np.flatnonzero(sphere)
+        sj = np.flatnonzero(sphere)
+        n_s = sj.shape[0]
+        if n_s:
+            arc_r = np.full(k, np.nan)
+            arc_var = np.full(k, np.nan)
             arc_r[sj], arc_var[sj] = measurement_arcs([ms[n] for n in sj.tolist()])
-        arc_ok = sphere & np.isfinite(arc_var) & ~arr.occluded[mj]
-        cut = np.where(arc_ok, np.minimum(np.nan_to_num(arc_r), r_big), cut)
+            arc_ok = sphere & np.isfinite(arc_var) & ~arr.occluded[mj]
+            # (a finite variance comes with a finite radius)
+            cut = np.where(arc_ok, np.minimum(arc_r, r_big), cut)
         z = np.empty((k, 3))
         z[:, 0:2] = arr.near_ne_m[mj] + cut[:, None] * arr.los_ne[mj]
         z[:, 2] = [b[0] for b in bands]
@@ -601,36 +624,40 @@ class Tracker:
         R[:, 0:2, 0:2] = arr.horizontal_cov_m2[mj]
         R[:, 2, 2] = [b[1] for b in bands]
         z[:, 0:2] = fit_circles(z[:, 0:2], trs, ms, cut_radius_m=cut)
-        if sphere.any():
-            sj = np.flatnonzero(sphere)
+        if n_s:
             ms_j = np.array(mj_l, dtype=np.intp)[sj]
-            cut_centre = np.empty((sj.shape[0], 3))
-            cut_centre[:, 0:2] = z[sj, 0:2]
-            near3 = np.column_stack((arr.near_ne_m[ms_j], arr.near_down_m[ms_j]))
-            cut_centre[:, 2] = in_plane_down_m(z[sj, 0:2], near3, normal[sj])
+            n_j = normal[sj]
+            ne_j = z[sj, 0:2]
+            cut_centre = np.empty((n_s, 3))
+            cut_centre[:, 0:2] = ne_j
+            near3 = np.empty((n_s, 3))
+            near3[:, 0:2] = arr.near_ne_m[ms_j]
+            near3[:, 2] = arr.near_down_m[ms_j]
+            cut_centre[:, 2] = in_plane_down_m(ne_j, near3, n_j)
             # The radius's variance adds the in-plane one (beam spacing, range noise, shape) to
             # the fit's; without a fit, infinite (h unknown).
             inplane = arr.inplane_var_m2[ms_j]
             ok_j = arc_ok[sj]
-            r_cut = cut[sj].copy()
-            r_var = np.where(ok_j, arc_var[sj] + inplane, np.inf)
-            args = (cut_centre, normal[sj], r_cut, r_var, r_big[sj], inplane, inplane)
+            r_big_j = r_big[sj]
+            arc_var_j = arc_var[sj]
+            r_var = np.where(ok_j, arc_var_j + inplane, np.inf)
+            args = (cut_centre, n_j, cut[sj], r_var, r_big_j, inplane, inplane)
             zs, Rs, _, maha = sphere_centre_from_cut(*args, Xp[sj, 0:3], Pp[sj, 0:3, 0:3])
             # No radius, or one that fits neither side (a fragment, an arc of two interleaved
             # cuts): the plane still cuts the sphere, so its centre is within R of the cut's
             # centre (h unknown: variance R^2 / 3 along n).
             bad = ~(ok_j & (maha <= cfg.sphere_gate_chi2))
             if bad.any():
-                r_cut[bad], r_var[bad] = r_big[sj][bad], np.inf
-                args = (cut_centre, normal[sj], r_cut, r_var, r_big[sj], inplane, inplane)
-                zb, Rb, _, _ = sphere_centre_from_cut(*args, Xp[sj, 0:3], Pp[sj, 0:3, 0:3])
-                zs[bad], Rs[bad] = zb[bad], Rb[bad]
+                zs[bad], Rs[bad] = sphere_centre_unknown_height(
+                    cut_centre[bad], n_j[bad], r_big_j[bad], inplane[bad]
+                )
             # The fitted radius's error moves the cut's centre along the line of sight too.
-            los3 = np.column_stack((arr.los_ne[ms_j], np.zeros(sj.shape[0])))
-            los3[:, 2] = -np.einsum("ki,ki->k", normal[sj, 0:2], los3[:, 0:2]) / normal[sj, 2]
-            los3 /= np.maximum(np.linalg.norm(los3, axis=1), 1e-9)[:, None]
-            var_los = np.where(ok_j, arc_var[sj], 0.0)
-            Rs += var_los[:, None, None] * np.einsum("ki,kj->kij", los3, los3)
+            los3 = np.empty((n_s, 3))
+            los3[:, 0:2] = arr.los_ne[ms_j]
+            los3[:, 2] = -(n_j[:, 0] * los3[:, 0] + n_j[:, 1] * los3[:, 1]) / n_j[:, 2]
+            los3 /= np.maximum(np.sqrt(np.einsum("ki,ki->k", los3, los3)), 1e-9)[:, None]
+            var_los = np.where(ok_j, arc_var_j, 0.0)
+            Rs += (var_los[:, None] * los3)[:, :, None] * los3[:, None, :]
             z[sj], R[sj] = zs, Rs
         S = Pp[:, 0:3, 0:3] + R
         K = Pp[:, :, 0:3] @ inv_sym3(S)  # (k, 6, 3) = P H^T S^-1 (S symmetric)
@@ -664,12 +691,8 @@ class Tracker:
         arr = arrays if arrays is not None else measurement_arrays(measurements)
         # Horizontal block of F P F^T + Q for each track (P is symmetric: three entries) and the
         # vertical variance, as four columns: P_ij + dt (P_i,j+3 + P_i+3,j) + dt^2 P_i+3,j+3.
-        Pf = P.reshape(n_t, 36)
-        pp = (
-            Pf[:, _G_POS]
-            + dt[:, None] * (Pf[:, _G_POS_VEL] + Pf[:, _G_VEL_POS])
-            + (dt * dt)[:, None] * Pf[:, _G_VEL]
-        )
+        G = P.reshape(n_t, 36)[:, _G_ALL].reshape(n_t, 4, 4)  # one gather for the four sets
+        pp = G[:, 0] + dt[:, None] * (G[:, 1] + G[:, 2]) + (dt * dt)[:, None] * G[:, 3]
         pp[:, _G_DIAG] += (q * a**3 / 3.0)[:, None]
         # Each track's radius gives its own reading of each segment's centre.
         # center_for_radius(r) = base + los * r, vectorised over tracks x measurements.

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,7 +57,8 @@ class SimScanner:
         # angle / 360 of its turn (right to left); the telegram follows the last beam.
         turns = max(1, round(np.radians(1.0) / float(np.median(np.diff(self.angles_rad)))))
         offset = (np.arange(n) % turns + self.angles_rad / (2 * np.pi)) * MIRROR_PERIOD_S
-        return end - (offset.max() - offset)
+        out: F64 = end - (offset.max() - offset)
+        return out
 
     def scan(self, received_s: float) -> Scan:
         times = self.beam_times(received_s)
@@ -89,7 +91,7 @@ def run(
     duration_s: float,
     scan_rate_hz: float = 37.5,
     t0: float = 0.0,
-    on_scan: Callable[[float, object], None] | None = None,
+    on_scan: Callable[[float, Any], None] | None = None,
 ) -> None:
     """Feed scans at the rate to ``perception.process_scan`` with a 1 s pose window."""
     from companion.perception import Perception
