@@ -123,6 +123,15 @@ class _ScannerPipe:
                 return
 
 
+@dataclass(slots=True)
+class _DriveState:
+    """Where the simulator's driver is between two of its timer callbacks."""
+
+    poll: int = 0  # scanner polls since the last vehicle step
+    next_progress_s: float = 0.0
+    stop_sent: bool = False
+
+
 async def _fly(run: FastRun, clock: SimClock) -> tuple[Simulation, int]:
     channel = f"selfprotect-fast-{os.getpid()}-{next(_channels)}"
     sim_bus = can.Bus(interface="virtual", channel=channel)
@@ -168,39 +177,69 @@ async def _fly(run: FastRun, clock: SimClock) -> tuple[Simulation, int]:
 
         daemon: asyncio.Task[int] | None = None
         controls = FastControls(sim, service, pipes)
+        loop = asyncio.get_running_loop()
+        driver: asyncio.Future[None] = loop.create_future()
+        polls = round(VEHICLE_STEP_S / SCANNER_POLL_S)
+        state = _DriveState()
 
-        async def drive() -> None:
-            polls = round(VEHICLE_STEP_S / SCANNER_POLL_S)
-            next_progress = 0.0
-            stop_sent = False
-            # After the scenario's end the daemon is stopped (it hands back, closes the
-            # scanner); the world keeps running until it has, as in a real-time run.
-            while sim.now_s < end_s + STOP_GRACE_S - 1e-9:
-                if daemon is not None and daemon.done():
-                    break
-                for _ in range(polls):
-                    await asyncio.sleep(SCANNER_POLL_S)
-                    for p in pipes.values():
-                        p.pump()
-                sim.step(VEHICLE_STEP_S)
-                # the clock and the simulation must agree: both are simulated seconds
-                clock.now_s = sim.now_s
-                for msg in sim.mavlink_messages("onboard"):
-                    vehicle_end.write(msg)
-                if run.on_step is not None:
-                    run.on_step(controls)
-                if run.progress is not None and sim.now_s >= next_progress:
-                    next_progress = sim.now_s + 0.1
-                    run.progress(min(sim.now_s, end_s), end_s)
-                if not stop_sent and sim.now_s >= end_s - 1e-9:
-                    stop_sent = True
-                    service.request_stop("scenario over")
-            if not stop_sent:
+        def finish() -> None:
+            if not state.stop_sent:
+                service.request_stop("scenario over")
+            if not driver.done():
+                driver.set_result(None)
+
+        def tick() -> None:
+            # One scanner poll instant. A timer callback, not a task sleeping: the same instants
+            # as ``await asyncio.sleep(SCANNER_POLL_S)`` (loop.time() + the poll), without a
+            # future and a task wake-up per poll.
+            if driver.done():
+                return
+            try:
+                for p in pipes.values():
+                    p.pump()
+                state.poll += 1
+                if state.poll == polls:
+                    state.poll = 0
+                    step()
+                    # After the scenario's end the daemon is stopped (it hands back, closes the
+                    # scanner); the world keeps running until it has, as in a real-time run.
+                    if sim.now_s >= end_s + STOP_GRACE_S - 1e-9 or (
+                        daemon is not None and daemon.done()
+                    ):
+                        finish()
+                        return
+            except Exception as exc:  # the simulator's error ends the run (raised below)
+                driver.set_exception(exc)
+                return
+            loop.call_at(loop.time() + SCANNER_POLL_S, wake)
+
+        def wake() -> None:
+            # as a sleeping task's wake-up: its step runs on the loop's next turn, so the
+            # simulator's place among the callbacks due at the same instant is unchanged
+            loop.call_soon(tick)
+
+        def step() -> None:
+            sim.step(VEHICLE_STEP_S)
+            # the clock and the simulation must agree: both are simulated seconds
+            clock.now_s = sim.now_s
+            for msg in sim.mavlink_messages("onboard"):
+                vehicle_end.write(msg)
+            if run.on_step is not None:
+                run.on_step(controls)
+            if run.progress is not None and sim.now_s >= state.next_progress_s:
+                state.next_progress_s = sim.now_s + 0.1
+                run.progress(min(sim.now_s, end_s), end_s)
+            if not state.stop_sent and sim.now_s >= end_s - 1e-9:
+                state.stop_sent = True
                 service.request_stop("scenario over")
 
         daemon = asyncio.create_task(service.run(), name="daemon")
-        driver = asyncio.create_task(drive(), name="simulator")
-        await asyncio.wait({daemon, driver}, return_when=asyncio.FIRST_COMPLETED)
+        if sim.now_s < end_s + STOP_GRACE_S - 1e-9:
+            loop.call_at(loop.time() + SCANNER_POLL_S, wake)
+        else:
+            finish()
+        both: set[asyncio.Future[Any]] = {daemon, driver}
+        await asyncio.wait(both, return_when=asyncio.FIRST_COMPLETED)
         if driver.done() and driver.exception() is not None:
             daemon.cancel()
             await asyncio.gather(daemon, return_exceptions=True)

@@ -113,44 +113,57 @@ def step_dynamics(
     stands on the ground (z >= 0 is the ground plane, local NED origin at home).
     """
     new_yaw = state.yaw_rad if yaw_rad is None else yaw_rad
+    # Component by component in plain floats: the same IEEE operations, in the same order, as the
+    # numpy expressions on 3-vectors they replace (numpy's per-call overhead dominated the
+    # simulator's step); only the lengths stay numpy dot products, whose summation order is
+    # numpy's own.
     v0 = state.velocity_ned_m_s
-    drag = drag_accel_ned_m_s2(v0, params)
+    vx, vy, vz = v0.tolist()
+    k_drag = -(params.drag_linear_per_s + params.drag_quadratic_per_m * norm3(v0))
+    drag = (k_drag * vx, k_drag * vy, k_drag * vz)
     if thrust_on:
         target = clip_norm(
             np.asarray(accel_cmd_ned_m_s2, dtype=np.float64), params.accel_limit_m_s2
-        )
+        ).tolist()
         # exact integration of the first-order lag over the step (the command held constant):
         # a(t) = target + (a0 - target) e^{-t/tau}; drag taken at the step's start
-        gap = state.accel_ned_m_s2 - target
+        a0 = state.accel_ned_m_s2.tolist()
         tau = params.tau_s
         decay = math.exp(-dt_s / tau) if tau > 0.0 else 0.0
-        accel = target + gap * decay
-        dv = (target + drag) * dt_s + gap * tau * (1.0 - decay)
-        dp = (
-            v0 * dt_s
-            + (target + drag) * dt_s * dt_s / 2.0
-            + gap * tau * (dt_s - tau * (1.0 - decay))
-        )
-        net_down = float(accel[2] + drag[2])
+        lag_v = 1.0 - decay
+        lag_p = dt_s - tau * (1.0 - decay)
+        accel_l: list[float] = []
+        dv: list[float] = []
+        dp: list[float] = []
+        for i, v0_i in enumerate((vx, vy, vz)):
+            t_i = target[i]
+            gap = a0[i] - t_i
+            net = t_i + drag[i]
+            accel_l.append(t_i + gap * decay)
+            dv.append(net * dt_s + gap * tau * lag_v)
+            dp.append(v0_i * dt_s + net * dt_s * dt_s / 2.0 + gap * tau * lag_p)
+        accel = np.array(accel_l)
+        net_down = accel_l[2] + drag[2]
     else:
         accel = np.zeros(3)
-        total = np.array([0.0, 0.0, GRAVITY_M_S2]) + drag
-        dv = total * dt_s
-        dp = v0 * dt_s + total * dt_s * dt_s / 2.0
-        net_down = float(total[2])
+        total = (0.0 + drag[0], 0.0 + drag[1], GRAVITY_M_S2 + drag[2])
+        dv = [total[i] * dt_s for i in range(3)]
+        dp = [v0_i * dt_s + total[i] * dt_s * dt_s / 2.0 for i, v0_i in enumerate((vx, vy, vz))]
+        net_down = total[2]
     if state.on_ground and net_down >= 0.0:
         # standing on the ground: nothing moves until the thrust lifts the vehicle
         return replace(state, velocity_ned_m_s=np.zeros(3), accel_ned_m_s2=accel, yaw_rad=new_yaw)
-    velocity = v0 + dv
-    position = state.position_ned_m + dp
+    p0 = state.position_ned_m.tolist()
+    velocity_l = [vx + dv[0], vy + dv[1], vz + dv[2]]
+    position_l = [p0[0] + dp[0], p0[1] + dp[1], p0[2] + dp[2]]
     on_ground = False
-    if position[2] >= 0.0 and velocity[2] >= 0.0:
-        position = np.array([position[0], position[1], 0.0])
-        velocity = np.zeros(3)
+    if position_l[2] >= 0.0 and velocity_l[2] >= 0.0:
+        position_l[2] = 0.0
+        velocity_l = [0.0, 0.0, 0.0]
         on_ground = True
     return VehicleState(
-        position_ned_m=position,
-        velocity_ned_m_s=velocity,
+        position_ned_m=np.array(position_l),
+        velocity_ned_m_s=np.array(velocity_l),
         accel_ned_m_s2=accel,
         yaw_rad=new_yaw,
         on_ground=on_ground,

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl_mock.autopilot import telemetry
 from sitl_mock.autopilot.control import Targets
+from sitl_mock.autopilot.fast_pack import pack_message
 from sitl_mock.autopilot.flight import (
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MAV_MODE_FLAG_SAFETY_ARMED,
@@ -104,7 +105,7 @@ class MockVehicle(Flight):
     def _broadcast_statustext(self, severity: int, text: str) -> None:
         for lk in self._links.values():
             msg = lk.mav.statustext_encode(severity, text.encode()[:50])
-            lk.outbox.append(msg.pack(lk.mav))
+            lk.outbox.append(pack_message(lk.mav, msg))
 
     def _after_step(self) -> None:
         if self._signing is not None:
@@ -219,13 +220,13 @@ class MockVehicle(Flight):
                 if interval <= 0.0 or self._now_s + 1e-9 < lk.next_due_s[msgid]:
                     continue
                 snap = snap or self._snapshot()
-                lk.outbox.append(telemetry.STREAMS[msgid][0](lk.mav, snap).pack(lk.mav))
+                lk.outbox.append(pack_message(lk.mav, telemetry.STREAMS[msgid][0](lk.mav, snap)))
                 # keep the phase, but do not burst to catch up after a long step
                 due = lk.next_due_s[msgid] + interval
                 lk.next_due_s[msgid] = due if due > self._now_s else self._now_s + interval
 
     def _send(self, lk: _Link, msg: Any) -> None:
-        lk.outbox.append(msg.pack(lk.mav))
+        lk.outbox.append(pack_message(lk.mav, msg))
 
     # -- internals: message handling -------------------------------------------------------------
     def _dispatch(self, lk: _Link, msg: Any) -> None:

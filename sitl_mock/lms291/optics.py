@@ -145,7 +145,8 @@ def cast_scan(
     poses = [pose_at(t) for t in sample_t]
     origins = np.array([p.origin_ned_m for p in poses])  # (S, 3)
     seg = tab.segment
-    beam_origin = origins[seg] + tab.weight * (origins[seg + 1] - origins[seg])
+    # per segment first (S - 1 rows), then per beam: the same values as indexing both ends
+    beam_origin = origins[seg] + tab.weight * (origins[1:] - origins[:-1])[seg]
     rotations = np.array([p.rotation_ned_from_scanner for p in poses])  # (S, 3, 3)
     if tilt_at is not None:
         # R_y(t) @ [x, y, 0] = [x cos t, y, -x sin t]

@@ -181,7 +181,8 @@ class World:
         for i, ob in enumerate(self.obstacles):
             c = ob.motion.position_ned_m(time_s)
             if isinstance(ob, Sphere):
-                out[i] = float(np.linalg.norm(p - c)) - ob.radius_m - radius_m
+                gap = p - c  # |gap| as np.linalg.norm computes it (sqrt of the dot), cheaper
+                out[i] = math.sqrt(float(gap.dot(gap))) - ob.radius_m - radius_m
             else:
                 sd = point_box_signed_distance(p, c, ob.half_extents_m, np.asarray(ob.yaw_rad))
                 out[i] = float(sd) - radius_m
@@ -229,7 +230,10 @@ class _Bundle:
     def of(o: FloatArray, t: FloatArray) -> _Bundle:
         t_lo, t_hi = float(t.min()), float(t.max())
         # every origin lies within half the diagonal of their bounding box from its center
-        o_lo, o_hi = o.min(axis=0), o.max(axis=0)
+        # column by column: a strided reduction over axis 0 of an (N, 3) array is slower
+        cols = o.T
+        o_lo = np.array([cols[0].min(), cols[1].min(), cols[2].min()])
+        o_hi = np.array([cols[0].max(), cols[1].max(), cols[2].max()])
         o_bar = 0.5 * (o_lo + o_hi)
         half = 0.5 * (o_hi - o_lo)
         spread = math.sqrt(float(half @ half))

@@ -288,3 +288,34 @@ def test_replay_uses_the_recorded_poses(
     assert shifted.decisions[0]["vehicle_v_ned_m_s"][0] == pytest.approx(
         result.decisions[0]["vehicle_v_ned_m_s"][0] + 1.0, abs=1e-3
     )
+
+
+def test_the_simulator_steps_every_10_ms_on_the_loops_clock() -> None:
+    """The driver's timer callbacks step the world at k * 10 ms and keep the clock on it."""
+    seen: list[tuple[float, float]] = []
+
+    def hook(c: FastControls) -> None:
+        import asyncio
+
+        seen.append((c.now_s, asyncio.get_running_loop().time()))
+
+    scenario = load_scenario("head_on")
+    fly_fast(FastRun(scenario, duration_s=1.0, on_step=hook))
+    times = [t for t, _ in seen]
+    assert times[0] == pytest.approx(0.01, abs=1e-12)
+    assert all(abs(loop_t - t) < 1e-12 for t, loop_t in seen)  # loop time = simulated time
+    assert np.allclose(np.diff(times), 0.01, atol=1e-9)
+    # after the 1 s flight the world runs on while the daemon stops (at most STOP_GRACE_S)
+    assert 1.0 < times[-1] <= 3.0 + 1e-9
+
+
+def test_a_simulator_error_ends_the_run_and_is_raised() -> None:
+    class BoomError(RuntimeError):
+        pass
+
+    def hook(c: FastControls) -> None:
+        if c.now_s >= 0.5:
+            raise BoomError("hook failed")
+
+    with pytest.raises(BoomError, match="hook failed"):
+        fly_fast(FastRun(load_scenario("head_on"), duration_s=2.0, on_step=hook))

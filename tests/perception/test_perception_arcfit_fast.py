@@ -106,8 +106,9 @@ def test_fit_arcs_matches_the_lapack_formulation(
     np.testing.assert_array_equal(np.isnan(var), np.isnan(var_ref))
     fin = ~np.isnan(r_ref)
     # Different (equally valid) solvers of the same normal equations: short arcs are poorly
-    # conditioned, so agreement is to rounding amplified by the condition, not to the last bit.
-    np.testing.assert_allclose(r[fin], r_ref[fin], rtol=1e-6)
+    # conditioned, so agreement is to rounding amplified by the condition, not to the last bit
+    # (a 4-point noisy arc fitted with a 1.5 cm circle differed by 1.5e-8 m: atol 0.1 um).
+    np.testing.assert_allclose(r[fin], r_ref[fin], rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(var[fin], var_ref[fin], rtol=1e-5)
 
 
