@@ -6,6 +6,7 @@ Bad input (CRC, length, signature) never raises: it is counted and skipped.
 
 from __future__ import annotations
 
+import binascii
 import logging
 from dataclasses import dataclass
 from typing import Any
@@ -18,6 +19,32 @@ log = logging.getLogger(__name__)
 SIGNING_EPOCH_UNIX_S = 1420070400.0
 _MARKERS = (0xFD, 0xFE)
 _MIN_FRAME = 8  # pymavlink's HEADER_LEN_V1 + 2: what it expects before a header is seen
+_V2_OVERHEAD = 12  # STX LEN INCOMPAT COMPAT SEQ SYS COMP MSGID(3) + CRC(2)
+_V2_SIGNATURE = 13
+_V1_OVERHEAD = 8  # STX LEN SEQ SYS COMP MSGID + CRC(2)
+
+
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+
+
+def mcrf4xx_crc(data: bytes, crc: int = 0xFFFF) -> int:
+    """MAVLink's X.25 checksum (CRC-16/MCRF4XX), in C speed.
+
+    CRC-16/MCRF4XX is the bit-reflected form of binascii's CRC-CCITT (poly 0x1021): running
+    ``crc_hqx`` over bit-reversed bytes from the bit-reversed start value and reversing the
+    result gives the same value as pymavlink's byte loop, ~20x faster.
+    """
+    rev = (_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8]
+    c = binascii.crc_hqx(data.translate(_REV8), rev)
+    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
+
+
+# The telemetry that streams at tens of Hz: decoded here (C-speed CRC, one struct unpack) into
+# the same pymavlink message objects, rather than through pymavlink's byte-wise Python parser.
+_FAST_TYPES: dict[int, Any] = {
+    cls.id: cls
+    for cls in (mavlink.MAVLink_attitude_message, mavlink.MAVLink_local_position_ned_message)
+}
 
 
 def signing_timestamp(unix_time_s: float) -> int:
@@ -36,11 +63,20 @@ class MavlinkCodec:
     """Wraps one ``MAVLink`` object: our identity, sequence numbers and the signing state."""
 
     def __init__(
-        self, system_id: int, component_id: int, signing: SigningSetup | None = None
+        self,
+        system_id: int,
+        component_id: int,
+        signing: SigningSetup | None = None,
+        *,
+        keep_ids: frozenset[int] | None = None,
     ) -> None:
         self.mav: Any = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
         self.bad_count = 0
+        # Message ids the owner handles; with them, :meth:`feed_datagram` drops other frames
+        # before pymavlink parses them (most telemetry: pymavlink costs ~50 us a message).
+        self.keep_ids = keep_ids
+        self.skipped_count = 0
         if signing is not None:
             if len(signing.key) != 32:
                 raise ValueError(f"signing key must be 32 bytes, got {len(signing.key)}")
@@ -100,7 +136,81 @@ class MavlinkCodec:
             log.debug("undecodable MAVLink input skipped: %s", exc)
         return out
 
+    def feed_datagram(self, data: bytes) -> list[Any]:
+        """:meth:`feed` for one whole datagram (no partial frame is held), dropping the frames
+        whose message id is not in ``keep_ids`` unparsed. A frame is dropped only when its
+        length is plausible (the datagram ends, or a start marker follows, right after it);
+        from the first byte that is not a frame start, the rest goes to pymavlink as it is.
+        Only messages with an id in ``keep_ids`` are returned."""
+        keep = self.keep_ids
+        if keep is None:
+            return self.feed(data)
+        fast = _FAST_TYPES if self.mav.signing.secret_key is None else {}
+        n = len(data)
+        i = 0
+        kept: list[bytes] = []
+        out: list[Any] = []
+        start = 0  # of the bytes not yet dropped
+        while i + 10 <= n:
+            marker = data[i]
+            if marker == 0xFD:
+                msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+                total = data[i + 1] + _V2_OVERHEAD + (_V2_SIGNATURE if data[i + 2] & 1 else 0)
+            elif marker == 0xFE:
+                msg_id = data[i + 5]
+                total = data[i + 1] + _V1_OVERHEAD
+            else:
+                break
+            end = i + total
+            if end > n or (end < n and data[end] not in _MARKERS):
+                break
+            if msg_id not in keep:
+                if i > start:
+                    kept.append(data[start:i])
+                start = end
+                self.skipped_count += 1
+            elif marker == 0xFD and msg_id in fast and not data[i + 2] & 1:
+                msg = _decode_fast(fast[msg_id], data, i, end)
+                if msg is not None:
+                    if i > start:  # in wire order: what came before it first
+                        kept.append(data[start:i])
+                    if kept:
+                        out += self.feed(b"".join(kept))
+                        kept = []
+                    out.append(msg)
+                    start = end
+            i = end
+        if start:
+            kept.append(data[start:])
+            data = b"".join(kept)
+        if data:
+            # what pymavlink parsed after a bail-out may hold other messages still
+            out += [m for m in self.feed(data) if m.get_msgId() in keep]
+        return out
+
     def encode(self, msg: Any) -> bytes:
         buf: bytes = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
+
+
+def _decode_fast(cls: Any, data: bytes, i: int, end: int) -> Any | None:
+    """The unsigned MAVLink 2 frame ``data[i:end]`` of type ``cls`` as pymavlink's ``decode``
+    makes it, or None when its CRC fails (pymavlink then judges and counts it)."""
+    crc = mcrf4xx_crc(bytes((cls.crc_extra,)), mcrf4xx_crc(data[i + 1 : end - 2]))
+    if crc != data[end - 2] | (data[end - 1] << 8):
+        return None
+    size = cls.unpacker.size
+    payload = data[i + 10 : end - 2]
+    if len(payload) < size:
+        payload += bytes(size - len(payload))  # MAVLink 2 drops trailing zero bytes
+    msg = cls(*cls.unpacker.unpack(payload[:size]))
+    msg._signed = False
+    msgbuf = bytearray(data[i:end])
+    msg._msgbuf = msgbuf
+    msg._payload = msgbuf[6:-2]
+    msg._crc = crc
+    msg._header = mavlink.MAVLink_header(
+        cls.id, data[i + 2], data[i + 3], data[i + 1], data[i + 4], data[i + 5], data[i + 6]
+    )
+    return msg

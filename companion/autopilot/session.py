@@ -13,7 +13,6 @@ answers the parameter protocol; publishes OBSTACLE_DISTANCE and STATUSTEXT.
 
 from __future__ import annotations
 
-import binascii
 import logging
 import math
 import struct
@@ -25,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.autopilot.codec import MavlinkCodec, SigningSetup
+from companion.autopilot.codec import MavlinkCodec, SigningSetup, mcrf4xx_crc
 from companion.autopilot.commands import CommandLong, CommandSender
 from companion.autopilot.modes import AutopilotKind, FlightMode, decode_mode
 from companion.autopilot.obstacles import ObstacleDistance
@@ -48,6 +47,20 @@ from companion.autopilot.takeover import (
 from companion.errors import LocalUsageError
 
 log = logging.getLogger(__name__)
+
+HANDLED_MESSAGE_IDS = frozenset(
+    (
+        mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE,
+        mavlink.MAVLINK_MSG_ID_COMMAND_ACK,
+        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+        mavlink.MAVLINK_MSG_ID_PARAM_SET,
+    )
+)
+"""The messages :meth:`MavlinkSession._dispatch` acts on; other frames in a datagram are dropped
+before they are parsed (counted in ``codec.skipped_count``)."""
 
 TapCallback = Callable[[str, float, bytes], None]
 """Raw-bytes tap: (direction "in" or "out", companion time in s, the bytes)."""
@@ -75,19 +88,6 @@ CRC_EXTRA_OBSTACLE_DISTANCE = 23
 # extensions (in definition order): increment_f, angle_offset, frame
 _OBSTACLE_PAYLOAD = struct.Struct("<Q72HHHBBffB")
 _V2_HEADER = struct.Struct("<BBBBBBBHB")
-_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
-
-
-def mcrf4xx_crc(data: bytes, crc: int = 0xFFFF) -> int:
-    """MAVLink's X.25 checksum (CRC-16/MCRF4XX), in C speed.
-
-    CRC-16/MCRF4XX is the bit-reflected form of binascii's CRC-CCITT (poly 0x1021): running
-    ``crc_hqx`` over bit-reversed bytes from the bit-reversed start value and reversing the
-    result gives the same value as pymavlink's byte loop, ~20x faster.
-    """
-    rev = (_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8]
-    c = binascii.crc_hqx(data.translate(_REV8), rev)
-    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
 
 
 def frame_v2(
@@ -186,7 +186,13 @@ class MavlinkSession:
         self.passive = passive
         self.heartbeat_hooks: list[Callable[[FlightMode, bool, float], None]] = []
         self.lost_hooks: list[Callable[[float], None]] = []
-        self.codec = MavlinkCodec(settings.system_id, settings.component_id, signing)
+        # Datagrams hold whole frames: the codec drops the telemetry we do not use unparsed.
+        self.codec = MavlinkCodec(
+            settings.system_id,
+            settings.component_id,
+            signing,
+            keep_ids=HANDLED_MESSAGE_IDS if datagrams else None,
+        )
         self.parameters = parameters if parameters is not None else ParameterStore()
         self.poses = PoseHistory(settings.pose_history)
         self.machine = TakeoverMachine(settings.takeover)
@@ -275,7 +281,10 @@ class MavlinkSession:
             tap("in", now_s, data)
         if self.datagrams:
             self.codec.discard_partial()
-        for msg in self.codec.feed(data):
+            messages = self.codec.feed_datagram(data)
+        else:
+            messages = self.codec.feed(data)
+        for msg in messages:
             self.stats.packets_in += 1
             try:
                 self._dispatch(msg, now_s)
@@ -299,6 +308,7 @@ class MavlinkSession:
         )
 
     def _dispatch(self, msg: Any, now_s: float) -> None:
+        # Keep HANDLED_MESSAGE_IDS in step with the types handled here.
         t = msg.get_type()
         if t == "HEARTBEAT":
             self._on_heartbeat(msg, now_s)

@@ -67,8 +67,11 @@ class TappedTransport(Lms2xxTransport):
         await self.inner.close()
 
     async def read(self) -> bytes:
+        return await self.read_at_least(1)
+
+    async def read_at_least(self, count: int) -> bytes:
         try:
-            data = await self.inner.read()
+            data = await (self.inner.read() if count <= 1 else self.inner.read_at_least(count))
         except BaseException:
             self.events_completed()  # the link is going away: report what it received
             raise
@@ -83,6 +86,9 @@ class TappedTransport(Lms2xxTransport):
             if self._held_bytes >= MAX_HELD_BYTES:
                 self.events_completed()
         return data
+
+    def release_held(self) -> None:
+        self.inner.release_held()
 
     def events_completed(self) -> None:
         """The chunk just read completed a telegram (or an ACK, a NAK, a discard): report the

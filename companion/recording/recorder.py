@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import struct
 from collections.abc import Callable, Mapping, Sequence
@@ -101,6 +102,30 @@ def pose_to_record(sample: PoseSample) -> dict[str, Any]:
         "pitch_rad": float(sample.pitch_rad),
         "yaw_rad": float(sample.yaw_rad),
     }
+
+
+_POSE_JSON = (
+    '{"time_s":%r,"position_ned_m":[%r,%r,%r],"velocity_ned_m_s":[%r,%r,%r],'
+    '"roll_rad":%r,"pitch_rad":%r,"yaw_rad":%r}'
+)
+
+
+def pose_json(sample: PoseSample) -> bytes:
+    """``json.dumps(pose_to_record(sample))`` (compact), byte for byte, without the encoder's
+    per-call set-up (one pose arrives with every telemetry message); ValueError on a non-finite
+    value, as the encoder raises."""
+    values = (
+        float(sample.time_s),
+        *np.asarray(sample.position_ned_m, dtype=np.float64).tolist(),
+        *np.asarray(sample.velocity_ned_m_s, dtype=np.float64).tolist(),
+        float(sample.roll_rad),
+        float(sample.pitch_rad),
+        float(sample.yaw_rad),
+    )
+    if len(values) != 10 or not all(map(math.isfinite, values)):
+        # the generic path: its own error for NaN, any shape
+        return json.dumps(pose_to_record(sample), separators=(",", ":"), allow_nan=False).encode()
+    return (_POSE_JSON % values).encode()  # %r of a float is what json writes for it
 
 
 def _same_pose(a: PoseSample, b: PoseSample) -> bool:
@@ -273,7 +298,12 @@ class Recorder:
     def json(self, topic: str, obj: Mapping[str, Any], time_s: float) -> None:
         """Record a decision or an event (a JSON object)."""
         payload = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_plain)
-        self._add(topic, payload.encode(), time_s)
+        self.json_bytes(topic, payload.encode(), time_s)
+
+    def json_bytes(self, topic: str, payload: bytes, time_s: float) -> None:
+        """Record a JSON object already encoded (compact UTF-8); every JSON message, :meth:`json`
+        and :meth:`poses` included, is written through here."""
+        self._add(topic, payload, time_s)
 
     def poses(self, samples: Sequence[PoseSample], time_s: float) -> int:
         """Record the samples of ``samples`` (a pose history, oldest first) not yet recorded, at
@@ -289,7 +319,7 @@ class Recorder:
                 break
             start -= 1
         for sample in samples[start:]:
-            self.json(topics.POSES, pose_to_record(sample), time_s)
+            self.json_bytes(topics.POSES, pose_json(sample), time_s)
         if start < len(samples):
             self._last_pose = samples[-1]
         return len(samples) - start

@@ -37,6 +37,7 @@ from . import requests
 from .client_options import LARGEST_REPLY_BYTES, LinkHealth, Lms2xxOptions, wire_time_s
 from .codec import Ack, Discarded, Event, Lms2xxCodec, Nak, Telegram
 from .constants import (
+    FRAME_OVERHEAD_BYTES,
     MODE_CHANGE_BAD_PASSWORD,
     MODE_CONTINUOUS_ALL,
     MODE_ON_REQUEST,
@@ -166,6 +167,7 @@ class Lms2xxLink:
         self.route_scans = False  # B0h telegrams go to the scan queue (set just before 20h 24h)
         self._replies: asyncio.Queue[_Rx | LinkLost] = asyncio.Queue()
         self._awaiting_reply = False  # a request() is in progress: replies are kept for it
+        self._telegram_bytes = 0  # wire length of the last measured-values telegram routed
         self._scans = _ScanQueue()
         self._reader: asyncio.Task[None] | None = None
 
@@ -195,9 +197,23 @@ class Lms2xxLink:
         # A transport may want to know which chunks completed something (a recording tap
         # joins the others to the next one that does): an optional ``events_completed()``.
         completed: Callable[[], None] | None = getattr(self.transport, "events_completed", None)
+        read_at_least: Callable[[int], Awaitable[bytes]] | None = getattr(
+            self.transport, "read_at_least", None
+        )
+        codec = self.codec
         try:
             while True:
-                chunk = await self.transport.read()
+                # While streaming, the transport may hold a telegram's chunks until the codec
+                # can complete it (one wake-up per telegram, not per chunk; same events, same
+                # stamps). While a request waits for its reply, bytes are read as they come.
+                want = codec.awaiting
+                if want <= 1 and not codec.buffered:
+                    want = self._telegram_bytes  # between telegrams: the next is like the last
+                hold = self.streaming and not self._awaiting_reply
+                if read_at_least is not None and hold and want > 1:
+                    chunk = await read_at_least(want)
+                else:
+                    chunk = await self.transport.read()
                 now_s = self.clock()
                 events = self.codec.feed(chunk)
                 for event in events:
@@ -215,6 +231,8 @@ class Lms2xxLink:
             return  # counted by the codec's stats
         if isinstance(event, Telegram) and event.command == RPL_MEASURED:
             if self.route_scans:
+                # STX ADR LEN LEN CRC CRC, the command and the status byte around the data
+                self._telegram_bytes = len(event.data) + FRAME_OVERHEAD_BYTES + 2
                 self._on_measured(event, now_s)
             else:  # a stream left running by an earlier session, until we stop it
                 self.health.stray_scans += 1
@@ -336,6 +354,9 @@ class Lms2xxLink:
         ignored; 92h means the sensor refused the command.
         """
         self._awaiting_reply = True
+        release: Callable[[], None] | None = getattr(self.transport, "release_held", None)
+        if release is not None:
+            release()  # the reader may be holding a telegram's chunks: the reply must not wait
         try:
             return await self._request(request, reply_command, what, timeout_s, attempts)
         finally:

@@ -144,11 +144,24 @@ class Lms2xxCodec:
         # Bytes before this buffer index lie inside a frame that failed its CRC: a 06h/15h there
         # is data, not an ACK/NAK.
         self._quiet = 0
+        self._awaiting = 1
 
     @property
     def buffered(self) -> int:
         """Bytes held for a frame not yet complete."""
         return len(self._buf)
+
+    @property
+    def awaiting(self) -> int:
+        """Bytes that must still arrive before the frame in progress (or a candidate already
+        seen inside it, or a header to judge) can complete; 1 when nothing is known.
+
+        A reader may hold the bytes it receives until this many are there (one wake-up per
+        telegram instead of one per chunk; a 500 kBd telegram arrives in several). The events
+        are the same however the bytes are cut. On a stream of well-formed frames they also
+        come out with the same chunk; only when the frame in progress is corrupt can a good
+        frame hidden in bytes not yet fed come out later: at the corrupt frame's claimed end."""
+        return self._awaiting
 
     def reset(self) -> None:
         """Drop a partial frame (e.g. after a timeout); counted as discarded, reason "reset"."""
@@ -157,6 +170,7 @@ class Lms2xxCodec:
         self._base += len(self._buf)
         self._buf.clear()
         self._quiet = 0
+        self._awaiting = 1
         self._la_reset()
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[Event]:
@@ -166,6 +180,7 @@ class Lms2xxCodec:
         buf += data
         n = len(buf)
         pos = 0
+        awaiting = 1
         while pos < n:
             if buf[pos] != STX:
                 nxt = buf.find(_STX_BYTES, pos)
@@ -175,6 +190,7 @@ class Lms2xxCodec:
                 continue
             verdict = self._header(buf, pos, n)
             if verdict is None:
+                awaiting = HEADER_BYTES + 1 - (n - pos)
                 break  # header not complete yet
             if isinstance(verdict, str):
                 echo = self._echo_length(buf, pos, n) if verdict == "address" else 0
@@ -204,6 +220,7 @@ class Lms2xxCodec:
                 continue
             inner = self._look_ahead(buf, pos, n)
             if inner is None:
+                awaiting = self._awaiting_frame(pos + total, n)
                 break
             self._count_discard(inner - pos, "cut short")
             events.append(Discarded(inner - pos, "cut short"))
@@ -212,9 +229,21 @@ class Lms2xxCodec:
             del buf[:pos]
             self._base += pos
             self._quiet = max(0, self._quiet - pos)
+        self._awaiting = max(1, awaiting)
         return events
 
     # -- internals ---------------------------------------------------------------------------
+    def _awaiting_frame(self, end: int, n: int) -> int:
+        """Bytes until the head frame (ending at buffer index ``end``) or an inner candidate
+        could complete, or an inner STX still waiting for its header could be judged."""
+        base = self._base
+        if self._la_scan - base < n:
+            # an STX among the last bytes: its header completes within HEADER_BYTES + 1
+            end = min(end, self._la_scan - base + HEADER_BYTES + 1)
+        if self._la_heap:
+            end = min(end, self._la_heap[0][0] - base)
+        return end - n
+
     def _header(self, buf: bytearray, p: int, n: int) -> int | str | None:
         """Total frame length of the candidate at ``p``, a reason to reject it, or None (wait)."""
         have = n - p

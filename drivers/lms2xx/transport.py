@@ -81,6 +81,18 @@ class Lms2xxTransport(ABC):
     @abstractmethod
     async def read(self) -> bytes: ...
 
+    async def read_at_least(self, count: int) -> bytes:
+        """Like :meth:`read`, told that nothing can complete before ``count`` bytes are there
+        (the codec's ``awaiting``): a backend may hold what it receives until then, saving the
+        reader a wake-up per chunk. The end of the link is reported with what was held, so a
+        wrong hint delays bytes but never loses them. Default: :meth:`read`."""
+        return await self.read()
+
+    def release_held(self) -> None:
+        """End the wait of a :meth:`read_at_least` in progress: it returns what is held now,
+        or with the next byte (a request was sent: its reply must not wait)."""
+        return None
+
     @abstractmethod
     async def write(self, data: bytes) -> None: ...
 
@@ -146,9 +158,65 @@ class _ChunkQueue:
                 return
 
 
+class _InputBuffer:
+    """Bytes received by a callback-driven backend, waiting for ``read``: the reader is woken
+    only once it has the bytes it asked for (or the link ended), not on every chunk."""
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self._want = 1
+        self._waiter: asyncio.Future[None] | None = None
+        self.closed_reason: BaseException | None = None
+        self.closed = False
+        self.closed_event = asyncio.Event()
+
+    def put(self, data: bytes) -> None:
+        if self.closed:
+            return
+        self._buf += data
+        waiter = self._waiter
+        if waiter is not None and len(self._buf) >= self._want and not waiter.done():
+            waiter.set_result(None)
+
+    def close(self, reason: BaseException | None) -> None:
+        if not self.closed:
+            self.closed = True
+            self.closed_reason = reason
+            self.closed_event.set()
+            waiter = self._waiter
+            if waiter is not None and not waiter.done():
+                waiter.set_result(None)
+
+    async def get(self, count: int = 1) -> bytes | None:
+        """All bytes held, once there are ``count`` (at least one) or the link ended; None at
+        the end of the link when nothing is held."""
+        self._want = max(1, count)
+        while len(self._buf) < self._want and not self.closed:
+            self._waiter = asyncio.get_running_loop().create_future()
+            try:
+                await self._waiter
+            finally:
+                self._waiter = None
+        if not self._buf:
+            return None
+        data = bytes(self._buf)
+        self._buf.clear()
+        return data
+
+    def release(self) -> None:
+        """Wake a waiting ``get`` with what is held now (or with the next byte)."""
+        self._want = 1
+        waiter = self._waiter
+        if waiter is not None and self._buf and not waiter.done():
+            waiter.set_result(None)
+
+    def drain(self) -> None:
+        self._buf.clear()
+
+
 # -- serial --------------------------------------------------------------------------------------
 class _SerialProtocol(asyncio.Protocol):
-    def __init__(self, chunks: _ChunkQueue) -> None:
+    def __init__(self, chunks: _InputBuffer) -> None:
         self._chunks = chunks
 
     def data_received(self, data: bytes) -> None:
@@ -176,7 +244,7 @@ class SerialTransport(Lms2xxTransport):
         self.device = device
         self.description = device
         self._baud = check_baud(baud)
-        self._chunks = _ChunkQueue()
+        self._chunks = _InputBuffer()
         self._transport: Any = None  # serial_asyncio_fast.SerialTransport (untyped library)
 
     @property
@@ -200,7 +268,7 @@ class SerialTransport(Lms2xxTransport):
         if self._transport is not None:  # the library already gave up on it (link lost)
             self._transport.close()
             self._transport = None
-        self._chunks = _ChunkQueue()
+        self._chunks = _InputBuffer()
         chunks = self._chunks
         loop = asyncio.get_running_loop()
         try:
@@ -234,9 +302,15 @@ class SerialTransport(Lms2xxTransport):
         self._chunks.close(None)
 
     async def read(self) -> bytes:
+        return await self.read_at_least(1)
+
+    def release_held(self) -> None:
+        self._chunks.release()
+
+    async def read_at_least(self, count: int) -> bytes:
         if self._transport is None:
             raise TransportClosedError(f"serial port {self.device} is not open")
-        data = await self._chunks.get()
+        data = await self._chunks.get(count)
         if data is None:
             reason = self._chunks.closed_reason
             raise TransportClosedError(
@@ -290,6 +364,46 @@ class SerialTransport(Lms2xxTransport):
 
 
 # -- TCP (serial-to-Ethernet converter) ----------------------------------------------------------
+class _TcpProtocol(asyncio.Protocol):
+    """Received bytes into an :class:`_InputBuffer`; write flow control for ``drain``."""
+
+    def __init__(self) -> None:
+        self.input = _InputBuffer()
+        self._resume: asyncio.Future[None] | None = None  # set while the socket is full
+
+    def data_received(self, data: bytes) -> None:
+        self.input.put(data)
+
+    def eof_received(self) -> bool | None:
+        return None  # close the transport: connection_lost follows
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.input.close(exc)
+        self._wake_writer(exc)
+
+    def pause_writing(self) -> None:
+        if self._resume is None:
+            self._resume = asyncio.get_running_loop().create_future()
+
+    def resume_writing(self) -> None:
+        self._wake_writer(None)
+
+    def _wake_writer(self, exc: Exception | None) -> None:
+        resume, self._resume = self._resume, None
+        if resume is not None and not resume.done():
+            if exc is None:
+                resume.set_result(None)
+            else:
+                resume.set_exception(ConnectionError(str(exc)))
+
+    async def drain(self) -> None:
+        """Wait while the socket's send buffer is over its high-water mark."""
+        if self.input.closed:
+            raise ConnectionError("connection lost")
+        if self._resume is not None:
+            await asyncio.shield(self._resume)
+
+
 class TcpTransport(Lms2xxTransport):
     """A TCP connection to a serial-to-Ethernet converter in front of the scanner.
 
@@ -321,12 +435,12 @@ class TcpTransport(Lms2xxTransport):
         self.on_set_baud = on_set_baud
         self.write_timeout_s = write_timeout_s
         self._baud = line_baud
-        self._reader: asyncio.StreamReader | None = None
-        self._writer: asyncio.StreamWriter | None = None
+        self._transport: asyncio.Transport | None = None
+        self._protocol: _TcpProtocol | None = None
 
     @property
     def is_open(self) -> bool:
-        return self._writer is not None and not self._writer.is_closing()
+        return self._transport is not None and not self._transport.is_closing()
 
     @property
     def baud(self) -> int | None:
@@ -339,32 +453,46 @@ class TcpTransport(Lms2xxTransport):
     async def open(self) -> None:
         if self.is_open:
             return
+        loop = asyncio.get_running_loop()
         try:
             async with asyncio.timeout(self.connect_timeout_s):
-                self._reader, self._writer = await asyncio.open_connection(self.host, self.port)
+                transport, protocol = await loop.create_connection(
+                    _TcpProtocol, self.host, self.port
+                )
         except (OSError, TimeoutError) as exc:
             raise TransportError(
                 f"cannot connect to {self.description}: {exc or 'timed out'}; check that the "
                 "serial-to-Ethernet converter is powered, its address and port, and the network"
             ) from exc
+        self._transport, self._protocol = transport, protocol
 
     async def close(self) -> None:
-        writer, self._writer, self._reader = self._writer, None, None
-        if writer is not None:
-            writer.close()
-            with contextlib.suppress(OSError, ConnectionError):
-                await writer.wait_closed()
+        transport, self._transport = self._transport, None
+        protocol, self._protocol = self._protocol, None
+        if transport is not None and protocol is not None:
+            transport.close()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(protocol.input.closed_event.wait(), _CLOSE_WAIT_S)
 
     async def read(self) -> bytes:
-        if self._reader is None:
+        return await self.read_at_least(1)
+
+    def release_held(self) -> None:
+        if self._protocol is not None:
+            self._protocol.input.release()
+
+    async def read_at_least(self, count: int) -> bytes:
+        protocol = self._protocol
+        if protocol is None:
             raise TransportClosedError(f"{self.description} is not connected")
-        try:
-            data = await self._reader.read(4096)
-        except (OSError, ConnectionError) as exc:
-            raise TransportClosedError(
-                f"{self.description} failed while reading: {exc}; check the converter and network"
-            ) from exc
-        if not data:
+        data = await protocol.input.get(count)
+        if data is None:
+            reason = protocol.input.closed_reason
+            if reason is not None:
+                raise TransportClosedError(
+                    f"{self.description} failed while reading: {reason}; check the converter "
+                    "and network"
+                ) from reason
             raise TransportClosedError(
                 f"{self.description} closed by the converter; check its power and that no other "
                 "client took the connection"
@@ -372,15 +500,15 @@ class TcpTransport(Lms2xxTransport):
         return data
 
     async def write(self, data: bytes) -> None:
-        if self._writer is None or self._writer.is_closing():
+        transport, protocol = self._transport, self._protocol
+        if transport is None or protocol is None or transport.is_closing():
             raise TransportClosedError(f"{self.description} is not connected")
-        writer = self._writer
         try:
-            writer.write(data)
+            transport.write(data)
             async with asyncio.timeout(self.write_timeout_s):
-                await writer.drain()
+                await protocol.drain()
         except TimeoutError as exc:
-            writer.transport.abort()  # wedged: drop it, the reader sees the end and we reconnect
+            transport.abort()  # wedged: drop it, the reader sees the end and we reconnect
             raise TransportClosedError(
                 f"{self.description} took no data for {self.write_timeout_s:g} s; dropped the "
                 "connection: check that the converter is powered and reachable, and that no "

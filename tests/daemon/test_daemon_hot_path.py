@@ -50,9 +50,9 @@ class OrderRecorder(Recorder):
         super().__init__(io.BytesIO(), clock=lambda: 0.0)
         self.log = log
 
-    def json(self, topic: str, obj: Any, time_s: float) -> None:
-        self.log.append(topic)
-        super().json(topic, obj, time_s)
+    def json_bytes(self, topic: str, payload: bytes, time_s: float) -> None:
+        self.log.append(topic)  # every JSON message (decisions, poses) passes here
+        super().json_bytes(topic, payload, time_s)
 
     def tick(self, now_s: float | None = None, *, idle: bool = False) -> None:
         self.log.append("tick idle" if idle else "tick")
