@@ -165,6 +165,9 @@ class MavlinkCodec:
             if end > n or (end < n and data[end] not in _MARKERS):
                 break
             if msg_id not in keep:
+                if not _crc_ok(data, i, end, msg_id, signed=marker == 0xFD and data[i + 2] & 1):
+                    # a corrupt length could swallow a frame we need: pymavlink resyncs
+                    break
                 if i > start:
                     kept.append(data[start:i])
                 start = end
@@ -192,6 +195,18 @@ class MavlinkCodec:
         buf: bytes = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
+
+
+def _crc_ok(data: bytes, i: int, end: int, msg_id: int, *, signed: bool | int) -> bool:
+    """Whether the frame ``data[i:end]`` of id ``msg_id`` passes its CRC (with the dialect's
+    crc_extra). A frame is dropped unparsed only then: a length byte hit by noise must not
+    make us skip the HEARTBEAT behind it. Ids outside the dialect and signed frames: False
+    (pymavlink judges them)."""
+    cls = mavlink.mavlink_map.get(msg_id)
+    if cls is None or signed:
+        return False
+    crc = mcrf4xx_crc(bytes((cls.crc_extra,)), mcrf4xx_crc(data[i + 1 : end - 2]))
+    return bool(crc == data[end - 2] | (data[end - 1] << 8))
 
 
 def _decode_fast(cls: Any, data: bytes, i: int, end: int) -> Any | None:

@@ -37,7 +37,7 @@ from . import requests
 from .client_options import LARGEST_REPLY_BYTES, LinkHealth, Lms2xxOptions, wire_time_s
 from .codec import Ack, Discarded, Event, Lms2xxCodec, Nak, Telegram
 from .constants import (
-    FRAME_OVERHEAD_BYTES,
+    HEADER_BYTES,
     MODE_CHANGE_BAD_PASSWORD,
     MODE_CONTINUOUS_ALL,
     MODE_ON_REQUEST,
@@ -167,7 +167,6 @@ class Lms2xxLink:
         self.route_scans = False  # B0h telegrams go to the scan queue (set just before 20h 24h)
         self._replies: asyncio.Queue[_Rx | LinkLost] = asyncio.Queue()
         self._awaiting_reply = False  # a request() is in progress: replies are kept for it
-        self._telegram_bytes = 0  # wire length of the last measured-values telegram routed
         self._scans = _ScanQueue()
         self._reader: asyncio.Task[None] | None = None
 
@@ -208,7 +207,10 @@ class Lms2xxLink:
                 # stamps). While a request waits for its reply, bytes are read as they come.
                 want = codec.awaiting
                 if want <= 1 and not codec.buffered:
-                    want = self._telegram_bytes  # between telegrams: the next is like the last
+                    # Between telegrams: only a header's worth. Guessing "the next is as long as
+                    # the last" would hold a shorter one until more bytes came, for ever at the
+                    # end of a stream; from the header on the codec knows the exact length.
+                    want = HEADER_BYTES + 1
                 hold = self.streaming and not self._awaiting_reply
                 if read_at_least is not None and hold and want > 1:
                     chunk = await read_at_least(want)
@@ -231,8 +233,6 @@ class Lms2xxLink:
             return  # counted by the codec's stats
         if isinstance(event, Telegram) and event.command == RPL_MEASURED:
             if self.route_scans:
-                # STX ADR LEN LEN CRC CRC, the command and the status byte around the data
-                self._telegram_bytes = len(event.data) + FRAME_OVERHEAD_BYTES + 2
                 self._on_measured(event, now_s)
             else:  # a stream left running by an earlier session, until we stop it
                 self.health.stray_scans += 1

@@ -70,6 +70,39 @@ def test_a_frame_with_a_wrong_length_is_not_skipped_blindly() -> None:
     assert [m.get_type() for m in got] == ["HEARTBEAT"]
 
 
+def test_a_corrupt_length_that_swallows_a_heartbeat_is_caught_by_the_crc() -> None:
+    """SYS_STATUS's length byte hit so that its claimed end is the datagram's: skipping it on
+    its length alone would drop the HEARTBEAT behind it (a pilot's mode change seen a second
+    late). Its CRC fails, so pymavlink resyncs and the HEARTBEAT comes through."""
+    sys_status, heartbeat = _FRAMES[3], _FRAMES[0]
+    broken = bytearray(sys_status)
+    broken[1] = len(sys_status) - 12 + len(heartbeat)  # 12: MAVLink 2 header + CRC
+    codec = MavlinkCodec(1, 1, keep_ids=HANDLED_MESSAGE_IDS)
+    got = codec.feed_datagram(bytes(broken) + heartbeat)
+    assert [m.get_type() for m in got] == ["HEARTBEAT"]
+    assert codec.skipped_count == 0
+
+
+@given(
+    st.lists(st.sampled_from(range(len(_FRAMES))), min_size=2, max_size=5),
+    st.integers(0, 4),
+    st.integers(1, 9),
+    st.integers(0, 255),
+)
+def test_one_corrupt_header_byte_never_costs_a_message_pymavlink_keeps(
+    picks: list[int], which: int, at: int, value: int
+) -> None:
+    frames = [bytearray(_FRAMES[i]) for i in picks]
+    frames[which % len(frames)][at] = value
+    data = b"".join(bytes(f) for f in frames)
+    want = [m.get_type() for m in _kept(MavlinkCodec(1, 1).feed(data))]
+    got = [
+        m.get_type() for m in MavlinkCodec(1, 1, keep_ids=HANDLED_MESSAGE_IDS).feed_datagram(data)
+    ]
+    for kind in set(want):
+        assert got.count(kind) >= want.count(kind), (want, got)
+
+
 @given(st.binary(max_size=300))
 def test_garbage_datagrams_never_raise(data: bytes) -> None:
     codec = MavlinkCodec(1, 1, keep_ids=HANDLED_MESSAGE_IDS)

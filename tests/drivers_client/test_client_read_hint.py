@@ -90,3 +90,56 @@ async def test_release_hands_over_what_is_held_at_once() -> None:
 def _held(t: TcpTransport) -> int:
     protocol = t._protocol
     return 0 if protocol is None else len(protocol.input._buf)
+
+
+def _b0(n_values: int) -> bytes:
+    data = n_values.to_bytes(2, "little") + b"".join(
+        (1000 + i).to_bytes(2, "little") for i in range(n_values)
+    )
+    return encode_frame(0xB0, data, address=0x80, status=0x10)
+
+
+@pytest.mark.timeout(20)
+async def test_a_shorter_telegram_after_longer_ones_is_not_held() -> None:
+    """Three 361-value scans, then a 181-value one and silence: every scan comes out at once
+    (a reader that guessed "the next is as long as the last" held the short one for ever)."""
+    import time
+
+    from drivers.lms2xx.client_link import Lms2xxLink
+    from drivers.lms2xx.client_options import LinkHealth, Lms2xxOptions
+    from drivers.lms2xx.scan import Scan
+
+    async def handle(_reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        for n in (361, 361, 361, 181):
+            writer.write(_b0(n))
+            await writer.drain()
+            await asyncio.sleep(0.0133)
+        await asyncio.sleep(5.0)
+        writer.close()
+
+    server = await asyncio.start_server(handle, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    async with server:
+        tr = TcpTransport("127.0.0.1", port)
+        await tr.open()
+        link = Lms2xxLink(
+            tr,
+            Lms2xxOptions(),
+            codec=Lms2xxCodec("host"),
+            health=LinkHealth(),
+            clock=time.monotonic,
+            sleep=asyncio.sleep,
+            sensor_baud=500000,
+        )
+        link.route_scans = True
+        link.streaming = True
+        link.start()
+        try:
+            counts = []
+            for _ in range(4):
+                scan = await link.next_scan(1.0)
+                assert isinstance(scan, Scan), scan
+                counts.append(len(scan.ranges_m))
+            assert counts == [361, 361, 361, 181]
+        finally:
+            await link.close()
