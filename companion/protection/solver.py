@@ -277,11 +277,11 @@ def decide(
             rs[k],
             ids,
         )
-    key = tuple(sorted([-1 - i if (tid := ids[i]) is None else tid for i in hot]))
-    if hint is not None and (
-        hint.threat_key != key or hint.scans_since_global + 1 >= GLOBAL_EVERY_SCANS
-    ):
-        hint = None  # new threats, or time for a global search
+    key: tuple[int, ...] | None = None
+    if hint is not None:
+        key = _threat_key(ids, hot)
+        if hint.threat_key != key or hint.scans_since_global + 1 >= GLOBAL_EVERY_SCANS:
+            hint = None  # new threats, or time for a global search
     v_new, feasible, reason, how = _solve(v_r, ps, vos, rs, hot, altitude_m, cfg, hint)
     accel = _command(v_new, v_r, cfg)
     d_new = math.inf
@@ -314,13 +314,22 @@ def decide(
         safety_radius_m=rs[k],
         track_ids=ids,
         search=how,
+        # only a searched answer is worth refining next scan (the cheap exact paths need no
+        # start, and building a hint on each of them cost the single-obstacle path ~10 %)
         hint=Hint(
             v_new,
             feasible,
-            key,
+            key if key is not None else _threat_key(ids, hot),
             hint.scans_since_global + 1 if hint is not None and how == "warm" else 0,
-        ),
+        )
+        if how
+        else None,
     )
+
+
+def _threat_key(ids: tuple[int | None, ...] | list[int | None], hot: list[int]) -> tuple[int, ...]:
+    """The threats' identity for a hint: track ids, or ``-1 - index`` without one."""
+    return tuple(sorted([-1 - i if (tid := ids[i]) is None else tid for i in hot]))
 
 
 def _solve(
