@@ -19,6 +19,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from sitl_mock.world.geometry import rotation_zyx
+
 Vec3 = NDArray[np.float64]
 GRAVITY_M_S2 = 9.80665
 
@@ -68,17 +70,8 @@ def rot_z(yaw_rad: float) -> NDArray[np.float64]:
 
 
 def ned_from_body(roll_rad: float, pitch_rad: float, yaw_rad: float) -> NDArray[np.float64]:
-    """Rotation of body FRD into local NED, aerospace ZYX (yaw, pitch, roll)."""
-    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
-    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
-    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    """Rotation of body FRD into local NED, aerospace ZYX (yaw, pitch, roll): the world's."""
+    return rotation_zyx(roll_rad, pitch_rad, yaw_rad)
 
 
 def attitude_from_accel(accel_ned_m_s2: Vec3, yaw_rad: float) -> tuple[float, float]:
