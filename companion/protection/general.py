@@ -334,13 +334,28 @@ def search(pr: Problem) -> FloatArray | None:
     t = params0[ci, starts[ci, si]].copy()
     v = v0[ci, starts[ci, si]].copy()
     c = cur_c[ci, si].copy()
-    offsets = _ZOOM_OFFSETS
-    step = step0
+    c, v = _zoom(chk, curves.take(ci), t, c, v, step0, ZOOM_LEVELS)
+    k = int(np.argmin(c))
+    if c[k] < best_c:
+        best_v = v[k]
+    return None if best_v is None else np.asarray(best_v, dtype=np.float64)
+
+
+def _zoom(
+    chk: _Checker,
+    curves: _Curves,
+    t: FloatArray,
+    c: FloatArray,
+    v: FloatArray,
+    step: float,
+    levels: int,
+) -> tuple[FloatArray, FloatArray]:
+    """Refine each curve's best parameter ``t`` (cost ``c``, velocity ``v``, updated in place)
+    by ``levels`` rounds of ZOOM_SAMPLES samples around it, the window shrinking each round."""
     j_all = np.arange(t.shape[0])
-    zoomed = curves.take(ci)
-    for _ in range(ZOOM_LEVELS):
-        params = t[:, None] + step * offsets[None, :]
-        cs, vs = _costs(chk, zoomed, params, None)
+    for _ in range(levels):
+        params = t[:, None] + step * _ZOOM_OFFSETS[None, :]
+        cs, vs = _costs(chk, curves, params, None)
         j = np.argmin(cs, axis=1)
         cj = cs[j_all, j]
         better = cj < c
@@ -348,10 +363,7 @@ def search(pr: Problem) -> FloatArray | None:
         c = np.where(better, cj, c)
         v[better] = vs[j_all, j][better]
         step = 2.0 * step / (ZOOM_SAMPLES - 1)
-    k = int(np.argmin(c))
-    if c[k] < best_c:
-        best_v = v[k]
-    return None if best_v is None else np.asarray(best_v, dtype=np.float64)
+    return c, v
 
 
 def _may_improve(
@@ -528,19 +540,8 @@ def refine(pr: Problem, v_hint: FloatArray) -> FloatArray | None:
     if np.isfinite(c_all[k]):
         best_v, best_c = pts[k], float(c_all[k])
     if curves.n and np.isfinite(c).any():
-        t = params[j_all, j]
-        v = raw[j_all, j].copy()
         step = 2.0 * window / (ZOOM_SAMPLES - 1)
-        for _ in range(WARM_ZOOM_LEVELS):
-            params = t[:, None] + step * _ZOOM_OFFSETS[None, :]
-            cs, vs = _costs(chk, curves, params, None)
-            j = np.argmin(cs, axis=1)
-            cj = cs[j_all, j]
-            better = cj < c
-            t = np.where(better, params[j_all, j], t)
-            c = np.where(better, cj, c)
-            v[better] = vs[j_all, j][better]
-            step = 2.0 * step / (ZOOM_SAMPLES - 1)
+        c, v = _zoom(chk, curves, params[j_all, j], c, raw[j_all, j].copy(), step, WARM_ZOOM_LEVELS)
         k = int(np.argmin(c))
         if c[k] < best_c:
             best_v = v[k]
