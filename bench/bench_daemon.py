@@ -45,57 +45,9 @@ from companion.daemon.sim_realtime import _read_ready, free_udp_port
 from companion.daemon.sim_setup import daemon_table, toml_text
 from companion.recording.replay import replay_file
 from sitl_mock.scenario import load_scenario
+from sitl_mock.ten_balls import ten_balls_toml
 
 MSG_SET_POSITION_TARGET_LOCAL_NED = 84
-
-_TEN_BALLS = """
-name = "ten-balls"
-description = "bench: ten spheres in view{extra}"
-duration_s = {duration}
-autopilot = "px4"
-seed = 7
-
-[vehicle]
-start_ned_m = [0.0, 0.0, -10.0]
-cruise_velocity_ned_m_s = [{cruise}, 0.0, 0.0]
-
-[[scanner]]
-name = "front"
-position_body_m = [0.2, 0.0, 0.05]
-angle_deg = 180
-resolution_deg = 1.0
-unit = "cm"
-
-[world]
-ground_down_m = 0.0
-"""
-
-
-def _ten_balls_toml(duration_s: float, *, closing: bool) -> str:
-    """Ten spheres ahead, 75 scans/s (180 deg at 1 deg).
-
-    ``closing``: a wall of ten overlapping balls (radius 2.2 m, 4 m apart, 40 m wide) 25 m ahead
-    of a vehicle cruising at 3 m/s, two of them flying at it: the protection takes over, and
-    keeps commanding or takes over again while the mission's course stays blocked.
-    Otherwise the vehicle hovers and ten balls (radius 0.8 m) 22-32 m ahead, spread over +-18 m,
-    drift sideways, all ten in view throughout.
-    """
-    text = _TEN_BALLS.format(
-        extra=", two closing" if closing else "",
-        duration=duration_s,
-        cruise=3.0 if closing else 0.0,
-    )
-    for i in range(10):
-        east = -18.0 + 4.0 * i
-        north = 25.0 if closing else 22.0 + 5.0 * (i % 3)
-        radius = 2.2 if closing else 0.8
-        vn = -2.0 if closing and i in (4, 5) else 0.0
-        ve = 0.0 if closing else 0.3  # all the same way: no ball drifts behind another
-        text += (
-            f'\n[[obstacle]]\nname = "ball{i}"\nshape = "sphere"\nradius_m = {radius}\n'
-            f"start_ned_m = [{north}, {east}, -10.0]\nvelocity_ned_m_s = [{vn}, {ve}, 0.0]\n"
-        )
-    return text
 
 
 class _TimedTransport(ByteTransport):
@@ -220,7 +172,7 @@ def latency(workdir: Path) -> tuple[LatencyRun, Path]:
     scan, the latency to the end of its processing (decision made, setpoint sent if any,
     recorded): an upper bound of the setpoint latency that every scan gives."""
     scen_path = workdir / "ten_balls_closing.toml"
-    scen_path.write_text(_ten_balls_toml(LATENCY_MAX_S + 5.0, closing=True))
+    scen_path.write_text(ten_balls_toml(LATENCY_MAX_S + 5.0, closing=True))
     scenario = load_scenario(str(scen_path))
     mav_port = free_udp_port()
     sim, endpoints = _start_simulator(str(scen_path), mav_port, workdir, scenario.duration_s + 2)
@@ -298,7 +250,7 @@ def _proc_cpu_s(pid: int) -> float:
 def cpu_share(workdir: Path) -> tuple[float, float, int]:
     """(CPU share of one core, scans per second, median tracks) of the daemon process."""
     scen_path = workdir / "ten_balls.toml"
-    scen_path.write_text(_ten_balls_toml(14.0, closing=False))
+    scen_path.write_text(ten_balls_toml(14.0, closing=False))
     scenario = load_scenario(str(scen_path))
     mav_port = free_udp_port()
     sim, endpoints = _start_simulator(str(scen_path), mav_port, workdir, scenario.duration_s + 2)

@@ -33,10 +33,10 @@ TEN_BALLS_S = 15.0
 
 
 def _ten_balls(workdir: Path) -> Path:
-    from bench.bench_daemon import _ten_balls_toml  # the latency bench's wall of ten balls
+    from sitl_mock.ten_balls import ten_balls_toml  # the latency bench's wall of ten balls
 
     path = workdir / "ten_balls_closing.toml"
-    path.write_text(_ten_balls_toml(TEN_BALLS_S, closing=True))
+    path.write_text(ten_balls_toml(TEN_BALLS_S, closing=True))
     return path
 
 

@@ -379,6 +379,19 @@ _AROUND = np.array([-1, 0, 1])
 _NEAR = np.arange(-2, 3)  # azimuths less than 3 grid steps away
 
 
+def _fold_setup(
+    p: FloatArray, v_r: FloatArray, v_o: FloatArray, radius_m: FloatArray, speed_m_s: FloatArray
+) -> tuple[
+    FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray
+]:
+    """What both faster-obstacle solvers start from: |v_r|, each cone's frame (a, e1, e2 and
+    cos/sin of its half angle), k0 = V_R^2 - |v_o|^2 and eq. (1)'s coefficients over azimuth."""
+    d, vn = _unit(v_r)
+    a, e1, e2, ca, sa = cone_frames(p, v_o - v_r, d, radius_m)
+    k0 = speed_m_s * speed_m_s - _dot(v_o, v_o)
+    return vn, a, e1, e2, ca, sa, k0, _coefficients(v_o, d, a, e1, e2, ca, sa)
+
+
 def min_rotation_fold_batch(
     p: FloatArray, v_r: FloatArray, v_o: FloatArray, radius_m: FloatArray, speed_m_s: FloatArray
 ) -> tuple[FloatArray, BoolArray]:
@@ -390,11 +403,7 @@ def min_rotation_fold_batch(
     on the same branch (away from a fold) and the step converged. Rows not ok need the zoom.
     """
     n = p.shape[0]
-    d, vn = _unit(v_r)
-    w = v_o - v_r
-    a, e1, e2, ca, sa = cone_frames(p, w, d, radius_m)
-    k0 = speed_m_s * speed_m_s - _dot(v_o, v_o)
-    coef = _coefficients(v_o, d, a, e1, e2, ca, sa)
+    vn, a, e1, e2, ca, sa, k0, coef = _fold_setup(p, v_r, v_o, radius_m, speed_m_s)
     step = 2.0 * math.pi / FOLD_GRID
     q = coef[:, 0:3] @ _FOLD_BASIS
     m = coef[:, 3:6] @ _FOLD_BASIS
@@ -736,11 +745,7 @@ def min_rotation_arc_batch(
     near the pinch between those cases, or no convergence) need :func:`min_rotation_fold_batch`.
     """
     n = p.shape[0]
-    d, vn = _unit(v_r)
-    w = v_o - v_r
-    a, e1, e2, ca, sa = cone_frames(p, w, d, radius_m)
-    k0 = speed_m_s * speed_m_s - _dot(v_o, v_o)
-    coef = _coefficients(v_o, d, a, e1, e2, ca, sa)
+    vn, a, e1, e2, ca, sa, k0, coef = _fold_setup(p, v_r, v_o, radius_m, speed_m_s)
     cA, b1, b2 = coef[:, 0], coef[:, 1], coef[:, 2]
     rho = np.hypot(b1, b2)
     qe = np.sqrt(np.maximum(-k0, 0.0))

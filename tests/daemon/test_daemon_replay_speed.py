@@ -27,44 +27,16 @@ from companion.errors import ConfigError
 from companion.recording import read_recording, topics
 from companion.recording.replay import replay_file
 from sitl_mock.scenario import load_scenario
+from sitl_mock.ten_balls import ten_balls_toml
 
 pytestmark = pytest.mark.timeout(120)
-
-
-def _ten_balls(duration_s: float) -> str:
-    """Ten overlapping balls 25 m ahead, two of them closing, 75 scans/s (bench_daemon's)."""
-    text = f"""
-name = "ten-balls"
-duration_s = {duration_s}
-autopilot = "px4"
-seed = 7
-[vehicle]
-start_ned_m = [0.0, 0.0, -10.0]
-cruise_velocity_ned_m_s = [3.0, 0.0, 0.0]
-[[scanner]]
-name = "front"
-position_body_m = [0.2, 0.0, 0.05]
-angle_deg = 180
-resolution_deg = 1.0
-unit = "cm"
-[world]
-ground_down_m = 0.0
-"""
-    for i in range(10):
-        vn = -2.0 if i in (4, 5) else 0.0
-        text += (
-            f'[[obstacle]]\nname = "ball{i}"\nshape = "sphere"\nradius_m = 2.2\n'
-            f"start_ned_m = [25.0, {-18.0 + 4.0 * i}, -10.0]\n"
-            f"velocity_ned_m_s = [{vn}, 0.0, 0.0]\n"
-        )
-    return text
 
 
 @pytest.fixture(scope="module")
 def ten_balls(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("ten_balls")
     scen = d / "ten_balls.toml"
-    scen.write_text(_ten_balls(1.5))
+    scen.write_text(ten_balls_toml(1.5, closing=True))
     record = d / "ten_balls.mcap"
     out = fly_fast(FastRun(load_scenario(str(scen)), protect=True, record_file=record))
     assert out.decisions > 50

@@ -209,32 +209,12 @@ def test_same_input_gives_bit_identical_output() -> None:
 
 
 def test_field_orders_the_positional_constructors_rely_on() -> None:
-    """segment_scan and snapshot build Measurement and TrackEstimate positionally."""
+    """snapshot builds TrackEstimate positionally (Measurement's order is guarded where
+    segmentation builds it: an import error if it changes)."""
     import dataclasses
 
-    from companion.perception import Measurement, TrackEstimate
+    from companion.perception import TrackEstimate
 
-    assert [f.name for f in dataclasses.fields(Measurement)] == [
-        "time_s",
-        "center_ned_m",
-        "horizontal_cov_m2",
-        "radius_m",
-        "n_points",
-        "scanner",
-        "range_m",
-        "down_min_m",
-        "down_max_m",
-        "occluded",
-        "centroid_ned_m",
-        "origin_ned_m",
-        "los_ned",
-        "near_depth_m",
-        "points_ne_m",
-        "near_point_ned_m",
-        "plane_normal_ned",
-        "inplane_var_m2",
-        "points_uv_m",
-    ]
     assert [f.name for f in dataclasses.fields(TrackEstimate)] == [
         "track_id",
         "position_ned_m",
