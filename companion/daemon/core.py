@@ -358,6 +358,8 @@ class DaemonCore:
             self.decisions.append(result.record)
         if clock is not None:
             stages["recorded"] = clock()
+        if self.pipeline.idle is not None:
+            self.pipeline.idle()
         if now_s >= self._next_od_s:
             self._next_od_s = now_s + self._od_interval_s
             self._publish_obstacles(scanner, scan)

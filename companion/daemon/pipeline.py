@@ -114,6 +114,9 @@ class ScanPipeline:
     # a clock to time the stages with (bench); None: not timed
     stage_clock: Callable[[], float] | None = None
     stages: StageTimes = field(default_factory=StageTimes)
+    # work that may wait until the scan's setpoint has left (the solver's periodic global
+    # search); the daemon calls it after acting and recording, replay at the same point
+    idle: Callable[[], None] | None = None
 
     def on_scan(
         self,

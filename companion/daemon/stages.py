@@ -32,7 +32,13 @@ from companion.perception import (
     TiltSource,
 )
 from companion.protection.config import ProtectionConfig
-from companion.protection.solver import Hint, ObstacleEstimate, decide
+from companion.protection.solver import (
+    GLOBAL_EVERY_SCANS,
+    Hint,
+    ObstacleEstimate,
+    decide,
+    threatened,
+)
 from companion.types import PoseSample, Vec3
 from drivers.encoder.history import TiltHistory
 from drivers.encoder.profile import SweepProfile
@@ -50,6 +56,24 @@ class Solver:
         # The last scan's answer: the solver refines around it (verified, and a global search
         # at least every GLOBAL_EVERY_SCANS scans), which bounds its time per scan at 75 Hz.
         self.hint: Hint | None = None
+        # the last real decision's inputs when its hint is due a global search (see idle())
+        self._due: tuple[Vec3 | np.ndarray, list[ObstacleEstimate], float | None] | None = None
+        self._clear_scans = 0  # scans without a threat since the hint was made
+
+    def idle(self) -> None:
+        """After the setpoint left: the global search the last decision deferred (its threats
+        changed, or the periodic check was due, and a verified warm answer was sent instead).
+        Same inputs, no hint; its hint is the next scan's, so the next answer is refined around
+        the global one. The search's time is off the scan -> setpoint path; it runs as often."""
+        due, self._due = self._due, None
+        if due is None:
+            return
+        try:
+            d = decide(due[0], due[1], due[2], self.config)
+        except LocalUsageError:  # the same inputs passed a moment ago; keep the warm hint
+            return
+        if d.hint is not None:
+            self.hint = d.hint
 
     def __call__(
         self,
@@ -58,7 +82,8 @@ class Solver:
         velocity_ned_m_s: Vec3 | None = None,
     ) -> Verdict:
         """The verdict for the vehicle's velocity (or ``velocity_ned_m_s``: "what if we flew
-        this?", used to check that the mission's course is clear before handing back)."""
+        this?", used to check that the mission's course is clear before handing back; that
+        verdict says only whether it is threatened, with no answer solved for)."""
         what_if = velocity_ned_m_s is not None
         if not snapshot.tracks:
             if not what_if:
@@ -77,9 +102,19 @@ class Solver:
         if pose is not None:
             altitude_m = self.ground_down_m - float(snapshot.vehicle_position_ned_m[2])
         try:
-            v = snapshot.vehicle_velocity_ned_m_s if velocity_ned_m_s is None else velocity_ned_m_s
-            # the "what if" check neither uses nor replaces the hint of the real decision
-            d = decide(v, obstacles, altitude_m, self.config, hint=None if what_if else self.hint)
+            if velocity_ned_m_s is not None:
+                # the "what if" check neither uses nor replaces the hint of the real decision
+                threat = threatened(velocity_ned_m_s, obstacles, self.config)
+                return Verdict(threat, True, (0.0, 0.0, 0.0), reason="what-if check only")
+            v = snapshot.vehicle_velocity_ned_m_s
+            d = decide(
+                v,
+                obstacles,
+                altitude_m,
+                self.config,
+                hint=self.hint,
+                defer_global=True,
+            )
         except LocalUsageError as exc:
             # Perception handed over something the solver cannot use: say so, command nothing.
             if not what_if:
@@ -87,8 +122,15 @@ class Solver:
             self.refused += 1
             log.warning("solver refused the snapshot: %s", exc)
             return Verdict(False, False, (0.0, 0.0, 0.0), reason=f"solver refused: {exc}")
-        if not what_if:
-            self.hint = d.hint
+        if d.threat or self.hint is None:
+            self.hint, self._clear_scans = d.hint, 0
+        else:
+            # a threat flickering off and on (a track at the edge of its safety cone): keep
+            # the last answer as the next threat's start for a while
+            self._clear_scans += 1
+            if self._clear_scans >= GLOBAL_EVERY_SCANS:
+                self.hint = None
+        self._due = (v, obstacles, altitude_m) if d.global_due else None
         accel = np.asarray(d.accel_ned_m_s2, dtype=np.float64).reshape(3)
         return Verdict(
             threat=bool(d.threat),
@@ -179,7 +221,11 @@ def build_stages(
         clear_hold_s=config.health.clear_hold_s,
     )
     pipeline = ScanPipeline(
-        perception=perception, solve=solver, policy=policy, ground_down_m=ground
+        perception=perception,
+        solve=solver,
+        policy=policy,
+        ground_down_m=ground,
+        idle=solver.idle,
     )
     enc_limit = config.encoder.silent_after_s if config.encoder is not None else 0.1
     health = HealthSupervisor(

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import LocalUsageError
-from companion.protection import general, paper
+from companion.protection import general, paper, warm
 from companion.protection.cone import min_rotation_fast
 from companion.protection.config import ProtectionConfig
 
@@ -89,6 +89,9 @@ class Decision:
     # "": neither was needed (no threat, or a threat's own tangent cleared everything)
     search: str = ""
     hint: Hint | None = None  # pass to the next scan's decide()
+    # decide(defer_global=True) answered warm where a global search was due: run it (the same
+    # inputs, no hint) before the next scan and pass its hint instead of this one
+    global_due: bool = False
 
 
 class _Threat(NamedTuple):
@@ -183,6 +186,7 @@ def decide(
     config: ProtectionConfig | None = None,
     *,
     hint: Hint | None = None,
+    defer_global: bool = False,
 ) -> Decision:
     """Assess every obstacle and, if one is a threat, the velocity to fly and its command.
 
@@ -200,36 +204,18 @@ def decide(
     changed, when the refinement finds nothing, and every ``GLOBAL_EVERY_SCANS`` scans; with no
     safe velocity the escape starts from the hint's. Paper mode only (in speed mode the hint is
     ignored). Without a hint the result is the same as before warm starts existed.
+
+    ``defer_global``: for a caller with idle time after acting (the daemon, once the setpoint
+    has left). When the threats changed or the periodic search is due, the hint is still used
+    for a verified warm answer now, and ``Decision.global_due`` asks the caller to run the
+    global search on the same inputs without a hint before the next scan and pass that
+    decision's hint on instead. Only when no warm answer passes does the search run at once.
     """
     cfg = config if config is not None else ProtectionConfig()
     v_r = _vec(v_robot_ned_m_s, "v_robot_ned_m_s")
     if altitude_m is not None and not math.isfinite(altitude_m):
         raise LocalUsageError(f"altitude_m must be finite or None, got {altitude_m!r}")
-    ps: list[Vec] = []
-    vos: list[Vec] = []
-    rs: list[float] = []
-    threats: list[_Threat] = []
-    for i, ob in enumerate(obstacles):
-        p = _vec(ob.p_rel_ned_m, "p_rel_ned_m", i)
-        vo = _vec(ob.v_obstacle_ned_m_s, "v_obstacle_ned_m_s", i)
-        if not math.isfinite(ob.radius_m) or ob.radius_m < 0.0:
-            raise LocalUsageError(f"obstacles[{i}].radius_m must be >= 0, got {ob.radius_m!r}")
-        r = ob.radius_m + cfg.robot_radius_m + cfg.margin_m
-        if r <= 0.0:
-            raise LocalUsageError(f"obstacles[{i}]: the safety radius must be > 0")
-        ps.append(p)
-        vos.append(vo)
-        rs.append(r)
-        w = (vo[0] - v_r[0], vo[1] - v_r[1], vo[2] - v_r[2])
-        pw = p[0] * w[0] + p[1] * w[1] + p[2] * w[2]
-        if pw >= 0.0:
-            # receding or passing now: closest approach is now (what _threat gives, cheaper;
-            # most obstacles of a cluttered scene are such)
-            p2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
-            d = math.sqrt(p2)
-            threats.append(_Threat(0.0, d, d < r, p2 - r * r <= 0.0, 0.0))
-        else:
-            threats.append(_threat(p, w, r, cfg.horizon_s))
+    ps, vos, rs, threats = _assess(v_r, obstacles, cfg)
     ids = tuple([ob.track_id for ob in obstacles])
     if not ps:
         return Decision(
@@ -278,10 +264,14 @@ def decide(
             ids,
         )
     key: tuple[int, ...] | None = None
+    due = False
     if hint is not None:
         key = _threat_key(ids, hot)
         if hint.threat_key != key or hint.scans_since_global + 1 >= GLOBAL_EVERY_SCANS:
-            hint = None  # new threats, or time for a global search
+            # new threats, or time for a global search: now, or after acting
+            due = defer_global
+            if not due:
+                hint = None
     v_new, feasible, reason, how = _solve(v_r, ps, vos, rs, hot, altitude_m, cfg, hint)
     accel = _command(v_new, v_r, cfg)
     d_new = math.inf
@@ -314,17 +304,63 @@ def decide(
         safety_radius_m=rs[k],
         track_ids=ids,
         search=how,
-        # only a searched answer is worth refining next scan (the cheap exact paths need no
-        # start, and building a hint on each of them cost the single-obstacle path ~10 %)
+        # a searched answer, or a tangent that cleared several obstacles, is worth refining
+        # next scan (the search would come next); a lone obstacle's tangent needs no start,
+        # and building a hint on each of those cost the single-obstacle path ~10 %
         hint=Hint(
             v_new,
             feasible,
             key if key is not None else _threat_key(ids, hot),
             hint.scans_since_global + 1 if hint is not None and how == "warm" else 0,
         )
-        if how
+        if how or len(ps) > 1
         else None,
+        global_due=due and how == "warm",
     )
+
+
+def _assess(
+    v_r: Vec, obstacles: Sequence[ObstacleEstimate], cfg: ProtectionConfig
+) -> tuple[list[Vec], list[Vec], list[float], list[_Threat]]:
+    """Each obstacle's position, velocity, safety radius and threat assessment (validated)."""
+    ps: list[Vec] = []
+    vos: list[Vec] = []
+    rs: list[float] = []
+    threats: list[_Threat] = []
+    for i, ob in enumerate(obstacles):
+        p = _vec(ob.p_rel_ned_m, "p_rel_ned_m", i)
+        vo = _vec(ob.v_obstacle_ned_m_s, "v_obstacle_ned_m_s", i)
+        if not math.isfinite(ob.radius_m) or ob.radius_m < 0.0:
+            raise LocalUsageError(f"obstacles[{i}].radius_m must be >= 0, got {ob.radius_m!r}")
+        r = ob.radius_m + cfg.robot_radius_m + cfg.margin_m
+        if r <= 0.0:
+            raise LocalUsageError(f"obstacles[{i}]: the safety radius must be > 0")
+        ps.append(p)
+        vos.append(vo)
+        rs.append(r)
+        w = (vo[0] - v_r[0], vo[1] - v_r[1], vo[2] - v_r[2])
+        pw = p[0] * w[0] + p[1] * w[1] + p[2] * w[2]
+        if pw >= 0.0:
+            # receding or passing now: closest approach is now (what _threat gives, cheaper;
+            # most obstacles of a cluttered scene are such)
+            p2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
+            d = math.sqrt(p2)
+            threats.append(_Threat(0.0, d, d < r, p2 - r * r <= 0.0, 0.0))
+        else:
+            threats.append(_threat(p, w, r, cfg.horizon_s))
+    return ps, vos, rs, threats
+
+
+def threatened(
+    v_robot_ned_m_s: FloatArray | Sequence[float],
+    obstacles: Sequence[ObstacleEstimate],
+    config: ProtectionConfig | None = None,
+) -> bool:
+    """Whether flying ``v_robot_ned_m_s`` makes any obstacle a threat (:func:`decide`'s
+    ``threat``, without solving for the answer): "is the mission's course clear?"."""
+    cfg = config if config is not None else ProtectionConfig()
+    v_r = _vec(v_robot_ned_m_s, "v_robot_ned_m_s")
+    return any(t.threat for t in _assess(v_r, obstacles, cfg)[3])
 
 
 def _threat_key(ids: tuple[int | None, ...] | list[int | None], hot: list[int]) -> tuple[int, ...]:
@@ -409,7 +445,9 @@ def _solve(
     if hint is not None and hint.feasible and not inside and paper_mode:
         # paper mode only: in speed mode the search's threats-first shortcut is cheaper than a
         # refinement against every obstacle in reach on three speed spheres (measured)
-        warm = _refine(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
+        warm = _warm_exact(v_r, ps, vos, rs, reach, vd_min, vd_max, hint.v_new_ned_m_s)
+        if warm is None:
+            warm = _refine(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
         if warm is not None:
             return warm, True, passed, "warm"
     found = _search_lazily(v_r, ps, vos, rs, hot, reach, inside, vd_min, vd_max, cfg)
@@ -501,6 +539,39 @@ def _search_lazily(
     if found is not None or len(active) == len(reach):
         return found
     return general.search(_subproblem(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg))
+
+
+def _warm_exact(
+    v_r: Vec,
+    ps: list[Vec],
+    vos: list[Vec],
+    rs: list[float],
+    reach: list[int],
+    vd_min: float,
+    vd_max: float,
+    v_hint: Vec,
+) -> Vec | None:
+    """The best of :func:`warm.candidates` that passes the global answer's check (off every cone
+    in reach, altitude limits, the robot's speed) and stays within ``general.WARM_NEAR`` of the
+    hint; None when there is none (the caller refines by sampling)."""
+    sub_p = [ps[i] for i in reach]
+    sub_vo = [vos[i] for i in reach]
+    sub_r = [rs[i] for i in reach]
+    found = warm.candidates(v_r, sub_p, sub_vo, sub_r, vd_min, vd_max, v_hint)
+    if not found:
+        return None
+    speed = _norm(v_r)
+    near = general.WARM_NEAR * max(_norm(v_hint), 1.0)
+    cones = [_cone(p, r) for p, r in zip(sub_p, sub_r, strict=True)]
+    for v in found:
+        if not vd_min - 1e-9 <= v[2] <= vd_max + 1e-9 or abs(_norm(v) - speed) > 1e-9:
+            continue
+        gap = (v[0] - v_hint[0], v[1] - v_hint[1], v[2] - v_hint[2])
+        if _norm(gap) > near:
+            continue
+        if all(_clear(v, c, vo) for c, vo in zip(cones, sub_vo, strict=True)):
+            return v
+    return None
 
 
 def _refine(
