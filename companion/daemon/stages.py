@@ -87,7 +87,7 @@ class Solver:
         what_if = velocity_ned_m_s is not None
         if not snapshot.tracks:
             if not what_if:
-                self.hint = None
+                self.hint, self._due = None, None
             return Verdict(False, True, (0.0, 0.0, 0.0), reason="no obstacles")
         obstacles = [
             ObstacleEstimate(
@@ -118,7 +118,7 @@ class Solver:
         except LocalUsageError as exc:
             # Perception handed over something the solver cannot use: say so, command nothing.
             if not what_if:
-                self.hint = None
+                self.hint, self._due = None, None
             self.refused += 1
             log.warning("solver refused the snapshot: %s", exc)
             return Verdict(False, False, (0.0, 0.0, 0.0), reason=f"solver refused: {exc}")

@@ -411,6 +411,12 @@ def _costs(
     return c, pts
 
 
+# the escape's six rounds of 64 jittered candidates: the same seeded draws every call, made once
+# (a generator and six draws per call cost ~35 us)
+_ESCAPE_NORMALS = np.random.default_rng(0).normal(size=(6, 64, 3))
+_ESCAPE_NORMALS.setflags(write=False)
+
+
 def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
     """No safe velocity: the one that maximises the smallest clearance, limits kept if possible.
 
@@ -450,10 +456,9 @@ def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
     sc = score(v)
     k = int(np.argmax(sc))
     best, best_s = v[k], float(sc[k])
-    rng = np.random.default_rng(0)
     spread = 0.05
-    for _ in range(6):
-        jitter = rng.normal(size=(64, 3)) * spread * max(float(np.linalg.norm(best)), 1.0)
+    for draw in _ESCAPE_NORMALS:
+        jitter = draw * spread * max(float(np.linalg.norm(best)), 1.0)
         trial = best[None, :] + jitter
         n = np.linalg.norm(trial, axis=1)
         target = np.clip(n, min(speeds), max(speeds)) if pr.cost == "dv" else np.full(64, speeds[0])
