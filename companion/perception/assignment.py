@@ -56,6 +56,65 @@ def _hungarian_rows_le_cols(cost: NDArray[np.float64]) -> NDArray[np.intp]:
     return row_to_col
 
 
+def _hungarian_small(cost: list[list[float]], m: int) -> list[int]:
+    """:func:`_hungarian_rows_le_cols` in Python floats, for small groups (a handful of tracks
+    near each other), where each numpy call costs more than its arithmetic. The same steps in
+    the same order (first minimum on ties, as np.argmin), so the same pairs."""
+    n = len(cost)
+    INF = math.inf
+    u = [0.0] * (n + 1)
+    v = [0.0] * (m + 1)
+    p = [0] * (m + 1)
+    way = [0] * (m + 1)
+    cols = range(1, m + 1)
+    for i in range(1, n + 1):
+        p[0] = i
+        j0 = 0
+        minv = [INF] * (m + 1)
+        used = [False] * (m + 1)
+        while True:
+            used[j0] = True
+            i0 = p[j0]
+            row = cost[i0 - 1]
+            ui = u[i0]
+            delta = INF
+            j1 = 1
+            for j in cols:
+                if not used[j]:
+                    cur = row[j - 1] - ui - v[j]
+                    if cur < minv[j]:
+                        minv[j] = cur
+                        way[j] = j0
+                    if minv[j] < delta:
+                        delta = minv[j]
+                        j1 = j
+            for j in range(m + 1):
+                if used[j]:
+                    u[p[j]] += delta
+                    v[j] -= delta
+                else:
+                    minv[j] -= delta
+            j0 = j1
+            if p[j0] == 0:
+                break
+        while True:
+            j1 = way[j0]
+            p[j0] = p[j1]
+            j0 = j1
+            if j0 == 0:
+                break
+    row_to_col = [-1] * n
+    for j in cols:
+        if p[j] > 0:
+            row_to_col[p[j] - 1] = j - 1
+    return row_to_col
+
+
+# Groups up to this many cost entries are solved in Python floats: measured faster than the
+# numpy solver up to 40 x 40 (6x at 10 x 10); larger ones (a crowd) keep the numpy solver.
+_SMALL_GROUP = 1600
+
+
 def assign(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
     """Pairs (row, col) of the minimum-cost assignment, keeping only pairs with cost <= gate.
 
@@ -74,6 +133,9 @@ def assign(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
         # No row or column gated with two others (obstacles apart): every group is one pair,
         # and np.nonzero lists them sorted.
         return list(zip(rows_l, cols_l, strict=True))
+    clear = _clear_row_minima(cost, rows_l, cols_l, rows, cols)
+    if clear is not None:
+        return clear
     parent = list(range(n + m))
 
     def find(a: int) -> int:
@@ -101,14 +163,56 @@ def assign(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
     return sorted(pairs)
 
 
+# A row's gated minimum is "clear" when every other entry of the row exceeds it by this much
+# (relative to the matrix's largest gated cost): far more than the solver's rounding.
+_CLEAR_MARGIN = 1e-9
+
+
+def _clear_row_minima(
+    cost: NDArray[np.float64],
+    rows_l: list[int],
+    cols_l: list[int],
+    rows: NDArray[np.intp],
+    cols: NDArray[np.intp],
+) -> list[tuple[int, int]] | None:
+    """The solver's pairs without the solver, when every gated row has one clear best column
+    and no two rows share it (neighbouring obstacles each nearest their own segment).
+
+    Why it is the solver's answer: each group (connected rows and columns) then has at most as
+    many rows as columns, so the solver gives every row of it a column; any such assignment
+    costs at least the sum of its rows' minima, which this one attains, and any other costs
+    more by at least one row's margin. So it is the unique optimum, and all its pairs are
+    within the gate. None when the shortcut does not apply (ties, shared columns).
+    ``rows_l``/``cols_l``: the gated entries as np.nonzero lists them (row-major); in Python
+    floats (tens of entries: cheaper than a dozen array calls)."""
+    inf = math.inf
+    best: dict[int, list[float]] = {}  # row -> [best cost, second best, best column]
+    for i, j, c in zip(rows_l, cols_l, cost[rows, cols].tolist(), strict=True):
+        b = best.get(i)
+        if b is None:
+            best[i] = [c, inf, float(j)]
+        elif c < b[0]:
+            b[1], b[0], b[2] = b[0], c, float(j)
+        elif c < b[1]:
+            b[1] = c
+    chosen = [int(b[2]) for b in best.values()]
+    if len(set(chosen)) != len(chosen):
+        return None
+    margin = _CLEAR_MARGIN * (1.0 + max(b[0] for b in best.values()))
+    if not all(b[1] - b[0] > margin for b in best.values()):
+        return None
+    return list(zip(best.keys(), chosen, strict=True))
+
+
 def _assign_dense(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
     n, m = cost.shape
     big = gate * (min(n, m) + 1) + 1.0
     c = np.where(np.isfinite(cost) & (cost <= gate), cost, big)
+    small = n * m <= _SMALL_GROUP
     if n <= m:
-        r2c = _hungarian_rows_le_cols(c)
-        pairs = [(i, int(r2c[i])) for i in range(n)]
+        r2c = _hungarian_small(c.tolist(), m) if small else _hungarian_rows_le_cols(c).tolist()
+        pairs = [(i, r2c[i]) for i in range(n)]
     else:
-        c2r = _hungarian_rows_le_cols(c.T)
-        pairs = [(int(c2r[j]), j) for j in range(m)]
+        c2r = _hungarian_small(c.T.tolist(), n) if small else _hungarian_rows_le_cols(c.T).tolist()
+        pairs = [(c2r[j], j) for j in range(m)]
     return [(i, j) for i, j in pairs if j >= 0 and i >= 0 and c[i, j] <= gate]

@@ -111,8 +111,11 @@ def interpolate_pose_parts(
     None and the caller rotates by the angles."""
     n_all = len(samples)
     m = q.shape[0]
-    q_lo = float(q.min()) if m else 0.0
-    q_hi = float(q.max()) if m else 0.0
+    if m == 1:
+        q_lo = q_hi = float(q[0])
+    else:
+        q_lo = float(q.min()) if m else 0.0
+        q_hi = float(q.max()) if m else 0.0
     if n_all > 4 and m:
         # Only the samples bracketing the asked span matter: convert those, not the history.
         i0 = max(bisect.bisect_right(samples, q_lo, key=_time) - 1, 0)
@@ -211,23 +214,30 @@ def position_velocity_at(
     samples: Sequence[PoseSample], time_s: float, max_extrapolation_s: float = 0.05
 ) -> tuple[F64, F64, bool]:
     """:func:`interpolate_poses` at one time, position and velocity only (no arrays of times,
-    no rotations): (position_ned_m, velocity_ned_m_s, ok)."""
+    no rotations): (position_ned_m, velocity_ned_m_s, ok). In Python floats (the same
+    operations, in the same order, as on 3-vectors: each array call costs more than these)."""
     n = len(samples)
     if n == 0:
         return np.zeros(3), np.zeros(3), False
     hi = min(max(bisect.bisect_right(samples, time_s, key=_time), 1), n - 1) if n > 1 else 0
     lo = max(hi - 1, 0)
     s_lo, s_hi, s_last = samples[lo], samples[hi], samples[-1]
-    p_lo = np.asarray(s_lo.position_ned_m, dtype=np.float64).reshape(3)
-    v_lo = np.asarray(s_lo.velocity_ned_m_s, dtype=np.float64).reshape(3)
+    p_lo, v_lo = _vec3(s_lo.position_ned_m), _vec3(s_lo.velocity_ned_m_s)
     dt = s_hi.time_s - s_lo.time_s
     w = min(max((time_s - s_lo.time_s) / dt, 0.0), 1.0) if dt > 0 else 0.0
-    p_hi = np.asarray(s_hi.position_ned_m, dtype=np.float64).reshape(3)
-    v_hi = np.asarray(s_hi.velocity_ned_m_s, dtype=np.float64).reshape(3)
-    p = p_lo + w * (p_hi - p_lo)
-    v = v_lo + w * (v_hi - v_lo)
+    p_hi, v_hi = _vec3(s_hi.position_ned_m), _vec3(s_hi.velocity_ned_m_s)
+    p = [a + w * (b - a) for a, b in zip(p_lo, p_hi, strict=True)]
+    v = [a + w * (b - a) for a, b in zip(v_lo, v_hi, strict=True)]
     beyond = max(time_s - s_last.time_s, 0.0)
     if beyond > 0:
-        p = p + beyond * np.asarray(s_last.velocity_ned_m_s, dtype=np.float64).reshape(3)
+        p = [a + beyond * b for a, b in zip(p, _vec3(s_last.velocity_ned_m_s), strict=True)]
     ok = time_s >= samples[0].time_s - 1e-9 and beyond <= max_extrapolation_s
-    return p, v, ok
+    return np.array(p), np.array(v), ok
+
+
+def _vec3(v: Sequence[float] | F64) -> list[float]:
+    """A 3-vector (array of any shape holding three, or a sequence) as three Python floats."""
+    if isinstance(v, np.ndarray):
+        out: list[float] = v.astype(np.float64, copy=False).reshape(3).tolist()
+        return out
+    return [float(x) for x in v]

@@ -22,7 +22,7 @@ from .geometry import position_velocity_at
 from .mount import ScannerMount
 from .points import ScanPoints, scan_to_points
 from .segmentation import Measurement, SegmentationConfig, segment_scan
-from .snapshot import PerceptionSnapshot, PerceptionStatus, TrackEstimate
+from .snapshot import PerceptionSnapshot, PerceptionStatus, TrackEstimate, new_track_estimate
 from .timing import BeamTimingModel
 from .tracker import Track, Tracker, TrackerConfig, TrackStatus, predict_many
 
@@ -182,9 +182,10 @@ class Perception:
         confident = (np.sqrt(np.maximum(trace, 0.0)) <= tcfg.confident_position_sigma_m).tolist()
         static = (np.sqrt((v * v) @ _ONES3) < tcfg.static_speed_m_s).tolist()
         order = np.argsort(np.sqrt((p_rel * p_rel) @ _ONES3), kind="stable").tolist()
-        # Positional, in TrackEstimate's field order (keywords cost a third more per track).
+        # Positional, in TrackEstimate's field order, without the frozen __init__ (keywords
+        # cost a third more per track, the frozen __init__ more again).
         return tuple(
-            TrackEstimate(
+            new_track_estimate(
                 tr.track_id,
                 Xp[n, 0:3],  # position_ned_m
                 p_rel[n],

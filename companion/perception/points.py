@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, SpecialValue
 
-from .geometry import interpolate_pose_parts, rot_ned_from_body, rot_y
+from .geometry import interpolate_pose_parts, rot_ned_from_body, rot_ned_from_body_one, rot_y
 from .mount import FixedTilt, ScannerMount
 from .timing import BeamTimingModel
 
@@ -133,6 +133,61 @@ def _fixed_directions(key: bytes, g: _Grid, tilt_deg: float, R_m: F64) -> _Fixed
     return fd
 
 
+def _fill_returns(
+    buf: F64,
+    r: F64,
+    idx: NDArray[np.intp],
+    times: F64,
+    g: _Grid,
+    fd: _FixedDirections | None,
+    tilt: F64 | None,
+    sel: slice | NDArray[np.intp],
+    R_m: F64,
+    p_m: F64,
+    pos_g: F64,
+    att: F64,
+    R_const: F64 | None,
+) -> None:
+    """scan_to_points' per-return columns (see ScanPoints.columns) for m > 0 returns."""
+    m = idx.shape[0]
+    pts, normal, origin = buf[:, 0:3], buf[:, 4:7], buf[:, 7:10]
+    # Each return and the scan plane's normal in body FRD: p_body = p_m + r R_m R_y(t) d_S(a).
+    normal_body: F64
+    if fd is not None:
+        body = r[:, None] * fd.dir_body[idx] + p_m
+        normal_body = fd.normal_body
+    else:
+        assert tilt is not None
+        tilt_g = tilt[:-1][sel]
+        ct, st = np.cos(tilt_g), np.sin(tilt_g)
+        sa = g.sin_a[idx]
+        u = np.column_stack((ct * sa, g.cos_a[idx], -st * sa))
+        body = r[:, None] * (u @ R_m.T) + p_m
+        normal_body = np.column_stack((st, np.zeros(m), ct)) @ R_m.T
+    if R_const is not None:
+        # One attitude over the whole scan: one rotation for every return.
+        np.add(pos_g, body @ R_const.T, out=pts)
+        np.add(pos_g, R_const @ p_m, out=origin)
+        normal[:] = normal_body @ R_const.T
+    else:
+        # A rotation per return: one stacked product for the return, the plane normal and the
+        # mount offset. (Measured: entry-by-entry sums or (m, 9) x (9, 6) products cost about
+        # the same here and round differently, so the stacked product stays.)
+        att_g = att[sel]
+        R_nb = rot_ned_from_body(att_g[:, 0], att_g[:, 1], att_g[:, 2])
+        W = np.empty((m, 3, 3))  # columns: the return, the plane normal, the mount offset (body)
+        W[:, :, 0] = body
+        W[:, :, 1] = normal_body
+        W[:, :, 2] = p_m
+        V = R_nb @ W  # (m, 3, 3) in NED
+        np.add(pos_g, V[:, :, 0], out=pts)
+        normal[:] = V[:, :, 1]
+        np.add(pos_g, V[:, :, 2], out=origin)
+    buf[:, 3] = r
+    buf[:, 10] = times[idx]
+    buf[:, 11] = idx
+
+
 def scan_to_points(
     scan: Scan,
     mount: ScannerMount,
@@ -177,53 +232,27 @@ def scan_to_points(
     p_m = mount.p_body_m
     r = ranges[idx]
     m = idx.shape[0]
-    pos_g = pos[sel]
-    # Each return and the scan plane's normal in body FRD: p_body = p_m + r R_m R_y(t) d_S(a).
-    normal_body: F64
-    if fixed is not None:
-        fd = _fixed_directions(key, g, float(fixed.tilt_deg), R_m)
-        body = r[:, None] * fd.dir_body[idx] + p_m
-        normal_body = fd.normal_body
+    buf = np.empty((m, 12))
+    pts, normal, origin = buf[:, 0:3], buf[:, 4:7], buf[:, 7:10]
+    fd = None if fixed is None else _fixed_directions(key, g, float(fixed.tilt_deg), R_m)
+    if fd is not None:
         R_bs_mid = fd.R_body_from_scanner
     else:
         assert tilt is not None
-        tilt_g = tilt[:-1][sel]
-        ct, st = np.cos(tilt_g), np.sin(tilt_g)
-        sa = g.sin_a[idx]
-        u = np.column_stack((ct * sa, g.cos_a[idx], -st * sa))
-        body = r[:, None] * (u @ R_m.T) + p_m
-        normal_body = np.column_stack((st, np.zeros(m), ct)) @ R_m.T
         R_bs_mid = R_m @ rot_y(tilt[-1:])[0]
-    buf = np.empty((m, 12))
-    pts, normal, origin = buf[:, 0:3], buf[:, 4:7], buf[:, 7:10]
+    if m:  # (a scan of nothing but sky, common in flight, needs only the middle's pose)
+        _fill_returns(buf, r, idx, times, g, fd, tilt, sel, R_m, p_m, pos[sel], att, R_const)
     if R_const is not None:
-        # One attitude over the whole scan: one rotation for every return.
-        np.add(pos_g, body @ R_const.T, out=pts)
-        np.add(pos_g, R_const @ p_m, out=origin)
-        normal[:] = normal_body @ R_const.T
         R_nb_mid = R_const
     else:
-        att_g = att[sel]
-        R_nb = rot_ned_from_body(att_g[:, 0], att_g[:, 1], att_g[:, 2])
-        W = np.empty((m, 3, 3))  # columns: the return, the plane normal, the mount offset (body)
-        W[:, :, 0] = body
-        W[:, :, 1] = normal_body
-        W[:, :, 2] = p_m
-        V = R_nb @ W  # (m, 3, 3) in NED
-        np.add(pos_g, V[:, :, 0], out=pts)
-        normal[:] = V[:, :, 1]
-        np.add(pos_g, V[:, :, 2], out=origin)
-        R_nb_mid = rot_ned_from_body(att[k:, 0], att[k:, 1], att[k:, 2])[0]
-    buf[:, 3] = r
-    time_s = buf[:, 10]
-    time_s[:] = times[idx]
-    buf[:, 11] = idx
+        a_mid = att[k].tolist()
+        R_nb_mid = rot_ned_from_body_one(a_mid[0], a_mid[1], a_mid[2])
     return ScanPoints(
         scanner=mount.name,
         points_ned_m=pts,
         origin_ned_m=origin,
         plane_normal_ned=normal,
-        time_s=time_s,
+        time_s=buf[:, 10],
         range_m=r,
         beam_index=idx,
         angle_step_rad=abs(g.step_rad),

@@ -293,6 +293,8 @@ def _norm_rows(a: F64) -> F64:
 def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     """All obstacle measurements of one scan (vectorised over the segments; few numpy calls,
     since a scan has tens of returns and each call costs more than its arithmetic)."""
+    if points.points_ned_m.shape[0] == 0:
+        return _no_measurements()
     keep = remove_ground(points, cfg)
     # One array for every per-return quantity: a single gather, a single segment sum.
     # columns: 0:3 point, 3 range, 4:7 plane normal, 7:10 scanner origin, 10 time, 11 beam
@@ -628,5 +630,12 @@ def measurement_arcs(
 
 def _no_measurements() -> Measurements:
     out = Measurements()
-    out.arrays = MeasurementArrays.of(())
+    out.arrays = _NO_ARRAYS
     return out
+
+
+# One scan's worth of nothing, stacked (read-only, shared: a scan of sky is common in flight
+# and twelve empty arrays cost more than the rest of its segmentation).
+_NO_ARRAYS = MeasurementArrays.of(())
+for _a in (getattr(_NO_ARRAYS, f.name) for f in fields(MeasurementArrays)):
+    _a.setflags(write=False)

@@ -7,7 +7,7 @@ whose status is UNKNOWN must not be taken as "nothing there": ``reason`` says wh
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from enum import Enum
 
 import numpy as np
@@ -43,6 +43,66 @@ class TrackEstimate:
     @property
     def range_m(self) -> float:
         return float(np.linalg.norm(self.p_rel_ned_m))
+
+
+# Perception.snapshot makes a TrackEstimate per fresh track per scan: a frozen dataclass's
+# __init__ sets each field through object.__setattr__; the slots' own setters cost a third of
+# that (as segmentation._new_measurement). The instances are the same (frozen to their users).
+_FIELDS = (
+    "track_id",
+    "position_ned_m",
+    "p_rel_ned_m",
+    "v_obstacle_ned_m_s",
+    "v_rel_ned_m_s",
+    "radius_m",
+    "position_cov_m2",
+    "velocity_cov_m2_s2",
+    "covariance",
+    "age_s",
+    "since_update_s",
+    "updates",
+    "confident",
+    "static",
+)
+if tuple(f.name for f in fields(TrackEstimate)) != _FIELDS:  # pragma: no cover - a guard
+    raise ImportError("snapshot.new_track_estimate is out of step with TrackEstimate's fields")
+_SET = tuple(TrackEstimate.__dict__[name].__set__ for name in _FIELDS)
+_NEW = object.__new__
+
+
+def new_track_estimate(
+    track_id: int,
+    position_ned_m: F64,
+    p_rel_ned_m: F64,
+    v_obstacle_ned_m_s: F64,
+    v_rel_ned_m_s: F64,
+    radius_m: float,
+    position_cov_m2: F64,
+    velocity_cov_m2_s2: F64,
+    covariance: F64,
+    age_s: float,
+    since_update_s: float,
+    updates: int,
+    confident: bool,
+    static: bool,
+) -> TrackEstimate:
+    """``TrackEstimate(*fields)`` (positional, in field order) without the frozen __init__."""
+    e: TrackEstimate = _NEW(TrackEstimate)
+    _SET[0](e, track_id)
+    _SET[1](e, position_ned_m)
+    _SET[2](e, p_rel_ned_m)
+    _SET[3](e, v_obstacle_ned_m_s)
+    _SET[4](e, v_rel_ned_m_s)
+    _SET[5](e, radius_m)
+    _SET[6](e, position_cov_m2)
+    _SET[7](e, velocity_cov_m2_s2)
+    _SET[8](e, covariance)
+    _SET[9](e, age_s)
+    _SET[10](e, since_update_s)
+    _SET[11](e, updates)
+    _SET[12](e, confident)
+    _SET[13](e, static)
+    return e
 
 
 @dataclass(frozen=True, slots=True)
