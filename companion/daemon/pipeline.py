@@ -1,8 +1,10 @@
 """The per-scan core: a scan and the latest state in, a decision record and actions out.
 
-Plain objects, no I/O, no clock: the asyncio daemon, ``sim --fast`` and replay all call
-:meth:`ScanPipeline.on_scan` with an explicit ``now_s``, so the same scan with the same state gives
-the same decision wherever it runs (the replay test checks exactly that).
+Plain objects, no I/O, no clock: the daemon (live, ``sim --fast`` and replay alike, through
+:meth:`companion.daemon.core.DaemonCore.on_scan`) calls :meth:`ScanPipeline.decide` with an
+explicit ``now_s``, acts, then builds the record and runs :attr:`ScanPipeline.idle`;
+:meth:`ScanPipeline.on_scan` does the same steps in one call. The same scan with the same state
+gives the same decision wherever it runs (the replay test checks exactly that).
 
 Data flow per scan: perception (points -> tracks -> snapshot, companion.perception) -> solver
 (companion.protection.decide, wrapped by :class:`~companion.daemon.stages.Solver`) -> command
@@ -139,7 +141,10 @@ class ScanPipeline:
             problems=problems,
             link_commanding=link_commanding,
         )
-        return self.result(d)
+        result = self.result(d)
+        if self.idle is not None:
+            self.idle()  # as the daemon does once the setpoint has left
+        return result
 
     def decide(
         self,

@@ -85,6 +85,8 @@ class Solver:
         this?", used to check that the mission's course is clear before handing back; that
         verdict says only whether it is threatened, with no answer solved for)."""
         what_if = velocity_ned_m_s is not None
+        if not what_if and self._due is not None:
+            self.idle()  # a caller that did not run the deferred search: run it before deciding
         if not snapshot.tracks:
             if not what_if:
                 self.hint, self._due = None, None
@@ -122,13 +124,16 @@ class Solver:
             self.refused += 1
             log.warning("solver refused the snapshot: %s", exc)
             return Verdict(False, False, (0.0, 0.0, 0.0), reason=f"solver refused: {exc}")
-        if d.threat or self.hint is None:
+        if d.threat or self.hint is None or not self.hint.feasible:
             self.hint, self._clear_scans = d.hint, 0
         else:
             # a threat flickering off and on (a track at the edge of its safety cone): keep
-            # the last answer as the next threat's start for a while
+            # the last answer as the next threat's start for a while, due a global search so
+            # that the next threat scan's warm answer is checked by one right after it
             self._clear_scans += 1
-            if self._clear_scans >= GLOBAL_EVERY_SCANS:
+            if self._clear_scans == 1:
+                self.hint = dataclasses.replace(self.hint, scans_since_global=GLOBAL_EVERY_SCANS)
+            elif self._clear_scans >= GLOBAL_EVERY_SCANS:
                 self.hint = None
         self._due = (v, obstacles, altitude_m) if d.global_due else None
         accel = np.asarray(d.accel_ned_m_s2, dtype=np.float64).reshape(3)

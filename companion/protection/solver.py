@@ -206,10 +206,11 @@ def decide(
     ignored). Without a hint the result is the same as before warm starts existed.
 
     ``defer_global``: for a caller with idle time after acting (the daemon, once the setpoint
-    has left). When the threats changed or the periodic search is due, the hint is still used
-    for a verified warm answer now, and ``Decision.global_due`` asks the caller to run the
+    has left). When the threats changed or the periodic search is due, a feasible hint is still
+    used for a verified warm answer now, and ``Decision.global_due`` asks the caller to run the
     global search on the same inputs without a hint before the next scan and pass that
-    decision's hint on instead. Only when no warm answer passes does the search run at once.
+    decision's hint on instead. The search runs at once when no warm answer passes, when the
+    hint is an escape, and when threats only went away.
     """
     cfg = config if config is not None else ProtectionConfig()
     v_r = _vec(v_robot_ned_m_s, "v_robot_ned_m_s")
@@ -268,8 +269,12 @@ def decide(
     if hint is not None:
         key = _threat_key(ids, hot)
         if hint.threat_key != key or hint.scans_since_global + 1 >= GLOBAL_EVERY_SCANS:
-            # new threats, or time for a global search: now, or after acting
-            due = defer_global
+            # new threats, or time for a global search: now, or after acting. Not deferred: a
+            # last escape (the escape refines only around its start, so a stale one loses
+            # clearance), or threats that only went away (the optimum may jump back towards
+            # the robot's course, which a refinement near the hint cannot see)
+            gone = set(key) < set(hint.threat_key)
+            due = defer_global and hint.feasible and not gone
             if not due:
                 hint = None
     v_new, feasible, reason, how = _solve(v_r, ps, vos, rs, hot, altitude_m, cfg, hint)

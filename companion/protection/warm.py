@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from companion.protection.cone import Vec, cone_frame
 
 NEAR_CONE_RAD = 0.05  # a cone is near the hint: its relative velocity within this of the surface
+MAX_CURVES = 6  # the nearest cones only: crossings grow with the square of their number
 NEAR_LIMIT = 0.2  # an altitude limit is near: |v_d - limit| within this share of the speed
 WINDOW_RAD = 0.5  # a curve's candidates stay within this of the hint's parameter
 _NEWTON_STEPS = 12
@@ -166,12 +167,11 @@ def candidates(
     safety sphere, a folding curve near the hint, a non-finite hint); the caller refines by
     sampling instead. The list may be empty.
     """
-    s = math.sqrt(v_robot[0] ** 2 + v_robot[1] ** 2 + v_robot[2] ** 2)
+    s = math.sqrt(v_robot[0] * v_robot[0] + v_robot[1] * v_robot[1] + v_robot[2] * v_robot[2])
     if s <= _TINY or not all(math.isfinite(x) for x in v_hint):
         return None
     d = (v_robot[0] / s, v_robot[1] / s, v_robot[2] / s)
-    curves: list[_Curve] = []
-    near: list[_Excess] = []
+    found: list[tuple[float, _Curve, _Excess]] = []  # (angle off the surface, curve, boundary)
     for p, vo, r in zip(ps, vos, rs, strict=True):
         pn = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
         if pn <= r:
@@ -183,12 +183,19 @@ def candidates(
         if wn <= _TINY:
             continue
         cos_w = (a[0] * w[0] + a[1] * w[1] + a[2] * w[2]) / wn
-        if abs(math.acos(min(max(cos_w, -1.0), 1.0)) - alpha) > NEAR_CONE_RAD:
+        off = abs(math.acos(min(max(cos_w, -1.0), 1.0)) - alpha)
+        if off > NEAR_CONE_RAD:
             continue
         if s * s - (vo[0] * vo[0] + vo[1] * vo[1] + vo[2] * vo[2]) <= 1e-9 * s * s:
             return None  # as fast as the robot or faster: the curve folds
-        curves.append(_Curve(p, vo, r, s, d, w))
-        near.append(_Excess((vo, a, math.cos(alpha))))
+        found.append((off, _Curve(p, vo, r, s, d, w), _Excess((vo, a, math.cos(alpha)))))
+    if len(found) > MAX_CURVES:
+        # many cones at the hint (one object seen as many tracks): the nearest surfaces; a
+        # missed one only fails the safety check and the sampled refinement takes over
+        found.sort(key=lambda f: f[0])
+        del found[MAX_CURVES:]
+    curves = [f[1] for f in found]
+    near = [f[2] for f in found]
     limits = [
         vd for vd in (vd_min, vd_max) if math.isfinite(vd) and abs(vd) < s
         and abs(v_hint[2] - vd) <= NEAR_LIMIT * s

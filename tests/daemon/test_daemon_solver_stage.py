@@ -17,7 +17,7 @@ from companion.daemon.stages import Solver
 from companion.perception.snapshot import PerceptionSnapshot, PerceptionStatus, TrackEstimate
 from companion.protection.config import ProtectionConfig
 from companion.protection.scenarios import ten_obstacle_sequences
-from companion.protection.solver import ObstacleEstimate, decide, threatened
+from companion.protection.solver import GLOBAL_EVERY_SCANS, ObstacleEstimate, decide, threatened
 from companion.types import PoseSample
 
 CFG = ProtectionConfig()
@@ -102,7 +102,7 @@ def test_what_if_check_is_threat_only_and_leaves_the_hint() -> None:
     assert checked >= 5
 
 
-def test_hint_survives_a_scan_without_a_threat() -> None:
+def test_hint_survives_a_scan_without_a_threat_due_a_check() -> None:
     seq = _sequences()[0]
     solver = Solver(CFG, ground_down_m=GROUND_DOWN_M)
     v_r, obs = seq[0]
@@ -113,4 +113,42 @@ def test_hint_survives_a_scan_without_a_threat() -> None:
     away = -v_r
     clear = solver(_snapshot(away, obs, 0), _pose(away))
     assert not clear.threat
-    assert solver.hint is hint
+    # kept, due a global search: the next threat scan answers warm and checks it after acting
+    assert solver.hint is not None and solver.hint.v_new_ned_m_s == hint.v_new_ned_m_s
+    assert solver.hint.scans_since_global >= GLOBAL_EVERY_SCANS
+    again = solver(_snapshot(v_r, obs, 0), _pose(v_r))
+    assert again.threat
+    # a warm answer is due its check (run here, as the daemon does after acting); an exact or
+    # searched one needs none: either way the next scan starts from a checked answer
+    solver.idle()
+    assert solver.hint is not None and solver.hint.scans_since_global == 0
+
+
+def test_a_threat_coming_back_is_checked_by_a_global_search_after_one_scan() -> None:
+    """Two balls side by side ahead: climbing, the answer goes over them; after a few clear
+    scans the vehicle comes back descending, where going under is the least rotation. The kept
+    hint may give the old basin's answer for one scan; the search it defers fixes the next."""
+    obs = [
+        ObstacleEstimate(np.array([15.0, 1.5, 0.0]), np.zeros(3), 2.0),
+        ObstacleEstimate(np.array([15.0, -2.5, 0.0]), np.zeros(3), 2.0),
+    ]
+    solver = Solver(CFG, ground_down_m=980.0)  # 1000 m up: no floor in play
+    climb, side, descend = (
+        np.array([5.0, 0.0, -0.4]),
+        np.array([0.0, 5.0, 0.0]),
+        np.array([5.0, 0.0, 0.4]),
+    )
+
+    def step(v: np.ndarray) -> tuple[float, bool]:
+        verdict = solver(_snapshot(v, obs, 0), _pose(v))
+        solver.idle()
+        return verdict.rotation_deg or 0.0, verdict.threat
+
+    step(climb)
+    for _ in range(5):
+        assert not step(side)[1]
+    tracked = [dataclasses.replace(ob, track_id=i + 1) for i, ob in enumerate(obs)]
+    best = decide(descend, tracked, 1000.0, CFG).rotation_deg
+    rotations = [step(descend)[0] for _ in range(4)]
+    for r in rotations[1:]:
+        assert abs(r - best) <= 0.05, (rotations, best)

@@ -154,9 +154,10 @@ def _sequences(
 
 
 def test_deferred_global_sends_warm_and_the_deferred_search_is_the_global_one() -> None:
-    """The threats' ids change between scans (a re-numbered track): without deferral the
-    global search runs at once; with it a verified warm answer is sent, global_due is set, and
-    decide() without a hint on the same inputs is what the caller passes on."""
+    """The threats' ids change between scans (re-numbered tracks): without deferral the global
+    search runs at once; with it a verified warm answer is sent, global_due is set, and
+    decide() without a hint on the same inputs is what the caller passes on. Not deferred: a
+    hint whose threats only went away, and an escape."""
     deferred = 0
     for seq in _sequences(20261214, 8, 12):
         prev = decide(seq[0][0], seq[0][1], ALTITUDE_M, CFG)
@@ -164,9 +165,16 @@ def test_deferred_global_sends_warm_and_the_deferred_search_is_the_global_one() 
             if prev.hint is None:
                 prev = decide(v_r, obs, ALTITUDE_M, CFG)
                 continue
-            other = Hint(prev.hint.v_new_ned_m_s, prev.hint.feasible, (*prev.hint.threat_key, 999))
+            renamed = tuple(k + 1000 for k in prev.hint.threat_key)
+            other = Hint(prev.hint.v_new_ned_m_s, prev.hint.feasible, renamed)
             now = decide(v_r, obs, ALTITUDE_M, CFG, hint=other)
             assert now.search in ("", "global")  # not deferred: the search ran
+            # threats that only went away, or a last escape: the search runs at once
+            gone = Hint(prev.hint.v_new_ned_m_s, True, (*prev.hint.threat_key, 999))
+            escaped = Hint(prev.hint.v_new_ned_m_s, False, renamed)
+            for h in (gone, escaped):
+                e = decide(v_r, obs, ALTITUDE_M, CFG, hint=h, defer_global=True)
+                assert not e.global_due and e.search in ("", "global")
             d = decide(v_r, obs, ALTITUDE_M, CFG, hint=other, defer_global=True)
             g = decide(v_r, obs, ALTITUDE_M, CFG)
             if d.search == "warm":
