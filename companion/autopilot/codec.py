@@ -47,6 +47,13 @@ _FAST_TYPES: dict[int, Any] = {
 }
 
 
+# Each message's crc_extra as the byte the frame CRC ends with (one CRC call over header,
+# payload and this byte gives the same value as accumulating the byte separately).
+_CRC_EXTRA_BYTE: dict[int, bytes] = {
+    msg_id: bytes((cls.crc_extra,)) for msg_id, cls in mavlink.mavlink_map.items()
+}
+
+
 def signing_timestamp(unix_time_s: float) -> int:
     return max(0, int((unix_time_s - SIGNING_EPOCH_UNIX_S) * 100_000))
 
@@ -202,17 +209,17 @@ def _crc_ok(data: bytes, i: int, end: int, msg_id: int, *, signed: bool | int) -
     crc_extra). A frame is dropped unparsed only then: a length byte hit by noise must not
     make us skip the HEARTBEAT behind it. Ids outside the dialect and signed frames: False
     (pymavlink judges them)."""
-    cls = mavlink.mavlink_map.get(msg_id)
-    if cls is None or signed:
+    extra = _CRC_EXTRA_BYTE.get(msg_id)
+    if extra is None or signed:
         return False
-    crc = mcrf4xx_crc(bytes((cls.crc_extra,)), mcrf4xx_crc(data[i + 1 : end - 2]))
+    crc = mcrf4xx_crc(data[i + 1 : end - 2] + extra)
     return bool(crc == data[end - 2] | (data[end - 1] << 8))
 
 
 def _decode_fast(cls: Any, data: bytes, i: int, end: int) -> Any | None:
     """The unsigned MAVLink 2 frame ``data[i:end]`` of type ``cls`` as pymavlink's ``decode``
     makes it, or None when its CRC fails (pymavlink then judges and counts it)."""
-    crc = mcrf4xx_crc(bytes((cls.crc_extra,)), mcrf4xx_crc(data[i + 1 : end - 2]))
+    crc = mcrf4xx_crc(data[i + 1 : end - 2] + _CRC_EXTRA_BYTE[cls.id])
     if crc != data[end - 2] | (data[end - 1] << 8):
         return None
     size = cls.unpacker.size

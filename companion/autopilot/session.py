@@ -410,18 +410,23 @@ class MavlinkSession:
             self._do(self.machine.on_heartbeat_lost(now_s), now_s)
             for lost in self.lost_hooks:
                 lost(now_s)
-        for cmd in self.commands.poll(now_s):
-            self._send_command(cmd, now_s)
-        self._do(self.machine.tick(now_s), now_s)
+        if self.commands.pending():  # (nothing to retry or time out otherwise)
+            for cmd in self.commands.poll(now_s):
+                self._send_command(cmd, now_s)
+        actions = self.machine.tick(now_s)
+        if actions:
+            self._do(actions, now_s)
+        else:
+            self.sync_set_mode(self.machine)  # all _do does with no actions
         if self.machine.phase in (TakeoverPhase.IDLE, TakeoverPhase.HOLDOFF):
             self._cmd = None  # a command never outlives the takeover it was given for
         self._stream_setpoints(now_s)
 
     def _stream_setpoints(self, now_s: float) -> None:
+        if now_s - self._last_setpoint_s < 1.0 / self.settings.setpoint_rate_hz:
+            return  # not due (most polls): checked first, the checks below have no effects
         st = self._state
         if st is None or self._lost or self.passive or not self.healthy(now_s):
-            return
-        if now_s - self._last_setpoint_s < 1.0 / self.settings.setpoint_rate_hz:
             return
         cmd_fresh = self._cmd is not None and now_s - self._cmd_s <= self.settings.command_hold_s
         px4 = st.kind is AutopilotKind.PX4
@@ -548,7 +553,7 @@ class MavlinkSession:
         """Withdraw a DO_SET_MODE still waiting for its ack once ``machine`` is not switching:
         it must not be answered into a decision, nor outlive a pilot's mode change."""
         st = self._state
-        if st is not None and not machine.switching:
+        if st is not None and not machine.switching and self.commands.pending():
             self.commands.cancel(st.system_id, MAV_CMD_DO_SET_MODE)
 
     def accel_limits(self) -> AccelLimits:

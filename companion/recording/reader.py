@@ -21,6 +21,8 @@ from companion.errors import RecordingError
 
 log = logging.getLogger(__name__)
 
+_DECODER = json.JSONDecoder()  # json.loads' own default decoder's settings
+
 
 @dataclass(frozen=True, slots=True)
 class RecordedMessage:
@@ -33,7 +35,12 @@ class RecordedMessage:
 
     def json(self) -> Any:
         """The payload parsed as JSON (decisions and events)."""
-        return json.loads(self.data)
+        data = self.data
+        if data[:1] == b"{" and data[1:2] != b"\x00":
+            # what json.loads does with bytes that start so (its encoding sniff says UTF-8),
+            # without the sniff: a replay parses ~3 of these per scan
+            return _DECODER.decode(data.decode("utf-8", "surrogatepass"))
+        return json.loads(data)
 
 
 @dataclass(slots=True)

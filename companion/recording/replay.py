@@ -8,8 +8,10 @@ order the live process handled them in:
 - MAVLink bytes in -> a :class:`MavlinkSession` (vehicle state, pose history, takeover phase);
 - encoder frames -> the encoder decoder -> the tilt history;
 - recorded pose samples (``/poses``, the samples the live link held, whatever its backend: MAVSDK
-  derives its own from its telemetry) replace the poses the session would derive from MAVLink;
-  without a ``/poses`` topic (older recordings, other tools) the session's own poses are used;
+  derives its own from its telemetry) replace the poses the session would derive from MAVLink
+  (whose position and attitude frames are then dropped unparsed, CRC-checked, like the other
+  telemetry the session ignores); without a ``/poses`` topic (older recordings, other tools) the
+  session's own poses are used;
 - a recorded decision marks the moment the live daemon processed a scan: the pending scan of that
   scanner is processed then, at that time, by the same :class:`DaemonCore`, and the new decision
   is compared with the recorded one (:func:`companion.daemon.pipeline.comparable`);
@@ -37,6 +39,11 @@ from typing import Any
 import can
 
 from companion.autopilot.mavlink_link import PymavlinkLink
+from companion.autopilot.session import (
+    HANDLED_MESSAGE_IDS,
+    MSG_ID_ATTITUDE,
+    MSG_ID_LOCAL_POSITION_NED,
+)
 from companion.autopilot.settings import LinkSettings
 from companion.autopilot.state import PoseHistory
 from companion.autopilot.transports import BytesCallback, ByteTransport
@@ -61,6 +68,8 @@ log = logging.getLogger(__name__)
 LINK_STEP_S = 0.01  # the live link's timer period
 TICK_S = 0.05  # the live daemon's tick
 MATCH_TOLERANCE_S = 0.005  # a recorded decision's scan time vs the chunk that completed it
+# what a recorded topic carries (Replayer._kind)
+_K_OTHER, _K_MAVLINK, _K_POSES, _K_SCANNER, _K_DECISIONS, _K_ENCODER, _K_EVENTS = range(7)
 
 
 class _RecordedPoses(PoseHistory):
@@ -198,7 +207,15 @@ class Replayer:
         self._recorded_poses: _RecordedPoses | None = None
         if any(m.topic == topics.POSES for m in self.recording.messages):
             self._recorded_poses = _RecordedPoses(settings.pose_history)
-            self.link.session.poses = self._recorded_poses
+            session = self.link.session
+            session.poses = self._recorded_poses
+            if session.codec.keep_ids is not None:
+                # The session's own poses are not used: its position and attitude messages
+                # are dropped unparsed (CRC-checked), as the other telemetry is.
+                session.codec.keep_ids = HANDLED_MESSAGE_IDS - {
+                    MSG_ID_ATTITUDE,
+                    MSG_ID_LOCAL_POSITION_NED,
+                }
         self.core = DaemonCore(
             pipeline=stages.pipeline,
             health=stages.health,
@@ -268,59 +285,82 @@ class Replayer:
         wall0 = time.perf_counter()
         t0 = msgs[0].time_s if msgs else 0.0
         last_mode: str | None = None
-        # each topic's scanner decoder (None: not a scanner we replay), looked up once
-        scanner_of: dict[str, tuple[str, _ScannerDecoder] | None] = {}
+        # what each topic is (one of the _K_ kinds) and its scanner decoder, looked up once
+        kind_of: dict[str, tuple[int, str, _ScannerDecoder | None]] = {}
+        session = self.link.session
+        poses = self._recorded_poses
+        advance = self._advance
         for m in msgs:
+            t = m.time_s
             if speed is not None and speed > 0:
-                lag = (m.time_s - t0) / speed - (time.perf_counter() - wall0)
+                lag = (t - t0) / speed - (time.perf_counter() - wall0)
                 if lag > 0:
                     time.sleep(lag)
-            self._advance(m.time_s)
-            if m.topic not in scanner_of:
-                name = topics.scanner_name(m.topic)
-                rx = name is not None and m.topic.endswith("/rx")
-                dec = self._scanners.get(name) if rx and name is not None else None
-                scanner_of[m.topic] = None if name is None or dec is None else (name, dec)
-            own = scanner_of[m.topic]
-            if own is not None:
-                name, dec = own
-                for scan in dec.feed(m.data, m.time_s):
+            if t < self._next_link_s and t < self._next_tick_s:
+                self.now_s = t  # the common case: no timer due between two messages
+            else:
+                advance(t)
+            topic = m.topic
+            kind = kind_of.get(topic)
+            if kind is None:
+                kind = kind_of[topic] = self._kind(topic)
+            k = kind[0]
+            if k == _K_MAVLINK:
+                session.receive_data(m.data, t)
+                st = session.state
+                if st is not None and st.mode.name != last_mode:
+                    last_mode = st.mode.name
+                    result.vehicle_modes.append((t, last_mode))
+            elif k == _K_POSES:
+                if poses is not None:
+                    poses.feed(pose_from_record(m.json()))
+            elif k == _K_SCANNER:
+                name, dec = kind[1], kind[2]
+                assert dec is not None
+                for scan in dec.feed(m.data, t):
                     result.scans_decoded += 1
                     if has_decisions:
                         dec.pending.append(scan)
                     else:
                         self._process(name, scan, None, result)
-            elif m.topic == topics.MAVLINK_RX:
-                self.link.session.receive_data(m.data, m.time_s)
-                st = self.link.state
-                if st is not None and st.mode.name != last_mode:
-                    last_mode = st.mode.name
-                    result.vehicle_modes.append((m.time_s, last_mode))
-            elif m.topic == topics.ENCODER_FRAMES and self._encoder is not None:
+            elif k == _K_DECISIONS:
+                rec = m.json()
+                result.recorded.append(rec)
+                self._replay_decision(rec, result)
+            elif k == _K_ENCODER and self._encoder is not None:
                 arb, ext, data = decode_can_frame(m.data)
                 msg = can.Message(arbitration_id=arb, data=data, is_extended_id=ext)
-                sample = self._encoder.decode(msg, m.time_s)
+                sample = self._encoder.decode(msg, t)
                 if sample is not None:
                     for h in self._histories.values():
                         h.add(sample)
-            elif m.topic == topics.POSES and self._recorded_poses is not None:
-                self._recorded_poses.feed(pose_from_record(m.json()))
-            elif m.topic == topics.EVENTS:
+            elif k == _K_EVENTS:
                 ev = m.json()
                 if ev.get("kind") == "pipeline_error" and has_decisions:
                     self._replay_error(ev, result)
                 elif ev.get("kind") == "scanner_streaming":
-                    dec = self._scanners.get(str(ev.get("scanner")))
-                    if dec is not None and ev.get("measuring_mode") is not None:
-                        dec.measuring_mode = int(ev["measuring_mode"])
-            elif m.topic == topics.DECISIONS:
-                rec = m.json()
-                result.recorded.append(rec)
-                self._replay_decision(rec, result)
+                    sdec = self._scanners.get(str(ev.get("scanner")))
+                    if sdec is not None and ev.get("measuring_mode") is not None:
+                        sdec.measuring_mode = int(ev["measuring_mode"])
         result.wall_s = time.perf_counter() - wall0
         if msgs:
             result.duration_s = msgs[-1].time_s - msgs[0].time_s
         return result
+
+    def _kind(self, topic: str) -> tuple[int, str, _ScannerDecoder | None]:
+        """What a topic carries for replay: (kind, scanner name, its decoder)."""
+        name = topics.scanner_name(topic)
+        if name is not None:
+            dec = self._scanners.get(name) if topic.endswith("/rx") else None
+            return (_K_OTHER, name, None) if dec is None else (_K_SCANNER, name, dec)
+        fixed = {
+            topics.MAVLINK_RX: _K_MAVLINK,
+            topics.POSES: _K_POSES,
+            topics.DECISIONS: _K_DECISIONS,
+            topics.ENCODER_FRAMES: _K_ENCODER,
+            topics.EVENTS: _K_EVENTS,
+        }
+        return fixed.get(topic, _K_OTHER), "", None
 
     def _pending_scan(self, name: str, scan_s: float, result: ReplayResult) -> Scan | None:
         """The decoded scan the live daemon processed at ``scan_s`` (older ones were not)."""
@@ -331,7 +371,9 @@ class Replayer:
             if cand.received_s < scan_s - MATCH_TOLERANCE_S:
                 result.scans_unmatched += 1  # seen on the wire, not processed live
                 continue
-            if abs(cand.received_s - scan_s) <= MATCH_TOLERANCE_S:
+            if cand.received_s == scan_s:
+                scan = cand  # stamped as live (a fast sim's chunk time is the scan's)
+            elif abs(cand.received_s - scan_s) <= MATCH_TOLERANCE_S:
                 scan = dataclasses.replace(cand, received_s=float(scan_s))
             else:
                 dec.pending.appendleft(cand)
@@ -383,7 +425,9 @@ class Replayer:
             return
         new = step.record
         result.decisions.append(new)
-        if rec is not None and comparable(new) != comparable(rec):
+        # The whole record equal (the common case, one C-level comparison) implies the
+        # comparable parts are; otherwise they are compared (non-compared keys may differ).
+        if rec is not None and new != rec and comparable(new) != comparable(rec):
             result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), comparable(new)))
         if self.on_decision is not None:
             self.on_decision(new, rec)

@@ -142,6 +142,8 @@ class Flight:
         self._altitude_hold_m = 0.0
         self._takeoff_altitude_m = 2.5
         self._mission_elapsed_s = 0.0
+        # the current mission leg's targets, made once per leg (they are read, never changed)
+        self._leg_targets: tuple[tuple[float, float, float], Targets] | None = None
         self._dt_s = 0.0
         self._rtl_landing = False
         self._ext_targets: Targets | None = None  # OFFBOARD / GUIDED targets in use
@@ -343,11 +345,14 @@ class Flight:
             targets = Targets(position_ned_m=pos)
         elif behaviour is Behaviour.MISSION:
             leg = self._mission_leg_velocity()
-            targets = (
-                self._hold_targets()
-                if leg is None
-                else Targets(velocity_ned_m_s=np.array(leg, dtype=np.float64))
-            )
+            if leg is None:
+                targets = self._hold_targets()
+            else:
+                cached = self._leg_targets
+                if cached is None or cached[0] != leg:
+                    cached = (leg, Targets(velocity_ned_m_s=np.array(leg, dtype=np.float64)))
+                    self._leg_targets = cached
+                targets = cached[1]
         elif behaviour is Behaviour.RTL:
             targets = self._rtl_targets()
         elif behaviour is Behaviour.LAND:

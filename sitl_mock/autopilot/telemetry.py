@@ -7,6 +7,7 @@ link has its own sequence numbers). Default intervals follow what PX4 streams on
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -105,6 +106,24 @@ def local_position_ned(mav: mavlink.MAVLink, s: Snapshot) -> Any:
     x, y, z = (float(v) for v in s.position_ned_m)
     vx, vy, vz = (float(v) for v in s.velocity_ned_m_s)
     return mav.local_position_ned_encode(s.time_boot_ms, x, y, z, vx, vy, vz)
+
+
+# The two streams at tens of Hz, packed straight from the snapshot: the payload the message's
+# own struct makes of the fields attitude() / local_position_ned() give it (all 4-byte fields,
+# so wire order is definition order), without a pymavlink message object per message.
+_ATTITUDE_STRUCT: struct.Struct = mavlink.MAVLink_attitude_message.unpacker
+_LOCAL_POSITION_STRUCT: struct.Struct = mavlink.MAVLink_local_position_ned_message.unpacker
+
+
+def attitude_payload(s: Snapshot) -> bytes:
+    p, q, r = s.rates_rad_s
+    return _ATTITUDE_STRUCT.pack(s.time_boot_ms, s.roll_rad, s.pitch_rad, s.yaw_rad, p, q, r)
+
+
+def local_position_ned_payload(s: Snapshot) -> bytes:
+    return _LOCAL_POSITION_STRUCT.pack(
+        s.time_boot_ms, *s.position_ned_m.tolist(), *s.velocity_ned_m_s.tolist()
+    )
 
 
 def global_position_int(mav: mavlink.MAVLink, s: Snapshot) -> Any:
@@ -211,6 +230,17 @@ def highres_imu(mav: mavlink.MAVLink, s: Snapshot) -> Any:
 Encoder = Callable[[mavlink.MAVLink, Snapshot], Any]
 
 # msgid -> (encoder, default interval in seconds, streamed from boot)
+FAST_PAYLOADS: dict[int, tuple[Callable[[Snapshot], bytes], int]] = {
+    MSG_ATTITUDE: (attitude_payload, mavlink.MAVLink_attitude_message.crc_extra),
+    MSG_LOCAL_POSITION_NED: (
+        local_position_ned_payload,
+        mavlink.MAVLink_local_position_ned_message.crc_extra,
+    ),
+}
+"""Message id -> (payload from a snapshot, crc_extra): what the vehicle frames itself on an
+unsigned link (:func:`sitl_mock.autopilot.fast_pack.pack_message` of the encoder's message gives
+the same bytes)."""
+
 STREAMS: dict[int, tuple[Encoder, float, bool]] = {
     MSG_HEARTBEAT: (heartbeat, 1.0, True),
     MSG_SYS_STATUS: (sys_status, 1.0, True),

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.autopilot.session import frame_v2
 from sitl_mock.autopilot import telemetry
 from sitl_mock.autopilot.control import Targets
 from sitl_mock.autopilot.fast_pack import pack_message
@@ -216,11 +217,27 @@ class MockVehicle(Flight):
     def _emit_streams(self) -> None:
         snap: telemetry.Snapshot | None = None
         for lk in self._links.values():
+            mav = lk.mav
+            signed = mav.signing.sign_outgoing
             for msgid, interval in lk.intervals_s.items():
                 if interval <= 0.0 or self._now_s + 1e-9 < lk.next_due_s[msgid]:
                     continue
                 snap = snap or self._snapshot()
-                lk.outbox.append(pack_message(lk.mav, telemetry.STREAMS[msgid][0](lk.mav, snap)))
+                fast = None if signed else telemetry.FAST_PAYLOADS.get(msgid)
+                if fast is not None:  # what pack_message makes of the encoder's message
+                    payload, crc_extra = fast
+                    lk.outbox.append(
+                        frame_v2(
+                            msgid,
+                            crc_extra,
+                            payload(snap),
+                            seq=mav.seq,
+                            system_id=mav.srcSystem,
+                            component_id=mav.srcComponent,
+                        )
+                    )
+                else:
+                    lk.outbox.append(pack_message(mav, telemetry.STREAMS[msgid][0](mav, snap)))
                 # keep the phase, but do not burst to catch up after a long step
                 due = lk.next_due_s[msgid] + interval
                 lk.next_due_s[msgid] = due if due > self._now_s else self._now_s + interval

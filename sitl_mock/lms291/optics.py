@@ -158,6 +158,9 @@ def cast_scan(
     # orientation ((S, N, 3), a few microseconds), then each beam's own: cheaper than one 3x3
     # product per beam.
     u = (times - t_lo) / max(t_hi - t_lo, 1e-12) * (_POSE_SAMPLES - 1)
-    nearest = np.clip(np.rint(u), 0, _POSE_SAMPLES - 1).astype(np.intp)
+    # np.clip's wrapper costs more than the two ufuncs it stands for
+    nearest = np.minimum(np.maximum(np.rint(u), 0.0), _POSE_SAMPLES - 1.0).astype(np.intp)
     d_ned = (d_s @ rotations.transpose(0, 2, 1))[nearest, tab.rows]
-    return world.raycast_hits(beam_origin, d_ned, times), times
+    # every beam origin lies between two samples: the samples' box bounds them all
+    bounds = (t_lo, t_hi, origins.min(axis=0), origins.max(axis=0))
+    return world.raycast_hits(beam_origin, d_ned, times, bounds=bounds), times

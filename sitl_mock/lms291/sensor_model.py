@@ -14,11 +14,13 @@ injected, seeded numpy Generator.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cache
 
 import numpy as np
 from numpy.typing import NDArray
 
-from drivers.lms2xx.measured import encode_range_words
+from drivers.lms2xx.constants import UNIT_SCALE_M, special_values
+from drivers.lms2xx.measured import encode_range_words, max_valid_raw
 from drivers.lms2xx.scan import SpecialValue
 from sitl_mock.world import RayHits
 
@@ -75,5 +77,36 @@ class SensorModel:
 
     def words(self, hits: RayHits, unit: str, measuring_mode: int) -> NDArray[np.uint16]:
         """B0h value words for one scan's hits (rounded to the unit, specials encoded)."""
-        r, codes = self.measure_m(hits, unit)
-        return encode_range_words(r, codes, unit=unit, measuring_mode=measuring_mode)
+        raws = _special_raws(measuring_mode)
+        if raws is None or unit not in UNIT_SCALE_M:
+            r, codes = self.measure_m(hits, unit)
+            return encode_range_words(r, codes, unit=unit, measuring_mode=measuring_mode)
+        # What encode_range_words makes of measure_m's output, in one pass (once per scan in
+        # sim --fast): the same draws and the same rounding, no echo -> NO_ECHO, a range past
+        # the largest value -> ABOVE_MAX_RANGE.
+        no_echo, above, top = raws
+        n = hits.ranges_m.shape[0]
+        sigma = DATASHEET_SIGMA_M[unit] if self.sigma_m is None else self.sigma_m
+        r = hits.ranges_m
+        echo = np.isfinite(r) & (r <= reach_m(hits.reflectivity, self.max_range_m))
+        if self.noise:
+            r = r + self.bias_m(unit) + self.rng.normal(0.0, sigma, n)
+        if self.dropout_rate > 0.0:
+            echo &= self.rng.random(n) >= self.dropout_rate
+        with np.errstate(invalid="ignore"):  # inf/NaN where there is no echo: not selected
+            raw_f = np.rint(np.maximum(r, 0.0) / UNIT_SCALE_M[unit])
+            words = np.where(echo, np.where(raw_f > top, above, raw_f), no_echo)
+        out: NDArray[np.uint16] = words.astype(np.uint16)
+        return out
+
+
+@cache
+def _special_raws(measuring_mode: int) -> tuple[int, int, int] | None:
+    """(NO_ECHO raw value, ABOVE_MAX_RANGE raw value, largest range value) of a measuring
+    mode, or None when it has no such special values (encode_range_words saturates then)."""
+    raw_of = {code: raw for raw, code in special_values(measuring_mode).items()}
+    no_echo = raw_of.get(SpecialValue.NO_ECHO)
+    above = raw_of.get(SpecialValue.ABOVE_MAX_RANGE)
+    if no_echo is None or above is None:
+        return None
+    return int(no_echo), int(above), max_valid_raw(measuring_mode)

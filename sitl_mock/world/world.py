@@ -123,8 +123,17 @@ class World:
         origins_ned_m: ArrayLike,
         directions_ned: ArrayLike,
         time_s: float | ArrayLike,
+        *,
+        bounds: tuple[float, float, FloatArray, FloatArray] | None = None,
     ) -> RayHits:
-        """Like :meth:`raycast`, also saying which object each ray hit and its reflectivity."""
+        """Like :meth:`raycast`, also saying which object each ray hit and its reflectivity.
+
+        ``bounds``: (earliest ray time, latest, per-axis lower and upper corners of a box
+        holding every origin), when the caller knows them cheaply (the mock scanner: its beam
+        origins lie between three sampled poses). They only make the cull cheaper: it stays
+        conservative (its margins dwarf the rounding of an interpolated origin), so the ranges
+        are the same with or without them.
+        """
         d = np.atleast_2d(np.asarray(directions_ned, dtype=np.float64))
         n_rays = d.shape[0]
         d = d / np.sqrt(np.add.reduce(d * d, axis=1))[:, None]  # = np.linalg.norm, cheaper
@@ -138,18 +147,19 @@ class World:
         # Row j of `cand` is the range to object j for every ray; the ground is the last row.
         cand = np.full((n_obj + 1, n_rays), np.inf)
         if self._groups and n_rays:
-            bundle = _Bundle.of(o, t)
+            bundle = _Bundle.of(o, t) if bounds is None else _Bundle.of_bounds(*bounds)
             for group in self._groups:
                 group.cast(o, d, t, bundle, self.max_range_m, cand)
         if self.ground_down_m is not None:
             cand[n_obj] = ray_plane_down(o, d, self.ground_down_m)
         idx = np.argmin(cand, axis=0)
-        ranges = cand[idx, np.arange(n_rays)]
+        # the value at each argmin, without a fancy index: the same number
+        ranges = np.minimum.reduce(cand, axis=0)
         hit = ranges <= self.max_range_m
         refl = self._reflectivity
         return RayHits(
             ranges_m=np.where(hit, ranges, np.inf),
-            object_index=np.where(hit, idx, -1).astype(np.int64),
+            object_index=np.where(hit, idx, -1).astype(np.int64, copy=False),
             reflectivity=np.where(hit, refl[idx], 0.0),
         )
 
@@ -217,6 +227,9 @@ class World:
         return self.obstacles[i].name, float(seps[i])
 
 
+_FLOAT_CULL_MAX = 6  # objects in a group up to which the cull's set-up runs in plain floats
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class _Bundle:
     """A ray bundle's time span and origin spread, for the conservative cull."""
@@ -238,6 +251,15 @@ class _Bundle:
         half = 0.5 * (o_hi - o_lo)
         spread = math.sqrt(float(half @ half))
         return _Bundle(0.5 * (t_lo + t_hi), 0.5 * (t_hi - t_lo), o_bar, spread)
+
+    @staticmethod
+    def of_bounds(t_lo: float, t_hi: float, o_lo: FloatArray, o_hi: FloatArray) -> _Bundle:
+        """The same from a known time span and origin box (see ``World.raycast_hits``)."""
+        lo, hi = o_lo.tolist(), o_hi.tolist()
+        bar = [0.5 * (a + b) for a, b in zip(lo, hi, strict=True)]
+        half = [0.5 * (b - a) for a, b in zip(lo, hi, strict=True)]
+        spread = math.sqrt(half[0] * half[0] + half[1] * half[1] + half[2] * half[2])
+        return _Bundle(0.5 * (t_lo + t_hi), 0.5 * (t_hi - t_lo), np.array(bar), spread)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -282,6 +304,41 @@ class _Group:
             np.array(rows), motions, starts, vels, speeds, moving, bound, None, half, yaw_or_none
         )
 
+    def _cull_floats(
+        self, bundle: _Bundle, max_range_m: float
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_], NDArray[np.bool_]]:
+        """The cull's per-object cone (unit axis, cos of the half-angle, origin inside, within
+        range) in plain floats, for a few constant-velocity objects: the numpy form's ~20 calls
+        on M-element arrays cost more than the arithmetic. The same formulas; the cull is
+        conservative by margins far above rounding, so which rays it keeps cannot change a
+        range."""
+        tm, hs, spread = bundle.t_mid, bundle.half_span_s, bundle.o_spread_m
+        bx, by, bz = bundle.o_bar.tolist()
+        axes: list[tuple[float, float, float]] = []
+        lims: list[float] = []
+        inside: list[bool] = []
+        reach: list[bool] = []
+        for (sx, sy, sz), (vx, vy, vz), speed, bound in zip(
+            self.starts.tolist(),
+            self.vels.tolist(),
+            self.speeds.tolist(),
+            self.bound_m.tolist(),
+            strict=True,
+        ):
+            r_eff = (bound + speed * hs + spread) * (1.0 + 1e-9) + 1e-9
+            rx, ry, rz = sx + tm * vx - bx, sy + tm * vy - by, sz + tm * vz - bz
+            dist = math.sqrt(rx * rx + ry * ry + rz * rz)
+            within = dist <= r_eff
+            inside.append(within)
+            reach.append(dist - r_eff <= max_range_m)
+            if within:
+                axes.append((0.0, 0.0, 0.0))
+                lims.append(0.0)
+            else:
+                axes.append((rx / dist, ry / dist, rz / dist))
+                lims.append(math.sqrt(min(1.0, max(0.0, 1.0 - (r_eff / dist) ** 2))))
+        return np.array(axes), np.array(lims), np.array(inside), np.array(reach)
+
     def cast(
         self,
         o: FloatArray,
@@ -299,20 +356,24 @@ class _Group:
         That is conservative, so the exact intersection runs only on the few pairs that matter.
         """
         traj = {k: self.motions[k].position_ned_m(t) for k in self.moving}
-        c_mid = self.starts + bundle.t_mid * self.vels
-        slack = self.speeds * bundle.half_span_s
-        for k, path in traj.items():
-            c_mid[k] = self.motions[k].position_ned_m(bundle.t_mid)
-            slack[k] = float(np.max(np.linalg.norm(path - c_mid[k], axis=1)))
-        r_eff = (self.bound_m + slack + bundle.o_spread_m) * (1.0 + 1e-9) + 1e-9
-        rel = c_mid - bundle.o_bar
-        dist = np.sqrt(np.add.reduce(rel * rel, axis=1))
-        inside = dist <= r_eff
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.where(inside[:, None], 0.0, rel / dist[:, None])
-            cos_lim = np.sqrt(np.clip(1.0 - (r_eff / dist) ** 2, 0.0, 1.0))
+        if not self.moving and len(self.rows) <= _FLOAT_CULL_MAX:
+            u, cos_lim, inside, reach = self._cull_floats(bundle, max_range_m)
+        else:
+            c_mid = self.starts + bundle.t_mid * self.vels
+            slack = self.speeds * bundle.half_span_s
+            for k, path in traj.items():
+                c_mid[k] = self.motions[k].position_ned_m(bundle.t_mid)
+                slack[k] = float(np.max(np.linalg.norm(path - c_mid[k], axis=1)))
+            r_eff = (self.bound_m + slack + bundle.o_spread_m) * (1.0 + 1e-9) + 1e-9
+            rel = c_mid - bundle.o_bar
+            dist = np.sqrt(np.add.reduce(rel * rel, axis=1))
+            inside = dist <= r_eff
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = np.where(inside[:, None], 0.0, rel / dist[:, None])
+                cos_lim = np.sqrt(np.clip(1.0 - (r_eff / dist) ** 2, 0.0, 1.0))
+            reach = dist - r_eff <= max_range_m
         mask = (d @ u.T >= cos_lim - 1e-12) | inside  # (N, M)
-        mask &= (dist - r_eff <= max_range_m)[None, :]
+        mask &= reach[None, :]
         n_idx, m_idx = np.nonzero(mask)
         if n_idx.size == 0:
             return

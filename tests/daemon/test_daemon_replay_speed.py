@@ -6,17 +6,25 @@
 - reading only some topics gives exactly those messages of a full read;
 - the summary's setpoint figures (which skip parsing packets that cannot be setpoints) equal a
   full parse of every packet sent;
-- ``selfprotect replay``'s pacing flags.
+- ``selfprotect replay``'s pacing flags;
+- replay's cheaper paths (JSON without the encoding sniff, the session's pose telemetry dropped
+  when /poses are recorded, a whole-record comparison first) change no verdict: an edited
+  decision is still reported, garbage MAVLink still never raises.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
+import json
 import math
+import random
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.cli import replay_cmd
@@ -25,7 +33,8 @@ from companion.daemon.sim_summary import setpoint_stats
 from companion.daemon.virtual_time import SimClock, run_virtual
 from companion.errors import ConfigError
 from companion.recording import read_recording, topics
-from companion.recording.replay import replay_file
+from companion.recording.reader import RecordedMessage
+from companion.recording.replay import Replayer, replay_file
 from sitl_mock.scenario import load_scenario
 from sitl_mock.ten_balls import ten_balls_toml
 
@@ -122,3 +131,99 @@ def test_replay_flags(ten_balls: Path, capsys: pytest.CaptureFixture[str]) -> No
         replay_cmd.run(_replay_args([str(ten_balls), "--speed", "0"]))
     assert replay_cmd.run(_replay_args([str(ten_balls), "--fast", "--quiet"])) == 0
     assert "reproduces the recorded decisions exactly" in capsys.readouterr().out
+
+
+# -- what replay's cheaper paths must not change ---------------------------------------------
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    obj=st.recursive(
+        st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(),
+        lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(), inner, max_size=4),
+        max_leaves=12,
+    ),
+    spaced=st.booleans(),
+)
+def test_recorded_json_parses_as_json_loads(obj: object, spaced: bool) -> None:
+    data = json.dumps(obj, separators=(", ", ": ") if spaced else (",", ":")).encode()
+    assert RecordedMessage("/t", 0.0, data, "json").json() == json.loads(data)
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        b'{"a": 1}',
+        b"\xef\xbb\xbf{}",  # a UTF-8 BOM: json.loads' own handling
+        '{"a": 1}'.encode("utf-16-le"),  # '{' then a NUL: json.loads sniffs UTF-16
+        '{"a": 1}'.encode("utf-16"),
+        b'{"a": "\\ud800"}',  # a lone surrogate escape
+        b"[1, 2]",
+        b"{",  # broken: the same error
+        b'{"a": "\xff"}',  # not UTF-8: the same error
+    ],
+)
+def test_recorded_json_edge_cases(data: bytes) -> None:
+    try:
+        want: object = json.loads(data)
+    except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError
+        with pytest.raises(type(exc)):
+            RecordedMessage("/t", 0.0, data, "json").json()
+        return
+    assert RecordedMessage("/t", 0.0, data, "json").json() == want
+
+
+def test_recorded_poses_replace_the_sessions_own(ten_balls: Path) -> None:
+    replayer = Replayer(ten_balls)
+    codec = replayer.link.session.codec
+    assert replayer.recording.topic(topics.POSES)
+    assert codec.keep_ids is not None
+    assert mavlink.MAVLINK_MSG_ID_ATTITUDE not in codec.keep_ids
+    assert mavlink.MAVLINK_MSG_ID_HEARTBEAT in codec.keep_ids
+    result = replayer.run()
+    assert result.reproduced
+    # position and attitude were dropped unparsed; the vehicle's modes still followed
+    assert codec.skipped_count >= len(replayer.recording.topic(topics.MAVLINK_RX)) // 2
+    assert replayer.link.state is not None and replayer.link.state.pose is None
+    assert result.vehicle_modes
+
+
+def _edited(replayer: Replayer, index: int, **changes: object) -> int:
+    """Change the ``index``-th recorded decision in memory; returns its seq."""
+    msgs = replayer.recording.messages
+    at = [i for i, m in enumerate(msgs) if m.topic == topics.DECISIONS][index]
+    rec = msgs[at].json()
+    rec.update(changes)
+    msgs[at] = dataclasses.replace(msgs[at], data=json.dumps(rec).encode())
+    return int(rec["seq"])
+
+
+def test_a_changed_decision_is_still_reported(ten_balls: Path) -> None:
+    replayer = Replayer(ten_balls)
+    seq = _edited(replayer, 30, n_points=12345)
+    result = replayer.run()
+    assert not result.reproduced
+    assert [m[0] for m in result.mismatches] == [seq]
+    assert result.mismatches[0][1]["n_points"] == 12345
+
+
+def test_a_changed_non_compared_field_is_not_a_mismatch(ten_balls: Path) -> None:
+    replayer = Replayer(ten_balls)
+    _edited(replayer, 30, reason="edited by hand")  # "reason" is not compared
+    result = replayer.run()
+    assert result.mismatches == [] and result.reproduced
+
+
+def test_garbage_mavlink_in_a_recording_never_raises(ten_balls: Path) -> None:
+    replayer = Replayer(ten_balls)
+    msgs = replayer.recording.messages
+    rng = random.Random(5)
+    for i, m in enumerate(msgs):
+        if m.topic == topics.MAVLINK_RX and i % 7 == 0:
+            junk = bytearray(m.data)
+            for _ in range(3):
+                junk[rng.randrange(len(junk))] = rng.randrange(256)
+            msgs[i] = dataclasses.replace(m, data=bytes(junk) + bytes([0xFD, 9, 0]))
+    result = replayer.run()  # decisions may differ; nothing raises
+    assert len(result.decisions) == len(result.recorded)
+    assert replayer.link.session.codec.bad_count > 0

@@ -185,3 +185,29 @@ def test_rotation_zyx_is_the_product() -> None:
         r, p, y = (float(a) for a in rng.uniform(-4, 4, 3))
         ref = rotation_z(y) @ rotation_y(p) @ rotation_x(r)
         assert np.max(np.abs(rotation_zyx(r, p, y) - ref)) <= 1e-15
+
+
+def test_raycast_bounds_hint_changes_no_range() -> None:
+    """The mock scanner's origin box (from its three pose samples) only cheapens the cull."""
+    from sitl_mock.world.geometry import rotation_zyx
+
+    rng = np.random.default_rng(11)
+    obstacles = tuple(
+        Sphere(f"s{i}", 1.5, Motion.constant(rng.uniform(-30, 30, 3), rng.uniform(-3, 3, 3)))
+        for i in range(6)
+    )
+    world = World(obstacles, ground_down_m=0.0)
+    for _ in range(40):
+        samples = rng.uniform(-5, 5, (3, 3)) + np.array([0.0, 0.0, -10.0])
+        w = rng.uniform(0, 1, (361, 1))
+        seg = rng.integers(0, 2, 361)
+        o = samples[seg] + w * (samples[seg + 1] - samples[seg])
+        d = (rotation_zyx(*rng.uniform(-0.3, 0.3, 3)) @ rng.normal(size=(3, 361))).T
+        t = np.sort(rng.uniform(2.0, 2.02, 361))
+        plain = world.raycast_hits(o, d, t)
+        bounds = (float(t.min()), float(t.max()), samples.min(axis=0), samples.max(axis=0))
+        hinted = world.raycast_hits(o, d, t, bounds=bounds)
+        assert np.isfinite(plain.ranges_m).any()
+        assert np.array_equal(plain.ranges_m, hinted.ranges_m)
+        assert np.array_equal(plain.object_index, hinted.object_index)
+        assert np.array_equal(plain.reflectivity, hinted.reflectivity)

@@ -110,3 +110,25 @@ def test_a_signed_link_still_signs() -> None:
     # MAVLink 2 signed: incompat flag 0x01 set and a 13-byte signature after the CRC
     assert all(f[0] == 0xFD and f[2] & 0x01 for f in frames)
     assert all(len(f) == 10 + f[1] + 2 + 13 for f in frames)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    p=st.lists(floats, min_size=3, max_size=3),
+    v=st.lists(speeds, min_size=3, max_size=3),
+    att=st.lists(angles, min_size=3, max_size=3),
+    seq=st.integers(0, 255),
+    sysid=st.integers(1, 255),
+)
+def test_fast_stream_payloads_frame_like_the_encoders(
+    p: list[float], v: list[float], att: list[float], seq: int, sysid: int
+) -> None:
+    from companion.autopilot.session import frame_v2
+
+    snap = _snapshot(p, v, [0.0, 0.0, 0.0], att)
+    assert set(telemetry.FAST_PAYLOADS) <= set(telemetry.STREAMS)
+    for msgid, (payload, crc_extra) in telemetry.FAST_PAYLOADS.items():
+        mav = _mav(sysid, 1, seq)
+        msg = telemetry.STREAMS[msgid][0](mav, snap)
+        fast = frame_v2(msgid, crc_extra, payload(snap), seq=seq, system_id=sysid, component_id=1)
+        assert fast == pack_message(mav, msg) == msg.pack(mav), msgid
