@@ -180,9 +180,12 @@ def latency(workdir: Path) -> tuple[LatencyRun, Path]:
     table = daemon_table(
         scenario, protect=True, autopilot_url=url,
         scanner_endpoints={"front": _scanner_endpoint(endpoints)}, record_dir=str(workdir),
-        # a wide berth, a long horizon and a gentle turn: the wall of balls stays a threat for
-        # long, so the daemon keeps commanding and nearly every scan is a latency sample
-        extra_protection={"margin_m": 2.0, "horizon_s": 20.0, "accel_max_m_s2": 0.5},
+        # a wide berth, a long horizon, a gentle turn, and a floor and ceiling (8 and 12 m up,
+        # the balls at 7.8-12.2 m) that keep the 3D solver from going over or under the wall:
+        # it stays a threat for long, so the daemon keeps commanding and nearly every scan is
+        # a latency sample
+        extra_protection={"margin_m": 2.0, "horizon_s": 20.0, "accel_max_m_s2": 0.5,
+                          "floor_m": 8.0, "ceiling_m": 12.0},
     )  # fmt: skip
     config = config_from_mapping(table)
     timed = _TimedTransport(transport_for_url(url))

@@ -33,8 +33,10 @@ def ten_balls_toml(duration_s: float, *, closing: bool) -> str:
     """Ten spheres ahead, 75 scans/s (180 deg at 1 deg).
 
     ``closing``: a wall of ten overlapping balls (radius 2.2 m, 4 m apart, 40 m wide) 25 m ahead
-    of a vehicle cruising at 3 m/s, two of them flying at it: the protection takes over, and
-    keeps commanding or takes over again while the mission's course stays blocked.
+    of a vehicle cruising at 3 m/s, the middle two drifting at it at 0.5 m/s: the protection
+    takes over and keeps commanding while the wall stays ahead (about 40 s with the latency
+    bench's gentle turn; with drifting at 2 m/s the vehicle was round the wall's end in 14 s).
+    A load case, not an avoidance test: with that gentle a turn the drifting balls do reach it.
     Otherwise the vehicle hovers and ten balls (radius 0.8 m) 22-32 m ahead, spread over +-18 m,
     drift sideways, all ten in view throughout.
     """
@@ -47,7 +49,7 @@ def ten_balls_toml(duration_s: float, *, closing: bool) -> str:
         east = -18.0 + 4.0 * i
         north = 25.0 if closing else 22.0 + 5.0 * (i % 3)
         radius = 2.2 if closing else 0.8
-        vn = -2.0 if closing and i in (4, 5) else 0.0
+        vn = -0.5 if closing and i in (4, 5) else 0.0
         ve = 0.0 if closing else 0.3  # all the same way: no ball drifts behind another
         text += (
             f'\n[[obstacle]]\nname = "ball{i}"\nshape = "sphere"\nradius_m = {radius}\n'
