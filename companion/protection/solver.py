@@ -450,8 +450,11 @@ def _solve(
     if hint is not None and hint.feasible and not inside and paper_mode:
         # paper mode only: in speed mode the search's threats-first shortcut is cheaper than a
         # refinement against every obstacle in reach on three speed spheres (measured)
-        warm = _warm_exact(v_r, ps, vos, rs, reach, vd_min, vd_max, hint.v_new_ned_m_s)
-        if warm is None:
+        warm, applies = _warm_exact(v_r, ps, vos, rs, reach, vd_min, vd_max, hint.v_new_ned_m_s)
+        if warm is None and not applies:
+            # folding curves near the hint (a faster obstacle): the sampled refinement handles
+            # them; where the exact candidates applied and none passed, it rarely finds one
+            # (measured: 1 in 5) and costs as much as the search that follows
             warm = _refine(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
         if warm is not None:
             return warm, True, passed, "warm"
@@ -555,16 +558,19 @@ def _warm_exact(
     vd_min: float,
     vd_max: float,
     v_hint: Vec,
-) -> Vec | None:
-    """The best of :func:`warm.candidates` that passes the global answer's check (off every cone
-    in reach, altitude limits, the robot's speed) and stays within ``general.WARM_NEAR`` of the
-    hint; None when there is none (the caller refines by sampling)."""
+) -> tuple[Vec | None, bool]:
+    """(answer, applies): the best of :func:`warm.candidates` that passes the global answer's
+    check (off every cone in reach, altitude limits, the robot's speed) and stays within
+    ``general.WARM_NEAR`` of the hint, None when none does; ``applies`` is False when the
+    candidates do not apply at all (see :func:`warm.candidates`)."""
     sub_p = [ps[i] for i in reach]
     sub_vo = [vos[i] for i in reach]
     sub_r = [rs[i] for i in reach]
     found = warm.candidates(v_r, sub_p, sub_vo, sub_r, vd_min, vd_max, v_hint)
+    if found is None:
+        return None, False
     if not found:
-        return None
+        return None, True
     speed = _norm(v_r)
     near = general.WARM_NEAR * max(_norm(v_hint), 1.0)
     cones = [_cone(p, r) for p, r in zip(sub_p, sub_r, strict=True)]
@@ -575,8 +581,8 @@ def _warm_exact(
         if _norm(gap) > near:
             continue
         if all(_clear(v, c, vo) for c, vo in zip(cones, sub_vo, strict=True)):
-            return v
-    return None
+            return v, True
+    return None, True
 
 
 def _refine(
