@@ -16,7 +16,9 @@
    balls in view (the median number of confirmed tracks is printed); its user+system CPU time
    over wall time (/proc) from 4 s to 10 s. Target <= 15 % of a core.
 3. Replay: the latency run's recording (ten tracks, 75 scans/s) through the same code, simulated
-   seconds per wall second. Target >= 100x.
+   seconds per wall second. Target >= 100x. (``bench replay`` gives it for every shipped scenario.)
+4. ``sim --fast`` on the default head-on scenario with its recording, as the CLI flies it (and
+   without the recorder, for comparison). Target >= 20x.
 Each figure prints PASS or FAIL against its target.
 """
 
@@ -362,10 +364,16 @@ def main() -> None:
             f"{_verdict(result.speed_x >= 100 and result.reproduced)}, "
             f"reproduced: {result.reproduced}"
         )
-        fast = fly_fast(FastRun(load_scenario("head_on"), protect=True))
+        # as `selfprotect sim --fast` flies it: recording on (every run records); and without
+        # the recorder, to show what the recording costs
+        head_on = load_scenario("head_on")
+        bare = fly_fast(FastRun(head_on, protect=True))
+        fast = fly_fast(FastRun(head_on, protect=True, record_file=work / "fast.mcap"))
         print(
             f"sim --fast head_on: {fast.sim_s:.1f} s simulated in {fast.wall_s:.2f} s = "
-            f"{fast.speed_x:.1f}x real time (target >= 20x): {_verdict(fast.speed_x >= 20)}"
+            f"{fast.speed_x:.1f}x real time with the recording, as `selfprotect sim --fast` "
+            f"runs (target >= 20x): {_verdict(fast.speed_x >= 20)}; without the recorder "
+            f"{bare.speed_x:.1f}x"
         )
         print(
             json.dumps(
