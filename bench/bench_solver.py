@@ -145,11 +145,14 @@ def _sequence() -> list[str]:
     searched_warm: list[float] = []
     warm_ok: list[float] = []
     warm_escape: list[float] = []
+    deferred_path: list[float] = []  # the daemon's way: decide(defer_global=True) ...
+    deferred_after: list[float] = []  # ... and the search it defers, run after acting
     kinds: dict[str, int] = {}
     gap_deg = 0.0
     clock = time.process_time
     for seq in seqs:
         hint: Hint | None = None
+        daemon_hint: Hint | None = None
         for v_r, obs in seq:
             t0 = clock()
             g = decide(v_r, obs, 20.0, cfg)
@@ -157,6 +160,16 @@ def _sequence() -> list[str]:
             d = decide(v_r, obs, 20.0, cfg, hint=hint)
             t2 = clock()
             hint = d.hint
+            t3 = clock()
+            dd = decide(v_r, obs, 20.0, cfg, hint=daemon_hint, defer_global=True)
+            t4 = clock()
+            daemon_hint = dd.hint
+            if g.search:
+                deferred_path.append((t4 - t3) * 1e6)
+            if dd.global_due:
+                t5 = clock()
+                daemon_hint = decide(v_r, obs, 20.0, cfg).hint
+                deferred_after.append((clock() - t5) * 1e6)
             cold.append((t1 - t0) * 1e6)
             warm.append((t2 - t1) * 1e6)
             kinds[d.search or "none"] = kinds.get(d.search or "none", 0) + 1
@@ -179,6 +192,9 @@ def _sequence() -> list[str]:
         f"  warm answers only ({len(warm_ok)})            {_percentiles(warm_ok or [0.0])}",
         f"  warm escapes only ({len(warm_escape)})            {_percentiles(warm_escape or [0.0])}",
         f"  warm vs global rotation: at most {gap_deg:.4f} deg apart",
+        f"  search scans, the daemon's way      {_percentiles(deferred_path)}   (defer_global: "
+        f"{len(deferred_after)} searches deferred until after acting, "
+        f"{_percentiles(deferred_after or [0.0])})",
     ]
 
 
