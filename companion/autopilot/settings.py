@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Literal
 
 from companion.autopilot.setpoints import AccelLimits
 from companion.autopilot.takeover import TakeoverTimings
+from companion.autopilot.transports import url_delivers_datagrams
 from companion.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -72,6 +73,12 @@ class LinkSettings:
             )
         if self.command_attempts < 1:
             raise ConfigError(f"autopilot.command_attempts must be >= 1: {self.command_attempts}")
+
+    @property
+    def delivers_datagrams(self) -> bool:
+        """Whether the configured transports deliver whole frames per read (UDP) rather than a
+        byte stream (serial, TCP): all endpoints must."""
+        return all(url_delivers_datagrams(u) for u in (self.url, *self.extra_urls))
 
     @classmethod
     def from_config(

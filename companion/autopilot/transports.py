@@ -325,10 +325,16 @@ class MemoryTransport(ByteTransport):
         self._on_bytes = None
 
 
+def url_delivers_datagrams(url: str) -> bool:
+    """Whether the transport a URL names delivers whole MAVLink frames per read (UDP), as
+    opposed to a byte stream cut wherever a read ends (serial, TCP)."""
+    return parse_url(url).scheme in ("udpin", "udpout")
+
+
 def transport_for_url(url: str) -> ByteTransport:
     """The transport a URL names (not yet open)."""
     ep = parse_url(url)
-    if ep.scheme in ("udpin", "udpout"):
+    if url_delivers_datagrams(url):
         return UdpTransport(ep)
     return StreamTransport(ep)
 

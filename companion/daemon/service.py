@@ -208,6 +208,8 @@ class Service:
         meta = {
             "version": __version__,
             "config": json.dumps(config_to_mapping(self.config)),
+            # how the recorded /mavlink/rx pieces were delivered: replay parses them the same way
+            topics.MAVLINK_DATAGRAMS_KEY: "1" if self._link_delivers_datagrams() else "0",
             "wall_start_s": repr(time.time()),
             "clock_start_s": repr(self.clock()),
         }
@@ -221,6 +223,16 @@ class Service:
         )
         log.info("recording to %s", path)
         return recorder
+
+    def _link_delivers_datagrams(self) -> bool:
+        """Whether the autopilot link's transport delivers whole frames per read (UDP, memory)
+        or a byte stream (serial, TCP): the injected one's, else the configured URLs'."""
+        injected = self.devices.link_transport
+        if injected is not None:
+            return bool(injected.datagrams)
+        return LinkSettings.from_config(
+            self.config.autopilot, self.config.health
+        ).delivers_datagrams
 
     def _scanner_transport_factory(self, sc: ScannerConfig) -> Callable[[], Lms2xxTransport]:
         tcfg = scanner_transport_config(sc)

@@ -84,9 +84,12 @@ class _RecordedPoses(PoseHistory):
 
 
 class _NullTransport(ByteTransport):
-    """Replay sends nothing anywhere: what the replayed link would send is dropped."""
+    """Replay sends nothing anywhere: what the replayed link would send is dropped. It delivers
+    the recorded pieces as the live transport did: whole frames (UDP) or a byte stream."""
 
-    datagrams = True
+    def __init__(self, datagrams: bool = True) -> None:
+        super().__init__()
+        self.datagrams = datagrams
 
     async def open(self, on_bytes: BytesCallback) -> None:
         return None
@@ -126,6 +129,16 @@ class ReplayResult:
     @property
     def speed_x(self) -> float:
         return self.duration_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+def mavlink_datagrams(metadata: dict[str, dict[str, str]], config: Config) -> bool:
+    """Whether the recorded /mavlink/rx pieces are whole frames (a UDP link) or a byte stream
+    (serial, TCP): the recording says (``topics.MAVLINK_DATAGRAMS_KEY``); an older one that does
+    not is judged from its configured autopilot URLs."""
+    flag = metadata.get("selfprotect", {}).get(topics.MAVLINK_DATAGRAMS_KEY)
+    if flag in ("0", "1"):
+        return flag == "1"
+    return LinkSettings.from_config(config.autopilot, config.health).delivers_datagrams
 
 
 def config_from_recording(metadata: dict[str, dict[str, str]]) -> Config:
@@ -200,8 +213,12 @@ class Replayer:
         first = self.recording.messages[0].time_s if self.recording.messages else 0.0
         self.now_s = first
         settings = LinkSettings.from_config(cfg.autopilot, cfg.health)
+        self.mavlink_datagrams = mavlink_datagrams(self.recording.metadata, cfg)
         self.link = PymavlinkLink(
-            settings, transport=_NullTransport(), clock=lambda: self.now_s, run_timer=False
+            settings,
+            transport=_NullTransport(self.mavlink_datagrams),
+            clock=lambda: self.now_s,
+            run_timer=False,
         )
         bind_parameters(self.link.parameters, stages, cfg)
         self._recorded_poses: _RecordedPoses | None = None

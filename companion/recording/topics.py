@@ -23,6 +23,11 @@ DECISIONS = "/decisions"  # one JSON object per processed scan
 EVENTS = "/events"  # health transitions, takeovers, hand-backs, mode changes
 POSES = "/poses"  # the pose samples the live link used (replay feeds these, any backend)
 
+# Metadata ("selfprotect" record): "1" when each /mavlink/rx message held whole frames (a UDP
+# link), "0" for a byte stream cut at read boundaries (serial, TCP); replay parses them the same
+# way. Recordings without it came from UDP or in-memory links.
+MAVLINK_DATAGRAMS_KEY = "mavlink_datagrams"
+
 
 def scanner_rx(name: str) -> str:
     """Bytes the scanner ``name`` sent to us."""
