@@ -69,6 +69,9 @@ class RealtimeRun:
     # the daemon may end before stop_at_s (a test stops it itself); its exit code is kept
     daemon_may_exit: bool = False
     backend: str = "pymavlink"  # the daemon's autopilot link backend (pymavlink | mavsdk)
+    # MAVLink over TCP (the vehicle a server, as ArduPilot SITL's tcp:5760; a byte stream, as
+    # a serial telemetry port) instead of UDP
+    mavlink_tcp: bool = False
 
 
 @dataclass(slots=True)
@@ -146,7 +149,7 @@ def fly_realtime(
     cmd = [
         run.python, "-m", "sitl_mock.simulator",
         "--scenario", sc.source if sc.source != "<memory>" else sc.name,
-        "--mavlink", f"udpout:127.0.0.1:{mav_port}",
+        "--mavlink", "tcpin:127.0.0.1:0" if run.mavlink_tcp else f"udpout:127.0.0.1:{mav_port}",
         "--truth-out", str(truth_path),
         "--duration", f"{end_s + STOP_GRACE_S:.3f}",
     ]  # fmt: skip
@@ -182,10 +185,16 @@ def fly_realtime(
         encoder = None
         if uses_nod and any(ep.get("endpoint") == "can" for ep in endpoints):
             encoder = {"interface": "udp_multicast", "channel": can_group, "port": can_port}
+        autopilot_url = f"udpin:127.0.0.1:{mav_port}"
+        if run.mavlink_tcp:
+            onboard = [e for e in endpoints if e.get("endpoint") == "mavlink"]
+            if not onboard:
+                raise SimRunError("the simulator announced no MAVLink endpoint")
+            autopilot_url = f"tcp:{onboard[0]['local']}"
         table = daemon_table(
             sc,
             protect=run.protect,
-            autopilot_url=f"udpin:127.0.0.1:{mav_port}",
+            autopilot_url=autopilot_url,
             scanner_endpoints=scanners,
             encoder=encoder,
             record_dir=str(run.workdir),

@@ -499,6 +499,11 @@ def _solve_sym3(
     return x0, x1, x2, det, c22
 
 
+# fit_arcs: a fit with a standard deviation above this fraction of its radius gets an infinite
+# variance (beyond it the linearised variance is overconfident: see fit_arcs).
+ARC_MAX_REL_SIGMA = 0.4
+
+
 def fit_arcs(
     u_m: F64,
     v_m: F64,
@@ -517,6 +522,17 @@ def fit_arcs(
     the chord, the arc's depth profile gives the radius even when beams at the edges miss (a
     grazing return, two interleaved mirror turns at different tilts). NaN for segments with
     fewer than ``min_points`` returns or a degenerate fit.
+
+    A shallow arc (a small angular span of the returns about the centre: only the middle of
+    the cut seen) fixes the radius through its sagitta alone, r ~ c^2 / (8 s), and once the
+    linearised standard deviation is a sizeable part of r that linearisation fails: the error
+    is skewed (the Kasa fit pulls short arcs' radii in) and s^2 (J^T J)^-1 is overconfident.
+    A fit whose standard deviation exceeds ``ARC_MAX_REL_SIGMA`` of its radius therefore gets
+    an infinite variance (the radius is returned, but it says nothing about the cut's height:
+    the tracker's unknown-height model). Monte Carlo of LMS291 arcs (0.3-3 m at 5-40 m, cm
+    rounding, partly hidden arcs) gave 2.1 % (rel. sd 0.5-1) and 3.7 % (> 1) of such fits
+    beyond 3 sigma, 0.00-0.14 % below 0.5; with the cut at 0.4 every span bin that keeps fits
+    stays under 1 % (tests/perception/test_perception_arc_coverage.py).
 
     All segments at once: per pass one segment sum (``reduceat``) of the normal equations'
     distinct products; the 3x3 solves (symmetric, by cofactors) in Python floats.
@@ -602,7 +618,11 @@ def fit_arcs(
         r if g and math.isfinite(r) and r > 0 and math.isfinite(var) else math.nan
         for r, var, g in zip(r_l, var_l, good, strict=True)
     ]
-    var_out = [var if not math.isnan(r) else math.nan for r, var in zip(r_out, var_l, strict=True)]
+    lim = ARC_MAX_REL_SIGMA * ARC_MAX_REL_SIGMA
+    var_out = [
+        math.nan if math.isnan(r) else (math.inf if var > lim * r * r else var)
+        for r, var in zip(r_out, var_l, strict=True)
+    ]
     return np.array(r_out), np.array(var_out)
 
 
@@ -610,7 +630,8 @@ def measurement_arcs(
     measurements: Sequence[Measurement], min_points: int = 4, sigma_m: float = 0.03
 ) -> tuple[F64, F64]:
     """:func:`fit_arcs` of these measurements' returns (``points_uv_m``): the cut circles'
-    radii and their variances (NaN without enough returns)."""
+    radii and their variances (NaN without enough returns; infinite for an arc too shallow to
+    give the radius, see fit_arcs)."""
     k = len(measurements)
     uvs = [q for q in (m.points_uv_m for m in measurements) if q is not None and q.shape[0]]
     if not uvs:

@@ -1,4 +1,4 @@
-"""Real-time edge: a MockVehicle served over UDP links, stepped by a wall clock.
+"""Real-time edge: a MockVehicle served over UDP (or TCP) links, stepped by a wall clock.
 
 The vehicle core stays sans-I/O; this module owns the sockets and the loop. Incoming datagrams are
 fed to the vehicle at once and its replies flushed at once; telemetry goes out after every step.
@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from sitl_mock.autopilot.tcp import TcpServerLink
 from sitl_mock.autopilot.udp import EndpointSpec, UdpLink
 from sitl_mock.autopilot.vehicle import MockVehicle
 
@@ -19,7 +20,8 @@ DEFAULT_STEP_S = 0.01
 
 
 class VehicleServer:
-    """Serves ``vehicle`` on one UDP link per endpoint (link name -> endpoint)."""
+    """Serves ``vehicle`` on one link per endpoint (link name -> endpoint): UDP, or a TCP
+    server (a byte stream, as a serial port) for ``tcpin``."""
 
     def __init__(
         self,
@@ -38,8 +40,9 @@ class VehicleServer:
         self._clock = clock
         self._step_s = step_s
         self._on_step = on_step
-        self.links: dict[str, UdpLink] = {
-            name: UdpLink(name, spec, self._datagram) for name, spec in endpoints.items()
+        self.links: dict[str, UdpLink | TcpServerLink] = {
+            name: (TcpServerLink if spec.mode == "tcpin" else UdpLink)(name, spec, self._received)
+            for name, spec in endpoints.items()
         }
         for name in self.links:
             vehicle.add_link(name)
@@ -66,8 +69,8 @@ class VehicleServer:
             lines.append(json.dumps(info))
         return lines
 
-    def _datagram(self, name: str, data: bytes) -> None:
-        self.vehicle.receive(name, data)
+    def _received(self, name: str, data: bytes) -> None:
+        self.vehicle.receive(name, data, datagram=self.links[name].datagrams)
         self.flush(name)
 
     def flush(self, name: str | None = None) -> None:

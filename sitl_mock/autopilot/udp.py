@@ -4,6 +4,8 @@
 sends to 14540, its ground station link to 14550); ``udpin:HOST:PORT`` binds HOST:PORT (0 = any
 free port) and waits for a peer to speak first. Either way the link also answers every address a
 datagram came from, as PX4 and mavlink-router do, so a peer may connect from any port.
+``tcpin:HOST:PORT`` is a TCP server (ArduPilot SITL's ``tcp:5760``): a byte stream, like a
+serial telemetry port (see :mod:`sitl_mock.autopilot.tcp`).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ DATAGRAM_MAX = 1400  # below a 1500-byte MTU
 
 @dataclass(frozen=True, slots=True)
 class EndpointSpec:
-    mode: Literal["udpout", "udpin"]
+    mode: Literal["udpout", "udpin", "tcpin"]
     host: str
     port: int
 
@@ -34,12 +36,13 @@ class EndpointSpec:
 
 
 def parse_endpoint(text: str) -> EndpointSpec:
-    """``udpout:127.0.0.1:14540`` or ``udpin:0.0.0.0:14550`` (also ``udpout://host:port``)."""
+    """``udpout:127.0.0.1:14540``, ``udpin:0.0.0.0:14550`` or ``tcpin:127.0.0.1:5760`` (also
+    ``udpout://host:port``)."""
     cleaned = text.strip().replace("://", ":")
     parts = cleaned.rsplit(":", 2)
-    if len(parts) != 3 or parts[0] not in ("udpout", "udpin"):
+    if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "tcpin"):
         raise ConfigError(
-            f"endpoint {text!r}: expected udpout:HOST:PORT or udpin:HOST:PORT "
+            f"endpoint {text!r}: expected udpout:HOST:PORT, udpin:HOST:PORT or tcpin:HOST:PORT "
             "(e.g. udpout:127.0.0.1:14540)"
         )
     mode, host, port_text = parts
@@ -49,7 +52,10 @@ def parse_endpoint(text: str) -> EndpointSpec:
         raise ConfigError(f"endpoint {text!r}: port {port_text!r} is not a number") from exc
     if not 0 <= port <= 65535 or (mode == "udpout" and port == 0):
         raise ConfigError(f"endpoint {text!r}: port {port} out of range (udpout needs 1-65535)")
-    return EndpointSpec(mode="udpout" if mode == "udpout" else "udpin", host=host, port=port)
+    kind: Literal["udpout", "udpin", "tcpin"] = (
+        "udpout" if mode == "udpout" else "tcpin" if mode == "tcpin" else "udpin"
+    )
+    return EndpointSpec(mode=kind, host=host, port=port)
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -67,6 +73,8 @@ class _Protocol(asyncio.DatagramProtocol):
 
 class UdpLink:
     """One UDP socket carrying one vehicle link."""
+
+    datagrams = True  # each read holds whole MAVLink messages
 
     def __init__(
         self, name: str, spec: EndpointSpec, on_datagram: Callable[[str, bytes], None]

@@ -266,7 +266,12 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Flight]:
     msdk = Flight("mavsdk", RealtimeRun(load_scenario("head_on"), base / "mavsdk",
                                         duration_s=DURATION_S, backend="mavsdk"))  # fmt: skip
 
-    batch += [pilot, cable_f, term, msdk]
+    # MAVLink over TCP (the vehicle a server, as ArduPilot SITL's tcp:5760): a byte stream, as
+    # a serial telemetry port is
+    tcp = Flight("tcp-link", RealtimeRun(load_scenario("head_on_ardupilot"), base / "tcp-link",
+                                         duration_s=DURATION_S, mavlink_tcp=True))  # fmt: skip
+
+    batch += [pilot, cable_f, term, msdk, tcp]
     with concurrent.futures.ThreadPoolExecutor(PARALLEL_FLIGHTS) as pool:
         done = list(pool.map(_fly, batch))
     for f in done:
@@ -399,6 +404,20 @@ def test_replay_of_a_recorded_flight_reproduces_its_decisions(flights: dict[str,
     summary = json.loads(proc.stdout.strip().splitlines()[-1])["summary"]
     assert summary["reproduced"] and summary["decisions"] == out.decisions
     assert summary["pipeline_errors"] == 0
+
+
+def test_a_byte_stream_autopilot_link_avoids_and_replays(flights: dict[str, Flight]) -> None:
+    """The same encounter over a TCP MAVLink link (a stream, as a serial port): avoided, the
+    recording marked as a stream, and its replay (parsing the recorded reads as a stream)
+    reproduces every decision."""
+    out = _get(flights, "tcp-link")
+    assert not out.collision and out.activations >= 1, out
+    assert out.recording is not None
+    meta = read_recording(out.recording).metadata["selfprotect"]
+    assert meta[topics.MAVLINK_DATAGRAMS_KEY] == "0"
+    result = replay_file(out.recording)
+    assert result.mismatches == [], result.mismatches[:2]
+    assert result.reproduced and len(result.decisions) == out.decisions > 100
 
 
 def test_encoder_frames_are_recorded_when_the_mount_nods(tmp_path: Path) -> None:

@@ -13,7 +13,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from companion.perception.segmentation import Measurement, _new_measurement, fit_arcs
+from companion.perception.segmentation import (
+    ARC_MAX_REL_SIGMA,
+    Measurement,
+    _new_measurement,
+    fit_arcs,
+)
 from companion.perception.tracker import sphere_centre_from_cut, sphere_centre_unknown_height
 
 F64 = NDArray[np.float64]
@@ -109,7 +114,13 @@ def test_fit_arcs_matches_the_lapack_formulation(
     # conditioned, so agreement is to rounding amplified by the condition, not to the last bit
     # (a 4-point noisy arc fitted with a 1.5 cm circle differed by 1.5e-8 m: atol 0.1 um).
     np.testing.assert_allclose(r[fin], r_ref[fin], rtol=1e-6, atol=1e-7)
-    np.testing.assert_allclose(var[fin], var_ref[fin], rtol=1e-5)
+    # The reference's variance is the plain linearised one; fit_arcs makes it infinite past
+    # ARC_MAX_REL_SIGMA of the radius (fits within rounding of the limit may go either way).
+    rel = np.sqrt(var_ref[fin]) / r_ref[fin]
+    clear = np.abs(rel - ARC_MAX_REL_SIGMA) > 1e-4
+    np.testing.assert_array_equal(np.isinf(var[fin])[clear], (rel > ARC_MAX_REL_SIGMA)[clear])
+    both = np.isfinite(var[fin])
+    np.testing.assert_allclose(var[fin][both], var_ref[fin][both], rtol=1e-5)
 
 
 def test_fit_arcs_recovers_exact_circles_and_rejects_short_segments() -> None:

@@ -129,3 +129,33 @@ def test_parse_endpoint_errors_name_the_problem():
     for bad in ("tcp:1.2.3.4:5", "udpout:127.0.0.1:0", "udpin:host:abc", "udpout"):
         with pytest.raises(ConfigError, match="endpoint"):
             parse_endpoint(bad)
+
+
+async def test_tcpin_link_is_a_byte_stream_both_ways():
+    """ArduPilot SITL style: the vehicle listens on TCP; a client gets its telemetry and may
+    send a message cut at any byte (a stream, as a serial port): it is still understood."""
+    vehicle = MockVehicle(VehicleConfig(ARDUPILOT))
+    spec = parse_endpoint("tcpin:127.0.0.1:0")
+    assert spec.mode == "tcpin"
+    server = VehicleServer(vehicle, {"onboard": spec})
+    await server.open()
+    host, port = server.links["onboard"].local_address
+    reader, writer = await asyncio.open_connection(host, port)
+    mav = mavlink.MAVLink(None, 245, 191)
+    try:
+        vehicle.step(0.01)
+        server.flush()
+        msgs: list = []
+        while not any(m.get_type() == "HEARTBEAT" for m in msgs):
+            msgs += mav.parse_buffer(await asyncio.wait_for(reader.read(4096), 5)) or []
+        ping = mav.ping_encode(1, 2, 0, 0).pack(mav)
+        for piece in (ping[:3], ping[3:11], ping[11:]):  # one message, three reads
+            writer.write(piece)
+            await writer.drain()
+            await asyncio.sleep(0.02)
+        msgs = []
+        while not any(m.get_type() == "PING" for m in msgs):
+            msgs += mav.parse_buffer(await asyncio.wait_for(reader.read(4096), 5)) or []
+    finally:
+        writer.close()
+        server.close()
