@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from companion.errors import ConfigError
 
 from .points import ScanPoints
+from .slots import slot_setters
 
 F64 = NDArray[np.float64]
 
@@ -128,9 +129,7 @@ _FIELDS = (
     "inplane_var_m2",
     "points_uv_m",
 )
-if tuple(f.name for f in fields(Measurement)) != _FIELDS:  # pragma: no cover - a guard
-    raise ImportError("segmentation._new_measurement is out of step with Measurement's fields")
-_SET = tuple(Measurement.__dict__[name].__set__ for name in _FIELDS)
+_SET = slot_setters(Measurement, _FIELDS)  # ImportError if the fields are not these
 _NEW = object.__new__
 
 

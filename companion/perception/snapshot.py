@@ -7,11 +7,13 @@ whose status is UNKNOWN must not be taken as "nothing there": ``reason`` says wh
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
 from numpy.typing import NDArray
+
+from .slots import slot_setters
 
 F64 = NDArray[np.float64]
 
@@ -64,9 +66,7 @@ _FIELDS = (
     "confident",
     "static",
 )
-if tuple(f.name for f in fields(TrackEstimate)) != _FIELDS:  # pragma: no cover - a guard
-    raise ImportError("snapshot.new_track_estimate is out of step with TrackEstimate's fields")
-_SET = tuple(TrackEstimate.__dict__[name].__set__ for name in _FIELDS)
+_SET = slot_setters(TrackEstimate, _FIELDS)  # ImportError if the fields are not these
 _NEW = object.__new__
 
 

@@ -208,26 +208,25 @@ def test_same_input_gives_bit_identical_output() -> None:
     assert _run(3) != _run(4)  # the comparison can fail: different noise, different bytes
 
 
-def test_field_orders_the_positional_constructors_rely_on() -> None:
-    """snapshot builds TrackEstimate positionally (Measurement's order is guarded where
-    segmentation builds it: an import error if it changes)."""
+def test_positional_constructors_are_guarded_by_the_field_order() -> None:
+    """segmentation and snapshot build Measurement and TrackEstimate positionally through
+    slot_setters, which refuses a field order other than the class's (the module would not
+    import), and whose setters fill the right fields."""
     import dataclasses
 
-    from companion.perception import TrackEstimate
+    from companion.perception.slots import slot_setters
 
-    assert [f.name for f in dataclasses.fields(TrackEstimate)] == [
-        "track_id",
-        "position_ned_m",
-        "p_rel_ned_m",
-        "v_obstacle_ned_m_s",
-        "v_rel_ned_m_s",
-        "radius_m",
-        "position_cov_m2",
-        "velocity_cov_m2_s2",
-        "covariance",
-        "age_s",
-        "since_update_s",
-        "updates",
-        "confident",
-        "static",
-    ]
+    @dataclasses.dataclass(frozen=True, slots=True)
+    class Pair:
+        a: int
+        b: str
+
+    with pytest.raises(ImportError, match="Pair"):
+        slot_setters(Pair, ("b", "a"))
+    with pytest.raises(ImportError):
+        slot_setters(Pair, ("a",))
+    set_a, set_b = slot_setters(Pair, ("a", "b"))
+    p = object.__new__(Pair)
+    set_a(p, 1)
+    set_b(p, "x")
+    assert p == Pair(1, "x")
