@@ -33,8 +33,13 @@ if [[ ! -e /etc/selfprotect/selfprotect.toml ]]; then
 else
   echo "keeping the existing /etc/selfprotect/selfprotect.toml"
 fi
-# Check the configuration before the service ever starts with it.
-"$PREFIX/venv/bin/selfprotect" run --config /etc/selfprotect/selfprotect.toml --check
+# Check the configuration before the service ever starts with it, as the service's user (so it
+# can read it) and with the service's kernel cache: this also compiles the perception and
+# solver kernels once, so the first start loads them instead of compiling (see the unit's
+# CacheDirectory=).
+install -d -m 0750 -o selfprotect -g selfprotect /var/cache/selfprotect
+runuser -u selfprotect -- env NUMBA_CACHE_DIR=/var/cache/selfprotect/numba \
+  "$PREFIX/venv/bin/selfprotect" run --config /etc/selfprotect/selfprotect.toml --check
 
 install -m 0644 "$SRC/deploy/selfprotect.service" /etc/systemd/system/selfprotect.service
 install -m 0644 "$SRC/deploy/99-lms291.rules" /etc/udev/rules.d/99-lms291.rules

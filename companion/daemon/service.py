@@ -42,6 +42,7 @@ from companion.daemon.sdnotify import Notifier
 from companion.daemon.stages import bind_parameters, build_stages, encoder_scanner
 from companion.daemon.taps import TappedTransport
 from companion.errors import RecordingError, SelfProtectError
+from companion.jit import KERNELS
 from companion.recording import Recorder, prune_recordings, recording_path, topics
 from drivers.encoder.frame import EncoderFrameFormat
 from drivers.encoder.history import TiltHistoryConfig
@@ -384,10 +385,11 @@ class Service:
                 core.recording_stopped(self.recording_error)
             self.notifier.ready(f"{cfg.mode}: link {cfg.autopilot.url} open, scanners starting")
             log.info(
-                "selfprotect %s running in %s mode (autopilot %s)",
+                "selfprotect %s running in %s mode (autopilot %s, %d compiled kernels)",
                 __version__,
                 cfg.mode,
                 cfg.autopilot.url,
+                len(KERNELS),
             )
             try:
                 async with asyncio.TaskGroup() as tg:

@@ -111,3 +111,18 @@ def test_unit_waits_for_the_udev_device() -> None:
     # the config's default port is that symlink
     toml = (DEPLOY / "selfprotect.toml").read_text()
     assert f'port = "/dev/{link}"' in toml
+
+
+def test_unit_caches_the_compiled_kernels_in_its_cache_directory() -> None:
+    # ProtectSystem=strict leaves the venv read-only: numba must be told a writable cache, and
+    # it must be the unit's own CacheDirectory= (created and owned by systemd for the user).
+    lines = _unit_lines()
+    assert "CacheDirectory=selfprotect" in lines
+    env = [line.split("=", 1)[1] for line in lines if line.startswith("Environment=")]
+    cache_dirs = [e.split("=", 1)[1] for e in env if e.startswith("NUMBA_CACHE_DIR=")]
+    assert len(cache_dirs) == 1 and cache_dirs[0].startswith("/var/cache/selfprotect/")
+    # the JIT maps machine code executable: W^X would make every start fail
+    assert "MemoryDenyWriteExecute=no" in lines
+    # install.sh compiles them once, as the service user, into that same directory
+    script = (DEPLOY / "install.sh").read_text()
+    assert f"NUMBA_CACHE_DIR={cache_dirs[0]}" in script and "runuser -u selfprotect" in script
