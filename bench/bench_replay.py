@@ -6,8 +6,10 @@ solver and link code, every recorded decision compared). Printed per recording: 
 per wall second of the replay (target >= 100x), whether every decision was reproduced, and the
 wall time split into the pipeline (perception + solver + command, ``DaemonCore.on_scan``) and
 everything else replay does (decoding the recorded scanner and MAVLink bytes, the link's timers,
-the comparison); and the speed on the process's CPU time (about what the figure would be on an
-idle machine: on a loaded one the replay is preempted, and wall time counts that). The file is
+the comparison), in wall time and in this thread's CPU time (which a loaded machine's preemption
+does not inflate: compare those across runs); and the speed on the process's CPU time (about
+what the figure would be on an idle machine: on a loaded one the replay is preempted, and wall
+time counts that). The file is
 read before the clock starts (as ``selfprotect replay`` reports); its read time is printed apart.
 The flights' own ``sim --fast`` speed (with the recorder on) is printed too. The ten-ball
 recording here comes from ``sim --fast``; the headline figure, on the real-time latency
@@ -47,18 +49,21 @@ def _replay(record: Path) -> dict[str, Any]:
     core = replayer.core
     inner: Callable[..., Any] = core.on_scan
     pipeline_s = [0.0]
+    pipeline_cpu_s = [0.0]
 
     def timed(*args: Any) -> Any:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         try:
             return inner(*args)
         finally:
             pipeline_s[0] += time.perf_counter() - t
+            pipeline_cpu_s[0] += time.thread_time() - c
 
     core.on_scan = timed  # type: ignore[method-assign,assignment]
-    cpu0 = time.process_time()
+    cpu0, thread0 = time.process_time(), time.thread_time()
     result = replayer.run()
     cpu_s = time.process_time() - cpu0
+    thread_s = time.thread_time() - thread0
     n = max(1, len(result.decisions))
     return {
         "decisions": len(result.decisions),
@@ -70,6 +75,8 @@ def _replay(record: Path) -> dict[str, Any]:
         "read_s": read_s,
         "pipeline_ms": 1e3 * pipeline_s[0] / n,
         "rest_ms": 1e3 * (result.wall_s - pipeline_s[0]) / n,
+        "pipeline_cpu_ms": 1e3 * pipeline_cpu_s[0] / n,
+        "rest_cpu_ms": 1e3 * (thread_s - pipeline_cpu_s[0]) / n,
     }
 
 
@@ -80,7 +87,8 @@ def _line(name: str, r: dict[str, Any]) -> str:
         f"{r['wall_s']:5.2f} s = {r['speed_x']:5.1f}x (target >= {TARGET_X:.0f}x): "
         f"{'PASS' if ok else 'FAIL'}, reproduced: {r['reproduced']}; {r['cpu_x']:.1f}x on this "
         f"process's CPU time; per scan: pipeline "
-        f"{r['pipeline_ms']:.2f} ms, rest of replay {r['rest_ms']:.2f} ms; file read "
+        f"{r['pipeline_ms']:.2f} ms, rest of replay {r['rest_ms']:.2f} ms (on this thread's CPU "
+        f"time: {r['pipeline_cpu_ms']:.2f} + {r['rest_cpu_ms']:.3f} ms); file read "
         f"{r['read_s']:.2f} s"
     )
 

@@ -42,8 +42,12 @@ class TruthTracker:
         self.world = world
         self.radius_m = vehicle_radius_m
         self.sample_s = sample_s
-        self._start = np.asarray(start_ned_m, dtype=np.float64)
-        self._cruise = np.asarray(cruise_velocity_ned_m_s, dtype=np.float64)
+        self._start_l = tuple(
+            float(x) for x in np.asarray(start_ned_m, dtype=np.float64).reshape(3)
+        )
+        self._cruise_l = tuple(
+            float(x) for x in np.asarray(cruise_velocity_ned_m_s, dtype=np.float64).reshape(3)
+        )
         self.min_separation_m = math.inf
         self.min_separation_time_s: float | None = None
         self.min_separation_obstacle: str | None = None
@@ -67,7 +71,7 @@ class TruthTracker:
         p = pose.position_ned_m
         if self.world.obstacles:
             seps = self.world.separations(p, self.radius_m, t)
-            i = int(np.argmin(seps))
+            i = int(seps.argmin())
             sep = float(seps[i])
             if sep < self.min_separation_m:
                 self.min_separation_m = sep
@@ -83,8 +87,11 @@ class TruthTracker:
         if on_ground and self.ground_contact_s is None:
             self.ground_contact_s = t
         elapsed = t - (self.start_time_s or 0.0)
-        d = p - (self._start + self._cruise * elapsed)
-        deviation = math.sqrt(float(d.dot(d)))
+        # |p - (start + cruise * elapsed)| in plain floats (once per step: numpy's per-call cost
+        # on 3-vectors was most of it)
+        (px, py, pz), (sx, sy, sz), (cx, cy, cz) = p.tolist(), self._start_l, self._cruise_l
+        dx, dy, dz = px - (sx + cx * elapsed), py - (sy + cy * elapsed), pz - (sz + cz * elapsed)
+        deviation = math.sqrt(dx * dx + dy * dy + dz * dz)
         self.max_deviation_m = max(self.max_deviation_m, deviation)
         if t + 1e-9 >= self._next_sample_s:
             self._next_sample_s = t + self.sample_s

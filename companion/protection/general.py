@@ -1,22 +1,28 @@
 """The general solver: several obstacles, floor and ceiling, speed changes, no safe answer.
 
-One encounter at a time, in numpy. The safe set is the set of velocities v whose relative
-velocity v_o,i - v lies outside every obstacle's safety cone, with the vertical speed inside the
-altitude limits and the speed inside the allowed set. The best safe v lies on the boundary of that
-set, so the search walks the boundary curves (each cone's tangent curve on a sphere of allowed
-speed, each altitude limit's circle) plus a few special points, keeps the safe samples, and zooms
-in around the best of each curve. When nothing is safe it maximises the smallest clearance
+One encounter at a time. The safe set is the set of velocities v whose relative velocity
+v_o,i - v lies outside every obstacle's safety cone, with the vertical speed inside the altitude
+limits and the speed inside the allowed set. The best safe v lies on the boundary of that set, so
+the search walks the boundary curves (each cone's tangent curve on a sphere of allowed speed,
+each altitude limit's circle) plus a few special points, keeps the safe samples, and zooms in
+around the best of each curve. When nothing is safe it maximises the smallest clearance
 (closest approach minus safety radius) instead.
+
+The set-up is numpy and plain floats; the searches themselves (every candidate against every
+obstacle) are compiled kernels (:mod:`companion.protection.compiled`), whose numpy reference
+is :func:`safe_mask`, :func:`cost_of` and :func:`clearance`.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.protection import compiled
 from companion.protection.cone import cone_frame, cone_frames, escape_tangent
 
 FloatArray = NDArray[np.float64]
@@ -26,7 +32,7 @@ SAMPLES = 64
 ZOOM_SAMPLES = 48
 ZOOM_LEVELS = 2
 ESCAPE_DIRECTIONS = 1024
-ANGLE_TOL_RAD = 1e-9
+ANGLE_TOL_RAD = compiled.ANGLE_TOL_RAD
 _TINY = 1e-12
 
 
@@ -111,65 +117,6 @@ def clearance(pr: Problem, v: FloatArray) -> FloatArray:
     return out
 
 
-def _clearance_all(pr: Problem, v: FloatArray) -> FloatArray:
-    """:func:`clearance` in one evaluation over candidates x obstacles (about 3x faster).
-
-    Same formulas, other rounding (einsum against the loop's matmul): the warm escape uses it;
-    the global escape keeps :func:`clearance` so its answers stay bit for bit the recorded ones.
-    """
-    w = pr.v_obstacle_m_s[None, :, :] - v[:, None, :]  # (k, m, 3)
-    w2 = np.einsum("kmi,kmi->km", w, w)
-    wp = np.einsum("kmi,mi->km", w, pr.p_rel_m)
-    t = np.where(w2 > _TINY, np.maximum(-wp / np.where(w2 > _TINY, w2, 1.0), 0.0), 0.0)
-    x = pr.p_rel_m[None, :, :] + w * t[:, :, None]
-    d = np.sqrt(np.einsum("kmi,kmi->km", x, x))
-    return np.asarray((d - pr.radius_m[None, :]).min(axis=1), dtype=np.float64)
-
-
-class _Checker:
-    """:func:`safe_mask` and :func:`cost_of` with the per-problem parts computed once."""
-
-    def __init__(self, pr: Problem) -> None:
-        self.pr = pr
-        pn = np.sqrt(np.einsum("mi,mi->m", pr.p_rel_m, pr.p_rel_m))
-        self.inside = bool((pn <= pr.radius_m).any())
-        self.axes = -pr.p_rel_m / np.where(pn > _TINY, pn, 1.0)[:, None]
-        sa = np.clip(pr.radius_m / np.where(pn > _TINY, pn, 1.0), 0.0, 1.0)
-        self.cos_limit = np.cos(np.maximum(np.arcsin(sa) - ANGLE_TOL_RAD, 0.0))
-        # a·w <= cos_limit |w| with w = v_o - v: a·v_o - a·v <= cos_limit |w|
-        self.a_vo = np.einsum("mi,mi->m", self.axes, pr.v_obstacle_m_s)
-        self.direction = _direction(pr)
-
-    def safe(self, v: FloatArray) -> BoolArray:
-        """As :func:`safe_mask`, all obstacles at once; rows of v (k, 3), NaN rows unsafe.
-
-        NaN fails every comparison below, so invalid rows need no separate pass.
-        """
-        pr = self.pr
-        if self.inside:
-            return np.zeros(v.shape[0], dtype=np.bool_)
-        vd = v[:, 2]
-        ok: BoolArray = (vd >= pr.vd_min_m_s - 1e-9) & (vd <= pr.vd_max_m_s + 1e-9)
-        spd = np.sqrt(np.einsum("ki,ki->k", v, v))
-        ok &= (spd >= pr.speed_min_m_s - 1e-9) & (spd <= pr.speed_max_m_s + 1e-9)
-        w = pr.v_obstacle_m_s[None, :, :] - v[:, None, :]  # (k, m, 3)
-        wn = np.sqrt(np.einsum("kmi,kmi->km", w, w))
-        along = self.a_vo[None, :] - v @ self.axes.T
-        clear = (wn <= _TINY) | (along <= self.cos_limit[None, :] * wn)
-        ok &= clear.all(axis=1)
-        return ok
-
-    def cost(self, v: FloatArray) -> FloatArray:
-        """As :func:`cost_of`."""
-        if self.pr.cost == "angle":
-            n = np.sqrt(np.einsum("ki,ki->k", v, v))
-            return np.asarray(
-                1.0 - (v @ self.direction) / np.where(n > _TINY, n, 1.0), dtype=np.float64
-            )
-        dv = v - self.pr.v_robot_m_s[None, :]
-        return np.asarray(np.sqrt(np.einsum("ki,ki->k", dv, dv)), dtype=np.float64)
-
-
 class _Curves:
     """Every boundary curve of the safe set at once, two branches each (NaN where none).
 
@@ -180,92 +127,51 @@ class _Curves:
     negative branch is dropped like any negative root.
     """
 
-    def __init__(self, pr: Problem, direction: FloatArray) -> None:
-        m = pr.p_rel_m.shape[0]
-        cone_speeds = [s for s in pr.speeds_m_s if s > 0.0]
-        idx = np.tile(np.arange(m), len(cone_speeds))
-        spd = np.repeat(np.asarray(cone_speeds, dtype=np.float64), m)
-        vo = pr.v_obstacle_m_s[idx]
-        # u(psi) = U0 + cos(psi) U1 + sin(psi) U2; q = v_o·u is linear in (1, cos, sin) too.
-        # The frames of these few cones in plain floats: cone.cone_frame is the same arithmetic
-        # as cone.cone_frames (rows here have |p| > R), without numpy's per-call cost
-        d = (float(direction[0]), float(direction[1]), float(direction[2]))
-        v_r = pr.v_robot_m_s.tolist()
-        frames = []
-        for p, vo_i, r in zip(
-            pr.p_rel_m.tolist(), pr.v_obstacle_m_s.tolist(), pr.radius_m.tolist(), strict=True
-        ):
-            w = (vo_i[0] - v_r[0], vo_i[1] - v_r[1], vo_i[2] - v_r[2])
-            a, e1, e2, ca, sa = cone_frame((p[0], p[1], p[2]), w, d, r)
-            frames.append(
-                [[ca * a[0], ca * a[1], ca * a[2]], [sa * e1[0], sa * e1[1], sa * e1[2]],
-                 [sa * e2[0], sa * e2[1], sa * e2[2]]]
-            )  # fmt: skip
-        u = np.array(frames * len(cone_speeds), dtype=np.float64).reshape(-1, 3, 3)
-        q = np.einsum("cji,ci->cj", u, vo)
-        k0 = spd * spd - np.einsum("ci,ci->c", vo, vo)
-        circles = []
-        for speed in pr.speeds_m_s:
-            if speed <= 0.0:
-                continue
-            for vd in (pr.vd_min_m_s, pr.vd_max_m_s):
-                if math.isfinite(vd) and abs(vd) < speed:
-                    circles.append((math.sqrt(max(speed * speed - vd * vd, 0.0)), vd))
-        if circles:
-            nc = len(circles)
-            cu = np.zeros((nc, 3, 3))
-            cu[:, 1, 0] = -1.0
-            cu[:, 2, 1] = -1.0
-            cvo = np.zeros((nc, 3))
-            cvo[:, 2] = [c[1] for c in circles]
-            u = np.concatenate([u, cu])
-            q = np.concatenate([q, np.zeros((nc, 3))])
-            k0 = np.concatenate([k0, np.asarray([c[0] ** 2 for c in circles])])
-            vo = np.concatenate([vo, cvo])
-        # one row per branch: the + root of eq. (1) always, the - root only where it can be
-        # non-negative (k0 <= 0: an obstacle as fast as the robot or faster, the curve folds)
-        rows = np.concatenate([np.arange(k0.shape[0]), np.flatnonzero(k0 <= 0.0)])
-        self.sign = np.where(np.arange(rows.shape[0]) < k0.shape[0], 1.0, -1.0)
-        self.u, self.q, self.k0, self.vo = u[rows], q[rows], k0[rows], vo[rows]
-        self.n = int(rows.shape[0])
+    def __init__(self, frames: FloatArray, vo: FloatArray, pr: Problem) -> None:
+        """The curves of the obstacles with cone frames ``frames`` (:func:`_frames`) and
+        velocities ``vo``, at ``pr``'s speeds and altitude limits."""
+        self.u, self.q, self.k0, self.vo, self.sign = compiled._curves_kernel(
+            frames, vo, np.array(pr.speeds_m_s, dtype=np.float64), pr.vd_min_m_s, pr.vd_max_m_s
+        )
+        self.n = int(self.k0.shape[0])
 
-    def take(self, rows: NDArray[np.intp]) -> _Curves:
-        """The branch rows ``rows`` only (gathered once for the zoom levels)."""
-        sub = object.__new__(_Curves)
-        sub.u, sub.q, sub.k0 = self.u[rows], self.q[rows], self.k0[rows]
-        sub.vo, sub.sign = self.vo[rows], self.sign[rows]
-        sub.n = int(rows.shape[0])
-        return sub
-
-    def points(self, params: FloatArray, rows: NDArray[np.intp] | None = None) -> FloatArray:
-        """params (r, k) for branch rows ``rows`` (r,), all by default -> points (r, k, 3).
-
-        NaN where the row's root of eq. (1) is not real and non-negative.
-        """
-        if rows is None:
-            uc, qc, k0, vo, sign = self.u, self.q, self.k0, self.vo, self.sign
-        else:
-            uc, qc, k0 = self.u[rows], self.q[rows], self.k0[rows]
-            vo, sign = self.vo[rows], self.sign[rows]
-        c, s_ = np.cos(params), np.sin(params)
-        cc, sc = c[..., None], s_[..., None]
-        u = uc[:, None, 0, :] + cc * uc[:, None, 1, :] + sc * uc[:, None, 2, :]  # (r, k, 3)
-        q = qc[:, None, 0] + c * qc[:, None, 1] + s_ * qc[:, None, 2]  # (r, k)
-        disc = k0[:, None] + q * q
-        s = q + sign[:, None] * np.sqrt(np.maximum(disc, 0.0))
-        s[(s < 0.0) | (disc < 0.0)] = np.nan
-        out: FloatArray = vo[:, None, :] - s[..., None] * u
-        return out
+    @classmethod
+    def of(cls, pr: Problem, direction: FloatArray) -> _Curves:
+        """The curves of all of ``pr``'s obstacles."""
+        return cls(_frames(pr, direction, range(pr.p_rel_m.shape[0])), pr.v_obstacle_m_s, pr)
 
 
-def _points(pr: Problem) -> FloatArray:
-    """Special candidates off the curves: keep the direction, project, clamp the climb."""
-    d = _direction(pr)
+def _frames(pr: Problem, direction: FloatArray, rows: Iterable[int]) -> FloatArray:
+    """(len(rows), 3, 3): obstacle rows' cone frames cos(alpha) a, sin(alpha) e1, sin(alpha) e2.
+
+    u(psi) = U0 + cos(psi) U1 + sin(psi) U2; q = v_o·u is linear in (1, cos, sin) too. The
+    frames of these few cones in plain floats: cone.cone_frame is the same arithmetic as
+    cone.cone_frames (rows here have |p| > R), without numpy's per-call cost.
+    """
+    d = (float(direction[0]), float(direction[1]), float(direction[2]))
+    v_r = pr.v_robot_m_s.tolist()
+    ps, vos, rs = pr.p_rel_m.tolist(), pr.v_obstacle_m_s.tolist(), pr.radius_m.tolist()
+    frames = []
+    for i in rows:
+        p, vo_i = ps[i], vos[i]
+        w = (vo_i[0] - v_r[0], vo_i[1] - v_r[1], vo_i[2] - v_r[2])
+        a, e1, e2, ca, sa = cone_frame((p[0], p[1], p[2]), w, d, rs[i])
+        frames.append(
+            [[ca * a[0], ca * a[1], ca * a[2]], [sa * e1[0], sa * e1[1], sa * e1[2]],
+             [sa * e2[0], sa * e2[1], sa * e2[2]]]
+        )  # fmt: skip
+    return np.array(frames, dtype=np.float64).reshape(-1, 3, 3)
+
+
+def _points(pr: Problem, d: FloatArray, rows: Sequence[int] | None = None) -> FloatArray:
+    """Special candidates off the curves: keep the direction ``d``, project, clamp the climb;
+    of the obstacles ``rows`` (all by default)."""
     v = pr.v_robot_m_s
     pts = [s * d for s in pr.speeds_m_s]
     if pr.cost == "dv":
         # per obstacle, the nearest relative velocity on its cone: the plane tangent (Fig. 3)
-        for p, vo, r in zip(pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, strict=True):
+        idx = slice(None) if rows is None else list(rows)
+        for p, vo, r in zip(pr.p_rel_m[idx], pr.v_obstacle_m_s[idx], pr.radius_m[idx], strict=True):
             pn = float(np.linalg.norm(p))
             if pn <= r:
                 continue
@@ -281,140 +187,98 @@ def _points(pr: Problem) -> FloatArray:
 
 
 # per-call constants of search, made once (numpy's per-call cost matters at these sizes)
-_STEP0 = 2.0 * math.pi / SAMPLES
-_PARAMS0 = np.arange(SAMPLES, dtype=np.float64) * _STEP0
-_SAMPLE_INDEX = np.arange(SAMPLES)[None, :]
+_PARAMS0 = np.arange(SAMPLES, dtype=np.float64) * (2.0 * math.pi / SAMPLES)
 _ZOOM_OFFSETS = np.linspace(-1.0, 1.0, ZOOM_SAMPLES)
+
+
+def _pack(pr: Problem) -> tuple[FloatArray, FloatArray, bool]:
+    """(obs, lim, inside): the problem as :mod:`companion.protection.compiled`'s kernels take it
+    (the safety check's per-obstacle parts computed once); ``inside``: the robot is inside a
+    safety sphere, so nothing is safe."""
+    obs = np.empty((pr.p_rel_m.shape[0], 8))
+    inside = compiled._pack_kernel(pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, obs)
+    lim = np.empty(11)
+    lim[:5] = (
+        pr.vd_min_m_s,
+        pr.vd_max_m_s,
+        pr.speed_min_m_s,
+        pr.speed_max_m_s,
+        1.0 if pr.cost == "angle" else 0.0,
+    )
+    lim[5:8] = _direction(pr)
+    lim[8:] = pr.v_robot_m_s
+    return obs, lim, inside
 
 
 def search(pr: Problem) -> FloatArray | None:
     """The lowest-cost safe velocity, or None when the sampled boundary holds nothing safe.
 
     Every curve is sampled at ``SAMPLES`` parameters, then zoomed in ``ZOOM_LEVELS`` times with
-    ``ZOOM_SAMPLES`` each around its best sample and its best one at least 3 samples away; all
-    curves and both starts move together, so each level is one array evaluation over
-    candidates x obstacles.
+    ``ZOOM_SAMPLES`` each around its best sample and its best one at least 3 samples away
+    (those whose neighbourhood could beat the best so far): one kernel call
+    (:func:`compiled._search_kernel`).
     """
-    chk = _Checker(pr)
-    if chk.inside:  # inside a safety sphere: nothing is safe
-        return None
-    pts = _points(pr)
-    curves = _Curves(pr, chk.direction)
-    step0 = _STEP0
-    params0 = np.broadcast_to(_PARAMS0, (curves.n, SAMPLES))
-    # the special points and every curve's samples in one evaluation
-    raw = curves.points(params0)
-    flat = np.concatenate([pts, raw.reshape(-1, 3)])
-    c_all = np.where(chk.safe(flat), chk.cost(flat), np.inf)
-    n_pts = pts.shape[0]
-    best_v: FloatArray | None = None
-    best_c = math.inf
-    k = int(np.argmin(c_all[:n_pts]))
-    if np.isfinite(c_all[k]):
-        best_v, best_c = pts[k], float(c_all[k])
-    if curves.n == 0:
-        return None if best_v is None else np.asarray(best_v, dtype=np.float64)
-    c0 = c_all[n_pts:].reshape(curves.n, SAMPLES)
-    v0 = raw
-    n = SAMPLES
-    k1 = np.argmin(c0, axis=1)
-    gap = np.abs(_SAMPLE_INDEX - k1[:, None])
-    gap = np.minimum(gap, n - gap)
-    k2 = np.argmin(np.where(gap >= 3, c0, np.inf), axis=1)
-    starts = np.stack([k1, k2], axis=1)  # (curves, 2)
-    rows = np.arange(curves.n)[:, None]
-    cur_c = c0[rows, starts]
-    live = np.isfinite(cur_c)
-    if not live.any():
-        return None if best_v is None else np.asarray(best_v, dtype=np.float64)
-    live &= _may_improve(pr, c0, v0, starts, live, min(best_c, float(c0.min())))
-    if not live.any():
-        return None if best_v is None else np.asarray(best_v, dtype=np.float64)
-    ci, si = np.nonzero(live)  # only starts with a safe sample that could win are zoomed
-    t = params0[ci, starts[ci, si]].copy()
-    v = v0[ci, starts[ci, si]].copy()
-    c = cur_c[ci, si].copy()
-    c, v = _zoom(chk, curves.take(ci), t, c, v, step0, ZOOM_LEVELS)
-    k = int(np.argmin(c))
-    if c[k] < best_c:
-        best_v = v[k]
-    return None if best_v is None else np.asarray(best_v, dtype=np.float64)
+    return Searcher(pr).search()
 
 
-def _zoom(
-    chk: _Checker,
-    curves: _Curves,
-    t: FloatArray,
-    c: FloatArray,
-    v: FloatArray,
-    step: float,
-    levels: int,
-) -> tuple[FloatArray, FloatArray]:
-    """Refine each curve's best parameter ``t`` (cost ``c``, velocity ``v``, updated in place)
-    by ``levels`` rounds of ZOOM_SAMPLES samples around it, the window shrinking each round."""
-    j_all = np.arange(t.shape[0])
-    for _ in range(levels):
-        params = t[:, None] + step * _ZOOM_OFFSETS[None, :]
-        cs, vs = _costs(chk, curves, params, None)
-        j = np.argmin(cs, axis=1)
-        cj = cs[j_all, j]
-        better = cj < c
-        t = np.where(better, params[j_all, j], t)
-        c = np.where(better, cj, c)
-        v[better] = vs[j_all, j][better]
-        step = 2.0 * step / (ZOOM_SAMPLES - 1)
-    return c, v
+class Searcher:
+    """:func:`search` over subsets of one problem's obstacles, as the solver's lazy search adds
+    constraints: each obstacle's cone test is packed once and its cone frame made once (when a
+    subset first needs it), not once per subset. A subset's answer is :func:`search`'s on the
+    problem of those obstacles, in the order given."""
+
+    def __init__(self, pr: Problem) -> None:
+        self.pr = pr
+        self.obs, self.lim, _ = _pack(pr)
+        pn = np.sqrt(np.einsum("mi,mi->m", pr.p_rel_m, pr.p_rel_m))
+        self.inside = pn <= pr.radius_m
+        # moving: the direction kept is the velocity's, whatever the subset (hovering, it is
+        # away from the subset's nearest obstacle: such subsets are searched from scratch)
+        self.moving = float(np.sqrt(pr.v_robot_m_s @ pr.v_robot_m_s)) > _TINY
+        m = pr.p_rel_m.shape[0]
+        self.frames = np.empty((m, 3, 3))
+        self.framed = np.zeros(m, dtype=np.bool_)
+
+    def search(self, rows: Sequence[int] | None = None) -> FloatArray | None:
+        """The answer for the obstacles ``rows`` (indices into the problem's), all by default."""
+        pr = self.pr
+        if rows is None:
+            idx: NDArray[np.intp] = np.arange(pr.p_rel_m.shape[0])
+        elif not self.moving:
+            return Searcher(_take(pr, rows)).search()
+        else:
+            idx = np.asarray(rows, dtype=np.intp)
+        if self.inside[idx].any():  # inside a safety sphere: nothing is safe
+            return None
+        new = idx[~self.framed[idx]]
+        if new.shape[0]:
+            self.frames[new] = _frames(pr, self.lim[5:8], new.tolist())
+            self.framed[new] = True
+        curves = _Curves(self.frames[idx], pr.v_obstacle_m_s[idx], pr)
+        out = np.empty(3)
+        direction = self.lim[5:8]
+        found = compiled._search_kernel(
+            _points(pr, direction, None if rows is None else idx.tolist()), curves.u, curves.q,
+            curves.k0, curves.vo, curves.sign, self.obs[idx], self.lim, _PARAMS0, _ZOOM_OFFSETS,
+            ZOOM_LEVELS, out,
+        )  # fmt: skip
+        return out if found else None
 
 
-def _may_improve(
-    pr: Problem,
-    c0: FloatArray,
-    v0: FloatArray,
-    starts: NDArray[np.intp],
-    live: BoolArray,
-    best_c: float,
-) -> BoolArray:
-    """Zoom starts whose neighbourhood could hold something cheaper than ``best_c``.
-
-    The zoom only looks between a start's two grid neighbours, so it cannot get closer to the
-    wanted velocity than the start's cost less the arc to those neighbours (triangle
-    inequality), taken as twice the longer chord; a neighbour with no valid point (a fold)
-    gives no bound and the start is kept.
-    """
-    n = c0.shape[1]
-    rows = np.arange(c0.shape[0])[:, None]
-    here = v0[rows, starts]  # (b, 2, 3)
-    c_here = np.where(live, c0[rows, starts], 0.0)
-    chord = np.zeros(starts.shape)
-    for off in (-1, 1):
-        there = v0[rows, (starts + off) % n]
-        gap = np.sqrt(np.einsum("bsi,bsi->bs", here - there, here - there))
-        chord = np.maximum(chord, np.where(np.isfinite(gap), gap, np.inf))
-    reach = 2.0 * chord
-    if pr.cost == "angle":
-        speed = np.sqrt(np.einsum("bsi,bsi->bs", here, here))
-        ang = np.arccos(np.clip(1.0 - c_here, -1.0, 1.0))
-        lower = ang - 2.0 * np.arcsin(np.minimum(reach / np.maximum(2.0 * speed, _TINY), 1.0))
-        best_ang = math.acos(min(max(1.0 - best_c, -1.0), 1.0))
-        return np.asarray(lower <= best_ang + 1e-12, dtype=np.bool_)
-    return np.asarray(c_here - reach <= best_c + 1e-12, dtype=np.bool_)
-
-
-def _costs(
-    chk: _Checker, curves: _Curves, params: FloatArray, rows: NDArray[np.intp] | None
-) -> tuple[FloatArray, FloatArray]:
-    """(cost (r, k), point (r, k, 3)) per branch row and parameter, inf where not safe."""
-    pts = curves.points(params, rows)
-    n, k = params.shape
-    flat = pts.reshape(-1, 3)
-    c = np.where(chk.safe(flat), chk.cost(flat), np.inf).reshape(n, k)
-    return c, pts
+def _take(pr: Problem, rows: Sequence[int]) -> Problem:
+    """The problem of the obstacles ``rows`` only."""
+    idx = list(rows)
+    return Problem(
+        pr.v_robot_m_s, pr.p_rel_m[idx], pr.v_obstacle_m_s[idx], pr.radius_m[idx], pr.speeds_m_s,
+        pr.speed_min_m_s, pr.speed_max_m_s, pr.vd_min_m_s, pr.vd_max_m_s, pr.cost,
+    )  # fmt: skip
 
 
 # the escape's six rounds of 64 jittered candidates: the same seeded draws every call, made once
 # (a generator and six draws per call cost ~35 us)
 _ESCAPE_NORMALS = np.random.default_rng(0).normal(size=(6, 64, 3))
-_ESCAPE_NORMALS.setflags(write=False)
+# the global escape's sphere of directions, made once (~100 us a call)
+_ESCAPE_DIRS = fibonacci_sphere(ESCAPE_DIRECTIONS)
 
 
 def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
@@ -431,7 +295,7 @@ def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
         cands.append(np.asarray(start * (target0 / (n0 if n0 > _TINY else 1.0)))[None, :])
         dirs = np.zeros((0, 3))
     else:
-        dirs = fibonacci_sphere(ESCAPE_DIRECTIONS)
+        dirs = _ESCAPE_DIRS
     for s in speeds:
         if s > 0.0:
             if start is None:
@@ -447,28 +311,13 @@ def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
                     )
                 )
     v = np.concatenate(cands, axis=0)
-    clear = clearance if start is None else _clearance_all
-
-    def score(x: FloatArray) -> FloatArray:
-        viol = np.maximum(pr.vd_min_m_s - x[:, 2], 0.0) + np.maximum(x[:, 2] - pr.vd_max_m_s, 0.0)
-        return np.asarray(clear(pr, x) - 1e6 * viol, dtype=np.float64)
-
-    sc = score(v)
-    k = int(np.argmax(sc))
-    best, best_s = v[k], float(sc[k])
-    spread = 0.05
-    for draw in _ESCAPE_NORMALS:
-        jitter = draw * spread * max(float(np.linalg.norm(best)), 1.0)
-        trial = best[None, :] + jitter
-        n = np.linalg.norm(trial, axis=1)
-        target = np.clip(n, min(speeds), max(speeds)) if pr.cost == "dv" else np.full(64, speeds[0])
-        trial = trial * (target / np.where(n > _TINY, n, 1.0))[:, None]
-        ts = score(trial)
-        j = int(np.argmax(ts))
-        if ts[j] > best_s:
-            best, best_s = trial[j], float(ts[j])
-        spread *= 0.5
-    return np.asarray(best, dtype=np.float64)
+    best = np.empty(3)
+    # the scoring and the six jittered rounds: compiled._escape_kernel
+    compiled._escape_kernel(
+        v, pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, pr.vd_min_m_s, pr.vd_max_m_s,
+        _ESCAPE_NORMALS, speeds[0], speeds[-1], best,
+    )  # fmt: skip
+    return best
 
 
 # warm start (temporal coherence): consecutive scans 1/75 s apart move the answer little
@@ -492,67 +341,59 @@ def refine(pr: Problem, v_hint: FloatArray) -> FloatArray | None:
     or when the answer is not within ``WARM_NEAR`` x speed of the hint (it jumped: a global
     search should say where).
     """
-    chk = _Checker(pr)
-    if chk.inside or not np.isfinite(v_hint).all():
+    obs, lim, inside = _pack(pr)
+    if inside or not np.isfinite(v_hint).all():
         return None
     # _Curves makes each cone's frame in Python: only the cones that may be active near the
     # hint (the angle of w = v_o - v_hint to the cone's surface is small)
     w_h = pr.v_obstacle_m_s - v_hint[None, :]
     wn = np.sqrt(np.einsum("mi,mi->m", w_h, w_h))
-    cos_w = np.einsum("mi,mi->m", w_h, chk.axes) / np.where(wn > _TINY, wn, 1.0)
-    off_rad = np.abs(np.arccos(np.clip(cos_w, -1.0, 1.0)) - np.arccos(chk.cos_limit))
-    keep = np.flatnonzero(off_rad <= WARM_CONE_RAD)
-    sub = Problem(
-        pr.v_robot_m_s,
-        pr.p_rel_m[keep],
-        pr.v_obstacle_m_s[keep],
-        pr.radius_m[keep],
-        pr.speeds_m_s,
-        pr.speed_min_m_s,
-        pr.speed_max_m_s,
-        pr.vd_min_m_s,
-        pr.vd_max_m_s,
-        pr.cost,
-    )
-    curves = _Curves(sub, chk.direction)
-    pts = _points(pr)
-    n_pts = pts.shape[0]
+    cos_w = np.einsum("mi,mi->m", w_h, obs[:, 3:6]) / np.where(wn > _TINY, wn, 1.0)
+    off_rad = np.abs(np.arccos(np.clip(cos_w, -1.0, 1.0)) - np.arccos(obs[:, 7]))
+    sub = _take(pr, np.flatnonzero(off_rad <= WARM_CONE_RAD).tolist())
+    direction = lim[5:8]
+    curves = _Curves.of(sub, direction)
     # the hint's parameter on every curve: u(psi) = U0 + cos psi U1 + sin psi U2 with U1, U2
     # orthogonal to U0 and of equal length, so psi is the angle of w = v_o - v in (U1, U2)
     w = curves.vo - v_hint[None, :]
     psi = np.arctan2(
         np.einsum("ci,ci->c", w, curves.u[:, 2, :]), np.einsum("ci,ci->c", w, curves.u[:, 1, :])
     )
-    window = WARM_WINDOW_RAD
-    j_all = np.arange(curves.n)
-    for _ in range(2):
-        params = psi[:, None] + window * _WARM_OFFSETS[None, :]
-        raw = curves.points(params)
-        flat = np.concatenate([pts, raw.reshape(-1, 3)])
-        c_all = np.where(chk.safe(flat), chk.cost(flat), np.inf)
-        cs = c_all[n_pts:].reshape(curves.n, ZOOM_SAMPLES)
-        j = np.argmin(cs, axis=1)
-        c = cs[j_all, j]
-        kk = int(np.argmin(c)) if curves.n else 0
-        if curves.n == 0 or not (j[kk] == 0 or j[kk] == ZOOM_SAMPLES - 1):
-            break
-        window = 4.0 * WARM_WINDOW_RAD
-    else:
-        return None  # the best lies beyond even the widened window: search globally
-    best_v: FloatArray | None = None
-    best_c = math.inf
-    k = int(np.argmin(c_all[:n_pts]))
-    if np.isfinite(c_all[k]):
-        best_v, best_c = pts[k], float(c_all[k])
-    if curves.n and np.isfinite(c).any():
-        step = 2.0 * window / (ZOOM_SAMPLES - 1)
-        c, v = _zoom(chk, curves, params[j_all, j], c, raw[j_all, j].copy(), step, WARM_ZOOM_LEVELS)
-        k = int(np.argmin(c))
-        if c[k] < best_c:
-            best_v = v[k]
-    if best_v is None:
+    best_v = np.empty(3)
+    found = compiled._refine_kernel(
+        _points(pr, direction), curves.u, curves.q, curves.k0, curves.vo, curves.sign,
+        obs, lim, psi, WARM_WINDOW_RAD, 4.0 * WARM_WINDOW_RAD, _WARM_OFFSETS, WARM_ZOOM_LEVELS,
+        best_v,
+    )  # fmt: skip
+    if not found:
         return None
     gap = best_v - v_hint
     if float(np.sqrt(gap @ gap)) > WARM_NEAR * max(float(np.sqrt(v_hint @ v_hint)), 1.0):
         return None
-    return np.asarray(best_v, dtype=np.float64)
+    return best_v
+
+
+def _warm_up() -> None:
+    """Run every kernel once on a small problem, at import.
+
+    numba's first call of a kernel costs 0.2-16 ms (the cached machine code is linked then):
+    paid here, before the daemon says READY, rather than on the first threat's scan.
+    """
+    pr = Problem(
+        np.array([5.0, 0.0, 0.0]),
+        np.array([[10.0, 0.5, 0.0], [12.0, -3.0, 0.0]]),
+        np.array([[-1.0, 0.0, 0.0], [0.0, 6.0, 0.0]]),
+        np.array([2.0, 1.0]),
+        (5.0,),
+        5.0,
+        5.0,
+        -1.0,
+        1.0,
+        "angle",
+    )
+    found = search(pr)
+    refine(pr, found if found is not None else pr.v_robot_m_s)
+    escape(pr, pr.v_robot_m_s)
+
+
+_warm_up()

@@ -458,11 +458,12 @@ def _solve(
             warm = _refine(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
         if warm is not None:
             return warm, True, passed, "warm"
-    found = _search_lazily(v_r, ps, vos, rs, hot, reach, inside, vd_min, vd_max, cfg)
+    # the obstacles in reach as one problem: the lazy search's subsets and the escape share it
+    pr = _subproblem(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg)
+    found = _search_lazily(pr, ps, vos, rs, hot, reach, inside)
     if found is not None:
         v = (float(found[0]), float(found[1]), float(found[2]))
         return v, True, passed, "global"
-    pr = _subproblem(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg)
     start = (
         None if hint is None or hint.feasible or not paper_mode else np.array(hint.v_new_ned_m_s)
     )
@@ -511,18 +512,16 @@ def _clears(vs: list[Vec], ps: list[Vec], vos: list[Vec], rs: list[float]) -> li
 
 
 def _search_lazily(
-    v_r: Vec,
+    pr: general.Problem,
     ps: list[Vec],
     vos: list[Vec],
     rs: list[float],
     hot: list[int],
     reach: list[int],
     inside: list[int],
-    vd_min: float,
-    vd_max: float,
-    cfg: ProtectionConfig,
 ) -> FloatArray | None:
-    """:func:`general.search` over the obstacles in reach, adding constraints as needed.
+    """:func:`general.search` over the obstacles in reach (``pr``: their problem, in the order
+    of ``reach``), adding constraints as needed.
 
     Search against the threats only; if the answer also clears every other obstacle it is the
     answer of the whole problem (the whole safe set lies inside the threats' safe set and
@@ -531,10 +530,11 @@ def _search_lazily(
     """
     if inside:  # inside a safety sphere no velocity is safe (general.safe_mask)
         return None
+    searcher = general.Searcher(pr)
+    row = {i: k for k, i in enumerate(reach)}
     active = list(hot)
     while True:
-        sub = _subproblem(v_r, ps, vos, rs, active, vd_min, vd_max, cfg)
-        found = general.search(sub)
+        found = searcher.search([row[i] for i in active])
         rest = [i for i in reach if i not in active]
         if found is None or not rest:
             break
@@ -546,7 +546,7 @@ def _search_lazily(
         active = sorted(set(active) | set(bad))
     if found is not None or len(active) == len(reach):
         return found
-    return general.search(_subproblem(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg))
+    return searcher.search()
 
 
 def _warm_exact(

@@ -6,22 +6,35 @@ is incomplete or fails its CRC (what a SIGKILL leaves behind), so every complete
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import struct
+import zlib
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.records import Channel, Message, Metadata
-from mcap.stream_reader import StreamReader
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Metadata
 
 from companion.errors import RecordingError
 
 log = logging.getLogger(__name__)
 
 _DECODER = json.JSONDecoder()  # json.loads' own default decoder's settings
+_MAGIC = bytes([0x89]) + b"MCAP0\r\n"
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, CRC, compression length
+_U32, _U64 = struct.Struct("<I"), struct.Struct("<Q")
+_RECORD_SIZE_LIMIT = 256 * 2**20  # beyond this, a length is damage (the writer's are ~256 kB)
+_MESSAGE_OPCODE, _CHANNEL_OPCODE = int(Opcode.MESSAGE), int(Opcode.CHANNEL)
+_CHUNK_OPCODE, _METADATA_OPCODE = int(Opcode.CHUNK), int(Opcode.METADATA)
+_DATA_END_OPCODE, _FOOTER_OPCODE = int(Opcode.DATA_END), int(Opcode.FOOTER)
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,47 +78,140 @@ def read_recording(path: str | Path, topics: Collection[str] | None = None) -> R
     ``topics``: keep only the messages of these topics (None: all). Every record is still read
     and checked (a damaged chunk ends the readable part either way); only the others' messages
     are not kept, which is what makes a summary that needs two topics of ten cheap.
+
+    The file is walked here, record by record (the MCAP format: magic, then opcode u8, length
+    u64 LE, body), rather than by mcap's StreamReader, which builds a stream object and a record
+    object for every message and every index entry: most of a replay's reading time. Chunks are
+    decompressed and checked against their CRC, the data section against its CRC when the
+    writer stored one; indexes and the summary are skipped (they repeat what was read).
     """
     wanted = None if topics is None else frozenset(topics)
     p = Path(path)
     try:
-        f = open(p, "rb")  # noqa: SIM115 (closed below)
+        with open(p, "rb") as f:
+            buf = f.read()
     except OSError as exc:
         raise RecordingError(f"cannot open recording {p}: {exc.strerror or exc}") from exc
     result = Recording()
-    channels: dict[int, Channel] = {}
-    kept: dict[int, tuple[str, str] | None] = {}  # channel id -> (topic, encoding) if wanted
-    messages = result.messages
-    with f:
-        reader = StreamReader(f, validate_crcs=True, record_size_limit=256 * 2**20)
-        try:
-            for record in reader.records:
-                if isinstance(record, Message):  # the common case first
-                    ch = kept.get(record.channel_id)
-                    if ch is not None:
-                        messages.append(
-                            RecordedMessage(ch[0], record.log_time / 1e9, bytes(record.data), ch[1])
-                        )
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                    use = wanted is None or record.topic in wanted
-                    kept[record.id] = (record.topic, record.message_encoding) if use else None
-                elif isinstance(record, Metadata):
-                    result.metadata[record.name] = dict(record.metadata)
-            result.complete = True
-        except Exception as exc:  # any damage ends the readable part
-            if not result.messages and not channels:
-                raise RecordingError(
-                    f"{p} is not a readable MCAP recording: {type(exc).__name__}: {exc}"
-                ) from exc
-            result.recovered_error = f"{type(exc).__name__}: {exc}"
-            log.warning(
-                "%s is cut short (%s); using the %d complete messages",
-                p,
-                result.recovered_error,
-                len(result.messages),
-            )
+    walk = _Walk(wanted, result)
+    try:
+        walk.run(buf)
+        result.complete = True
+    except Exception as exc:  # any damage ends the readable part
+        if not result.messages and not walk.channels:
+            raise RecordingError(
+                f"{p} is not a readable MCAP recording: {type(exc).__name__}: {exc}"
+            ) from exc
+        result.recovered_error = f"{type(exc).__name__}: {exc}"
+        log.warning(
+            "%s is cut short (%s); using the %d complete messages",
+            p,
+            result.recovered_error,
+            len(result.messages),
+        )
     return result
+
+
+class _Walk:
+    """One pass over an MCAP file's records (see :func:`read_recording`)."""
+
+    def __init__(self, wanted: frozenset[str] | None, result: Recording) -> None:
+        self.wanted = wanted
+        self.result = result
+        self.channels: dict[int, Channel] = {}
+        # channel id -> (topic, encoding) if its messages are kept, else None
+        self.kept: dict[int, tuple[str, str] | None] = {}
+
+    def run(self, buf: bytes) -> None:
+        """Raises at the first damage (the messages read so far stay in the result)."""
+        if buf[: len(_MAGIC)] != _MAGIC:
+            raise RecordingError("no MCAP magic at the start")
+        view = memoryview(buf)
+        n = len(buf)
+        pos = len(_MAGIC)
+        while True:
+            if pos + _RECORD_HEAD.size > n:
+                raise RecordingError(f"the file ends inside a record header at byte {pos}")
+            opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+            if length > _RECORD_SIZE_LIMIT:
+                raise RecordingError(f"a record of {length} bytes at byte {pos} (damaged)")
+            body = pos + _RECORD_HEAD.size
+            end = body + length
+            if end > n:
+                raise RecordingError(f"the file ends inside a record at byte {pos}")
+            if opcode == _CHUNK_OPCODE:
+                self._chunk(view[body:end])
+            elif opcode == _MESSAGE_OPCODE:  # written outside a chunk
+                self._message(buf, body, end)
+            elif opcode == _CHANNEL_OPCODE:
+                self._channel(buf[body:end])
+            elif opcode == _METADATA_OPCODE:
+                md = Metadata.read(ReadDataStream(io.BytesIO(buf[body:end])))
+                self.result.metadata[md.name] = dict(md.metadata)
+            elif opcode == _DATA_END_OPCODE:
+                (crc,) = _U32.unpack_from(buf, body)
+                if crc != 0 and zlib.crc32(view[:pos]) != crc:
+                    raise RecordingError("the data section fails its CRC")
+            elif opcode == _FOOTER_OPCODE:
+                if buf[end : end + len(_MAGIC)] != _MAGIC:
+                    raise RecordingError("no MCAP magic after the footer")
+                return
+            pos = end  # header, indexes, statistics, summary: skipped
+
+    def _channel(self, body: bytes) -> None:
+        record = Channel.read(ReadDataStream(io.BytesIO(body)))
+        self.channels[record.id] = record
+        use = self.wanted is None or record.topic in self.wanted
+        self.kept[record.id] = (record.topic, record.message_encoding) if use else None
+
+    def _message(self, data: bytes, body: int, end: int) -> None:
+        if end - body < _MESSAGE_HEAD.size:
+            raise RecordingError(f"a message record of {end - body} bytes is too short")
+        channel_id, _, log_time, _ = _MESSAGE_HEAD.unpack_from(data, body)
+        ch = self.kept.get(channel_id)
+        if ch is not None:
+            payload = data[body + _MESSAGE_HEAD.size : end]
+            self.result.messages.append(RecordedMessage(ch[0], log_time / 1e9, payload, ch[1]))
+
+    def _chunk(self, body: memoryview) -> None:
+        """A chunk: message start and end times u64, uncompressed size u64, uncompressed CRC
+        u32, compression (a u32-prefixed string), records (u64-prefixed bytes)."""
+        _, _, size, crc, name_len = _CHUNK_HEAD.unpack_from(body, 0)
+        at = _CHUNK_HEAD.size
+        compression = str(body[at : at + name_len], "utf-8")
+        at += name_len
+        (data_len,) = _U64.unpack_from(body, at)
+        at += _U64.size
+        if at + data_len > len(body):
+            raise RecordingError("a chunk's records run past the chunk")
+        packed = body[at : at + data_len]
+        if compression == "zstd":  # what the recorder writes
+            data: bytes = zstandard.decompress(packed, size)
+        elif compression == "lz4":  # another tool's recording
+            try:
+                import lz4.frame  # type: ignore[import-untyped]
+            except ImportError as exc:
+                raise RecordingError("the recording is lz4-compressed: install lz4") from exc
+            data = lz4.frame.decompress(packed)
+        elif compression == "":
+            data = bytes(packed)
+        else:
+            raise RecordingError(f"unknown chunk compression {compression!r}")
+        if crc != 0 and zlib.crc32(data) != crc:
+            raise RecordingError("a chunk fails its CRC")
+        n = len(data)
+        pos = 0
+        while pos < n:
+            opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+            start = pos + _RECORD_HEAD.size
+            end = start + length
+            if end > n:
+                raise RecordingError(f"a record of {length} bytes runs past its chunk's end")
+            if opcode == _MESSAGE_OPCODE:
+                self._message(data, start, end)
+            elif opcode == _CHANNEL_OPCODE:
+                self._channel(data[start:end])
+            pos = end  # schemas and unknown records: skipped, as mcap's reader skips them
 
 
 # -- MAVLink telemetry logs (.tlog) ----------------------------------------------------------------

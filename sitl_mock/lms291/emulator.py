@@ -170,6 +170,7 @@ class Lms291Emulator:
         self.last_scan: EmittedScan | None = None
         self._line = SerialLine(POWER_UP_BAUD)
         self._codec = Lms2xxCodec("sensor")
+        self._stream_memo: tuple[tuple[object, ...], tuple[int, float]] | None = None
         self._last_rx_s: float | None = None
         self._lms_config = LmsConfig(
             measuring_mode=self.config.measuring_mode,
@@ -418,7 +419,28 @@ class Lms291Emulator:
         return k if k >= 0 else None
 
     def _next_stream_start(self, line_free_s: float) -> tuple[int, float]:
-        """(scan index, send time) of the next streamed scan once the line is free."""
+        """(scan index, send time) of the next streamed scan once the line is free.
+
+        Asked at every poll while the line is idle, with inputs that change only when a scan
+        is sent or the stream or variant changes: the last answer is kept with its inputs.
+        """
+        assert self._stream_since_s is not None
+        key = (
+            line_free_s,
+            self._stream_since_s,
+            self._last_streamed_k,
+            self._variant,
+            self._mirror_t0_s,
+            self.config.processing_delay_s,
+        )
+        memo = self._stream_memo
+        if memo is not None and memo[0] == key:
+            return memo[1]
+        answer = self._compute_next_stream_start(line_free_s)
+        self._stream_memo = (key, answer)
+        return answer
+
+    def _compute_next_stream_start(self, line_free_s: float) -> tuple[int, float]:
         assert self._stream_since_s is not None
         delay = self.config.processing_delay_s
         t = max(line_free_s, self._stream_since_s)

@@ -22,12 +22,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.jit import kernel
 from drivers.lms2xx.scan import MIRROR_PERIOD_S, beam_directions_scanner
 from sitl_mock.world import PoseFn, RayHits, TiltFn, World
 
 FloatArray = NDArray[np.float64]
 
 _POSE_SAMPLES = 3
+_NO_TILT = np.zeros(0)  # an untilted scan (the kernel does not read it)
 _TILT_SAMPLES = 9
 
 
@@ -83,9 +85,8 @@ class _Tables:
     directions_s: FloatArray  # (N, 3) beam directions in S at zero tilt
     first_offset_s: float
     last_offset_s: float
-    segment: NDArray[np.intp]  # (N,) sample index j: the beam lies between samples j and j + 1
-    weight: FloatArray  # (N, 1) its position between them, 0..1
-    rows: NDArray[np.intp]  # (N,) 0..N-1
+    segment: NDArray[np.int64]  # (N,) sample index j: the beam lies between samples j and j + 1
+    weight: FloatArray  # (N,) its position between them, 0..1
 
 
 @lru_cache(maxsize=16)
@@ -97,13 +98,10 @@ def _tables(v: Variant) -> _Tables:
     lo, hi = float(offsets.min()), float(offsets.max())
     span = max(hi - lo, 1e-12)
     u = (offsets - lo) / span * (_POSE_SAMPLES - 1)  # 0 .. samples-1
-    segment = np.clip(np.floor(u), 0, _POSE_SAMPLES - 2).astype(np.intp)
-    weight = (u - segment)[:, None]
-    for a in (offsets, d_s, segment, weight):
-        a.flags.writeable = False
-    rows = np.arange(v.n_values)
-    rows.flags.writeable = False
-    return _Tables(offsets, d_s, lo, hi, segment, weight, rows)
+    segment = np.clip(np.floor(u), 0, _POSE_SAMPLES - 2).astype(np.int64)
+    weight = u - segment
+    # shared by every scan: writable only because the kernel's signature takes writable arrays
+    return _Tables(offsets, np.ascontiguousarray(d_s, dtype=np.float64), lo, hi, segment, weight)
 
 
 def _tilts_rad(tilt_at: TiltFn, times: FloatArray) -> FloatArray:
@@ -123,6 +121,51 @@ def _tilts_rad(tilt_at: TiltFn, times: FloatArray) -> FloatArray:
     return interp
 
 
+@kernel(
+    "void(float64[:, :], float64[:], boolean, float64[:, :], float64[:, :, :], int64[:], "
+    "float64[:], float64[:], float64, float64, float64[:, :], float64[:, :])"
+)
+def _beams_kernel(
+    directions_s: FloatArray,
+    tilt_rad: FloatArray,
+    tilted: bool,
+    origins_ned_m: FloatArray,
+    rotations_ned_from_scanner: NDArray[np.float64],
+    segment: NDArray[np.int64],
+    weight: FloatArray,
+    times_s: FloatArray,
+    t_lo_s: float,
+    t_hi_s: float,
+    out_origin_ned_m: FloatArray,
+    out_direction_ned: FloatArray,
+) -> None:
+    """Each beam's origin and direction in NED from the scan's sampled poses.
+
+    Origin: linear between pose samples ``segment[i]`` and the next, at ``weight[i]``.
+    Direction: d_NED = R_ned_from_scanner @ R_y(tilt) @ d_S(a) (drivers/lms2xx/scan.py), with
+    R_y(t) @ [x, y, 0] = [x cos t, y, -x sin t] when ``tilted``, and R the orientation of the
+    sample nearest the beam's time (its rounded position between the first and last beam).
+    """
+    span = max(t_hi_s - t_lo_s, 1e-12)
+    last = origins_ned_m.shape[0] - 1
+    for i in range(directions_s.shape[0]):
+        j = segment[i]
+        w = weight[i]
+        for c in range(3):
+            o0 = origins_ned_m[j, c]
+            out_origin_ned_m[i, c] = o0 + w * (origins_ned_m[j + 1, c] - o0)
+        x, y, z = directions_s[i, 0], directions_s[i, 1], directions_s[i, 2]
+        if tilted:
+            tl = tilt_rad[i]
+            x, z = x * np.cos(tl), -x * np.sin(tl)
+        u = (times_s[i] - t_lo_s) / span * last
+        # (a NaN time takes the first sample: an index from NaN would read out of bounds)
+        k = int(min(max(np.rint(u), 0.0), float(last))) if u == u else 0
+        for c in range(3):
+            rot = rotations_ned_from_scanner[k, c]
+            out_direction_ned[i, c] = x * rot[0] + y * rot[1] + z * rot[2]
+
+
 def cast_scan(
     world: World,
     variant: Variant,
@@ -135,7 +178,6 @@ def cast_scan(
     Convention (drivers/lms2xx/scan.py): d_NED = R_ned_from_scanner @ R_y(tilt) @ d_S(a).
     """
     tab = _tables(variant)
-    d_s = tab.directions_s
     times = scan_start_s + tab.offsets_s
     # the same instants as np.linspace(first beam, last beam, _POSE_SAMPLES)
     t_lo = scan_start_s + tab.first_offset_s
@@ -143,24 +185,24 @@ def cast_scan(
     step = (t_hi - t_lo) / (_POSE_SAMPLES - 1)
     sample_t = [t_lo + j * step for j in range(_POSE_SAMPLES - 1)] + [t_hi]
     poses = [pose_at(t) for t in sample_t]
-    origins = np.array([p.origin_ned_m for p in poses])  # (S, 3)
-    seg = tab.segment
-    # per segment first (S - 1 rows), then per beam: the same values as indexing both ends
-    beam_origin = origins[seg] + tab.weight * (origins[1:] - origins[:-1])[seg]
-    rotations = np.array([p.rotation_ned_from_scanner for p in poses])  # (S, 3, 3)
-    if tilt_at is not None:
-        # R_y(t) @ [x, y, 0] = [x cos t, y, -x sin t]
-        tilt = _tilts_rad(tilt_at, times)
-        x = d_s[:, 0]
-        d_s = np.stack([x * np.cos(tilt), d_s[:, 1], -x * np.sin(tilt)], axis=1)
-    # The nearest sample, from this scan's own times (as always: a beam midway between two
-    # samples goes the way its rounded time says). Every beam through every sampled
-    # orientation ((S, N, 3), a few microseconds), then each beam's own: cheaper than one 3x3
-    # product per beam.
-    u = (times - t_lo) / max(t_hi - t_lo, 1e-12) * (_POSE_SAMPLES - 1)
-    # np.clip's wrapper costs more than the two ufuncs it stands for
-    nearest = np.minimum(np.maximum(np.rint(u), 0.0), _POSE_SAMPLES - 1.0).astype(np.intp)
-    d_ned = (d_s @ rotations.transpose(0, 2, 1))[nearest, tab.rows]
-    # every beam origin lies between two samples: the samples' box bounds them all
-    bounds = (t_lo, t_hi, origins.min(axis=0), origins.max(axis=0))
-    return world.raycast_hits(beam_origin, d_ned, times, bounds=bounds), times
+    origins = np.array([p.origin_ned_m for p in poses], dtype=np.float64)  # (S, 3)
+    rotations = np.array([p.rotation_ned_from_scanner for p in poses], dtype=np.float64)
+    tilt = _NO_TILT if tilt_at is None else _tilts_rad(tilt_at, times)
+    n = variant.n_values
+    beam_origin = np.empty((n, 3))
+    d_ned = np.empty((n, 3))
+    _beams_kernel(
+        tab.directions_s,
+        tilt,
+        tilt_at is not None,
+        origins,
+        rotations,
+        tab.segment,
+        tab.weight,
+        times,
+        t_lo,
+        t_hi,
+        beam_origin,
+        d_ned,
+    )
+    return world.raycast_hits(beam_origin, d_ned, times), times

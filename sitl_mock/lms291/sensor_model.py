@@ -19,6 +19,7 @@ from functools import cache
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.jit import kernel
 from drivers.lms2xx.constants import UNIT_SCALE_M, special_values
 from drivers.lms2xx.measured import encode_range_words, max_valid_raw
 from drivers.lms2xx.scan import SpecialValue
@@ -28,6 +29,7 @@ DATASHEET_SIGMA_M = {"mm": 0.010, "cm": 0.010}
 DATASHEET_SYSTEMATIC_M = {"mm": 0.035, "cm": 0.050}
 REACH_AT_10_PERCENT_M = 30.0
 _MEASURED, _NO_ECHO = int(SpecialValue.MEASURED), int(SpecialValue.NO_ECHO)  # enum lookups are slow
+_NONE = np.zeros(0)  # no noise / no dropouts (the kernel does not read it)
 
 
 def reach_m(reflectivity: NDArray[np.float64], max_range_m: float) -> NDArray[np.float64]:
@@ -82,22 +84,67 @@ class SensorModel:
             r, codes = self.measure_m(hits, unit)
             return encode_range_words(r, codes, unit=unit, measuring_mode=measuring_mode)
         # What encode_range_words makes of measure_m's output, in one pass (once per scan in
-        # sim --fast): the same draws and the same rounding, no echo -> NO_ECHO, a range past
-        # the largest value -> ABOVE_MAX_RANGE.
+        # sim --fast): the same draws (normal, then the dropouts) and the same rounding.
         no_echo, above, top = raws
         n = hits.ranges_m.shape[0]
         sigma = DATASHEET_SIGMA_M[unit] if self.sigma_m is None else self.sigma_m
-        r = hits.ranges_m
-        echo = np.isfinite(r) & (r <= reach_m(hits.reflectivity, self.max_range_m))
-        if self.noise:
-            r = r + self.bias_m(unit) + self.rng.normal(0.0, sigma, n)
-        if self.dropout_rate > 0.0:
-            echo &= self.rng.random(n) >= self.dropout_rate
-        with np.errstate(invalid="ignore"):  # inf/NaN where there is no echo: not selected
-            raw_f = np.rint(np.maximum(r, 0.0) / UNIT_SCALE_M[unit])
-            words = np.where(echo, np.where(raw_f > top, above, raw_f), no_echo)
-        out: NDArray[np.uint16] = words.astype(np.uint16)
+        noise = np.asarray(self.rng.normal(0.0, sigma, n)) if self.noise else _NONE
+        drop = np.asarray(self.rng.random(n)) if self.dropout_rate > 0.0 else _NONE
+        out = np.empty(n, dtype=np.uint16)
+        _words_kernel(
+            hits.ranges_m,
+            hits.reflectivity,
+            noise,
+            self.bias_m(unit),
+            drop,
+            self.dropout_rate,
+            self.max_range_m,
+            UNIT_SCALE_M[unit],
+            no_echo,
+            above,
+            top,
+            out,
+        )
         return out
+
+
+@kernel(
+    "void(float64[:], float64[:], float64[:], float64, float64[:], float64, float64, float64, "
+    "int64, int64, int64, uint16[:])"
+)
+def _words_kernel(
+    range_m: NDArray[np.float64],
+    reflectivity: NDArray[np.float64],
+    noise_m: NDArray[np.float64],
+    bias_m: float,
+    dropout_u: NDArray[np.float64],
+    dropout_rate: float,
+    max_range_m: float,
+    unit_m: float,
+    no_echo_raw: int,
+    above_raw: int,
+    top_raw: int,
+    out_words: NDArray[np.uint16],
+) -> None:
+    """B0h value words from true ranges (m): an echo where the range is finite and within the
+    reach (:func:`reach_m`), then range + bias + noise (``noise_m`` empty: no noise), a dropout
+    where ``dropout_u < dropout_rate`` (``dropout_u`` empty: none), rounded half-even to the
+    unit ``unit_m``; past ``top_raw``: ``above_raw``; no echo: ``no_echo_raw``."""
+    noisy = noise_m.shape[0] > 0
+    drops = dropout_u.shape[0] > 0
+    for i in range(range_m.shape[0]):
+        r = range_m[i]
+        reach = min(REACH_AT_10_PERCENT_M * np.sqrt(max(reflectivity[i], 0.0) / 0.1), max_range_m)
+        echo = np.isfinite(r) and r <= reach
+        if drops and not dropout_u[i] >= dropout_rate:
+            echo = False
+        if not echo:
+            out_words[i] = no_echo_raw
+            continue
+        if noisy:
+            r = r + bias_m + noise_m[i]
+        raw = np.rint(max(r, 0.0) / unit_m)
+        out_words[i] = above_raw if raw > top_raw else int(raw)
 
 
 @cache

@@ -1,6 +1,6 @@
 """The simulated world the mock scanner ray-casts and the mock autopilot flies through.
 
-Pure numpy, no I/O, no clock: every query takes the scenario time (seconds since the scenario's
+No I/O, no clock: every query takes the scenario time (seconds since the scenario's
 start) explicitly.
 
 - :class:`World` (``raycast``, ``raycast_hits``, ``obstacle_states``, ``min_separation``,
@@ -9,8 +9,8 @@ start) explicitly.
   maximum range.
 - :mod:`sitl_mock.world.mount`: :class:`ScannerMount`, :class:`ScannerPose`
   and the ``pose_at`` / ``tilt_at`` callback types the mock scanner takes.
-- :mod:`sitl_mock.world.geometry`: the vectorised kernels (ray/sphere, ray/box, ray/plane,
-  rotations).
+- :mod:`sitl_mock.world.geometry`: rotations. (The ray intersections are the world's compiled
+  kernels; tests/sitl_scanner/geometry_reference.py has their plain numpy forms.)
 """
 
 from sitl_mock.world.motion import Motion

@@ -1,6 +1,9 @@
 """The simulated world: a ground plane, static and moving spheres and boxes, in local NED.
 
-Pure numpy, no I/O, no clock: every query takes the scenario time explicitly. The mock autopilot
+No I/O, no clock: every query takes the scenario time explicitly. The ray cast and the
+separations are compiled kernels (companion.jit) over the obstacles stacked once per world: one
+scan is every beam against every object at the beam's own time, a few microseconds, where the
+numpy form spent its time in per-call overhead on small arrays. The mock autopilot
 moves the vehicle through it and asks :meth:`World.min_separation` for collisions, the mock
 LMS291 ray-casts it with :meth:`World.raycast`, and perception tests read
 :meth:`World.obstacle_states` as the ground truth.
@@ -15,15 +18,11 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sitl_mock.world.geometry import (
-    point_box_signed_distance,
-    ray_box,
-    ray_plane_down,
-    ray_sphere,
-)
+from companion.jit import kernel
 from sitl_mock.world.motion import Motion
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 Shape = Literal["sphere", "box"]
 
 DEFAULT_MAX_RANGE_M = 80.0
@@ -91,17 +90,10 @@ class World:
     ground_down_m: float | None = 0.0
     ground_reflectivity: float = 0.3
     max_range_m: float = DEFAULT_MAX_RANGE_M
-    _groups: tuple[_Group, ...] = field(init=False, repr=False)
-    _reflectivity: FloatArray = field(init=False, repr=False)
+    _stack: _Stack = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        # Precomputed stacks, so that a scan is a handful of numpy calls, not one per object.
-        spheres = [i for i, o in enumerate(self.obstacles) if isinstance(o, Sphere)]
-        boxes = [i for i, o in enumerate(self.obstacles) if isinstance(o, Box)]
-        groups = [_Group.of(self.obstacles, rows) for rows in (spheres, boxes) if rows]
-        refl = [ob.reflectivity for ob in self.obstacles] + [self.ground_reflectivity]
-        object.__setattr__(self, "_groups", tuple(groups))
-        object.__setattr__(self, "_reflectivity", np.array(refl))
+        object.__setattr__(self, "_stack", _Stack.of(self.obstacles, self.ground_reflectivity))
 
     # -- queries --------------------------------------------------------------------------------
     def raycast(
@@ -123,45 +115,47 @@ class World:
         origins_ned_m: ArrayLike,
         directions_ned: ArrayLike,
         time_s: float | ArrayLike,
-        *,
-        bounds: tuple[float, float, FloatArray, FloatArray] | None = None,
     ) -> RayHits:
-        """Like :meth:`raycast`, also saying which object each ray hit and its reflectivity.
-
-        ``bounds``: (earliest ray time, latest, per-axis lower and upper corners of a box
-        holding every origin), when the caller knows them cheaply (the mock scanner: its beam
-        origins lie between three sampled poses). They only make the cull cheaper: it stays
-        conservative (its margins dwarf the rounding of an interpolated origin), so the ranges
-        are the same with or without them.
-        """
-        d = np.atleast_2d(np.asarray(directions_ned, dtype=np.float64))
+        """Like :meth:`raycast`, also saying which object each ray hit and its reflectivity."""
+        d = _writable(np.atleast_2d(np.asarray(directions_ned, dtype=np.float64)))
         n_rays = d.shape[0]
-        d = d / np.sqrt(np.add.reduce(d * d, axis=1))[:, None]  # = np.linalg.norm, cheaper
         o = np.asarray(origins_ned_m, dtype=np.float64)
         if o.shape != (n_rays, 3):
             o = np.broadcast_to(o, (n_rays, 3))
         t = np.asarray(time_s, dtype=np.float64)
         if t.shape != (n_rays,):
             t = np.broadcast_to(t, (n_rays,))
-        n_obj = len(self.obstacles)
-        # Row j of `cand` is the range to object j for every ray; the ground is the last row.
-        cand = np.full((n_obj + 1, n_rays), np.inf)
-        if self._groups and n_rays:
-            bundle = _Bundle.of(o, t) if bounds is None else _Bundle.of_bounds(*bounds)
-            for group in self._groups:
-                group.cast(o, d, t, bundle, self.max_range_m, cand)
-        if self.ground_down_m is not None:
-            cand[n_obj] = ray_plane_down(o, d, self.ground_down_m)
-        idx = np.argmin(cand, axis=0)
-        # the value at each argmin, without a fancy index: the same number
-        ranges = np.minimum.reduce(cand, axis=0)
-        hit = ranges <= self.max_range_m
-        refl = self._reflectivity
-        return RayHits(
-            ranges_m=np.where(hit, ranges, np.inf),
-            object_index=np.where(hit, idx, -1).astype(np.int64, copy=False),
-            reflectivity=np.where(hit, refl[idx], 0.0),
+        o, t = _writable(o), _writable(t)
+        st = self._stack
+        if st.moving_motions:
+            paths = np.stack([m.position_ned_m(t) for m in st.moving_motions])
+        else:
+            paths = _NO_PATHS
+        ranges = np.empty(n_rays)
+        index = np.empty(n_rays, dtype=np.int64)
+        refl = np.empty(n_rays)
+        ground = math.nan if self.ground_down_m is None else float(self.ground_down_m)
+        _raycast_kernel(
+            o,
+            d,
+            t,
+            st.kind,
+            st.moving,
+            st.starts,
+            st.vels,
+            st.radius,
+            st.half,
+            st.cos_sin_yaw,
+            st.bound_m,
+            paths,
+            st.reflectivity,
+            ground,
+            float(self.max_range_m),
+            ranges,
+            index,
+            refl,
         )
+        return RayHits(ranges_m=ranges, object_index=index, reflectivity=refl)
 
     def obstacle_states(self, time_s: float) -> list[ObstacleState]:
         """Every obstacle's center, velocity and size at ``time_s`` (truth)."""
@@ -186,16 +180,28 @@ class World:
 
     def separations(self, point_ned_m: ArrayLike, radius_m: float, time_s: float) -> FloatArray:
         """Surface-to-surface distance from a sphere (point, radius) to each obstacle (m)."""
-        p = np.asarray(point_ned_m, dtype=np.float64).reshape(3)
+        p = _writable(np.asarray(point_ned_m, dtype=np.float64).reshape(3))
+        st = self._stack
+        t = float(time_s)
+        if st.moving_motions:
+            centers = np.stack([m.position_ned_m(t) for m in st.moving_motions])
+        else:
+            centers = _NO_CENTERS
         out = np.empty(len(self.obstacles))
-        for i, ob in enumerate(self.obstacles):
-            c = ob.motion.position_ned_m(time_s)
-            if isinstance(ob, Sphere):
-                gap = p - c  # |gap| as np.linalg.norm computes it (sqrt of the dot), cheaper
-                out[i] = math.sqrt(float(gap.dot(gap))) - ob.radius_m - radius_m
-            else:
-                sd = point_box_signed_distance(p, c, ob.half_extents_m, np.asarray(ob.yaw_rad))
-                out[i] = float(sd) - radius_m
+        _separations_kernel(
+            p,
+            t,
+            st.kind,
+            st.moving,
+            st.starts,
+            st.vels,
+            st.radius,
+            st.half,
+            st.cos_sin_yaw,
+            centers,
+            float(radius_m),
+            out,
+        )
         return out
 
     def min_separation(
@@ -227,167 +233,235 @@ class World:
         return self.obstacles[i].name, float(seps[i])
 
 
-_FLOAT_CULL_MAX = 6  # objects in a group up to which the cull's set-up runs in plain floats
+_NO_PATHS = np.zeros((0, 0, 3))  # no waypoint motions (empty: the kernel never reads it)
+_NO_CENTERS = np.zeros((0, 3))
+
+
+def _writable(a: FloatArray) -> FloatArray:
+    """``a``, or a copy when it is read-only (a broadcast, a frozen table): the kernel's
+    signature takes writable arrays, and a read-only one is another type to numba."""
+    return a if a.flags.writeable else a.copy()
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class _Bundle:
-    """A ray bundle's time span and origin spread, for the conservative cull."""
+class _Stack:
+    """The obstacles as the ray-cast kernel takes them: one row per obstacle (computed once)."""
 
-    t_mid: float
-    half_span_s: float
-    o_bar: FloatArray
-    o_spread_m: float
-
-    @staticmethod
-    def of(o: FloatArray, t: FloatArray) -> _Bundle:
-        t_lo, t_hi = float(t.min()), float(t.max())
-        # every origin lies within half the diagonal of their bounding box from its center
-        # column by column: a strided reduction over axis 0 of an (N, 3) array is slower
-        cols = o.T
-        o_lo = np.array([cols[0].min(), cols[1].min(), cols[2].min()])
-        o_hi = np.array([cols[0].max(), cols[1].max(), cols[2].max()])
-        o_bar = 0.5 * (o_lo + o_hi)
-        half = 0.5 * (o_hi - o_lo)
-        spread = math.sqrt(float(half @ half))
-        return _Bundle(0.5 * (t_lo + t_hi), 0.5 * (t_hi - t_lo), o_bar, spread)
-
-    @staticmethod
-    def of_bounds(t_lo: float, t_hi: float, o_lo: FloatArray, o_hi: FloatArray) -> _Bundle:
-        """The same from a known time span and origin box (see ``World.raycast_hits``)."""
-        lo, hi = o_lo.tolist(), o_hi.tolist()
-        bar = [0.5 * (a + b) for a, b in zip(lo, hi, strict=True)]
-        half = [0.5 * (b - a) for a, b in zip(lo, hi, strict=True)]
-        spread = math.sqrt(half[0] * half[0] + half[1] * half[1] + half[2] * half[2])
-        return _Bundle(0.5 * (t_lo + t_hi), 0.5 * (t_hi - t_lo), np.array(bar), spread)
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class _Group:
-    """All spheres or all boxes of a world, stacked (row k is obstacle ``rows[k]``)."""
-
-    rows: NDArray[np.intp]
-    motions: tuple[Motion, ...]
-    starts: FloatArray  # (M, 3); zeros for waypoint motions (their centers are interpolated)
+    kind: IntArray  # 0 sphere, 1 box
+    moving: IntArray  # k into moving_motions for a waypoint motion, else -1
+    starts: FloatArray  # (M, 3) constant-velocity start (zeros for waypoint motions)
     vels: FloatArray  # (M, 3)
-    speeds: FloatArray  # (M,) |vels|
-    moving: tuple[int, ...]  # k of the waypoint motions
-    bound_m: FloatArray  # (M,) bounding-sphere radius
-    radii: FloatArray | None  # spheres
-    half: FloatArray | None  # boxes, (M, 3)
-    yaw: FloatArray | None  # boxes, None when all are axis-aligned
+    radius: FloatArray  # (M,) spheres (0 for boxes)
+    half: FloatArray  # (M, 3) boxes (0 for spheres)
+    cos_sin_yaw: FloatArray  # (M, 2) boxes: cos and sin of the yaw (1, 0 for spheres)
+    bound_m: FloatArray  # (M,) bounding-sphere radius (the radius; a box's half diagonal)
+    reflectivity: FloatArray  # (M + 1,) the ground last
+    moving_motions: tuple[Motion, ...]
 
     @staticmethod
-    def of(obstacles: tuple[Obstacle, ...], rows: list[int]) -> _Group:
-        obs = [obstacles[i] for i in rows]
-        motions = tuple(ob.motion for ob in obs)
-        const = [m.is_constant_velocity for m in motions]
-        starts = np.array(
-            [m.start_ned_m if c else np.zeros(3) for m, c in zip(motions, const, strict=True)]
-        )
-        vels = np.array(
-            [m.velocity_ned_m_s if c else np.zeros(3) for m, c in zip(motions, const, strict=True)]
-        )
-        moving = tuple(k for k, c in enumerate(const) if not c)
-        speeds = np.linalg.norm(vels, axis=1)
-        if isinstance(obs[0], Sphere):
-            radii = np.array([ob.radius_m for ob in obs if isinstance(ob, Sphere)])
-            bound = radii.copy()
-            return _Group(
-                np.array(rows), motions, starts, vels, speeds, moving, bound, radii, None, None
-            )
-        half = np.array([ob.half_extents_m for ob in obs if isinstance(ob, Box)])
-        yaw = np.array([ob.yaw_rad for ob in obs if isinstance(ob, Box)])
-        bound = np.linalg.norm(half, axis=1)
-        yaw_or_none = yaw if np.any(yaw != 0.0) else None
-        return _Group(
-            np.array(rows), motions, starts, vels, speeds, moving, bound, None, half, yaw_or_none
-        )
-
-    def _cull_floats(
-        self, bundle: _Bundle, max_range_m: float
-    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_], NDArray[np.bool_]]:
-        """The cull's per-object cone (unit axis, cos of the half-angle, origin inside, within
-        range) in plain floats, for a few constant-velocity objects: the numpy form's ~20 calls
-        on M-element arrays cost more than the arithmetic. The same formulas; the cull is
-        conservative by margins far above rounding, so which rays it keeps cannot change a
-        range."""
-        tm, hs, spread = bundle.t_mid, bundle.half_span_s, bundle.o_spread_m
-        bx, by, bz = bundle.o_bar.tolist()
-        axes: list[tuple[float, float, float]] = []
-        lims: list[float] = []
-        inside: list[bool] = []
-        reach: list[bool] = []
-        for (sx, sy, sz), (vx, vy, vz), speed, bound in zip(
-            self.starts.tolist(),
-            self.vels.tolist(),
-            self.speeds.tolist(),
-            self.bound_m.tolist(),
-            strict=True,
-        ):
-            r_eff = (bound + speed * hs + spread) * (1.0 + 1e-9) + 1e-9
-            rx, ry, rz = sx + tm * vx - bx, sy + tm * vy - by, sz + tm * vz - bz
-            dist = math.sqrt(rx * rx + ry * ry + rz * rz)
-            within = dist <= r_eff
-            inside.append(within)
-            reach.append(dist - r_eff <= max_range_m)
-            if within:
-                axes.append((0.0, 0.0, 0.0))
-                lims.append(0.0)
+    def of(obstacles: tuple[Obstacle, ...], ground_reflectivity: float) -> _Stack:
+        m = len(obstacles)
+        kind = np.zeros(m, dtype=np.int64)
+        moving = np.full(m, -1, dtype=np.int64)
+        starts, vels = np.zeros((m, 3)), np.zeros((m, 3))
+        radius, half, yaw = np.zeros(m), np.zeros((m, 3)), np.zeros(m)
+        bound = np.zeros(m)
+        motions: list[Motion] = []
+        for j, ob in enumerate(obstacles):
+            if ob.motion.is_constant_velocity:
+                starts[j] = ob.motion.start_ned_m
+                vels[j] = ob.motion.velocity_ned_m_s
             else:
-                axes.append((rx / dist, ry / dist, rz / dist))
-                lims.append(math.sqrt(min(1.0, max(0.0, 1.0 - (r_eff / dist) ** 2))))
-        return np.array(axes), np.array(lims), np.array(inside), np.array(reach)
+                moving[j] = len(motions)
+                motions.append(ob.motion)
+            if isinstance(ob, Sphere):
+                radius[j] = ob.radius_m
+            else:
+                kind[j] = 1
+                half[j] = ob.half_extents_m
+                yaw[j] = ob.yaw_rad
+            bound[j] = radius[j] if kind[j] == 0 else float(np.linalg.norm(half[j]))
+        refl = np.array([ob.reflectivity for ob in obstacles] + [ground_reflectivity])
+        # np.cos / np.sin as ray_box and point_box_signed_distance take them
+        cos_sin = np.ascontiguousarray(np.column_stack([np.cos(yaw), np.sin(yaw)]))
+        return _Stack(
+            kind, moving, starts, vels, radius, half, cos_sin, bound, refl, tuple(motions)
+        )
 
-    def cast(
-        self,
-        o: FloatArray,
-        d: FloatArray,
-        t: FloatArray,
-        bundle: _Bundle,
-        max_range_m: float,
-        cand: FloatArray,
-    ) -> None:
-        """Write the exact ranges of every (object, ray) pair that can hit into ``cand``.
 
-        Cull first: a ray from the bundle's mean origin must pass within r_eff of the object's
-        mid-scan center (its bounding radius, plus how far the center moves during the bundle,
-        plus the spread of the origins), i.e. lie inside the cone of half-angle asin(r_eff/dist).
-        That is conservative, so the exact intersection runs only on the few pairs that matter.
-        """
-        traj = {k: self.motions[k].position_ned_m(t) for k in self.moving}
-        if not self.moving and len(self.rows) <= _FLOAT_CULL_MAX:
-            u, cos_lim, inside, reach = self._cull_floats(bundle, max_range_m)
+@kernel(
+    "void(float64[:, :], float64[:, :], float64[:], int64[:], int64[:], float64[:, :], "
+    "float64[:, :], float64[:], float64[:, :], float64[:, :], float64[:], float64[:, :, :], "
+    "float64[:], float64, float64, float64[:], int64[:], float64[:])"
+)
+def _raycast_kernel(
+    origins_ned_m: FloatArray,
+    directions_ned: FloatArray,
+    time_s: FloatArray,
+    kind: IntArray,
+    moving: IntArray,
+    starts_ned_m: FloatArray,
+    vels_ned_m_s: FloatArray,
+    radius_m: FloatArray,
+    half_m: FloatArray,
+    cos_sin_yaw: FloatArray,
+    bound_m: FloatArray,
+    paths_ned_m: NDArray[np.float64],
+    reflectivity: FloatArray,
+    ground_down_m: float,
+    max_range_m: float,
+    out_range_m: FloatArray,
+    out_index: IntArray,
+    out_reflectivity: FloatArray,
+) -> None:
+    """First surface along each ray (NED metres), every ray against every object at its own time.
+
+    Object j is a sphere (``kind`` 0: ``radius_m[j]``) or a box (1: ``half_m[j]``, yawed about
+    down by the angle whose cos and sin are ``cos_sin_yaw[j]``); its center at ray i's time is
+    ``starts + t_i * vels`` or, for a waypoint motion (``moving[j] = k >= 0``),
+    ``paths_ned_m[k, i]``. ``ground_down_m`` NaN: no ground. Directions are normalised here.
+    Writes the range (inf: nothing within ``max_range_m``), the object's index (-1 none, n_obj
+    the ground) and its reflectivity.
+    The formulas of ray_sphere (Ray Tracing Gems ch. 7 form: "Precision Improvements for
+    Ray/Sphere Intersection"), ray_box (slabs, NaN-ignoring min/max) and ray_plane_down in
+    tests/sitl_scanner/geometry_reference.py, in the same order of operations.
+    A pair is skipped when the ray misses the object's bounding sphere (``bound_m``) by more than
+    rounding (|oc|^2 - b^2 can lose ~1e-15 |oc|^2 to cancellation: the margin is 1e-9 |oc|^2),
+    lies behind it, or the object is beyond range: cheaper, and never a different answer.
+    """
+
+    def _fmin(a: float, b: float) -> float:
+        return b if a != a else (a if b != b else min(a, b))
+
+    def _fmax(a: float, b: float) -> float:
+        return b if a != a else (a if b != b else max(a, b))
+
+    n_obj = kind.shape[0]
+    for i in range(origins_ned_m.shape[0]):
+        ox, oy, oz = origins_ned_m[i, 0], origins_ned_m[i, 1], origins_ned_m[i, 2]
+        dx, dy, dz = directions_ned[i, 0], directions_ned[i, 1], directions_ned[i, 2]
+        norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz = dx / norm, dy / norm, dz / norm
+        t = time_s[i]
+        best = np.inf
+        best_j = 0
+        for j in range(n_obj):
+            k = moving[j]
+            if k >= 0:
+                cx, cy, cz = paths_ned_m[k, i, 0], paths_ned_m[k, i, 1], paths_ned_m[k, i, 2]
+            else:
+                cx = starts_ned_m[j, 0] + t * vels_ned_m_s[j, 0]
+                cy = starts_ned_m[j, 1] + t * vels_ned_m_s[j, 1]
+                cz = starts_ned_m[j, 2] + t * vels_ned_m_s[j, 2]
+            px, py, pz = ox - cx, oy - cy, oz - cz
+            # the cull: (px, py, pz) = -oc, so b_c = d.oc = -(d.p)
+            bound = bound_m[j]
+            pp = px * px + py * py + pz * pz
+            b_c = -(dx * px + dy * py + dz * pz)
+            outside = pp > bound * bound * (1.0 + 1e-9) + 1e-12
+            if outside and (
+                b_c <= 0.0
+                or pp - b_c * b_c > bound * bound + 1e-9 * pp + 1e-12
+                or np.sqrt(pp) - bound > max_range_m
+            ):
+                continue
+            r = np.inf
+            if kind[j] == 0:
+                b = dx * px + dy * py + dz * pz
+                r2 = radius_m[j] * radius_m[j]
+                kk = (px * px + py * py + pz * pz) - r2
+                qx, qy, qz = px - b * dx, py - b * dy, pz - b * dz
+                disc = r2 - (qx * qx + qy * qy + qz * qz)
+                if disc >= 0.0:
+                    root = np.sqrt(disc)
+                    q = -(b + (root if b >= 0.0 else -root))
+                    t2 = kk / q if q != 0.0 else 0.0
+                    near = min(q, t2)
+                    far = max(q, t2)
+                    tt = near if near > 0.0 else far
+                    if tt > 0.0:
+                        r = tt
+            else:
+                ex, ey, ez = dx, dy, dz
+                c, s = cos_sin_yaw[j, 0], cos_sin_yaw[j, 1]
+                if s != 0.0:  # (yaw 0: axis-aligned, ray_box's fast path)
+                    px, py = c * px + s * py, -s * px + c * py
+                    ex, ey = c * dx + s * dy, -s * dx + c * dy
+                # ray_box's slabs: np.fmin / np.fmax ignore a NaN (0 * inf, a ray lying in a
+                # face's plane), so a grazing ray neither hits nor poisons the result
+                t_enter, t_exit = -np.inf, np.inf
+                for ax in range(3):
+                    h = half_m[j, ax]
+                    pa = px if ax == 0 else (py if ax == 1 else pz)
+                    inv = 1.0 / (ex if ax == 0 else (ey if ax == 1 else ez))
+                    ta = (-h - pa) * inv
+                    tb = (h - pa) * inv
+                    lo, hi = _fmin(ta, tb), _fmax(ta, tb)
+                    t_enter = lo if ax == 0 else _fmax(t_enter, lo)
+                    t_exit = hi if ax == 0 else _fmin(t_exit, hi)
+                if t_exit >= t_enter and t_exit > 0.0:
+                    r = t_enter if t_enter > 0.0 else t_exit
+            if r < best:
+                best, best_j = r, j
+        if ground_down_m == ground_down_m and dz != 0.0:
+            tg = (ground_down_m - oz) / dz
+            if tg > 0.0 and tg < best:
+                best, best_j = tg, n_obj
+        if best <= max_range_m:
+            out_range_m[i] = best
+            out_index[i] = best_j
+            out_reflectivity[i] = reflectivity[best_j]
         else:
-            c_mid = self.starts + bundle.t_mid * self.vels
-            slack = self.speeds * bundle.half_span_s
-            for k, path in traj.items():
-                c_mid[k] = self.motions[k].position_ned_m(bundle.t_mid)
-                slack[k] = float(np.max(np.linalg.norm(path - c_mid[k], axis=1)))
-            r_eff = (self.bound_m + slack + bundle.o_spread_m) * (1.0 + 1e-9) + 1e-9
-            rel = c_mid - bundle.o_bar
-            dist = np.sqrt(np.add.reduce(rel * rel, axis=1))
-            inside = dist <= r_eff
-            with np.errstate(divide="ignore", invalid="ignore"):
-                u = np.where(inside[:, None], 0.0, rel / dist[:, None])
-                cos_lim = np.sqrt(np.clip(1.0 - (r_eff / dist) ** 2, 0.0, 1.0))
-            reach = dist - r_eff <= max_range_m
-        mask = (d @ u.T >= cos_lim - 1e-12) | inside  # (N, M)
-        mask &= reach[None, :]
-        n_idx, m_idx = np.nonzero(mask)
-        if n_idx.size == 0:
-            return
-        centers = self.starts[m_idx] + t[n_idx, None] * self.vels[m_idx]
-        for k, path in traj.items():
-            sel = m_idx == k
-            centers[sel] = path[n_idx[sel]]
-        if self.radii is not None:
-            r = ray_sphere(o[n_idx], d[n_idx], centers, self.radii[m_idx])
+            out_range_m[i] = np.inf
+            out_index[i] = -1
+            out_reflectivity[i] = 0.0
+
+
+@kernel(
+    "void(float64[:], float64, int64[:], int64[:], float64[:, :], float64[:, :], float64[:], "
+    "float64[:, :], float64[:, :], float64[:, :], float64, float64[:])"
+)
+def _separations_kernel(
+    point_ned_m: FloatArray,
+    time_s: float,
+    kind: IntArray,
+    moving: IntArray,
+    starts_ned_m: FloatArray,
+    vels_ned_m_s: FloatArray,
+    radius_m: FloatArray,
+    half_m: FloatArray,
+    cos_sin_yaw: FloatArray,
+    centers_ned_m: FloatArray,
+    sphere_radius_m: float,
+    out_m: FloatArray,
+) -> None:
+    """Surface-to-surface distance (m) from a sphere of ``sphere_radius_m`` at ``point_ned_m``
+    to each obstacle at ``time_s`` (objects as in :func:`_raycast_kernel`; a waypoint motion's
+    center is ``centers_ned_m[moving[j]]``): |p - c| - r for a sphere, the signed distance to
+    the yawed box (outside: the length of the positive excess over the half sizes; inside: minus
+    the depth) for a box."""
+    px, py, pz = point_ned_m[0], point_ned_m[1], point_ned_m[2]
+    for j in range(kind.shape[0]):
+        k = moving[j]
+        if k >= 0:
+            cx, cy, cz = centers_ned_m[k, 0], centers_ned_m[k, 1], centers_ned_m[k, 2]
         else:
-            assert self.half is not None
-            yaw = None if self.yaw is None else self.yaw[m_idx]
-            r = ray_box(o[n_idx], d[n_idx], centers, self.half[m_idx], yaw)
-        cand[self.rows[m_idx], n_idx] = r
+            cx = starts_ned_m[j, 0] + time_s * vels_ned_m_s[j, 0]
+            cy = starts_ned_m[j, 1] + time_s * vels_ned_m_s[j, 1]
+            cz = starts_ned_m[j, 2] + time_s * vels_ned_m_s[j, 2]
+        gx, gy, gz = px - cx, py - cy, pz - cz
+        if kind[j] == 0:
+            out_m[j] = np.sqrt(gx * gx + gy * gy + gz * gz) - radius_m[j] - sphere_radius_m
+            continue
+        c, s = cos_sin_yaw[j, 0], cos_sin_yaw[j, 1]
+        lx, ly = c * gx + s * gy, -s * gx + c * gy
+        qx = abs(lx) - half_m[j, 0]
+        qy = abs(ly) - half_m[j, 1]
+        qz = abs(gz) - half_m[j, 2]
+        ox, oy, oz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
+        outside = np.sqrt(ox * ox + oy * oy + oz * oz)
+        inside = min(max(qx, max(qy, qz)), 0.0)
+        out_m[j] = outside + inside - sphere_radius_m
 
 
 def sphere(

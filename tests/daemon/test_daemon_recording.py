@@ -122,12 +122,22 @@ def test_sigkilled_daemon_leaves_a_readable_recording(tmp_path: Path) -> None:
     sent = 0
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
-            deadline = time.monotonic() + 3.0
-            while time.monotonic() < deadline:
-                hb = common.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(mav)
-                tx.sendto(hb, ("127.0.0.1", port))
-                sent += 1
-                time.sleep(0.02)
+
+            def heartbeats_for(seconds: float, until_recording: bool = False) -> int:
+                n = 0
+                deadline = time.monotonic() + seconds
+                while time.monotonic() < deadline:
+                    if until_recording and any(rec_dir.glob("*.mcap")):
+                        break
+                    hb = common.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(mav)
+                    tx.sendto(hb, ("127.0.0.1", port))
+                    n += 1
+                    time.sleep(0.02)
+                return n
+
+            # however long the start takes (imports, kernels loaded from their cache), then 3 s
+            heartbeats_for(60.0, until_recording=True)
+            sent = heartbeats_for(3.0)
             assert proc.poll() is None, "the daemon stopped by itself"
     finally:
         kill_s = time.monotonic()
@@ -139,7 +149,9 @@ def test_sigkilled_daemon_leaves_a_readable_recording(tmp_path: Path) -> None:
     r = read_recording(files[0])
     assert not r.complete
     rx = [m for m in r.messages if m.topic == topics.MAVLINK_RX]
-    assert len(rx) >= 50  # received and recorded (the first datagrams may precede the bind)
+    # received and recorded (the first ones may precede the link's bind; at most the last
+    # second, 50 heartbeats, may be lost)
+    assert len(rx) >= sent - 50 - 25
     assert all(m.data[0] == 0xFD for m in rx)  # whole MAVLink 2 packets
     assert kill_s - rx[-1].time_s <= 1.0
 

@@ -38,7 +38,7 @@ def _brute_min_rotation_deg(p: np.ndarray, v_r: np.ndarray, v_o: np.ndarray, r: 
 
 def _encounters(seed: int, n: int, ratio: tuple[float, float]) -> list[tuple[np.ndarray, ...]]:
     rng = np.random.default_rng(seed)
-    out = []
+    out: list[tuple[np.ndarray, ...]] = []
     while len(out) < n:
         speed = rng.uniform(2.0, 9.0)
         v_r = rng.normal(size=3)

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from companion.cli import solve_cmd
 from companion.cli.main import main
 from companion.protection.config import ProtectionConfig
@@ -77,8 +79,8 @@ def test_obstacles_altitude_and_mode_keys() -> None:
     assert r["mode"] == "speed" and r["feasible"] is True
     v = r["v_new_m_s"]
     assert 3.0 - float(v[2]) * 5.0 >= 2.5 - 1e-9  # type: ignore[index]
-    acc = r["accel_m_s2"]
-    assert sum(float(x) ** 2 for x in acc) ** 0.5 <= 3.0 + 1e-9  # type: ignore[union-attr]
+    acc = np.asarray(r["accel_m_s2"], dtype=np.float64)
+    assert float(np.linalg.norm(acc)) <= 3.0 + 1e-9
 
 
 def test_config_file_and_exit_code(tmp_path: Path) -> None:

@@ -106,7 +106,7 @@ def test_decision_rotation_is_exact(
     d = decide(v_r, [ObstacleEstimate(np.array(p), np.array(v_o), r)], None, CFG)
     _, angle, j = paper.rotation_between(np.array(v_r), d.v_new_ned_m_s)
     assert np.allclose(
-        j @ np.array(v_r), d.v_new_ned_m_s, atol=1e-9 * max(1.0, np.linalg.norm(v_r))
+        j @ np.array(v_r), d.v_new_ned_m_s, atol=1e-9 * max(1.0, float(np.linalg.norm(v_r)))
     )
     assert math.isclose(math.degrees(angle), d.rotation_deg, abs_tol=1e-6)
 

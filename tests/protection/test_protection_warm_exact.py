@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from companion.protection import warm
@@ -53,6 +53,10 @@ def _cone_excess(
 def test_one_cone_candidate_is_the_closed_form_least_rotation(
     px: float, py: float, pz: float, r: float, vo_scale: float, speed: float
 ) -> None:
+    # not a (nearly) static obstacle dead ahead: its least rotations form a ring (every azimuth
+    # equal to rounding), the curve has no maximum for Newton to find and warm.candidates
+    # rightly declines or picks another point of the ring
+    assume(max(math.hypot(py, pz) / px, vo_scale) > 1e-3)
     p, v_r = (px, py, pz), (speed, 0.0, 0.0)
     vo = (-vo_scale * speed, 0.3 * vo_scale, 0.0)
     exact = min_rotation_fast(p, v_r, vo, r, speed)

@@ -92,15 +92,19 @@ def _golden_cases() -> list[tuple[str, np.ndarray, list[ObstacleEstimate], float
     return out
 
 
-def test_no_hint_is_bit_identical_to_before_warm_starts() -> None:
+def test_no_hint_matches_before_warm_starts() -> None:
+    # recorded (as float.hex) before warm starts existed; bit for bit until the searches were
+    # compiled (protection.compiled sums in another order than numpy's einsum): now to 1e-9
     golden = json.loads(GOLDEN.read_text())
     cases = _golden_cases()
     assert len(golden) == len(cases) == 480
     searched = 0
     for (mode, v_r, obs, alt), want in zip(cases, golden, strict=True):
         d = decide(v_r, obs, alt, CONFIGS[mode])
-        got = [float(x).hex() for x in d.v_new_ned_m_s] + [d.reason, d.feasible]
-        assert got == want
+        assert [d.reason, d.feasible] == want[3:]
+        np.testing.assert_allclose(
+            d.v_new_ned_m_s, [float.fromhex(x) for x in want[:3]], rtol=1e-9, atol=1e-12
+        )
         assert d.search in ("", "global")
         searched += d.search == "global"
     assert searched >= 300  # the general search itself was compared, not only the shortcuts

@@ -73,7 +73,9 @@ def test_chain_equation_by_equation() -> None:
     assert math.isclose(s.phi_v_rad, 0.0, abs_tol=1e-12)
     assert np.allclose(s.axis_robot, [0.0, 0.0, 1.0], atol=1e-12)
     assert math.isclose(math.degrees(s.dphi_rad), 36.869898, abs_tol=1e-6)
-    assert np.allclose(s.j_robot, [[0.8, -0.6, 0], [0.6, 0.8, 0], [0, 0, 1]], atol=1e-12)
+    assert np.allclose(
+        s.j_robot, np.array([[0.8, -0.6, 0.0], [0.6, 0.8, 0.0], [0.0, 0.0, 1.0]]), atol=1e-12
+    )
     assert np.allclose(s.v_want_eq12_ned_m_s, [4.0, 3.0, 0.0], atol=1e-12)
     assert s.discrepancy_deg < 1e-6
     # (8) as printed is not a unit vector

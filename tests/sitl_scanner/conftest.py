@@ -1,9 +1,14 @@
-"""Fixtures for the mock-scanner tests: a host that talks to the emulator on simulated time."""
+"""Fixtures for the mock-scanner tests: a host that talks to the emulator on simulated time.
+
+Also makes this folder's helper modules (geometry_reference) importable.
+"""
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +18,10 @@ from drivers.lms2xx.replies import Reply, decode_reply
 from sitl_mock.lms291 import EmulatorConfig, Lms291Emulator, SensorModel
 from sitl_mock.lms291.faults import FaultConfig
 from sitl_mock.world import ScannerMount, World, box, cruise_vehicle
+
+_HERE = str(Path(__file__).parent)
+if _HERE not in sys.path:
+    sys.path.insert(0, _HERE)
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """The mock scanner's fast paths against plain references: same ranges, same bytes, same seed.
 
-The world's ray cast culls (object, ray) pairs and works on stacks; the scan caster takes its
-per-variant constants from a table and each beam's orientation from one stacked product. Here
+The world's ray cast and the scan caster's beam geometry are compiled kernels (every ray against
+every object at the ray's own time; each beam's origin and direction from the sampled poses). Here
 each is checked against a straightforward version (every ray against every object at the ray's
 own time; the scan caster as first written, with np.interp and one 3x3 product per beam), to
 1e-9 m, and the emulator's telegrams for the shipped scenarios against the bytes they were before
@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from geometry_reference import ray_box, ray_plane_down, ray_sphere
 
 from drivers.lms2xx.scan import MIRROR_PERIOD_S, beam_directions_scanner
 from sitl_mock.lms291.optics import Variant, cast_scan
@@ -23,9 +24,6 @@ from sitl_mock.scenario import load_scenario
 from sitl_mock.simulator import Simulation
 from sitl_mock.world import Box, Motion, PoseFn, Sphere, TiltFn, World
 from sitl_mock.world.geometry import (
-    ray_box,
-    ray_plane_down,
-    ray_sphere,
     rotation_x,
     rotation_y,
     rotation_z,
@@ -187,27 +185,117 @@ def test_rotation_zyx_is_the_product() -> None:
         assert np.max(np.abs(rotation_zyx(r, p, y) - ref)) <= 1e-15
 
 
-def test_raycast_bounds_hint_changes_no_range() -> None:
-    """The mock scanner's origin box (from its three pose samples) only cheapens the cull."""
-    from sitl_mock.world.geometry import rotation_zyx
-
-    rng = np.random.default_rng(11)
-    obstacles = tuple(
-        Sphere(f"s{i}", 1.5, Motion.constant(rng.uniform(-30, 30, 3), rng.uniform(-3, 3, 3)))
-        for i in range(6)
+def test_raycast_edge_cases_match_brute_force() -> None:
+    """No rays, one ray, no obstacles, no ground, a ray lying in a box face's plane (0 * inf =
+    NaN in the slabs, ignored as np.fmin/np.fmax do), rays from inside a sphere and a box."""
+    shapes = (
+        Box("axis", np.array([1.0, 1.0, 1.0]), Motion.constant([5.0, 0.0, -5.0])),
+        Box("yawed", np.array([2.0, 0.5, 1.0]), Motion.constant([-6.0, 3.0, -4.0]), 0.7),
+        Sphere("inside", 2.0, Motion.constant([0.0, -8.0, -5.0]), reflectivity=0.4),
     )
-    world = World(obstacles, ground_down_m=0.0)
-    for _ in range(40):
-        samples = rng.uniform(-5, 5, (3, 3)) + np.array([0.0, 0.0, -10.0])
-        w = rng.uniform(0, 1, (361, 1))
-        seg = rng.integers(0, 2, 361)
-        o = samples[seg] + w * (samples[seg + 1] - samples[seg])
-        d = (rotation_zyx(*rng.uniform(-0.3, 0.3, 3)) @ rng.normal(size=(3, 361))).T
-        t = np.sort(rng.uniform(2.0, 2.02, 361))
-        plain = world.raycast_hits(o, d, t)
-        bounds = (float(t.min()), float(t.max()), samples.min(axis=0), samples.max(axis=0))
-        hinted = world.raycast_hits(o, d, t, bounds=bounds)
-        assert np.isfinite(plain.ranges_m).any()
-        assert np.array_equal(plain.ranges_m, hinted.ranges_m)
-        assert np.array_equal(plain.object_index, hinted.object_index)
-        assert np.array_equal(plain.reflectivity, hinted.reflectivity)
+    o = np.array(
+        [[0.0, 1.0, -5.0], [0.0, 0.0, -4.5], [0.0, -8.0, -5.0], [5.0, 0.0, -5.0], [0, 0, -5]]
+    )
+    d = np.array(
+        [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1, 0.5, 0.2]]
+    )
+    t = np.zeros(len(o))
+    for world in (
+        World(shapes, ground_down_m=0.0),
+        World(shapes, ground_down_m=None),
+        World((), ground_down_m=0.0),
+        World((), ground_down_m=None),
+    ):
+        empty = world.raycast_hits(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        assert empty.ranges_m.shape == (0,) and empty.object_index.shape == (0,)
+        hits = world.raycast_hits(o, d, t)
+        ref = _brute_force(world, o, d, t)
+        finite = np.isfinite(ref)
+        assert np.array_equal(np.isfinite(hits.ranges_m), finite)
+        assert np.max(np.abs(hits.ranges_m[finite] - ref[finite]), initial=0.0) <= TOL_M
+        one = world.raycast_hits(o[1], d[1:2], 0.0)
+        assert one.ranges_m.shape == (1,)
+        assert one.ranges_m[0] == hits.ranges_m[1] or not finite[1]
+        if world.obstacles:
+            assert hits.object_index[1] == 0 and hits.ranges_m[1] == pytest.approx(4.0)
+            assert hits.object_index[2] == 2 and hits.ranges_m[2] == pytest.approx(2.0)
+            assert hits.reflectivity[2] == 0.4
+            assert hits.object_index[3] == 0 and hits.ranges_m[3] == pytest.approx(1.0)
+        else:
+            ground = len(world.obstacles) if world.ground_down_m is not None else -1
+            assert np.all(hits.object_index == np.where(finite, ground, -1))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_raycast_cull_keeps_grazing_hits(seed: int) -> None:
+    """Rays aimed at the rims of spheres and boxes (within ~1e-9 of tangent, near and far): the
+    kernel's bounding-sphere cull must keep every pair the exact test would hit."""
+    rng = np.random.default_rng(100 + seed)
+    obs: list[Sphere | Box] = []
+    for i in range(6):
+        c = rng.normal(size=3)
+        c *= float(rng.uniform(1.5, 79.0)) / float(np.linalg.norm(c))
+        if i % 2:
+            obs.append(Sphere(f"s{i}", float(rng.uniform(0.05, 1.0)), Motion.constant(c)))
+        else:
+            yaw = float(rng.uniform(-3, 3))
+            obs.append(Box(f"b{i}", rng.uniform(0.05, 1.0, 3), Motion.constant(c), yaw))
+    world = World(tuple(obs), ground_down_m=None)
+    dirs = []
+    for ob in obs:
+        c = ob.motion.position_ned_m(0.0)
+        r = ob.radius_m if isinstance(ob, Sphere) else float(np.linalg.norm(ob.half_extents_m))
+        for _ in range(60):
+            u = rng.normal(size=3)
+            u -= u.dot(c) / c.dot(c) * c  # perpendicular to the line of sight
+            u /= np.linalg.norm(u)
+            target = c + u * r * (1.0 + float(rng.uniform(-1e-9, 1e-9)))
+            dirs.append(target / np.linalg.norm(target))
+    d = np.array(dirs)
+    o = np.zeros_like(d)
+    t = np.zeros(len(d))
+    hits = world.raycast_hits(o, d, t)
+    ref = _brute_force(world, o, d, t)
+    finite = np.isfinite(ref)
+    assert 20 < int(finite.sum()) < len(d) - 20  # grazing: some hit, some miss
+    assert np.array_equal(np.isfinite(hits.ranges_m), finite)
+    assert np.max(np.abs(hits.ranges_m[finite] - ref[finite]), initial=0.0) <= TOL_M
+
+
+@pytest.mark.parametrize(
+    "variant", [Variant(180, 50), Variant(180, 100), Variant(100, 25), Variant(100, 50)]
+)
+@pytest.mark.parametrize("nodding", [False, True])
+def test_cast_scan_kernel_every_variant(variant: Variant, nodding: bool) -> None:
+    """The beam-geometry kernel against the reference caster: a yawing, climbing vehicle (the
+    three pose samples differ in origin and orientation), with and without a nodding tilt."""
+    from sitl_mock.world import ScannerMount, ScannerPose
+
+    mount = ScannerMount.from_rpy_deg([0.2, 0.0, 0.1], [0.0, -20.0, 0.0])  # looks down a little
+
+    def pose_at(t: float) -> ScannerPose:
+        yaw, pitch = 1.5 * t, 0.05 * math.sin(7.0 * t)
+        return mount.pose_in_ned(
+            [6.0 * t, -2.0 * t, -10.0 - 1.0 * t], rotation_zyx(0.1, pitch, yaw)
+        )
+
+    def tilt_at(t: np.ndarray) -> np.ndarray:
+        return 0.3 * np.sin(2.0 * np.pi * np.asarray(t))
+
+    rng = np.random.default_rng(5)
+    lift = np.array([0.0, 0.0, -10.0])
+    obstacles: list[Sphere | Box] = [
+        Sphere(f"s{i}", 1.0, Motion.constant(rng.uniform(-25, 25, 3) + lift, [1.0, 0.0, 0.0]))
+        for i in range(12)
+    ]
+    obstacles.append(Box("b", np.array([3.0, 1.0, 2.0]), Motion.constant([8.0, 3.0, -9.0]), 0.4))
+    world = World(tuple(obstacles), ground_down_m=0.0)
+    tilt: TiltFn | None = tilt_at if nodding else None  # type: ignore[assignment]
+    for start in (0.0, 0.37, 1.91):
+        hits, times = cast_scan(world, variant, start, pose_at, tilt)
+        ref, ref_times = _cast_scan_reference(world, variant, start, pose_at, tilt)
+        assert np.allclose(times, ref_times, rtol=0.0, atol=1e-12)
+        finite = np.isfinite(ref)
+        assert finite.sum() > 10
+        assert np.array_equal(np.isfinite(hits.ranges_m), finite)
+        assert np.max(np.abs(hits.ranges_m[finite] - ref[finite]), initial=0.0) <= TOL_M

@@ -6,11 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from geometry_reference import point_box_signed_distance
 from hypothesis import given
 from hypothesis import strategies as st
 
 from sitl_mock.world import Box, Motion, Sphere, World, box, sphere
-from sitl_mock.world.geometry import point_box_signed_distance, rotation_zyx
+from sitl_mock.world.geometry import rotation_zyx
 
 EPS = 1e-12
 
