@@ -11,6 +11,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.jit import kernel
+
 
 def _hungarian_rows_le_cols(cost: NDArray[np.float64]) -> NDArray[np.intp]:
     """For n <= m: column assigned to each row, minimising the total cost."""
@@ -120,22 +122,19 @@ def assign(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
 
     Entries above the gate are never paired: they are replaced by a cost larger than any sum of
     gated costs, so the solver prefers leaving a row unmatched over a pair outside the gate.
-    The gated graph is split into connected groups first (obstacles apart from each other form
-    groups of one track and one segment, which need no solver).
+    The common cases need no solver (:func:`shortcut_pairs`); otherwise the gated graph is
+    split into connected groups first (obstacles apart from each other form groups of one
+    track and one segment).
     """
     n, m = cost.shape
     if n == 0 or m == 0:
         return []
+    short = shortcut_pairs(cost, gate)
+    if short is not None:
+        return short
     gated = np.isfinite(cost) & (cost <= gate) if not math.isfinite(gate) else cost <= gate
     rows, cols = np.nonzero(gated)
     rows_l, cols_l = rows.tolist(), cols.tolist()
-    if len(set(rows_l)) == len(rows_l) and len(set(cols_l)) == len(cols_l):
-        # No row or column gated with two others (obstacles apart): every group is one pair,
-        # and np.nonzero lists them sorted.
-        return list(zip(rows_l, cols_l, strict=True))
-    clear = _clear_row_minima(cost, rows_l, cols_l, rows, cols)
-    if clear is not None:
-        return clear
     parent = list(range(n + m))
 
     def find(a: int) -> int:
@@ -168,40 +167,80 @@ def assign(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
 _CLEAR_MARGIN = 1e-9
 
 
-def _clear_row_minima(
-    cost: NDArray[np.float64],
-    rows_l: list[int],
-    cols_l: list[int],
-    rows: NDArray[np.intp],
-    cols: NDArray[np.intp],
-) -> list[tuple[int, int]] | None:
-    """The solver's pairs without the solver, when every gated row has one clear best column
-    and no two rows share it (neighbouring obstacles each nearest their own segment).
+def shortcut_pairs(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]] | None:
+    """The solver's pairs without the solver, sorted, when one of two shortcuts applies
+    (_shortcut_pairs_kernel); None otherwise."""
+    n = cost.shape[0]
+    rows, cols = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    k = _shortcut_pairs_kernel(np.asarray(cost, dtype=np.float64), float(gate), rows, cols)
+    if k < 0:
+        return None
+    return list(zip(rows[:k].tolist(), cols[:k].tolist(), strict=True))
 
-    Why it is the solver's answer: each group (connected rows and columns) then has at most as
-    many rows as columns, so the solver gives every row of it a column; any such assignment
-    costs at least the sum of its rows' minima, which this one attains, and any other costs
-    more by at least one row's margin. So it is the unique optimum, and all its pairs are
-    within the gate. None when the shortcut does not apply (ties, shared columns).
-    ``rows_l``/``cols_l``: the gated entries as np.nonzero lists them (row-major); in Python
-    floats (tens of entries: cheaper than a dozen array calls)."""
-    inf = math.inf
-    best: dict[int, list[float]] = {}  # row -> [best cost, second best, best column]
-    for i, j, c in zip(rows_l, cols_l, cost[rows, cols].tolist(), strict=True):
-        b = best.get(i)
-        if b is None:
-            best[i] = [c, inf, float(j)]
-        elif c < b[0]:
-            b[1], b[0], b[2] = b[0], c, float(j)
-        elif c < b[1]:
-            b[1] = c
-    chosen = [int(b[2]) for b in best.values()]
-    if len(set(chosen)) != len(chosen):
-        return None
-    margin = _CLEAR_MARGIN * (1.0 + max(b[0] for b in best.values()))
-    if not all(b[1] - b[0] > margin for b in best.values()):
-        return None
-    return list(zip(best.keys(), chosen, strict=True))
+
+@kernel("int64(float64[:, :], float64, int64[:], int64[:])")
+def _shortcut_pairs_kernel(
+    cost: NDArray[np.float64], gate: float, rows: NDArray[np.int64], cols: NDArray[np.int64]
+) -> int:
+    """The optimal gated assignment of ``cost`` (n, m) into rows/cols (pairs by ascending row;
+    their number returned) when it needs no solver, else -1. Gated: cost <= gate (and finite).
+
+    1. No row or column gated with two others (obstacles apart): every connected group is
+       one pair.
+    2. Every gated row has one clear best column (all its other gated entries exceed it by
+       more than _CLEAR_MARGIN (1 + the largest row minimum)) and no two rows share it
+       (neighbouring obstacles each nearest their own segment). Why that is the solver's
+       answer: each group then has at most as many rows as columns, so the solver gives every
+       row of it a column; any such assignment costs at least the sum of its rows' minima,
+       which this one attains, and any other costs more by at least one row's margin. So it
+       is the unique optimum, and all its pairs are within the gate. Ties are refused.
+    """
+    n, m = cost.shape
+    row_n = np.zeros(n, dtype=np.int64)
+    col_n = np.zeros(m, dtype=np.int64)
+    best = np.full(n, np.inf)
+    second = np.full(n, np.inf)
+    best_col = np.full(n, -1, dtype=np.int64)
+    unique = True
+    finite_gate = np.isfinite(gate)
+    for i in range(n):
+        for j in range(m):
+            c = cost[i, j]
+            if not (c <= gate and (finite_gate or np.isfinite(c))):
+                continue
+            row_n[i] += 1
+            col_n[j] += 1
+            if row_n[i] > 1 or col_n[j] > 1:
+                unique = False
+            if best_col[i] < 0 or c < best[i]:  # the first minimum wins a tie
+                second[i] = best[i]
+                best[i] = c
+                best_col[i] = j
+            elif c < second[i]:
+                second[i] = c
+    k = 0
+    if unique:
+        for i in range(n):
+            if best_col[i] >= 0:
+                rows[k], cols[k] = i, best_col[i]
+                k += 1
+        return k
+    taken = np.zeros(m, dtype=np.bool_)
+    top = -np.inf
+    for i in range(n):
+        if best_col[i] >= 0:
+            if taken[best_col[i]]:
+                return -1
+            taken[best_col[i]] = True
+            top = max(top, best[i])
+    margin = _CLEAR_MARGIN * (1.0 + top)
+    for i in range(n):
+        if best_col[i] >= 0:
+            if not second[i] - best[i] > margin:
+                return -1
+            rows[k], cols[k] = i, best_col[i]
+            k += 1
+    return k
 
 
 def _assign_dense(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:

@@ -6,17 +6,34 @@ Stacks of rotation matrices have shape (N, 3, 3); ``R_a_from_b @ v_b = v_a``.
 from __future__ import annotations
 
 import bisect
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
+from companion.jit import kernel
 from companion.types import PoseSample
 
 F64 = NDArray[np.float64]
+
+# Kernel argument types: any layout, writable (read-only array types take numba three times
+# as long to compile; read-only inputs are copied first, :func:`writable`).
+_F1 = "float64[:]"
+_F2 = "float64[:, :]"
+
+DT = TypeVar("DT", bound=np.generic)
+
+
+def writable(a: ArrayLike, dtype: type[DT]) -> NDArray[DT]:
+    """``a`` as an array of ``dtype`` a kernel can take: itself when it already is one, else a
+    copy (a read-only view, say of a decoded recording's buffer)."""
+    out: NDArray[DT] = np.asarray(a, dtype=dtype)
+    if not out.flags.writeable:
+        out = out.copy()
+    return out
 
 
 def rot_ned_from_body(roll_rad: F64, pitch_rad: F64, yaw_rad: F64) -> F64:
@@ -108,78 +125,165 @@ def interpolate_pose_parts(
     """:func:`interpolate_poses` without building the rotations: (position (N, 3), velocity
     (N, 3), roll/pitch/yaw (N, 3), R, ok), R one (3, 3) rotation when the attitude is the same
     at every sample the times fall between (hover, level cruise: one rotation for all), else
-    None and the caller rotates by the angles."""
-    n_all = len(samples)
+    None and the caller rotates by the angles. The three (N, 3) arrays are views of one
+    (N, 9) buffer."""
+    q = writable(q, np.float64)
     m = q.shape[0]
     if m == 1:
         q_lo = q_hi = float(q[0])
     else:
         q_lo = float(q.min()) if m else 0.0
         q_hi = float(q.max()) if m else 0.0
-    if n_all > 4 and m:
+    rows = pose_rows(samples, q_lo, q_hi) if m else pose_rows(samples, math.inf, -math.inf)
+    if rows is None:
+        z = np.zeros((m, 3))
+        return z, z.copy(), z.copy(), _EYE3.copy(), np.zeros(m, dtype=bool)
+    vals = np.empty((m, 9))
+    ok = np.empty(m, dtype=np.bool_)
+    same_att = _interp_pose_kernel(rows, q, q_lo, q_hi, max_extrapolation_s, vals, ok)
+    R_const = None
+    if same_att:
+        a0 = rows[0, 7:10].tolist()
+        R_const = rot_ned_from_body_one(a0[0], a0[1], a0[2])
+    return vals[:, 0:3], vals[:, 3:6], vals[:, 6:9], R_const, ok
+
+
+def pose_rows(samples: Sequence[PoseSample], q_lo: float, q_hi: float) -> F64 | None:
+    """The history's samples that times in ``q_lo`` .. ``q_hi`` fall between (and one beyond
+    each end) as rows for :func:`_interp_pose_kernel`: (n, 10) of time, position, velocity,
+    roll/pitch/yaw; None without samples. ``q_lo > q_hi``: the whole history."""
+    n_all = len(samples)
+    i0, i1 = 0, n_all
+    if n_all > 4 and not q_lo > q_hi:  # (NaN: bracketed, as np.min and bisect make it)
         # Only the samples bracketing the asked span matter: convert those, not the history.
         i0 = max(bisect.bisect_right(samples, q_lo, key=_time) - 1, 0)
         i1 = min(bisect.bisect_left(samples, q_hi, key=_time) + 1, n_all)
-        samples = [samples[i] for i in range(i0, i1)]  # any Sequence (deque: no slicing)
-    n = len(samples)
-    if n == 0:
-        z = np.zeros((m, 3))
-        return z, z.copy(), z.copy(), _EYE3.copy(), np.zeros(m, dtype=bool)
-    times_l = [s.time_s for s in samples]
-    rows: list[tuple[float, ...]] = []
-    angles_l: list[tuple[float, float, float]] = []
-    s0 = samples[0]
-    att0 = (float(s0.roll_rad), float(s0.pitch_rad), float(s0.yaw_rad))
+    if i1 <= i0:
+        return None
+    rows: F64 = np.array([_sample_row(samples[i]) for i in range(i0, i1)], dtype=np.float64)
+    return rows
+
+
+# Each sample's row, converted once: a scan's poses are mostly the previous scan's (the history
+# keeps its PoseSample objects), and the conversion is most of the cost of a few samples. Keyed
+# by id with the sample kept in the value, so an id is not reused while its entry lives.
+_ROWS: dict[int, tuple[PoseSample, tuple[float, ...]]] = {}
+_ROWS_MAX = 512
+
+
+def _sample_row(s: PoseSample) -> tuple[float, ...]:
+    hit = _ROWS.get(id(s))
+    if hit is not None and hit[0] is s:
+        return hit[1]
+    row = (
+        float(s.time_s),
+        *_floats(s.position_ned_m),
+        *_floats(s.velocity_ned_m_s),
+        float(s.roll_rad),
+        float(s.pitch_rad),
+        float(s.yaw_rad),
+    )
+    if len(_ROWS) >= _ROWS_MAX:
+        _ROWS.clear()
+    _ROWS[id(s)] = (s, row)
+    return row
+
+
+@kernel(f"boolean({_F2}, {_F1}, float64, float64, float64, float64[:, :], boolean[:])")
+def _interp_pose_kernel(
+    rows: F64,
+    q_s: F64,
+    q_lo: float,
+    q_hi: float,
+    max_extrapolation_s: float,
+    out: F64,
+    ok: NDArray[np.bool_],
+) -> bool:
+    """Pose rows (position NED m, velocity NED m/s, roll/pitch/yaw rad) at each time ``q_s``
+    into ``out`` (N, 9) from the history's ``rows`` (n >= 1, :func:`pose_rows`, sorted by time,
+    repeats allowed: the first of a repeat). Each angle is unwrapped from the first sample's
+    (the short way to the next), then everything is linear between samples and held at the
+    ends; after the newest sample (or with NaN times, or a negative limit) the position
+    continues with the newest velocity. ``ok``: the time is not before the oldest sample (1 ns
+    slack) and, extrapolating, at most ``max_extrapolation_s`` after the newest. NaN times
+    give NaN rows (one sample: NaN position only) and ok False. ``q_lo``, ``q_hi``: the least
+    and greatest of ``q_s`` (NaN if one is). Returns whether every sample has the same
+    attitude (one rotation then serves every time)."""
+    n = rows.shape[0]
+    t_s = rows[:, 0]
+    pve = np.empty((n, 9))
     same_att = True
-    prev = att0
     turn_r = turn_p = turn_y = 0.0  # whole turns removed so far, per angle
-    for s in samples:
-        a = (float(s.roll_rad), float(s.pitch_rad), float(s.yaw_rad))
-        if a != prev:
-            same_att = False
-            # unwrap: each angle takes the short way to the next sample (a running sum of whole
-            # turns, added in the order np.cumsum adds them)
-            turn_r += _whole_turns_rad(a[0] - prev[0])
-            turn_p += _whole_turns_rad(a[1] - prev[1])
-            turn_y += _whole_turns_rad(a[2] - prev[2])
-        prev = a
-        rows.append((*_floats(s.position_ned_m), *_floats(s.velocity_ned_m_s)))
-        angles_l.append((a[0] - turn_r, a[1] - turn_p, a[2] - turn_y))
-    pve = np.array([r + a for r, a in zip(rows, angles_l, strict=True)], dtype=np.float64)
-    if n == 1:
-        vals = np.broadcast_to(pve[0], (m, 9))
-    elif all(a < b for a, b in itertools.pairwise(times_l)):
-        # Hat-function weights from the fractional sample index (np.interp holds it at the
-        # ends): one small matrix product interpolates position, velocity and angles at once.
-        f = np.interp(q, np.array(times_l, dtype=np.float64), _arange(n))
-        weights = np.maximum(1.0 - np.abs(f[:, None] - _arange(n)), 0.0)
-        vals = weights @ pve
-    else:
-        # Repeated times: the first sample of a repeat, as searchsorted picks it.
-        t = np.array(times_l, dtype=np.float64)
-        hi = np.clip(np.searchsorted(t, q, side="right"), 1, n - 1)
-        lo = hi - 1
-        dt = t[hi] - t[lo]
-        w = np.clip(np.where(dt > 0, (q - t[lo]) / np.where(dt > 0, dt, 1.0), 0.0), 0.0, 1.0)
-        p_lo = pve[lo]
-        vals = p_lo + w[:, None] * (pve[hi] - p_lo)
-    t_first, t_last = times_l[0], times_l[-1]
-    # (NaN times or a negative limit take the general branch, which handles them)
-    if q_hi > t_last or not (math.isfinite(q_lo + q_hi) and max_extrapolation_s >= 0):
-        # after the newest sample: extrapolate the position with its velocity
-        beyond = np.maximum(q - t_last, 0.0)
-        p = vals[:, 0:3] + beyond[:, None] * pve[-1, 3:6]
-        ok = (q >= t_first - 1e-9) & (beyond <= max_extrapolation_s)
-    else:
-        p = vals[:, 0:3] + 0.0  # a copy, as the extrapolating branch makes
-        ok = q >= t_first - 1e-9 if q_lo < t_first - 1e-9 else np.ones(m, dtype=bool)
-    R_const = None
-    if same_att:
-        R_const = rot_ned_from_body_one(*att0)
-    return p, vals[:, 3:6], vals[:, 6:9], R_const, ok
-
-
-_TWO_PI = 2.0 * np.pi
+    two_pi = 2.0 * np.pi
+    strict = True
+    for i in range(n):
+        for c in range(6):
+            pve[i, c] = rows[i, 1 + c]
+        if i > 0:
+            strict = strict and rows[i - 1, 0] < rows[i, 0]
+            d_r = rows[i, 7] - rows[i - 1, 7]
+            d_p = rows[i, 8] - rows[i - 1, 8]
+            d_y = rows[i, 9] - rows[i - 1, 9]
+            if d_r != 0.0 or d_p != 0.0 or d_y != 0.0 or d_r != d_r or d_p != d_p or d_y != d_y:
+                same_att = False
+                # whole turns, np.round(d / 2 pi) * 2 pi (half to even; NaN, inf pass)
+                turn_r += np.rint(d_r / two_pi) * two_pi
+                turn_p += np.rint(d_p / two_pi) * two_pi
+                turn_y += np.rint(d_y / two_pi) * two_pi
+        pve[i, 6] = rows[i, 7] - turn_r
+        pve[i, 7] = rows[i, 8] - turn_p
+        pve[i, 8] = rows[i, 9] - turn_y
+    t_first = t_s[0]
+    t_last = t_s[n - 1]
+    extrapolate = q_hi > t_last or not (np.isfinite(q_lo + q_hi) and max_extrapolation_s >= 0)
+    for i in range(q_s.shape[0]):
+        q = q_s[i]
+        if n == 1:
+            for c in range(9):
+                out[i, c] = pve[0, c]
+        else:
+            # searchsorted(t, q, "right") clipped to 1 .. n - 1 (NaN sorts last)
+            lo_i = 0
+            hi_i = n
+            while lo_i < hi_i:
+                mid = (lo_i + hi_i) // 2
+                if q < t_s[mid]:
+                    hi_i = mid
+                else:
+                    lo_i = mid + 1
+            hi = min(max(lo_i, 1), n - 1)
+            lo = hi - 1
+            dt = t_s[hi] - t_s[lo]
+            if strict:
+                # Hat-function weights of the fractional sample index, as np.interp gives it
+                # (held at the ends): the same rounding as a weights-times-rows product.
+                if q <= t_first:
+                    f = 0.0
+                elif q >= t_last:
+                    f = n - 1.0
+                else:
+                    f = (1.0 / dt) * (q - t_s[lo]) + lo
+                w_lo = max(1.0 - abs(f - lo), 0.0)
+                w_hi = max(1.0 - abs(f - hi), 0.0)
+                if q != q:
+                    w_lo = w_hi = q
+                for c in range(9):
+                    out[i, c] = w_lo * pve[lo, c] + w_hi * pve[hi, c]
+            else:
+                w = (q - t_s[lo]) / dt if dt > 0 else 0.0
+                w = min(max(w, 0.0), 1.0) if w == w else w
+                for c in range(9):
+                    out[i, c] = pve[lo, c] + w * (pve[hi, c] - pve[lo, c])
+        if extrapolate:
+            beyond = q - t_last
+            if beyond < 0.0:
+                beyond = 0.0
+            for c in range(3):
+                out[i, c] += beyond * pve[n - 1, 3 + c]
+            ok[i] = q >= t_first - 1e-9 and beyond <= max_extrapolation_s
+        else:
+            ok[i] = q >= t_first - 1e-9
+    return same_att
 
 
 def _floats(v: Sequence[float] | F64) -> Sequence[float]:
@@ -188,26 +292,7 @@ def _floats(v: Sequence[float] | F64) -> Sequence[float]:
     return out
 
 
-def _whole_turns_rad(step_rad: float) -> float:
-    """np.round(step / 2 pi) * 2 pi for one float (NaN and inf pass through, as in numpy)."""
-    k = step_rad / _TWO_PI
-    if not math.isfinite(k):
-        return k * _TWO_PI
-    return round(k) * _TWO_PI
-
-
 _EYE3 = np.eye(3)
-_ARANGE: dict[int, F64] = {}
-
-
-def _arange(n: int) -> F64:
-    a = _ARANGE.get(n)
-    if a is None:
-        a = np.arange(n, dtype=np.float64)
-        a.setflags(write=False)
-        if len(_ARANGE) < 64:
-            _ARANGE[n] = a
-    return a
 
 
 def position_velocity_at(

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import ConfigError
+from companion.jit import kernel
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, SpecialValue
 
@@ -24,10 +25,9 @@ from .points import ScanPoints, scan_to_points
 from .segmentation import Measurement, SegmentationConfig, segment_scan
 from .snapshot import PerceptionSnapshot, PerceptionStatus, TrackEstimate, new_track_estimate
 from .timing import BeamTimingModel
-from .tracker import Track, Tracker, TrackerConfig, TrackStatus, predict_many
+from .tracker import Track, Tracker, TrackerConfig, TrackStatus, _predict_kernel
 
 F64 = NDArray[np.float64]
-_ONES3 = np.ones(3)
 _MEASURED = int(SpecialValue.MEASURED)
 
 
@@ -71,6 +71,60 @@ class _ScannerState:
     rejected: int = 0
     out_of_order: int = 0
     same_stamp: int = 0  # scans stamped with the previous scan's time (one read held both)
+
+
+@kernel(
+    "void(float64[:, :], float64[:, :, :], float64[:], float64, float64, float64[:], float64[:], "
+    "float64, float64, float64[:, :], float64[:, :, :], float64[:, :], boolean[:, :], int64[:])"
+)
+def _estimates_kernel(
+    X: F64,
+    P: F64,
+    time_s: F64,
+    now_s: float,
+    q: float,
+    p_veh_ned_m: F64,
+    v_veh_ned_m_s: F64,
+    confident_sigma_m: float,
+    static_speed_m_s: float,
+    Xp: F64,
+    Pp: F64,
+    rel: F64,
+    flags: NDArray[np.bool_],
+    order: NDArray[np.int64],
+) -> None:
+    """Tracks' states X (K, 6) NED [m, m/s], P (K, 6, 6) at time_s predicted to now_s (Xp, Pp,
+    tracker._predict_kernel), each relative to the vehicle (rel: [p - p_veh, v - v_veh]),
+    flags [confident, static]: sqrt(trace of the position covariance) (which bounds its
+    largest axis from above) within ``confident_sigma_m``, speed over ground below
+    ``static_speed_m_s``; ``order``: by range, nearest first (stable: ties keep their order)."""
+    k = X.shape[0]
+    dt = np.empty(k)
+    for n in range(k):
+        dt[n] = now_s - time_s[n]
+    _predict_kernel(X, P, dt, q, Xp, Pp)
+    range_m = np.empty(k)
+    for n in range(k):
+        r2 = 0.0
+        s2 = 0.0
+        for d in range(3):
+            rel[n, d] = Xp[n, d] - p_veh_ned_m[d]
+            rel[n, d + 3] = Xp[n, d + 3] - v_veh_ned_m_s[d]
+            r2 += rel[n, d] * rel[n, d]
+            s2 += Xp[n, d + 3] * Xp[n, d + 3]
+        range_m[n] = np.sqrt(r2)
+        trace = Pp[n, 0, 0] + Pp[n, 1, 1] + Pp[n, 2, 2]
+        flags[n, 0] = np.sqrt(np.maximum(trace, 0.0)) <= confident_sigma_m
+        flags[n, 1] = np.sqrt(s2) < static_speed_m_s
+    # insertion sort of the indices by range (stable; a few tracks, and np.argsort's stable
+    # sort takes numba a second to compile)
+    for n in range(k):
+        order[n] = n
+        m = n
+        while m > 0 and range_m[order[m - 1]] > range_m[n]:
+            order[m] = order[m - 1]
+            m -= 1
+        order[m] = n
 
 
 class Perception:
@@ -164,44 +218,46 @@ class Perception:
     def _estimates(
         self, chosen: list[Track], now_s: float, p_veh: F64, v_veh: F64
     ) -> tuple[TrackEstimate, ...]:
-        """The chosen tracks predicted to ``now_s`` (stacked: one prediction for all of them),
-        nearest first."""
+        """The chosen tracks predicted to ``now_s`` (_estimates_kernel), nearest first."""
         k = len(chosen)
         if k == 0:
             return ()
         tcfg = self.config.tracker
-        X = np.array([tr.x for tr in chosen], dtype=np.float64)
-        P = np.array([tr.P for tr in chosen], dtype=np.float64)
-        dt = now_s - np.array([tr.time_s for tr in chosen])
-        Xp, Pp = predict_many(X, P, dt, tcfg.accel_noise_m2_s3)
-        p_rel = Xp[:, 0:3] - p_veh
-        v = Xp[:, 3:6]
-        v_rel = v - v_veh
-        # sqrt(trace) bounds the largest axis of the position uncertainty from above.
-        trace = Pp[:, 0, 0] + Pp[:, 1, 1] + Pp[:, 2, 2]
-        confident = (np.sqrt(np.maximum(trace, 0.0)) <= tcfg.confident_position_sigma_m).tolist()
-        static = (np.sqrt((v * v) @ _ONES3) < tcfg.static_speed_m_s).tolist()
-        order = np.argsort(np.sqrt((p_rel * p_rel) @ _ONES3), kind="stable").tolist()
+        Xp, Pp, rel = np.empty((k, 6)), np.empty((k, 6, 6)), np.empty((k, 6))
+        flags, order = np.empty((k, 2), dtype=np.bool_), np.empty(k, dtype=np.int64)
+        _estimates_kernel(
+            np.array([tr.x for tr in chosen], dtype=np.float64),
+            np.array([tr.P for tr in chosen], dtype=np.float64),
+            np.array([tr.time_s for tr in chosen], dtype=np.float64), float(now_s),
+            tcfg.accel_noise_m2_s3, np.array(p_veh, np.float64), np.array(v_veh, np.float64),
+            tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags, order,
+        )  # fmt: skip
+        # Each field's rows as views in one call per field (iterating a stacked array), instead
+        # of an index expression per track and field.
+        pos, vel = list(Xp[:, 0:3]), list(Xp[:, 3:6])
+        p_rel, v_rel = list(rel[:, 0:3]), list(rel[:, 3:6])
+        pos_cov, vel_cov, cov = list(Pp[:, 0:3, 0:3]), list(Pp[:, 3:6, 3:6]), list(Pp)
+        fl = flags.tolist()
         # Positional, in TrackEstimate's field order, without the frozen __init__ (keywords
         # cost a third more per track, the frozen __init__ more again).
         return tuple(
             new_track_estimate(
                 tr.track_id,
-                Xp[n, 0:3],  # position_ned_m
+                pos[n],
                 p_rel[n],
-                v[n],  # v_obstacle_ned_m_s
+                vel[n],
                 v_rel[n],
                 tr.radius_m(),
-                Pp[n, 0:3, 0:3],  # position_cov_m2
-                Pp[n, 3:6, 3:6],  # velocity_cov_m2_s2
-                Pp[n],  # covariance
-                now_s - tr.born_s,  # age_s
-                now_s - tr.last_update_s,  # since_update_s
+                pos_cov[n],
+                vel_cov[n],
+                cov[n],
+                now_s - tr.born_s,
+                now_s - tr.last_update_s,
                 tr.updates,
-                confident[n],
-                static[n],
+                fl[n][0],
+                fl[n][1],
             )
-            for n, tr in ((n, chosen[n]) for n in order)
+            for n, tr in ((n, chosen[n]) for n in order.tolist())
         )
 
     def snapshot(self, now_s: float, poses: Sequence[PoseSample]) -> PerceptionSnapshot:

@@ -8,6 +8,8 @@ Special values (NaN ranges) never become points.
 What depends only on the angle grid and the timing model (beam lags, sin/cos of the angles) and,
 for a FixedTilt mount, each beam's direction in body FRD is computed once and cached by value;
 when the vehicle's attitude is the same over the whole scan, one rotation serves every return.
+Per scan, two compiled kernels (companion.jit): one picks the valid returns and their times,
+the other interpolates the poses and fills every return's columns (ScanPoints.columns).
 """
 
 from __future__ import annotations
@@ -19,14 +21,23 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.jit import kernel
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, SpecialValue
 
-from .geometry import interpolate_pose_parts, rot_ned_from_body, rot_ned_from_body_one, rot_y
+from .geometry import _interp_pose_kernel, pose_rows, rot_y, writable
 from .mount import FixedTilt, ScannerMount
 from .timing import BeamTimingModel
 
 F64 = NDArray[np.float64]
+
+# Kernel argument types: any layout, writable (read-only array types take numba three times
+# as long to compile; a caller's read-only array is copied first, geometry.writable).
+_F1 = "float64[:]"
+_F2 = "float64[:, :]"
+_I1 = "int64[:]"
+_B1 = "boolean[:]"
+_U8 = "uint8[:]"
 
 # Codes that mean "the sensor could not measure" (as opposed to "nothing there").
 BLIND_CODES = (
@@ -54,11 +65,10 @@ class _Grid:
 
 @dataclass(frozen=True, slots=True)
 class _FixedDirections:
-    """For a fixed tilt: each beam's unit direction and the scan plane's normal in body FRD, and
-    R_mount @ R_y(tilt)."""
+    """For a fixed tilt: each beam's unit direction in body FRD, and R_mount @ R_y(tilt) (its
+    third column the scan plane's normal in body FRD)."""
 
     dir_body: F64  # (n, 3)
-    normal_body: F64  # (3,)
     R_body_from_scanner: F64  # (3, 3)
 
 
@@ -78,8 +88,6 @@ def _grid(angles: F64, timing: BeamTimingModel, key: bytes) -> _Grid:
     # Scans are evenly spaced in angle (PROTOCOL.md): the step from the ends.
     step = float(angles[-1] - angles[0]) / (n - 1) if n > 1 else math.radians(0.5)
     g = _Grid(lag, np.sin(angles), np.cos(angles), step, n // 2)
-    for a in (g.lag_s, g.sin_a, g.cos_a):
-        a.setflags(write=False)
     if len(_GRIDS) >= _CACHE_SIZE:
         _GRIDS.clear()
     _GRIDS[(key, timing)] = g
@@ -121,71 +129,168 @@ def _fixed_directions(key: bytes, g: _Grid, tilt_deg: float, R_m: F64) -> _Fixed
         return fd
     t = math.radians(tilt_deg)
     ct, st = math.cos(t), math.sin(t)
-    # In the tilted frame, R_y(t) @ d_S(a) = [cos t sin a, cos a, -sin t sin a] and the scan
-    # plane's normal R_y(t) e_z = [sin t, 0, cos t]; then the mount's fixed rotation.
+    # In the tilted frame, R_y(t) @ d_S(a) = [cos t sin a, cos a, -sin t sin a]; then the
+    # mount's fixed rotation.
     u = np.column_stack((ct * g.sin_a, g.cos_a, -st * g.sin_a))
-    fd = _FixedDirections(u @ R_m.T, R_m @ np.array([st, 0.0, ct]), R_m @ rot_y(np.array([t]))[0])
-    for a in (fd.dir_body, fd.normal_body, fd.R_body_from_scanner):
-        a.setflags(write=False)
+    fd = _FixedDirections(u @ R_m.T, R_m @ rot_y(np.array([t]))[0])
     if len(_FIXED) >= _CACHE_SIZE:
         _FIXED.clear()
     _FIXED[k] = fd
     return fd
 
 
-def _fill_returns(
+@kernel(
+    f"Tuple((int64, int64, float64, float64))({_U8}, {_F1}, {_F1}, float64, int64, float64[:], "
+    "int64[:])"
+)
+def _select_kernel(
+    codes: NDArray[np.uint8],
+    ranges_m: F64,
+    lag_s: F64,
+    scan_end_s: float,
+    mid: int,
+    q_s: F64,
+    vidx: NDArray[np.int64],
+) -> tuple[int, int, float, float]:
+    """The valid returns (code MEASURED, finite range) of a scan: their beam indices into
+    ``vidx[:k]`` and their times (scan end - lag) into ``q_s[:k]``, the middle beam's time into
+    ``q_s[k]``; returns (k, the number of blind codes, the least and the greatest of these k + 1
+    times, NaN if one is)."""
+    k = 0
+    blind = 0
+    for i in range(codes.shape[0]):
+        c = codes[i]
+        if c >= _BLIND_LO and c <= _BLIND_HI:
+            blind += 1
+        elif c == _MEASURED and np.isfinite(ranges_m[i]):
+            vidx[k] = i
+            q_s[k] = scan_end_s - lag_s[i]
+            k += 1
+    q_s[k] = scan_end_s - lag_s[mid]
+    lo = hi = q_s[k]
+    for i in range(k):
+        t = q_s[i]
+        if t != t:
+            lo = hi = t
+            break
+        lo = min(lo, t)
+        hi = max(hi, t)
+    return k, blind, lo, hi
+
+
+@kernel(
+    f"int64(float64[:, :], int64[:], float64[:, :], {_F1}, {_I1}, {_F1}, float64, float64, "
+    f"{_F1}, {_B1}, {_F2}, float64, {_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2})"
+)
+def _fill_returns_kernel(
     buf: F64,
-    r: F64,
-    idx: NDArray[np.intp],
-    times: F64,
-    g: _Grid,
-    fd: _FixedDirections | None,
-    tilt: F64 | None,
-    sel: slice | NDArray[np.intp],
+    idx: NDArray[np.int64],
+    mid_out: F64,
+    ranges_m: F64,
+    vidx: NDArray[np.int64],
+    q_s: F64,
+    q_lo: float,
+    q_hi: float,
+    tilt_rad: F64,
+    tilt_ok: NDArray[np.bool_],
+    history_rows: F64,
+    max_extrapolation_s: float,
+    dir_body: F64,
+    sin_a: F64,
+    cos_a: F64,
     R_m: F64,
     p_m: F64,
-    pos_g: F64,
-    att: F64,
-    R_const: F64 | None,
-) -> None:
-    """scan_to_points' per-return columns (see ScanPoints.columns) for m > 0 returns."""
-    m = idx.shape[0]
-    pts, normal, origin = buf[:, 0:3], buf[:, 4:7], buf[:, 7:10]
-    # Each return and the scan plane's normal in body FRD: p_body = p_m + r R_m R_y(t) d_S(a).
-    normal_body: F64
-    if fd is not None:
-        body = r[:, None] * fd.dir_body[idx] + p_m
-        normal_body = fd.normal_body
+    R_bs_fixed: F64,
+) -> int:
+    """scan_to_points' per-return columns (see ScanPoints.columns) into ``buf[:m]`` and their
+    beam indices into ``idx[:m]`` for the m of the k valid returns (beams ``vidx``, times
+    ``q_s[:k]``) whose pose and tilt are trusted; returns m. ``mid_out``: rows 0-2 the scan's
+    middle (time ``q_s[k]``) R_ned_from_scanner, row 3 the scanner's centre in NED then.
+
+    Poses at the times: geometry._interp_pose_kernel of the history's ``history_rows``
+    (geometry.pose_rows, ``q_lo``/``q_hi`` the times' span; none: nothing trusted); one
+    attitude at every sample: one rotation for every return. Body FRD (drivers/lms2xx/scan.py):
+    p_body = p_m + r R_m R_y(tilt) d_S(a), the scan plane's normal R_m R_y(tilt) e_z; a fixed
+    tilt (``tilt_rad`` empty) takes each beam's direction R_m R_y(tilt) d_S(a) from
+    ``dir_body`` and R_m R_y(tilt) from ``R_bs_fixed``, else R_y(tilt) d_S(a) =
+    (cos t sin a, cos a, -sin t sin a). NED:
+    p = p_vehicle + R_ned_from_body p_body, R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    k = vidx.shape[0]
+    fixed = tilt_rad.shape[0] == 0
+    poses = np.zeros((k + 1, 9))
+    pose_ok = np.zeros(k + 1, dtype=np.bool_)
+    one_attitude = True
+    if history_rows.shape[0] > 0:
+        one_attitude = _interp_pose_kernel(
+            history_rows, q_s, q_lo, q_hi, max_extrapolation_s, poses, pose_ok
+        )
+    # The rotations: one, or one per time (the middle's last), ZYX as rot_ned_from_body.
+    n_rot = 1 if one_attitude else k + 1
+    Rs = np.empty((n_rot, 3, 3))
+    for i in range(n_rot):
+        if history_rows.shape[0] == 0:
+            Rs[i] = np.eye(3)
+            continue
+        if one_attitude:
+            roll, pitch, yaw = history_rows[0, 7], history_rows[0, 8], history_rows[0, 9]
+        else:
+            roll, pitch, yaw = poses[i, 6], poses[i, 7], poses[i, 8]
+        cr, sr = np.cos(roll), np.sin(roll)
+        cp, sp = np.cos(pitch), np.sin(pitch)
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        cy_sp, sy_sp = cy * sp, sy * sp
+        Rs[i, 0, 0], Rs[i, 0, 1], Rs[i, 0, 2] = cy * cp, cy_sp * sr - sy * cr, cy_sp * cr + sy * sr
+        Rs[i, 1, 0], Rs[i, 1, 1], Rs[i, 1, 2] = sy * cp, sy_sp * sr + cy * cr, sy_sp * cr - cy * sr
+        Rs[i, 2, 0], Rs[i, 2, 1], Rs[i, 2, 2] = -sp, cp * sr, cp * cr
+    nb = np.empty(3)
+    if fixed:
+        for j in range(3):
+            nb[j] = R_bs_fixed[j, 2]
+    body = np.empty(3)
+    m = 0
+    for i in range(k):
+        if not (pose_ok[i] and (fixed or tilt_ok[i])):
+            continue
+        b = vidx[i]
+        r = ranges_m[b]
+        if fixed:
+            for j in range(3):
+                body[j] = r * dir_body[b, j] + p_m[j]
+        else:
+            ct = np.cos(tilt_rad[i])
+            st = np.sin(tilt_rad[i])
+            u0, u1, u2 = ct * sin_a[b], cos_a[b], -st * sin_a[b]
+            for j in range(3):
+                body[j] = r * (u0 * R_m[j, 0] + u1 * R_m[j, 1] + u2 * R_m[j, 2]) + p_m[j]
+                nb[j] = st * R_m[j, 0] + ct * R_m[j, 2]
+        R = Rs[0] if one_attitude else Rs[i]
+        for j in range(3):
+            r0, r1, r2 = R[j, 0], R[j, 1], R[j, 2]
+            buf[m, j] = poses[i, j] + (body[0] * r0 + body[1] * r1 + body[2] * r2)
+            buf[m, 4 + j] = nb[0] * r0 + nb[1] * r1 + nb[2] * r2
+            buf[m, 7 + j] = poses[i, j] + (r0 * p_m[0] + r1 * p_m[1] + r2 * p_m[2])
+        buf[m, 3] = r
+        buf[m, 10] = q_s[i]
+        buf[m, 11] = b
+        idx[m] = b
+        m += 1
+    # The scan's middle, for visibility tests.
+    R = Rs[0] if one_attitude else Rs[k]
+    R_bs = np.empty((3, 3))
+    if fixed:
+        R_bs[:, :] = R_bs_fixed
     else:
-        assert tilt is not None
-        tilt_g = tilt[:-1][sel]
-        ct, st = np.cos(tilt_g), np.sin(tilt_g)
-        sa = g.sin_a[idx]
-        u = np.column_stack((ct * sa, g.cos_a[idx], -st * sa))
-        body = r[:, None] * (u @ R_m.T) + p_m
-        normal_body = np.column_stack((st, np.zeros(m), ct)) @ R_m.T
-    if R_const is not None:
-        # One attitude over the whole scan: one rotation for every return.
-        np.add(pos_g, body @ R_const.T, out=pts)
-        np.add(pos_g, R_const @ p_m, out=origin)
-        normal[:] = normal_body @ R_const.T
-    else:
-        # A rotation per return: one stacked product for the return, the plane normal and the
-        # mount offset. (Measured: entry-by-entry sums or (m, 9) x (9, 6) products cost about
-        # the same here and round differently, so the stacked product stays.)
-        att_g = att[sel]
-        R_nb = rot_ned_from_body(att_g[:, 0], att_g[:, 1], att_g[:, 2])
-        W = np.empty((m, 3, 3))  # columns: the return, the plane normal, the mount offset (body)
-        W[:, :, 0] = body
-        W[:, :, 1] = normal_body
-        W[:, :, 2] = p_m
-        V = R_nb @ W  # (m, 3, 3) in NED
-        np.add(pos_g, V[:, :, 0], out=pts)
-        normal[:] = V[:, :, 1]
-        np.add(pos_g, V[:, :, 2], out=origin)
-    buf[:, 3] = r
-    buf[:, 10] = times[idx]
-    buf[:, 11] = idx
+        ct = np.cos(tilt_rad[k])
+        st = np.sin(tilt_rad[k])
+        for j in range(3):  # R_m @ R_y(t): columns (c, 0, -s), (0, 1, 0), (s, 0, c)
+            R_bs[j, 0] = R_m[j, 0] * ct + R_m[j, 2] * -st
+            R_bs[j, 1] = R_m[j, 1]
+            R_bs[j, 2] = R_m[j, 0] * st + R_m[j, 2] * ct
+    for j in range(3):
+        for c in range(3):
+            mid_out[j, c] = R[j, 0] * R_bs[0, c] + R[j, 1] * R_bs[1, c] + R[j, 2] * R_bs[2, c]
+        mid_out[3, j] = poses[k, j] + (R[j, 0] * p_m[0] + R[j, 1] * p_m[1] + R[j, 2] * p_m[2])
+    return m
 
 
 def scan_to_points(
@@ -195,73 +300,71 @@ def scan_to_points(
     timing: BeamTimingModel,
     max_pose_extrapolation_s: float = 0.05,
 ) -> ScanPoints:
-    """Every valid return of ``scan`` as a NED point, vectorised over the beams."""
+    """Every valid return of ``scan`` as a NED point (two compiled passes over the beams)."""
     angles = np.asarray(scan.angles_rad, dtype=np.float64)
     n = angles.shape[0]
     key = angles.tobytes()
     g = _grid(angles, timing, key)
-    times = timing.scan_end_s(scan.received_s, n) - g.lag_s if n else np.zeros(0)
-    codes = scan.codes
-    blind = int(np.count_nonzero((codes >= _BLIND_LO) & (codes <= _BLIND_HI)))
-    ranges = scan.ranges_m
-    valid = (codes == _MEASURED) & np.isfinite(ranges)
-    mid = float(times[g.mid]) if n else scan.received_s
+    ranges = writable(scan.ranges_m, np.float64)
     # Only the valid returns (and the scan's middle, for visibility tests) need a pose.
-    vidx = np.nonzero(valid)[0]
-    k = vidx.shape[0]
-    q = np.empty(k + 1)
-    q[:k] = times[vidx]
-    q[k] = mid
+    q = np.empty(n + 1)
+    vidx = np.empty(n, dtype=np.intp)
+    if n:
+        end = timing.scan_end_s(scan.received_s, n)
+        codes = writable(scan.codes, np.uint8)
+        k, blind, q_lo, q_hi = _select_kernel(codes, ranges, g.lag_s, end, g.mid, q, vidx)
+        mid = float(q[k])
+    else:
+        k = blind = 0
+        mid = q_lo = q_hi = q[0] = scan.received_s
+    q = q[: k + 1]
+    vidx = vidx[:k]
     tilt_src = mount.tilt
     # A fixed tilt (exactly FixedTilt, not a subclass that might vary): cached directions.
     fixed = tilt_src if isinstance(tilt_src, FixedTilt) and type(tilt_src) is FixedTilt else None
-    tilt: F64 | None = None
-    good: NDArray[np.bool_] | None = None
-    if fixed is None:
-        tilt, tilt_ok = tilt_src.tilt_rad_at(q)
-        good = tilt_ok[:-1]
-    pos, _, att, R_const, pose_ok = interpolate_pose_parts(poses, q, max_pose_extrapolation_s)
-    good = pose_ok[:-1] if good is None else good & pose_ok[:-1]
-    sel: slice | NDArray[np.intp]
-    if bool(good.all()):
-        idx, sel = vidx, slice(0, k)
-    else:
-        sel = np.nonzero(good)[0]
-        idx = vidx[sel]
     R_m = mount.rotation_body_from_scanner
     p_m = mount.p_body_m
-    r = ranges[idx]
-    m = idx.shape[0]
-    buf = np.empty((m, 12))
-    pts, normal, origin = buf[:, 0:3], buf[:, 4:7], buf[:, 7:10]
-    fd = None if fixed is None else _fixed_directions(key, g, float(fixed.tilt_deg), R_m)
-    if fd is not None:
-        R_bs_mid = fd.R_body_from_scanner
+    if fixed is None:
+        tilt, tilt_ok = tilt_src.tilt_rad_at(q)
+        tilt = writable(tilt, np.float64)
+        tilt_ok = writable(tilt_ok, np.bool_)
+        dir_body = R_bs = _EMPTY_2D
     else:
-        assert tilt is not None
-        R_bs_mid = R_m @ rot_y(tilt[-1:])[0]
-    if m:  # (a scan of nothing but sky, common in flight, needs only the middle's pose)
-        _fill_returns(buf, r, idx, times, g, fd, tilt, sel, R_m, p_m, pos[sel], att, R_const)
-    if R_const is not None:
-        R_nb_mid = R_const
-    else:
-        a_mid = att[k].tolist()
-        R_nb_mid = rot_ned_from_body_one(a_mid[0], a_mid[1], a_mid[2])
+        fd = _fixed_directions(key, g, float(fixed.tilt_deg), R_m)
+        tilt, tilt_ok = _EMPTY_F, _EMPTY_B
+        dir_body, R_bs = fd.dir_body, fd.R_body_from_scanner
+    rows = pose_rows(poses, q_lo, q_hi)
+    buf = np.empty((k, 12))
+    idx = np.empty(k, dtype=np.intp)
+    mid_out = np.empty((4, 3))
+    m = _fill_returns_kernel(
+        buf, idx, mid_out, ranges, vidx, q, q_lo, q_hi, tilt, tilt_ok,
+        _NO_POSES if rows is None else rows, max_pose_extrapolation_s, dir_body, g.sin_a,
+        g.cos_a, R_m, p_m, R_bs,
+    )  # fmt: skip
+    if m < k:
+        buf, idx = buf[:m], idx[:m]
     return ScanPoints(
         scanner=mount.name,
-        points_ned_m=pts,
-        origin_ned_m=origin,
-        plane_normal_ned=normal,
+        points_ned_m=buf[:, 0:3],
+        origin_ned_m=buf[:, 7:10],
+        plane_normal_ned=buf[:, 4:7],
         time_s=buf[:, 10],
-        range_m=r,
+        range_m=buf[:, 3],
         beam_index=idx,
         angle_step_rad=abs(g.step_rad),
         n_beams=n,
         n_blind=blind,
-        n_untimed=int(k - m),
+        n_untimed=k - m,
         scan_mid_s=mid,
-        # The scan's middle, for visibility tests.
-        R_ned_from_scanner_mid=R_nb_mid @ R_bs_mid,
-        origin_mid_ned_m=pos[k] + R_nb_mid @ p_m,
+        R_ned_from_scanner_mid=mid_out[0:3],
+        origin_mid_ned_m=mid_out[3],
         columns=buf,
     )
+
+
+# (empty, so nothing in them to protect: writable, as the kernels take them)
+_EMPTY_2D = np.zeros((0, 3))
+_EMPTY_F = np.zeros(0)
+_EMPTY_B = np.zeros(0, dtype=np.bool_)
+_NO_POSES = np.zeros((0, 10))

@@ -35,13 +35,15 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import ConfigError
+from companion.jit import kernel
 
+from .geometry import writable
 from .points import ScanPoints
 from .slots import slot_setters
 
@@ -250,53 +252,213 @@ def remove_ground(points: ScanPoints, cfg: SegmentationConfig) -> NDArray[np.boo
     return keep
 
 
-def _segment_bounds(p: F64, r: F64, step_rad: float, cfg: SegmentationConfig) -> NDArray[np.intp]:
-    """Start indices of the segments (and pieces of long ones), plus the end: shape (K + 1,)."""
-    return _bounds_and_chords(p, r, step_rad, cfg)[0]
+# Kernel argument types: any layout, writable (read-only array types take numba three times
+# as long to compile; read-only inputs are copied first, geometry.writable).
+_F1 = "float64[:]"
+_F2 = "float64[:, :]"
+_I1 = "int64[:]"
+_B1 = "boolean[:]"
+
+# segment_scan's per-segment row (_segments_kernel fills it; Measurement fields and
+# MeasurementArrays are views of it): 0:3 centre, 3:6 centroid, 6:9 scanner origin, 9:12 line
+# of sight, 12:15 near point, 15:18 plane normal, 18:22 horizontal covariance (2 x 2),
+# 22 time, 23 radius, 24 near depth, 25 mean range, 26 down min, 27 down max, 28 in-plane var.
+_SEG_W = 29
 
 
-def _bounds_and_chords(
-    p: F64, r: F64, step_rad: float, cfg: SegmentationConfig
-) -> tuple[NDArray[np.intp], F64]:
-    """:func:`_segment_bounds` and each segment's chord (first to last return), (K,)."""
-    n = p.shape[0]
-    if n == 0:
-        return np.zeros(1, dtype=np.intp), np.zeros(0)
-    d = p[1:] - p[:-1]
-    gaps = np.sqrt(np.einsum("ij,ij->i", d, d))
-    limit = cfg.gap_m + cfg.gap_beams * np.minimum(r[1:], r[:-1]) * step_rad
-    bounds: NDArray[np.intp] = np.concatenate(([0], np.nonzero(gaps > limit)[0] + 1, [n]))
-    chord = _norm_rows(p[bounds[1:] - 1] - p[bounds[:-1]])
-    long = np.nonzero(chord > cfg.max_segment_m)[0]
-    if long.size:
-        extra: list[int] = []
-        for k in long.tolist():  # rare (walls): cut into equal pieces
-            pieces = math.ceil(float(chord[k]) / cfg.max_segment_m)
-            a, b = int(bounds[k]), int(bounds[k + 1])
-            extra.extend(a + (b - a) * j // pieces for j in range(1, pieces))
-        bounds = np.unique(np.concatenate([bounds, np.asarray(extra, dtype=np.intp)]))
-        chord = _norm_rows(p[bounds[1:] - 1] - p[bounds[:-1]])
-    return bounds, chord
+@kernel(
+    f"UniTuple(int64, 2)({_F2}, float64, float64, float64, float64, float64, int64, float64, "
+    "float64[:, :], float64[:, :, :], int64[:], int64[:], boolean[:])"
+)
+def _segments_kernel(
+    cols: F64,
+    ground_limit_down_m: float,
+    gap_m: float,
+    gap_beams: float,
+    step_rad: float,
+    max_segment_m: float,
+    min_points: int,
+    range_sigma_m: float,
+    seg: F64,
+    per_return: F64,
+    starts: NDArray[np.int64],
+    counts: NDArray[np.int64],
+    occluded: NDArray[np.bool_],
+) -> tuple[int, int]:
+    """segment_scan's arithmetic (see the module docstring) over one scan's returns ``cols``
+    (ScanPoints.columns: point, range, plane normal, origin, time, beam; NED, m, s).
 
-
-# Rolled component orders: (a x b)_i = a[i+1] b[i+2] - a[i+2] b[i+1]
-_ROT1 = np.array([1, 2, 0])
-_ROT2 = np.array([2, 0, 1])
-
-
-def _norm_rows(a: F64) -> F64:
-    out: F64 = np.sqrt(np.einsum("ij,ij->i", a, a))
-    return out
+    Returns above the ground band (down < ``ground_limit_down_m``) split where neighbours are
+    further apart than gap_m + gap_beams * min(range) * step; pieces of at most
+    ``max_segment_m`` (equal splits of the returns); segments of at least ``min_points`` kept.
+    For each kept segment k, ``seg[k]`` (columns: _SEG_W), its first return and count among
+    the kept returns in ``starts``/``counts``, ``occluded[k]`` (a return within two beams of an
+    edge is nearer by > 0.3 m); for each kept return, ``per_return[0]`` its north, east and
+    ``per_return[1]`` its in-plane (along, across the line of sight from the centroid)
+    coordinates. Returns (kept segments, kept returns)."""
+    n = cols.shape[0]
+    # Above the ground band, in beam order.
+    kidx = np.empty(n, dtype=np.int64)
+    nk = 0
+    for i in range(n):
+        if cols[i, 2] < ground_limit_down_m:
+            kidx[nk] = i
+            nk += 1
+    if nk == 0:
+        return 0, 0
+    # Segment bounds: gaps wider than the beam spacing allows, then long pieces cut.
+    bounds = np.empty(nk + 1, dtype=np.int64)
+    nb = 0
+    a = 0
+    for i in range(1, nk + 1):
+        if i < nk:
+            p0 = kidx[i - 1]
+            p1 = kidx[i]
+            dx = cols[p1, 0] - cols[p0, 0]
+            dy = cols[p1, 1] - cols[p0, 1]
+            dz = cols[p1, 2] - cols[p0, 2]
+            gap = np.sqrt(dx * dx + dy * dy + dz * dz)
+            limit = gap_m + gap_beams * min(cols[p1, 3], cols[p0, 3]) * step_rad
+            if not gap > limit:
+                continue
+        # a segment [a, i)
+        bounds[nb] = a
+        nb += 1
+        p0 = kidx[a]
+        p1 = kidx[i - 1]
+        dx = cols[p1, 0] - cols[p0, 0]
+        dy = cols[p1, 1] - cols[p0, 1]
+        dz = cols[p1, 2] - cols[p0, 2]
+        chord = np.sqrt(dx * dx + dy * dy + dz * dz)  # first to last return
+        if chord > max_segment_m:  # rare (walls): cut into equal pieces
+            pieces = int(np.ceil(chord / max_segment_m))
+            for j in range(1, pieces):
+                c = a + (i - a) * j // pieces
+                if c != bounds[nb - 1]:
+                    bounds[nb] = c
+                    nb += 1
+        a = i
+    bounds[nb] = nk
+    # Partly hidden: each inner boundary can hide the end of the segment before it or the
+    # start of the one after it.
+    occ_all = np.zeros(nb, dtype=np.bool_)
+    for k in range(1, nb):
+        b1 = kidx[bounds[k]]
+        b0 = kidx[bounds[k] - 1]
+        if abs(cols[b1, 11] - cols[b0, 11]) <= 2:
+            r_after = cols[b1, 3]
+            r_before = cols[b0, 3]
+            if r_before < r_after - 0.3:
+                occ_all[k] = True
+            if r_after < r_before - 0.3:
+                occ_all[k - 1] = True
+    sums = np.empty(11)
+    n_seg = 0
+    n_ret = 0
+    sig_r2 = range_sigma_m * range_sigma_m
+    for s in range(nb):
+        a = bounds[s]
+        e = bounds[s + 1]
+        c = e - a
+        if c < min_points:
+            continue
+        row = seg[n_seg]
+        p0 = kidx[a]
+        p1 = kidx[e - 1]
+        dx = cols[p1, 0] - cols[p0, 0]
+        dy = cols[p1, 1] - cols[p0, 1]
+        dz = cols[p1, 2] - cols[p0, 2]
+        chord = np.sqrt(dx * dx + dy * dy + dz * dz)
+        sums[:] = 0.0
+        for i in range(a, e):
+            for col in range(11):
+                sums[col] += cols[kidx[i], col]
+        for col in range(11):
+            sums[col] /= c
+        # centroid, mean range, normal, origin, time
+        for j in range(3):
+            row[3 + j] = sums[j]
+            row[6 + j] = sums[7 + j]
+        mean_range = sums[3]
+        rho = 0.5 * (chord + mean_range * step_rad)
+        n0, n1, n2 = sums[4], sums[5], sums[6]
+        nn = max(np.sqrt(n0 * n0 + n1 * n1 + n2 * n2), 1e-9)
+        n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
+        # The line of sight, kept in the scan plane (it is in it up to noise).
+        l0, l1, l2 = sums[0] - sums[7], sums[1] - sums[8], sums[2] - sums[9]
+        d = l0 * n0 + l1 * n1 + l2 * n2
+        l0, l1, l2 = l0 - n0 * d, l1 - n1 * d, l2 - n2 * d
+        ln = max(np.sqrt(l0 * l0 + l1 * l1 + l2 * l2), 1e-9)
+        l0, l1, l2 = l0 / ln, l1 / ln, l2 / ln
+        # The across axis n x los.
+        x0, x1, x2 = n1 * l2 - n2 * l1, n2 * l0 - n0 * l2, n0 * l1 - n1 * l0
+        off = (np.pi / 4.0) * rho
+        row[0], row[1], row[2] = sums[0] + l0 * off, sums[1] + l1 * off, sums[2] + l2 * off
+        row[9], row[10], row[11] = l0, l1, l2
+        row[15], row[16], row[17] = n0, n1, n2
+        # Nearest return's depth along the sight line (a sphere's centre is one radius behind
+        # it, whichever beams hit), the band of heights, the returns in the plane.
+        near = np.inf
+        d_min = np.inf
+        d_max = -np.inf
+        for i in range(a, e):
+            q = kidx[i]
+            px, py, pz = cols[q, 0], cols[q, 1], cols[q, 2]
+            depth = (px - sums[7]) * l0 + (py - sums[8]) * l1 + (pz - sums[9]) * l2
+            near = min(near, depth)
+            d_min = min(d_min, pz)
+            d_max = max(d_max, pz)
+            o = n_ret + i - a
+            per_return[0, o, 0] = px
+            per_return[0, o, 1] = py
+            ux, uy, uz = px - sums[0], py - sums[1], pz - sums[2]
+            per_return[1, o, 0] = ux * l0 + uy * l1 + uz * l2
+            per_return[1, o, 1] = ux * x0 + uy * x1 + uz * x2
+        cd = (sums[0] - sums[7]) * l0 + (sums[1] - sums[8]) * l1 + (sums[2] - sums[9]) * l2
+        row[12], row[13], row[14] = (
+            sums[0] + l0 * (near - cd),
+            sums[1] + l1 * (near - cd),
+            sums[2] + l2 * (near - cd),
+        )
+        # In-plane: range noise + beam quantisation + the circle-shape assumption (~10% of
+        # rho); a tilted plane also shifts a sphere cut off-centre horizontally.
+        half = 0.5 * mean_range * step_rad
+        sig_in2 = sig_r2 + half * half / 3.0 + (0.1 * rho) * (0.1 * rho)
+        var = sig_in2 + rho * rho * (n0 * n0 + n1 * n1) / 3.0
+        row[18], row[19], row[20], row[21] = var, 0.0, 0.0, var
+        if occ_all[s]:
+            # The centroid and the chord are off by up to the hidden part, mostly across the
+            # line of sight, and the depth offset (from the chord) with it.
+            hn = max(np.sqrt(l0 * l0 + l1 * l1), 1e-9)
+            an, ae = l0 / hn, l1 / hn  # along the sight line; across it: (-ae, an)
+            big = max(rho, 0.5)
+            b2, h2 = big * big, (0.5 * big) * (0.5 * big)
+            cross = b2 * (-ae * an) + h2 * (an * ae)
+            row[18] += b2 * (ae * ae) + h2 * (an * an)
+            row[19] += cross
+            row[20] += cross
+            row[21] += b2 * (an * an) + h2 * (ae * ae)
+        row[22] = sums[10]
+        row[23] = rho
+        row[24] = near
+        row[25] = mean_range
+        row[26] = d_min
+        row[27] = d_max
+        row[28] = sig_in2
+        starts[n_seg] = n_ret
+        counts[n_seg] = c
+        occluded[n_seg] = occ_all[s]
+        n_seg += 1
+        n_ret += c
+    return n_seg, n_ret
 
 
 def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
-    """All obstacle measurements of one scan (vectorised over the segments; few numpy calls,
-    since a scan has tens of returns and each call costs more than its arithmetic)."""
-    if points.points_ned_m.shape[0] == 0:
+    """All obstacle measurements of one scan (one compiled pass, _segments_kernel; then the
+    Measurement objects from its rows)."""
+    n = points.points_ned_m.shape[0]
+    if n == 0:
         return _no_measurements()
-    keep = remove_ground(points, cfg)
-    # One array for every per-return quantity: a single gather, a single segment sum.
-    # columns: 0:3 point, 3 range, 4:7 plane normal, 7:10 scanner origin, 10 time, 11 beam
     cols = points.columns
     if cols is None:
         cols = np.column_stack(
@@ -309,124 +471,39 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
                 points.beam_index,
             )
         )
-    if not keep.all():
-        cols = cols[keep]
-    p = cols[:, 0:3]
-    r = cols[:, 3]
+    cols = writable(cols, np.float64)
+    seg = np.empty((n, _SEG_W))
+    per_return = np.empty((2, n, 2))
+    starts = np.empty(n, dtype=np.intp)
+    counts = np.empty(n, dtype=np.intp)
+    occ = np.empty(n, dtype=np.bool_)
     step = points.angle_step_rad
-    bounds, chord = _bounds_and_chords(p, r, step, cfg)
-    all_starts = bounds[:-1]
-    all_count = bounds[1:] - all_starts
-    ok = all_count >= cfg.min_points
-    if not ok.any():
+    k_n, _ = _segments_kernel(
+        cols, cfg.ground_down_m - cfg.ground_band_m, cfg.gap_m, cfg.gap_beams, step,
+        cfg.max_segment_m, cfg.min_points, cfg.range_sigma_m, seg, per_return, starts, counts,
+        occ,
+    )  # fmt: skip
+    if k_n == 0:
         return _no_measurements()
-    n_seg = all_starts.shape[0]
-    # Partly hidden: the return just beyond an edge (within two beams) is nearer by > 0.3 m.
-    # Segments are contiguous, so each inner boundary b (between returns b - 1 and b) can hide
-    # the end of the segment before it or the start of the one after it.
-    occluded = [False] * n_seg
-    if n_seg > 1:
-        # in Python floats: a few comparisons per boundary, cheaper than a dozen array calls
-        r_l = r.tolist()
-        beam_l = cols[:, 11].tolist()
-        for k, b in enumerate(all_starts[1:].tolist()):
-            if abs(beam_l[b] - beam_l[b - 1]) <= 2:
-                r_after, r_before = r_l[b], r_l[b - 1]
-                if r_before < r_after - 0.3:
-                    occluded[k + 1] = True
-                if r_after < r_before - 0.3:
-                    occluded[k] = True
-    all_ok = bool(ok.all())
-    if not all_ok:
-        # Drop the short segments' returns; the rest keep their order and boundaries.
-        occluded = [o for o, keep_k in zip(occluded, ok.tolist(), strict=True) if keep_k]
-        chord, count = chord[ok], all_count[ok]
-        cols = cols[np.repeat(ok, all_count)]
-        p = cols[:, 0:3]
-        starts = np.zeros(count.shape[0], dtype=np.intp)
-        np.cumsum(count[:-1], out=starts[1:])
-    else:
-        count, starts = all_count, all_starts
-    ends = starts + count
-    means = np.add.reduceat(cols[:, 0:11], starts, axis=0) / count[:, None]
-    centroid = means[:, 0:3]
-    mean_range = means[:, 3]
-    n = means[:, 4:7]
-    o_mean = means[:, 7:10]
-    t_mean = means[:, 10]
-    rho = 0.5 * (chord + mean_range * step)
-    n /= np.maximum(_norm_rows(n), 1e-9)[:, None]
-    los = centroid - o_mean
-    # Keep the offset in the scan plane (the line of sight is in it up to noise).
-    los -= n * np.einsum("ij,ij->i", los, n)[:, None]
-    los /= np.maximum(_norm_rows(los), 1e-9)[:, None]
-    center = centroid + los * ((math.pi / 4.0) * rho)[:, None]
-    # Depth of the nearest return along the line of sight: for a sphere the centre lies one
-    # radius behind it, whichever beams happened to hit (the tracker uses its steadier radius).
-    # Per return, against its own segment's origin and sight line.
-    seg_of_point = np.repeat(np.arange(count.shape[0]), count)
-    depth = np.einsum("ij,ij->i", p - o_mean[seg_of_point], los[seg_of_point])
-    d_all = np.column_stack((depth, p[:, 2], -p[:, 2]))
-    mins = np.minimum.reduceat(d_all, starts, axis=0)
-    near_depth, d_min, d_max = mins[:, 0], mins[:, 1], -mins[:, 2]
-    centroid_depth = np.einsum("ij,ij->i", centroid - o_mean, los)
-    near_point = centroid + los * (near_depth - centroid_depth)[:, None]
-    # In-plane: range noise + beam quantisation + the circle-shape assumption (~10% of rho);
-    # a tilted plane also shifts a sphere cut off-centre horizontally.
-    sig_in2 = cfg.range_sigma_m**2 + (0.5 * mean_range * step) ** 2 / 3.0 + (0.1 * rho) ** 2
-    var = sig_in2 + rho**2 * (n[:, 0] ** 2 + n[:, 1] ** 2) / 3.0
-    k_n = starts.shape[0]
-    # The returns in the plane (for the cut circle's own radius, measurement_arcs).
-    d_pts = p - centroid[seg_of_point]
-    # n x los from rolled columns (np.cross is ~50 us of generic checks); the two axes side by
-    # side, so one gather and one product give both coordinates of every return.
-    axes = np.empty((k_n, 2, 3))
-    axes[:, 0] = los
-    axes[:, 1] = n[:, _ROT1] * los[:, _ROT2] - n[:, _ROT2] * los[:, _ROT1]
-    uv = np.einsum("ij,ikj->ik", d_pts, axes[seg_of_point])
-    cov = np.zeros((k_n, 2, 2))
-    cov[:, 0, 0] = cov[:, 1, 1] = var
-    occ_l = occluded
-    if any(occ_l):
-        for k in [k for k, o in enumerate(occ_l) if o]:
-            # The centroid and the chord are off by up to the hidden part, mostly across the
-            # line of sight, and the depth offset (from the chord) with it.
-            ln, le = los[k, 0:2].tolist()
-            norm = max(math.sqrt(ln * ln + le * le), 1e-9)
-            an, ae = ln / norm, le / norm  # along the sight line; across it: (-ae, an)
-            big = max(float(rho[k]), 0.5)
-            b2, h2 = big**2, (0.5 * big) ** 2
-            cross = b2 * (-ae * an) + h2 * (an * ae)
-            cov[k] += (
-                (b2 * (ae * ae) + h2 * (an * an), cross),
-                (cross, b2 * (an * an) + h2 * (ae * ae)),
-            )
+    seg = seg[:k_n]
+    vecs = seg[:, 0:18].reshape(k_n, 6, 3)
+    cov = seg[:, 18:22].reshape(k_n, 2, 2)
+    occluded = occ[:k_n]
+    p_ne, uv = per_return[0], per_return[1]
     out = Measurements()
-    # Python scalars once, not numpy scalars per field; rows as views by iteration.
-    p_ne = p[:, 0:2]
     scanner = points.scanner
-    for s_k, e_k, c_k, occ_k, t_k, rho_k, near_k, rng_k, dmin_k, dmax_k, vin_k, *rows_k in zip(
-        starts.tolist(),
-        ends.tolist(),
-        count.tolist(),
-        occ_l,
-        t_mean.tolist(),
-        rho.tolist(),
-        near_depth.tolist(),
-        mean_range.tolist(),
-        d_min.tolist(),
-        d_max.tolist(),
-        sig_in2.tolist(),
-        center,
-        centroid,
-        o_mean,
-        los,
-        near_point,
+    # Python scalars once, not numpy scalars per field; rows as views by iteration.
+    for (t_k, rho_k, near_k, rng_k, dmin_k, dmax_k, vin_k), s_k, c_k, occ_k, v_k, cov_k in zip(
+        seg[:, 22:29].tolist(),
+        starts[:k_n].tolist(),
+        counts[:k_n].tolist(),
+        occluded.tolist(),
+        vecs,
         cov,
-        n,
         strict=True,
     ):
-        center_k, centroid_k, origin_k, los_k, near_point_k, cov_k, normal_k = rows_k
+        center_k, centroid_k, origin_k, los_k, near_point_k, normal_k = v_k
+        e_k = s_k + c_k
         # Positional, in the field order (keywords cost a third more per measurement).
         out.append(
             _new_measurement(
@@ -452,50 +529,20 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
             )
         )
     out.arrays = MeasurementArrays(
-        time_s=t_mean,
-        center_ned_m=center,
-        near_ne_m=near_point[:, 0:2],
-        los_ne=los[:, 0:2],
-        radius_m=rho,
+        time_s=seg[:, 22],
+        center_ned_m=seg[:, 0:3],
+        near_ne_m=seg[:, 12:14],
+        los_ne=seg[:, 9:11],
+        radius_m=seg[:, 23],
         horizontal_cov_m2=cov,
-        down_min_m=d_min,
-        down_max_m=d_max,
-        near_down_m=near_point[:, 2],
-        normal_ned=n,
-        inplane_var_m2=sig_in2,
-        occluded=np.array(occluded, dtype=bool),
+        down_min_m=seg[:, 26],
+        down_max_m=seg[:, 27],
+        near_down_m=seg[:, 14],
+        normal_ned=seg[:, 15:18],
+        inplane_var_m2=seg[:, 28],
+        occluded=occluded,
     )
     return out
-
-
-def _solve_sym3(
-    a00: float,
-    a01: float,
-    a02: float,
-    a11: float,
-    a12: float,
-    a22: float,
-    b0: float,
-    b1: float,
-    b2: float,
-) -> tuple[float, float, float, float, float]:
-    """A symmetric 3x3 system by cofactors, in Python floats (a few segments per scan: cheaper
-    than any batched array call): (x0, x1, x2, det, c22), c22 / det the (2, 2) entry of the
-    inverse; x = 0 when det is 0."""  # fmt: skip
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    if det == 0.0 or not math.isfinite(det):
-        return 0.0, 0.0, 0.0, det, c22
-    inv = 1.0 / det
-    x0 = (c00 * b0 + c01 * b1 + c02 * b2) * inv
-    x1 = (c01 * b0 + c11 * b1 + c12 * b2) * inv
-    x2 = (c02 * b0 + c12 * b1 + c22 * b2) * inv
-    return x0, x1, x2, det, c22
 
 
 # fit_arcs: a fit with a standard deviation above this fraction of its radius gets an infinite
@@ -533,96 +580,118 @@ def fit_arcs(
     beyond 3 sigma, 0.00-0.14 % below 0.5; with the cut at 0.4 every span bin that keeps fits
     stays under 1 % (tests/perception/test_perception_arc_coverage.py).
 
-    All segments at once: per pass one segment sum (``reduceat``) of the normal equations'
-    distinct products; the 3x3 solves (symmetric, by cofactors) in Python floats.
+    All segments in one compiled pass (_fit_arcs_kernel).
     """
-    k = int(np.count_nonzero(ok))
     n_all = u_m.shape[0]
-    if k == 0 or n_all == 0:
-        return np.full(k, np.nan), np.full(k, np.nan)
-    sizes = np.diff(np.append(all_starts, n_all))
-    if k == all_starts.shape[0]:
-        u, v, starts, count = u_m, v_m, all_starts, sizes
-    else:  # only the selected segments' returns
-        pick = np.repeat(ok, sizes)
-        u, v, count = u_m[pick], v_m[pick], sizes[ok]
-        starts = np.zeros(k, dtype=np.intp)
-        np.cumsum(count[:-1], out=starts[1:])
-        if u.shape[0] == 0:
-            return np.full(k, np.nan), np.full(k, np.nan)
-    n = u.shape[0]
-    cnt_l = count.tolist()
-    need = max(min_points, 4)
-    good = [c >= need for c in cnt_l]
-    # Kasa: rows (u, v, 1, -w2); the normal equations A [D E F] = b from the distinct sums
-    # (plain 1-D products: cheaper than a broadcast outer product at these sizes).
-    w2 = u * u + v * v
-    q = np.empty((n, 8))
-    np.multiply(u, u, out=q[:, 0])
-    np.multiply(u, v, out=q[:, 1])
-    q[:, 2] = u
-    np.multiply(v, v, out=q[:, 3])
-    q[:, 4] = v
-    np.multiply(u, w2, out=q[:, 5])
-    np.multiply(v, w2, out=q[:, 6])
-    q[:, 7] = w2
-    a_l, b_l, r_l = [0.0] * k, [0.0] * k, [0.0] * k
-    for i, (suu, suv, su, svv, sv, suw, svw, sw) in enumerate(
-        np.add.reduceat(q, starts, axis=0).tolist()
-    ):
-        c = float(cnt_l[i])
-        d_k, e_k, f_k, det, _ = _solve_sym3(suu, suv, su, svv, sv, c, -suw, -svw, -sw)
-        good[i] = good[i] and abs(det) > 1e-12
-        if good[i]:  # else start at 0 (the result is NaN)
-            a_c, b_c = -0.5 * d_k, -0.5 * e_k
-            a_l[i], b_l[i] = a_c, b_c
-            r_l[i] = math.sqrt(max(a_c * a_c + b_c * b_c - f_k, 0.0))
-    # One Gauss-Newton step on the geometric distances, then the covariance at the result.
-    # Jacobian rows [j0, j1, -1] and residual res, with (du, dv) / dist = -(j0, j1): the sums
-    # of the distinct products of (du / dist, dv / dist, -1, res) give J^T J and J^T res.
-    jq = np.empty((n, 9))
-    var_l = [math.nan] * k
-    seg = np.repeat(np.arange(k), count)
-    for final in (False, True):
-        centre = np.array([a_l, b_l, r_l])[:, seg]  # (3, n): a, b, r of each return's segment
-        du = u - centre[0]
-        dv = v - centre[1]
-        dist = np.maximum(np.hypot(du, dv), 1e-9)
-        j0 = np.divide(du, dist, out=jq[:, 2])  # -j0
-        j1 = np.divide(dv, dist, out=jq[:, 4])  # -j1
-        res = np.subtract(dist, centre[2], out=jq[:, 7])  # -(j2 res)
-        np.multiply(j0, j0, out=jq[:, 0])
-        np.multiply(j0, j1, out=jq[:, 1])
-        np.multiply(j1, j1, out=jq[:, 3])
-        np.multiply(j0, res, out=jq[:, 5])  # -(j0 res)
-        np.multiply(j1, res, out=jq[:, 6])  # -(j1 res)
-        np.multiply(res, res, out=jq[:, 8])
-        for i, (g00, g01, g02, g11, g12, g0r, g1r, g2r, grr) in enumerate(
-            np.add.reduceat(jq, starts, axis=0).tolist()
-        ):
-            if not good[i]:
-                continue
-            c = float(cnt_l[i])
-            x0, x1, x2, det, c22 = _solve_sym3(g00, g01, g02, g11, g12, c, -g0r, -g1r, -g2r)
-            if not abs(det) > 1e-12:
-                good[i] = False
-            elif final:
-                s2 = max(grr / max(c - 3.0, 1.0), sigma_m * sigma_m)
-                var_l[i] = s2 * (c22 / det)
-            else:
-                a_l[i] -= x0
-                b_l[i] -= x1
-                r_l[i] -= x2
-    r_out = [
-        r if g and math.isfinite(r) and r > 0 and math.isfinite(var) else math.nan
-        for r, var, g in zip(r_l, var_l, good, strict=True)
-    ]
+    k = int(np.count_nonzero(ok))
+    r_out, var_out = np.full(k, np.nan), np.full(k, np.nan)
+    if k and n_all:
+        _fit_arcs_kernel(
+            writable(u_m, np.float64),
+            writable(v_m, np.float64),
+            writable(all_starts, np.intp),
+            writable(ok, np.bool_),
+            max(int(min_points), 4),
+            float(sigma_m),
+            r_out,
+            var_out,
+        )
+    return r_out, var_out
+
+
+@kernel(f"void({_F1}, {_F1}, {_I1}, {_B1}, int64, float64, float64[:], float64[:])")
+def _fit_arcs_kernel(
+    u_m: F64,
+    v_m: F64,
+    all_starts: NDArray[np.int64],
+    ok: NDArray[np.bool_],
+    need: int,
+    sigma_m: float,
+    r_out: F64,
+    var_out: F64,
+) -> None:
+    """:func:`fit_arcs` (its docstring has the method) for the segments selected by ``ok``,
+    results in order into ``r_out``/``var_out`` (NaN-filled by the caller): the Kasa fit
+    u^2 + v^2 + D u + E v + F = 0 from its normal equations' sums, one Gauss-Newton step on
+    the distances, the radius's variance s^2 (J^T J)^-1 at the result; ``need`` returns at
+    least."""
+    n_all = u_m.shape[0]
+    n_seg = all_starts.shape[0]
     lim = ARC_MAX_REL_SIGMA * ARC_MAX_REL_SIGMA
-    var_out = [
-        math.nan if math.isnan(r) else (math.inf if var > lim * r * r else var)
-        for r, var in zip(r_out, var_l, strict=True)
-    ]
-    return np.array(r_out), np.array(var_out)
+    out_i = 0
+    for s in range(n_seg):
+        if not ok[s]:
+            continue
+        i = out_i
+        out_i += 1
+        a = all_starts[s]
+        e = all_starts[s + 1] if s + 1 < n_seg else n_all
+        c = float(e - a)
+        if e - a < need:
+            continue
+        # Pass 0, Kasa: rows (u, v, 1, -w2), the normal equations A [D E F] = b from the sums.
+        # Passes 1 and 2: one Gauss-Newton step on the geometric distances, then the covariance
+        # at the result (Jacobian rows [-du/dist, -dv/dist, -1], residual dist - r).
+        ac = bc = rc = 0.0
+        good = True
+        var = np.nan
+        for it in range(3):
+            a00 = a01 = a02 = a11 = a12 = b0 = b1 = b2 = rss = 0.0
+            for j in range(a, e):
+                if it == 0:
+                    x = u_m[j]
+                    y = v_m[j]
+                    w = -(x * x + y * y)
+                else:
+                    du = u_m[j] - ac
+                    dv = v_m[j] - bc
+                    dist = np.hypot(du, dv)
+                    if dist < 1e-9:
+                        dist = 1e-9
+                    x = du / dist  # -J[0]
+                    y = dv / dist  # -J[1]
+                    w = -(dist - rc)  # -J[2] * -res
+                    rss += w * w
+                a00 += x * x
+                a01 += x * y
+                a02 += x
+                a11 += y * y
+                a12 += y
+                b0 += x * w
+                b1 += y * w
+                b2 += w
+            # The symmetric 3x3 system (a.., c) x = b by cofactors.
+            a22 = c
+            c00 = a11 * a22 - a12 * a12
+            c01 = a02 * a12 - a01 * a22
+            c02 = a01 * a12 - a02 * a11
+            c11 = a00 * a22 - a02 * a02
+            c12 = a01 * a02 - a00 * a12
+            c22 = a00 * a11 - a01 * a01
+            det = a00 * c00 + a01 * c01 + a02 * c02
+            if not abs(det) > 1e-12:
+                good = False
+                break
+            inv = 1.0 / det
+            x0 = (c00 * b0 + c01 * b1 + c02 * b2) * inv
+            x1 = (c01 * b0 + c11 * b1 + c12 * b2) * inv
+            x2 = (c02 * b0 + c12 * b1 + c22 * b2) * inv
+            if it == 0:  # x = (D, E, F): centre (-D/2, -E/2), r^2 = a^2 + b^2 - F
+                ac, bc = -0.5 * x0, -0.5 * x1
+                rr = ac * ac + bc * bc - x2
+                rc = np.sqrt(rr if rr > 0.0 else 0.0)  # (NaN stays NaN)
+            elif it == 1:
+                ac -= x0
+                bc -= x1
+                rc -= x2
+            else:
+                s2 = rss / max(c - 3.0, 1.0)
+                if s2 < sigma_m * sigma_m:  # (NaN stays NaN)
+                    s2 = sigma_m * sigma_m
+                var = s2 * (c22 / det)
+        if good and np.isfinite(rc) and rc > 0 and np.isfinite(var):
+            r_out[i] = rc
+            var_out[i] = np.inf if var > lim * rc * rc else var
 
 
 def measurement_arcs(
@@ -654,8 +723,7 @@ def _no_measurements() -> Measurements:
     return out
 
 
-# One scan's worth of nothing, stacked (read-only, shared: a scan of sky is common in flight
-# and twelve empty arrays cost more than the rest of its segmentation).
+# One scan's worth of nothing, stacked (shared: a scan of sky is common in flight and twelve
+# empty arrays cost more than the rest of its segmentation). Not flagged read-only: they hold
+# nothing to protect, and compiled kernels take writable arrays.
 _NO_ARRAYS = MeasurementArrays.of(())
-for _a in (getattr(_NO_ARRAYS, f.name) for f in fields(MeasurementArrays)):
-    _a.setflags(write=False)

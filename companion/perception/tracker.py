@@ -30,6 +30,12 @@ Association: Mahalanobis distance of the horizontal innovation (chi-square gate,
 that must overlap the track's band, then the optimal assignment (assignment.py), so crossing
 obstacles keep their identities. Birth: an unmatched segment away from every track starts a
 tentative track; M of the last N opportunities, spanning ``confirm_min_span_s``, confirm it.
+
+Compiled (companion.jit): per scan, the gate of every track against every segment
+(_gated_costs_kernel), the prediction of the matched pairs and the choice of their height model
+(_pairs_predict_kernel), and their circle fits, sphere-cut centres and Kalman updates
+(_pairs_update_kernel) each run as one kernel; the bookkeeping (bands, radii, M-of-N) stays in
+Python on the Track objects.
 """
 
 from __future__ import annotations
@@ -38,11 +44,13 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import ConfigError
+from companion.jit import kernel
 
 from .assignment import assign
 from .points import ScanPoints
@@ -99,71 +107,91 @@ class TrackStatus(Enum):
     CONFIRMED = "confirmed"
 
 
-_I6 = np.eye(6)
-_Q_PP = np.zeros((6, 6))
-_Q_PP[0:3, 0:3] = np.eye(3)
-_Q_PV = np.zeros((6, 6))
-_Q_PV[0:3, 3:6] = _Q_PV[3:6, 0:3] = np.eye(3)
-_Q_VV = np.zeros((6, 6))
-_Q_VV[3:6, 3:6] = np.eye(3)
+@kernel(
+    "void(float64[:, :], float64[:, :, :], float64[:], float64, float64[:, :], float64[:, :, :])"
+)
+def _predict_kernel(X: F64, P: F64, dt_s: F64, q: float, Xp: F64, Pp: F64) -> None:
+    """Constant-velocity prediction of K states: X (K, 6) [p, v] NED (m, m/s), P (K, 6, 6), over
+    dt_s (K,) into Xp, Pp. With P = [[A, B], [C, D]] (3x3 blocks) and F = [[I, dt I], [0, I]],
+    F P F^T = [[A + dt (B + C) + dt^2 D, B + dt D], [C + dt D, D]]; plus q Q (module docstring)
+    with |dt| (a negative dt predicts backwards)."""
+    for k in range(X.shape[0]):
+        dt = dt_s[k]
+        a = abs(dt)
+        c_vv = q * a  # q |dt|, q dt^2 / 2, q |dt|^3 / 3
+        c_pv = c_vv * a * 0.5
+        c_pp = c_pv * a * (2.0 / 3.0)
+        for i in range(3):
+            Xp[k, i] = X[k, i] + dt * X[k, i + 3]
+            Xp[k, i + 3] = X[k, i + 3]
+            for j in range(3):
+                b = P[k, i, j + 3] + dt * P[k, i + 3, j + 3]
+                c = P[k, i + 3, j] + dt * P[k, i + 3, j + 3]
+                Pp[k, i, j + 3] = b
+                Pp[k, i + 3, j] = c
+                Pp[k, i + 3, j + 3] = P[k, i + 3, j + 3]
+                Pp[k, i, j] = (
+                    P[k, i, j]
+                    + dt * (P[k, i, j + 3] + P[k, i + 3, j])
+                    + dt * dt * (P[k, i + 3, j + 3])
+                )
+            Pp[k, i, i] += c_pp
+            Pp[k, i, i + 3] += c_pv
+            Pp[k, i + 3, i] += c_pv
+            Pp[k, i + 3, i + 3] += c_vv
 
 
 def predict(x: F64, P: F64, dt_s: float, q: float) -> tuple[F64, F64]:
     """Constant-velocity prediction over dt_s (negative dt predicts backwards, Q uses |dt|)."""
-    F = _I6.copy()
-    F[0, 3] = F[1, 4] = F[2, 5] = dt_s
-    a = abs(dt_s)
-    Q = (a**3 / 3.0) * _Q_PP + (a**2 / 2.0) * _Q_PV + a * _Q_VV
-    return F @ x, F @ P @ F.T + q * Q
-
-
-_EYE3 = np.eye(3)
-_EYE2 = np.eye(2)
-
-
-_QS = np.stack([_Q_PP, _Q_PV, _Q_VV]).reshape(3, 36)
-_F_ROWS, _F_COLS = np.array([0, 1, 2]), np.array([3, 4, 5])
+    Xp, Pp = predict_many(
+        x.reshape(1, 6), P.reshape(1, 6, 6), np.array([dt_s], dtype=np.float64), q
+    )
+    return Xp[0], Pp[0]
 
 
 def predict_many(X: F64, P: F64, dt_s: F64, q: float) -> tuple[F64, F64]:
-    """:func:`predict` for K tracks at once: X (K, 6), P (K, 6, 6), dt_s (K,).
-
-    F P F^T as two stacked products (cheaper than the 3x3 blocks written out: each numpy call
-    costs more than its arithmetic here), plus q Q (see the module docstring) as one product of
-    each track's three coefficients with the three fixed patterns of Q.
-    """
+    """:func:`predict` for K tracks at once: X (K, 6), P (K, 6, 6), dt_s (K,)."""
     k = X.shape[0]
-    F = np.repeat(_I6[None], k, axis=0)
-    F[:, _F_ROWS, _F_COLS] = dt_s[:, None]
-    a = np.abs(dt_s)
-    coef = np.empty((k, 3))  # q |dt|^3 / 3, q dt^2 / 2, q |dt|
-    coef[:, 2] = q * a
-    coef[:, 1] = coef[:, 2] * a * 0.5
-    coef[:, 0] = coef[:, 1] * a * (2.0 / 3.0)
-    Pp: F64 = F @ P @ F.transpose(0, 2, 1) + (coef @ _QS).reshape(k, 6, 6)
-    Xp = X.copy()
-    Xp[:, 0:3] += dt_s[:, None] * X[:, 3:6]
+    Xp = np.empty((k, 6))
+    Pp = np.empty((k, 6, 6))
+    _predict_kernel(
+        np.asarray(X, dtype=np.float64), np.asarray(P, dtype=np.float64),
+        np.asarray(dt_s, dtype=np.float64), float(q), Xp, Pp,
+    )  # fmt: skip
     return Xp, Pp
 
 
+@kernel("float64(float64[:, :], float64[:, :])")
+def _inv_sym3_kernel(S: F64, out: F64) -> float:
+    """The inverse of a symmetric 3x3 matrix S into ``out`` by cofactors (its determinant
+    returned): c00 = s11 s22 - s12^2, c01 = s02 s12 - s01 s22, ... (S's upper triangle)."""
+    s00, s01, s02 = S[0, 0], S[0, 1], S[0, 2]
+    s11, s12, s22 = S[1, 1], S[1, 2], S[2, 2]
+    c00 = s11 * s22 - s12 * s12
+    c01 = s02 * s12 - s01 * s22
+    c02 = s01 * s12 - s02 * s11
+    c11 = s00 * s22 - s02 * s02
+    c12 = s01 * s02 - s00 * s12
+    c22 = s00 * s11 - s01 * s01
+    det = s00 * c00 + s01 * c01 + s02 * c02
+    inv = 1.0 / det
+    out[0, 0] = c00 * inv
+    out[0, 1] = out[1, 0] = c01 * inv
+    out[0, 2] = out[2, 0] = c02 * inv
+    out[1, 1] = c11 * inv
+    out[1, 2] = out[2, 1] = c12 * inv
+    out[2, 2] = c22 * inv
+    return float(det)
+
+
 def inv_sym3(S: F64) -> F64:
-    """Inverses of a stack of symmetric 3x3 matrices (K, 3, 3) by cofactors: a handful of
-    elementwise calls on all six cofactors at once instead of a batched LAPACK solve (which
-    costs tens of microseconds for a few small matrices)."""
-    Sf = S.reshape(-1, 9)
-    # c00, c01, c02, c11, c12, c22, e.g. c00 = s11 s22 - s12 s12
-    cof = Sf[:, _COF_A] * Sf[:, _COF_B] - Sf[:, _COF_C] * Sf[:, _COF_D]
-    det = (Sf[:, 0:3] * cof[:, 0:3]).sum(axis=1)  # s00 c00 + s01 c01 + s02 c02
-    out: F64 = (cof[:, _COF_FULL] * (1.0 / det)[:, None]).reshape(-1, 3, 3)
+    """Inverses of a stack of symmetric 3x3 matrices (K, 3, 3) by cofactors (their upper
+    triangles)."""
+    Sf = np.asarray(S, dtype=np.float64).reshape(-1, 3, 3)
+    out = np.empty_like(Sf)
+    for k in range(Sf.shape[0]):
+        _inv_sym3_kernel(Sf[k], out[k])
     return out
-
-
-# Flattened 3x3 indices: cofactor k = S[A] S[B] - S[C] S[D]; _COF_FULL spreads the six over 3x3.
-_COF_A = np.array([4, 2, 1, 0, 1, 0])
-_COF_B = np.array([8, 5, 5, 8, 2, 4])
-_COF_C = np.array([5, 1, 2, 2, 0, 1])
-_COF_D = np.array([5, 8, 4, 2, 5, 1])
-_COF_FULL = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
 
 
 def update(x: F64, P: F64, z: F64, R: F64, H: F64 = _H) -> tuple[F64, F64]:
@@ -175,6 +203,68 @@ def update(x: F64, P: F64, z: F64, R: F64, H: F64 = _H) -> tuple[F64, F64]:
     IKH = np.eye(6) - K @ H
     P_new = IKH @ P @ IKH.T + K @ R @ K.T
     return x_new, 0.5 * (P_new + P_new.T)
+
+
+@kernel(
+    "UniTuple(float64, 2)(float64[:], float64[:], float64, float64, float64, float64, float64, "
+    "float64[:], float64[:, :], float64[:], float64[:, :])"
+)
+def _sphere_cut_kernel(
+    cut_centre_ned_m: F64,
+    normal_ned: F64,
+    cut_radius_m: float,
+    cut_radius_var_m2: float,
+    radius_m: float,
+    radius_var_m2: float,
+    inplane_var_m2: float,
+    predicted_ned_m: F64,
+    predicted_cov_m2: F64,
+    centre_out: F64,
+    cov_out: F64,
+) -> tuple[float, float]:
+    """:func:`sphere_centre_from_cut` of one cut: the centre (3,) NED m and its covariance
+    (3, 3) m^2 into the outputs; returns (weight_plus, the smaller Mahalanobis distance)."""
+    r2 = cut_radius_m * cut_radius_m
+    big2 = radius_m * radius_m
+    h2 = np.maximum(big2 - r2, 0.0)
+    sd_h2 = np.sqrt(4.0 * r2 * cut_radius_var_m2 + 4.0 * big2 * radius_var_m2)
+    h = np.sqrt(h2)
+    if np.isfinite(sd_h2):
+        var_h = np.minimum(sd_h2 * sd_h2 / (4.0 * np.maximum(h2, sd_h2) + 1e-12), big2 / 3.0)
+    else:  # an infinite radius variance: h unknown, anywhere in [-R, R]
+        var_h = big2 / 3.0
+    var_h = np.maximum(var_h, 1e-4)
+    # In the plane: the cut centre's own (isotropic) uncertainty; along n: that of h.
+    S = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            nn = normal_ned[i] * normal_ned[j]
+            eye = 1.0 if i == j else 0.0
+            cov_out[i, j] = inplane_var_m2 * (eye - nn) + var_h * nn
+            S[i, j] = predicted_cov_m2[i, j] + cov_out[i, j]
+    Si = np.empty((3, 3))
+    _inv_sym3_kernel(S, Si)
+    y0 = np.empty(3)
+    for i in range(3):
+        y0[i] = cut_centre_ned_m[i] - predicted_ned_m[i]
+    a = 0.0
+    maha0 = 0.0
+    b = 0.0
+    for i in range(3):
+        sy0 = Si[i, 0] * y0[0] + Si[i, 1] * y0[1] + Si[i, 2] * y0[2]
+        sn = Si[i, 0] * normal_ned[0] + Si[i, 1] * normal_ned[1] + Si[i, 2] * normal_ned[2]
+        a += normal_ned[i] * sy0
+        maha0 += y0[i] * sy0
+        b += normal_ned[i] * sn
+    maha_min = maha0 - 2.0 * h * abs(a) + h2 * b  # m+- = y0' S^-1 y0 +- 2 h a + h^2 b
+    # m+ - m- = 4 h n^T S^-1 y0 = 4 h a, so w+ = sigmoid(-2 h a) and w+ - w- = tanh(-h a).
+    e = np.tanh(-h * a)
+    spread = (1.0 - e * e) * h2
+    for i in range(3):
+        centre_out[i] = cut_centre_ned_m[i] + (e * h) * normal_ned[i]
+        for j in range(3):
+            cov_out[i, j] += spread * (normal_ned[i] * normal_ned[j])
+    return 0.5 * (1.0 + e), maha_min
 
 
 def sphere_centre_from_cut(
@@ -207,33 +297,37 @@ def sphere_centre_from_cut(
     likely) gives that hypothesis; close ones (h small against the uncertainty, or a track
     whose height is not known yet) give the cut's centre with the variance of both.
     """
-    r2 = cut_radius_m * cut_radius_m
-    big2 = radius_m * radius_m
-    h2 = np.maximum(big2 - r2, 0.0)
-    sd_h2 = np.sqrt(4.0 * r2 * cut_radius_var_m2 + 4.0 * big2 * radius_var_m2)
-    h = np.sqrt(h2)
-    known = np.isfinite(sd_h2)  # an infinite radius variance: h unknown, anywhere in [-R, R]
-    sd = np.where(known, sd_h2, 0.0)
-    var_h = np.where(
-        known, np.minimum(sd**2 / (4.0 * np.maximum(h2, sd) + 1e-12), big2 / 3.0), big2 / 3.0
-    )
-    var_h = np.maximum(var_h, 1e-4)
-    nn = np.einsum("ki,kj->kij", normal_ned, normal_ned)
-    # In the plane: the cut centre's own (isotropic) uncertainty; along n: that of h.
-    cov = inplane_var_m2[:, None, None] * (np.eye(3) - nn) + var_h[:, None, None] * nn
-    S = predicted_cov_m2 + cov
-    y0 = cut_centre_ned_m - predicted_ned_m
-    Sy = np.linalg.solve(S, np.stack((y0, normal_ned), axis=2))  # S^-1 [y0 n]
-    a = np.einsum("ki,ki->k", normal_ned, Sy[:, :, 0])
-    maha0 = np.einsum("ki,ki->k", y0, Sy[:, :, 0])
-    b = np.einsum("ki,ki->k", normal_ned, Sy[:, :, 1])
-    maha_min: F64 = maha0 - 2.0 * h * np.abs(a) + h2 * b  # m+- = y0' S^-1 y0 +- 2 h a + h^2 b
-    # m+ - m- = 4 h n^T S^-1 y0 = 4 h a, so w+ = sigmoid(-2 h a) and w+ - w- = tanh(-h a).
-    e = np.tanh(-h * a)
-    centre: F64 = cut_centre_ned_m + (e * h)[:, None] * normal_ned
-    cov_out: F64 = cov + ((1.0 - e * e) * h2)[:, None, None] * nn
-    weight_plus: F64 = 0.5 * (1.0 + e)
-    return centre, cov_out, weight_plus, maha_min
+    k = cut_centre_ned_m.shape[0]
+    centre, cov = np.empty((k, 3)), np.empty((k, 3, 3))
+    weight_plus, maha_min = np.empty(k), np.empty(k)
+    f = np.float64
+    for n in range(k):
+        weight_plus[n], maha_min[n] = _sphere_cut_kernel(
+            np.asarray(cut_centre_ned_m[n], f), np.asarray(normal_ned[n], f),
+            float(cut_radius_m[n]), float(cut_radius_var_m2[n]), float(radius_m[n]),
+            float(radius_var_m2[n]), float(inplane_var_m2[n]), np.asarray(predicted_ned_m[n], f),
+            np.asarray(predicted_cov_m2[n], f), centre[n], cov[n],
+        )  # fmt: skip
+    return centre, cov, weight_plus, maha_min
+
+
+@kernel("void(float64[:], float64[:], float64, float64, float64[:], float64[:, :])")
+def _unknown_height_kernel(
+    cut_centre_ned_m: F64,
+    normal_ned: F64,
+    radius_m: float,
+    inplane_var_m2: float,
+    centre_out: F64,
+    cov_out: F64,
+) -> None:
+    """:func:`sphere_centre_unknown_height` of one cut into the outputs ((3,), (3, 3))."""
+    var_h = np.maximum(radius_m * radius_m / 3.0, 1e-4)
+    for i in range(3):
+        centre_out[i] = cut_centre_ned_m[i]
+        for j in range(3):
+            nn = normal_ned[i] * normal_ned[j]
+            eye = 1.0 if i == j else 0.0
+            cov_out[i, j] = inplane_var_m2 * (eye - nn) + var_h * nn
 
 
 def sphere_centre_unknown_height(
@@ -243,19 +337,15 @@ def sphere_centre_unknown_height(
     variance: h = 0, so neither side is chosen), written out: the cut's centre, with the
     in-plane variance across n and R^2 / 3 (h anywhere in [-R, R]) along it. (centre (K, 3),
     covariance (K, 3, 3)); the general function's numbers without its prediction terms."""
-    nn = normal_ned[:, :, None] * normal_ned[:, None, :]
-    var_h = np.maximum(radius_m * radius_m / 3.0, 1e-4)
-    cov: F64 = inplane_var_m2[:, None, None] * (_EYE3 - nn) + var_h[:, None, None] * nn
-    return cut_centre_ned_m.copy(), cov
-
-
-def in_plane_down_m(ne_m: F64, point_ned_m: F64, normal_ned: F64) -> F64:
-    """The down of the point at (north, east) ``ne_m`` (K, 2) in each plane through
-    ``point_ned_m`` (K, 3) with unit normal ``normal_ned`` (K, 3) (its down part not ~0)."""
-    dn = ne_m - point_ned_m[:, 0:2]
-    n_d = np.where(np.abs(normal_ned[:, 2]) > 1e-9, normal_ned[:, 2], 1e-9)
-    out: F64 = point_ned_m[:, 2] - np.einsum("ki,ki->k", normal_ned[:, 0:2], dn) / n_d
-    return out
+    k = cut_centre_ned_m.shape[0]
+    centre, cov = np.empty((k, 3)), np.empty((k, 3, 3))
+    f = np.float64
+    for n in range(k):
+        _unknown_height_kernel(
+            np.asarray(cut_centre_ned_m[n], f), np.asarray(normal_ned[n], f), float(radius_m[n]),
+            float(inplane_var_m2[n]), centre[n], cov[n],
+        )  # fmt: skip
+    return centre, cov
 
 
 def height_band(tr: Track, m: Measurement, window_s: float) -> tuple[float, float]:
@@ -334,6 +424,71 @@ def cut_radius(tr: Track, m: Measurement) -> float:
     return math.sqrt(max(R * R - h * h, m.radius_m * m.radius_m))
 
 
+@kernel("void(float64[:, :], int64[:], int64[:], float64[:, :], float64[:], int64)")
+def _fit_circles_kernel(
+    pts_ne_m: F64,
+    starts: NDArray[np.int64],
+    use: NDArray[np.int64],
+    centre_ne_m: F64,
+    radius_m: F64,
+    iterations: int,
+) -> None:
+    """Gauss-Newton fits of circles of radius ``radius_m[use[u]]`` to the returns (north, east,
+    m) ``pts_ne_m[starts[u]:starts[u + 1]]``, from and into ``centre_ne_m[use[u]]``; a fit
+    that wanders more than half its radius from the start keeps the start."""
+    for u in range(use.shape[0]):
+        n = use[u]
+        r = radius_m[n]
+        s0, s1 = centre_ne_m[n, 0], centre_ne_m[n, 1]
+        c0, c1 = s0, s1
+        for _ in range(iterations):
+            # the normal equations J^T J = [[a00, a01], [a01, a11]], J^T res = [b0, b1]
+            a00 = a01 = a11 = b0 = b1 = 0.0
+            for p in range(starts[u], starts[u + 1]):
+                d0 = pts_ne_m[p, 0] - c0
+                d1 = pts_ne_m[p, 1] - c1
+                dist = np.maximum(np.hypot(d0, d1), 1e-9)
+                j0 = d0 / -dist
+                j1 = d1 / -dist
+                res = dist - r
+                a00 += j0 * j0
+                a01 += j0 * j1
+                a11 += j1 * j1
+                b0 += j0 * res
+                b1 += j1 * res
+            det = a00 * a11 - a01 * a01
+            if det > 1e-6:
+                c0 -= (a11 * b0 - a01 * b1) / det
+                c1 -= (a00 * b1 - a01 * b0) / det
+        if np.hypot(c0 - s0, c1 - s1) <= 0.5 * r:
+            centre_ne_m[n, 0], centre_ne_m[n, 1] = c0, c1
+
+
+def _fit_inputs(
+    measurements: list[Measurement],
+) -> tuple[F64, NDArray[np.int64], NDArray[np.int64]]:
+    """The returns of the measurements a circle fit can use (3 or more, not partly hidden),
+    concatenated, with their starts (U + 1,) and the measurements' indices (U,)."""
+    use: list[int] = []
+    pts_list: list[F64] = []
+    sizes = [0]
+    for n, m in enumerate(measurements):
+        q = m.points_ne_m
+        if q is not None and q.shape[0] >= 3 and not m.occluded:
+            use.append(n)
+            pts_list.append(q)
+            sizes.append(q.shape[0])
+    if not use:
+        return _NO_PTS, _NO_START, _NO_USE
+    starts = np.cumsum(sizes, dtype=np.int64)
+    return np.concatenate(pts_list).astype(np.float64, copy=False), starts, np.array(use, np.int64)
+
+
+_NO_PTS = np.zeros((0, 2))
+_NO_START = np.zeros(1, dtype=np.int64)
+_NO_USE = np.zeros(0, dtype=np.int64)
+
+
 def fit_circles(
     start_ne_m: F64,
     tracks: list[Track],
@@ -342,66 +497,23 @@ def fit_circles(
     cut_radius_m: F64 | None = None,
 ) -> F64:
     """Refine each measurement's horizontal centre by a least-squares fit of a circle of the
-    track's radius to its returns (Gauss-Newton, all pairs at once).
+    track's radius to its returns (Gauss-Newton).
 
     Unlike a centroid, a fit does not move when a beam enters or leaves the object's edge: the
     new return lies on the same circle. Needs 3 returns; partly hidden segments and fits that
     wander more than half a radius from the start keep the start. ``cut_radius_m``: the pairs'
     cut_radius values when already computed.
     """
-    use = [
-        n
-        for n, m in enumerate(measurements)
-        if m.points_ne_m is not None and m.points_ne_m.shape[0] >= 3 and not m.occluded
-    ]
-    if not use:
-        return start_ne_m.copy()
-    pts_list = [q for q in (measurements[n].points_ne_m for n in use) if q is not None]
-    pts = np.concatenate(pts_list)
-    sizes = [q.shape[0] for q in pts_list]
-    # Which pair each return belongs to, as a (pairs, returns) 0/1 matrix: one product sums
-    # per pair, its transpose copies each pair's centre to its returns (exactly: 1 x c + 0s).
-    member = np.repeat(np.eye(len(use)), sizes, axis=1)
-    every = len(use) == len(measurements)  # the usual case: no index arrays needed
+    pts, starts, use = _fit_inputs(measurements)
+    out = np.array(start_ne_m, dtype=np.float64)
+    if use.shape[0] == 0:
+        return out
     if cut_radius_m is None:
-        radius = np.array([cut_radius(tracks[n], measurements[n]) for n in use])
+        radius = np.array([cut_radius(tr, m) for tr, m in zip(tracks, measurements, strict=True)])
     else:
-        radius = cut_radius_m if every else cut_radius_m[use]
-    c0 = start_ne_m if every else start_ne_m[use]
-    c = c0
-    c_l: list[list[float]] = c0.tolist()
-    r_pts = np.repeat(radius, sizes)
-    jr = np.empty((pts.shape[0], 3))
-    for _ in range(iterations):
-        d = pts - member.T @ c
-        dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
-        # rows [j0, j1, res]: the Jacobian -d/dist and the residual; the per-pair sums of their
-        # products give the normal equations (J^T J, J^T r)
-        np.divide(d, -dist[:, None], out=jr[:, 0:2])
-        np.subtract(dist, r_pts, out=jr[:, 2])
-        sums = member @ (jr[:, _NE_I] * jr[:, _NE_J])
-        # The 2x2 solves in Python floats: a few per pair, cheaper than a dozen array calls.
-        for cn, (a00, a01, a11, b0, b1) in zip(c_l, sums.tolist(), strict=True):
-            det = a00 * a11 - a01 * a01
-            if det > 1e-6:
-                cn[0] -= (a11 * b0 - a01 * b1) / det
-                cn[1] -= (a00 * b1 - a01 * b0) / det
-        c = np.array(c_l)
-    keep = [
-        math.hypot(cn[0] - sn[0], cn[1] - sn[1]) <= 0.5 * r
-        for cn, sn, r in zip(c_l, c0.tolist(), radius.tolist(), strict=True)
-    ]
-    fitted: F64 = np.where(np.array(keep)[:, None], c, c0)
-    if every:
-        return fitted
-    out = start_ne_m.copy()
-    out[use] = fitted
+        radius = np.asarray(cut_radius_m, dtype=np.float64)
+    _fit_circles_kernel(pts, starts, use, out, radius, iterations)
     return out
-
-
-# a00, a01, a11, b0, b1 of the normal equations: products of the columns [j0, j1, res]
-_NE_I = np.array([0, 0, 1, 0, 1])
-_NE_J = np.array([0, 1, 1, 2, 2])
 
 
 def visible_in_scan(
@@ -430,8 +542,7 @@ def visible_in_scan(
     return angle_min_rad <= angle <= angle_max_rad
 
 
-@dataclass(frozen=True, slots=True)
-class _TrackStack:
+class _TrackStack(NamedTuple):
     """The tracks' state stacked once per scan (gating and update both use it)."""
 
     x: F64  # (T, 6)
@@ -443,32 +554,285 @@ class _TrackStack:
 
     @staticmethod
     def of(tracks: list[Track]) -> _TrackStack:
-        n = len(tracks)
-        if n == 0:
+        if not tracks:
             z = np.zeros(0)
             return _TrackStack(np.zeros((0, 6)), np.zeros((0, 6, 6)), z, z, z, z)
         scalars = np.array(
             [(tr.time_s, tr._radius_m, tr.band_lo_m, tr.band_hi_m) for tr in tracks],
             dtype=np.float64,
         )
-        return _TrackStack(
-            np.array([tr.x for tr in tracks], dtype=np.float64),
-            np.array([tr.P for tr in tracks], dtype=np.float64),
-            scalars[:, 0],
-            scalars[:, 1],
-            scalars[:, 2],
-            scalars[:, 3],
+        t, r, lo, hi = scalars.T  # (views: the kernels take any layout)
+        x = np.array([tr.x for tr in tracks], dtype=np.float64)
+        return _TrackStack(x, np.array([tr.P for tr in tracks], dtype=np.float64), t, r, lo, hi)
+
+
+@kernel(
+    "void(float64[:, :], float64[:, :, :], float64[:], float64[:], float64[:], float64[:], "
+    "float64, float64, float64, float64[:, :], float64[:, :], float64[:], float64[:, :, :], "
+    "float64[:], float64[:], float64[:, :], float64[:, :])"
+)
+def _gated_costs_kernel(
+    X: F64,
+    P: F64,
+    time_s: F64,
+    radius_m: F64,
+    band_lo_m: F64,
+    band_hi_m: F64,
+    t_s: float,
+    q: float,
+    height_gate_m: float,
+    near_ne_m: F64,
+    los_ne: F64,
+    m_radius_m: F64,
+    horizontal_cov_m2: F64,
+    down_min_m: F64,
+    down_max_m: F64,
+    pos_out: F64,
+    cost_out: F64,
+) -> None:
+    """Tracks' (T) centres predicted to t_s into ``pos_out`` (T, 3) NED m, and the cost matrix
+    (T, M) of the measurements (M): the squared Mahalanobis distance y^T S^-1 y of the
+    horizontal innovation y (the segment's centre for the track's radius, near + r los, minus
+    the prediction), S = the horizontal block of F P F^T + Q plus the measurement's covariance;
+    inf where the segment's heights (NED down) miss the track's band by more than
+    ``height_gate_m`` + 3 sigma of the predicted down."""
+    n_t, n_m = X.shape[0], near_ne_m.shape[0]
+    for i in range(n_t):
+        dt = t_s - time_s[i]
+        a3q = q * abs(dt) ** 3 / 3.0
+        for d in range(3):
+            pos_out[i, d] = X[i, d] + dt * X[i, d + 3]
+        # F P F^T: P_ij + dt (P_i,j+3 + P_i+3,j) + dt^2 P_i+3,j+3, for n-n, n-e, e-e and d-d
+        dt2 = dt * dt
+        p00 = P[i, 0, 0] + dt * (P[i, 0, 3] + P[i, 3, 0]) + dt2 * P[i, 3, 3] + a3q
+        p01 = P[i, 0, 1] + dt * (P[i, 0, 4] + P[i, 3, 1]) + dt2 * P[i, 3, 4]
+        p11 = P[i, 1, 1] + dt * (P[i, 1, 4] + P[i, 4, 1]) + dt2 * P[i, 4, 4] + a3q
+        p22 = P[i, 2, 2] + dt * (P[i, 2, 5] + P[i, 5, 2]) + dt2 * P[i, 5, 5] + a3q
+        margin = height_gate_m + 3.0 * np.sqrt(np.maximum(p22, 0.0))
+        lo = band_lo_m[i] - margin
+        hi = band_hi_m[i] + margin
+        r_t = radius_m[i]
+        for j in range(n_m):
+            if down_max_m[j] < lo or down_min_m[j] > hi:
+                cost_out[i, j] = np.inf
+                continue
+            r = r_t if r_t > 0 else m_radius_m[j]
+            y0 = near_ne_m[j, 0] + r * los_ne[j, 0] - pos_out[i, 0]
+            y1 = near_ne_m[j, 1] + r * los_ne[j, 1] - pos_out[i, 1]
+            s00 = p00 + horizontal_cov_m2[j, 0, 0]
+            s01 = p01 + horizontal_cov_m2[j, 0, 1]
+            s11 = p11 + horizontal_cov_m2[j, 1, 1]
+            det = s00 * s11 - s01 * s01
+            cost_out[i, j] = (y0 * y0 * s11 - y0 * y1 * (s01 + s01) + y1 * y1 * s00) / det
+
+
+@kernel(
+    "void(float64[:, :], float64[:, :, :], float64[:], float64[:], int64[:], int64[:], "
+    "float64[:], float64[:], float64[:], float64[:], float64[:, :], float64[:], float64[:, :], "
+    "float64, float64, float64, float64, float64, float64, "
+    "float64[:, :], float64[:, :, :], float64[:], float64[:], boolean[:])"
+)
+def _pairs_predict_kernel(
+    X: F64,
+    P: F64,
+    time_s: F64,
+    radius_m: F64,
+    ti: NDArray[np.int64],
+    mj: NDArray[np.int64],
+    m_time_s: F64,
+    m_radius_m: F64,
+    down_min_m: F64,
+    down_max_m: F64,
+    normal_ned: F64,
+    inplane_var_m2: F64,
+    pair_f: F64,
+    sphere_min_span_fraction: float,
+    q: float,
+    height_window_s: float,
+    band_fit_fraction: float,
+    tall_margin_m: float,
+    tall_speed_allowance_m_s: float,
+    Xp: F64,
+    Pp: F64,
+    r_big_m: F64,
+    cut_m: F64,
+    sphere: NDArray[np.bool_],
+) -> None:
+    """For each matched pair (track ti[n], measurement mj[n]): the track predicted to the
+    measurement's time (Xp, Pp), the sphere's radius r_big = max(track's, segment's), the cut
+    radius sqrt(max(R^2 - h^2, r^2)) (:func:`cut_radius`), and whether the sphere-cut height
+    model applies (see TrackerConfig and :meth:`Tracker._update_pairs`). ``pair_f`` (k, 4):
+    band middle, band variance, band span (m), the track's birth time."""
+    k = ti.shape[0]
+    Xg = np.empty((k, 6))
+    Pg = np.empty((k, 6, 6))
+    dt = np.empty(k)
+    for n in range(k):
+        i, j = ti[n], mj[n]
+        Xg[n] = X[i]
+        Pg[n] = P[i]
+        dt[n] = m_time_s[j] - time_s[i]
+    _predict_kernel(Xg, Pg, dt, q, Xp, Pp)
+    smf = sphere_min_span_fraction
+    for n in range(k):
+        i, j = ti[n], mj[n]
+        r_m = m_radius_m[j]
+        rb = np.maximum(radius_m[i], r_m)
+        h = 0.5 * (down_min_m[j] + down_max_m[j]) - X[i, 2]
+        r_big_m[n] = rb
+        cut_m[n] = np.sqrt(np.maximum(rb * rb - h * h, r_m * r_m))
+        span = pair_f[n, 2]
+        age = m_time_s[j] - pair_f[n, 3]
+        vz = abs(Xp[n, 5])
+        allowance = tall_margin_m + height_window_s * np.minimum(vz, tall_speed_allowance_m_s)
+        whole = (
+            span >= 2.0 * (1.0 - band_fit_fraction) * rb
+            and span <= 2.0 * (1.0 + 0.5 * band_fit_fraction) * rb
+            and vz * height_window_s <= 0.5 * rb
+        )
+        sphere[n] = (
+            age >= height_window_s
+            and span >= smf * rb
+            and span <= 2.0 * rb + allowance
+            and not whole
+            and abs(normal_ned[j, 2]) >= 0.5
+            and np.isfinite(inplane_var_m2[j])
         )
 
 
-# Entries of a flattened 6x6 covariance: n-n, n-e, e-e (horizontal block) and d-d, with the
-# matching position-velocity, velocity-position and velocity-velocity entries.
-_G_POS = np.array([0, 1, 7, 14])
-_G_POS_VEL = np.array([3, 4, 10, 17])
-_G_VEL_POS = np.array([18, 19, 25, 32])
-_G_VEL = np.array([21, 22, 28, 35])
-_G_DIAG = np.array([0, 2, 3])
-_G_ALL = np.concatenate((_G_POS, _G_POS_VEL, _G_VEL_POS, _G_VEL))
+@kernel(
+    "void(float64[:, :], float64[:, :, :], float64[:], float64[:], boolean[:], float64[:], "
+    "float64[:], int64[:], float64[:, :], float64[:, :], float64[:, :, :], float64[:], "
+    "float64[:, :], float64[:], boolean[:], float64[:, :], float64[:, :], int64[:], int64[:], "
+    "float64, float64[:, :], float64[:, :, :])"
+)
+def _pairs_update_kernel(
+    Xp: F64,
+    Pp: F64,
+    cut_m: F64,
+    r_big_m: F64,
+    sphere: NDArray[np.bool_],
+    arc_r_m: F64,
+    arc_var_m2: F64,
+    mj: NDArray[np.int64],
+    near_ne_m: F64,
+    los_ne: F64,
+    horizontal_cov_m2: F64,
+    near_down_m: F64,
+    normal_ned: F64,
+    inplane_var_m2: F64,
+    occluded: NDArray[np.bool_],
+    pair_f: F64,
+    pts_ne_m: F64,
+    pts_starts: NDArray[np.int64],
+    pts_use: NDArray[np.int64],
+    sphere_gate_chi2: float,
+    Xn: F64,
+    Pn: F64,
+) -> None:
+    """The Kalman update (H = [I3 0]) of each predicted pair (Xp, Pp) with its centre z (NED m)
+    and covariance R, into Xn, Pn. z: the cross-section's (north, east), near + cut los refined
+    by the circle fit (_fit_circles_kernel), with the band's middle as down (variance from
+    ``pair_f``); for sphere-like pairs the cut's 3D centre instead (_sphere_cut_kernel, or
+    _unknown_height_kernel without a radius that fits either side), plus the fitted radius's
+    variance along the line of sight. K = Pp H^T S^-1, x += K (z - H x), P -= K H Pp, made
+    symmetric (K S K^T = K H Pp as K S = Pp H^T)."""
+    k = Xp.shape[0]
+    z = np.empty((k, 3))
+    R = np.zeros((k, 3, 3))
+    cut = np.empty(k)
+    arc_ok = np.zeros(k, dtype=np.bool_)
+    for n in range(k):
+        j = mj[n]
+        c = cut_m[n]
+        # The cut's own radius, fitted to its arc, where there is one (partly hidden: none):
+        # the cut's centre is that far behind its nearest return.
+        if sphere[n] and np.isfinite(arc_var_m2[n]) and not occluded[j]:
+            arc_ok[n] = True
+            c = np.minimum(arc_r_m[n], r_big_m[n])
+        cut[n] = c
+        z[n, 0] = near_ne_m[j, 0] + c * los_ne[j, 0]
+        z[n, 1] = near_ne_m[j, 1] + c * los_ne[j, 1]
+        z[n, 2] = pair_f[n, 0]
+        R[n, 0, 0] = horizontal_cov_m2[j, 0, 0]
+        R[n, 0, 1] = horizontal_cov_m2[j, 0, 1]
+        R[n, 1, 0] = horizontal_cov_m2[j, 1, 0]
+        R[n, 1, 1] = horizontal_cov_m2[j, 1, 1]
+        R[n, 2, 2] = pair_f[n, 1]
+    _fit_circles_kernel(pts_ne_m, pts_starts, pts_use, z[:, 0:2], cut, 2)
+    cut_centre = np.empty(3)
+    normal = np.empty(3)
+    los3 = np.empty(3)
+    for n in range(k):
+        if not sphere[n]:
+            continue
+        j = mj[n]
+        for d in range(3):
+            normal[d] = normal_ned[j, d]
+        # the cut's centre: the fitted (north, east) in the scan plane through the near return
+        n_d = normal[2] if abs(normal[2]) > 1e-9 else 1e-9
+        cut_centre[0], cut_centre[1] = z[n, 0], z[n, 1]
+        cut_centre[2] = (
+            near_down_m[j]
+            - (normal[0] * (z[n, 0] - near_ne_m[j, 0]) + normal[1] * (z[n, 1] - near_ne_m[j, 1]))
+            / n_d
+        )
+        # The radius's variance adds the in-plane one (beam spacing, range noise, shape) to
+        # the fit's; without a fit, infinite (h unknown).
+        inplane = inplane_var_m2[j]
+        ok = arc_ok[n]
+        r_var = arc_var_m2[n] + inplane if ok else np.inf
+        _, maha = _sphere_cut_kernel(
+            cut_centre, normal, cut[n], r_var, r_big_m[n], inplane, inplane,
+            Xp[n, 0:3], Pp[n, 0:3, 0:3], z[n], R[n],
+        )  # fmt: skip
+        # No radius, or one that fits neither side (a fragment, an arc of two interleaved
+        # cuts): the plane still cuts the sphere, so its centre is within R of the cut's
+        # centre (h unknown: variance R^2 / 3 along n).
+        if not (ok and maha <= sphere_gate_chi2):
+            _unknown_height_kernel(cut_centre, normal, r_big_m[n], inplane, z[n], R[n])
+        # The fitted radius's error moves the cut's centre along the line of sight too.
+        if ok:
+            los3[0], los3[1] = los_ne[j, 0], los_ne[j, 1]
+            los3[2] = -(normal[0] * los3[0] + normal[1] * los3[1]) / normal[2]
+            norm = np.maximum(np.sqrt(los3[0] ** 2 + los3[1] ** 2 + los3[2] ** 2), 1e-9)
+            for d in range(3):
+                los3[d] /= norm
+            v = arc_var_m2[n]
+            for a in range(3):
+                for b in range(3):
+                    R[n, a, b] += (v * los3[a]) * los3[b]
+    S = np.empty((3, 3))
+    Si = np.empty((3, 3))
+    K = np.empty((6, 3))
+    y = np.empty(3)
+    for n in range(k):
+        for a in range(3):
+            y[a] = z[n, a] - Xp[n, a]
+            for b in range(3):
+                S[a, b] = Pp[n, a, b] + R[n, a, b]
+        _inv_sym3_kernel(S, Si)
+        for a in range(6):
+            for b in range(3):
+                K[a, b] = Pp[n, a, 0] * Si[0, b] + Pp[n, a, 1] * Si[1, b] + Pp[n, a, 2] * Si[2, b]
+            Xn[n, a] = Xp[n, a] + (K[a, 0] * y[0] + K[a, 1] * y[1] + K[a, 2] * y[2])
+        for a in range(6):
+            for b in range(6):
+                Pn[n, a, b] = Pp[n, a, b] - (
+                    K[a, 0] * Pp[n, 0, b] + K[a, 1] * Pp[n, 1, b] + K[a, 2] * Pp[n, 2, b]
+                )
+        for a in range(6):
+            for b in range(a + 1, 6):
+                m = 0.5 * (Pn[n, a, b] + Pn[n, b, a])
+                Pn[n, a, b] = Pn[n, b, a] = m
+
+
+_NO_MEASUREMENTS = MeasurementArrays.of(())
+_NO_ARCS = np.zeros(0)
+# Pairs (i, i) up to this many, and their index array
+_DIAG_N = 64
+_DIAG_PAIRS = [(i, i) for i in range(_DIAG_N)]
+_DIAG_IDX = np.arange(_DIAG_N, dtype=np.int64)
 
 
 class Tracker:
@@ -551,119 +915,56 @@ class Tracker:
         from the cut (sphere_centre_from_cut: north, east and down) when the track is
         sphere-like and its cuts are at different heights, else the cross-section's (north,
         east) and the middle of the height band. The arithmetic of predict() and update() with
-        H = [I3 0], stacked over the pairs."""
+        H = [I3 0], over the pairs (_pairs_predict_kernel, _pairs_update_kernel)."""
         if not pairs:
             return
         cfg = self.config
-        q = cfg.accel_noise_m2_s3
         arr = arrays if arrays is not None else measurement_arrays(measurements)
         st = stack if stack is not None else _TrackStack.of(self.tracks)
-        ti_l = [i for i, _ in pairs]
-        mj_l = [j for _, j in pairs]
-        # Every track with the measurement of the same index (tracks are born in scan order, so
-        # this is the usual steady state): views instead of gathers.
-        ti: slice | NDArray[np.intp] = (
-            slice(None) if ti_l == list(range(len(self.tracks))) else np.array(ti_l, dtype=np.intp)
-        )
-        mj: slice | NDArray[np.intp] = (
-            slice(None) if mj_l == list(range(len(measurements))) else np.array(mj_l, dtype=np.intp)
-        )
-        trs = [self.tracks[i] for i in ti_l]
-        ms = [measurements[j] for j in mj_l]
+        trs = [self.tracks[i] for i, _ in pairs]
+        ms = [measurements[j] for _, j in pairs]
         k = len(pairs)
-        X = st.x[ti]
-        dt = arr.time_s[mj] - st.time_s[ti]
-        Xp, Pp = predict_many(X, st.P[ti], dt, q)
-        # cut_radius and center_for_radius of every pair at once
-        r_m = arr.radius_m[mj]
-        r_big = np.maximum(st.radius_m[ti], r_m)
-        h = 0.5 * (arr.down_min_m[mj] + arr.down_max_m[mj]) - X[:, 2]
-        cut = np.sqrt(np.maximum(r_big * r_big - h * h, r_m * r_m))
-        bands = [height_band(tr, m, cfg.height_window_s) for tr, m in zip(trs, ms, strict=True)]
+        if k <= _DIAG_N and pairs == _DIAG_PAIRS[:k]:  # track i with measurement i: usual
+            ti = mj = _DIAG_IDX[:k]
+        else:
+            ij = np.array(pairs, dtype=np.int64).reshape(k, 2)
+            ti, mj = ij[:, 0], ij[:, 1]
+        # (band middle, its variance, the band's span after this measurement, birth) per pair
+        pair_f = np.array(
+            [
+                (*height_band(tr, m, cfg.height_window_s), tr.band_hi_m - tr.band_lo_m, tr.born_s)
+                for tr, m in zip(trs, ms, strict=True)
+            ],
+            dtype=np.float64,
+        )
+        Xp, Pp = np.empty((k, 6)), np.empty((k, 6, 6))
+        r_big, cut, sphere = np.empty(k), np.empty(k), np.empty(k, dtype=np.bool_)
         # Sphere-like (see TrackerConfig): the band spans more than the cutting planes' own
-        # spread and not much more than the sphere, and the plane is not steep.
-        span = np.array([tr.band_hi_m - tr.band_lo_m for tr in trs])
-        normal = arr.normal_ned[mj]
-        allowance = cfg.tall_margin_m + cfg.height_window_s * np.minimum(
-            np.abs(Xp[:, 5]), cfg.tall_speed_allowance_m_s
-        )
-        # The band tells a sphere from a tall object only once the sweep has had a whole
-        # window to cross the track; younger tracks keep the band's height.
-        age = arr.time_s[mj] - np.array([tr.born_s for tr in trs])
-        # A band about as tall as the sphere (the returns near its poles graze and go missing)
-        # of a track not moving vertically is a sphere the sweep covered whole: the band's
-        # middle is its centre, steadier than any one cut.
-        whole = (
-            (span >= 2.0 * (1.0 - cfg.band_fit_fraction) * r_big)
-            & (span <= 2.0 * (1.0 + 0.5 * cfg.band_fit_fraction) * r_big)
-            & (np.abs(Xp[:, 5]) * cfg.height_window_s <= 0.5 * r_big)
-        )
-        sphere = (
-            (age >= cfg.height_window_s)
-            & (span >= cfg.sphere_min_span_fraction * r_big)
-            & (span <= 2.0 * r_big + allowance)
-            & ~whole
-            & (np.abs(normal[:, 2]) >= 0.5)
-            & np.isfinite(arr.inplane_var_m2[mj])
-        )
-        # The cut's own radius, fitted to its arc, where there is one (partly hidden: none):
-        # the cut's centre is that far behind its nearest return.
+        # spread and not much more than the sphere, and the plane is not steep; the band tells
+        # a sphere from a tall object only once the sweep has had a whole window to cross the
+        # track (younger tracks keep the band's height); a band about as tall as the sphere of
+        # a track not moving vertically is a sphere the sweep covered whole (the band's middle
+        # is its centre, steadier than any one cut).
+        _pairs_predict_kernel(
+            st.x, st.P, st.time_s, st.radius_m, ti, mj, arr.time_s, arr.radius_m,
+            arr.down_min_m, arr.down_max_m, arr.normal_ned, arr.inplane_var_m2, pair_f,
+            cfg.sphere_min_span_fraction, cfg.accel_noise_m2_s3,
+            cfg.height_window_s, cfg.band_fit_fraction, cfg.tall_margin_m,
+            cfg.tall_speed_allowance_m_s, Xp, Pp, r_big, cut, sphere,
+        )  # fmt: skip
+        # The cut's own radius, fitted to its arc (segmentation.fit_arcs), for sphere-like pairs
+        arc_r = arc_var = _NO_ARCS  # (read only for sphere-like pairs)
         sj = np.flatnonzero(sphere)
-        n_s = sj.shape[0]
-        if n_s:
-            arc_r = np.full(k, np.nan)
-            arc_var = np.full(k, np.nan)
+        if sj.shape[0]:
+            arc_r, arc_var = np.full(k, np.nan), np.full(k, np.nan)
             arc_r[sj], arc_var[sj] = measurement_arcs([ms[n] for n in sj.tolist()])
-            arc_ok = sphere & np.isfinite(arc_var) & ~arr.occluded[mj]
-            # (a finite variance comes with a finite radius)
-            cut = np.where(arc_ok, np.minimum(arc_r, r_big), cut)
-        z = np.empty((k, 3))
-        z[:, 0:2] = arr.near_ne_m[mj] + cut[:, None] * arr.los_ne[mj]
-        z[:, 2] = [b[0] for b in bands]
-        R = np.zeros((k, 3, 3))
-        R[:, 0:2, 0:2] = arr.horizontal_cov_m2[mj]
-        R[:, 2, 2] = [b[1] for b in bands]
-        z[:, 0:2] = fit_circles(z[:, 0:2], trs, ms, cut_radius_m=cut)
-        if n_s:
-            ms_j = np.array(mj_l, dtype=np.intp)[sj]
-            n_j = normal[sj]
-            ne_j = z[sj, 0:2]
-            cut_centre = np.empty((n_s, 3))
-            cut_centre[:, 0:2] = ne_j
-            near3 = np.empty((n_s, 3))
-            near3[:, 0:2] = arr.near_ne_m[ms_j]
-            near3[:, 2] = arr.near_down_m[ms_j]
-            cut_centre[:, 2] = in_plane_down_m(ne_j, near3, n_j)
-            # The radius's variance adds the in-plane one (beam spacing, range noise, shape) to
-            # the fit's; without a fit, infinite (h unknown).
-            inplane = arr.inplane_var_m2[ms_j]
-            ok_j = arc_ok[sj]
-            r_big_j = r_big[sj]
-            arc_var_j = arc_var[sj]
-            r_var = np.where(ok_j, arc_var_j + inplane, np.inf)
-            args = (cut_centre, n_j, cut[sj], r_var, r_big_j, inplane, inplane)
-            zs, Rs, _, maha = sphere_centre_from_cut(*args, Xp[sj, 0:3], Pp[sj, 0:3, 0:3])
-            # No radius, or one that fits neither side (a fragment, an arc of two interleaved
-            # cuts): the plane still cuts the sphere, so its centre is within R of the cut's
-            # centre (h unknown: variance R^2 / 3 along n).
-            bad = ~(ok_j & (maha <= cfg.sphere_gate_chi2))
-            if bad.any():
-                zs[bad], Rs[bad] = sphere_centre_unknown_height(
-                    cut_centre[bad], n_j[bad], r_big_j[bad], inplane[bad]
-                )
-            # The fitted radius's error moves the cut's centre along the line of sight too.
-            los3 = np.empty((n_s, 3))
-            los3[:, 0:2] = arr.los_ne[ms_j]
-            los3[:, 2] = -(n_j[:, 0] * los3[:, 0] + n_j[:, 1] * los3[:, 1]) / n_j[:, 2]
-            los3 /= np.maximum(np.sqrt(np.einsum("ki,ki->k", los3, los3)), 1e-9)[:, None]
-            var_los = np.where(ok_j, arc_var_j, 0.0)
-            Rs += (var_los[:, None] * los3)[:, :, None] * los3[:, None, :]
-            z[sj], R[sj] = zs, Rs
-        S = Pp[:, 0:3, 0:3] + R
-        K = Pp[:, :, 0:3] @ inv_sym3(S)  # (k, 6, 3) = P H^T S^-1 (S symmetric)
-        Xn = Xp + (K @ (z - Xp[:, 0:3])[:, :, None])[:, :, 0]
-        Pn = Pp - K @ Pp[:, 0:3, :]  # K S K^T = K (H Pp), as K S = Pp H^T
-        Pn = 0.5 * (Pn + Pn.transpose(0, 2, 1))
+        pts, starts, use = _fit_inputs(ms)
+        Xn, Pn = np.empty((k, 6)), np.empty((k, 6, 6))
+        _pairs_update_kernel(
+            Xp, Pp, cut, r_big, sphere, arc_r, arc_var, mj, arr.near_ne_m, arr.los_ne,
+            arr.horizontal_cov_m2, arr.near_down_m, arr.normal_ned, arr.inplane_var_m2,
+            arr.occluded, pair_f, pts, starts, use, cfg.sphere_gate_chi2, Xn, Pn,
+        )  # fmt: skip
         for tr, x_n, P_n in zip(trs, Xn, Pn, strict=True):
             tr.x, tr.P = x_n, P_n
 
@@ -675,44 +976,26 @@ class Tracker:
         stack: _TrackStack | None = None,
     ) -> tuple[F64, F64]:
         """Tracks' predicted centres at t_s (T, 3) and the Mahalanobis cost matrix (T, M) of the
-        horizontal innovations, inf where the heights do not overlap (vectorised)."""
+        horizontal innovations, inf where the heights do not overlap (_gated_costs_kernel)."""
         cfg = self.config
-        q = cfg.accel_noise_m2_s3
         n_t, n_m = len(self.tracks), len(measurements)
         if n_t == 0:
             return np.zeros((0, 3)), np.zeros((0, n_m))
         st = stack if stack is not None else _TrackStack.of(self.tracks)
-        X, P = st.x, st.P
-        dt = t_s - st.time_s
-        a = np.abs(dt)
-        pos = X[:, 0:3] + dt[:, None] * X[:, 3:6]
-        if n_m == 0:
-            return pos, np.zeros((n_t, 0))
-        arr = arrays if arrays is not None else measurement_arrays(measurements)
-        # Horizontal block of F P F^T + Q for each track (P is symmetric: three entries) and the
-        # vertical variance, as four columns: P_ij + dt (P_i,j+3 + P_i+3,j) + dt^2 P_i+3,j+3.
-        G = P.reshape(n_t, 36)[:, _G_ALL].reshape(n_t, 4, 4)  # one gather for the four sets
-        pp = G[:, 0] + dt[:, None] * (G[:, 1] + G[:, 2]) + (dt * dt)[:, None] * G[:, 3]
-        pp[:, _G_DIAG] += (q * a**3 / 3.0)[:, None]
-        # Each track's radius gives its own reading of each segment's centre.
-        # center_for_radius(r) = base + los * r, vectorised over tracks x measurements.
-        r_t = st.radius_m[:, None]
-        r_tm = np.where(r_t > 0, r_t, arr.radius_m[None, :])
-        y = arr.near_ne_m[None, :, :] + r_tm[:, :, None] * arr.los_ne[None, :, :]
-        y -= pos[:, None, 0:2]
-        y0, y1 = y[:, :, 0], y[:, :, 1]
-        # S = Pp + R (symmetric 2x2 per track and measurement) and y^T S^-1 y by cofactors
-        Rf = arr.horizontal_cov_m2.reshape(n_m, 4)
-        s00 = pp[:, 0:1] + Rf[None, :, 0]
-        s01 = pp[:, 1:2] + Rf[None, :, 1]
-        s11 = pp[:, 2:3] + Rf[None, :, 3]
-        det = s00 * s11 - s01 * s01
-        maha = (y0**2 * s11 - y0 * y1 * (s01 + s01) + y1**2 * s00) / det
-        margin = cfg.height_gate_m + 3.0 * np.sqrt(np.maximum(pp[:, 3], 0.0))
-        lo = st.band_lo_m - margin
-        hi = st.band_hi_m + margin
-        apart = (arr.down_max_m[None, :] < lo[:, None]) | (arr.down_min_m[None, :] > hi[:, None])
-        cost: F64 = np.where(apart, np.inf, maha)
+        pos, cost = np.empty((n_t, 3)), np.empty((n_t, n_m))
+        # (no measurements: empty arrays of our own, a shared empty stack may be read-only)
+        arr = (
+            _NO_MEASUREMENTS
+            if n_m == 0
+            else arrays
+            if arrays is not None
+            else measurement_arrays(measurements)
+        )
+        _gated_costs_kernel(
+            st.x, st.P, st.time_s, st.radius_m, st.band_lo_m, st.band_hi_m, float(t_s),
+            cfg.accel_noise_m2_s3, cfg.height_gate_m, arr.near_ne_m, arr.los_ne, arr.radius_m,
+            arr.horizontal_cov_m2, arr.down_min_m, arr.down_max_m, pos, cost,
+        )  # fmt: skip
         return pos, cost
 
     def _spawn(self, m: Measurement) -> None:
@@ -752,7 +1035,17 @@ class Tracker:
         return now_s - tr.last_update_s <= cfg.delete_after_s
 
     def _confirm_and_prune(self, now_s: float) -> None:
-        keep = [tr for tr in self.tracks if self._confirm_and_prune_one(tr, now_s)]
+        # (a confirmed track's test written out: the usual case, once per scan and snapshot)
+        confirmed, after = TrackStatus.CONFIRMED, self.config.delete_after_s
+        keep = [
+            tr
+            for tr in self.tracks
+            if (
+                now_s - tr.last_update_s <= after
+                if tr.status is confirmed
+                else self._confirm_and_prune_one(tr, now_s)
+            )
+        ]
         self.deleted += len(self.tracks) - len(keep)
         self.tracks = keep
 

@@ -14,10 +14,10 @@ from perception_simscan import SimScanner
 from companion.perception import BeamTimingModel, FixedTilt, ScannerMount
 from companion.perception.assignment import (
     _assign_dense,
-    _clear_row_minima,
     _hungarian_rows_le_cols,
     _hungarian_small,
     assign,
+    shortcut_pairs,
 )
 from companion.perception.geometry import (
     interpolate_pose_parts,
@@ -50,8 +50,7 @@ def _clear_costs(n: int, m: int, seed: int) -> np.ndarray:
 
 
 def _shortcut(cost: np.ndarray) -> list[tuple[int, int]] | None:
-    rows, cols = np.nonzero(np.isfinite(cost) & (cost <= GATE))
-    return _clear_row_minima(cost, rows.tolist(), cols.tolist(), rows, cols)
+    return shortcut_pairs(cost, GATE)
 
 
 @settings(max_examples=150, deadline=None)
