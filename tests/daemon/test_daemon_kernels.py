@@ -3,6 +3,7 @@ still work (uncached, with a warning) when no cache location is writable."""
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import subprocess
@@ -66,11 +67,26 @@ def test_kernel_is_compiled_for_its_signature_only() -> None:
 
 
 def test_kernels_of_the_service_are_compiled_at_import() -> None:
-    import companion.daemon.service  # noqa: F401  (imports every stage the daemon runs)
-
-    compiled = [k for k in jit.KERNELS.values() if k.signatures]
-    assert len(compiled) == len(jit.KERNELS) > 0
-    assert all(len(k.signatures) == 1 for k in compiled)
+    # in a process of its own: this test session imports the simulator's kernels too
+    probe = (
+        "import json, companion.daemon.service, companion.jit as j; "
+        "print(json.dumps({n: len(k.signatures) for n, k in j.KERNELS.items()}))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
+    kernels = json.loads(out.stdout)
+    # perception and the solver (the scan -> setpoint path) are compiled before anything runs
+    for package in ("companion.perception.", "companion.protection."):
+        assert any(n.startswith(package) for n in kernels), (package, kernels)
+    assert not any(n.startswith("sitl_mock") for n in kernels)  # the service has no simulator
+    # each exactly once, for its one signature: nothing is left to compile mid-flight
+    assert set(kernels.values()) == {1}
 
 
 def test_cache_goes_to_numba_cache_dir(tmp_path: Path) -> None:
