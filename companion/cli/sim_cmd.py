@@ -9,6 +9,7 @@ import logging
 import sys
 import tempfile
 import threading
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -215,6 +216,23 @@ class _Progress:
 
 
 # -- run -----------------------------------------------------------------------------------------
+def compile_kernels() -> float:
+    """Compile (or load from the cache) every kernel the flights use, here, before any daemon or
+    simulator process starts: on a fresh install each process would otherwise compile them
+    itself, at the same time, while the scenario's clock already runs. Returns the seconds."""
+    t0 = time.monotonic()
+    import companion.daemon.service  # noqa: F401  (perception and solver kernels)
+    import sitl_mock.simulator  # noqa: F401  (the mock scanner's kernels)
+
+    took = time.monotonic() - t0
+    if took > 2.0:
+        print(
+            f"compiled the kernels in {took:.1f} s (once: later runs load them from the cache)",
+            file=sys.stderr,
+        )
+    return took
+
+
 def run(args: argparse.Namespace) -> int:
     name = args.scenario_opt or args.scenario or "head_on"
     if args.jobs < 1:
@@ -242,6 +260,7 @@ def run(args: argparse.Namespace) -> int:
         "pty": args.pty, "backend": args.autopilot_backend,
     }  # fmt: skip
     try:
+        compile_kernels()
         if args.suite is not None:
             return _run_suite(args, base, kw)
         compare = args.compare or (args.plot is not None and not args.no_protect)
