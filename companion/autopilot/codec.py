@@ -54,6 +54,14 @@ _CRC_EXTRA_BYTE: dict[int, bytes] = {
 }
 
 
+# The same bytes bit-reversed: with the datagram bit-reversed once (``translate``), each frame's
+# CRC is ``crc_hqx`` over a slice of it and this byte, compared with its reversed CRC bytes.
+_CRC_EXTRA_REV: dict[int, bytes] = {
+    msg_id: bytes((_REV8[cls.crc_extra],)) for msg_id, cls in mavlink.mavlink_map.items()
+}
+_CRC_INIT_REV = (_REV8[0xFF] << 8) | _REV8[0xFF]
+
+
 def signing_timestamp(unix_time_s: float) -> int:
     return max(0, int((unix_time_s - SIGNING_EPOCH_UNIX_S) * 100_000))
 
@@ -103,6 +111,8 @@ class MavlinkCodec:
     def discard_partial(self) -> int:
         """Drop a partly received frame (a UDP datagram never continues the previous one)."""
         mav = self.mav
+        if not mav.buf and mav.expected_length == _MIN_FRAME:
+            return 0  # nothing held (every datagram but a cut one): nothing to reset
         left = len(mav.buf) - mav.buf_index
         if left:
             self.bad_count += 1
@@ -158,6 +168,7 @@ class MavlinkCodec:
         kept: list[bytes] = []
         out: list[Any] = []
         start = 0  # of the bytes not yet dropped
+        rev: memoryview | None = None  # the datagram bit-reversed, made at the first CRC
         while i + 10 <= n:
             marker = data[i]
             if marker == 0xFD:
@@ -172,7 +183,9 @@ class MavlinkCodec:
             if end > n or (end < n and data[end] not in _MARKERS):
                 break
             if msg_id not in keep:
-                if not _crc_ok(data, i, end, msg_id, signed=marker == 0xFD and data[i + 2] & 1):
+                if rev is None:
+                    rev = memoryview(data.translate(_REV8))
+                if not _crc_ok_rev(rev, i, end, msg_id, signed=marker == 0xFD and data[i + 2] & 1):
                     # a corrupt length could swallow a frame we need: pymavlink resyncs
                     break
                 if i > start:
@@ -190,6 +203,8 @@ class MavlinkCodec:
                     out.append(msg)
                     start = end
             i = end
+        if start == n and not kept:
+            return out  # every frame handled here (the common case): nothing for pymavlink
         if start:
             kept.append(data[start:])
             data = b"".join(kept)
@@ -214,6 +229,17 @@ def _crc_ok(data: bytes, i: int, end: int, msg_id: int, *, signed: bool | int) -
         return False
     crc = mcrf4xx_crc(data[i + 1 : end - 2] + extra)
     return bool(crc == data[end - 2] | (data[end - 1] << 8))
+
+
+def _crc_ok_rev(rev: memoryview, i: int, end: int, msg_id: int, *, signed: bool | int) -> bool:
+    """:func:`_crc_ok` on the bit-reversed datagram ``rev`` (no slice copies, one C call):
+    the reflected CRC of the reversed bytes is the reversed CRC, so it is compared with the
+    frame's CRC bytes as they read in ``rev`` (high byte first)."""
+    extra = _CRC_EXTRA_REV.get(msg_id)
+    if extra is None or signed:
+        return False
+    c = binascii.crc_hqx(extra, binascii.crc_hqx(rev[i + 1 : end - 2], _CRC_INIT_REV))
+    return c == (rev[end - 2] << 8) | rev[end - 1]
 
 
 def _decode_fast(cls: Any, data: bytes, i: int, end: int) -> Any | None:

@@ -9,6 +9,7 @@ touching. Body FRD points give bearing atan2(y, x) and horizontal range hypot(x,
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -63,27 +64,28 @@ def obstacle_bins_from_bearings(
         raise ValueError(f"bearing and range differ in length: {b.shape} vs {r.shape}")
     min_cm = math.floor(min_range_m * 100.0)
     max_cm = int(min(math.ceil(max_range_m * 100.0), UNKNOWN_CM - 2))
-
-    centres_deg = angle_offset_deg + increment_deg * np.arange(BIN_COUNT)
-    centres_rad = np.deg2rad(centres_deg)
-    # Whether a sector centre lies inside the field of view, both wrapped to (-pi, pi].
-    rel = _wrap_rad(centres_rad - fov_min_rad)
-    rel = np.where(rel < -1e-9, rel + 2.0 * math.pi, rel)
-    width = fov_max_rad - fov_min_rad
-    in_view = rel <= width + 1e-9 if width < 2.0 * math.pi - 1e-9 else np.ones(BIN_COUNT, bool)
-
-    distances = np.where(in_view, max_cm + 1, UNKNOWN_CM).astype(np.int64)
-    ok = np.isfinite(b) & np.isfinite(r) & (r >= min_range_m) & (r <= max_range_m)
-    if np.any(ok):
+    distances = _empty_bins(
+        float(increment_deg),
+        float(angle_offset_deg),
+        float(fov_min_rad),
+        float(fov_max_rad),
+        max_cm,
+    ).copy()
+    # NaN fails both comparisons and max_range_m is finite (max_cm above), so this is
+    # "finite and in range" without the isfinite(r) pass
+    ok = (r >= min_range_m) & (r <= max_range_m) & np.isfinite(b)
+    if ok.any():
         b_deg = np.rad2deg(b[ok])
         idx = np.rint((b_deg - angle_offset_deg) / increment_deg).astype(np.int64)
         idx = np.mod(idx, round(360.0 / increment_deg))
+        # r >= min_range_m >= 0, so the floor needs no lower clip
+        cm = np.minimum(np.floor(r[ok] * 100.0), max_cm).astype(np.int64)
         keep = idx < BIN_COUNT  # with increments < 5 degrees the bins do not close the circle
-        cm = np.clip(np.floor(r[ok][keep] * 100.0), 0, max_cm).astype(np.int64)
-        nearest = np.full(BIN_COUNT, np.iinfo(np.int64).max)
-        np.minimum.at(nearest, idx[keep], cm)
-        hit = nearest != np.iinfo(np.int64).max
-        distances[hit] = nearest[hit]
+        if not keep.all():
+            idx, cm = idx[keep], cm[keep]
+        # Every cm is <= max_cm, below both empty values (max_cm + 1, UNKNOWN_CM): the minimum
+        # with them is the nearest return wherever a sector has one.
+        np.minimum.at(distances, idx, cm)
     return ObstacleDistance(
         distances_cm=distances.astype(np.uint16),
         increment_deg=float(increment_deg),
@@ -91,6 +93,28 @@ def obstacle_bins_from_bearings(
         min_distance_cm=min_cm,
         max_distance_cm=max_cm,
     )
+
+
+@functools.lru_cache(maxsize=16)
+def _empty_bins(
+    increment_deg: float,
+    angle_offset_deg: float,
+    fov_min_rad: float,
+    fov_max_rad: float,
+    max_cm: int,
+) -> NDArray[np.int64]:
+    """The 72 sectors with no return: ``max_cm + 1`` in view, UNKNOWN_CM out of it (the same
+    for every scan of one configuration: computed once, copied per call)."""
+    centres_deg = angle_offset_deg + increment_deg * np.arange(BIN_COUNT)
+    centres_rad = np.deg2rad(centres_deg)
+    # Whether a sector centre lies inside the field of view, both wrapped to (-pi, pi].
+    rel = _wrap_rad(centres_rad - fov_min_rad)
+    rel = np.where(rel < -1e-9, rel + 2.0 * math.pi, rel)
+    width = fov_max_rad - fov_min_rad
+    in_view = rel <= width + 1e-9 if width < 2.0 * math.pi - 1e-9 else np.ones(BIN_COUNT, bool)
+    out: NDArray[np.int64] = np.where(in_view, max_cm + 1, UNKNOWN_CM).astype(np.int64)
+    out.flags.writeable = False
+    return out
 
 
 def obstacle_bins_from_points(

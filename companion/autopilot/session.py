@@ -88,6 +88,7 @@ CRC_EXTRA_OBSTACLE_DISTANCE = 23
 # extensions (in definition order): increment_f, angle_offset, frame
 _OBSTACLE_PAYLOAD = struct.Struct("<Q72HHHBBffB")
 _V2_HEADER = struct.Struct("<BBBBBBBHB")
+_NO_TAKEOVER = (TakeoverPhase.IDLE, TakeoverPhase.HOLDOFF)  # a tuple: Enum's hash is Python code
 
 
 def frame_v2(
@@ -241,6 +242,8 @@ class MavlinkSession:
 
     def release_taps(self) -> None:
         """Show the "out" taps every packet handed out so far (with its send time)."""
+        if not self._tapped_out:
+            return  # (most timer ticks send nothing)
         pending, self._tapped_out = self._tapped_out, []
         for now_s, data in pending:
             for tap in self._taps:
@@ -399,7 +402,12 @@ class MavlinkSession:
                 ),
                 now_s,
             )
-        if self._state is not None and not self._lost and not self.healthy(now_s):
+        st = self._state  # healthy(), inlined: this runs every tick
+        if (
+            st is not None
+            and not self._lost
+            and not now_s - st.heartbeat_s <= self.settings.heartbeat_timeout_s
+        ):
             self._lost = True
             self.stats.heartbeats_lost += 1
             log.warning(
@@ -413,14 +421,16 @@ class MavlinkSession:
         if self.commands.pending():  # (nothing to retry or time out otherwise)
             for cmd in self.commands.poll(now_s):
                 self._send_command(cmd, now_s)
-        actions = self.machine.tick(now_s)
+        machine = self.machine
+        actions = machine.tick(now_s)
         if actions:
             self._do(actions, now_s)
-        else:
-            self.sync_set_mode(self.machine)  # all _do does with no actions
-        if self.machine.phase in (TakeoverPhase.IDLE, TakeoverPhase.HOLDOFF):
+        elif self.commands.pending():  # (sync_set_mode has nothing to withdraw otherwise)
+            self.sync_set_mode(machine)  # all _do does with no actions
+        if machine.phase in _NO_TAKEOVER:
             self._cmd = None  # a command never outlives the takeover it was given for
-        self._stream_setpoints(now_s)
+        if now_s - self._last_setpoint_s >= 1.0 / self.settings.setpoint_rate_hz:
+            self._stream_setpoints(now_s)  # (due: checked here too, most polls stop here)
 
     def _stream_setpoints(self, now_s: float) -> None:
         if now_s - self._last_setpoint_s < 1.0 / self.settings.setpoint_rate_hz:

@@ -23,7 +23,7 @@ from companion.autopilot.link import AutopilotLink
 from companion.autopilot.obstacles import obstacle_bins_from_bearings
 from companion.autopilot.statustext import Severity
 from companion.daemon.health import HealthSupervisor
-from companion.daemon.pipeline import Decision, ScanPipeline, StepResult, scan_bearings_body
+from companion.daemon.pipeline import BodyBearings, Decision, ScanPipeline, StepResult
 from companion.daemon.policy import (
     Accelerate,
     Announce,
@@ -224,6 +224,10 @@ class DaemonCore:
         self.notifier = notifier
         self._encoder_last_s = encoder_last_s
         self._od_interval_s = 1.0 / obstacle_distance_rate_hz
+        self._bearings: dict[str, BodyBearings] = {}  # each scanner's beam geometry, kept
+        # OBSTACLE_DISTANCE for the autopilot; replay turns it off: it sends nowhere, and no
+        # decision depends on it
+        self.publish_obstacle_distance = True
         self._next_od_s = -math.inf
         self._status_interval_s = status_rate_s
         self._next_status_s = -math.inf
@@ -360,7 +364,7 @@ class DaemonCore:
             stages["recorded"] = clock()
         if self.pipeline.idle is not None:
             self.pipeline.idle()
-        if now_s >= self._next_od_s:
+        if now_s >= self._next_od_s and self.publish_obstacle_distance:
             self._next_od_s = now_s + self._od_interval_s
             self._publish_obstacles(scanner, scan)
         if self.recorder is not None:
@@ -446,7 +450,12 @@ class DaemonCore:
         geo = self.geometry.get(scanner)
         if geo is None:
             return
-        bearing, rng, fov_min, fov_max = scan_bearings_body(scan, geo.rotation_body_from_scanner)
+        bearings = self._bearings.get(scanner)
+        if bearings is None or bearings.rotation_body_from_scanner is not (
+            geo.rotation_body_from_scanner
+        ):
+            bearings = self._bearings[scanner] = BodyBearings(geo.rotation_body_from_scanner)
+        bearing, rng, fov_min, fov_max = bearings.of(scan)
         try:
             od = obstacle_bins_from_bearings(
                 bearing,

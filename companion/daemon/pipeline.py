@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.daemon.policy import CommandPolicy, PolicyAction, Verdict
-from companion.perception import Perception, PerceptionSnapshot
+from companion.perception import Perception, PerceptionSnapshot, TrackEstimate
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, beam_directions_scanner
 
@@ -54,6 +54,65 @@ def _vec(v: Sequence[float] | F64, nd: int = 6) -> list[float | None]:
         values = [float(c) for c in v]
     isfinite = math.isfinite
     return [round(c, nd) if isfinite(c) else None for c in values]
+
+
+# _round_rows: a scaled value up to _EXACT_LIMIT has an ulp of at most 2**-22, so one more than
+# _TIE_MARGIN from a half cannot have been moved across it by the scaling's rounding error
+_TIE_MARGIN = 2.0**-20
+_EXACT_LIMIT = 2.0**30  # 107 km at 4 decimals
+_BATCH_MIN_TRACKS = 3  # below this, round per value is cheaper than the array operations
+
+
+def _round_rows(a: F64, nd: int) -> list[Any] | None:
+    """``[[round(c, nd) for c in row] for row in a.tolist()]`` in a few array operations, or
+    None when that cannot be promised (a value not finite, huge, or within ~1e-6 of a tie).
+
+    Why it is equal: ``round(x, nd)`` is the double nearest to D / 10**nd, D being the exact
+    x * 10**nd rounded half-even. Here t = fl(x * 10**nd) is within half an ulp (<= 2**-23
+    below ``_EXACT_LIMIT``) of that exact product; t more than ``_TIE_MARGIN`` from every
+    half-integer is on the same side of each as the product, so rint(t) is D; D and 10**nd
+    are exact doubles and IEEE division rounds their quotient to the nearest double: the same
+    float, sign of zero included."""
+    scale = 10.0**nd
+    if not (np.abs(a) < _EXACT_LIMIT / scale).all():  # NaN fails this too; no overflow below
+        return None
+    t = a * scale
+    r = np.rint(t)
+    if (np.abs(np.abs(t - r) - 0.5) <= _TIE_MARGIN).any():
+        return None
+    rows: list[Any] = (r / scale).tolist()
+    return rows
+
+
+def _tracks_record(tracks: Sequence[TrackEstimate]) -> list[dict[str, Any]]:
+    """The /decisions record's tracks: what ``_vec``/``_round`` per track give, from one
+    stacked array rounded at once (:func:`_round_rows`), not ~7 ``round`` calls per track."""
+    k = len(tracks)
+    if k < _BATCH_MIN_TRACKS:
+        return [_track_record(t) for t in tracks]
+    rows = np.empty((k, 7), dtype=np.float64)
+    try:
+        rows[:, 0:3] = [t.p_rel_ned_m for t in tracks]
+        rows[:, 3:6] = [t.v_obstacle_ned_m_s for t in tracks]
+        rows[:, 6] = [t.radius_m for t in tracks]
+    except (TypeError, ValueError):  # not one 3-vector per track: the per-track form
+        return [_track_record(t) for t in tracks]
+    values = _round_rows(rows, 4)
+    if values is None:  # a non-finite value (None in the record) or a near tie: per value
+        return [_track_record(t) for t in tracks]
+    return [
+        {"id": t.track_id, "p_rel_ned_m": v[0:3], "v_obstacle_ned_m_s": v[3:6], "radius_m": v[6]}
+        for t, v in zip(tracks, values, strict=True)
+    ]
+
+
+def _track_record(t: TrackEstimate) -> dict[str, Any]:
+    return {
+        "id": t.track_id,
+        "p_rel_ned_m": _vec(t.p_rel_ned_m, 4),
+        "v_obstacle_ned_m_s": _vec(t.v_obstacle_ned_m_s, 4),
+        "radius_m": _round(t.radius_m, 4),
+    }
 
 
 @dataclass(frozen=True, slots=True)
@@ -248,15 +307,7 @@ class ScanPipeline:
             "problems": list(d.problems),
             "accepted": d.accepted,
             "n_points": d.n_points,
-            "tracks": [
-                {
-                    "id": t.track_id,
-                    "p_rel_ned_m": _vec(t.p_rel_ned_m, 4),
-                    "v_obstacle_ned_m_s": _vec(t.v_obstacle_ned_m_s, 4),
-                    "radius_m": _round(t.radius_m, 4),
-                }
-                for t in d.snapshot.tracks
-            ],
+            "tracks": _tracks_record(d.snapshot.tracks),
             "threat": verdict.threat,
             "feasible": verdict.feasible,
             "accel_ned_m_s2": _vec(verdict.accel_ned_m_s2),
@@ -319,3 +370,37 @@ def scan_bearings_body(
     if bearing.size == 0:
         return bearing, rng, -math.pi / 2, math.pi / 2
     return bearing, rng, float(np.min(bearing)), float(np.max(bearing))
+
+
+@dataclass(slots=True)
+class BodyBearings:
+    """:func:`scan_bearings_body` for one scanner, its beam geometry kept between scans.
+
+    The bearings and the horizontal factor depend only on the beam angles and the fixed mount,
+    which are the same scan after scan: they are computed again only when the angles change
+    (the same arithmetic on the same input, so the same arrays); each scan costs one product.
+    """
+
+    rotation_body_from_scanner: F64
+    _angles_rad: F64 | None = None
+    _bearing: F64 = field(default_factory=lambda: np.empty(0))
+    _horizontal: F64 = field(default_factory=lambda: np.empty(0))
+    _fov: tuple[float, float] = (-math.pi / 2, math.pi / 2)
+
+    def of(self, scan: Scan) -> tuple[F64, F64, float, float]:
+        """(bearing, horizontal range, fov_min, fov_max), as :func:`scan_bearings_body`."""
+        angles = scan.angles_rad
+        known = self._angles_rad
+        if known is None or not (
+            angles is known or (angles.shape == known.shape and np.array_equal(angles, known))
+        ):
+            d_body = beam_directions_scanner(angles) @ self.rotation_body_from_scanner.T
+            self._bearing = np.arctan2(d_body[:, 1], d_body[:, 0])
+            self._horizontal = np.hypot(d_body[:, 0], d_body[:, 1])
+            if self._bearing.size == 0:
+                self._fov = (-math.pi / 2, math.pi / 2)
+            else:
+                self._fov = (float(np.min(self._bearing)), float(np.max(self._bearing)))
+            self._angles_rad = np.array(angles, dtype=np.float64)  # a copy: never aliased
+        rng = scan.ranges_m * self._horizontal
+        return self._bearing, rng, self._fov[0], self._fov[1]

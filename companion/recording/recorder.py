@@ -24,6 +24,7 @@ import json
 import logging
 import math
 import os
+import re
 import struct
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -150,6 +151,29 @@ def pose_from_record(obj: Mapping[str, Any]) -> PoseSample:
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise RecordingError(f"malformed /poses record {obj!r}: {exc}") from exc
+
+
+# a JSON number with a fraction or an exponent (which json reads as a float, by ``float``); an
+# integer (json reads an int: "-0" is 0, not -0.0) goes the decoder's way
+_NUM = rb"(-?(?:0|[1-9][0-9]*)(?:\.[0-9]+(?:[eE][-+]?[0-9]+)?|[eE][-+]?[0-9]+))"
+_POSE_RE = re.compile(
+    rb'\{"time_s":%s,"position_ned_m":\[%s,%s,%s\],"velocity_ned_m_s":\[%s,%s,%s\],'
+    rb'"roll_rad":%s,"pitch_rad":%s,"yaw_rad":%s\}' % ((_NUM,) * 10)
+)
+
+
+def pose_from_json(data: bytes) -> PoseSample:
+    """``pose_from_record(json.loads(data))`` for a /poses payload, the same sample: the layout
+    :func:`pose_json` writes is matched directly (its numbers in JSON's own grammar, read by
+    ``float`` as the JSON decoder reads them); anything else goes through the JSON decoder and
+    :func:`pose_from_record`, as before."""
+    m = _POSE_RE.fullmatch(data)
+    if m is None:
+        return pose_from_record(json.loads(data))
+    v = list(map(float, m.groups()))
+    # position and velocity: two halves of one array (one allocation, not two)
+    pv = np.array(v[1:7], dtype=np.float64)
+    return PoseSample(v[0], pv[0:3], pv[3:6], v[7], v[8], v[9])  # positional: cheaper
 
 
 _CAN_HEADER = struct.Struct("<IB")  # arbitration id, flags (bit 0: extended id)
@@ -297,8 +321,9 @@ class Recorder:
 
     def json(self, topic: str, obj: Mapping[str, Any], time_s: float) -> None:
         """Record a decision or an event (a JSON object)."""
-        payload = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_plain)
-        self.json_bytes(topic, payload.encode(), time_s)
+        # json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_plain), its encoder
+        # built once (dumps builds one per call)
+        self.json_bytes(topic, _JSON_ENCODER.encode(obj).encode(), time_s)
 
     def json_bytes(self, topic: str, payload: bytes, time_s: float) -> None:
         """Record a JSON object already encoded (compact UTF-8); every JSON message, :meth:`json`
@@ -380,6 +405,9 @@ def _plain(value: Any) -> Any:
     if hasattr(value, "tolist"):
         return value.tolist()
     raise TypeError(f"cannot record {type(value).__name__} as JSON")
+
+
+_JSON_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_plain)
 
 
 def recording_path(directory: str | Path, *, wall_time_s: float, prefix: str = "run") -> Path:

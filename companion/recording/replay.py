@@ -54,7 +54,7 @@ from companion.daemon.stages import bind_parameters, build_stages, encoder_scann
 from companion.errors import ConfigError, RecordingError, SelfProtectError
 from companion.recording import topics
 from companion.recording.reader import RecordedMessage, read_recording, read_tlog
-from companion.recording.recorder import decode_can_frame, pose_from_record
+from companion.recording.recorder import decode_can_frame, pose_from_json
 from companion.types import PoseSample
 from drivers.encoder.frame import EncoderDecoder, EncoderFrameFormat
 from drivers.encoder.history import TiltHistory, TiltHistoryConfig
@@ -242,6 +242,9 @@ class Replayer:
             encoder_last_s=self._encoder_last if histories else None,
             obstacle_distance_rate_hz=cfg.health.obstacle_distance_rate_hz,
         )
+        # what the replayed link sends goes nowhere and no decision depends on the autopilot's
+        # obstacle picture: replay does not build it (a quarter of its per-scan bookkeeping)
+        self.core.publish_obstacle_distance = False
         self._scanners = {sc.name: _ScannerDecoder() for sc in cfg.scanner}
         self._next_link_s = first
         self._next_tick_s = first
@@ -330,7 +333,7 @@ class Replayer:
                     result.vehicle_modes.append((t, last_mode))
             elif k == _K_POSES:
                 if poses is not None:
-                    poses.feed(pose_from_record(m.json()))
+                    poses.feed(pose_from_json(m.data))
             elif k == _K_SCANNER:
                 name, dec = kind[1], kind[2]
                 assert dec is not None

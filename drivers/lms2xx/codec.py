@@ -46,6 +46,7 @@ Role = Literal["host", "sensor"]
 
 _STX_BYTES = bytes([STX])
 _ACK_NAK = bytes([ACK, NAK])
+_U8 = np.dtype(np.uint8)  # np.frombuffer(buffer, _U8, count): keywords cost more than the call
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,8 +176,25 @@ class Lms2xxCodec:
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[Event]:
         """Take bytes from the wire; return the events they complete, in wire order."""
-        events: list[Event] = []
         buf = self._buf
+        n = len(data)
+        if (
+            not buf
+            and n > HEADER_BYTES
+            and isinstance(data, bytes | bytearray)
+            and data[0] == STX
+            and self._header(data, 0, n) == n
+        ):
+            # The common case: one whole frame in one chunk, nothing held. Judged straight from
+            # the chunk (no copy into the buffer); anything else takes the general path below.
+            frame = bytes(data)
+            crc = crc16_lms_array(np.frombuffer(frame, _U8, n - 2))
+            if crc == frame[-2] | (frame[-1] << 8):
+                self._base += n
+                self._quiet = max(0, self._quiet - n)
+                self._awaiting = 1
+                return [self._telegram(frame)]
+        events: list[Event] = []
         buf += data
         n = len(buf)
         pos = 0
@@ -209,7 +227,7 @@ class Lms2xxCodec:
             total = verdict
             if pos + total <= n:
                 frame = bytes(buf[pos : pos + total])
-                crc = crc16_lms_array(np.frombuffer(frame, dtype=np.uint8, count=total - 2))
+                crc = crc16_lms_array(np.frombuffer(frame, _U8, total - 2))
                 if crc == frame[-2] | (frame[-1] << 8):
                     events.append(self._telegram(frame))
                     pos += total
@@ -244,7 +262,7 @@ class Lms2xxCodec:
             end = min(end, self._la_heap[0][0] - base)
         return end - n
 
-    def _header(self, buf: bytearray, p: int, n: int) -> int | str | None:
+    def _header(self, buf: bytes | bytearray, p: int, n: int) -> int | str | None:
         """Total frame length of the candidate at ``p``, a reason to reject it, or None (wait)."""
         have = n - p
         if have >= 2:
@@ -270,7 +288,7 @@ class Lms2xxCodec:
         if length < 1 or length > MAX_LEN_FIELD or p + total > n:
             return 0
         frame = bytes(buf[p : p + total])
-        crc = crc16_lms_array(np.frombuffer(frame, dtype=np.uint8, count=total - 2))
+        crc = crc16_lms_array(np.frombuffer(frame, _U8, total - 2))
         return total if crc == frame[-2] | (frame[-1] << 8) else 0
 
     def _telegram(self, frame: bytes) -> Telegram:
@@ -361,7 +379,7 @@ class Lms2xxCodec:
                 continue  # behind the head: the main loop has judged it already
             a, b = start_abs - base, end_abs - base
             frame = bytes(buf[a:b])
-            crc = crc16_lms_array(np.frombuffer(frame, dtype=np.uint8, count=b - a - 2))
+            crc = crc16_lms_array(np.frombuffer(frame, _U8, b - a - 2))
             if crc == frame[-2] | (frame[-1] << 8):
                 good.append((end_abs, start_abs))
         if not good:

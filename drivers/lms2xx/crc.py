@@ -10,12 +10,22 @@ of the frame:
 
 so one table ``T[d, b]`` serves every frame length, and a CRC is one gather plus one XOR
 reduction in numpy instead of a Python loop per byte (about 5x faster on a 732-byte telegram).
+
+The codec's per-telegram CRC is the listing's loop compiled (:mod:`companion.jit`): at one
+register shift per byte it takes about half the numpy version's time on a 732-byte telegram
+(which is mostly numpy's per-call overhead: an index array, a gather, a reduction). The table
+version stays for arrays the kernel's one signature does not take (another dtype, a strided
+view).
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
+
+from companion.jit import kernel
 
 _POLY = 0x8005
 # Frames are at most 814 bytes (a 401-value scan with real-time indices); longer inputs (only
@@ -77,8 +87,33 @@ def _offsets_for(length: int) -> NDArray[np.intp]:
     return off
 
 
+# Read-only in the signature so that views of ``bytes`` (np.frombuffer) match; numba passes
+# writable arrays to it as well.
+@kernel("int64(Array(uint8, 1, 'C', readonly=True))")
+def _crc16_lms_kernel(frame: Any) -> int:  # pragma: no cover (compiled; tested against both)
+    crc = 0
+    prev = 0
+    for i in range(frame.shape[0]):
+        b = frame[i]
+        if crc & 0x8000:  # noqa: SIM108 (the listing's shape, as above)
+            crc = ((crc & 0x7FFF) << 1) ^ _POLY
+        else:
+            crc = (crc << 1) & 0xFFFF
+        crc ^= b | (prev << 8)
+        prev = b
+    return crc
+
+
 def crc16_lms_array(frame: NDArray[np.uint8]) -> int:
     """The CRC of a uint8 array (no copy); what the codec calls on its receive buffer."""
+    try:
+        return int(_crc16_lms_kernel(frame))
+    except TypeError:  # not a contiguous uint8 array: the table version takes any integers
+        return crc16_lms_table(frame)
+
+
+def crc16_lms_table(frame: NDArray[np.uint8]) -> int:
+    """:func:`crc16_lms_array` by the table ``T[d, b]`` (numpy; any integer array of bytes)."""
     length = frame.shape[0]
     off = _offsets.get(length)
     if off is None:

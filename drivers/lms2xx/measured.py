@@ -58,10 +58,25 @@ def _range_lut_m(measuring_mode: int, unit: str) -> NDArray[np.float64]:
     return lut
 
 
+@cache
+def _word_luts(measuring_mode: int, unit: str) -> tuple[NDArray[np.float64], NDArray[np.uint8]]:
+    """raw uint16 word (flags included) -> (range in metres, SpecialValue code): the two LUTs
+    above spread over every word value, so a scan is two gathers (no mask, no NaN search)."""
+    masked = np.arange(1 << 16, dtype=np.intp) & value_mask(measuring_mode)
+    range_lut = _range_lut_m(measuring_mode, unit)[masked]
+    code_lut = _code_lut(measuring_mode)[masked]
+    range_lut.flags.writeable = False
+    code_lut.flags.writeable = False
+    return range_lut, code_lut
+
+
 def decode_range_words(
     words: NDArray[np.uint16], *, unit: str, measuring_mode: int
 ) -> tuple[NDArray[np.float64], NDArray[np.uint8]]:
     """Raw B0h value words -> (range_m with NaN at special values, SpecialValue codes)."""
+    if words.dtype == np.uint16:  # what decode_measured makes: the per-scan path
+        range_lut, code_lut = _word_luts(measuring_mode, unit)
+        return range_lut[words], code_lut[words]
     masked = (words & np.uint16(value_mask(measuring_mode))).astype(np.intp)
     range_m: NDArray[np.float64] = _range_lut_m(measuring_mode, unit)[masked]
     # special values are rare: look codes up only where the range LUT gave NaN

@@ -119,15 +119,18 @@ def decode_measured(data: bytes, status: int = STATUS_OK) -> MeasuredValues:
     unit = UNIT_CODES.get(unit_code)
     if unit is None:
         raise RemoteProtocolError(f"B0h unit bits {unit_code:02b} are neither cm (00) nor mm (01)")
-    words: NDArray[np.uint16] = np.frombuffer(data, dtype=_U16, count=n, offset=2)
+    # Positional arguments, here and below: numpy and the dataclass parse keywords at a cost
+    # that shows at 75 telegrams a second (frombuffer(buffer, dtype, count, offset); the
+    # fields in MeasuredValues' order).
+    words: NDArray[np.uint16] = np.frombuffer(data, _U16, n, 2)
     return MeasuredValues(
-        words=words,
-        unit=unit,
-        partial_scan=(count >> COUNT_PARTIAL_SHIFT) & COUNT_PARTIAL_MASK,
-        interlaced=bool(count & COUNT_INTERLACED_BIT),
-        scan_index=data[-2] if extra else None,
-        telegram_index=data[-1] if extra else None,
-        status=status,
+        words,
+        unit,
+        (count >> COUNT_PARTIAL_SHIFT) & COUNT_PARTIAL_MASK,
+        bool(count & COUNT_INTERLACED_BIT),
+        data[-2] if extra else None,
+        data[-1] if extra else None,
+        status,
     )
 
 
