@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.lms2xx.codec import Discarded, Lms2xxCodec, Role, Telegram, encode_frame
-from drivers.lms2xx.crc import crc16_lms, crc16_lms_reference, crc16_lms_table
+from drivers.lms2xx.crc import crc16_lms, crc16_lms_reference
 from drivers.lms2xx.measured import encode_range_words
 from drivers.lms2xx.replies import (
     MeasuredValues,
@@ -67,12 +67,9 @@ def bench_crc() -> None:
     frame = bytes.fromhex(CAPTURE.read_text())[:-2]
     n_ref, n_fast = 2_000, 50_000
     ref = _best_rate(n_ref, lambda: [crc16_lms_reference(frame) for _ in range(n_ref)])
-    arr = np.frombuffer(frame, dtype=np.uint8)
-    table = _best_rate(n_fast, lambda: [crc16_lms_table(arr) for _ in range(n_fast)])
     fast = _best_rate(n_fast, lambda: [crc16_lms(frame) for _ in range(n_fast)])
     print(f"CRC of a {len(frame)}-byte frame: reference loop {1e6 / ref:7.1f} us ({ref:9,.0f}/s)")
-    print(f"                            table + numpy  {1e6 / table:7.1f} us ({table:9,.0f}/s)")
-    print(f"                            compiled (used) {1e6 / fast:6.1f} us ({fast:9,.0f}/s)")
+    print(f"                            compiled loop  {1e6 / fast:7.1f} us ({fast:9,.0f}/s)")
 
 
 def bench_decode() -> None:

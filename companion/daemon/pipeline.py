@@ -361,15 +361,23 @@ def scan_bearings_body(
 
     The mount's fixed orientation is applied, its tilt and offset are not: OBSTACLE_DISTANCE is a
     horizontal picture for the autopilot's own collision prevention. Returns (bearing, range,
-    fov_min, fov_max).
+    fov_min, fov_max). (The daemon keeps the geometry between scans: :class:`BodyBearings`.)
     """
-    d_body = beam_directions_scanner(scan.angles_rad) @ rotation_body_from_scanner.T
+    bearing, horizontal, fov = _beam_geometry(scan.angles_rad, rotation_body_from_scanner)
+    return bearing, scan.ranges_m * horizontal, fov[0], fov[1]
+
+
+def _beam_geometry(
+    angles_rad: F64, rotation_body_from_scanner: F64
+) -> tuple[F64, F64, tuple[float, float]]:
+    """Each beam's body bearing and horizontal factor, and the bearings' span (the field of
+    view; +-90 deg when there are no beams)."""
+    d_body = beam_directions_scanner(angles_rad) @ rotation_body_from_scanner.T
     bearing = np.arctan2(d_body[:, 1], d_body[:, 0])
     horizontal = np.hypot(d_body[:, 0], d_body[:, 1])
-    rng = scan.ranges_m * horizontal
     if bearing.size == 0:
-        return bearing, rng, -math.pi / 2, math.pi / 2
-    return bearing, rng, float(np.min(bearing)), float(np.max(bearing))
+        return bearing, horizontal, (-math.pi / 2, math.pi / 2)
+    return bearing, horizontal, (float(np.min(bearing)), float(np.max(bearing)))
 
 
 @dataclass(slots=True)
@@ -394,13 +402,9 @@ class BodyBearings:
         if known is None or not (
             angles is known or (angles.shape == known.shape and np.array_equal(angles, known))
         ):
-            d_body = beam_directions_scanner(angles) @ self.rotation_body_from_scanner.T
-            self._bearing = np.arctan2(d_body[:, 1], d_body[:, 0])
-            self._horizontal = np.hypot(d_body[:, 0], d_body[:, 1])
-            if self._bearing.size == 0:
-                self._fov = (-math.pi / 2, math.pi / 2)
-            else:
-                self._fov = (float(np.min(self._bearing)), float(np.max(self._bearing)))
+            self._bearing, self._horizontal, self._fov = _beam_geometry(
+                angles, self.rotation_body_from_scanner
+            )
             self._angles_rad = np.array(angles, dtype=np.float64)  # a copy: never aliased
         rng = scan.ranges_m * self._horizontal
         return self._bearing, rng, self._fov[0], self._fov[1]

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from companion.errors import LocalUsageError
 from drivers.lms2xx.codec import Lms2xxCodec, Telegram, encode_frame
 from drivers.lms2xx.constants import MEASURING_MODES
-from drivers.lms2xx.crc import crc16_lms_array, crc16_lms_reference, crc16_lms_table
+from drivers.lms2xx.crc import crc16_lms_array, crc16_lms_reference
 from drivers.lms2xx.measured import decode_range_words
 
 _reply = st.builds(
@@ -72,9 +72,8 @@ def test_compiled_crc_equals_the_listing(data: bytes) -> None:
     readonly = np.frombuffer(data, dtype=np.uint8)
     assert crc16_lms_array(readonly) == expected
     assert crc16_lms_array(readonly.copy()) == expected  # writable
-    assert crc16_lms_table(readonly) == expected
-    assert crc16_lms_array(readonly.astype(np.int64)) == expected  # not the kernel's dtype
-    if len(data) > 2:  # a strided view: not the kernel's layout, the table takes it
+    assert crc16_lms_array(readonly.astype(np.int64)) == expected  # converted to bytes
+    if len(data) > 2:  # a strided view: made contiguous first
         assert crc16_lms_array(readonly[::2]) == crc16_lms_reference(data[::2])
 
 
