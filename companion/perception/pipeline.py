@@ -117,11 +117,15 @@ def _estimates_kernel(
         flags[n, 0] = np.sqrt(np.maximum(trace, 0.0)) <= confident_sigma_m
         flags[n, 1] = np.sqrt(s2) < static_speed_m_s
     # insertion sort of the indices by range (stable; a few tracks, and np.argsort's stable
-    # sort takes numba a second to compile)
+    # sort takes numba a second to compile); a NaN range sorts last, as in np.argsort
     for n in range(k):
         order[n] = n
         m = n
-        while m > 0 and range_m[order[m - 1]] > range_m[n]:
+        r = range_m[n]
+        while m > 0:
+            before = range_m[order[m - 1]]
+            if not (before > r or (np.isnan(before) and not np.isnan(r))):
+                break
             order[m] = order[m - 1]
             m -= 1
         order[m] = n

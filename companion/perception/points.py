@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.errors import LocalUsageError
 from companion.jit import kernel
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, SpecialValue
@@ -302,10 +303,16 @@ def scan_to_points(
 ) -> ScanPoints:
     """Every valid return of ``scan`` as a NED point (two compiled passes over the beams)."""
     angles = np.asarray(scan.angles_rad, dtype=np.float64)
-    n = angles.shape[0]
+    ranges = writable(scan.ranges_m, np.float64)
+    n = angles.shape[0] if angles.ndim == 1 else -1
+    if n < 0 or ranges.shape != (n,) or np.shape(scan.codes) != (n,):
+        # The kernels index all three by beam without bounds checks: refuse, never read past.
+        raise LocalUsageError(
+            f"scan from {mount.name!r}: angles {angles.shape}, ranges {ranges.shape} and codes "
+            f"{np.shape(scan.codes)} must be one value per beam"
+        )
     key = angles.tobytes()
     g = _grid(angles, timing, key)
-    ranges = writable(scan.ranges_m, np.float64)
     # Only the valid returns (and the scan's middle, for visibility tests) need a pose.
     q = np.empty(n + 1)
     vidx = np.empty(n, dtype=np.intp)

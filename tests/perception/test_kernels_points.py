@@ -253,3 +253,29 @@ def test_the_kernels_are_compiled_at_import() -> None:
         "_select_kernel",
         "_fill_returns_kernel",
     } <= names
+
+
+@pytest.mark.parametrize(
+    ("n_angles", "n_ranges", "n_codes"), [(181, 2000, 2000), (10, 10, 100000), (181, 181, 180)]
+)
+def test_scan_whose_arrays_disagree_is_refused_not_read_past(
+    n_angles: int, n_ranges: int, n_codes: int
+) -> None:
+    # the kernels do not check bounds: a Scan built by hand with mismatched arrays must be
+    # refused with a clear error (the daemon counts it as a processing error), never crash
+    from companion.errors import LocalUsageError
+    from companion.perception.mount import ScannerMount
+    from companion.perception.points import scan_to_points
+    from companion.perception.timing import BeamTimingModel
+    from drivers.lms2xx.scan import Scan
+
+    scan = Scan(
+        received_s=1.0,
+        angles_rad=np.linspace(0.0, np.pi, n_angles),
+        ranges_m=np.full(n_ranges, 5.0),
+        codes=np.zeros(n_codes, dtype=np.uint8),
+        unit="cm",
+        status=0,
+    )
+    with pytest.raises(LocalUsageError, match="one value per beam"):
+        scan_to_points(scan, ScannerMount(), [], BeamTimingModel())

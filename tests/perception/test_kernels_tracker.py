@@ -364,3 +364,16 @@ def test_shortcut_pairs_written_out(seed: int) -> None:
         cost = np.round(cost)  # ties
     gate = math.inf if seed % 5 == 0 else 13.82
     assert shortcut_pairs(cost, gate) == _shortcut_plain(cost, gate)
+
+
+def test_estimates_order_puts_nan_ranges_last_as_argsort_does() -> None:
+    from companion.perception.pipeline import _estimates_kernel
+
+    X = np.zeros((4, 6))
+    X[:, 0] = [np.nan, 5.0, 3.0, 5.0]  # one track's state gone NaN; a tie at 5 m
+    P = np.tile(np.eye(6), (4, 1, 1))
+    out = (np.empty((4, 6)), np.empty((4, 6, 6)), np.empty((4, 6)), np.empty((4, 2), bool))
+    order = np.empty(4, dtype=np.int64)
+    _estimates_kernel(X, P, np.zeros(4), 0.0, 1.0, np.zeros(3), np.zeros(3), 1.0, 0.5, *out, order)
+    ranges = np.hypot(out[2][:, 0], np.hypot(out[2][:, 1], out[2][:, 2]))
+    assert order.tolist() == np.argsort(ranges, kind="stable").tolist() == [2, 1, 3, 0]
