@@ -38,11 +38,49 @@ class SimRunError(SelfProtectError):
     """A simulated flight could not be run (a process failed to start or died)."""
 
 
-def free_udp_port() -> int:
+_EPHEMERAL_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+_ports_handed_out: set[int] = set()
+_ports_lock = threading.Lock()
+
+
+def _ephemeral_low() -> int:
+    """The first port the kernel gives to sockets that do not bind one (Linux's default)."""
+    try:
+        return int(_EPHEMERAL_RANGE_FILE.read_text(encoding="ascii").split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def _bindable(port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 for a process started later to bind.
+
+    Chosen below the kernel's ephemeral range: a port found with bind(0) and released is
+    ephemeral, and the kernel may give it to any socket that sends without binding (the
+    simulator's own, started in between) before the daemon binds it, and the daemon would
+    then fail to start. Never the same port twice in this process (flights run in parallel).
+    """
+    low = _ephemeral_low()
+    first = max(1024, low - 12000)
+    with _ports_lock:
+        for _ in range(200 if low - first >= 1000 else 0):
+            port = random.randrange(first, low)
+            if port not in _ports_handed_out and _bindable(port):
+                _ports_handed_out.add(port)
+                return port
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # no room below the range
+            s.bind(("127.0.0.1", 0))
+            chosen: int = s.getsockname()[1]
+        _ports_handed_out.add(chosen)
+        return chosen
 
 
 @dataclass(slots=True)
@@ -85,6 +123,17 @@ class RunningFlight:
 
     def scenario_time_s(self) -> float:
         return time.monotonic() - self.t0_wall
+
+
+def _exited_early(what: str, code: int, log_path: Path, lines: int = 12) -> SimRunError:
+    """The error for a process that died mid-flight, with the end of its log: a CI run keeps
+    only the test's output, not the work directory."""
+    try:
+        tail = log_path.read_text(encoding="utf-8", errors="replace").splitlines()[-lines:]
+    except OSError as exc:
+        tail = [f"(log unreadable: {exc})"]
+    shown = "\n".join(f"  | {line}" for line in tail) or "  | (log empty)"
+    return SimRunError(f"the {what} exited early (code {code}); {log_path}, last lines:\n{shown}")
 
 
 def _read_ready(proc: subprocess.Popen[str], timeout_s: float) -> list[dict[str, Any]]:
@@ -220,13 +269,9 @@ def fly_realtime(
             if run.progress is not None:
                 run.progress(min(t, end_s), end_s)
             if daemon.poll() is not None and t < stop_s and not run.daemon_may_exit:
-                raise SimRunError(
-                    f"the daemon exited early (code {daemon.returncode}); see {daemon_log.name}"
-                )
+                raise _exited_early("daemon", daemon.returncode, Path(daemon_log.name))
             if sim.poll() is not None:
-                raise SimRunError(
-                    f"the simulator exited early (code {sim.returncode}); see {sim_log.name}"
-                )
+                raise _exited_early("simulator", sim.returncode, Path(sim_log.name))
             if t >= stop_s:
                 break
             time.sleep(0.05)

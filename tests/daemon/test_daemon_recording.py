@@ -12,6 +12,7 @@ import textwrap
 import time
 from pathlib import Path
 
+from companion.daemon.sim_realtime import free_udp_port
 from companion.recording import Recorder, read_recording, read_tlog, topics
 from companion.recording.recorder import decode_can_frame
 
@@ -92,18 +93,11 @@ def test_sigkilled_writer_leaves_a_readable_file(tmp_path: Path) -> None:
     assert all(m.data == m.data[:4] * 16 for m in r.messages)
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
 def test_sigkilled_daemon_leaves_a_readable_recording(tmp_path: Path) -> None:
     """A real `selfprotect run` process, fed MAVLink heartbeats at 50 Hz, SIGKILLed."""
     from pymavlink.dialects.v20 import common
 
-    port = _free_udp_port()
+    port = free_udp_port()
     rec_dir = tmp_path / "rec"
     rec_dir.mkdir()
     cfg = tmp_path / "c.toml"

@@ -96,13 +96,6 @@ class TcpCable:
                 s.close()
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
 class GroundStation:
     """A plain pymavlink parser on the simulator's ground-station link. The first time the
     vehicle shows OFFBOARD/GUIDED (self-protection in control) it calls ``on_takeover``."""
