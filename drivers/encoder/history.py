@@ -13,8 +13,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import ConfigError
+from companion.jit import kernel
 
 from .frame import TiltSample
+
+F64 = NDArray[np.float64]
+B1 = NDArray[np.bool_]
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,14 +61,43 @@ class EncoderHealth:
     reason: str  # "" when ok
 
 
+@kernel("void(float64[:], float64[:], float64[:], float64, float64, float64[:], boolean[:])")
+def _interpolate_kernel(
+    t: F64, v: F64, q: F64, max_extrapolation_s: float, max_gap_s: float, tilt: F64, ok: B1
+) -> None:  # pragma: no cover (compiled; tested against the same maths in numpy)
+    """Per query: the samples around it (numpy's searchsorted, side right, clipped to the
+    inner pairs), linear interpolation, and whether it lies inside the trusted span."""
+    n = t.shape[0]
+    for k in range(q.shape[0]):
+        x = q[k]
+        a, b = 0, n
+        while a < b:  # first index with t > x
+            m = (a + b) >> 1
+            if t[m] <= x:
+                a = m + 1
+            else:
+                b = m
+        hi = min(max(a, 1), n - 1)
+        lo = hi - 1
+        dt = t[hi] - t[lo]
+        w = (x - t[lo]) / dt if dt > 0 else 0.0
+        tilt[k] = v[lo] + w * (v[hi] - v[lo])
+        ok[k] = x >= t[0] and x <= t[n - 1] + max_extrapolation_s and dt <= max_gap_s
+
+
 class TiltHistory:
-    """Ring buffer of (receive time, tilt) samples."""
+    """Ring buffer of (receive time, tilt) samples.
+
+    Each sample is stored twice, at ``i`` and ``i + capacity``, so the samples oldest first are
+    always one contiguous slice: the per-scan interpolation reads a view instead of gathering
+    the whole ring (a 4096-sample copy per scan once the ring has wrapped).
+    """
 
     def __init__(self, config: TiltHistoryConfig | None = None) -> None:
         self.config = config or TiltHistoryConfig()
         n = self.config.capacity
-        self._t = np.zeros(n)
-        self._v = np.zeros(n)
+        self._t = np.zeros(2 * n)
+        self._v = np.zeros(2 * n)
         self._count = 0  # total accepted
         self.jumps = 0
         self.out_of_order = 0
@@ -78,8 +111,7 @@ class TiltHistory:
         if self._count <= n:
             return self._t[: self._count], self._v[: self._count]
         start = self._count % n
-        idx = (np.arange(n) + start) % n
-        return self._t[idx], self._v[idx]
+        return self._t[start : start + n], self._v[start : start + n]
 
     @property
     def last(self) -> tuple[float, float] | None:
@@ -104,9 +136,10 @@ class TiltHistory:
                 self.jumps += 1
                 self._jump_times.append(sample.time_s)
                 del self._jump_times[:-16]
-        i = self._count % self.config.capacity
-        self._t[i] = sample.time_s
-        self._v[i] = sample.tilt_rad
+        n = self.config.capacity
+        i = self._count % n
+        self._t[i] = self._t[i + n] = sample.time_s
+        self._v[i] = self._v[i + n] = sample.tilt_rad
         self._count += 1
         return not is_jump
 
@@ -119,16 +152,13 @@ class TiltHistory:
         ``max_extrapolation_s``, between samples more than ``max_gap_s`` apart, or across a jump.
         """
         t, v = self._ordered()
-        q = np.asarray(times_s, dtype=np.float64)
+        q = np.ascontiguousarray(times_s, dtype=np.float64).reshape(-1)
         if t.shape[0] < 2:
             return np.zeros_like(q), np.zeros(q.shape, dtype=bool)
-        hi = np.clip(np.searchsorted(t, q, side="right"), 1, t.shape[0] - 1)
-        lo = hi - 1
-        dt = t[hi] - t[lo]
-        w = np.where(dt > 0, (q - t[lo]) / np.where(dt > 0, dt, 1.0), 0.0)
-        tilt = v[lo] + w * (v[hi] - v[lo])
         cfg = self.config
-        ok = (q >= t[0]) & (q <= t[-1] + cfg.max_extrapolation_s) & (dt <= cfg.max_gap_s)
+        tilt = np.empty_like(q)
+        ok = np.empty(q.shape, dtype=bool)
+        _interpolate_kernel(t, v, q, cfg.max_extrapolation_s, cfg.max_gap_s, tilt, ok)
         for tj in self._jump_times:
             # The sample before a jump and the jump sample are from different "zeros": no
             # interpolation across it, and a hold afterwards while it may still be settling.
