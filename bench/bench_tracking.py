@@ -11,7 +11,10 @@ Targets (issue 5): velocity RMS <= 0.25 m/s, position RMS <= 0.10 m, <= 1 ms med
 Per-scan cost (issue 6): ``stream_run`` feeds a 75 scans/s stream of 361-value scans of ten
 balls (each scan cast at its own beam times) and reports the median CPU time of
 ``Perception.process_scan`` and of its stages; target <= 0.35 ms per scan. (Issue-6 work on
-perception: ``timing_run``'s median went from 0.83 to ~0.5 ms CPU on the shared 2-core dev VM.)
+perception: ``timing_run``'s median went from 0.83 to ~0.5 ms CPU on the shared 2-core dev VM;
+then kernels, and the Python around them (no Measurement objects per scan, the tracks' state
+kept stacked): ``stream_run``'s median from 0.175 to ~0.10 ms, segmentation 44 -> 11 us,
+tracking 106 -> 65 us, snapshot 52 -> 45 us.)
 The p99 of the same stream is printed for information, and ``nodding_run`` times the ten balls
 seen by a nodding mount (+-4 deg at 1 Hz), where tilted scan planes make most tracks
 sphere-like: the cost of the sphere-cut height model (arc fits, sphere_centre_from_cut).

@@ -300,29 +300,22 @@ def position_velocity_at(
 ) -> tuple[F64, F64, bool]:
     """:func:`interpolate_poses` at one time, position and velocity only (no arrays of times,
     no rotations): (position_ned_m, velocity_ned_m_s, ok). In Python floats (the same
-    operations, in the same order, as on 3-vectors: each array call costs more than these)."""
+    operations, in the same order, as on 3-vectors: each array call costs more than these),
+    from the samples' cached rows (:func:`_sample_row`: the scan before converted most)."""
     n = len(samples)
     if n == 0:
         return np.zeros(3), np.zeros(3), False
     hi = min(max(bisect.bisect_right(samples, time_s, key=_time), 1), n - 1) if n > 1 else 0
     lo = max(hi - 1, 0)
-    s_lo, s_hi, s_last = samples[lo], samples[hi], samples[-1]
-    p_lo, v_lo = _vec3(s_lo.position_ned_m), _vec3(s_lo.velocity_ned_m_s)
-    dt = s_hi.time_s - s_lo.time_s
-    w = min(max((time_s - s_lo.time_s) / dt, 0.0), 1.0) if dt > 0 else 0.0
-    p_hi, v_hi = _vec3(s_hi.position_ned_m), _vec3(s_hi.velocity_ned_m_s)
-    p = [a + w * (b - a) for a, b in zip(p_lo, p_hi, strict=True)]
-    v = [a + w * (b - a) for a, b in zip(v_lo, v_hi, strict=True)]
-    beyond = max(time_s - s_last.time_s, 0.0)
+    # rows: time, position (3), velocity (3), attitude (3)
+    r_lo, r_hi = _sample_row(samples[lo]), _sample_row(samples[hi])
+    dt = r_hi[0] - r_lo[0]
+    w = min(max((time_s - r_lo[0]) / dt, 0.0), 1.0) if dt > 0 else 0.0
+    p = [a + w * (b - a) for a, b in zip(r_lo[1:4], r_hi[1:4], strict=True)]
+    v = [a + w * (b - a) for a, b in zip(r_lo[4:7], r_hi[4:7], strict=True)]
+    r_last = _sample_row(samples[-1])
+    beyond = max(time_s - r_last[0], 0.0)
     if beyond > 0:
-        p = [a + beyond * b for a, b in zip(p, _vec3(s_last.velocity_ned_m_s), strict=True)]
+        p = [a + beyond * b for a, b in zip(p, r_last[4:7], strict=True)]
     ok = time_s >= samples[0].time_s - 1e-9 and beyond <= max_extrapolation_s
     return np.array(p), np.array(v), ok
-
-
-def _vec3(v: Sequence[float] | F64) -> list[float]:
-    """A 3-vector (array of any shape holding three, or a sequence) as three Python floats."""
-    if isinstance(v, np.ndarray):
-        out: list[float] = v.astype(np.float64, copy=False).reshape(3).tolist()
-        return out
-    return [float(x) for x in v]

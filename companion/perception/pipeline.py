@@ -23,9 +23,10 @@ from .geometry import position_velocity_at
 from .mount import ScannerMount
 from .points import ScanPoints, scan_to_points
 from .segmentation import Measurement, SegmentationConfig, segment_scan
+from .slots import positional_constructor
 from .snapshot import PerceptionSnapshot, PerceptionStatus, TrackEstimate, new_track_estimate
 from .timing import BeamTimingModel
-from .tracker import Track, Tracker, TrackerConfig, TrackStatus, _predict_kernel
+from .tracker import Tracker, TrackerConfig, TrackStatus, _predict_kernel
 
 F64 = NDArray[np.float64]
 _MEASURED = int(SpecialValue.MEASURED)
@@ -57,7 +58,8 @@ class ScanResult:
     accepted: bool
     reason: str  # why it was rejected ("" when accepted)
     n_points: int
-    measurements: tuple[Measurement, ...]
+    # segmentation.Measurements (the objects built when first read) or ()
+    measurements: Sequence[Measurement]
     associations: tuple[tuple[int, int], ...]  # (track_id, measurement index)
     points: ScanPoints | None = None
 
@@ -97,7 +99,8 @@ def _estimates_kernel(
     tracker._predict_kernel), each relative to the vehicle (rel: [p - p_veh, v - v_veh]),
     flags [confident, static]: sqrt(trace of the position covariance) (which bounds its
     largest axis from above) within ``confident_sigma_m``, speed over ground below
-    ``static_speed_m_s``; ``order``: by range, nearest first (stable: ties keep their order)."""
+    ``static_speed_m_s``; ``order``: by range, nearest first (stable: ties keep their order),
+    and Xp, Pp, rel, flags are written in that order (row n is track order[n])."""
     k = X.shape[0]
     dt = np.empty(k)
     for n in range(k):
@@ -129,6 +132,17 @@ def _estimates_kernel(
             order[m] = order[m - 1]
             m -= 1
         order[m] = n
+    # the outputs nearest first, so the caller walks them in step with the sorted tracks
+    Xt, Pt, relt, flt = Xp.copy(), Pp.copy(), rel.copy(), flags.copy()
+    for n in range(k):
+        o = order[n]
+        Xp[n] = Xt[o]
+        Pp[n] = Pt[o]
+        rel[n] = relt[o]
+        flags[n] = flt[o]
+
+
+_new_snapshot = positional_constructor(PerceptionSnapshot)
 
 
 class Perception:
@@ -200,68 +214,83 @@ class Perception:
         tilt_problem = st.mount.tilt.problem(scan.received_s)
         if tilt_problem:
             return self._reject(st, tilt_problem, points)
-        n_valid = int(np.count_nonzero(scan.codes == _MEASURED))  # scan.valid, minus the enum
-        if points.n_untimed > 0.5 * max(n_valid, 1):
-            return self._reject(
-                st,
-                f"{points.n_untimed} of {n_valid} returns without tilt or pose at their time",
-                points,
-            )
+        if points.n_untimed:  # (none untimed: no need to count the valid returns)
+            n_valid = int(np.count_nonzero(scan.codes == _MEASURED))  # scan.valid, minus the enum
+            if points.n_untimed > 0.5 * max(n_valid, 1):
+                return self._reject(
+                    st,
+                    f"{points.n_untimed} of {n_valid} returns without tilt or pose at their time",
+                    points,
+                )
         seg_cfg = cfg.segmentation
         if ground_down_m is not None:
             seg_cfg = dataclasses.replace(seg_cfg, ground_down_m=ground_down_m)
         measurements = segment_scan(points, seg_cfg)
-        angles = np.asarray(scan.angles_rad, dtype=np.float64)
-        assoc = self.tracker.process(measurements, points, float(angles.min()), float(angles.max()))
+        # (the angles' extremes come with the points, computed once per angle grid)
+        assoc = self.tracker.process(
+            measurements, points, points.angle_min_rad, points.angle_max_rad
+        )
         st.last_accepted_s = scan.received_s
         st.problem = ""
         return ScanResult(
-            True, "", points.points_ned_m.shape[0], tuple(measurements), tuple(assoc), points
+            True, "", points.points_ned_m.shape[0], measurements, tuple(assoc), points
         )
 
     def _estimates(
-        self, chosen: list[Track], now_s: float, p_veh: F64, v_veh: F64
+        self, chosen: list[int], now_s: float, p_veh: F64, v_veh: F64
     ) -> tuple[TrackEstimate, ...]:
-        """The chosen tracks predicted to ``now_s`` (_estimates_kernel), nearest first."""
+        """The tracks ``chosen`` (indices into tracker.tracks) predicted to ``now_s``
+        (_estimates_kernel), nearest first."""
         k = len(chosen)
         if k == 0:
             return ()
         tcfg = self.config.tracker
+        tracks = self.tracker.tracks
+        X, P = self.tracker.stacked_state()  # (the tracks' own rows: read, not written)
+        if k < len(tracks):
+            idx = np.array(chosen, dtype=np.int64)
+            X, P = X[idx], P[idx]
+        trs = [tracks[i] for i in chosen]
         Xp, Pp, rel = np.empty((k, 6)), np.empty((k, 6, 6)), np.empty((k, 6))
         flags, order = np.empty((k, 2), dtype=np.bool_), np.empty(k, dtype=np.int64)
         _estimates_kernel(
-            np.array([tr.x for tr in chosen], dtype=np.float64),
-            np.array([tr.P for tr in chosen], dtype=np.float64),
-            np.array([tr.time_s for tr in chosen], dtype=np.float64), float(now_s),
+            X, P, np.array([tr.time_s for tr in trs], dtype=np.float64), float(now_s),
             tcfg.accel_noise_m2_s3, np.array(p_veh, np.float64), np.array(v_veh, np.float64),
             tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags, order,
         )  # fmt: skip
-        # Each field's rows as views in one call per field (iterating a stacked array), instead
-        # of an index expression per track and field.
-        pos, vel = list(Xp[:, 0:3]), list(Xp[:, 3:6])
-        p_rel, v_rel = list(rel[:, 0:3]), list(rel[:, 3:6])
-        pos_cov, vel_cov, cov = list(Pp[:, 0:3, 0:3]), list(Pp[:, 3:6, 3:6]), list(Pp)
-        fl = flags.tolist()
+        # The kernel's rows are nearest first: each field's rows as views by iterating the
+        # stacked array, in step with the tracks in that order (no index per track and field).
         # Positional, in TrackEstimate's field order, without the frozen __init__ (keywords
         # cost a third more per track, the frozen __init__ more again).
         return tuple(
             new_track_estimate(
                 tr.track_id,
-                pos[n],
-                p_rel[n],
-                vel[n],
-                v_rel[n],
+                pos,
+                p_rel,
+                vel,
+                v_rel,
                 tr.radius_m(),
-                pos_cov[n],
-                vel_cov[n],
-                cov[n],
+                pos_cov,
+                vel_cov,
+                cov,
                 now_s - tr.born_s,
                 now_s - tr.last_update_s,
                 tr.updates,
-                fl[n][0],
-                fl[n][1],
+                confident,
+                static,
             )
-            for n, tr in ((n, chosen[n]) for n in order.tolist())
+            for tr, pos, p_rel, vel, v_rel, pos_cov, vel_cov, cov, (confident, static) in zip(
+                [trs[n] for n in order.tolist()],
+                Xp[:, 0:3],
+                rel[:, 0:3],
+                Xp[:, 3:6],
+                rel[:, 3:6],
+                Pp[:, 0:3, 0:3],
+                Pp[:, 3:6, 3:6],
+                Pp,
+                flags.tolist(),
+                strict=True,
+            )
         )
 
     def snapshot(self, now_s: float, poses: Sequence[PoseSample]) -> PerceptionSnapshot:
@@ -283,22 +312,24 @@ class Perception:
             reasons.append("no vehicle pose at the snapshot time")
         coasting = tentative = 0
         chosen = []
-        for tr in self.tracker.tracks:
+        for i, tr in enumerate(self.tracker.tracks):
             if tr.status is TrackStatus.TENTATIVE:
                 tentative += 1
             elif now_s - tr.last_update_s > tcfg.stale_after_s:
                 coasting += 1
             else:
-                chosen.append(tr)
+                chosen.append(i)
         fresh = self._estimates(chosen, now_s, p_veh, v_veh)
         status = PerceptionStatus.UNKNOWN if reasons else PerceptionStatus.OK
-        return PerceptionSnapshot(
-            time_s=now_s,
-            status=status,
-            reason="; ".join(reasons),
-            tracks=fresh,
-            vehicle_position_ned_m=p_veh,
-            vehicle_velocity_ned_m_s=v_veh,
-            coasting=coasting,
-            tentative=tentative,
+        # Positional, in PerceptionSnapshot's field order (one per scan, without the frozen
+        # __init__'s cost).
+        return _new_snapshot(
+            now_s,  # time_s
+            status,
+            "; ".join(reasons),  # reason
+            fresh,  # tracks
+            p_veh,  # vehicle_position_ned_m
+            v_veh,  # vehicle_velocity_ned_m_s
+            coasting,
+            tentative,
         )

@@ -28,6 +28,7 @@ from drivers.lms2xx.scan import Scan, SpecialValue
 
 from .geometry import _interp_pose_kernel, pose_rows, rot_y, writable
 from .mount import FixedTilt, ScannerMount
+from .slots import positional_constructor
 from .timing import BeamTimingModel
 
 F64 = NDArray[np.float64]
@@ -62,6 +63,8 @@ class _Grid:
     cos_a: F64  # (n,)
     step_rad: float  # signed angle step
     mid: int  # the middle beam
+    angle_min_rad: float  # the angles' extremes (the tracker's visibility tests)
+    angle_max_rad: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,7 +91,8 @@ def _grid(angles: F64, timing: BeamTimingModel, key: bytes) -> _Grid:
     lag = timing.beam_lags_s(angles)  # beam times = scan end - lag, as beam_times_s
     # Scans are evenly spaced in angle (PROTOCOL.md): the step from the ends.
     step = float(angles[-1] - angles[0]) / (n - 1) if n > 1 else math.radians(0.5)
-    g = _Grid(lag, np.sin(angles), np.cos(angles), step, n // 2)
+    lo, hi = (float(angles.min()), float(angles.max())) if n else (math.nan, math.nan)
+    g = _Grid(lag, np.sin(angles), np.cos(angles), step, n // 2, lo, hi)
     if len(_GRIDS) >= _CACHE_SIZE:
         _GRIDS.clear()
     _GRIDS[(key, timing)] = g
@@ -117,10 +121,16 @@ class ScanPoints:
     # (columns 0:3 point, 3 range, 4:7 plane normal, 7:10 origin, 10 time, 11 beam index);
     # scan_to_points fills this buffer and the fields above are views of it.
     columns: F64 | None = None
+    # the scan's smallest and largest beam angle (scanner frame; NaN when not known)
+    angle_min_rad: float = math.nan
+    angle_max_rad: float = math.nan
 
     @property
     def empty(self) -> bool:
         return bool(self.points_ned_m.shape[0] == 0)
+
+
+_new_scan_points = positional_constructor(ScanPoints)
 
 
 def _fixed_directions(key: bytes, g: _Grid, tilt_deg: float, R_m: F64) -> _FixedDirections:
@@ -351,22 +361,25 @@ def scan_to_points(
     )  # fmt: skip
     if m < k:
         buf, idx = buf[:m], idx[:m]
-    return ScanPoints(
-        scanner=mount.name,
-        points_ned_m=buf[:, 0:3],
-        origin_ned_m=buf[:, 7:10],
-        plane_normal_ned=buf[:, 4:7],
-        time_s=buf[:, 10],
-        range_m=buf[:, 3],
-        beam_index=idx,
-        angle_step_rad=abs(g.step_rad),
-        n_beams=n,
-        n_blind=blind,
-        n_untimed=k - m,
-        scan_mid_s=mid,
-        R_ned_from_scanner_mid=mid_out[0:3],
-        origin_mid_ned_m=mid_out[3],
-        columns=buf,
+    # Positional, in ScanPoints' field order (one per scan: the frozen __init__ costs twice).
+    return _new_scan_points(
+        mount.name,  # scanner
+        buf[:, 0:3],  # points_ned_m
+        buf[:, 7:10],  # origin_ned_m
+        buf[:, 4:7],  # plane_normal_ned
+        buf[:, 10],  # time_s
+        buf[:, 3],  # range_m
+        idx,  # beam_index
+        abs(g.step_rad),  # angle_step_rad
+        n,  # n_beams
+        blind,  # n_blind
+        k - m,  # n_untimed
+        mid,  # scan_mid_s
+        mid_out[0:3],  # R_ned_from_scanner_mid
+        mid_out[3],  # origin_mid_ned_m
+        buf,  # columns
+        g.angle_min_rad,
+        g.angle_max_rad,
     )
 
 

@@ -28,14 +28,18 @@ which the tracker accumulates over a sweep, or, for a sphere-like track, from th
 plane (``plane_normal_ned``) and the cut circle's own radius, fitted to the returns' arc in the
 plane (``measurement_arcs``, from ``points_uv_m``) give the centre's offset from the plane
 (tracker.sphere_centre_from_cut).
+
+segment_scan computes every segment in one compiled pass; what it returns (``Measurements``)
+is those rows stacked (``MeasurementArrays``, what the tracker reads), and the Measurement
+objects are built from the same rows only when someone asks for them (tests, tools).
 """
 
 from __future__ import annotations
 
-import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -180,9 +184,9 @@ def _new_measurement(
     return m
 
 
-@dataclass(frozen=True, slots=True)
-class MeasurementArrays:
-    """One scan's measurements stacked, as the tracker computes with them (M measurements)."""
+class MeasurementArrays(NamedTuple):
+    """One scan's measurements stacked, as the tracker computes with them (M measurements).
+    (A NamedTuple: made once per scan, at less than half a frozen dataclass's cost.)"""
 
     time_s: F64  # (M,)
     center_ned_m: F64  # (M, 3)
@@ -198,6 +202,12 @@ class MeasurementArrays:
     normal_ned: F64  # (M, 3) the scan plane's unit normal (zero when unknown)
     inplane_var_m2: F64  # (M,)
     occluded: NDArray[np.bool_]  # (M,)
+    # The returns, measurement n's in rows offsets[n]:offsets[n + 1] (none without them):
+    # points_ne_m's rows (the circle fits) and points_uv_m's (the arc fits).
+    points_ne_m: F64  # (N, 2)
+    ne_offsets: NDArray[np.int64]  # (M + 1,)
+    points_uv_m: F64  # (N', 2)
+    uv_offsets: NDArray[np.int64]  # (M + 1,)
 
     @staticmethod
     def of(measurements: Sequence[Measurement]) -> MeasurementArrays:
@@ -215,6 +225,8 @@ class MeasurementArrays:
         ]
         k = len(ms)
         normal = [m.plane_normal_ned if m.plane_normal_ned is not None else np.zeros(3) for m in ms]
+        pts_ne, ne_offsets = _stacked_returns([m.points_ne_m for m in ms])
+        pts_uv, uv_offsets = _stacked_returns([m.points_uv_m for m in ms])
         return MeasurementArrays(
             time_s=np.array([m.time_s for m in ms], dtype=np.float64),
             center_ned_m=np.array([m.center_ned_m for m in ms], dtype=np.float64).reshape(k, 3),
@@ -230,13 +242,116 @@ class MeasurementArrays:
             normal_ned=np.array(normal, dtype=np.float64).reshape(k, 3),
             inplane_var_m2=np.array([m.inplane_var_m2 for m in ms], dtype=np.float64),
             occluded=np.array([m.occluded for m in ms], dtype=bool),
+            points_ne_m=pts_ne,
+            ne_offsets=ne_offsets,
+            points_uv_m=pts_uv,
+            uv_offsets=uv_offsets,
         )
 
 
-class Measurements(list[Measurement]):
-    """What segment_scan returns: the Measurement objects, and ``arrays``, the same stacked."""
+def _stacked_returns(per_measurement: list[F64 | None]) -> tuple[F64, NDArray[np.int64]]:
+    """Measurements' returns (each (k, 2) or None) in one (N, 2) array, and their offsets."""
+    rows = [np.asarray(q)[:, 0:2] for q in per_measurement if q is not None]
+    sizes = [0 if q is None else q.shape[0] for q in per_measurement]
+    offsets = np.zeros(len(sizes) + 1, dtype=np.int64)
+    np.cumsum(sizes, out=offsets[1:])
+    pts = np.concatenate(rows).astype(np.float64) if rows else np.zeros((0, 2))
+    return pts, offsets
 
-    arrays: MeasurementArrays
+
+class Measurements(Sequence[Measurement]):
+    """What segment_scan returns: ``arrays``, the measurements stacked (all the tracker reads),
+    and the Measurement objects, built from the same rows when first asked for. In flight
+    nobody reads the objects, and seven frozen objects of 19 fields a scan were a fifth of
+    ``process_scan``; tests, tools and ``ScanResult.measurements`` get the same objects as
+    before, on demand."""
+
+    __slots__ = ("_items", "_rows", "_scanner", "arrays")
+
+    def __init__(self, arrays: MeasurementArrays, rows: F64 | None = None, scanner: str = ""):
+        self.arrays = arrays
+        self._rows = rows  # segment_scan's per-segment rows (None: no measurements)
+        self._scanner = scanner
+        self._items: list[Measurement] | None = None
+
+    def _objects(self) -> list[Measurement]:
+        if self._items is None:
+            rows = self._rows
+            self._items = [] if rows is None else _measurement_objects(self.arrays, rows,
+                                                                       self._scanner)  # fmt: skip
+        return self._items
+
+    def __len__(self) -> int:
+        return int(self.arrays.time_s.shape[0])
+
+    @overload
+    def __getitem__(self, index: int) -> Measurement: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> list[Measurement]: ...
+
+    def __getitem__(self, index: int | slice) -> Measurement | list[Measurement]:
+        return self._objects()[index]
+
+    def __iter__(self) -> Iterator[Measurement]:
+        return iter(self._objects())
+
+    def __eq__(self, other: object) -> bool:
+        """Equal to a list or tuple of the same measurements (as the list it used to be)."""
+        if isinstance(other, Measurements | list | tuple):
+            return self._objects() == list(other)
+        return NotImplemented
+
+    __hash__ = None  # type: ignore[assignment]  # (mutable-like: compared by contents)
+
+    def __repr__(self) -> str:
+        return f"Measurements({self._objects()!r})"
+
+
+def _measurement_objects(arr: MeasurementArrays, seg: F64, scanner: str) -> list[Measurement]:
+    """segment_scan's Measurement objects from its rows (fields as views of them)."""
+    k_n = seg.shape[0]
+    vecs = seg[:, 0:18].reshape(k_n, 6, 3)
+    p_ne, uv = arr.points_ne_m, arr.points_uv_m
+    offsets = arr.ne_offsets.tolist()
+    out = []
+    # Python scalars once, not numpy scalars per field; rows as views by iteration.
+    for n, ((t_k, rho_k, near_k, rng_k, dmin_k, dmax_k, vin_k), occ_k, v_k, cov_k) in enumerate(
+        zip(
+            seg[:, 22:29].tolist(),
+            arr.occluded.tolist(),
+            vecs,
+            arr.horizontal_cov_m2,
+            strict=True,
+        )
+    ):
+        center_k, centroid_k, origin_k, los_k, near_point_k, normal_k = v_k
+        s_k, e_k = offsets[n], offsets[n + 1]
+        # Positional, in the field order (keywords cost a third more per measurement).
+        out.append(
+            _new_measurement(
+                t_k,  # time_s
+                center_k,  # center_ned_m
+                cov_k,  # horizontal_cov_m2
+                rho_k,  # radius_m
+                e_k - s_k,  # n_points
+                scanner,
+                rng_k,  # range_m
+                dmin_k,  # down_min_m
+                dmax_k,  # down_max_m
+                occ_k,  # occluded
+                centroid_k,  # centroid_ned_m
+                origin_k,  # origin_ned_m
+                los_k,  # los_ned
+                near_k,  # near_depth_m
+                p_ne[s_k:e_k],  # points_ne_m
+                near_point_k,  # near_point_ned_m
+                normal_k,  # plane_normal_ned
+                vin_k,  # inplane_var_m2
+                uv[s_k:e_k],  # points_uv_m
+            )
+        )
+    return out
 
 
 def measurement_arrays(measurements: Sequence[Measurement]) -> MeasurementArrays:
@@ -454,8 +569,8 @@ def _segments_kernel(
 
 
 def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
-    """All obstacle measurements of one scan (one compiled pass, _segments_kernel; then the
-    Measurement objects from its rows)."""
+    """All obstacle measurements of one scan (one compiled pass, _segments_kernel): their
+    stacked arrays, views of its rows; the Measurement objects from the same rows on demand."""
     n = points.points_ned_m.shape[0]
     if n == 0:
         return _no_measurements()
@@ -474,11 +589,11 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     cols = writable(cols, np.float64)
     seg = np.empty((n, _SEG_W))
     per_return = np.empty((2, n, 2))
-    starts = np.empty(n, dtype=np.intp)
+    starts = np.empty(n + 1, dtype=np.intp)  # (+ 1: the end of the last segment's returns)
     counts = np.empty(n, dtype=np.intp)
     occ = np.empty(n, dtype=np.bool_)
     step = points.angle_step_rad
-    k_n, _ = _segments_kernel(
+    k_n, n_ret = _segments_kernel(
         cols, cfg.ground_down_m - cfg.ground_band_m, cfg.gap_m, cfg.gap_beams, step,
         cfg.max_segment_m, cfg.min_points, cfg.range_sigma_m, seg, per_return, starts, counts,
         occ,
@@ -486,63 +601,27 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     if k_n == 0:
         return _no_measurements()
     seg = seg[:k_n]
-    vecs = seg[:, 0:18].reshape(k_n, 6, 3)
-    cov = seg[:, 18:22].reshape(k_n, 2, 2)
-    occluded = occ[:k_n]
-    p_ne, uv = per_return[0], per_return[1]
-    out = Measurements()
-    scanner = points.scanner
-    # Python scalars once, not numpy scalars per field; rows as views by iteration.
-    for (t_k, rho_k, near_k, rng_k, dmin_k, dmax_k, vin_k), s_k, c_k, occ_k, v_k, cov_k in zip(
-        seg[:, 22:29].tolist(),
-        starts[:k_n].tolist(),
-        counts[:k_n].tolist(),
-        occluded.tolist(),
-        vecs,
-        cov,
-        strict=True,
-    ):
-        center_k, centroid_k, origin_k, los_k, near_point_k, normal_k = v_k
-        e_k = s_k + c_k
-        # Positional, in the field order (keywords cost a third more per measurement).
-        out.append(
-            _new_measurement(
-                t_k,  # time_s
-                center_k,  # center_ned_m
-                cov_k,  # horizontal_cov_m2
-                rho_k,  # radius_m
-                c_k,  # n_points
-                scanner,
-                rng_k,  # range_m
-                dmin_k,  # down_min_m
-                dmax_k,  # down_max_m
-                occ_k,  # occluded
-                centroid_k,  # centroid_ned_m
-                origin_k,  # origin_ned_m
-                los_k,  # los_ned
-                near_k,  # near_depth_m
-                p_ne[s_k:e_k],  # points_ne_m
-                near_point_k,  # near_point_ned_m
-                normal_k,  # plane_normal_ned
-                vin_k,  # inplane_var_m2
-                uv[s_k:e_k],  # points_uv_m
-            )
-        )
-    out.arrays = MeasurementArrays(
+    starts[k_n] = n_ret  # kept segments' returns are contiguous, in order
+    offsets = starts[: k_n + 1]
+    arrays = MeasurementArrays(
         time_s=seg[:, 22],
         center_ned_m=seg[:, 0:3],
         near_ne_m=seg[:, 12:14],
         los_ne=seg[:, 9:11],
         radius_m=seg[:, 23],
-        horizontal_cov_m2=cov,
+        horizontal_cov_m2=seg[:, 18:22].reshape(k_n, 2, 2),
         down_min_m=seg[:, 26],
         down_max_m=seg[:, 27],
         near_down_m=seg[:, 14],
         normal_ned=seg[:, 15:18],
         inplane_var_m2=seg[:, 28],
-        occluded=occluded,
+        occluded=occ[:k_n],
+        points_ne_m=per_return[0],
+        ne_offsets=offsets,
+        points_uv_m=per_return[1],
+        uv_offsets=offsets,
     )
-    return out
+    return Measurements(arrays, seg, points.scanner)
 
 
 # fit_arcs: a fit with a standard deviation above this fraction of its radius gets an infinite
@@ -700,27 +779,28 @@ def measurement_arcs(
     """:func:`fit_arcs` of these measurements' returns (``points_uv_m``): the cut circles'
     radii and their variances (NaN without enough returns; infinite for an arc too shallow to
     give the radius, see fit_arcs)."""
-    k = len(measurements)
-    uvs = [q for q in (m.points_uv_m for m in measurements) if q is not None and q.shape[0]]
-    if not uvs:
-        return np.full(k, np.nan), np.full(k, np.nan)
-    sizes = [q.shape[0] for q in uvs]
-    uv = np.concatenate(uvs)
-    starts = np.array(list(itertools.accumulate(sizes[:-1], initial=0)), dtype=np.intp)
-    r_has, var_has = fit_arcs(uv[:, 0], uv[:, 1], starts, np.ones(len(uvs), bool),
-                              min_points, sigma_m)  # fmt: skip
-    if len(uvs) == k:
-        return r_has, var_has
-    has = np.array([m.points_uv_m is not None and m.points_uv_m.shape[0] > 0 for m in measurements])
-    r, var = np.full(k, np.nan), np.full(k, np.nan)
-    r[has], var[has] = r_has, var_has
-    return r, var
+    arr = measurement_arrays(measurements)
+    return arcs_of(arr, np.arange(len(measurements), dtype=np.int64), min_points, sigma_m)
+
+
+def arcs_of(
+    arr: MeasurementArrays, which: NDArray[np.int64], min_points: int = 4, sigma_m: float = 0.03
+) -> tuple[F64, F64]:
+    """:func:`measurement_arcs` of the measurements ``which`` (indices, any order) from their
+    stacked returns: (radii, variances) in the order of ``which``. Every measurement is fitted
+    (each fit reads only its own returns, and one compiled pass over a scan's few segments
+    costs less than selecting them first), then the asked ones picked."""
+    m = arr.uv_offsets.shape[0] - 1
+    if which.shape[0] == 0 or m == 0:
+        return np.full(which.shape[0], np.nan), np.full(which.shape[0], np.nan)
+    uv = arr.points_uv_m[: int(arr.uv_offsets[m])]
+    r, var = fit_arcs(uv[:, 0], uv[:, 1], arr.uv_offsets[:m], np.ones(m, dtype=np.bool_),
+                      min_points, sigma_m)  # fmt: skip
+    return r[which], var[which]
 
 
 def _no_measurements() -> Measurements:
-    out = Measurements()
-    out.arrays = _NO_ARRAYS
-    return out
+    return Measurements(_NO_ARRAYS)
 
 
 # One scan's worth of nothing, stacked (shared: a scan of sky is common in flight and twelve

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import fields
-from typing import Any
+from typing import Any, TypeVar
 
 Setter = Callable[[Any, Any], None]
+T = TypeVar("T")
 
 
 def slot_setters(cls: type, names: tuple[str, ...]) -> tuple[Setter, ...]:
@@ -27,3 +28,18 @@ def slot_setters(cls: type, names: tuple[str, ...]) -> tuple[Setter, ...]:
             f"the class has {have}"
         )
     return tuple(cls.__dict__[name].__set__ for name in names)
+
+
+def positional_constructor(cls: type[T]) -> Callable[..., T]:
+    """``cls(*values)`` (all fields, by position in field order) through the slots' setters:
+    the same instance as the frozen ``__init__`` makes, at about half its cost."""
+    setters = slot_setters(cls, tuple(f.name for f in fields(cls)))  # type: ignore[arg-type]
+    new = object.__new__
+
+    def construct(*values: Any) -> T:
+        obj: T = new(cls)
+        for set_field, value in zip(setters, values, strict=True):
+            set_field(obj, value)
+        return obj
+
+    return construct

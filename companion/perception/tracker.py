@@ -35,13 +35,18 @@ Compiled (companion.jit): per scan, the gate of every track against every segmen
 (_gated_costs_kernel), the prediction of the matched pairs and the choice of their height model
 (_pairs_predict_kernel), and their circle fits, sphere-cut centres and Kalman updates
 (_pairs_update_kernel) each run as one kernel; the bookkeeping (bands, radii, M-of-N) stays in
-Python on the Track objects.
+Python on the Track objects. The tracker reads a scan's measurements stacked (segmentation's
+MeasurementArrays, never the Measurement objects), and the tracks' x and P are rows of one
+stacked pair of arrays (``Tracker.stacked_state``) that the update writes into, so the state is
+not gathered from the tracks again for every scan and snapshot.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import NamedTuple
@@ -54,7 +59,7 @@ from companion.jit import kernel
 
 from .assignment import assign
 from .points import ScanPoints
-from .segmentation import Measurement, MeasurementArrays, measurement_arcs, measurement_arrays
+from .segmentation import Measurement, MeasurementArrays, arcs_of, measurement_arrays
 
 F64 = NDArray[np.float64]
 _H = np.hstack([np.eye(3), np.zeros((3, 3))])
@@ -354,14 +359,21 @@ def height_band(tr: Track, m: Measurement, window_s: float) -> tuple[float, floa
     The band is the lowest and highest NED down over the window, kept as two monotonic
     deques (sliding-window minimum and maximum, O(1) per measurement).
     """
+    return _add_to_band(tr, m.time_s, m.down_min_m, m.down_max_m, window_s)
+
+
+def _add_to_band(
+    tr: Track, time_s: float, down_min_m: float, down_max_m: float, window_s: float
+) -> tuple[float, float]:
+    """:func:`height_band` of a measurement's time and heights (the tracker's stacked rows)."""
     lows, highs = tr.band_lows, tr.band_highs
-    while lows and lows[-1][1] >= m.down_min_m:
+    while lows and lows[-1][1] >= down_min_m:
         lows.pop()
-    lows.append((m.time_s, m.down_min_m))
-    while highs and highs[-1][1] <= m.down_max_m:
+    lows.append((time_s, down_min_m))
+    while highs and highs[-1][1] <= down_max_m:
         highs.pop()
-    highs.append((m.time_s, m.down_max_m))
-    cutoff = m.time_s - window_s
+    highs.append((time_s, down_max_m))
+    cutoff = time_s - window_s
     while len(lows) > 1 and lows[0][0] < cutoff:
         lows.popleft()
     while len(highs) > 1 and highs[0][0] < cutoff:
@@ -424,27 +436,30 @@ def cut_radius(tr: Track, m: Measurement) -> float:
     return math.sqrt(max(R * R - h * h, m.radius_m * m.radius_m))
 
 
-@kernel("void(float64[:, :], int64[:], int64[:], float64[:, :], float64[:], int64)")
+@kernel("void(float64[:, :], int64[:], int64[:], int64[:], float64[:, :], float64[:], int64)")
 def _fit_circles_kernel(
     pts_ne_m: F64,
-    starts: NDArray[np.int64],
+    offsets: NDArray[np.int64],
+    of_m: NDArray[np.int64],
     use: NDArray[np.int64],
     centre_ne_m: F64,
     radius_m: F64,
     iterations: int,
 ) -> None:
     """Gauss-Newton fits of circles of radius ``radius_m[use[u]]`` to the returns (north, east,
-    m) ``pts_ne_m[starts[u]:starts[u + 1]]``, from and into ``centre_ne_m[use[u]]``; a fit
-    that wanders more than half its radius from the start keeps the start."""
+    m) of measurement j = of_m[u], ``pts_ne_m[offsets[j]:offsets[j + 1]]``, from and into
+    ``centre_ne_m[use[u]]``; a fit that wanders more than half its radius from the start keeps
+    the start."""
     for u in range(use.shape[0]):
         n = use[u]
         r = radius_m[n]
         s0, s1 = centre_ne_m[n, 0], centre_ne_m[n, 1]
         c0, c1 = s0, s1
+        j = of_m[u]
         for _ in range(iterations):
             # the normal equations J^T J = [[a00, a01], [a01, a11]], J^T res = [b0, b1]
             a00 = a01 = a11 = b0 = b1 = 0.0
-            for p in range(starts[u], starts[u + 1]):
+            for p in range(offsets[j], offsets[j + 1]):
                 d0 = pts_ne_m[p, 0] - c0
                 d1 = pts_ne_m[p, 1] - c1
                 dist = np.maximum(np.hypot(d0, d1), 1e-9)
@@ -464,29 +479,10 @@ def _fit_circles_kernel(
             centre_ne_m[n, 0], centre_ne_m[n, 1] = c0, c1
 
 
-def _fit_inputs(
-    measurements: list[Measurement],
-) -> tuple[F64, NDArray[np.int64], NDArray[np.int64]]:
-    """The returns of the measurements a circle fit can use (3 or more, not partly hidden),
-    concatenated, with their starts (U + 1,) and the measurements' indices (U,)."""
-    use: list[int] = []
-    pts_list: list[F64] = []
-    sizes = [0]
-    for n, m in enumerate(measurements):
-        q = m.points_ne_m
-        if q is not None and q.shape[0] >= 3 and not m.occluded:
-            use.append(n)
-            pts_list.append(q)
-            sizes.append(q.shape[0])
-    if not use:
-        return _NO_PTS, _NO_START, _NO_USE
-    starts = np.cumsum(sizes, dtype=np.int64)
-    return np.concatenate(pts_list).astype(np.float64, copy=False), starts, np.array(use, np.int64)
-
-
-_NO_PTS = np.zeros((0, 2))
-_NO_START = np.zeros(1, dtype=np.int64)
-_NO_USE = np.zeros(0, dtype=np.int64)
+def _fit_inputs(arr: MeasurementArrays) -> NDArray[np.int64]:
+    """The measurements a circle fit can use: 3 returns or more, not partly hidden."""
+    counts = arr.ne_offsets[1:] - arr.ne_offsets[:-1]
+    return np.flatnonzero((counts >= 3) & ~arr.occluded).astype(np.int64)
 
 
 def fit_circles(
@@ -504,7 +500,8 @@ def fit_circles(
     wander more than half a radius from the start keep the start. ``cut_radius_m``: the pairs'
     cut_radius values when already computed.
     """
-    pts, starts, use = _fit_inputs(measurements)
+    arr = measurement_arrays(measurements)
+    use = _fit_inputs(arr)
     out = np.array(start_ne_m, dtype=np.float64)
     if use.shape[0] == 0:
         return out
@@ -512,7 +509,7 @@ def fit_circles(
         radius = np.array([cut_radius(tr, m) for tr, m in zip(tracks, measurements, strict=True)])
     else:
         radius = np.asarray(cut_radius_m, dtype=np.float64)
-    _fit_circles_kernel(pts, starts, use, out, radius, iterations)
+    _fit_circles_kernel(arr.points_ne_m, arr.ne_offsets, use, use, out, radius, iterations)
     return out
 
 
@@ -543,7 +540,8 @@ def visible_in_scan(
 
 
 class _TrackStack(NamedTuple):
-    """The tracks' state stacked once per scan (gating and update both use it)."""
+    """The tracks' state stacked once per scan (gating and update both use it); x and P are
+    :meth:`Tracker.stacked_state`'s, whose rows are the tracks' own arrays."""
 
     x: F64  # (T, 6)
     P: F64  # (T, 6, 6)
@@ -553,17 +551,16 @@ class _TrackStack(NamedTuple):
     band_hi_m: F64  # (T,)
 
     @staticmethod
-    def of(tracks: list[Track]) -> _TrackStack:
+    def of(tracks: list[Track], x: F64, P: F64) -> _TrackStack:
         if not tracks:
             z = np.zeros(0)
-            return _TrackStack(np.zeros((0, 6)), np.zeros((0, 6, 6)), z, z, z, z)
+            return _TrackStack(x, P, z, z, z, z)
         scalars = np.array(
             [(tr.time_s, tr._radius_m, tr.band_lo_m, tr.band_hi_m) for tr in tracks],
             dtype=np.float64,
         )
         t, r, lo, hi = scalars.T  # (views: the kernels take any layout)
-        x = np.array([tr.x for tr in tracks], dtype=np.float64)
-        return _TrackStack(x, np.array([tr.P for tr in tracks], dtype=np.float64), t, r, lo, hi)
+        return _TrackStack(x, P, t, r, lo, hi)
 
 
 @kernel(
@@ -627,7 +624,7 @@ def _gated_costs_kernel(
 
 
 @kernel(
-    "void(float64[:, :], float64[:, :, :], float64[:], float64[:], int64[:], int64[:], "
+    "int64(float64[:, :], float64[:, :, :], float64[:], float64[:], int64[:], int64[:], "
     "float64[:], float64[:], float64[:], float64[:], float64[:, :], float64[:], float64[:, :], "
     "float64, float64, float64, float64, float64, float64, "
     "float64[:, :], float64[:, :, :], float64[:], float64[:], boolean[:])"
@@ -657,12 +654,13 @@ def _pairs_predict_kernel(
     r_big_m: F64,
     cut_m: F64,
     sphere: NDArray[np.bool_],
-) -> None:
+) -> int:
     """For each matched pair (track ti[n], measurement mj[n]): the track predicted to the
     measurement's time (Xp, Pp), the sphere's radius r_big = max(track's, segment's), the cut
     radius sqrt(max(R^2 - h^2, r^2)) (:func:`cut_radius`), and whether the sphere-cut height
     model applies (see TrackerConfig and :meth:`Tracker._update_pairs`). ``pair_f`` (k, 4):
-    band middle, band variance, band span (m), the track's birth time."""
+    band middle, band variance, band span (m), the track's birth time. Returns the number of
+    sphere-like pairs."""
     k = ti.shape[0]
     Xg = np.empty((k, 6))
     Pg = np.empty((k, 6, 6))
@@ -674,6 +672,7 @@ def _pairs_predict_kernel(
         dt[n] = m_time_s[j] - time_s[i]
     _predict_kernel(Xg, Pg, dt, q, Xp, Pp)
     smf = sphere_min_span_fraction
+    n_sphere = 0
     for n in range(k):
         i, j = ti[n], mj[n]
         r_m = m_radius_m[j]
@@ -698,12 +697,14 @@ def _pairs_predict_kernel(
             and abs(normal_ned[j, 2]) >= 0.5
             and np.isfinite(inplane_var_m2[j])
         )
+        n_sphere += sphere[n]
+    return n_sphere
 
 
 @kernel(
     "void(float64[:, :], float64[:, :, :], float64[:], float64[:], boolean[:], float64[:], "
     "float64[:], int64[:], float64[:, :], float64[:, :], float64[:, :, :], float64[:], "
-    "float64[:, :], float64[:], boolean[:], float64[:, :], float64[:, :], int64[:], int64[:], "
+    "float64[:, :], float64[:], boolean[:], float64[:, :], float64[:, :], int64[:], "
     "float64, float64[:, :], float64[:, :, :])"
 )
 def _pairs_update_kernel(
@@ -724,19 +725,19 @@ def _pairs_update_kernel(
     occluded: NDArray[np.bool_],
     pair_f: F64,
     pts_ne_m: F64,
-    pts_starts: NDArray[np.int64],
-    pts_use: NDArray[np.int64],
+    ne_offsets: NDArray[np.int64],
     sphere_gate_chi2: float,
     Xn: F64,
     Pn: F64,
 ) -> None:
     """The Kalman update (H = [I3 0]) of each predicted pair (Xp, Pp) with its centre z (NED m)
     and covariance R, into Xn, Pn. z: the cross-section's (north, east), near + cut los refined
-    by the circle fit (_fit_circles_kernel), with the band's middle as down (variance from
-    ``pair_f``); for sphere-like pairs the cut's 3D centre instead (_sphere_cut_kernel, or
-    _unknown_height_kernel without a radius that fits either side), plus the fitted radius's
-    variance along the line of sight. K = Pp H^T S^-1, x += K (z - H x), P -= K H Pp, made
-    symmetric (K S K^T = K H Pp as K S = Pp H^T)."""
+    by the circle fit (_fit_circles_kernel, measurement j's returns pts_ne_m[ne_offsets[j]:
+    ne_offsets[j + 1]], 3 or more and not partly hidden), with the band's middle as down
+    (variance from ``pair_f``); for sphere-like pairs the cut's 3D centre instead
+    (_sphere_cut_kernel, or _unknown_height_kernel without a radius that fits either side),
+    plus the fitted radius's variance along the line of sight. K = Pp H^T S^-1, x += K (z - H x),
+    P -= K H Pp, made symmetric (K S K^T = K H Pp as K S = Pp H^T)."""
     k = Xp.shape[0]
     z = np.empty((k, 3))
     R = np.zeros((k, 3, 3))
@@ -759,7 +760,17 @@ def _pairs_update_kernel(
         R[n, 1, 0] = horizontal_cov_m2[j, 1, 0]
         R[n, 1, 1] = horizontal_cov_m2[j, 1, 1]
         R[n, 2, 2] = pair_f[n, 1]
-    _fit_circles_kernel(pts_ne_m, pts_starts, pts_use, z[:, 0:2], cut, 2)
+    # circle fits where the measurement has 3 returns or more and is not partly hidden
+    use = np.empty(k, dtype=np.int64)
+    of_m = np.empty(k, dtype=np.int64)
+    n_use = 0
+    for n in range(k):
+        j = mj[n]
+        if ne_offsets[j + 1] - ne_offsets[j] >= 3 and not occluded[j]:
+            use[n_use] = n
+            of_m[n_use] = j
+            n_use += 1
+    _fit_circles_kernel(pts_ne_m, ne_offsets, of_m[:n_use], use[:n_use], z[:, 0:2], cut, 2)
     cut_centre = np.empty(3)
     normal = np.empty(3)
     los3 = np.empty(3)
@@ -843,34 +854,73 @@ class Tracker:
         self.tracks: list[Track] = []
         self._next_id = 1
         self.deleted = 0
+        # stacked_state's arrays and the row views the tracks hold as x and P
+        self._X: F64 = np.zeros((0, 6))
+        self._P: F64 = np.zeros((0, 6, 6))
+        self._x_rows: list[F64] = []
+        self._P_rows: list[F64] = []
+
+    def stacked_state(self) -> tuple[F64, F64]:
+        """Every track's x and P stacked, (T, 6) and (T, 6, 6), in ``tracks`` order.
+
+        Each track's ``x`` and ``P`` are row views of these arrays, and the update writes its
+        results into the rows, so scan after scan the tracks are stacked once, not twice per
+        scan (gating, snapshot). A track added, deleted or handed a new array since is noticed
+        (its arrays are not the rows) and the tracks are stacked again. Read-only to callers.
+        """
+        tracks = self.tracks
+        xs, Ps = self._x_rows, self._P_rows
+        if len(xs) == len(tracks) and all(
+            tr.x is x and tr.P is p for tr, x, p in zip(tracks, xs, Ps, strict=True)
+        ):
+            return self._X, self._P
+        k = len(tracks)
+        X = np.array([tr.x for tr in tracks], dtype=np.float64).reshape(k, 6)
+        P = np.array([tr.P for tr in tracks], dtype=np.float64).reshape(k, 6, 6)
+        xs, Ps = list(X), list(P)
+        for tr, x, p in zip(tracks, xs, Ps, strict=True):
+            tr.x, tr.P = x, p
+        self._X, self._P, self._x_rows, self._P_rows = X, P, xs, Ps
+        return X, P
+
+    def _stack(self) -> _TrackStack:
+        return _TrackStack.of(self.tracks, *self.stacked_state())
 
     def process(
         self,
-        measurements: list[Measurement],
+        measurements: Sequence[Measurement],
         scan: ScanPoints,
         angle_min_rad: float = 0.0,
         angle_max_rad: float = math.pi,
     ) -> list[tuple[int, int]]:
-        """Associate, update, spawn, confirm and delete; returns (track_id, measurement index)."""
+        """Associate, update, spawn, confirm and delete; returns (track_id, measurement index).
+
+        Reads the measurements' stacked form only (segment_scan's ``Measurements.arrays``; a
+        list of Measurement objects is stacked first)."""
         cfg = self.config
         t_mid = scan.scan_mid_s
-        arrays = measurement_arrays(measurements)
-        stack = _TrackStack.of(self.tracks)
-        pred_pos, cost = self._gated_costs(measurements, t_mid, arrays, stack)
+        arr = measurement_arrays(measurements)
+        tracks = self.tracks
+        stack = self._stack()
+        pred_pos, cost = self._gated_costs(measurements, t_mid, arr, stack)
         pairs = assign(cost, cfg.gate_chi2)
-        result = [(self.tracks[i].track_id, j) for i, j in pairs]
-        matched_tracks = {i for i, _ in pairs}
-        matched_meas = {j for _, j in pairs}
-        self._update_pairs(pairs, measurements, arrays, stack)
+        result = [(tracks[i].track_id, j) for i, j in pairs]
+        self._update_pairs(pairs, measurements, arr, stack)
+        # The measurements' scalars as Python floats once (the bookkeeping is per track).
+        m_time, m_radius = arr.time_s.tolist(), arr.radius_m.tolist()
+        m_occluded = arr.occluded.tolist()
+        matched_track = [False] * len(tracks)
+        matched_meas = [False] * len(m_time)
         for i, j in pairs:
-            tr, m = self.tracks[i], measurements[j]
-            tr.time_s = m.time_s
-            tr.last_update_s = max(tr.last_update_s, m.time_s)
+            matched_track[i] = matched_meas[j] = True
+            tr, t_j = tracks[i], m_time[j]
+            tr.time_s = t_j
+            tr.last_update_s = max(tr.last_update_s, t_j)
             tr.updates += 1
-            if not m.occluded:
-                tr.add_radius(m.time_s, m.radius_m, cfg.radius_window_s)
-        for i, tr in enumerate(self.tracks):
-            if i in matched_tracks:
+            if not m_occluded[j]:
+                tr.add_radius(t_j, m_radius[j], cfg.radius_window_s)
+        for i, tr in enumerate(tracks):
+            if matched_track[i]:
                 tr.opportunities.append(True)
             elif visible_in_scan(
                 # A tentative track's velocity is a guess: look for it where it was last seen.
@@ -883,31 +933,30 @@ class Tracker:
             ):
                 tr.opportunities.append(False)
             tr.expire_radii(t_mid - cfg.radius_window_s)
-        unmatched = [j for j in range(len(measurements)) if j not in matched_meas]
+        unmatched = [j for j, matched in enumerate(matched_meas) if not matched]
         if unmatched:
             # (centre, radius) of every track and new track, in Python floats
-            existing = [
-                (c, tr.radius_m()) for c, tr in zip(pred_pos.tolist(), self.tracks, strict=True)
-            ]
+            existing = [(c, tr.radius_m()) for c, tr in zip(pred_pos.tolist(), tracks, strict=True)]
+            centres = arr.center_ned_m.tolist()
+            sep = cfg.spawn_separation_m
             for j in unmatched:
-                m = measurements[j]
-                cn, ce, cd = m.center_ned_m.tolist()
-                r_m, sep = m.radius_m, cfg.spawn_separation_m
+                cn, ce, cd = centres[j]
+                r_m = m_radius[j]
                 if any(
                     math.sqrt((cn - c[0]) ** 2 + (ce - c[1]) ** 2 + (cd - c[2]) ** 2)
                     < r + r_m + sep
                     for c, r in existing
                 ):
                     continue
-                self._spawn(m)
-                existing.append(((cn, ce, cd), m.radius_m))
+                self._spawn(arr, j)
+                existing.append(((cn, ce, cd), r_m))
         self._confirm_and_prune(t_mid)
         return result
 
     def _update_pairs(
         self,
         pairs: list[tuple[int, int]],
-        measurements: list[Measurement],
+        measurements: Sequence[Measurement],
         arrays: MeasurementArrays | None = None,
         stack: _TrackStack | None = None,
     ) -> None:
@@ -920,20 +969,25 @@ class Tracker:
             return
         cfg = self.config
         arr = arrays if arrays is not None else measurement_arrays(measurements)
-        st = stack if stack is not None else _TrackStack.of(self.tracks)
+        st = stack if stack is not None else self._stack()
         trs = [self.tracks[i] for i, _ in pairs]
-        ms = [measurements[j] for _, j in pairs]
         k = len(pairs)
         if k <= _DIAG_N and pairs == _DIAG_PAIRS[:k]:  # track i with measurement i: usual
             ti = mj = _DIAG_IDX[:k]
-        else:
-            ij = np.array(pairs, dtype=np.int64).reshape(k, 2)
+        else:  # (fromiter over the flattened pairs: half the cost of np.array of tuples)
+            ij = np.fromiter(itertools.chain.from_iterable(pairs), np.int64, 2 * k).reshape(k, 2)
             ti, mj = ij[:, 0], ij[:, 1]
         # (band middle, its variance, the band's span after this measurement, birth) per pair
+        m_time, window = arr.time_s.tolist(), cfg.height_window_s
+        m_lo, m_hi = arr.down_min_m.tolist(), arr.down_max_m.tolist()
         pair_f = np.array(
             [
-                (*height_band(tr, m, cfg.height_window_s), tr.band_hi_m - tr.band_lo_m, tr.born_s)
-                for tr, m in zip(trs, ms, strict=True)
+                (
+                    *_add_to_band(tr, m_time[j], m_lo[j], m_hi[j], window),
+                    tr.band_hi_m - tr.band_lo_m,
+                    tr.born_s,
+                )
+                for tr, (_, j) in zip(trs, pairs, strict=True)
             ],
             dtype=np.float64,
         )
@@ -945,7 +999,7 @@ class Tracker:
         # track (younger tracks keep the band's height); a band about as tall as the sphere of
         # a track not moving vertically is a sphere the sweep covered whole (the band's middle
         # is its centre, steadier than any one cut).
-        _pairs_predict_kernel(
+        n_sphere = _pairs_predict_kernel(
             st.x, st.P, st.time_s, st.radius_m, ti, mj, arr.time_s, arr.radius_m,
             arr.down_min_m, arr.down_max_m, arr.normal_ned, arr.inplane_var_m2, pair_f,
             cfg.sphere_min_span_fraction, cfg.accel_noise_m2_s3,
@@ -953,24 +1007,20 @@ class Tracker:
             cfg.tall_speed_allowance_m_s, Xp, Pp, r_big, cut, sphere,
         )  # fmt: skip
         # The cut's own radius, fitted to its arc (segmentation.fit_arcs), for sphere-like pairs
-        arc_r = arc_var = _NO_ARCS  # (read only for sphere-like pairs)
-        sj = np.flatnonzero(sphere)
-        if sj.shape[0]:
-            arc_r, arc_var = np.full(k, np.nan), np.full(k, np.nan)
-            arc_r[sj], arc_var[sj] = measurement_arcs([ms[n] for n in sj.tolist()])
-        pts, starts, use = _fit_inputs(ms)
+        # (the update reads them only for those)
+        arc_r, arc_var = arcs_of(arr, mj) if n_sphere else (_NO_ARCS, _NO_ARCS)
         Xn, Pn = np.empty((k, 6)), np.empty((k, 6, 6))
         _pairs_update_kernel(
             Xp, Pp, cut, r_big, sphere, arc_r, arc_var, mj, arr.near_ne_m, arr.los_ne,
             arr.horizontal_cov_m2, arr.near_down_m, arr.normal_ned, arr.inplane_var_m2,
-            arr.occluded, pair_f, pts, starts, use, cfg.sphere_gate_chi2, Xn, Pn,
+            arr.occluded, pair_f, arr.points_ne_m, arr.ne_offsets, cfg.sphere_gate_chi2, Xn, Pn,
         )  # fmt: skip
-        for tr, x_n, P_n in zip(trs, Xn, Pn, strict=True):
-            tr.x, tr.P = x_n, P_n
+        # into the stacked rows, which are the tracks' x and P (stacked_state)
+        st.x[ti], st.P[ti] = Xn, Pn
 
     def _gated_costs(
         self,
-        measurements: list[Measurement],
+        measurements: Sequence[Measurement],
         t_s: float,
         arrays: MeasurementArrays | None = None,
         stack: _TrackStack | None = None,
@@ -981,7 +1031,7 @@ class Tracker:
         n_t, n_m = len(self.tracks), len(measurements)
         if n_t == 0:
             return np.zeros((0, 3)), np.zeros((0, n_m))
-        st = stack if stack is not None else _TrackStack.of(self.tracks)
+        st = stack if stack is not None else self._stack()
         pos, cost = np.empty((n_t, 3)), np.empty((n_t, n_m))
         # (no measurements: empty arrays of our own, a shared empty stack may be read-only)
         arr = (
@@ -998,24 +1048,29 @@ class Tracker:
         )  # fmt: skip
         return pos, cost
 
-    def _spawn(self, m: Measurement) -> None:
+    def _spawn(self, arr: MeasurementArrays, j: int) -> None:
+        """A tentative track at measurement j (of the stacked ``arr``)."""
+        cfg = self.config
+        t_s, r_m = float(arr.time_s[j]), float(arr.radius_m[j])
         P = np.zeros((6, 6))
-        P[0:2, 0:2] = m.horizontal_cov_m2
-        P[3:6, 3:6] = self.config.init_velocity_sigma_m_s**2 * np.eye(3)
+        P[0:2, 0:2] = arr.horizontal_cov_m2[j]
+        P[3:6, 3:6] = cfg.init_velocity_sigma_m_s**2 * np.eye(3)
         tr = Track(
             track_id=self._next_id,
-            x=np.concatenate([m.center_ned_m, np.zeros(3)]),
+            x=np.concatenate([arr.center_ned_m[j], np.zeros(3)]),
             P=P,
-            time_s=m.time_s,
-            born_s=m.time_s,
-            last_update_s=m.time_s,
+            time_s=t_s,
+            born_s=t_s,
+            last_update_s=t_s,
         )
         tr.opportunities.append(True)
-        tr.add_radius(m.time_s, m.radius_m, self.config.radius_window_s)
-        tr.x[2], tr.P[2, 2] = height_band(tr, m, self.config.height_window_s)
+        tr.add_radius(t_s, r_m, cfg.radius_window_s)
+        tr.x[2], tr.P[2, 2] = _add_to_band(
+            tr, t_s, float(arr.down_min_m[j]), float(arr.down_max_m[j]), cfg.height_window_s
+        )
         self._next_id += 1
         self.tracks.append(tr)
-        self._confirm_and_prune_one(tr, m.time_s)
+        self._confirm_and_prune_one(tr, t_s)
 
     def _confirm_and_prune_one(self, tr: Track, now_s: float) -> bool:
         cfg = self.config

@@ -299,7 +299,7 @@ def test_estimates_written_out(k: int) -> None:
     per = types.SimpleNamespace(config=cfg, tracker=tr)
     p_veh, v_veh = rng.normal(size=3), rng.normal(size=3)
     now = 1.2
-    est = Perception._estimates(per, tr.tracks, now, p_veh, v_veh)  # type: ignore[arg-type]
+    est = Perception._estimates(per, list(range(k)), now, p_veh, v_veh)  # type: ignore[arg-type]
     assert len(est) == k
     q = cfg.tracker.accel_noise_m2_s3
     want = []
@@ -375,5 +375,8 @@ def test_estimates_order_puts_nan_ranges_last_as_argsort_does() -> None:
     out = (np.empty((4, 6)), np.empty((4, 6, 6)), np.empty((4, 6)), np.empty((4, 2), bool))
     order = np.empty(4, dtype=np.int64)
     _estimates_kernel(X, P, np.zeros(4), 0.0, 1.0, np.zeros(3), np.zeros(3), 1.0, 0.5, *out, order)
-    ranges = np.hypot(out[2][:, 0], np.hypot(out[2][:, 1], out[2][:, 2]))
+    ranges = np.hypot(X[:, 0], np.hypot(X[:, 1], X[:, 2]))  # (zero velocity: X at now)
     assert order.tolist() == np.argsort(ranges, kind="stable").tolist() == [2, 1, 3, 0]
+    # the outputs are in that order: row n is track order[n]
+    np.testing.assert_array_equal(out[0], X[order])
+    np.testing.assert_array_equal(out[2], X[order])
