@@ -12,8 +12,9 @@ The daemon calls :func:`decide` once per scan with the tracked obstacles::
 Modules: :mod:`threat` (closest approach, collision area, time to contact), :mod:`paper`
 (equations (1)-(14) one by one, and the exact 3D rotation), :mod:`cone` (the least-rotation
 tangent, "the fast way"), :mod:`general` (several obstacles, floor/ceiling, speed changes, best
-escape), :mod:`solver` (:func:`decide`), :mod:`batch` (arrays in, arrays out), :mod:`sim`,
-:mod:`scenarios`, :mod:`montecarlo` and :mod:`plot` (Fig. 4).
+escape), :mod:`assess` (every obstacle of a scan validated, assessed and checked against its
+cone in compiled passes), :mod:`solver` (:func:`decide`), :mod:`batch` (arrays in, arrays out),
+:mod:`sim`, :mod:`scenarios`, :mod:`montecarlo` and :mod:`plot` (Fig. 4).
 """
 
 from __future__ import annotations

@@ -16,8 +16,9 @@ corrected eq. (2): s = V_o cos z ± sqrt(V_R² - V_o² sin² z), with V_o cos z 
 
 The least rotation maximises v·d (d = old velocity direction) over psi: a smooth 1D problem when
 V_o < V_R (one root, always positive). It is solved by a fixed grid of ``GRID`` azimuths and a few
-Illinois (regula falsi) steps on the analytic derivative, in plain floats for one encounter and in
-numpy for many; both follow the same arithmetic so they agree to rounding.
+Illinois (regula falsi) steps on the analytic derivative, in scalar floats for one encounter (a
+compiled kernel, :func:`min_rotation_fast`) and in numpy for many; both follow the same arithmetic
+so they agree to rounding.
 
 A faster obstacle (V_o > V_R) has two roots wherever it has any, on an arc of azimuths whose ends
 fold the curve; :func:`min_rotation_arc_batch` reparametrises it so it has no fold and solves it
@@ -30,6 +31,8 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
+
+from companion.jit import kernel
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -54,10 +57,20 @@ def _rownorm(x: FloatArray) -> FloatArray:
 Vec = tuple[float, float, float]
 
 
-# -- plain-float fast path (one encounter) --------------------------------------------------
-def _perp_unit(a: Vec, hint1: Vec, hint2: Vec) -> Vec:
+# -- plain-float fast path (one encounter), compiled ------------------------------------------
+# one encounter's maths in plain floats is some 300 interpreted operations (a grid, Newton steps):
+# compiled, the least rotation of one obstacle costs about a microsecond
+_GRID_PSI_A = np.asarray(_GRID_PSI)
+_GRID_COS_A = np.asarray(_GRID_COS)
+_GRID_SIN_A = np.asarray(_GRID_SIN)
+_V3 = "UniTuple(float64, 3)"
+
+
+@kernel(f"{_V3}({_V3}, {_V3}, {_V3})")
+def _perp_unit_kernel(a: Vec, hint1: Vec, hint2: Vec) -> Vec:
     """A unit vector normal to unit a: along hint1's part normal to a, else hint2's, else any."""
-    for h in (hint1, hint2):
+    for t in range(2):
+        h = hint1 if t == 0 else hint2
         k = h[0] * a[0] + h[1] * a[1] + h[2] * a[2]
         x, y, z = h[0] - k * a[0], h[1] - k * a[1], h[2] - k * a[2]
         # a second Gram-Schmidt pass: a hint nearly along a leaves a remainder full of rounding
@@ -65,53 +78,84 @@ def _perp_unit(a: Vec, hint1: Vec, hint2: Vec) -> Vec:
         x, y, z = x - k * a[0], y - k * a[1], z - k * a[2]
         n = math.sqrt(x * x + y * y + z * z)
         hn = math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2])
-        if n > 1e-9 * max(hn, _TINY) and n > _TINY:
+        if n > 1e-9 * (_TINY if hn < _TINY else hn) and n > _TINY:
             return (x / n, y / n, z / n)
-    # any perpendicular: cross a with the axis it is least aligned with
-    ax = min(range(3), key=lambda i: abs(a[i]))
-    e = [0.0, 0.0, 0.0]
-    e[ax] = 1.0
-    x, y, z = a[1] * e[2] - a[2] * e[1], a[2] * e[0] - a[0] * e[2], a[0] * e[1] - a[1] * e[0]
+    # any perpendicular: cross a with the axis it is least aligned with (the first of equals)
+    ax = 0
+    if abs(a[1]) < abs(a[ax]):
+        ax = 1
+    if abs(a[2]) < abs(a[ax]):
+        ax = 2
+    e0, e1, e2 = (1.0 if ax == 0 else 0.0), (1.0 if ax == 1 else 0.0), (1.0 if ax == 2 else 0.0)
+    x, y, z = a[1] * e2 - a[2] * e1, a[2] * e0 - a[0] * e2, a[0] * e1 - a[1] * e0
     n = math.sqrt(x * x + y * y + z * z)
     return (x / n, y / n, z / n)
 
 
-def cone_frame(p: Vec, w: Vec, d: Vec, radius_m: float) -> tuple[Vec, Vec, Vec, float, float]:
-    """(a, e1, e2, cos alpha, sin alpha) for |p| > R; e1 follows w's lean, then d's."""
+@kernel(f"Tuple(({_V3}, {_V3}, {_V3}, float64, float64))({_V3}, {_V3}, {_V3}, float64)")
+def _cone_frame_kernel(
+    p: Vec, w: Vec, d: Vec, radius_m: float
+) -> tuple[Vec, Vec, Vec, float, float]:
+    """(a, e1, e2, cos alpha, sin alpha) for |p| > R; e1 follows w's lean, then d's: the cone's
+    axis a = -p/|p|, e1 and e2 completing an orthonormal frame, alpha = asin(R/|p|)."""
     pn = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
     a = (-p[0] / pn, -p[1] / pn, -p[2] / pn)
-    e1 = _perp_unit(a, w, d)
+    e1 = _perp_unit_kernel(a, w, d)
     e2 = (
         a[1] * e1[2] - a[2] * e1[1],
         a[2] * e1[0] - a[0] * e1[2],
         a[0] * e1[1] - a[1] * e1[0],
     )
     sa = radius_m / pn
-    ca = math.sqrt(max(0.0, 1.0 - sa * sa))
+    y = 1.0 - sa * sa
+    ca = math.sqrt(y if y > 0.0 else 0.0)  # max(0.0, y)
     return a, e1, e2, ca, sa
 
 
-def min_rotation_fast(
-    p: Vec, v_r: Vec, v_o: Vec, radius_m: float, speed_m_s: float
-) -> tuple[Vec, float] | None:
-    """Least-rotation tangent velocity at ``speed_m_s`` for a slower obstacle, or None.
+# for Python callers too: every argument a tuple of three floats, the radius a float (the
+# kernel's exact types; one call costs about a microsecond)
+cone_frame = _cone_frame_kernel
 
-    Returns (v_new, psi). None means the fast path does not apply (|p| <= R, V_o >= V_R, zero
-    speed, or no bracketed optimum) and the caller must use the general solver.
-    """
+
+@kernel("UniTuple(float64, 2)(float64[:], float64)")
+def _slope_curvature_kernel(coef: FloatArray, psi: float) -> tuple[float, float]:
+    """(F', F'') at psi, F(psi) = v(psi) . d the cosine of the rotation times s (less the
+    constant v_o . d): F = -S m with S = q + sqrt(k0 + q^2) the root of eq. (2), q = v_o . u,
+    m = u . d; ``coef`` = (k0, cA, sB1, sB2, cD0, sD1, sD2) (:func:`min_rotation_fast`'s terms,
+    with q = cA + cos psi sB1 + sin psi sB2 and m = cD0 + cos psi sD1 + sin psi sD2)."""
+    c, sn = math.cos(psi), math.sin(psi)
+    k0, cA, sB1, sB2, cD0, sD1, sD2 = coef[0], coef[1], coef[2], coef[3], coef[4], coef[5], coef[6]
+    q = cA + c * sB1 + sn * sB2
+    m = cD0 + c * sD1 + sn * sD2
+    r = math.sqrt(k0 + q * q)
+    dq = -sn * sB1 + c * sB2
+    dm = -sn * sD1 + c * sD2
+    s1 = dq * (1.0 + q / r)
+    s2 = (cA - q) * (1.0 + q / r) + dq * dq * k0 / (r * r * r)
+    return -(s1 * m + (q + r) * dm), -(s2 * m + 2.0 * s1 * dm + (q + r) * (cD0 - m))
+
+
+@kernel(
+    f"Tuple((boolean, float64, float64, float64, float64))({_V3}, {_V3}, {_V3}, float64, float64)"
+)
+def _min_rotation_kernel(
+    p: Vec, v_r: Vec, v_o: Vec, radius_m: float, speed_m_s: float
+) -> tuple[bool, float, float, float, float]:
+    """(found, v_new (3), psi): :func:`min_rotation_fast`, found False where it gives None."""
+    fail = (False, 0.0, 0.0, 0.0, 0.0)
     vo2 = v_o[0] * v_o[0] + v_o[1] * v_o[1] + v_o[2] * v_o[2]
     vr2 = speed_m_s * speed_m_s
     if speed_m_s <= 0.0 or vo2 >= vr2 * (1.0 - 1e-9):
-        return None
+        return fail
     pn2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
     if pn2 <= radius_m * radius_m:
-        return None
+        return fail
     vn = math.sqrt(v_r[0] * v_r[0] + v_r[1] * v_r[1] + v_r[2] * v_r[2])
     if vn <= _TINY:
-        return None
+        return fail
     d = (v_r[0] / vn, v_r[1] / vn, v_r[2] / vn)
     w = (v_o[0] - v_r[0], v_o[1] - v_r[1], v_o[2] - v_r[2])
-    a, e1, e2, ca, sa = cone_frame(p, w, d, radius_m)
+    a, e1, e2, ca, sa = _cone_frame_kernel(p, w, d, radius_m)
     A = v_o[0] * a[0] + v_o[1] * a[1] + v_o[2] * a[2]
     B1 = v_o[0] * e1[0] + v_o[1] * e1[1] + v_o[2] * e1[2]
     B2 = v_o[0] * e2[0] + v_o[1] * e2[1] + v_o[2] * e2[2]
@@ -120,63 +164,76 @@ def min_rotation_fast(
     D2 = d[0] * e2[0] + d[1] * e2[1] + d[2] * e2[2]
     k0 = vr2 - vo2
     cA, sB1, sB2, cD0, sD1, sD2 = ca * A, sa * B1, sa * B2, ca * D0, sa * D1, sa * D2
-    # maximise F(psi) = -s(psi) m(psi), i.e. v·d less the constant v_o·d
-    sqrt = math.sqrt
-    fs = [
-        -(q + sqrt(k0 + q * q)) * (cD0 + c * sD1 + s_ * sD2)
-        for c, s_ in _GRID_CS
-        for q in (cA + c * sB1 + s_ * sB2,)
-    ]
-    # the tangent curve can have two local optima (an elongated cap): refine the best two peaks
-    peaks = [k for k in range(GRID) if fs[k] >= fs[k - 1] and fs[k] > fs[(k + 1) % GRID]]
-    peaks.sort(key=lambda k: -fs[k])
-
-    def newton(x: float) -> tuple[float, float]:
-        """(F', F'') at x; F = -S M with S = q + sqrt(k0 + q²) the root of eq. (2)."""
-        c, s_ = math.cos(x), math.sin(x)
+    coef = np.array((k0, cA, sB1, sB2, cD0, sD1, sD2))
+    # maximise F(psi) = -s(psi) m(psi), i.e. v.d less the constant v_o.d
+    fs = np.empty(GRID)
+    for k in range(GRID):
+        c, s_ = _GRID_COS_A[k], _GRID_SIN_A[k]
         q = cA + c * sB1 + s_ * sB2
-        m = cD0 + c * sD1 + s_ * sD2
-        r = math.sqrt(k0 + q * q)
-        dq = -s_ * sB1 + c * sB2
-        dm = -s_ * sD1 + c * sD2
-        s1 = dq * (1.0 + q / r)
-        s2 = (cA - q) * (1.0 + q / r) + dq * dq * k0 / (r * r * r)
-        return -(s1 * m + (q + r) * dm), -(s2 * m + 2.0 * s1 * dm + (q + r) * (cD0 - m))
-
+        fs[k] = -(q + math.sqrt(k0 + q * q)) * (cD0 + c * sD1 + s_ * sD2)
+    # the tangent curve can have two local optima (an elongated cap): refine the best two
+    # peaks, best first (the first of equals)
+    k1 = k2 = -1
+    for k in range(GRID):
+        if fs[k] >= fs[k - 1 if k > 0 else GRID - 1] and fs[k] > fs[(k + 1) % GRID]:
+            if k1 < 0 or fs[k] > fs[k1]:
+                k1, k2 = k, k1
+            elif k2 < 0 or fs[k] > fs[k2]:
+                k2 = k
     step = 2.0 * math.pi / GRID
-    best: tuple[float, float] | None = None  # (F, psi)
-    for k in peaks[:2]:
-        x0 = _GRID_PSI[k]
+    have = False
+    best_f = best_x = 0.0
+    for j in range(2):
+        k = k1 if j == 0 else k2
+        if k < 0:
+            break
+        x0 = _GRID_PSI_A[k]
         # parabola through the three grid values, then Newton steps kept inside the bracket
-        fm, f0, fp = fs[k - 1], fs[k], fs[(k + 1) % GRID]
+        fm, f0, fp = fs[k - 1 if k > 0 else GRID - 1], fs[k], fs[(k + 1) % GRID]
         den = fm - 2.0 * f0 + fp
         x = x0 + (0.5 * step * (fm - fp) / den if den < 0.0 else 0.0)
         last = x
         for _ in range(NEWTON_STEPS):
-            g, h = newton(x)
+            g, h = _slope_curvature_kernel(coef, x)
             last = x
             x = x - g / h if h < 0.0 else x + (step / 4 if g > 0.0 else -step / 4)
-            x = min(max(x, x0 - step), x0 + step)
+            lo, hi = x0 - step, x0 + step
+            y = lo if lo > x else x  # min(max(x, lo), hi) as Python's min and max
+            x = hi if hi < y else y
             if abs(x - last) < 1e-13:  # converged: further steps would not move x
                 break
         if abs(x - last) > CONVERGED_RAD:
-            return None  # not converged: the general solver decides
+            return fail  # not converged: the general solver decides
         c, s_ = math.cos(x), math.sin(x)
         q = cA + c * sB1 + s_ * sB2
         f = -(q + math.sqrt(k0 + q * q)) * (cD0 + c * sD1 + s_ * sD2)
         if f < fs[k]:  # never worse than the grid
             x, f = x0, fs[k]
-        if best is None or f > best[0]:
-            best = (f, x)
-    if best is None:
-        return None
-    x = best[1]
+        if not have or f > best_f:
+            have, best_f, best_x = True, f, x
+    if not have:
+        return fail
+    x = best_x
     c, s_ = math.cos(x), math.sin(x)
     q = cA + c * sB1 + s_ * sB2
     sd = q + math.sqrt(k0 + q * q)
-    u = tuple(ca * a[i] + sa * (c * e1[i] + s_ * e2[i]) for i in range(3))
-    v_new = (v_o[0] - sd * u[0], v_o[1] - sd * u[1], v_o[2] - sd * u[2])
-    return v_new, x
+    u0 = ca * a[0] + sa * (c * e1[0] + s_ * e2[0])
+    u1 = ca * a[1] + sa * (c * e1[1] + s_ * e2[1])
+    u2 = ca * a[2] + sa * (c * e1[2] + s_ * e2[2])
+    return True, v_o[0] - sd * u0, v_o[1] - sd * u1, v_o[2] - sd * u2, x
+
+
+def min_rotation_fast(
+    p: Vec, v_r: Vec, v_o: Vec, radius_m: float, speed_m_s: float
+) -> tuple[Vec, float] | None:
+    """Least-rotation tangent velocity at ``speed_m_s`` for a slower obstacle, or None.
+
+    Returns (v_new, psi). None means the fast path does not apply (|p| <= R, V_o >= V_R, zero
+    speed, or no bracketed optimum) and the caller must use the general solver. Every vector a
+    tuple of three floats, the radius and speed floats (a compiled kernel's exact types).
+    """
+    found, x, y, z, psi = _min_rotation_kernel(p, v_r, v_o, radius_m, speed_m_s)
+    return ((x, y, z), psi) if found else None
 
 
 # -- numpy forms (many encounters) --------------------------------------------------

@@ -1,9 +1,14 @@
 """``decide``: the daemon's entry point, one call per scan with the tracked obstacles.
 
-The common case (one obstacle in reach, the paper's mode, the least-rotation tangent) runs in
-plain floats (:func:`companion.protection.cone.min_rotation_fast`); everything else goes to the
+The common case (one obstacle in reach, the paper's mode, the least-rotation tangent) is one
+compiled call (:func:`companion.protection.cone.min_rotation_fast`); everything else goes to the
 general solver (:mod:`companion.protection.general`). Both give the same answer where both apply
 (tested), and the vectorised :mod:`companion.protection.batch` follows the fast path's arithmetic.
+
+Per scan, every obstacle is validated and assessed once, in one kernel call
+(:func:`companion.protection.assess.assess`: the threat test, who is in reach, who is inside a
+safety sphere); the safety check of every answer (:func:`companion.protection.assess.first_clear`,
+the exact cone test against every obstacle in reach) is one call per candidate list.
 """
 
 from __future__ import annotations
@@ -11,13 +16,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import LocalUsageError
-from companion.protection import general, paper, warm
+from companion.protection import assess, general, paper, warm
+from companion.protection.assess import vec3
 from companion.protection.cone import min_rotation_fast
 from companion.protection.config import ProtectionConfig
 
@@ -94,55 +99,6 @@ class Decision:
     global_due: bool = False
 
 
-class _Threat(NamedTuple):
-    t_cpa_s: float
-    d_cpa_m: float
-    threat: bool
-    has_contact: bool
-    t_contact_s: float
-
-
-def _threat(p: Vec, w: Vec, r: float, horizon_s: float) -> _Threat:
-    """Plain-float twin of :mod:`companion.protection.threat` (same formulas, tested equal)."""
-    w2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    pw = p[0] * w[0] + p[1] * w[1] + p[2] * w[2]
-    p2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
-    moving = w2 > 1e-18
-    t = max(-pw / w2, 0.0) if moving else 0.0
-    d = math.sqrt(max(p2 + 2.0 * pw * t + w2 * t * t, 0.0))
-    th = min(t, horizon_s)
-    dh = math.sqrt(max(p2 + 2.0 * pw * th + w2 * th * th, 0.0))
-    c = p2 - r * r
-    has, tc = False, 0.0
-    if c <= 0.0:
-        has = True
-    elif moving:
-        disc = pw * pw - w2 * c
-        if disc >= 0.0:
-            root = (-pw - math.sqrt(disc)) / w2
-            if root >= 0.0:
-                has, tc = True, root
-    return _Threat(t, d, dh < r, has, tc)
-
-
-def _vec(x: Any, name: str, index: int | None = None) -> Vec:
-    """Three finite floats from x; ``name`` (of obstacle ``index``) only for the error message."""
-    try:
-        # an ndarray's tolist() gives Python numbers in one call: unpacking it element by element
-        # makes a numpy scalar each (decide() reads two vectors per obstacle every scan)
-        a, b, c = x.tolist() if type(x) is np.ndarray and x.shape == (3,) else x
-        v = (float(a), float(b), float(c))
-    except (TypeError, ValueError):
-        v = (math.nan, math.nan, math.nan)
-    if math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2]):
-        return v
-    arr = np.asarray(x, dtype=np.float64).reshape(-1)
-    if arr.shape != (3,) or not np.isfinite(arr).all():
-        where = name if index is None else f"obstacles[{index}].{name}"
-        raise LocalUsageError(f"{where} must be 3 finite numbers, got {x!r}")
-    return (float(arr[0]), float(arr[1]), float(arr[2]))
-
-
 def _norm(v: Vec) -> float:
     return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
@@ -213,12 +169,13 @@ def decide(
     hint is an escape, and when threats only went away.
     """
     cfg = config if config is not None else ProtectionConfig()
-    v_r = _vec(v_robot_ned_m_s, "v_robot_ned_m_s")
+    v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s")
     if altitude_m is not None and not math.isfinite(altitude_m):
         raise LocalUsageError(f"altitude_m must be finite or None, got {altitude_m!r}")
-    ps, vos, rs, threats = _assess(v_r, obstacles, cfg)
+    # every obstacle validated and assessed at once (one kernel call)
+    found = assess.assess(obstacles, v_r, cfg)
     ids = tuple([ob.track_id for ob in obstacles])
-    if not ps:
+    if not ids:
         return Decision(
             False,
             True,
@@ -236,17 +193,16 @@ def decide(
             0.0,
             ids,
         )
-    hot = [i for i, t in enumerate(threats) if t.threat]
+    hot, table = found.hot, found.table
     if hot:
         if len(hot) > 1:
-            hot.sort(key=lambda i: (threats[i].t_contact_s, threats[i].d_cpa_m))
+            hot.sort(key=lambda i: (table[i, assess.T_CONTACT], table[i, assess.D_CPA]))
         k = hot[0]
     else:
-        k = min(range(len(ps)), key=lambda i: threats[i].d_cpa_m - rs[i])
-    tk = threats[k]
-    t_contact = tk.t_contact_s if tk.has_contact else None
+        k = found.least_clearance
+    tk = table[k].tolist()
+    t_contact = tk[assess.T_CONTACT] if tk[assess.HAS_CONTACT] else None
     if not hot:
-        d_new = min(t.d_cpa_m for t in threats)
         return Decision(
             False,
             True,
@@ -254,14 +210,14 @@ def decide(
             np.zeros(3),
             0.0,
             0.0,
-            tk.t_cpa_s,
-            tk.d_cpa_m,
-            d_new,
+            tk[assess.T_CPA],
+            tk[assess.D_CPA],
+            found.d_min_m,
             t_contact,
             (),
             "clear: no obstacle inside its safety radius within the horizon",
             cfg.mode,
-            rs[k],
+            tk[assess.SAFETY_RADIUS],
             ids,
         )
     key: tuple[int, ...] | None = None
@@ -277,21 +233,8 @@ def decide(
             due = defer_global and hint.feasible and not gone
             if not due:
                 hint = None
-    v_new, feasible, reason, how = _solve(v_r, ps, vos, rs, hot, altitude_m, cfg, hint)
+    v_new, feasible, reason, how = _solve(v_r, found, hot, altitude_m, cfg, hint)
     accel = _command(v_new, v_r, cfg)
-    d_new = math.inf
-    vx, vy, vz = v_new
-    for p, vo in zip(ps, vos, strict=True):
-        # closest approach over all future time, as in _threat (inlined: every obstacle of
-        # every commanded scan)
-        wx, wy, wz = vo[0] - vx, vo[1] - vy, vo[2] - vz
-        w2 = wx * wx + wy * wy + wz * wz
-        pw = p[0] * wx + p[1] * wy + p[2] * wz
-        p2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
-        t = max(-pw / w2, 0.0) if w2 > 1e-18 else 0.0
-        d = math.sqrt(max(p2 + 2.0 * pw * t + w2 * t * t, 0.0))
-        if d < d_new:
-            d_new = d
     return Decision(
         threat=True,
         feasible=feasible,
@@ -299,14 +242,14 @@ def decide(
         accel_ned_m_s2=accel,
         rotation_deg=_angle_deg(v_r, v_new),
         speed_change_m_s=_norm(v_new) - _norm(v_r),
-        t_cpa_s=tk.t_cpa_s,
-        d_cpa_m=tk.d_cpa_m,
-        d_cpa_new_m=d_new,
+        t_cpa_s=tk[assess.T_CPA],
+        d_cpa_m=tk[assess.D_CPA],
+        d_cpa_new_m=assess.closest_m(found.pv, v_new),
         t_contact_s=t_contact,
         drivers=tuple(hot),
         reason=reason,
         mode=cfg.mode,
-        safety_radius_m=rs[k],
+        safety_radius_m=tk[assess.SAFETY_RADIUS],
         track_ids=ids,
         search=how,
         # a searched answer, or a tangent that cleared several obstacles, is worth refining
@@ -318,42 +261,10 @@ def decide(
             key if key is not None else _threat_key(ids, hot),
             hint.scans_since_global + 1 if hint is not None and how == "warm" else 0,
         )
-        if how or len(ps) > 1
+        if how or len(ids) > 1
         else None,
         global_due=due and how == "warm",
     )
-
-
-def _assess(
-    v_r: Vec, obstacles: Sequence[ObstacleEstimate], cfg: ProtectionConfig
-) -> tuple[list[Vec], list[Vec], list[float], list[_Threat]]:
-    """Each obstacle's position, velocity, safety radius and threat assessment (validated)."""
-    ps: list[Vec] = []
-    vos: list[Vec] = []
-    rs: list[float] = []
-    threats: list[_Threat] = []
-    for i, ob in enumerate(obstacles):
-        p = _vec(ob.p_rel_ned_m, "p_rel_ned_m", i)
-        vo = _vec(ob.v_obstacle_ned_m_s, "v_obstacle_ned_m_s", i)
-        if not math.isfinite(ob.radius_m) or ob.radius_m < 0.0:
-            raise LocalUsageError(f"obstacles[{i}].radius_m must be >= 0, got {ob.radius_m!r}")
-        r = ob.radius_m + cfg.robot_radius_m + cfg.margin_m
-        if r <= 0.0:
-            raise LocalUsageError(f"obstacles[{i}]: the safety radius must be > 0")
-        ps.append(p)
-        vos.append(vo)
-        rs.append(r)
-        w = (vo[0] - v_r[0], vo[1] - v_r[1], vo[2] - v_r[2])
-        pw = p[0] * w[0] + p[1] * w[1] + p[2] * w[2]
-        if pw >= 0.0:
-            # receding or passing now: closest approach is now (what _threat gives, cheaper;
-            # most obstacles of a cluttered scene are such)
-            p2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
-            d = math.sqrt(p2)
-            threats.append(_Threat(0.0, d, d < r, p2 - r * r <= 0.0, 0.0))
-        else:
-            threats.append(_threat(p, w, r, cfg.horizon_s))
-    return ps, vos, rs, threats
 
 
 def threatened(
@@ -364,8 +275,8 @@ def threatened(
     """Whether flying ``v_robot_ned_m_s`` makes any obstacle a threat (:func:`decide`'s
     ``threat``, without solving for the answer): "is the mission's course clear?"."""
     cfg = config if config is not None else ProtectionConfig()
-    v_r = _vec(v_robot_ned_m_s, "v_robot_ned_m_s")
-    return any(t.threat for t in _assess(v_r, obstacles, cfg)[3])
+    v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s")
+    return bool(assess.assess(obstacles, v_r, cfg).hot)
 
 
 def _threat_key(ids: tuple[int | None, ...] | list[int | None], hot: list[int]) -> tuple[int, ...]:
@@ -373,17 +284,22 @@ def _threat_key(ids: tuple[int | None, ...] | list[int | None], hot: list[int]) 
     return tuple(sorted([-1 - i if (tid := ids[i]) is None else tid for i in hot]))
 
 
+def _obstacle(found: assess.Assessment, i: int) -> tuple[Vec, Vec, float]:
+    """Obstacle i's (p_rel, v_obstacle, safety radius) in plain floats."""
+    (px, py, pz), (vx, vy, vz) = found.pv[i].tolist()
+    return (px, py, pz), (vx, vy, vz), float(found.table[i, assess.SAFETY_RADIUS])
+
+
 def _solve(
     v_r: Vec,
-    ps: list[Vec],
-    vos: list[Vec],
-    rs: list[float],
+    found: assess.Assessment,
     hot: list[int],
     altitude_m: float | None,
     cfg: ProtectionConfig,
     hint: Hint | None = None,
 ) -> tuple[Vec, bool, str, str]:
-    """(v_new, feasible, reason, search) as in :class:`Decision`."""
+    """(v_new, feasible, reason, search) as in :class:`Decision`; ``hot``: the threats, most
+    urgent first."""
     speed = _norm(v_r)
     vd_min, vd_max = vertical_limits(altitude_m, cfg)
     k = hot[0]
@@ -396,79 +312,56 @@ def _solve(
             "(use mode 'speed' for a hover-capable vehicle)",
             "",
         )
-    if paper_mode and len(ps) == 1 and cfg.tangent == "min_rotation":
+    m = found.pv.shape[0]
+    if paper_mode and m == 1 and cfg.tangent == "min_rotation":
         # the common case first, before any bookkeeping (the daemon calls this every scan)
-        got = min_rotation_fast(ps[0], v_r, vos[0], rs[0], speed)
+        p, vo, r = _obstacle(found, 0)
+        got = min_rotation_fast(p, v_r, vo, r, speed)
         if got is not None and vd_min - 1e-9 <= got[0][2] <= vd_max + 1e-9:
             return got[0], True, "turned onto the tangent of obstacle 0's safety cone", ""
-    pns = [math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) for p in ps]  # _norm, inlined
-    vons = [math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) for v in vos]
-    inside = [i for i in range(len(ps)) if pns[i] <= rs[i]]
-    vmax = speed if paper_mode else cfg.speed_max_m_s
-    faster = [i for i in hot if vons[i] >= vmax]
-    # obstacles that could matter within the horizon, whatever we do
-    hot_set = set(hot)
-    reach = [
-        i
-        for i in range(len(ps))
-        if i in hot_set or pns[i] - rs[i] <= (vons[i] + vmax) * cfg.horizon_s
-    ]
+    inside, reach = found.inside, found.reach
     if paper_mode and cfg.tangent == "plane":
-        return (*_plane(v_r, ps[k], vos[k], rs[k], k, speed, inside), "")
-    if paper_mode and not inside and len(ps) > 1 and cfg.tangent == "min_rotation":
+        return (*_plane(v_r, *_obstacle(found, k), k, speed, inside), "")
+    if paper_mode and not inside and m > 1 and cfg.tangent == "min_rotation":
         # a threat's own least rotation, if it keeps the altitude limits and clears every other
         # cone, is the answer: the whole safe set lies inside that threat's safe set
         # lazily, in order of urgency: the first candidate that clears every cone in reach wins
         # (its own cone it touches); most scenes stop at the first threat's candidate
-        cones: dict[int, _Cone] = {}
         for kk in hot:
-            got = min_rotation_fast(ps[kk], v_r, vos[kk], rs[kk], speed)
+            p, vo, r = _obstacle(found, kk)
+            got = min_rotation_fast(p, v_r, vo, r, speed)
             if got is None or not vd_min - 1e-9 <= got[0][2] <= vd_max + 1e-9:
                 continue
-            v = got[0]
-            fine = True
-            for i in reach:
-                if i == kk:
-                    continue
-                if pns[i] <= rs[i]:  # inside a safety sphere: no velocity clears it
-                    fine = False
-                    break
-                p, vo = ps[i], vos[i]
-                if (v[0] - vo[0]) * p[0] + (v[1] - vo[1]) * p[1] + (v[2] - vo[2]) * p[2] <= 0.0:
-                    continue  # w = vo - v points away from the robot's side: outside any cone
-                cone = cones.get(i)
-                if cone is None:
-                    cone = cones[i] = _cone(ps[i], rs[i])
-                if not _clear(v, cone, vos[i]):
-                    fine = False
-                    break
-            if fine:
-                return v, True, f"turned onto the tangent of obstacle {kk}'s safety cone", ""
+            # w = vo - v pointing away from the robot's side is outside any cone (shortcut)
+            if assess.first_clear(found, reach, [got[0]], skip=kk, shortcut=True) == 0:
+                return got[0], True, f"turned onto the tangent of obstacle {kk}'s safety cone", ""
     names = ", ".join(str(i) for i in hot)
     turned = "turned" if cfg.mode == "paper" else "changed velocity"
     passed = f"{turned} to pass obstacle(s) {names} on or outside their safety cones"
     if hint is not None and hint.feasible and not inside and paper_mode:
         # paper mode only: in speed mode the search's threats-first shortcut is cheaper than a
         # refinement against every obstacle in reach on three speed spheres (measured)
-        warm, applies = _warm_exact(v_r, ps, vos, rs, reach, vd_min, vd_max, hint.v_new_ned_m_s)
+        warm, applies = _warm_exact(v_r, found, vd_min, vd_max, hint.v_new_ned_m_s)
         if warm is None and not applies:
             # folding curves near the hint (a faster obstacle): the sampled refinement handles
             # them; where the exact candidates applied and none passed, it rarely finds one
             # (measured: 1 in 5) and costs as much as the search that follows
-            warm = _refine(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
+            warm = _refine(v_r, found, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
         if warm is not None:
             return warm, True, passed, "warm"
     # the obstacles in reach as one problem: the lazy search's subsets and the escape share it
-    pr = _subproblem(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg)
-    found = _search_lazily(pr, ps, vos, rs, hot, reach, inside)
-    if found is not None:
-        v = (float(found[0]), float(found[1]), float(found[2]))
+    pr = _problem(v_r, found, reach, vd_min, vd_max, cfg)
+    best = _search_lazily(pr, found, hot)
+    if best is not None:
+        v = (float(best[0]), float(best[1]), float(best[2]))
         return v, True, passed, "global"
     start = (
         None if hint is None or hint.feasible or not paper_mode else np.array(hint.v_new_ned_m_s)
     )
     esc = general.escape(pr, start)
     v = (float(esc[0]), float(esc[1]), float(esc[2]))
+    vmax = speed if paper_mode else cfg.speed_max_m_s
+    faster = [i for i in hot if found.table[i, assess.V_NORM] >= vmax]
     if inside:
         why = f"already inside the safety radius of obstacle(s) {', '.join(map(str, inside))}"
     elif faster:
@@ -479,82 +372,41 @@ def _solve(
     return v, False, f"no safe velocity ({why}): best escape, largest smallest clearance", how
 
 
-_Cone = tuple[bool, float, float, float, float]  # (outside, axis x, y, z, cos limit)
-
-
-def _cone(p: Vec, r: float) -> _Cone:
-    """An obstacle's cone for :func:`_clear`: the same test and angle tolerance as
-    :func:`general.safe_mask`, in plain floats (a few candidates and obstacles: numpy's per-call
-    cost would dominate)."""
-    pn = _norm(p)
-    if pn <= r:
-        return (False, 0.0, 0.0, 0.0, 0.0)
-    sa = min(max(r / pn, 0.0), 1.0) if pn > _TINY else 0.0
-    cos_limit = math.cos(max(math.asin(sa) - general.ANGLE_TOL_RAD, 0.0))
-    pd = pn if pn > _TINY else 1.0
-    return (True, -p[0] / pd, -p[1] / pd, -p[2] / pd, cos_limit)
-
-
-def _clear(v: Vec, cone: _Cone, vo: Vec) -> bool:
-    """Whether flying v keeps the obstacle's relative velocity off its cone."""
-    outside, ax, ay, az, cl = cone
-    if not outside:
-        return False
-    wx, wy, wz = vo[0] - v[0], vo[1] - v[1], vo[2] - v[2]
-    wn = math.sqrt(wx * wx + wy * wy + wz * wz)
-    return wn <= _TINY or wx * ax + wy * ay + wz * az <= cl * wn
-
-
-def _clears(vs: list[Vec], ps: list[Vec], vos: list[Vec], rs: list[float]) -> list[list[bool]]:
-    """[candidate][obstacle]: :func:`_clear` for every pair."""
-    cones = [_cone(p, r) for p, r in zip(ps, rs, strict=True)]
-    return [[_clear(v, c, vo) for c, vo in zip(cones, vos, strict=True)] for v in vs]
-
-
 def _search_lazily(
-    pr: general.Problem,
-    ps: list[Vec],
-    vos: list[Vec],
-    rs: list[float],
-    hot: list[int],
-    reach: list[int],
-    inside: list[int],
+    pr: general.Problem, found: assess.Assessment, hot: list[int]
 ) -> FloatArray | None:
     """:func:`general.search` over the obstacles in reach (``pr``: their problem, in the order
-    of ``reach``), adding constraints as needed.
+    of ``found.reach``), adding constraints as needed.
 
     Search against the threats only; if the answer also clears every other obstacle it is the
     answer of the whole problem (the whole safe set lies inside the threats' safe set and
     contains the point), else add the obstacles it violates and search again. Without any
     safe answer on the way, the whole problem is searched, so nothing is lost to the shortcut.
     """
-    if inside:  # inside a safety sphere no velocity is safe (general.safe_mask)
+    if found.inside:  # inside a safety sphere no velocity is safe (general.safe_mask)
         return None
+    reach = found.reach
     searcher = general.Searcher(pr)
     row = {i: k for k, i in enumerate(reach)}
     active = list(hot)
     while True:
-        found = searcher.search([row[i] for i in active])
+        best = searcher.search([row[i] for i in active])
         rest = [i for i in reach if i not in active]
-        if found is None or not rest:
+        if best is None or not rest:
             break
-        v = (float(found[0]), float(found[1]), float(found[2]))
-        fine = _clears([v], [ps[i] for i in rest], [vos[i] for i in rest], [rs[i] for i in rest])
-        bad = [i for i, ok in zip(rest, fine[0], strict=True) if not ok]
+        v = (float(best[0]), float(best[1]), float(best[2]))
+        bad = assess.blocking(found, rest, v)
         if not bad:
-            return found
+            return best
         active = sorted(set(active) | set(bad))
-    if found is not None or len(active) == len(reach):
-        return found
+    if best is not None or len(active) == len(reach):
+        return best
     return searcher.search()
 
 
 def _warm_exact(
     v_r: Vec,
-    ps: list[Vec],
-    vos: list[Vec],
-    rs: list[float],
-    reach: list[int],
+    found: assess.Assessment,
     vd_min: float,
     vd_max: float,
     v_hint: Vec,
@@ -563,34 +415,30 @@ def _warm_exact(
     check (off every cone in reach, altitude limits, the robot's speed) and stays within
     ``general.WARM_NEAR`` of the hint, None when none does; ``applies`` is False when the
     candidates do not apply at all (see :func:`warm.candidates`)."""
-    sub_p = [ps[i] for i in reach]
-    sub_vo = [vos[i] for i in reach]
-    sub_r = [rs[i] for i in reach]
-    found = warm.candidates(v_r, sub_p, sub_vo, sub_r, vd_min, vd_max, v_hint)
-    if found is None:
+    reach = found.reach
+    sub = found.pv[reach]
+    r_sub = found.table[reach, assess.SAFETY_RADIUS]
+    got = warm.candidates(v_r, sub[:, 0], sub[:, 1], r_sub, vd_min, vd_max, v_hint)
+    if got is None:
         return None, False
-    if not found:
-        return None, True
     speed = _norm(v_r)
     near = general.WARM_NEAR * max(_norm(v_hint), 1.0)
-    cones = [_cone(p, r) for p, r in zip(sub_p, sub_r, strict=True)]
-    for v in found:
-        if not vd_min - 1e-9 <= v[2] <= vd_max + 1e-9 or abs(_norm(v) - speed) > 1e-9:
-            continue
-        gap = (v[0] - v_hint[0], v[1] - v_hint[1], v[2] - v_hint[2])
-        if _norm(gap) > near:
-            continue
-        if all(_clear(v, c, vo) for c, vo in zip(cones, sub_vo, strict=True)):
-            return v, True
-    return None, True
+    fit = [
+        v
+        for v in got
+        if vd_min - 1e-9 <= v[2] <= vd_max + 1e-9
+        and not abs(_norm(v) - speed) > 1e-9
+        and not _norm((v[0] - v_hint[0], v[1] - v_hint[1], v[2] - v_hint[2])) > near
+    ]
+    if not fit:
+        return None, True
+    first = assess.first_clear(found, reach, fit)
+    return (fit[first] if first >= 0 else None), True
 
 
 def _refine(
     v_r: Vec,
-    ps: list[Vec],
-    vos: list[Vec],
-    rs: list[float],
-    reach: list[int],
+    found: assess.Assessment,
     vd_min: float,
     vd_max: float,
     cfg: ProtectionConfig,
@@ -598,10 +446,11 @@ def _refine(
 ) -> Vec | None:
     """:func:`general.refine` around the hint over the obstacles in reach, verified.
 
-    The verification is the global answer's: off every cone in reach (:func:`_clears`), inside
-    the altitude limits and the speed bounds (paper mode: the robot's speed).
+    The verification is the global answer's: off every cone in reach
+    (:func:`assess.first_clear`), inside the altitude limits and the speed bounds (paper mode:
+    the robot's speed).
     """
-    pr = _subproblem(v_r, ps, vos, rs, reach, vd_min, vd_max, cfg)
+    pr = _problem(v_r, found, found.reach, vd_min, vd_max, cfg)
     got = general.refine(pr, np.array(v_hint))
     if got is None:
         return None
@@ -611,40 +460,18 @@ def _refine(
     spd = _norm(v)
     if not pr.speed_min_m_s - 1e-9 <= spd <= pr.speed_max_m_s + 1e-9:
         return None
-    rows = _clears([v], _rows(pr.p_rel_m), _rows(pr.v_obstacle_m_s), pr.radius_m.tolist())
-    return v if all(rows[0]) else None
+    return v if assess.first_clear(found, found.reach, [v]) == 0 else None
 
 
-def _rows(a: FloatArray) -> list[Vec]:
-    """Rows of an (m, 3) array as plain-float triples."""
-    return [(r[0], r[1], r[2]) for r in a.tolist()]
-
-
-def _subproblem(
+def _problem(
     v_r: Vec,
-    ps: list[Vec],
-    vos: list[Vec],
-    rs: list[float],
+    found: assess.Assessment,
     idx: list[int],
     vd_min: float,
     vd_max: float,
     cfg: ProtectionConfig,
 ) -> general.Problem:
-    """:func:`_problem` over the obstacles ``idx`` only."""
-    return _problem(
-        v_r, [ps[i] for i in idx], [vos[i] for i in idx], [rs[i] for i in idx], vd_min, vd_max, cfg
-    )
-
-
-def _problem(
-    v_r: Vec,
-    ps: list[Vec],
-    vos: list[Vec],
-    rs: list[float],
-    vd_min: float,
-    vd_max: float,
-    cfg: ProtectionConfig,
-) -> general.Problem:
+    """The general solver's problem over the obstacles ``idx`` (in that order)."""
     speed = _norm(v_r)
     if cfg.mode == "paper":
         speeds: tuple[float, ...] = (speed,)
@@ -656,9 +483,9 @@ def _problem(
         cost = "dv"
     return general.Problem(
         v_robot_m_s=np.array(v_r),
-        p_rel_m=np.array(ps, dtype=np.float64).reshape(-1, 3),
-        v_obstacle_m_s=np.array(vos, dtype=np.float64).reshape(-1, 3),
-        radius_m=np.array(rs, dtype=np.float64),
+        p_rel_m=found.pv[idx, 0],
+        v_obstacle_m_s=found.pv[idx, 1],
+        radius_m=found.table[idx, assess.SAFETY_RADIUS],
         speeds_m_s=speeds,
         speed_min_m_s=smin,
         speed_max_m_s=smax,

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.jit import kernel
-from companion.protection.cone import Vec, cone_frame
+from companion.protection.cone import Vec, _cone_frame_kernel, _slope_curvature_kernel
 
 F64 = NDArray[np.float64]
 
@@ -78,23 +78,6 @@ def _point_kernel(cones: F64, k: int, coef: F64, psi: float) -> tuple[float, flo
     q = coef[1] + c * coef[2] + sn * coef[3]
     big_s = q + math.sqrt(coef[0] + q * q)
     return cones[k, 0] - big_s * u0, cones[k, 1] - big_s * u1, cones[k, 2] - big_s * u2
-
-
-@kernel("UniTuple(float64, 2)(float64[:], float64)")
-def _slope_curvature_kernel(coef: F64, psi: float) -> tuple[float, float]:
-    """(F', F'') at psi, F(psi) = v(psi) . d the cosine of the rotation times s:
-    F = v_o . d - S m with m = u . d (cone.min_rotation_fast's terms); ``coef`` = (k0, cA, sB1,
-    sB2, cD0, sD1, sD2)."""
-    c, sn = math.cos(psi), math.sin(psi)
-    k0, cA, sB1, sB2, cD0, sD1, sD2 = coef[0], coef[1], coef[2], coef[3], coef[4], coef[5], coef[6]
-    q = cA + c * sB1 + sn * sB2
-    m = cD0 + c * sD1 + sn * sD2
-    r = math.sqrt(k0 + q * q)
-    dq = -sn * sB1 + c * sB2
-    dm = -sn * sD1 + c * sD2
-    s1 = dq * (1.0 + q / r)
-    s2 = (cA - q) * (1.0 + q / r) + dq * dq * k0 / (r * r * r)
-    return -(s1 * m + (q + r) * dm), -(s2 * m + 2.0 * s1 * dm + (q + r) * (cD0 - m))
 
 
 @kernel("int64(float64[:, :], float64[:], float64[:], float64, float64[:], float64[:, :])")
@@ -189,11 +172,59 @@ def _candidates_kernel(cones: F64, limits: F64, d: F64, s: float, v_hint: F64, o
     return n
 
 
+@kernel(
+    "int64(float64[:, :], float64[:, :], float64[:], UniTuple(float64, 3), float64, "
+    "UniTuple(float64, 3), float64[:, :], float64[:])"
+)
+def _near_cones_kernel(
+    p: F64, vo: F64, r: F64, d: Vec, s: float, v_hint: Vec, rows: F64, off: F64
+) -> int:
+    """The cones near the hint: their rows (the layout above) into ``rows`` and their angles
+    off the surface (rad) into ``off``, in obstacle order; returns how many, or -1 when the
+    candidates do not apply (the robot inside a safety sphere, or a cone near the hint whose
+    obstacle is as fast as the robot or faster: its curve folds).
+
+    Near: w = v_o - v_hint within NEAR_CONE_RAD of the cone's surface, |angle(a, w) - alpha|
+    with the axis a = -p/|p| and alpha = asin(R/|p|).
+    """
+    n = 0
+    for i in range(p.shape[0]):
+        p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
+        pn = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+        if pn <= r[i]:
+            return -1  # inside a safety sphere: nothing is safe
+        a0, a1, a2 = -p0 / pn, -p1 / pn, -p2 / pn
+        sa = r[i] / pn
+        alpha = math.asin(1.0 if sa > 1.0 else sa)  # min(r / pn, 1.0)
+        w0, w1, w2 = vo[i, 0] - v_hint[0], vo[i, 1] - v_hint[1], vo[i, 2] - v_hint[2]
+        wn = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        if wn <= _TINY:
+            continue
+        cos_w = (a0 * w0 + a1 * w1 + a2 * w2) / wn
+        cos_w = -1.0 if cos_w < -1.0 else cos_w  # min(max(cos_w, -1.0), 1.0) as in Python
+        cos_w = 1.0 if cos_w > 1.0 else cos_w
+        off_i = abs(math.acos(cos_w) - alpha)
+        if off_i > NEAR_CONE_RAD:
+            continue
+        v0, v1, v2 = vo[i, 0], vo[i, 1], vo[i, 2]
+        if s * s - (v0 * v0 + v1 * v1 + v2 * v2) <= 1e-9 * s * s:
+            return -1  # as fast as the robot or faster: the curve folds
+        fa, e1, e2, ca, sa_ = _cone_frame_kernel((p0, p1, p2), (w0, w1, w2), d, r[i])
+        rows[n, 0], rows[n, 1], rows[n, 2] = v0, v1, v2
+        rows[n, 3], rows[n, 4], rows[n, 5] = fa
+        rows[n, 6], rows[n, 7], rows[n, 8] = e1
+        rows[n, 9], rows[n, 10], rows[n, 11] = e2
+        rows[n, 12], rows[n, 13], rows[n, 14] = ca, sa_, math.cos(alpha)
+        off[n] = off_i
+        n += 1
+    return n
+
+
 def candidates(
     v_robot: Vec,
-    ps: Sequence[Vec],
-    vos: Sequence[Vec],
-    rs: Sequence[float],
+    ps: F64 | Sequence[Vec],
+    vos: F64 | Sequence[Vec],
+    rs: F64 | Sequence[float],
     vd_min: float,
     vd_max: float,
     v_hint: Vec,
@@ -201,52 +232,46 @@ def candidates(
     """Local least-rotation candidates near ``v_hint`` at the robot's speed, best first.
 
     ``ps``, ``vos``, ``rs``: every obstacle in reach (relative position, velocity over ground,
-    safety radius). None when this method does not apply (a robot at rest, the robot inside a
-    safety sphere, a folding curve near the hint, a non-finite hint); the caller refines by
-    sampling instead. The list may be empty.
+    safety radius; (k, 3), (k, 3), (k,) arrays or sequences). None when this method does not
+    apply (a robot at rest, the robot inside a safety sphere, a folding curve near the hint, a
+    non-finite hint); the caller refines by sampling instead. The list may be empty.
     """
     s = math.sqrt(v_robot[0] * v_robot[0] + v_robot[1] * v_robot[1] + v_robot[2] * v_robot[2])
     if s <= _TINY or not all(math.isfinite(x) for x in v_hint):
         return None
     d = (v_robot[0] / s, v_robot[1] / s, v_robot[2] / s)
-    found: list[tuple[float, list[float]]] = []  # (angle off the surface, the cone's row)
-    for p, vo, r in zip(ps, vos, rs, strict=True):
-        pn = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
-        if pn <= r:
-            return None  # inside a safety sphere: nothing is safe
-        a = (-p[0] / pn, -p[1] / pn, -p[2] / pn)
-        alpha = math.asin(min(r / pn, 1.0))
-        w = (vo[0] - v_hint[0], vo[1] - v_hint[1], vo[2] - v_hint[2])
-        wn = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-        if wn <= _TINY:
-            continue
-        cos_w = (a[0] * w[0] + a[1] * w[1] + a[2] * w[2]) / wn
-        off = abs(math.acos(min(max(cos_w, -1.0), 1.0)) - alpha)
-        if off > NEAR_CONE_RAD:
-            continue
-        if s * s - (vo[0] * vo[0] + vo[1] * vo[1] + vo[2] * vo[2]) <= 1e-9 * s * s:
-            return None  # as fast as the robot or faster: the curve folds
-        fa, e1, e2, ca, sa = cone_frame(p, w, d, r)
-        found.append((off, [*vo, *fa, *e1, *e2, ca, sa, math.cos(alpha)]))
-    if len(found) > MAX_CURVES:
+    p = np.asarray(ps, dtype=np.float64).reshape(-1, 3)
+    rows = np.empty((p.shape[0], _ROW))
+    off = np.empty(p.shape[0])
+    hint = (float(v_hint[0]), float(v_hint[1]), float(v_hint[2]))
+    k = _near_cones_kernel(
+        p,
+        np.asarray(vos, dtype=np.float64).reshape(-1, 3),
+        np.asarray(rs, dtype=np.float64).reshape(-1),
+        d,
+        s,
+        hint,
+        rows,
+        off,
+    )
+    if k < 0:
+        return None
+    rows = rows[:k]
+    if k > MAX_CURVES:
         # many cones at the hint (one object seen as many tracks): the nearest surfaces; a
         # missed one only fails the safety check and the sampled refinement takes over
-        found.sort(key=lambda f: f[0])
-        del found[MAX_CURVES:]
+        offs = off[:k].tolist()
+        rows = rows[sorted(range(k), key=offs.__getitem__)[:MAX_CURVES]]
+        k = MAX_CURVES
     limits = [
         vd for vd in (vd_min, vd_max) if math.isfinite(vd) and abs(vd) < s
         and abs(v_hint[2] - vd) <= NEAR_LIMIT * s
     ]  # fmt: skip
-    k, nl = len(found), len(limits)
+    nl = len(limits)
     out = np.empty((k + k * (k - 1) // 2 + k * nl + nl, 4))
     n = _candidates_kernel(
-        np.array([f[1] for f in found], dtype=np.float64).reshape(-1, _ROW),
-        np.array(limits, dtype=np.float64),
-        np.array(d),
-        s,
-        np.array(v_hint, dtype=np.float64),
-        out,
+        rows, np.array(limits, dtype=np.float64), np.array(d), s, np.array(hint), out
     )
-    rows = out[:n].tolist()
-    rows.sort(key=lambda sv: -sv[0])  # best first (stable: ties keep the order found)
-    return [(v[1], v[2], v[3]) for v in rows]
+    found = out[:n].tolist()
+    found.sort(key=lambda sv: -sv[0])  # best first (stable: ties keep the order found)
+    return [(v[1], v[2], v[3]) for v in found]

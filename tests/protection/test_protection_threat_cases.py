@@ -8,7 +8,9 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.protection.solver import _threat
+from companion.protection import assess
+from companion.protection.config import ProtectionConfig
+from companion.protection.solver import ObstacleEstimate
 from companion.protection.threat import (
     closest_approach,
     in_collision_area,
@@ -50,16 +52,25 @@ def test_arrays_broadcast() -> None:
 
 
 @given(st.tuples(f, f, f), st.tuples(f, f, f), st.floats(0.1, 10), st.floats(0.1, 10))
-def test_float_twin_matches_arrays(
+def test_assess_kernel_matches_arrays(
     p: tuple[float, float, float], w: tuple[float, float, float], r: float, h: float
 ) -> None:
-    s = _threat(p, w, r, h)
+    # the solver's compiled assessment against the numpy formulas of this module: the robot
+    # at rest, so w is the obstacle's velocity; the safety radius r is all obstacle radius
+    cfg = ProtectionConfig(robot_radius_m=0.0, margin_m=0.0, horizon_s=h)
+    got = assess.assess([ObstacleEstimate(np.array(p), np.array(w), r)], (0.0, 0.0, 0.0), cfg)
+    row = got.table[0].tolist()
     t, d = closest_approach(np.array(p), np.array(w))
     _, dh = closest_approach(np.array(p), np.array(w), h)
     has, tc = time_to_contact(np.array(p), np.array(w), r)
-    assert math.isclose(s.t_cpa_s, float(t), rel_tol=1e-9, abs_tol=1e-9)
-    assert math.isclose(s.d_cpa_m, float(d), rel_tol=1e-7, abs_tol=1e-6)
-    assert s.has_contact == bool(has)
-    assert math.isclose(s.t_contact_s, float(tc), rel_tol=1e-9, abs_tol=1e-9)
+    assert math.isclose(row[assess.T_CPA], float(t), rel_tol=1e-9, abs_tol=1e-9)
+    assert math.isclose(row[assess.D_CPA], float(d), rel_tol=1e-7, abs_tol=1e-6)
+    assert bool(row[assess.HAS_CONTACT]) == bool(has)
+    assert math.isclose(row[assess.T_CONTACT], float(tc), rel_tol=1e-9, abs_tol=1e-9)
+    assert row[assess.SAFETY_RADIUS] == r
+    assert math.isclose(row[assess.P_NORM], float(np.linalg.norm(p)), rel_tol=1e-12)
+    assert math.isclose(row[assess.V_NORM], float(np.linalg.norm(w)), rel_tol=1e-12)
     if abs(float(dh) - r) > 1e-6:
-        assert s.threat == bool(float(dh) < r)
+        assert bool(row[assess.THREAT]) == bool(float(dh) < r)
+        assert got.hot == ([0] if float(dh) < r else [])
+    assert got.d_min_m == row[assess.D_CPA] and got.least_clearance == 0

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.protection import warm
-from companion.protection.cone import cone_frame
+from companion.protection.cone import _slope_curvature_kernel, cone_frame
 
 F64 = NDArray[np.float64]
 
@@ -75,7 +75,7 @@ def test_slope_and_curvature_are_the_derivatives_of_the_rotation_cosine() -> Non
         row, d, coef = _random_cone(rng, s)
         for x in rng.uniform(-math.pi, math.pi, 4):
             f = _point_numpy(row, s, np.array([x - h, x, x + h])) @ d
-            g, c = warm._slope_curvature_kernel(coef, float(x))
+            g, c = _slope_curvature_kernel(coef, float(x))
             assert math.isclose(g, (f[2] - f[0]) / (2 * h), rel_tol=1e-5, abs_tol=1e-6 * s)
             assert math.isclose(
                 c, (f[2] - 2 * f[1] + f[0]) / (h * h), rel_tol=1e-3, abs_tol=1e-3 * s

@@ -1,0 +1,391 @@
+"""Every obstacle of one scan, validated once and assessed in one kernel call.
+
+:func:`companion.protection.solver.decide` runs once per scan over every tracked obstacle (ten
+and more in a cluttered scene). Per obstacle in Python, the validation and the threat test were
+about half of its time; here they are one pass: :func:`assess` packs the obstacles into arrays
+(numpy, one call per field) and one kernel checks them and does the threat test of
+:mod:`companion.protection.threat` (closest approach within the horizon, the collision area of
+the paper's Fig. 2, time to contact) for all of them, with who is in reach and who is inside a
+safety sphere. :func:`first_clear` and :func:`blocking` are the exact cone test of every answer
+against every obstacle in reach (general.safe_mask's), and :func:`closest_m` the smallest
+closest approach over all obstacles for a velocity to fly.
+
+Frames and units: NED, metres and m/s; positions relative to the robot, velocities over ground.
+The kernels keep the plain-float arithmetic of the per-obstacle code they replace, operation by
+operation (and Python's ``min``/``max`` on NaN), so every decision is bit for bit the same.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.errors import LocalUsageError
+from companion.jit import kernel
+from companion.protection.config import ProtectionConfig
+from companion.protection.general import ANGLE_TOL_RAD
+
+if TYPE_CHECKING:
+    from companion.protection.solver import ObstacleEstimate
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+B8 = NDArray[np.bool_]
+Vec = tuple[float, float, float]
+
+# Below this squared relative speed (m^2/s^2) the obstacle is not moving relative to the robot:
+# closest approach is now (threat._W2_EPS)
+_W2_EPS = 1e-18
+_TINY = 1e-12
+_NUMERIC = frozenset("fiub")  # dtype kinds numpy converts to float64 as float() does
+
+# the columns of assess()'s table, one row per obstacle: the safety radius R (m), the time (s)
+# and distance (m) of closest approach, threat (1.0/0.0), has contact (1.0/0.0), the time to
+# contact (s; 0 without), |p| (m), |v_o| (m/s)
+SAFETY_RADIUS, T_CPA, D_CPA, THREAT, HAS_CONTACT, T_CONTACT, P_NORM, V_NORM = range(8)
+COLUMNS = 8
+
+
+def vec3(x: Any, name: str, index: int | None = None) -> Vec:
+    """Three finite floats from x; ``name`` (of obstacle ``index``) only for the error message."""
+    try:
+        # an ndarray's tolist() gives Python numbers in one call: unpacking it element by element
+        # makes a numpy scalar each
+        a, b, c = x.tolist() if type(x) is np.ndarray and x.shape == (3,) else x
+        v = (float(a), float(b), float(c))
+    except (TypeError, ValueError):
+        v = (math.nan, math.nan, math.nan)
+    if math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2]):
+        return v
+    where = name if index is None else f"obstacles[{index}].{name}"
+    try:
+        arr = np.asarray(x, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:  # not numbers at all ("abc", None)
+        raise LocalUsageError(f"{where} must be 3 finite numbers, got {x!r}") from exc
+    if arr.shape != (3,) or not np.isfinite(arr).all():
+        raise LocalUsageError(f"{where} must be 3 finite numbers, got {x!r}")
+    return (float(arr[0]), float(arr[1]), float(arr[2]))
+
+
+def _pack(obstacles: Sequence[ObstacleEstimate]) -> tuple[F64, F64] | None:
+    """(pv, radius) as arrays in one numpy call each, None unless every field is numeric and of
+    the right shape (then :func:`_convert` converts element by element)."""
+    m = len(obstacles)
+    try:
+        pv = np.array([(ob.p_rel_ned_m, ob.v_obstacle_ned_m_s) for ob in obstacles])
+        radius = np.array([ob.radius_m for ob in obstacles])
+    except (TypeError, ValueError, OverflowError):
+        return None  # ragged, or not numbers
+    # float64 radii only: a float32 radius would add in float32 in the scalar code
+    if (
+        pv.shape != (m, 2, 3)
+        or pv.dtype.kind not in _NUMERIC
+        or radius.dtype.char != "d"
+        or radius.shape != (m,)
+    ):
+        return None
+    return (pv if pv.dtype.char == "d" else pv.astype(np.float64)), radius
+
+
+def _convert(obstacles: Sequence[ObstacleEstimate], cfg: ProtectionConfig) -> tuple[F64, F64]:
+    """:func:`_pack` element by element: the general conversion (as ``float()`` converts), and
+    the error for the first bad field, obstacle by obstacle in order."""
+    pv = np.empty((len(obstacles), 2, 3))
+    radius = np.empty(len(obstacles))
+    for i, ob in enumerate(obstacles):
+        pv[i, 0] = vec3(ob.p_rel_ned_m, "p_rel_ned_m", i)
+        pv[i, 1] = vec3(ob.v_obstacle_ned_m_s, "v_obstacle_ned_m_s", i)
+        if not math.isfinite(ob.radius_m) or ob.radius_m < 0.0:
+            raise LocalUsageError(f"obstacles[{i}].radius_m must be >= 0, got {ob.radius_m!r}")
+        if ob.radius_m + cfg.robot_radius_m + cfg.margin_m <= 0.0:
+            raise LocalUsageError(f"obstacles[{i}]: the safety radius must be > 0")
+        radius[i] = float(ob.radius_m)
+    return pv, radius
+
+
+@kernel(
+    "Tuple((int64, int64, int64, int64, float64))(float64[:, :, :], float64[:], float64, "
+    "float64, float64, float64, float64, float64, float64, float64[:, :], int64[:, :])"
+)
+def _assess_kernel(
+    pv: F64,
+    radius: F64,
+    robot_radius_m: float,
+    margin_m: float,
+    vx: float,
+    vy: float,
+    vz: float,
+    horizon_s: float,
+    vmax_m_s: float,
+    out: F64,
+    index: I64,
+) -> tuple[int, int, int, int, float]:
+    """Each obstacle's threat assessment under the robot's velocity v = (vx, vy, vz).
+
+    Fills ``out`` (m, COLUMNS; booleans as 0.0/1.0) and the rows of ``index`` (3, m) with, in
+    obstacle order, the threats, the obstacles in reach (a threat, or one whose sphere it could
+    meet within the horizon at up to ``vmax_m_s``: |p| - R <= (|v_o| + vmax) H) and those with
+    the robot inside their safety sphere (|p| <= R). Returns (threats, in reach, inside, least
+    clearance, least closest approach): counts, the obstacle with the least d_cpa - R (the
+    first of equals) and the least d_cpa over all obstacles (Python's ``min``: a NaN is never
+    less); threats = -1 when an input is not finite, a radius < 0 or a safety radius <= 0.
+
+    Relative to the robot the obstacle moves on p + w t, w = v_o - v. Closest approach:
+    t* = max(-p.w / |w|^2, 0), d* = |p + w t*| (no horizon); a threat comes inside the safety
+    radius R within the horizon (the collision area, Fig. 2); contact is the smaller root
+    t >= 0 of |p + w t|^2 = R^2 (0 when already inside). A receding obstacle (p.w >= 0) is
+    closest now.
+    """
+    m = pv.shape[0]
+    for i in range(m):
+        for j in range(2):
+            for c in range(3):
+                if not math.isfinite(pv[i, j, c]):
+                    return -1, 0, 0, 0, 0.0
+        ri = radius[i]
+        if not math.isfinite(ri) or ri < 0.0 or ri + robot_radius_m + margin_m <= 0.0:
+            return -1, 0, 0, 0, 0.0
+    n_hot = n_reach = n_inside = 0
+    k_clear = 0
+    d_min = math.inf
+    for i in range(m):
+        p0, p1, p2_ = pv[i, 0, 0], pv[i, 0, 1], pv[i, 0, 2]
+        v0, v1, v2 = pv[i, 1, 0], pv[i, 1, 1], pv[i, 1, 2]
+        r = radius[i] + robot_radius_m + margin_m
+        w0, w1, w2_ = v0 - vx, v1 - vy, v2 - vz
+        pw = p0 * w0 + p1 * w1 + p2_ * w2_
+        p2 = p0 * p0 + p1 * p1 + p2_ * p2_
+        if pw >= 0.0:
+            # receding or passing now: closest approach is now (cheaper than the general case)
+            t = 0.0
+            d = math.sqrt(p2)
+            threat = d < r
+            has = p2 - r * r <= 0.0
+            tc = 0.0
+        else:
+            w2 = w0 * w0 + w1 * w1 + w2_ * w2_
+            moving = w2 > _W2_EPS
+            t = 0.0
+            if moving:
+                t = -pw / w2
+                if t < 0.0:  # max(t, 0.0), NaN kept as Python's max keeps it
+                    t = 0.0
+            x = p2 + 2.0 * pw * t + w2 * t * t
+            d = math.sqrt(0.0 if x < 0.0 else x)
+            th = horizon_s if horizon_s < t else t  # min(t, horizon_s)
+            x = p2 + 2.0 * pw * th + w2 * th * th
+            dh = math.sqrt(0.0 if x < 0.0 else x)
+            threat = dh < r
+            c = p2 - r * r
+            has = False
+            tc = 0.0
+            if c <= 0.0:
+                has = True
+            elif moving:
+                disc = pw * pw - w2 * c
+                if disc >= 0.0:
+                    root = (-pw - math.sqrt(disc)) / w2
+                    if root >= 0.0:
+                        has = True
+                        tc = root
+        pn = math.sqrt(p2)
+        vn = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        out[i, SAFETY_RADIUS] = r
+        out[i, T_CPA] = t
+        out[i, D_CPA] = d
+        out[i, THREAT] = 1.0 if threat else 0.0
+        out[i, HAS_CONTACT] = 1.0 if has else 0.0
+        out[i, T_CONTACT] = tc
+        out[i, P_NORM] = pn
+        out[i, V_NORM] = vn
+        if threat:
+            index[0, n_hot] = i
+            n_hot += 1
+        if threat or pn - r <= (vn + vmax_m_s) * horizon_s:
+            index[1, n_reach] = i
+            n_reach += 1
+        if pn <= r:
+            index[2, n_inside] = i
+            n_inside += 1
+        if i > 0 and d - r < out[k_clear, D_CPA] - out[k_clear, SAFETY_RADIUS]:
+            k_clear = i
+        if i == 0 or d < d_min:
+            d_min = d
+    return n_hot, n_reach, n_inside, k_clear, d_min
+
+
+class Assessment(NamedTuple):
+    """:func:`assess`'s answer.
+
+    ``pv`` (m, 2, 3): the obstacles' (p_rel, v_obstacle) rows, validated; ``table`` (m,
+    COLUMNS): the assessment per obstacle; ``hot``: the threats (obstacle order); ``reach``
+    and ``inside`` (empty without a threat): the obstacles that could matter within the
+    horizon whatever the robot does, and those whose safety sphere the robot is in;
+    ``least_clearance``: the obstacle with the least d_cpa - R; ``d_min_m``: the least d_cpa.
+    """
+
+    pv: F64
+    table: F64
+    hot: list[int]
+    reach: list[int]
+    inside: list[int]
+    least_clearance: int
+    d_min_m: float
+
+
+def assess(
+    obstacles: Sequence[ObstacleEstimate], v_robot: Vec, cfg: ProtectionConfig
+) -> Assessment:
+    """Every obstacle validated (LocalUsageError names the first bad field) and assessed under
+    the robot's velocity ``v_robot`` (finite): see :func:`_assess_kernel`.
+
+    Numeric arrays and sequences (the daemon's case) are packed by numpy and checked in the
+    kernel; anything else, or anything invalid, is converted element by element as
+    ``float()`` converts, which raises the error, obstacle by obstacle and field by field.
+    """
+    m = len(obstacles)
+    table = np.empty((m, COLUMNS))
+    index = np.empty((3, m), dtype=np.int64)
+    vx, vy, vz = v_robot
+    # the speed the robot may fly: its own in the paper's mode (the speed is kept)
+    vmax = math.sqrt(vx * vx + vy * vy + vz * vz) if cfg.mode == "paper" else cfg.speed_max_m_s
+    r_robot, margin, horizon = cfg.robot_radius_m, cfg.margin_m, cfg.horizon_s
+
+    def run(pv: F64, radius: F64) -> tuple[int, int, int, int, float]:
+        return _assess_kernel(
+            pv, radius, r_robot, margin, vx, vy, vz, horizon, vmax, table, index
+        )  # fmt: skip
+
+    packed = _pack(obstacles)
+    got = (-1, 0, 0, 0, 0.0) if packed is None else run(*packed)
+    if packed is None or got[0] < 0:  # not numbers numpy packs, or invalid: one by one
+        packed = _convert(obstacles, cfg)
+        got = run(*packed)
+    n_hot, n_reach, n_inside, k, d_min = got
+    if not n_hot:  # no threat: nothing to solve, so no lists of who is in reach
+        return Assessment(packed[0], table, [], [], [], k, d_min)
+    hot, reach = index[0, :n_hot].tolist(), index[1, :n_reach].tolist()
+    return Assessment(packed[0], table, hot, reach, index[2, :n_inside].tolist(), k, d_min)
+
+
+@kernel("float64(float64[:, :, :], float64, float64, float64)")
+def _closest_kernel(pv: F64, vx: float, vy: float, vz: float) -> float:
+    """The least closest approach (m) over all obstacles if v = (vx, vy, vz) is flown: as in
+    :func:`_assess_kernel`, over all future time, inf without obstacles."""
+    d_min = math.inf
+    for i in range(pv.shape[0]):
+        wx, wy, wz = pv[i, 1, 0] - vx, pv[i, 1, 1] - vy, pv[i, 1, 2] - vz
+        w2 = wx * wx + wy * wy + wz * wz
+        pw = pv[i, 0, 0] * wx + pv[i, 0, 1] * wy + pv[i, 0, 2] * wz
+        p2 = pv[i, 0, 0] * pv[i, 0, 0] + pv[i, 0, 1] * pv[i, 0, 1] + pv[i, 0, 2] * pv[i, 0, 2]
+        t = 0.0
+        if w2 > _W2_EPS:
+            t = -pw / w2
+            if t < 0.0:
+                t = 0.0
+        x = p2 + 2.0 * pw * t + w2 * t * t
+        d = math.sqrt(0.0 if x < 0.0 else x)
+        if d < d_min:
+            d_min = d
+    return d_min
+
+
+def closest_m(pv: F64, v: Vec) -> float:
+    """The least closest approach (m) over every obstacle of ``pv`` (:class:`Assessment`'s)
+    if ``v`` is flown."""
+    return float(_closest_kernel(pv, v[0], v[1], v[2]))
+
+
+@kernel(
+    "int64(float64[:, :, :], float64[:, :], int64[:], int64, float64[:, :], boolean, boolean[:])"
+)
+def _first_clear_kernel(
+    pv: F64, table: F64, idx: I64, skip: int, vs: F64, shortcut: bool, blocked: B8
+) -> int:
+    """The first row of ``vs`` (velocities to fly, NED m/s) that keeps every obstacle of
+    ``idx`` but ``skip`` off its safety cone, -1 when none does; ``blocked[j]``: whether
+    obstacle ``idx[j]`` blocks the last row tried.
+
+    The cone test of general.safe_mask: inside the safety sphere (|p| <= R) nothing clears;
+    else w = v_o - v must make an angle of at least alpha - tol with the axis a = -p/|p|,
+    alpha = asin(R/|p|) (eq. (1)'s cone): a . w <= cos(alpha - tol) |w|, or w ~ 0.
+    ``shortcut``: first pass w pointing away from the robot's side ((v - v_o) . p <= 0), as
+    the threat's own tangent check does (outside any cone, up to rounding at the surface).
+    """
+    found = -1
+    for row in range(vs.shape[0]):
+        vx, vy, vz = vs[row, 0], vs[row, 1], vs[row, 2]
+        clear = True
+        for j in range(idx.shape[0]):
+            i = idx[j]
+            blocked[j] = False
+            if i == skip:
+                continue
+            pn, r = table[i, P_NORM], table[i, SAFETY_RADIUS]
+            if pn <= r:  # inside a safety sphere: no velocity clears it
+                blocked[j] = True
+                clear = False
+                continue
+            p0, p1, p2 = pv[i, 0, 0], pv[i, 0, 1], pv[i, 0, 2]
+            wx, wy, wz = pv[i, 1, 0] - vx, pv[i, 1, 1] - vy, pv[i, 1, 2] - vz
+            if (
+                shortcut
+                and (vx - pv[i, 1, 0]) * p0 + (vy - pv[i, 1, 1]) * p1 + (vz - pv[i, 1, 2]) * p2
+                <= 0.0
+            ):
+                continue
+            sa = 0.0
+            if pn > _TINY:
+                sa = r / pn
+                sa = 0.0 if sa < 0.0 else sa  # min(max(r / pn, 0.0), 1.0) as in Python
+                sa = 1.0 if sa > 1.0 else sa
+            x = math.asin(sa) - ANGLE_TOL_RAD
+            cos_limit = math.cos(0.0 if x < 0.0 else x)
+            pd = pn if pn > _TINY else 1.0
+            ax, ay, az = -p0 / pd, -p1 / pd, -p2 / pd
+            wn = math.sqrt(wx * wx + wy * wy + wz * wz)
+            if not (wn <= _TINY or wx * ax + wy * ay + wz * az <= cos_limit * wn):
+                blocked[j] = True
+                clear = False
+        if clear:
+            found = row
+            break
+    return found
+
+
+def first_clear(
+    found: Assessment, idx: list[int], vs: list[Vec], skip: int = -1, shortcut: bool = False
+) -> int:
+    """The first of ``vs`` that keeps every obstacle of ``idx`` (but ``skip``) off its safety
+    cone, -1 when none does (see :func:`_first_clear_kernel`)."""
+    blocked = np.empty(len(idx), dtype=np.bool_)
+    return int(
+        _first_clear_kernel(
+            found.pv,
+            found.table,
+            np.array(idx, dtype=np.int64),
+            skip,
+            np.array(vs, dtype=np.float64).reshape(-1, 3),
+            shortcut,
+            blocked,
+        )
+    )
+
+
+def blocking(found: Assessment, idx: list[int], v: Vec) -> list[int]:
+    """The obstacles of ``idx`` whose safety cone flying ``v`` is on or inside (in order)."""
+    blocked = np.empty(len(idx), dtype=np.bool_)
+    _first_clear_kernel(
+        found.pv,
+        found.table,
+        np.array(idx, dtype=np.int64),
+        -1,
+        np.array([v], dtype=np.float64),
+        False,
+        blocked,
+    )
+    return [i for i, b in zip(idx, blocked.tolist(), strict=True) if b]
