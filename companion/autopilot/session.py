@@ -30,6 +30,8 @@ from companion.autopilot.modes import AutopilotKind, FlightMode, decode_mode
 from companion.autopilot.obstacles import ObstacleDistance
 from companion.autopilot.parameters import ParameterStore, ParamValue, decode_param_id
 from companion.autopilot.setpoints import (
+    MAV_FRAME_LOCAL_NED,
+    TYPE_MASK_ACCELERATION_ONLY,
     AccelLimits,
     bound_acceleration_ned_m_s2,
     setpoint_fields,
@@ -88,6 +90,7 @@ CRC_EXTRA_OBSTACLE_DISTANCE = 23
 # extensions (in definition order): increment_f, angle_offset, frame
 _OBSTACLE_PAYLOAD = struct.Struct("<Q72HHHBBffB")
 _V2_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC_EXTRA_BYTES = tuple(bytes((i,)) for i in range(256))
 _NO_TAKEOVER = (TakeoverPhase.IDLE, TakeoverPhase.HOLDOFF)  # a tuple: Enum's hash is Python code
 
 
@@ -104,22 +107,29 @@ def frame_v2(
         msg_id >> 16,
     )  # fmt: skip
     body = header + payload
-    crc = mcrf4xx_crc(bytes((crc_extra,)), mcrf4xx_crc(body[1:]))
+    # header (after the magic), payload and crc_extra in one CRC run: the CRC accumulates byte
+    # by byte, so this is the value of running it over the parts in turn
+    crc = mcrf4xx_crc(body[1:] + _CRC_EXTRA_BYTES[crc_extra])
     return body + crc.to_bytes(2, "little")
 
 
-def encode_setpoint_v2(
-    fields: dict[str, float | int], *, seq: int, system_id: int, component_id: int
+def encode_accel_setpoint_v2(
+    accel_ned_m_s2: tuple[float, float, float],
+    *,
+    time_boot_ms: int,
+    target_system: int,
+    target_component: int,
+    seq: int,
+    system_id: int,
+    component_id: int,
 ) -> bytes:
-    """SET_POSITION_TARGET_LOCAL_NED (see :func:`frame_v2`); ``fields`` as
-    :func:`~companion.autopilot.setpoints.setpoint_fields` returns them."""
-    f = fields
+    """SET_POSITION_TARGET_LOCAL_NED (see :func:`frame_v2`) with the fields
+    :func:`~companion.autopilot.setpoints.setpoint_fields` gives for this acceleration, packed
+    straight from the three floats (no field dict: this is every setpoint's path)."""
+    afx, afy, afz = accel_ned_m_s2
     payload = _SETPOINT_PAYLOAD.pack(
-        int(f["time_boot_ms"]),
-        f["x"], f["y"], f["z"], f["vx"], f["vy"], f["vz"],
-        f["afx"], f["afy"], f["afz"], f["yaw"], f["yaw_rate"],
-        int(f["type_mask"]), int(f["target_system"]), int(f["target_component"]),
-        int(f["coordinate_frame"]),
+        time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, afx, afy, afz, 0.0, 0.0,
+        TYPE_MASK_ACCELERATION_ONLY, target_system, target_component, MAV_FRAME_LOCAL_NED,
     )  # fmt: skip
     return frame_v2(
         MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
@@ -210,6 +220,8 @@ class MavlinkSession:
         self._last_setpoint_s = -math.inf
         self._cmd: NDArray[np.float64] | None = None
         self._cmd_s = -math.inf
+        # accel_limits() for (settings' limits, SP_ACC_MAX): the last one built
+        self._capped_limits: tuple[AccelLimits, float, AccelLimits] | None = None
         self._keepalive = settings.px4_keepalive  # see set_keepalive
         self._position: tuple[float, tuple[float, float, float], tuple[float, float, float]] | None
         self._position = None
@@ -572,12 +584,19 @@ class MavlinkSession:
         if "SP_ACC_MAX" not in self.parameters:
             return lim
         cap = self.parameters["SP_ACC_MAX"]
-        return AccelLimits(
+        # the same limits every setpoint until the parameter (or the settings) change: built
+        # (and validated) once, not per setpoint
+        cached = self._capped_limits
+        if cached is not None and cached[0] is lim and cached[1] == cap:
+            return cached[2]
+        capped = AccelLimits(
             min(lim.north_max_m_s2, cap),
             min(lim.east_max_m_s2, cap),
             min(lim.down_max_m_s2, cap),
             min(lim.norm_max_m_s2, cap),
         )
+        self._capped_limits = (lim, cap, capped)
+        return capped
 
     def bound_command(self, accel_ned_m_s2: ArrayLike) -> NDArray[np.float64] | None:
         """The command bounded by :meth:`accel_limits`; None (logged, counted) if not finite."""
@@ -634,18 +653,26 @@ class MavlinkSession:
     def _send_setpoint(self, accel_ned_m_s2: NDArray[np.float64], now_s: float) -> None:
         st = self._state
         assert st is not None
-        fields = setpoint_fields(
-            accel_ned_m_s2,
-            time_boot_ms=self._boot_ms(now_s),
-            target_system=st.system_id,
-            target_component=st.component_id,
-        )
         mav = self.codec.mav
+        time_boot_ms = self._boot_ms(now_s)
         if mav.signing.sign_outgoing:
+            fields = setpoint_fields(
+                accel_ned_m_s2,
+                time_boot_ms=time_boot_ms,
+                target_system=st.system_id,
+                target_component=st.component_id,
+            )
             self._send(mavlink.MAVLink_set_position_target_local_ned_message(**fields), now_s)
         else:  # the common case, on every scan's path: the prebuilt encoder (same bytes)
-            data = encode_setpoint_v2(
-                fields, seq=mav.seq, system_id=mav.srcSystem, component_id=mav.srcComponent
+            ax, ay, az = accel_ned_m_s2.tolist()
+            data = encode_accel_setpoint_v2(
+                (ax, ay, az),
+                time_boot_ms=time_boot_ms,
+                target_system=st.system_id,
+                target_component=st.component_id,
+                seq=mav.seq,
+                system_id=mav.srcSystem,
+                component_id=mav.srcComponent,
             )
             mav.seq = (mav.seq + 1) % 256
             self._emit(data, now_s)

@@ -48,14 +48,21 @@ def bound_acceleration_ned_m_s2(
     a = np.asarray(accel_ned_m_s2, dtype=np.float64)
     if a.shape != (3,):
         raise LocalUsageError(f"acceleration must be 3 NED components, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise LocalUsageError(f"refusing to send a non-finite acceleration setpoint {a.tolist()}")
-    per_axis = np.array([limits.north_max_m_s2, limits.east_max_m_s2, limits.down_max_m_s2])
-    out: NDArray[np.float64] = np.clip(a, -per_axis, per_axis)
-    norm = float(np.linalg.norm(out))
+    # Three numbers as Python floats: each numpy call on a 3-vector costs more than the
+    # arithmetic, and this runs for every setpoint, on the scan -> setpoint path.
+    x, y, z = a.tolist()
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        raise LocalUsageError(f"refusing to send a non-finite acceleration setpoint {[x, y, z]}")
+    n_max, e_max, d_max = limits.north_max_m_s2, limits.east_max_m_s2, limits.down_max_m_s2
+    x = min(max(x, -n_max), n_max)
+    y = min(max(y, -e_max), e_max)
+    z = min(max(z, -d_max), d_max)
+    # clipped to finite limits, so the squares cannot overflow
+    norm = math.sqrt(x * x + y * y + z * z)
     if norm > limits.norm_max_m_s2:
-        out = out * (limits.norm_max_m_s2 / norm)
-    return out
+        scale = limits.norm_max_m_s2 / norm
+        x, y, z = x * scale, y * scale, z * scale
+    return np.array((x, y, z))
 
 
 def setpoint_fields(

@@ -409,10 +409,10 @@ class DaemonCore:
             if isinstance(action, Accelerate):
                 if refused:
                     continue  # the link would not take control: there is nothing to command
-                a = action.accel_ned_m_s2
-                if self.link.send_acceleration(np.asarray(a)):  # bounded by the link too
+                a = action.accel_ned_m_s2  # three floats: the link bounds them too
+                if self.link.send_acceleration(a):
                     self.stats.commands += 1
-                    norm = float(np.linalg.norm(a))
+                    norm = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
                     self.stats.max_accel_m_s2 = max(self.stats.max_accel_m_s2, norm)
             elif isinstance(action, RequestTakeover):
                 self.link.request_takeover()

@@ -16,12 +16,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.daemon.policy import CommandPolicy, PolicyAction, Verdict
+from companion.jit import kernel
 from companion.perception import Perception, PerceptionSnapshot, TrackEstimate
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, beam_directions_scanner
@@ -64,8 +65,8 @@ _BATCH_MIN_TRACKS = 3  # below this, round per value is cheaper than the array o
 
 
 def _round_rows(a: F64, nd: int) -> list[Any] | None:
-    """``[[round(c, nd) for c in row] for row in a.tolist()]`` in a few array operations, or
-    None when that cannot be promised (a value not finite, huge, or within ~1e-6 of a tie).
+    """``[[round(c, nd) for c in row] for row in a.tolist()]`` in one compiled pass, or None
+    when that cannot be promised (a value not finite, huge, or within ~1e-6 of a tie).
 
     Why it is equal: ``round(x, nd)`` is the double nearest to D / 10**nd, D being the exact
     x * 10**nd rounded half-even. Here t = fl(x * 10**nd) is within half an ulp (<= 2**-23
@@ -73,15 +74,31 @@ def _round_rows(a: F64, nd: int) -> list[Any] | None:
     half-integer is on the same side of each as the product, so rint(t) is D; D and 10**nd
     are exact doubles and IEEE division rounds their quotient to the nearest double: the same
     float, sign of zero included."""
-    scale = 10.0**nd
-    if not (np.abs(a) < _EXACT_LIMIT / scale).all():  # NaN fails this too; no overflow below
+    out = np.empty(a.shape, dtype=np.float64)
+    if not _round_rows_kernel(a, 10.0**nd, out):
         return None
-    t = a * scale
-    r = np.rint(t)
-    if (np.abs(np.abs(t - r) - 0.5) <= _TIE_MARGIN).any():
-        return None
-    rows: list[Any] = (r / scale).tolist()
-    return rows
+    return cast("list[Any]", out.tolist())
+
+
+@kernel("boolean(float64[:, :], float64, float64[:, :])")
+def _round_rows_kernel(a: F64, scale: float, out: F64) -> bool:
+    """``out = rint(a * scale) / scale`` element by element (``scale`` = 10**nd: Python's
+    ``round(x, nd)``, see :func:`_round_rows`); False, ``out`` partly written, as soon as a
+    value is not finite, not below ``_EXACT_LIMIT / scale`` in magnitude, or its scaled value
+    is within ``_TIE_MARGIN`` of a half-integer. One pass instead of eight numpy calls on a
+    7-column array per scan."""
+    limit = _EXACT_LIMIT / scale
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            x = a[i, j]
+            if not abs(x) < limit:  # NaN fails this too; no overflow below
+                return False
+            t = x * scale
+            r = np.rint(t)
+            if abs(abs(t - r) - 0.5) <= _TIE_MARGIN:
+                return False
+            out[i, j] = r / scale
+    return True
 
 
 def _tracks_record(tracks: Sequence[TrackEstimate]) -> list[dict[str, Any]]:

@@ -90,17 +90,25 @@ PolicyAction = Accelerate | RequestTakeover | RequestHandBack | StopCommanding |
 
 def bound_accel(accel_ned_m_s2: Vec3 | tuple[float, float, float], limit_m_s2: float) -> Vec3:
     """Clamp the norm to ``limit_m_s2``; NaN or inf become zero (never sent)."""
-    a = np.asarray(accel_ned_m_s2, dtype=np.float64).reshape(3)
-    if not np.all(np.isfinite(a)):
-        return np.zeros(3)
-    big = float(np.max(np.abs(a)))
+    x, y, z = np.asarray(accel_ned_m_s2, dtype=np.float64).reshape(3).tolist()
+    return np.array(_bound_norm(x, y, z, limit_m_s2))
+
+
+def _bound_norm(x: float, y: float, z: float, limit_m_s2: float) -> tuple[float, float, float]:
+    """:func:`bound_accel` on three floats (every commanded scan runs it: numpy's per-call
+    cost on a 3-vector is most of the time there)."""
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        return (0.0, 0.0, 0.0)
+    big = max(abs(x), abs(y), abs(z))
     if big == 0.0:
-        return a
-    unit = a / big  # scaled first, so that the norm of huge values cannot overflow
-    n = big * float(np.linalg.norm(unit))
-    if n > limit_m_s2 > 0:
-        a = unit * (limit_m_s2 / float(np.linalg.norm(unit)))
-    return a
+        return (x, y, z)
+    # scaled first, so that the norm of huge values cannot overflow
+    ux, uy, uz = x / big, y / big, z / big
+    n_unit = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if big * n_unit > limit_m_s2 > 0:
+        scale = limit_m_s2 / n_unit
+        return (ux * scale, uy * scale, uz * scale)
+    return (x, y, z)
 
 
 @dataclass(slots=True)
@@ -189,8 +197,8 @@ class CommandPolicy:
                     return actions, "none"  # the link just refused: do not ask every scan
                 actions.append(RequestTakeover(verdict.reason or "threat"))
                 self.engaged = True
-            accel = bound_accel(verdict.accel_ned_m_s2, self.accel_max_m_s2)
-            a3 = (float(accel[0]), float(accel[1]), float(accel[2]))
+            ax, ay, az = verdict.accel_ned_m_s2
+            a3 = _bound_norm(float(ax), float(ay), float(az), self.accel_max_m_s2)
             actions.append(Accelerate(a3, now_s + self.command_hold_s))
             return actions, "accel"
         if self.engaged:

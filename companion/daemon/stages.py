@@ -59,6 +59,7 @@ class Solver:
         # the last real decision's inputs when its hint is due a global search (see idle())
         self._due: tuple[Vec3 | np.ndarray, list[ObstacleEstimate], float | None] | None = None
         self._clear_scans = 0  # scans without a threat since the hint was made
+        self._snapshot_obstacles: tuple[PerceptionSnapshot, list[ObstacleEstimate]] | None = None
 
     def idle(self) -> None:
         """After the setpoint left: the global search the last decision deferred (its threats
@@ -74,6 +75,19 @@ class Solver:
             return
         if d.hint is not None:
             self.hint = d.hint
+
+    def _obstacles(self, snapshot: PerceptionSnapshot) -> list[ObstacleEstimate]:
+        """The snapshot's tracks as the solver's obstacles, built once per snapshot: the
+        "what if" check of a scan asks about the same snapshot as its decision."""
+        kept = self._snapshot_obstacles
+        if kept is not None and kept[0] is snapshot:
+            return kept[1]
+        obstacles = [
+            ObstacleEstimate(t.p_rel_ned_m, t.v_obstacle_ned_m_s, t.radius_m, t.track_id)
+            for t in snapshot.tracks
+        ]
+        self._snapshot_obstacles = (snapshot, obstacles)
+        return obstacles
 
     def __call__(
         self,
@@ -91,15 +105,7 @@ class Solver:
             if not what_if:
                 self.hint, self._due = None, None
             return Verdict(False, True, (0.0, 0.0, 0.0), reason="no obstacles")
-        obstacles = [
-            ObstacleEstimate(
-                p_rel_ned_m=t.p_rel_ned_m,
-                v_obstacle_ned_m_s=t.v_obstacle_ned_m_s,
-                radius_m=t.radius_m,
-                track_id=t.track_id,
-            )
-            for t in snapshot.tracks
-        ]
+        obstacles = self._obstacles(snapshot)
         altitude_m = None
         if pose is not None:
             altitude_m = self.ground_down_m - float(snapshot.vehicle_position_ned_m[2])

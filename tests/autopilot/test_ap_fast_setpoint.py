@@ -13,9 +13,11 @@ from pymavlink.generator.mavcrc import x25crc_slow
 from companion.autopilot.codec import MavlinkCodec, SigningSetup
 from companion.autopilot.obstacles import ObstacleDistance
 from companion.autopilot.session import (
+    MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
     MavlinkSession,
+    encode_accel_setpoint_v2,
     encode_obstacle_distance_v2,
-    encode_setpoint_v2,
+    frame_v2,
     mcrf4xx_crc,
 )
 from companion.autopilot.setpoints import setpoint_fields
@@ -58,18 +60,25 @@ def test_same_bytes_as_pymavlink(
     mav = mavlink.MAVLink(None, srcSystem=src_sys, srcComponent=src_comp)
     mav.seq = seq
     expected = mavlink.MAVLink_set_position_target_local_ned_message(**fields).pack(mav)
-    got = encode_setpoint_v2(fields, seq=seq, system_id=src_sys, component_id=src_comp)
+    got = encode_accel_setpoint_v2(
+        accel, time_boot_ms=boot_ms, target_system=target_sys, target_component=target_comp,
+        seq=seq, system_id=src_sys, component_id=src_comp,
+    )  # fmt: skip
     assert got == expected
 
 
-def test_zero_command_with_zero_frame_is_truncated_like_pymavlink() -> None:
+def test_all_zero_payload_is_truncated_like_pymavlink() -> None:
     # All-zero tail bytes are dropped in MAVLink 2; an all-zero payload keeps one byte.
     fields = setpoint_fields(np.zeros(3), time_boot_ms=0, target_system=0, target_component=0)
     fields["coordinate_frame"] = 0
     fields["type_mask"] = 0
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=196)
     expected = mavlink.MAVLink_set_position_target_local_ned_message(**fields).pack(mav)
-    got = encode_setpoint_v2(fields, seq=0, system_id=1, component_id=196)
+    crc_extra = mavlink.MAVLink_set_position_target_local_ned_message.crc_extra
+    got = frame_v2(
+        MSG_ID_SET_POSITION_TARGET_LOCAL_NED, crc_extra, bytes(53), seq=0, system_id=1,
+        component_id=196,
+    )  # fmt: skip
     assert got == expected
     assert got[1] == 1  # payload length
 

@@ -203,3 +203,18 @@ def test_link_settings_from_the_service_config() -> None:
         LinkSettings(heartbeat_timeout_s=0.0)
     with pytest.raises(ConfigError):
         LinkSettings(component_id=300)
+
+
+@given(st.lists(st.floats(-1e6, 1e6), min_size=3, max_size=3), st.floats(0.1, 20.0))
+def test_bounded_acceleration_is_the_numpy_clip_and_scale(a: list[float], cap: float) -> None:
+    # the plain-float bound against the numpy form it replaced (np.linalg.norm may use FMA, so
+    # the two agree to a few ulps, not always bit for bit)
+    lim = AccelLimits(3.0, 4.0, cap, 4.5)
+    per_axis = np.array([3.0, 4.0, cap])
+    want = np.clip(np.array(a), -per_axis, per_axis)
+    norm = float(np.linalg.norm(want))
+    if norm > 4.5:
+        want = want * (4.5 / norm)
+    got = bound_acceleration_ned_m_s2(tuple(a), lim)
+    assert got.dtype == np.float64 and got.shape == (3,)
+    np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-300)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -14,6 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.autopilot.codec import MavlinkCodec, SigningSetup
 from companion.autopilot.obstacles import obstacle_bins_from_bearings
 from companion.autopilot.session import MavlinkSession
+from companion.autopilot.setpoints import AccelLimits
 from companion.autopilot.settings import LinkSettings
 from companion.autopilot.state import PoseHistory, pose_from_telemetry
 from companion.autopilot.takeover import TakeoverPhase, TakeoverTimings
@@ -280,3 +282,18 @@ def test_session_never_raises_on_random_bytes(chunks: list[bytes]) -> None:
     # And it still understands a clean stream afterwards (after at most one frame's length).
     sess.receive_data(good * 20, 1.0)
     assert sess.state is not None
+
+
+def test_accel_limits_follow_sp_acc_max_and_the_settings() -> None:
+    # the capped limits are kept between setpoints: a change of either input must show at once
+    sess = MavlinkSession(LinkSettings(url="memory:x:0"), now_s=0.0)
+    sess.parameters.set("SP_ACC_MAX", 0.5)
+    first = sess.accel_limits()
+    assert first.norm_max_m_s2 == 0.5 and sess.accel_limits() is first
+    sess.parameters.set("SP_ACC_MAX", 1.5)
+    assert sess.accel_limits().norm_max_m_s2 == 1.5
+    b = sess.bound_command((3.0, 0.0, 0.0))
+    assert b is not None and b.tolist() == [1.5, 0.0, 0.0]
+    sess.settings = replace(sess.settings, accel_limits=AccelLimits(1.0, 1.0, 1.0, 1.0))
+    assert sess.accel_limits().norm_max_m_s2 == 1.0
+    assert sess.bound_command((math.nan, 0.0, 0.0)) is None

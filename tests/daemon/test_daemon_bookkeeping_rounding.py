@@ -75,6 +75,43 @@ def test_round_rows_declines_non_finite_and_huge() -> None:
     assert _round_rows(np.array([[1.23456, -0.00004]]), 4) == [[1.2346, -0.0]]
 
 
+def _round_rows_numpy(a: np.ndarray, nd: int) -> list[Any] | None:
+    """The numpy form the kernel replaced, written plainly."""
+    scale = 10.0**nd
+    if not (np.abs(a) < 2.0**30 / scale).all():
+        return None
+    t = a * scale
+    r = np.rint(t)
+    if (np.abs(np.abs(t - r) - 0.5) <= 2.0**-20).any():
+        return None
+    rows: list[Any] = (r / scale).tolist()
+    return rows
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.integers(0, 12),
+    st.integers(1, 7),
+    st.lists(st.one_of(FINITE, ANY_FLOAT, st.floats(-1e-3, 1e-3)), min_size=84, max_size=84),
+    st.sampled_from([4, 6, 9]),
+)
+def test_round_rows_kernel_is_the_numpy_form(
+    rows: int, cols: int, pool: list[float], nd: int
+) -> None:
+    # empty, one element, NaN/inf and huge values included; the sign of zero compared too
+    a = np.array(pool[: rows * cols], dtype=np.float64).reshape(rows, cols)
+    assert _json(_round_rows(a, nd)) == _json(_round_rows_numpy(a, nd))
+
+
+def test_round_rows_kernel_edge_cases() -> None:
+    assert _round_rows(np.empty((0, 7)), 4) == []
+    assert _round_rows(np.array([[-0.00001]]), 4) == [[-0.0]]
+    assert _json(_round_rows(np.array([[-0.00001]]), 4)) == "[[-0.0]]"
+    assert _round_rows(np.array([[math.nan]]), 4) is None
+    view = np.arange(14.0).reshape(7, 2).T / 3.0  # not C-contiguous
+    assert _round_rows(view, 4) == _round_rows_numpy(view, 4)
+
+
 def _track(i: int, p: list[float], v: list[float], radius: float) -> TrackEstimate:
     z3, z6 = np.zeros((3, 3)), np.zeros((6, 6))
     return new_track_estimate(

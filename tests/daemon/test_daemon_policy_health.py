@@ -127,3 +127,25 @@ def test_a_refused_takeover_is_not_asked_again_every_scan() -> None:
     assert cmd == "none" and not any(isinstance(a, RequestTakeover | Accelerate) for a in acts)
     acts, _ = p.step(THREAT, now_s=1.05, healthy=True, link_commanding=False)
     assert any(isinstance(a, RequestTakeover) for a in acts)
+
+
+@given(
+    st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=3, max_size=3),
+    st.floats(0.1, 20),
+)
+def test_bound_accel_is_the_numpy_form(a: list[float], limit: float) -> None:
+    # the plain-float bound against the numpy form it replaced (np.linalg.norm may use FMA:
+    # a few ulps apart at most)
+    v = np.array(a)
+    if not np.all(np.isfinite(v)):
+        want = np.zeros(3)
+    else:
+        want = v
+        big = float(np.max(np.abs(v)))
+        if big > 0.0:
+            unit = v / big
+            if big * float(np.linalg.norm(unit)) > limit:
+                want = unit * (limit / float(np.linalg.norm(unit)))
+    out = bound_accel((a[0], a[1], a[2]), limit)
+    assert out.shape == (3,)
+    np.testing.assert_allclose(out, want, rtol=1e-14, atol=0.0)

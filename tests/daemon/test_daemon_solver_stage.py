@@ -152,3 +152,21 @@ def test_a_threat_coming_back_is_checked_by_a_global_search_after_one_scan() -> 
     rotations = [step(descend)[0] for _ in range(4)]
     for r in rotations[1:]:
         assert abs(r - best) <= 0.05, (rotations, best)
+
+
+def test_obstacles_built_once_per_snapshot() -> None:
+    # the decision and the "what if" check of one scan share one obstacle list; the next
+    # snapshot (a new object, other tracks) gets its own, with its own values
+    v_r, obs = _sequences()[0][0]
+    solver = Solver(CFG, ground_down_m=GROUND_DOWN_M)
+    snap = _snapshot(v_r, obs, 0)
+    first = solver._obstacles(snap)
+    assert solver._obstacles(snap) is first and len(first) == len(obs)
+    assert [o.track_id for o in first] == [t.track_id for t in snap.tracks]
+    assert all(o.p_rel_ned_m is t.p_rel_ned_m for o, t in zip(first, snap.tracks, strict=True))
+    solver(snap, _pose(v_r))
+    solver(snap, _pose(v_r), np.array([1.0, 0.0, 0.0]))
+    assert solver._obstacles(snap) is first
+    other = _snapshot(v_r, obs[:3], 50)
+    second = solver._obstacles(other)
+    assert second is not first and [o.track_id for o in second] == [51, 52, 53]
