@@ -36,8 +36,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import can
-
 from companion.autopilot.mavlink_link import PymavlinkLink
 from companion.autopilot.session import (
     HANDLED_MESSAGE_IDS,
@@ -348,9 +346,9 @@ class Replayer:
                 result.recorded.append(rec)
                 self._replay_decision(rec, result)
             elif k == _K_ENCODER and self._encoder is not None:
-                arb, ext, data = decode_can_frame(m.data)
-                msg = can.Message(arbitration_id=arb, data=data, is_extended_id=ext)
-                sample = self._encoder.decode(msg, t)
+                # the decoder's own checks on the recorded fields (a live frame's, minus the
+                # can.Message the bus hands over)
+                sample = self._encoder.decode_frame(*decode_can_frame(m.data), t)
                 if sample is not None:
                     for h in self._histories.values():
                         h.add(sample)

@@ -2,8 +2,9 @@
 
 Mount encoders differ in where the angle sits in the payload, its width, sign and byte order, so
 the layout is data (:class:`EncoderFrameFormat`), not code. ``encode_tilt`` returns a
-``can.Message``; :class:`EncoderDecoder` takes ``can.Message`` objects and returns
-:class:`TiltSample` values or ``None``: a frame that cannot be read is counted, never raised.
+``can.Message``; :class:`EncoderDecoder` takes ``can.Message`` objects (or a recorded frame's
+fields) and returns :class:`TiltSample` values or ``None``: a frame that cannot be read is counted,
+never raised.
 """
 
 from __future__ import annotations
@@ -161,6 +162,19 @@ class EncoderDecoder:
     fmt: EncoderFrameFormat
     counters: DecoderCounters = field(default_factory=DecoderCounters)
     _last_counter: int | None = None
+    # the layout's slice, byte order and length check, worked out once (a frame every ~3 ms)
+    _start: int = field(init=False, repr=False)
+    _stop: int = field(init=False, repr=False)
+    _need: int = field(init=False, repr=False)
+    _order: Literal["little", "big"] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        fmt = self.fmt
+        self._start = fmt.offset_byte
+        self._stop = fmt.offset_byte + fmt.n_bytes
+        counter_end = 0 if fmt.counter_byte is None else fmt.counter_byte + 1
+        self._need = max(self._stop, counter_end)
+        self._order = _order(fmt)
 
     def decode(self, msg: can.Message, received_s: float) -> TiltSample | None:
         fmt = self.fmt
@@ -170,18 +184,21 @@ class EncoderDecoder:
         if msg.is_error_frame or msg.is_remote_frame:
             self.counters.error_frames += 1
             return None
-        data = bytes(msg.data)
-        need = fmt.offset_byte + fmt.n_bytes
-        if fmt.counter_byte is not None:
-            need = max(need, fmt.counter_byte + 1)
-        if len(data) < need:
+        return self.decode_frame(msg.arbitration_id, msg.is_extended_id, msg.data, received_s)
+
+    def decode_frame(
+        self, arbitration_id: int, is_extended_id: bool, data: bytes | bytearray, received_s: float
+    ) -> TiltSample | None:
+        """:meth:`decode` of a data frame given by its fields (a recorded frame: no
+        ``can.Message`` needed); the same checks and counters."""
+        fmt = self.fmt
+        if arbitration_id != fmt.arbitration_id or is_extended_id != fmt.is_extended_id:
+            self.counters.other_ids += 1
+            return None
+        if len(data) < self._need:
             self.counters.too_short += 1
             return None
-        raw = int.from_bytes(
-            data[fmt.offset_byte : fmt.offset_byte + fmt.n_bytes],
-            _order(fmt),
-            signed=fmt.signed,
-        )
+        raw = int.from_bytes(data[self._start : self._stop], self._order, signed=fmt.signed)
         counter: int | None = None
         if fmt.counter_byte is not None:
             counter = data[fmt.counter_byte]
@@ -191,4 +208,4 @@ class EncoderDecoder:
             self._last_counter = counter
         self.counters.decoded += 1
         tilt_deg = (raw - fmt.zero_offset_counts) * fmt.scale_deg_per_count
-        return TiltSample(time_s=received_s, tilt_rad=math.radians(tilt_deg), counter=counter)
+        return TiltSample(received_s, math.radians(tilt_deg), counter)

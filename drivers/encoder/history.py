@@ -102,6 +102,8 @@ class TiltHistory:
         self.jumps = 0
         self.out_of_order = 0
         self._jump_times: list[float] = []
+        # the newest sample as Python floats: every add compares with it (no array reads)
+        self._last: tuple[float, float] | None = None
 
     def __len__(self) -> int:
         return min(self._count, self.config.capacity)
@@ -115,15 +117,12 @@ class TiltHistory:
 
     @property
     def last(self) -> tuple[float, float] | None:
-        if self._count == 0:
-            return None
-        i = (self._count - 1) % self.config.capacity
-        return float(self._t[i]), float(self._v[i])
+        return self._last
 
     def add(self, sample: TiltSample) -> bool:
         """Store a sample; returns False when it was a jump (it is stored anyway, as the new
         truth after a re-zero) and counts samples older than the newest (dropped)."""
-        last = self.last
+        last = self._last
         is_jump = False
         if last is not None:
             dt = sample.time_s - last[0]
@@ -141,6 +140,8 @@ class TiltHistory:
         self._t[i] = self._t[i + n] = sample.time_s
         self._v[i] = self._v[i + n] = sample.tilt_rad
         self._count += 1
+        # float() gives the value the float64 ring holds: ``last`` is what interpolation reads
+        self._last = (float(sample.time_s), float(sample.tilt_rad))
         return not is_jump
 
     def tilt_rad_at(

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import LocalUsageError, RemoteProtocolError
+from companion.jit import kernel
 
 from .constants import UNIT_SCALE_M, special_values, value_mask
 from .scan import SpecialValue
@@ -48,43 +49,53 @@ def _code_lut(measuring_mode: int) -> NDArray[np.uint8]:
     return lut
 
 
-@cache
-def _range_lut_m(measuring_mode: int, unit: str) -> NDArray[np.float64]:
-    """masked value -> range in metres (NaN at special values)."""
-    codes = _code_lut(measuring_mode)
-    lut = np.arange(codes.shape[0], dtype=np.float64) * _unit_scale_m(unit)
-    lut[codes != SpecialValue.MEASURED] = np.nan
-    lut.flags.writeable = False
-    return lut
+@kernel(
+    "void(Array(uint16, 1, 'A', readonly=True), int64, float64, "
+    "Array(uint8, 1, 'C', readonly=True), float64[:], uint8[:])"
+)
+def _decode_words_kernel(
+    words: NDArray[np.uint16],
+    mask: int,
+    scale_m: float,
+    code_lut: NDArray[np.uint8],
+    range_m: NDArray[np.float64],
+    codes: NDArray[np.uint8],
+) -> None:  # pragma: no cover (compiled; tested against the same maths in numpy)
+    """Per word: the range bits (``word & mask``), their SpecialValue code from ``code_lut``
+    and the range in metres (the masked value times ``scale_m``: the same product numpy makes;
+    NaN at a special value). One pass over the scan and a small LUT, instead of two gathers
+    from 64 Ki-entry tables (cold in cache by the next scan)."""
+    for i in range(words.shape[0]):
+        v = words[i] & mask
+        c = code_lut[v]
+        codes[i] = c
+        range_m[i] = v * scale_m if c == 0 else np.nan
 
 
 @cache
-def _word_luts(measuring_mode: int, unit: str) -> tuple[NDArray[np.float64], NDArray[np.uint8]]:
-    """raw uint16 word (flags included) -> (range in metres, SpecialValue code): the two LUTs
-    above spread over every word value, so a scan is two gathers (no mask, no NaN search)."""
-    masked = np.arange(1 << 16, dtype=np.intp) & value_mask(measuring_mode)
-    range_lut = _range_lut_m(measuring_mode, unit)[masked]
-    code_lut = _code_lut(measuring_mode)[masked]
-    range_lut.flags.writeable = False
-    code_lut.flags.writeable = False
-    return range_lut, code_lut
+def _decode_params(measuring_mode: int, unit: str) -> tuple[int, float, NDArray[np.uint8]]:
+    """(range mask, metres per count, code LUT) of a mode and unit, checked once."""
+    return value_mask(measuring_mode), _unit_scale_m(unit), _code_lut(measuring_mode)
 
 
 def decode_range_words(
     words: NDArray[np.uint16], *, unit: str, measuring_mode: int
 ) -> tuple[NDArray[np.float64], NDArray[np.uint8]]:
-    """Raw B0h value words -> (range_m with NaN at special values, SpecialValue codes)."""
-    if words.dtype == np.uint16:  # what decode_measured makes: the per-scan path
-        range_lut, code_lut = _word_luts(measuring_mode, unit)
-        return range_lut[words], code_lut[words]
-    masked = (words & np.uint16(value_mask(measuring_mode))).astype(np.intp)
-    range_m: NDArray[np.float64] = _range_lut_m(measuring_mode, unit)[masked]
-    # special values are rare: look codes up only where the range LUT gave NaN
-    special = np.isnan(range_m)
-    codes = np.zeros(range_m.shape, dtype=np.uint8)
-    if special.any():
-        codes[special] = _code_lut(measuring_mode)[masked[special]]
-    return range_m, codes
+    """Raw B0h value words -> (range_m with NaN at special values, SpecialValue codes).
+
+    ``words`` of another integer dtype or shape (a test's, a big-endian view) are masked and
+    made native uint16 first: the same kernel decodes them."""
+    mask, scale_m, code_lut = _decode_params(measuring_mode, unit)
+    if words.dtype == np.uint16 and words.ndim == 1:  # what decode_measured makes
+        n = words.shape[0]
+        range_m = np.empty(n, np.float64)
+        codes = np.empty(n, np.uint8)
+        _decode_words_kernel(words, mask, scale_m, code_lut, range_m, codes)
+        return range_m, codes
+    shape = words.shape
+    flat = (np.asarray(words) & mask).astype(np.uint16).reshape(-1)
+    range_m, codes = decode_range_words(flat, unit=unit, measuring_mode=measuring_mode)
+    return range_m.reshape(shape), codes.reshape(shape)
 
 
 def flag_bits(words: NDArray[np.uint16], *, measuring_mode: int) -> NDArray[np.uint16]:

@@ -89,7 +89,9 @@ class MeasuredValues:
             raise LocalUsageError(
                 f"{angles_rad.shape[0]} angles given for a scan of {self.n_values} values"
             )
-        range_m, codes = self.ranges_m(measuring_mode)
+        range_m, codes = decode_range_words(
+            self.words, unit=self.unit, measuring_mode=measuring_mode
+        )
         return Scan(
             ranges_m=range_m,
             codes=codes,

@@ -95,8 +95,8 @@ def test_well_formed_frames_come_out_with_the_chunk_that_completes_them(
     assert _discarded(held_events) == len(stream) - per_byte.buffered - sum(
         len(encode_frame(e.command, e.data, address=e.address, status=e.status))
         for e in every
-        if hasattr(e, "command")
-    ) - sum(1 for e in every if not hasattr(e, "command"))
+        if isinstance(e, Telegram)
+    ) - sum(1 for e in every if not isinstance(e, Telegram))
     # every event came out at the first chunk boundary at or after the byte that completed it
     k = 0
     for end, count in feeds:

@@ -1,20 +1,24 @@
 """The per-telegram fast paths give what the general paths give.
 
 The codec's one-whole-frame-per-chunk path against the general path (a memoryview chunk always
-takes it), the compiled CRC against the listing's loop and the table version, and the
-whole-word LUTs of decode_range_words against the masked LUT path (any non-uint16 array).
+takes it), the compiled CRC against the listing's loop and the table version, and
+decode_range_words' compiled pass against the plain numpy form of the same maths (mask, code
+LUT, value * scale, NaN at special values).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from numpy.typing import NDArray
 
 from companion.errors import LocalUsageError
 from drivers.lms2xx.codec import Lms2xxCodec, Telegram, encode_frame
-from drivers.lms2xx.constants import MEASURING_MODES
+from drivers.lms2xx.constants import MEASURING_MODES, special_values, value_mask
 from drivers.lms2xx.crc import crc16_lms_array, crc16_lms_reference
 from drivers.lms2xx.measured import decode_range_words
 
@@ -77,22 +81,51 @@ def test_compiled_crc_equals_the_listing(data: bytes) -> None:
         assert crc16_lms_array(readonly[::2]) == crc16_lms_reference(data[::2])
 
 
+def _plain_decode(words: np.ndarray, unit: str, mode: int) -> tuple[np.ndarray, np.ndarray]:
+    """The maths written out in numpy: the range bits, their special code, metres or NaN."""
+    masked = np.asarray(words).astype(np.int64) & value_mask(mode)
+    codes = np.zeros(masked.shape, dtype=np.uint8)
+    for raw, code in special_values(mode).items():
+        codes[masked == raw] = code
+    scale = {"cm": 0.01, "mm": 0.001}[unit]
+    range_m = np.where(codes == 0, masked.astype(np.float64) * scale, np.nan)
+    return range_m, codes
+
+
 @pytest.mark.parametrize("mode", MEASURING_MODES)
 @pytest.mark.parametrize("unit", ["cm", "mm"])
-def test_whole_word_luts_equal_the_masked_path(mode: int, unit: str) -> None:
+def test_compiled_decode_equals_the_plain_maths(mode: int, unit: str) -> None:
     rng = np.random.default_rng(mode)
     words = np.concatenate(
         [np.arange(0x10000, dtype=np.uint16), rng.integers(0, 0x10000, 500).astype(np.uint16)]
     )
-    r_fast, c_fast = decode_range_words(words, unit=unit, measuring_mode=mode)
-    r_gen, c_gen = decode_range_words(words.astype(np.int64), unit=unit, measuring_mode=mode)
-    assert r_fast.dtype == np.float64 and c_fast.dtype == np.uint8
-    assert np.array_equal(r_fast, r_gen, equal_nan=True)
-    assert np.array_equal(c_fast, c_gen)
-    assert r_fast.flags.writeable and c_fast.flags.writeable  # fresh arrays, not the LUTs
-    big_endian = words.astype(">u2")  # not the native uint16: the masked path, same values
-    r_be, c_be = decode_range_words(big_endian, unit=unit, measuring_mode=mode)
-    assert np.array_equal(r_be, r_gen, equal_nan=True) and np.array_equal(c_be, c_gen)
+    want_r, want_c = _plain_decode(words, unit, mode)
+    r, c = decode_range_words(words, unit=unit, measuring_mode=mode)
+    assert r.dtype == np.float64 and c.dtype == np.uint8
+    assert np.array_equal(r, want_r, equal_nan=True)  # bit for bit: the same product
+    assert np.array_equal(c, want_c)
+    assert r.flags.writeable and c.flags.writeable  # fresh arrays
+    # a read-only buffer view (what decode_measured makes), another dtype, a big-endian view,
+    # a 2-D array: the same values
+    ro = np.frombuffer(words.tobytes(), np.uint16)
+    variants: list[NDArray[Any]] = [ro, words.astype(np.int64), words.astype(">u2")]
+    for variant in variants:
+        rv, cv = decode_range_words(variant, unit=unit, measuring_mode=mode)
+        assert np.array_equal(rv, want_r, equal_nan=True) and np.array_equal(cv, want_c)
+    r2, c2 = decode_range_words(words[:400].reshape(20, 20), unit=unit, measuring_mode=mode)
+    assert r2.shape == (20, 20) and np.array_equal(r2.ravel(), want_r[:400], equal_nan=True)
+    assert np.array_equal(c2.ravel(), want_c[:400])
+
+
+@pytest.mark.parametrize("n", [0, 1])
+def test_compiled_decode_of_empty_and_one_word(n: int) -> None:
+    words = np.full(n, 0x1FFF, dtype=np.uint16)  # 8191: no echo in the default mode
+    r, c = decode_range_words(words, unit="cm", measuring_mode=0)
+    assert r.shape == (n,) and c.shape == (n,)
+    want_r, want_c = _plain_decode(words, "cm", 0)
+    assert np.array_equal(r, want_r, equal_nan=True) and np.array_equal(c, want_c)
+    if n:
+        assert np.isnan(r[0]) and c[0] != 0
 
 
 def test_whole_word_luts_refuse_what_the_masked_path_refuses() -> None:
