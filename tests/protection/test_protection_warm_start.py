@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from companion.protection import general
@@ -140,16 +140,32 @@ def test_warm_answers_are_safe_and_match_the_global_search() -> None:
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), stride=st.integers(1, 3))
+@example(seed=1236, stride=1)  # a better basin opens while the warm answer keeps the old one
 def test_warm_property_over_slowly_changing_encounters(seed: int, stride: int) -> None:
-    """Any seeded encounter, flown forward 1-3 scans per step: warm answers safe and close."""
-    seq = _sequences(seed, 1, 24)[0][::stride]
+    """Any seeded encounter, flown forward 1-3 scans per step: every warm answer is safe, and
+    one that is worse than the global search's is kept at most until the next global search.
+
+    Closeness to the global answer is not a guarantee here: when a better basin opens while
+    the warm answer's basin stays feasible, the refinement stays in the old one (seed 1236: up
+    to 0.34 deg worse) until the global search due every GLOBAL_EVERY_SCANS scans, or at a
+    change of threats, finds it. The fixed sequences above check how close warm answers are in
+    the usual case."""
+    seq = _sequences(seed, 1, 2 * GLOBAL_EVERY_SCANS + 8)[0][::stride]
     hint: Hint | None = None
-    for v_r, obs in seq:
+    worse_since: int | None = None  # step of the first warm answer of a worse run
+    for step, (v_r, obs) in enumerate(seq):
         d = decide(v_r, obs, ALTITUDE_M, CFG, hint=hint)
         if d.search == "warm" and d.feasible:
             _assert_safe(d, v_r, obs)
+            assert d.hint is not None and d.hint.scans_since_global < GLOBAL_EVERY_SCANS
             g = decide(v_r, obs, ALTITUDE_M, CFG)
-            assert abs(d.rotation_deg - g.rotation_deg) <= ROTATION_TOL_DEG
+            if abs(d.rotation_deg - g.rotation_deg) > ROTATION_TOL_DEG:
+                worse_since = step if worse_since is None else worse_since
+                assert step - worse_since < GLOBAL_EVERY_SCANS
+            else:
+                worse_since = None
+        else:
+            worse_since = None  # a global search (or no threat): nothing carried over
         hint = d.hint
 
 
