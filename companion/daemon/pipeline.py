@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from companion.daemon.policy import CommandPolicy, PolicyAction, Verdict
 from companion.jit import kernel
-from companion.perception import Perception, PerceptionSnapshot, TrackEstimate
+from companion.perception import Perception, PerceptionSnapshot, StackedTracks, TrackEstimate
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, beam_directions_scanner
 
@@ -102,24 +102,35 @@ def _round_rows_kernel(a: F64, scale: float, out: F64) -> bool:
 
 
 def _tracks_record(tracks: Sequence[TrackEstimate]) -> list[dict[str, Any]]:
-    """The /decisions record's tracks: what ``_vec``/``_round`` per track give, from one
-    stacked array rounded at once (:func:`_round_rows`), not ~7 ``round`` calls per track."""
+    """The /decisions record's tracks: what ``_vec``/``_round`` per track give (rounded to 4
+    decimals, None where not finite), from one stacked array rounded at once
+    (:func:`_round_rows`), not ~7 ``round`` calls per track. Perception's tracks
+    (:class:`StackedTracks`) are read as rows, without their TrackEstimate objects."""
     k = len(tracks)
-    if k < _BATCH_MIN_TRACKS:
+    if isinstance(tracks, StackedTracks):
+        ids = tracks.track_ids
+        rows = np.empty((k, 7), dtype=np.float64)
+        rows[:, 0:3] = tracks.p_rel_ned_m
+        rows[:, 3:6] = tracks.v_obstacle_ned_m_s
+        rows[:, 6] = tracks.radius_m
+    elif k < _BATCH_MIN_TRACKS:
         return [_track_record(t) for t in tracks]
-    rows = np.empty((k, 7), dtype=np.float64)
-    try:
-        rows[:, 0:3] = [t.p_rel_ned_m for t in tracks]
-        rows[:, 3:6] = [t.v_obstacle_ned_m_s for t in tracks]
-        rows[:, 6] = [t.radius_m for t in tracks]
-    except (TypeError, ValueError):  # not one 3-vector per track: the per-track form
-        return [_track_record(t) for t in tracks]
-    values = _round_rows(rows, 4)
-    if values is None:  # a non-finite value (None in the record) or a near tie: per value
-        return [_track_record(t) for t in tracks]
+    else:
+        ids = [t.track_id for t in tracks]
+        rows = np.empty((k, 7), dtype=np.float64)
+        try:
+            rows[:, 0:3] = [t.p_rel_ned_m for t in tracks]
+            rows[:, 3:6] = [t.v_obstacle_ned_m_s for t in tracks]
+            rows[:, 6] = [t.radius_m for t in tracks]
+        except (TypeError, ValueError):  # not one 3-vector per track: the per-track form
+            return [_track_record(t) for t in tracks]
+    values = _round_rows(rows, 4) if k >= _BATCH_MIN_TRACKS else None
+    if values is None:  # few tracks, a non-finite value (None in the record) or a near tie
+        isfinite = math.isfinite
+        values = [[round(c, 4) if isfinite(c) else None for c in row] for row in rows.tolist()]
     return [
-        {"id": t.track_id, "p_rel_ned_m": v[0:3], "v_obstacle_ned_m_s": v[3:6], "radius_m": v[6]}
-        for t, v in zip(tracks, values, strict=True)
+        {"id": i, "p_rel_ned_m": v[0:3], "v_obstacle_ned_m_s": v[3:6], "radius_m": v[6]}
+        for i, v in zip(ids, values, strict=True)
     ]
 
 

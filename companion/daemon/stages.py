@@ -29,6 +29,7 @@ from companion.perception import (
     PerceptionSnapshot,
     ProfileTilt,
     ScannerMount,
+    StackedTracks,
     TiltSource,
 )
 from companion.protection.config import ProtectionConfig
@@ -82,10 +83,23 @@ class Solver:
         kept = self._snapshot_obstacles
         if kept is not None and kept[0] is snapshot:
             return kept[1]
-        obstacles = [
-            ObstacleEstimate(t.p_rel_ned_m, t.v_obstacle_ned_m_s, t.radius_m, t.track_id)
-            for t in snapshot.tracks
-        ]
+        tracks = snapshot.tracks
+        if isinstance(tracks, StackedTracks):  # perception's: its rows, no TrackEstimates
+            obstacles = [
+                ObstacleEstimate(p_rel, v_obstacle, radius_m, track_id)
+                for p_rel, v_obstacle, radius_m, track_id in zip(
+                    tracks.p_rel_ned_m,
+                    tracks.v_obstacle_ned_m_s,
+                    tracks.radius_m,
+                    tracks.track_ids,
+                    strict=True,
+                )
+            ]
+        else:
+            obstacles = [
+                ObstacleEstimate(t.p_rel_ned_m, t.v_obstacle_ned_m_s, t.radius_m, t.track_id)
+                for t in tracks
+            ]
         self._snapshot_obstacles = (snapshot, obstacles)
         return obstacles
 

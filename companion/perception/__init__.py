@@ -9,7 +9,8 @@ Data flow (each stage a pure function or a plain object; no I/O, no clock):
 - :mod:`.tracker` ``Tracker``: CV Kalman filters, Mahalanobis gating, optimal association
   (:mod:`.assignment`), M-of-N confirmation, coasting and deletion.
 - :mod:`.pipeline` ``Perception``: ``process_scan(scan, poses, scanner)`` and
-  ``snapshot(now_s, poses) -> PerceptionSnapshot`` (:mod:`.snapshot`), OK or UNKNOWN + reason.
+  ``snapshot(now_s, poses) -> PerceptionSnapshot`` (:mod:`.snapshot`), OK or UNKNOWN + reason;
+  its tracks stacked (``StackedTracks``), TrackEstimate objects built when first read.
 - :mod:`.config`: ``perception_config_from_mapping``, ``mount_from_mapping`` (TOML tables).
 """
 
@@ -17,7 +18,7 @@ from .config import mount_from_mapping, perception_config_from_mapping
 from .mount import EncoderTilt, FixedTilt, ProfileTilt, ScannerMount, TiltSource
 from .pipeline import Perception, PerceptionConfig, ScanResult
 from .segmentation import Measurement, SegmentationConfig
-from .snapshot import PerceptionSnapshot, PerceptionStatus, TrackEstimate
+from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks, TrackEstimate
 from .timing import BeamTimingModel
 from .tracker import Track, Tracker, TrackerConfig, TrackStatus
 
@@ -34,6 +35,7 @@ __all__ = [
     "ScanResult",
     "ScannerMount",
     "SegmentationConfig",
+    "StackedTracks",
     "TiltSource",
     "Track",
     "TrackEstimate",

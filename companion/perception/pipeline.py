@@ -24,7 +24,7 @@ from .mount import ScannerMount
 from .points import ScanPoints, scan_to_points
 from .segmentation import Measurement, SegmentationConfig, segment_scan
 from .slots import positional_constructor
-from .snapshot import PerceptionSnapshot, PerceptionStatus, TrackEstimate, new_track_estimate
+from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
 from .timing import BeamTimingModel
 from .tracker import Tracker, TrackerConfig, TrackStatus, _predict_kernel
 
@@ -238,9 +238,10 @@ class Perception:
 
     def _estimates(
         self, chosen: list[int], now_s: float, p_veh: F64, v_veh: F64
-    ) -> tuple[TrackEstimate, ...]:
+    ) -> StackedTracks | tuple[()]:
         """The tracks ``chosen`` (indices into tracker.tracks) predicted to ``now_s``
-        (_estimates_kernel), nearest first."""
+        (_estimates_kernel), nearest first, stacked (their TrackEstimate objects are built
+        only if a reader asks: the daemon's per-scan readers use the rows)."""
         k = len(chosen)
         if k == 0:
             return ()
@@ -258,39 +259,18 @@ class Perception:
             tcfg.accel_noise_m2_s3, np.array(p_veh, np.float64), np.array(v_veh, np.float64),
             tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags, order,
         )  # fmt: skip
-        # The kernel's rows are nearest first: each field's rows as views by iterating the
-        # stacked array, in step with the tracks in that order (no index per track and field).
-        # Positional, in TrackEstimate's field order, without the frozen __init__ (keywords
-        # cost a third more per track, the frozen __init__ more again).
-        return tuple(
-            new_track_estimate(
-                tr.track_id,
-                pos,
-                p_rel,
-                vel,
-                v_rel,
-                tr.radius_m(),
-                pos_cov,
-                vel_cov,
-                cov,
-                now_s - tr.born_s,
-                now_s - tr.last_update_s,
-                tr.updates,
-                confident,
-                static,
-            )
-            for tr, pos, p_rel, vel, v_rel, pos_cov, vel_cov, cov, (confident, static) in zip(
-                [trs[n] for n in order.tolist()],
-                Xp[:, 0:3],
-                rel[:, 0:3],
-                Xp[:, 3:6],
-                rel[:, 3:6],
-                Pp[:, 0:3, 0:3],
-                Pp[:, 3:6, 3:6],
-                Pp,
-                flags.tolist(),
-                strict=True,
-            )
+        # The kernel's rows are nearest first; the tracks' scalars in that order, captured now
+        # (the tracks move on, the snapshot must not).
+        nearest = [trs[n] for n in order.tolist()]
+        return StackedTracks(
+            [tr.track_id for tr in nearest],
+            Xp,
+            rel,
+            Pp,
+            flags,
+            [tr.radius_m() for tr in nearest],
+            now_s,
+            [(tr.born_s, tr.last_update_s, tr.updates) for tr in nearest],
         )
 
     def snapshot(self, now_s: float, poses: Sequence[PoseSample]) -> PerceptionSnapshot:

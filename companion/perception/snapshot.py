@@ -3,12 +3,18 @@
 The solver (companion/protection) reads ``p_rel_ned_m`` (obstacle centre minus vehicle),
 ``v_obstacle_ned_m_s``, ``v_rel_ned_m_s`` (obstacle minus vehicle) and ``radius_m``. A snapshot
 whose status is UNKNOWN must not be taken as "nothing there": ``reason`` says what is missing.
+
+``Perception.snapshot`` hands its tracks over as :class:`StackedTracks`: a sequence of
+:class:`TrackEstimate` whose objects are built only when a reader asks for one; the daemon's
+solver stage and decision record read its stacked rows instead (one array per field).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from enum import Enum
+from typing import overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -105,12 +111,143 @@ def new_track_estimate(
     return e
 
 
+class StackedTracks(Sequence[TrackEstimate]):
+    """A snapshot's fresh tracks, nearest first, as stacked rows (row n is the n-th track).
+
+    A ``Sequence[TrackEstimate]``: indexing or iterating builds every track's TrackEstimate
+    (views of these rows) once, on first use. The per-scan readers (the solver stage, the
+    decision record) read the rows themselves, so a scan builds no per-track object for them.
+    Everything is captured when the snapshot is made (the tracks move on; this does not); the
+    arrays are the snapshot's own and must not be written to.
+    """
+
+    __slots__ = (
+        "_built",
+        "_history",
+        "_now_s",
+        "covariance",
+        "flags",
+        "radius_m",
+        "rel_ned",
+        "state_ned",
+        "track_ids",
+    )
+
+    def __init__(
+        self,
+        track_ids: list[int],
+        state_ned: F64,
+        rel_ned: F64,
+        covariance: F64,
+        flags: NDArray[np.bool_],
+        radius_m: list[float],
+        now_s: float,
+        history: list[tuple[float, float, int]],
+    ) -> None:
+        """``state_ned`` (k, 6) [position m, velocity over ground m/s] NED at ``now_s``;
+        ``rel_ned`` (k, 6) the same minus the vehicle's; ``covariance`` (k, 6, 6); ``flags``
+        (k, 2) [confident, static]; ``history`` per track (born_s, last_update_s, updates)."""
+        self.track_ids = track_ids
+        self.state_ned = state_ned
+        self.rel_ned = rel_ned
+        self.covariance = covariance
+        self.flags = flags
+        self.radius_m = radius_m
+        self._now_s = now_s
+        self._history = history
+        self._built: tuple[TrackEstimate, ...] | None = None
+
+    @property
+    def p_rel_ned_m(self) -> F64:
+        """(k, 3): each obstacle centre minus the vehicle's position."""
+        return self.rel_ned[:, 0:3]
+
+    @property
+    def v_obstacle_ned_m_s(self) -> F64:
+        """(k, 3): each obstacle's velocity over ground."""
+        return self.state_ned[:, 3:6]
+
+    def estimates(self) -> tuple[TrackEstimate, ...]:
+        """The TrackEstimate objects, built on the first call."""
+        built = self._built
+        if built is None:
+            now_s = self._now_s
+            X, rel, P = self.state_ned, self.rel_ned, self.covariance
+            # Row views by iterating the stacked arrays (no index per track and field);
+            # positional, in TrackEstimate's field order, without the frozen __init__.
+            built = tuple(
+                new_track_estimate(
+                    track_id,
+                    pos,
+                    p_rel,
+                    vel,
+                    v_rel,
+                    radius,
+                    pos_cov,
+                    vel_cov,
+                    cov,
+                    now_s - born_s,
+                    now_s - last_update_s,
+                    updates,
+                    confident,
+                    static,
+                )
+                for (
+                    track_id,
+                    radius,
+                    (born_s, last_update_s, updates),
+                    pos,
+                    p_rel,
+                    vel,
+                    v_rel,
+                    pos_cov,
+                    vel_cov,
+                    cov,
+                    (confident, static),
+                ) in zip(
+                    self.track_ids,
+                    self.radius_m,
+                    self._history,
+                    X[:, 0:3],
+                    rel[:, 0:3],
+                    X[:, 3:6],
+                    rel[:, 3:6],
+                    P[:, 0:3, 0:3],
+                    P[:, 3:6, 3:6],
+                    P,
+                    self.flags.tolist(),
+                    strict=True,
+                )
+            )
+            self._built = built
+        return built
+
+    def __len__(self) -> int:
+        return len(self.track_ids)
+
+    @overload
+    def __getitem__(self, i: int) -> TrackEstimate: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> tuple[TrackEstimate, ...]: ...
+
+    def __getitem__(self, i: int | slice) -> TrackEstimate | tuple[TrackEstimate, ...]:
+        return self.estimates()[i]
+
+    def __iter__(self) -> Iterator[TrackEstimate]:
+        return iter(self.estimates())
+
+    def __repr__(self) -> str:
+        return f"StackedTracks({self.estimates()!r})"
+
+
 @dataclass(frozen=True, slots=True)
 class PerceptionSnapshot:
     time_s: float
     status: PerceptionStatus
     reason: str  # "" when OK; otherwise what is missing, e.g. "no scan from 'front' for 0.52 s"
-    tracks: tuple[TrackEstimate, ...]
+    # nearest first; from Perception.snapshot a StackedTracks (or () without fresh tracks)
+    tracks: Sequence[TrackEstimate]
     vehicle_position_ned_m: F64
     vehicle_velocity_ned_m_s: F64
     coasting: int = 0  # confirmed tracks not updated recently (not in ``tracks``)

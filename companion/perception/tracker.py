@@ -34,8 +34,9 @@ tentative track; M of the last N opportunities, spanning ``confirm_min_span_s``,
 Compiled (companion.jit): per scan, the gate of every track against every segment
 (_gated_costs_kernel), the prediction of the matched pairs and the choice of their height model
 (_pairs_predict_kernel), and their circle fits, sphere-cut centres and Kalman updates
-(_pairs_update_kernel) each run as one kernel; the bookkeeping (bands, radii, M-of-N) stays in
-Python on the Track objects. The tracker reads a scan's measurements stacked (segmentation's
+(_pairs_update_kernel) each run as one kernel, as do the pairs' height bands (_bands_kernel, on
+the tracks' stacked deques); the bookkeeping (radii, M-of-N) stays in Python on the Track
+objects. The tracker reads a scan's measurements stacked (segmentation's
 MeasurementArrays, never the Measurement objects), and the tracks' x and P are rows of one
 stacked pair of arrays (``Tracker.stacked_state``) that the update writes into, so the state is
 not gathered from the tracks again for every scan and snapshot.
@@ -353,35 +354,94 @@ def sphere_centre_unknown_height(
     return centre, cov
 
 
-def height_band(tr: Track, m: Measurement, window_s: float) -> tuple[float, float]:
-    """Add the measurement's heights to the track's band and return (middle, variance).
+# The height band's deques: (time, down) entries per track and deque (0: the rising deque of
+# lows, 1: the falling deque of highs), live from band_idx[2 d] to band_idx[2 d + 1]. A full
+# deque is grown (Tracker._grow_bands) before the entry that would not fit.
+_BAND_CAPACITY = 32
+_BAND_VAR_A_M2 = 0.03**2  # the band middle's variance terms (as height_band always added)
+_BAND_VAR_B_M2 = 0.05**2
 
-    The band is the lowest and highest NED down over the window, kept as two monotonic
-    deques (sliding-window minimum and maximum, O(1) per measurement).
-    """
-    return _add_to_band(tr, m.time_s, m.down_min_m, m.down_max_m, window_s)
+
+def _new_band(capacity: int = _BAND_CAPACITY) -> F64:
+    return np.zeros((2, capacity, 2))
 
 
-def _add_to_band(
-    tr: Track, time_s: float, down_min_m: float, down_max_m: float, window_s: float
-) -> tuple[float, float]:
-    """:func:`height_band` of a measurement's time and heights (the tracker's stacked rows)."""
-    lows, highs = tr.band_lows, tr.band_highs
-    while lows and lows[-1][1] >= down_min_m:
-        lows.pop()
-    lows.append((time_s, down_min_m))
-    while highs and highs[-1][1] <= down_max_m:
-        highs.pop()
-    highs.append((time_s, down_max_m))
-    cutoff = time_s - window_s
-    while len(lows) > 1 and lows[0][0] < cutoff:
-        lows.popleft()
-    while len(highs) > 1 and highs[0][0] < cutoff:
-        highs.popleft()
-    lo, hi = lows[0][1], highs[0][1]
-    tr.band_lo_m, tr.band_hi_m = lo, hi
-    half = 0.5 * (hi - lo)
-    return 0.5 * (lo + hi), half**2 / 3.0 + 0.03**2 + 0.05**2
+def _new_band_idx() -> NDArray[np.int64]:
+    return np.zeros(4, dtype=np.int64)
+
+
+@kernel(
+    "int64(float64[:, :, :, :], int64[:, :], int64[:], int64[:], float64[:], float64[:], "
+    "float64[:], float64[:], float64, float64, int64, float64[:, :])"
+)
+def _bands_kernel(
+    band: F64,
+    band_idx: NDArray[np.int64],
+    ti: NDArray[np.int64],
+    mj: NDArray[np.int64],
+    m_time_s: F64,
+    m_down_min_m: F64,
+    m_down_max_m: F64,
+    born_s: F64,
+    window_s: float,
+    two: float,
+    first: int,
+    out: F64,
+) -> int:
+    """The height band of each pair u >= ``first`` (track ti[u], measurement mj[u]): the
+    lowest and highest NED down (m) over the last ``window_s`` of the track's returns, as two
+    monotonic deques (sliding-window minimum and maximum, O(1) per measurement): the
+    measurement's (time, down_min) pushed onto the rising deque of lows after dropping the
+    entries not below it, (time, down_max) onto the falling deque of highs likewise, then
+    the front entries older than time - window dropped (the newest always kept). ``band``
+    (T, 2, C, 2), ``band_idx`` (T, 4): the deques (see _BAND_CAPACITY), updated in place.
+    ``out[u]`` = (middle, variance = half-span^2 / 3 + 0.03^2 + 0.05^2, span = high - low,
+    born_s[ti[u]], low, high). Returns the pairs done: less than all when pair u's deque is
+    full (grow C, call again from u; nothing of pair u was changed). ``two`` is 2.0: the
+    half-span is squared as Python's ``half**2`` squares it, by libm's pow, which differs from
+    half * half in the last bit about once in a thousand (a constant exponent would be folded
+    into that multiplication)."""
+    cap = band.shape[2]
+    for u in range(first, ti.shape[0]):
+        t = ti[u]
+        if band_idx[t, 1] - band_idx[t, 0] >= cap or band_idx[t, 3] - band_idx[t, 2] >= cap:
+            return u
+        j = mj[u]
+        time_s = m_time_s[j]
+        cutoff = time_s - window_s
+        for d in range(2):
+            s = band_idx[t, 2 * d]
+            e = band_idx[t, 2 * d + 1]
+            v = m_down_min_m[j] if d == 0 else m_down_max_m[j]
+            if d == 0:
+                while e > s and band[t, 0, e - 1, 1] >= v:
+                    e -= 1
+            else:
+                while e > s and band[t, 1, e - 1, 1] <= v:
+                    e -= 1
+            if e == cap:  # room at the back: the live entries moved to the front
+                for i in range(e - s):
+                    band[t, d, i, 0] = band[t, d, s + i, 0]
+                    band[t, d, i, 1] = band[t, d, s + i, 1]
+                e -= s
+                s = 0
+            band[t, d, e, 0] = time_s
+            band[t, d, e, 1] = v
+            e += 1
+            while e - s > 1 and band[t, d, s, 0] < cutoff:
+                s += 1
+            band_idx[t, 2 * d] = s
+            band_idx[t, 2 * d + 1] = e
+        lo = band[t, 0, band_idx[t, 0], 1]
+        hi = band[t, 1, band_idx[t, 2], 1]
+        half = 0.5 * (hi - lo)
+        out[u, 0] = 0.5 * (lo + hi)
+        out[u, 1] = math.pow(half, two) / 3.0 + _BAND_VAR_A_M2 + _BAND_VAR_B_M2
+        out[u, 2] = hi - lo
+        out[u, 3] = born_s[t]
+        out[u, 4] = lo
+        out[u, 5] = hi
+    return int(ti.shape[0])
 
 
 @dataclass(slots=True)
@@ -397,9 +457,10 @@ class Track:
     updates: int = 1
     opportunities: deque[bool] = field(default_factory=lambda: deque(maxlen=32))
     radii: deque[tuple[float, float]] = field(default_factory=deque)
-    band_lows: deque[tuple[float, float]] = field(default_factory=deque)  # (t, down) rising
-    band_highs: deque[tuple[float, float]] = field(default_factory=deque)  # (t, down) falling
-    band_lo_m: float = 0.0  # the band of heights over the window (set by height_band)
+    # the height band's two deques (see _bands_kernel): rows of the tracker's stacked bands
+    band: F64 = field(default_factory=_new_band)
+    band_idx: NDArray[np.int64] = field(default_factory=_new_band_idx)
+    band_lo_m: float = 0.0  # the band of heights over the window (set by the tracker)
     band_hi_m: float = 0.0
     _radius_m: float = 0.0
 
@@ -549,18 +610,19 @@ class _TrackStack(NamedTuple):
     radius_m: F64  # (T,)
     band_lo_m: F64  # (T,)
     band_hi_m: F64  # (T,)
+    born_s: F64  # (T,)
 
     @staticmethod
     def of(tracks: list[Track], x: F64, P: F64) -> _TrackStack:
         if not tracks:
             z = np.zeros(0)
-            return _TrackStack(x, P, z, z, z, z)
+            return _TrackStack(x, P, z, z, z, z, z)
         scalars = np.array(
-            [(tr.time_s, tr._radius_m, tr.band_lo_m, tr.band_hi_m) for tr in tracks],
+            [(tr.time_s, tr._radius_m, tr.band_lo_m, tr.band_hi_m, tr.born_s) for tr in tracks],
             dtype=np.float64,
         )
-        t, r, lo, hi = scalars.T  # (views: the kernels take any layout)
-        return _TrackStack(x, P, t, r, lo, hi)
+        t, r, lo, hi, born = scalars.T  # (views: the kernels take any layout)
+        return _TrackStack(x, P, t, r, lo, hi, born)
 
 
 @kernel(
@@ -844,6 +906,7 @@ _NO_ARCS = np.zeros(0)
 _DIAG_N = 64
 _DIAG_PAIRS = [(i, i) for i in range(_DIAG_N)]
 _DIAG_IDX = np.arange(_DIAG_N, dtype=np.int64)
+_FIRST_ROW = np.zeros(1, dtype=np.int64)
 
 
 class Tracker:
@@ -859,6 +922,13 @@ class Tracker:
         self._P: F64 = np.zeros((0, 6, 6))
         self._x_rows: list[F64] = []
         self._P_rows: list[F64] = []
+        # _stacked_bands' arrays, the row views the tracks hold as band and band_idx, and the
+        # deques' capacity (a new track's; doubled when one fills)
+        self._B: F64 = np.zeros((0, 2, _BAND_CAPACITY, 2))
+        self._BI: NDArray[np.int64] = np.zeros((0, 4), dtype=np.int64)
+        self._B_rows: list[F64] = []
+        self._BI_rows: list[NDArray[np.int64]] = []
+        self._band_capacity = _BAND_CAPACITY
 
     def stacked_state(self) -> tuple[F64, F64]:
         """Every track's x and P stacked, (T, 6) and (T, 6, 6), in ``tracks`` order.
@@ -882,6 +952,59 @@ class Tracker:
             tr.x, tr.P = x, p
         self._X, self._P, self._x_rows, self._P_rows = X, P, xs, Ps
         return X, P
+
+    def _stacked_bands(self) -> tuple[F64, NDArray[np.int64]]:
+        """Every track's height-band deques stacked, (T, 2, C, 2) and (T, 4), in ``tracks``
+        order; as :meth:`stacked_state`, each track's ``band`` and ``band_idx`` are row views
+        of these, restacked (at the largest capacity) when the tracks changed."""
+        tracks = self.tracks
+        bs, bis = self._B_rows, self._BI_rows
+        if len(bs) == len(tracks) and all(
+            tr.band is b and tr.band_idx is bi for tr, b, bi in zip(tracks, bs, bis, strict=True)
+        ):
+            return self._B, self._BI
+        capacity = max([self._band_capacity, *(tr.band.shape[1] for tr in tracks)])
+        return self._restack_bands(capacity)
+
+    def _restack_bands(self, capacity: int) -> tuple[F64, NDArray[np.int64]]:
+        tracks = self.tracks
+        B = np.zeros((len(tracks), 2, capacity, 2))
+        BI = np.zeros((len(tracks), 4), dtype=np.int64)
+        for n, tr in enumerate(tracks):
+            B[n, :, : tr.band.shape[1]] = tr.band  # (the live entries keep their places)
+            BI[n] = tr.band_idx
+        bs, bis = list(B), list(BI)
+        for tr, b, bi in zip(tracks, bs, bis, strict=True):
+            tr.band, tr.band_idx = b, bi
+        self._B, self._BI, self._B_rows, self._BI_rows = B, BI, bs, bis
+        self._band_capacity = capacity
+        return B, BI
+
+    def _add_to_bands(
+        self,
+        trs: list[Track],
+        ti: NDArray[np.int64],
+        mj: NDArray[np.int64],
+        arr: MeasurementArrays,
+        born_s: F64,
+    ) -> F64:
+        """Measurement mj[u] into the height band of track ti[u] (``trs[u]``; born_s by track
+        index), for every pair u, in order (_bands_kernel): its (k, 6) rows (middle,
+        variance, span, birth, low, high); the tracks' band_lo_m and band_hi_m set."""
+        k = ti.shape[0]
+        B, BI = self._stacked_bands()
+        bands, done = np.empty((k, 6)), 0
+        while True:
+            done = _bands_kernel(
+                B, BI, ti, mj, arr.time_s, arr.down_min_m, arr.down_max_m, born_s,
+                self.config.height_window_s, 2.0, done, bands,
+            )  # fmt: skip
+            if done == k:
+                break
+            B, BI = self._restack_bands(2 * B.shape[2])  # a deque is full: room, and on
+        for tr, (lo, hi) in zip(trs, bands[:, 4:6].tolist(), strict=True):
+            tr.band_lo_m, tr.band_hi_m = lo, hi
+        return bands
 
     def _stack(self) -> _TrackStack:
         return _TrackStack.of(self.tracks, *self.stacked_state())
@@ -978,19 +1101,7 @@ class Tracker:
             ij = np.fromiter(itertools.chain.from_iterable(pairs), np.int64, 2 * k).reshape(k, 2)
             ti, mj = ij[:, 0], ij[:, 1]
         # (band middle, its variance, the band's span after this measurement, birth) per pair
-        m_time, window = arr.time_s.tolist(), cfg.height_window_s
-        m_lo, m_hi = arr.down_min_m.tolist(), arr.down_max_m.tolist()
-        pair_f = np.array(
-            [
-                (
-                    *_add_to_band(tr, m_time[j], m_lo[j], m_hi[j], window),
-                    tr.band_hi_m - tr.band_lo_m,
-                    tr.born_s,
-                )
-                for tr, (_, j) in zip(trs, pairs, strict=True)
-            ],
-            dtype=np.float64,
-        )
+        pair_f = self._add_to_bands(trs, ti, mj, arr, st.born_s)[:, 0:4]
         Xp, Pp = np.empty((k, 6)), np.empty((k, 6, 6))
         r_big, cut, sphere = np.empty(k), np.empty(k), np.empty(k, dtype=np.bool_)
         # Sphere-like (see TrackerConfig): the band spans more than the cutting planes' own
@@ -1062,12 +1173,17 @@ class Tracker:
             time_s=t_s,
             born_s=t_s,
             last_update_s=t_s,
+            band=_new_band(self._band_capacity),
         )
         tr.opportunities.append(True)
         tr.add_radius(t_s, r_m, cfg.radius_window_s)
-        tr.x[2], tr.P[2, 2] = _add_to_band(
-            tr, t_s, float(arr.down_min_m[j]), float(arr.down_max_m[j]), cfg.height_window_s
-        )
+        band = np.empty((1, 6))
+        _bands_kernel(
+            tr.band[None], tr.band_idx[None], _FIRST_ROW, np.array([j], dtype=np.int64),
+            arr.time_s, arr.down_min_m, arr.down_max_m, np.array([t_s]), cfg.height_window_s,
+            2.0, 0, band,
+        )  # fmt: skip
+        tr.x[2], tr.P[2, 2], _, _, tr.band_lo_m, tr.band_hi_m = band[0].tolist()
         self._next_id += 1
         self.tracks.append(tr)
         self._confirm_and_prune_one(tr, t_s)
