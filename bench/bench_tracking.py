@@ -14,7 +14,7 @@ balls (each scan cast at its own beam times) and reports the median CPU time of
 perception: ``timing_run``'s median went from 0.83 to ~0.5 ms CPU on the shared 2-core dev VM;
 then kernels, and the Python around them (no Measurement objects per scan, the tracks' state
 kept stacked): ``stream_run``'s median from 0.175 to ~0.10 ms, segmentation 44 -> 11 us,
-tracking 106 -> 65 us, snapshot 52 -> 45 us.)
+tracking 106 -> 65 us, snapshot 52 -> 27 us with the stacked snapshot rows.)
 The p99 of the same stream is printed for information, and ``nodding_run`` times the ten balls
 seen by a nodding mount (+-4 deg at 1 Hz), where tilted scan planes make most tracks
 sphere-like: the cost of the sphere-cut height model (arc fits, sphere_centre_from_cut).
