@@ -29,6 +29,10 @@ from companion.jit import kernel
 from companion.protection.config import ProtectionConfig
 from companion.protection.general import ANGLE_TOL_RAD
 
+# (below _W2_EPS, a squared relative speed in m^2/s^2, the obstacle is not moving relative to
+# the robot: closest approach is now; the threat test's own cut)
+from companion.protection.threat import _W2_EPS
+
 if TYPE_CHECKING:
     from companion.protection.solver import ObstacleEstimate
 
@@ -37,9 +41,6 @@ I64 = NDArray[np.int64]
 B8 = NDArray[np.bool_]
 Vec = tuple[float, float, float]
 
-# Below this squared relative speed (m^2/s^2) the obstacle is not moving relative to the robot:
-# closest approach is now (threat._W2_EPS)
-_W2_EPS = 1e-18
 _TINY = 1e-12
 _NUMERIC = frozenset("fiub")  # dtype kinds numpy converts to float64 as float() does
 
