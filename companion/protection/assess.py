@@ -42,6 +42,12 @@ B8 = NDArray[np.bool_]
 Vec = tuple[float, float, float]
 
 _TINY = 1e-12
+# The largest magnitudes accepted (position or radius, m; speed, m/s). Far beyond any sensor's
+# (an LMS291 sees 80 m; a drone flies tens of m/s), and small enough that no product or sum of
+# the assessment or the searches can overflow: a finite 1e308 would become inf and NaN there
+# and reach the command as NaN. Beyond them the input is refused as invalid.
+MAX_POSITION_M = 1e6
+MAX_SPEED_M_S = 1e3
 _NUMERIC = frozenset("fiub")  # dtype kinds numpy converts to float64 as float() does
 
 # the columns of assess()'s table, one row per obstacle: the safety radius R (m), the time (s)
@@ -51,8 +57,9 @@ SAFETY_RADIUS, T_CPA, D_CPA, THREAT, HAS_CONTACT, T_CONTACT, P_NORM, V_NORM = ra
 COLUMNS = 8
 
 
-def vec3(x: Any, name: str, index: int | None = None) -> Vec:
-    """Three finite floats from x; ``name`` (of obstacle ``index``) only for the error message."""
+def vec3(x: Any, name: str, index: int | None = None, *, limit: float) -> Vec:
+    """Three finite floats of magnitude at most ``limit`` from x; ``name`` (of obstacle
+    ``index``) only for the error message."""
     try:
         # an ndarray's tolist() gives Python numbers in one call: unpacking it element by element
         # makes a numpy scalar each
@@ -60,15 +67,18 @@ def vec3(x: Any, name: str, index: int | None = None) -> Vec:
         v = (float(a), float(b), float(c))
     except (TypeError, ValueError):
         v = (math.nan, math.nan, math.nan)
-    if math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2]):
+    if abs(v[0]) <= limit and abs(v[1]) <= limit and abs(v[2]) <= limit:  # (False for NaN)
         return v
     where = name if index is None else f"obstacles[{index}].{name}"
+    what = f"{where} must be 3 finite numbers"
     try:
         arr = np.asarray(x, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError) as exc:  # not numbers at all ("abc", None)
-        raise LocalUsageError(f"{where} must be 3 finite numbers, got {x!r}") from exc
+        raise LocalUsageError(f"{what}, got {x!r}") from exc
     if arr.shape != (3,) or not np.isfinite(arr).all():
-        raise LocalUsageError(f"{where} must be 3 finite numbers, got {x!r}")
+        raise LocalUsageError(f"{what}, got {x!r}")
+    if not (np.abs(arr) <= limit).all():
+        raise LocalUsageError(f"{what} of magnitude at most {limit:g}, got {x!r}")
     return (float(arr[0]), float(arr[1]), float(arr[2]))
 
 
@@ -98,10 +108,13 @@ def _convert(obstacles: Sequence[ObstacleEstimate], cfg: ProtectionConfig) -> tu
     pv = np.empty((len(obstacles), 2, 3))
     radius = np.empty(len(obstacles))
     for i, ob in enumerate(obstacles):
-        pv[i, 0] = vec3(ob.p_rel_ned_m, "p_rel_ned_m", i)
-        pv[i, 1] = vec3(ob.v_obstacle_ned_m_s, "v_obstacle_ned_m_s", i)
-        if not math.isfinite(ob.radius_m) or ob.radius_m < 0.0:
-            raise LocalUsageError(f"obstacles[{i}].radius_m must be >= 0, got {ob.radius_m!r}")
+        pv[i, 0] = vec3(ob.p_rel_ned_m, "p_rel_ned_m", i, limit=MAX_POSITION_M)
+        pv[i, 1] = vec3(ob.v_obstacle_ned_m_s, "v_obstacle_ned_m_s", i, limit=MAX_SPEED_M_S)
+        if not 0.0 <= ob.radius_m <= MAX_POSITION_M:
+            raise LocalUsageError(
+                f"obstacles[{i}].radius_m must be >= 0 and at most {MAX_POSITION_M:g}, "
+                f"got {ob.radius_m!r}"
+            )
         if ob.radius_m + cfg.robot_radius_m + cfg.margin_m <= 0.0:
             raise LocalUsageError(f"obstacles[{i}]: the safety radius must be > 0")
         radius[i] = float(ob.radius_m)
@@ -133,7 +146,8 @@ def _assess_kernel(
     the robot inside their safety sphere (|p| <= R). Returns (threats, in reach, inside, least
     clearance, least closest approach): counts, the obstacle with the least d_cpa - R (the
     first of equals) and the least d_cpa over all obstacles (Python's ``min``: a NaN is never
-    less); threats = -1 when an input is not finite, a radius < 0 or a safety radius <= 0.
+    less); threats = -1 when an input is not finite or beyond MAX_POSITION_M /
+    MAX_SPEED_M_S, a radius < 0 or a safety radius <= 0.
 
     Relative to the robot the obstacle moves on p + w t, w = v_o - v. Closest approach:
     t* = max(-p.w / |w|^2, 0), d* = |p + w t*| (no horizon); a threat comes inside the safety
@@ -143,12 +157,11 @@ def _assess_kernel(
     """
     m = pv.shape[0]
     for i in range(m):
-        for j in range(2):
-            for c in range(3):
-                if not math.isfinite(pv[i, j, c]):
-                    return -1, 0, 0, 0, 0.0
+        for c in range(3):  # (not <= is also true for NaN)
+            if not abs(pv[i, 0, c]) <= MAX_POSITION_M or not abs(pv[i, 1, c]) <= MAX_SPEED_M_S:
+                return -1, 0, 0, 0, 0.0
         ri = radius[i]
-        if not math.isfinite(ri) or ri < 0.0 or ri + robot_radius_m + margin_m <= 0.0:
+        if not 0.0 <= ri <= MAX_POSITION_M or ri + robot_radius_m + margin_m <= 0.0:
             return -1, 0, 0, 0, 0.0
     n_hot = n_reach = n_inside = 0
     k_clear = 0

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from companion.errors import LocalUsageError
 from companion.protection import assess, general, paper, warm
-from companion.protection.assess import vec3
+from companion.protection.assess import MAX_SPEED_M_S, vec3
 from companion.protection.cone import min_rotation_fast
 from companion.protection.config import ProtectionConfig
 
@@ -169,7 +169,7 @@ def decide(
     hint is an escape, and when threats only went away.
     """
     cfg = config if config is not None else ProtectionConfig()
-    v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s")
+    v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s", limit=MAX_SPEED_M_S)
     if altitude_m is not None and not math.isfinite(altitude_m):
         raise LocalUsageError(f"altitude_m must be finite or None, got {altitude_m!r}")
     # every obstacle validated and assessed at once (one kernel call)
@@ -275,7 +275,7 @@ def threatened(
     """Whether flying ``v_robot_ned_m_s`` makes any obstacle a threat (:func:`decide`'s
     ``threat``, without solving for the answer): "is the mission's course clear?"."""
     cfg = config if config is not None else ProtectionConfig()
-    v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s")
+    v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s", limit=MAX_SPEED_M_S)
     return bool(assess.assess(obstacles, v_r, cfg).hot)
 
 

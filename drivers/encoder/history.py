@@ -153,9 +153,10 @@ class TiltHistory:
         ``max_extrapolation_s``, between samples more than ``max_gap_s`` apart, or across a jump.
         """
         t, v = self._ordered()
+        shape = np.shape(times_s)  # the answers have the query's shape (the kernel's is flat)
         q = np.ascontiguousarray(times_s, dtype=np.float64).reshape(-1)
         if t.shape[0] < 2:
-            return np.zeros_like(q), np.zeros(q.shape, dtype=bool)
+            return np.zeros(shape), np.zeros(shape, dtype=bool)
         cfg = self.config
         tilt = np.empty_like(q)
         ok = np.empty(q.shape, dtype=bool)
@@ -164,7 +165,7 @@ class TiltHistory:
             # The sample before a jump and the jump sample are from different "zeros": no
             # interpolation across it, and a hold afterwards while it may still be settling.
             ok &= ~((q < tj + cfg.jump_hold_s) & (q > tj - cfg.max_gap_s))
-        return tilt, ok
+        return tilt.reshape(shape), ok.reshape(shape)
 
     def health(self, now_s: float) -> EncoderHealth:
         last = self.last

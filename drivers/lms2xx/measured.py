@@ -93,7 +93,8 @@ def decode_range_words(
         _decode_words_kernel(words, mask, scale_m, code_lut, range_m, codes)
         return range_m, codes
     shape = words.shape
-    flat = (np.asarray(words) & mask).astype(np.uint16).reshape(-1)
+    # (np.uint16: a Python int mask would not fit an int8/uint8 array under numpy 2 promotion)
+    flat = (np.asarray(words) & np.uint16(mask)).astype(np.uint16).reshape(-1)
     range_m, codes = decode_range_words(flat, unit=unit, measuring_mode=measuring_mode)
     return range_m.reshape(shape), codes.reshape(shape)
 

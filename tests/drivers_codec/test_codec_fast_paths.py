@@ -134,3 +134,12 @@ def test_whole_word_luts_refuse_what_the_masked_path_refuses() -> None:
         decode_range_words(words, unit="cm", measuring_mode=0x42)
     with pytest.raises(LocalUsageError, match="unit"):
         decode_range_words(words, unit="inch", measuring_mode=0x00)
+
+
+@pytest.mark.parametrize("dtype", [np.int8, np.uint8, np.int16])
+def test_small_integer_words_decode_as_their_values(dtype: Any) -> None:
+    """A tool's small-integer array is masked as uint16 (numpy 2 would refuse a Python-int
+    mask that does not fit the array's dtype)."""
+    words = np.array([5, 100, 127], dtype=dtype)
+    r, c = decode_range_words(words, unit="cm", measuring_mode=0)
+    assert r.tolist() == [0.05, 1.0, 1.27] and c.tolist() == [0, 0, 0]

@@ -64,3 +64,16 @@ def test_a_nan_query_time_is_never_trusted() -> None:
         h.add(TiltSample(i * 0.005, 0.01 * i))
     tilt, ok = h.tilt_rad_at(np.array([np.nan, 0.012]))
     assert ok.tolist() == [False, True] and np.isnan(tilt[0])
+
+
+def test_the_answers_have_the_querys_shape() -> None:
+    h = TiltHistory()
+    assert [a.shape for a in h.tilt_rad_at(np.zeros((2, 3)))] == [(2, 3), (2, 3)]  # no samples
+    for i in range(10):
+        h.add(TiltSample(i * 0.005, 0.01 * i))
+    tilt, ok = h.tilt_rad_at(np.array([[0.001, 0.012], [0.02, 0.5]]))
+    assert tilt.shape == ok.shape == (2, 2)
+    assert ok.tolist() == [[True, True], [True, False]]
+    scalar_tilt, scalar_ok = h.tilt_rad_at(np.array(0.012))
+    assert scalar_tilt.shape == scalar_ok.shape == () and bool(scalar_ok)
+    assert float(scalar_tilt) == float(tilt[0, 1])

@@ -291,3 +291,48 @@ def test_cone_frame_matches_numpy_frames_including_degenerate_hints() -> None:
         for x, y in zip(got, want, strict=True):
             assert np.allclose(x, y, rtol=1e-12, atol=1e-12), i
         assert math.isclose(float(np.dot(got[0], got[1])), 0.0, abs_tol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("v_robot", [-7.88, 5.48, 1.7e308]),  # finite, but its square overflows to inf
+        ("v_robot", [1001.0, 0.0, 0.0]),
+        ("p_rel", [2e6, 0.0, 0.0]),
+        ("v_obstacle", [0.0, -1e200, 0.0]),
+        ("radius", 1e7),
+    ],
+)
+def test_absurd_magnitudes_are_refused_not_turned_into_nan_commands(field: str, value: Any) -> None:
+    """Before, decide() returned a NaN command for a finite 1.7e308 m/s robot velocity (the
+    arithmetic overflowed); now anything beyond MAX_POSITION_M / MAX_SPEED_M_S is bad input."""
+    v_r = np.array(value if field == "v_robot" else [10.0, 0.0, 0.0])
+    ob = ObstacleEstimate(
+        p_rel_ned_m=np.array(value if field == "p_rel" else [30.0, 0.5, 0.0]),
+        v_obstacle_ned_m_s=np.array(value if field == "v_obstacle" else [-5.0, 0.0, 0.0]),
+        radius_m=float(value) if field == "radius" else 0.5,
+    )
+    with pytest.raises(LocalUsageError, match="at most"):
+        decide(v_r, [ob], 20.0, ProtectionConfig())
+    with pytest.raises(LocalUsageError, match="at most"):
+        threatened(v_r, [ob], ProtectionConfig())
+
+
+def test_magnitudes_at_the_limits_give_finite_commands() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        speed = assess.MAX_SPEED_M_S * rng.uniform(0.5, 1.0)
+        v_r = rng.normal(size=3)
+        v_r *= speed / np.linalg.norm(v_r) / math.sqrt(3.0)  # every component within the limit
+        obs = [
+            ObstacleEstimate(
+                p_rel_ned_m=rng.uniform(-1.0, 1.0, 3)
+                * assess.MAX_POSITION_M
+                * rng.choice([1e-6, 1.0]),
+                v_obstacle_ned_m_s=rng.uniform(-1.0, 1.0, 3) * assess.MAX_SPEED_M_S,
+                radius_m=float(rng.uniform(0.0, 1.0) * rng.choice([1.0, assess.MAX_POSITION_M])),
+            )
+            for _ in range(int(rng.integers(1, 4)))
+        ]
+        d = decide(v_r, obs, 20.0, ProtectionConfig())
+        assert np.isfinite(d.accel_ned_m_s2).all() and np.isfinite(d.v_new_ned_m_s).all()
