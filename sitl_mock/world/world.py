@@ -139,13 +139,7 @@ class World:
             o,
             d,
             t,
-            st.kind,
-            st.moving,
-            st.starts,
-            st.vels,
-            st.radius,
-            st.half,
-            st.cos_sin_yaw,
+            *st.shapes,
             st.bound_m,
             paths,
             st.reflectivity,
@@ -191,13 +185,7 @@ class World:
         _separations_kernel(
             p,
             t,
-            st.kind,
-            st.moving,
-            st.starts,
-            st.vels,
-            st.radius,
-            st.half,
-            st.cos_sin_yaw,
+            *st.shapes,
             centers,
             float(radius_m),
             out,
@@ -257,6 +245,17 @@ class _Stack:
     bound_m: FloatArray  # (M,) bounding-sphere radius (the radius; a box's half diagonal)
     reflectivity: FloatArray  # (M + 1,) the ground last
     moving_motions: tuple[Motion, ...]
+
+    @property
+    def shapes(
+        self,
+    ) -> tuple[IntArray, IntArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """What both kernels take of every obstacle, in their argument order: kind, moving,
+        starts, vels, radius, half, cos_sin_yaw."""
+        return (
+            self.kind, self.moving, self.starts, self.vels, self.radius, self.half,
+            self.cos_sin_yaw,
+        )  # fmt: skip
 
     @staticmethod
     def of(obstacles: tuple[Obstacle, ...], ground_reflectivity: float) -> _Stack:
