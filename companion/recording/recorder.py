@@ -26,6 +26,7 @@ import math
 import os
 import re
 import struct
+from array import array
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -176,7 +177,59 @@ def pose_from_json(data: bytes) -> PoseSample:
     return PoseSample(v[0], pv[0:3], pv[3:6], v[7], v[8], v[9])  # positional: cheaper
 
 
+_RAW_DECODE = json.JSONDecoder().raw_decode  # json.loads' settings, at a given position
+
+
+def poses_from_json(payloads: Sequence[bytes]) -> list[PoseSample | None]:
+    """:func:`pose_from_json` of many /poses payloads at once (replay reads ~2.5 a scan): the
+    same samples, or None for a payload this batch path does not take (call
+    :func:`pose_from_json` on that one: it reads any layout, and raises where it is malformed,
+    so the error comes where the payload is used).
+
+    The payloads are joined into one JSON text and each is decoded at its offset
+    (``raw_decode``: the JSON decoder's own grammar and float reading, json.loads' result); a
+    payload is taken only when its value ends exactly at its last byte and is an object with the
+    six fields, four numbers and two lists of three. ``array('d')`` takes the numbers (floats,
+    and integers and booleans as float() and numpy read them) and refuses anything else
+    (strings, null, nested lists: what :func:`pose_from_record` reads its own ways). The ten
+    numbers of every taken payload go into one array; the samples' vectors are views of its
+    rows (one allocation a batch instead of one a sample)."""
+    out: list[PoseSample | None] = [None] * len(payloads)
+    joined = b",".join(payloads)
+    if not joined.isascii():  # byte offsets are character offsets (and UTF-8 = ASCII) only so
+        return out
+    text = joined.decode("ascii")
+    values = array("d")
+    taken: list[int] = []
+    pos = 0
+    for i, p in enumerate(payloads):
+        end = pos + len(p)
+        try:
+            # (a value that is not an object fails at the first field, a field of another
+            # type in array('d') or at len())
+            obj, stop = _RAW_DECODE(text, pos)
+            position, velocity = obj["position_ned_m"], obj["velocity_ned_m_s"]
+            if stop == end and len(position) == 3 and len(velocity) == 3:
+                row = [obj["time_s"], *position, *velocity]
+                row += (obj["roll_rad"], obj["pitch_rad"], obj["yaw_rad"])
+                values += array("d", row)  # built whole first: a refused row adds nothing
+                taken.append(i)
+        except (ValueError, KeyError, TypeError, OverflowError, RecursionError):
+            pass  # not taken: pose_from_json reads it (or raises) at its turn
+        pos = end + 1
+    if not taken:
+        return out
+    rows = np.frombuffer(values, np.float64).reshape(-1, 10).copy()
+    t, roll, pitch, yaw = rows[:, [0, 7, 8, 9]].T.tolist()
+    samples = map(PoseSample, t, list(rows[:, 1:4]), list(rows[:, 4:7]), roll, pitch, yaw)
+    for i, sample in zip(taken, samples, strict=True):
+        out[i] = sample
+    return out
+
+
 _CAN_HEADER = struct.Struct("<IB")  # arbitration id, flags (bit 0: extended id)
+CAN_HEADER_BYTES = _CAN_HEADER.size
+"""A recorded CAN frame's bytes before its data (:func:`encode_can_frame`)."""
 
 
 def encode_can_frame(arbitration_id: int, data: bytes, *, is_extended_id: bool) -> bytes:

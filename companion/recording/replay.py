@@ -21,6 +21,13 @@ order the live process handled them in:
 
 A recording without decisions (another tool's) is processed scan by scan at arrival time.
 Timing differences cannot creep in: every time comes from the recording, none from a clock.
+
+The recorded poses, decisions and encoder frames are decoded a few hundred at a time ahead of
+their turn (one tight pass instead of one call between the stages for each; the same values as
+one by one: :func:`~companion.recording.recorder.poses_from_json`,
+:meth:`~drivers.encoder.frame.EncoderDecoder.decode_rows`); what is fed to the stages, and
+when, is unchanged. A payload the batch cannot read is decoded at its turn, so its error, if
+any, is raised where it was before.
 """
 
 from __future__ import annotations
@@ -31,10 +38,12 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+import numpy as np
 
 from companion.autopilot.mavlink_link import PymavlinkLink
 from companion.autopilot.session import (
@@ -52,22 +61,53 @@ from companion.daemon.stages import bind_parameters, build_stages, encoder_scann
 from companion.errors import ConfigError, RecordingError, SelfProtectError
 from companion.recording import topics
 from companion.recording.reader import RecordedMessage, read_recording, read_tlog
-from companion.recording.recorder import decode_can_frame, pose_from_json
+from companion.recording.recorder import (
+    CAN_HEADER_BYTES,
+    decode_can_frame,
+    pose_from_json,
+    poses_from_json,
+)
 from companion.types import PoseSample
 from drivers.encoder.frame import EncoderDecoder, EncoderFrameFormat
 from drivers.encoder.history import TiltHistory, TiltHistoryConfig
 from drivers.lms2xx.codec import Lms2xxCodec, Telegram
 from drivers.lms2xx.constants import RPL_MEASURED
-from drivers.lms2xx.replies import MeasuredValues, decode_reply
+from drivers.lms2xx.replies import measured_scan
 from drivers.lms2xx.scan import Scan
 
 log = logging.getLogger(__name__)
+X = TypeVar("X")
+Y = TypeVar("Y")
 
 LINK_STEP_S = 0.01  # the live link's timer period
 TICK_S = 0.05  # the live daemon's tick
 MATCH_TOLERANCE_S = 0.005  # a recorded decision's scan time vs the chunk that completed it
 # what a recorded topic carries (Replayer._kind)
 _K_OTHER, _K_MAVLINK, _K_POSES, _K_SCANNER, _K_DECISIONS, _K_ENCODER, _K_EVENTS = range(7)
+
+
+_BATCH = 256  # recorded messages of one kind decoded together
+
+
+def _in_batches(items: list[X], decode: Callable[[list[X]], list[Y]]) -> Iterator[Y]:
+    """``decode`` of ``items``, ``_BATCH`` at a time (the decoded ones held: a few hundred)."""
+    for i in range(0, len(items), _BATCH):
+        yield from decode(items[i : i + _BATCH])
+
+
+_UNREAD: Any = object()  # a payload _json_objects could not read
+
+
+def _json_objects(msgs: list[RecordedMessage]) -> list[Any]:
+    """Each message's JSON (decisions: ~1 kB each with ten tracks), decoded in one tight loop
+    ahead of use rather than one at a time between the stages; _UNREAD where it fails."""
+    out: list[Any] = []
+    for m in msgs:
+        try:
+            out.append(m.json())
+        except Exception:  # JSONDecodeError, UnicodeDecodeError, ...: raised again at its turn
+            out.append(_UNREAD)
+    return out
 
 
 class _RecordedPoses(PoseHistory):
@@ -167,13 +207,10 @@ class _ScannerDecoder:
             if not isinstance(event, Telegram) or event.command != RPL_MEASURED:
                 continue
             try:
-                reply = decode_reply(event)
-                if not isinstance(reply, MeasuredValues):
-                    continue
                 if self.measuring_mode is None:
-                    scan = reply.to_scan(t)
+                    scan = measured_scan(event, t)
                 else:
-                    scan = reply.to_scan(t, measuring_mode=self.measuring_mode)
+                    scan = measured_scan(event, t, self.measuring_mode)
             except SelfProtectError as exc:
                 log.debug("replay: skipped a measured-values telegram: %s", exc)
                 continue
@@ -299,18 +336,39 @@ class Replayer:
             complete_file=self.recording.complete, poses_recorded=self._recorded_poses is not None
         )
         msgs = self.messages()
-        has_decisions = any(m.topic == topics.DECISIONS for m in msgs)
         wall0 = time.perf_counter()
         t0 = msgs[0].time_s if msgs else 0.0
+        paced = speed is not None and speed > 0
+        # what each topic is (one of the _K_ kinds, and its scanner decoder), looked up once
+        kind_of = {topic: self._kind(topic) for topic in {m.topic for m in msgs}}
+        kinds = [kind_of[m.topic] for m in msgs]
+        has_decisions = any(kind[0] == _K_DECISIONS for kind in kind_of.values())
+        # The recorded poses are decoded many at a time (the same samples: poses_from_json),
+        # in the order the loop below meets them; one the batch path leaves (None) is decoded
+        # at its turn, where its error, if any, belongs.
+        pose_samples = _in_batches(
+            [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_POSES],
+            poses_from_json,
+        )
+        records = _in_batches(
+            [m for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_DECISIONS],
+            _json_objects,
+        )
+        tilts = _in_batches(
+            [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_ENCODER],
+            self._tilts,
+        )
         last_mode: str | None = None
-        # what each topic is (one of the _K_ kinds) and its scanner decoder, looked up once
-        kind_of: dict[str, tuple[int, str, _ScannerDecoder | None]] = {}
         session = self.link.session
         poses = self._recorded_poses
         advance = self._advance
-        for m in msgs:
+        # (every message counts, those nothing here reads too: the timers run up to its time
+        # before the next one is handled, and a recording's times need not be in file order)
+        for m, kind in zip(msgs, kinds, strict=True):
+            k = kind[0]
             t = m.time_s
-            if speed is not None and speed > 0:
+            if paced:
+                assert speed is not None
                 lag = (t - t0) / speed - (time.perf_counter() - wall0)
                 if lag > 0:
                     time.sleep(lag)
@@ -318,11 +376,6 @@ class Replayer:
                 self.now_s = t  # the common case: no timer due between two messages
             else:
                 advance(t)
-            topic = m.topic
-            kind = kind_of.get(topic)
-            if kind is None:
-                kind = kind_of[topic] = self._kind(topic)
-            k = kind[0]
             if k == _K_MAVLINK:
                 session.receive_data(m.data, t)
                 st = session.state
@@ -330,8 +383,9 @@ class Replayer:
                     last_mode = st.mode.name
                     result.vehicle_modes.append((t, last_mode))
             elif k == _K_POSES:
+                sample = next(pose_samples)
                 if poses is not None:
-                    poses.feed(pose_from_json(m.data))
+                    poses.feed(pose_from_json(m.data) if sample is None else sample)
             elif k == _K_SCANNER:
                 name, dec = kind[1], kind[2]
                 assert dec is not None
@@ -342,16 +396,23 @@ class Replayer:
                     else:
                         self._process(name, scan, None, result)
             elif k == _K_DECISIONS:
-                rec = m.json()
+                rec = next(records)
+                if rec is _UNREAD:
+                    rec = m.json()  # raises here, where the old loop raised
                 result.recorded.append(rec)
                 self._replay_decision(rec, result)
             elif k == _K_ENCODER and self._encoder is not None:
+                tilt = next(tilts)
+                if tilt is not _UNREAD:
+                    for h in self._histories.values():
+                        h.add_reading(t, tilt)
+                    continue
                 # the decoder's own checks on the recorded fields (a live frame's, minus the
                 # can.Message the bus hands over)
-                sample = self._encoder.decode_frame(*decode_can_frame(m.data), t)
-                if sample is not None:
+                reading = self._encoder.decode_frame(*decode_can_frame(m.data), t)
+                if reading is not None:
                     for h in self._histories.values():
-                        h.add(sample)
+                        h.add(reading)
             elif k == _K_EVENTS:
                 ev = m.json()
                 if ev.get("kind") == "pipeline_error" and has_decisions:
@@ -364,6 +425,24 @@ class Replayer:
         if msgs:
             result.duration_s = msgs[-1].time_s - msgs[0].time_s
         return result
+
+    def _tilts(self, payloads: list[bytes]) -> list[Any]:
+        """The tilt (rad, a float) of each recorded encoder frame, decoded together
+        (:meth:`EncoderDecoder.decode_rows`: the same values and counters as one by one, the
+        counters only reaching them ahead of the frames' turns); all _UNREAD when the frames
+        are not of one id and length (damaged records, another device's frames): those are
+        decoded at their turn, one by one."""
+        dec = self._encoder
+        unread = [_UNREAD] * len(payloads)
+        size = len(payloads[0]) if payloads else 0
+        if dec is None or size <= CAN_HEADER_BYTES or set(map(len, payloads)) != {size}:
+            return unread
+        rows = np.frombuffer(b"".join(payloads), np.uint8).reshape(len(payloads), size)
+        if not bool((rows[:, :CAN_HEADER_BYTES] == rows[0, :CAN_HEADER_BYTES]).all()):
+            return unread
+        arbitration_id, extended, _ = decode_can_frame(payloads[0])
+        tilt_rad = dec.decode_rows(arbitration_id, extended, rows[:, CAN_HEADER_BYTES:])
+        return unread if tilt_rad is None else tilt_rad.tolist()
 
     def _kind(self, topic: str) -> tuple[int, str, _ScannerDecoder | None]:
         """What a topic carries for replay: (kind, scanner name, its decoder)."""

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, cast
 
 import can
+import numpy as np
+from numpy.typing import NDArray
 
 from companion.errors import ConfigError
 
@@ -209,3 +211,42 @@ class EncoderDecoder:
         self.counters.decoded += 1
         tilt_deg = (raw - fmt.zero_offset_counts) * fmt.scale_deg_per_count
         return TiltSample(received_s, math.radians(tilt_deg), counter)
+
+    def decode_rows(
+        self, arbitration_id: int, is_extended_id: bool, data: NDArray[np.uint8]
+    ) -> NDArray[np.float64] | None:
+        """:meth:`decode_frame` of many data frames of one id whose data are the rows of
+        ``data`` (a recording's frames, read ahead), at once: their tilts in rad, the counters
+        advanced as that many calls advance them. None, counting nothing, when they are not
+        all decoded the common way (another id, too short, an offset too big for exact
+        integer arithmetic in int64): call :meth:`decode_frame` on each then."""
+        fmt = self.fmt
+        if (
+            arbitration_id != fmt.arbitration_id
+            or is_extended_id != fmt.is_extended_id
+            or data.ndim != 2
+            or data.shape[1] < self._need
+            or abs(fmt.zero_offset_counts) >= 2**52
+        ):
+            return None
+        k = data.shape[0]
+        # int.from_bytes of each row's field: the field's bytes viewed as one integer
+        code = ("<" if self._order == "little" else ">") + ("i" if fmt.signed else "u")
+        field_bytes = np.ascontiguousarray(data[:, self._start : self._stop])
+        raw = field_bytes.view(np.dtype(f"{code}{fmt.n_bytes}")).reshape(k).astype(np.int64)
+        if fmt.counter_byte is not None and k:
+            counters = data[:, fmt.counter_byte].astype(np.int64)
+            prev = np.empty(k, np.int64)
+            prev[1:] = counters[:-1]
+            if self._last_counter is None:
+                prev[0] = counters[0] - 1  # the first frame ever: no gap to count
+            else:
+                prev[0] = self._last_counter
+            self.counters.lost_frames += int(np.sum((counters - prev - 1) & 0xFF))
+            self._last_counter = int(counters[-1])
+        self.counters.decoded += k
+        # (raw - zero) * scale then math.radians (x * (pi / 180)): the same float operations,
+        # on integers exact in float64 (|raw - zero| < 2**53)
+        tilt_deg = (raw - fmt.zero_offset_counts).astype(np.float64) * fmt.scale_deg_per_count
+        tilt_rad: NDArray[np.float64] = tilt_deg * (math.pi / 180.0)
+        return tilt_rad

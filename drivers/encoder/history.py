@@ -122,26 +122,30 @@ class TiltHistory:
     def add(self, sample: TiltSample) -> bool:
         """Store a sample; returns False when it was a jump (it is stored anyway, as the new
         truth after a re-zero) and counts samples older than the newest (dropped)."""
+        return self.add_reading(sample.time_s, sample.tilt_rad)
+
+    def add_reading(self, time_s: float, tilt_rad: float) -> bool:
+        """:meth:`add` of the sample with these fields (replay has them without the object)."""
         last = self._last
         is_jump = False
         if last is not None:
-            dt = sample.time_s - last[0]
+            dt = time_s - last[0]
             if dt < 0.0:
                 self.out_of_order += 1
                 return True
             allowed = math.radians(self.config.max_rate_deg_s * dt + self.config.jump_tolerance_deg)
-            if abs(sample.tilt_rad - last[1]) > allowed:
+            if abs(tilt_rad - last[1]) > allowed:
                 is_jump = True
                 self.jumps += 1
-                self._jump_times.append(sample.time_s)
+                self._jump_times.append(time_s)
                 del self._jump_times[:-16]
         n = self.config.capacity
         i = self._count % n
-        self._t[i] = self._t[i + n] = sample.time_s
-        self._v[i] = self._v[i + n] = sample.tilt_rad
+        self._t[i] = self._t[i + n] = time_s
+        self._v[i] = self._v[i + n] = tilt_rad
         self._count += 1
         # float() gives the value the float64 ring holds: ``last`` is what interpolation reads
-        self._last = (float(sample.time_s), float(sample.tilt_rad))
+        self._last = (float(time_s), float(tilt_rad))
         return not is_jump
 
     def tilt_rad_at(

@@ -47,7 +47,7 @@ from .constants import (
     RPL_POWER_ON,
     RPL_STATUS,
 )
-from .replies import MeasuredValues, ModeChangeReply, Reply, decode_reply
+from .replies import ModeChangeReply, Reply, decode_reply, measured_scan
 from .scan import Scan
 from .status_block import StatusReply
 from .transport import Lms2xxTransport
@@ -271,10 +271,7 @@ class Lms2xxLink:
 
     def _on_measured(self, telegram: Telegram, now_s: float) -> None:
         try:
-            reply = decode_reply(telegram)
-            if not isinstance(reply, MeasuredValues):
-                return
-            scan = reply.to_scan(now_s, measuring_mode=self.measuring_mode)
+            scan = measured_scan(telegram, now_s, self.measuring_mode)
         except (RemoteProtocolError, LocalUsageError) as exc:
             self.health.unexpected_replies += 1
             log.info("%s: skipped a measured-values telegram: %s", self.description, exc)

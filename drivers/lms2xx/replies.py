@@ -23,6 +23,7 @@ from .constants import (
     COUNT_PARTIAL_MASK,
     COUNT_PARTIAL_SHIFT,
     COUNT_UNIT_SHIFT,
+    MEASURING_MODE_DEFAULT,
     MODE_CHANGE_OK,
     REPLY_ADDRESS,
     RPL_INVALID_COMMAND,
@@ -51,7 +52,9 @@ from .reply_types import (
     ResetAck,
     TypeReply,
     VariantReply,
+    measured_to_scan,
 )
+from .scan import Scan
 from .status_block import StatusReply, decode_status_data, encode_status_data
 
 __all__ = [
@@ -79,6 +82,7 @@ __all__ = [
     "encode_status_reply",
     "encode_type_reply",
     "encode_variant_reply",
+    "measured_scan",
 ]
 
 _U16 = np.dtype("<u2")
@@ -105,6 +109,27 @@ def _need(data: bytes, n: int, what: str) -> None:
 
 def decode_measured(data: bytes, status: int = STATUS_OK) -> MeasuredValues:
     """B0h data (count word, values, optional indices) -> MeasuredValues."""
+    return MeasuredValues(*_measured_fields(data), status)
+
+
+def measured_scan(
+    t: Telegram, received_s: float, measuring_mode: int = MEASURING_MODE_DEFAULT
+) -> Scan:
+    """``decode_reply(t).to_scan(received_s, measuring_mode=measuring_mode)`` for a B0h reply
+    telegram, without the MeasuredValues in between: the same scan, the same errors
+    (RemoteProtocolError for a malformed reply). The client's and replay's path."""
+    if t.status is None or t.command != RPL_MEASURED:
+        raise LocalUsageError(
+            "measured_scan needs a B0h reply telegram from a host-role codec, got command "
+            f"{t.command:02X}h{'' if t.status is not None else ' without a status byte'}"
+        )
+    return measured_to_scan(*_measured_fields(t.data), t.status, received_s, measuring_mode)
+
+
+def _measured_fields(
+    data: bytes,
+) -> tuple[NDArray[np.uint16], str, int, bool, int | None, int | None]:
+    """B0h data -> MeasuredValues' fields but the status, in its order; RemoteProtocolError."""
     if len(data) < 2:
         raise RemoteProtocolError("B0h reply too short to hold its count word")
     count = data[0] | (data[1] << 8)
@@ -119,18 +144,16 @@ def decode_measured(data: bytes, status: int = STATUS_OK) -> MeasuredValues:
     unit = UNIT_CODES.get(unit_code)
     if unit is None:
         raise RemoteProtocolError(f"B0h unit bits {unit_code:02b} are neither cm (00) nor mm (01)")
-    # Positional arguments, here and below: numpy and the dataclass parse keywords at a cost
-    # that shows at 75 telegrams a second (frombuffer(buffer, dtype, count, offset); the
-    # fields in MeasuredValues' order).
+    # frombuffer(buffer, dtype, count, offset), positional: numpy parses keywords at a cost
+    # that shows at 75 telegrams a second
     words: NDArray[np.uint16] = np.frombuffer(data, _U16, n, 2)
-    return MeasuredValues(
+    return (
         words,
         unit,
         (count >> COUNT_PARTIAL_SHIFT) & COUNT_PARTIAL_MASK,
         bool(count & COUNT_INTERLACED_BIT),
         data[-2] if extra else None,
         data[-1] if extra else None,
-        status,
     )
 
 

@@ -81,29 +81,57 @@ class MeasuredValues:
         """The scan perception uses. Angles default to the variant implied by the count
         (181/361 values: 0..180 deg; 101/201/401: 40..140 deg; interlaced partial scan k is
         offset by k * 0.25 deg); RemoteProtocolError for a count no variant sends."""
-        if angles_rad is None:
-            angles_rad = default_angles_rad(
-                self.n_values, partial_scan=self.partial_scan, interlaced=self.interlaced
-            )
-        elif angles_rad.shape != self.words.shape:
-            raise LocalUsageError(
-                f"{angles_rad.shape[0]} angles given for a scan of {self.n_values} values"
-            )
-        range_m, codes = decode_range_words(
-            self.words, unit=self.unit, measuring_mode=measuring_mode
+        return measured_to_scan(
+            self.words,
+            self.unit,
+            self.partial_scan,
+            self.interlaced,
+            self.scan_index,
+            self.telegram_index,
+            self.status,
+            received_s,
+            measuring_mode,
+            angles_rad,
         )
-        return Scan(
-            ranges_m=range_m,
-            codes=codes,
-            angles_rad=angles_rad,
-            unit=self.unit,
-            status=self.status,
-            received_s=received_s,
-            partial_scan=self.partial_scan,
-            interlaced=self.interlaced,
-            scan_index=self.scan_index,
-            telegram_index=self.telegram_index,
+
+
+def measured_to_scan(
+    words: NDArray[np.uint16],
+    unit: str,
+    partial_scan: int,
+    interlaced: bool,
+    scan_index: int | None,
+    telegram_index: int | None,
+    status: int,
+    received_s: float,
+    measuring_mode: int = MEASURING_MODE_DEFAULT,
+    angles_rad: NDArray[np.float64] | None = None,
+) -> Scan:
+    """:meth:`MeasuredValues.to_scan` of the reply with these fields (in its field order), for
+    a caller that has them without the reply object (:func:`drivers.lms2xx.replies.measured_scan`:
+    the client's and replay's path, 75 telegrams a second)."""
+    if angles_rad is None:
+        angles_rad = default_angles_rad(
+            words.shape[0], partial_scan=partial_scan, interlaced=interlaced
         )
+    elif angles_rad.shape != words.shape:
+        raise LocalUsageError(
+            f"{angles_rad.shape[0]} angles given for a scan of {words.shape[0]} values"
+        )
+    range_m, codes = decode_range_words(words, unit=unit, measuring_mode=measuring_mode)
+    # positional, in Scan's field order: keywords cost more than the rest of the call
+    return Scan(
+        range_m,
+        codes,
+        angles_rad,
+        unit,
+        status,
+        received_s,
+        partial_scan,
+        interlaced,
+        scan_index,
+        telegram_index,
+    )
 
 
 @dataclass(frozen=True, slots=True)
