@@ -162,13 +162,12 @@ class MavlinkCodec:
         keep = self.keep_ids
         if keep is None:
             return self.feed(data)
-        fast = _FAST_TYPES if self.mav.signing.secret_key is None else {}
         n = len(data)
         i = 0
         kept: list[bytes] = []
         out: list[Any] = []
         start = 0  # of the bytes not yet dropped
-        rev: memoryview | None = None  # the datagram bit-reversed, made at the first CRC
+        rev: bytes | None = None  # the datagram bit-reversed, made at the first CRC
         while i + 10 <= n:
             marker = data[i]
             if marker == 0xFD:
@@ -184,7 +183,7 @@ class MavlinkCodec:
                 break
             if msg_id not in keep:
                 if rev is None:
-                    rev = memoryview(data.translate(_REV8))
+                    rev = data.translate(_REV8)
                 if not _crc_ok_rev(rev, i, end, msg_id, signed=marker == 0xFD and data[i + 2] & 1):
                     # a corrupt length could swallow a frame we need: pymavlink resyncs
                     break
@@ -192,8 +191,13 @@ class MavlinkCodec:
                     kept.append(data[start:i])
                 start = end
                 self.skipped_count += 1
-            elif marker == 0xFD and msg_id in fast and not data[i + 2] & 1:
-                msg = _decode_fast(fast[msg_id], data, i, end)
+            elif (
+                marker == 0xFD
+                and msg_id in _FAST_TYPES
+                and not data[i + 2] & 1
+                and self.mav.signing.secret_key is None  # (signed links: pymavlink checks)
+            ):
+                msg = _decode_fast(_FAST_TYPES[msg_id], data, i, end)
                 if msg is not None:
                     if i > start:  # in wire order: what came before it first
                         kept.append(data[start:i])
@@ -231,8 +235,8 @@ def _crc_ok(data: bytes, i: int, end: int, msg_id: int, *, signed: bool | int) -
     return bool(crc == data[end - 2] | (data[end - 1] << 8))
 
 
-def _crc_ok_rev(rev: memoryview, i: int, end: int, msg_id: int, *, signed: bool | int) -> bool:
-    """:func:`_crc_ok` on the bit-reversed datagram ``rev`` (no slice copies, one C call):
+def _crc_ok_rev(rev: bytes, i: int, end: int, msg_id: int, *, signed: bool | int) -> bool:
+    """:func:`_crc_ok` on the bit-reversed datagram ``rev`` (one translation a datagram):
     the reflected CRC of the reversed bytes is the reversed CRC, so it is compared with the
     frame's CRC bytes as they read in ``rev`` (high byte first)."""
     extra = _CRC_EXTRA_REV.get(msg_id)

@@ -128,10 +128,13 @@ class PymavlinkLink(AutopilotLink):
         self._flush()
 
     def _flush(self) -> None:
+        session = self.session
+        if not session.has_output:
+            return  # (most timer steps and scans send nothing)
         # Write first, record after: the recorder's tap is not on the scan -> setpoint path.
-        for packet in self.session.data_to_send(defer_taps=True):
+        for packet in session.data_to_send(defer_taps=True):
             write_to(self, packet)
-        self.session.release_taps()
+        session.release_taps()
 
     # -- AutopilotLink -------------------------------------------------------------------------
     @property

@@ -33,7 +33,8 @@ from companion.autopilot.setpoints import (
     MAV_FRAME_LOCAL_NED,
     TYPE_MASK_ACCELERATION_ONLY,
     AccelLimits,
-    bound_acceleration_ned_m_s2,
+    accel_xyz,
+    bound_acceleration_xyz,
     setpoint_fields,
 )
 from companion.autopilot.settings import LinkSettings
@@ -92,6 +93,10 @@ _OBSTACLE_PAYLOAD = struct.Struct("<Q72HHHBBffB")
 _V2_HEADER = struct.Struct("<BBBBBBBHB")
 _CRC_EXTRA_BYTES = tuple(bytes((i,)) for i in range(256))
 _NO_TAKEOVER = (TakeoverPhase.IDLE, TakeoverPhase.HOLDOFF)  # a tuple: Enum's hash is Python code
+_ZERO_ACCEL = (0.0, 0.0, 0.0)  # the PX4 keep-alive setpoint
+
+Accel = tuple[float, float, float]
+"""A bounded, finite command (m/s^2, local NED), as the setpoint encoder packs it."""
 
 
 def frame_v2(
@@ -218,7 +223,7 @@ class MavlinkSession:
         self._lost = True  # no heartbeat yet counts as lost
         self._next_heartbeat_s = now_s
         self._last_setpoint_s = -math.inf
-        self._cmd: NDArray[np.float64] | None = None
+        self._cmd: Accel | None = None
         self._cmd_s = -math.inf
         # accel_limits() for (settings' limits, SP_ACC_MAX): the last one built
         self._capped_limits: tuple[AccelLimits, float, AccelLimits] | None = None
@@ -251,6 +256,12 @@ class MavlinkSession:
             self.release_taps()
         out, self._out = self._out, []
         return out
+
+    @property
+    def has_output(self) -> bool:
+        """Packets wait for :meth:`data_to_send`, or the "out" taps for :meth:`release_taps`
+        (most timer ticks send nothing: the link then has nothing to flush)."""
+        return bool(self._out) or bool(self._tapped_out)
 
     def release_taps(self) -> None:
         """Show the "out" taps every packet handed out so far (with its send time)."""
@@ -460,7 +471,7 @@ class MavlinkSession:
             return
         if px4 and self.keepalive_allowed(st):
             # Outside OFFBOARD PX4 ignores setpoints; the stream lets OFFBOARD start at once.
-            self._send_setpoint(np.zeros(3), now_s)
+            self._send_setpoint(_ZERO_ACCEL, now_s)
 
     # -- the PX4 keep-alive --------------------------------------------------------------------
     @property
@@ -600,8 +611,13 @@ class MavlinkSession:
 
     def bound_command(self, accel_ned_m_s2: ArrayLike) -> NDArray[np.float64] | None:
         """The command bounded by :meth:`accel_limits`; None (logged, counted) if not finite."""
+        a = self._bound(accel_ned_m_s2)
+        return None if a is None else np.array(a)
+
+    def _bound(self, accel_ned_m_s2: ArrayLike) -> Accel | None:
+        """:meth:`bound_command` as three floats (what the setpoint encoder packs)."""
         try:
-            return bound_acceleration_ned_m_s2(accel_ned_m_s2, self.accel_limits())
+            return bound_acceleration_xyz(*accel_xyz(accel_ned_m_s2), self.accel_limits())
         except LocalUsageError as exc:
             self.stats.setpoints_refused += 1
             log.error("%s", exc)
@@ -628,7 +644,7 @@ class MavlinkSession:
         It is bounded by the configured limits. A non-finite command is refused (logged, counted,
         False) and also cancels the previous one, so it can never be repeated either.
         """
-        a = self.bound_command(accel_ned_m_s2)
+        a = self._bound(accel_ned_m_s2)
         if a is None:
             self._cmd = None
             return False
@@ -650,23 +666,22 @@ class MavlinkSession:
         self._cmd = None
         self._cmd_s = -math.inf
 
-    def _send_setpoint(self, accel_ned_m_s2: NDArray[np.float64], now_s: float) -> None:
+    def _send_setpoint(self, accel_ned_m_s2: Accel, now_s: float) -> None:
         st = self._state
         assert st is not None
         mav = self.codec.mav
         time_boot_ms = self._boot_ms(now_s)
         if mav.signing.sign_outgoing:
             fields = setpoint_fields(
-                accel_ned_m_s2,
+                np.array(accel_ned_m_s2),
                 time_boot_ms=time_boot_ms,
                 target_system=st.system_id,
                 target_component=st.component_id,
             )
             self._send(mavlink.MAVLink_set_position_target_local_ned_message(**fields), now_s)
         else:  # the common case, on every scan's path: the prebuilt encoder (same bytes)
-            ax, ay, az = accel_ned_m_s2.tolist()
             data = encode_accel_setpoint_v2(
-                (ax, ay, az),
+                accel_ned_m_s2,
                 time_boot_ms=time_boot_ms,
                 target_system=st.system_id,
                 target_component=st.component_id,

@@ -36,21 +36,34 @@ class AccelLimits:
                 raise LocalUsageError(f"acceleration limit {name} must be > 0, got {value!r}")
 
 
-def bound_acceleration_ned_m_s2(
-    accel_ned_m_s2: ArrayLike, limits: AccelLimits
-) -> NDArray[np.float64]:
-    """Clip each NED component to its limit, then scale the vector down to the norm limit.
+def accel_xyz(accel_ned_m_s2: ArrayLike) -> tuple[float, float, float]:
+    """The three NED components as Python floats; LocalUsageError if it is not three numbers.
 
-    Scaling (rather than clipping) the norm keeps the direction the solver chose. Raises
-    LocalUsageError for anything that is not three finite numbers: a NaN must never reach the
-    autopilot, and the caller has a bug if it offers one.
+    A tuple of three Python floats (what the policy hands over) is taken as it is: the float64
+    round trip through numpy would give the same three values, at more than the arithmetic's
+    cost on every setpoint.
     """
+    if isinstance(accel_ned_m_s2, tuple) and len(accel_ned_m_s2) == 3:
+        x, y, z = accel_ned_m_s2
+        if type(x) is float and type(y) is float and type(z) is float:
+            return (x, y, z)
     a = np.asarray(accel_ned_m_s2, dtype=np.float64)
     if a.shape != (3,):
         raise LocalUsageError(f"acceleration must be 3 NED components, got shape {a.shape}")
-    # Three numbers as Python floats: each numpy call on a 3-vector costs more than the
-    # arithmetic, and this runs for every setpoint, on the scan -> setpoint path.
     x, y, z = a.tolist()
+    return (x, y, z)
+
+
+def bound_acceleration_xyz(
+    x: float, y: float, z: float, limits: AccelLimits
+) -> tuple[float, float, float]:
+    """Clip each NED component to its limit, then scale the vector down to the norm limit.
+
+    Scaling (rather than clipping) the norm keeps the direction the solver chose. Raises
+    LocalUsageError for a non-finite component: a NaN must never reach the autopilot, and the
+    caller has a bug if it offers one. Plain float arithmetic: each numpy call on a 3-vector
+    costs more than the arithmetic, and this runs for every setpoint.
+    """
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         raise LocalUsageError(f"refusing to send a non-finite acceleration setpoint {[x, y, z]}")
     n_max, e_max, d_max = limits.north_max_m_s2, limits.east_max_m_s2, limits.down_max_m_s2
@@ -62,7 +75,15 @@ def bound_acceleration_ned_m_s2(
     if norm > limits.norm_max_m_s2:
         scale = limits.norm_max_m_s2 / norm
         x, y, z = x * scale, y * scale, z * scale
-    return np.array((x, y, z))
+    return (x, y, z)
+
+
+def bound_acceleration_ned_m_s2(
+    accel_ned_m_s2: ArrayLike, limits: AccelLimits
+) -> NDArray[np.float64]:
+    """:func:`bound_acceleration_xyz` of any three numbers (LocalUsageError if they are not
+    three finite numbers), as an array."""
+    return np.array(bound_acceleration_xyz(*accel_xyz(accel_ned_m_s2), limits))
 
 
 def setpoint_fields(

@@ -6,9 +6,13 @@ the message arrived; the autopilot's own time_boot_ms is kept only for the recor
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import islice
+from operator import attrgetter
 
 import numpy as np
 
@@ -54,6 +58,15 @@ class PoseHistory:
         if capacity < 2:
             raise ValueError(f"pose history capacity must be >= 2, got {capacity}")
         self._samples: deque[PoseSample] = deque(maxlen=capacity)
+        # For :meth:`recent` the same-time duplicates are dropped as the samples arrive.
+        # ``_distinct`` is what :func:`recent_poses` makes of every sample accepted so far (the
+        # part older than the held samples is cut off now and then); ``_slots`` holds each held
+        # sample's entry in it, counted from the first sample ever (``_distinct_base`` is the
+        # count of ``_distinct[0]``). recent_poses' loop only ever looks at its last entry, so
+        # recent_poses of the held samples from any one on is ``_distinct`` from its slot.
+        self._distinct: list[PoseSample] = []
+        self._distinct_base = 0  # the slot of _distinct[0]
+        self._slots: deque[int] = deque(maxlen=capacity)
 
     def __len__(self) -> int:
         return len(self._samples)
@@ -63,12 +76,32 @@ class PoseHistory:
         if self._samples and sample.time_s < self._samples[-1].time_s:
             return
         self._samples.append(sample)
+        distinct = self._distinct
+        if distinct and sample.time_s <= distinct[-1].time_s:  # recent_poses' test, as it runs
+            distinct[-1] = sample
+        else:
+            distinct.append(sample)
+        slots = self._slots
+        slots.append(self._distinct_base + len(distinct) - 1)
+        drop = slots[0] - self._distinct_base  # entries before the oldest held sample's slot
+        if drop > len(slots):  # (now and then: the cut copies what is left)
+            del distinct[:drop]
+            self._distinct_base += drop
 
     def latest(self) -> PoseSample | None:
         return self._samples[-1] if self._samples else None
 
     def samples(self) -> list[PoseSample]:
         return list(self._samples)
+
+    def recent(self, since_s: float) -> list[PoseSample]:
+        """:func:`recent_poses` of the held samples (one bisection and one list slice: the
+        duplicates were dropped as the samples arrived)."""
+        s = self._samples
+        if not s:
+            return []
+        i = bisect.bisect_left(s, since_s, key=_time_s)
+        return self._distinct[self._slots[max(0, i - 1)] - self._distinct_base :]
 
     def at(self, time_s: float, max_gap_s: float = 0.5) -> PoseSample | None:
         """The pose at ``time_s`` (see the class docstring)."""
@@ -90,6 +123,29 @@ class PoseHistory:
         if min(time_s - a.time_s, b.time_s - time_s) > max_gap_s:
             return None
         return interpolate_pose(a, b, time_s)
+
+
+_time_s = attrgetter("time_s")
+
+
+def recent_poses(samples: Sequence[PoseSample], since_s: float) -> list[PoseSample]:
+    """The time-sorted ``samples`` from the last one before ``since_s`` on.
+
+    Of several samples with the same time (position and attitude handled at one instant, as on
+    a simulated clock) only the last is kept: it supersedes the others, and interpolation wants
+    strictly increasing times.
+    """
+    i = bisect.bisect_left(samples, since_s, key=_time_s)
+    # the tail from i - 1 on, taken from the end (a deque's cheap side) in one C pass
+    window = list(islice(reversed(samples), len(samples) - max(0, i - 1)))
+    window.reverse()
+    out: list[PoseSample] = []
+    for s in window:
+        if out and s.time_s <= out[-1].time_s:
+            out[-1] = s
+        else:
+            out.append(s)
+    return out
 
 
 def interpolate_pose(a: PoseSample, b: PoseSample, time_s: float) -> PoseSample:

@@ -8,7 +8,6 @@ timer; the --fast simulator calls them from its loop on a simulated clock.
 
 from __future__ import annotations
 
-import bisect
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -22,6 +21,7 @@ from numpy.typing import NDArray
 from companion.autopilot.link import AutopilotLink
 from companion.autopilot.obstacles import obstacle_bins_from_bearings
 from companion.autopilot.statustext import Severity
+from companion.autopilot.takeover import TakeoverPhase
 from companion.daemon.health import HealthSupervisor
 from companion.daemon.pipeline import BodyBearings, Decision, ScanPipeline, StepResult
 from companion.daemon.policy import (
@@ -47,27 +47,14 @@ at most ~60 ms (interlaced 0.25 degree, wire time at 38400 baud aside), and conv
 history for every scan costs more than the rest of perception."""
 
 
-def recent_poses(samples: list[PoseSample], since_s: float) -> list[PoseSample]:
-    """The time-sorted ``samples`` from the last one before ``since_s`` on.
-
-    Of several samples with the same time (position and attitude handled at one instant, as on
-    a simulated clock) only the last is kept: it supersedes the others, and interpolation wants
-    strictly increasing times.
-    """
-    i = bisect.bisect_left(samples, since_s, key=lambda s: s.time_s)
-    out: list[PoseSample] = []
-    for s in samples[max(0, i - 1) :]:
-        if out and s.time_s <= out[-1].time_s:
-            out[-1] = s
-        else:
-            out.append(s)
-    return out
-
-
 PROCESSING_ERROR = "processing error"
 """The health problem a scan the pipeline could not process raises (until the next good one)."""
 
 RECORDING_STOPPED_TEXT = "SP: recording stopped"
+
+# in control, or on the way there (the switch shows only with the next heartbeat); compared by
+# identity (an Enum's ``.value`` is a descriptor call, on every scan)
+_COMMANDING = (TakeoverPhase.ENTERING, TakeoverPhase.ACTIVE)
 
 
 class SafeRecorder:
@@ -320,24 +307,26 @@ class DaemonCore:
         if clock is not None:
             stages["entry"] = clock()
         now_s = self.clock()
-        samples = self.link.poses.samples()
+        history = self.link.poses
+        recorder = self.recorder
+        # the whole history only for the recorder (which writes the samples it has not yet)
+        samples = history.samples() if recorder is not None else []
         self.last_scan_s[scanner] = scan.received_s
         self._update_health(now_s)
-        # in control, or on the way there (the switch shows only with the next heartbeat)
-        commanding = self.link.takeover_phase.value in ("entering", "active")
+        commanding = self.link.takeover_phase in _COMMANDING
         try:
             decision = self.pipeline.decide(
                 scanner,
                 scan,
                 now_s=now_s,
-                poses=recent_poses(samples, scan.received_s - POSE_WINDOW_S),
+                poses=history.recent(scan.received_s - POSE_WINDOW_S),
                 healthy=self.health.ok,
                 problems=self.health.problems,
                 link_commanding=commanding,
             )
         except Exception as exc:  # one bad scan must not take the service down
-            if self.recorder is not None:
-                self.recorder.poses(samples, now_s)  # before the event replay re-runs it at
+            if recorder is not None:
+                recorder.poses(samples, now_s)  # before the event replay re-runs it at
             self._pipeline_failed(scanner, scan, now_s, exc)
             return None
         if self.processing_error is not None:
@@ -353,11 +342,11 @@ class DaemonCore:
         if decision.verdict.threat:
             self.stats.decisions_threat += 1
         result = self.pipeline.result(decision)
-        if self.recorder is not None:
+        if recorder is not None:
             # the poses this decision was made from, then the decision (replay feeds them back
             # in this order; only the samples not recorded yet are written)
-            self.recorder.poses(samples, now_s)
-            self.recorder.json(topics.DECISIONS, result.record, now_s)
+            recorder.poses(samples, now_s)
+            recorder.json(topics.DECISIONS, result.record, now_s)
         if self.keep_decisions:
             self.decisions.append(result.record)
         if clock is not None:
@@ -367,10 +356,10 @@ class DaemonCore:
         if now_s >= self._next_od_s and self.publish_obstacle_distance:
             self._next_od_s = now_s + self._od_interval_s
             self._publish_obstacles(scanner, scan)
-        if self.recorder is not None:
+        if recorder is not None:
             # the idle moment right after a scan: close and write out the chunk here when due,
             # rather than in the middle of the next scan
-            self.recorder.tick(now_s, idle=True)
+            recorder.tick(now_s, idle=True)
         if clock is not None:
             stages["end"] = clock()
         if self.on_step is not None:
@@ -416,7 +405,7 @@ class DaemonCore:
                     self.stats.max_accel_m_s2 = max(self.stats.max_accel_m_s2, norm)
             elif isinstance(action, RequestTakeover):
                 self.link.request_takeover()
-                if self.link.takeover_phase.value not in ("entering", "active"):
+                if self.link.takeover_phase not in _COMMANDING:
                     log.warning("self-protection: takeover refused by the link (%s)", action.reason)
                     self.pipeline.policy.takeover_refused(now_s)
                     self._event(now_s, "takeover_refused", action.reason)
@@ -505,7 +494,7 @@ class DaemonCore:
         self.link.cancel_command()
         self._keepalive = False
         self.link.set_keepalive(False)
-        if self.link.takeover_phase.value in ("entering", "active"):
+        if self.link.takeover_phase in _COMMANDING:
             log.warning("stopping: handing control back to the autopilot")
             self.stats.hand_backs += 1
             self.stats.last_activation_end_s = now_s

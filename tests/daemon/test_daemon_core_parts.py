@@ -8,7 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
-from companion.daemon.core import recent_poses
+from companion.autopilot.state import recent_poses
 from companion.daemon.taps import TappedTransport
 from companion.daemon.virtual_time import SimClock, VirtualTimeDeadlockError, run_virtual
 from companion.types import PoseSample
