@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, cast
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -57,81 +57,202 @@ def _vec(v: Sequence[float] | F64, nd: int = 6) -> list[float | None]:
     return [round(c, nd) if isfinite(c) else None for c in values]
 
 
-# _round_rows: a scaled value up to _EXACT_LIMIT has an ulp of at most 2**-22, so one more than
-# _TIE_MARGIN from a half cannot have been moved across it by the scaling's rounding error
+# The record's floats are rounded in one compiled pass (_round_kernel) when that gives exactly
+# what Python's round() gives; t = fl(x * 10**nd) is within half an ulp, at most |t| 2**-53, of
+# the exact product, so t farther than max(_TIE_MARGIN, |t| 2**-52) from every half-integer is on
+# the same side of each as the product (see _rounded)
 _TIE_MARGIN = 2.0**-20
-_EXACT_LIMIT = 2.0**30  # 107 km at 4 decimals
-_BATCH_MIN_TRACKS = 3  # below this, round per value is cheaper than the array operations
+_TIE_ULPS = 2.0**-52
+_SCALED_LIMIT = 2.0**52  # beyond, every double is an integer and no margin holds
 
 
-def _round_rows(a: F64, nd: int) -> list[Any] | None:
-    """``[[round(c, nd) for c in row] for row in a.tolist()]`` in one compiled pass, or None
-    when that cannot be promised (a value not finite, huge, or within ~1e-6 of a tie).
+@kernel("int64(float64[:], float64[:], float64[:])")
+def _round_kernel(a: F64, scale: F64, out: F64) -> int:
+    """``out[i] = rint(a[i] * scale[i]) / scale[i]`` (``scale[i]`` = 10**nd: Python's
+    ``round(a[i], nd)``, see :func:`_rounded`), NaN where ``a[i]`` is not finite; returns how
+    many were not finite, or -1 (``out`` partly written) as soon as a scaled value is not below
+    ``_SCALED_LIMIT`` in magnitude or is within max(``_TIE_MARGIN``, |t| ``_TIE_ULPS``) of a
+    half-integer. One pass instead of ~15 ``round`` calls and a few per track per scan."""
+    bad = 0
+    for i in range(a.shape[0]):
+        x = a[i]
+        if not np.isfinite(x):
+            out[i] = np.nan
+            bad += 1
+            continue
+        s = scale[i]
+        t = x * s
+        if not abs(t) < _SCALED_LIMIT:  # (an overflow to inf fails this too)
+            return -1
+        r = np.rint(t)
+        if abs(abs(t - r) - 0.5) <= max(_TIE_MARGIN, abs(t) * _TIE_ULPS):
+            return -1
+        out[i] = r / s
+    return bad
+
+
+def _rounded(values: F64, scale: F64) -> list[float | None] | None:
+    """``[round(v, nd) if isfinite(v) else None for v in values.tolist()]`` (``scale`` =
+    10.0**nd per value, nd <= 22) in one compiled pass, or None when that cannot be promised (a
+    scaled value within ~1e-6, or a relative 2**-52, of a tie, or beyond 2**52).
 
     Why it is equal: ``round(x, nd)`` is the double nearest to D / 10**nd, D being the exact
-    x * 10**nd rounded half-even. Here t = fl(x * 10**nd) is within half an ulp (<= 2**-23
-    below ``_EXACT_LIMIT``) of that exact product; t more than ``_TIE_MARGIN`` from every
-    half-integer is on the same side of each as the product, so rint(t) is D; D and 10**nd
-    are exact doubles and IEEE division rounds their quotient to the nearest double: the same
+    x * 10**nd rounded half-even. t = fl(x * 10**nd) is within half an ulp, at most
+    |t| 2**-53, of that exact product; t farther than the margin from every half-integer is
+    on the same side of each as the product, so rint(t) is D; D (below 2**52) and 10**nd are
+    exact doubles and IEEE division rounds their quotient to the nearest double: the same
     float, sign of zero included."""
-    out = np.empty(a.shape, dtype=np.float64)
-    if not _round_rows_kernel(a, 10.0**nd, out):
+    out = np.empty(values.shape[0], dtype=np.float64)
+    bad = _round_kernel(values, scale, out)
+    if bad < 0:
         return None
-    return cast("list[Any]", out.tolist())
+    got: list[Any] = out.tolist()
+    return [None if v != v else v for v in got] if bad else got
 
 
-@kernel("boolean(float64[:, :], float64, float64[:, :])")
-def _round_rows_kernel(a: F64, scale: float, out: F64) -> bool:
-    """``out = rint(a * scale) / scale`` element by element (``scale`` = 10**nd: Python's
-    ``round(x, nd)``, see :func:`_round_rows`); False, ``out`` partly written, as soon as a
-    value is not finite, not below ``_EXACT_LIMIT / scale`` in magnitude, or its scaled value
-    is within ``_TIE_MARGIN`` of a half-integer. One pass instead of eight numpy calls on a
-    7-column array per scan."""
-    limit = _EXACT_LIMIT / scale
-    for i in range(a.shape[0]):
-        for j in range(a.shape[1]):
-            x = a[i, j]
-            if not abs(x) < limit:  # NaN fails this too; no overflow below
-                return False
-            t = x * scale
-            r = np.rint(t)
-            if abs(abs(t - r) - 0.5) <= _TIE_MARGIN:
-                return False
-            out[i, j] = r / scale
-    return True
+# The record's floats in one buffer: these 16 first (decimals: the per-value form's), then 7 per
+# track (p_rel_ned_m, v_obstacle_ned_m_s, radius_m; 4 decimals)
+_HEAD_DECIMALS = (
+    9, 9, 9,  # scan_s, time_s, pose_s
+    6, 6, 6, 6, 6, 6, 6,  # accel_ned_m_s2 (3), t_cpa_s, d_cpa_m, d_cpa_new_m, rotation_deg
+    4, 4, 4, 4, 4, 4,  # vehicle_ned_m (3), vehicle_v_ned_m_s (3)
+)  # fmt: skip
+_HEAD = len(_HEAD_DECIMALS)
+_TRACK_VALUES = 7
+_SCALES: dict[tuple[int, int], F64] = {}  # (head, tracks): the scale per value, kept
+_NAN3 = (math.nan, math.nan, math.nan)
 
 
-def _tracks_record(tracks: Sequence[TrackEstimate]) -> list[dict[str, Any]]:
-    """The /decisions record's tracks: what ``_vec``/``_round`` per track give (rounded to 4
-    decimals, None where not finite), from one stacked array rounded at once
-    (:func:`_round_rows`), not ~7 ``round`` calls per track. Perception's tracks
-    (:class:`StackedTracks`) are read as rows, without their TrackEstimate objects."""
+def _scale(head: int, k: int) -> F64:
+    """10**nd per value of a buffer of the first ``head`` record values and ``k`` track rows."""
+    s = _SCALES.get((head, k))
+    if s is None:
+        s = np.array([10.0**nd for nd in _HEAD_DECIMALS[:head]] + [1e4] * (_TRACK_VALUES * k))
+        if len(_SCALES) >= 64:
+            _SCALES.clear()
+        _SCALES[(head, k)] = s
+    return s
+
+
+def _track_rows(tracks: Sequence[TrackEstimate], head: int) -> tuple[list[int], F64] | None:
+    """The tracks' ids and a buffer of ``head`` free values then their rows (p_rel_ned_m,
+    v_obstacle_ned_m_s, radius_m), or None when a track has not one 3-vector of numbers for
+    each (the per-track form then). Perception's tracks (:class:`StackedTracks`) are read as
+    rows, without their TrackEstimate objects."""
     k = len(tracks)
+    buf = np.empty(head + _TRACK_VALUES * k)
+    if k == 0:
+        return [], buf
+    rows = buf[head:].reshape(k, _TRACK_VALUES)
     if isinstance(tracks, StackedTracks):
-        ids = tracks.track_ids
-        rows = np.empty((k, 7), dtype=np.float64)
         rows[:, 0:3] = tracks.p_rel_ned_m
         rows[:, 3:6] = tracks.v_obstacle_ned_m_s
         rows[:, 6] = tracks.radius_m
-    elif k < _BATCH_MIN_TRACKS:
-        return [_track_record(t) for t in tracks]
-    else:
-        ids = [t.track_id for t in tracks]
-        rows = np.empty((k, 7), dtype=np.float64)
-        try:
-            rows[:, 0:3] = [t.p_rel_ned_m for t in tracks]
-            rows[:, 3:6] = [t.v_obstacle_ned_m_s for t in tracks]
-            rows[:, 6] = [t.radius_m for t in tracks]
-        except (TypeError, ValueError):  # not one 3-vector per track: the per-track form
-            return [_track_record(t) for t in tracks]
-    values = _round_rows(rows, 4) if k >= _BATCH_MIN_TRACKS else None
-    if values is None:  # few tracks, a non-finite value (None in the record) or a near tie
-        isfinite = math.isfinite
-        values = [[round(c, 4) if isfinite(c) else None for c in row] for row in rows.tolist()]
+        return tracks.track_ids, buf
+    try:
+        rows[:, 0:3] = [t.p_rel_ned_m for t in tracks]
+        rows[:, 3:6] = [t.v_obstacle_ned_m_s for t in tracks]
+        rows[:, 6] = [t.radius_m for t in tracks]
+    except (TypeError, ValueError):
+        return None
+    return [t.track_id for t in tracks], buf
+
+
+def _track_dicts(ids: list[int], values: list[float | None], head: int) -> list[dict[str, Any]]:
     return [
-        {"id": i, "p_rel_ned_m": v[0:3], "v_obstacle_ned_m_s": v[3:6], "radius_m": v[6]}
-        for i, v in zip(ids, values, strict=True)
+        {
+            "id": i,
+            "p_rel_ned_m": values[o : o + 3],
+            "v_obstacle_ned_m_s": values[o + 3 : o + 6],
+            "radius_m": values[o + 6],
+        }
+        for i, o in zip(
+            ids, range(head, head + _TRACK_VALUES * len(ids), _TRACK_VALUES), strict=True
+        )
     ]
+
+
+def _tracks_record(tracks: Sequence[TrackEstimate]) -> list[dict[str, Any]]:
+    """The /decisions record's tracks: what ``_track_record`` per track gives (rounded to 4
+    decimals, None where not finite), from one stacked buffer rounded at once
+    (:func:`_rounded`) when that is exact."""
+    rows = _track_rows(tracks, 0)
+    if rows is not None:
+        ids, buf = rows
+        values = _rounded(buf, _scale(0, len(ids)))
+        if values is not None:
+            return _track_dicts(ids, values, 0)
+    return [_track_record(t) for t in tracks]
+
+
+def _or_nan(x: float | None) -> float:
+    return math.nan if x is None else x
+
+
+# scan_s, time_s, pose_s, accel_ned_m_s2, t_cpa_s, d_cpa_m, d_cpa_new_m, rotation_deg,
+# vehicle_ned_m, vehicle_v_ned_m_s, tracks: rounded, None where not finite
+_RecordValues = tuple[
+    float | None, float | None, float | None, list[float | None], float | None, float | None,
+    float | None, float | None, list[float | None], list[float | None], list[dict[str, Any]],
+]  # fmt: skip
+
+
+def _record_values(d: Decision) -> _RecordValues | None:
+    """The record's rounded floats and tracks from one buffer (``_HEAD_DECIMALS``' order, then
+    the tracks' rows) and one :func:`_rounded` pass, or None when the per-value form
+    (:func:`_record_values_per_value`) must give them: a near tie, a vector not 3 numbers."""
+    rows = _track_rows(d.snapshot.tracks, _HEAD)
+    if rows is None:
+        return None
+    ids, buf = rows
+    v, pose = d.verdict, d.pose
+    p: Sequence[float]
+    vel: Sequence[float]
+    if pose is None:
+        pose_s, p, vel = math.nan, _NAN3, _NAN3
+    else:
+        pose_s, p, vel = pose.time_s, _floats(pose.position_ned_m), _floats(pose.velocity_ned_m_s)
+    accel = _floats(v.accel_ned_m_s2)
+    if not len(accel) == len(p) == len(vel) == 3:
+        return None
+    try:
+        buf[:_HEAD] = [
+            d.scan_s, d.now_s, pose_s, *accel, _or_nan(v.t_cpa_s),
+            _or_nan(v.d_cpa_m), _or_nan(v.d_cpa_new_m), _or_nan(v.rotation_deg), *p, *vel,
+        ]  # fmt: skip
+    except (TypeError, ValueError):
+        return None
+    values = _rounded(buf, _scale(_HEAD, len(ids)))
+    if values is None:
+        return None
+    h = values
+    if pose is None:  # (as the per-value form: nothing of a pose)
+        return h[0], h[1], None, h[3:6], h[6], h[7], h[8], h[9], [], [], _track_dicts(ids, h, _HEAD)
+    return (
+        h[0], h[1], h[2], h[3:6], h[6], h[7], h[8], h[9], h[10:13], h[13:16],
+        _track_dicts(ids, h, _HEAD),
+    )  # fmt: skip
+
+
+def _record_values_per_value(d: Decision) -> _RecordValues:
+    """:func:`_record_values`, each float rounded on its own (the general form)."""
+    v, pose = d.verdict, d.pose
+    pose_s, p, vel = (
+        (None, [], []) if pose is None
+        else (_round(pose.time_s, 9), _vec(pose.position_ned_m, 4), _vec(pose.velocity_ned_m_s, 4))
+    )  # fmt: skip
+    return (
+        _round(d.scan_s, 9), _round(d.now_s, 9), pose_s, _vec(v.accel_ned_m_s2),
+        _round(v.t_cpa_s), _round(v.d_cpa_m), _round(v.d_cpa_new_m), _round(v.rotation_deg),
+        p, vel, _tracks_record(d.snapshot.tracks),
+    )  # fmt: skip
+
+
+def _floats(v: Sequence[float] | F64) -> Sequence[float]:
+    """A vector's items, as Python floats when it is an array (unpacking one makes numpy
+    scalars, one by one)."""
+    out: Sequence[float] = v.tolist() if isinstance(v, np.ndarray) else v
+    return out
 
 
 def _track_record(t: TrackEstimate) -> dict[str, Any]:
@@ -325,36 +446,39 @@ class ScanPipeline:
     @staticmethod
     def record(d: Decision) -> dict[str, Any]:
         """The decision as the JSON-ready /decisions record (replay compares these)."""
+        fast = _record_values(d)
+        scan_s, time_s, pose_s, accel, t_cpa, d_cpa, d_cpa_new, rotation, p, v, tracks = (
+            fast if fast is not None else _record_values_per_value(d)
+        )
         verdict = d.verdict
         record: dict[str, Any] = {
             "seq": d.seq,
             "scanner": d.scanner,
-            "scan_s": _round(d.scan_s, 9),
-            "time_s": _round(d.now_s, 9),
+            "scan_s": scan_s,
+            "time_s": time_s,
             "status": "ok" if d.healthy else "unknown",
             "problems": list(d.problems),
             "accepted": d.accepted,
             "n_points": d.n_points,
-            "tracks": _tracks_record(d.snapshot.tracks),
+            "tracks": tracks,
             "threat": verdict.threat,
             "feasible": verdict.feasible,
-            "accel_ned_m_s2": _vec(verdict.accel_ned_m_s2),
-            "t_cpa_s": _round(verdict.t_cpa_s),
-            "d_cpa_m": _round(verdict.d_cpa_m),
-            "d_cpa_new_m": _round(verdict.d_cpa_new_m),
-            "rotation_deg": _round(verdict.rotation_deg),
+            "accel_ned_m_s2": accel,
+            "t_cpa_s": t_cpa,
+            "d_cpa_m": d_cpa,
+            "d_cpa_new_m": d_cpa_new,
+            "rotation_deg": rotation,
             "reason": verdict.reason,
             "command": d.command,
             "engaged": d.engaged,
             "resume_clear": d.resume_clear,
             "mode": d.mode,
         }
-        pose = d.pose
-        if pose is not None:
-            record["pose_s"] = _round(pose.time_s, 9)  # the newest pose used (replay checks)
+        if d.pose is not None:
+            record["pose_s"] = pose_s  # the newest pose used (replay checks)
             record["poses"] = d.n_poses
-            record["vehicle_ned_m"] = _vec(pose.position_ned_m, 4)
-            record["vehicle_v_ned_m_s"] = _vec(pose.velocity_ned_m_s, 4)
+            record["vehicle_ned_m"] = p
+            record["vehicle_v_ned_m_s"] = v
         return record
 
 

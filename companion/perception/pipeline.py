@@ -76,12 +76,14 @@ class _ScannerState:
 
 
 @kernel(
-    "void(float64[:, :], float64[:, :, :], float64[:], float64, float64, float64[:], float64[:], "
-    "float64, float64, float64[:, :], float64[:, :, :], float64[:, :], boolean[:, :], int64[:])"
+    "void(float64[:, :], float64[:, :, :], int64[:], float64[:], float64, float64, float64[:], "
+    "float64[:], float64, float64, float64[:, :], float64[:, :, :], float64[:, :], "
+    "boolean[:, :], int64[:])"
 )
 def _estimates_kernel(
-    X: F64,
-    P: F64,
+    X_all: F64,
+    P_all: F64,
+    idx: NDArray[np.int64],
     time_s: F64,
     now_s: float,
     q: float,
@@ -95,15 +97,19 @@ def _estimates_kernel(
     flags: NDArray[np.bool_],
     order: NDArray[np.int64],
 ) -> None:
-    """Tracks' states X (K, 6) NED [m, m/s], P (K, 6, 6) at time_s predicted to now_s (Xp, Pp,
-    tracker._predict_kernel), each relative to the vehicle (rel: [p - p_veh, v - v_veh]),
+    """Tracks' states X = X_all[idx] (K, 6) NED [m, m/s], P = P_all[idx] (K, 6, 6) at time_s
+    (K,) predicted to now_s (Xp, Pp, tracker._predict_kernel), each relative to the vehicle
+    (rel: [p - p_veh, v - v_veh]),
     flags [confident, static]: sqrt(trace of the position covariance) (which bounds its
     largest axis from above) within ``confident_sigma_m``, speed over ground below
     ``static_speed_m_s``; ``order``: by range, nearest first (stable: ties keep their order),
     and Xp, Pp, rel, flags are written in that order (row n is track order[n])."""
-    k = X.shape[0]
+    k = idx.shape[0]
+    X, P = np.empty((k, 6)), np.empty((k, 6, 6))
     dt = np.empty(k)
     for n in range(k):
+        X[n] = X_all[idx[n]]
+        P[n] = P_all[idx[n]]
         dt[n] = now_s - time_s[n]
     _predict_kernel(X, P, dt, q, Xp, Pp)
     range_m = np.empty(k)
@@ -143,6 +149,7 @@ def _estimates_kernel(
 
 
 _new_snapshot = positional_constructor(PerceptionSnapshot)
+_new_scan_result = positional_constructor(ScanResult)
 
 
 class Perception:
@@ -232,7 +239,8 @@ class Perception:
         )
         st.last_accepted_s = scan.received_s
         st.problem = ""
-        return ScanResult(
+        # (positional, every field in order: one per scan, without the frozen __init__)
+        return _new_scan_result(
             True, "", points.points_ned_m.shape[0], measurements, tuple(assoc), points
         )
 
@@ -248,16 +256,16 @@ class Perception:
         tcfg = self.config.tracker
         tracks = self.tracker.tracks
         X, P = self.tracker.stacked_state()  # (the tracks' own rows: read, not written)
-        if k < len(tracks):
-            idx = np.array(chosen, dtype=np.int64)
-            X, P = X[idx], P[idx]
         trs = [tracks[i] for i in chosen]
         Xp, Pp, rel = np.empty((k, 6)), np.empty((k, 6, 6)), np.empty((k, 6))
         flags, order = np.empty((k, 2), dtype=np.bool_), np.empty(k, dtype=np.int64)
+        # (the chosen rows gathered in the kernel; p_veh, v_veh: position_velocity_at's own
+        # float64 3-vectors)
         _estimates_kernel(
-            X, P, np.array([tr.time_s for tr in trs], dtype=np.float64), float(now_s),
-            tcfg.accel_noise_m2_s3, np.array(p_veh, np.float64), np.array(v_veh, np.float64),
-            tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags, order,
+            X, P, np.array(chosen, dtype=np.int64),
+            np.array([tr.time_s for tr in trs], dtype=np.float64), float(now_s),
+            tcfg.accel_noise_m2_s3, p_veh, v_veh, tcfg.confident_position_sigma_m,
+            tcfg.static_speed_m_s, Xp, Pp, rel, flags, order,
         )  # fmt: skip
         # The kernel's rows are nearest first; the tracks' scalars in that order, captured now
         # (the tracks move on, the snapshot must not).

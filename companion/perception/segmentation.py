@@ -627,6 +627,9 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
 # fit_arcs: a fit with a standard deviation above this fraction of its radius gets an infinite
 # variance (beyond it the linearised variance is overconfident: see fit_arcs).
 ARC_MAX_REL_SIGMA = 0.4
+# The tracker's arc fits: returns needed, and the residuals' least standard deviation (m)
+ARC_MIN_POINTS = 4
+ARC_SIGMA_M = 0.03
 
 
 def fit_arcs(
@@ -774,7 +777,9 @@ def _fit_arcs_kernel(
 
 
 def measurement_arcs(
-    measurements: Sequence[Measurement], min_points: int = 4, sigma_m: float = 0.03
+    measurements: Sequence[Measurement],
+    min_points: int = ARC_MIN_POINTS,
+    sigma_m: float = ARC_SIGMA_M,
 ) -> tuple[F64, F64]:
     """:func:`fit_arcs` of these measurements' returns (``points_uv_m``): the cut circles'
     radii and their variances (NaN without enough returns; infinite for an arc too shallow to
@@ -784,7 +789,10 @@ def measurement_arcs(
 
 
 def arcs_of(
-    arr: MeasurementArrays, which: NDArray[np.int64], min_points: int = 4, sigma_m: float = 0.03
+    arr: MeasurementArrays,
+    which: NDArray[np.int64],
+    min_points: int = ARC_MIN_POINTS,
+    sigma_m: float = ARC_SIGMA_M,
 ) -> tuple[F64, F64]:
     """:func:`measurement_arcs` of the measurements ``which`` (indices, any order) from their
     stacked returns: (radii, variances) in the order of ``which``. Every measurement is fitted

@@ -32,11 +32,13 @@ obstacles keep their identities. Birth: an unmatched segment away from every tra
 tentative track; M of the last N opportunities, spanning ``confirm_min_span_s``, confirm it.
 
 Compiled (companion.jit): per scan, the gate of every track against every segment
-(_gated_costs_kernel), the prediction of the matched pairs and the choice of their height model
-(_pairs_predict_kernel), and their circle fits, sphere-cut centres and Kalman updates
-(_pairs_update_kernel) each run as one kernel, as do the pairs' height bands (_bands_kernel, on
-the tracks' stacked deques); the bookkeeping (radii, M-of-N) stays in Python on the Track
-objects. The tracker reads a scan's measurements stacked (segmentation's
+(_gated_costs_kernel), the pairs' height bands (_bands_kernel, on the tracks' stacked deques),
+then in one call (_pairs_kernel) the prediction of the matched pairs and the choice of their
+height model (_pairs_predict_kernel) and their arc and circle fits, sphere-cut centres and
+Kalman updates (_pairs_update_kernel), and the per-track tests of the bookkeeping: which
+unmatched tracks the scan should have seen, which unmatched segments are far enough from every
+track to start one (_bookkeeping_kernel); the bookkeeping's state (radii, M-of-N) stays in
+Python on the Track objects. The tracker reads a scan's measurements stacked (segmentation's
 MeasurementArrays, never the Measurement objects), and the tracks' x and P are rows of one
 stacked pair of arrays (``Tracker.stacked_state``) that the update writes into, so the state is
 not gathered from the tracks again for every scan and snapshot.
@@ -60,7 +62,14 @@ from companion.jit import kernel
 
 from .assignment import assign
 from .points import ScanPoints
-from .segmentation import Measurement, MeasurementArrays, arcs_of, measurement_arrays
+from .segmentation import (
+    ARC_MIN_POINTS,
+    ARC_SIGMA_M,
+    Measurement,
+    MeasurementArrays,
+    _fit_arcs_kernel,
+    measurement_arrays,
+)
 
 F64 = NDArray[np.float64]
 _H = np.hstack([np.eye(3), np.zeros((3, 3))])
@@ -469,13 +478,16 @@ class Track:
         self._radius_m = radius_m if len(self.radii) == 1 else max(self._radius_m, radius_m)
         self.expire_radii(time_s - window_s)
 
-    def expire_radii(self, before_s: float) -> None:
+    def expire_radii(self, before_s: float) -> float:
+        """Drop the cross-sections seen before ``before_s`` (the newest always kept); returns
+        :meth:`radius_m` after."""
         dropped_max = False
         while len(self.radii) > 1 and self.radii[0][0] < before_s:
             _, r = self.radii.popleft()
             dropped_max = dropped_max or r >= self._radius_m
         if dropped_max:
             self._radius_m = max(r for _, r in self.radii)
+        return self._radius_m
 
     def radius_m(self) -> float:
         """The largest cross-section seen over the radius window (the last one if none since)."""
@@ -574,30 +586,94 @@ def fit_circles(
     return out
 
 
-def visible_in_scan(
-    center_ned_m: F64,
-    radius_m: float,
-    scan: ScanPoints,
+@kernel(
+    "int64(float64[:, :], float64[:, :], float64[:], int64[:], int64[:], float64[:], float64[:], "
+    "float64[:, :], float64[:], float64, float64, float64, float64[:, :], float64[:], "
+    "float64, float64, boolean[:], int64[:])"
+)
+def _bookkeeping_kernel(
+    X: F64,
+    pred_pos: F64,
+    status: F64,
+    ti: NDArray[np.int64],
+    mj: NDArray[np.int64],
+    radius_seen_m: F64,
+    radius_now_m: F64,
+    R_ned_from_scanner_mid: F64,
+    origin_mid_ned_m: F64,
     angle_min_rad: float,
     angle_max_rad: float,
     max_range_m: float,
-) -> bool:
-    """Whether a sphere at ``center_ned_m`` should have been seen by ``scan``."""
-    # In Python floats: a 3-vector through a 3x3 rotation costs less than one array call.
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = scan.R_ned_from_scanner_mid.tolist()
-    c0, c1, c2 = center_ned_m.tolist()
-    o0, o1, o2 = scan.origin_mid_ned_m.tolist()
-    d0, d1, d2 = c0 - o0, c1 - o1, c2 - o2
-    s0 = r00 * d0 + r10 * d1 + r20 * d2  # s = R^T d (scanner frame)
-    s1 = r01 * d0 + r11 * d1 + r21 * d2
-    s2 = r02 * d0 + r12 * d1 + r22 * d2
-    rng = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
-    if rng > max_range_m or rng < 1e-6:
-        return False
-    if abs(s2) > max(0.7 * radius_m, 0.1):
-        return False
-    angle = math.atan2(s0, s1)  # d_S(a) = [sin a, cos a, 0]
-    return angle_min_rad <= angle <= angle_max_rad
+    m_center_ned_m: F64,
+    m_radius_m: F64,
+    spawn_separation_m: float,
+    two: float,
+    visible: NDArray[np.bool_],
+    spawn: NDArray[np.int64],
+) -> int:
+    """A scan's per-track tests, in one pass, given its pairs (track ti[u], measurement mj[u]).
+    ``visible[i]`` for each track not matched (False for the matched ones):
+    whether a sphere (radius ``radius_seen_m[i]``) at its centre should have been seen by the
+    scan: within ``max_range_m`` (and not at the scanner) of the scanner's centre at the
+    scan's middle, within max(0.7 R, 0.1 m) of the scan plane, and inside the beam angles
+    (d_S(a) = [sin a, cos a, 0] in the scanner frame, s = R^T (c - origin)). The centre: a
+    tentative track's (``status`` 1) last seen one, X[i, 0:3] (its velocity is a guess), else
+    its prediction ``pred_pos[i]``. ``spawn[:n]`` (n returned): the measurements not
+    matched, in order, whose centre is not within R + r + ``spawn_separation_m`` of any
+    track's predicted centre (radius ``radius_now_m``) or of a track spawned before it here.
+    In the operations and order of the Python floats they replace (``two`` is 2.0: squares as
+    Python's ``d**2``, libm's pow, see _bands_kernel)."""
+    n_t = X.shape[0]
+    matched = np.zeros(n_t, dtype=np.bool_)
+    m_matched = np.zeros(m_center_ned_m.shape[0], dtype=np.bool_)
+    for u in range(ti.shape[0]):
+        matched[ti[u]] = True
+        m_matched[mj[u]] = True
+    o0, o1, o2 = origin_mid_ned_m[0], origin_mid_ned_m[1], origin_mid_ned_m[2]
+    R = R_ned_from_scanner_mid
+    for i in range(n_t):
+        visible[i] = False
+        if matched[i]:
+            continue
+        c = X[i] if status[i] != 0.0 else pred_pos[i]
+        d0, d1, d2 = c[0] - o0, c[1] - o1, c[2] - o2
+        s0 = R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2
+        s1 = R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2
+        s2 = R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2
+        rng = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+        if rng > max_range_m or rng < 1e-6:
+            continue
+        lim = 0.7 * radius_seen_m[i]
+        if lim < 0.1:  # (Python's max(0.7 R, 0.1): the first unless the second is greater)
+            lim = 0.1
+        if abs(s2) > lim:
+            continue
+        angle = math.atan2(s0, s1)
+        visible[i] = angle_min_rad <= angle <= angle_max_rad
+    n = 0
+    for j in range(m_matched.shape[0]):
+        if m_matched[j]:
+            continue
+        cn, ce, cd = m_center_ned_m[j, 0], m_center_ned_m[j, 1], m_center_ned_m[j, 2]
+        r_m = m_radius_m[j]
+        near = False
+        for u in range(n_t + n):
+            if u < n_t:
+                c0, c1, c2, r = pred_pos[u, 0], pred_pos[u, 1], pred_pos[u, 2], radius_now_m[u]
+            else:
+                k = spawn[u - n_t]
+                c0, c1, c2 = m_center_ned_m[k, 0], m_center_ned_m[k, 1], m_center_ned_m[k, 2]
+                r = m_radius_m[k]
+            dist = math.sqrt(
+                math.pow(cn - c0, two) + math.pow(ce - c1, two) + math.pow(cd - c2, two)
+            )
+            if dist < r + r_m + spawn_separation_m:
+                near = True
+                break
+        if not near:
+            spawn[n] = j
+            n += 1
+    return n
 
 
 class _TrackStack(NamedTuple):
@@ -611,18 +687,30 @@ class _TrackStack(NamedTuple):
     band_lo_m: F64  # (T,)
     band_hi_m: F64  # (T,)
     born_s: F64  # (T,)
+    status: F64  # (T,) 1.0 for a tentative track, 0.0 for a confirmed one
 
     @staticmethod
     def of(tracks: list[Track], x: F64, P: F64) -> _TrackStack:
         if not tracks:
             z = np.zeros(0)
-            return _TrackStack(x, P, z, z, z, z, z)
-        scalars = np.array(
-            [(tr.time_s, tr._radius_m, tr.band_lo_m, tr.band_hi_m, tr.born_s) for tr in tracks],
-            dtype=np.float64,
-        )
-        t, r, lo, hi, born = scalars.T  # (views: the kernels take any layout)
-        return _TrackStack(x, P, t, r, lo, hi, born)
+            return _TrackStack(x, P, z, z, z, z, z, z)
+        tentative = TrackStatus.TENTATIVE
+        # (fromiter over the flattened rows: a third less than np.array of tuples)
+        scalars = np.fromiter(
+            itertools.chain.from_iterable(
+                [
+                    (
+                        tr.time_s, tr._radius_m, tr.band_lo_m, tr.band_hi_m, tr.born_s,
+                        1.0 if tr.status is tentative else 0.0,
+                    )
+                    for tr in tracks
+                ]
+            ),
+            np.float64,
+            6 * len(tracks),
+        ).reshape(-1, 6)  # fmt: skip
+        t, r, lo, hi, born, status = scalars.T  # (views: the kernels take any layout)
+        return _TrackStack(x, P, t, r, lo, hi, born, status)
 
 
 @kernel(
@@ -764,8 +852,8 @@ def _pairs_predict_kernel(
 
 
 @kernel(
-    "void(float64[:, :], float64[:, :, :], float64[:], float64[:], boolean[:], float64[:], "
-    "float64[:], int64[:], float64[:, :], float64[:, :], float64[:, :, :], float64[:], "
+    "void(float64[:, :], float64[:, :, :], float64[:], float64[:], boolean[:], float64[:, :], "
+    "int64[:], int64[:], float64[:, :], float64[:, :], float64[:, :, :], float64[:], "
     "float64[:, :], float64[:], boolean[:], float64[:, :], float64[:, :], int64[:], "
     "float64, float64[:, :], float64[:, :, :])"
 )
@@ -775,8 +863,8 @@ def _pairs_update_kernel(
     cut_m: F64,
     r_big_m: F64,
     sphere: NDArray[np.bool_],
-    arc_r_m: F64,
-    arc_var_m2: F64,
+    pts_uv_m: F64,
+    uv_offsets: NDArray[np.int64],
     mj: NDArray[np.int64],
     near_ne_m: F64,
     los_ne: F64,
@@ -798,9 +886,23 @@ def _pairs_update_kernel(
     ne_offsets[j + 1]], 3 or more and not partly hidden), with the band's middle as down
     (variance from ``pair_f``); for sphere-like pairs the cut's 3D centre instead
     (_sphere_cut_kernel, or _unknown_height_kernel without a radius that fits either side),
-    plus the fitted radius's variance along the line of sight. K = Pp H^T S^-1, x += K (z - H x),
-    P -= K H Pp, made symmetric (K S K^T = K H Pp as K S = Pp H^T)."""
+    plus the fitted radius's variance along the line of sight; the cut's own radius and its
+    variance fitted to its arc (segmentation.fit_arcs of measurement j's returns in its plane,
+    pts_uv_m[uv_offsets[j]:uv_offsets[j + 1]]: each fit reads only its own returns). K = Pp H^T
+    S^-1, x += K (z - H x), P -= K H Pp, made symmetric (K S K^T = K H Pp as K S = Pp H^T)."""
     k = Xp.shape[0]
+    # The arcs of the sphere-like pairs (the only ones read), one segment per fit
+    arc_r_m = np.full(k, np.nan)
+    arc_var_m2 = np.full(k, np.nan)
+    first = np.zeros(1, dtype=np.int64)
+    one = np.ones(1, dtype=np.bool_)
+    for n in range(k):
+        if sphere[n]:
+            a, e = uv_offsets[mj[n]], uv_offsets[mj[n] + 1]
+            _fit_arcs_kernel(
+                pts_uv_m[a:e, 0], pts_uv_m[a:e, 1], first, one, ARC_MIN_POINTS, ARC_SIGMA_M,
+                arc_r_m[n : n + 1], arc_var_m2[n : n + 1],
+            )  # fmt: skip
     z = np.empty((k, 3))
     R = np.zeros((k, 3, 3))
     cut = np.empty(k)
@@ -900,13 +1002,83 @@ def _pairs_update_kernel(
                 Pn[n, a, b] = Pn[n, b, a] = m
 
 
+@kernel(
+    "void(float64[:, :], float64[:, :, :], float64[:], float64[:], int64[:], int64[:], "
+    "float64[:], float64[:], float64[:], float64[:], float64[:, :], float64[:], float64[:, :], "
+    "float64[:, :], float64[:, :], float64[:, :, :], float64[:], boolean[:], float64[:, :], "
+    "int64[:], float64[:, :], int64[:], "
+    "float64, float64, float64, float64, float64, float64, float64)"
+)
+def _pairs_kernel(
+    X: F64,
+    P: F64,
+    time_s: F64,
+    radius_m: F64,
+    ti: NDArray[np.int64],
+    mj: NDArray[np.int64],
+    m_time_s: F64,
+    m_radius_m: F64,
+    down_min_m: F64,
+    down_max_m: F64,
+    normal_ned: F64,
+    inplane_var_m2: F64,
+    pair_f: F64,
+    near_ne_m: F64,
+    los_ne: F64,
+    horizontal_cov_m2: F64,
+    near_down_m: F64,
+    occluded: NDArray[np.bool_],
+    pts_ne_m: F64,
+    ne_offsets: NDArray[np.int64],
+    pts_uv_m: F64,
+    uv_offsets: NDArray[np.int64],
+    sphere_min_span_fraction: float,
+    q: float,
+    height_window_s: float,
+    band_fit_fraction: float,
+    tall_margin_m: float,
+    tall_speed_allowance_m_s: float,
+    sphere_gate_chi2: float,
+) -> None:
+    """The matched pairs (track ti[n], measurement mj[n]) predicted (_pairs_predict_kernel)
+    and updated (_pairs_update_kernel), the results written into the tracks' rows X[ti[n]]
+    (K, 6) and P[ti[n]] (K, 6, 6) once every pair is done (the prediction reads the rows
+    before). One call per scan instead of two, their intermediate arrays and the scatter."""
+    k = ti.shape[0]
+    Xp, Pp = np.empty((k, 6)), np.empty((k, 6, 6))
+    r_big, cut, sphere = np.empty(k), np.empty(k), np.empty(k, dtype=np.bool_)
+    _pairs_predict_kernel(
+        X, P, time_s, radius_m, ti, mj, m_time_s, m_radius_m, down_min_m, down_max_m,
+        normal_ned, inplane_var_m2, pair_f, sphere_min_span_fraction, q, height_window_s,
+        band_fit_fraction, tall_margin_m, tall_speed_allowance_m_s, Xp, Pp, r_big, cut, sphere,
+    )  # fmt: skip
+    Xn, Pn = np.empty((k, 6)), np.empty((k, 6, 6))
+    _pairs_update_kernel(
+        Xp, Pp, cut, r_big, sphere, pts_uv_m, uv_offsets, mj, near_ne_m, los_ne,
+        horizontal_cov_m2, near_down_m, normal_ned, inplane_var_m2, occluded, pair_f, pts_ne_m,
+        ne_offsets, sphere_gate_chi2, Xn, Pn,
+    )  # fmt: skip
+    for n in range(k):
+        X[ti[n]] = Xn[n]
+        P[ti[n]] = Pn[n]
+
+
 _NO_MEASUREMENTS = MeasurementArrays.of(())
-_NO_ARCS = np.zeros(0)
 # Pairs (i, i) up to this many, and their index array
 _DIAG_N = 64
 _DIAG_PAIRS = [(i, i) for i in range(_DIAG_N)]
 _DIAG_IDX = np.arange(_DIAG_N, dtype=np.int64)
 _FIRST_ROW = np.zeros(1, dtype=np.int64)
+
+
+def _pair_indices(pairs: list[tuple[int, int]]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The pairs' track and measurement indices as two arrays (k,)."""
+    k = len(pairs)
+    if k <= _DIAG_N and pairs == _DIAG_PAIRS[:k]:  # track i with measurement i: usual
+        return _DIAG_IDX[:k], _DIAG_IDX[:k]
+    # (fromiter over the flattened pairs: half the cost of np.array of tuples)
+    ij = np.fromiter(itertools.chain.from_iterable(pairs), np.int64, 2 * k).reshape(k, 2)
+    return ij[:, 0], ij[:, 1]
 
 
 class Tracker:
@@ -1024,55 +1196,42 @@ class Tracker:
         t_mid = scan.scan_mid_s
         arr = measurement_arrays(measurements)
         tracks = self.tracks
+        n_t, n_m = len(tracks), arr.time_s.shape[0]
+        if n_t == 0 and n_m == 0:  # nothing to associate, update, spawn or delete (sky)
+            return []
         stack = self._stack()
         pred_pos, cost = self._gated_costs(measurements, t_mid, arr, stack)
         pairs = assign(cost, cfg.gate_chi2)
         result = [(tracks[i].track_id, j) for i, j in pairs]
-        self._update_pairs(pairs, measurements, arr, stack)
+        ti, mj = _pair_indices(pairs)
+        self._update_pairs(pairs, measurements, arr, stack, (ti, mj))
         # The measurements' scalars as Python floats once (the bookkeeping is per track).
         m_time, m_radius = arr.time_s.tolist(), arr.radius_m.tolist()
         m_occluded = arr.occluded.tolist()
-        matched_track = [False] * len(tracks)
-        matched_meas = [False] * len(m_time)
         for i, j in pairs:
-            matched_track[i] = matched_meas[j] = True
             tr, t_j = tracks[i], m_time[j]
             tr.time_s = t_j
             tr.last_update_s = max(tr.last_update_s, t_j)
             tr.updates += 1
+            tr.opportunities.append(True)
             if not m_occluded[j]:
                 tr.add_radius(t_j, m_radius[j], cfg.radius_window_s)
-        for i, tr in enumerate(tracks):
-            if matched_track[i]:
-                tr.opportunities.append(True)
-            elif visible_in_scan(
-                # A tentative track's velocity is a guess: look for it where it was last seen.
-                tr.x[0:3] if tr.status is TrackStatus.TENTATIVE else pred_pos[i],
-                tr.radius_m(),
-                scan,
-                angle_min_rad,
-                angle_max_rad,
-                cfg.max_range_m,
-            ):
-                tr.opportunities.append(False)
-            tr.expire_radii(t_mid - cfg.radius_window_s)
-        unmatched = [j for j, matched in enumerate(matched_meas) if not matched]
-        if unmatched:
-            # (centre, radius) of every track and new track, in Python floats
-            existing = [(c, tr.radius_m()) for c, tr in zip(pred_pos.tolist(), tracks, strict=True)]
-            centres = arr.center_ned_m.tolist()
-            sep = cfg.spawn_separation_m
-            for j in unmatched:
-                cn, ce, cd = centres[j]
-                r_m = m_radius[j]
-                if any(
-                    math.sqrt((cn - c[0]) ** 2 + (ce - c[1]) ** 2 + (cd - c[2]) ** 2)
-                    < r + r_m + sep
-                    for c, r in existing
-                ):
-                    continue
-                self._spawn(arr, j)
-                existing.append(((cn, ce, cd), r_m))
+        # Visibility (with the radii before this scan's expiry: an unmatched track's radius
+        # is the stack's) and the spawn checks (after it) in one pass (_bookkeeping_kernel).
+        cutoff = t_mid - cfg.radius_window_s
+        radius_now = np.array([tr.expire_radii(cutoff) for tr in tracks], dtype=np.float64)
+        visible = np.empty(n_t, dtype=np.bool_)
+        spawn = np.empty(n_m, dtype=np.int64)
+        n_spawn = _bookkeeping_kernel(
+            stack.x, pred_pos, stack.status, ti, mj, stack.radius_m, radius_now,
+            scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, float(angle_min_rad),
+            float(angle_max_rad), cfg.max_range_m, arr.center_ned_m, arr.radius_m,
+            cfg.spawn_separation_m, 2.0, visible, spawn,
+        )  # fmt: skip
+        for i in np.flatnonzero(visible).tolist():  # (unmatched ones only)
+            tracks[i].opportunities.append(False)
+        for j in spawn[:n_spawn].tolist():
+            self._spawn(arr, j)
         self._confirm_and_prune(t_mid)
         return result
 
@@ -1082,52 +1241,39 @@ class Tracker:
         measurements: Sequence[Measurement],
         arrays: MeasurementArrays | None = None,
         stack: _TrackStack | None = None,
+        indices: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None,
     ) -> None:
         """Predict each matched track to its measurement's time and update it with its centre:
         from the cut (sphere_centre_from_cut: north, east and down) when the track is
         sphere-like and its cuts are at different heights, else the cross-section's (north,
         east) and the middle of the height band. The arithmetic of predict() and update() with
-        H = [I3 0], over the pairs (_pairs_predict_kernel, _pairs_update_kernel)."""
+        H = [I3 0], over the pairs (_pairs_kernel). ``indices``: the pairs' (track, measurement)
+        index arrays (_pair_indices), when already made."""
         if not pairs:
             return
         cfg = self.config
         arr = arrays if arrays is not None else measurement_arrays(measurements)
         st = stack if stack is not None else self._stack()
         trs = [self.tracks[i] for i, _ in pairs]
-        k = len(pairs)
-        if k <= _DIAG_N and pairs == _DIAG_PAIRS[:k]:  # track i with measurement i: usual
-            ti = mj = _DIAG_IDX[:k]
-        else:  # (fromiter over the flattened pairs: half the cost of np.array of tuples)
-            ij = np.fromiter(itertools.chain.from_iterable(pairs), np.int64, 2 * k).reshape(k, 2)
-            ti, mj = ij[:, 0], ij[:, 1]
+        ti, mj = indices if indices is not None else _pair_indices(pairs)
         # (band middle, its variance, the band's span after this measurement, birth) per pair
         pair_f = self._add_to_bands(trs, ti, mj, arr, st.born_s)[:, 0:4]
-        Xp, Pp = np.empty((k, 6)), np.empty((k, 6, 6))
-        r_big, cut, sphere = np.empty(k), np.empty(k), np.empty(k, dtype=np.bool_)
         # Sphere-like (see TrackerConfig): the band spans more than the cutting planes' own
         # spread and not much more than the sphere, and the plane is not steep; the band tells
         # a sphere from a tall object only once the sweep has had a whole window to cross the
         # track (younger tracks keep the band's height); a band about as tall as the sphere of
         # a track not moving vertically is a sphere the sweep covered whole (the band's middle
-        # is its centre, steadier than any one cut).
-        n_sphere = _pairs_predict_kernel(
+        # is its centre, steadier than any one cut). The results go into the stacked rows,
+        # which are the tracks' x and P (stacked_state).
+        _pairs_kernel(
             st.x, st.P, st.time_s, st.radius_m, ti, mj, arr.time_s, arr.radius_m,
             arr.down_min_m, arr.down_max_m, arr.normal_ned, arr.inplane_var_m2, pair_f,
-            cfg.sphere_min_span_fraction, cfg.accel_noise_m2_s3,
-            cfg.height_window_s, cfg.band_fit_fraction, cfg.tall_margin_m,
-            cfg.tall_speed_allowance_m_s, Xp, Pp, r_big, cut, sphere,
+            arr.near_ne_m, arr.los_ne, arr.horizontal_cov_m2, arr.near_down_m, arr.occluded,
+            arr.points_ne_m, arr.ne_offsets, arr.points_uv_m, arr.uv_offsets,
+            cfg.sphere_min_span_fraction, cfg.accel_noise_m2_s3, cfg.height_window_s,
+            cfg.band_fit_fraction, cfg.tall_margin_m, cfg.tall_speed_allowance_m_s,
+            cfg.sphere_gate_chi2,
         )  # fmt: skip
-        # The cut's own radius, fitted to its arc (segmentation.fit_arcs), for sphere-like pairs
-        # (the update reads them only for those)
-        arc_r, arc_var = arcs_of(arr, mj) if n_sphere else (_NO_ARCS, _NO_ARCS)
-        Xn, Pn = np.empty((k, 6)), np.empty((k, 6, 6))
-        _pairs_update_kernel(
-            Xp, Pp, cut, r_big, sphere, arc_r, arc_var, mj, arr.near_ne_m, arr.los_ne,
-            arr.horizontal_cov_m2, arr.near_down_m, arr.normal_ned, arr.inplane_var_m2,
-            arr.occluded, pair_f, arr.points_ne_m, arr.ne_offsets, cfg.sphere_gate_chi2, Xn, Pn,
-        )  # fmt: skip
-        # into the stacked rows, which are the tracks' x and P (stacked_state)
-        st.x[ti], st.P[ti] = Xn, Pn
 
     def _gated_costs(
         self,

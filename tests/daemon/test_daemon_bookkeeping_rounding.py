@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from companion.daemon.pipeline import (
     BodyBearings,
-    _round_rows,
+    _rounded,
     _track_record,
     _tracks_record,
     scan_bearings_body,
@@ -44,72 +44,86 @@ def _near_tie(k: int, nd: int, nudge: int) -> float:
     return x
 
 
+def _scale(n: int, nd: int) -> np.ndarray:
+    return np.full(n, 10.0**nd)
+
+
 @settings(max_examples=300, deadline=None)
-@given(st.lists(FINITE, min_size=1, max_size=30), st.sampled_from([4, 6]))
-def test_round_rows_is_round_or_declines(values: list[float], nd: int) -> None:
-    a = np.array(values, dtype=np.float64).reshape(-1, 1)
-    got = _round_rows(a, nd)
-    want = [[round(v, nd)] for v in values]
+@given(st.lists(FINITE, min_size=1, max_size=30), st.sampled_from([4, 6, 9]))
+def test_rounded_is_round_or_declines(values: list[float], nd: int) -> None:
+    got = _rounded(np.array(values, dtype=np.float64), _scale(len(values), nd))
     if got is not None:
-        assert _json(got) == _json(want)
+        assert _json(got) == _json([round(v, nd) for v in values])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(0.0, 2e6), min_size=1, max_size=10))
+def test_rounded_timestamps_at_nine_decimals(values: list[float]) -> None:
+    # stamps of a long flight (beyond 2**30 once scaled): the margin grows with the value
+    got = _rounded(np.array(values), _scale(len(values), 9))
+    if got is not None:
+        assert _json(got) == _json([round(v, 9) for v in values])
+    assert _rounded(np.array([123456.789012345]), _scale(1, 9)) == [round(123456.789012345, 9)]
 
 
 @settings(max_examples=300, deadline=None)
 @given(
     st.lists(st.integers(-(10**8), 10**8), min_size=1, max_size=10),
     st.integers(-3, 3),
-    st.sampled_from([4, 6]),
+    st.sampled_from([4, 6, 9]),
 )
-def test_round_rows_near_ties(ks: list[int], nudge: int, nd: int) -> None:
+def test_rounded_near_ties(ks: list[int], nudge: int, nd: int) -> None:
     values = [_near_tie(k, nd, nudge) for k in ks]
-    got = _round_rows(np.array([values]), nd)
+    got = _rounded(np.array(values), _scale(len(values), nd))
     if got is not None:  # it must decline rather than round a near tie the other way
-        assert _json(got) == _json([[round(v, nd) for v in values]])
+        assert _json(got) == _json([round(v, nd) for v in values])
 
 
-def test_round_rows_declines_non_finite_and_huge() -> None:
-    assert _round_rows(np.array([[1.0, math.nan]]), 4) is None
-    assert _round_rows(np.array([[math.inf]]), 4) is None
-    assert _round_rows(np.array([[1e12]]), 4) is None
-    assert _round_rows(np.array([[_near_tie(12, 4, 0)]]), 4) is None
-    assert _round_rows(np.array([[1.23456, -0.00004]]), 4) == [[1.2346, -0.0]]
+def test_rounded_none_where_not_finite_and_declines_huge_and_ties() -> None:
+    assert _rounded(np.array([1.0, math.nan, -math.inf]), _scale(3, 4)) == [1.0, None, None]
+    assert _rounded(np.array([1e11]), _scale(1, 4)) == [1e11]  # 1e15 scaled: below 2**52
+    assert _rounded(np.array([1e12]), _scale(1, 4)) is None  # 1e16: not
+    assert _rounded(np.array([1e50]), _scale(1, 4)) is None
+    assert _rounded(np.array([1e300]), _scale(1, 9)) is None  # the scaled value overflows
+    assert _rounded(np.array([_near_tie(12, 4, 0)]), _scale(1, 4)) is None
+    assert _rounded(np.array([1.23456, -0.00004]), _scale(2, 4)) == [1.2346, -0.0]
+    mixed = _rounded(np.array([1.23456789, 1.23456789]), np.array([1e4, 1e6]))
+    assert mixed == [1.2346, 1.234568]
 
 
-def _round_rows_numpy(a: np.ndarray, nd: int) -> list[Any] | None:
-    """The numpy form the kernel replaced, written plainly."""
-    scale = 10.0**nd
-    if not (np.abs(a) < 2.0**30 / scale).all():
+def _rounded_numpy(a: np.ndarray, scale: np.ndarray) -> list[Any] | None:
+    """The kernel's rule written plainly in numpy."""
+    finite = np.isfinite(a)
+    with np.errstate(over="ignore"):
+        t = np.where(finite, a, 0.0) * scale
+    if not (np.abs(t) < 2.0**52).all():
         return None
-    t = a * scale
     r = np.rint(t)
-    if (np.abs(np.abs(t - r) - 0.5) <= 2.0**-20).any():
+    margin = np.maximum(2.0**-20, np.abs(t) * 2.0**-52)
+    if (np.abs(np.abs(t - r) - 0.5) <= margin).any():
         return None
-    rows: list[Any] = (r / scale).tolist()
-    return rows
+    return [v if f else None for v, f in zip((r / scale).tolist(), finite.tolist(), strict=True)]
 
 
 @settings(max_examples=300, deadline=None)
 @given(
-    st.integers(0, 12),
-    st.integers(1, 7),
+    st.integers(0, 84),
     st.lists(st.one_of(FINITE, ANY_FLOAT, st.floats(-1e-3, 1e-3)), min_size=84, max_size=84),
-    st.sampled_from([4, 6, 9]),
+    st.lists(st.sampled_from([4, 6, 9]), min_size=84, max_size=84),
 )
-def test_round_rows_kernel_is_the_numpy_form(
-    rows: int, cols: int, pool: list[float], nd: int
-) -> None:
+def test_rounded_kernel_is_the_numpy_form(n: int, pool: list[float], nds: list[int]) -> None:
     # empty, one element, NaN/inf and huge values included; the sign of zero compared too
-    a = np.array(pool[: rows * cols], dtype=np.float64).reshape(rows, cols)
-    assert _json(_round_rows(a, nd)) == _json(_round_rows_numpy(a, nd))
+    a = np.array(pool[:n], dtype=np.float64)
+    scale = np.array([10.0**nd for nd in nds[:n]])
+    assert _json(_rounded(a, scale)) == _json(_rounded_numpy(a, scale))
 
 
-def test_round_rows_kernel_edge_cases() -> None:
-    assert _round_rows(np.empty((0, 7)), 4) == []
-    assert _round_rows(np.array([[-0.00001]]), 4) == [[-0.0]]
-    assert _json(_round_rows(np.array([[-0.00001]]), 4)) == "[[-0.0]]"
-    assert _round_rows(np.array([[math.nan]]), 4) is None
-    view = np.arange(14.0).reshape(7, 2).T / 3.0  # not C-contiguous
-    assert _round_rows(view, 4) == _round_rows_numpy(view, 4)
+def test_rounded_kernel_edge_cases() -> None:
+    assert _rounded(np.empty(0), np.empty(0)) == []
+    assert _json(_rounded(np.array([-0.00001]), _scale(1, 4))) == "[-0.0]"
+    assert _rounded(np.array([math.nan]), _scale(1, 4)) == [None]
+    view = (np.arange(14.0).reshape(7, 2).T / 3.0)[0]  # not contiguous
+    assert _rounded(view, _scale(7, 4)) == _rounded_numpy(view, _scale(7, 4))
 
 
 def _track(i: int, p: list[float], v: list[float], radius: float) -> TrackEstimate:

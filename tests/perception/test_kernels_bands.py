@@ -56,11 +56,14 @@ def _arrays(times: list[float], lows: list[float], highs: list[float]) -> Measur
     return MeasurementArrays(**fields)
 
 
+_Row = tuple[int, float, float, float]  # (track id, time, low, high)
+
+
 def _same(a: float, b: float) -> bool:
     return a == b or (math.isnan(a) and math.isnan(b))
 
 
-def _check(tracker: Tracker, plain: dict[int, _PlainBand], scans: list[list[tuple]]) -> None:
+def _check(tracker: Tracker, plain: dict[int, _PlainBand], scans: list[list[_Row]]) -> None:
     """Each scan: a list of (track id, time, low, high); the ids not present are deleted."""
     window = tracker.config.height_window_s
     by_id = {tr.track_id: tr for tr in tracker.tracks}
@@ -110,7 +113,7 @@ HEIGHT = st.one_of(
         max_size=40,
     )
 )
-def test_bands_kernel_is_the_plain_deques(scans: list[list[tuple]]) -> None:
+def test_bands_kernel_is_the_plain_deques(scans: list[list[_Row]]) -> None:
     tracker = Tracker()
     plain: dict[int, _PlainBand] = {}
     clock = 0.0
@@ -161,7 +164,7 @@ def test_bands_kernel_on_seeded_random_heights() -> None:
     for _ in range(5000):
         t += float(rng.uniform(-0.005, 0.03))
         ids = rng.permutation(8)[: int(rng.integers(0, 9))] + 1
-        lows = rng.normal(0.0, 2.0, ids.shape[0])
+        lows = np.asarray(rng.normal(0.0, 2.0, ids.shape[0]), dtype=np.float64)
         highs = lows + rng.uniform(0.0, 3.0, ids.shape[0])
         scans.append(
             [

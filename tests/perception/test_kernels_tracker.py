@@ -366,6 +366,27 @@ def test_shortcut_pairs_written_out(seed: int) -> None:
     assert shortcut_pairs(cost, gate) == _shortcut_plain(cost, gate)
 
 
+def test_estimates_of_some_tracks_are_those_tracks_alone() -> None:
+    # the chosen rows gathered in the kernel: the same estimates as of a tracker holding only
+    # those tracks
+    rng = np.random.default_rng(77)
+    tr = _tracker_with(rng, 6)
+    cfg = PerceptionConfig(tracker=TrackerConfig(confident_position_sigma_m=1.0))
+    per = types.SimpleNamespace(config=cfg, tracker=tr)
+    p_veh, v_veh = rng.normal(size=3), rng.normal(size=3)
+    some = Perception._estimates(per, [4, 1, 2], 1.2, p_veh, v_veh)  # type: ignore[arg-type]
+    assert not isinstance(some, tuple)
+    alone = _tracker_with(np.random.default_rng(77), 6)
+    alone.tracks = [alone.tracks[i] for i in (4, 1, 2)]
+    per_alone = types.SimpleNamespace(config=cfg, tracker=alone)
+    want = Perception._estimates(per_alone, [0, 1, 2], 1.2, p_veh, v_veh)  # type: ignore[arg-type]
+    assert not isinstance(want, tuple)
+    assert some.track_ids == want.track_ids and len(some.track_ids) == 3
+    np.testing.assert_array_equal(some.state_ned, want.state_ned)
+    np.testing.assert_array_equal(some.covariance, want.covariance)
+    np.testing.assert_array_equal(some.rel_ned, want.rel_ned)
+
+
 def test_estimates_order_puts_nan_ranges_last_as_argsort_does() -> None:
     from companion.perception.pipeline import _estimates_kernel
 
@@ -374,7 +395,10 @@ def test_estimates_order_puts_nan_ranges_last_as_argsort_does() -> None:
     P = np.tile(np.eye(6), (4, 1, 1))
     out = (np.empty((4, 6)), np.empty((4, 6, 6)), np.empty((4, 6)), np.empty((4, 2), bool))
     order = np.empty(4, dtype=np.int64)
-    _estimates_kernel(X, P, np.zeros(4), 0.0, 1.0, np.zeros(3), np.zeros(3), 1.0, 0.5, *out, order)
+    idx = np.arange(4, dtype=np.int64)
+    _estimates_kernel(
+        X, P, idx, np.zeros(4), 0.0, 1.0, np.zeros(3), np.zeros(3), 1.0, 0.5, *out, order
+    )
     ranges = np.hypot(X[:, 0], np.hypot(X[:, 1], X[:, 2]))  # (zero velocity: X at now)
     assert order.tolist() == np.argsort(ranges, kind="stable").tolist() == [2, 1, 3, 0]
     # the outputs are in that order: row n is track order[n]

@@ -21,10 +21,13 @@ from perception_simscan import ANGLES_361, SimScanner
 from companion.perception import BeamTimingModel, Perception, PerceptionConfig, ScannerMount
 from companion.perception.points import ScanPoints, scan_to_points
 from companion.perception.segmentation import (
+    ARC_MIN_POINTS,
+    ARC_SIGMA_M,
     Measurement,
     MeasurementArrays,
     Measurements,
     SegmentationConfig,
+    _fit_arcs_kernel,
     arcs_of,
     measurement_arcs,
     segment_scan,
@@ -173,6 +176,28 @@ def test_arcs_of_equals_measurement_arcs_of_the_objects(seed: int) -> None:
             np.testing.assert_array_equal(got_r, want_r)
             np.testing.assert_array_equal(got_var, want_var)
             tried += int(np.isfinite(want_r).sum())
+    assert tried > 10  # fits that gave a radius were compared, not only NaN
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_one_segment_arc_fits_equal_the_batched_fits(seed: int) -> None:
+    # The tracker's update kernel fits each sphere-like pair's arc on that segment's returns
+    # alone (_fit_arcs_kernel of one segment): the numbers of the scan's batched fits.
+    tried = 0
+    for ms, _, _ in _scans(10 + seed, True, 6):
+        arr = ms.arrays
+        n = len(ms)
+        want_r, want_var = arcs_of(arr, np.arange(n, dtype=np.int64))
+        for j in range(n):
+            a, e = int(arr.uv_offsets[j]), int(arr.uv_offsets[j + 1])
+            r, var = np.full(1, np.nan), np.full(1, np.nan)
+            _fit_arcs_kernel(
+                arr.points_uv_m[a:e, 0], arr.points_uv_m[a:e, 1], np.zeros(1, np.int64),
+                np.ones(1, np.bool_), ARC_MIN_POINTS, ARC_SIGMA_M, r, var,
+            )  # fmt: skip
+            np.testing.assert_array_equal(r, want_r[j : j + 1])
+            np.testing.assert_array_equal(var, want_var[j : j + 1])
+            tried += int(np.isfinite(r[0]))
     assert tried > 10  # fits that gave a radius were compared, not only NaN
 
 
