@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -36,8 +36,9 @@ from companion.protection.config import ProtectionConfig
 from companion.protection.solver import (
     GLOBAL_EVERY_SCANS,
     Hint,
+    ObstacleArrays,
     ObstacleEstimate,
-    decide,
+    decide_fields,
     threatened,
 )
 from companion.types import PoseSample, Vec3
@@ -45,6 +46,11 @@ from drivers.encoder.history import TiltHistory
 from drivers.encoder.profile import SweepProfile
 
 log = logging.getLogger(__name__)
+
+# the answers that carry no numbers, made once (verdicts are immutable)
+_NO_OBSTACLES = Verdict(False, True, (0.0, 0.0, 0.0), reason="no obstacles")
+_WHAT_IF_CLEAR = Verdict(False, True, (0.0, 0.0, 0.0), reason="what-if check only")
+_WHAT_IF_THREAT = Verdict(True, True, (0.0, 0.0, 0.0), reason="what-if check only")
 
 
 class Solver:
@@ -58,9 +64,11 @@ class Solver:
         # at least every GLOBAL_EVERY_SCANS scans), which bounds its time per scan at 75 Hz.
         self.hint: Hint | None = None
         # the last real decision's inputs when its hint is due a global search (see idle())
-        self._due: tuple[Vec3 | np.ndarray, list[ObstacleEstimate], float | None] | None = None
+        self._due: tuple[Vec3 | np.ndarray, Sequence[ObstacleEstimate], float | None] | None = None
         self._clear_scans = 0  # scans without a threat since the hint was made
-        self._snapshot_obstacles: tuple[PerceptionSnapshot, list[ObstacleEstimate]] | None = None
+        self._snapshot_obstacles: tuple[PerceptionSnapshot, Sequence[ObstacleEstimate]] | None = (
+            None
+        )
 
     def idle(self) -> None:
         """After the setpoint left: the global search the last decision deferred (its threats
@@ -71,31 +79,25 @@ class Solver:
         if due is None:
             return
         try:
-            d = decide(due[0], due[1], due[2], self.config)
+            d = decide_fields(due[0], due[1], due[2], self.config)
         except LocalUsageError:  # the same inputs passed a moment ago; keep the warm hint
             return
         if d.hint is not None:
             self.hint = d.hint
 
-    def _obstacles(self, snapshot: PerceptionSnapshot) -> list[ObstacleEstimate]:
+    def _obstacles(self, snapshot: PerceptionSnapshot) -> Sequence[ObstacleEstimate]:
         """The snapshot's tracks as the solver's obstacles, built once per snapshot: the
         "what if" check of a scan asks about the same snapshot as its decision."""
         kept = self._snapshot_obstacles
         if kept is not None and kept[0] is snapshot:
             return kept[1]
         tracks = snapshot.tracks
-        if isinstance(tracks, StackedTracks):  # perception's: its rows, no TrackEstimates
-            obstacles = [
-                ObstacleEstimate(p_rel, v_obstacle, radius_m, track_id)
-                for p_rel, v_obstacle, radius_m, track_id in zip(
-                    tracks.p_rel_ned_m,
-                    tracks.v_obstacle_ned_m_s,
-                    tracks.radius_m,
-                    tracks.track_ids,
-                    strict=True,
-                )
-            ]
-        else:
+        obstacles: Sequence[ObstacleEstimate] | None = None
+        if isinstance(tracks, StackedTracks):  # perception's: its rows, no object per track
+            obstacles = ObstacleArrays.from_rows(
+                tracks.p_rel_ned_m, tracks.v_obstacle_ned_m_s, tracks.radius_m, tracks.track_ids
+            )
+        if obstacles is None:
             obstacles = [
                 ObstacleEstimate(t.p_rel_ned_m, t.v_obstacle_ned_m_s, t.radius_m, t.track_id)
                 for t in tracks
@@ -118,7 +120,7 @@ class Solver:
         if not snapshot.tracks:
             if not what_if:
                 self.hint, self._due = None, None
-            return Verdict(False, True, (0.0, 0.0, 0.0), reason="no obstacles")
+            return _NO_OBSTACLES
         obstacles = self._obstacles(snapshot)
         altitude_m = None
         if pose is not None:
@@ -127,9 +129,9 @@ class Solver:
             if velocity_ned_m_s is not None:
                 # the "what if" check neither uses nor replaces the hint of the real decision
                 threat = threatened(velocity_ned_m_s, obstacles, self.config)
-                return Verdict(threat, True, (0.0, 0.0, 0.0), reason="what-if check only")
+                return _WHAT_IF_THREAT if threat else _WHAT_IF_CLEAR
             v = snapshot.vehicle_velocity_ned_m_s
-            d = decide(
+            d = decide_fields(
                 v,
                 obstacles,
                 altitude_m,
@@ -156,25 +158,21 @@ class Solver:
             elif self._clear_scans >= GLOBAL_EVERY_SCANS:
                 self.hint = None
         self._due = (v, obstacles, altitude_m) if d.global_due else None
-        accel = np.asarray(d.accel_ned_m_s2, dtype=np.float64).reshape(3)
         return Verdict(
-            threat=bool(d.threat),
-            feasible=bool(d.feasible),
-            accel_ned_m_s2=(float(accel[0]), float(accel[1]), float(accel[2])),
-            reason=d.reason,
-            t_cpa_s=_finite(d.t_cpa_s),
-            d_cpa_m=_finite(d.d_cpa_m),
-            d_cpa_new_m=_finite(d.d_cpa_new_m),
-            rotation_deg=_finite(d.rotation_deg) or 0.0,
-            obstacle=d.drivers[0] if d.drivers else None,
+            d.threat,
+            d.feasible,
+            d.accel_ned_m_s2,
+            d.reason,
+            _finite(d.t_cpa_s),
+            _finite(d.d_cpa_m),
+            _finite(d.d_cpa_new_m),
+            _finite(d.rotation_deg) or 0.0,
+            d.drivers[0] if d.drivers else None,
         )
 
 
-def _finite(x: float | None) -> float | None:
-    if x is None:
-        return None
-    v = float(x)
-    return v if math.isfinite(v) else None
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
 
 
 def build_mount(sc: ScannerConfig, tilt: TiltSource | None) -> ScannerMount:

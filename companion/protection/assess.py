@@ -7,8 +7,11 @@ about half of its time; here they are one pass: :func:`assess` packs the obstacl
 :mod:`companion.protection.threat` (closest approach within the horizon, the collision area of
 the paper's Fig. 2, time to contact) for all of them, with who is in reach and who is inside a
 safety sphere. :func:`first_clear` and :func:`blocking` are the exact cone test of every answer
-against every obstacle in reach (general.safe_mask's), and :func:`closest_m` the smallest
-closest approach over all obstacles for a velocity to fly.
+against every obstacle in reach (general.safe_mask's), :func:`first_tangent` and
+:func:`first_fit_clear` the same test fused with the solver's candidates (each threat's own
+tangent; the warm start's candidates with their fit check), and :func:`closest_m` the smallest
+closest approach over all obstacles for a velocity to fly. :class:`ObstacleArrays` (stacked
+rows) go to the kernel as they are; estimates are packed by numpy first.
 
 Frames and units: NED, metres and m/s; positions relative to the robot, velocities over ground.
 The kernels keep the plain-float arithmetic of the per-obstacle code they replace, operation by
@@ -19,22 +22,21 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import LocalUsageError
 from companion.jit import kernel
+from companion.protection.cone import _min_rotation_kernel
 from companion.protection.config import ProtectionConfig
 from companion.protection.general import ANGLE_TOL_RAD
+from companion.protection.obstacles import ObstacleArrays, ObstacleEstimate
 
 # (below _W2_EPS, a squared relative speed in m^2/s^2, the obstacle is not moving relative to
 # the robot: closest approach is now; the threat test's own cut)
 from companion.protection.threat import _W2_EPS
-
-if TYPE_CHECKING:
-    from companion.protection.solver import ObstacleEstimate
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -274,7 +276,12 @@ def assess(
             pv, radius, r_robot, margin, vx, vy, vz, horizon, vmax, table, index
         )  # fmt: skip
 
-    packed = _pack(obstacles)
+    # stacked rows are the kernel's arrays already; estimates are packed by numpy
+    packed = (
+        (obstacles.pv, obstacles.radius_m)
+        if isinstance(obstacles, ObstacleArrays)
+        else _pack(obstacles)
+    )
     got = (-1, 0, 0, 0, 0.0) if packed is None else run(*packed)
     if packed is None or got[0] < 0:  # not numbers numpy packs, or invalid: one by one
         packed = _convert(obstacles, cfg)
@@ -388,6 +395,101 @@ def first_clear(
             blocked,
         )
     )
+
+
+@kernel(
+    "int64(float64[:, :, :], float64[:, :], int64[:], float64[:, :], float64, float64, float64, "
+    "float64, float64, float64, float64, boolean[:])"
+)
+def _first_fit_clear_kernel(
+    pv: F64, table: F64, idx: I64, vs: F64, vd_min: float, vd_max: float, speed: float,
+    hx: float, hy: float, hz: float, near: float, blocked: B8,
+) -> int:  # fmt: skip
+    """The first row of ``vs`` (velocities NED m/s) that fits and keeps every obstacle of
+    ``idx`` off its safety cone (:func:`_first_clear_kernel`'s test), -1 when none does.
+
+    Fits: the vertical speed within [vd_min, vd_max], the speed within 1e-9 of ``speed``, and
+    within ``near`` of the hint (hx, hy, hz), each up to 1e-9 m/s (a NaN norm is not refused:
+    the cone test refuses it).
+    """
+    for row in range(vs.shape[0]):
+        x, y, z = vs[row, 0], vs[row, 1], vs[row, 2]
+        if not vd_min - 1e-9 <= z <= vd_max + 1e-9:
+            continue
+        if abs(math.sqrt(x * x + y * y + z * z) - speed) > 1e-9:
+            continue
+        dx, dy, dz = x - hx, y - hy, z - hz
+        if math.sqrt(dx * dx + dy * dy + dz * dz) > near:
+            continue
+        if _first_clear_kernel(pv, table, idx, -1, vs[row : row + 1], False, blocked) == 0:
+            return row
+    return -1
+
+
+def first_fit_clear(
+    found: Assessment,
+    idx: list[int],
+    vs: F64,
+    vd_min: float,
+    vd_max: float,
+    speed: float,
+    v_hint: Vec,
+    near: float,
+) -> int:
+    """The first row of ``vs`` that fits the altitude limits, the speed and the hint's
+    neighbourhood and keeps every obstacle of ``idx`` off its safety cone, -1 when none does
+    (see :func:`_first_fit_clear_kernel`)."""
+    blocked = np.empty(len(idx), dtype=np.bool_)
+    reach = np.array(idx, dtype=np.int64)
+    hx, hy, hz = v_hint
+    return int(
+        _first_fit_clear_kernel(
+            found.pv, found.table, reach, vs, vd_min, vd_max, speed, hx, hy, hz, near, blocked
+        )
+    )
+
+
+@kernel(
+    "Tuple((int64, float64, float64, float64))(float64[:, :, :], float64[:, :], int64[:], "
+    "int64[:], float64, float64, float64, float64, float64, float64, boolean[:])"
+)
+def _first_tangent_kernel(
+    pv: F64, table: F64, hot: I64, reach: I64, vx: float, vy: float, vz: float, speed: float,
+    vd_min: float, vd_max: float, blocked: B8,
+) -> tuple[int, float, float, float]:  # fmt: skip
+    """The first threat of ``hot`` whose own least-rotation tangent at ``speed``
+    (cone.min_rotation_fast) keeps the vertical speed within [vd_min, vd_max] (up to 1e-9 m/s)
+    and every other obstacle of ``reach`` off its safety cone (:func:`_first_clear_kernel`'s
+    test, with its shortcut): (its position in ``hot``, the velocity NED m/s); -1 when none.
+    Each threat's tangent is made only when the ones before it failed."""
+    vs = np.empty((1, 3))
+    for n in range(hot.shape[0]):
+        k = hot[n]
+        p = (pv[k, 0, 0], pv[k, 0, 1], pv[k, 0, 2])
+        vo = (pv[k, 1, 0], pv[k, 1, 1], pv[k, 1, 2])
+        ok, x, y, z, _ = _min_rotation_kernel(p, (vx, vy, vz), vo, table[k, SAFETY_RADIUS], speed)
+        if not ok or not vd_min - 1e-9 <= z <= vd_max + 1e-9:
+            continue
+        vs[0, 0], vs[0, 1], vs[0, 2] = x, y, z
+        # (w = vo - v pointing away from the robot's side is outside any cone: the shortcut)
+        if _first_clear_kernel(pv, table, reach, k, vs, True, blocked) == 0:
+            return n, x, y, z
+    return -1, 0.0, 0.0, 0.0
+
+
+def first_tangent(
+    found: Assessment, hot: list[int], v_robot: Vec, speed: float, vd_min: float, vd_max: float
+) -> tuple[int, Vec] | None:
+    """(k, v): the first threat k of ``hot`` whose own least rotation keeps the altitude
+    limits and clears every other cone in reach (it touches its own), None when none does
+    (see :func:`_first_tangent_kernel`)."""
+    reach = found.reach
+    n, x, y, z = _first_tangent_kernel(
+        found.pv, found.table, np.array(hot, dtype=np.int64), np.array(reach, dtype=np.int64),
+        v_robot[0], v_robot[1], v_robot[2], speed, vd_min, vd_max,
+        np.empty(len(reach), dtype=np.bool_),
+    )  # fmt: skip
+    return None if n < 0 else (hot[n], (x, y, z))
 
 
 def blocking(found: Assessment, idx: list[int], v: Vec) -> list[int]:

@@ -581,6 +581,39 @@ def min_rotation_batch(
     return np.asarray(v_o - sd[:, None] * u, dtype=np.float64), np.asarray(ok, dtype=np.bool_)
 
 
+@kernel("void(float64[:, :], float64[:, :], float64[:, :], float64[:], float64[:], float64[:, :])")
+def _escape_tangent_kernel(
+    p: FloatArray, v_r: FloatArray, v_o: FloatArray, speed_m_s: FloatArray, gamma: FloatArray,
+    out: FloatArray,
+) -> None:  # fmt: skip
+    """:func:`escape_tangent`'s rows into ``out`` (NED m/s), given ``gamma`` = asin(V/|v_o|)
+    (numpy's arcsin: its SIMD rounding differs from the C library's in the last bit, and the
+    answer follows numpy's). The arithmetic of the row-wise numpy form it replaced, operation
+    by operation: unit vectors as ``x / (|x| if |x| > tiny else 1)``."""
+    for i in range(p.shape[0]):
+        o0, o1, o2 = v_o[i, 0], v_o[i, 1], v_o[i, 2]
+        cn = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+        q = cn if cn > _TINY else 1.0
+        c = (o0 / q, o1 / q, o2 / q)
+        m0, m1, m2 = -p[i, 0], -p[i, 1], -p[i, 2]
+        q = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        q = q if q > _TINY else 1.0
+        a = (m0 / q, m1 / q, m2 / q)
+        r0, r1, r2 = v_r[i, 0], v_r[i, 1], v_r[i, 2]
+        q = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        q = q if q > _TINY else 1.0
+        d = (r0 / q, r1 / q, r2 / q)
+        # perpendicular to c, pointing away from the axis
+        away = _perp_unit_kernel(c, (-a[0], -a[1], -a[2]), (-d[0], -d[1], -d[2]))
+        s = speed_m_s[i]
+        x = cn * cn - s * s
+        wn = math.sqrt(0.0 if x < 0.0 else x)  # np.maximum(x, 0.0), NaN kept
+        cg, sg = math.cos(gamma[i]), math.sin(gamma[i])
+        out[i, 0] = o0 - wn * (cg * c[0] + sg * away[0])
+        out[i, 1] = o1 - wn * (cg * c[1] + sg * away[1])
+        out[i, 2] = o2 - wn * (cg * c[2] + sg * away[2])
+
+
 def escape_tangent(
     p: FloatArray, v_r: FloatArray, v_o: FloatArray, speed_m_s: FloatArray
 ) -> FloatArray:
@@ -588,17 +621,16 @@ def escape_tangent(
 
     Reachable relative velocities w = v_o - v fill the sphere of radius V about v_o; the one
     furthest in angle from a = -p/|p| is the tangent from the origin in the plane of a and v_o,
-    rotated away from a by asin(V/|v_o|). That gives the largest miss distance |p| sin(angle)
-    when no tangent of the safety cone is reachable. Rows need |v_o| > V.
+    rotated away from a by gamma = asin(V/|v_o|). That gives the largest miss distance
+    |p| sin(angle) when no tangent of the safety cone is reachable. Rows need |v_o| > V.
+    Rows of float64 arrays ((n, 3), (n, 3), (n, 3), (n,)); one kernel call
+    (:func:`_escape_tangent_kernel`) after numpy's arcsin.
     """
-    c_hat, cn = _unit(v_o)
-    a, _ = _unit(-p)
-    d, _ = _unit(v_r)
-    away = perp_unit(c_hat, -a, -d)  # perpendicular to c_hat, pointing away from the axis
+    cn = _rownorm(v_o)
     gamma = np.arcsin(np.clip(speed_m_s / np.where(cn > _TINY, cn, 1.0), 0.0, 1.0))
-    wn = np.sqrt(np.maximum(cn * cn - speed_m_s * speed_m_s, 0.0))
-    w_dir = np.cos(gamma)[:, None] * c_hat + np.sin(gamma)[:, None] * away
-    return np.asarray(v_o - wn[:, None] * w_dir, dtype=np.float64)
+    out = np.empty((p.shape[0], 3))
+    _escape_tangent_kernel(p, v_r, v_o, speed_m_s, gamma, out)
+    return out
 
 
 def feasible_at_speed(

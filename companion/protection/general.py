@@ -296,18 +296,20 @@ def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
         dirs = np.zeros((0, 3))
     else:
         dirs = _ESCAPE_DIRS
+    vo_norm = np.linalg.norm(pr.v_obstacle_m_s, axis=1)  # (the same for every speed)
     for s in speeds:
         if s > 0.0:
             if start is None:
                 cands.append(np.asarray(s * dirs, dtype=np.float64))
-            fast = np.linalg.norm(pr.v_obstacle_m_s, axis=1) > s
-            if fast.any():
+            fast = vo_norm > s
+            n_fast = int(np.count_nonzero(fast))
+            if n_fast:
                 cands.append(
                     escape_tangent(
                         pr.p_rel_m[fast],
-                        np.repeat(pr.v_robot_m_s[None], int(fast.sum()), 0),
+                        np.repeat(pr.v_robot_m_s[None], n_fast, 0),
                         pr.v_obstacle_m_s[fast],
-                        np.full(int(fast.sum()), s),
+                        np.full(n_fast, s),
                     )
                 )
     v = np.concatenate(cands, axis=0)

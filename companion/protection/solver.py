@@ -9,6 +9,10 @@ Per scan, every obstacle is validated and assessed once, in one kernel call
 (:func:`companion.protection.assess.assess`: the threat test, who is in reach, who is inside a
 safety sphere); the safety check of every answer (:func:`companion.protection.assess.first_clear`,
 the exact cone test against every obstacle in reach) is one call per candidate list.
+
+The daemon passes a scan's tracks as :class:`ObstacleArrays` (no object per obstacle) and calls
+:func:`decide_fields`, :func:`decide`'s answer in plain values (no Decision and arrays built for
+the few fields it reads every scan).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,11 +30,14 @@ from companion.protection import assess, general, paper, warm
 from companion.protection.assess import MAX_SPEED_M_S, vec3
 from companion.protection.cone import min_rotation_fast
 from companion.protection.config import ProtectionConfig
+from companion.protection.obstacles import ObstacleArrays as ObstacleArrays
+from companion.protection.obstacles import ObstacleEstimate as ObstacleEstimate
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 Vec = tuple[float, float, float]
 _TINY = 1e-12
+_ZERO = (0.0, 0.0, 0.0)
 # a warm start is refreshed by a global search at least this often (scans; 75 scans/s): a
 # better basin than the hint's is missed for at most this long
 GLOBAL_EVERY_SCANS = 32
@@ -48,20 +56,6 @@ class Hint:
     feasible: bool
     threat_key: tuple[int, ...]
     scans_since_global: int = 0
-
-
-@dataclass(frozen=True, slots=True)
-class ObstacleEstimate:
-    """One tracked obstacle as perception sees it (NED, relative to the robot where named).
-
-    ``radius_m`` is the obstacle's estimated radius; the solver adds the robot's radius and the
-    margin from the config to get the safety radius.
-    """
-
-    p_rel_ned_m: FloatArray  # obstacle position minus robot position
-    v_obstacle_ned_m_s: FloatArray  # obstacle velocity over ground
-    radius_m: float = 0.0
-    track_id: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +93,31 @@ class Decision:
     global_due: bool = False
 
 
+class DecisionFields(NamedTuple):
+    """:class:`Decision`'s fields in field order, velocities as three floats: what
+    :func:`decide_fields` answers, for a caller that reads some fields every scan (the
+    daemon's solver stage) and needs no Decision object and arrays built for that."""
+
+    threat: bool
+    feasible: bool
+    v_new_ned_m_s: Vec
+    accel_ned_m_s2: Vec
+    rotation_deg: float
+    speed_change_m_s: float
+    t_cpa_s: float
+    d_cpa_m: float
+    d_cpa_new_m: float
+    t_contact_s: float | None
+    drivers: tuple[int, ...]
+    reason: str
+    mode: str
+    safety_radius_m: float
+    track_ids: tuple[int | None, ...]
+    search: str
+    hint: Hint | None
+    global_due: bool
+
+
 def _norm(v: Vec) -> float:
     return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
@@ -111,13 +130,13 @@ def _angle_deg(a: Vec, b: Vec) -> float:
     return math.degrees(math.atan2(_norm(cross), a[0] * b[0] + a[1] * b[1] + a[2] * b[2]))
 
 
-def _command(v_new: Vec, v_r: Vec, cfg: ProtectionConfig) -> FloatArray:
+def _command(v_new: Vec, v_r: Vec, cfg: ProtectionConfig) -> Vec:
     """Plain-float :func:`companion.protection.paper.command_accel_m_s2` of v_new - v_r."""
     tau = cfg.time_constant_s
     a = ((v_new[0] - v_r[0]) / tau, (v_new[1] - v_r[1]) / tau, (v_new[2] - v_r[2]) / tau)
     n = _norm(a)
     scale = cfg.accel_max_m_s2 / n if n > cfg.accel_max_m_s2 else 1.0
-    return np.array((a[0] * scale, a[1] * scale, a[2] * scale))
+    return (a[0] * scale, a[1] * scale, a[2] * scale)
 
 
 def vertical_limits(altitude_m: float | None, config: ProtectionConfig) -> tuple[float, float]:
@@ -168,31 +187,40 @@ def decide(
     decision's hint on instead. The search runs at once when no warm answer passes, when the
     hint is an escape, and when threats only went away.
     """
+    f = decide_fields(
+        v_robot_ned_m_s, obstacles, altitude_m, config, hint=hint, defer_global=defer_global
+    )
+    return Decision(
+        f.threat, f.feasible, np.array(f.v_new_ned_m_s), np.array(f.accel_ned_m_s2), *f[4:]
+    )
+
+
+def decide_fields(
+    v_robot_ned_m_s: FloatArray | Sequence[float],
+    obstacles: Sequence[ObstacleEstimate],
+    altitude_m: float | None = None,
+    config: ProtectionConfig | None = None,
+    *,
+    hint: Hint | None = None,
+    defer_global: bool = False,
+) -> DecisionFields:
+    """:func:`decide`'s answer as plain values (:class:`DecisionFields`), the same inputs and
+    checks: for the daemon, which reads some of them every scan."""
     cfg = config if config is not None else ProtectionConfig()
     v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s", limit=MAX_SPEED_M_S)
     if altitude_m is not None and not math.isfinite(altitude_m):
         raise LocalUsageError(f"altitude_m must be finite or None, got {altitude_m!r}")
     # every obstacle validated and assessed at once (one kernel call)
     found = assess.assess(obstacles, v_r, cfg)
-    ids = tuple([ob.track_id for ob in obstacles])
+    if isinstance(obstacles, ObstacleArrays):
+        ids = obstacles.track_ids
+    else:
+        ids = tuple([ob.track_id for ob in obstacles])
     if not ids:
-        return Decision(
-            False,
-            True,
-            np.array(v_r),
-            np.zeros(3),
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            None,
-            (),
-            "no obstacles",
-            cfg.mode,
-            0.0,
-            ids,
-        )
+        return DecisionFields(
+            False, True, v_r, _ZERO, 0.0, 0.0, 0.0, 0.0, 0.0, None, (), "no obstacles", cfg.mode,
+            0.0, ids, "", None, False,
+        )  # fmt: skip
     hot, table = found.hot, found.table
     if hot:
         if len(hot) > 1:
@@ -203,23 +231,11 @@ def decide(
     tk = table[k].tolist()
     t_contact = tk[assess.T_CONTACT] if tk[assess.HAS_CONTACT] else None
     if not hot:
-        return Decision(
-            False,
-            True,
-            np.array(v_r),
-            np.zeros(3),
-            0.0,
-            0.0,
-            tk[assess.T_CPA],
-            tk[assess.D_CPA],
-            found.d_min_m,
-            t_contact,
-            (),
-            "clear: no obstacle inside its safety radius within the horizon",
-            cfg.mode,
-            tk[assess.SAFETY_RADIUS],
-            ids,
-        )
+        return DecisionFields(
+            False, True, v_r, _ZERO, 0.0, 0.0, tk[assess.T_CPA], tk[assess.D_CPA], found.d_min_m,
+            t_contact, (), "clear: no obstacle inside its safety radius within the horizon",
+            cfg.mode, tk[assess.SAFETY_RADIUS], ids, "", None, False,
+        )  # fmt: skip
     key: tuple[int, ...] | None = None
     due = False
     if hint is not None:
@@ -234,36 +250,33 @@ def decide(
             if not due:
                 hint = None
     v_new, feasible, reason, how = _solve(v_r, found, hot, altitude_m, cfg, hint)
-    accel = _command(v_new, v_r, cfg)
-    return Decision(
-        threat=True,
-        feasible=feasible,
-        v_new_ned_m_s=np.array(v_new),
-        accel_ned_m_s2=accel,
-        rotation_deg=_angle_deg(v_r, v_new),
-        speed_change_m_s=_norm(v_new) - _norm(v_r),
-        t_cpa_s=tk[assess.T_CPA],
-        d_cpa_m=tk[assess.D_CPA],
-        d_cpa_new_m=assess.closest_m(found.pv, v_new),
-        t_contact_s=t_contact,
-        drivers=tuple(hot),
-        reason=reason,
-        mode=cfg.mode,
-        safety_radius_m=tk[assess.SAFETY_RADIUS],
-        track_ids=ids,
-        search=how,
-        # a searched answer, or a tangent that cleared several obstacles, is worth refining
-        # next scan (the search would come next); a lone obstacle's tangent needs no start,
-        # and building a hint on each of those cost the single-obstacle path ~10 %
-        hint=Hint(
-            v_new,
-            feasible,
-            key if key is not None else _threat_key(ids, hot),
-            hint.scans_since_global + 1 if hint is not None and how == "warm" else 0,
-        )
-        if how or len(ids) > 1
-        else None,
-        global_due=due and how == "warm",
+    # a searched answer, or a tangent that cleared several obstacles, is worth refining next
+    # scan (the search would come next); a lone obstacle's tangent needs no start, and
+    # building a hint on each of those cost the single-obstacle path ~10 %
+    next_hint = None
+    if how or len(ids) > 1:
+        since = hint.scans_since_global + 1 if hint is not None and how == "warm" else 0
+        next_hint = Hint(v_new, feasible, key if key is not None else _threat_key(ids, hot), since)
+    # positional, in field order (a NamedTuple's keywords cost more than the rest of this)
+    return DecisionFields(
+        True,  # threat
+        feasible,
+        v_new,
+        _command(v_new, v_r, cfg),  # accel_ned_m_s2
+        _angle_deg(v_r, v_new),  # rotation_deg
+        _norm(v_new) - _norm(v_r),  # speed_change_m_s
+        tk[assess.T_CPA],
+        tk[assess.D_CPA],
+        assess.closest_m(found.pv, v_new),  # d_cpa_new_m
+        t_contact,
+        tuple(hot),  # drivers
+        reason,
+        cfg.mode,
+        tk[assess.SAFETY_RADIUS],
+        ids,  # track_ids
+        how,  # search
+        next_hint,
+        due and how == "warm",  # global_due
     )
 
 
@@ -327,14 +340,10 @@ def _solve(
         # cone, is the answer: the whole safe set lies inside that threat's safe set
         # lazily, in order of urgency: the first candidate that clears every cone in reach wins
         # (its own cone it touches); most scenes stop at the first threat's candidate
-        for kk in hot:
-            p, vo, r = _obstacle(found, kk)
-            got = min_rotation_fast(p, v_r, vo, r, speed)
-            if got is None or not vd_min - 1e-9 <= got[0][2] <= vd_max + 1e-9:
-                continue
-            # w = vo - v pointing away from the robot's side is outside any cone (shortcut)
-            if assess.first_clear(found, reach, [got[0]], skip=kk, shortcut=True) == 0:
-                return got[0], True, f"turned onto the tangent of obstacle {kk}'s safety cone", ""
+        first = assess.first_tangent(found, hot, v_r, speed, vd_min, vd_max)
+        if first is not None:
+            kk, v = first
+            return v, True, f"turned onto the tangent of obstacle {kk}'s safety cone", ""
     names = ", ".join(str(i) for i in hot)
     turned = "turned" if cfg.mode == "paper" else "changed velocity"
     passed = f"{turned} to pass obstacle(s) {names} on or outside their safety cones"
@@ -418,22 +427,16 @@ def _warm_exact(
     reach = found.reach
     sub = found.pv[reach]
     r_sub = found.table[reach, assess.SAFETY_RADIUS]
-    got = warm.candidates(v_r, sub[:, 0], sub[:, 1], r_sub, vd_min, vd_max, v_hint)
+    got = warm.candidate_rows(v_r, sub[:, 0], sub[:, 1], r_sub, vd_min, vd_max, v_hint)
     if got is None:
         return None, False
-    speed = _norm(v_r)
     near = general.WARM_NEAR * max(_norm(v_hint), 1.0)
-    fit = [
-        v
-        for v in got
-        if vd_min - 1e-9 <= v[2] <= vd_max + 1e-9
-        and not abs(_norm(v) - speed) > 1e-9
-        and not _norm((v[0] - v_hint[0], v[1] - v_hint[1], v[2] - v_hint[2])) > near
-    ]
-    if not fit:
+    # the best that fits (altitude limits, the robot's speed, near the hint) and clears
+    first = assess.first_fit_clear(found, reach, got, vd_min, vd_max, _norm(v_r), v_hint, near)
+    if first < 0:
         return None, True
-    first = assess.first_clear(found, reach, fit)
-    return (fit[first] if first >= 0 else None), True
+    x, y, z = got[first].tolist()
+    return (x, y, z), True
 
 
 def _refine(

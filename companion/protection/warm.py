@@ -83,10 +83,10 @@ def _point_kernel(cones: F64, k: int, coef: F64, psi: float) -> tuple[float, flo
 @kernel("int64(float64[:, :], float64[:], float64[:], float64, float64[:], float64[:, :])")
 def _candidates_kernel(cones: F64, limits: F64, d: F64, s: float, v_hint: F64, out: F64) -> int:
     """The local candidates near ``v_hint`` at speed ``s`` into rows of ``out`` (score, v (3)),
-    unsorted; returns how many. ``cones`` (k, 15): the near cones (layout above); ``limits``:
+    best first; returns how many. ``cones`` (k, 15): the near cones (layout above); ``limits``:
     the near altitude limits; ``d``: the robot's unit direction. Score: v . d (higher is
-    better). In the order: per cone, its curve's stationary point, then its crossings with the
-    later cones and with the limits; then each limit circle's least-rotation point.
+    better). Found in the order: per cone, its curve's stationary point, then its crossings
+    with the later cones and with the limits; then each limit circle's least-rotation point.
     """
     n = 0
     coef = np.empty(7)
@@ -169,6 +169,14 @@ def _candidates_kernel(cones: F64, limits: F64, d: F64, s: float, v_hint: F64, o
             out[n, 0] = px * d[0] + py * d[1] + pz * d[2]
             out[n, 1], out[n, 2], out[n, 3] = px, py, pz
             n += 1
+    # best first, stable (ties keep the order found): an insertion sort, as the few rows are
+    # (the scores are finite: every curve here is of a slower obstacle)
+    for i in range(1, n):
+        j = i
+        while j > 0 and out[j, 0] > out[j - 1, 0]:
+            for c in range(4):
+                out[j, c], out[j - 1, c] = out[j - 1, c], out[j, c]
+            j -= 1
     return n
 
 
@@ -220,7 +228,7 @@ def _near_cones_kernel(
     return n
 
 
-def candidates(
+def candidate_rows(
     v_robot: Vec,
     ps: F64 | Sequence[Vec],
     vos: F64 | Sequence[Vec],
@@ -228,8 +236,9 @@ def candidates(
     vd_min: float,
     vd_max: float,
     v_hint: Vec,
-) -> list[Vec] | None:
-    """Local least-rotation candidates near ``v_hint`` at the robot's speed, best first.
+) -> F64 | None:
+    """Local least-rotation candidates near ``v_hint`` at the robot's speed, best first: rows
+    (n, 3) of velocities NED m/s.
 
     ``ps``, ``vos``, ``rs``: every obstacle in reach (relative position, velocity over ground,
     safety radius; (k, 3), (k, 3), (k,) arrays or sequences). None when this method does not
@@ -272,6 +281,18 @@ def candidates(
     n = _candidates_kernel(
         rows, np.array(limits, dtype=np.float64), np.array(d), s, np.array(hint), out
     )
-    found = out[:n].tolist()
-    found.sort(key=lambda sv: -sv[0])  # best first (stable: ties keep the order found)
-    return [(v[1], v[2], v[3]) for v in found]
+    return out[:n, 1:]
+
+
+def candidates(
+    v_robot: Vec,
+    ps: F64 | Sequence[Vec],
+    vos: F64 | Sequence[Vec],
+    rs: F64 | Sequence[float],
+    vd_min: float,
+    vd_max: float,
+    v_hint: Vec,
+) -> list[Vec] | None:
+    """:func:`candidate_rows` as a list of velocities (three floats each)."""
+    rows = candidate_rows(v_robot, ps, vos, rs, vd_min, vd_max, v_hint)
+    return None if rows is None else [(x, y, z) for x, y, z in rows.tolist()]
