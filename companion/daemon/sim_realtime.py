@@ -315,4 +315,7 @@ def fly_realtime(
         recording=record_path if record_path.exists() else None,
         wall_s=wall,
         daemon_exit=daemon_exit,
+        # the daemon's clock is time.monotonic(), as ours; the simulator's scenario clock
+        # started (within a few ms) when it said it was ready
+        daemon_clock_at_start_s=flight.t0_wall,
     )

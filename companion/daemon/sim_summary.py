@@ -42,6 +42,9 @@ class SimOutcome:
     sim_s: float = 0.0
     recording: str | None = None
     daemon_exit: int | None = None
+    # when the daemon processed its first scan (None: never): a late start (a loaded machine,
+    # kernels compiling) leaves it too little time, and a failed flight says so here
+    first_decision_s: float | None = None
     truth: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
@@ -70,7 +73,12 @@ class SimOutcome:
             "wall_s": round(self.wall_s, 3),
             "recording": self.recording,
             "daemon_exit": self.daemon_exit,
+            "first_decision_s": _round3(self.first_decision_s),
         }
+
+
+def _round3(x: float | None) -> float | None:
+    return None if x is None else round(x, 3)
 
 
 def _mode_history(truth: dict[str, Any]) -> list[tuple[float, str]]:
@@ -131,8 +139,15 @@ def setpoint_stats(recording: Path | None) -> tuple[int, float, int, int]:
 
     Zero-acceleration keep-alive setpoints (PX4 outside OFFBOARD) count as setpoints with |a|=0.
     """
+    return _recording_stats(recording)[:4]
+
+
+def _recording_stats(
+    recording: Path | None,
+) -> tuple[int, float, int, int, float | None]:
+    """:func:`setpoint_stats` and the first decision's ``time_s`` (the daemon's clock)."""
     if recording is None or not Path(recording).exists():
-        return 0, 0.0, 0, 0
+        return 0, 0.0, 0, 0, None
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
     rec = read_recording(recording, topics=(topics.MAVLINK_TX, topics.DECISIONS))
@@ -151,9 +166,10 @@ def setpoint_stats(recording: Path | None) -> tuple[int, float, int, int]:
             if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
                 n += 1
                 amax = max(amax, math.sqrt(msg.afx**2 + msg.afy**2 + msg.afz**2))
-    decisions = rec.topic(topics.DECISIONS)
-    threats = sum(1 for d in decisions if d.json().get("threat"))
-    return n, amax, len(decisions), threats
+    records = [d.json() for d in rec.topic(topics.DECISIONS)]
+    threats = sum(1 for d in records if d.get("threat"))
+    first = records[0].get("time_s") if records else None
+    return n, amax, len(records), threats, first if isinstance(first, float | int) else None
 
 
 def outcome_from(
@@ -166,10 +182,13 @@ def outcome_from(
     recording: Path | None,
     wall_s: float,
     daemon_exit: int | None = None,
+    daemon_clock_at_start_s: float = 0.0,
 ) -> SimOutcome:
+    """``daemon_clock_at_start_s``: the daemon's clock when the scenario's clock was 0 (a fast
+    sim's daemon runs on the scenario's clock: 0)."""
     history = _mode_history(truth)
     count, first, end = activations(history)
-    n_sp, amax, n_dec, n_threat = setpoint_stats(recording)
+    n_sp, amax, n_dec, n_threat, first_dec = _recording_stats(recording)
     start = float(truth.get("start_time_s") or 0.0)
     fc = truth.get("first_collision_s")
     sim_s = float(truth.get("end_time_s") or 0.0) - start
@@ -194,6 +213,7 @@ def outcome_from(
         sim_s=sim_s,
         recording=None if recording is None else str(recording),
         daemon_exit=daemon_exit,
+        first_decision_s=None if first_dec is None else first_dec - daemon_clock_at_start_s,
         truth=truth,
     )
 
@@ -216,6 +236,7 @@ def outcome_lines(o: SimOutcome) -> list[tuple[str, str]]:
         ("largest acceleration", _fmt(o.max_accel_m_s2, " m/s^2")),
         ("path deviation", _fmt(o.path_deviation_m, " m")),
         ("decisions (threat)", f"{o.decisions} ({o.threat_decisions})"),
+        ("first decision", _fmt(o.first_decision_s, " s")),
         (
             "run",
             f"{o.sim_s:.1f} s simulated in {o.wall_s:.1f} s"

@@ -69,6 +69,10 @@ def test_recording_holds_every_stream(head_on: tuple[SimOutcome, SimOutcome]) ->
     kinds = [m.json()["kind"] for m in rec.topic(topics.EVENTS)]
     assert "takeover" in kinds and "hand_back" in kinds and "stop" in kinds
     assert "config" in rec.metadata["selfprotect"]
+    # the first decision's time, on the scenario's clock (the fast daemon's is that clock)
+    assert on.first_decision_s == decisions[0]["time_s"]
+    assert on.first_activation_s is not None and 0 < on.first_decision_s < on.first_activation_s
+    assert on.to_json()["first_decision_s"] == round(on.first_decision_s, 3)
 
 
 def test_monitor_mode_never_commands(head_on: tuple[SimOutcome, SimOutcome]) -> None:

@@ -279,6 +279,10 @@ def _get(flights: dict[str, Flight], name: str) -> SimOutcome:
     f = flights[name]
     assert f.error is None, f"{name}: {f.error}"
     assert f.outcome is not None
+    # a daemon that never got going (a stalled start) says nothing about protection: say so
+    assert f.outcome.decisions > 0, (
+        f"{name}: the daemon processed no scan; see {f.run.workdir / 'daemon.log'}"
+    )
     return f.outcome
 
 
@@ -291,7 +295,10 @@ def test_collides_without_protection_and_not_with_it(
     on, off = _get(flights, f"{scenario}-on"), _get(flights, f"{scenario}-off")
     assert off.collision, f"{scenario} without protection should collide"
     assert off.activations == 0 and off.max_accel_m_s2 == 0.0
-    assert not on.collision, f"{scenario}: min separation {on.min_separation_m}"
+    assert not on.collision, (
+        f"{scenario}: min separation {on.min_separation_m} m, the daemon's first decision at "
+        f"{on.first_decision_s} s, protection from {on.first_activation_s} s"
+    )
     assert on.min_separation_m is not None and on.min_separation_m > 0
     assert on.activations >= 1
     assert on.first_activation_s is not None and off.first_collision_s is not None
