@@ -32,8 +32,17 @@ class AccelLimits:
     def __post_init__(self) -> None:
         for name in ("north_max_m_s2", "east_max_m_s2", "down_max_m_s2", "norm_max_m_s2"):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise LocalUsageError(f"acceleration limit {name} must be > 0, got {value!r}")
+            if not (math.isfinite(value) and 0.0 < value <= MAX_ACCEL_LIMIT_M_S2):
+                raise LocalUsageError(
+                    f"acceleration limit {name} must be > 0 and at most "
+                    f"{MAX_ACCEL_LIMIT_M_S2:g} m/s^2, got {value!r}"
+                )
+
+
+# Beyond any multirotor (the service's config allows 20); also what keeps the squares of a
+# clipped command finite in the norm bound (a limit near 1e154 made them overflow, scaling a
+# large command to zero).
+MAX_ACCEL_LIMIT_M_S2 = 100.0
 
 
 def accel_xyz(accel_ned_m_s2: ArrayLike) -> tuple[float, float, float]:
@@ -70,7 +79,7 @@ def bound_acceleration_xyz(
     x = min(max(x, -n_max), n_max)
     y = min(max(y, -e_max), e_max)
     z = min(max(z, -d_max), d_max)
-    # clipped to finite limits, so the squares cannot overflow
+    # clipped to limits of at most MAX_ACCEL_LIMIT_M_S2, so the squares cannot overflow
     norm = math.sqrt(x * x + y * y + z * z)
     if norm > limits.norm_max_m_s2:
         scale = limits.norm_max_m_s2 / norm

@@ -110,10 +110,11 @@ def _rounded(values: F64, scale: F64) -> list[float | None] | None:
     return [None if v != v else v for v in got] if bad else got
 
 
-# The record's floats in one buffer: these 16 first (decimals: the per-value form's), then 7 per
-# track (p_rel_ned_m, v_obstacle_ned_m_s, radius_m; 4 decimals)
+# The record's floats in one buffer: these 13 first (decimals: the per-value form's), then 7 per
+# track (p_rel_ned_m, v_obstacle_ned_m_s, radius_m; 4 decimals). The three stamps (9 decimals)
+# are rounded by round() itself: scaled by 1e9 they pass _TIE_ULPS' margin only below ~26 days
+# of the monotonic clock, and the whole record would take the per-value form after that.
 _HEAD_DECIMALS = (
-    9, 9, 9,  # scan_s, time_s, pose_s
     6, 6, 6, 6, 6, 6, 6,  # accel_ned_m_s2 (3), t_cpa_s, d_cpa_m, d_cpa_new_m, rotation_deg
     4, 4, 4, 4, 4, 4,  # vehicle_ned_m (3), vehicle_v_ned_m_s (3)
 )  # fmt: skip
@@ -209,15 +210,15 @@ def _record_values(d: Decision) -> _RecordValues | None:
     p: Sequence[float]
     vel: Sequence[float]
     if pose is None:
-        pose_s, p, vel = math.nan, _NAN3, _NAN3
+        p, vel = _NAN3, _NAN3
     else:
-        pose_s, p, vel = pose.time_s, _floats(pose.position_ned_m), _floats(pose.velocity_ned_m_s)
+        p, vel = _floats(pose.position_ned_m), _floats(pose.velocity_ned_m_s)
     accel = _floats(v.accel_ned_m_s2)
     if not len(accel) == len(p) == len(vel) == 3:
         return None
     try:
         buf[:_HEAD] = [
-            d.scan_s, d.now_s, pose_s, *accel, _or_nan(v.t_cpa_s),
+            *accel, _or_nan(v.t_cpa_s),
             _or_nan(v.d_cpa_m), _or_nan(v.d_cpa_new_m), _or_nan(v.rotation_deg), *p, *vel,
         ]  # fmt: skip
     except (TypeError, ValueError):
@@ -226,11 +227,24 @@ def _record_values(d: Decision) -> _RecordValues | None:
     if values is None:
         return None
     h = values
+    scan_s, time_s = _round(d.scan_s, 9), _round(d.now_s, 9)
     if pose is None:  # (as the per-value form: nothing of a pose)
-        return h[0], h[1], None, h[3:6], h[6], h[7], h[8], h[9], [], [], _track_dicts(ids, h, _HEAD)
+        return (
+            scan_s,
+            time_s,
+            None,
+            h[0:3],
+            h[3],
+            h[4],
+            h[5],
+            h[6],
+            [],
+            [],
+            _track_dicts(ids, h, _HEAD),
+        )
     return (
-        h[0], h[1], h[2], h[3:6], h[6], h[7], h[8], h[9], h[10:13], h[13:16],
-        _track_dicts(ids, h, _HEAD),
+        scan_s, time_s, _round(pose.time_s, 9), h[0:3], h[3], h[4], h[5], h[6], h[7:10],
+        h[10:13], _track_dicts(ids, h, _HEAD),
     )  # fmt: skip
 
 

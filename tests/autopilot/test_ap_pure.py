@@ -70,6 +70,15 @@ def test_non_finite_or_malformed_acceleration_is_refused(bad: list[float]) -> No
         bound_acceleration_ned_m_s2(bad, AccelLimits())
 
 
+@pytest.mark.parametrize("limit", [0.0, -1.0, math.nan, math.inf, 100.5, 1e200])
+def test_acceleration_limits_must_be_positive_and_sane(limit: float) -> None:
+    # (1e200: the squares of a command clipped to it overflowed, and the norm bound scaled a
+    # large command to zero)
+    with pytest.raises(LocalUsageError, match="at most 100"):
+        AccelLimits(6.0, 6.0, limit, 6.0)
+    assert AccelLimits(100.0, 100.0, 100.0, 100.0).norm_max_m_s2 == 100.0
+
+
 @given(st.lists(st.floats(-1e6, 1e6), min_size=3, max_size=3))
 def test_bounded_acceleration_never_exceeds_limits(a: list[float]) -> None:
     lim = AccelLimits(3.0, 4.0, 2.0, 4.5)

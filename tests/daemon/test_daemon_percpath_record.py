@@ -121,3 +121,17 @@ def test_record_values_and_their_fallbacks() -> None:
     # a near tie: declined by the kernel, rounded on its own
     tie = _decision([1.00000000050, 1.5, 0.0], (0.0, 0.0, 0.0), [None] * 4, None, ())
     assert ScanPipeline.record(tie)["scan_s"] == round(1.00000000050, 9)
+
+
+def test_a_month_of_uptime_keeps_the_one_pass_form() -> None:
+    # The stamps are rounded by round() itself: scaled by 1e9, a stamp past ~26 days of the
+    # monotonic clock is beyond the kernel's exactness margin, and the whole record used to take
+    # the per-value form from then on (correct, at the old cost).
+    month_s = 30 * 86400.0 + 0.123456789012
+    pose = _pose(month_s - 0.01, np.array([1.0, 2.0, -3.0]), np.array([0.1, 0.2, 0.3]))
+    d = _decision([month_s, month_s + 0.001, 0.0], (0.5, -0.25, 0.0), [1.0, 2.0, 3.0, 4.0],
+                  pose, _stacked([[1.0, 2.0, 3.0, 0.5, 0.25, 0.125, 0.3]]))  # fmt: skip
+    got = _record_values(d)
+    assert got is not None
+    assert _json(got) == _json(_record_values_per_value(d))
+    assert got[0] == round(month_s, 9) and got[2] == round(month_s - 0.01, 9)
