@@ -9,6 +9,7 @@ import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from operator import attrgetter
 from typing import TypeVar
 
 import numpy as np
@@ -96,8 +97,8 @@ class PosesAt:
     ok: NDArray[np.bool_]  # (N,) False where the history does not cover the time
 
 
-def _time(sample: PoseSample) -> float:
-    return sample.time_s
+# (a C-level key for bisect: a Python function call per probe costs more than the probe)
+_time = attrgetter("time_s")
 
 
 def interpolate_poses(
@@ -307,15 +308,17 @@ def position_velocity_at(
         return np.zeros(3), np.zeros(3), False
     hi = min(max(bisect.bisect_right(samples, time_s, key=_time), 1), n - 1) if n > 1 else 0
     lo = max(hi - 1, 0)
-    # rows: time, position (3), velocity (3), attitude (3)
-    r_lo, r_hi = _sample_row(samples[lo]), _sample_row(samples[hi])
-    dt = r_hi[0] - r_lo[0]
-    w = min(max((time_s - r_lo[0]) / dt, 0.0), 1.0) if dt > 0 else 0.0
-    p = [a + w * (b - a) for a, b in zip(r_lo[1:4], r_hi[1:4], strict=True)]
-    v = [a + w * (b - a) for a, b in zip(r_lo[4:7], r_hi[4:7], strict=True)]
-    r_last = _sample_row(samples[-1])
-    beyond = max(time_s - r_last[0], 0.0)
+    # rows: time, position (3), velocity (3), attitude (3); the components written out (a
+    # comprehension over zips costs more than the arithmetic, once per snapshot)
+    t_lo, pn0, pe0, pd0, vn0, ve0, vd0 = _sample_row(samples[lo])[:7]
+    t_hi, pn1, pe1, pd1, vn1, ve1, vd1 = _sample_row(samples[hi])[:7]
+    dt = t_hi - t_lo
+    w = min(max((time_s - t_lo) / dt, 0.0), 1.0) if dt > 0 else 0.0
+    pn, pe, pd = pn0 + w * (pn1 - pn0), pe0 + w * (pe1 - pe0), pd0 + w * (pd1 - pd0)
+    v = (vn0 + w * (vn1 - vn0), ve0 + w * (ve1 - ve0), vd0 + w * (vd1 - vd0))
+    t_last, _, _, _, vn, ve, vd = _sample_row(samples[-1])[:7]
+    beyond = max(time_s - t_last, 0.0)
     if beyond > 0:
-        p = [a + beyond * b for a, b in zip(p, r_last[4:7], strict=True)]
+        pn, pe, pd = pn + beyond * vn, pe + beyond * ve, pd + beyond * vd
     ok = time_s >= samples[0].time_s - 1e-9 and beyond <= max_extrapolation_s
-    return np.array(p), np.array(v), ok
+    return np.array((pn, pe, pd)), np.array(v), ok
