@@ -26,15 +26,16 @@ import math
 import os
 import re
 import struct
-from array import array
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
+from numpy.typing import NDArray
 
 from companion.errors import RecordingError
+from companion.jit import kernel
 from companion.recording import topics
 from companion.types import PoseSample
 
@@ -177,7 +178,142 @@ def pose_from_json(data: bytes) -> PoseSample:
     return PoseSample(v[0], pv[0:3], pv[3:6], v[7], v[8], v[9])  # positional: cheaper
 
 
-_RAW_DECODE = json.JSONDecoder().raw_decode  # json.loads' settings, at a given position
+# The literal pieces of :func:`pose_json`'s layout around its ten numbers, as one byte array and
+# each piece's end in it (what _pose_numbers_kernel matches a payload against).
+_POSE_PIECES = [piece.encode() for piece in _POSE_JSON.split("%r")]
+_PIECE_BYTES = np.frombuffer(b"".join(_POSE_PIECES), np.uint8)
+_PIECE_ENDS = np.cumsum([len(piece) for piece in _POSE_PIECES]).astype(np.int64)
+
+
+# 10**0 .. 10**22: every one exact in float64 (5**22 < 2**53), from exact integers
+_EXACT_POWERS_OF_TEN = np.array([float(10**i) for i in range(23)])
+
+
+@kernel(
+    "int64(Array(uint8, 1, 'C', readonly=True), int64[:], Array(uint8, 1, 'C', readonly=True), "
+    "int64[:], float64[:], float64[:], boolean[:], uint8[:], boolean[:])"
+)
+def _pose_numbers_kernel(
+    text: NDArray[np.uint8],
+    ends: NDArray[np.int64],
+    pieces: NDArray[np.uint8],
+    piece_ends: NDArray[np.int64],
+    powers: NDArray[np.float64],
+    values: NDArray[np.float64],
+    exact: NDArray[np.bool_],
+    numbers: NDArray[np.uint8],
+    taken: NDArray[np.bool_],
+) -> int:  # pragma: no cover (compiled; tested against _POSE_RE and float())
+    """Which of the payloads ``text`` holds back to back (payload i ends at ``ends[i]``) have
+    exactly :func:`pose_json`'s layout: the literal ``pieces`` (piece j ends at
+    ``piece_ends[j]``) with a JSON number between each two, one with a fraction or an exponent
+    (``_NUM``: what the JSON decoder reads as a float). ``taken[i]`` says so.
+
+    The numbers of the taken payloads, in order, go into ``values``. One whose digits make an
+    integer M <= 2**53 and whose decimal exponent E is within +-22 is M * 10**E or M / 10**-E
+    (``powers``): one IEEE operation on two exact operands, so the correctly rounded value of
+    the decimal, which is what ``float`` returns (Clinger's fast path); ``exact`` marks those.
+    Every other number is copied into ``numbers``, each followed by a space, for ``float``
+    (np.fromstring) to read; returns the bytes written (never more than ``text`` holds: a
+    piece follows every number)."""
+    n_out = 0
+    n_values = 0
+    start = 0
+    n_pieces = piece_ends.shape[0]
+    for i in range(ends.shape[0]):
+        end = ends[i]
+        pos = start
+        mark_out, mark_values = n_out, n_values
+        good = True
+        p0 = 0
+        for j in range(n_pieces):
+            size = piece_ends[j] - p0
+            if end - pos < size:
+                good = False
+                break
+            for q in range(size):
+                if text[pos + q] != pieces[p0 + q]:
+                    good = False
+                    break
+            if not good:
+                break
+            pos += size
+            p0 = piece_ends[j]
+            if j == n_pieces - 1:
+                break
+            # -?(0|[1-9][0-9]*)(\.[0-9]+([eE][-+]?[0-9]+)?|[eE][-+]?[0-9]+), and its value
+            first = pos
+            negative = pos < end and text[pos] == 45  # -
+            if negative:
+                pos += 1
+            if pos >= end or not 48 <= text[pos] <= 57:
+                good = False
+                break
+            mantissa = 0
+            significant = 0  # digits from the first non-zero one (18 kept at most: int64)
+            shift = 0  # fraction digits
+            if text[pos] == 48:  # a leading 0 stands alone
+                pos += 1
+            else:
+                while pos < end and 48 <= text[pos] <= 57:
+                    if significant < 18:
+                        mantissa = mantissa * 10 + (text[pos] - 48)
+                    significant += 1
+                    pos += 1
+            fraction_or_exponent = False
+            if pos < end and text[pos] == 46:  # .
+                pos += 1
+                digits = pos
+                while pos < end and 48 <= text[pos] <= 57:
+                    if significant < 18:
+                        mantissa = mantissa * 10 + (text[pos] - 48)
+                        shift += 1
+                    if mantissa:
+                        significant += 1
+                    pos += 1
+                if pos == digits:
+                    good = False
+                    break
+                fraction_or_exponent = True
+            exponent = 0
+            if pos < end and (text[pos] == 69 or text[pos] == 101):  # E e
+                pos += 1
+                exponent_negative = pos < end and text[pos] == 45
+                if pos < end and (text[pos] == 43 or text[pos] == 45):  # + -
+                    pos += 1
+                digits = pos
+                while pos < end and 48 <= text[pos] <= 57:
+                    if exponent < 100000:
+                        exponent = exponent * 10 + (text[pos] - 48)
+                    pos += 1
+                if pos == digits:
+                    good = False
+                    break
+                if exponent_negative:
+                    exponent = -exponent
+                fraction_or_exponent = True
+            if not fraction_or_exponent:
+                good = False
+                break
+            e10 = exponent - shift
+            if significant < 18 and mantissa <= 9007199254740992 and -22 <= e10 <= 22:  # 2**53
+                v = float(mantissa) * powers[e10] if e10 >= 0 else float(mantissa) / powers[-e10]
+                values[n_values] = -v if negative else v
+                exact[n_values] = True
+            else:
+                exact[n_values] = False
+                for q in range(first, pos):
+                    numbers[n_out] = text[q]
+                    n_out += 1
+                numbers[n_out] = 32  # space
+                n_out += 1
+            n_values += 1
+        good = good and pos == end
+        taken[i] = good
+        if not good:
+            n_out, n_values = mark_out, mark_values
+        start = end
+    return n_out
 
 
 def poses_from_json(payloads: Sequence[bytes]) -> list[PoseSample | None]:
@@ -186,43 +322,39 @@ def poses_from_json(payloads: Sequence[bytes]) -> list[PoseSample | None]:
     :func:`pose_from_json` on that one: it reads any layout, and raises where it is malformed,
     so the error comes where the payload is used).
 
-    The payloads are joined into one JSON text and each is decoded at its offset
-    (``raw_decode``: the JSON decoder's own grammar and float reading, json.loads' result); a
-    payload is taken only when its value ends exactly at its last byte and is an object with the
-    six fields, four numbers and two lists of three. ``array('d')`` takes the numbers (floats,
-    and integers and booleans as float() and numpy read them) and refuses anything else
-    (strings, null, nested lists: what :func:`pose_from_record` reads its own ways). The ten
-    numbers of every taken payload go into one array; the samples' vectors are views of its
-    rows (one allocation a batch instead of one a sample)."""
-    out: list[PoseSample | None] = [None] * len(payloads)
-    joined = b",".join(payloads)
-    if not joined.isascii():  # byte offsets are character offsets (and UTF-8 = ASCII) only so
+    A payload is taken when it has exactly :func:`pose_json`'s layout (what every selfprotect
+    recording holds): one compiled pass over all of them checks the layout and JSON's number
+    grammar and gathers the numbers; ``np.fromstring`` then reads them all at once with
+    ``PyOS_string_to_double``, the function ``float`` (and so the JSON decoder) reads a number
+    with: the same values. The ten numbers of every taken payload are one row of one array; the
+    samples' vectors are views of its rows (one allocation a batch instead of one a sample)."""
+    k = len(payloads)
+    out: list[PoseSample | None] = [None] * k
+    if not k:
         return out
-    text = joined.decode("ascii")
-    values = array("d")
-    taken: list[int] = []
-    pos = 0
-    for i, p in enumerate(payloads):
-        end = pos + len(p)
-        try:
-            # (a value that is not an object fails at the first field, a field of another
-            # type in array('d') or at len())
-            obj, stop = _RAW_DECODE(text, pos)
-            position, velocity = obj["position_ned_m"], obj["velocity_ned_m_s"]
-            if stop == end and len(position) == 3 and len(velocity) == 3:
-                row = [obj["time_s"], *position, *velocity]
-                row += (obj["roll_rad"], obj["pitch_rad"], obj["yaw_rad"])
-                values += array("d", row)  # built whole first: a refused row adds nothing
-                taken.append(i)
-        except (ValueError, KeyError, TypeError, OverflowError, RecursionError):
-            pass  # not taken: pose_from_json reads it (or raises) at its turn
-        pos = end + 1
-    if not taken:
+    text = np.frombuffer(b"".join(payloads), np.uint8)
+    ends = np.cumsum(np.fromiter(map(len, payloads), np.int64, k))
+    values = np.empty(10 * k, np.float64)
+    exact = np.empty(10 * k, np.bool_)
+    numbers = np.empty(text.shape[0], np.uint8)
+    taken = np.empty(k, np.bool_)
+    size = _pose_numbers_kernel(
+        text, ends, _PIECE_BYTES, _PIECE_ENDS, _EXACT_POWERS_OF_TEN, values, exact, numbers, taken
+    )
+    idx = np.flatnonzero(taken).tolist()
+    if not idx:
         return out
-    rows = np.frombuffer(values, np.float64).reshape(-1, 10).copy()
+    values, exact = values[: 10 * len(idx)], exact[: 10 * len(idx)]
+    rest = np.flatnonzero(~exact)
+    if rest.shape[0]:  # (np.fromstring of nothing but spaces is not empty: only called so)
+        read = np.fromstring(numbers[:size].tobytes(), np.float64, sep=" ")
+        if read.shape[0] != rest.shape[0]:  # cannot happen (each was written for it)
+            return [None] * k
+        values[rest] = read
+    rows = values.reshape(-1, 10)
     t, roll, pitch, yaw = rows[:, [0, 7, 8, 9]].T.tolist()
     samples = map(PoseSample, t, list(rows[:, 1:4]), list(rows[:, 4:7]), roll, pitch, yaw)
-    for i, sample in zip(taken, samples, strict=True):
+    for i, sample in zip(idx, samples, strict=True):
         out[i] = sample
     return out
 

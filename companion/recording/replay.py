@@ -27,12 +27,18 @@ their turn (one tight pass instead of one call between the stages for each; the 
 one by one: :func:`~companion.recording.recorder.poses_from_json`,
 :meth:`~drivers.encoder.frame.EncoderDecoder.decode_rows`); what is fed to the stages, and
 when, is unchanged. A payload the batch cannot read is decoded at its turn, so its error, if
-any, is raised where it was before.
+any, is raised where it was before. The scanner chunks are read ahead the same way: a chunk
+that is one whole reply frame with a good CRC (what a live reader records) becomes its scan in
+the batch (:meth:`drivers.lms2xx.codec.Lms2xxCodec.whole_frames`,
+:func:`drivers.lms2xx.replies.frames_measured_scans`), and is used at its turn when the codec
+would have taken it whole then (no bytes held, the same measuring mode); any other chunk goes
+through the codec at its turn, as before (see :class:`_ScannerDecoder`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import logging
 import math
@@ -71,8 +77,8 @@ from companion.types import PoseSample
 from drivers.encoder.frame import EncoderDecoder, EncoderFrameFormat
 from drivers.encoder.history import TiltHistory, TiltHistoryConfig
 from drivers.lms2xx.codec import Lms2xxCodec, Telegram
-from drivers.lms2xx.constants import RPL_MEASURED
-from drivers.lms2xx.replies import measured_scan
+from drivers.lms2xx.constants import HEADER_BYTES, MEASURING_MODE_DEFAULT, RPL_MEASURED
+from drivers.lms2xx.replies import frames_measured_scans, measured_scan
 from drivers.lms2xx.scan import Scan
 
 log = logging.getLogger(__name__)
@@ -96,17 +102,28 @@ def _in_batches(items: list[X], decode: Callable[[list[X]], list[Y]]) -> Iterato
 
 
 _UNREAD: Any = object()  # a payload _json_objects could not read
+_RAW_DECODE = json.JSONDecoder().raw_decode  # json.loads' own settings, without its wrapper
 
 
 def _json_objects(msgs: list[RecordedMessage]) -> list[Any]:
     """Each message's JSON (decisions: ~1 kB each with ten tracks), decoded in one tight loop
-    ahead of use rather than one at a time between the stages; _UNREAD where it fails."""
+    ahead of use rather than one at a time between the stages; _UNREAD where it is not one
+    JSON object from its first byte to its last (then :meth:`RecordedMessage.json` reads it, or
+    raises, at its turn). Such a payload is what that method reads as its UTF-8 text's one
+    value, with no whitespace around it to skip: the same object, read by the decoder's
+    ``raw_decode`` without ``decode``'s two whitespace matches."""
     out: list[Any] = []
     for m in msgs:
+        data = m.data
         try:
-            out.append(m.json())
+            if data[:1] == b"{":
+                text = data.decode("utf-8", "surrogatepass")
+                obj, end = _RAW_DECODE(text)
+                out.append(obj if end == len(text) else _UNREAD)
+                continue
         except Exception:  # JSONDecodeError, UnicodeDecodeError, ...: raised again at its turn
-            out.append(_UNREAD)
+            pass
+        out.append(_UNREAD)
     return out
 
 
@@ -194,14 +211,67 @@ def config_from_recording(metadata: dict[str, dict[str, str]]) -> Config:
 
 
 class _ScannerDecoder:
-    """Recorded scanner bytes -> scans, through the driver's codec and reply decoder."""
+    """Recorded scanner bytes -> scans, through the driver's codec and reply decoder.
+
+    The recorded chunks are read ahead a batch at a time (:meth:`read_ahead`): those of one
+    length that are each one whole reply frame with a good CRC (a live reader hands the
+    telegrams over whole) become scans together (:meth:`Lms2xxCodec.whole_frames`,
+    :func:`frames_measured_scans`: the same scans, each stamped with its chunk's time). At its
+    turn such a chunk's scan is used when the codec holds no bytes of an earlier chunk (then
+    :meth:`Lms2xxCodec.feed` would take it whole: :meth:`Lms2xxCodec.take_whole_frame` makes
+    the same state change) and the measuring mode is still the one it was decoded with; any
+    other chunk goes through the codec and :func:`measured_scan` at its turn, as before."""
 
     def __init__(self) -> None:
         self.codec = Lms2xxCodec(role="host")
         self.measuring_mode: int | None = None
         self.pending: deque[Scan] = deque(maxlen=256)
+        # (chunk, its time, the measuring mode, its scan) of each chunk read ahead, or None
+        self._ahead: Iterator[tuple[bytes, float, int, Scan] | None] = iter(())
+
+    def _mode(self) -> int:
+        return MEASURING_MODE_DEFAULT if self.measuring_mode is None else self.measuring_mode
+
+    def read_ahead(self, chunks: list[RecordedMessage]) -> None:
+        """The chunks :meth:`feed` will be given, in that order (this scanner's /rx)."""
+        self._ahead = _in_batches(chunks, self._scans_ahead)
+
+    def _scans_ahead(
+        self, chunks: list[RecordedMessage]
+    ) -> list[tuple[bytes, float, int, Scan] | None]:
+        """The scans of the chunks that are whole B0h frames, decoded with the measuring mode
+        of now (the events before the batch's first chunk are in), by chunk length."""
+        out: list[tuple[bytes, float, int, Scan] | None] = [None] * len(chunks)
+        mode = self._mode()
+        by_length: dict[int, list[int]] = {}
+        for i, m in enumerate(chunks):
+            by_length.setdefault(len(m.data), []).append(i)
+        for size, where in by_length.items():
+            if size <= HEADER_BYTES:
+                continue
+            frames = np.frombuffer(b"".join(chunks[i].data for i in where), np.uint8)
+            frames = frames.reshape(len(where), size)
+            whole = np.flatnonzero(self.codec.whole_frames(frames)).tolist()
+            if not whole:
+                continue
+            taken = [where[j] for j in whole]
+            times = [chunks[i].time_s for i in taken]
+            scans = frames_measured_scans(frames[whole], times, mode)
+            for i, scan in zip(taken, scans, strict=True):
+                if scan is not None:
+                    out[i] = (chunks[i].data, chunks[i].time_s, mode, scan)
+        return out
 
     def feed(self, data: bytes, t: float) -> list[Scan]:
+        ahead = next(self._ahead, None)
+        if (
+            ahead is not None
+            and ahead[0] is data
+            and ahead[1] == t
+            and ahead[2] == self._mode()
+            and self.codec.take_whole_frame(len(data))
+        ):
+            return [ahead[3]]
         out: list[Scan] = []
         for event in self.codec.feed(data):
             if not isinstance(event, Telegram) or event.command != RPL_MEASURED:
@@ -331,7 +401,24 @@ class Replayer:
         return merged
 
     def run(self, *, speed: float | None = None) -> ReplayResult:
-        """Replay everything; ``speed`` paces it (x real time), None as fast as it goes."""
+        """Replay everything; ``speed`` paces it (x real time), None as fast as it goes.
+
+        What exists when it starts (the recording's messages, the stages, the modules) stays
+        alive throughout, so it is frozen out of the cyclic garbage collector's way for the
+        replay (gc.freeze): a full collection would walk all of it again (~50 ms with a
+        recording of a few thousand messages: a tenth of a millisecond a scan of a short
+        replay) for nothing to collect. Unfrozen at the end; left alone when the caller has
+        frozen objects itself."""
+        freeze = gc.isenabled() and gc.get_freeze_count() == 0
+        if freeze:
+            gc.freeze()
+        try:
+            return self._run(speed)
+        finally:
+            if freeze:
+                gc.unfreeze()
+
+    def _run(self, speed: float | None) -> ReplayResult:
         result = ReplayResult(
             complete_file=self.recording.complete, poses_recorded=self._recorded_poses is not None
         )
@@ -358,6 +445,10 @@ class Replayer:
             [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_ENCODER],
             self._tilts,
         )
+        for scanner in self._scanners.values():
+            scanner.read_ahead(
+                [m for m, kind in zip(msgs, kinds, strict=True) if kind[2] is scanner]
+            )
         last_mode: str | None = None
         session = self.link.session
         poses = self._recorded_poses

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.errors import LocalUsageError
 
@@ -40,7 +41,7 @@ from .constants import (
     REPLY_FLAG,
     STX,
 )
-from .crc import crc16_lms, crc16_lms_array
+from .crc import crc16_lms, crc16_lms_array, crc16_lms_rows
 
 Role = Literal["host", "sensor"]
 
@@ -249,6 +250,38 @@ class Lms2xxCodec:
             self._quiet = max(0, self._quiet - pos)
         self._awaiting = max(1, awaiting)
         return events
+
+    def whole_frames(self, chunks: NDArray[np.uint8]) -> NDArray[np.bool_]:
+        """Which rows of ``chunks`` (chunks of one length, e.g. a recording's, read ahead) are
+        each exactly one frame of this role's direction with a good CRC: those :meth:`feed`
+        takes whole, when nothing is held, as one Telegram (its common case; the same header
+        checks). Pure: the codec's state is neither read nor changed."""
+        k, n = chunks.shape
+        length = n - FRAME_OVERHEAD_BYTES
+        if n <= HEADER_BYTES or not self._min_len <= length <= MAX_LEN_FIELD:
+            return np.zeros(k, np.bool_)
+        ok: NDArray[np.bool_] = (
+            (chunks[:, 0] == STX)
+            & ((chunks[:, 1] >= REPLY_FLAG) == self._host)
+            & ((chunks[:, 2] | (chunks[:, 3].astype(np.int64) << 8)) == length)
+            & ((chunks[:, 4] >= REPLY_FLAG) == self._host)
+        )
+        crc = crc16_lms_rows(chunks[:, : n - 2])
+        ok &= crc == (chunks[:, n - 2] | (chunks[:, n - 1].astype(np.int64) << 8))
+        return ok
+
+    def take_whole_frame(self, n: int) -> bool:
+        """:meth:`feed` of an ``n``-byte chunk that :meth:`whole_frames` accepted, without
+        checking it again or building its Telegram (the caller has decoded it already): the
+        same state change and count, when nothing is held. False, nothing done, when bytes of
+        an earlier chunk are held: feed the chunk then (the general path judges it)."""
+        if self._buf:
+            return False
+        self.stats.telegrams += 1
+        self._base += n
+        self._quiet = max(0, self._quiet - n)
+        self._awaiting = 1
+        return True
 
     # -- internals ---------------------------------------------------------------------------
     def _awaiting_frame(self, end: int, n: int) -> int:

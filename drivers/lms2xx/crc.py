@@ -59,3 +59,28 @@ def crc16_lms_array(frame: NDArray[np.uint8]) -> int:
 def crc16_lms(data: bytes | bytearray | memoryview) -> int:
     """The CRC of a whole frame without its two CRC bytes (STX through the last data byte)."""
     return crc16_lms_array(np.frombuffer(data, dtype=np.uint8))
+
+
+@kernel("void(Array(uint8, 2, 'A', readonly=True), int64[:])")
+def _crc16_lms_rows_kernel(frames: Any, out: Any) -> None:  # pragma: no cover (compiled)
+    """The CRC of each row of ``frames`` into ``out`` (the loop of _crc16_lms_kernel per row)."""
+    for r in range(frames.shape[0]):
+        crc = 0
+        prev = 0
+        for i in range(frames.shape[1]):
+            b = frames[r, i]
+            if crc & 0x8000:  # noqa: SIM108 (the listing's shape, as above)
+                crc = ((crc & 0x7FFF) << 1) ^ _POLY
+            else:
+                crc = (crc << 1) & 0xFFFF
+            crc ^= b | (prev << 8)
+            prev = b
+        out[r] = crc
+
+
+def crc16_lms_rows(frames: NDArray[np.uint8]) -> NDArray[np.int64]:
+    """The CRC of each row of a 2-D uint8 array (frames of one length without their CRC bytes,
+    e.g. a recording's, checked together in one call)."""
+    out = np.empty(frames.shape[0], np.int64)
+    _crc16_lms_rows_kernel(np.asarray(frames, dtype=np.uint8), out)
+    return out

@@ -9,6 +9,7 @@ reply from plain values for the mock LMS291.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import assert_never
 
 import numpy as np
@@ -41,6 +42,7 @@ from .constants import (
     UNIT_TO_CODE,
 )
 from .lms_config import LmsConfig
+from .measured import decode_range_words, default_angles_rad
 from .reply_types import (
     ConfigReply,
     ConfigWriteReply,
@@ -82,10 +84,13 @@ __all__ = [
     "encode_status_reply",
     "encode_type_reply",
     "encode_variant_reply",
+    "frames_measured_scans",
     "measured_scan",
 ]
 
 _U16 = np.dtype("<u2")
+# a B0h reply frame's bytes besides its data: STX ADDR LEN LEN CMD ... STATUS CRC CRC
+_MEASURED_FRAME_OVERHEAD = 8
 
 
 # -- decoding --------------------------------------------------------------------------------------
@@ -124,6 +129,73 @@ def measured_scan(
             f"{t.command:02X}h{'' if t.status is not None else ' without a status byte'}"
         )
     return measured_to_scan(*_measured_fields(t.data), t.status, received_s, measuring_mode)
+
+
+def frames_measured_scans(
+    frames: NDArray[np.uint8],
+    received_s: Sequence[float],
+    measuring_mode: int = MEASURING_MODE_DEFAULT,
+) -> list[Scan | None]:
+    """:func:`measured_scan` of the reply telegram in each row of ``frames`` (whole reply frames
+    of one length with a good CRC: :meth:`Lms2xxCodec.whole_frames`), received at
+    ``received_s[i]``, for many at once (a recording's, read ahead): the same scans, their
+    ranges decoded in one call (each scan's arrays are rows of one array). None for a row that
+    is not a B0h reply, that :func:`measured_scan` would refuse (call it on that telegram: its
+    error), or whose value count or unit differs from the first B0h row's."""
+    k, size = frames.shape
+    out: list[Scan | None] = [None] * k
+    data_bytes = size - _MEASURED_FRAME_OVERHEAD  # the B0h data: count word, values, indices
+    if data_bytes < 2:
+        return out
+    count = frames[:, 5].astype(np.int64) | (frames[:, 6].astype(np.int64) << 8)
+    n = count & COUNT_N_MASK
+    extra = data_bytes - 2 - 2 * n
+    unit_code = count >> COUNT_UNIT_SHIFT
+    ok = (frames[:, 4] == RPL_MEASURED) & ((extra == 0) | (extra == 2))
+    ok &= np.isin(unit_code, list(UNIT_CODES))
+    idx = np.flatnonzero(ok)
+    if not idx.size:
+        return out
+    first = idx[0]
+    idx = idx[(n[idx] == n[first]) & (unit_code[idx] == unit_code[first])]
+    n_values, unit = int(n[first]), UNIT_CODES[int(unit_code[first])]
+    words = np.ascontiguousarray(frames[idx, 7 : 7 + 2 * n_values]).view(_U16).reshape(-1)
+    try:
+        range_m, codes = decode_range_words(words, unit=unit, measuring_mode=measuring_mode)
+    except LocalUsageError:  # a measuring mode the decoder does not know: measured_scan says so
+        return out
+    range_m = range_m.reshape(idx.size, n_values)
+    codes = codes.reshape(idx.size, n_values)
+    status = frames[idx, size - 3].tolist()
+    if extra[first]:  # the real-time indices (every taken row has them, or none does)
+        scan_index, telegram_index = frames[idx, size - 5].tolist(), frames[idx, size - 4].tolist()
+    else:
+        scan_index = telegram_index = [None] * idx.size
+    angles: dict[int, NDArray[np.float64]] = {}  # by count word (it fixes the variant)
+    for j, (i, c) in enumerate(zip(idx.tolist(), count[idx].tolist(), strict=True)):
+        partial_scan = (c >> COUNT_PARTIAL_SHIFT) & COUNT_PARTIAL_MASK
+        interlaced = bool(c & COUNT_INTERLACED_BIT)
+        angles_rad = angles.get(c)
+        if angles_rad is None:
+            try:
+                angles_rad = angles[c] = default_angles_rad(
+                    n_values, partial_scan=partial_scan, interlaced=interlaced
+                )
+            except RemoteProtocolError:  # a count no variant sends
+                continue
+        out[i] = Scan(
+            range_m[j],
+            codes[j],
+            angles_rad,
+            unit,
+            status[j],
+            received_s[i],
+            partial_scan,
+            interlaced,
+            scan_index[j],
+            telegram_index[j],
+        )
+    return out
 
 
 def _measured_fields(

@@ -84,12 +84,16 @@ _BAD = [
 ]
 
 
-def test_other_layouts_are_read_as_json_reads_them() -> None:
+def test_other_layouts_are_left_to_pose_from_json() -> None:
+    # valid JSON in another layout than pose_json's (which every selfprotect recording holds):
+    # declined by the batch, read by pose_from_json at its turn as json reads it
     good = [_payload([float(i)] * 10) for i in range(3)]
-    _check(_ODD + good)
-    got = poses_from_json(_ODD)
-    assert got[0] is not None and got[0].roll_rad == 0.0 and got[0].yaw_rad == 1.0
-    assert got[2] is not None and np.isnan(got[2].position_ned_m[1])
+    got = _check(_ODD + good)
+    assert got[: len(_ODD)] == [None] * len(_ODD)
+    assert all(s is not None for s in got[len(_ODD) :])
+    first = pose_from_json(_ODD[0])
+    assert first.roll_rad == 0.0 and first.yaw_rad == 1.0
+    assert np.isnan(pose_from_json(_ODD[2]).position_ned_m[1])
 
 
 @pytest.mark.parametrize("bad", range(len(_BAD)))
@@ -98,9 +102,7 @@ def test_malformed_payloads_are_declined_and_the_others_kept(bad: int) -> None:
     payloads = [*good[:2], _BAD[bad], *good[2:]]
     got = _check(payloads)
     assert got[2] is None  # pose_from_json decides: it reads or raises
-    assert all(got[i] is not None for i in (0, 1, 3, 4)) or not payloads[2].isascii()
-    if bad == len(_BAD) - 2:  # non-ASCII anywhere: the whole batch goes one by one
-        assert all(s is None for s in got)
+    assert all(got[i] is not None for i in (0, 1, 3, 4))  # (a non-ASCII one too)
 
 
 def test_declined_payloads_are_pose_from_jsons_to_read_or_refuse() -> None:
