@@ -407,15 +407,21 @@ class Replayer:
         alive throughout, so it is frozen out of the cyclic garbage collector's way for the
         replay (gc.freeze): a full collection would walk all of it again (~50 ms with a
         recording of a few thousand messages: a tenth of a millisecond a scan of a short
-        replay) for nothing to collect. Unfrozen at the end; left alone when the caller has
-        frozen objects itself."""
-        freeze = gc.isenabled() and gc.get_freeze_count() == 0
+        replay) for nothing to collect. Garbage that exists when it starts is then collected
+        only after the replay: so a paced replay (``speed``), which may last minutes and gains
+        nothing from it, does not freeze. Unfrozen at the end, unless the frozen objects grew
+        in number meanwhile (an ``on_decision`` callback or another thread froze: theirs stay
+        frozen, and ours with them; frozen objects that die leave the count); left alone when
+        the caller has frozen objects itself."""
+        freeze = speed is None and gc.isenabled() and gc.get_freeze_count() == 0
+        frozen = 0
         if freeze:
             gc.freeze()
+            frozen = gc.get_freeze_count()
         try:
             return self._run(speed)
         finally:
-            if freeze:
+            if freeze and gc.get_freeze_count() <= frozen:
                 gc.unfreeze()
 
     def _run(self, speed: float | None) -> ReplayResult:
