@@ -18,7 +18,7 @@
 3. Replay: the latency run's recording (ten tracks, 75 scans/s) through the same code, simulated
    seconds per wall second. Target >= 100x. (``bench replay`` gives it for every shipped scenario.)
 4. ``sim --fast`` on the default head-on scenario with its recording, as the CLI flies it (and
-   without the recorder, for comparison). Target >= 20x.
+   without the recorder, for comparison): the median of three flights. Target >= 20x.
 Each figure prints PASS or FAIL against its target.
 """
 
@@ -101,6 +101,7 @@ def _scanner_endpoint(endpoints: list[dict[str, Any]]) -> dict[str, str]:
 
 LATENCY_SAMPLES = 1000
 LATENCY_MAX_S = 35.0
+FAST_RUNS = 3  # sim --fast flights timed (the median is judged)
 
 
 STAGES = ("wait", "prep", "perception", "solver", "send", "record", "after")
@@ -366,14 +367,20 @@ def main() -> None:
         )
         # as `selfprotect sim --fast` flies it: recording on (every run records); and without
         # the recorder, to show what the recording costs
+        # (three flights each, the median judged: one flight is half a second, and a neighbour
+        # on the other vCPU moves a single figure by a third)
         head_on = load_scenario("head_on")
-        bare = fly_fast(FastRun(head_on, protect=True))
-        fast = fly_fast(FastRun(head_on, protect=True, record_file=work / "fast.mcap"))
+        bare = sorted(fly_fast(FastRun(head_on, protect=True)).speed_x for _ in range(FAST_RUNS))
+        fast = sorted(
+            fly_fast(FastRun(head_on, protect=True, record_file=work / f"fast{i}.mcap")).speed_x
+            for i in range(FAST_RUNS)
+        )
+        mid = fast[FAST_RUNS // 2]
         print(
-            f"sim --fast head_on: {fast.sim_s:.1f} s simulated in {fast.wall_s:.2f} s = "
-            f"{fast.speed_x:.1f}x real time with the recording, as `selfprotect sim --fast` "
-            f"runs (target >= 20x): {_verdict(fast.speed_x >= 20)}; without the recorder "
-            f"{bare.speed_x:.1f}x"
+            f"sim --fast head_on: {head_on.duration_s:.1f} s simulated at {mid:.1f}x real time "
+            f"with the recording, as `selfprotect sim --fast` runs (median of {FAST_RUNS}: "
+            f"{fast[0]:.1f}-{fast[-1]:.1f}x; target >= 20x): {_verdict(mid >= 20)}; without the "
+            f"recorder {bare[FAST_RUNS // 2]:.1f}x"
         )
         print(
             json.dumps(
