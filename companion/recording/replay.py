@@ -409,19 +409,17 @@ class Replayer:
         recording of a few thousand messages: a tenth of a millisecond a scan of a short
         replay) for nothing to collect. Garbage that exists when it starts is then collected
         only after the replay: so a paced replay (``speed``), which may last minutes and gains
-        nothing from it, does not freeze. Unfrozen at the end, unless the frozen objects grew
-        in number meanwhile (an ``on_decision`` callback or another thread froze: theirs stay
-        frozen, and ours with them; frozen objects that die leave the count); left alone when
-        the caller has frozen objects itself."""
+        nothing from it, does not freeze. Unfrozen at the end (a freeze made meanwhile, by an
+        ``on_decision`` callback or another thread, is undone with it: telling it apart would
+        take gc.get_freeze_count(), which walks every frozen object); left alone when the
+        caller has frozen objects itself (checked before freezing, when it is cheap)."""
         freeze = speed is None and gc.isenabled() and gc.get_freeze_count() == 0
-        frozen = 0
         if freeze:
             gc.freeze()
-            frozen = gc.get_freeze_count()
         try:
             return self._run(speed)
         finally:
-            if freeze and gc.get_freeze_count() <= frozen:
+            if freeze:
                 gc.unfreeze()
 
     def _run(self, speed: float | None) -> ReplayResult:

@@ -163,15 +163,3 @@ def test_replay_freezes_the_collector_only_while_it_runs_as_fast_as_it_goes(head
     paced = Replayer(head_on, on_decision=lambda new, rec: seen.append(gc.get_freeze_count()))
     assert paced.run(speed=1e9).reproduced  # paced (minutes, at real time): never frozen
     assert max(seen) == 0 and gc.get_freeze_count() == 0
-
-    def freeze_once(new: dict[str, Any], rec: dict[str, Any] | None) -> None:
-        if not seen:
-            seen.append(1)
-            gc.freeze()  # someone else's freeze during the replay: it is not undone
-
-    seen.clear()
-    try:
-        assert Replayer(head_on, on_decision=freeze_once).run().reproduced
-        assert gc.get_freeze_count() > 0
-    finally:
-        gc.unfreeze()
