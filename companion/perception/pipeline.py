@@ -26,7 +26,7 @@ from .segmentation import Measurement, SegmentationConfig, segment_scan
 from .slots import positional_constructor
 from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
 from .timing import BeamTimingModel
-from .tracker import Tracker, TrackerConfig, TrackStatus, _predict_kernel
+from .tracker import _BORN, _ID, _LAST, _RAD, _T, _UPD, Tracker, TrackerConfig, _predict_kernel
 
 F64 = NDArray[np.float64]
 _MEASURED = int(SpecialValue.MEASURED)
@@ -148,6 +148,52 @@ def _estimates_kernel(
         flags[n] = flt[o]
 
 
+@kernel(
+    "void(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], int64[:], float64, "
+    "float64, float64[:], float64[:], float64, float64, float64[:, :], float64[:, :, :], "
+    "float64[:, :], boolean[:, :], int64[:], float64[:, :], int64[:, :])"
+)
+def _snapshot_rows_kernel(
+    X_all: F64,
+    P_all: F64,
+    F: F64,
+    IC: NDArray[np.int64],
+    idx: NDArray[np.int64],
+    now_s: float,
+    q: float,
+    p_veh_ned_m: F64,
+    v_veh_ned_m_s: F64,
+    confident_sigma_m: float,
+    static_speed_m_s: float,
+    Xp: F64,
+    Pp: F64,
+    rel: F64,
+    flags: NDArray[np.bool_],
+    order: NDArray[np.int64],
+    scalars: F64,
+    ints: NDArray[np.int64],
+) -> None:
+    """_estimates_kernel of the tracker's rows ``idx`` (their times from the rows: the
+    tracker's stacked state, tracker._Rows), and their scalars in the same order, nearest
+    first: ``scalars`` (K, 3) [radius m, born_s, last_update_s], ``ints`` (K, 2) [track_id,
+    updates]."""
+    k = idx.shape[0]
+    time_s = np.empty(k)
+    for n in range(k):
+        time_s[n] = F[idx[n], _T]
+    _estimates_kernel(
+        X_all, P_all, idx, time_s, now_s, q, p_veh_ned_m, v_veh_ned_m_s, confident_sigma_m,
+        static_speed_m_s, Xp, Pp, rel, flags, order,
+    )  # fmt: skip
+    for n in range(k):
+        i = idx[order[n]]
+        scalars[n, 0] = F[i, _RAD]
+        scalars[n, 1] = F[i, _BORN]
+        scalars[n, 2] = F[i, _LAST]
+        ints[n, 0] = IC[i, _ID]
+        ints[n, 1] = IC[i, _UPD]
+
+
 _new_snapshot = positional_constructor(PerceptionSnapshot)
 _new_scan_result = positional_constructor(ScanResult)
 
@@ -245,40 +291,39 @@ class Perception:
         )
 
     def _estimates(
-        self, chosen: list[int], now_s: float, p_veh: F64, v_veh: F64
+        self, chosen: Sequence[int] | NDArray[np.int64], now_s: float, p_veh: F64, v_veh: F64
     ) -> StackedTracks | tuple[()]:
         """The tracks ``chosen`` (indices into tracker.tracks) predicted to ``now_s``
-        (_estimates_kernel), nearest first, stacked (their TrackEstimate objects are built
-        only if a reader asks: the daemon's per-scan readers use the rows)."""
+        (_snapshot_rows_kernel on the tracker's stacked rows), nearest first, stacked (their
+        TrackEstimate objects are built only if a reader asks: the daemon's per-scan readers
+        use the rows)."""
         k = len(chosen)
         if k == 0:
             return ()
         tcfg = self.config.tracker
-        tracks = self.tracker.tracks
-        X, P = self.tracker.stacked_state()  # (the tracks' own rows: read, not written)
-        trs = [tracks[i] for i in chosen]
+        rows = self.tracker.rows()  # (read, not written)
         Xp, Pp, rel = np.empty((k, 6)), np.empty((k, 6, 6)), np.empty((k, 6))
         flags, order = np.empty((k, 2), dtype=np.bool_), np.empty(k, dtype=np.int64)
-        # (the chosen rows gathered in the kernel; p_veh, v_veh: position_velocity_at's own
-        # float64 3-vectors)
-        _estimates_kernel(
-            X, P, np.array(chosen, dtype=np.int64),
-            np.array([tr.time_s for tr in trs], dtype=np.float64), float(now_s),
+        scalars, ints = np.empty((k, 3)), np.empty((k, 2), dtype=np.int64)
+        # (p_veh, v_veh: position_velocity_at's own float64 3-vectors)
+        _snapshot_rows_kernel(
+            rows.X, rows.P, rows.F, rows.IC, np.asarray(chosen, dtype=np.int64), float(now_s),
             tcfg.accel_noise_m2_s3, p_veh, v_veh, tcfg.confident_position_sigma_m,
-            tcfg.static_speed_m_s, Xp, Pp, rel, flags, order,
+            tcfg.static_speed_m_s, Xp, Pp, rel, flags, order, scalars, ints,
         )  # fmt: skip
-        # The kernel's rows are nearest first; the tracks' scalars in that order, captured now
-        # (the tracks move on, the snapshot must not).
-        nearest = [trs[n] for n in order.tolist()]
+        # The rows are nearest first; the tracks' scalars in that order, captured now (the
+        # tracks move on, the snapshot must not).
+        radius, born, last = scalars.T.tolist()
+        track_ids, updates = ints.T.tolist()
         return StackedTracks(
-            [tr.track_id for tr in nearest],
+            track_ids,
             Xp,
             rel,
             Pp,
             flags,
-            [tr.radius_m() for tr in nearest],
+            radius,
             now_s,
-            [(tr.born_s, tr.last_update_s, tr.updates) for tr in nearest],
+            list(zip(born, last, updates, strict=True)),
         )
 
     def snapshot(self, now_s: float, poses: Sequence[PoseSample]) -> PerceptionSnapshot:
@@ -298,15 +343,8 @@ class Perception:
         p_veh, v_veh, pose_ok = position_velocity_at(poses, now_s, cfg.pose_timeout_s)
         if not pose_ok:
             reasons.append("no vehicle pose at the snapshot time")
-        coasting = tentative = 0
-        chosen = []
-        for i, tr in enumerate(self.tracker.tracks):
-            if tr.status is TrackStatus.TENTATIVE:
-                tentative += 1
-            elif now_s - tr.last_update_s > tcfg.stale_after_s:
-                coasting += 1
-            else:
-                chosen.append(i)
+        # (tentative, coasting and fresh tracks sorted on the stacked rows)
+        tentative, coasting, chosen = self.tracker.freshness(now_s, tcfg.stale_after_s)
         fresh = self._estimates(chosen, now_s, p_veh, v_veh)
         status = PerceptionStatus.UNKNOWN if reasons else PerceptionStatus.OK
         # Positional, in PerceptionSnapshot's field order (one per scan, without the frozen

@@ -49,10 +49,10 @@ from __future__ import annotations
 import itertools
 import math
 from collections import deque
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from enum import Enum
-from typing import NamedTuple
+from typing import Any, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,7 +60,7 @@ from numpy.typing import NDArray
 from companion.errors import ConfigError
 from companion.jit import kernel
 
-from .assignment import assign
+from .assignment import _shortcut_pairs_kernel, assign
 from .points import ScanPoints
 from .segmentation import (
     ARC_MIN_POINTS,
@@ -453,48 +453,337 @@ def _bands_kernel(
     return int(ti.shape[0])
 
 
-@dataclass(slots=True)
+# The tracks' state as stacked arrays (_Rows): row i is track i. The per-track scalars are
+# columns of F (float64) and IC (int64); kernels index them with these constants.
+_T = 0  # time of x and P (s)
+_BORN = 1  # born_s
+_LAST = 2  # last_update_s
+_RAD = 3  # the radius window's largest cross-section (m)
+_LO = 4  # band_lo_m
+_HI = 5  # band_hi_m
+_TENT = 6  # 1.0 while tentative, 0.0 once confirmed
+_CONF = 7  # confirmed_s (NaN: not confirmed)
+_NF = 8
+_ID = 0  # track_id
+_UPD = 1  # updates
+_OPP = 2  # the M-of-N opportunities, newest in bit 0 (1: seen), the last _OPP_MAX of them
+_NOPP = 3  # how many opportunities the bits hold (at most _OPP_MAX)
+_NI = 4
+_OPP_MAX = 32  # (the deque(maxlen=32) the tracks kept)
+_OPP_MASK = (1 << _OPP_MAX) - 1
+_ROWS_CAPACITY = 16  # rows of a new tracker's arrays (doubled when full)
+_RADII_CAPACITY = 128  # (time, radius) entries of a track's radius window (doubled when full)
+
+
+class _Rows:
+    """Every track's state, row i for track i, the first ``n`` rows live: x (X, (C, 6)), P
+    (C, 6, 6), the scalars (F, IC: the column constants above), the radius window as a ring of
+    (time, radius) entries (RR (C, RC, 2), live from RI[i, 0] to RI[i, 1]) and the height
+    band's two deques (B (C, 2, BC, 2), BI (C, 4): see _bands_kernel). ``version`` changes
+    whenever the live rows' arrays are other objects or x or P was handed a new array
+    (Tracker.stacked_state's views are made again)."""
+
+    __slots__ = ("B", "BI", "F", "IC", "P", "RI", "RR", "X", "n", "version")
+
+    def __init__(self, capacity: int, band_capacity: int, radii_capacity: int) -> None:
+        self.n = 0
+        self.version = 0
+        self.X: F64 = np.zeros((capacity, 6))
+        self.P: F64 = np.zeros((capacity, 6, 6))
+        self.F: F64 = np.zeros((capacity, _NF))
+        self.IC: NDArray[np.int64] = np.zeros((capacity, _NI), dtype=np.int64)
+        self.RR: F64 = np.zeros((capacity, radii_capacity, 2))
+        self.RI: NDArray[np.int64] = np.zeros((capacity, 2), dtype=np.int64)
+        self.B: F64 = np.zeros((capacity, 2, band_capacity, 2))
+        self.BI: NDArray[np.int64] = np.zeros((capacity, 4), dtype=np.int64)
+
+    def add_row(self) -> int:
+        """A new zeroed row at the end (the arrays doubled when full); its index."""
+        n = self.n
+        if n == self.X.shape[0]:
+            for name in self.__slots__[:8]:
+                a = getattr(self, name)
+                grown = np.zeros((2 * a.shape[0], *a.shape[1:]), dtype=a.dtype)
+                grown[:n] = a[:n]
+                setattr(self, name, grown)
+        else:
+            for name in self.__slots__[:8]:
+                getattr(self, name)[n] = 0
+        self.n = n + 1
+        self.version += 1
+        return n
+
+    def grow_bands(self) -> None:
+        """Twice the height deques' capacity (the live entries keep their places)."""
+        B = np.zeros((self.B.shape[0], 2, 2 * self.B.shape[2], 2))
+        B[:, :, : self.B.shape[2]] = self.B
+        self.B = B
+
+    def grow_radii(self) -> None:
+        """Twice the radius windows' capacity (the live entries keep their places)."""
+        RR = np.zeros((self.RR.shape[0], 2 * self.RR.shape[1], 2))
+        RR[:, : self.RR.shape[1]] = self.RR
+        self.RR = RR
+
+    def keep(self, idx: NDArray[np.intp]) -> None:
+        """Only the rows ``idx`` (ascending), moved to the front in that order."""
+        k = idx.shape[0]
+        for name in self.__slots__[:8]:
+            a = getattr(self, name)
+            a[:k] = a[idx]
+        self.n = k
+        self.version += 1
+
+    def copy_row(self, i: int) -> _Rows:
+        """A one-row store holding row i's state."""
+        one = _Rows(1, self.B.shape[2], self.RR.shape[1])
+        for name in self.__slots__[:8]:
+            getattr(one, name)[0] = getattr(self, name)[i]
+        one.n = 1
+        return one
+
+
+class _FloatColumn:
+    """A Track's float scalar: column ``col`` of its row of F."""
+
+    __slots__ = ("col",)
+
+    def __init__(self, col: int) -> None:
+        self.col = col
+
+    @overload
+    def __get__(self, obj: None, owner: type | None = None) -> _FloatColumn: ...
+
+    @overload
+    def __get__(self, obj: Track, owner: type | None = None) -> float: ...
+
+    def __get__(self, obj: Track | None, owner: type | None = None) -> float | _FloatColumn:
+        if obj is None:
+            return self
+        return float(obj._s.F[obj._i, self.col])
+
+    def __set__(self, obj: Track, value: float) -> None:
+        obj._s.F[obj._i, self.col] = value
+
+
 class Track:
-    track_id: int
-    x: F64
-    P: F64
-    time_s: float  # time of x and P
-    born_s: float
-    last_update_s: float
-    status: TrackStatus = TrackStatus.TENTATIVE
-    confirmed_s: float | None = None
-    updates: int = 1
-    opportunities: deque[bool] = field(default_factory=lambda: deque(maxlen=32))
-    radii: deque[tuple[float, float]] = field(default_factory=deque)
-    # the height band's two deques (see _bands_kernel): rows of the tracker's stacked bands
-    band: F64 = field(default_factory=_new_band)
-    band_idx: NDArray[np.int64] = field(default_factory=_new_band_idx)
-    band_lo_m: float = 0.0  # the band of heights over the window (set by the tracker)
-    band_hi_m: float = 0.0
-    _radius_m: float = 0.0
+    """One track: a view of its row of the tracker's stacked state (_Rows), so the tracker's
+    kernels update every track at once and a reader still sees one object per track.
+
+    Made by hand (tests, tools), a track holds a one-row state of its own, taken into the
+    tracker's arrays when it is put into ``Tracker.tracks``. A track the tracker deletes keeps
+    a copy of its last state. ``opportunities`` and ``radii`` are copies (read-only):
+    the tracker keeps them as a bit ring and a ring of entries."""
+
+    __slots__ = ("_i", "_s")
+
+    def __init__(
+        self,
+        track_id: int,
+        x: F64,
+        P: F64,
+        time_s: float,
+        born_s: float,
+        last_update_s: float,
+        status: TrackStatus = TrackStatus.TENTATIVE,
+        confirmed_s: float | None = None,
+        updates: int = 1,
+        opportunities: Sequence[bool] = (),
+        radii: Sequence[tuple[float, float]] = (),
+        band: F64 | None = None,
+        band_idx: NDArray[np.int64] | None = None,
+        band_lo_m: float = 0.0,
+        band_hi_m: float = 0.0,
+    ) -> None:
+        band_capacity = _BAND_CAPACITY if band is None else int(band.shape[1])
+        radii_capacity = max(_RADII_CAPACITY, 2 * len(radii))
+        s = _Rows(1, band_capacity, radii_capacity)
+        s.n = 1
+        self._s, self._i = s, 0
+        s.X[0], s.P[0] = x, P
+        s.F[0] = (time_s, born_s, last_update_s, 0.0, band_lo_m, band_hi_m, 0.0, math.nan)
+        self.status = status
+        if confirmed_s is not None:
+            s.F[0, _CONF] = confirmed_s
+        s.IC[0, _ID], s.IC[0, _UPD] = track_id, updates
+        opp = list(opportunities)[-_OPP_MAX:]
+        for seen in opp:
+            s.IC[0, _OPP] = ((int(s.IC[0, _OPP]) << 1) | bool(seen)) & _OPP_MASK
+        s.IC[0, _NOPP] = len(opp)
+        if radii:
+            s.RR[0, : len(radii)] = radii
+            s.RI[0, 1] = len(radii)
+            radius = radii[0][1]
+            for _, r in radii[1:]:
+                radius = max(radius, r)
+            s.F[0, _RAD] = radius
+        if band is not None:
+            s.B[0] = band
+        if band_idx is not None:
+            s.BI[0] = band_idx
+
+    @classmethod
+    def _view(cls, rows: _Rows, i: int) -> Track:
+        tr = cls.__new__(cls)
+        tr._s, tr._i = rows, i
+        return tr
+
+    def _detach(self) -> None:
+        """Hold a copy of the row (the tracker's rows move on without this track)."""
+        self._s, self._i = self._s.copy_row(self._i), 0
+
+    time_s = _FloatColumn(_T)  # time of x and P
+    born_s = _FloatColumn(_BORN)
+    last_update_s = _FloatColumn(_LAST)
+    band_lo_m = _FloatColumn(_LO)  # the band of heights over the window (set by the tracker)
+    band_hi_m = _FloatColumn(_HI)
+
+    @property
+    def track_id(self) -> int:
+        return int(self._s.IC[self._i, _ID])
+
+    @property
+    def updates(self) -> int:
+        return int(self._s.IC[self._i, _UPD])
+
+    @updates.setter
+    def updates(self, value: int) -> None:
+        self._s.IC[self._i, _UPD] = value
+
+    @property
+    def x(self) -> F64:
+        """[n, e, d, vn, ve, vd] NED: a view of the row (writes go into the tracker's state)."""
+        x: F64 = self._s.X[self._i]
+        return x
+
+    @x.setter
+    def x(self, value: F64) -> None:
+        self._s.X[self._i] = value
+        self._s.version += 1
+
+    @property
+    def P(self) -> F64:  # noqa: N802
+        """(6, 6): a view of the row."""
+        P: F64 = self._s.P[self._i]
+        return P
+
+    @P.setter
+    def P(self, value: F64) -> None:  # noqa: N802
+        self._s.P[self._i] = value
+        self._s.version += 1
+
+    @property
+    def status(self) -> TrackStatus:
+        tentative = self._s.F[self._i, _TENT] != 0.0
+        return TrackStatus.TENTATIVE if tentative else TrackStatus.CONFIRMED
+
+    @status.setter
+    def status(self, value: TrackStatus) -> None:
+        self._s.F[self._i, _TENT] = 1.0 if value is TrackStatus.TENTATIVE else 0.0
+
+    @property
+    def confirmed_s(self) -> float | None:
+        t = float(self._s.F[self._i, _CONF])
+        return None if math.isnan(t) else t
+
+    @property
+    def opportunities(self) -> deque[bool]:
+        """The last opportunities (up to 32), oldest first: True where the track was seen."""
+        bits, n = int(self._s.IC[self._i, _OPP]), int(self._s.IC[self._i, _NOPP])
+        return deque((bool(bits >> k & 1) for k in range(n - 1, -1, -1)), maxlen=_OPP_MAX)
+
+    @property
+    def radii(self) -> deque[tuple[float, float]]:
+        """The radius window's (time, cross-section radius) entries, oldest first."""
+        s, e = self._s.RI[self._i].tolist()
+        return deque((float(t), float(r)) for t, r in self._s.RR[self._i, s:e])
+
+    @property
+    def band(self) -> F64:
+        """The height band's deques (2, capacity, 2): a view of the row."""
+        band: F64 = self._s.B[self._i]
+        return band
+
+    @property
+    def band_idx(self) -> NDArray[np.int64]:
+        idx: NDArray[np.int64] = self._s.BI[self._i]
+        return idx
 
     def add_radius(self, time_s: float, radius_m: float, window_s: float) -> None:
-        self.radii.append((time_s, radius_m))
-        self._radius_m = radius_m if len(self.radii) == 1 else max(self._radius_m, radius_m)
-        self.expire_radii(time_s - window_s)
+        """A cross-section into the radius window, then the entries older than the window
+        dropped (_radius_kernel)."""
+        s = self._s
+        if s.RI[self._i, 1] - s.RI[self._i, 0] >= s.RR.shape[1]:
+            s.grow_radii()
+        _radius_kernel(s.RR, s.RI, s.F, self._i, True, time_s, radius_m, time_s - window_s)
 
     def expire_radii(self, before_s: float) -> float:
         """Drop the cross-sections seen before ``before_s`` (the newest always kept); returns
         :meth:`radius_m` after."""
-        dropped_max = False
-        while len(self.radii) > 1 and self.radii[0][0] < before_s:
-            _, r = self.radii.popleft()
-            dropped_max = dropped_max or r >= self._radius_m
-        if dropped_max:
-            self._radius_m = max(r for _, r in self.radii)
-        return self._radius_m
+        s = self._s
+        return float(_radius_kernel(s.RR, s.RI, s.F, self._i, False, 0.0, 0.0, before_s))
 
     def radius_m(self) -> float:
         """The largest cross-section seen over the radius window (the last one if none since)."""
-        return self._radius_m
+        return float(self._s.F[self._i, _RAD])
 
     def at(self, time_s: float, q: float) -> tuple[F64, F64]:
         return predict(self.x, self.P, time_s - self.time_s, q)
+
+    def __repr__(self) -> str:
+        return (
+            f"Track(track_id={self.track_id}, status={self.status.value}, x={self.x.tolist()}, "
+            f"time_s={self.time_s}, updates={self.updates}, radius_m={self.radius_m()})"
+        )
+
+
+@kernel(
+    "float64(float64[:, :, :], int64[:, :], float64[:, :], int64, boolean, float64, float64, "
+    "float64)"
+)
+def _radius_kernel(
+    RR: F64,
+    RI: NDArray[np.int64],
+    F: F64,
+    i: int,
+    push: bool,
+    time_s: float,
+    radius_m: float,
+    before_s: float,
+) -> float:
+    """Track i's radius window (RR[i], live from RI[i, 0] to RI[i, 1]; F[i, _RAD] its largest
+    radius): with ``push``, (time_s, radius_m) appended (the caller made room: fewer live
+    entries than the ring holds) and the largest updated; then the entries older than
+    ``before_s`` dropped, the newest always kept, and the largest found again among the rest
+    when one of them was dropped. Returns the largest. Python's max: a later entry replaces
+    the largest only when greater (so NaN as the deque of (time, radius) tuples had it)."""
+    s, e = RI[i, 0], RI[i, 1]
+    if push:
+        if e == RR.shape[1]:  # room at the back: the live entries moved to the front
+            for p in range(e - s):
+                RR[i, p, 0] = RR[i, s + p, 0]
+                RR[i, p, 1] = RR[i, s + p, 1]
+            e -= s
+            s = 0
+        RR[i, e, 0] = time_s
+        RR[i, e, 1] = radius_m
+        e += 1
+        if e - s == 1 or radius_m > F[i, _RAD]:
+            F[i, _RAD] = radius_m
+    largest = F[i, _RAD]
+    dropped = False
+    while e - s > 1 and RR[i, s, 0] < before_s:
+        dropped = dropped or RR[i, s, 1] >= largest
+        s += 1
+    if dropped:
+        largest = RR[i, s, 1]
+        for p in range(s + 1, e):
+            if RR[i, p, 1] > largest:
+                largest = RR[i, p, 1]
+        F[i, _RAD] = largest
+    RI[i, 0] = s
+    RI[i, 1] = e
+    return float(largest)
 
 
 def cut_radius(tr: Track, m: Measurement) -> float:
@@ -674,43 +963,6 @@ def _bookkeeping_kernel(
             spawn[n] = j
             n += 1
     return n
-
-
-class _TrackStack(NamedTuple):
-    """The tracks' state stacked once per scan (gating and update both use it); x and P are
-    :meth:`Tracker.stacked_state`'s, whose rows are the tracks' own arrays."""
-
-    x: F64  # (T, 6)
-    P: F64  # (T, 6, 6)
-    time_s: F64  # (T,)
-    radius_m: F64  # (T,)
-    band_lo_m: F64  # (T,)
-    band_hi_m: F64  # (T,)
-    born_s: F64  # (T,)
-    status: F64  # (T,) 1.0 for a tentative track, 0.0 for a confirmed one
-
-    @staticmethod
-    def of(tracks: list[Track], x: F64, P: F64) -> _TrackStack:
-        if not tracks:
-            z = np.zeros(0)
-            return _TrackStack(x, P, z, z, z, z, z, z)
-        tentative = TrackStatus.TENTATIVE
-        # (fromiter over the flattened rows: a third less than np.array of tuples)
-        scalars = np.fromiter(
-            itertools.chain.from_iterable(
-                [
-                    (
-                        tr.time_s, tr._radius_m, tr.band_lo_m, tr.band_hi_m, tr.born_s,
-                        1.0 if tr.status is tentative else 0.0,
-                    )
-                    for tr in tracks
-                ]
-            ),
-            np.float64,
-            6 * len(tracks),
-        ).reshape(-1, 6)  # fmt: skip
-        t, r, lo, hi, born, status = scalars.T  # (views: the kernels take any layout)
-        return _TrackStack(x, P, t, r, lo, hi, born, status)
 
 
 @kernel(
@@ -1081,76 +1333,360 @@ def _pair_indices(pairs: list[tuple[int, int]]) -> tuple[NDArray[np.int64], NDAr
     return ij[:, 0], ij[:, 1]
 
 
+# The configuration's numbers as the kernels read them (Tracker._cfg_f, ._cfg_i)
+_C_Q, _C_HEIGHT_WINDOW, _C_BAND_FIT, _C_TALL_MARGIN, _C_TALL_SPEED = 0, 1, 2, 3, 4
+_C_SPHERE_SPAN, _C_SPHERE_GATE, _C_RADIUS_WINDOW, _C_MAX_RANGE, _C_SPAWN_SEP = 5, 6, 7, 8, 9
+_C_CONFIRM_SPAN, _C_DELETE, _C_TENTATIVE_DELETE = 10, 11, 12
+_C_HITS, _C_WINDOW = 0, 1
+
+
+def _config_arrays(cfg: TrackerConfig) -> tuple[F64, NDArray[np.int64]]:
+    f = np.array(
+        [
+            cfg.accel_noise_m2_s3, cfg.height_window_s, cfg.band_fit_fraction, cfg.tall_margin_m,
+            cfg.tall_speed_allowance_m_s, cfg.sphere_min_span_fraction, cfg.sphere_gate_chi2,
+            cfg.radius_window_s, cfg.max_range_m, cfg.spawn_separation_m,
+            cfg.confirm_min_span_s, cfg.delete_after_s, cfg.tentative_delete_after_s,
+        ],
+        dtype=np.float64,
+    )  # fmt: skip
+    return f, np.array([cfg.confirm_hits, cfg.confirm_window], dtype=np.int64)
+
+
+@kernel(
+    "int64(float64[:, :], int64[:, :], int64, int64, float64, float64[:], int64[:], boolean[:])"
+)
+def _confirm_prune_kernel(
+    F: F64,
+    IC: NDArray[np.int64],
+    first: int,
+    n: int,
+    now_s: float,
+    cf: F64,
+    ci: NDArray[np.int64],
+    keep: NDArray[np.bool_],
+) -> int:
+    """M-of-N confirmation and deletion of the tracks first..n-1 at ``now_s``: keep[i] (the
+    number kept returned). A confirmed track is kept while updated within delete_after_s; a
+    tentative one is confirmed (F[i, _TENT] = 0, F[i, _CONF] = now_s) when the last
+    confirm_window opportunities hold confirm_hits hits and its updates span
+    confirm_min_span_s, deleted when they hold more misses than the window allows, else kept
+    while updated within tentative_delete_after_s."""
+    hits_needed, window = ci[_C_HITS], ci[_C_WINDOW]
+    kept = 0
+    for i in range(first, n):
+        last = F[i, _LAST]
+        if F[i, _TENT] == 0.0:
+            keep[i] = now_s - last <= cf[_C_DELETE]
+        else:
+            w = min(IC[i, _NOPP], window)
+            bits = IC[i, _OPP]
+            hits = 0
+            for b in range(w):
+                hits += (bits >> b) & 1
+            span = last - F[i, _BORN]
+            if hits >= hits_needed and span >= cf[_C_CONFIRM_SPAN]:
+                F[i, _TENT] = 0.0
+                F[i, _CONF] = now_s
+                keep[i] = True
+            elif w - hits > window - hits_needed:
+                keep[i] = False
+            else:
+                keep[i] = now_s - last <= cf[_C_TENTATIVE_DELETE]
+        kept += keep[i]
+    return kept
+
+
+@kernel(
+    "int64(float64[:, :], float64[:, :, :], float64[:, :], int64, float64, float64, float64, "
+    "float64, float64[:, :], float64[:, :], float64[:], float64[:, :, :], float64[:], "
+    "float64[:], float64[:, :], float64[:, :], int64[:], int64[:])"
+)
+def _gate_kernel(
+    X: F64,
+    P: F64,
+    F: F64,
+    n: int,
+    t_s: float,
+    q: float,
+    height_gate_m: float,
+    gate: float,
+    near_ne_m: F64,
+    los_ne: F64,
+    m_radius_m: F64,
+    horizontal_cov_m2: F64,
+    down_min_m: F64,
+    down_max_m: F64,
+    pos_out: F64,
+    cost_out: F64,
+    rows: NDArray[np.int64],
+    cols: NDArray[np.int64],
+) -> int:
+    """The first n tracks' predicted centres and gated costs (_gated_costs_kernel) into
+    ``pos_out`` (n, 3) and ``cost_out`` (n, M), then the assignment's pairs into rows and
+    cols when it needs no solver (assignment._shortcut_pairs_kernel: their number), else -1
+    (the caller solves ``cost_out``). No tracks or no measurements: no pairs."""
+    _gated_costs_kernel(
+        X[:n], P[:n], F[:n, _T], F[:n, _RAD], F[:n, _LO], F[:n, _HI], t_s, q, height_gate_m,
+        near_ne_m, los_ne, m_radius_m, horizontal_cov_m2, down_min_m, down_max_m, pos_out,
+        cost_out,
+    )  # fmt: skip
+    if n == 0 or cost_out.shape[1] == 0:
+        return 0
+    return int(_shortcut_pairs_kernel(cost_out, gate, rows, cols))
+
+
+@kernel(
+    "UniTuple(int64, 2)(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], "
+    "float64[:, :, :, :], int64[:, :], float64[:, :, :], int64[:, :], int64, int64[:], int64[:], "
+    "float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], float64[:, :, :], "
+    "float64[:], float64[:], float64[:], float64[:, :], float64[:], boolean[:], float64[:, :], "
+    "int64[:], float64[:, :], int64[:], "
+    "float64[:, :], float64, float64[:, :], float64[:], float64, float64, float64[:], int64[:], "
+    "int64[:], int64[:], boolean[:])"
+)
+def _scan_kernel(
+    X: F64,
+    P: F64,
+    F: F64,
+    IC: NDArray[np.int64],
+    B: F64,
+    BI: NDArray[np.int64],
+    RR: F64,
+    RI: NDArray[np.int64],
+    n: int,
+    ti: NDArray[np.int64],
+    mj: NDArray[np.int64],
+    m_time_s: F64,
+    m_center_ned_m: F64,
+    near_ne_m: F64,
+    los_ne: F64,
+    m_radius_m: F64,
+    horizontal_cov_m2: F64,
+    down_min_m: F64,
+    down_max_m: F64,
+    near_down_m: F64,
+    normal_ned: F64,
+    inplane_var_m2: F64,
+    occluded: NDArray[np.bool_],
+    points_ne_m: F64,
+    ne_offsets: NDArray[np.int64],
+    points_uv_m: F64,
+    uv_offsets: NDArray[np.int64],
+    pred_pos: F64,
+    t_mid_s: float,
+    R_ned_from_scanner_mid: F64,
+    origin_mid_ned_m: F64,
+    angle_min_rad: float,
+    angle_max_rad: float,
+    cf: F64,
+    ci: NDArray[np.int64],
+    pair_ids: NDArray[np.int64],
+    spawn: NDArray[np.int64],
+    keep: NDArray[np.bool_],
+) -> tuple[int, int]:
+    """One scan's update of the first n tracks (the stacked rows, _Rows) given its pairs
+    (track ti[u], measurement mj[u]), in Tracker.process' order: each pair's height band
+    (_bands_kernel), prediction and update (_pairs_kernel); the matched tracks' time, last
+    update, update count, opportunity (seen) and radius window (not partly hidden); every
+    track's radius window expired to t_mid_s - radius_window_s; the unmatched tracks the scan
+    should have seen (a missed opportunity) and the measurements to spawn tracks at
+    (_bookkeeping_kernel, into ``spawn``); then confirmation and deletion at t_mid_s
+    (_confirm_prune_kernel, into ``keep``). ``pair_ids[u]``: pair u's track id. Returns
+    (the number of spawns, the number of tracks kept), or (-1, 0) when a pair's height deque
+    and (-2, 0) when its radius ring is full, before anything is changed (grow, call again)."""
+    k = ti.shape[0]
+    for u in range(k):
+        t = ti[u]
+        if BI[t, 1] - BI[t, 0] >= B.shape[2] or BI[t, 3] - BI[t, 2] >= B.shape[2]:
+            return -1, 0
+        if not occluded[mj[u]] and RI[t, 1] - RI[t, 0] >= RR.shape[1]:
+            return -2, 0
+    # the radii and statuses the scan's tests use are the ones before this scan's updates
+    radius_seen = F[:n, _RAD].copy()
+    if k > 0:
+        bands = np.empty((k, 6))
+        _bands_kernel(
+            B, BI, ti, mj, m_time_s, down_min_m, down_max_m, F[:, _BORN],
+            cf[_C_HEIGHT_WINDOW], 2.0, 0, bands,
+        )  # fmt: skip
+        for u in range(k):
+            F[ti[u], _LO] = bands[u, 4]
+            F[ti[u], _HI] = bands[u, 5]
+        _pairs_kernel(
+            X, P, F[:, _T], F[:, _RAD], ti, mj, m_time_s, m_radius_m, down_min_m, down_max_m,
+            normal_ned, inplane_var_m2, bands[:, 0:4], near_ne_m, los_ne, horizontal_cov_m2,
+            near_down_m, occluded, points_ne_m, ne_offsets, points_uv_m, uv_offsets,
+            cf[_C_SPHERE_SPAN], cf[_C_Q], cf[_C_HEIGHT_WINDOW], cf[_C_BAND_FIT],
+            cf[_C_TALL_MARGIN], cf[_C_TALL_SPEED], cf[_C_SPHERE_GATE],
+        )  # fmt: skip
+    window = cf[_C_RADIUS_WINDOW]
+    for u in range(k):
+        i, j = ti[u], mj[u]
+        t_j = m_time_s[j]
+        F[i, _T] = t_j
+        if t_j > F[i, _LAST]:  # (Python's max(last, t_j))
+            F[i, _LAST] = t_j
+        IC[i, _UPD] += 1
+        IC[i, _OPP] = ((IC[i, _OPP] << 1) | 1) & _OPP_MASK
+        IC[i, _NOPP] = min(IC[i, _NOPP] + 1, _OPP_MAX)
+        if not occluded[j]:
+            _radius_kernel(RR, RI, F, i, True, t_j, m_radius_m[j], t_j - window)
+        pair_ids[u] = IC[i, _ID]
+    cutoff = t_mid_s - window
+    radius_now = np.empty(n)
+    for i in range(n):
+        radius_now[i] = _radius_kernel(RR, RI, F, i, False, 0.0, 0.0, cutoff)
+    visible = np.empty(n, dtype=np.bool_)
+    n_spawn = _bookkeeping_kernel(
+        X[:n], pred_pos, F[:n, _TENT], ti, mj, radius_seen, radius_now, R_ned_from_scanner_mid,
+        origin_mid_ned_m, angle_min_rad, angle_max_rad, cf[_C_MAX_RANGE], m_center_ned_m,
+        m_radius_m, cf[_C_SPAWN_SEP], 2.0, visible, spawn,
+    )  # fmt: skip
+    for i in range(n):
+        if visible[i]:  # (unmatched ones only): a missed opportunity
+            IC[i, _OPP] = (IC[i, _OPP] << 1) & _OPP_MASK
+            IC[i, _NOPP] = min(IC[i, _NOPP] + 1, _OPP_MAX)
+    n_keep = _confirm_prune_kernel(F, IC, 0, n, t_mid_s, cf, ci, keep)
+    return int(n_spawn), int(n_keep)
+
+
+@kernel("UniTuple(int64, 3)(float64[:, :], int64, float64, float64, int64[:])")
+def _fresh_kernel(
+    F: F64, n: int, now_s: float, stale_after_s: float, chosen: NDArray[np.int64]
+) -> tuple[int, int, int]:
+    """The first n tracks sorted for a snapshot at now_s: (tentative, coasting (confirmed,
+    not updated within stale_after_s), fresh: their indices into ``chosen[:fresh]``)."""
+    tentative = coasting = k = 0
+    for i in range(n):
+        if F[i, _TENT] != 0.0:
+            tentative += 1
+        elif now_s - F[i, _LAST] > stale_after_s:
+            coasting += 1
+        else:
+            chosen[k] = i
+            k += 1
+    return tentative, coasting, k
+
+
+class _TrackList(list[Track]):
+    """``Tracker.tracks``: a list that notes being changed by its users (``dirty``), so the
+    tracker takes its tracks into the stacked rows again before it next reads them."""
+
+    __slots__ = ("dirty",)
+
+    def __init__(self, tracks: Iterable[Track] = (), dirty: bool = False) -> None:
+        super().__init__(tracks)
+        self.dirty = dirty
+
+    def _set(self, tracks: list[Track]) -> None:
+        """The tracker's own change (the rows were changed with it)."""
+        super().__setitem__(slice(None), tracks)
+
+    def _add(self, tr: Track) -> None:
+        super().append(tr)
+
+
+def _noting(name: str) -> Callable[..., Any]:
+    method = getattr(list, name)
+
+    def changed(self: _TrackList, *args: Any) -> Any:
+        self.dirty = True
+        return method(self, *args)
+
+    changed.__name__ = name
+    return changed
+
+
+for _name in (
+    "append", "extend", "insert", "remove", "pop", "clear", "sort", "reverse", "__setitem__",
+    "__delitem__", "__iadd__", "__imul__",
+):  # fmt: skip
+    setattr(_TrackList, _name, _noting(_name))
+
+
 class Tracker:
-    """All tracks; feed it one scan's measurements at a time, in time order."""
+    """All tracks; feed it one scan's measurements at a time, in time order.
+
+    The tracks' state is stacked (_Rows: row i is ``tracks[i]``) and one scan is two kernel
+    calls (_gate_kernel, _scan_kernel) plus Python for the rare events (the assignment's
+    solver, spawns, deletions). ``tracks`` is a list of views of the rows; a list changed by
+    its users (tracks put in, taken out, reordered) is taken into the rows again before the
+    tracker next reads them."""
 
     def __init__(self, config: TrackerConfig | None = None) -> None:
         self.config = config or TrackerConfig()
-        self.tracks: list[Track] = []
+        self._tracks = _TrackList()
+        self._rows = _Rows(_ROWS_CAPACITY, _BAND_CAPACITY, _RADII_CAPACITY)
         self._next_id = 1
         self.deleted = 0
-        # stacked_state's arrays and the row views the tracks hold as x and P
-        self._X: F64 = np.zeros((0, 6))
-        self._P: F64 = np.zeros((0, 6, 6))
-        self._x_rows: list[F64] = []
-        self._P_rows: list[F64] = []
-        # _stacked_bands' arrays, the row views the tracks hold as band and band_idx, and the
-        # deques' capacity (a new track's; doubled when one fills)
-        self._B: F64 = np.zeros((0, 2, _BAND_CAPACITY, 2))
-        self._BI: NDArray[np.int64] = np.zeros((0, 4), dtype=np.int64)
-        self._B_rows: list[F64] = []
-        self._BI_rows: list[NDArray[np.int64]] = []
-        self._band_capacity = _BAND_CAPACITY
+        self._cfg_f, self._cfg_i = _config_arrays(self.config)
+        # stacked_state's views, for the rows' version they were made of
+        self._views: tuple[_Rows, int, F64, F64] | None = None
+
+    @property
+    def tracks(self) -> list[Track]:
+        """The tracks, in the rows' order (a list: users may change it, see the class)."""
+        return self._tracks
+
+    @tracks.setter
+    def tracks(self, tracks: Iterable[Track]) -> None:
+        self._tracks = _TrackList(tracks, dirty=True)
+
+    @property
+    def _band_capacity(self) -> int:
+        return int(self._rows.B.shape[2])
+
+    def _sync(self) -> _Rows:
+        """The rows, taking ``tracks`` into them first when its users changed it."""
+        if self._tracks.dirty:
+            self._adopt()
+        return self._rows
+
+    def _adopt(self) -> None:
+        """New rows holding ``tracks``' states, in its order (from the rows each track views:
+        this tracker's or its own); the tracks made views of them."""
+        tracks = list(self._tracks)
+        old = self._rows
+        bc = max([old.B.shape[2], *(tr._s.B.shape[2] for tr in tracks)])
+        rc = max([old.RR.shape[1], *(tr._s.RR.shape[1] for tr in tracks)])
+        rows = _Rows(max(_ROWS_CAPACITY, len(tracks)), bc, rc)
+        for n, tr in enumerate(tracks):
+            s, i = tr._s, tr._i
+            rows.X[n], rows.P[n], rows.F[n], rows.IC[n] = s.X[i], s.P[i], s.F[i], s.IC[i]
+            rows.BI[n], rows.RI[n] = s.BI[i], s.RI[i]
+            rows.B[n, :, : s.B.shape[2]] = s.B[i]  # (the live entries keep their places)
+            rows.RR[n, : s.RR.shape[1]] = s.RR[i]
+        rows.n = len(tracks)
+        for n, tr in enumerate(tracks):
+            tr._s, tr._i = rows, n
+        rows.version = old.version + 1
+        self._rows = rows
+        self._tracks.dirty = False
+
+    def rows(self) -> _Rows:
+        """The stacked rows (read-only to callers), up to date with ``tracks``."""
+        return self._sync()
 
     def stacked_state(self) -> tuple[F64, F64]:
-        """Every track's x and P stacked, (T, 6) and (T, 6, 6), in ``tracks`` order.
-
-        Each track's ``x`` and ``P`` are row views of these arrays, and the update writes its
-        results into the rows, so scan after scan the tracks are stacked once, not twice per
-        scan (gating, snapshot). A track added, deleted or handed a new array since is noticed
-        (its arrays are not the rows) and the tracks are stacked again. Read-only to callers.
-        """
-        tracks = self.tracks
-        xs, Ps = self._x_rows, self._P_rows
-        if len(xs) == len(tracks) and all(
-            tr.x is x and tr.P is p for tr, x, p in zip(tracks, xs, Ps, strict=True)
-        ):
-            return self._X, self._P
-        k = len(tracks)
-        X = np.array([tr.x for tr in tracks], dtype=np.float64).reshape(k, 6)
-        P = np.array([tr.P for tr in tracks], dtype=np.float64).reshape(k, 6, 6)
-        xs, Ps = list(X), list(P)
-        for tr, x, p in zip(tracks, xs, Ps, strict=True):
-            tr.x, tr.P = x, p
-        self._X, self._P, self._x_rows, self._P_rows = X, P, xs, Ps
+        """Every track's x and P stacked, (T, 6) and (T, 6, 6), in ``tracks`` order: views of
+        the rows, which each track's ``x`` and ``P`` also view (the same objects again while
+        the rows are the same). Read-only to callers."""
+        rows = self._sync()
+        v = self._views
+        if v is not None and v[0] is rows and v[1] == rows.version:
+            return v[2], v[3]
+        X, P = rows.X[: rows.n], rows.P[: rows.n]
+        self._views = (rows, rows.version, X, P)
         return X, P
 
-    def _stacked_bands(self) -> tuple[F64, NDArray[np.int64]]:
-        """Every track's height-band deques stacked, (T, 2, C, 2) and (T, 4), in ``tracks``
-        order; as :meth:`stacked_state`, each track's ``band`` and ``band_idx`` are row views
-        of these, restacked (at the largest capacity) when the tracks changed."""
-        tracks = self.tracks
-        bs, bis = self._B_rows, self._BI_rows
-        if len(bs) == len(tracks) and all(
-            tr.band is b and tr.band_idx is bi for tr, b, bi in zip(tracks, bs, bis, strict=True)
-        ):
-            return self._B, self._BI
-        capacity = max([self._band_capacity, *(tr.band.shape[1] for tr in tracks)])
-        return self._restack_bands(capacity)
-
-    def _restack_bands(self, capacity: int) -> tuple[F64, NDArray[np.int64]]:
-        tracks = self.tracks
-        B = np.zeros((len(tracks), 2, capacity, 2))
-        BI = np.zeros((len(tracks), 4), dtype=np.int64)
-        for n, tr in enumerate(tracks):
-            B[n, :, : tr.band.shape[1]] = tr.band  # (the live entries keep their places)
-            BI[n] = tr.band_idx
-        bs, bis = list(B), list(BI)
-        for tr, b, bi in zip(tracks, bs, bis, strict=True):
-            tr.band, tr.band_idx = b, bi
-        self._B, self._BI, self._B_rows, self._BI_rows = B, BI, bs, bis
-        self._band_capacity = capacity
-        return B, BI
+    def freshness(self, now_s: float, stale_after_s: float) -> tuple[int, int, NDArray[np.int64]]:
+        """(tentative tracks, coasting ones (confirmed, not updated within stale_after_s),
+        the indices of the rest into ``tracks``) at now_s (_fresh_kernel)."""
+        rows = self._sync()
+        chosen = np.empty(rows.n, dtype=np.int64)
+        tentative, coasting, k = _fresh_kernel(rows.F, rows.n, float(now_s), stale_after_s, chosen)
+        return tentative, coasting, chosen[:k]
 
     def _add_to_bands(
         self,
@@ -1161,25 +1697,22 @@ class Tracker:
         born_s: F64,
     ) -> F64:
         """Measurement mj[u] into the height band of track ti[u] (``trs[u]``; born_s by track
-        index), for every pair u, in order (_bands_kernel): its (k, 6) rows (middle,
-        variance, span, birth, low, high); the tracks' band_lo_m and band_hi_m set."""
+        index), for every pair u, in order (_bands_kernel, as _scan_kernel does): its (k, 6)
+        rows (middle, variance, span, birth, low, high); the tracks' band_lo_m and
+        band_hi_m set."""
+        rows = self._sync()
         k = ti.shape[0]
-        B, BI = self._stacked_bands()
         bands, done = np.empty((k, 6)), 0
         while True:
             done = _bands_kernel(
-                B, BI, ti, mj, arr.time_s, arr.down_min_m, arr.down_max_m, born_s,
+                rows.B, rows.BI, ti, mj, arr.time_s, arr.down_min_m, arr.down_max_m, born_s,
                 self.config.height_window_s, 2.0, done, bands,
             )  # fmt: skip
             if done == k:
                 break
-            B, BI = self._restack_bands(2 * B.shape[2])  # a deque is full: room, and on
-        for tr, (lo, hi) in zip(trs, bands[:, 4:6].tolist(), strict=True):
-            tr.band_lo_m, tr.band_hi_m = lo, hi
+            rows.grow_bands()  # a deque is full: room, and on
+        rows.F[ti, _LO], rows.F[ti, _HI] = bands[:, 4], bands[:, 5]
         return bands
-
-    def _stack(self) -> _TrackStack:
-        return _TrackStack.of(self.tracks, *self.stacked_state())
 
     def process(
         self,
@@ -1195,44 +1728,52 @@ class Tracker:
         cfg = self.config
         t_mid = scan.scan_mid_s
         arr = measurement_arrays(measurements)
-        tracks = self.tracks
-        n_t, n_m = len(tracks), arr.time_s.shape[0]
+        rows = self._sync()
+        n_t, n_m = rows.n, arr.time_s.shape[0]
         if n_t == 0 and n_m == 0:  # nothing to associate, update, spawn or delete (sky)
             return []
-        stack = self._stack()
-        pred_pos, cost = self._gated_costs(measurements, t_mid, arr, stack)
-        pairs = assign(cost, cfg.gate_chi2)
-        result = [(tracks[i].track_id, j) for i, j in pairs]
-        ti, mj = _pair_indices(pairs)
-        self._update_pairs(pairs, measurements, arr, stack, (ti, mj))
-        # The measurements' scalars as Python floats once (the bookkeeping is per track).
-        m_time, m_radius = arr.time_s.tolist(), arr.radius_m.tolist()
-        m_occluded = arr.occluded.tolist()
-        for i, j in pairs:
-            tr, t_j = tracks[i], m_time[j]
-            tr.time_s = t_j
-            tr.last_update_s = max(tr.last_update_s, t_j)
-            tr.updates += 1
-            tr.opportunities.append(True)
-            if not m_occluded[j]:
-                tr.add_radius(t_j, m_radius[j], cfg.radius_window_s)
-        # Visibility (with the radii before this scan's expiry: an unmatched track's radius
-        # is the stack's) and the spawn checks (after it) in one pass (_bookkeeping_kernel).
-        cutoff = t_mid - cfg.radius_window_s
-        radius_now = np.array([tr.expire_radii(cutoff) for tr in tracks], dtype=np.float64)
-        visible = np.empty(n_t, dtype=np.bool_)
-        spawn = np.empty(n_m, dtype=np.int64)
-        n_spawn = _bookkeeping_kernel(
-            stack.x, pred_pos, stack.status, ti, mj, stack.radius_m, radius_now,
-            scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, float(angle_min_rad),
-            float(angle_max_rad), cfg.max_range_m, arr.center_ned_m, arr.radius_m,
-            cfg.spawn_separation_m, 2.0, visible, spawn,
+        if n_m == 0:  # (empty arrays of our own: a shared empty stack may be read-only)
+            arr = _NO_MEASUREMENTS
+        pred_pos, cost = np.empty((n_t, 3)), np.empty((n_t, n_m))
+        ti, mj = np.empty(n_t, dtype=np.int64), np.empty(n_t, dtype=np.int64)
+        k = _gate_kernel(
+            rows.X, rows.P, rows.F, n_t, t_mid, cfg.accel_noise_m2_s3, cfg.height_gate_m,
+            cfg.gate_chi2, arr.near_ne_m, arr.los_ne, arr.radius_m, arr.horizontal_cov_m2,
+            arr.down_min_m, arr.down_max_m, pred_pos, cost, ti, mj,
         )  # fmt: skip
-        for i in np.flatnonzero(visible).tolist():  # (unmatched ones only)
-            tracks[i].opportunities.append(False)
-        for j in spawn[:n_spawn].tolist():
-            self._spawn(arr, j)
-        self._confirm_and_prune(t_mid)
+        if k >= 0:
+            ti, mj = ti[:k], mj[:k]
+        else:  # the solver (assign's shortcuts do not apply)
+            ti, mj = _pair_indices(assign(cost, cfg.gate_chi2))
+        pair_ids = np.empty(ti.shape[0], dtype=np.int64)
+        spawn = np.empty(n_m, dtype=np.int64)
+        keep = np.empty(n_t, dtype=np.bool_)
+        while True:
+            n_spawn, n_keep = _scan_kernel(
+                rows.X, rows.P, rows.F, rows.IC, rows.B, rows.BI, rows.RR, rows.RI, n_t, ti, mj,
+                arr.time_s, arr.center_ned_m, arr.near_ne_m, arr.los_ne, arr.radius_m,
+                arr.horizontal_cov_m2, arr.down_min_m, arr.down_max_m, arr.near_down_m,
+                arr.normal_ned, arr.inplane_var_m2, arr.occluded, arr.points_ne_m,
+                arr.ne_offsets, arr.points_uv_m, arr.uv_offsets, pred_pos, t_mid,
+                scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, float(angle_min_rad),
+                float(angle_max_rad), self._cfg_f, self._cfg_i, pair_ids, spawn, keep,
+            )  # fmt: skip
+            if n_spawn >= 0:
+                break
+            if n_spawn == -1:  # a height deque is full: room, and again
+                rows.grow_bands()
+            else:
+                rows.grow_radii()
+        result = list(zip(pair_ids.tolist(), mj.tolist(), strict=True))
+        if n_spawn:
+            for j in spawn[:n_spawn].tolist():
+                self._spawn(arr, j)
+            keep = np.concatenate((keep, np.empty(rows.n - n_t, dtype=np.bool_)))
+            n_keep += _confirm_prune_kernel(
+                rows.F, rows.IC, n_t, rows.n, t_mid, self._cfg_f, self._cfg_i, keep
+            )
+        if n_keep < rows.n:
+            self._delete(keep)
         return result
 
     def _update_pairs(
@@ -1240,33 +1781,22 @@ class Tracker:
         pairs: list[tuple[int, int]],
         measurements: Sequence[Measurement],
         arrays: MeasurementArrays | None = None,
-        stack: _TrackStack | None = None,
-        indices: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None,
     ) -> None:
         """Predict each matched track to its measurement's time and update it with its centre:
         from the cut (sphere_centre_from_cut: north, east and down) when the track is
         sphere-like and its cuts are at different heights, else the cross-section's (north,
         east) and the middle of the height band. The arithmetic of predict() and update() with
-        H = [I3 0], over the pairs (_pairs_kernel). ``indices``: the pairs' (track, measurement)
-        index arrays (_pair_indices), when already made."""
+        H = [I3 0], over the pairs (_pairs_kernel, as _scan_kernel runs it). Only the state
+        and the height bands: no bookkeeping."""
         if not pairs:
             return
         cfg = self.config
         arr = arrays if arrays is not None else measurement_arrays(measurements)
-        st = stack if stack is not None else self._stack()
-        trs = [self.tracks[i] for i, _ in pairs]
-        ti, mj = indices if indices is not None else _pair_indices(pairs)
-        # (band middle, its variance, the band's span after this measurement, birth) per pair
-        pair_f = self._add_to_bands(trs, ti, mj, arr, st.born_s)[:, 0:4]
-        # Sphere-like (see TrackerConfig): the band spans more than the cutting planes' own
-        # spread and not much more than the sphere, and the plane is not steep; the band tells
-        # a sphere from a tall object only once the sweep has had a whole window to cross the
-        # track (younger tracks keep the band's height); a band about as tall as the sphere of
-        # a track not moving vertically is a sphere the sweep covered whole (the band's middle
-        # is its centre, steadier than any one cut). The results go into the stacked rows,
-        # which are the tracks' x and P (stacked_state).
+        rows = self._sync()
+        ti, mj = _pair_indices(pairs)
+        pair_f = self._add_to_bands([], ti, mj, arr, rows.F[:, _BORN])[:, 0:4]
         _pairs_kernel(
-            st.x, st.P, st.time_s, st.radius_m, ti, mj, arr.time_s, arr.radius_m,
+            rows.X, rows.P, rows.F[:, _T], rows.F[:, _RAD], ti, mj, arr.time_s, arr.radius_m,
             arr.down_min_m, arr.down_max_m, arr.normal_ned, arr.inplane_var_m2, pair_f,
             arr.near_ne_m, arr.los_ne, arr.horizontal_cov_m2, arr.near_down_m, arr.occluded,
             arr.points_ne_m, arr.ne_offsets, arr.points_uv_m, arr.uv_offsets,
@@ -1275,97 +1805,72 @@ class Tracker:
             cfg.sphere_gate_chi2,
         )  # fmt: skip
 
-    def _gated_costs(
-        self,
-        measurements: Sequence[Measurement],
-        t_s: float,
-        arrays: MeasurementArrays | None = None,
-        stack: _TrackStack | None = None,
-    ) -> tuple[F64, F64]:
+    def _gated_costs(self, measurements: Sequence[Measurement], t_s: float) -> tuple[F64, F64]:
         """Tracks' predicted centres at t_s (T, 3) and the Mahalanobis cost matrix (T, M) of the
-        horizontal innovations, inf where the heights do not overlap (_gated_costs_kernel)."""
+        horizontal innovations, inf where the heights do not overlap (_gate_kernel)."""
         cfg = self.config
-        n_t, n_m = len(self.tracks), len(measurements)
-        if n_t == 0:
-            return np.zeros((0, 3)), np.zeros((0, n_m))
-        st = stack if stack is not None else self._stack()
+        rows = self._sync()
+        n_t, n_m = rows.n, len(measurements)
+        arr = _NO_MEASUREMENTS if n_m == 0 else measurement_arrays(measurements)
         pos, cost = np.empty((n_t, 3)), np.empty((n_t, n_m))
-        # (no measurements: empty arrays of our own, a shared empty stack may be read-only)
-        arr = (
-            _NO_MEASUREMENTS
-            if n_m == 0
-            else arrays
-            if arrays is not None
-            else measurement_arrays(measurements)
-        )
-        _gated_costs_kernel(
-            st.x, st.P, st.time_s, st.radius_m, st.band_lo_m, st.band_hi_m, float(t_s),
-            cfg.accel_noise_m2_s3, cfg.height_gate_m, arr.near_ne_m, arr.los_ne, arr.radius_m,
-            arr.horizontal_cov_m2, arr.down_min_m, arr.down_max_m, pos, cost,
+        ti, mj = np.empty(n_t, dtype=np.int64), np.empty(n_t, dtype=np.int64)
+        _gate_kernel(
+            rows.X, rows.P, rows.F, n_t, float(t_s), cfg.accel_noise_m2_s3, cfg.height_gate_m,
+            cfg.gate_chi2, arr.near_ne_m, arr.los_ne, arr.radius_m, arr.horizontal_cov_m2,
+            arr.down_min_m, arr.down_max_m, pos, cost, ti, mj,
         )  # fmt: skip
         return pos, cost
 
     def _spawn(self, arr: MeasurementArrays, j: int) -> None:
-        """A tentative track at measurement j (of the stacked ``arr``)."""
+        """A tentative track at measurement j (of the stacked ``arr``): a new row."""
         cfg = self.config
+        rows = self._rows
+        n = rows.add_row()
         t_s, r_m = float(arr.time_s[j]), float(arr.radius_m[j])
-        P = np.zeros((6, 6))
-        P[0:2, 0:2] = arr.horizontal_cov_m2[j]
-        P[3:6, 3:6] = cfg.init_velocity_sigma_m_s**2 * np.eye(3)
-        tr = Track(
-            track_id=self._next_id,
-            x=np.concatenate([arr.center_ned_m[j], np.zeros(3)]),
-            P=P,
-            time_s=t_s,
-            born_s=t_s,
-            last_update_s=t_s,
-            band=_new_band(self._band_capacity),
+        rows.X[n, 0:3] = arr.center_ned_m[j]
+        rows.P[n, 0:2, 0:2] = arr.horizontal_cov_m2[j]
+        rows.P[n, 3:6, 3:6] = cfg.init_velocity_sigma_m_s**2 * np.eye(3)
+        rows.F[n] = (t_s, t_s, t_s, 0.0, 0.0, 0.0, 1.0, math.nan)
+        rows.IC[n, _ID], rows.IC[n, _UPD], rows.IC[n, _OPP], rows.IC[n, _NOPP] = (
+            self._next_id,
+            1,
+            1,
+            1,
         )
-        tr.opportunities.append(True)
-        tr.add_radius(t_s, r_m, cfg.radius_window_s)
+        _radius_kernel(rows.RR, rows.RI, rows.F, n, True, t_s, r_m, t_s - cfg.radius_window_s)
         band = np.empty((1, 6))
         _bands_kernel(
-            tr.band[None], tr.band_idx[None], _FIRST_ROW, np.array([j], dtype=np.int64),
-            arr.time_s, arr.down_min_m, arr.down_max_m, np.array([t_s]), cfg.height_window_s,
+            rows.B, rows.BI, np.array([n], dtype=np.int64), np.array([j], dtype=np.int64),
+            arr.time_s, arr.down_min_m, arr.down_max_m, rows.F[:, _BORN], cfg.height_window_s,
             2.0, 0, band,
         )  # fmt: skip
-        tr.x[2], tr.P[2, 2], _, _, tr.band_lo_m, tr.band_hi_m = band[0].tolist()
+        rows.X[n, 2], rows.P[n, 2, 2], _, _, rows.F[n, _LO], rows.F[n, _HI] = band[0].tolist()
         self._next_id += 1
-        self.tracks.append(tr)
-        self._confirm_and_prune_one(tr, t_s)
+        self._tracks._add(Track._view(rows, n))
+        one = np.empty(n + 1, dtype=np.bool_)
+        _confirm_prune_kernel(rows.F, rows.IC, n, n + 1, t_s, self._cfg_f, self._cfg_i, one)
 
-    def _confirm_and_prune_one(self, tr: Track, now_s: float) -> bool:
-        cfg = self.config
-        if tr.status is TrackStatus.CONFIRMED:
-            return now_s - tr.last_update_s <= cfg.delete_after_s
-        window = list(tr.opportunities)[-cfg.confirm_window :]
-        if tr.status is TrackStatus.TENTATIVE:
-            span = tr.last_update_s - tr.born_s
-            if sum(window) >= cfg.confirm_hits and span >= cfg.confirm_min_span_s:
-                tr.status = TrackStatus.CONFIRMED
-                tr.confirmed_s = now_s
-                return True
-            misses = len(window) - sum(window)
-            if misses > cfg.confirm_window - cfg.confirm_hits:
-                return False
-            return now_s - tr.last_update_s <= cfg.tentative_delete_after_s
-        return now_s - tr.last_update_s <= cfg.delete_after_s
-
-    def _confirm_and_prune(self, now_s: float) -> None:
-        # (a confirmed track's test written out: the usual case, once per scan and snapshot)
-        confirmed, after = TrackStatus.CONFIRMED, self.config.delete_after_s
-        keep = [
-            tr
-            for tr in self.tracks
-            if (
-                now_s - tr.last_update_s <= after
-                if tr.status is confirmed
-                else self._confirm_and_prune_one(tr, now_s)
-            )
-        ]
-        self.deleted += len(self.tracks) - len(keep)
-        self.tracks = keep
+    def _delete(self, keep: NDArray[np.bool_]) -> None:
+        """Only the tracks ``keep`` (the live rows' mask) stay; the others keep a copy of
+        their state (for readers still holding them)."""
+        rows, tracks = self._rows, self._tracks
+        mask = keep[: rows.n]
+        for i in np.flatnonzero(~mask).tolist():
+            tracks[i]._detach()
+        idx = np.flatnonzero(mask)
+        kept = [tracks[i] for i in idx.tolist()]
+        rows.keep(idx)
+        for n, tr in enumerate(kept):
+            tr._i = n
+        self.deleted += len(tracks) - len(kept)
+        tracks._set(kept)
 
     def prune(self, now_s: float) -> None:
-        """Delete tracks unseen for too long (call when time passes without scans)."""
-        self._confirm_and_prune(now_s)
+        """Confirm and delete tracks at now_s (call when time passes without scans)."""
+        rows = self._sync()
+        keep = np.empty(rows.n, dtype=np.bool_)
+        n_keep = _confirm_prune_kernel(
+            rows.F, rows.IC, 0, rows.n, float(now_s), self._cfg_f, self._cfg_i, keep
+        )
+        if n_keep < rows.n:
+            self._delete(keep)
