@@ -473,6 +473,12 @@ _OPP_MAX = 32  # (the deque(maxlen=32) the tracks kept)
 _OPP_MASK = (1 << _OPP_MAX) - 1
 _ROWS_CAPACITY = 16  # rows of a new tracker's arrays (doubled when full)
 _RADII_CAPACITY = 128  # (time, radius) entries of a track's radius window (doubled when full)
+_ROW_ARRAYS = ("X", "P", "F", "IC", "B", "BI", "RR", "RI")
+_I64 = NDArray[np.int64]
+_RowArrays = tuple[F64, F64, F64, _I64, F64, _I64, F64, _I64]
+# Tracker.process' work arrays: predicted centres, costs, the pairs' tracks, measurements and
+# ids, spawns, kept tracks
+_Buffers = tuple[F64, F64, _I64, _I64, _I64, _I64, NDArray[np.bool_]]
 
 
 class _Rows:
@@ -483,7 +489,7 @@ class _Rows:
     whenever the live rows' arrays are other objects or x or P was handed a new array
     (Tracker.stacked_state's views are made again)."""
 
-    __slots__ = ("B", "BI", "F", "IC", "P", "RI", "RR", "X", "n", "version")
+    __slots__ = ("B", "BI", "F", "IC", "P", "RI", "RR", "X", "arrays", "n", "version")
 
     def __init__(self, capacity: int, band_capacity: int, radii_capacity: int) -> None:
         self.n = 0
@@ -496,19 +502,26 @@ class _Rows:
         self.RI: NDArray[np.int64] = np.zeros((capacity, 2), dtype=np.int64)
         self.B: F64 = np.zeros((capacity, 2, band_capacity, 2))
         self.BI: NDArray[np.int64] = np.zeros((capacity, 4), dtype=np.int64)
+        self.arrays: _RowArrays = self._stacked()
+
+    def _stacked(self) -> _RowArrays:
+        """``arrays``: the arrays in _ROW_ARRAYS' order (_scan_kernel's first arguments)."""
+        self.arrays = (self.X, self.P, self.F, self.IC, self.B, self.BI, self.RR, self.RI)
+        return self.arrays
 
     def add_row(self) -> int:
         """A new zeroed row at the end (the arrays doubled when full); its index."""
         n = self.n
         if n == self.X.shape[0]:
-            for name in self.__slots__[:8]:
+            for name in _ROW_ARRAYS:
                 a = getattr(self, name)
                 grown = np.zeros((2 * a.shape[0], *a.shape[1:]), dtype=a.dtype)
                 grown[:n] = a[:n]
                 setattr(self, name, grown)
+            self._stacked()
         else:
-            for name in self.__slots__[:8]:
-                getattr(self, name)[n] = 0
+            for a in self.arrays:
+                a[n] = 0
         self.n = n + 1
         self.version += 1
         return n
@@ -518,18 +531,19 @@ class _Rows:
         B = np.zeros((self.B.shape[0], 2, 2 * self.B.shape[2], 2))
         B[:, :, : self.B.shape[2]] = self.B
         self.B = B
+        self._stacked()
 
     def grow_radii(self) -> None:
         """Twice the radius windows' capacity (the live entries keep their places)."""
         RR = np.zeros((self.RR.shape[0], 2 * self.RR.shape[1], 2))
         RR[:, : self.RR.shape[1]] = self.RR
         self.RR = RR
+        self._stacked()
 
     def keep(self, idx: NDArray[np.intp]) -> None:
         """Only the rows ``idx`` (ascending), moved to the front in that order."""
         k = idx.shape[0]
-        for name in self.__slots__[:8]:
-            a = getattr(self, name)
+        for a in self.arrays:
             a[:k] = a[idx]
         self.n = k
         self.version += 1
@@ -537,8 +551,8 @@ class _Rows:
     def copy_row(self, i: int) -> _Rows:
         """A one-row store holding row i's state."""
         one = _Rows(1, self.B.shape[2], self.RR.shape[1])
-        for name in self.__slots__[:8]:
-            getattr(one, name)[0] = getattr(self, name)[i]
+        for mine, its in zip(self.arrays, one.arrays, strict=True):
+            its[0] = mine[i]
         one.n = 1
         return one
 
@@ -1316,6 +1330,18 @@ def _pairs_kernel(
 
 
 _NO_MEASUREMENTS = MeasurementArrays.of(())
+# Tracker.process hands _scan_kernel a scan's MeasurementArrays by position (*arr): the kernel's
+# parameters m_time_s .. uv_offsets are its fields in this order.
+_MEASUREMENT_FIELDS = (
+    "time_s", "center_ned_m", "near_ne_m", "los_ne", "radius_m", "horizontal_cov_m2",
+    "down_min_m", "down_max_m", "near_down_m", "normal_ned", "inplane_var_m2", "occluded",
+    "points_ne_m", "ne_offsets", "points_uv_m", "uv_offsets",
+)  # fmt: skip
+if MeasurementArrays._fields != _MEASUREMENT_FIELDS:
+    raise ImportError(
+        f"tracker: _scan_kernel takes MeasurementArrays' fields {_MEASUREMENT_FIELDS} by "
+        f"position, the class has {MeasurementArrays._fields}"
+    )
 # Pairs (i, i) up to this many, and their index array
 _DIAG_N = 64
 _DIAG_PAIRS = [(i, i) for i in range(_DIAG_N)]
@@ -1336,7 +1362,7 @@ def _pair_indices(pairs: list[tuple[int, int]]) -> tuple[NDArray[np.int64], NDAr
 # The configuration's numbers as the kernels read them (Tracker._cfg_f, ._cfg_i)
 _C_Q, _C_HEIGHT_WINDOW, _C_BAND_FIT, _C_TALL_MARGIN, _C_TALL_SPEED = 0, 1, 2, 3, 4
 _C_SPHERE_SPAN, _C_SPHERE_GATE, _C_RADIUS_WINDOW, _C_MAX_RANGE, _C_SPAWN_SEP = 5, 6, 7, 8, 9
-_C_CONFIRM_SPAN, _C_DELETE, _C_TENTATIVE_DELETE = 10, 11, 12
+_C_CONFIRM_SPAN, _C_DELETE, _C_TENTATIVE_DELETE, _C_HEIGHT_GATE, _C_GATE = 10, 11, 12, 13, 14
 _C_HITS, _C_WINDOW = 0, 1
 
 
@@ -1347,6 +1373,7 @@ def _config_arrays(cfg: TrackerConfig) -> tuple[F64, NDArray[np.int64]]:
             cfg.tall_speed_allowance_m_s, cfg.sphere_min_span_fraction, cfg.sphere_gate_chi2,
             cfg.radius_window_s, cfg.max_range_m, cfg.spawn_separation_m,
             cfg.confirm_min_span_s, cfg.delete_after_s, cfg.tentative_delete_after_s,
+            cfg.height_gate_m, cfg.gate_chi2,
         ],
         dtype=np.float64,
     )  # fmt: skip
@@ -1398,52 +1425,13 @@ def _confirm_prune_kernel(
 
 
 @kernel(
-    "int64(float64[:, :], float64[:, :, :], float64[:, :], int64, float64, float64, float64, "
-    "float64, float64[:, :], float64[:, :], float64[:], float64[:, :, :], float64[:], "
-    "float64[:], float64[:, :], float64[:, :], int64[:], int64[:])"
-)
-def _gate_kernel(
-    X: F64,
-    P: F64,
-    F: F64,
-    n: int,
-    t_s: float,
-    q: float,
-    height_gate_m: float,
-    gate: float,
-    near_ne_m: F64,
-    los_ne: F64,
-    m_radius_m: F64,
-    horizontal_cov_m2: F64,
-    down_min_m: F64,
-    down_max_m: F64,
-    pos_out: F64,
-    cost_out: F64,
-    rows: NDArray[np.int64],
-    cols: NDArray[np.int64],
-) -> int:
-    """The first n tracks' predicted centres and gated costs (_gated_costs_kernel) into
-    ``pos_out`` (n, 3) and ``cost_out`` (n, M), then the assignment's pairs into rows and
-    cols when it needs no solver (assignment._shortcut_pairs_kernel: their number), else -1
-    (the caller solves ``cost_out``). No tracks or no measurements: no pairs."""
-    _gated_costs_kernel(
-        X[:n], P[:n], F[:n, _T], F[:n, _RAD], F[:n, _LO], F[:n, _HI], t_s, q, height_gate_m,
-        near_ne_m, los_ne, m_radius_m, horizontal_cov_m2, down_min_m, down_max_m, pos_out,
-        cost_out,
-    )  # fmt: skip
-    if n == 0 or cost_out.shape[1] == 0:
-        return 0
-    return int(_shortcut_pairs_kernel(cost_out, gate, rows, cols))
-
-
-@kernel(
-    "UniTuple(int64, 2)(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], "
-    "float64[:, :, :, :], int64[:, :], float64[:, :, :], int64[:, :], int64, int64[:], int64[:], "
-    "float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], float64[:, :, :], "
-    "float64[:], float64[:], float64[:], float64[:, :], float64[:], boolean[:], float64[:, :], "
-    "int64[:], float64[:, :], int64[:], "
-    "float64[:, :], float64, float64[:, :], float64[:], float64, float64, float64[:], int64[:], "
-    "int64[:], int64[:], boolean[:])"
+    "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], "
+    "float64[:, :, :, :], int64[:, :], float64[:, :, :], int64[:, :], int64, int64, int64[:], "
+    "int64[:], float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], "
+    "float64[:, :, :], float64[:], float64[:], float64[:], float64[:, :], float64[:], boolean[:], "
+    "float64[:, :], int64[:], float64[:, :], int64[:], "
+    "float64[:, :], float64[:, :], float64, float64[:, :], float64[:], float64, float64, "
+    "float64[:], int64[:], int64[:], int64[:], boolean[:])"
 )
 def _scan_kernel(
     X: F64,
@@ -1455,8 +1443,9 @@ def _scan_kernel(
     RR: F64,
     RI: NDArray[np.int64],
     n: int,
-    ti: NDArray[np.int64],
-    mj: NDArray[np.int64],
+    k: int,
+    ti_buf: NDArray[np.int64],
+    mj_buf: NDArray[np.int64],
     m_time_s: F64,
     m_center_ned_m: F64,
     near_ne_m: F64,
@@ -1474,6 +1463,7 @@ def _scan_kernel(
     points_uv_m: F64,
     uv_offsets: NDArray[np.int64],
     pred_pos: F64,
+    cost: F64,
     t_mid_s: float,
     R_ned_from_scanner_mid: F64,
     origin_mid_ned_m: F64,
@@ -1484,24 +1474,41 @@ def _scan_kernel(
     pair_ids: NDArray[np.int64],
     spawn: NDArray[np.int64],
     keep: NDArray[np.bool_],
-) -> tuple[int, int]:
-    """One scan's update of the first n tracks (the stacked rows, _Rows) given its pairs
-    (track ti[u], measurement mj[u]), in Tracker.process' order: each pair's height band
-    (_bands_kernel), prediction and update (_pairs_kernel); the matched tracks' time, last
-    update, update count, opportunity (seen) and radius window (not partly hidden); every
-    track's radius window expired to t_mid_s - radius_window_s; the unmatched tracks the scan
-    should have seen (a missed opportunity) and the measurements to spawn tracks at
-    (_bookkeeping_kernel, into ``spawn``); then confirmation and deletion at t_mid_s
-    (_confirm_prune_kernel, into ``keep``). ``pair_ids[u]``: pair u's track id. Returns
-    (the number of spawns, the number of tracks kept), or (-1, 0) when a pair's height deque
-    and (-2, 0) when its radius ring is full, before anything is changed (grow, call again)."""
-    k = ti.shape[0]
+) -> tuple[int, int, int]:
+    """One scan's update of the first n tracks (the stacked rows, _Rows), in Tracker.process'
+    order. The pairs: with k < 0, the tracks' predicted centres at t_mid_s into ``pred_pos``
+    and the gated costs into ``cost`` (_gated_costs_kernel), then the assignment's pairs
+    (track ti_buf[u], measurement mj_buf[u]) when it needs no solver
+    (assignment._shortcut_pairs_kernel), else (-3, 0, 0) is returned: the caller solves
+    cost[:n, :M] and calls again with its k pairs in ti_buf, mj_buf (and pred_pos as this call
+    left it). Then each pair's height band (_bands_kernel), prediction and update
+    (_pairs_kernel); the matched tracks' time, last update, update count, opportunity (seen)
+    and radius window (not partly hidden); every track's radius window expired to t_mid_s -
+    radius_window_s; the unmatched tracks the scan should have seen (a missed opportunity) and
+    the measurements to spawn tracks at (_bookkeeping_kernel, into ``spawn``); then
+    confirmation and deletion at t_mid_s (_confirm_prune_kernel, into ``keep``).
+    ``pair_ids[u]``: pair u's track id. Returns (the number of spawns, the number of tracks
+    kept, the number of pairs k), or (-1, 0, k) when a pair's height deque and (-2, 0, k) when
+    its radius ring is full, before any track is changed (grow, call again with k)."""
+    m = m_time_s.shape[0]
+    if k < 0:
+        _gated_costs_kernel(
+            X[:n], P[:n], F[:n, _T], F[:n, _RAD], F[:n, _LO], F[:n, _HI], t_mid_s, cf[_C_Q],
+            cf[_C_HEIGHT_GATE], near_ne_m, los_ne, m_radius_m, horizontal_cov_m2, down_min_m,
+            down_max_m, pred_pos, cost,
+        )  # fmt: skip
+        k = 0
+        if n > 0 and m > 0:
+            k = _shortcut_pairs_kernel(cost[:n, :m], cf[_C_GATE], ti_buf, mj_buf)
+            if k < 0:
+                return -3, 0, 0
+    ti, mj = ti_buf[:k], mj_buf[:k]
     for u in range(k):
         t = ti[u]
         if BI[t, 1] - BI[t, 0] >= B.shape[2] or BI[t, 3] - BI[t, 2] >= B.shape[2]:
-            return -1, 0
+            return -1, 0, k
         if not occluded[mj[u]] and RI[t, 1] - RI[t, 0] >= RR.shape[1]:
-            return -2, 0
+            return -2, 0, k
     # the radii and statuses the scan's tests use are the ones before this scan's updates
     radius_seen = F[:n, _RAD].copy()
     if k > 0:
@@ -1539,7 +1546,7 @@ def _scan_kernel(
         radius_now[i] = _radius_kernel(RR, RI, F, i, False, 0.0, 0.0, cutoff)
     visible = np.empty(n, dtype=np.bool_)
     n_spawn = _bookkeeping_kernel(
-        X[:n], pred_pos, F[:n, _TENT], ti, mj, radius_seen, radius_now, R_ned_from_scanner_mid,
+        X[:n], pred_pos[:n], F[:n, _TENT], ti, mj, radius_seen, radius_now, R_ned_from_scanner_mid,
         origin_mid_ned_m, angle_min_rad, angle_max_rad, cf[_C_MAX_RANGE], m_center_ned_m,
         m_radius_m, cf[_C_SPAWN_SEP], 2.0, visible, spawn,
     )  # fmt: skip
@@ -1548,7 +1555,7 @@ def _scan_kernel(
             IC[i, _OPP] = (IC[i, _OPP] << 1) & _OPP_MASK
             IC[i, _NOPP] = min(IC[i, _NOPP] + 1, _OPP_MAX)
     n_keep = _confirm_prune_kernel(F, IC, 0, n, t_mid_s, cf, ci, keep)
-    return int(n_spawn), int(n_keep)
+    return int(n_spawn), int(n_keep), k
 
 
 @kernel("UniTuple(int64, 3)(float64[:, :], int64, float64, float64, int64[:])")
@@ -1608,8 +1615,8 @@ for _name in (
 class Tracker:
     """All tracks; feed it one scan's measurements at a time, in time order.
 
-    The tracks' state is stacked (_Rows: row i is ``tracks[i]``) and one scan is two kernel
-    calls (_gate_kernel, _scan_kernel) plus Python for the rare events (the assignment's
+    The tracks' state is stacked (_Rows: row i is ``tracks[i]``) and one scan is one kernel
+    call (_scan_kernel) plus Python for the rare events (the assignment's
     solver, spawns, deletions). ``tracks`` is a list of views of the rows; a list changed by
     its users (tracks put in, taken out, reordered) is taken into the rows again before the
     tracker next reads them."""
@@ -1623,6 +1630,25 @@ class Tracker:
         self._cfg_f, self._cfg_i = _config_arrays(self.config)
         # stacked_state's views, for the rows' version they were made of
         self._views: tuple[_Rows, int, F64, F64] | None = None
+        self._buf = self._new_buffers(_ROWS_CAPACITY, 32)
+
+    @staticmethod
+    def _new_buffers(tracks: int, measurements: int) -> _Buffers:
+        """process' work arrays, for up to that many tracks and measurements: predicted
+        centres, costs, the pairs' tracks, measurements and ids, spawns, kept tracks."""
+        t, m = tracks, measurements
+        i64 = np.int64
+        return (
+            np.empty((t, 3)), np.empty((t, m)), np.empty(t, dtype=i64), np.empty(t, dtype=i64),
+            np.empty(t, dtype=i64), np.empty(m, dtype=i64), np.empty(t, dtype=np.bool_),
+        )  # fmt: skip
+
+    def _buffers(self, n_t: int, n_m: int) -> _Buffers:
+        buf = self._buf
+        t, m = buf[1].shape
+        if n_t > t or n_m > m:
+            buf = self._buf = self._new_buffers(max(n_t, 2 * t), max(n_m, 2 * m))
+        return buf
 
     @property
     def tracks(self) -> list[Track]:
@@ -1734,41 +1760,32 @@ class Tracker:
             return []
         if n_m == 0:  # (empty arrays of our own: a shared empty stack may be read-only)
             arr = _NO_MEASUREMENTS
-        pred_pos, cost = np.empty((n_t, 3)), np.empty((n_t, n_m))
-        ti, mj = np.empty(n_t, dtype=np.int64), np.empty(n_t, dtype=np.int64)
-        k = _gate_kernel(
-            rows.X, rows.P, rows.F, n_t, t_mid, cfg.accel_noise_m2_s3, cfg.height_gate_m,
-            cfg.gate_chi2, arr.near_ne_m, arr.los_ne, arr.radius_m, arr.horizontal_cov_m2,
-            arr.down_min_m, arr.down_max_m, pred_pos, cost, ti, mj,
-        )  # fmt: skip
-        if k >= 0:
-            ti, mj = ti[:k], mj[:k]
-        else:  # the solver (assign's shortcuts do not apply)
-            ti, mj = _pair_indices(assign(cost, cfg.gate_chi2))
-        pair_ids = np.empty(ti.shape[0], dtype=np.int64)
-        spawn = np.empty(n_m, dtype=np.int64)
-        keep = np.empty(n_t, dtype=np.bool_)
+        buf = self._buffers(n_t, n_m)
+        pred_pos, cost, ti, mj, pair_ids, spawn, keep = buf
+        k = -1  # (the kernel gates and pairs)
         while True:
-            n_spawn, n_keep = _scan_kernel(
-                rows.X, rows.P, rows.F, rows.IC, rows.B, rows.BI, rows.RR, rows.RI, n_t, ti, mj,
-                arr.time_s, arr.center_ned_m, arr.near_ne_m, arr.los_ne, arr.radius_m,
-                arr.horizontal_cov_m2, arr.down_min_m, arr.down_max_m, arr.near_down_m,
-                arr.normal_ned, arr.inplane_var_m2, arr.occluded, arr.points_ne_m,
-                arr.ne_offsets, arr.points_uv_m, arr.uv_offsets, pred_pos, t_mid,
+            # (the measurements' arrays by position, in MeasurementArrays' field order, which
+            # _MEASUREMENT_FIELDS checks; mypy types a NamedTuple's * as the join of its fields)
+            n_spawn, n_keep, k = _scan_kernel(
+                *rows.arrays, n_t, k, ti, mj, *arr, pred_pos, cost, t_mid,  # type: ignore[arg-type]
                 scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, float(angle_min_rad),
                 float(angle_max_rad), self._cfg_f, self._cfg_i, pair_ids, spawn, keep,
             )  # fmt: skip
             if n_spawn >= 0:
                 break
-            if n_spawn == -1:  # a height deque is full: room, and again
+            if n_spawn == -3:  # the solver (assign's shortcuts do not apply)
+                pairs = assign(cost[:n_t, :n_m], cfg.gate_chi2)
+                k = len(pairs)
+                ti[:k], mj[:k] = _pair_indices(pairs)
+            elif n_spawn == -1:  # a height deque is full: room, and again
                 rows.grow_bands()
             else:
                 rows.grow_radii()
-        result = list(zip(pair_ids.tolist(), mj.tolist(), strict=True))
+        result = list(zip(pair_ids[:k].tolist(), mj[:k].tolist(), strict=True))
         if n_spawn:
             for j in spawn[:n_spawn].tolist():
                 self._spawn(arr, j)
-            keep = np.concatenate((keep, np.empty(rows.n - n_t, dtype=np.bool_)))
+            keep = np.concatenate((keep[:n_t], np.empty(rows.n - n_t, dtype=np.bool_)))
             n_keep += _confirm_prune_kernel(
                 rows.F, rows.IC, n_t, rows.n, t_mid, self._cfg_f, self._cfg_i, keep
             )
@@ -1807,17 +1824,18 @@ class Tracker:
 
     def _gated_costs(self, measurements: Sequence[Measurement], t_s: float) -> tuple[F64, F64]:
         """Tracks' predicted centres at t_s (T, 3) and the Mahalanobis cost matrix (T, M) of the
-        horizontal innovations, inf where the heights do not overlap (_gate_kernel)."""
+        horizontal innovations, inf where the heights do not overlap (_gated_costs_kernel, as
+        _scan_kernel runs it)."""
         cfg = self.config
         rows = self._sync()
         n_t, n_m = rows.n, len(measurements)
         arr = _NO_MEASUREMENTS if n_m == 0 else measurement_arrays(measurements)
         pos, cost = np.empty((n_t, 3)), np.empty((n_t, n_m))
-        ti, mj = np.empty(n_t, dtype=np.int64), np.empty(n_t, dtype=np.int64)
-        _gate_kernel(
-            rows.X, rows.P, rows.F, n_t, float(t_s), cfg.accel_noise_m2_s3, cfg.height_gate_m,
-            cfg.gate_chi2, arr.near_ne_m, arr.los_ne, arr.radius_m, arr.horizontal_cov_m2,
-            arr.down_min_m, arr.down_max_m, pos, cost, ti, mj,
+        F = rows.F[: rows.n]
+        _gated_costs_kernel(
+            rows.X[: rows.n], rows.P[: rows.n], F[:, _T], F[:, _RAD], F[:, _LO], F[:, _HI],
+            float(t_s), cfg.accel_noise_m2_s3, cfg.height_gate_m, arr.near_ne_m, arr.los_ne,
+            arr.radius_m, arr.horizontal_cov_m2, arr.down_min_m, arr.down_max_m, pos, cost,
         )  # fmt: skip
         return pos, cost
 
