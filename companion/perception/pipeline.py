@@ -105,26 +105,18 @@ def _estimates_kernel(
     ``static_speed_m_s``; ``order``: by range, nearest first (stable: ties keep their order),
     and Xp, Pp, rel, flags are written in that order (row n is track order[n])."""
     k = idx.shape[0]
-    X, P = np.empty((k, 6)), np.empty((k, 6, 6))
+    # The range of each predicted centre (Xp's position: X + dt v, as _predict_kernel makes
+    # it), to sort first; then each track predicted straight into its row of the outputs.
     dt = np.empty(k)
-    for n in range(k):
-        X[n] = X_all[idx[n]]
-        P[n] = P_all[idx[n]]
-        dt[n] = now_s - time_s[n]
-    _predict_kernel(X, P, dt, q, Xp, Pp)
     range_m = np.empty(k)
     for n in range(k):
+        i = idx[n]
+        dt[n] = now_s - time_s[n]
         r2 = 0.0
-        s2 = 0.0
         for d in range(3):
-            rel[n, d] = Xp[n, d] - p_veh_ned_m[d]
-            rel[n, d + 3] = Xp[n, d + 3] - v_veh_ned_m_s[d]
-            r2 += rel[n, d] * rel[n, d]
-            s2 += Xp[n, d + 3] * Xp[n, d + 3]
+            rel_d = (X_all[i, d] + dt[n] * X_all[i, d + 3]) - p_veh_ned_m[d]
+            r2 += rel_d * rel_d
         range_m[n] = np.sqrt(r2)
-        trace = Pp[n, 0, 0] + Pp[n, 1, 1] + Pp[n, 2, 2]
-        flags[n, 0] = np.sqrt(np.maximum(trace, 0.0)) <= confident_sigma_m
-        flags[n, 1] = np.sqrt(s2) < static_speed_m_s
     # insertion sort of the indices by range (stable; a few tracks, and np.argsort's stable
     # sort takes numba a second to compile); a NaN range sorts last, as in np.argsort
     for n in range(k):
@@ -139,19 +131,26 @@ def _estimates_kernel(
             m -= 1
         order[m] = n
     # the outputs nearest first, so the caller walks them in step with the sorted tracks
-    Xt, Pt, relt, flt = Xp.copy(), Pp.copy(), rel.copy(), flags.copy()
     for n in range(k):
         o = order[n]
-        Xp[n] = Xt[o]
-        Pp[n] = Pt[o]
-        rel[n] = relt[o]
-        flags[n] = flt[o]
+        i = idx[o]
+        _predict_kernel(
+            X_all[i : i + 1], P_all[i : i + 1], dt[o : o + 1], q, Xp[n : n + 1], Pp[n : n + 1]
+        )
+        s2 = 0.0
+        for d in range(3):
+            rel[n, d] = Xp[n, d] - p_veh_ned_m[d]
+            rel[n, d + 3] = Xp[n, d + 3] - v_veh_ned_m_s[d]
+            s2 += Xp[n, d + 3] * Xp[n, d + 3]
+        trace = Pp[n, 0, 0] + Pp[n, 1, 1] + Pp[n, 2, 2]
+        flags[n, 0] = np.sqrt(np.maximum(trace, 0.0)) <= confident_sigma_m
+        flags[n, 1] = np.sqrt(s2) < static_speed_m_s
 
 
 @kernel(
     "void(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], int64[:], float64, "
     "float64, float64[:], float64[:], float64, float64, float64[:, :], float64[:, :, :], "
-    "float64[:, :], boolean[:, :], int64[:], float64[:, :], int64[:, :])"
+    "float64[:, :], boolean[:, :], float64[:, :], int64[:])"
 )
 def _snapshot_rows_kernel(
     X_all: F64,
@@ -169,29 +168,28 @@ def _snapshot_rows_kernel(
     Pp: F64,
     rel: F64,
     flags: NDArray[np.bool_],
-    order: NDArray[np.int64],
-    scalars: F64,
-    ints: NDArray[np.int64],
+    history: F64,
+    track_ids: NDArray[np.int64],
 ) -> None:
     """_estimates_kernel of the tracker's rows ``idx`` (their times from the rows: the
     tracker's stacked state, tracker._Rows), and their scalars in the same order, nearest
-    first: ``scalars`` (K, 3) [radius m, born_s, last_update_s], ``ints`` (K, 2) [track_id,
-    updates]."""
+    first: ``history`` (K, 4) [radius m, born_s, last_update_s, updates], ``track_ids``."""
     k = idx.shape[0]
     time_s = np.empty(k)
     for n in range(k):
         time_s[n] = F[idx[n], _T]
+    order = np.empty(k, dtype=np.int64)
     _estimates_kernel(
         X_all, P_all, idx, time_s, now_s, q, p_veh_ned_m, v_veh_ned_m_s, confident_sigma_m,
         static_speed_m_s, Xp, Pp, rel, flags, order,
     )  # fmt: skip
     for n in range(k):
         i = idx[order[n]]
-        scalars[n, 0] = F[i, _RAD]
-        scalars[n, 1] = F[i, _BORN]
-        scalars[n, 2] = F[i, _LAST]
-        ints[n, 0] = IC[i, _ID]
-        ints[n, 1] = IC[i, _UPD]
+        history[n, 0] = F[i, _RAD]
+        history[n, 1] = F[i, _BORN]
+        history[n, 2] = F[i, _LAST]
+        history[n, 3] = IC[i, _UPD]
+        track_ids[n] = IC[i, _ID]
 
 
 _new_snapshot = positional_constructor(PerceptionSnapshot)
@@ -303,28 +301,17 @@ class Perception:
         tcfg = self.config.tracker
         rows = self.tracker.rows()  # (read, not written)
         Xp, Pp, rel = np.empty((k, 6)), np.empty((k, 6, 6)), np.empty((k, 6))
-        flags, order = np.empty((k, 2), dtype=np.bool_), np.empty(k, dtype=np.int64)
-        scalars, ints = np.empty((k, 3)), np.empty((k, 2), dtype=np.int64)
+        flags, history = np.empty((k, 2), dtype=np.bool_), np.empty((k, 4))
+        track_ids = np.empty(k, dtype=np.int64)
         # (p_veh, v_veh: position_velocity_at's own float64 3-vectors)
         _snapshot_rows_kernel(
             rows.X, rows.P, rows.F, rows.IC, np.asarray(chosen, dtype=np.int64), float(now_s),
             tcfg.accel_noise_m2_s3, p_veh, v_veh, tcfg.confident_position_sigma_m,
-            tcfg.static_speed_m_s, Xp, Pp, rel, flags, order, scalars, ints,
+            tcfg.static_speed_m_s, Xp, Pp, rel, flags, history, track_ids,
         )  # fmt: skip
-        # The rows are nearest first; the tracks' scalars in that order, captured now (the
-        # tracks move on, the snapshot must not).
-        radius, born, last = scalars.T.tolist()
-        track_ids, updates = ints.T.tolist()
-        return StackedTracks(
-            track_ids,
-            Xp,
-            rel,
-            Pp,
-            flags,
-            radius,
-            now_s,
-            list(zip(born, last, updates, strict=True)),
-        )
+        # The rows are nearest first, the tracks' scalars with them, captured now (the tracks
+        # move on, the snapshot must not).
+        return StackedTracks.of_rows(track_ids.tolist(), Xp, rel, Pp, flags, history, now_s)
 
     def snapshot(self, now_s: float, poses: Sequence[PoseSample]) -> PerceptionSnapshot:
         """Confirmed fresh tracks predicted to ``now_s``, and whether perception can be trusted."""

@@ -140,7 +140,7 @@ class StackedTracks(Sequence[TrackEstimate]):
         rel_ned: F64,
         covariance: F64,
         flags: NDArray[np.bool_],
-        radius_m: list[float],
+        radius_m: Sequence[float],
         now_s: float,
         history: list[tuple[float, float, int]],
     ) -> None:
@@ -152,10 +152,45 @@ class StackedTracks(Sequence[TrackEstimate]):
         self.rel_ned = rel_ned
         self.covariance = covariance
         self.flags = flags
-        self.radius_m = radius_m
+        self.radius_m: Sequence[float] | F64 = radius_m
         self._now_s = now_s
-        self._history = history
+        self._history: list[tuple[float, float, int]] | F64 = history
         self._built: tuple[TrackEstimate, ...] | None = None
+
+    @classmethod
+    def of_rows(
+        cls,
+        track_ids: list[int],
+        state_ned: F64,
+        rel_ned: F64,
+        covariance: F64,
+        flags: NDArray[np.bool_],
+        history: F64,
+        now_s: float,
+    ) -> StackedTracks:
+        """As the constructor, with the scalars as one (k, 4) array ``history`` [radius_m,
+        born_s, last_update_s, updates] (``radius_m`` is its first column: a float64 array;
+        the per-track tuples are made only with the TrackEstimate objects)."""
+        tracks = cls.__new__(cls)
+        tracks.track_ids = track_ids
+        tracks.state_ned = state_ned
+        tracks.rel_ned = rel_ned
+        tracks.covariance = covariance
+        tracks.flags = flags
+        tracks.radius_m = history[:, 0]
+        tracks._now_s = now_s
+        tracks._history = history
+        tracks._built = None
+        return tracks
+
+    def _scalars(self) -> tuple[list[float], list[tuple[float, float, int]]]:
+        """The radii (Python floats) and (born_s, last_update_s, updates) per track."""
+        h = self._history
+        if isinstance(h, np.ndarray):
+            radius, born, last, updates = h.T.tolist()
+            return radius, list(zip(born, last, [int(u) for u in updates], strict=True))
+        r = self.radius_m
+        return (r.tolist() if isinstance(r, np.ndarray) else list(r)), h
 
     @property
     def p_rel_ned_m(self) -> F64:
@@ -173,6 +208,7 @@ class StackedTracks(Sequence[TrackEstimate]):
         if built is None:
             now_s = self._now_s
             X, rel, P = self.state_ned, self.rel_ned, self.covariance
+            radii, history = self._scalars()
             # Row views by iterating the stacked arrays (no index per track and field);
             # positional, in TrackEstimate's field order, without the frozen __init__.
             built = tuple(
@@ -206,8 +242,8 @@ class StackedTracks(Sequence[TrackEstimate]):
                     (confident, static),
                 ) in zip(
                     self.track_ids,
-                    self.radius_m,
-                    self._history,
+                    radii,
+                    history,
                     X[:, 0:3],
                     rel[:, 0:3],
                     X[:, 3:6],
