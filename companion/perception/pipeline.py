@@ -26,7 +26,18 @@ from .segmentation import Measurement, SegmentationConfig, segment_scan
 from .slots import positional_constructor
 from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
 from .timing import BeamTimingModel
-from .tracker import _BORN, _ID, _LAST, _RAD, _T, _UPD, Tracker, TrackerConfig, _predict_kernel
+from .tracker import (
+    _BORN,
+    _ID,
+    _LAST,
+    _RAD,
+    _T,
+    _TENT,
+    _UPD,
+    Tracker,
+    TrackerConfig,
+    _predict_kernel,
+)
 
 F64 = NDArray[np.float64]
 _MEASURED = int(SpecialValue.MEASURED)
@@ -148,17 +159,20 @@ def _estimates_kernel(
 
 
 @kernel(
-    "void(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], int64[:], float64, "
-    "float64, float64[:], float64[:], float64, float64, float64[:, :], float64[:, :, :], "
-    "float64[:, :], boolean[:, :], float64[:, :], int64[:])"
+    "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], int64, "
+    "int64[:], int64, float64, float64, float64, float64[:], float64[:], float64, float64, "
+    "float64[:, :], float64[:, :, :], float64[:, :], boolean[:, :], float64[:, :], int64[:])"
 )
 def _snapshot_rows_kernel(
     X_all: F64,
     P_all: F64,
     F: F64,
     IC: NDArray[np.int64],
+    n_tracks: int,
     idx: NDArray[np.int64],
+    k: int,
     now_s: float,
+    stale_after_s: float,
     q: float,
     p_veh_ned_m: F64,
     v_veh_ned_m_s: F64,
@@ -170,26 +184,86 @@ def _snapshot_rows_kernel(
     flags: NDArray[np.bool_],
     history: F64,
     track_ids: NDArray[np.int64],
-) -> None:
-    """_estimates_kernel of the tracker's rows ``idx`` (their times from the rows: the
-    tracker's stacked state, tracker._Rows), and their scalars in the same order, nearest
-    first: ``history`` (K, 4) [radius m, born_s, last_update_s, updates], ``track_ids``."""
-    k = idx.shape[0]
+) -> tuple[int, int, int]:
+    """_estimates_kernel of the tracker's rows idx[:k] (tracker._Rows: their times from the
+    rows), and their scalars in the same order, nearest first: ``history`` (k, 4) [radius m,
+    born_s, last_update_s, updates], ``track_ids``. With k < 0, the rows are the fresh ones of
+    the first n_tracks, written into ``idx``: confirmed and updated within stale_after_s of
+    now_s. Returns (tentative tracks, coasting ones (confirmed, not fresh), k); with k given,
+    the first two are 0."""
+    tentative = coasting = 0
+    if k < 0:
+        k = 0
+        for i in range(n_tracks):
+            if F[i, _TENT] != 0.0:
+                tentative += 1
+            elif now_s - F[i, _LAST] > stale_after_s:
+                coasting += 1
+            else:
+                idx[k] = i
+                k += 1
+    chosen = idx[:k]
     time_s = np.empty(k)
     for n in range(k):
-        time_s[n] = F[idx[n], _T]
+        time_s[n] = F[chosen[n], _T]
     order = np.empty(k, dtype=np.int64)
     _estimates_kernel(
-        X_all, P_all, idx, time_s, now_s, q, p_veh_ned_m, v_veh_ned_m_s, confident_sigma_m,
-        static_speed_m_s, Xp, Pp, rel, flags, order,
+        X_all, P_all, chosen, time_s, now_s, q, p_veh_ned_m, v_veh_ned_m_s, confident_sigma_m,
+        static_speed_m_s, Xp[:k], Pp[:k], rel[:k], flags[:k], order,
     )  # fmt: skip
     for n in range(k):
-        i = idx[order[n]]
+        i = chosen[order[n]]
         history[n, 0] = F[i, _RAD]
         history[n, 1] = F[i, _BORN]
         history[n, 2] = F[i, _LAST]
         history[n, 3] = IC[i, _UPD]
         track_ids[n] = IC[i, _ID]
+    return tentative, coasting, k
+
+
+def _stacked_estimates(
+    tracker: Tracker,
+    tcfg: TrackerConfig,
+    now_s: float,
+    p_veh: F64,
+    v_veh: F64,
+    chosen: Sequence[int] | NDArray[np.int64] | None,
+) -> tuple[int, int, StackedTracks | tuple[()]]:
+    """(tentative tracks, coasting ones (confirmed, not updated within stale_after_s), the
+    fresh ones predicted to ``now_s``, nearest first, stacked) at now_s (_snapshot_rows_kernel
+    on the tracker's stacked rows; their TrackEstimate objects are built only if a reader
+    asks: the daemon's per-scan readers use the rows). ``chosen``: these tracks (indices into
+    tracker.tracks) instead of the fresh ones (and no counts)."""
+    rows = tracker.rows()  # (read, not written)
+    if chosen is None:
+        size = rows.n
+        idx, k_in = np.empty(size, dtype=np.int64), -1
+    else:
+        idx = np.asarray(chosen, dtype=np.int64)
+        size = k_in = idx.shape[0]
+        if size and not (idx.min() >= 0 and idx.max() < rows.n):  # (the kernel reads rows)
+            raise IndexError(f"track indices {idx.tolist()} outside 0..{rows.n - 1}")
+    if size == 0:
+        return 0, 0, ()
+    Xp, Pp, rel = np.empty((size, 6)), np.empty((size, 6, 6)), np.empty((size, 6))
+    flags, history = np.empty((size, 2), dtype=np.bool_), np.empty((size, 4))
+    track_ids = np.empty(size, dtype=np.int64)
+    # (p_veh, v_veh: position_velocity_at's own float64 3-vectors)
+    tentative, coasting, k = _snapshot_rows_kernel(
+        rows.X, rows.P, rows.F, rows.IC, rows.n, idx, k_in, float(now_s),
+        tcfg.stale_after_s, tcfg.accel_noise_m2_s3, p_veh, v_veh,
+        tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags, history,
+        track_ids,
+    )  # fmt: skip
+    if k == 0:
+        return tentative, coasting, ()
+    if k < size:  # (some not fresh: the rows written)
+        Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
+        track_ids = track_ids[:k]
+    # The rows are nearest first, the tracks' scalars with them, captured now (the tracks
+    # move on, the snapshot must not).
+    fresh = StackedTracks.of_rows(track_ids.tolist(), Xp, rel, Pp, flags, history, now_s)
+    return tentative, coasting, fresh
 
 
 _new_snapshot = positional_constructor(PerceptionSnapshot)
@@ -291,32 +365,13 @@ class Perception:
     def _estimates(
         self, chosen: Sequence[int] | NDArray[np.int64], now_s: float, p_veh: F64, v_veh: F64
     ) -> StackedTracks | tuple[()]:
-        """The tracks ``chosen`` (indices into tracker.tracks) predicted to ``now_s``
-        (_snapshot_rows_kernel on the tracker's stacked rows), nearest first, stacked (their
-        TrackEstimate objects are built only if a reader asks: the daemon's per-scan readers
-        use the rows)."""
-        k = len(chosen)
-        if k == 0:
-            return ()
-        tcfg = self.config.tracker
-        rows = self.tracker.rows()  # (read, not written)
-        Xp, Pp, rel = np.empty((k, 6)), np.empty((k, 6, 6)), np.empty((k, 6))
-        flags, history = np.empty((k, 2), dtype=np.bool_), np.empty((k, 4))
-        track_ids = np.empty(k, dtype=np.int64)
-        # (p_veh, v_veh: position_velocity_at's own float64 3-vectors)
-        _snapshot_rows_kernel(
-            rows.X, rows.P, rows.F, rows.IC, np.asarray(chosen, dtype=np.int64), float(now_s),
-            tcfg.accel_noise_m2_s3, p_veh, v_veh, tcfg.confident_position_sigma_m,
-            tcfg.static_speed_m_s, Xp, Pp, rel, flags, history, track_ids,
-        )  # fmt: skip
-        # The rows are nearest first, the tracks' scalars with them, captured now (the tracks
-        # move on, the snapshot must not).
-        return StackedTracks.of_rows(track_ids.tolist(), Xp, rel, Pp, flags, history, now_s)
+        """The tracks ``chosen`` (indices into tracker.tracks) predicted to ``now_s``, nearest
+        first, stacked (_stacked_estimates of those tracks)."""
+        return _stacked_estimates(self.tracker, self.config.tracker, now_s, p_veh, v_veh, chosen)[2]
 
     def snapshot(self, now_s: float, poses: Sequence[PoseSample]) -> PerceptionSnapshot:
         """Confirmed fresh tracks predicted to ``now_s``, and whether perception can be trusted."""
         cfg = self.config
-        tcfg = cfg.tracker
         self.tracker.prune(now_s)
         reasons = []
         for name, st in self._scanners.items():
@@ -330,9 +385,10 @@ class Perception:
         p_veh, v_veh, pose_ok = position_velocity_at(poses, now_s, cfg.pose_timeout_s)
         if not pose_ok:
             reasons.append("no vehicle pose at the snapshot time")
-        # (tentative, coasting and fresh tracks sorted on the stacked rows)
-        tentative, coasting, chosen = self.tracker.freshness(now_s, tcfg.stale_after_s)
-        fresh = self._estimates(chosen, now_s, p_veh, v_veh)
+        # (tentative, coasting and fresh tracks sorted on the stacked rows, in one kernel call)
+        tentative, coasting, fresh = _stacked_estimates(
+            self.tracker, cfg.tracker, now_s, p_veh, v_veh, None
+        )
         status = PerceptionStatus.UNKNOWN if reasons else PerceptionStatus.OK
         # Positional, in PerceptionSnapshot's field order (one per scan, without the frozen
         # __init__'s cost).

@@ -1558,24 +1558,6 @@ def _scan_kernel(
     return int(n_spawn), int(n_keep), k
 
 
-@kernel("UniTuple(int64, 3)(float64[:, :], int64, float64, float64, int64[:])")
-def _fresh_kernel(
-    F: F64, n: int, now_s: float, stale_after_s: float, chosen: NDArray[np.int64]
-) -> tuple[int, int, int]:
-    """The first n tracks sorted for a snapshot at now_s: (tentative, coasting (confirmed,
-    not updated within stale_after_s), fresh: their indices into ``chosen[:fresh]``)."""
-    tentative = coasting = k = 0
-    for i in range(n):
-        if F[i, _TENT] != 0.0:
-            tentative += 1
-        elif now_s - F[i, _LAST] > stale_after_s:
-            coasting += 1
-        else:
-            chosen[k] = i
-            k += 1
-    return tentative, coasting, k
-
-
 class _TrackList(list[Track]):
     """``Tracker.tracks``: a list that notes being changed by its users (``dirty``), so the
     tracker takes its tracks into the stacked rows again before it next reads them."""
@@ -1705,14 +1687,6 @@ class Tracker:
         X, P = rows.X[: rows.n], rows.P[: rows.n]
         self._views = (rows, rows.version, X, P)
         return X, P
-
-    def freshness(self, now_s: float, stale_after_s: float) -> tuple[int, int, NDArray[np.int64]]:
-        """(tentative tracks, coasting ones (confirmed, not updated within stale_after_s),
-        the indices of the rest into ``tracks``) at now_s (_fresh_kernel)."""
-        rows = self._sync()
-        chosen = np.empty(rows.n, dtype=np.int64)
-        tentative, coasting, k = _fresh_kernel(rows.F, rows.n, float(now_s), stale_after_s, chosen)
-        return tentative, coasting, chosen[:k]
 
     def _add_to_bands(
         self,
