@@ -31,17 +31,24 @@ that must overlap the track's band, then the optimal assignment (assignment.py),
 obstacles keep their identities. Birth: an unmatched segment away from every track starts a
 tentative track; M of the last N opportunities, spanning ``confirm_min_span_s``, confirm it.
 
-Compiled (companion.jit): per scan, the gate of every track against every segment
-(_gated_costs_kernel), the pairs' height bands (_bands_kernel, on the tracks' stacked deques),
-then in one call (_pairs_kernel) the prediction of the matched pairs and the choice of their
+State: the tracks are rows of stacked arrays (_Rows), the tracker's primary state: x and P,
+the per-track scalars (times, radius, band, status, update count, the M-of-N opportunities as
+a bit ring), each track's radius window as a ring of (time, radius) entries and its height
+band's two deques. ``Track`` objects are views of their rows (``Tracker.tracks``), for readers;
+the tracker's kernels never read them.
+
+Compiled (companion.jit): one scan is one call (_scan_kernel): the gate of every track against
+every segment (_gated_costs_kernel) and the assignment when it needs no solver
+(assignment._shortcut_pairs_kernel; otherwise Python solves and calls again), the pairs'
+height bands (_bands_kernel), the prediction of the matched pairs and the choice of their
 height model (_pairs_predict_kernel) and their arc and circle fits, sphere-cut centres and
-Kalman updates (_pairs_update_kernel), and the per-track tests of the bookkeeping: which
-unmatched tracks the scan should have seen, which unmatched segments are far enough from every
-track to start one (_bookkeeping_kernel); the bookkeeping's state (radii, M-of-N) stays in
-Python on the Track objects. The tracker reads a scan's measurements stacked (segmentation's
-MeasurementArrays, never the Measurement objects), and the tracks' x and P are rows of one
-stacked pair of arrays (``Tracker.stacked_state``) that the update writes into, so the state is
-not gathered from the tracks again for every scan and snapshot.
+Kalman updates (_pairs_update_kernel, both in _pairs_kernel), the matched tracks' bookkeeping
+and every radius window's expiry (_radius_kernel), which unmatched tracks the scan should have
+seen and which unmatched segments are far enough from every track to start one
+(_bookkeeping_kernel), then M-of-N confirmation and deletion (_confirm_prune_kernel). Python
+does the rare events: the solver, spawning a row, deleting rows (the rows compacted). The
+tracker reads a scan's measurements stacked (segmentation's MeasurementArrays, never the
+Measurement objects).
 """
 
 from __future__ import annotations
@@ -486,8 +493,9 @@ class _Rows:
     (C, 6, 6), the scalars (F, IC: the column constants above), the radius window as a ring of
     (time, radius) entries (RR (C, RC, 2), live from RI[i, 0] to RI[i, 1]) and the height
     band's two deques (B (C, 2, BC, 2), BI (C, 4): see _bands_kernel). ``version`` changes
-    whenever the live rows' arrays are other objects or x or P was handed a new array
-    (Tracker.stacked_state's views are made again)."""
+    whenever the live rows' arrays are other objects, x or P was handed a new array or a
+    track's scalar was set by hand (Tracker.stacked_state's views are made again,
+    Tracker.prune tests again)."""
 
     __slots__ = ("B", "BI", "F", "IC", "P", "RI", "RR", "X", "arrays", "n", "version")
 
@@ -578,6 +586,7 @@ class _FloatColumn:
 
     def __set__(self, obj: Track, value: float) -> None:
         obj._s.F[obj._i, self.col] = value
+        obj._s.version += 1
 
 
 class Track:
@@ -663,6 +672,7 @@ class Track:
     @updates.setter
     def updates(self, value: int) -> None:
         self._s.IC[self._i, _UPD] = value
+        self._s.version += 1
 
     @property
     def x(self) -> F64:
@@ -694,6 +704,7 @@ class Track:
     @status.setter
     def status(self, value: TrackStatus) -> None:
         self._s.F[self._i, _TENT] = 1.0 if value is TrackStatus.TENTATIVE else 0.0
+        self._s.version += 1
 
     @property
     def confirmed_s(self) -> float | None:
@@ -1381,7 +1392,8 @@ def _config_arrays(cfg: TrackerConfig) -> tuple[F64, NDArray[np.int64]]:
 
 
 @kernel(
-    "int64(float64[:, :], int64[:, :], int64, int64, float64, float64[:], int64[:], boolean[:])"
+    "int64(float64[:, :], int64[:, :], int64, int64, float64, float64[:], int64[:], boolean[:], "
+    "float64[:])"
 )
 def _confirm_prune_kernel(
     F: F64,
@@ -1392,13 +1404,17 @@ def _confirm_prune_kernel(
     cf: F64,
     ci: NDArray[np.int64],
     keep: NDArray[np.bool_],
+    horizon: F64,
 ) -> int:
     """M-of-N confirmation and deletion of the tracks first..n-1 at ``now_s``: keep[i] (the
     number kept returned). A confirmed track is kept while updated within delete_after_s; a
     tentative one is confirmed (F[i, _TENT] = 0, F[i, _CONF] = now_s) when the last
     confirm_window opportunities hold confirm_hits hits and its updates span
     confirm_min_span_s, deleted when they hold more misses than the window allows, else kept
-    while updated within tentative_delete_after_s."""
+    while updated within tentative_delete_after_s. ``horizon[0]`` is lowered to the kept
+    tracks' earliest last update + its delay (delete_after_s, or tentative_delete_after_s for
+    a tentative one): up to about then, this test at a later time keeps and confirms no other
+    tracks while nothing else changes (Tracker.prune)."""
     hits_needed, window = ci[_C_HITS], ci[_C_WINDOW]
     kept = 0
     for i in range(first, n):
@@ -1420,7 +1436,11 @@ def _confirm_prune_kernel(
                 keep[i] = False
             else:
                 keep[i] = now_s - last <= cf[_C_TENTATIVE_DELETE]
-        kept += keep[i]
+        if keep[i]:
+            kept += 1
+            until = last + (cf[_C_DELETE] if F[i, _TENT] == 0.0 else cf[_C_TENTATIVE_DELETE])
+            if not until >= horizon[0]:  # (a NaN lowers it to NaN: no later test skipped)
+                horizon[0] = until
     return kept
 
 
@@ -1431,7 +1451,7 @@ def _confirm_prune_kernel(
     "float64[:, :, :], float64[:], float64[:], float64[:], float64[:, :], float64[:], boolean[:], "
     "float64[:, :], int64[:], float64[:, :], int64[:], "
     "float64[:, :], float64[:, :], float64, float64[:, :], float64[:], float64, float64, "
-    "float64[:], int64[:], int64[:], int64[:], boolean[:])"
+    "float64[:], int64[:], int64[:], int64[:], boolean[:], float64[:])"
 )
 def _scan_kernel(
     X: F64,
@@ -1474,6 +1494,7 @@ def _scan_kernel(
     pair_ids: NDArray[np.int64],
     spawn: NDArray[np.int64],
     keep: NDArray[np.bool_],
+    horizon: F64,
 ) -> tuple[int, int, int]:
     """One scan's update of the first n tracks (the stacked rows, _Rows), in Tracker.process'
     order. The pairs: with k < 0, the tracks' predicted centres at t_mid_s into ``pred_pos``
@@ -1486,7 +1507,8 @@ def _scan_kernel(
     and radius window (not partly hidden); every track's radius window expired to t_mid_s -
     radius_window_s; the unmatched tracks the scan should have seen (a missed opportunity) and
     the measurements to spawn tracks at (_bookkeeping_kernel, into ``spawn``); then
-    confirmation and deletion at t_mid_s (_confirm_prune_kernel, into ``keep``).
+    confirmation and deletion at t_mid_s (_confirm_prune_kernel, into ``keep`` and
+    ``horizon``).
     ``pair_ids[u]``: pair u's track id. Returns (the number of spawns, the number of tracks
     kept, the number of pairs k), or (-1, 0, k) when a pair's height deque and (-2, 0, k) when
     its radius ring is full, before any track is changed (grow, call again with k)."""
@@ -1554,7 +1576,7 @@ def _scan_kernel(
         if visible[i]:  # (unmatched ones only): a missed opportunity
             IC[i, _OPP] = (IC[i, _OPP] << 1) & _OPP_MASK
             IC[i, _NOPP] = min(IC[i, _NOPP] + 1, _OPP_MAX)
-    n_keep = _confirm_prune_kernel(F, IC, 0, n, t_mid_s, cf, ci, keep)
+    n_keep = _confirm_prune_kernel(F, IC, 0, n, t_mid_s, cf, ci, keep, horizon)
     return int(n_spawn), int(n_keep), k
 
 
@@ -1613,6 +1635,9 @@ class Tracker:
         # stacked_state's views, for the rows' version they were made of
         self._views: tuple[_Rows, int, F64, F64] | None = None
         self._buf = self._new_buffers(_ROWS_CAPACITY, 32)
+        # _confirm_prune_kernel's horizon, and when prune may skip its call (_tested)
+        self._horizon = np.full(1, math.inf)
+        self._prune_skip: tuple[_Rows | None, int, float] = (None, 0, -math.inf)
 
     @staticmethod
     def _new_buffers(tracks: int, measurements: int) -> _Buffers:
@@ -1736,6 +1761,8 @@ class Tracker:
             arr = _NO_MEASUREMENTS
         buf = self._buffers(n_t, n_m)
         pred_pos, cost, ti, mj, pair_ids, spawn, keep = buf
+        horizon = self._horizon
+        horizon[0] = math.inf
         k = -1  # (the kernel gates and pairs)
         while True:
             # (the measurements' arrays by position, in MeasurementArrays' field order, which
@@ -1743,7 +1770,7 @@ class Tracker:
             n_spawn, n_keep, k = _scan_kernel(
                 *rows.arrays, n_t, k, ti, mj, *arr, pred_pos, cost, t_mid,  # type: ignore[arg-type]
                 scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, float(angle_min_rad),
-                float(angle_max_rad), self._cfg_f, self._cfg_i, pair_ids, spawn, keep,
+                float(angle_max_rad), self._cfg_f, self._cfg_i, pair_ids, spawn, keep, horizon,
             )  # fmt: skip
             if n_spawn >= 0:
                 break
@@ -1761,10 +1788,11 @@ class Tracker:
                 self._spawn(arr, j)
             keep = np.concatenate((keep[:n_t], np.empty(rows.n - n_t, dtype=np.bool_)))
             n_keep += _confirm_prune_kernel(
-                rows.F, rows.IC, n_t, rows.n, t_mid, self._cfg_f, self._cfg_i, keep
+                rows.F, rows.IC, n_t, rows.n, t_mid, self._cfg_f, self._cfg_i, keep, horizon
             )
         if n_keep < rows.n:
             self._delete(keep)
+        self._tested(rows, float(horizon[0]))
         return result
 
     def _update_pairs(
@@ -1839,8 +1867,8 @@ class Tracker:
         rows.X[n, 2], rows.P[n, 2, 2], _, _, rows.F[n, _LO], rows.F[n, _HI] = band[0].tolist()
         self._next_id += 1
         self._tracks._add(Track._view(rows, n))
-        one = np.empty(n + 1, dtype=np.bool_)
-        _confirm_prune_kernel(rows.F, rows.IC, n, n + 1, t_s, self._cfg_f, self._cfg_i, one)
+        one, until = np.empty(n + 1, dtype=np.bool_), np.full(1, math.inf)
+        _confirm_prune_kernel(rows.F, rows.IC, n, n + 1, t_s, self._cfg_f, self._cfg_i, one, until)
 
     def _delete(self, keep: NDArray[np.bool_]) -> None:
         """Only the tracks ``keep`` (the live rows' mask) stay; the others keep a copy of
@@ -1857,12 +1885,31 @@ class Tracker:
         self.deleted += len(tracks) - len(kept)
         tracks._set(kept)
 
+    def _tested(self, rows: _Rows, horizon_s: float) -> None:
+        """The rows as they are now were just confirmed and pruned (horizon_s: see
+        _confirm_prune_kernel): prune needs no kernel call up to shortly before horizon_s
+        while they stay so (the version)."""
+        # (now - last <= delay holds when now <= last + delay less a margin far above the
+        # rounding of either side; NaN or inf: never skipped)
+        until = horizon_s - max(1e-6, 1e-12 * abs(horizon_s))
+        self._prune_skip = (rows, rows.version, until)
+
     def prune(self, now_s: float) -> None:
-        """Confirm and delete tracks at now_s (call when time passes without scans)."""
+        """Confirm and delete tracks at now_s (call when time passes without scans).
+
+        Skipped while it can change nothing: the rows unchanged since they were last tested
+        and now_s before any kept track's deadline (no tentative track meets the M-of-N test
+        then either: it does not depend on the time)."""
         rows = self._sync()
+        skip_rows, version, until = self._prune_skip
+        if skip_rows is rows and version == rows.version and now_s <= until:
+            return
         keep = np.empty(rows.n, dtype=np.bool_)
+        horizon = self._horizon
+        horizon[0] = math.inf
         n_keep = _confirm_prune_kernel(
-            rows.F, rows.IC, 0, rows.n, float(now_s), self._cfg_f, self._cfg_i, keep
+            rows.F, rows.IC, 0, rows.n, float(now_s), self._cfg_f, self._cfg_i, keep, horizon
         )
         if n_keep < rows.n:
             self._delete(keep)
+        self._tested(rows, float(horizon[0]))

@@ -136,8 +136,16 @@ def test_confirm_prune_kernel_is_the_plain_m_of_n(seed: int) -> None:
     before = rows.F.copy()
     now = 2.5
     keep = np.zeros(n, dtype=np.bool_)
-    kept = _confirm_prune_kernel(rows.F, rows.IC, 0, n, now, cf, ci, keep)
+    horizon = np.full(1, math.inf)
+    kept = _confirm_prune_kernel(rows.F, rows.IC, 0, n, now, cf, ci, keep, horizon)
     assert kept == int(keep.sum())
+    delays = [
+        cfg.tentative_delete_after_s if rows.F[i, _TENT] != 0.0 else cfg.delete_after_s
+        for i in range(n)
+    ]
+    assert horizon[0] == min(
+        [rows.F[i, _LAST] + delays[i] for i in range(n) if keep[i]], default=math.inf
+    )
     for i in range(n):
         # (the deque held the last 32 opportunities)
         tentative = before[i, _TENT] != 0.0
@@ -150,7 +158,7 @@ def test_confirm_prune_kernel_is_the_plain_m_of_n(seed: int) -> None:
         assert rows.F[i, _CONF] == now if confirmed_now else math.isnan(rows.F[i, _CONF])
     # a range: only first..n-1 are looked at
     keep[:] = False
-    assert _confirm_prune_kernel(rows.F, rows.IC, n, n, now, cf, ci, keep) == 0
+    assert _confirm_prune_kernel(rows.F, rows.IC, n, n, now, cf, ci, keep, horizon) == 0
     assert not keep.any()
 
 
@@ -268,3 +276,27 @@ def test_deleted_tracks_keep_their_last_state() -> None:
         np.testing.assert_array_equal(t.x, kept_x[t.track_id])
     assert before[0].last_update_s == 0.0 and before[1] is tr.tracks[0]
     assert "Track(track_id=" in repr(before[0])
+
+
+def test_prune_skips_only_while_it_can_change_nothing() -> None:
+    cfg = TrackerConfig(delete_after_s=1.0, tentative_delete_after_s=0.5)
+    tr = Tracker(cfg)
+    tr.tracks = [
+        Track(1, np.zeros(6), np.eye(6), 0.0, 0.0, 10.0, status=TrackStatus.CONFIRMED),
+        Track(2, np.zeros(6), np.eye(6), 0.0, 0.0, 10.2, opportunities=[True]),
+    ]
+    tr.prune(10.3)
+    assert len(tr.tracks) == 2
+    tr.prune(10.69)  # before either deadline (11.0, 10.7): nothing to do
+    assert len(tr.tracks) == 2 and tr._prune_skip[2] < 10.7
+    tr.prune(10.7)  # the tentative one's deadline: still kept (<=)
+    assert len(tr.tracks) == 2
+    tr.prune(10.7 + 1e-9)
+    assert [t.track_id for t in tr.tracks] == [1]
+    tr.tracks[0].last_update_s = 9.0  # set by hand: tested again, not skipped
+    tr.prune(10.5)
+    assert tr.tracks == [] and tr.deleted == 2
+    # the M-of-N test confirms at prune too once a track set by hand meets it
+    tr.tracks = [Track(3, np.zeros(6), np.eye(6), 0.0, 0.0, 0.3, opportunities=[True] * 3)]
+    tr.prune(0.4)
+    assert tr.tracks[0].status is TrackStatus.CONFIRMED and tr.tracks[0].confirmed_s == 0.4
