@@ -1890,8 +1890,9 @@ class Tracker:
         _confirm_prune_kernel): prune needs no kernel call up to shortly before horizon_s
         while they stay so (the version)."""
         # (now - last <= delay holds when now <= last + delay less a margin far above the
-        # rounding of either side; NaN or inf: never skipped)
-        until = horizon_s - max(1e-6, 1e-12 * abs(horizon_s))
+        # rounding of either side; a NaN or infinite horizon with tracks: never skipped)
+        margin = max(1e-6, 1e-12 * abs(horizon_s))
+        until = math.inf if rows.n == 0 else horizon_s - margin  # (no tracks: nothing to do)
         self._prune_skip = (rows, rows.version, until)
 
     def prune(self, now_s: float) -> None:

@@ -296,6 +296,7 @@ def test_prune_skips_only_while_it_can_change_nothing() -> None:
     tr.tracks[0].last_update_s = 9.0  # set by hand: tested again, not skipped
     tr.prune(10.5)
     assert tr.tracks == [] and tr.deleted == 2
+    assert tr._prune_skip[2] == math.inf  # no tracks: every later prune skipped
     # the M-of-N test confirms at prune too once a track set by hand meets it
     tr.tracks = [Track(3, np.zeros(6), np.eye(6), 0.0, 0.0, 0.3, opportunities=[True] * 3)]
     tr.prune(0.4)
