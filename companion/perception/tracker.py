@@ -74,6 +74,7 @@ from .segmentation import (
     ARC_SIGMA_M,
     Measurement,
     MeasurementArrays,
+    Measurements,
     _fit_arcs_kernel,
     measurement_arrays,
 )
@@ -1752,7 +1753,12 @@ class Tracker:
         list of Measurement objects is stacked first)."""
         cfg = self.config
         t_mid = scan.scan_mid_s
-        arr = measurement_arrays(measurements)
+        # (segment_scan's own result: its arrays, without the isinstance test of an ABC)
+        arr = (
+            measurements.arrays
+            if type(measurements) is Measurements
+            else measurement_arrays(measurements)
+        )
         rows = self._sync()
         n_t, n_m = rows.n, arr.time_s.shape[0]
         if n_t == 0 and n_m == 0:  # nothing to associate, update, spawn or delete (sky)
