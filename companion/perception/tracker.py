@@ -373,18 +373,10 @@ def sphere_centre_unknown_height(
 
 # The height band's deques: (time, down) entries per track and deque (0: the rising deque of
 # lows, 1: the falling deque of highs), live from band_idx[2 d] to band_idx[2 d + 1]. A full
-# deque is grown (Tracker._grow_bands) before the entry that would not fit.
+# deque is grown (_Rows.grow_bands) before the entry that would not fit.
 _BAND_CAPACITY = 32
 _BAND_VAR_A_M2 = 0.03**2  # the band middle's variance terms (as height_band always added)
 _BAND_VAR_B_M2 = 0.05**2
-
-
-def _new_band(capacity: int = _BAND_CAPACITY) -> F64:
-    return np.zeros((2, capacity, 2))
-
-
-def _new_band_idx() -> NDArray[np.int64]:
-    return np.zeros(4, dtype=np.int64)
 
 
 @kernel(
@@ -1358,7 +1350,6 @@ if MeasurementArrays._fields != _MEASUREMENT_FIELDS:
 _DIAG_N = 64
 _DIAG_PAIRS = [(i, i) for i in range(_DIAG_N)]
 _DIAG_IDX = np.arange(_DIAG_N, dtype=np.int64)
-_FIRST_ROW = np.zeros(1, dtype=np.int64)
 
 
 def _pair_indices(pairs: list[tuple[int, int]]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -1602,9 +1593,9 @@ class _TrackList(list[Track]):
 def _noting(name: str) -> Callable[..., Any]:
     method = getattr(list, name)
 
-    def changed(self: _TrackList, *args: Any) -> Any:
+    def changed(self: _TrackList, *args: Any, **kwargs: Any) -> Any:
         self.dirty = True
-        return method(self, *args)
+        return method(self, *args, **kwargs)
 
     changed.__name__ = name
     return changed

@@ -256,6 +256,13 @@ def test_tracks_made_by_hand_are_taken_into_the_rows() -> None:
     assert X2 is not X and X2[0].tolist() == [3.0] * 6
     tr.tracks[0].status = TrackStatus.CONFIRMED
     assert tr.tracks[0].status is TrackStatus.CONFIRMED and tr.tracks[0].confirmed_s is None
+    tr.tracks.sort(key=lambda t: -t.track_id)  # (keywords too)
+    assert [t.track_id for t in tr.tracks] == [99, d.track_id, b.track_id, a.track_id]
+    del tr.tracks[1:3]
+    tr.tracks += [c]  # taken in again, with the state it kept
+    X3, _ = tr.stacked_state()
+    assert X3.shape == (3, 6) and [t.track_id for t in tr.tracks][-1] == c.track_id
+    np.testing.assert_array_equal(X3[2], want[c.track_id][0])
     tr.tracks = []
     assert tr.stacked_state()[0].shape == (0, 6) and tr.tracks == []
 
