@@ -1403,10 +1403,11 @@ def _confirm_prune_kernel(
     tentative one is confirmed (F[i, _TENT] = 0, F[i, _CONF] = now_s) when the last
     confirm_window opportunities hold confirm_hits hits and its updates span
     confirm_min_span_s, deleted when they hold more misses than the window allows, else kept
-    while updated within tentative_delete_after_s. ``horizon[0]`` is lowered to the kept
-    tracks' earliest last update + its delay (delete_after_s, or tentative_delete_after_s for
-    a tentative one): up to about then, this test at a later time keeps and confirms no other
-    tracks while nothing else changes (Tracker.prune)."""
+    while updated within tentative_delete_after_s. ``horizon[0]`` is lowered to a time up to
+    which each kept track still passes its time test (updated within delete_after_s, or
+    tentative_delete_after_s for a tentative one; last update + delay, to the last bit): up to
+    then, this test at a later time keeps and confirms no other tracks while nothing else
+    changes (Tracker.prune)."""
     hits_needed, window = ci[_C_HITS], ci[_C_WINDOW]
     kept = 0
     for i in range(first, n):
@@ -1430,7 +1431,17 @@ def _confirm_prune_kernel(
                 keep[i] = now_s - last <= cf[_C_TENTATIVE_DELETE]
         if keep[i]:
             kept += 1
-            until = last + (cf[_C_DELETE] if F[i, _TENT] == 0.0 else cf[_C_TENTATIVE_DELETE])
+            # A time t (the rounded last + delay, stepped down while it fails) at which
+            # t - last <= delay holds as the test computes it: the rounded subtraction is
+            # monotonic, so every earlier time passes too. None found (NaN, infinities): NaN.
+            delay = cf[_C_DELETE] if F[i, _TENT] == 0.0 else cf[_C_TENTATIVE_DELETE]
+            until = last + delay
+            for _ in range(4):
+                if until - last <= delay:
+                    break
+                until = np.nextafter(until, -np.inf)
+            if not until - last <= delay:
+                until = np.nan
             if not until >= horizon[0]:  # (a NaN lowers it to NaN: no later test skipped)
                 horizon[0] = until
     return kept
@@ -1884,20 +1895,17 @@ class Tracker:
 
     def _tested(self, rows: _Rows, horizon_s: float) -> None:
         """The rows as they are now were just confirmed and pruned (horizon_s: see
-        _confirm_prune_kernel): prune needs no kernel call up to shortly before horizon_s
-        while they stay so (the version)."""
-        # (now - last <= delay holds when now <= last + delay less a margin far above the
-        # rounding of either side; a NaN or infinite horizon with tracks: never skipped)
-        margin = max(1e-6, 1e-12 * abs(horizon_s))
-        until = math.inf if rows.n == 0 else horizon_s - margin  # (no tracks: nothing to do)
+        _confirm_prune_kernel): prune needs no kernel call up to horizon_s while they stay so
+        (the version). No tracks: nothing to do at any time; a NaN horizon: never skipped."""
+        until = math.inf if rows.n == 0 else horizon_s
         self._prune_skip = (rows, rows.version, until)
 
     def prune(self, now_s: float) -> None:
         """Confirm and delete tracks at now_s (call when time passes without scans).
 
         Skipped while it can change nothing: the rows unchanged since they were last tested
-        and now_s before any kept track's deadline (no tentative track meets the M-of-N test
-        then either: it does not depend on the time)."""
+        and now_s no later than the last time every kept track passes its time test (no
+        tentative track meets the M-of-N test then either: it does not depend on the time)."""
         rows = self._sync()
         skip_rows, version, until = self._prune_skip
         if skip_rows is rows and version == rows.version and now_s <= until:

@@ -143,9 +143,13 @@ def test_confirm_prune_kernel_is_the_plain_m_of_n(seed: int) -> None:
         cfg.tentative_delete_after_s if rows.F[i, _TENT] != 0.0 else cfg.delete_after_s
         for i in range(n)
     ]
-    assert horizon[0] == min(
-        [rows.F[i, _LAST] + delays[i] for i in range(n) if keep[i]], default=math.inf
-    )
+    lasts = rows.F[:, _LAST].tolist()
+    deadlines = [lasts[i] + delays[i] for i in range(n) if keep[i]]
+    assert math.isinf(horizon[0]) if not deadlines else abs(horizon[0] - min(deadlines)) < 1e-12
+    # a time every kept track passes the time test at, as the kernel computes it
+    for i in range(n):
+        if keep[i]:
+            assert horizon[0] - lasts[i] <= delays[i]
     for i in range(n):
         # (the deque held the last 32 opportunities)
         tentative = before[i, _TENT] != 0.0
@@ -295,8 +299,9 @@ def test_prune_skips_only_while_it_can_change_nothing() -> None:
     tr.prune(10.3)
     assert len(tr.tracks) == 2
     tr.prune(10.69)  # before either deadline (11.0, 10.7): nothing to do
-    assert len(tr.tracks) == 2 and tr._prune_skip[2] < 10.7
-    tr.prune(10.7)  # the tentative one's deadline: still kept (<=)
+    until = tr._prune_skip[2]
+    assert len(tr.tracks) == 2 and until - 10.2 <= 0.5 and abs(until - 10.7) < 1e-12
+    tr.prune(until)  # up to the tentative one's deadline: skipped, kept as the test keeps it
     assert len(tr.tracks) == 2
     tr.prune(10.7 + 1e-9)
     assert [t.track_id for t in tr.tracks] == [1]
@@ -308,3 +313,16 @@ def test_prune_skips_only_while_it_can_change_nothing() -> None:
     tr.tracks = [Track(3, np.zeros(6), np.eye(6), 0.0, 0.0, 0.3, opportunities=[True] * 3)]
     tr.prune(0.4)
     assert tr.tracks[0].status is TrackStatus.CONFIRMED and tr.tracks[0].confirmed_s == 0.4
+
+
+def test_prune_horizon_of_odd_times_never_skips_wrongly() -> None:
+    for last in (math.nan, -math.inf, math.inf, 1e300, -1e300, 5e15 + 0.5, 1e-300):
+        tr = Tracker(TrackerConfig(delete_after_s=0.7))
+        t = Track(1, np.zeros(6), np.eye(6), 0.0, 0.0, last, status=TrackStatus.CONFIRMED)
+        tr.tracks = [t]
+        for now in (last, 0.0, 1e16, -1e16, math.inf):
+            kept_by_test = now - last <= 0.7
+            tr.prune(now)
+            assert (len(tr.tracks) == 1) == kept_by_test, (last, now)
+            if not tr.tracks:
+                break
