@@ -221,6 +221,26 @@ def _snapshot_rows_kernel(
     return tentative, coasting, k
 
 
+_Outputs = tuple[F64, F64, F64, NDArray[np.bool_], F64, NDArray[np.int64], NDArray[np.int64]]
+# Output arrays of a snapshot that found no fresh track (it wrote nothing into them): the next
+# snapshot takes them instead of allocating (most snapshots of a scene without fresh tracks).
+_SPARE: list[_Outputs] = []
+
+
+def _outputs(size: int) -> _Outputs:
+    """_snapshot_rows_kernel's output arrays for ``size`` tracks, and room for the fresh
+    tracks' indices: spare ones if large enough (they become the snapshot's own), else new."""
+    while _SPARE:
+        out = _SPARE.pop()
+        if out[0].shape[0] >= size:
+            return out
+    return (
+        np.empty((size, 6)), np.empty((size, 6, 6)), np.empty((size, 6)),
+        np.empty((size, 2), dtype=np.bool_), np.empty((size, 4)), np.empty(size, dtype=np.int64),
+        np.empty(size, dtype=np.int64),
+    )  # fmt: skip
+
+
 def _stacked_estimates(
     tracker: Tracker,
     tcfg: TrackerConfig,
@@ -236,18 +256,18 @@ def _stacked_estimates(
     tracker.tracks) instead of the fresh ones (and no counts)."""
     rows = tracker.rows()  # (read, not written)
     if chosen is None:
-        size = rows.n
-        idx, k_in = np.empty(size, dtype=np.int64), -1
+        size, k_in = rows.n, -1
     else:
-        idx = np.asarray(chosen, dtype=np.int64)
-        size = k_in = idx.shape[0]
-        if size and not (idx.min() >= 0 and idx.max() < rows.n):  # (the kernel reads rows)
-            raise IndexError(f"track indices {idx.tolist()} outside 0..{rows.n - 1}")
+        given = np.asarray(chosen, dtype=np.int64)
+        size = k_in = given.shape[0]
+        if size and not (given.min() >= 0 and given.max() < rows.n):  # (the kernel reads rows)
+            raise IndexError(f"track indices {given.tolist()} outside 0..{rows.n - 1}")
     if size == 0:
         return 0, 0, ()
-    Xp, Pp, rel = np.empty((size, 6)), np.empty((size, 6, 6)), np.empty((size, 6))
-    flags, history = np.empty((size, 2), dtype=np.bool_), np.empty((size, 4))
-    track_ids = np.empty(size, dtype=np.int64)
+    out = _outputs(size)
+    Xp, Pp, rel, flags, history, track_ids, idx = out
+    if chosen is not None:
+        idx = given
     # (p_veh, v_veh: position_velocity_at's own float64 3-vectors)
     tentative, coasting, k = _snapshot_rows_kernel(
         rows.X, rows.P, rows.F, rows.IC, rows.n, idx, k_in, float(now_s),
@@ -255,9 +275,10 @@ def _stacked_estimates(
         tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags, history,
         track_ids,
     )  # fmt: skip
-    if k == 0:
+    if k == 0:  # (nothing written: the arrays serve the next snapshot)
+        _SPARE.append(out)
         return tentative, coasting, ()
-    if k < size:  # (some not fresh: the rows written)
+    if k < Xp.shape[0]:  # (some not fresh, or spare arrays: the rows written)
         Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
         track_ids = track_ids[:k]
     # The rows are nearest first, the tracks' scalars with them, captured now (the tracks

@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.perception.pipeline import _snapshot_rows_kernel
+from companion.perception.snapshot import StackedTracks
 from companion.perception.tracker import (
     _CONF,
     _LAST,
@@ -326,3 +327,34 @@ def test_prune_horizon_of_odd_times_never_skips_wrongly() -> None:
             assert (len(tr.tracks) == 1) == kept_by_test, (last, now)
             if not tr.tracks:
                 break
+
+
+def test_snapshot_rows_reuse_the_arrays_of_a_snapshot_without_fresh_tracks() -> None:
+    from companion.perception import pipeline
+
+    rng = np.random.default_rng(9)
+    tcfg = TrackerConfig()
+    p_veh, v_veh = rng.normal(size=3), rng.normal(size=3)
+    big, _ = _random_rows(rng, 8)
+    for t in big.tracks:
+        t.status = TrackStatus.TENTATIVE
+    pipeline._SPARE.clear()
+    assert pipeline._stacked_estimates(big, tcfg, 1.0, p_veh, v_veh, None) == (8, 0, ())
+    spare = pipeline._SPARE[-1]
+    small, _ = _random_rows(rng, 3)
+    for t in small.tracks:
+        t.status = TrackStatus.CONFIRMED
+        t.last_update_s = 0.9
+    tent, coast, got = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None)
+    assert (tent, coast) == (0, 0) and not pipeline._SPARE
+    assert isinstance(got, StackedTracks) and len(got) == 3
+    assert np.shares_memory(got.state_ned, spare[0]) and got.state_ned.shape == (3, 6)
+    _, _, want = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, [0, 1, 2])
+    assert isinstance(want, StackedTracks)
+    assert got.track_ids == want.track_ids
+    np.testing.assert_array_equal(got.state_ned, want.state_ned)
+    np.testing.assert_array_equal(got.covariance, want.covariance)
+    np.testing.assert_array_equal(got.rel_ned, want.rel_ned)
+    np.testing.assert_array_equal(got.flags, want.flags)
+    assert [e.updates for e in got] == [e.updates for e in want]
+    assert got.radius_m.tolist() == want.radius_m.tolist()  # type: ignore[union-attr]
