@@ -57,38 +57,83 @@ def _vec(v: Sequence[float] | F64, nd: int = 6) -> list[float | None]:
     return [round(c, nd) if isfinite(c) else None for c in values]
 
 
-# The record's floats are rounded in one compiled pass (_round_kernel) when that gives exactly
+# The record's floats are rounded in one compiled pass (_record_kernel) when that gives exactly
 # what Python's round() gives; t = fl(x * 10**nd) is within half an ulp, at most |t| 2**-53, of
 # the exact product, so t farther than max(_TIE_MARGIN, |t| 2**-52) from every half-integer is on
 # the same side of each as the product (see _rounded)
 _TIE_MARGIN = 2.0**-20
 _TIE_ULPS = 2.0**-52
 _SCALED_LIMIT = 2.0**52  # beyond, every double is an integer and no margin holds
+_ROW_SCALE = 1e4  # the pose's and the tracks' values: 4 decimals
+_TRACK_VALUES = 7  # per track: p_rel_ned_m (3), v_obstacle_ned_m_s (3), radius_m
 
 
-@kernel("int64(float64[:], float64[:], float64[:])")
-def _round_kernel(a: F64, scale: F64, out: F64) -> int:
-    """``out[i] = rint(a[i] * scale[i]) / scale[i]`` (``scale[i]`` = 10**nd: Python's
-    ``round(a[i], nd)``, see :func:`_rounded`), NaN where ``a[i]`` is not finite; returns how
-    many were not finite, or -1 (``out`` partly written) as soon as a scaled value is not below
-    ``_SCALED_LIMIT`` in magnitude or is within max(``_TIE_MARGIN``, |t| ``_TIE_ULPS``) of a
-    half-integer. One pass instead of ~15 ``round`` calls and a few per track per scan."""
+@kernel(
+    "int64(float64[:], float64[:], int64, float64[:], float64[:], float64[:, :], float64[:, :], "
+    "float64[:], float64[:])"
+)
+def _record_kernel(
+    head: F64, scale: F64, soft: int, pos: F64, vel: F64, p: F64, v: F64, r: F64, out: F64
+) -> int:
+    """The record's floats gathered and rounded in one pass: ``out`` = ``head`` (``scale[i]`` =
+    10**nd of ``head[i]``), then ``pos`` and ``vel`` (the vehicle's, 3 each or none), then per
+    track row k ``p[k]``, ``v[k]``, ``r[k]`` (these at 4 decimals), each rounded as Python's
+    ``round(x, nd)`` (see :func:`_rounded`), NaN where not finite.
+
+    Returns how many were not finite, or -1 (``out`` partly written) when the shapes do not fit
+    (``pos``/``vel`` not of one length, rows not (k, 3), ``out`` not the total) or as soon as a
+    scaled value is not below ``_SCALED_LIMIT`` in magnitude or is within max(``_TIE_MARGIN``,
+    |t| ``_TIE_ULPS``) of a half-integer; except the first ``soft`` values (the stamps), which
+    are then written as +inf (no finite value rounds to it) for the caller to round on its own.
+    One call instead of the ~15 ``round`` calls and a few per track per scan, and of the numpy
+    calls that stacked the values."""
+    h, n, k = head.shape[0], pos.shape[0], r.shape[0]
+    if (
+        scale.shape[0] != h
+        or vel.shape[0] != n
+        or p.shape[0] != k
+        or v.shape[0] != k
+        or p.shape[1] != 3
+        or v.shape[1] != 3
+        or out.shape[0] != h + 2 * n + _TRACK_VALUES * k
+    ):
+        return -1
+    for i in range(h):
+        out[i] = head[i]
+    for i in range(n):
+        out[h + i] = pos[i]
+        out[h + n + i] = vel[i]
+    o = h + 2 * n
+    for j in range(k):
+        for c in range(3):
+            out[o + c] = p[j, c]
+            out[o + 3 + c] = v[j, c]
+        out[o + 6] = r[j]
+        o += _TRACK_VALUES
     bad = 0
-    for i in range(a.shape[0]):
-        x = a[i]
+    for i in range(out.shape[0]):
+        x = out[i]
         if not np.isfinite(x):
             out[i] = np.nan
             bad += 1
             continue
-        s = scale[i]
+        s = scale[i] if i < h else _ROW_SCALE
         t = x * s
-        if not abs(t) < _SCALED_LIMIT:  # (an overflow to inf fails this too)
-            return -1
-        r = np.rint(t)
-        if abs(abs(t - r) - 0.5) <= max(_TIE_MARGIN, abs(t) * _TIE_ULPS):
-            return -1
-        out[i] = r / s
+        rt = np.rint(t)
+        # (not below the limit: also an overflow to inf)
+        if not abs(t) < _SCALED_LIMIT or abs(abs(t - rt) - 0.5) <= max(
+            _TIE_MARGIN, abs(t) * _TIE_ULPS
+        ):
+            if i >= soft:
+                return -1
+            out[i] = np.inf
+            continue
+        out[i] = rt / s
     return bad
+
+
+_EMPTY = np.empty(0)
+_NO_ROWS = np.empty((0, 3))
 
 
 def _rounded(values: F64, scale: F64) -> list[float | None] | None:
@@ -103,91 +148,125 @@ def _rounded(values: F64, scale: F64) -> list[float | None] | None:
     exact doubles and IEEE division rounds their quotient to the nearest double: the same
     float, sign of zero included."""
     out = np.empty(values.shape[0], dtype=np.float64)
-    bad = _round_kernel(values, scale, out)
+    bad = _record_kernel(values, scale, 0, _EMPTY, _EMPTY, _NO_ROWS, _NO_ROWS, _EMPTY, out)
+    return _listed(out, bad)
+
+
+def _listed(out: F64, bad: int) -> list[float | None] | None:
+    """:func:`_record_kernel`'s ``out`` as Python floats, None where not finite (None for
+    ``bad`` < 0: declined)."""
     if bad < 0:
         return None
     got: list[Any] = out.tolist()
     return [None if v != v else v for v in got] if bad else got
 
 
-# The record's floats in one buffer: these 13 first (decimals: the per-value form's), then 7 per
-# track (p_rel_ned_m, v_obstacle_ned_m_s, radius_m; 4 decimals). The three stamps (9 decimals)
-# are rounded by round() itself: scaled by 1e9 they pass _TIE_ULPS' margin only below ~26 days
-# of the monotonic clock, and the whole record would take the per-value form after that.
-_HEAD_DECIMALS = (
-    6, 6, 6, 6, 6, 6, 6,  # accel_ned_m_s2 (3), t_cpa_s, d_cpa_m, d_cpa_new_m, rotation_deg
-    4, 4, 4, 4, 4, 4,  # vehicle_ned_m (3), vehicle_v_ned_m_s (3)
-)  # fmt: skip
-_HEAD = len(_HEAD_DECIMALS)
-_TRACK_VALUES = 7
-_SCALES: dict[tuple[int, int], F64] = {}  # (head, tracks): the scale per value, kept
-_NAN3 = (math.nan, math.nan, math.nan)
+# The record's first floats and their decimals (the per-value form's): the stamps scan_s, time_s
+# and pose_s (9; rounded by round() itself where the kernel declines them: scaled by 1e9 they
+# pass _TIE_ULPS' margin only below ~26 days of the monotonic clock, and a declined stamp must
+# not send the whole record to the per-value form), accel_ned_m_s2 (3), t_cpa_s, d_cpa_m,
+# d_cpa_new_m, rotation_deg (6); then the vehicle's position and velocity and the tracks' rows
+# (4 decimals).
+_STAMPS = 3
+_HEAD_SCALE = np.array([1e9] * _STAMPS + [1e6] * 7)
+_HEAD = _HEAD_SCALE.shape[0]
 
 
-def _scale(head: int, k: int) -> F64:
-    """10**nd per value of a buffer of the first ``head`` record values and ``k`` track rows."""
-    s = _SCALES.get((head, k))
-    if s is None:
-        s = np.array([10.0**nd for nd in _HEAD_DECIMALS[:head]] + [1e4] * (_TRACK_VALUES * k))
-        if len(_SCALES) >= 64:
-            _SCALES.clear()
-        _SCALES[(head, k)] = s
-    return s
-
-
-def _track_rows(tracks: Sequence[TrackEstimate], head: int) -> tuple[list[int], F64] | None:
-    """The tracks' ids and a buffer of ``head`` free values then their rows (p_rel_ned_m,
-    v_obstacle_ned_m_s, radius_m), or None when a track has not one 3-vector of numbers for
-    each (the per-track form then). Perception's tracks (:class:`StackedTracks`) are read as
-    rows, without their TrackEstimate objects."""
+def _track_arrays(tracks: Sequence[TrackEstimate]) -> tuple[list[int], F64, F64, F64] | None:
+    """The tracks' ids, (k, 3) p_rel_ned_m and v_obstacle_ned_m_s rows and k radii, or None
+    when a track has not one 3-vector of numbers for each (the per-track form then).
+    Perception's tracks (:class:`StackedTracks`) are its rows as they are, without their
+    TrackEstimate objects."""
     k = len(tracks)
-    buf = np.empty(head + _TRACK_VALUES * k)
     if k == 0:
-        return [], buf
-    rows = buf[head:].reshape(k, _TRACK_VALUES)
-    if isinstance(tracks, StackedTracks):
-        rows[:, 0:3] = tracks.p_rel_ned_m
-        rows[:, 3:6] = tracks.v_obstacle_ned_m_s
-        rows[:, 6] = tracks.radius_m
-        return tracks.track_ids, buf
+        return [], _NO_ROWS, _NO_ROWS, _EMPTY
     try:
-        rows[:, 0:3] = [t.p_rel_ned_m for t in tracks]
-        rows[:, 3:6] = [t.v_obstacle_ned_m_s for t in tracks]
-        rows[:, 6] = [t.radius_m for t in tracks]
+        if isinstance(tracks, StackedTracks):
+            r = np.asarray(tracks.radius_m, dtype=np.float64)
+            return tracks.track_ids, tracks.p_rel_ned_m, tracks.v_obstacle_ned_m_s, r
+        p, v, r = np.empty((k, 3)), np.empty((k, 3)), np.empty(k)
+        p[:] = [t.p_rel_ned_m for t in tracks]
+        v[:] = [t.v_obstacle_ned_m_s for t in tracks]
+        r[:] = [t.radius_m for t in tracks]
     except (TypeError, ValueError):
         return None
-    return [t.track_id for t in tracks], buf
+    return [t.track_id for t in tracks], p, v, r
 
 
-def _track_dicts(ids: list[int], values: list[float | None], head: int) -> list[dict[str, Any]]:
+def _pose_vector(x: Sequence[float] | F64) -> F64 | None:
+    """A pose's 3-vector as float64 (the array itself when it is one), None unless 3 numbers."""
+    if type(x) is np.ndarray and x.dtype == np.float64:
+        a: F64 = x
+    else:
+        try:
+            a = np.array(x, dtype=np.float64)
+        except (TypeError, ValueError):
+            return None
+    return a if a.shape == (3,) else None
+
+
+def _rounded_record(
+    d: Decision, pos: F64, vel: F64
+) -> tuple[list[float | None], list[int], int] | None:
+    """The record's floats (``_HEAD_SCALE``'s, then see :func:`_record_kernel`), the tracks'
+    ids and where their rows start, or None when the per-value form must give them."""
+    rows = _track_arrays(d.snapshot.tracks)
+    if rows is None:
+        return None
+    ids, p, v, r = rows
+    verdict, pose = d.verdict, d.pose
+    accel = _floats(verdict.accel_ned_m_s2)
+    if len(accel) != 3:
+        return None
+    try:
+        # (None, here: no pose stamp, or a verdict value not known, becomes NaN, then None)
+        head = np.array(
+            [d.scan_s, d.now_s, None if pose is None else pose.time_s, *accel, verdict.t_cpa_s,
+             verdict.d_cpa_m, verdict.d_cpa_new_m, verdict.rotation_deg], dtype=np.float64,
+        )  # fmt: skip
+        out = np.empty(_HEAD + 2 * pos.shape[0] + _TRACK_VALUES * len(ids))
+        bad = _record_kernel(head, _HEAD_SCALE, _STAMPS, pos, vel, p, v, r, out)
+    except (TypeError, ValueError):  # not numbers, or arrays not of the kernel's types
+        return None
+    values = _listed(out, bad)
+    if values is None:
+        return None
+    if values[0] == math.inf or values[1] == math.inf or values[2] == math.inf:
+        values[0:3] = [_stamp(d.scan_s, values[0]), _stamp(d.now_s, values[1]),
+                       None if pose is None else _stamp(pose.time_s, values[2])]  # fmt: skip
+    return values, ids, _HEAD + 2 * pos.shape[0]
+
+
+def _track_dicts(ids: list[int], values: list[float | None], start: int) -> list[dict[str, Any]]:
+    """The tracks' records from their rounded rows (``values[start:]``, 7 per track)."""
+    it = iter(values[start:])  # seven at a time: the same iterator, zipped seven times
     return [
-        {
-            "id": i,
-            "p_rel_ned_m": values[o : o + 3],
-            "v_obstacle_ned_m_s": values[o + 3 : o + 6],
-            "radius_m": values[o + 6],
-        }
-        for i, o in zip(
-            ids, range(head, head + _TRACK_VALUES * len(ids), _TRACK_VALUES), strict=True
-        )
+        {"id": i, "p_rel_ned_m": [x, y, z], "v_obstacle_ned_m_s": [a, b, c], "radius_m": rad}
+        for i, x, y, z, a, b, c, rad in zip(ids, it, it, it, it, it, it, it)  # noqa: B905
     ]
 
 
 def _tracks_record(tracks: Sequence[TrackEstimate]) -> list[dict[str, Any]]:
     """The /decisions record's tracks: what ``_track_record`` per track gives (rounded to 4
-    decimals, None where not finite), from one stacked buffer rounded at once
-    (:func:`_rounded`) when that is exact."""
-    rows = _track_rows(tracks, 0)
+    decimals, None where not finite), from the stacked rows rounded at once when that is
+    exact."""
+    rows = _track_arrays(tracks)
     if rows is not None:
-        ids, buf = rows
-        values = _rounded(buf, _scale(0, len(ids)))
+        ids, p, v, r = rows
+        out = np.empty(_TRACK_VALUES * len(ids))
+        try:
+            values = _listed(out, _record_kernel(_EMPTY, _EMPTY, 0, _EMPTY, _EMPTY, p, v, r, out))
+        except TypeError:  # arrays not of the kernel's types
+            values = None
         if values is not None:
             return _track_dicts(ids, values, 0)
     return [_track_record(t) for t in tracks]
 
 
-def _or_nan(x: float | None) -> float:
-    return math.nan if x is None else x
+def _stamp(x: float | None, rounded: float | None) -> float | None:
+    """A stamp as the record has it (:func:`_round` to 9 decimals): the kernel's ``rounded``
+    unless it declined it (+inf)."""
+    return _round(x, 9) if rounded == math.inf else rounded
 
 
 # scan_s, time_s, pose_s, accel_ned_m_s2, t_cpa_s, d_cpa_m, d_cpa_new_m, rotation_deg,
@@ -199,52 +278,26 @@ _RecordValues = tuple[
 
 
 def _record_values(d: Decision) -> _RecordValues | None:
-    """The record's rounded floats and tracks from one buffer (``_HEAD_DECIMALS``' order, then
-    the tracks' rows) and one :func:`_rounded` pass, or None when the per-value form
-    (:func:`_record_values_per_value`) must give them: a near tie, a vector not 3 numbers."""
-    rows = _track_rows(d.snapshot.tracks, _HEAD)
-    if rows is None:
-        return None
-    ids, buf = rows
-    v, pose = d.verdict, d.pose
-    p: Sequence[float]
-    vel: Sequence[float]
-    if pose is None:
-        p, vel = _NAN3, _NAN3
-    else:
-        p, vel = _floats(pose.position_ned_m), _floats(pose.velocity_ned_m_s)
-    accel = _floats(v.accel_ned_m_s2)
-    if not len(accel) == len(p) == len(vel) == 3:
-        return None
-    try:
-        buf[:_HEAD] = [
-            *accel, _or_nan(v.t_cpa_s),
-            _or_nan(v.d_cpa_m), _or_nan(v.d_cpa_new_m), _or_nan(v.rotation_deg), *p, *vel,
-        ]  # fmt: skip
-    except (TypeError, ValueError):
-        return None
-    values = _rounded(buf, _scale(_HEAD, len(ids)))
-    if values is None:
-        return None
-    h = values
-    scan_s, time_s = _round(d.scan_s, 9), _round(d.now_s, 9)
+    """The record's rounded floats and tracks from one :func:`_record_kernel` pass, or None
+    when the per-value form (:func:`_record_values_per_value`) must give them: a near tie, a
+    vector not 3 numbers."""
+    pose = d.pose
     if pose is None:  # (as the per-value form: nothing of a pose)
-        return (
-            scan_s,
-            time_s,
-            None,
-            h[0:3],
-            h[3],
-            h[4],
-            h[5],
-            h[6],
-            [],
-            [],
-            _track_dicts(ids, h, _HEAD),
-        )
+        got = _rounded_record(d, _EMPTY, _EMPTY)
+        if got is None:
+            return None
+        h, ids, start = got
+        return h[0], h[1], None, h[3:6], h[6], h[7], h[8], h[9], [], [], _track_dicts(ids, h, start)
+    pos, vel = _pose_vector(pose.position_ned_m), _pose_vector(pose.velocity_ned_m_s)
+    if pos is None or vel is None:
+        return None
+    got = _rounded_record(d, pos, vel)
+    if got is None:
+        return None
+    h, ids, start = got
     return (
-        scan_s, time_s, _round(pose.time_s, 9), h[0:3], h[3], h[4], h[5], h[6], h[7:10],
-        h[10:13], _track_dicts(ids, h, _HEAD),
+        h[0], h[1], h[2], h[3:6], h[6], h[7], h[8], h[9], h[10:13], h[13:16],
+        _track_dicts(ids, h, start),
     )  # fmt: skip
 
 
