@@ -331,6 +331,10 @@ def _track_record(t: TrackEstimate) -> dict[str, Any]:
     }
 
 
+# the verdict of a scan perception could not vouch for (verdicts are immutable: made once)
+_UNKNOWN = Verdict(False, True, (0.0, 0.0, 0.0), reason="unknown")
+
+
 @dataclass(frozen=True, slots=True)
 class StepResult:
     """What one scan produced: the record (JSON-ready) and the actions for the link."""
@@ -450,7 +454,7 @@ class ScanPipeline:
         if snapshot.ok:
             verdict = self.solve(snapshot, pose)
         else:
-            verdict = Verdict(False, True, (0.0, 0.0, 0.0), reason="unknown")
+            verdict = _UNKNOWN
         policy = self.policy
         resume_clear = True
         resume_checked = False

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -32,6 +31,7 @@ from companion.perception import (
     StackedTracks,
     TiltSource,
 )
+from companion.perception.slots import slot_setters
 from companion.protection.config import ProtectionConfig
 from companion.protection.solver import (
     GLOBAL_EVERY_SCANS,
@@ -123,13 +123,14 @@ class Solver:
             return _NO_OBSTACLES
         obstacles = self._obstacles(snapshot)
         altitude_m = None
-        if pose is not None:
-            altitude_m = self.ground_down_m - float(snapshot.vehicle_position_ned_m[2])
         try:
             if velocity_ned_m_s is not None:
                 # the "what if" check neither uses nor replaces the hint of the real decision
+                # (nor reads the altitude)
                 threat = threatened(velocity_ned_m_s, obstacles, self.config)
                 return _WHAT_IF_THREAT if threat else _WHAT_IF_CLEAR
+            if pose is not None:
+                altitude_m = self.ground_down_m - float(snapshot.vehicle_position_ned_m[2])
             v = snapshot.vehicle_velocity_ned_m_s
             d = decide_fields(
                 v,
@@ -158,21 +159,48 @@ class Solver:
             elif self._clear_scans >= GLOBAL_EVERY_SCANS:
                 self.hint = None
         self._due = (v, obstacles, altitude_m) if d.global_due else None
-        return Verdict(
+        t_cpa, d_cpa, d_new, rotation = d.t_cpa_s, d.d_cpa_m, d.d_cpa_new_m, d.rotation_deg
+        # (x - x is 0.0 exactly when x is finite: NaN for NaN and for either infinity)
+        return _verdict(
             d.threat,
             d.feasible,
             d.accel_ned_m_s2,
             d.reason,
-            _finite(d.t_cpa_s),
-            _finite(d.d_cpa_m),
-            _finite(d.d_cpa_new_m),
-            _finite(d.rotation_deg) or 0.0,
+            t_cpa if t_cpa - t_cpa == 0.0 else None,
+            d_cpa if d_cpa - d_cpa == 0.0 else None,
+            d_new if d_new - d_new == 0.0 else None,
+            rotation if rotation - rotation == 0.0 and rotation else 0.0,
             d.drivers[0] if d.drivers else None,
         )
 
 
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
+# Verdict(...) by position through its slots' setters: the solver stage makes one a scan, and a
+# frozen dataclass's __init__ costs twice as much (ImportError if its fields are not these)
+_VERDICT_SETTERS = slot_setters(
+    Verdict,
+    ("threat", "feasible", "accel_ned_m_s2", "reason", "t_cpa_s", "d_cpa_m", "d_cpa_new_m",
+     "rotation_deg", "obstacle"),
+)  # fmt: skip
+
+
+def _verdict(
+    threat: bool, feasible: bool, accel_ned_m_s2: tuple[float, float, float], reason: str,
+    t_cpa_s: float | None, d_cpa_m: float | None, d_cpa_new_m: float | None,
+    rotation_deg: float, obstacle: int | None,
+) -> Verdict:  # fmt: skip
+    """``Verdict(threat, feasible, ...)``, every field by position."""
+    s0, s1, s2, s3, s4, s5, s6, s7, s8 = _VERDICT_SETTERS
+    v: Verdict = object.__new__(Verdict)
+    s0(v, threat)
+    s1(v, feasible)
+    s2(v, accel_ned_m_s2)
+    s3(v, reason)
+    s4(v, t_cpa_s)
+    s5(v, d_cpa_m)
+    s6(v, d_cpa_new_m)
+    s7(v, rotation_deg)
+    s8(v, obstacle)
+    return v
 
 
 def build_mount(sc: ScannerConfig, tilt: TiltSource | None) -> ScannerMount:

@@ -241,7 +241,8 @@ class Assessment(NamedTuple):
     COLUMNS): the assessment per obstacle; ``hot``: the threats (obstacle order); ``reach``
     and ``inside`` (empty without a threat): the obstacles that could matter within the
     horizon whatever the robot does, and those whose safety sphere the robot is in;
-    ``least_clearance``: the obstacle with the least d_cpa - R; ``d_min_m``: the least d_cpa.
+    ``least_clearance``: the obstacle with the least d_cpa - R; ``d_min_m``: the least d_cpa;
+    ``reach_rows``: ``reach`` as an int64 array (not to be written to).
     """
 
     pv: F64
@@ -251,6 +252,7 @@ class Assessment(NamedTuple):
     inside: list[int]
     least_clearance: int
     d_min_m: float
+    reach_rows: I64 = np.empty(0, dtype=np.int64)  # ``reach`` as an array (for the kernels)
 
 
 def assess(
@@ -270,27 +272,28 @@ def assess(
     # the speed the robot may fly: its own in the paper's mode (the speed is kept)
     vmax = math.sqrt(vx * vx + vy * vy + vz * vz) if cfg.mode == "paper" else cfg.speed_max_m_s
     r_robot, margin, horizon = cfg.robot_radius_m, cfg.margin_m, cfg.horizon_s
-
-    def run(pv: F64, radius: F64) -> tuple[int, int, int, int, float]:
-        return _assess_kernel(
-            pv, radius, r_robot, margin, vx, vy, vz, horizon, vmax, table, index
-        )  # fmt: skip
-
     # stacked rows are the kernel's arrays already; estimates are packed by numpy
-    packed = (
-        (obstacles.pv, obstacles.radius_m)
-        if isinstance(obstacles, ObstacleArrays)
-        else _pack(obstacles)
-    )
-    got = (-1, 0, 0, 0, 0.0) if packed is None else run(*packed)
-    if packed is None or got[0] < 0:  # not numbers numpy packs, or invalid: one by one
-        packed = _convert(obstacles, cfg)
-        got = run(*packed)
+    if isinstance(obstacles, ObstacleArrays):
+        pv, radius = obstacles.pv, obstacles.radius_m
+    else:
+        packed = _pack(obstacles)
+        pv, radius = (_EMPTY_PV, _EMPTY_R) if packed is None else packed
+    got = (-1, 0, 0, 0, 0.0)
+    if pv.shape[0] == m:  # (the empty stand-in when numpy could not pack them)
+        got = _assess_kernel(pv, radius, r_robot, margin, vx, vy, vz, horizon, vmax, table, index)
+    if got[0] < 0:  # not numbers numpy packs, or invalid: one by one
+        pv, radius = _convert(obstacles, cfg)
+        got = _assess_kernel(pv, radius, r_robot, margin, vx, vy, vz, horizon, vmax, table, index)
     n_hot, n_reach, n_inside, k, d_min = got
     if not n_hot:  # no threat: nothing to solve, so no lists of who is in reach
-        return Assessment(packed[0], table, [], [], [], k, d_min)
-    hot, reach = index[0, :n_hot].tolist(), index[1, :n_reach].tolist()
-    return Assessment(packed[0], table, hot, reach, index[2, :n_inside].tolist(), k, d_min)
+        return Assessment(pv, table, [], [], [], k, d_min)
+    rows = index[1, :n_reach]
+    hot, reach = index[0, :n_hot].tolist(), rows.tolist()
+    return Assessment(pv, table, hot, reach, index[2, :n_inside].tolist(), k, d_min, rows)
+
+
+_EMPTY_PV = np.empty((0, 2, 3))
+_EMPTY_R = np.empty(0)
 
 
 @kernel("float64(float64[:, :, :], float64, float64, float64)")
@@ -440,7 +443,7 @@ def first_fit_clear(
     neighbourhood and keeps every obstacle of ``idx`` off its safety cone, -1 when none does
     (see :func:`_first_fit_clear_kernel`)."""
     blocked = np.empty(len(idx), dtype=np.bool_)
-    reach = np.array(idx, dtype=np.int64)
+    reach = found.reach_rows if idx is found.reach else np.array(idx, dtype=np.int64)
     hx, hy, hz = v_hint
     return int(
         _first_fit_clear_kernel(
@@ -485,7 +488,7 @@ def first_tangent(
     (see :func:`_first_tangent_kernel`)."""
     reach = found.reach
     n, x, y, z = _first_tangent_kernel(
-        found.pv, found.table, np.array(hot, dtype=np.int64), np.array(reach, dtype=np.int64),
+        found.pv, found.table, np.array(hot, dtype=np.int64), found.reach_rows,
         v_robot[0], v_robot[1], v_robot[2], speed, vd_min, vd_max,
         np.empty(len(reach), dtype=np.bool_),
     )  # fmt: skip

@@ -279,6 +279,7 @@ def _take(pr: Problem, rows: Sequence[int]) -> Problem:
 _ESCAPE_NORMALS = np.random.default_rng(0).normal(size=(6, 64, 3))
 # the global escape's sphere of directions, made once (~100 us a call)
 _ESCAPE_DIRS = fibonacci_sphere(ESCAPE_DIRECTIONS)
+_ZERO_ROW = np.zeros((1, 3))
 
 
 def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
@@ -288,19 +289,19 @@ def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
     candidates; the refinement around the best candidate is the same.
     """
     speeds = sorted({s for s in pr.speeds_m_s if s >= 0.0})
-    cands: list[FloatArray] = [np.zeros((1, 3))] if 0.0 in speeds else []
+    cands: list[FloatArray] = [_ZERO_ROW] if 0.0 in speeds else []  # (copied by concatenate)
     if start is not None:
         n0 = float(np.sqrt(start @ start))
         target0 = min(max(n0, min(speeds)), max(speeds)) if pr.cost == "dv" else speeds[0]
-        cands.append(np.asarray(start * (target0 / (n0 if n0 > _TINY else 1.0)))[None, :])
-        dirs = np.zeros((0, 3))
-    else:
-        dirs = _ESCAPE_DIRS
-    vo_norm = np.linalg.norm(pr.v_obstacle_m_s, axis=1)  # (the same for every speed)
+        cands.append((start * (target0 / (n0 if n0 > _TINY else 1.0)))[None, :])
+    # (the same for every speed) np.linalg.norm(vo, axis=1)'s own operations, without its
+    # wrapper's checks
+    vo = pr.v_obstacle_m_s
+    vo_norm = np.sqrt(np.add.reduce(vo * vo, axis=1))
     for s in speeds:
         if s > 0.0:
             if start is None:
-                cands.append(np.asarray(s * dirs, dtype=np.float64))
+                cands.append(s * _ESCAPE_DIRS)
             fast = vo_norm > s
             n_fast = int(np.count_nonzero(fast))
             if n_fast:

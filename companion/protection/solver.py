@@ -122,8 +122,8 @@ def _norm(v: Vec) -> float:
     return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 
-def _angle_deg(a: Vec, b: Vec) -> float:
-    na, nb = _norm(a), _norm(b)
+def _angle_deg(a: Vec, b: Vec, na: float, nb: float) -> float:
+    """The angle (deg) between a and b, of norms (:func:`_norm`) na and nb."""
     if na <= _TINY or nb <= _TINY:
         return 0.0
     cross = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
@@ -249,7 +249,9 @@ def decide_fields(
             due = defer_global and hint.feasible and not gone
             if not due:
                 hint = None
-    v_new, feasible, reason, how = _solve(v_r, found, hot, altitude_m, cfg, hint)
+    speed = _norm(v_r)  # (once: every step below reads it)
+    v_new, feasible, reason, how = _solve(v_r, speed, found, hot, altitude_m, cfg, hint)
+    n_new = _norm(v_new)
     # a searched answer, or a tangent that cleared several obstacles, is worth refining next
     # scan (the search would come next); a lone obstacle's tangent needs no start, and
     # building a hint on each of those cost the single-obstacle path ~10 %
@@ -263,8 +265,8 @@ def decide_fields(
         feasible,
         v_new,
         _command(v_new, v_r, cfg),  # accel_ned_m_s2
-        _angle_deg(v_r, v_new),  # rotation_deg
-        _norm(v_new) - _norm(v_r),  # speed_change_m_s
+        _angle_deg(v_r, v_new, speed, n_new),  # rotation_deg
+        n_new - speed,  # speed_change_m_s
         tk[assess.T_CPA],
         tk[assess.D_CPA],
         assess.closest_m(found.pv, v_new),  # d_cpa_new_m
@@ -305,6 +307,7 @@ def _obstacle(found: assess.Assessment, i: int) -> tuple[Vec, Vec, float]:
 
 def _solve(
     v_r: Vec,
+    speed: float,
     found: assess.Assessment,
     hot: list[int],
     altitude_m: float | None,
@@ -312,8 +315,7 @@ def _solve(
     hint: Hint | None = None,
 ) -> tuple[Vec, bool, str, str]:
     """(v_new, feasible, reason, search) as in :class:`Decision`; ``hot``: the threats, most
-    urgent first."""
-    speed = _norm(v_r)
+    urgent first; ``speed``: |v_r| (:func:`_norm`)."""
     vd_min, vd_max = vertical_limits(altitude_m, cfg)
     k = hot[0]
     paper_mode = cfg.mode == "paper"
@@ -350,16 +352,16 @@ def _solve(
     if hint is not None and hint.feasible and not inside and paper_mode:
         # paper mode only: in speed mode the search's threats-first shortcut is cheaper than a
         # refinement against every obstacle in reach on three speed spheres (measured)
-        warm, applies = _warm_exact(v_r, found, vd_min, vd_max, hint.v_new_ned_m_s)
+        warm, applies = _warm_exact(v_r, speed, found, vd_min, vd_max, hint.v_new_ned_m_s)
         if warm is None and not applies:
             # folding curves near the hint (a faster obstacle): the sampled refinement handles
             # them; where the exact candidates applied and none passed, it rarely finds one
             # (measured: 1 in 5) and costs as much as the search that follows
-            warm = _refine(v_r, found, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
+            warm = _refine(v_r, speed, found, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
         if warm is not None:
             return warm, True, passed, "warm"
     # the obstacles in reach as one problem: the lazy search's subsets and the escape share it
-    pr = _problem(v_r, found, reach, vd_min, vd_max, cfg)
+    pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg)
     best = _search_lazily(pr, found, hot)
     if best is not None:
         v = (float(best[0]), float(best[1]), float(best[2]))
@@ -415,6 +417,7 @@ def _search_lazily(
 
 def _warm_exact(
     v_r: Vec,
+    speed: float,
     found: assess.Assessment,
     vd_min: float,
     vd_max: float,
@@ -425,14 +428,15 @@ def _warm_exact(
     ``general.WARM_NEAR`` of the hint, None when none does; ``applies`` is False when the
     candidates do not apply at all (see :func:`warm.candidates`)."""
     reach = found.reach
-    sub = found.pv[reach]
-    r_sub = found.table[reach, assess.SAFETY_RADIUS]
+    rows = found.reach_rows
+    sub = found.pv[rows]
+    r_sub = found.table[rows, assess.SAFETY_RADIUS]
     got = warm.candidate_rows(v_r, sub[:, 0], sub[:, 1], r_sub, vd_min, vd_max, v_hint)
     if got is None:
         return None, False
     near = general.WARM_NEAR * max(_norm(v_hint), 1.0)
     # the best that fits (altitude limits, the robot's speed, near the hint) and clears
-    first = assess.first_fit_clear(found, reach, got, vd_min, vd_max, _norm(v_r), v_hint, near)
+    first = assess.first_fit_clear(found, reach, got, vd_min, vd_max, speed, v_hint, near)
     if first < 0:
         return None, True
     x, y, z = got[first].tolist()
@@ -441,6 +445,7 @@ def _warm_exact(
 
 def _refine(
     v_r: Vec,
+    speed: float,
     found: assess.Assessment,
     vd_min: float,
     vd_max: float,
@@ -453,7 +458,7 @@ def _refine(
     (:func:`assess.first_clear`), inside the altitude limits and the speed bounds (paper mode:
     the robot's speed).
     """
-    pr = _problem(v_r, found, found.reach, vd_min, vd_max, cfg)
+    pr = _problem(v_r, speed, found, found.reach, vd_min, vd_max, cfg)
     got = general.refine(pr, np.array(v_hint))
     if got is None:
         return None
@@ -468,14 +473,15 @@ def _refine(
 
 def _problem(
     v_r: Vec,
+    speed: float,
     found: assess.Assessment,
     idx: list[int],
     vd_min: float,
     vd_max: float,
     cfg: ProtectionConfig,
 ) -> general.Problem:
-    """The general solver's problem over the obstacles ``idx`` (in that order)."""
-    speed = _norm(v_r)
+    """The general solver's problem over the obstacles ``idx`` (in that order); ``speed``:
+    |v_r| (:func:`_norm`)."""
     if cfg.mode == "paper":
         speeds: tuple[float, ...] = (speed,)
         smin = smax = speed
@@ -484,11 +490,12 @@ def _problem(
         smin, smax = cfg.speed_min_m_s, cfg.speed_max_m_s
         speeds = tuple(sorted({smin, min(max(speed, smin), smax), smax}))
         cost = "dv"
+    rows = found.reach_rows if idx is found.reach else idx
     return general.Problem(
         v_robot_m_s=np.array(v_r),
-        p_rel_m=found.pv[idx, 0],
-        v_obstacle_m_s=found.pv[idx, 1],
-        radius_m=found.table[idx, assess.SAFETY_RADIUS],
+        p_rel_m=found.pv[rows, 0],
+        v_obstacle_m_s=found.pv[rows, 1],
+        radius_m=found.table[rows, assess.SAFETY_RADIUS],
         speeds_m_s=speeds,
         speed_min_m_s=smin,
         speed_max_m_s=smax,
