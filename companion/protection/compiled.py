@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.jit import kernel
+from companion.protection.cone import _escape_tangent_kernel
 
 F64 = NDArray[np.float64]
 _TINY = 1e-12
@@ -486,3 +487,95 @@ def _escape_kernel(
             best_s, bx, by, bz = tb_s, tx, ty, tz
         spread *= 0.5
     out[0], out[1], out[2] = bx, by, bz
+
+
+@kernel("int64(float64[:, :], float64[:], float64[:])")
+def _escape_sines_kernel(vo: F64, speeds: F64, out: F64) -> int:
+    """The sines of the escape tangents' angles (cone.escape_tangent's gamma = asin(V/|v_o|)),
+    for each positive speed V of ``speeds`` in order and each obstacle faster than it
+    (|v_o| > V) in obstacle order, into ``out``; returns how many.
+
+    The numpy form's operations: |v_o| = sqrt((x^2 + y^2) + z^2) as np.linalg.norm and
+    cone._rownorm sum it, then clip(V / (|v_o| if |v_o| > tiny else 1), 0, 1) (NaN kept). numpy's
+    arcsin takes them next (its SIMD rounding is the answer's, see _escape_tangent_kernel)."""
+    n = 0
+    for s in speeds:
+        if not s > 0.0:
+            continue
+        for i in range(vo.shape[0]):
+            cn = math.sqrt(vo[i, 0] * vo[i, 0] + vo[i, 1] * vo[i, 1] + vo[i, 2] * vo[i, 2])
+            if cn > s:
+                x = s / (cn if cn > _TINY else 1.0)
+                if x < 0.0:
+                    x = 0.0
+                elif x > 1.0:
+                    x = 1.0
+                out[n] = x
+                n += 1
+    return n
+
+
+@kernel(
+    "void(float64[:], float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], "
+    "float64[:], float64[:], float64, float64, float64[:, :, :], float64[:])"
+)
+def _escape_search_kernel(
+    start: F64, speeds: F64, dirs: F64, p: F64, vo: F64, r: F64, v_robot: F64, gamma: F64,
+    vd_min: float, vd_max: float, normals: F64, out: F64,
+) -> None:  # fmt: skip
+    """general.escape's candidates, in its order, scored by :func:`_escape_kernel` (into
+    ``out``): the zero velocity when a speed of ``speeds`` (sorted, none negative) is 0; then
+    ``start`` (3 values, scaled already) or else, per positive speed V, V x each row of
+    ``dirs``; per positive speed, the escape tangents at V (cone.escape_tangent's rows, its
+    kernel) of the obstacles faster than V, their angles ``gamma`` in
+    :func:`_escape_sines_kernel`'s order. One call instead of a numpy array per part and their
+    concatenation; the same rows, bit for bit."""
+    m = p.shape[0]
+    warm = start.shape[0] == 3
+    total = 1 if warm else 0
+    for s in speeds:
+        if s == 0.0:
+            total += 1
+        elif s > 0.0:
+            total += 0 if warm else dirs.shape[0]
+            for i in range(m):
+                cn = math.sqrt(vo[i, 0] * vo[i, 0] + vo[i, 1] * vo[i, 1] + vo[i, 2] * vo[i, 2])
+                if cn > s:
+                    total += 1
+    v = np.empty((total, 3))
+    row = 0
+    for s in speeds:
+        if s == 0.0:
+            v[0, 0], v[0, 1], v[0, 2] = 0.0, 0.0, 0.0
+            row = 1
+            break
+    if warm:
+        v[row, 0], v[row, 1], v[row, 2] = start[0], start[1], start[2]
+        row += 1
+    g = 0
+    for s in speeds:
+        if not s > 0.0:
+            continue
+        if not warm:
+            for j in range(dirs.shape[0]):
+                v[row, 0], v[row, 1], v[row, 2] = s * dirs[j, 0], s * dirs[j, 1], s * dirs[j, 2]
+                row += 1
+        nf = 0
+        for i in range(m):
+            cn = math.sqrt(vo[i, 0] * vo[i, 0] + vo[i, 1] * vo[i, 1] + vo[i, 2] * vo[i, 2])
+            if cn > s:
+                nf += 1
+        if nf:
+            pf, vof, vrf = np.empty((nf, 3)), np.empty((nf, 3)), np.empty((nf, 3))
+            k = 0
+            for i in range(m):
+                cn = math.sqrt(vo[i, 0] * vo[i, 0] + vo[i, 1] * vo[i, 1] + vo[i, 2] * vo[i, 2])
+                if cn > s:
+                    for c in range(3):
+                        pf[k, c], vof[k, c], vrf[k, c] = p[i, c], vo[i, c], v_robot[c]
+                    k += 1
+            sf = np.full(nf, s)
+            _escape_tangent_kernel(pf, vrf, vof, sf, gamma[g : g + nf], v[row : row + nf])
+            g += nf
+            row += nf
+    _escape_kernel(v, p, vo, r, vd_min, vd_max, normals, speeds[0], speeds[-1], out)

@@ -623,31 +623,14 @@ def escape_tangent(
     furthest in angle from a = -p/|p| is the tangent from the origin in the plane of a and v_o,
     rotated away from a by gamma = asin(V/|v_o|). That gives the largest miss distance
     |p| sin(angle) when no tangent of the safety cone is reachable. Rows need |v_o| > V.
-    Rows of float64 arrays ((n, 3), (n, 3), (n, 3), (n,)); two kernel calls
-    (:func:`_escape_ratio_kernel`, :func:`_escape_tangent_kernel`) around numpy's arcsin.
+    Rows of float64 arrays ((n, 3), (n, 3), (n, 3), (n,)); one kernel call
+    (:func:`_escape_tangent_kernel`) after numpy's arcsin.
     """
+    cn = _rownorm(v_o)
+    gamma = np.arcsin(np.clip(speed_m_s / np.where(cn > _TINY, cn, 1.0), 0.0, 1.0))
     out = np.empty((p.shape[0], 3))
-    ratio = np.empty(p.shape[0])
-    _escape_ratio_kernel(v_o, speed_m_s, ratio)
-    _escape_tangent_kernel(p, v_r, v_o, speed_m_s, np.arcsin(ratio), out)
+    _escape_tangent_kernel(p, v_r, v_o, speed_m_s, gamma, out)
     return out
-
-
-@kernel("void(float64[:, :], float64[:], float64[:])")
-def _escape_ratio_kernel(v_o: FloatArray, speed_m_s: FloatArray, out: FloatArray) -> None:
-    """``out`` = clip(V / (|v_o| if |v_o| > tiny else 1), 0, 1) per row: the sine of
-    :func:`escape_tangent`'s gamma, which numpy's arcsin then takes (see
-    :func:`_escape_tangent_kernel`). The numpy form's operations (|v_o| as ``_rownorm``'s sum
-    in column order; clip keeps a NaN), in one call instead of a dozen."""
-    for i in range(v_o.shape[0]):
-        o0, o1, o2 = v_o[i, 0], v_o[i, 1], v_o[i, 2]
-        cn = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
-        x = speed_m_s[i] / (cn if cn > _TINY else 1.0)
-        if x < 0.0:
-            x = 0.0
-        elif x > 1.0:
-            x = 1.0
-        out[i] = x
 
 
 def feasible_at_speed(

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.protection import compiled
-from companion.protection.cone import cone_frame, cone_frames, escape_tangent
+from companion.protection.cone import cone_frame, cone_frames
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -279,7 +279,7 @@ def _take(pr: Problem, rows: Sequence[int]) -> Problem:
 _ESCAPE_NORMALS = np.random.default_rng(0).normal(size=(6, 64, 3))
 # the global escape's sphere of directions, made once (~100 us a call)
 _ESCAPE_DIRS = fibonacci_sphere(ESCAPE_DIRECTIONS)
-_ZERO_ROW = np.zeros((1, 3))
+_NO_START = np.empty(0)
 
 
 def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
@@ -289,36 +289,23 @@ def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
     candidates; the refinement around the best candidate is the same.
     """
     speeds = sorted({s for s in pr.speeds_m_s if s >= 0.0})
-    cands: list[FloatArray] = [_ZERO_ROW] if 0.0 in speeds else []  # (copied by concatenate)
+    if not speeds:
+        raise ValueError("escape needs at least one allowed speed >= 0")
+    first = _NO_START
     if start is not None:
         n0 = float(np.sqrt(start @ start))
         target0 = min(max(n0, min(speeds)), max(speeds)) if pr.cost == "dv" else speeds[0]
-        cands.append((start * (target0 / (n0 if n0 > _TINY else 1.0)))[None, :])
-    # (the same for every speed) np.linalg.norm(vo, axis=1)'s own operations, without its
-    # wrapper's checks
-    vo = pr.v_obstacle_m_s
-    vo_norm = np.sqrt(np.add.reduce(vo * vo, axis=1))
-    for s in speeds:
-        if s > 0.0:
-            if start is None:
-                cands.append(s * _ESCAPE_DIRS)
-            fast = vo_norm > s
-            n_fast = int(np.count_nonzero(fast))
-            if n_fast:
-                cands.append(
-                    escape_tangent(
-                        pr.p_rel_m[fast],
-                        np.repeat(pr.v_robot_m_s[None], n_fast, 0),
-                        pr.v_obstacle_m_s[fast],
-                        np.full(n_fast, s),
-                    )
-                )
-    v = np.concatenate(cands, axis=0)
+        first = np.asarray(start * (target0 / (n0 if n0 > _TINY else 1.0)), dtype=np.float64)
+    # the candidates (the zero velocity, the start or the sphere of directions at each speed,
+    # the escape tangents of the obstacles faster than each speed), their scoring and the six
+    # jittered rounds: compiled._escape_search_kernel, with numpy's arcsin between
+    speed_arr = np.array(speeds, dtype=np.float64)
+    sines = np.empty(speed_arr.shape[0] * pr.v_obstacle_m_s.shape[0])
+    n = compiled._escape_sines_kernel(pr.v_obstacle_m_s, speed_arr, sines)
     best = np.empty(3)
-    # the scoring and the six jittered rounds: compiled._escape_kernel
-    compiled._escape_kernel(
-        v, pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, pr.vd_min_m_s, pr.vd_max_m_s,
-        _ESCAPE_NORMALS, speeds[0], speeds[-1], best,
+    compiled._escape_search_kernel(
+        first, speed_arr, _ESCAPE_DIRS, pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m,
+        pr.v_robot_m_s, np.arcsin(sines[:n]), pr.vd_min_m_s, pr.vd_max_m_s, _ESCAPE_NORMALS, best,
     )  # fmt: skip
     return best
 

@@ -270,6 +270,8 @@ def test_the_kernels_are_registered() -> None:
             "_refine_kernel",
             "_escape_score_kernel",
             "_escape_kernel",
+            "_escape_sines_kernel",
+            "_escape_search_kernel",
         )
     }
 
