@@ -427,11 +427,12 @@ def _warm_exact(
     check (off every cone in reach, altitude limits, the robot's speed) and stays within
     ``general.WARM_NEAR`` of the hint, None when none does; ``applies`` is False when the
     candidates do not apply at all (see :func:`warm.candidates`)."""
-    reach = found.reach
-    rows = found.reach_rows
-    sub = found.pv[rows]
-    r_sub = found.table[rows, assess.SAFETY_RADIUS]
-    got = warm.candidate_rows(v_r, sub[:, 0], sub[:, 1], r_sub, vd_min, vd_max, v_hint)
+    reach, pv = found.reach, found.pv
+    # the assessment's arrays as they are: the obstacles in reach by index, not copied out
+    got = warm.candidate_rows_of(
+        v_r, speed, pv[:, 0], pv[:, 1], found.table[:, assess.SAFETY_RADIUS], found.reach_rows,
+        vd_min, vd_max, v_hint,
+    )  # fmt: skip
     if got is None:
         return None, False
     near = general.WARM_NEAR * max(_norm(v_hint), 1.0)

@@ -34,6 +34,7 @@ from companion.jit import kernel
 from companion.protection.cone import Vec, _cone_frame_kernel, _slope_curvature_kernel
 
 F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
 
 NEAR_CONE_RAD = 0.05  # a cone is near the hint: its relative velocity within this of the surface
 MAX_CURVES = 6  # the nearest cones only: crossings grow with the square of their number
@@ -80,8 +81,11 @@ def _point_kernel(cones: F64, k: int, coef: F64, psi: float) -> tuple[float, flo
     return cones[k, 0] - big_s * u0, cones[k, 1] - big_s * u1, cones[k, 2] - big_s * u2
 
 
-@kernel("int64(float64[:, :], float64[:], float64[:], float64, float64[:], float64[:, :])")
-def _candidates_kernel(cones: F64, limits: F64, d: F64, s: float, v_hint: F64, out: F64) -> int:
+@kernel(
+    "int64(float64[:, :], float64[:], UniTuple(float64, 3), float64, UniTuple(float64, 3), "
+    "float64[:, :])"
+)
+def _candidates_kernel(cones: F64, limits: F64, d: Vec, s: float, v_hint: Vec, out: F64) -> int:
     """The local candidates near ``v_hint`` at speed ``s`` into rows of ``out`` (score, v (3)),
     best first; returns how many. ``cones`` (k, 15): the near cones (layout above); ``limits``:
     the near altitude limits; ``d``: the robot's unit direction. Score: v . d (higher is
@@ -181,22 +185,24 @@ def _candidates_kernel(cones: F64, limits: F64, d: F64, s: float, v_hint: F64, o
 
 
 @kernel(
-    "int64(float64[:, :], float64[:, :], float64[:], UniTuple(float64, 3), float64, "
+    "int64(float64[:, :], float64[:, :], float64[:], int64[:], UniTuple(float64, 3), float64, "
     "UniTuple(float64, 3), float64[:, :], float64[:])"
 )
 def _near_cones_kernel(
-    p: F64, vo: F64, r: F64, d: Vec, s: float, v_hint: Vec, rows: F64, off: F64
+    p: F64, vo: F64, r: F64, idx: I64, d: Vec, s: float, v_hint: Vec, rows: F64, off: F64
 ) -> int:
-    """The cones near the hint: their rows (the layout above) into ``rows`` and their angles
-    off the surface (rad) into ``off``, in obstacle order; returns how many, or -1 when the
-    candidates do not apply (the robot inside a safety sphere, or a cone near the hint whose
-    obstacle is as fast as the robot or faster: its curve folds).
+    """The cones near the hint among the obstacles ``idx`` (rows of ``p``, ``vo``, ``r``):
+    their rows (the layout above) into ``rows`` and their angles off the surface (rad) into
+    ``off``, in the order of ``idx``; returns how many, or -1 when the candidates do not apply
+    (the robot inside a safety sphere, or a cone near the hint whose obstacle is as fast as
+    the robot or faster: its curve folds).
 
     Near: w = v_o - v_hint within NEAR_CONE_RAD of the cone's surface, |angle(a, w) - alpha|
     with the axis a = -p/|p| and alpha = asin(R/|p|).
     """
     n = 0
-    for i in range(p.shape[0]):
+    for j in range(idx.shape[0]):
+        i = idx[j]
         p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
         pn = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
         if pn <= r[i]:
@@ -246,23 +252,39 @@ def candidate_rows(
     non-finite hint); the caller refines by sampling instead. The list may be empty.
     """
     s = math.sqrt(v_robot[0] * v_robot[0] + v_robot[1] * v_robot[1] + v_robot[2] * v_robot[2])
+    p = np.asarray(ps, dtype=np.float64).reshape(-1, 3)
+    idx = np.arange(p.shape[0], dtype=np.int64)
+    return candidate_rows_of(
+        v_robot, s, p, np.asarray(vos, dtype=np.float64).reshape(-1, 3),
+        np.asarray(rs, dtype=np.float64).reshape(-1), idx, vd_min, vd_max, v_hint,
+    )  # fmt: skip
+
+
+_NO_LIMITS = np.empty(0)
+
+
+def candidate_rows_of(
+    v_robot: Vec,
+    s: float,
+    p: F64,
+    vo: F64,
+    r: F64,
+    idx: I64,
+    vd_min: float,
+    vd_max: float,
+    v_hint: Vec,
+) -> F64 | None:
+    """:func:`candidate_rows` over the obstacles ``idx`` (rows of ``p``, ``vo``, ``r``: (m, 3),
+    (m, 3), (m,) float64, any strides; the solver passes its assessment's arrays as they are,
+    no copy of the obstacles in reach), ``s`` the robot's speed (|v_robot|)."""
     if s <= _TINY or not all(math.isfinite(x) for x in v_hint):
         return None
     d = (v_robot[0] / s, v_robot[1] / s, v_robot[2] / s)
-    p = np.asarray(ps, dtype=np.float64).reshape(-1, 3)
-    rows = np.empty((p.shape[0], _ROW))
-    off = np.empty(p.shape[0])
+    m = idx.shape[0]
+    rows = np.empty((m, _ROW))
+    off = np.empty(m)
     hint = (float(v_hint[0]), float(v_hint[1]), float(v_hint[2]))
-    k = _near_cones_kernel(
-        p,
-        np.asarray(vos, dtype=np.float64).reshape(-1, 3),
-        np.asarray(rs, dtype=np.float64).reshape(-1),
-        d,
-        s,
-        hint,
-        rows,
-        off,
-    )
+    k = _near_cones_kernel(p, vo, r, idx, d, s, hint, rows, off)
     if k < 0:
         return None
     rows = rows[:k]
@@ -278,9 +300,8 @@ def candidate_rows(
     ]  # fmt: skip
     nl = len(limits)
     out = np.empty((k + k * (k - 1) // 2 + k * nl + nl, 4))
-    n = _candidates_kernel(
-        rows, np.array(limits, dtype=np.float64), np.array(d), s, np.array(hint), out
-    )
+    lim = np.array(limits, dtype=np.float64) if nl else _NO_LIMITS
+    n = _candidates_kernel(rows, lim, d, s, hint, out)
     return out[:n, 1:]
 
 

@@ -221,7 +221,8 @@ def test_near_cones_rows_match_plain_maths() -> None:
         vo = rng.normal(size=(m, 3)) * rng.uniform(0.0, 0.7 * s, size=(m, 1)) / math.sqrt(3)
         hint = tuple((np.array(d) * s + rng.normal(size=3) * 0.5).tolist())
         rows, off = np.empty((m, 15)), np.empty(m)
-        n = warm._near_cones_kernel(p, vo, r, d, s, hint, rows, off)  # type: ignore[arg-type]
+        idx = np.arange(m, dtype=np.int64)
+        n = warm._near_cones_kernel(p, vo, r, idx, d, s, hint, rows, off)  # type: ignore[arg-type]
         pn = np.linalg.norm(p, axis=1)
         a = -p / pn[:, None]
         alpha = np.arcsin(np.minimum(r / pn, 1.0))
