@@ -138,3 +138,30 @@ def test_candidate_rows_come_best_first() -> None:
             assert (np.diff(score) <= 1e-12 * speed).all(), score
             rows_seen += got.shape[0]
     assert rows_seen > 20, rows_seen
+
+
+def test_candidate_rows_of_indexes_the_assessment_as_its_copies_would() -> None:
+    # the solver's form: the obstacles in reach by index in the assessment's own (strided)
+    # arrays, bit for bit what candidate_rows gives on the copied rows
+    compared = 0
+    for v_r, obs in _scenes():
+        found = assess.assess(obs, v_r, CFG)
+        if not found.hot:
+            continue
+        reach = found.reach
+        sub = found.pv[reach]
+        r = found.table[reach, assess.SAFETY_RADIUS]
+        speed = _norm(v_r)
+        for hint in (v_r, (v_r[0] + 0.3, v_r[1] - 0.5, v_r[2] + 0.2)):
+            for lo, hi in ((-2.0, 2.0), (-math.inf, math.inf), (hint[2] - 0.1, hint[2] + 0.1)):
+                want = warm.candidate_rows(v_r, sub[:, 0], sub[:, 1], r, lo, hi, hint)
+                got = warm.candidate_rows_of(
+                    v_r, speed, found.pv[:, 0], found.pv[:, 1],
+                    found.table[:, assess.SAFETY_RADIUS], found.reach_rows, lo, hi, hint,
+                )  # fmt: skip
+                assert (got is None) == (want is None)
+                if got is not None and want is not None:
+                    assert got.tobytes() == want.tobytes()
+                    compared += 1
+    assert compared > 30, compared
+    assert found.reach_rows.tolist() == found.reach
