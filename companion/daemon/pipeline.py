@@ -242,7 +242,7 @@ def _track_dicts(ids: list[int], values: list[float | None], start: int) -> list
     it = iter(values[start:])  # seven at a time: the same iterator, zipped seven times
     return [
         {"id": i, "p_rel_ned_m": [x, y, z], "v_obstacle_ned_m_s": [a, b, c], "radius_m": rad}
-        for i, x, y, z, a, b, c, rad in zip(ids, it, it, it, it, it, it, it)  # noqa: B905
+        for i, x, y, z, a, b, c, rad in zip(ids, it, it, it, it, it, it, it, strict=True)
     ]
 
 
@@ -451,10 +451,7 @@ class ScanPipeline:
         if not snapshot.ok:
             all_problems = (*all_problems, f"perception: {snapshot.reason}")
         healthy_now = healthy and snapshot.ok
-        if snapshot.ok:
-            verdict = self.solve(snapshot, pose)
-        else:
-            verdict = _UNKNOWN
+        verdict = self.solve(snapshot, pose) if snapshot.ok else _UNKNOWN
         policy = self.policy
         resume_clear = True
         resume_checked = False

@@ -279,7 +279,7 @@ def assess(
         packed = _pack(obstacles)
         pv, radius = (_EMPTY_PV, _EMPTY_R) if packed is None else packed
     got = (-1, 0, 0, 0, 0.0)
-    if pv.shape[0] == m:  # (the empty stand-in when numpy could not pack them)
+    if pv.shape[0] == m == radius.shape[0]:  # (not the empty stand-in: numpy packed them)
         got = _assess_kernel(pv, radius, r_robot, margin, vx, vy, vz, horizon, vmax, table, index)
     if got[0] < 0:  # not numbers numpy packs, or invalid: one by one
         pv, radius = _convert(obstacles, cfg)
