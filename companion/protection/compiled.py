@@ -497,8 +497,11 @@ def _escape_sines_kernel(vo: F64, speeds: F64, out: F64) -> int:
 
     The numpy form's operations: |v_o| = sqrt((x^2 + y^2) + z^2) as np.linalg.norm and
     cone._rownorm sum it, then clip(V / (|v_o| if |v_o| > tiny else 1), 0, 1) (NaN kept). numpy's
-    arcsin takes them next (its SIMD rounding is the answer's, see _escape_tangent_kernel)."""
+    arcsin takes them next (its SIMD rounding is the answer's, see _escape_tangent_kernel).
+    None (0) when ``vo`` has not 3 columns or ``out`` is shorter than len(speeds) x rows."""
     n = 0
+    if vo.shape[1] != 3 or out.shape[0] < speeds.shape[0] * vo.shape[0]:
+        return 0
     for s in speeds:
         if not s > 0.0:
             continue
@@ -516,23 +519,35 @@ def _escape_sines_kernel(vo: F64, speeds: F64, out: F64) -> int:
 
 
 @kernel(
-    "void(float64[:], float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], "
+    "boolean(float64[:], float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], "
     "float64[:], float64[:], float64, float64, float64[:, :, :], float64[:])"
 )
 def _escape_search_kernel(
     start: F64, speeds: F64, dirs: F64, p: F64, vo: F64, r: F64, v_robot: F64, gamma: F64,
     vd_min: float, vd_max: float, normals: F64, out: F64,
-) -> None:  # fmt: skip
+) -> bool:  # fmt: skip
     """general.escape's candidates, in its order, scored by :func:`_escape_kernel` (into
     ``out``): the zero velocity when a speed of ``speeds`` (sorted, none negative) is 0; then
     ``start`` (3 values, scaled already) or else, per positive speed V, V x each row of
     ``dirs``; per positive speed, the escape tangents at V (cone.escape_tangent's rows, its
     kernel) of the obstacles faster than V, their angles ``gamma`` in
     :func:`_escape_sines_kernel`'s order. One call instead of a numpy array per part and their
-    concatenation; the same rows, bit for bit."""
+    concatenation; the same rows, bit for bit. False (nothing written) unless the shapes fit:
+    rows of ``p``, ``vo``, ``r`` alike, ``v_robot`` and ``out`` 3 values, ``dirs`` 3 columns,
+    one angle per tangent, some speed."""
     m = p.shape[0]
+    if (
+        vo.shape[0] != m
+        or r.shape[0] != m
+        or p.shape[1] != 3
+        or vo.shape[1] != 3
+        or dirs.shape[1] != 3
+        or speeds.shape[0] == 0
+    ):
+        return False
     warm = start.shape[0] == 3
     total = 1 if warm else 0
+    n_tangents = 0
     for s in speeds:
         if s == 0.0:
             total += 1
@@ -541,7 +556,10 @@ def _escape_search_kernel(
             for i in range(m):
                 cn = math.sqrt(vo[i, 0] * vo[i, 0] + vo[i, 1] * vo[i, 1] + vo[i, 2] * vo[i, 2])
                 if cn > s:
-                    total += 1
+                    n_tangents += 1
+    total += n_tangents
+    if v_robot.shape[0] != 3 or out.shape[0] != 3 or gamma.shape[0] != n_tangents or not total:
+        return False
     v = np.empty((total, 3))
     row = 0
     for s in speeds:
@@ -579,3 +597,4 @@ def _escape_search_kernel(
             g += nf
             row += nf
     _escape_kernel(v, p, vo, r, vd_min, vd_max, normals, speeds[0], speeds[-1], out)
+    return True

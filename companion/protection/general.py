@@ -303,10 +303,15 @@ def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
     sines = np.empty(speed_arr.shape[0] * pr.v_obstacle_m_s.shape[0])
     n = compiled._escape_sines_kernel(pr.v_obstacle_m_s, speed_arr, sines)
     best = np.empty(3)
-    compiled._escape_search_kernel(
+    if not compiled._escape_search_kernel(
         first, speed_arr, _ESCAPE_DIRS, pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m,
         pr.v_robot_m_s, np.arcsin(sines[:n]), pr.vd_min_m_s, pr.vd_max_m_s, _ESCAPE_NORMALS, best,
-    )  # fmt: skip
+    ):  # fmt: skip
+        raise ValueError(
+            f"escape: the problem's arrays do not fit: {pr.p_rel_m.shape} positions, "
+            f"{pr.v_obstacle_m_s.shape} velocities, {pr.radius_m.shape} radii, "
+            f"{pr.v_robot_m_s.shape} robot velocity"
+        )
     return best
 
 

@@ -195,7 +195,7 @@ def _near_cones_kernel(
     their rows (the layout above) into ``rows`` and their angles off the surface (rad) into
     ``off``, in the order of ``idx``; returns how many, or -1 when the candidates do not apply
     (the robot inside a safety sphere, or a cone near the hint whose obstacle is as fast as
-    the robot or faster: its curve folds).
+    the robot or faster: its curve folds; or an index beyond the rows).
 
     Near: w = v_o - v_hint within NEAR_CONE_RAD of the cone's surface, |angle(a, w) - alpha|
     with the axis a = -p/|p| and alpha = asin(R/|p|).
@@ -203,6 +203,8 @@ def _near_cones_kernel(
     n = 0
     for j in range(idx.shape[0]):
         i = idx[j]
+        if not 0 <= i < min(p.shape[0], vo.shape[0], r.shape[0]):
+            return -1  # (an index beyond the rows: not applied, rather than read beyond them)
         p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
         pn = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
         if pn <= r[i]:

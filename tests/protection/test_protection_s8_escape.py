@@ -121,3 +121,27 @@ def test_escape_sines_are_the_numpy_ratio() -> None:
     assert n == len(want)
     assert _bits(out[:n]) == _bits(np.array(want))
     assert compiled._escape_sines_kernel(np.empty((0, 3)), speeds, out) == 0
+
+
+def test_escape_kernels_refuse_arrays_that_do_not_fit() -> None:
+    rng = np.random.default_rng(11)
+    pr = _problem(rng, 3, (4.0,), "angle")
+    speeds, out = np.array([4.0]), np.empty(3)
+    g = np.arcsin(np.full(3, 0.5))
+    args: list[Any] = [
+        np.empty(0), speeds, general._ESCAPE_DIRS, pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m,
+        pr.v_robot_m_s, g, pr.vd_min_m_s, pr.vd_max_m_s, general._ESCAPE_NORMALS, out,
+    ]  # fmt: skip
+    n_fast = int((np.linalg.norm(pr.v_obstacle_m_s, axis=1) > 4.0).sum())
+    args[7] = g[:n_fast]
+    assert compiled._escape_search_kernel(*args)
+    for i, bad in ((5, pr.radius_m[:2]), (4, pr.v_obstacle_m_s[:2]), (6, np.zeros(2)),
+                   (7, np.zeros(n_fast + 1)), (1, np.empty(0)), (11, np.empty(2)),
+                   (3, pr.p_rel_m[:, :2]), (2, np.zeros((4, 2)))):  # fmt: skip
+        wrong = list(args)
+        wrong[i] = bad
+        assert not compiled._escape_search_kernel(*wrong), i
+    assert compiled._escape_sines_kernel(np.zeros((2, 2)), speeds, np.empty(2)) == 0
+    assert compiled._escape_sines_kernel(np.ones((2, 3)) * 9, speeds, np.empty(1)) == 0
+    with pytest.raises(ValueError, match="do not fit"):
+        general.escape(replace(pr, radius_m=pr.radius_m[:2]))

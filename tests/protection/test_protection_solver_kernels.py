@@ -165,3 +165,8 @@ def test_candidate_rows_of_indexes_the_assessment_as_its_copies_would() -> None:
                     compared += 1
     assert compared > 30, compared
     assert found.reach_rows.tolist() == found.reach
+    # an index beyond the rows: not applied (None), never read beyond them
+    p, vo, r = found.pv[:, 0], found.pv[:, 1], found.table[:, assess.SAFETY_RADIUS]
+    for bad in ([p.shape[0]], [-1], [0, 10**6]):
+        idx = np.array(bad, dtype=np.int64)
+        assert warm.candidate_rows_of(v_r, speed, p, vo, r, idx, -2.0, 2.0, v_r) is None
