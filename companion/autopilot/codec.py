@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import binascii
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -216,6 +217,54 @@ class MavlinkCodec:
             # what pymavlink parsed after a bail-out may hold other messages still
             out += [m for m in self.feed(data) if m.get_msgId() in keep]
         return out
+
+    def dropped_frames(self, datagrams: Sequence[bytes]) -> list[int]:
+        """For each datagram, how many frames :meth:`feed_datagram` would drop unparsed when it
+        drops every frame in it and so returns nothing (most telemetry, when the owner keeps few
+        ids), else 0 (feed that one). The same walk and checks as :meth:`feed_datagram`, for
+        many datagrams at once (a recording's, read ahead: one bit reversal for all of them).
+        Pure: only ``keep_ids`` is read, nothing changed; :meth:`drop_datagram` then makes the
+        state change :meth:`feed_datagram` would have made for such a datagram."""
+        keep = self.keep_ids
+        out = [0] * len(datagrams)
+        if keep is None:
+            return out
+        rev = b"".join(datagrams).translate(_REV8)
+        base = 0  # of the datagram in ``rev``
+        for j, data in enumerate(datagrams):
+            n = len(data)
+            i = 0
+            frames = 0
+            while i + 10 <= n:
+                marker = data[i]
+                if marker == 0xFD:
+                    msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+                    signed = data[i + 2] & 1
+                    total = data[i + 1] + _V2_OVERHEAD + (_V2_SIGNATURE if signed else 0)
+                elif marker == 0xFE:
+                    msg_id = data[i + 5]
+                    signed = 0
+                    total = data[i + 1] + _V1_OVERHEAD
+                else:
+                    break
+                end = i + total
+                if end > n or (end < n and data[end] not in _MARKERS) or msg_id in keep:
+                    break
+                if not _crc_ok_rev(rev, base + i, base + end, msg_id, signed=signed):
+                    break
+                frames += 1
+                i = end
+            if i == n and frames:
+                out[j] = frames
+            base += n
+        return out
+
+    def drop_datagram(self, frames: int) -> None:
+        """:meth:`feed_datagram` of a datagram :meth:`dropped_frames` counted ``frames`` for
+        (not zero), after :meth:`discard_partial` (as the session feeds a datagram): the same
+        state change, without walking it again."""
+        self.discard_partial()
+        self.skipped_count += frames
 
     def encode(self, msg: Any) -> bytes:
         buf: bytes = msg.pack(self.mav)

@@ -319,6 +319,17 @@ class MavlinkSession:
                 self.codec.bad_count += 1
                 log.warning("MAVLink %s skipped: %s", msg.get_type(), exc)
 
+    def receive_dropped(self, data: bytes, frames: int, now_s: float) -> None:
+        """:meth:`receive_data` of a datagram (``datagrams`` is set) in which
+        :meth:`MavlinkCodec.dropped_frames` found ``frames`` frames, all dropped unparsed: the
+        same effects (the taps, the codec's state and counts), without parsing it again."""
+        if not self.datagrams:  # (a byte stream: the codec's walk over it is not the batch's)
+            self.receive_data(data, now_s)
+            return
+        for tap in self._taps:
+            tap("in", now_s, data)
+        self.codec.drop_datagram(frames)
+
     def _is_autopilot(self, msg: Any) -> bool:
         st = self._state
         return (

@@ -449,6 +449,15 @@ class Replayer:
             [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_ENCODER],
             self._tilts,
         )
+        # The recorded MAVLink datagrams made only of frames the session drops unparsed (most
+        # telemetry) are found a batch at a time (the same walk and CRC checks); at its turn
+        # such a datagram makes the same state change, without being walked again.
+        dropped = _in_batches(
+            [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_MAVLINK],
+            self.link.session.codec.dropped_frames
+            if self.link.session.datagrams
+            else lambda chunk: [0] * len(chunk),
+        )
         for scanner in self._scanners.values():
             scanner.read_ahead(
                 [m for m, kind in zip(msgs, kinds, strict=True) if kind[2] is scanner]
@@ -472,6 +481,10 @@ class Replayer:
             else:
                 advance(t)
             if k == _K_MAVLINK:
+                frames = next(dropped)
+                if frames:  # nothing parsed: the vehicle's state (its mode) is unchanged
+                    session.receive_dropped(m.data, frames, t)
+                    continue
                 session.receive_data(m.data, t)
                 st = session.state
                 if st is not None and st.mode.name != last_mode:
