@@ -264,11 +264,12 @@ class _ScannerDecoder:
 
     def feed(self, data: bytes, t: float) -> list[Scan]:
         ahead = next(self._ahead, None)
+        mode = self.measuring_mode
         if (
             ahead is not None
             and ahead[0] is data
             and ahead[1] == t
-            and ahead[2] == self._mode()
+            and ahead[2] == (MEASURING_MODE_DEFAULT if mode is None else mode)  # (_mode())
             and self.codec.take_whole_frame(len(data))
         ):
             return [ahead[3]]
@@ -465,6 +466,8 @@ class Replayer:
         last_mode: str | None = None
         session = self.link.session
         poses = self._recorded_poses
+        # _RecordedPoses.feed without its own call: the history's append itself
+        feed_pose = None if poses is None else PoseHistory.append.__get__(poses)
         advance = self._advance
         # (every message counts, those nothing here reads too: the timers run up to its time
         # before the next one is handled, and a recording's times need not be in file order)
@@ -492,8 +495,8 @@ class Replayer:
                     result.vehicle_modes.append((t, last_mode))
             elif k == _K_POSES:
                 sample = next(pose_samples)
-                if poses is not None:
-                    poses.feed(pose_from_json(m.data) if sample is None else sample)
+                if feed_pose is not None:
+                    feed_pose(pose_from_json(m.data) if sample is None else sample)
             elif k == _K_SCANNER:
                 name, dec = kind[1], kind[2]
                 assert dec is not None
@@ -610,9 +613,15 @@ class Replayer:
     def _replay_decision(self, rec: dict[str, Any], result: ReplayResult) -> None:
         name = str(rec.get("scanner"))
         scan_s = rec.get("scan_s")
-        if name not in self._scanners or scan_s is None:
+        dec = self._scanners.get(name)
+        if dec is None or scan_s is None:
             return
-        scan = self._pending_scan(name, float(scan_s), result)
+        scan_s = float(scan_s)
+        pending = dec.pending
+        if pending and pending[0].received_s == scan_s:
+            scan: Scan | None = pending.popleft()  # the common case, as _pending_scan takes it
+        else:
+            scan = self._pending_scan(name, scan_s, result)
         if scan is None:
             log.warning("replay: no recorded scan for decision %s", rec.get("seq"))
             result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
