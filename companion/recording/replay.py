@@ -44,11 +44,12 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
+import msgpack
 import numpy as np
 
 from companion.autopilot.mavlink_link import PymavlinkLink
@@ -66,6 +67,7 @@ from companion.daemon.pipeline import comparable
 from companion.daemon.stages import bind_parameters, build_stages, encoder_scanner
 from companion.errors import ConfigError, RecordingError, SelfProtectError
 from companion.recording import topics
+from companion.recording.packed import Packed, json_as_msgpack
 from companion.recording.reader import RecordedMessage, read_recording, read_tlog
 from companion.recording.recorder import (
     CAN_HEADER_BYTES,
@@ -127,6 +129,65 @@ def _json_objects(msgs: list[RecordedMessage]) -> list[Any]:
     return out
 
 
+class RecordedDecisions(Sequence[dict[str, Any]]):
+    """The recorded decision records, in file order (:attr:`ReplayResult.recorded`): each read
+    from its JSON payload when first used, then kept. A replay that reproduces a decision
+    compares it without decoding the recorded one (:meth:`Replayer._replay_packed`), so most are
+    never needed as dicts during the replay; reading one gives what ``RecordedMessage.json``
+    gives, as a list of them would."""
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items: Iterable[dict[str, Any]] = ()) -> None:
+        self._items: list[dict[str, Any] | RecordedMessage] = list(items)
+
+    def append(self, record: dict[str, Any]) -> None:
+        self._items.append(record)
+
+    def append_unread(self, message: RecordedMessage) -> None:
+        """A record still to be read from its message (a JSON object, checked by the caller)."""
+        self._items.append(message)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    @overload
+    def __getitem__(self, index: int) -> dict[str, Any]: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> list[dict[str, Any]]: ...
+
+    def __getitem__(self, index: int | slice) -> dict[str, Any] | list[dict[str, Any]]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self._items)))]
+        item = self._items[index]
+        if isinstance(item, RecordedMessage):
+            record: dict[str, Any] = item.json()
+            self._items[index] = record
+            return record
+        return item
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, RecordedDecisions | list):
+            return list(self) == list(other)
+        return NotImplemented
+
+    # mutable, as a list
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"RecordedDecisions({list(self)!r})"
+
+
+def _decisions_ahead(msgs: list[RecordedMessage]) -> list[Any]:
+    """Each recorded decision as :func:`json_as_msgpack` reads it (a :class:`Packed` with its
+    head), or else as :func:`_json_objects` decodes it (the record, or _UNREAD)."""
+    packed = json_as_msgpack([m.data for m in msgs])
+    rest = _json_objects([m for m, p in zip(msgs, packed, strict=True) if p is None or not p.head])
+    decoded = iter(rest)
+    return [p if p is not None and p.head else next(decoded) for p in packed]
+
+
 class _RecordedPoses(PoseHistory):
     """A pose history fed only from the recording's /poses: the session's own appends (from
     the replayed MAVLink) are ignored, so the pipeline gets the live link's samples exactly."""
@@ -161,7 +222,7 @@ class ReplayResult:
     """What replay decided, and how it compares with the recording."""
 
     decisions: list[dict[str, Any]] = field(default_factory=list)
-    recorded: list[dict[str, Any]] = field(default_factory=list)
+    recorded: RecordedDecisions = field(default_factory=RecordedDecisions)
     mismatches: list[tuple[int, dict[str, Any], dict[str, Any]]] = field(default_factory=list)
     scans_decoded: int = 0
     scans_unmatched: int = 0
@@ -354,6 +415,8 @@ class Replayer:
         self._scanners = {sc.name: _ScannerDecoder() for sc in cfg.scanner}
         self._next_link_s = first
         self._next_tick_s = first
+        # msgpack-python's default form, what json_as_msgpack writes (one packer, reused)
+        self._pack: Callable[[Any], bytes] = msgpack.Packer().pack
 
     def _encoder_last(self) -> float | None:
         for h in self._histories.values():
@@ -444,7 +507,7 @@ class Replayer:
         )
         records = _in_batches(
             [m for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_DECISIONS],
-            _json_objects,
+            _decisions_ahead,
         )
         tilts = _in_batches(
             [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_ENCODER],
@@ -508,6 +571,10 @@ class Replayer:
                         self._process(name, scan, None, result)
             elif k == _K_DECISIONS:
                 rec = next(records)
+                if type(rec) is Packed:  # (json never gives one)
+                    result.recorded.append_unread(m)
+                    self._replay_packed(rec, result)
+                    continue
                 if rec is _UNREAD:
                     rec = m.json()  # raises here, where the old loop raised
                 result.recorded.append(rec)
@@ -628,6 +695,49 @@ class Replayer:
             return
         self.now_s = float(rec.get("time_s", scan_s))
         self._process(name, scan, rec, result)
+
+    def _replay_packed(self, packed: Packed, result: ReplayResult) -> None:
+        """:meth:`_replay_decision` of the last recorded decision (``result.recorded[-1]``, not
+        decoded yet) from what :func:`json_as_msgpack` read of it: its head (scanner, scan_s,
+        time_s, as the decoded record's) and its msgpack bytes. The new record packed the same
+        way (``msgpack.packb``) and equal to them is the same value, item for item and bit for
+        bit, so :meth:`_process`'s comparison would find nothing; anything else (other bytes, a
+        record msgpack cannot pack) is compared as there, with the recorded one decoded."""
+        assert packed.head is not None
+        name, scan_s, time_s = packed.head
+        dec = self._scanners.get(name)
+        if dec is None:
+            return
+        pending = dec.pending
+        if pending and pending[0].received_s == scan_s:
+            scan: Scan | None = pending.popleft()  # the common case, as _pending_scan takes it
+        else:
+            scan = self._pending_scan(name, scan_s, result)
+        if scan is None:
+            rec = result.recorded[-1]
+            log.warning("replay: no recorded scan for decision %s", rec.get("seq"))
+            result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
+            return
+        self.now_s = time_s
+        step = self.core.on_scan(name, scan)
+        if step is None:  # the pipeline failed on it, as it may have live (a pipeline_error)
+            rec = result.recorded[-1]
+            result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
+            return
+        new = step.record
+        result.decisions.append(new)
+        try:
+            same = self._pack(new) == packed.data
+        except Exception:  # (TypeError, OverflowError, ...: what msgpack cannot pack)
+            same = False
+        if not same:
+            rec = result.recorded[-1]
+            if new != rec and comparable(new) != comparable(rec):
+                result.mismatches.append(
+                    (int(rec.get("seq", -1)), comparable(rec), comparable(new))
+                )
+        if self.on_decision is not None:
+            self.on_decision(new, result.recorded[-1])
 
     def _process(
         self, name: str, scan: Scan, rec: dict[str, Any] | None, result: ReplayResult

@@ -1,0 +1,464 @@
+"""Recorded JSON objects as msgpack bytes: replay's way to compare a recorded decision with a new
+record without decoding the recorded one.
+
+Decoding a ~1 kB decision record with ``json`` costs ~12 us (and encoding the new record with
+the recorder's JSON encoder ~28 us: the shortest float repr is the cost), a tenth of replay's
+per-scan budget. :func:`json_as_msgpack` reads many recorded payloads in one compiled pass
+instead and writes each as the bytes ``msgpack.packb`` gives for what ``json.loads`` reads from
+it; ``msgpack.packb`` of the new record (~5 us, floats as their 8 IEEE bytes) equal to those
+bytes means the two are the same value, item for item and bit for bit (msgpack tells maps,
+arrays, strings, ints, floats, booleans and null apart, keeps the key order and every float's
+bits): the field-by-field comparison of the two then finds nothing. Any other outcome is judged
+by decoding, as before.
+
+Only the plain form a JSON encoder writes without options is taken (what the recorder writes):
+no whitespace, strings of printable ASCII without escapes, integers of at most 18 digits,
+numbers with a fraction or an exponent whose value the fast exact path gives (Clinger's: an
+integer mantissa up to 2**53 times or over an exact power of ten up to 10**22, one IEEE
+operation: the correctly rounded value ``float`` gives), at most 64 levels of nesting, an object
+at the top. Anything else (a NaN, ``1e400``, a ``\\u`` escape, malformed JSON) is not taken: the
+caller decodes that payload with ``json``, which reads it (or raises) as it always has.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.jit import kernel
+
+# 10**0 .. 10**22: every one exact in float64 (5**22 < 2**53), from exact integers
+_EXACT_POWERS_OF_TEN = np.array([float(10**i) for i in range(23)])
+_MAX_DEPTH = 64
+
+# token kinds (the first pass's output, the second pass's input)
+_T_OBJECT, _T_ARRAY, _T_STRING, _T_FLOAT, _T_INT, _T_TRUE, _T_FALSE, _T_NULL = range(8)
+
+
+@kernel(
+    "void(Array(uint8, 1, 'C', readonly=True), int64[:], float64[:], uint8[:], int64[:], "
+    "boolean[:], int64[:, :], float64[:, :], boolean[:], int64[:], int64[:], int64[:], "
+    "float64[:], int64[:])"
+)
+def _json_msgpack_kernel(
+    text: NDArray[np.uint8],
+    ends: NDArray[np.int64],
+    powers: NDArray[np.float64],
+    out: NDArray[np.uint8],
+    out_ends: NDArray[np.int64],
+    taken: NDArray[np.bool_],
+    head_name: NDArray[np.int64],
+    head_times: NDArray[np.float64],
+    head_ok: NDArray[np.bool_],
+    kinds: NDArray[np.int64],
+    ints: NDArray[np.int64],
+    lengths: NDArray[np.int64],
+    floats: NDArray[np.float64],
+    stack: NDArray[np.int64],
+) -> None:  # pragma: no cover (compiled; tested against json.loads and msgpack.packb)
+    """The payloads ``text`` holds back to back (payload i ends at ``ends[i]``), each as the
+    msgpack bytes of the JSON value it is (msgpack-python's default form: the smallest int,
+    str and container headers, floats as 0xcb and 8 big-endian bytes), payload i's bytes in
+    ``out`` up to ``out_ends[i]`` (from the previous payload's end) when ``taken[i]``, none
+    otherwise. Taken: exactly the plain JSON subset of the module docstring, an object at the
+    top.
+
+    The head replay needs before it can process the decision's scan, from the same pass: the
+    top-level ``scanner`` (a string: its start and length in ``text``, ``head_name[i]``),
+    ``scan_s`` and ``time_s`` (numbers, as ``float`` of what json reads: ``head_times[i]``);
+    ``head_ok[i]`` when the payload is taken and each of the three is there once with a value
+    of that kind (so json's dict holds exactly these: a repeated key would hold the last).
+
+    ``out`` holds at least 3 bytes a byte of ``text`` plus 16 a payload; ``kinds``,
+    ``ints``, ``lengths`` and ``floats`` one entry a byte of the longest payload (its tokens:
+    kind; container count, string start or integer; string length; float), ``stack``
+    ``_MAX_DEPTH`` (the open containers' tokens)."""
+    fs = np.empty(1, np.float64)
+    bits = fs.view(np.uint64)
+    o = 0
+    start = 0
+    for i in range(ends.shape[0]):
+        end = ends[i]
+        pos = start
+        n_tok = 0
+        depth = 0
+        good = end > start and text[start] == 123  # {
+        want = 0  # the next value is the top-level scanner (1), scan_s (2), time_s (3)
+        seen_name = seen_scan = seen_time = 0
+        head_bad = False
+        # state: 0 a value, 1 a value or ']', 2 a key or '}', 3 a key, 4 ':', 5 ',' or close,
+        # 6 done
+        state = 0
+        while good and pos < end:
+            c = text[pos]
+            if state == 6:
+                good = False
+                break
+            if state == 4:
+                if c != 58:  # :
+                    good = False
+                    break
+                pos += 1
+                state = 0
+                continue
+            if state == 5:
+                top = stack[depth - 1]
+                is_object = kinds[top] == 0
+                if c == 44:  # ,
+                    pos += 1
+                    state = 3 if is_object else 0
+                    continue
+                if (is_object and c == 125) or (not is_object and c == 93):  # } ]
+                    pos += 1
+                    depth -= 1
+                    state = 5 if depth else 6
+                    continue
+                good = False
+                break
+            if (state == 2 and c == 125) or (state == 1 and c == 93):  # empty {} or []
+                pos += 1
+                depth -= 1
+                state = 5 if depth else 6
+                continue
+            if state == 2 or state == 3:
+                if c != 34:  # a key is a string
+                    good = False
+                    break
+                ints[stack[depth - 1]] += 1  # one more pair in the object
+            elif depth:  # a value in a container
+                top = stack[depth - 1]
+                if kinds[top] == 1:
+                    ints[top] += 1  # one more item in the array
+            # a token at pos: a key (state 2, 3) or a value (state 0, 1)
+            is_key = state == 2 or state == 3
+            if c == 34:  # "
+                q = pos + 1
+                while q < end:
+                    b = text[q]
+                    if b == 34:
+                        break
+                    if b < 32 or b > 126 or b == 92:  # control, non-ASCII, \ (escapes)
+                        good = False
+                        break
+                    q += 1
+                if not good or q >= end:
+                    good = False
+                    break
+                s = pos + 1
+                size = q - s
+                kinds[n_tok] = 2
+                ints[n_tok] = s
+                lengths[n_tok] = size
+                if is_key:
+                    want = 0
+                    if depth == 1 and size == 7:
+                        if (
+                            text[s] == 115 and text[s + 1] == 99 and text[s + 2] == 97
+                            and text[s + 3] == 110 and text[s + 4] == 110
+                            and text[s + 5] == 101 and text[s + 6] == 114
+                        ):  # fmt: skip
+                            want = 1  # scanner
+                            seen_name += 1
+                    elif depth == 1 and size == 6 and text[s + 4] == 95 and text[s + 5] == 115:
+                        if (
+                            text[s] == 115 and text[s + 1] == 99 and text[s + 2] == 97
+                            and text[s + 3] == 110
+                        ):  # fmt: skip
+                            want = 2  # scan_s
+                            seen_scan += 1
+                        elif (
+                            text[s] == 116 and text[s + 1] == 105 and text[s + 2] == 109
+                            and text[s + 3] == 101
+                        ):  # fmt: skip
+                            want = 3  # time_s
+                            seen_time += 1
+                elif want:
+                    if want == 1:
+                        head_name[i, 0] = s
+                        head_name[i, 1] = size
+                    else:
+                        head_bad = True
+                    want = 0
+                n_tok += 1
+                pos = q + 1
+                state = 4 if is_key else (5 if depth else 6)
+                continue
+            if want and (c == 123 or c == 91 or c == 116 or c == 102 or c == 110):
+                head_bad = True  # the head's keys have a string or a number
+            if c == 123 or c == 91:  # { [
+                want = 0
+                if depth == stack.shape[0]:
+                    good = False
+                    break
+                kinds[n_tok] = 0 if c == 123 else 1
+                ints[n_tok] = 0
+                stack[depth] = n_tok
+                depth += 1
+                n_tok += 1
+                pos += 1
+                state = 2 if c == 123 else 1
+                continue
+            if c == 116 or c == 102 or c == 110:  # true false null
+                if c == 116:
+                    word = (116, 114, 117, 101, 0)
+                    size = 4
+                    kind = 5
+                elif c == 102:
+                    word = (102, 97, 108, 115, 101)
+                    size = 5
+                    kind = 6
+                else:
+                    word = (110, 117, 108, 108, 0)
+                    size = 4
+                    kind = 7
+                if end - pos < size:
+                    good = False
+                    break
+                for q in range(size):
+                    if text[pos + q] != word[q]:
+                        good = False
+                        break
+                if not good:
+                    break
+                kinds[n_tok] = kind
+                want = 0
+                n_tok += 1
+                pos += size
+                state = 5 if depth else 6
+                continue
+            # a number: -?(0|[1-9][0-9]*)(\.[0-9]+)?([eE][-+]?[0-9]+)?
+            negative = c == 45  # -
+            if negative:
+                pos += 1
+            if pos >= end or not 48 <= text[pos] <= 57:
+                good = False
+                break
+            mantissa = 0
+            significant = 0  # digits from the first non-zero one (18 kept at most: int64)
+            shift = 0  # fraction digits
+            if text[pos] == 48:  # a leading 0 stands alone
+                pos += 1
+            else:
+                while pos < end and 48 <= text[pos] <= 57:
+                    if significant < 18:
+                        mantissa = mantissa * 10 + (text[pos] - 48)
+                    significant += 1
+                    pos += 1
+            is_float = False
+            if pos < end and text[pos] == 46:  # .
+                pos += 1
+                digits = pos
+                while pos < end and 48 <= text[pos] <= 57:
+                    if significant < 18:
+                        mantissa = mantissa * 10 + (text[pos] - 48)
+                        shift += 1
+                    if mantissa:
+                        significant += 1
+                    pos += 1
+                if pos == digits:
+                    good = False
+                    break
+                is_float = True
+            exponent = 0
+            if pos < end and (text[pos] == 69 or text[pos] == 101):  # E e
+                pos += 1
+                exponent_negative = pos < end and text[pos] == 45
+                if pos < end and (text[pos] == 43 or text[pos] == 45):  # + -
+                    pos += 1
+                digits = pos
+                while pos < end and 48 <= text[pos] <= 57:
+                    if exponent < 100000:
+                        exponent = exponent * 10 + (text[pos] - 48)
+                    pos += 1
+                if pos == digits:
+                    good = False
+                    break
+                if exponent_negative:
+                    exponent = -exponent
+                is_float = True
+            if is_float:
+                e10 = exponent - shift
+                if not (significant < 18 and mantissa <= 9007199254740992 and -22 <= e10 <= 22):
+                    good = False  # not the exact fast path: json reads it
+                    break
+                v = float(mantissa) * powers[e10] if e10 >= 0 else float(mantissa) / powers[-e10]
+                kinds[n_tok] = 3
+                v = -v if negative else v
+                floats[n_tok] = v
+            else:
+                if significant > 18:
+                    good = False  # beyond int64's sure range: json reads it
+                    break
+                kinds[n_tok] = 4
+                whole = -mantissa if negative else mantissa
+                ints[n_tok] = whole
+                v = float(whole)  # correctly rounded, as float() of json's int
+            if want == 1:
+                head_bad = True
+            elif want:
+                head_times[i, want - 2] = v
+            want = 0
+            n_tok += 1
+            state = 5 if depth else 6
+        good = good and state == 6
+        taken[i] = good
+        head_ok[i] = good and not head_bad and seen_name == 1 and seen_scan == 1 and seen_time == 1
+        if good:
+            for t in range(n_tok):
+                kind = kinds[t]
+                if kind == 0 or kind == 1:  # map, array: the count first
+                    n = ints[t]
+                    if n < 16:
+                        out[o] = (0x80 if kind == 0 else 0x90) | n
+                        o += 1
+                    elif n < 65536:
+                        out[o] = 0xDE if kind == 0 else 0xDC
+                        out[o + 1] = n >> 8
+                        out[o + 2] = n & 0xFF
+                        o += 3
+                    else:
+                        out[o] = 0xDF if kind == 0 else 0xDD
+                        out[o + 1] = (n >> 24) & 0xFF
+                        out[o + 2] = (n >> 16) & 0xFF
+                        out[o + 3] = (n >> 8) & 0xFF
+                        out[o + 4] = n & 0xFF
+                        o += 5
+                elif kind == 2:  # str: fixstr, str8, str16, str32, then the bytes
+                    n = lengths[t]
+                    if n < 32:
+                        out[o] = 0xA0 | n
+                        o += 1
+                    elif n < 256:
+                        out[o] = 0xD9
+                        out[o + 1] = n
+                        o += 2
+                    elif n < 65536:
+                        out[o] = 0xDA
+                        out[o + 1] = n >> 8
+                        out[o + 2] = n & 0xFF
+                        o += 3
+                    else:
+                        out[o] = 0xDB
+                        out[o + 1] = (n >> 24) & 0xFF
+                        out[o + 2] = (n >> 16) & 0xFF
+                        out[o + 3] = (n >> 8) & 0xFF
+                        out[o + 4] = n & 0xFF
+                        o += 5
+                    s = ints[t]
+                    for q in range(n):
+                        out[o + q] = text[s + q]
+                    o += n
+                elif kind == 3:  # float 64, big-endian
+                    fs[0] = floats[t]
+                    b = bits[0]
+                    out[o] = 0xCB
+                    for q in range(8):
+                        out[o + 8 - q] = b & np.uint64(0xFF)
+                        b = b >> np.uint64(8)
+                    o += 9
+                elif kind == 4:  # int: the smallest form msgpack-python packs it in
+                    n = ints[t]
+                    if 0 <= n < 128 or -32 <= n < 0:
+                        out[o] = n & 0xFF
+                        o += 1
+                        continue
+                    if n >= 0:
+                        if n < 256:
+                            out[o] = 0xCC
+                            size = 1
+                        elif n < 65536:
+                            out[o] = 0xCD
+                            size = 2
+                        elif n < 4294967296:
+                            out[o] = 0xCE
+                            size = 4
+                        else:
+                            out[o] = 0xCF
+                            size = 8
+                    elif n >= -128:
+                        out[o] = 0xD0
+                        size = 1
+                    elif n >= -32768:
+                        out[o] = 0xD1
+                        size = 2
+                    elif n >= -2147483648:
+                        out[o] = 0xD2
+                        size = 4
+                    else:
+                        out[o] = 0xD3
+                        size = 8
+                    for q in range(size):
+                        out[o + size - q] = n & 0xFF
+                        n = n >> 8
+                    o += size + 1
+                else:  # true false nil
+                    out[o] = 0xC3 if kind == 5 else (0xC2 if kind == 6 else 0xC0)
+                    o += 1
+        out_ends[i] = o
+        start = end
+
+
+class Packed(NamedTuple):
+    """One recorded JSON object read by :func:`json_as_msgpack`."""
+
+    data: bytes  # msgpack.packb(json.loads(payload)), byte for byte
+    # (scanner, scan_s, time_s) of the top-level object, as float(json's value) for the times,
+    # when each is there once, a string and two numbers; else None
+    head: tuple[str, float, float] | None
+
+
+def json_as_msgpack(payloads: Sequence[bytes]) -> list[Packed | None]:
+    """For each JSON payload, ``msgpack.packb(json.loads(payload))`` and the head replay reads
+    (:class:`Packed`) when the payload is in the plain subset the compiled pass takes (the
+    module docstring; every record the recorder writes), else None (decode that one with
+    ``json``: it reads any JSON, or raises). One pass over all of them."""
+    k = len(payloads)
+    if not k:
+        return []
+    joined = b"".join(payloads)
+    text = np.frombuffer(joined, np.uint8)
+    ends = np.cumsum(np.fromiter(map(len, payloads), np.int64, k))
+    longest = max(map(len, payloads)) + 1
+    out = np.empty(3 * text.shape[0] + 16 * k, np.uint8)
+    out_ends = np.empty(k, np.int64)
+    taken = np.empty(k, np.bool_)
+    head_name = np.zeros((k, 2), np.int64)
+    head_times = np.zeros((k, 2), np.float64)
+    head_ok = np.empty(k, np.bool_)
+    kinds = np.empty(longest, np.int64)
+    ints = np.empty(longest, np.int64)
+    lengths = np.empty(longest, np.int64)
+    floats = np.empty(longest, np.float64)
+    stack = np.empty(_MAX_DEPTH, np.int64)
+    _json_msgpack_kernel(
+        text, ends, _EXACT_POWERS_OF_TEN, out, out_ends, taken, head_name, head_times, head_ok,
+        kinds, ints, lengths, floats, stack,
+    )  # fmt: skip
+    packed = out[: int(out_ends[-1])].tobytes()
+    starts = [0, *out_ends[:-1].tolist()]
+    names: dict[bytes, str] = {}  # (one scanner or a few: decoded once)
+    result: list[Packed | None] = []
+    for a, b, ok, has_head, (s, n), (scan_s, time_s) in zip(
+        starts,
+        out_ends.tolist(),
+        taken.tolist(),
+        head_ok.tolist(),
+        head_name.tolist(),
+        head_times.tolist(),
+        strict=True,
+    ):
+        if not ok:
+            result.append(None)
+            continue
+        head = None
+        if has_head:
+            raw = joined[s : s + n]
+            name = names.get(raw)
+            if name is None:
+                name = names[raw] = raw.decode("ascii")
+            head = (name, scan_s, time_s)
+        result.append(Packed(packed[a:b], head))
+    return result
