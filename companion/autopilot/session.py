@@ -200,6 +200,10 @@ class MavlinkSession:
         # Passive (under the MAVSDK backend): no HEARTBEAT and no setpoints of our own; MAVSDK
         # sends those. State, streams, parameters, OBSTACLE_DISTANCE and STATUSTEXT still work.
         self.passive = passive
+        # Set by replay, whose transport drops everything: a setpoint's bytes are not built
+        # (while no tap would see them); its sequence number, counters and time still advance
+        # as if it had gone out, so nothing else the session does changes.
+        self.discard_setpoints = False
         self.heartbeat_hooks: list[Callable[[FlightMode, bool, float], None]] = []
         self.lost_hooks: list[Callable[[float], None]] = []
         # Datagrams hold whole frames: the codec drops the telemetry we do not use unparsed.
@@ -690,6 +694,9 @@ class MavlinkSession:
                 target_component=st.component_id,
             )
             self._send(mavlink.MAVLink_set_position_target_local_ned_message(**fields), now_s)
+        elif self.discard_setpoints and not self._taps:  # replay: nobody reads the bytes
+            mav.seq = (mav.seq + 1) % 256
+            self.stats.packets_out += 1  # (what _emit counts)
         else:  # the common case, on every scan's path: the prebuilt encoder (same bytes)
             data = encode_accel_setpoint_v2(
                 accel_ned_m_s2,

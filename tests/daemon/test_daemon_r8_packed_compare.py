@@ -164,3 +164,22 @@ def test_a_decision_outside_the_plain_form_goes_the_decoding_way(head_on: Path) 
     assert result.reproduced
     assert isinstance(result.recorded, RecordedDecisions)
     assert isinstance(result.recorded._items[10], dict)
+
+
+def test_the_replayed_link_builds_no_setpoint_bytes_and_decides_the_same(head_on: Path) -> None:
+    built, skipped = Replayer(head_on), Replayer(head_on)
+    assert skipped.link.session.discard_setpoints  # replay's own setting
+    built.link.session.discard_setpoints = False
+    a, b = built.run(), skipped.run()
+    assert a.reproduced and b.reproduced and a.decisions == b.decisions
+    sa, sb = built.link.session, skipped.link.session
+    assert sa.stats == sb.stats and sa.stats.setpoints_sent > 50
+    assert sa.codec.mav.seq == sb.codec.mav.seq
+    assert built.link.transport.bytes_out > skipped.link.transport.bytes_out
+    # with a tap (a recorder) the bytes are built whatever the setting says
+    seen: list[bytes] = []
+    tapped = Replayer(head_on)
+    tapped.link.session.add_tap(lambda d, t, data: seen.append(data) if d == "out" else None)
+    tapped.run()
+    assert tapped.link.transport.bytes_out == built.link.transport.bytes_out
+    assert sum(map(len, seen)) == tapped.link.transport.bytes_out
