@@ -263,7 +263,9 @@ class MavlinkCodec:
         """:meth:`feed_datagram` of a datagram :meth:`dropped_frames` counted ``frames`` for
         (not zero), after :meth:`discard_partial` (as the session feeds a datagram): the same
         state change, without walking it again."""
-        self.discard_partial()
+        mav = self.mav
+        if mav.buf or mav.expected_length != _MIN_FRAME:  # (discard_partial's own test)
+            self.discard_partial()
         self.skipped_count += frames
 
     def encode(self, msg: Any) -> bytes:

@@ -248,6 +248,11 @@ class MavlinkSession:
     def add_tap(self, tap: TapCallback) -> None:
         self._taps.append(tap)
 
+    @property
+    def taps(self) -> list[TapCallback]:
+        """The taps added (the list itself: read it, add with :meth:`add_tap`)."""
+        return self._taps
+
     def on_notify(self, hook: Callable[[Notify], None]) -> None:
         """Called for every takeover event (start, end, refusal), after its STATUSTEXT."""
         self._notify_hooks.append(hook)

@@ -46,6 +46,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import Any, TypeVar, overload
 
@@ -98,9 +99,10 @@ _BATCH = 256  # recorded messages of one kind decoded together
 
 
 def _in_batches(items: list[X], decode: Callable[[list[X]], list[Y]]) -> Iterator[Y]:
-    """``decode`` of ``items``, ``_BATCH`` at a time (the decoded ones held: a few hundred)."""
-    for i in range(0, len(items), _BATCH):
-        yield from decode(items[i : i + _BATCH])
+    """``decode`` of ``items``, ``_BATCH`` at a time (the decoded ones held: a few hundred),
+    each batch decoded when the one before has been used up (a C-level chain: the next item
+    is one call, not a generator's resumption)."""
+    return chain.from_iterable(decode(items[i : i + _BATCH]) for i in range(0, len(items), _BATCH))
 
 
 _UNREAD: Any = object()  # a payload _json_objects could not read
@@ -534,6 +536,10 @@ class Replayer:
         # _RecordedPoses.feed without its own call: the history's append itself
         feed_pose = None if poses is None else PoseHistory.append.__get__(poses)
         advance = self._advance
+        taps = session.taps  # (the list itself: a tap added meanwhile is in it)
+        drop = session.codec.drop_datagram
+        # the first time a timer is due (only _advance changes it)
+        due = min(self._next_link_s, self._next_tick_s)
         # (every message counts, those nothing here reads too: the timers run up to its time
         # before the next one is handled, and a recording's times need not be in file order)
         for m, kind in zip(msgs, kinds, strict=True):
@@ -544,14 +550,18 @@ class Replayer:
                 lag = (t - t0) / speed - (time.perf_counter() - wall0)
                 if lag > 0:
                     time.sleep(lag)
-            if t < self._next_link_s and t < self._next_tick_s:
+            if t < due:
                 self.now_s = t  # the common case: no timer due between two messages
             else:
                 advance(t)
+                due = min(self._next_link_s, self._next_tick_s)
             if k == _K_MAVLINK:
                 frames = next(dropped)
                 if frames:  # nothing parsed: the vehicle's state (its mode) is unchanged
-                    session.receive_dropped(m.data, frames, t)
+                    if taps:
+                        session.receive_dropped(m.data, frames, t)
+                    else:
+                        drop(frames)  # (all receive_dropped does then)
                     continue
                 session.receive_data(m.data, t)
                 st = session.state
