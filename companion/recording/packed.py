@@ -203,24 +203,21 @@ def _json_msgpack_kernel(
                 continue
             if c == 116 or c == 102 or c == 110:  # true false null
                 if c == 116:
-                    word = (116, 114, 117, 101, 0)
-                    size = 4
-                    kind = 5
+                    size, kind = 4, 5
+                    good = end - pos >= 4 and (
+                        text[pos + 1] == 114 and text[pos + 2] == 117 and text[pos + 3] == 101
+                    )
                 elif c == 102:
-                    word = (102, 97, 108, 115, 101)
-                    size = 5
-                    kind = 6
+                    size, kind = 5, 6
+                    good = end - pos >= 5 and (
+                        text[pos + 1] == 97 and text[pos + 2] == 108 and text[pos + 3] == 115
+                        and text[pos + 4] == 101
+                    )  # fmt: skip
                 else:
-                    word = (110, 117, 108, 108, 0)
-                    size = 4
-                    kind = 7
-                if end - pos < size:
-                    good = False
-                    break
-                for q in range(size):
-                    if text[pos + q] != word[q]:
-                        good = False
-                        break
+                    size, kind = 4, 7
+                    good = end - pos >= 4 and (
+                        text[pos + 1] == 117 and text[pos + 2] == 108 and text[pos + 3] == 108
+                    )
                 if not good:
                     break
                 kinds[n_tok] = kind
