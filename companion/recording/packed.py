@@ -435,11 +435,10 @@ def json_as_msgpack(payloads: Sequence[bytes]) -> list[Packed | None]:
         kinds, ints, lengths, floats, stack,
     )  # fmt: skip
     packed = out[: int(out_ends[-1])].tobytes()
-    starts = [0, *out_ends[:-1].tolist()]
     names: dict[bytes, str] = {}  # (one scanner or a few: decoded once)
     result: list[Packed | None] = []
-    for a, b, ok, has_head, (s, n), (scan_s, time_s) in zip(
-        starts,
+    a = 0
+    for b, ok, has_head, (s, n), (scan_s, time_s) in zip(
         out_ends.tolist(),
         taken.tolist(),
         head_ok.tolist(),
@@ -449,13 +448,13 @@ def json_as_msgpack(payloads: Sequence[bytes]) -> list[Packed | None]:
     ):
         if not ok:
             result.append(None)
-            continue
-        head = None
-        if has_head:
+        elif not has_head:
+            result.append(Packed(packed[a:b], None))
+        else:
             raw = joined[s : s + n]
             name = names.get(raw)
             if name is None:
                 name = names[raw] = raw.decode("ascii")
-            head = (name, scan_s, time_s)
-        result.append(Packed(packed[a:b], head))
+            result.append(Packed(packed[a:b], (name, scan_s, time_s)))
+        a = b
     return result
