@@ -10,7 +10,7 @@ reply from plain values for the mock LMS291.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import assert_never
+from typing import Any, assert_never
 
 import numpy as np
 from numpy.typing import NDArray
@@ -89,6 +89,7 @@ __all__ = [
 ]
 
 _U16 = np.dtype("<u2")
+_UNSEEN: Any = object()  # a count word frames_measured_scans has not met yet
 # a B0h reply frame's bytes besides its data: STX ADDR LEN LEN CMD ... STATUS CRC CRC
 _MEASURED_FRAME_OVERHEAD = 8
 
@@ -171,29 +172,46 @@ def frames_measured_scans(
         scan_index, telegram_index = frames[idx, size - 5].tolist(), frames[idx, size - 4].tolist()
     else:
         scan_index = telegram_index = [None] * idx.size
-    angles: dict[int, NDArray[np.float64]] = {}  # by count word (it fixes the variant)
-    for j, (i, c) in enumerate(zip(idx.tolist(), count[idx].tolist(), strict=True)):
-        partial_scan = (c >> COUNT_PARTIAL_SHIFT) & COUNT_PARTIAL_MASK
-        interlaced = bool(c & COUNT_INTERLACED_BIT)
-        angles_rad = angles.get(c)
-        if angles_rad is None:
+    # by count word (it fixes the variant): its partial scan, interlacing and beam angles
+    variants: dict[int, tuple[int, bool, NDArray[np.float64]] | None] = {}
+    # each scan's arrays are row views of the batch's, made in one call each (list(...))
+    rows = zip(
+        idx.tolist(),
+        count[idx].tolist(),
+        list(range_m),
+        list(codes),
+        status,
+        scan_index,
+        telegram_index,
+        strict=True,
+    )
+    for i, c, range_row, code_row, status_byte, scan_i, telegram_i in rows:
+        variant = variants.get(c, _UNSEEN)
+        if variant is _UNSEEN:
+            partial_scan = (c >> COUNT_PARTIAL_SHIFT) & COUNT_PARTIAL_MASK
+            interlaced = bool(c & COUNT_INTERLACED_BIT)
             try:
-                angles_rad = angles[c] = default_angles_rad(
+                angles_rad = default_angles_rad(
                     n_values, partial_scan=partial_scan, interlaced=interlaced
                 )
+                variant = (partial_scan, interlaced, angles_rad)
             except RemoteProtocolError:  # a count no variant sends
-                continue
+                variant = None
+            variants[c] = variant
+        if variant is None:
+            continue
+        partial_scan, interlaced, angles_rad = variant
         out[i] = Scan(
-            range_m[j],
-            codes[j],
+            range_row,
+            code_row,
             angles_rad,
             unit,
-            status[j],
+            status_byte,
             received_s[i],
             partial_scan,
             interlaced,
-            scan_index[j],
-            telegram_index[j],
+            scan_i,
+            telegram_i,
         )
     return out
 
