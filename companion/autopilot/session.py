@@ -200,10 +200,10 @@ class MavlinkSession:
         # Passive (under the MAVSDK backend): no HEARTBEAT and no setpoints of our own; MAVSDK
         # sends those. State, streams, parameters, OBSTACLE_DISTANCE and STATUSTEXT still work.
         self.passive = passive
-        # Set by replay, whose transport drops everything: a setpoint's bytes are not built
-        # (while no tap would see them); its sequence number, counters and time still advance
-        # as if it had gone out, so nothing else the session does changes.
-        self.discard_setpoints = False
+        # Set by replay, whose transport drops everything: a packet's bytes are not built
+        # (on an unsigned link, while no tap would see them); its sequence number, counters and
+        # times still advance as if it had gone out, so nothing else the session does changes.
+        self.discard_output = False
         self.heartbeat_hooks: list[Callable[[FlightMode, bool, float], None]] = []
         self.lost_hooks: list[Callable[[float], None]] = []
         # Datagrams hold whole frames: the codec drops the telemetry we do not use unparsed.
@@ -282,7 +282,17 @@ class MavlinkSession:
                 tap("out", now_s, data)
 
     def _send(self, msg: Any, now_s: float) -> None:
+        if self._discarding():  # replay: what MavlinkCodec.encode would change, and _emit count
+            mav = self.codec.mav
+            mav.seq = (mav.seq + 1) % 256
+            self.stats.packets_out += 1
+            return
         self._emit(self.codec.encode(msg), now_s)
+
+    def _discarding(self) -> bool:
+        """Whether a packet's bytes are left unbuilt (``discard_output``; unsigned packing
+        changes nothing but the sequence number, which is still advanced)."""
+        return self.discard_output and not self._taps and not self.codec.mav.signing.sign_outgoing
 
     def _emit(self, data: bytes, now_s: float) -> None:
         self.stats.packets_out += 1
@@ -699,7 +709,7 @@ class MavlinkSession:
                 target_component=st.component_id,
             )
             self._send(mavlink.MAVLink_set_position_target_local_ned_message(**fields), now_s)
-        elif self.discard_setpoints and not self._taps:  # replay: nobody reads the bytes
+        elif self.discard_output and not self._taps:  # replay: nobody reads the bytes
             mav.seq = (mav.seq + 1) % 256
             self.stats.packets_out += 1  # (what _emit counts)
         else:  # the common case, on every scan's path: the prebuilt encoder (same bytes)

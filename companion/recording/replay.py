@@ -390,8 +390,8 @@ class Replayer:
             run_timer=False,
         )
         bind_parameters(self.link.parameters, stages, cfg)
-        # the replayed link's setpoints go nowhere: their bytes are not built
-        self.link.session.discard_setpoints = True
+        # what the replayed link sends goes nowhere: its bytes are not built
+        self.link.session.discard_output = True
         self._recorded_poses: _RecordedPoses | None = None
         if any(m.topic == topics.POSES for m in self.recording.messages):
             self._recorded_poses = _RecordedPoses(settings.pose_history)

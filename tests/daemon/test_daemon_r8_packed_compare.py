@@ -166,10 +166,10 @@ def test_a_decision_outside_the_plain_form_goes_the_decoding_way(head_on: Path) 
     assert isinstance(result.recorded._items[10], dict)
 
 
-def test_the_replayed_link_builds_no_setpoint_bytes_and_decides_the_same(head_on: Path) -> None:
+def test_the_replayed_link_builds_no_packet_bytes_and_decides_the_same(head_on: Path) -> None:
     built, skipped = Replayer(head_on), Replayer(head_on)
-    assert skipped.link.session.discard_setpoints  # replay's own setting
-    built.link.session.discard_setpoints = False
+    assert skipped.link.session.discard_output  # replay's own setting
+    built.link.session.discard_output = False
     a, b = built.run(), skipped.run()
     assert a.reproduced and b.reproduced and a.decisions == b.decisions
     sa, sb = built.link.session, skipped.link.session
