@@ -200,6 +200,10 @@ class MavlinkSession:
         # Passive (under the MAVSDK backend): no HEARTBEAT and no setpoints of our own; MAVSDK
         # sends those. State, streams, parameters, OBSTACLE_DISTANCE and STATUSTEXT still work.
         self.passive = passive
+        # Set by replay, whose transport drops everything: a packet's bytes are not built
+        # (on an unsigned link, while no tap would see them); its sequence number, counters and
+        # times still advance as if it had gone out, so nothing else the session does changes.
+        self.discard_output = False
         self.heartbeat_hooks: list[Callable[[FlightMode, bool, float], None]] = []
         self.lost_hooks: list[Callable[[float], None]] = []
         # Datagrams hold whole frames: the codec drops the telemetry we do not use unparsed.
@@ -244,6 +248,11 @@ class MavlinkSession:
     def add_tap(self, tap: TapCallback) -> None:
         self._taps.append(tap)
 
+    @property
+    def taps(self) -> list[TapCallback]:
+        """The taps added (the list itself: read it, add with :meth:`add_tap`)."""
+        return self._taps
+
     def on_notify(self, hook: Callable[[Notify], None]) -> None:
         """Called for every takeover event (start, end, refusal), after its STATUSTEXT."""
         self._notify_hooks.append(hook)
@@ -273,7 +282,17 @@ class MavlinkSession:
                 tap("out", now_s, data)
 
     def _send(self, msg: Any, now_s: float) -> None:
+        if self._discarding():  # replay: what MavlinkCodec.encode would change, and _emit count
+            mav = self.codec.mav
+            mav.seq = (mav.seq + 1) % 256
+            self.stats.packets_out += 1
+            return
         self._emit(self.codec.encode(msg), now_s)
+
+    def _discarding(self) -> bool:
+        """Whether a packet's bytes are left unbuilt (``discard_output``; unsigned packing
+        changes nothing but the sequence number, which is still advanced)."""
+        return self.discard_output and not self._taps and not self.codec.mav.signing.sign_outgoing
 
     def _emit(self, data: bytes, now_s: float) -> None:
         self.stats.packets_out += 1
@@ -318,6 +337,17 @@ class MavlinkSession:
                 # A well-framed message with nonsense in it: count and move on.
                 self.codec.bad_count += 1
                 log.warning("MAVLink %s skipped: %s", msg.get_type(), exc)
+
+    def receive_dropped(self, data: bytes, frames: int, now_s: float) -> None:
+        """:meth:`receive_data` of a datagram (``datagrams`` is set) in which
+        :meth:`MavlinkCodec.dropped_frames` found ``frames`` frames, all dropped unparsed: the
+        same effects (the taps, the codec's state and counts), without parsing it again."""
+        if not self.datagrams:  # (a byte stream: the codec's walk over it is not the batch's)
+            self.receive_data(data, now_s)
+            return
+        for tap in self._taps:
+            tap("in", now_s, data)
+        self.codec.drop_datagram(frames)
 
     def _is_autopilot(self, msg: Any) -> bool:
         st = self._state
@@ -679,6 +709,9 @@ class MavlinkSession:
                 target_component=st.component_id,
             )
             self._send(mavlink.MAVLink_set_position_target_local_ned_message(**fields), now_s)
+        elif self.discard_output and not self._taps:  # replay: nobody reads the bytes
+            mav.seq = (mav.seq + 1) % 256
+            self.stats.packets_out += 1  # (what _emit counts)
         else:  # the common case, on every scan's path: the prebuilt encoder (same bytes)
             data = encode_accel_setpoint_v2(
                 accel_ned_m_s2,

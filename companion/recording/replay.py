@@ -44,11 +44,13 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
+import msgpack
 import numpy as np
 
 from companion.autopilot.mavlink_link import PymavlinkLink
@@ -66,6 +68,7 @@ from companion.daemon.pipeline import comparable
 from companion.daemon.stages import bind_parameters, build_stages, encoder_scanner
 from companion.errors import ConfigError, RecordingError, SelfProtectError
 from companion.recording import topics
+from companion.recording.packed import Packed, json_as_msgpack
 from companion.recording.reader import RecordedMessage, read_recording, read_tlog
 from companion.recording.recorder import (
     CAN_HEADER_BYTES,
@@ -96,9 +99,10 @@ _BATCH = 256  # recorded messages of one kind decoded together
 
 
 def _in_batches(items: list[X], decode: Callable[[list[X]], list[Y]]) -> Iterator[Y]:
-    """``decode`` of ``items``, ``_BATCH`` at a time (the decoded ones held: a few hundred)."""
-    for i in range(0, len(items), _BATCH):
-        yield from decode(items[i : i + _BATCH])
+    """``decode`` of ``items``, ``_BATCH`` at a time (the decoded ones held: a few hundred),
+    each batch decoded when the one before has been used up (a C-level chain: the next item
+    is one call, not a generator's resumption)."""
+    return chain.from_iterable(decode(items[i : i + _BATCH]) for i in range(0, len(items), _BATCH))
 
 
 _UNREAD: Any = object()  # a payload _json_objects could not read
@@ -125,6 +129,65 @@ def _json_objects(msgs: list[RecordedMessage]) -> list[Any]:
             pass
         out.append(_UNREAD)
     return out
+
+
+class RecordedDecisions(Sequence[dict[str, Any]]):
+    """The recorded decision records, in file order (:attr:`ReplayResult.recorded`): each read
+    from its JSON payload when first used, then kept. A replay that reproduces a decision
+    compares it without decoding the recorded one (:meth:`Replayer._replay_packed`), so most are
+    never needed as dicts during the replay; reading one gives what ``RecordedMessage.json``
+    gives, as a list of them would."""
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items: Iterable[dict[str, Any]] = ()) -> None:
+        self._items: list[dict[str, Any] | RecordedMessage] = list(items)
+
+    def append(self, record: dict[str, Any]) -> None:
+        self._items.append(record)
+
+    def append_unread(self, message: RecordedMessage) -> None:
+        """A record still to be read from its message (a JSON object, checked by the caller)."""
+        self._items.append(message)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    @overload
+    def __getitem__(self, index: int) -> dict[str, Any]: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> list[dict[str, Any]]: ...
+
+    def __getitem__(self, index: int | slice) -> dict[str, Any] | list[dict[str, Any]]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self._items)))]
+        item = self._items[index]
+        if isinstance(item, RecordedMessage):
+            record: dict[str, Any] = item.json()
+            self._items[index] = record
+            return record
+        return item
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, RecordedDecisions | list):
+            return list(self) == list(other)
+        return NotImplemented
+
+    # mutable, as a list
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"RecordedDecisions({list(self)!r})"
+
+
+def _decisions_ahead(msgs: list[RecordedMessage]) -> list[Any]:
+    """Each recorded decision as :func:`json_as_msgpack` reads it (a :class:`Packed` with its
+    head), or else as :func:`_json_objects` decodes it (the record, or _UNREAD)."""
+    packed = json_as_msgpack([m.data for m in msgs])
+    rest = _json_objects([m for m, p in zip(msgs, packed, strict=True) if p is None or not p.head])
+    decoded = iter(rest)
+    return [p if p is not None and p.head else next(decoded) for p in packed]
 
 
 class _RecordedPoses(PoseHistory):
@@ -161,7 +224,7 @@ class ReplayResult:
     """What replay decided, and how it compares with the recording."""
 
     decisions: list[dict[str, Any]] = field(default_factory=list)
-    recorded: list[dict[str, Any]] = field(default_factory=list)
+    recorded: RecordedDecisions = field(default_factory=RecordedDecisions)
     mismatches: list[tuple[int, dict[str, Any], dict[str, Any]]] = field(default_factory=list)
     scans_decoded: int = 0
     scans_unmatched: int = 0
@@ -264,11 +327,12 @@ class _ScannerDecoder:
 
     def feed(self, data: bytes, t: float) -> list[Scan]:
         ahead = next(self._ahead, None)
+        mode = self.measuring_mode
         if (
             ahead is not None
             and ahead[0] is data
             and ahead[1] == t
-            and ahead[2] == self._mode()
+            and ahead[2] == (MEASURING_MODE_DEFAULT if mode is None else mode)  # (_mode())
             and self.codec.take_whole_frame(len(data))
         ):
             return [ahead[3]]
@@ -326,6 +390,8 @@ class Replayer:
             run_timer=False,
         )
         bind_parameters(self.link.parameters, stages, cfg)
+        # what the replayed link sends goes nowhere: its bytes are not built
+        self.link.session.discard_output = True
         self._recorded_poses: _RecordedPoses | None = None
         if any(m.topic == topics.POSES for m in self.recording.messages):
             self._recorded_poses = _RecordedPoses(settings.pose_history)
@@ -353,6 +419,8 @@ class Replayer:
         self._scanners = {sc.name: _ScannerDecoder() for sc in cfg.scanner}
         self._next_link_s = first
         self._next_tick_s = first
+        # msgpack-python's default form, what json_as_msgpack writes (one packer, reused)
+        self._pack: Callable[[Any], bytes] = msgpack.Packer().pack
 
     def _encoder_last(self) -> float | None:
         for h in self._histories.values():
@@ -443,11 +511,20 @@ class Replayer:
         )
         records = _in_batches(
             [m for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_DECISIONS],
-            _json_objects,
+            _decisions_ahead,
         )
         tilts = _in_batches(
             [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_ENCODER],
             self._tilts,
+        )
+        # The recorded MAVLink datagrams made only of frames the session drops unparsed (most
+        # telemetry) are found a batch at a time (the same walk and CRC checks); at its turn
+        # such a datagram makes the same state change, without being walked again.
+        dropped = _in_batches(
+            [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_MAVLINK],
+            self.link.session.codec.dropped_frames
+            if self.link.session.datagrams
+            else lambda chunk: [0] * len(chunk),
         )
         for scanner in self._scanners.values():
             scanner.read_ahead(
@@ -456,7 +533,13 @@ class Replayer:
         last_mode: str | None = None
         session = self.link.session
         poses = self._recorded_poses
+        # _RecordedPoses.feed without its own call: the history's append itself
+        feed_pose = None if poses is None else PoseHistory.append.__get__(poses)
         advance = self._advance
+        taps = session.taps  # (the list itself: a tap added meanwhile is in it)
+        drop = session.codec.drop_datagram
+        # the first time a timer is due (only _advance changes it)
+        due = min(self._next_link_s, self._next_tick_s)
         # (every message counts, those nothing here reads too: the timers run up to its time
         # before the next one is handled, and a recording's times need not be in file order)
         for m, kind in zip(msgs, kinds, strict=True):
@@ -467,11 +550,19 @@ class Replayer:
                 lag = (t - t0) / speed - (time.perf_counter() - wall0)
                 if lag > 0:
                     time.sleep(lag)
-            if t < self._next_link_s and t < self._next_tick_s:
+            if t < due:
                 self.now_s = t  # the common case: no timer due between two messages
             else:
                 advance(t)
+                due = min(self._next_link_s, self._next_tick_s)
             if k == _K_MAVLINK:
+                frames = next(dropped)
+                if frames:  # nothing parsed: the vehicle's state (its mode) is unchanged
+                    if taps:
+                        session.receive_dropped(m.data, frames, t)
+                    else:
+                        drop(frames)  # (all receive_dropped does then)
+                    continue
                 session.receive_data(m.data, t)
                 st = session.state
                 if st is not None and st.mode.name != last_mode:
@@ -479,8 +570,8 @@ class Replayer:
                     result.vehicle_modes.append((t, last_mode))
             elif k == _K_POSES:
                 sample = next(pose_samples)
-                if poses is not None:
-                    poses.feed(pose_from_json(m.data) if sample is None else sample)
+                if feed_pose is not None:
+                    feed_pose(pose_from_json(m.data) if sample is None else sample)
             elif k == _K_SCANNER:
                 name, dec = kind[1], kind[2]
                 assert dec is not None
@@ -492,6 +583,10 @@ class Replayer:
                         self._process(name, scan, None, result)
             elif k == _K_DECISIONS:
                 rec = next(records)
+                if type(rec) is Packed:  # (json never gives one)
+                    result.recorded.append_unread(m)
+                    self._replay_packed(rec, result)
+                    continue
                 if rec is _UNREAD:
                     rec = m.json()  # raises here, where the old loop raised
                 result.recorded.append(rec)
@@ -597,15 +692,64 @@ class Replayer:
     def _replay_decision(self, rec: dict[str, Any], result: ReplayResult) -> None:
         name = str(rec.get("scanner"))
         scan_s = rec.get("scan_s")
-        if name not in self._scanners or scan_s is None:
+        dec = self._scanners.get(name)
+        if dec is None or scan_s is None:
             return
-        scan = self._pending_scan(name, float(scan_s), result)
+        scan_s = float(scan_s)
+        pending = dec.pending
+        if pending and pending[0].received_s == scan_s:
+            scan: Scan | None = pending.popleft()  # the common case, as _pending_scan takes it
+        else:
+            scan = self._pending_scan(name, scan_s, result)
         if scan is None:
             log.warning("replay: no recorded scan for decision %s", rec.get("seq"))
             result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
             return
         self.now_s = float(rec.get("time_s", scan_s))
         self._process(name, scan, rec, result)
+
+    def _replay_packed(self, packed: Packed, result: ReplayResult) -> None:
+        """:meth:`_replay_decision` of the last recorded decision (``result.recorded[-1]``, not
+        decoded yet) from what :func:`json_as_msgpack` read of it: its head (scanner, scan_s,
+        time_s, as the decoded record's) and its msgpack bytes. The new record packed the same
+        way (``msgpack.packb``) and equal to them is the same value, item for item and bit for
+        bit, so :meth:`_process`'s comparison would find nothing; anything else (other bytes, a
+        record msgpack cannot pack) is compared as there, with the recorded one decoded."""
+        assert packed.head is not None
+        name, scan_s, time_s = packed.head
+        dec = self._scanners.get(name)
+        if dec is None:
+            return
+        pending = dec.pending
+        if pending and pending[0].received_s == scan_s:
+            scan: Scan | None = pending.popleft()  # the common case, as _pending_scan takes it
+        else:
+            scan = self._pending_scan(name, scan_s, result)
+        if scan is None:
+            rec = result.recorded[-1]
+            log.warning("replay: no recorded scan for decision %s", rec.get("seq"))
+            result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
+            return
+        self.now_s = time_s
+        step = self.core.on_scan(name, scan)
+        if step is None:  # the pipeline failed on it, as it may have live (a pipeline_error)
+            rec = result.recorded[-1]
+            result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
+            return
+        new = step.record
+        result.decisions.append(new)
+        try:
+            same = self._pack(new) == packed.data
+        except Exception:  # (TypeError, OverflowError, ...: what msgpack cannot pack)
+            same = False
+        if not same:
+            rec = result.recorded[-1]
+            if new != rec and comparable(new) != comparable(rec):
+                result.mismatches.append(
+                    (int(rec.get("seq", -1)), comparable(rec), comparable(new))
+                )
+        if self.on_decision is not None:
+            self.on_decision(new, result.recorded[-1])
 
     def _process(
         self, name: str, scan: Scan, rec: dict[str, Any] | None, result: ReplayResult
