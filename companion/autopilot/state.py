@@ -15,6 +15,7 @@ from itertools import islice
 from operator import attrgetter
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.autopilot.modes import AutopilotKind, FlightMode
 from companion.types import PoseSample
@@ -67,6 +68,10 @@ class PoseHistory:
         self._distinct: list[PoseSample] = []
         self._distinct_base = 0  # the slot of _distinct[0]
         self._slots: deque[int] = deque(maxlen=capacity)
+        # ``_rows[i]`` is ``_distinct[i]`` as a row (:data:`POSE_ROW_COLUMNS`), kept as the
+        # samples arrive so a window's rows are one slice (perception reads those, not the
+        # objects); room for twice what is held, grown by doubling.
+        self._rows = np.empty((2 * capacity + 2, POSE_ROW_WIDTH))
 
     def __len__(self) -> int:
         return len(self._samples)
@@ -81,11 +86,17 @@ class PoseHistory:
             distinct[-1] = sample
         else:
             distinct.append(sample)
+        n = len(distinct)
+        rows = self._rows
+        if n > rows.shape[0]:  # (not while the cut below keeps _distinct within 2 capacities)
+            rows = self._rows = np.concatenate((rows, np.empty_like(rows)))
+        rows[n - 1] = pose_row(sample)
         slots = self._slots
-        slots.append(self._distinct_base + len(distinct) - 1)
+        slots.append(self._distinct_base + n - 1)
         drop = slots[0] - self._distinct_base  # entries before the oldest held sample's slot
         if drop > len(slots):  # (now and then: the cut copies what is left)
             del distinct[:drop]
+            rows[: n - drop] = rows[drop:n]  # (numpy copies overlapping ranges safely)
             self._distinct_base += drop
 
     def latest(self) -> PoseSample | None:
@@ -94,14 +105,16 @@ class PoseHistory:
     def samples(self) -> list[PoseSample]:
         return list(self._samples)
 
-    def recent(self, since_s: float) -> list[PoseSample]:
-        """:func:`recent_poses` of the held samples (one bisection and one list slice: the
-        duplicates were dropped as the samples arrived)."""
+    def recent(self, since_s: float) -> PoseWindow:
+        """:func:`recent_poses` of the held samples, with their rows (one bisection and two
+        slices: the duplicates were dropped, and the rows made, as the samples arrived)."""
         s = self._samples
         if not s:
-            return []
+            return _NO_WINDOW
         i = bisect.bisect_left(s, since_s, key=_time_s)
-        return self._distinct[self._slots[max(0, i - 1)] - self._distinct_base :]
+        a = self._slots[max(0, i - 1)] - self._distinct_base
+        # (the rows copied: a later same-time sample overwrites the last row in place)
+        return _window(self._distinct[a:], self._rows[a : len(self._distinct)].copy())
 
     def at(self, time_s: float, max_gap_s: float = 0.5) -> PoseSample | None:
         """The pose at ``time_s`` (see the class docstring)."""
@@ -126,6 +139,74 @@ class PoseHistory:
 
 
 _time_s = attrgetter("time_s")
+
+# A pose as a row of floats, as perception computes with them (perception.geometry.pose_rows
+# lays its rows out the same way): time (companion clock, s), position NED (m), velocity NED
+# (m/s), roll, pitch, yaw (rad).
+POSE_ROW_COLUMNS = (
+    "time_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
+    "roll_rad", "pitch_rad", "yaw_rad",
+)  # fmt: skip
+POSE_ROW_WIDTH = len(POSE_ROW_COLUMNS)
+
+
+def pose_row(s: PoseSample) -> tuple[float, ...]:
+    """One sample's row (:data:`POSE_ROW_COLUMNS`), each value as float() makes it."""
+    p, v = s.position_ned_m, s.velocity_ned_m_s
+    # (an array's tolist() gives Python floats at once; unpacking it gives numpy scalars)
+    return (
+        float(s.time_s),
+        *(p.tolist() if isinstance(p, np.ndarray) else p),
+        *(v.tolist() if isinstance(v, np.ndarray) else v),
+        float(s.roll_rad),
+        float(s.pitch_rad),
+        float(s.yaw_rad),
+    )
+
+
+class PoseWindow(tuple[PoseSample, ...]):
+    """A time-sorted run of pose samples (as :meth:`PoseHistory.recent` gives it) that also
+    carries them as ``rows``: an (n, :data:`POSE_ROW_WIDTH`) float64 array, row i sample i's
+    :func:`pose_row`. Perception interpolates the rows instead of reading n objects every scan;
+    any other sequence of samples works as before (converted when used). Immutable, and the
+    rows are this window's own copy. Equal to a list or tuple of the same samples (the list
+    :meth:`PoseHistory.recent` used to return)."""
+
+    rows: NDArray[np.float64]
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, list):
+            return list(self) == other
+        return tuple.__eq__(self, other)
+
+    def __ne__(self, other: object) -> bool:
+        return not self == other
+
+    __hash__ = None  # type: ignore[assignment]  # (samples hold arrays: not hashable anyway)
+
+    def __repr__(self) -> str:
+        return f"PoseWindow({list(self)!r})"
+
+
+_new_tuple = tuple.__new__
+
+
+def _window(samples: list[PoseSample], rows: NDArray[np.float64]) -> PoseWindow:
+    w: PoseWindow = _new_tuple(PoseWindow, samples)
+    w.rows = rows
+    return w
+
+
+def pose_window(samples: Sequence[PoseSample]) -> PoseWindow:
+    """``samples`` (time-sorted, as :func:`recent_poses` returns them) as a :class:`PoseWindow`:
+    its rows made here, once."""
+    rows = np.empty((len(samples), POSE_ROW_WIDTH))
+    for i, s in enumerate(samples):
+        rows[i] = pose_row(s)
+    return _window(list(samples), rows)
+
+
+_NO_WINDOW = _window([], np.empty((0, POSE_ROW_WIDTH)))
 
 
 def recent_poses(samples: Sequence[PoseSample], since_s: float) -> list[PoseSample]:

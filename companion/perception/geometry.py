@@ -296,29 +296,88 @@ def _floats(v: Sequence[float] | F64) -> Sequence[float]:
 _EYE3 = np.eye(3)
 
 
+def window_rows(samples: Sequence[PoseSample]) -> F64 | None:
+    """The samples' rows when ``samples`` carries them ready (autopilot.state.PoseWindow, the
+    daemon's pose window: an attribute ``rows``, (n, 10) float64 in :func:`pose_rows`' layout,
+    row i sample i's), else None (the caller converts the samples it needs)."""
+    rows = getattr(samples, "rows", None)
+    if (
+        isinstance(rows, np.ndarray)
+        and rows.shape == (len(samples), 10)
+        and rows.dtype == np.float64
+        and rows.flags.writeable  # (the kernels take writable arrays)
+    ):
+        return rows
+    return None
+
+
+@kernel(f"boolean({_F2}, float64, float64, float64[:, :])")
+def _position_velocity_kernel(
+    rows: F64, time_s: float, max_extrapolation_s: float, out: F64
+) -> bool:
+    """:func:`position_velocity_at` from the samples' ``rows`` (:func:`pose_rows`' layout, all
+    of them, time-sorted): position NED (m) into ``out[0]``, velocity NED (m/s) into ``out[1]``;
+    returns ok. Python's float arithmetic, in its order: bisect_right of the times clipped to
+    1 .. n - 1, the weight max/min-clamped as the builtins do (NaN passes), linear between the
+    two samples, then the newest velocity times the time beyond the newest sample."""
+    n = rows.shape[0]
+    if n == 0:
+        for c in range(3):
+            out[0, c] = 0.0
+            out[1, c] = 0.0
+        return False
+    hi = 0
+    if n > 1:
+        lo_i = 0
+        hi_i = n
+        while lo_i < hi_i:  # bisect.bisect_right
+            mid = (lo_i + hi_i) // 2
+            if time_s < rows[mid, 0]:
+                hi_i = mid
+            else:
+                lo_i = mid + 1
+        hi = min(max(lo_i, 1), n - 1)
+    lo = max(hi - 1, 0)
+    t_lo = rows[lo, 0]
+    dt = rows[hi, 0] - t_lo
+    w = 0.0
+    if dt > 0:
+        w = (time_s - t_lo) / dt
+        if w < 0.0:  # max(w, 0.0), then min(w, 1.0), as the builtins compare
+            w = 0.0
+        if w > 1.0:
+            w = 1.0
+    for c in range(3):
+        out[0, c] = rows[lo, 1 + c] + w * (rows[hi, 1 + c] - rows[lo, 1 + c])
+        out[1, c] = rows[lo, 4 + c] + w * (rows[hi, 4 + c] - rows[lo, 4 + c])
+    beyond = time_s - rows[n - 1, 0]
+    if beyond < 0.0:
+        beyond = 0.0
+    if beyond > 0:
+        for c in range(3):
+            out[0, c] = out[0, c] + beyond * rows[n - 1, 4 + c]
+    ok: bool = time_s >= rows[0, 0] - 1e-9 and beyond <= max_extrapolation_s
+    return ok
+
+
 def position_velocity_at(
     samples: Sequence[PoseSample], time_s: float, max_extrapolation_s: float = 0.05
 ) -> tuple[F64, F64, bool]:
     """:func:`interpolate_poses` at one time, position and velocity only (no arrays of times,
-    no rotations): (position_ned_m, velocity_ned_m_s, ok). In Python floats (the same
-    operations, in the same order, as on 3-vectors: each array call costs more than these),
-    from the samples' cached rows (:func:`_sample_row`: the scan before converted most)."""
-    n = len(samples)
-    if n == 0:
-        return np.zeros(3), np.zeros(3), False
-    hi = min(max(bisect.bisect_right(samples, time_s, key=_time), 1), n - 1) if n > 1 else 0
-    lo = max(hi - 1, 0)
-    # rows: time, position (3), velocity (3), attitude (3); the components written out (a
-    # comprehension over zips costs more than the arithmetic, once per snapshot)
-    t_lo, pn0, pe0, pd0, vn0, ve0, vd0 = _sample_row(samples[lo])[:7]
-    t_hi, pn1, pe1, pd1, vn1, ve1, vd1 = _sample_row(samples[hi])[:7]
-    dt = t_hi - t_lo
-    w = min(max((time_s - t_lo) / dt, 0.0), 1.0) if dt > 0 else 0.0
-    pn, pe, pd = pn0 + w * (pn1 - pn0), pe0 + w * (pe1 - pe0), pd0 + w * (pd1 - pd0)
-    v = (vn0 + w * (vn1 - vn0), ve0 + w * (ve1 - ve0), vd0 + w * (vd1 - vd0))
-    t_last, _, _, _, vn, ve, vd = _sample_row(samples[-1])[:7]
-    beyond = max(time_s - t_last, 0.0)
-    if beyond > 0:
-        pn, pe, pd = pn + beyond * vn, pe + beyond * ve, pd + beyond * vd
-    ok = time_s >= samples[0].time_s - 1e-9 and beyond <= max_extrapolation_s
-    return np.array((pn, pe, pd)), np.array(v), ok
+    no rotations): (position_ned_m, velocity_ned_m_s, ok), linear between the two samples
+    around ``time_s`` (held at the ends), the position continued with the newest velocity
+    after the newest sample; ok: not before the oldest sample (1 ns slack) nor more than
+    ``max_extrapolation_s`` after the newest. One compiled call on the samples' rows
+    (:func:`window_rows`; other sequences converted first, :func:`pose_rows`); the two
+    vectors are rows of one (2, 3) array."""
+    rows = window_rows(samples)
+    if rows is None:
+        rows = pose_rows(samples, math.inf, -math.inf)  # (all of them: the kernel bisects)
+        if rows is None:
+            rows = _NO_ROWS
+    out = np.empty((2, 3))
+    ok = _position_velocity_kernel(rows, float(time_s), float(max_extrapolation_s), out)
+    return out[0], out[1], ok
+
+
+_NO_ROWS = np.zeros((0, 10))  # (empty: nothing in it to protect)

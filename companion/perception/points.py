@@ -26,7 +26,7 @@ from companion.jit import kernel
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, SpecialValue
 
-from .geometry import _interp_pose_kernel, pose_rows, rot_y, writable
+from .geometry import _interp_pose_kernel, pose_rows, rot_y, window_rows, writable
 from .mount import FixedTilt, ScannerMount
 from .slots import positional_constructor
 from .timing import BeamTimingModel
@@ -191,7 +191,7 @@ def _select_kernel(
 
 @kernel(
     f"int64(float64[:, :], int64[:], float64[:, :], {_F1}, {_I1}, {_F1}, float64, float64, "
-    f"{_F1}, {_B1}, {_F2}, float64, {_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2})"
+    f"{_F1}, {_B1}, {_F2}, boolean, float64, {_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2})"
 )
 def _fill_returns_kernel(
     buf: F64,
@@ -205,6 +205,7 @@ def _fill_returns_kernel(
     tilt_rad: F64,
     tilt_ok: NDArray[np.bool_],
     history_rows: F64,
+    bracket: bool,
     max_extrapolation_s: float,
     dir_body: F64,
     sin_a: F64,
@@ -219,7 +220,8 @@ def _fill_returns_kernel(
     middle (time ``q_s[k]``) R_ned_from_scanner, row 3 the scanner's centre in NED then.
 
     Poses at the times: geometry._interp_pose_kernel of the history's ``history_rows``
-    (geometry.pose_rows, ``q_lo``/``q_hi`` the times' span; none: nothing trusted); one
+    (geometry.pose_rows' layout, ``q_lo``/``q_hi`` the times' span; none: nothing trusted;
+    ``bracket``: all the history's rows, of which pose_rows' choice is taken here); one
     attitude at every sample: one rotation for every return. Body FRD (drivers/lms2xx/scan.py):
     p_body = p_m + r R_m R_y(tilt) d_S(a), the scan plane's normal R_m R_y(tilt) e_z; a fixed
     tilt (``tilt_rad`` empty) takes each beam's direction R_m R_y(tilt) d_S(a) from
@@ -231,6 +233,27 @@ def _fill_returns_kernel(
     poses = np.zeros((k + 1, 9))
     pose_ok = np.zeros(k + 1, dtype=np.bool_)
     one_attitude = True
+    n_rows = history_rows.shape[0]
+    if bracket and n_rows > 4 and not q_lo > q_hi:
+        # geometry.pose_rows' choice among all the rows: those the times fall between and
+        # one beyond each end, as its bisections find them (NaN compares false).
+        lo_i, hi_i = 0, n_rows
+        while lo_i < hi_i:  # bisect.bisect_right(times, q_lo)
+            mid = (lo_i + hi_i) // 2
+            if q_lo < history_rows[mid, 0]:
+                hi_i = mid
+            else:
+                lo_i = mid + 1
+        i0 = max(lo_i - 1, 0)
+        lo_i, hi_i = 0, n_rows
+        while lo_i < hi_i:  # bisect.bisect_left(times, q_hi)
+            mid = (lo_i + hi_i) // 2
+            if history_rows[mid, 0] < q_hi:
+                lo_i = mid + 1
+            else:
+                hi_i = mid
+        i1 = min(lo_i + 1, n_rows)
+        history_rows = history_rows[i0:i1] if i1 > i0 else history_rows[0:0]
     if history_rows.shape[0] > 0:
         one_attitude = _interp_pose_kernel(
             history_rows, q_s, q_lo, q_hi, max_extrapolation_s, poses, pose_ok
@@ -350,13 +373,18 @@ def scan_to_points(
         fd = _fixed_directions(key, g, float(fixed.tilt_deg), R_m)
         tilt, tilt_ok = _EMPTY_F, _EMPTY_B
         dir_body, R_bs = fd.dir_body, fd.R_body_from_scanner
-    rows = pose_rows(poses, q_lo, q_hi)
+    # The daemon's pose window carries its rows (all of them: the kernel picks the few the
+    # times fall between); other sequences of samples are converted here, those few only.
+    rows = window_rows(poses)
+    bracket = rows is not None
+    if rows is None:
+        rows = pose_rows(poses, q_lo, q_hi)
     buf = np.empty((k, 12))
     idx = np.empty(k, dtype=np.intp)
     mid_out = np.empty((4, 3))
     m = _fill_returns_kernel(
         buf, idx, mid_out, ranges, vidx, q, q_lo, q_hi, tilt, tilt_ok,
-        _NO_POSES if rows is None else rows, max_pose_extrapolation_s, dir_body, g.sin_a,
+        _NO_POSES if rows is None else rows, bracket, max_pose_extrapolation_s, dir_body, g.sin_a,
         g.cos_a, R_m, p_m, R_bs,
     )  # fmt: skip
     if m < k:

@@ -1,0 +1,183 @@
+"""The pose history's rows (autopilot.state.PoseWindow) against the objects they stand for.
+
+As a history fills (repeated stamps, NaN, late samples, wrapping many times) every window's
+samples are recent_poses' and its rows are geometry.pose_rows' of those samples, bit for bit;
+position_velocity_at and scan_to_points give the same bits from a window as from the plain
+list of its samples (the list converted on the spot), on random histories, times and scans
+(fixed and varying tilt, attitude changing or held, yaw across +-pi, times before, inside and
+after the samples)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.typing import NDArray
+
+from companion.autopilot.state import (
+    POSE_ROW_WIDTH,
+    PoseHistory,
+    PoseWindow,
+    pose_window,
+    recent_poses,
+)
+from companion.perception.geometry import pose_rows, position_velocity_at, window_rows
+from companion.perception.mount import FixedTilt, ProfileTilt, ScannerMount
+from companion.perception.points import ScanPoints, scan_to_points
+from companion.perception.timing import BeamTimingModel
+from companion.types import PoseSample
+from drivers.encoder.profile import SweepProfile
+from drivers.lms2xx.scan import Scan
+
+F64 = NDArray[np.float64]
+
+
+def _pose(t: float, k: int, yaw: float = 0.3) -> PoseSample:
+    return PoseSample(
+        t,
+        np.array([float(k), 0.5 * k, -2.0]),
+        np.array([1.0, -0.25 * k, 0.0]),
+        0.01 * k,
+        -0.02,
+        yaw,
+    )
+
+
+def _bits(a: NDArray[np.generic] | None) -> bytes:
+    assert a is not None
+    return np.ascontiguousarray(a).tobytes()
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(
+        st.one_of(st.just(0.0), st.just(math.nan), st.floats(0.0, 0.02), st.floats(-0.01, 0.0)),
+        max_size=80,
+    ),
+    st.integers(2, 8),
+    st.lists(st.floats(-0.5, 1.5), min_size=1, max_size=4),
+)
+def test_window_rows_are_the_rows_of_its_samples_as_the_history_fills(
+    steps: list[float], capacity: int, since: list[float]
+) -> None:
+    history = PoseHistory(capacity=capacity)
+    t = 0.0
+    for k, dt in enumerate(steps):
+        t = dt if math.isnan(dt) else (0.0 if math.isnan(t) else t) + dt
+        history.append(_pose(t, k))
+        held = history.samples()
+        for since_s in [*since, *(p.time_s for p in held)]:
+            w = history.recent(since_s)
+            want = recent_poses(held, since_s)
+            assert isinstance(w, PoseWindow)
+            assert w == want and list(w) == want and len(w) == len(want)
+            assert w.rows.shape == (len(want), POSE_ROW_WIDTH)
+            if want:
+                assert _bits(w.rows) == _bits(pose_rows(want, math.inf, -math.inf))
+            assert window_rows(w) is w.rows
+
+
+def test_window_is_its_own_copy_and_plain_sequences_have_no_rows() -> None:
+    history = PoseHistory(capacity=4)
+    history.append(_pose(1.0, 1))
+    history.append(_pose(2.0, 2))
+    w = history.recent(0.0)
+    before = w.rows.copy()
+    history.append(_pose(2.0, 7))  # the same stamp: supersedes the last sample
+    assert _bits(w.rows) == _bits(before)  # the window handed out before is unchanged
+    w2 = history.recent(0.0)
+    assert w2[-1].position_ned_m[0] == 7.0 and w2.rows[-1, 1] == 7.0
+    assert window_rows(list(w2)) is None and window_rows(tuple(w2)) is None
+    assert history.recent(0.0) != [w2[0]] and w2 == tuple(w2)
+    empty = PoseHistory().recent(0.0)
+    assert empty == [] and len(empty) == 0 and empty.rows.shape == (0, POSE_ROW_WIDTH)
+    # a window with rows that do not fit its samples is not trusted (converted instead)
+    bad = pose_window([_pose(1.0, 1), _pose(2.0, 2)])
+    bad.rows = bad.rows[:1]
+    assert window_rows(bad) is None
+
+
+def _history(seed: int, n: int, attitude: str, repeat: bool) -> list[PoseSample]:
+    rng = np.random.default_rng(seed)
+    times = np.cumsum(rng.uniform(0.005, 0.04, n)) + 10.0
+    if repeat and n > 3:
+        times[2] = times[1]
+    out = []
+    for i, t in enumerate(times.tolist()):
+        if attitude == "held":
+            rpy = (0.02, -0.01, 3.1)
+        elif attitude == "wrap":  # yaw across +-pi
+            rpy = (0.0, 0.0, math.pi - 0.05 + 0.04 * i)
+            rpy = (0.0, 0.0, math.remainder(rpy[2], 2 * math.pi))
+        else:
+            rpy = tuple(rng.normal(0.0, 0.2, 3).tolist())
+        out.append(PoseSample(t, rng.normal(0.0, 30.0, 3), rng.normal(0.0, 5.0, 3), *rpy))
+    return out
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    seed=st.integers(0, 2**31),
+    n=st.integers(0, 30),
+    repeat=st.booleans(),
+    where=st.floats(-0.5, 1.5),
+    nan=st.booleans(),
+)
+def test_position_velocity_at_from_a_window_is_the_list_result(
+    seed: int, n: int, repeat: bool, where: float, nan: bool
+) -> None:
+    samples = _history(seed, n, "varying", repeat)
+    t0 = samples[0].time_s if samples else 0.0
+    t1 = samples[-1].time_s if samples else 1.0
+    time_s = math.nan if nan else t0 + where * (t1 - t0 + 0.1)
+    a = position_velocity_at(samples, time_s, 0.05)
+    b = position_velocity_at(pose_window(samples), time_s, 0.05)
+    assert a[2] == b[2]
+    assert _bits(a[0]) == _bits(b[0]) and _bits(a[1]) == _bits(b[1])
+
+
+def _scan(seed: int, received_s: float) -> Scan:
+    rng = np.random.default_rng(seed)
+    angles = np.radians(np.arange(361) * 0.5)
+    ranges = rng.uniform(0.5, 30.0, 361)
+    codes = np.zeros(361, dtype=np.uint8)
+    drop = rng.random(361) < 0.2
+    ranges[drop] = np.nan
+    codes[drop] = rng.choice([0, 1, 7], int(drop.sum())).astype(np.uint8)
+    return Scan(ranges, codes, angles, "cm", 0, received_s)
+
+
+def _same(a: ScanPoints, b: ScanPoints) -> bool:
+    return (
+        _bits(a.columns) == _bits(b.columns)
+        and _bits(a.beam_index) == _bits(b.beam_index)
+        and _bits(a.R_ned_from_scanner_mid) == _bits(b.R_ned_from_scanner_mid)
+        and _bits(a.origin_mid_ned_m) == _bits(b.origin_mid_ned_m)
+        and (a.n_untimed, a.n_blind, a.scan_mid_s) == (b.n_untimed, b.n_blind, b.scan_mid_s)
+    )
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    seed=st.integers(0, 2**31),
+    n=st.integers(0, 30),
+    attitude=st.sampled_from(["held", "wrap", "varying"]),
+    repeat=st.booleans(),
+    where=st.floats(-0.3, 1.3),
+    nod=st.booleans(),
+)
+def test_scan_to_points_from_a_window_is_the_list_result(
+    seed: int, n: int, attitude: str, repeat: bool, where: float, nod: bool
+) -> None:
+    samples = _history(seed, n, attitude, repeat)
+    t0 = samples[0].time_s if samples else 10.0
+    t1 = samples[-1].time_s if samples else 11.0
+    scan = _scan(seed, t0 + where * (t1 - t0 + 0.05))
+    tilt = ProfileTilt(SweepProfile(10.0, 1.0)) if nod else FixedTilt(3.0)
+    mount = ScannerMount(position_body_m=(0.2, 0.0, 0.1), orientation_rpy_deg=(0, -5, 2), tilt=tilt)
+    timing = BeamTimingModel()
+    a = scan_to_points(scan, mount, samples, timing, 0.05)
+    b = scan_to_points(scan, mount, pose_window(samples), timing, 0.05)
+    assert _same(a, b)
