@@ -83,12 +83,18 @@ class ScannerMount:
 
     _R: F64 = field(init=False, repr=False)
     _p: F64 = field(init=False, repr=False)
+    _frame: F64 = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         # Computed once: the mount is configuration (make a new one to change it).
         r, p, y = (math.radians(v) for v in self.orientation_rpy_deg)
-        self._R = rot_ned_from_body(np.array(r), np.array(p), np.array(y))[0]
-        self._p = np.asarray(self.position_body_m, dtype=np.float64).reshape(3)
+        R = rot_ned_from_body(np.array(r), np.array(p), np.array(y))[0]
+        p_m = np.asarray(self.position_body_m, dtype=np.float64).reshape(3)
+        # One (4, 3) array, rotation rows then position, as scan_to_points' kernel takes it
+        # (one argument, not two); the rotation and the position are views of it.
+        self._frame = np.vstack((R, p_m))
+        self._R = self._frame[0:3]
+        self._p = self._frame[3]
 
     @property
     def rotation_body_from_scanner(self) -> F64:
@@ -97,3 +103,8 @@ class ScannerMount:
     @property
     def p_body_m(self) -> F64:
         return self._p
+
+    @property
+    def frame_body(self) -> F64:
+        """(4, 3): rows 0-2 :attr:`rotation_body_from_scanner`, row 3 :attr:`p_body_m`."""
+        return self._frame

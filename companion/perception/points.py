@@ -65,6 +65,8 @@ class _Grid:
     mid: int  # the middle beam
     angle_min_rad: float  # the angles' extremes (the tracker's visibility tests)
     angle_max_rad: float
+    # (n, 6) as _fill_returns_kernel takes a grid: lag, sin, cos, (no fixed directions) zeros
+    beams: F64
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,6 +76,7 @@ class _FixedDirections:
 
     dir_body: F64  # (n, 3)
     R_body_from_scanner: F64  # (3, 3)
+    beams: F64  # (n, 6): the grid's lag, sin, cos, then dir_body (one kernel argument)
 
 
 # Small caches keyed by value (angle grid bytes, timing model, tilt, mount rotation): a scanner
@@ -81,6 +84,9 @@ class _FixedDirections:
 _CACHE_SIZE = 16
 _GRIDS: dict[tuple[bytes, BeamTimingModel], _Grid] = {}
 _FIXED: dict[tuple[bytes, float, bytes], _FixedDirections] = {}
+# The previous scan's angle bytes: the same value is looked up with that bytes object, whose
+# hash is kept, and compared by identity in the dicts (equal bytes, the same key either way).
+_last_key: list[bytes] = [b""]
 
 
 def _grid(angles: F64, timing: BeamTimingModel, key: bytes) -> _Grid:
@@ -92,7 +98,9 @@ def _grid(angles: F64, timing: BeamTimingModel, key: bytes) -> _Grid:
     # Scans are evenly spaced in angle (PROTOCOL.md): the step from the ends.
     step = float(angles[-1] - angles[0]) / (n - 1) if n > 1 else math.radians(0.5)
     lo, hi = (float(angles.min()), float(angles.max())) if n else (math.nan, math.nan)
-    g = _Grid(lag, np.sin(angles), np.cos(angles), step, n // 2, lo, hi)
+    beams = np.zeros((n, 6))
+    beams[:, 0], beams[:, 1], beams[:, 2] = lag, np.sin(angles), np.cos(angles)
+    g = _Grid(beams[:, 0], beams[:, 1], beams[:, 2], step, n // 2, lo, hi, beams)
     if len(_GRIDS) >= _CACHE_SIZE:
         _GRIDS.clear()
     _GRIDS[(key, timing)] = g
@@ -143,7 +151,9 @@ def _fixed_directions(key: bytes, g: _Grid, tilt_deg: float, R_m: F64) -> _Fixed
     # In the tilted frame, R_y(t) @ d_S(a) = [cos t sin a, cos a, -sin t sin a]; then the
     # mount's fixed rotation.
     u = np.column_stack((ct * g.sin_a, g.cos_a, -st * g.sin_a))
-    fd = _FixedDirections(u @ R_m.T, R_m @ rot_y(np.array([t]))[0])
+    beams = g.beams.copy()
+    beams[:, 3:6] = u @ R_m.T
+    fd = _FixedDirections(beams[:, 3:6], R_m @ rot_y(np.array([t]))[0], beams)
     if len(_FIXED) >= _CACHE_SIZE:
         _FIXED.clear()
     _FIXED[k] = fd
@@ -190,44 +200,62 @@ def _select_kernel(
 
 
 @kernel(
-    f"int64(float64[:, :], int64[:], float64[:, :], {_F1}, {_I1}, {_F1}, float64, float64, "
-    f"{_F1}, {_B1}, {_F2}, boolean, float64, {_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2})"
+    f"Tuple((int64, int64, int64, float64))(float64[:, :], int64[:], float64[:, :], {_U8}, "
+    f"{_F1}, float64, {_F2}, int64, {_F2}, {_F2}, {_F1}, {_B1}, {_F1}, {_I1}, float64, "
+    f"float64, boolean, {_F2}, boolean, float64)"
 )
 def _fill_returns_kernel(
     buf: F64,
     idx: NDArray[np.int64],
     mid_out: F64,
+    codes: NDArray[np.uint8],
     ranges_m: F64,
-    vidx: NDArray[np.int64],
-    q_s: F64,
-    q_lo: float,
-    q_hi: float,
+    scan_end_s: float,
+    beams: F64,
+    mid: int,
+    frame_body: F64,
+    R_bs_fixed: F64,
     tilt_rad: F64,
     tilt_ok: NDArray[np.bool_],
+    q_in: F64,
+    vidx_in: NDArray[np.int64],
+    q_lo: float,
+    q_hi: float,
+    select: bool,
     history_rows: F64,
     bracket: bool,
     max_extrapolation_s: float,
-    dir_body: F64,
-    sin_a: F64,
-    cos_a: F64,
-    R_m: F64,
-    p_m: F64,
-    R_bs_fixed: F64,
-) -> int:
+) -> tuple[int, int, int, float]:
     """scan_to_points' per-return columns (see ScanPoints.columns) into ``buf[:m]`` and their
-    beam indices into ``idx[:m]`` for the m of the k valid returns (beams ``vidx``, times
-    ``q_s[:k]``) whose pose and tilt are trusted; returns m. ``mid_out``: rows 0-2 the scan's
-    middle (time ``q_s[k]``) R_ned_from_scanner, row 3 the scanner's centre in NED then.
+    beam indices into ``idx[:m]`` for the m of the k valid returns whose pose and tilt are
+    trusted; returns (m, k, the blind codes, the scan's middle time). ``mid_out``: rows 0-2
+    the scan's middle R_ned_from_scanner, row 3 the scanner's centre in NED then.
 
-    Poses at the times: geometry._interp_pose_kernel of the history's ``history_rows``
-    (geometry.pose_rows' layout, ``q_lo``/``q_hi`` the times' span; none: nothing trusted;
-    ``bracket``: all the history's rows, of which pose_rows' choice is taken here); one
-    attitude at every sample: one rotation for every return. Body FRD (drivers/lms2xx/scan.py):
-    p_body = p_m + r R_m R_y(tilt) d_S(a), the scan plane's normal R_m R_y(tilt) e_z; a fixed
-    tilt (``tilt_rad`` empty) takes each beam's direction R_m R_y(tilt) d_S(a) from
-    ``dir_body`` and R_m R_y(tilt) from ``R_bs_fixed``, else R_y(tilt) d_S(a) =
-    (cos t sin a, cos a, -sin t sin a). NED:
-    p = p_vehicle + R_ned_from_body p_body, R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    The valid returns: ``select``, _select_kernel of ``codes``/``ranges_m`` here (beam lags
+    ``beams[:, 0]``, middle beam ``mid``); else given, beams ``vidx_in``, times ``q_in[:k]``
+    (``q_in[k]`` the middle's), their span ``q_lo``..``q_hi`` (the blind codes then not
+    counted: 0). Poses at the times: geometry._interp_pose_kernel of the history's
+    ``history_rows`` (geometry.pose_rows' layout; none: nothing trusted; ``bracket``: all the
+    history's rows, of which pose_rows' choice is taken here); one attitude at every sample:
+    one rotation for every return. Body FRD (drivers/lms2xx/scan.py): p_body = p_m + r R_m
+    R_y(tilt) d_S(a), the scan plane's normal R_m R_y(tilt) e_z, R_m and p_m the rows of
+    ``frame_body`` (ScannerMount.frame_body); a fixed tilt (``tilt_rad`` empty) takes each
+    beam's direction R_m R_y(tilt) d_S(a) from ``beams[:, 3:6]`` and R_m R_y(tilt) from
+    ``R_bs_fixed``, else R_y(tilt) d_S(a) = (cos t sin a, cos a, -sin t sin a) from the sines
+    and cosines ``beams[:, 1:3]``. NED: p = p_vehicle + R_ned_from_body p_body, R = Rz(yaw)
+    Ry(pitch) Rx(roll)."""
+    blind = 0
+    if select:
+        q_sel = np.empty(codes.shape[0] + 1)
+        v_sel = np.empty(codes.shape[0], dtype=np.int64)
+        k, blind, q_lo, q_hi = _select_kernel(
+            codes, ranges_m, beams[:, 0], scan_end_s, mid, q_sel, v_sel
+        )
+        q_s = q_sel[: k + 1]
+        vidx = v_sel[:k]
+    else:
+        q_s = q_in
+        vidx = vidx_in
     k = vidx.shape[0]
     fixed = tilt_rad.shape[0] == 0
     poses = np.zeros((k + 1, 9))
@@ -239,19 +267,19 @@ def _fill_returns_kernel(
         # one beyond each end, as its bisections find them (NaN compares false).
         lo_i, hi_i = 0, n_rows
         while lo_i < hi_i:  # bisect.bisect_right(times, q_lo)
-            mid = (lo_i + hi_i) // 2
-            if q_lo < history_rows[mid, 0]:
-                hi_i = mid
+            m_i = (lo_i + hi_i) // 2
+            if q_lo < history_rows[m_i, 0]:
+                hi_i = m_i
             else:
-                lo_i = mid + 1
+                lo_i = m_i + 1
         i0 = max(lo_i - 1, 0)
         lo_i, hi_i = 0, n_rows
         while lo_i < hi_i:  # bisect.bisect_left(times, q_hi)
-            mid = (lo_i + hi_i) // 2
-            if history_rows[mid, 0] < q_hi:
-                lo_i = mid + 1
+            m_i = (lo_i + hi_i) // 2
+            if history_rows[m_i, 0] < q_hi:
+                lo_i = m_i + 1
             else:
-                hi_i = mid
+                hi_i = m_i
         i1 = min(lo_i + 1, n_rows)
         history_rows = history_rows[i0:i1] if i1 > i0 else history_rows[0:0]
     if history_rows.shape[0] > 0:
@@ -276,6 +304,8 @@ def _fill_returns_kernel(
         Rs[i, 0, 0], Rs[i, 0, 1], Rs[i, 0, 2] = cy * cp, cy_sp * sr - sy * cr, cy_sp * cr + sy * sr
         Rs[i, 1, 0], Rs[i, 1, 1], Rs[i, 1, 2] = sy * cp, sy_sp * sr + cy * cr, sy_sp * cr - cy * sr
         Rs[i, 2, 0], Rs[i, 2, 1], Rs[i, 2, 2] = -sp, cp * sr, cp * cr
+    R_m = frame_body[0:3]
+    p_m = frame_body[3]
     nb = np.empty(3)
     if fixed:
         for j in range(3):
@@ -289,11 +319,11 @@ def _fill_returns_kernel(
         r = ranges_m[b]
         if fixed:
             for j in range(3):
-                body[j] = r * dir_body[b, j] + p_m[j]
+                body[j] = r * beams[b, 3 + j] + p_m[j]
         else:
             ct = np.cos(tilt_rad[i])
             st = np.sin(tilt_rad[i])
-            u0, u1, u2 = ct * sin_a[b], cos_a[b], -st * sin_a[b]
+            u0, u1, u2 = ct * beams[b, 1], beams[b, 2], -st * beams[b, 1]
             for j in range(3):
                 body[j] = r * (u0 * R_m[j, 0] + u1 * R_m[j, 1] + u2 * R_m[j, 2]) + p_m[j]
                 nb[j] = st * R_m[j, 0] + ct * R_m[j, 2]
@@ -324,7 +354,8 @@ def _fill_returns_kernel(
         for c in range(3):
             mid_out[j, c] = R[j, 0] * R_bs[0, c] + R[j, 1] * R_bs[1, c] + R[j, 2] * R_bs[2, c]
         mid_out[3, j] = poses[k, j] + (R[j, 0] * p_m[0] + R[j, 1] * p_m[1] + R[j, 2] * p_m[2])
-    return m
+    t_mid = float(q_s[k])
+    return m, k, blind, t_mid
 
 
 def scan_to_points(
@@ -334,60 +365,54 @@ def scan_to_points(
     timing: BeamTimingModel,
     max_pose_extrapolation_s: float = 0.05,
 ) -> ScanPoints:
-    """Every valid return of ``scan`` as a NED point (two compiled passes over the beams)."""
+    """Every valid return of ``scan`` as a NED point (one compiled pass over the beams for a
+    fixed tilt; otherwise one to pick the valid returns, whose times the tilt source is asked
+    about, then the pass that fills the points)."""
     angles = np.asarray(scan.angles_rad, dtype=np.float64)
-    ranges = writable(scan.ranges_m, np.float64)
+    ranges = scan.ranges_m
+    codes = scan.codes
     n = angles.shape[0] if angles.ndim == 1 else -1
-    if n < 0 or ranges.shape != (n,) or np.shape(scan.codes) != (n,):
+    if n < 0 or np.shape(ranges) != (n,) or np.shape(codes) != (n,):
         # The kernels index all three by beam without bounds checks: refuse, never read past.
         raise LocalUsageError(
-            f"scan from {mount.name!r}: angles {angles.shape}, ranges {ranges.shape} and codes "
-            f"{np.shape(scan.codes)} must be one value per beam"
+            f"scan from {mount.name!r}: angles {angles.shape}, ranges {np.shape(ranges)} and "
+            f"codes {np.shape(codes)} must be one value per beam"
         )
     key = angles.tobytes()
+    if key == _last_key[0]:
+        key = _last_key[0]  # (its hash computed already)
+    else:
+        _last_key[0] = key
     g = _grid(angles, timing, key)
-    # Only the valid returns (and the scan's middle, for visibility tests) need a pose.
-    q = np.empty(n + 1)
-    vidx = np.empty(n, dtype=np.intp)
-    if n:
-        end = timing.scan_end_s(scan.received_s, n)
-        codes = writable(scan.codes, np.uint8)
-        k, blind, q_lo, q_hi = _select_kernel(codes, ranges, g.lag_s, end, g.mid, q, vidx)
-        mid = float(q[k])
-    else:
-        k = blind = 0
-        mid = q_lo = q_hi = q[0] = scan.received_s
-    q = q[: k + 1]
-    vidx = vidx[:k]
     tilt_src = mount.tilt
-    # A fixed tilt (exactly FixedTilt, not a subclass that might vary): cached directions.
-    fixed = tilt_src if isinstance(tilt_src, FixedTilt) and type(tilt_src) is FixedTilt else None
-    R_m = mount.rotation_body_from_scanner
-    p_m = mount.p_body_m
-    if fixed is None:
-        tilt, tilt_ok = tilt_src.tilt_rad_at(q)
-        tilt = writable(tilt, np.float64)
-        tilt_ok = writable(tilt_ok, np.bool_)
-        dir_body = R_bs = _EMPTY_2D
-    else:
-        fd = _fixed_directions(key, g, float(fixed.tilt_deg), R_m)
-        tilt, tilt_ok = _EMPTY_F, _EMPTY_B
-        dir_body, R_bs = fd.dir_body, fd.R_body_from_scanner
     # The daemon's pose window carries its rows (all of them: the kernel picks the few the
-    # times fall between); other sequences of samples are converted here, those few only.
+    # times fall between); other sequences of samples are converted once the times are known.
     rows = window_rows(poses)
-    bracket = rows is not None
-    if rows is None:
-        rows = pose_rows(poses, q_lo, q_hi)
-    buf = np.empty((k, 12))
-    idx = np.empty(k, dtype=np.intp)
+    end = timing.scan_end_s(scan.received_s, n)
+    buf = np.empty((n, 12))
+    idx = np.empty(n, dtype=np.intp)
     mid_out = np.empty((4, 3))
-    m = _fill_returns_kernel(
-        buf, idx, mid_out, ranges, vidx, q, q_lo, q_hi, tilt, tilt_ok,
-        _NO_POSES if rows is None else rows, bracket, max_pose_extrapolation_s, dir_body, g.sin_a,
-        g.cos_a, R_m, p_m, R_bs,
-    )  # fmt: skip
-    if m < k:
+    # A fixed tilt (exactly FixedTilt, not a subclass that might vary): cached directions, and
+    # the valid returns picked in the same compiled call.
+    if type(tilt_src) is FixedTilt and n and rows is not None:
+        fd = _fixed_directions(key, g, float(tilt_src.tilt_deg), mount.rotation_body_from_scanner)
+        try:
+            m, k, blind, mid = _fill_returns_kernel(
+                buf, idx, mid_out, codes, ranges, end, fd.beams, g.mid, mount.frame_body,
+                fd.R_body_from_scanner, _EMPTY_F, _EMPTY_B, _EMPTY_F, _EMPTY_I, 0.0, 0.0, True,
+                rows, True, max_pose_extrapolation_s,
+            )  # fmt: skip
+        except TypeError:  # another dtype, or read-only (a decoded buffer): the general path
+            m = -1
+    else:
+        m = -1
+    if m < 0:
+        ranges = writable(ranges, np.float64)
+        m, k, blind, mid = _general(
+            scan, mount, poses, max_pose_extrapolation_s, g, key, ranges, end, rows, buf, idx,
+            mid_out,
+        )  # fmt: skip
+    if m < n:
         buf, idx = buf[:m], idx[:m]
     # Positional, in ScanPoints' field order (one per scan: the frozen __init__ costs twice).
     return _new_scan_points(
@@ -411,8 +436,60 @@ def scan_to_points(
     )
 
 
+def _general(
+    scan: Scan,
+    mount: ScannerMount,
+    poses: Sequence[PoseSample],
+    max_pose_extrapolation_s: float,
+    g: _Grid,
+    key: bytes,
+    ranges: F64,
+    end: float,
+    rows: F64 | None,
+    buf: F64,
+    idx: NDArray[np.intp],
+    mid_out: F64,
+) -> tuple[int, int, int, float]:
+    """scan_to_points' other tilt sources, empty scans, plain pose sequences and arrays the
+    one-call path does not take: the valid returns picked first (their times), then the tilt
+    at those times, then the fill; the fill kernel's (m, k, blind, middle time)."""
+    n = ranges.shape[0]
+    q = np.empty(n + 1)
+    vidx = np.empty(n, dtype=np.intp)
+    if n:
+        codes = writable(scan.codes, np.uint8)
+        k, blind, q_lo, q_hi = _select_kernel(codes, ranges, g.lag_s, end, g.mid, q, vidx)
+    else:
+        k = blind = 0
+        q_lo = q_hi = q[0] = scan.received_s
+    q = q[: k + 1]
+    vidx = vidx[:k]
+    tilt_src = mount.tilt
+    R_m = mount.rotation_body_from_scanner
+    if type(tilt_src) is FixedTilt:
+        fd = _fixed_directions(key, g, float(tilt_src.tilt_deg), R_m)
+        tilt, tilt_ok = _EMPTY_F, _EMPTY_B
+        beams, R_bs = fd.beams, fd.R_body_from_scanner
+    else:
+        tilt, tilt_ok = tilt_src.tilt_rad_at(q)
+        tilt = writable(tilt, np.float64)
+        tilt_ok = writable(tilt_ok, np.bool_)
+        beams, R_bs = g.beams, _EYE
+    bracket = rows is not None
+    if rows is None:
+        rows = pose_rows(poses, q_lo, q_hi)
+    m, k, _, mid = _fill_returns_kernel(
+        buf, idx, mid_out, _EMPTY_U8, ranges, end, beams, g.mid,
+        mount.frame_body, R_bs, tilt, tilt_ok, q, vidx, q_lo, q_hi,
+        False, _NO_POSES if rows is None else rows, bracket, max_pose_extrapolation_s,
+    )  # fmt: skip
+    return m, k, blind, mid
+
+
 # (empty, so nothing in them to protect: writable, as the kernels take them)
-_EMPTY_2D = np.zeros((0, 3))
 _EMPTY_F = np.zeros(0)
 _EMPTY_B = np.zeros(0, dtype=np.bool_)
+_EMPTY_I = np.zeros(0, dtype=np.intp)
+_EMPTY_U8 = np.zeros(0, dtype=np.uint8)
 _NO_POSES = np.zeros((0, 10))
+_EYE = np.eye(3)  # (unused by the kernel without a fixed tilt)

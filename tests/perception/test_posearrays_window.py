@@ -181,3 +181,29 @@ def test_scan_to_points_from_a_window_is_the_list_result(
     a = scan_to_points(scan, mount, samples, timing, 0.05)
     b = scan_to_points(scan, mount, pose_window(samples), timing, 0.05)
     assert _same(a, b)
+
+
+def test_read_only_or_other_dtype_arrays_and_empty_scans_give_the_same_points() -> None:
+    """The one-call path takes the scan's own arrays; read-only ones (a decoded buffer) or
+    another dtype go the general way (converted), with the same result."""
+    samples = _history(3, 20, "varying", False)
+    window = pose_window(samples)
+    scan = _scan(4, samples[10].time_s)
+    mount = ScannerMount(tilt=FixedTilt(2.0))
+    timing = BeamTimingModel()
+    want = scan_to_points(scan, mount, window, timing)
+    ranges_ro = scan.ranges_m.copy()
+    ranges_ro.flags.writeable = False
+    codes_ro = scan.codes.copy()
+    codes_ro.flags.writeable = False
+    for ranges, codes in [(ranges_ro, scan.codes), (scan.ranges_m, codes_ro)]:
+        other = Scan(ranges, codes, scan.angles_rad, "cm", 0, scan.received_s)
+        assert _same(scan_to_points(other, mount, window, timing), want)
+    f32 = Scan(scan.ranges_m.astype(np.float32), scan.codes, scan.angles_rad, "cm", 0,
+               scan.received_s)  # fmt: skip
+    assert _same(scan_to_points(f32, mount, window, timing),
+                 scan_to_points(f32, mount, samples, timing))  # fmt: skip
+    empty = Scan(np.zeros(0), np.zeros(0, dtype=np.uint8), np.zeros(0), "cm", 0, 10.2)
+    a = scan_to_points(empty, mount, window, timing)
+    b = scan_to_points(empty, mount, samples, timing)
+    assert a.empty and b.empty and _same(a, b) and a.scan_mid_s == 10.2
