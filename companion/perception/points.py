@@ -28,7 +28,7 @@ from drivers.lms2xx.scan import Scan, SpecialValue
 
 from .geometry import _interp_pose_kernel, pose_rows, rot_y, window_rows, writable
 from .mount import FixedTilt, ScannerMount
-from .slots import positional_constructor
+from .slots import slot_setters
 from .timing import BeamTimingModel
 
 F64 = NDArray[np.float64]
@@ -138,7 +138,57 @@ class ScanPoints:
         return bool(self.points_ned_m.shape[0] == 0)
 
 
-_new_scan_points = positional_constructor(ScanPoints)
+# One ScanPoints a scan, its fields set through the slots' own setters (a frozen __init__ sets
+# each through object.__setattr__ at three times the cost; positional_constructor's loop at
+# twice), unrolled: ImportError if the fields are not these.
+(
+    _set_scanner, _set_points, _set_origin, _set_normal, _set_time, _set_range, _set_beam,
+    _set_step, _set_n_beams, _set_n_blind, _set_n_untimed, _set_mid_s, _set_rot_mid,
+    _set_origin_mid, _set_columns, _set_angle_min, _set_angle_max,
+) = slot_setters(
+    ScanPoints,
+    (
+        "scanner", "points_ned_m", "origin_ned_m", "plane_normal_ned", "time_s", "range_m",
+        "beam_index", "angle_step_rad", "n_beams", "n_blind", "n_untimed", "scan_mid_s",
+        "R_ned_from_scanner_mid", "origin_mid_ned_m", "columns", "angle_min_rad",
+        "angle_max_rad",
+    ),
+)  # fmt: skip
+_new_object = object.__new__
+
+
+def _scan_points(
+    scanner: str,
+    buf: F64,
+    idx: NDArray[np.intp],
+    g: _Grid,
+    n: int,
+    n_blind: int,
+    n_untimed: int,
+    mid_s: float,
+    mid_out: F64,
+) -> ScanPoints:
+    """scan_to_points' result: the per-return fields views of ``buf`` (ScanPoints.columns'
+    layout), the middle's rotation and origin views of ``mid_out``."""
+    sp: ScanPoints = _new_object(ScanPoints)
+    _set_scanner(sp, scanner)
+    _set_points(sp, buf[:, 0:3])
+    _set_origin(sp, buf[:, 7:10])
+    _set_normal(sp, buf[:, 4:7])
+    _set_time(sp, buf[:, 10])
+    _set_range(sp, buf[:, 3])
+    _set_beam(sp, idx)
+    _set_step(sp, abs(g.step_rad))
+    _set_n_beams(sp, n)
+    _set_n_blind(sp, n_blind)
+    _set_n_untimed(sp, n_untimed)
+    _set_mid_s(sp, mid_s)
+    _set_rot_mid(sp, mid_out[0:3])
+    _set_origin_mid(sp, mid_out[3])
+    _set_columns(sp, buf)
+    _set_angle_min(sp, g.angle_min_rad)
+    _set_angle_max(sp, g.angle_max_rad)
+    return sp
 
 
 def _fixed_directions(key: bytes, g: _Grid, tilt_deg: float, R_m: F64) -> _FixedDirections:
@@ -414,26 +464,7 @@ def scan_to_points(
         )  # fmt: skip
     if m < n:
         buf, idx = buf[:m], idx[:m]
-    # Positional, in ScanPoints' field order (one per scan: the frozen __init__ costs twice).
-    return _new_scan_points(
-        mount.name,  # scanner
-        buf[:, 0:3],  # points_ned_m
-        buf[:, 7:10],  # origin_ned_m
-        buf[:, 4:7],  # plane_normal_ned
-        buf[:, 10],  # time_s
-        buf[:, 3],  # range_m
-        idx,  # beam_index
-        abs(g.step_rad),  # angle_step_rad
-        n,  # n_beams
-        blind,  # n_blind
-        k - m,  # n_untimed
-        mid,  # scan_mid_s
-        mid_out[0:3],  # R_ned_from_scanner_mid
-        mid_out[3],  # origin_mid_ned_m
-        buf,  # columns
-        g.angle_min_rad,
-        g.angle_max_rad,
-    )
+    return _scan_points(mount.name, buf, idx, g, n, blind, k - m, mid, mid_out)
 
 
 def _general(
