@@ -296,6 +296,9 @@ def _fill_returns_kernel(
     Ry(pitch) Rx(roll)."""
     blind = 0
     if select:
+        n_beams = beams.shape[0]
+        if codes.shape[0] != n_beams or ranges_m.shape[0] != n_beams:
+            return -1, 0, 0, np.nan  # (not one value per beam: the caller refuses the scan)
         q_sel = np.empty(codes.shape[0] + 1)
         v_sel = np.empty(codes.shape[0], dtype=np.int64)
         k, blind, q_lo, q_hi = _select_kernel(
@@ -356,11 +359,10 @@ def _fill_returns_kernel(
         Rs[i, 2, 0], Rs[i, 2, 1], Rs[i, 2, 2] = -sp, cp * sr, cp * cr
     R_m = frame_body[0:3]
     p_m = frame_body[3]
-    nb = np.empty(3)
+    # (the plane normal in body FRD and the return in body FRD as scalars: no arrays to make)
+    nb0 = nb1 = nb2 = 0.0
     if fixed:
-        for j in range(3):
-            nb[j] = R_bs_fixed[j, 2]
-    body = np.empty(3)
+        nb0, nb1, nb2 = R_bs_fixed[0, 2], R_bs_fixed[1, 2], R_bs_fixed[2, 2]
     m = 0
     for i in range(k):
         if not (pose_ok[i] and (fixed or tilt_ok[i])):
@@ -368,20 +370,24 @@ def _fill_returns_kernel(
         b = vidx[i]
         r = ranges_m[b]
         if fixed:
-            for j in range(3):
-                body[j] = r * beams[b, 3 + j] + p_m[j]
+            b0 = r * beams[b, 3] + p_m[0]
+            b1 = r * beams[b, 4] + p_m[1]
+            b2 = r * beams[b, 5] + p_m[2]
         else:
             ct = np.cos(tilt_rad[i])
             st = np.sin(tilt_rad[i])
             u0, u1, u2 = ct * beams[b, 1], beams[b, 2], -st * beams[b, 1]
-            for j in range(3):
-                body[j] = r * (u0 * R_m[j, 0] + u1 * R_m[j, 1] + u2 * R_m[j, 2]) + p_m[j]
-                nb[j] = st * R_m[j, 0] + ct * R_m[j, 2]
+            b0 = r * (u0 * R_m[0, 0] + u1 * R_m[0, 1] + u2 * R_m[0, 2]) + p_m[0]
+            b1 = r * (u0 * R_m[1, 0] + u1 * R_m[1, 1] + u2 * R_m[1, 2]) + p_m[1]
+            b2 = r * (u0 * R_m[2, 0] + u1 * R_m[2, 1] + u2 * R_m[2, 2]) + p_m[2]
+            nb0 = st * R_m[0, 0] + ct * R_m[0, 2]
+            nb1 = st * R_m[1, 0] + ct * R_m[1, 2]
+            nb2 = st * R_m[2, 0] + ct * R_m[2, 2]
         R = Rs[0] if one_attitude else Rs[i]
         for j in range(3):
             r0, r1, r2 = R[j, 0], R[j, 1], R[j, 2]
-            buf[m, j] = poses[i, j] + (body[0] * r0 + body[1] * r1 + body[2] * r2)
-            buf[m, 4 + j] = nb[0] * r0 + nb[1] * r1 + nb[2] * r2
+            buf[m, j] = poses[i, j] + (b0 * r0 + b1 * r1 + b2 * r2)
+            buf[m, 4 + j] = nb0 * r0 + nb1 * r1 + nb2 * r2
             buf[m, 7 + j] = poses[i, j] + (r0 * p_m[0] + r1 * p_m[1] + r2 * p_m[2])
         buf[m, 3] = r
         buf[m, 10] = q_s[i]
@@ -419,15 +425,9 @@ def scan_to_points(
     fixed tilt; otherwise one to pick the valid returns, whose times the tilt source is asked
     about, then the pass that fills the points)."""
     angles = np.asarray(scan.angles_rad, dtype=np.float64)
-    ranges = scan.ranges_m
-    codes = scan.codes
-    n = angles.shape[0] if angles.ndim == 1 else -1
-    if n < 0 or np.shape(ranges) != (n,) or np.shape(codes) != (n,):
-        # The kernels index all three by beam without bounds checks: refuse, never read past.
-        raise LocalUsageError(
-            f"scan from {mount.name!r}: angles {angles.shape}, ranges {np.shape(ranges)} and "
-            f"codes {np.shape(codes)} must be one value per beam"
-        )
+    if angles.ndim != 1:
+        raise _not_per_beam(scan, mount, angles)
+    n = angles.shape[0]
     key = angles.tobytes()
     if key == _last_key[0]:
         key = _last_key[0]  # (its hash computed already)
@@ -447,17 +447,21 @@ def scan_to_points(
     if type(tilt_src) is FixedTilt and n and rows is not None:
         fd = _fixed_directions(key, g, float(tilt_src.tilt_deg), mount.rotation_body_from_scanner)
         try:
+            # (it refuses, m < 0, ranges or codes not one value per beam: the kernel
+            # indexes them by beam without bounds checks)
             m, k, blind, mid = _fill_returns_kernel(
-                buf, idx, mid_out, codes, ranges, end, fd.beams, g.mid, mount.frame_body,
-                fd.R_body_from_scanner, _EMPTY_F, _EMPTY_B, _EMPTY_F, _EMPTY_I, 0.0, 0.0, True,
-                rows, True, max_pose_extrapolation_s,
+                buf, idx, mid_out, scan.codes, scan.ranges_m, end, fd.beams, g.mid,
+                mount.frame_body, fd.R_body_from_scanner, _EMPTY_F, _EMPTY_B, _EMPTY_F,
+                _EMPTY_I, 0.0, 0.0, True, rows, True, max_pose_extrapolation_s,
             )  # fmt: skip
         except TypeError:  # another dtype, or read-only (a decoded buffer): the general path
             m = -1
     else:
         m = -1
     if m < 0:
-        ranges = writable(ranges, np.float64)
+        ranges = writable(scan.ranges_m, np.float64)
+        if ranges.shape != (n,) or np.shape(scan.codes) != (n,):
+            raise _not_per_beam(scan, mount, angles)
         m, k, blind, mid = _general(
             scan, mount, poses, max_pose_extrapolation_s, g, key, ranges, end, rows, buf, idx,
             mid_out,
@@ -465,6 +469,14 @@ def scan_to_points(
     if m < n:
         buf, idx = buf[:m], idx[:m]
     return _scan_points(mount.name, buf, idx, g, n, blind, k - m, mid, mid_out)
+
+
+def _not_per_beam(scan: Scan, mount: ScannerMount, angles: F64) -> LocalUsageError:
+    # The kernels index all three by beam without bounds checks: refuse, never read past.
+    return LocalUsageError(
+        f"scan from {mount.name!r}: angles {angles.shape}, ranges {np.shape(scan.ranges_m)} "
+        f"and codes {np.shape(scan.codes)} must be one value per beam"
+    )
 
 
 def _general(

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
@@ -23,6 +24,7 @@ from companion.autopilot.state import (
     pose_window,
     recent_poses,
 )
+from companion.errors import LocalUsageError
 from companion.perception.geometry import pose_rows, position_velocity_at, window_rows
 from companion.perception.mount import FixedTilt, ProfileTilt, ScannerMount
 from companion.perception.points import ScanPoints, scan_to_points
@@ -207,3 +209,16 @@ def test_read_only_or_other_dtype_arrays_and_empty_scans_give_the_same_points() 
     a = scan_to_points(empty, mount, window, timing)
     b = scan_to_points(empty, mount, samples, timing)
     assert a.empty and b.empty and _same(a, b) and a.scan_mid_s == 10.2
+
+
+@pytest.mark.parametrize(
+    ("n_angles", "n_ranges", "n_codes"), [(181, 2000, 181), (181, 181, 100000), (181, 180, 181)]
+)
+def test_a_scan_whose_arrays_disagree_is_refused_on_the_one_call_path_too(
+    n_angles: int, n_ranges: int, n_codes: int
+) -> None:
+    window = pose_window(_history(5, 10, "held", False))
+    scan = Scan(np.full(n_ranges, 5.0), np.zeros(n_codes, dtype=np.uint8),
+                np.linspace(0.0, np.pi, n_angles), "cm", 0, window[5].time_s)  # fmt: skip
+    with pytest.raises(LocalUsageError, match="one value per beam"):
+        scan_to_points(scan, ScannerMount(), window, BeamTimingModel())
