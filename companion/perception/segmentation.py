@@ -383,7 +383,7 @@ _SEG_W = 29
 
 @kernel(
     f"UniTuple(int64, 2)({_F2}, float64, float64, float64, float64, float64, int64, float64, "
-    "float64[:, :], float64[:, :, :], int64[:], int64[:], boolean[:])"
+    "float64[:, :], float64[:, :, :], int64[:], boolean[:])"
 )
 def _segments_kernel(
     cols: F64,
@@ -397,7 +397,6 @@ def _segments_kernel(
     seg: F64,
     per_return: F64,
     starts: NDArray[np.int64],
-    counts: NDArray[np.int64],
     occluded: NDArray[np.bool_],
 ) -> tuple[int, int]:
     """segment_scan's arithmetic (see the module docstring) over one scan's returns ``cols``
@@ -406,11 +405,11 @@ def _segments_kernel(
     Returns above the ground band (down < ``ground_limit_down_m``) split where neighbours are
     further apart than gap_m + gap_beams * min(range) * step; pieces of at most
     ``max_segment_m`` (equal splits of the returns); segments of at least ``min_points`` kept.
-    For each kept segment k, ``seg[k]`` (columns: _SEG_W), its first return and count among
-    the kept returns in ``starts``/``counts``, ``occluded[k]`` (a return within two beams of an
-    edge is nearer by > 0.3 m); for each kept return, ``per_return[0]`` its north, east and
-    ``per_return[1]`` its in-plane (along, across the line of sight from the centroid)
-    coordinates. Returns (kept segments, kept returns)."""
+    For each kept segment k, ``seg[k]`` (columns: _SEG_W), its first return among the kept
+    returns in ``starts`` (its returns are contiguous, in order), ``occluded[k]`` (a return
+    within two beams of an edge is nearer by > 0.3 m); for each kept return, ``per_return[0]``
+    its north, east and ``per_return[1]`` its in-plane (along, across the line of sight from
+    the centroid) coordinates. Returns (kept segments, kept returns)."""
     n = cols.shape[0]
     # Above the ground band, in beam order.
     kidx = np.empty(n, dtype=np.int64)
@@ -561,7 +560,6 @@ def _segments_kernel(
         row[27] = d_max
         row[28] = sig_in2
         starts[n_seg] = n_ret
-        counts[n_seg] = c
         occluded[n_seg] = occ_all[s]
         n_seg += 1
         n_ret += c
@@ -571,11 +569,10 @@ def _segments_kernel(
 def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
     """All obstacle measurements of one scan (one compiled pass, _segments_kernel): their
     stacked arrays, views of its rows; the Measurement objects from the same rows on demand."""
-    n = points.points_ned_m.shape[0]
-    if n == 0:
-        return _no_measurements()
     cols = points.columns
     if cols is None:
+        if points.points_ned_m.shape[0] == 0:
+            return _no_measurements()
         cols = np.column_stack(
             (
                 points.points_ned_m,
@@ -586,40 +583,44 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
                 points.beam_index,
             )
         )
-    cols = writable(cols, np.float64)
+    n = cols.shape[0]
+    if n == 0:
+        return _no_measurements()
     seg = np.empty((n, _SEG_W))
     per_return = np.empty((2, n, 2))
     starts = np.empty(n + 1, dtype=np.intp)  # (+ 1: the end of the last segment's returns)
-    counts = np.empty(n, dtype=np.intp)
     occ = np.empty(n, dtype=np.bool_)
-    step = points.angle_step_rad
-    k_n, n_ret = _segments_kernel(
-        cols, cfg.ground_down_m - cfg.ground_band_m, cfg.gap_m, cfg.gap_beams, step,
-        cfg.max_segment_m, cfg.min_points, cfg.range_sigma_m, seg, per_return, starts, counts,
-        occ,
+    args = (
+        cfg.ground_down_m - cfg.ground_band_m, cfg.gap_m, cfg.gap_beams, points.angle_step_rad,
+        cfg.max_segment_m, cfg.min_points, cfg.range_sigma_m, seg, per_return, starts, occ,
     )  # fmt: skip
+    try:
+        k_n, n_ret = _segments_kernel(cols, *args)
+    except TypeError:  # (read-only columns, another dtype: a copy the kernel takes)
+        k_n, n_ret = _segments_kernel(writable(cols, np.float64), *args)
     if k_n == 0:
         return _no_measurements()
     seg = seg[:k_n]
     starts[k_n] = n_ret  # kept segments' returns are contiguous, in order
     offsets = starts[: k_n + 1]
+    # (positional, in the field order)
     arrays = MeasurementArrays(
-        time_s=seg[:, 22],
-        center_ned_m=seg[:, 0:3],
-        near_ne_m=seg[:, 12:14],
-        los_ne=seg[:, 9:11],
-        radius_m=seg[:, 23],
-        horizontal_cov_m2=seg[:, 18:22].reshape(k_n, 2, 2),
-        down_min_m=seg[:, 26],
-        down_max_m=seg[:, 27],
-        near_down_m=seg[:, 14],
-        normal_ned=seg[:, 15:18],
-        inplane_var_m2=seg[:, 28],
-        occluded=occ[:k_n],
-        points_ne_m=per_return[0],
-        ne_offsets=offsets,
-        points_uv_m=per_return[1],
-        uv_offsets=offsets,
+        seg[:, 22],  # time_s
+        seg[:, 0:3],  # center_ned_m
+        seg[:, 12:14],  # near_ne_m
+        seg[:, 9:11],  # los_ne
+        seg[:, 23],  # radius_m
+        seg[:, 18:22].reshape(k_n, 2, 2),  # horizontal_cov_m2
+        seg[:, 26],  # down_min_m
+        seg[:, 27],  # down_max_m
+        seg[:, 14],  # near_down_m
+        seg[:, 15:18],  # normal_ned
+        seg[:, 28],  # inplane_var_m2
+        occ[:k_n],  # occluded
+        per_return[0],  # points_ne_m
+        offsets,  # ne_offsets
+        per_return[1],  # points_uv_m
+        offsets,  # uv_offsets
     )
     return Measurements(arrays, seg, points.scanner)
 
