@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import islice
 from operator import attrgetter
+from typing import NoReturn
 
 import numpy as np
 from numpy.typing import NDArray
@@ -68,10 +69,13 @@ class PoseHistory:
         self._distinct: list[PoseSample] = []
         self._distinct_base = 0  # the slot of _distinct[0]
         self._slots: deque[int] = deque(maxlen=capacity)
-        # ``_rows[i]`` is ``_distinct[i]`` as a row (:data:`POSE_ROW_COLUMNS`), kept as the
-        # samples arrive so a window's rows are one slice (perception reads those, not the
-        # objects); room for twice what is held, grown by doubling.
+        # ``_rows[i]`` is ``_distinct[i]`` as a row (:data:`POSE_ROW_COLUMNS`) for i below
+        # ``_rows_ok``, so a window's rows are one slice (perception reads those, not the
+        # objects). Rows are made when a window is asked for, not as the samples arrive: a
+        # sample superseded by one of the same time before then (half of them on a simulated
+        # clock) is never converted. Room for twice what is held, grown by doubling.
         self._rows = np.empty((2 * capacity + 2, POSE_ROW_WIDTH))
+        self._rows_ok = 0
 
     def __len__(self) -> int:
         return len(self._samples)
@@ -84,19 +88,19 @@ class PoseHistory:
         distinct = self._distinct
         if distinct and sample.time_s <= distinct[-1].time_s:  # recent_poses' test, as it runs
             distinct[-1] = sample
+            if self._rows_ok == len(distinct):
+                self._rows_ok -= 1  # (that row is made again)
         else:
             distinct.append(sample)
-        n = len(distinct)
-        rows = self._rows
-        if n > rows.shape[0]:  # (not while the cut below keeps _distinct within 2 capacities)
-            rows = self._rows = np.concatenate((rows, np.empty_like(rows)))
-        rows[n - 1] = pose_row(sample)
         slots = self._slots
-        slots.append(self._distinct_base + n - 1)
+        slots.append(self._distinct_base + len(distinct) - 1)
         drop = slots[0] - self._distinct_base  # entries before the oldest held sample's slot
         if drop > len(slots):  # (now and then: the cut copies what is left)
             del distinct[:drop]
-            rows[: n - drop] = rows[drop:n]  # (numpy copies overlapping ranges safely)
+            ok = self._rows_ok
+            if ok > drop:
+                self._rows[: ok - drop] = self._rows[drop:ok]  # (overlap: numpy copies safely)
+            self._rows_ok = max(ok - drop, 0)
             self._distinct_base += drop
 
     def latest(self) -> PoseSample | None:
@@ -110,11 +114,22 @@ class PoseHistory:
         slices: the duplicates were dropped, and the rows made, as the samples arrived)."""
         s = self._samples
         if not s:
-            return _NO_WINDOW
+            return pose_window(())
         i = bisect.bisect_left(s, since_s, key=_time_s)
         a = self._slots[max(0, i - 1)] - self._distinct_base
-        # (the rows copied: a later same-time sample overwrites the last row in place)
-        return _window(self._distinct[a:], self._rows[a : len(self._distinct)].copy())
+        distinct = self._distinct
+        n = len(distinct)
+        rows = self._rows
+        if self._rows_ok < n:
+            if n > rows.shape[0]:  # (the cut in append keeps _distinct within 2 capacities)
+                rows = self._rows = np.concatenate((rows, np.empty_like(rows)))
+            for j in range(self._rows_ok, n):
+                rows[j] = pose_row(distinct[j])
+            self._rows_ok = n
+        w = PoseWindow(distinct[a:])
+        # (the rows copied: a later same-time sample is written over the last row in place)
+        w.rows = rows[a:n].copy()
+        return w
 
     def at(self, time_s: float, max_gap_s: float = 0.5) -> PoseSample | None:
         """The pose at ``time_s`` (see the class docstring)."""
@@ -164,37 +179,28 @@ def pose_row(s: PoseSample) -> tuple[float, ...]:
     )
 
 
-class PoseWindow(tuple[PoseSample, ...]):
+class PoseWindow(list[PoseSample]):
     """A time-sorted run of pose samples (as :meth:`PoseHistory.recent` gives it) that also
     carries them as ``rows``: an (n, :data:`POSE_ROW_WIDTH`) float64 array, row i sample i's
     :func:`pose_row`. Perception interpolates the rows instead of reading n objects every scan;
-    any other sequence of samples works as before (converted when used). Immutable, and the
-    rows are this window's own copy. Equal to a list or tuple of the same samples (the list
-    :meth:`PoseHistory.recent` used to return)."""
+    any other sequence of samples works as before (converted when used). The list the history
+    used to return, read-only (its methods that would change it raise TypeError: the rows
+    would no longer be its samples'), the rows this window's own copy."""
 
+    __slots__ = ("rows",)
     rows: NDArray[np.float64]
 
-    def __eq__(self, other: object) -> bool:
-        if isinstance(other, list):
-            return list(self) == other
-        return tuple.__eq__(self, other)
+    def _read_only(self, *args: object, **kwargs: object) -> NoReturn:
+        raise TypeError("a PoseWindow is read-only (its rows are its samples'): copy it first")
 
-    def __ne__(self, other: object) -> bool:
-        return not self == other
+    __setitem__ = __delitem__ = __iadd__ = __imul__ = _read_only  # type: ignore[assignment]
+    append = extend = insert = pop = remove = clear = sort = reverse = _read_only  # type: ignore[assignment]
 
-    __hash__ = None  # type: ignore[assignment]  # (samples hold arrays: not hashable anyway)
+    def __reduce__(self) -> tuple[type[list[PoseSample]], tuple[list[PoseSample]]]:
+        return (list, (list(self),))  # (copies and pickles are plain lists of the samples)
 
     def __repr__(self) -> str:
         return f"PoseWindow({list(self)!r})"
-
-
-_new_tuple = tuple.__new__
-
-
-def _window(samples: list[PoseSample], rows: NDArray[np.float64]) -> PoseWindow:
-    w: PoseWindow = _new_tuple(PoseWindow, samples)
-    w.rows = rows
-    return w
 
 
 def pose_window(samples: Sequence[PoseSample]) -> PoseWindow:
@@ -203,10 +209,9 @@ def pose_window(samples: Sequence[PoseSample]) -> PoseWindow:
     rows = np.empty((len(samples), POSE_ROW_WIDTH))
     for i, s in enumerate(samples):
         rows[i] = pose_row(s)
-    return _window(list(samples), rows)
-
-
-_NO_WINDOW = _window([], np.empty((0, POSE_ROW_WIDTH)))
+    w = PoseWindow(samples)
+    w.rows = rows
+    return w
 
 
 def recent_poses(samples: Sequence[PoseSample], since_s: float) -> list[PoseSample]:

@@ -65,7 +65,9 @@ class _Grid:
     mid: int  # the middle beam
     angle_min_rad: float  # the angles' extremes (the tracker's visibility tests)
     angle_max_rad: float
-    # (n, 6) as _fill_returns_kernel takes a grid: lag, sin, cos, (no fixed directions) zeros
+    # (6, n) as _fill_returns_kernel takes a grid: rows lag, sin, cos (the fields above are
+    # views of them), then (no fixed directions) zeros; each row contiguous, as the kernel
+    # reads them beam after beam
     beams: F64
 
 
@@ -76,7 +78,7 @@ class _FixedDirections:
 
     dir_body: F64  # (n, 3)
     R_body_from_scanner: F64  # (3, 3)
-    beams: F64  # (n, 6): the grid's lag, sin, cos, then dir_body (one kernel argument)
+    beams: F64  # (6, n): the grid's lag, sin, cos rows, then dir_body's three (transposed)
 
 
 # Small caches keyed by value (angle grid bytes, timing model, tilt, mount rotation): a scanner
@@ -98,9 +100,9 @@ def _grid(angles: F64, timing: BeamTimingModel, key: bytes) -> _Grid:
     # Scans are evenly spaced in angle (PROTOCOL.md): the step from the ends.
     step = float(angles[-1] - angles[0]) / (n - 1) if n > 1 else math.radians(0.5)
     lo, hi = (float(angles.min()), float(angles.max())) if n else (math.nan, math.nan)
-    beams = np.zeros((n, 6))
-    beams[:, 0], beams[:, 1], beams[:, 2] = lag, np.sin(angles), np.cos(angles)
-    g = _Grid(beams[:, 0], beams[:, 1], beams[:, 2], step, n // 2, lo, hi, beams)
+    beams = np.zeros((6, n))
+    beams[0], beams[1], beams[2] = lag, np.sin(angles), np.cos(angles)
+    g = _Grid(beams[0], beams[1], beams[2], step, n // 2, lo, hi, beams)
     if len(_GRIDS) >= _CACHE_SIZE:
         _GRIDS.clear()
     _GRIDS[(key, timing)] = g
@@ -202,8 +204,8 @@ def _fixed_directions(key: bytes, g: _Grid, tilt_deg: float, R_m: F64) -> _Fixed
     # mount's fixed rotation.
     u = np.column_stack((ct * g.sin_a, g.cos_a, -st * g.sin_a))
     beams = g.beams.copy()
-    beams[:, 3:6] = u @ R_m.T
-    fd = _FixedDirections(beams[:, 3:6], R_m @ rot_y(np.array([t]))[0], beams)
+    beams[3:6] = (u @ R_m.T).T
+    fd = _FixedDirections(beams[3:6].T, R_m @ rot_y(np.array([t]))[0], beams)
     if len(_FIXED) >= _CACHE_SIZE:
         _FIXED.clear()
     _FIXED[k] = fd
@@ -282,7 +284,7 @@ def _fill_returns_kernel(
     the scan's middle R_ned_from_scanner, row 3 the scanner's centre in NED then.
 
     The valid returns: ``select``, _select_kernel of ``codes``/``ranges_m`` here (beam lags
-    ``beams[:, 0]``, middle beam ``mid``); else given, beams ``vidx_in``, times ``q_in[:k]``
+    ``beams[0]``, middle beam ``mid``); else given, beams ``vidx_in``, times ``q_in[:k]``
     (``q_in[k]`` the middle's), their span ``q_lo``..``q_hi`` (the blind codes then not
     counted: 0). Poses at the times: geometry._interp_pose_kernel of the history's
     ``history_rows`` (geometry.pose_rows' layout; none: nothing trusted; ``bracket``: all the
@@ -290,19 +292,19 @@ def _fill_returns_kernel(
     one rotation for every return. Body FRD (drivers/lms2xx/scan.py): p_body = p_m + r R_m
     R_y(tilt) d_S(a), the scan plane's normal R_m R_y(tilt) e_z, R_m and p_m the rows of
     ``frame_body`` (ScannerMount.frame_body); a fixed tilt (``tilt_rad`` empty) takes each
-    beam's direction R_m R_y(tilt) d_S(a) from ``beams[:, 3:6]`` and R_m R_y(tilt) from
+    beam's direction R_m R_y(tilt) d_S(a) from ``beams[3:6]`` and R_m R_y(tilt) from
     ``R_bs_fixed``, else R_y(tilt) d_S(a) = (cos t sin a, cos a, -sin t sin a) from the sines
-    and cosines ``beams[:, 1:3]``. NED: p = p_vehicle + R_ned_from_body p_body, R = Rz(yaw)
+    and cosines ``beams[1:3]``. NED: p = p_vehicle + R_ned_from_body p_body, R = Rz(yaw)
     Ry(pitch) Rx(roll)."""
     blind = 0
     if select:
-        n_beams = beams.shape[0]
+        n_beams = beams.shape[1]
         if codes.shape[0] != n_beams or ranges_m.shape[0] != n_beams:
             return -1, 0, 0, np.nan  # (not one value per beam: the caller refuses the scan)
         q_sel = np.empty(codes.shape[0] + 1)
         v_sel = np.empty(codes.shape[0], dtype=np.int64)
         k, blind, q_lo, q_hi = _select_kernel(
-            codes, ranges_m, beams[:, 0], scan_end_s, mid, q_sel, v_sel
+            codes, ranges_m, beams[0], scan_end_s, mid, q_sel, v_sel
         )
         q_s = q_sel[: k + 1]
         vidx = v_sel[:k]
@@ -370,13 +372,13 @@ def _fill_returns_kernel(
         b = vidx[i]
         r = ranges_m[b]
         if fixed:
-            b0 = r * beams[b, 3] + p_m[0]
-            b1 = r * beams[b, 4] + p_m[1]
-            b2 = r * beams[b, 5] + p_m[2]
+            b0 = r * beams[3, b] + p_m[0]
+            b1 = r * beams[4, b] + p_m[1]
+            b2 = r * beams[5, b] + p_m[2]
         else:
             ct = np.cos(tilt_rad[i])
             st = np.sin(tilt_rad[i])
-            u0, u1, u2 = ct * beams[b, 1], beams[b, 2], -st * beams[b, 1]
+            u0, u1, u2 = ct * beams[1, b], beams[2, b], -st * beams[1, b]
             b0 = r * (u0 * R_m[0, 0] + u1 * R_m[0, 1] + u2 * R_m[0, 2]) + p_m[0]
             b1 = r * (u0 * R_m[1, 0] + u1 * R_m[1, 1] + u2 * R_m[1, 2]) + p_m[1]
             b2 = r * (u0 * R_m[2, 0] + u1 * R_m[2, 1] + u2 * R_m[2, 2]) + p_m[2]
@@ -396,10 +398,10 @@ def _fill_returns_kernel(
         m += 1
     # The scan's middle, for visibility tests.
     R = Rs[0] if one_attitude else Rs[k]
-    R_bs = np.empty((3, 3))
     if fixed:
-        R_bs[:, :] = R_bs_fixed
+        R_bs = R_bs_fixed
     else:
+        R_bs = np.empty((3, 3))
         ct = np.cos(tilt_rad[k])
         st = np.sin(tilt_rad[k])
         for j in range(3):  # R_m @ R_y(t): columns (c, 0, -s), (0, 1, 0), (s, 0, c)

@@ -9,7 +9,9 @@ after the samples)."""
 
 from __future__ import annotations
 
+import copy
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -92,7 +94,18 @@ def test_window_is_its_own_copy_and_plain_sequences_have_no_rows() -> None:
     w2 = history.recent(0.0)
     assert w2[-1].position_ned_m[0] == 7.0 and w2.rows[-1, 1] == 7.0
     assert window_rows(list(w2)) is None and window_rows(tuple(w2)) is None
-    assert history.recent(0.0) != [w2[0]] and w2 == tuple(w2)
+    assert history.recent(0.0) != [w2[0]] and w2 == list(w2)
+    changes: list[Callable[[], object]] = [
+        lambda: w2.append(w2[0]),
+        lambda: w2.__setitem__(0, w2[0]),
+        lambda: w2.pop(),
+        lambda: w2.sort(),
+        lambda: w2.extend([]),
+    ]
+    for change in changes:
+        with pytest.raises(TypeError, match="read-only"):
+            change()
+    assert len(w2) == 2 and copy.copy(w2) == list(w2) and type(copy.deepcopy(w2)) is list
     empty = PoseHistory().recent(0.0)
     assert empty == [] and len(empty) == 0 and empty.rows.shape == (0, POSE_ROW_WIDTH)
     # a window with rows that do not fit its samples is not trusted (converted instead)
