@@ -59,6 +59,7 @@ class PoseHistory:
     def __init__(self, capacity: int = 512) -> None:
         if capacity < 2:
             raise ValueError(f"pose history capacity must be >= 2, got {capacity}")
+        self._capacity = capacity
         self._samples: deque[PoseSample] = deque(maxlen=capacity)
         # For :meth:`recent` the same-time duplicates are dropped as the samples arrive.
         # ``_distinct`` is what :func:`recent_poses` makes of every sample accepted so far (the
@@ -76,6 +77,12 @@ class PoseHistory:
         # clock) is never converted. Room for twice what is held, grown by doubling.
         self._rows = np.empty((2 * capacity + 2, POSE_ROW_WIDTH))
         self._rows_ok = 0
+        # Samples accepted so far; while fewer than ``_unsorted_until``, a NaN time may be
+        # held (and around it samples out of order: the one after it is compared with it, so
+        # never dropped): then :meth:`recent` bisects the held samples themselves, else
+        # ``_distinct`` (a list, cheaper to bisect than the deque).
+        self._count = 0
+        self._unsorted_until = 0
 
     def __len__(self) -> int:
         return len(self._samples)
@@ -84,7 +91,12 @@ class PoseHistory:
         # Out-of-order samples (a late UDP datagram) would break bisection: drop them.
         if self._samples and sample.time_s < self._samples[-1].time_s:
             return
-        self._samples.append(sample)
+        samples = self._samples
+        self._count += 1
+        t = sample.time_s
+        if t != t:  # (NaN)
+            self._unsorted_until = self._count + self._capacity  # held until then
+        samples.append(sample)
         distinct = self._distinct
         if distinct and sample.time_s <= distinct[-1].time_s:  # recent_poses' test, as it runs
             distinct[-1] = sample
@@ -115,9 +127,16 @@ class PoseHistory:
         s = self._samples
         if not s:
             return pose_window(())
-        i = bisect.bisect_left(s, since_s, key=_time_s)
-        a = self._slots[max(0, i - 1)] - self._distinct_base
         distinct = self._distinct
+        if self._count >= self._unsorted_until:
+            # The held samples are sorted and their stamps distinct in ``_distinct`` from the
+            # oldest's slot on: the last before since_s is the entry before the first entry
+            # not before it (or the first). The same entry as the bisection below finds.
+            h0 = self._slots[0] - self._distinct_base
+            a = max(bisect.bisect_left(distinct, since_s, lo=h0, key=_time_s) - 1, h0)
+        else:
+            i = bisect.bisect_left(s, since_s, key=_time_s)
+            a = self._slots[max(0, i - 1)] - self._distinct_base
         n = len(distinct)
         rows = self._rows
         if self._rows_ok < n:
