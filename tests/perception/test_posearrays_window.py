@@ -93,6 +93,7 @@ def test_window_is_its_own_copy_and_plain_sequences_have_no_rows() -> None:
     assert _bits(w.rows) == _bits(before)  # the window handed out before is unchanged
     w2 = history.recent(0.0)
     assert w2[-1].position_ned_m[0] == 7.0 and w2.rows[-1, 1] == 7.0
+    assert _bits(w.rows) == _bits(before)  # (and after the row was made again)
     assert window_rows(list(w2)) is None and window_rows(tuple(w2)) is None
     assert history.recent(0.0) != [w2[0]] and w2 == list(w2)
     changes: list[Callable[[], object]] = [
@@ -235,3 +236,30 @@ def test_a_scan_whose_arrays_disagree_is_refused_on_the_one_call_path_too(
                 np.linspace(0.0, np.pi, n_angles), "cm", 0, window[5].time_s)  # fmt: skip
     with pytest.raises(LocalUsageError, match="one value per beam"):
         scan_to_points(scan, ScannerMount(), window, BeamTimingModel())
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.sampled_from([0.0, 0.0, 0.01, 0.02]), min_size=1, max_size=60),
+    st.integers(2, 6),
+    st.lists(st.booleans(), min_size=60, max_size=60),
+)
+def test_windows_held_keep_their_rows_as_the_history_moves_on(
+    steps: list[float], capacity: int, keep: list[bool]
+) -> None:
+    """Windows (and views of their rows) kept while samples arrive, same-time ones superseding
+    the last, the history wrapping and cutting: each keeps the rows it was handed, and every
+    new window's rows are its samples'."""
+    history = PoseHistory(capacity=capacity)
+    held: list[tuple[PoseWindow, bytes, F64, bytes]] = []
+    t = 0.0
+    for k, dt in enumerate(steps):
+        t += dt
+        history.append(_pose(t, k))
+        w = history.recent(t - 0.015)
+        assert _bits(w.rows) == _bits(pose_rows(list(w), math.inf, -math.inf))
+        if keep[k]:
+            part = w.rows[1:]
+            held.append((w, _bits(w.rows), part, _bits(part)))
+        for w_old, bits, part_old, part_bits in held:
+            assert _bits(w_old.rows) == bits and _bits(part_old) == part_bits
