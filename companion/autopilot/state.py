@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import bisect
 import math
-import sys
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -78,7 +77,6 @@ class PoseHistory:
         # clock) is never converted. Room for twice what is held, grown by doubling.
         self._rows = np.empty((2 * capacity + 2, POSE_ROW_WIDTH))
         self._rows_ok = 0
-        self._lent_end = 0  # the rows below this may be viewed by a window handed out
         # Samples accepted so far; while fewer than ``_unsorted_until``, a NaN time may be
         # held (and around it samples out of order: the one after it is compared with it, so
         # never dropped): then :meth:`recent` bisects the held samples themselves, else
@@ -112,13 +110,10 @@ class PoseHistory:
         if drop > len(slots):  # (now and then: the cut copies what is left)
             del distinct[:drop]
             ok = self._rows_ok
-            # (into new rows: windows handed out keep viewing the old ones)
-            rows = np.empty_like(self._rows)
+            rows = self._rows
             if ok > drop:
-                rows[: ok - drop] = self._rows[drop:ok]
-            self._rows = rows
+                rows[: ok - drop] = rows[drop:ok]  # (numpy copies overlapping slices safely)
             self._rows_ok = max(ok - drop, 0)
-            self._lent_end = 0
             self._distinct_base += drop
 
     def latest(self) -> PoseSample | None:
@@ -130,8 +125,7 @@ class PoseHistory:
     def recent(self, since_s: float) -> PoseWindow:
         """:func:`recent_poses` of the held samples, with their rows (one bisection and two
         slices: the duplicates were dropped as the samples arrived; the rows not yet made are
-        made now). The window's rows are a view of the history's, never written while it
-        (or any view of them) lives: copy on write."""
+        made now). The window's rows are its own copy."""
         s = self._samples
         if not s:
             return pose_window(())
@@ -150,20 +144,13 @@ class PoseHistory:
         if self._rows_ok < n:
             if n > rows.shape[0]:  # (the cut in append keeps _distinct within 2 capacities)
                 rows = self._rows = np.concatenate((rows, np.empty_like(rows)))
-            elif self._rows_ok < self._lent_end and sys.getrefcount(rows) > 3:
-                # A row a window handed out holds is made again (its sample superseded by
-                # one of the same time) while that window, or any view of these rows, lives:
-                # each holds a reference to this array (numpy views refer to the array that
-                # owns the data), besides ``self._rows``, ``rows`` and getrefcount's argument.
-                # Copy on write: the old rows stay with them. Usually the last window is gone
-                # by now and nothing is copied.
-                rows = self._rows = rows.copy()
             for j in range(self._rows_ok, n):
                 rows[j] = pose_row(distinct[j])
             self._rows_ok = n
         w = PoseWindow(distinct[a:])
-        w.rows = rows[a:n]  # (a view: rows below _lent_end are not written while it lives)
-        self._lent_end = n
+        # (a copy, a few dozen rows: the last row is made again when a sample of the same
+        # time supersedes it, and a window handed out must keep what it was given)
+        w.rows = rows[a:n].copy()
         return w
 
     def at(self, time_s: float, max_gap_s: float = 0.5) -> PoseSample | None:
