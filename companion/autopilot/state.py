@@ -13,8 +13,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import islice
 from operator import attrgetter
+from typing import NoReturn
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.autopilot.modes import AutopilotKind, FlightMode
 from companion.types import PoseSample
@@ -57,6 +59,7 @@ class PoseHistory:
     def __init__(self, capacity: int = 512) -> None:
         if capacity < 2:
             raise ValueError(f"pose history capacity must be >= 2, got {capacity}")
+        self._capacity = capacity
         self._samples: deque[PoseSample] = deque(maxlen=capacity)
         # For :meth:`recent` the same-time duplicates are dropped as the samples arrive.
         # ``_distinct`` is what :func:`recent_poses` makes of every sample accepted so far (the
@@ -67,6 +70,19 @@ class PoseHistory:
         self._distinct: list[PoseSample] = []
         self._distinct_base = 0  # the slot of _distinct[0]
         self._slots: deque[int] = deque(maxlen=capacity)
+        # ``_rows[i]`` is ``_distinct[i]`` as a row (:data:`POSE_ROW_COLUMNS`) for i below
+        # ``_rows_ok``, so a window's rows are one slice (perception reads those, not the
+        # objects). Rows are made when a window is asked for, not as the samples arrive: a
+        # sample superseded by one of the same time before then (half of them on a simulated
+        # clock) is never converted. Room for twice what is held, grown by doubling.
+        self._rows = np.empty((2 * capacity + 2, POSE_ROW_WIDTH))
+        self._rows_ok = 0
+        # Samples accepted so far; while fewer than ``_unsorted_until``, a NaN time may be
+        # held (and around it samples out of order: the one after it is compared with it, so
+        # never dropped): then :meth:`recent` bisects the held samples themselves, else
+        # ``_distinct`` (a list, cheaper to bisect than the deque).
+        self._count = 0
+        self._unsorted_until = 0
 
     def __len__(self) -> int:
         return len(self._samples)
@@ -75,10 +91,17 @@ class PoseHistory:
         # Out-of-order samples (a late UDP datagram) would break bisection: drop them.
         if self._samples and sample.time_s < self._samples[-1].time_s:
             return
-        self._samples.append(sample)
+        samples = self._samples
+        self._count += 1
+        t = sample.time_s
+        if t != t:  # (NaN)
+            self._unsorted_until = self._count + self._capacity  # held until then
+        samples.append(sample)
         distinct = self._distinct
         if distinct and sample.time_s <= distinct[-1].time_s:  # recent_poses' test, as it runs
             distinct[-1] = sample
+            if self._rows_ok == len(distinct):
+                self._rows_ok -= 1  # (that row is made again)
         else:
             distinct.append(sample)
         slots = self._slots
@@ -86,6 +109,11 @@ class PoseHistory:
         drop = slots[0] - self._distinct_base  # entries before the oldest held sample's slot
         if drop > len(slots):  # (now and then: the cut copies what is left)
             del distinct[:drop]
+            ok = self._rows_ok
+            rows = self._rows
+            if ok > drop:
+                rows[: ok - drop] = rows[drop:ok]  # (numpy copies overlapping slices safely)
+            self._rows_ok = max(ok - drop, 0)
             self._distinct_base += drop
 
     def latest(self) -> PoseSample | None:
@@ -94,14 +122,36 @@ class PoseHistory:
     def samples(self) -> list[PoseSample]:
         return list(self._samples)
 
-    def recent(self, since_s: float) -> list[PoseSample]:
-        """:func:`recent_poses` of the held samples (one bisection and one list slice: the
-        duplicates were dropped as the samples arrived)."""
+    def recent(self, since_s: float) -> PoseWindow:
+        """:func:`recent_poses` of the held samples, with their rows (one bisection and two
+        slices: the duplicates were dropped as the samples arrived; the rows not yet made are
+        made now). The window's rows are its own copy."""
         s = self._samples
         if not s:
-            return []
-        i = bisect.bisect_left(s, since_s, key=_time_s)
-        return self._distinct[self._slots[max(0, i - 1)] - self._distinct_base :]
+            return pose_window(())
+        distinct = self._distinct
+        if self._count >= self._unsorted_until:
+            # The held samples are sorted and their stamps distinct in ``_distinct`` from the
+            # oldest's slot on: the last before since_s is the entry before the first entry
+            # not before it (or the first). The same entry as the bisection below finds.
+            h0 = self._slots[0] - self._distinct_base
+            a = max(bisect.bisect_left(distinct, since_s, lo=h0, key=_time_s) - 1, h0)
+        else:
+            i = bisect.bisect_left(s, since_s, key=_time_s)
+            a = self._slots[max(0, i - 1)] - self._distinct_base
+        n = len(distinct)
+        rows = self._rows
+        if self._rows_ok < n:
+            if n > rows.shape[0]:  # (the cut in append keeps _distinct within 2 capacities)
+                rows = self._rows = np.concatenate((rows, np.empty_like(rows)))
+            for j in range(self._rows_ok, n):
+                rows[j] = pose_row(distinct[j])
+            self._rows_ok = n
+        w = PoseWindow(distinct[a:])
+        # (a copy, a few dozen rows: the last row is made again when a sample of the same
+        # time supersedes it, and a window handed out must keep what it was given)
+        w.rows = rows[a:n].copy()
+        return w
 
     def at(self, time_s: float, max_gap_s: float = 0.5) -> PoseSample | None:
         """The pose at ``time_s`` (see the class docstring)."""
@@ -126,6 +176,64 @@ class PoseHistory:
 
 
 _time_s = attrgetter("time_s")
+
+# A pose as a row of floats, as perception computes with them (perception.geometry.pose_rows
+# lays its rows out the same way): time (companion clock, s), position NED (m), velocity NED
+# (m/s), roll, pitch, yaw (rad).
+POSE_ROW_COLUMNS = (
+    "time_s", "north_m", "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s",
+    "roll_rad", "pitch_rad", "yaw_rad",
+)  # fmt: skip
+POSE_ROW_WIDTH = len(POSE_ROW_COLUMNS)
+
+
+def pose_row(s: PoseSample) -> tuple[float, ...]:
+    """One sample's row (:data:`POSE_ROW_COLUMNS`), each value as float() makes it."""
+    p, v = s.position_ned_m, s.velocity_ned_m_s
+    # (an array's tolist() gives Python floats at once; unpacking it gives numpy scalars)
+    return (
+        float(s.time_s),
+        *(p.tolist() if isinstance(p, np.ndarray) else p),
+        *(v.tolist() if isinstance(v, np.ndarray) else v),
+        float(s.roll_rad),
+        float(s.pitch_rad),
+        float(s.yaw_rad),
+    )
+
+
+class PoseWindow(list[PoseSample]):
+    """A time-sorted run of pose samples (as :meth:`PoseHistory.recent` gives it) that also
+    carries them as ``rows``: an (n, :data:`POSE_ROW_WIDTH`) float64 array, row i sample i's
+    :func:`pose_row`. Perception interpolates the rows instead of reading n objects every scan;
+    any other sequence of samples works as before (converted when used). The list the history
+    used to return, read-only (its methods that would change it raise TypeError: the rows
+    would no longer be its samples'), the rows this window's own copy."""
+
+    __slots__ = ("rows",)
+    rows: NDArray[np.float64]
+
+    def _read_only(self, *args: object, **kwargs: object) -> NoReturn:
+        raise TypeError("a PoseWindow is read-only (its rows are its samples'): copy it first")
+
+    __setitem__ = __delitem__ = __iadd__ = __imul__ = _read_only  # type: ignore[assignment]
+    append = extend = insert = pop = remove = clear = sort = reverse = _read_only  # type: ignore[assignment]
+
+    def __reduce__(self) -> tuple[type[list[PoseSample]], tuple[list[PoseSample]]]:
+        return (list, (list(self),))  # (copies and pickles are plain lists of the samples)
+
+    def __repr__(self) -> str:
+        return f"PoseWindow({list(self)!r})"
+
+
+def pose_window(samples: Sequence[PoseSample]) -> PoseWindow:
+    """``samples`` (time-sorted, as :func:`recent_poses` returns them) as a :class:`PoseWindow`:
+    its rows made here, once."""
+    rows = np.empty((len(samples), POSE_ROW_WIDTH))
+    for i, s in enumerate(samples):
+        rows[i] = pose_row(s)
+    w = PoseWindow(samples)
+    w.rows = rows
+    return w
 
 
 def recent_poses(samples: Sequence[PoseSample], since_s: float) -> list[PoseSample]:

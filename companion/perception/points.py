@@ -26,9 +26,9 @@ from companion.jit import kernel
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, SpecialValue
 
-from .geometry import _interp_pose_kernel, pose_rows, rot_y, writable
+from .geometry import _interp_pose_kernel, pose_rows, rot_y, window_rows, writable
 from .mount import FixedTilt, ScannerMount
-from .slots import positional_constructor
+from .slots import slot_setters
 from .timing import BeamTimingModel
 
 F64 = NDArray[np.float64]
@@ -65,6 +65,10 @@ class _Grid:
     mid: int  # the middle beam
     angle_min_rad: float  # the angles' extremes (the tracker's visibility tests)
     angle_max_rad: float
+    # (6, n) as _fill_returns_kernel takes a grid: rows lag, sin, cos (the fields above are
+    # views of them), then (no fixed directions) zeros; each row contiguous, as the kernel
+    # reads them beam after beam
+    beams: F64
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,6 +78,7 @@ class _FixedDirections:
 
     dir_body: F64  # (n, 3)
     R_body_from_scanner: F64  # (3, 3)
+    beams: F64  # (6, n): the grid's lag, sin, cos rows, then dir_body's three (transposed)
 
 
 # Small caches keyed by value (angle grid bytes, timing model, tilt, mount rotation): a scanner
@@ -81,6 +86,9 @@ class _FixedDirections:
 _CACHE_SIZE = 16
 _GRIDS: dict[tuple[bytes, BeamTimingModel], _Grid] = {}
 _FIXED: dict[tuple[bytes, float, bytes], _FixedDirections] = {}
+# The previous scan's angle bytes: the same value is looked up with that bytes object, whose
+# hash is kept, and compared by identity in the dicts (equal bytes, the same key either way).
+_last_key: list[bytes] = [b""]
 
 
 def _grid(angles: F64, timing: BeamTimingModel, key: bytes) -> _Grid:
@@ -92,7 +100,9 @@ def _grid(angles: F64, timing: BeamTimingModel, key: bytes) -> _Grid:
     # Scans are evenly spaced in angle (PROTOCOL.md): the step from the ends.
     step = float(angles[-1] - angles[0]) / (n - 1) if n > 1 else math.radians(0.5)
     lo, hi = (float(angles.min()), float(angles.max())) if n else (math.nan, math.nan)
-    g = _Grid(lag, np.sin(angles), np.cos(angles), step, n // 2, lo, hi)
+    beams = np.zeros((6, n))
+    beams[0], beams[1], beams[2] = lag, np.sin(angles), np.cos(angles)
+    g = _Grid(beams[0], beams[1], beams[2], step, n // 2, lo, hi, beams)
     if len(_GRIDS) >= _CACHE_SIZE:
         _GRIDS.clear()
     _GRIDS[(key, timing)] = g
@@ -130,7 +140,57 @@ class ScanPoints:
         return bool(self.points_ned_m.shape[0] == 0)
 
 
-_new_scan_points = positional_constructor(ScanPoints)
+# One ScanPoints a scan, its fields set through the slots' own setters (a frozen __init__ sets
+# each through object.__setattr__ at three times the cost; positional_constructor's loop at
+# twice), unrolled: ImportError if the fields are not these.
+(
+    _set_scanner, _set_points, _set_origin, _set_normal, _set_time, _set_range, _set_beam,
+    _set_step, _set_n_beams, _set_n_blind, _set_n_untimed, _set_mid_s, _set_rot_mid,
+    _set_origin_mid, _set_columns, _set_angle_min, _set_angle_max,
+) = slot_setters(
+    ScanPoints,
+    (
+        "scanner", "points_ned_m", "origin_ned_m", "plane_normal_ned", "time_s", "range_m",
+        "beam_index", "angle_step_rad", "n_beams", "n_blind", "n_untimed", "scan_mid_s",
+        "R_ned_from_scanner_mid", "origin_mid_ned_m", "columns", "angle_min_rad",
+        "angle_max_rad",
+    ),
+)  # fmt: skip
+_new_object = object.__new__
+
+
+def _scan_points(
+    scanner: str,
+    buf: F64,
+    idx: NDArray[np.intp],
+    g: _Grid,
+    n: int,
+    n_blind: int,
+    n_untimed: int,
+    mid_s: float,
+    mid_out: F64,
+) -> ScanPoints:
+    """scan_to_points' result: the per-return fields views of ``buf`` (ScanPoints.columns'
+    layout), the middle's rotation and origin views of ``mid_out``."""
+    sp: ScanPoints = _new_object(ScanPoints)
+    _set_scanner(sp, scanner)
+    _set_points(sp, buf[:, 0:3])
+    _set_origin(sp, buf[:, 7:10])
+    _set_normal(sp, buf[:, 4:7])
+    _set_time(sp, buf[:, 10])
+    _set_range(sp, buf[:, 3])
+    _set_beam(sp, idx)
+    _set_step(sp, abs(g.step_rad))
+    _set_n_beams(sp, n)
+    _set_n_blind(sp, n_blind)
+    _set_n_untimed(sp, n_untimed)
+    _set_mid_s(sp, mid_s)
+    _set_rot_mid(sp, mid_out[0:3])
+    _set_origin_mid(sp, mid_out[3])
+    _set_columns(sp, buf)
+    _set_angle_min(sp, g.angle_min_rad)
+    _set_angle_max(sp, g.angle_max_rad)
+    return sp
 
 
 def _fixed_directions(key: bytes, g: _Grid, tilt_deg: float, R_m: F64) -> _FixedDirections:
@@ -143,7 +203,9 @@ def _fixed_directions(key: bytes, g: _Grid, tilt_deg: float, R_m: F64) -> _Fixed
     # In the tilted frame, R_y(t) @ d_S(a) = [cos t sin a, cos a, -sin t sin a]; then the
     # mount's fixed rotation.
     u = np.column_stack((ct * g.sin_a, g.cos_a, -st * g.sin_a))
-    fd = _FixedDirections(u @ R_m.T, R_m @ rot_y(np.array([t]))[0])
+    beams = g.beams.copy()
+    beams[3:6] = (u @ R_m.T).T
+    fd = _FixedDirections(beams[3:6].T, R_m @ rot_y(np.array([t]))[0], beams)
     if len(_FIXED) >= _CACHE_SIZE:
         _FIXED.clear()
     _FIXED[k] = fd
@@ -190,47 +252,91 @@ def _select_kernel(
 
 
 @kernel(
-    f"int64(float64[:, :], int64[:], float64[:, :], {_F1}, {_I1}, {_F1}, float64, float64, "
-    f"{_F1}, {_B1}, {_F2}, float64, {_F2}, {_F1}, {_F1}, {_F2}, {_F1}, {_F2})"
+    f"Tuple((int64, int64, int64, float64))(float64[:, :], int64[:], float64[:, :], {_U8}, "
+    f"{_F1}, float64, {_F2}, int64, {_F2}, {_F2}, {_F1}, {_B1}, {_F1}, {_I1}, float64, "
+    f"float64, boolean, {_F2}, boolean, float64)"
 )
 def _fill_returns_kernel(
     buf: F64,
     idx: NDArray[np.int64],
     mid_out: F64,
+    codes: NDArray[np.uint8],
     ranges_m: F64,
-    vidx: NDArray[np.int64],
-    q_s: F64,
-    q_lo: float,
-    q_hi: float,
+    scan_end_s: float,
+    beams: F64,
+    mid: int,
+    frame_body: F64,
+    R_bs_fixed: F64,
     tilt_rad: F64,
     tilt_ok: NDArray[np.bool_],
+    q_in: F64,
+    vidx_in: NDArray[np.int64],
+    q_lo: float,
+    q_hi: float,
+    select: bool,
     history_rows: F64,
+    bracket: bool,
     max_extrapolation_s: float,
-    dir_body: F64,
-    sin_a: F64,
-    cos_a: F64,
-    R_m: F64,
-    p_m: F64,
-    R_bs_fixed: F64,
-) -> int:
+) -> tuple[int, int, int, float]:
     """scan_to_points' per-return columns (see ScanPoints.columns) into ``buf[:m]`` and their
-    beam indices into ``idx[:m]`` for the m of the k valid returns (beams ``vidx``, times
-    ``q_s[:k]``) whose pose and tilt are trusted; returns m. ``mid_out``: rows 0-2 the scan's
-    middle (time ``q_s[k]``) R_ned_from_scanner, row 3 the scanner's centre in NED then.
+    beam indices into ``idx[:m]`` for the m of the k valid returns whose pose and tilt are
+    trusted; returns (m, k, the blind codes, the scan's middle time). ``mid_out``: rows 0-2
+    the scan's middle R_ned_from_scanner, row 3 the scanner's centre in NED then.
 
-    Poses at the times: geometry._interp_pose_kernel of the history's ``history_rows``
-    (geometry.pose_rows, ``q_lo``/``q_hi`` the times' span; none: nothing trusted); one
-    attitude at every sample: one rotation for every return. Body FRD (drivers/lms2xx/scan.py):
-    p_body = p_m + r R_m R_y(tilt) d_S(a), the scan plane's normal R_m R_y(tilt) e_z; a fixed
-    tilt (``tilt_rad`` empty) takes each beam's direction R_m R_y(tilt) d_S(a) from
-    ``dir_body`` and R_m R_y(tilt) from ``R_bs_fixed``, else R_y(tilt) d_S(a) =
-    (cos t sin a, cos a, -sin t sin a). NED:
-    p = p_vehicle + R_ned_from_body p_body, R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    The valid returns: ``select``, _select_kernel of ``codes``/``ranges_m`` here (beam lags
+    ``beams[0]``, middle beam ``mid``); else given, beams ``vidx_in``, times ``q_in[:k]``
+    (``q_in[k]`` the middle's), their span ``q_lo``..``q_hi`` (the blind codes then not
+    counted: 0). Poses at the times: geometry._interp_pose_kernel of the history's
+    ``history_rows`` (geometry.pose_rows' layout; none: nothing trusted; ``bracket``: all the
+    history's rows, of which pose_rows' choice is taken here); one attitude at every sample:
+    one rotation for every return. Body FRD (drivers/lms2xx/scan.py): p_body = p_m + r R_m
+    R_y(tilt) d_S(a), the scan plane's normal R_m R_y(tilt) e_z, R_m and p_m the rows of
+    ``frame_body`` (ScannerMount.frame_body); a fixed tilt (``tilt_rad`` empty) takes each
+    beam's direction R_m R_y(tilt) d_S(a) from ``beams[3:6]`` and R_m R_y(tilt) from
+    ``R_bs_fixed``, else R_y(tilt) d_S(a) = (cos t sin a, cos a, -sin t sin a) from the sines
+    and cosines ``beams[1:3]``. NED: p = p_vehicle + R_ned_from_body p_body, R = Rz(yaw)
+    Ry(pitch) Rx(roll)."""
+    blind = 0
+    if select:
+        n_beams = beams.shape[1]
+        if codes.shape[0] != n_beams or ranges_m.shape[0] != n_beams:
+            return -1, 0, 0, np.nan  # (not one value per beam: the caller refuses the scan)
+        q_sel = np.empty(codes.shape[0] + 1)
+        v_sel = np.empty(codes.shape[0], dtype=np.int64)
+        k, blind, q_lo, q_hi = _select_kernel(
+            codes, ranges_m, beams[0], scan_end_s, mid, q_sel, v_sel
+        )
+        q_s = q_sel[: k + 1]
+        vidx = v_sel[:k]
+    else:
+        q_s = q_in
+        vidx = vidx_in
     k = vidx.shape[0]
     fixed = tilt_rad.shape[0] == 0
     poses = np.zeros((k + 1, 9))
     pose_ok = np.zeros(k + 1, dtype=np.bool_)
     one_attitude = True
+    n_rows = history_rows.shape[0]
+    if bracket and n_rows > 4 and not q_lo > q_hi:
+        # geometry.pose_rows' choice among all the rows: those the times fall between and
+        # one beyond each end, as its bisections find them (NaN compares false).
+        lo_i, hi_i = 0, n_rows
+        while lo_i < hi_i:  # bisect.bisect_right(times, q_lo)
+            m_i = (lo_i + hi_i) // 2
+            if q_lo < history_rows[m_i, 0]:
+                hi_i = m_i
+            else:
+                lo_i = m_i + 1
+        i0 = max(lo_i - 1, 0)
+        lo_i, hi_i = 0, n_rows
+        while lo_i < hi_i:  # bisect.bisect_left(times, q_hi)
+            m_i = (lo_i + hi_i) // 2
+            if history_rows[m_i, 0] < q_hi:
+                lo_i = m_i + 1
+            else:
+                hi_i = m_i
+        i1 = min(lo_i + 1, n_rows)
+        history_rows = history_rows[i0:i1] if i1 > i0 else history_rows[0:0]
     if history_rows.shape[0] > 0:
         one_attitude = _interp_pose_kernel(
             history_rows, q_s, q_lo, q_hi, max_extrapolation_s, poses, pose_ok
@@ -253,11 +359,12 @@ def _fill_returns_kernel(
         Rs[i, 0, 0], Rs[i, 0, 1], Rs[i, 0, 2] = cy * cp, cy_sp * sr - sy * cr, cy_sp * cr + sy * sr
         Rs[i, 1, 0], Rs[i, 1, 1], Rs[i, 1, 2] = sy * cp, sy_sp * sr + cy * cr, sy_sp * cr - cy * sr
         Rs[i, 2, 0], Rs[i, 2, 1], Rs[i, 2, 2] = -sp, cp * sr, cp * cr
-    nb = np.empty(3)
+    R_m = frame_body[0:3]
+    p_m = frame_body[3]
+    # (the plane normal in body FRD and the return in body FRD as scalars: no arrays to make)
+    nb0 = nb1 = nb2 = 0.0
     if fixed:
-        for j in range(3):
-            nb[j] = R_bs_fixed[j, 2]
-    body = np.empty(3)
+        nb0, nb1, nb2 = R_bs_fixed[0, 2], R_bs_fixed[1, 2], R_bs_fixed[2, 2]
     m = 0
     for i in range(k):
         if not (pose_ok[i] and (fixed or tilt_ok[i])):
@@ -265,20 +372,24 @@ def _fill_returns_kernel(
         b = vidx[i]
         r = ranges_m[b]
         if fixed:
-            for j in range(3):
-                body[j] = r * dir_body[b, j] + p_m[j]
+            b0 = r * beams[3, b] + p_m[0]
+            b1 = r * beams[4, b] + p_m[1]
+            b2 = r * beams[5, b] + p_m[2]
         else:
             ct = np.cos(tilt_rad[i])
             st = np.sin(tilt_rad[i])
-            u0, u1, u2 = ct * sin_a[b], cos_a[b], -st * sin_a[b]
-            for j in range(3):
-                body[j] = r * (u0 * R_m[j, 0] + u1 * R_m[j, 1] + u2 * R_m[j, 2]) + p_m[j]
-                nb[j] = st * R_m[j, 0] + ct * R_m[j, 2]
+            u0, u1, u2 = ct * beams[1, b], beams[2, b], -st * beams[1, b]
+            b0 = r * (u0 * R_m[0, 0] + u1 * R_m[0, 1] + u2 * R_m[0, 2]) + p_m[0]
+            b1 = r * (u0 * R_m[1, 0] + u1 * R_m[1, 1] + u2 * R_m[1, 2]) + p_m[1]
+            b2 = r * (u0 * R_m[2, 0] + u1 * R_m[2, 1] + u2 * R_m[2, 2]) + p_m[2]
+            nb0 = st * R_m[0, 0] + ct * R_m[0, 2]
+            nb1 = st * R_m[1, 0] + ct * R_m[1, 2]
+            nb2 = st * R_m[2, 0] + ct * R_m[2, 2]
         R = Rs[0] if one_attitude else Rs[i]
         for j in range(3):
             r0, r1, r2 = R[j, 0], R[j, 1], R[j, 2]
-            buf[m, j] = poses[i, j] + (body[0] * r0 + body[1] * r1 + body[2] * r2)
-            buf[m, 4 + j] = nb[0] * r0 + nb[1] * r1 + nb[2] * r2
+            buf[m, j] = poses[i, j] + (b0 * r0 + b1 * r1 + b2 * r2)
+            buf[m, 4 + j] = nb0 * r0 + nb1 * r1 + nb2 * r2
             buf[m, 7 + j] = poses[i, j] + (r0 * p_m[0] + r1 * p_m[1] + r2 * p_m[2])
         buf[m, 3] = r
         buf[m, 10] = q_s[i]
@@ -287,10 +398,10 @@ def _fill_returns_kernel(
         m += 1
     # The scan's middle, for visibility tests.
     R = Rs[0] if one_attitude else Rs[k]
-    R_bs = np.empty((3, 3))
     if fixed:
-        R_bs[:, :] = R_bs_fixed
+        R_bs = R_bs_fixed
     else:
+        R_bs = np.empty((3, 3))
         ct = np.cos(tilt_rad[k])
         st = np.sin(tilt_rad[k])
         for j in range(3):  # R_m @ R_y(t): columns (c, 0, -s), (0, 1, 0), (s, 0, c)
@@ -301,7 +412,8 @@ def _fill_returns_kernel(
         for c in range(3):
             mid_out[j, c] = R[j, 0] * R_bs[0, c] + R[j, 1] * R_bs[1, c] + R[j, 2] * R_bs[2, c]
         mid_out[3, j] = poses[k, j] + (R[j, 0] * p_m[0] + R[j, 1] * p_m[1] + R[j, 2] * p_m[2])
-    return m
+    t_mid = float(q_s[k])
+    return m, k, blind, t_mid
 
 
 def scan_to_points(
@@ -311,80 +423,118 @@ def scan_to_points(
     timing: BeamTimingModel,
     max_pose_extrapolation_s: float = 0.05,
 ) -> ScanPoints:
-    """Every valid return of ``scan`` as a NED point (two compiled passes over the beams)."""
+    """Every valid return of ``scan`` as a NED point (one compiled pass over the beams for a
+    fixed tilt; otherwise one to pick the valid returns, whose times the tilt source is asked
+    about, then the pass that fills the points)."""
     angles = np.asarray(scan.angles_rad, dtype=np.float64)
-    ranges = writable(scan.ranges_m, np.float64)
-    n = angles.shape[0] if angles.ndim == 1 else -1
-    if n < 0 or ranges.shape != (n,) or np.shape(scan.codes) != (n,):
-        # The kernels index all three by beam without bounds checks: refuse, never read past.
-        raise LocalUsageError(
-            f"scan from {mount.name!r}: angles {angles.shape}, ranges {ranges.shape} and codes "
-            f"{np.shape(scan.codes)} must be one value per beam"
-        )
+    if angles.ndim != 1:
+        raise _not_per_beam(scan, mount, angles)
+    n = angles.shape[0]
     key = angles.tobytes()
+    if key == _last_key[0]:
+        key = _last_key[0]  # (its hash computed already)
+    else:
+        _last_key[0] = key
     g = _grid(angles, timing, key)
-    # Only the valid returns (and the scan's middle, for visibility tests) need a pose.
-    q = np.empty(n + 1)
-    vidx = np.empty(n, dtype=np.intp)
-    if n:
-        end = timing.scan_end_s(scan.received_s, n)
-        codes = writable(scan.codes, np.uint8)
-        k, blind, q_lo, q_hi = _select_kernel(codes, ranges, g.lag_s, end, g.mid, q, vidx)
-        mid = float(q[k])
-    else:
-        k = blind = 0
-        mid = q_lo = q_hi = q[0] = scan.received_s
-    q = q[: k + 1]
-    vidx = vidx[:k]
     tilt_src = mount.tilt
-    # A fixed tilt (exactly FixedTilt, not a subclass that might vary): cached directions.
-    fixed = tilt_src if isinstance(tilt_src, FixedTilt) and type(tilt_src) is FixedTilt else None
-    R_m = mount.rotation_body_from_scanner
-    p_m = mount.p_body_m
-    if fixed is None:
-        tilt, tilt_ok = tilt_src.tilt_rad_at(q)
-        tilt = writable(tilt, np.float64)
-        tilt_ok = writable(tilt_ok, np.bool_)
-        dir_body = R_bs = _EMPTY_2D
-    else:
-        fd = _fixed_directions(key, g, float(fixed.tilt_deg), R_m)
-        tilt, tilt_ok = _EMPTY_F, _EMPTY_B
-        dir_body, R_bs = fd.dir_body, fd.R_body_from_scanner
-    rows = pose_rows(poses, q_lo, q_hi)
-    buf = np.empty((k, 12))
-    idx = np.empty(k, dtype=np.intp)
+    # The daemon's pose window carries its rows (all of them: the kernel picks the few the
+    # times fall between); other sequences of samples are converted once the times are known.
+    rows = window_rows(poses)
+    end = timing.scan_end_s(scan.received_s, n)
+    buf = np.empty((n, 12))
+    idx = np.empty(n, dtype=np.intp)
     mid_out = np.empty((4, 3))
-    m = _fill_returns_kernel(
-        buf, idx, mid_out, ranges, vidx, q, q_lo, q_hi, tilt, tilt_ok,
-        _NO_POSES if rows is None else rows, max_pose_extrapolation_s, dir_body, g.sin_a,
-        g.cos_a, R_m, p_m, R_bs,
-    )  # fmt: skip
-    if m < k:
+    # A fixed tilt (exactly FixedTilt, not a subclass that might vary): cached directions, and
+    # the valid returns picked in the same compiled call.
+    if type(tilt_src) is FixedTilt and n and rows is not None:
+        fd = _fixed_directions(key, g, float(tilt_src.tilt_deg), mount.rotation_body_from_scanner)
+        try:
+            # (it refuses, m < 0, ranges or codes not one value per beam: the kernel
+            # indexes them by beam without bounds checks)
+            m, k, blind, mid = _fill_returns_kernel(
+                buf, idx, mid_out, scan.codes, scan.ranges_m, end, fd.beams, g.mid,
+                mount.frame_body, fd.R_body_from_scanner, _EMPTY_F, _EMPTY_B, _EMPTY_F,
+                _EMPTY_I, 0.0, 0.0, True, rows, True, max_pose_extrapolation_s,
+            )  # fmt: skip
+        except TypeError:  # another dtype, or read-only (a decoded buffer): the general path
+            m = -1
+    else:
+        m = -1
+    if m < 0:
+        ranges = writable(scan.ranges_m, np.float64)
+        if ranges.shape != (n,) or np.shape(scan.codes) != (n,):
+            raise _not_per_beam(scan, mount, angles)
+        m, k, blind, mid = _general(
+            scan, mount, poses, max_pose_extrapolation_s, g, key, ranges, end, rows, buf, idx,
+            mid_out,
+        )  # fmt: skip
+    if m < n:
         buf, idx = buf[:m], idx[:m]
-    # Positional, in ScanPoints' field order (one per scan: the frozen __init__ costs twice).
-    return _new_scan_points(
-        mount.name,  # scanner
-        buf[:, 0:3],  # points_ned_m
-        buf[:, 7:10],  # origin_ned_m
-        buf[:, 4:7],  # plane_normal_ned
-        buf[:, 10],  # time_s
-        buf[:, 3],  # range_m
-        idx,  # beam_index
-        abs(g.step_rad),  # angle_step_rad
-        n,  # n_beams
-        blind,  # n_blind
-        k - m,  # n_untimed
-        mid,  # scan_mid_s
-        mid_out[0:3],  # R_ned_from_scanner_mid
-        mid_out[3],  # origin_mid_ned_m
-        buf,  # columns
-        g.angle_min_rad,
-        g.angle_max_rad,
+    return _scan_points(mount.name, buf, idx, g, n, blind, k - m, mid, mid_out)
+
+
+def _not_per_beam(scan: Scan, mount: ScannerMount, angles: F64) -> LocalUsageError:
+    # The kernels index all three by beam without bounds checks: refuse, never read past.
+    return LocalUsageError(
+        f"scan from {mount.name!r}: angles {angles.shape}, ranges {np.shape(scan.ranges_m)} "
+        f"and codes {np.shape(scan.codes)} must be one value per beam"
     )
 
 
+def _general(
+    scan: Scan,
+    mount: ScannerMount,
+    poses: Sequence[PoseSample],
+    max_pose_extrapolation_s: float,
+    g: _Grid,
+    key: bytes,
+    ranges: F64,
+    end: float,
+    rows: F64 | None,
+    buf: F64,
+    idx: NDArray[np.intp],
+    mid_out: F64,
+) -> tuple[int, int, int, float]:
+    """scan_to_points' other tilt sources, empty scans, plain pose sequences and arrays the
+    one-call path does not take: the valid returns picked first (their times), then the tilt
+    at those times, then the fill; the fill kernel's (m, k, blind, middle time)."""
+    n = ranges.shape[0]
+    q = np.empty(n + 1)
+    vidx = np.empty(n, dtype=np.intp)
+    if n:
+        codes = writable(scan.codes, np.uint8)
+        k, blind, q_lo, q_hi = _select_kernel(codes, ranges, g.lag_s, end, g.mid, q, vidx)
+    else:
+        k = blind = 0
+        q_lo = q_hi = q[0] = scan.received_s
+    q = q[: k + 1]
+    vidx = vidx[:k]
+    tilt_src = mount.tilt
+    R_m = mount.rotation_body_from_scanner
+    if type(tilt_src) is FixedTilt:
+        fd = _fixed_directions(key, g, float(tilt_src.tilt_deg), R_m)
+        tilt, tilt_ok = _EMPTY_F, _EMPTY_B
+        beams, R_bs = fd.beams, fd.R_body_from_scanner
+    else:
+        tilt, tilt_ok = tilt_src.tilt_rad_at(q)
+        tilt = writable(tilt, np.float64)
+        tilt_ok = writable(tilt_ok, np.bool_)
+        beams, R_bs = g.beams, _EYE
+    bracket = rows is not None
+    if rows is None:
+        rows = pose_rows(poses, q_lo, q_hi)
+    m, k, _, mid = _fill_returns_kernel(
+        buf, idx, mid_out, _EMPTY_U8, ranges, end, beams, g.mid,
+        mount.frame_body, R_bs, tilt, tilt_ok, q, vidx, q_lo, q_hi,
+        False, _NO_POSES if rows is None else rows, bracket, max_pose_extrapolation_s,
+    )  # fmt: skip
+    return m, k, blind, mid
+
+
 # (empty, so nothing in them to protect: writable, as the kernels take them)
-_EMPTY_2D = np.zeros((0, 3))
 _EMPTY_F = np.zeros(0)
 _EMPTY_B = np.zeros(0, dtype=np.bool_)
+_EMPTY_I = np.zeros(0, dtype=np.intp)
+_EMPTY_U8 = np.zeros(0, dtype=np.uint8)
 _NO_POSES = np.zeros((0, 10))
+_EYE = np.eye(3)  # (unused by the kernel without a fixed tilt)
