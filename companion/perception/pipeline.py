@@ -158,6 +158,9 @@ def _estimates_kernel(
         flags[n, 1] = np.sqrt(s2) < static_speed_m_s
 
 
+_CHOOSE_FRESH = -1  # _snapshot_rows_kernel's k: the kernel chooses the fresh tracks itself
+
+
 @kernel(
     "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], int64, "
     "int64[:], int64, float64, float64, float64, float64[:], float64[:], float64, float64, "
@@ -187,12 +190,12 @@ def _snapshot_rows_kernel(
 ) -> tuple[int, int, int]:
     """_estimates_kernel of the tracker's rows idx[:k] (tracker._Rows: their times from the
     rows), and their scalars in the same order, nearest first: ``history`` (k, 4) [radius m,
-    born_s, last_update_s, updates], ``track_ids``. With k < 0, the rows are the fresh ones of
-    the first n_tracks, written into ``idx``: confirmed and updated within stale_after_s of
-    now_s. Returns (tentative tracks, coasting ones (confirmed, not fresh), k); with k given,
-    the first two are 0."""
+    born_s, last_update_s, updates], ``track_ids``. With k = _CHOOSE_FRESH, the rows are the
+    fresh ones of the first n_tracks, written into ``idx``: confirmed and updated within
+    stale_after_s of now_s. Returns (tentative tracks, coasting ones (confirmed, not fresh),
+    k); with k given, the first two are 0."""
     tentative = coasting = 0
-    if k < 0:
+    if k == _CHOOSE_FRESH:
         k = 0
         for i in range(n_tracks):
             if F[i, _TENT] != 0.0:
@@ -222,16 +225,15 @@ def _snapshot_rows_kernel(
 
 
 _Outputs = tuple[F64, F64, F64, NDArray[np.bool_], F64, NDArray[np.int64], NDArray[np.int64]]
-# Output arrays of a snapshot that found no fresh track (it wrote nothing into them): the next
-# snapshot takes them instead of allocating (most snapshots of a scene without fresh tracks).
-_SPARE: list[_Outputs] = []
 
 
-def _outputs(size: int) -> _Outputs:
+def _outputs(size: int, spare: list[_Outputs]) -> _Outputs:
     """_snapshot_rows_kernel's output arrays for ``size`` tracks, and room for the fresh
-    tracks' indices: spare ones if large enough (they become the snapshot's own), else new."""
-    while _SPARE:
-        out = _SPARE.pop()
+    tracks' indices: ``spare`` ones if large enough (they become the snapshot's own), else
+    new. Spare arrays are those of a snapshot that found no fresh track (it wrote nothing into
+    them and handed none out): most snapshots of a scene whose tracks are all tentative."""
+    while spare:
+        out = spare.pop()
         if out[0].shape[0] >= size:
             return out
     return (
@@ -248,15 +250,17 @@ def _stacked_estimates(
     p_veh: F64,
     v_veh: F64,
     chosen: Sequence[int] | NDArray[np.int64] | None,
+    spare: list[_Outputs],
 ) -> tuple[int, int, StackedTracks | tuple[()]]:
     """(tentative tracks, coasting ones (confirmed, not updated within stale_after_s), the
     fresh ones predicted to ``now_s``, nearest first, stacked) at now_s (_snapshot_rows_kernel
     on the tracker's stacked rows; their TrackEstimate objects are built only if a reader
     asks: the daemon's per-scan readers use the rows). ``chosen``: these tracks (indices into
-    tracker.tracks) instead of the fresh ones (and no counts)."""
+    tracker.tracks) instead of the fresh ones (and no counts). ``spare``: see _outputs (the
+    caller's own list)."""
     rows = tracker.rows()  # (read, not written)
     if chosen is None:
-        size, k_in = rows.n, -1
+        size, k_in = rows.n, _CHOOSE_FRESH
     else:
         given = np.asarray(chosen, dtype=np.int64)
         size = k_in = given.shape[0]
@@ -264,7 +268,7 @@ def _stacked_estimates(
             raise IndexError(f"track indices {given.tolist()} outside 0..{rows.n - 1}")
     if size == 0:
         return 0, 0, ()
-    out = _outputs(size)
+    out = _outputs(size, spare)
     Xp, Pp, rel, flags, history, track_ids, idx = out
     if chosen is not None:
         idx = given
@@ -276,7 +280,7 @@ def _stacked_estimates(
         track_ids,
     )  # fmt: skip
     if k == 0:  # (nothing written: the arrays serve the next snapshot)
-        _SPARE.append(out)
+        spare.append(out)
         return tentative, coasting, ()
     if k < Xp.shape[0]:  # (some not fresh, or spare arrays: the rows written)
         Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
@@ -302,6 +306,7 @@ class Perception:
             raise ConfigError(f"scanner names must be unique, got {names}")
         self.config = config or PerceptionConfig()
         self.tracker = Tracker(self.config.tracker)
+        self._spare_outputs: list[_Outputs] = []  # (see _outputs)
         self._scanners = {m.name: _ScannerState(m) for m in mounts}
 
     def _reject(
@@ -388,7 +393,9 @@ class Perception:
     ) -> StackedTracks | tuple[()]:
         """The tracks ``chosen`` (indices into tracker.tracks) predicted to ``now_s``, nearest
         first, stacked (_stacked_estimates of those tracks)."""
-        return _stacked_estimates(self.tracker, self.config.tracker, now_s, p_veh, v_veh, chosen)[2]
+        return _stacked_estimates(
+            self.tracker, self.config.tracker, now_s, p_veh, v_veh, chosen, self._spare_outputs
+        )[2]
 
     def snapshot(self, now_s: float, poses: Sequence[PoseSample]) -> PerceptionSnapshot:
         """Confirmed fresh tracks predicted to ``now_s``, and whether perception can be trusted."""
@@ -408,7 +415,7 @@ class Perception:
             reasons.append("no vehicle pose at the snapshot time")
         # (tentative, coasting and fresh tracks sorted on the stacked rows, in one kernel call)
         tentative, coasting, fresh = _stacked_estimates(
-            self.tracker, cfg.tracker, now_s, p_veh, v_veh, None
+            self.tracker, cfg.tracker, now_s, p_veh, v_veh, None, self._spare_outputs
         )
         status = PerceptionStatus.UNKNOWN if reasons else PerceptionStatus.OK
         # Positional, in PerceptionSnapshot's field order (one per scan, without the frozen

@@ -55,7 +55,6 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from enum import Enum
@@ -542,10 +541,16 @@ class _Rows:
         self._stacked()
 
     def keep(self, idx: NDArray[np.intp]) -> None:
-        """Only the rows ``idx`` (ascending), moved to the front in that order."""
+        """Only the rows ``idx`` (ascending), moved to the front in that order, in new arrays
+        (only on a scan that deletes a track): an array a reader took from a track (``x``,
+        ``P``) keeps that track's last state instead of becoming another track's row."""
         k = idx.shape[0]
-        for a in self.arrays:
-            a[:k] = a[idx]
+        for name in _ROW_ARRAYS:
+            a = getattr(self, name)
+            kept = np.zeros_like(a)
+            kept[:k] = a[idx]
+            setattr(self, name, kept)
+        self._stacked()
         self.n = k
         self.version += 1
 
@@ -611,6 +616,7 @@ class Track:
         band_lo_m: float = 0.0,
         band_hi_m: float = 0.0,
     ) -> None:
+        radii = list(radii)  # (a deque, as Track.radii gives, cannot be sliced)
         band_capacity = _BAND_CAPACITY if band is None else int(band.shape[1])
         radii_capacity = max(_RADII_CAPACITY, 2 * len(radii))
         s = _Rows(1, band_capacity, radii_capacity)
@@ -669,7 +675,8 @@ class Track:
 
     @property
     def x(self) -> F64:
-        """[n, e, d, vn, ve, vd] NED: a view of the row (writes go into the tracker's state)."""
+        """[n, e, d, vn, ve, vd] NED: a live view of the row (writes go into the tracker's
+        state; the tracker's next update changes it): copy it to keep it."""
         x: F64 = self._s.X[self._i]
         return x
 
@@ -680,7 +687,7 @@ class Track:
 
     @property
     def P(self) -> F64:  # noqa: N802
-        """(6, 6): a view of the row."""
+        """(6, 6): a live view of the row, as :attr:`x`."""
         P: F64 = self._s.P[self._i]
         return P
 
@@ -704,17 +711,24 @@ class Track:
         t = float(self._s.F[self._i, _CONF])
         return None if math.isnan(t) else t
 
-    @property
-    def opportunities(self) -> deque[bool]:
-        """The last opportunities (up to 32), oldest first: True where the track was seen."""
-        bits, n = int(self._s.IC[self._i, _OPP]), int(self._s.IC[self._i, _NOPP])
-        return deque((bool(bits >> k & 1) for k in range(n - 1, -1, -1)), maxlen=_OPP_MAX)
+    @confirmed_s.setter
+    def confirmed_s(self, value: float | None) -> None:
+        self._s.F[self._i, _CONF] = math.nan if value is None else value
+        self._s.version += 1
 
     @property
-    def radii(self) -> deque[tuple[float, float]]:
-        """The radius window's (time, cross-section radius) entries, oldest first."""
+    def opportunities(self) -> tuple[bool, ...]:
+        """The last opportunities (up to 32), oldest first: True where the track was seen (a
+        copy: the tracker keeps them as bits)."""
+        bits, n = int(self._s.IC[self._i, _OPP]), int(self._s.IC[self._i, _NOPP])
+        return tuple(bool(bits >> k & 1) for k in range(n - 1, -1, -1))
+
+    @property
+    def radii(self) -> tuple[tuple[float, float], ...]:
+        """The radius window's (time, cross-section radius) entries, oldest first (a copy:
+        add_radius and expire_radii change the window)."""
         s, e = self._s.RI[self._i].tolist()
-        return deque((float(t), float(r)) for t, r in self._s.RR[self._i, s:e])
+        return tuple((float(t), float(r)) for t, r in self._s.RR[self._i, s:e])
 
     @property
     def band(self) -> F64:
@@ -1447,6 +1461,12 @@ def _confirm_prune_kernel(
     return kept
 
 
+# _scan_kernel's answers instead of a spawn count: what the caller must do before calling again
+_NEED_BAND_ROOM = -1  # a pair's height deque is full: grow the bands
+_NEED_RADII_ROOM = -2  # a pair's radius ring is full: grow the rings
+_NEED_SOLVER = -3  # the assignment needs the solver (assign), then the pairs are given
+
+
 @kernel(
     "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], "
     "float64[:, :, :, :], int64[:, :], float64[:, :, :], int64[:, :], int64, int64, int64[:], "
@@ -1503,7 +1523,7 @@ def _scan_kernel(
     order. The pairs: with k < 0, the tracks' predicted centres at t_mid_s into ``pred_pos``
     and the gated costs into ``cost`` (_gated_costs_kernel), then the assignment's pairs
     (track ti_buf[u], measurement mj_buf[u]) when it needs no solver
-    (assignment._shortcut_pairs_kernel), else (-3, 0, 0) is returned: the caller solves
+    (assignment._shortcut_pairs_kernel), else (_NEED_SOLVER, 0, 0) is returned: the caller solves
     cost[:n, :M] and calls again with its k pairs in ti_buf, mj_buf (and pred_pos as this call
     left it). Then each pair's height band (_bands_kernel), prediction and update
     (_pairs_kernel); the matched tracks' time, last update, update count, opportunity (seen)
@@ -1513,8 +1533,10 @@ def _scan_kernel(
     confirmation and deletion at t_mid_s (_confirm_prune_kernel, into ``keep`` and
     ``horizon``).
     ``pair_ids[u]``: pair u's track id. Returns (the number of spawns, the number of tracks
-    kept, the number of pairs k), or (-1, 0, k) when a pair's height deque and (-2, 0, k) when
-    its radius ring is full, before any track is changed (grow, call again with k)."""
+    kept, the number of pairs k), or (_NEED_BAND_ROOM, 0, k) when a pair's height deque and
+    (_NEED_RADII_ROOM, 0, k) when
+    its radius ring is full, before any track is changed (grow, call again with k): the
+    _NEED_* codes."""
     m = m_time_s.shape[0]
     if k < 0:
         _gated_costs_kernel(
@@ -1526,14 +1548,14 @@ def _scan_kernel(
         if n > 0 and m > 0:
             k = _shortcut_pairs_kernel(cost[:n, :m], cf[_C_GATE], ti_buf, mj_buf)
             if k < 0:
-                return -3, 0, 0
+                return _NEED_SOLVER, 0, 0
     ti, mj = ti_buf[:k], mj_buf[:k]
     for u in range(k):
         t = ti[u]
         if BI[t, 1] - BI[t, 0] >= B.shape[2] or BI[t, 3] - BI[t, 2] >= B.shape[2]:
-            return -1, 0, k
+            return _NEED_BAND_ROOM, 0, k
         if not occluded[mj[u]] and RI[t, 1] - RI[t, 0] >= RR.shape[1]:
-            return -2, 0, k
+            return _NEED_RADII_ROOM, 0, k
     # the radii and statuses the scan's tests use are the ones before this scan's updates
     radius_seen = F[:n, _RAD].copy()
     if k > 0:
@@ -1782,11 +1804,11 @@ class Tracker:
             )  # fmt: skip
             if n_spawn >= 0:
                 break
-            if n_spawn == -3:  # the solver (assign's shortcuts do not apply)
+            if n_spawn == _NEED_SOLVER:  # (assign's shortcuts do not apply)
                 pairs = assign(cost[:n_t, :n_m], cfg.gate_chi2)
                 k = len(pairs)
                 ti[:k], mj[:k] = _pair_indices(pairs)
-            elif n_spawn == -1:  # a height deque is full: room, and again
+            elif n_spawn == _NEED_BAND_ROOM:  # a height deque is full: room, and again
                 rows.grow_bands()
             else:
                 rows.grow_radii()

@@ -338,18 +338,18 @@ def test_snapshot_rows_reuse_the_arrays_of_a_snapshot_without_fresh_tracks() -> 
     big, _ = _random_rows(rng, 8)
     for t in big.tracks:
         t.status = TrackStatus.TENTATIVE
-    pipeline._SPARE.clear()
-    assert pipeline._stacked_estimates(big, tcfg, 1.0, p_veh, v_veh, None) == (8, 0, ())
-    spare = pipeline._SPARE[-1]
+    spares: list[pipeline._Outputs] = []
+    assert pipeline._stacked_estimates(big, tcfg, 1.0, p_veh, v_veh, None, spares) == (8, 0, ())
+    spare = spares[-1]
     small, _ = _random_rows(rng, 3)
     for t in small.tracks:
         t.status = TrackStatus.CONFIRMED
         t.last_update_s = 0.9
-    tent, coast, got = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None)
-    assert (tent, coast) == (0, 0) and not pipeline._SPARE
+    tent, coast, got = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None, spares)
+    assert (tent, coast) == (0, 0) and not spares
     assert isinstance(got, StackedTracks) and len(got) == 3
     assert np.shares_memory(got.state_ned, spare[0]) and got.state_ned.shape == (3, 6)
-    _, _, want = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, [0, 1, 2])
+    _, _, want = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, [0, 1, 2], [])
     assert isinstance(want, StackedTracks)
     assert got.track_ids == want.track_ids
     np.testing.assert_array_equal(got.state_ned, want.state_ned)
