@@ -33,6 +33,8 @@ def _one_by_one(replayer: Replayer, monkeypatch: pytest.MonkeyPatch) -> ReplayRe
     with monkeypatch.context() as m:
         m.setattr(replay_mod, "poses_from_json", lambda p: [None] * len(p))
         m.setattr(replay_mod, "_json_objects", lambda p: [replay_mod._UNREAD] * len(p))
+        # decisions too: none read as msgpack, so each goes the decoding path
+        m.setattr(replay_mod, "json_as_msgpack", lambda p: [None] * len(p))
         m.setattr(Replayer, "_tilts", lambda self, p: [replay_mod._UNREAD] * len(p))
         return replayer.run()
 
