@@ -246,7 +246,11 @@ class DaemonCore:
     def _sync_keepalive(self) -> None:
         """The PX4 zero keep-alive only in protect mode (SP_ENABLE = 1) while healthy: a monitor
         or a blind companion has no business streaming setpoints at the autopilot."""
-        want = self.pipeline.policy.mode == "protect" and self.ok
+        want = (
+            self.pipeline.policy.mode == "protect"
+            and self.health.ok
+            and self.processing_error is None
+        )  # (self.ok, without its property call: twice a scan)
         if want != self._keepalive:
             self._keepalive = want
             self.link.set_keepalive(want)
@@ -269,16 +273,18 @@ class DaemonCore:
 
     # -- inputs ----------------------------------------------------------------------------------
     def _update_health(self, now_s: float) -> None:
-        st = self.link.state
-        latest = self.link.poses.latest()
-        enc = self._encoder_last_s() if self._encoder_last_s is not None else None
-        for ev in self.health.update(
+        link = self.link
+        st = link.state
+        latest = link.poses.latest()
+        enc = self._encoder_last_s
+        events = self.health.update(
             now_s,
             scans_s=self.last_scan_s,
             attitude_s=None if latest is None else latest.time_s,
             heartbeat_s=None if st is None else st.heartbeat_s,
-            encoder_s=enc,
-        ):
+            encoder_s=None if enc is None else enc(),
+        )
+        for ev in events:  # (none in the steady state)
             self._health_note(now_s, ev.text, lost=ev.lost, source=ev.input)
         self._sync_keepalive()
 
@@ -329,12 +335,18 @@ class DaemonCore:
                 recorder.poses(samples, now_s)  # before the event replay re-runs it at
             self._pipeline_failed(scanner, scan, now_s, exc)
             return None
-        if self.processing_error is not None:
+        recovered = self.processing_error is not None
+        if recovered:
             self.processing_error = None
             self._health_note(now_s, f"SP: {PROCESSING_ERROR}: recovered", lost=False,
                               source="processing")  # fmt: skip
         self._act(decision, now_s)
-        self._sync_keepalive()
+        if recovered:
+            # The keep-alive was synced with the health above; what it depends on (the
+            # policy's mode, the supervisor's health, a processing error) changes in between
+            # only here: the mode only by SP_ENABLE, from the link's receive path, and the
+            # health only in _update_health.
+            self._sync_keepalive()
         if clock is not None:
             stages["sent"] = clock()
         # -- after acting: nothing below is on the scan -> setpoint path --------------------

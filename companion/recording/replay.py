@@ -37,7 +37,6 @@ through the codec at its turn, as before (see :class:`_ScannerDecoder`).
 
 from __future__ import annotations
 
-import dataclasses
 import gc
 import json
 import logging
@@ -188,6 +187,23 @@ def _decisions_ahead(msgs: list[RecordedMessage]) -> list[Any]:
     rest = _json_objects([m for m, p in zip(msgs, packed, strict=True) if p is None or not p.head])
     decoded = iter(rest)
     return [p if p is not None and p.head else next(decoded) for p in packed]
+
+
+SCAN_FIELDS = (
+    "ranges_m", "codes", "angles_rad", "unit", "status", "received_s", "partial_scan",
+    "interlaced", "scan_index", "telegram_index",
+)  # fmt: skip
+"""The :class:`Scan` fields :func:`restamped` copies, in their order (a test checks them)."""
+
+
+def restamped(scan: Scan, received_s: float) -> Scan:
+    """``dataclasses.replace(scan, received_s=received_s)``: the same scan stamped as the live
+    daemon stamped it (a real-time recording's chunk time is a few microseconds earlier: every
+    scan of one comes here), built by the constructor at a third of ``replace``'s cost."""
+    return Scan(
+        scan.ranges_m, scan.codes, scan.angles_rad, scan.unit, scan.status, received_s,
+        scan.partial_scan, scan.interlaced, scan.scan_index, scan.telegram_index,
+    )  # fmt: skip
 
 
 class _RecordedPoses(PoseHistory):
@@ -661,7 +677,7 @@ class Replayer:
             if cand.received_s == scan_s:
                 scan = cand  # stamped as live (a fast sim's chunk time is the scan's)
             elif abs(cand.received_s - scan_s) <= MATCH_TOLERANCE_S:
-                scan = dataclasses.replace(cand, received_s=float(scan_s))
+                scan = restamped(cand, float(scan_s))
             else:
                 dec.pending.appendleft(cand)
             break
