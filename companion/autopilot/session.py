@@ -13,6 +13,8 @@ answers the parameter protocol; publishes OBSTACLE_DISTANCE and STATUSTEXT.
 
 from __future__ import annotations
 
+import binascii
+import functools
 import logging
 import math
 import struct
@@ -24,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.autopilot.codec import MavlinkCodec, SigningSetup, mcrf4xx_crc
+from companion.autopilot.codec import _REV8, MavlinkCodec, SigningSetup, mcrf4xx_crc
 from companion.autopilot.commands import CommandLong, CommandSender
 from companion.autopilot.modes import AutopilotKind, FlightMode, decode_mode
 from companion.autopilot.obstacles import ObstacleDistance
@@ -41,6 +43,7 @@ from companion.autopilot.settings import LinkSettings
 from companion.autopilot.state import PoseHistory, VehicleState, pose_from_telemetry
 from companion.autopilot.statustext import Severity, status_chunks
 from companion.autopilot.takeover import (
+    WANTS_CONTROL,
     Action,
     Notify,
     SetMode,
@@ -118,6 +121,60 @@ def frame_v2(
     return body + crc.to_bytes(2, "little")
 
 
+# The setpoint payload's parts that change (time_boot_ms, afx afy afz): the position and
+# velocity before them and the yaw after them are zeros, the rest constant per vehicle.
+_SETPOINT_VARYING = struct.Struct("<I24x3f8x")
+_SETPOINT_BYTES = _SETPOINT_PAYLOAD.size  # never truncated: it ends with the frame (1, not 0)
+
+
+class _SetpointFrames:
+    """SET_POSITION_TARGET_LOCAL_NED frames between one sender and one target, their
+    constant parts packed once: the header for each sequence number, the payload's tail
+    (type mask, target, frame), and the CRC's state over each header (the CRC runs byte by
+    byte, so the state after the header is where the payload's bytes continue it)."""
+
+    __slots__ = ("after_header", "headers", "tail", "tail_rev")
+
+    def __init__(
+        self, system_id: int, component_id: int, target_system: int, target_component: int
+    ) -> None:
+        msg_id = MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+        # magic, length, flags, seq, sender, message id: what frame_v2 packs
+        self.headers = tuple(
+            bytes((0xFD, _SETPOINT_BYTES, 0, 0, seq, system_id, component_id))
+            + msg_id.to_bytes(3, "little")
+            for seq in range(256)
+        )
+        # mcrf4xx_crc's own reflected form: crc_hqx over bit-reversed bytes from 0xFFFF
+        # reversed (the same start value both ways), reversed back at the end
+        self.after_header = tuple(
+            binascii.crc_hqx(h[1:].translate(_REV8), 0xFFFF) for h in self.headers
+        )
+        self.tail = struct.pack(
+            "<HBBB", TYPE_MASK_ACCELERATION_ONLY, target_system, target_component,
+            MAV_FRAME_LOCAL_NED,
+        )  # fmt: skip
+        self.tail_rev = (
+            self.tail + _CRC_EXTRA_BYTES[CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED]
+        ).translate(_REV8)
+
+    def encode(self, afx: float, afy: float, afz: float, time_boot_ms: int, seq: int) -> bytes:
+        varying = _SETPOINT_VARYING.pack(time_boot_ms & 0xFFFFFFFF, afx, afy, afz)
+        seq &= 0xFF
+        c = binascii.crc_hqx(varying.translate(_REV8), self.after_header[seq])
+        c = binascii.crc_hqx(self.tail_rev, c)
+        crc = (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
+        return self.headers[seq] + varying + self.tail + crc.to_bytes(2, "little")
+
+
+@functools.lru_cache(maxsize=8)
+def _setpoint_frames(
+    system_id: int, component_id: int, target_system: int, target_component: int
+) -> _SetpointFrames:
+    """One sender's frames to one target (a link has one of each: built once)."""
+    return _SetpointFrames(system_id, component_id, target_system, target_component)
+
+
 def encode_accel_setpoint_v2(
     accel_ned_m_s2: tuple[float, float, float],
     *,
@@ -128,22 +185,13 @@ def encode_accel_setpoint_v2(
     system_id: int,
     component_id: int,
 ) -> bytes:
-    """SET_POSITION_TARGET_LOCAL_NED (see :func:`frame_v2`) with the fields
-    :func:`~companion.autopilot.setpoints.setpoint_fields` gives for this acceleration, packed
-    straight from the three floats (no field dict: this is every setpoint's path)."""
+    """SET_POSITION_TARGET_LOCAL_NED (byte for byte :func:`frame_v2` of its packed payload)
+    with the fields :func:`~companion.autopilot.setpoints.setpoint_fields` gives for this
+    acceleration: only the time and the three floats are packed per setpoint, the rest once
+    (:class:`_SetpointFrames`: this is every setpoint's path)."""
     afx, afy, afz = accel_ned_m_s2
-    payload = _SETPOINT_PAYLOAD.pack(
-        time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, afx, afy, afz, 0.0, 0.0,
-        TYPE_MASK_ACCELERATION_ONLY, target_system, target_component, MAV_FRAME_LOCAL_NED,
-    )  # fmt: skip
-    return frame_v2(
-        MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
-        CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED,
-        payload,
-        seq=seq,
-        system_id=system_id,
-        component_id=component_id,
-    )
+    frames = _setpoint_frames(system_id, component_id, target_system, target_component)
+    return frames.encode(afx, afy, afz, time_boot_ms, seq)
 
 
 def encode_obstacle_distance_v2(
@@ -680,9 +728,14 @@ class MavlinkSession:
             return False
         self._cmd, self._cmd_s = a, now_s
         st = self._state
-        if st is None or self._lost or self.passive or not self.healthy(now_s):
+        if (
+            st is None
+            or self._lost
+            or self.passive
+            or not now_s - st.heartbeat_s <= self.settings.heartbeat_timeout_s
+        ):  # (healthy(), inlined: every scan's command)
             return False
-        if self.machine.wants_control:
+        if self.machine.phase in WANTS_CONTROL:  # (machine.wants_control)
             self._send_setpoint(a, now_s)
             return True
         return False
@@ -700,11 +753,10 @@ class MavlinkSession:
         st = self._state
         assert st is not None
         mav = self.codec.mav
-        time_boot_ms = self._boot_ms(now_s)
         if mav.signing.sign_outgoing:
             fields = setpoint_fields(
                 np.array(accel_ned_m_s2),
-                time_boot_ms=time_boot_ms,
+                time_boot_ms=self._boot_ms(now_s),
                 target_system=st.system_id,
                 target_component=st.component_id,
             )
@@ -713,15 +765,10 @@ class MavlinkSession:
             mav.seq = (mav.seq + 1) % 256
             self.stats.packets_out += 1  # (what _emit counts)
         else:  # the common case, on every scan's path: the prebuilt encoder (same bytes)
-            data = encode_accel_setpoint_v2(
-                accel_ned_m_s2,
-                time_boot_ms=time_boot_ms,
-                target_system=st.system_id,
-                target_component=st.component_id,
-                seq=mav.seq,
-                system_id=mav.srcSystem,
-                component_id=mav.srcComponent,
-            )
+            frames = _setpoint_frames(mav.srcSystem, mav.srcComponent, st.system_id,
+                                      st.component_id)  # fmt: skip
+            afx, afy, afz = accel_ned_m_s2
+            data = frames.encode(afx, afy, afz, self._boot_ms(now_s), mav.seq)
             mav.seq = (mav.seq + 1) % 256
             self._emit(data, now_s)
         self._last_setpoint_s = now_s

@@ -75,10 +75,23 @@ def bound_acceleration_xyz(
     """
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         raise LocalUsageError(f"refusing to send a non-finite acceleration setpoint {[x, y, z]}")
-    n_max, e_max, d_max = limits.north_max_m_s2, limits.east_max_m_s2, limits.down_max_m_s2
-    x = min(max(x, -n_max), n_max)
-    y = min(max(y, -e_max), e_max)
-    z = min(max(z, -d_max), d_max)
+    # min(max(v, -limit), limit) as comparisons (a builtin call each costs more than the
+    # arithmetic): the same value, the limits being > 0 and the components finite
+    lim = limits.north_max_m_s2
+    if x > lim:
+        x = lim
+    elif x < -lim:
+        x = -lim
+    lim = limits.east_max_m_s2
+    if y > lim:
+        y = lim
+    elif y < -lim:
+        y = -lim
+    lim = limits.down_max_m_s2
+    if z > lim:
+        z = lim
+    elif z < -lim:
+        z = -lim
     # clipped to limits of at most MAX_ACCEL_LIMIT_M_S2, so the squares cannot overflow
     norm = math.sqrt(x * x + y * y + z * z)
     if norm > limits.norm_max_m_s2:

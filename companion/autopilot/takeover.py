@@ -41,6 +41,11 @@ class TakeoverPhase(Enum):
     HOLDOFF = "holdoff"  # a pilot changed mode: no takeover until the hold-off expires
 
 
+WANTS_CONTROL = (TakeoverPhase.ENTERING, TakeoverPhase.ACTIVE)
+"""The phases :attr:`TakeoverMachine.wants_control` is True in (a tuple: the session tests the
+phase against it on every command, without the property's call)."""
+
+
 @dataclass(frozen=True, slots=True)
 class SetMode:
     """Send MAV_CMD_DO_SET_MODE with these params (to select ``mode``)."""
@@ -107,7 +112,7 @@ class TakeoverMachine:
     @property
     def wants_control(self) -> bool:
         """A takeover is on its way in or active (setpoints are worth sending)."""
-        return self.phase in (TakeoverPhase.ENTERING, TakeoverPhase.ACTIVE)
+        return self.phase in WANTS_CONTROL
 
     @property
     def switching(self) -> bool:
