@@ -368,6 +368,31 @@ class _ScannerDecoder:
         return out
 
 
+def _without_idle(
+    msgs: list[RecordedMessage], kinds: list[tuple[int, str, _ScannerDecoder | None]]
+) -> tuple[list[RecordedMessage], list[tuple[int, str, _ScannerDecoder | None]]]:
+    """The messages (and kinds) the replay loop must meet: all but those of a topic nothing
+    reads (``_K_OTHER``: /mavlink/tx, a scanner's /tx, ...) whose time is not after the next
+    message met. Such a message only runs the timers up to its time; the next one met runs
+    them up to its own, which is not earlier, in the same order, before it is handled: so
+    leaving it out changes nothing. One later than the next one met (times need not be in
+    file order), or the last one, is kept: its timers are due before what follows."""
+    keep = [True] * len(msgs)
+    next_s = -math.inf  # the time of the next message kept (none yet: keep)
+    for i in range(len(msgs) - 1, -1, -1):
+        t = msgs[i].time_s
+        if kinds[i][0] == _K_OTHER and t <= next_s:
+            keep[i] = False
+        else:
+            next_s = t
+    if all(keep):
+        return msgs, kinds
+    return (
+        [m for m, kept in zip(msgs, keep, strict=True) if kept],
+        [k for k, kept in zip(kinds, keep, strict=True) if kept],
+    )
+
+
 class Replayer:
     """Feeds one recording through the stages; see the module docstring."""
 
@@ -558,7 +583,10 @@ class Replayer:
         due = min(self._next_link_s, self._next_tick_s)
         # (every message counts, those nothing here reads too: the timers run up to its time
         # before the next one is handled, and a recording's times need not be in file order)
-        for m, kind in zip(msgs, kinds, strict=True):
+        loop = zip(msgs, kinds, strict=True)
+        if not paced:  # (a paced replay sleeps until each message's time: all of them)
+            loop = zip(*_without_idle(msgs, kinds), strict=True)
+        for m, kind in loop:
             k = kind[0]
             t = m.time_s
             if paced:
