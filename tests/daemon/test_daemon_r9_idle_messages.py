@@ -15,6 +15,7 @@ from companion.recording.replay import (
     _K_DECISIONS,
     _K_OTHER,
     Replayer,
+    _ScannerDecoder,
     _without_idle,
 )
 from sitl_mock.scenario import load_scenario
@@ -30,11 +31,13 @@ def head_on(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return record
 
 
-def _msgs(
-    spec: list[tuple[int, float]],
-) -> tuple[list[RecordedMessage], list[tuple[int, str, None]]]:
+Kinds = list[tuple[int, str, _ScannerDecoder | None]]
+
+
+def _msgs(spec: list[tuple[int, float]]) -> tuple[list[RecordedMessage], Kinds]:
     msgs = [RecordedMessage("/x", t, b"", "raw") for _, t in spec]
-    return msgs, [(k, "", None) for k, _ in spec]
+    kinds: Kinds = [(k, "", None) for k, _ in spec]
+    return msgs, kinds
 
 
 def _times(spec: list[tuple[int, float]]) -> list[float]:
