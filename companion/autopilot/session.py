@@ -43,6 +43,7 @@ from companion.autopilot.settings import LinkSettings
 from companion.autopilot.state import PoseHistory, VehicleState, pose_from_telemetry
 from companion.autopilot.statustext import Severity, status_chunks
 from companion.autopilot.takeover import (
+    TICK_QUIET,
     WANTS_CONTROL,
     Action,
     Notify,
@@ -523,7 +524,7 @@ class MavlinkSession:
             for cmd in self.commands.poll(now_s):
                 self._send_command(cmd, now_s)
         machine = self.machine
-        actions = machine.tick(now_s)
+        actions = [] if machine.phase in TICK_QUIET else machine.tick(now_s)
         if actions:
             self._do(actions, now_s)
         elif self.commands.pending():  # (sync_set_mode has nothing to withdraw otherwise)

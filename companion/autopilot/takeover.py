@@ -45,6 +45,10 @@ WANTS_CONTROL = (TakeoverPhase.ENTERING, TakeoverPhase.ACTIVE)
 """The phases :attr:`TakeoverMachine.wants_control` is True in (a tuple: the session tests the
 phase against it on every command, without the property's call)."""
 
+TICK_QUIET = (TakeoverPhase.IDLE, TakeoverPhase.ACTIVE)
+"""The phases :meth:`TakeoverMachine.tick` does nothing in (no switch to retry or time out, no
+hold-off to expire): the link's timer skips the call in them (100 times a second)."""
+
 
 @dataclass(frozen=True, slots=True)
 class SetMode:
@@ -270,6 +274,8 @@ class TakeoverMachine:
 
     def tick(self, now_s: float) -> list[Action]:
         """Retries and timeouts of mode switches; hold-off expiry."""
+        if self.phase in TICK_QUIET:
+            return []
         if self.phase is TakeoverPhase.HOLDOFF and now_s >= self.holdoff_until_s:
             self.phase = TakeoverPhase.IDLE
             return []
