@@ -368,6 +368,24 @@ class _ScannerDecoder:
         return out
 
 
+def _next_pending(pending: deque[Scan], scan_s: float) -> Scan | None:
+    """:meth:`Replayer._pending_scan`'s answer when the first pending scan is the one (the
+    common case): taken as it is when stamped at ``scan_s`` (a fast sim's), restamped when
+    within the tolerance (a real-time recording's chunk time is a few microseconds earlier);
+    None, nothing taken, otherwise (then ask ``_pending_scan``: its loop and counts)."""
+    if not pending:
+        return None
+    cand = pending[0]
+    t = cand.received_s
+    if t == scan_s:
+        return pending.popleft()
+    # _pending_scan's tests on its first candidate, in its order: not too old, then close
+    if not t < scan_s - MATCH_TOLERANCE_S and abs(t - scan_s) <= MATCH_TOLERANCE_S:
+        pending.popleft()
+        return restamped(cand, float(scan_s))
+    return None
+
+
 def _without_idle(
     msgs: list[RecordedMessage], kinds: list[tuple[int, str, _ScannerDecoder | None]]
 ) -> tuple[list[RecordedMessage], list[tuple[int, str, _ScannerDecoder | None]]]:
@@ -740,10 +758,8 @@ class Replayer:
         if dec is None or scan_s is None:
             return
         scan_s = float(scan_s)
-        pending = dec.pending
-        if pending and pending[0].received_s == scan_s:
-            scan: Scan | None = pending.popleft()  # the common case, as _pending_scan takes it
-        else:
+        scan = _next_pending(dec.pending, scan_s)
+        if scan is None:
             scan = self._pending_scan(name, scan_s, result)
         if scan is None:
             log.warning("replay: no recorded scan for decision %s", rec.get("seq"))
@@ -764,10 +780,8 @@ class Replayer:
         dec = self._scanners.get(name)
         if dec is None:
             return
-        pending = dec.pending
-        if pending and pending[0].received_s == scan_s:
-            scan: Scan | None = pending.popleft()  # the common case, as _pending_scan takes it
-        else:
+        scan = _next_pending(dec.pending, scan_s)
+        if scan is None:
             scan = self._pending_scan(name, scan_s, result)
         if scan is None:
             rec = result.recorded[-1]
