@@ -88,6 +88,11 @@ class ParameterStore:
     def __getitem__(self, name: str) -> float:
         return self._values[self._index[name]]
 
+    def get(self, name: str) -> float | None:
+        """The value, or None when there is no such parameter (one call: every setpoint asks)."""
+        i = self._index.get(name)
+        return None if i is None else self._values[i]
+
     def names(self) -> list[str]:
         return [s.name for s in self._specs]
 

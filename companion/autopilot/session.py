@@ -576,7 +576,8 @@ class MavlinkSession:
 
     def sp_disabled(self) -> bool:
         """The SP_ENABLE parameter is 0 (a ground station switched self-protection off)."""
-        return "SP_ENABLE" in self.parameters and self.parameters["SP_ENABLE"] < 0.5
+        value = self.parameters.get("SP_ENABLE")
+        return value is not None and value < 0.5
 
     # -- commands ------------------------------------------------------------------------------
     def _send_command(self, cmd: CommandLong, now_s: float) -> None:
@@ -671,9 +672,9 @@ class MavlinkSession:
     def accel_limits(self) -> AccelLimits:
         """The configured limits, tightened to the SP_ACC_MAX parameter (a ground station's)."""
         lim = self.settings.accel_limits
-        if "SP_ACC_MAX" not in self.parameters:
+        cap = self.parameters.get("SP_ACC_MAX")
+        if cap is None:
             return lim
-        cap = self.parameters["SP_ACC_MAX"]
         # the same limits every setpoint until the parameter (or the settings) change: built
         # (and validated) once, not per setpoint
         cached = self._capped_limits

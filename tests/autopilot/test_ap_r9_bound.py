@@ -55,3 +55,14 @@ def test_signed_zero_and_exact_limits_kept() -> None:
 def test_non_finite_still_refused(bad: float) -> None:
     with pytest.raises(LocalUsageError):
         bound_acceleration_xyz(0.0, bad, 0.0, AccelLimits())
+
+
+def test_parameter_get_is_contains_then_getitem() -> None:
+    from companion.autopilot.parameters import ParameterStore
+
+    store = ParameterStore()
+    for name in [*store.names(), "NO_SUCH", ""]:
+        want = store[name] if name in store else None  # noqa: SIM401 (get is under test)
+        assert store.get(name) == want
+    assert store.get("SP_ENABLE") is not None
+    assert store.set("SP_ENABLE", 0.0) is None and store.get("SP_ENABLE") == 0.0
