@@ -520,14 +520,17 @@ class MavlinkSession:
             self._do(self.machine.on_heartbeat_lost(now_s), now_s)
             for lost in self.lost_hooks:
                 lost(now_s)
-        if self.commands.pending():  # (nothing to retry or time out otherwise)
-            for cmd in self.commands.poll(now_s):
+        commands = self.commands
+        pending = commands.pending()
+        if pending:  # (nothing to retry or time out otherwise)
+            for cmd in commands.poll(now_s):
                 self._send_command(cmd, now_s)
+            pending = commands.pending()  # (the machine's tick below submits nothing)
         machine = self.machine
         actions = [] if machine.phase in TICK_QUIET else machine.tick(now_s)
         if actions:
             self._do(actions, now_s)
-        elif self.commands.pending():  # (sync_set_mode has nothing to withdraw otherwise)
+        elif pending:  # (sync_set_mode has nothing to withdraw otherwise)
             self.sync_set_mode(machine)  # all _do does with no actions
         if machine.phase in _NO_TAKEOVER:
             self._cmd = None  # a command never outlives the takeover it was given for
