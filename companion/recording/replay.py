@@ -37,7 +37,6 @@ through the codec at its turn, as before (see :class:`_ScannerDecoder`).
 
 from __future__ import annotations
 
-import dataclasses
 import gc
 import json
 import logging
@@ -188,6 +187,23 @@ def _decisions_ahead(msgs: list[RecordedMessage]) -> list[Any]:
     rest = _json_objects([m for m, p in zip(msgs, packed, strict=True) if p is None or not p.head])
     decoded = iter(rest)
     return [p if p is not None and p.head else next(decoded) for p in packed]
+
+
+SCAN_FIELDS = (
+    "ranges_m", "codes", "angles_rad", "unit", "status", "received_s", "partial_scan",
+    "interlaced", "scan_index", "telegram_index",
+)  # fmt: skip
+"""The :class:`Scan` fields :func:`restamped` copies, in their order (a test checks them)."""
+
+
+def restamped(scan: Scan, received_s: float) -> Scan:
+    """``dataclasses.replace(scan, received_s=received_s)``: the same scan stamped as the live
+    daemon stamped it (a real-time recording's chunk time is a few microseconds earlier: every
+    scan of one comes here), built by the constructor at a third of ``replace``'s cost."""
+    return Scan(
+        scan.ranges_m, scan.codes, scan.angles_rad, scan.unit, scan.status, received_s,
+        scan.partial_scan, scan.interlaced, scan.scan_index, scan.telegram_index,
+    )  # fmt: skip
 
 
 class _RecordedPoses(PoseHistory):
@@ -350,6 +366,49 @@ class _ScannerDecoder:
                 continue
             out.append(scan)
         return out
+
+
+def _next_pending(pending: deque[Scan], scan_s: float) -> Scan | None:
+    """:meth:`Replayer._pending_scan`'s answer when the first pending scan is the one (the
+    common case): taken as it is when stamped at ``scan_s`` (a fast sim's), restamped when
+    within the tolerance (a real-time recording's chunk time is a few microseconds earlier);
+    None, nothing taken, otherwise (then ask ``_pending_scan``: its loop and counts)."""
+    if not pending:
+        return None
+    cand = pending[0]
+    t = cand.received_s
+    if t == scan_s:
+        return pending.popleft()
+    # _pending_scan's tests on its first candidate, in its order: not too old, then close
+    if not t < scan_s - MATCH_TOLERANCE_S and abs(t - scan_s) <= MATCH_TOLERANCE_S:
+        pending.popleft()
+        return restamped(cand, float(scan_s))
+    return None
+
+
+def _without_idle(
+    msgs: list[RecordedMessage], kinds: list[tuple[int, str, _ScannerDecoder | None]]
+) -> tuple[list[RecordedMessage], list[tuple[int, str, _ScannerDecoder | None]]]:
+    """The messages (and kinds) the replay loop must meet: all but those of a topic nothing
+    reads (``_K_OTHER``: /mavlink/tx, a scanner's /tx, ...) whose time is not after the next
+    message met. Such a message only runs the timers up to its time; the next one met runs
+    them up to its own, which is not earlier, in the same order, before it is handled: so
+    leaving it out changes nothing. One later than the next one met (times need not be in
+    file order), or the last one, is kept: its timers are due before what follows."""
+    keep = [True] * len(msgs)
+    next_s = -math.inf  # the time of the next message kept (none yet: keep)
+    for i in range(len(msgs) - 1, -1, -1):
+        t = msgs[i].time_s
+        if kinds[i][0] == _K_OTHER and t <= next_s:
+            keep[i] = False
+        else:
+            next_s = t
+    if all(keep):
+        return msgs, kinds
+    return (
+        [m for m, kept in zip(msgs, keep, strict=True) if kept],
+        [k for k, kept in zip(kinds, keep, strict=True) if kept],
+    )
 
 
 class Replayer:
@@ -542,7 +601,10 @@ class Replayer:
         due = min(self._next_link_s, self._next_tick_s)
         # (every message counts, those nothing here reads too: the timers run up to its time
         # before the next one is handled, and a recording's times need not be in file order)
-        for m, kind in zip(msgs, kinds, strict=True):
+        loop = zip(msgs, kinds, strict=True)
+        if not paced:  # (a paced replay sleeps until each message's time: all of them)
+            loop = zip(*_without_idle(msgs, kinds), strict=True)
+        for m, kind in loop:
             k = kind[0]
             t = m.time_s
             if paced:
@@ -661,7 +723,7 @@ class Replayer:
             if cand.received_s == scan_s:
                 scan = cand  # stamped as live (a fast sim's chunk time is the scan's)
             elif abs(cand.received_s - scan_s) <= MATCH_TOLERANCE_S:
-                scan = dataclasses.replace(cand, received_s=float(scan_s))
+                scan = restamped(cand, float(scan_s))
             else:
                 dec.pending.appendleft(cand)
             break
@@ -696,10 +758,8 @@ class Replayer:
         if dec is None or scan_s is None:
             return
         scan_s = float(scan_s)
-        pending = dec.pending
-        if pending and pending[0].received_s == scan_s:
-            scan: Scan | None = pending.popleft()  # the common case, as _pending_scan takes it
-        else:
+        scan = _next_pending(dec.pending, scan_s)
+        if scan is None:
             scan = self._pending_scan(name, scan_s, result)
         if scan is None:
             log.warning("replay: no recorded scan for decision %s", rec.get("seq"))
@@ -720,10 +780,8 @@ class Replayer:
         dec = self._scanners.get(name)
         if dec is None:
             return
-        pending = dec.pending
-        if pending and pending[0].received_s == scan_s:
-            scan: Scan | None = pending.popleft()  # the common case, as _pending_scan takes it
-        else:
+        scan = _next_pending(dec.pending, scan_s)
+        if scan is None:
             scan = self._pending_scan(name, scan_s, result)
         if scan is None:
             rec = result.recorded[-1]
