@@ -9,7 +9,9 @@ it; ``msgpack.packb`` of the new record (~5 us, floats as their 8 IEEE bytes) eq
 bytes means the two are the same value, item for item and bit for bit (msgpack tells maps,
 arrays, strings, ints, floats, booleans and null apart, keeps the key order and every float's
 bits): the field-by-field comparison of the two then finds nothing. Any other outcome is judged
-by decoding, as before.
+by decoding, as before. (msgpack packs a tuple as an array, as a list: a tuple in the new record
+would compare equal to the recorded list where ``!=`` says they differ. The pipeline's records
+hold lists only, as JSON does; a record built otherwise must not rely on that difference.)
 
 Only the plain form a JSON encoder writes without options is taken (what the recorder writes):
 no whitespace, strings of printable ASCII without escapes, integers of at most 18 digits,

@@ -751,19 +751,27 @@ class Replayer:
             result.decisions.append(step.record)
             result.mismatches.append((seq, expected, comparable(step.record)))
 
+    def _scan_for(self, name: str, scan_s: float, result: ReplayResult) -> Scan | None:
+        """The recorded scan of scanner ``name`` that the decision at ``scan_s`` was made on
+        (the usual case inline: the next pending one, stamped so), or None."""
+        scan = _next_pending(self._scanners[name].pending, scan_s)
+        return scan if scan is not None else self._pending_scan(name, scan_s, result)
+
+    @staticmethod
+    def _not_made(rec: dict[str, Any], result: ReplayResult, why: str = "") -> None:
+        """A recorded decision the replay made none for: a mismatch (against nothing)."""
+        if why:
+            log.warning("replay: %s for decision %s", why, rec.get("seq"))
+        result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
+
     def _replay_decision(self, rec: dict[str, Any], result: ReplayResult) -> None:
         name = str(rec.get("scanner"))
         scan_s = rec.get("scan_s")
-        dec = self._scanners.get(name)
-        if dec is None or scan_s is None:
+        if name not in self._scanners or scan_s is None:
             return
-        scan_s = float(scan_s)
-        scan = _next_pending(dec.pending, scan_s)
+        scan = self._scan_for(name, float(scan_s), result)
         if scan is None:
-            scan = self._pending_scan(name, scan_s, result)
-        if scan is None:
-            log.warning("replay: no recorded scan for decision %s", rec.get("seq"))
-            result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
+            self._not_made(rec, result, "no recorded scan")
             return
         self.now_s = float(rec.get("time_s", scan_s))
         self._process(name, scan, rec, result)
@@ -777,22 +785,16 @@ class Replayer:
         record msgpack cannot pack) is compared as there, with the recorded one decoded."""
         assert packed.head is not None
         name, scan_s, time_s = packed.head
-        dec = self._scanners.get(name)
-        if dec is None:
+        if name not in self._scanners:
             return
-        scan = _next_pending(dec.pending, scan_s)
+        scan = self._scan_for(name, scan_s, result)
         if scan is None:
-            scan = self._pending_scan(name, scan_s, result)
-        if scan is None:
-            rec = result.recorded[-1]
-            log.warning("replay: no recorded scan for decision %s", rec.get("seq"))
-            result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
+            self._not_made(result.recorded[-1], result, "no recorded scan")
             return
         self.now_s = time_s
         step = self.core.on_scan(name, scan)
         if step is None:  # the pipeline failed on it, as it may have live (a pipeline_error)
-            rec = result.recorded[-1]
-            result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
+            self._not_made(result.recorded[-1], result)
             return
         new = step.record
         result.decisions.append(new)
@@ -815,7 +817,7 @@ class Replayer:
         step = self.core.on_scan(name, scan)
         if step is None:  # the pipeline failed on it, as it may have live (a pipeline_error)
             if rec is not None:
-                result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
+                self._not_made(rec, result)
             return
         new = step.record
         result.decisions.append(new)
