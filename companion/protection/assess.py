@@ -123,12 +123,20 @@ def _convert(obstacles: Sequence[ObstacleEstimate], cfg: ProtectionConfig) -> tu
     return pv, radius
 
 
+# the obstacles' rows as read-only arrays (any array converts to that type): the kernel cannot
+# write into them (perception's snapshot's own), which numba checks when it compiles
+_ROWS_2D = 'Array(float64, 2, "A", readonly=True)'
+_ROWS_1D = 'Array(float64, 1, "A", readonly=True)'
+
+
 @kernel(
-    "Tuple((int64, int64, int64, int64, float64))(float64[:, :, :], float64[:], float64, "
-    "float64, float64, float64, float64, float64, float64, float64[:, :], int64[:, :])"
+    f"Tuple((int64, int64, int64, int64, float64))({_ROWS_2D}, {_ROWS_2D}, {_ROWS_1D}, "
+    "float64, float64, float64, float64, float64, float64, float64, float64[:, :, :], "
+    "float64[:, :], int64[:, :])"
 )
 def _assess_kernel(
-    pv: F64,
+    p: F64,
+    v: F64,
     radius: F64,
     robot_radius_m: float,
     margin_m: float,
@@ -137,19 +145,26 @@ def _assess_kernel(
     vz: float,
     horizon_s: float,
     vmax_m_s: float,
+    pv: F64,
     out: F64,
     index: I64,
 ) -> tuple[int, int, int, int, float]:
     """Each obstacle's threat assessment under the robot's velocity v = (vx, vy, vz).
 
-    Fills ``out`` (m, COLUMNS; booleans as 0.0/1.0) and the rows of ``index`` (3, m) with, in
+    Reads the obstacles' rows ``p`` (m, 3) relative positions, ``v`` (m, 3) velocities over
+    ground and ``radius`` (m,) (read-only here); writes them validated into ``pv`` (m, 2, 3)
+    [p, v] (the arrays the solver's later kernels read: the assessment's own) and fills
+    ``out`` (m, COLUMNS; booleans as 0.0/1.0) and the rows of ``index`` (3, m) with, in
     obstacle order, the threats, the obstacles in reach (a threat, or one whose sphere it could
     meet within the horizon at up to ``vmax_m_s``: |p| - R <= (|v_o| + vmax) H) and those with
     the robot inside their safety sphere (|p| <= R). Returns (threats, in reach, inside, least
     clearance, least closest approach): counts, the obstacle with the least d_cpa - R (the
     first of equals) and the least d_cpa over all obstacles (Python's ``min``: a NaN is never
     less); threats = -1 when an input is not finite or beyond MAX_POSITION_M /
-    MAX_SPEED_M_S, a radius < 0 or a safety radius <= 0.
+    MAX_SPEED_M_S, a radius < 0 or a safety radius <= 0; -2 (nothing written) when the arrays'
+    shapes do not fit (m rows of 3 in ``p`` and ``v``, m radii, ``pv`` (m, 2, 3), ``out``
+    (m, COLUMNS), ``index`` (3, m)). ``pv`` may be the memory ``p`` and ``v`` are views of
+    (then the copy writes what is there).
 
     Relative to the robot the obstacle moves on p + w t, w = v_o - v. Closest approach:
     t* = max(-p.w / |w|^2, 0), d* = |p + w t*| (no horizon); a threat comes inside the safety
@@ -157,14 +172,32 @@ def _assess_kernel(
     t >= 0 of |p + w t|^2 = R^2 (0 when already inside). A receding obstacle (p.w >= 0) is
     closest now.
     """
-    m = pv.shape[0]
+    m = p.shape[0]
+    if (
+        p.shape[1] != 3
+        or v.shape[0] != m
+        or v.shape[1] != 3
+        or radius.shape[0] != m
+        or pv.shape[0] != m
+        or pv.shape[1] != 2
+        or pv.shape[2] != 3
+        or out.shape[0] != m
+        or out.shape[1] != COLUMNS
+        or index.shape[0] != 3
+        or index.shape[1] != m
+    ):
+        return -2, 0, 0, 0, 0.0
     for i in range(m):
         for c in range(3):  # (not <= is also true for NaN)
-            if not abs(pv[i, 0, c]) <= MAX_POSITION_M or not abs(pv[i, 1, c]) <= MAX_SPEED_M_S:
+            if not abs(p[i, c]) <= MAX_POSITION_M or not abs(v[i, c]) <= MAX_SPEED_M_S:
                 return -1, 0, 0, 0, 0.0
         ri = radius[i]
         if not 0.0 <= ri <= MAX_POSITION_M or ri + robot_radius_m + margin_m <= 0.0:
             return -1, 0, 0, 0, 0.0
+    for i in range(m):  # validated: the solver's own copy
+        for c in range(3):
+            pv[i, 0, c] = p[i, c]
+            pv[i, 1, c] = v[i, c]
     n_hot = n_reach = n_inside = 0
     k_clear = 0
     d_min = math.inf
@@ -266,34 +299,40 @@ def assess(
     ``float()`` converts, which raises the error, obstacle by obstacle and field by field.
     """
     m = len(obstacles)
+    pv = np.empty((m, 2, 3))
     table = np.empty((m, COLUMNS))
     index = np.empty((3, m), dtype=np.int64)
     vx, vy, vz = v_robot
     # the speed the robot may fly: its own in the paper's mode (the speed is kept)
     vmax = math.sqrt(vx * vx + vy * vy + vz * vz) if cfg.mode == "paper" else cfg.speed_max_m_s
     r_robot, margin, horizon = cfg.robot_radius_m, cfg.margin_m, cfg.horizon_s
-    # stacked rows are the kernel's arrays already; estimates are packed by numpy
-    if isinstance(obstacles, ObstacleArrays):
-        pv, radius = obstacles.pv, obstacles.radius_m
-    else:
-        packed = _pack(obstacles)
-        pv, radius = (_EMPTY_PV, _EMPTY_R) if packed is None else packed
     got = (-1, 0, 0, 0, 0.0)
-    if pv.shape[0] == m == radius.shape[0]:  # (not the empty stand-in: numpy packed them)
-        got = _assess_kernel(pv, radius, r_robot, margin, vx, vy, vz, horizon, vmax, table, index)
+    if type(obstacles) is ObstacleArrays:
+        # the rows as they are: the kernel checks them and writes its own (m, 2, 3) copy
+        got = _assess_kernel(
+            obstacles.p_rel_ned_m, obstacles.v_obstacle_ned_m_s, obstacles.radius_m, r_robot,
+            margin, vx, vy, vz, horizon, vmax, pv, table, index,
+        )  # fmt: skip
+    else:  # estimates: packed by numpy, the kernel's copy then writes the packed values back
+        packed = _pack(obstacles)
+        if packed is not None:
+            pv, radius = packed
+            got = _assess_kernel(
+                pv[:, 0], pv[:, 1], radius, r_robot, margin, vx, vy, vz, horizon, vmax, pv,
+                table, index,
+            )  # fmt: skip
     if got[0] < 0:  # not numbers numpy packs, or invalid: one by one
         pv, radius = _convert(obstacles, cfg)
-        got = _assess_kernel(pv, radius, r_robot, margin, vx, vy, vz, horizon, vmax, table, index)
+        got = _assess_kernel(
+            pv[:, 0], pv[:, 1], radius, r_robot, margin, vx, vy, vz, horizon, vmax, pv, table,
+            index,
+        )  # fmt: skip
     n_hot, n_reach, n_inside, k, d_min = got
     if not n_hot:  # no threat: nothing to solve, so no lists of who is in reach
         return Assessment(pv, table, [], [], [], k, d_min)
     rows = index[1, :n_reach]
     hot, reach = index[0, :n_hot].tolist(), rows.tolist()
     return Assessment(pv, table, hot, reach, index[2, :n_inside].tolist(), k, d_min, rows)
-
-
-_EMPTY_PV = np.empty((0, 2, 3))
-_EMPTY_R = np.empty(0)
 
 
 @kernel("float64(float64[:, :, :], float64, float64, float64)")

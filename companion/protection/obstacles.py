@@ -40,19 +40,26 @@ class ObstacleArrays(Sequence[ObstacleEstimate]):
     """One scan's obstacles as stacked float64 rows (row i is obstacle i); build with
     :meth:`from_rows`.
 
-    ``pv`` (m, 2, 3): [p_rel_ned_m, v_obstacle_ned_m_s] per obstacle; ``radius_m`` (m,);
-    ``track_ids``. The assessment reads the arrays as they are (they are checked there, as
-    any obstacle is). As a sequence, item i is an :class:`ObstacleEstimate` of views of row i
-    (built on first use): equal, field by field, to the estimates the rows were made from.
-    The arrays are this object's own and must not be written to.
+    ``p_rel_ned_m`` and ``v_obstacle_ned_m_s`` (m, 3), ``radius_m`` (m,), ``track_ids``: the
+    rows as given (float64 arrays are not copied: a scan's are perception's snapshot's own,
+    never written to again), which the assessment reads as they are (checked there, as any
+    obstacle is; it writes its own copy for the solver, never into these). As a sequence,
+    item i is an :class:`ObstacleEstimate` of views of row i (built on first use): equal,
+    field by field, to the estimates the rows were made from. Nothing here or in the solver
+    writes to the arrays; the caller must not either while the obstacles are in use.
     """
 
-    __slots__ = ("_built", "_radii", "pv", "radius_m", "track_ids")
+    __slots__ = ("_built", "p_rel_ned_m", "radius_m", "track_ids", "v_obstacle_ned_m_s")
 
     def __init__(
-        self, pv: FloatArray, radius_m: FloatArray, track_ids: tuple[int | None, ...]
+        self,
+        p_rel_ned_m: FloatArray,
+        v_obstacle_ned_m_s: FloatArray,
+        radius_m: FloatArray,
+        track_ids: tuple[int | None, ...],
     ) -> None:
-        self.pv = pv
+        self.p_rel_ned_m = p_rel_ned_m
+        self.v_obstacle_ned_m_s = v_obstacle_ned_m_s
         self.radius_m = radius_m
         self.track_ids = track_ids
         self._built: tuple[ObstacleEstimate, ...] | None = None
@@ -68,33 +75,32 @@ class ObstacleArrays(Sequence[ObstacleEstimate]):
         """The obstacles of (m, 3) position and velocity rows, m radii (float64 or Python
         floats) and m track ids; None unless all are numeric of those shapes (then build
         :class:`ObstacleEstimate` objects instead: their conversion and errors are the
-        general ones)."""
-        p = np.asarray(p_rel_ned_m)
-        v = np.asarray(v_obstacle_ned_m_s)
-        radius = np.array(radius_m)
+        general ones). float64 arrays are kept as they are (views, any strides); other
+        numeric rows are converted to float64 (a copy)."""
         m = len(track_ids)
+        p = _rows(p_rel_ned_m)
+        v = _rows(v_obstacle_ned_m_s)
+        r = radius_m
         # float64 radii only, as the estimates' assessment takes them (a float32 radius would
         # add in float32 in the element-by-element validation)
-        if (
-            p.shape != (m, 3)
-            or v.shape != (m, 3)
-            or p.dtype.kind not in _NUMERIC
-            or v.dtype.kind not in _NUMERIC
-            or radius.dtype.char != "d"
-            or radius.shape != (m,)
-        ):
+        if type(r) is not np.ndarray or r.dtype is not _F64:
+            r = np.array(radius_m)
+            if r.dtype.char != "d":
+                return None
+        if p is None or v is None or p.shape != (m, 3) or v.shape != (m, 3) or r.shape != (m,):
             return None
-        pv = np.empty((m, 2, 3))
-        pv[:, 0] = p
-        pv[:, 1] = v
-        return cls(pv, radius, tuple(track_ids))
+        return cls(p, v, r, tuple(track_ids))
 
     def estimates(self) -> tuple[ObstacleEstimate, ...]:
         """The obstacles one by one (views of the rows; radii as Python floats)."""
         built = self._built
         if built is None:
             rows = zip(
-                self.pv[:, 0], self.pv[:, 1], self.radius_m.tolist(), self.track_ids, strict=True
+                self.p_rel_ned_m,
+                self.v_obstacle_ned_m_s,
+                self.radius_m.tolist(),
+                self.track_ids,
+                strict=True,
             )
             built = tuple(ObstacleEstimate(p, v, r, tid) for p, v, r, tid in rows)
             self._built = built
@@ -117,3 +123,20 @@ class ObstacleArrays(Sequence[ObstacleEstimate]):
 
     def __repr__(self) -> str:
         return f"ObstacleArrays({self.estimates()!r})"
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _rows(x: Any) -> FloatArray | None:
+    """``x`` as a float64 array: itself when it is one (no copy), converted when it is
+    numeric (as ``float()`` converts), None when it is not numbers."""
+    if type(x) is np.ndarray and x.dtype is _F64:
+        return x
+    try:
+        a = np.asarray(x)
+    except (TypeError, ValueError):  # ragged
+        return None
+    if a.dtype.kind not in _NUMERIC:
+        return None
+    return a.astype(np.float64)

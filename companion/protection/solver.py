@@ -427,21 +427,12 @@ def _warm_exact(
     check (off every cone in reach, altitude limits, the robot's speed) and stays within
     ``general.WARM_NEAR`` of the hint, None when none does; ``applies`` is False when the
     candidates do not apply at all (see :func:`warm.candidates`)."""
-    reach, pv = found.reach, found.pv
-    # the assessment's arrays as they are: the obstacles in reach by index, not copied out
-    got = warm.candidate_rows_of(
-        v_r, speed, pv[:, 0], pv[:, 1], found.table[:, assess.SAFETY_RADIUS], found.reach_rows,
-        vd_min, vd_max, v_hint,
-    )  # fmt: skip
-    if got is None:
-        return None, False
     near = general.WARM_NEAR * max(_norm(v_hint), 1.0)
-    # the best that fits (altitude limits, the robot's speed, near the hint) and clears
-    first = assess.first_fit_clear(found, reach, got, vd_min, vd_max, speed, v_hint, near)
-    if first < 0:
-        return None, True
-    x, y, z = got[first].tolist()
-    return (x, y, z), True
+    # the assessment's arrays as they are: the obstacles in reach by index, not copied out;
+    # the candidates made, checked and the best that fits and clears picked in one kernel call
+    return warm.warm_answer(
+        v_r, speed, found.pv, found.table, found.reach_rows, vd_min, vd_max, v_hint, near
+    )
 
 
 def _refine(

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.jit import kernel
+from companion.protection.assess import SAFETY_RADIUS, _first_fit_clear_kernel
 from companion.protection.cone import Vec, _cone_frame_kernel, _slope_curvature_kernel
 
 F64 = NDArray[np.float64]
@@ -236,6 +237,63 @@ def _near_cones_kernel(
     return n
 
 
+# the most candidates _candidates_kernel makes: MAX_CURVES curves' stationary points, their
+# crossings with each other and with two limits, and the two limit circles' points
+_MAX_CANDIDATES = MAX_CURVES + MAX_CURVES * (MAX_CURVES - 1) // 2 + 2 * MAX_CURVES + 2
+
+
+@kernel(
+    "int64(float64[:, :], float64[:, :], float64[:], int64[:], UniTuple(float64, 3), float64, "
+    "float64, float64, UniTuple(float64, 3), float64[:, :])"
+)
+def _candidate_rows_kernel(
+    p: F64, vo: F64, r: F64, idx: I64, v_robot: Vec, s: float, vd_min: float, vd_max: float,
+    v_hint: Vec, out: F64,
+) -> int:  # fmt: skip
+    """:func:`candidate_rows_of` in one call: the candidates near ``v_hint`` at speed ``s``
+    (|v_robot|) among the obstacles ``idx`` into rows of ``out`` (score, v (3); at least
+    ``_MAX_CANDIDATES`` rows of 4), best first; returns how many, -1 when the method does not
+    apply (a robot at rest, a hint not finite, :func:`_near_cones_kernel`'s cases), -2 when
+    ``out`` is too small.
+
+    The near cones (:func:`_near_cones_kernel`), at most MAX_CURVES of them (the nearest
+    surfaces, by their angle off the surface, ties in order), the near altitude limits (finite,
+    below the speed, the hint's vertical speed within NEAR_LIMIT of the speed of it), then
+    :func:`_candidates_kernel`.
+    """
+    if out.shape[0] < _MAX_CANDIDATES or out.shape[1] != 4:
+        return -2
+    hx, hy, hz = v_hint
+    if s <= _TINY or not (math.isfinite(hx) and math.isfinite(hy) and math.isfinite(hz)):
+        return -1
+    d = (v_robot[0] / s, v_robot[1] / s, v_robot[2] / s)
+    m = idx.shape[0]
+    rows = np.empty((m, _ROW))
+    off = np.empty(m)
+    k = _near_cones_kernel(p, vo, r, idx, d, s, v_hint, rows, off)
+    if k < 0:
+        return -1
+    if k > MAX_CURVES:
+        # many cones at the hint (one object seen as many tracks): the nearest surfaces; a
+        # missed one only fails the safety check and the sampled refinement takes over.
+        # A stable insertion sort of their order by the angle off the surface.
+        order = np.arange(k)
+        for i in range(1, k):
+            j = i
+            while j > 0 and off[order[j]] < off[order[j - 1]]:
+                order[j], order[j - 1] = order[j - 1], order[j]
+                j -= 1
+        rows = rows[order[:MAX_CURVES]]
+        k = MAX_CURVES
+    limits = np.empty(2)
+    nl = 0
+    for vd in (vd_min, vd_max):
+        if math.isfinite(vd) and abs(vd) < s and abs(hz - vd) <= NEAR_LIMIT * s:
+            limits[nl] = vd
+            nl += 1
+    return _candidates_kernel(rows[:k], limits[:nl], d, s, v_hint, out)
+
+
 def candidate_rows(
     v_robot: Vec,
     ps: F64 | Sequence[Vec],
@@ -262,9 +320,6 @@ def candidate_rows(
     )  # fmt: skip
 
 
-_NO_LIMITS = np.empty(0)
-
-
 def candidate_rows_of(
     v_robot: Vec,
     s: float,
@@ -278,33 +333,66 @@ def candidate_rows_of(
 ) -> F64 | None:
     """:func:`candidate_rows` over the obstacles ``idx`` (rows of ``p``, ``vo``, ``r``: (m, 3),
     (m, 3), (m,) float64, any strides; the solver passes its assessment's arrays as they are,
-    no copy of the obstacles in reach), ``s`` the robot's speed (|v_robot|)."""
-    if s <= _TINY or not all(math.isfinite(x) for x in v_hint):
-        return None
-    d = (v_robot[0] / s, v_robot[1] / s, v_robot[2] / s)
-    m = idx.shape[0]
-    rows = np.empty((m, _ROW))
-    off = np.empty(m)
+    no copy of the obstacles in reach), ``s`` the robot's speed (|v_robot|): see
+    :func:`_candidate_rows_kernel`."""
+    out = np.empty((_MAX_CANDIDATES, 4))
     hint = (float(v_hint[0]), float(v_hint[1]), float(v_hint[2]))
-    k = _near_cones_kernel(p, vo, r, idx, d, s, hint, rows, off)
-    if k < 0:
-        return None
-    rows = rows[:k]
-    if k > MAX_CURVES:
-        # many cones at the hint (one object seen as many tracks): the nearest surfaces; a
-        # missed one only fails the safety check and the sampled refinement takes over
-        offs = off[:k].tolist()
-        rows = rows[sorted(range(k), key=offs.__getitem__)[:MAX_CURVES]]
-        k = MAX_CURVES
-    limits = [
-        vd for vd in (vd_min, vd_max) if math.isfinite(vd) and abs(vd) < s
-        and abs(v_hint[2] - vd) <= NEAR_LIMIT * s
-    ]  # fmt: skip
-    nl = len(limits)
-    out = np.empty((k + k * (k - 1) // 2 + k * nl + nl, 4))
-    lim = np.array(limits, dtype=np.float64) if nl else _NO_LIMITS
-    n = _candidates_kernel(rows, lim, d, s, hint, out)
-    return out[:n, 1:]
+    vr = (float(v_robot[0]), float(v_robot[1]), float(v_robot[2]))
+    n = _candidate_rows_kernel(p, vo, r, idx, vr, float(s), vd_min, vd_max, hint, out)
+    return None if n < 0 else out[:n, 1:]
+
+
+@kernel(
+    "Tuple((int64, float64, float64, float64))(float64[:, :, :], float64[:, :], int64[:], "
+    "UniTuple(float64, 3), float64, float64, float64, UniTuple(float64, 3), float64)"
+)
+def _warm_answer_kernel(
+    pv: F64, table: F64, reach: I64, v_robot: Vec, s: float, vd_min: float, vd_max: float,
+    v_hint: Vec, near: float,
+) -> tuple[int, float, float, float]:  # fmt: skip
+    """The solver's exact warm answer in one call: the first (best) of the candidates near
+    ``v_hint`` (:func:`_candidate_rows_kernel` over the obstacles ``reach`` of an assessment's
+    ``pv`` (m, 2, 3) and ``table``) that fits the altitude limits, the speed ``s`` and ``near``
+    of the hint and keeps every obstacle in reach off its safety cone
+    (assess._first_fit_clear_kernel). Returns (1, v) for it, (0, 0, 0, 0) when none passes,
+    (-1, 0, 0, 0) when the candidates do not apply."""
+    out = np.empty((_MAX_CANDIDATES, 4))
+    n = _candidate_rows_kernel(
+        pv[:, 0], pv[:, 1], table[:, SAFETY_RADIUS], reach, v_robot, s, vd_min, vd_max, v_hint,
+        out,
+    )  # fmt: skip
+    if n < 0:
+        return -1, 0.0, 0.0, 0.0
+    blocked = np.empty(reach.shape[0], dtype=np.bool_)
+    hx, hy, hz = v_hint
+    first = _first_fit_clear_kernel(
+        pv, table, reach, out[:n, 1:], vd_min, vd_max, s, hx, hy, hz, near, blocked
+    )
+    if first < 0:
+        return 0, 0.0, 0.0, 0.0
+    return 1, out[first, 1], out[first, 2], out[first, 3]
+
+
+def warm_answer(
+    v_robot: Vec,
+    s: float,
+    pv: F64,
+    table: F64,
+    reach: I64,
+    vd_min: float,
+    vd_max: float,
+    v_hint: Vec,
+    near: float,
+) -> tuple[Vec | None, bool]:
+    """(answer, applies): the first of :func:`candidate_rows_of` over the obstacles ``reach``
+    of an assessment (``pv``, ``table``: :class:`companion.protection.assess.Assessment`'s)
+    that passes assess.first_fit_clear's check (altitude limits, speed ``s`` = |v_robot|,
+    within ``near`` of the hint, off every cone in reach), None when none does; ``applies``
+    is False when the candidates do not apply at all. One kernel call
+    (:func:`_warm_answer_kernel`)."""
+    hint = (float(v_hint[0]), float(v_hint[1]), float(v_hint[2]))
+    got, x, y, z = _warm_answer_kernel(pv, table, reach, v_robot, s, vd_min, vd_max, hint, near)
+    return ((x, y, z) if got > 0 else None), got >= 0
 
 
 def candidates(

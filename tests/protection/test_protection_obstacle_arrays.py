@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from companion.errors import LocalUsageError
+from companion.protection import assess
 from companion.protection.config import ProtectionConfig
 from companion.protection.obstacles import ObstacleArrays, ObstacleEstimate
 from companion.protection.scenarios import ten_obstacle_sequences
@@ -158,16 +159,65 @@ def test_rows_that_are_not_numeric_arrays_of_the_right_shape_are_not_stacked() -
     assert ObstacleArrays.from_rows(p, v, ["a", 2.0], [1, 2]) is None  # type: ignore[list-item]
     # numeric rows of other dtypes are converted as the estimates' packing converts them
     got = ObstacleArrays.from_rows(p.astype(np.float32), v.astype(np.int64), [1.0, 2.0], [3, 4])
-    assert got is not None and got.pv.dtype == np.float64
-    np.testing.assert_array_equal(got.pv[:, 1], v)
+    assert got is not None and got.p_rel_ned_m.dtype == got.v_obstacle_ned_m_s.dtype == np.float64
+    np.testing.assert_array_equal(got.v_obstacle_ned_m_s, v)
     one = ObstacleArrays.from_rows(p[:1], v[:1], [0.5], [None])
     assert one is not None and len(one) == 1 and one[0].track_id is None
     assert one[0:1] == (one[0],)
 
 
-def test_the_rows_are_copied() -> None:
+def test_float64_rows_are_kept_as_they_are_and_never_written() -> None:
+    """Perception's snapshot arrays are used uncopied (views, any strides) and must never be
+    written to: read-only rows decide exactly as estimates made from copies of them, the
+    rows are unchanged, and the assessment's arrays are its own (not the rows' memory)."""
+    seqs = ten_obstacle_sequences(
+        2, 30, 78, CFG, radius_offset_m=-1.5, filler_range_m=(6.0, 30.0),
+        filler_radius_m=(0.2, 1.0),
+    )  # fmt: skip
+    threats = 0
+    for seq in seqs:
+        hint_a: Hint | None = None
+        hint_b: Hint | None = None
+        for v_r, obs in seq:
+            m = len(obs)
+            # as perception stacks them: column slices of wider rows, the radius a column too
+            rel, state, history = np.zeros((m, 6)), np.zeros((m, 6)), np.zeros((m, 4))
+            rel[:, 0:3] = [ob.p_rel_ned_m for ob in obs]
+            state[:, 3:6] = [ob.v_obstacle_ned_m_s for ob in obs]
+            history[:, 0] = [ob.radius_m for ob in obs]
+            for a in (rel, state, history):
+                a.setflags(write=False)
+            before = [a.copy() for a in (rel, state, history)]
+            p, v, r = rel[:, 0:3], state[:, 3:6], history[:, 0]
+            rows = ObstacleArrays.from_rows(p, v, r, list(range(m)))
+            assert rows is not None
+            assert rows.p_rel_ned_m is p and rows.v_obstacle_ned_m_s is v and rows.radius_m is r
+            copies = [ObstacleEstimate(p[i].copy(), v[i].copy(), float(r[i]), i) for i in range(m)]
+            got = decide(v_r, rows, 20.0, CFG, hint=hint_a, defer_global=True)
+            want = decide(v_r, copies, 20.0, CFG, hint=hint_b, defer_global=True)
+            assert _same(_fields(got), _fields(want))
+            assert threatened(-v_r, rows, CFG) == threatened(-v_r, copies, CFG)
+            for x, y in zip((rel, state, history), before, strict=True):
+                np.testing.assert_array_equal(x, y)
+            found = assess.assess(rows, tuple(v_r.tolist()), CFG)
+            assert not np.shares_memory(found.pv, rel) and not np.shares_memory(found.pv, state)
+            np.testing.assert_array_equal(found.pv[:, 0], p)
+            np.testing.assert_array_equal(found.pv[:, 1], v)
+            threats += got.threat
+            hint_a, hint_b = got.hint, want.hint
+    assert threats > 5, threats
+
+
+def test_the_rows_are_views_of_what_was_given() -> None:
+    """float64 rows are not copied (a later change to them shows; the caller keeps them
+    unchanged: perception's snapshot never writes them again); others are converted once."""
     p, v = np.zeros((1, 3)), np.ones((1, 3))
     got = ObstacleArrays.from_rows(p, v, [1.0], [1])
     assert got is not None
     p[0, 0] = 9.0
-    assert got.pv[0, 0, 0] == 0.0 and got[0].p_rel_ned_m[0] == 0.0
+    assert got.p_rel_ned_m[0, 0] == 9.0 and got[0].p_rel_ned_m[0] == 9.0
+    q = np.zeros((1, 3), dtype=np.float32)
+    conv = ObstacleArrays.from_rows(q, v, [1.0], [1])
+    assert conv is not None
+    q[0, 0] = 9.0
+    assert conv.p_rel_ned_m[0, 0] == 0.0
