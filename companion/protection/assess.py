@@ -154,8 +154,9 @@ def _assess_kernel(
     Reads the obstacles' rows ``p`` (m, 3) relative positions, ``v`` (m, 3) velocities over
     ground and ``radius`` (m,) (read-only here); writes them validated into ``pv`` (m, 2, 3)
     [p, v] (the arrays the solver's later kernels read: the assessment's own) and fills
-    ``out`` (m, COLUMNS; booleans as 0.0/1.0) and the rows of ``index`` (3, m) with, in
-    obstacle order, the threats, the obstacles in reach (a threat, or one whose sphere it could
+    ``out`` (m, COLUMNS; booleans as 0.0/1.0) and the rows of ``index`` (3, m) with the
+    threats, most urgent first (the earliest contact, then the least d_cpa; ties in obstacle
+    order), and, in obstacle order, the obstacles in reach (a threat, or one whose sphere it could
     meet within the horizon at up to ``vmax_m_s``: |p| - R <= (|v_o| + vmax) H) and those with
     the robot inside their safety sphere (|p| <= R). Returns (threats, in reach, inside, least
     clearance, least closest approach): counts, the obstacle with the least d_cpa - R (the
@@ -264,6 +265,20 @@ def _assess_kernel(
             k_clear = i
         if i == 0 or d < d_min:
             d_min = d
+    # the threats most urgent first: earliest contact, then least d_cpa, ties in obstacle
+    # order (a stable insertion sort with the comparison of Python's key tuples; every value
+    # is finite here, the inputs being finite and bounded, so the order is total and any
+    # stable sort gives this one)
+    for a in range(1, n_hot):
+        j = a
+        while j > 0:
+            x, y = index[0, j], index[0, j - 1]
+            tx, ty = out[x, T_CONTACT], out[y, T_CONTACT]
+            if tx < ty or (tx == ty and out[x, D_CPA] < out[y, D_CPA]):
+                index[0, j], index[0, j - 1] = y, x
+                j -= 1
+            else:
+                break
     return n_hot, n_reach, n_inside, k_clear, d_min
 
 
@@ -271,11 +286,13 @@ class Assessment(NamedTuple):
     """:func:`assess`'s answer.
 
     ``pv`` (m, 2, 3): the obstacles' (p_rel, v_obstacle) rows, validated; ``table`` (m,
-    COLUMNS): the assessment per obstacle; ``hot``: the threats (obstacle order); ``reach``
-    and ``inside`` (empty without a threat): the obstacles that could matter within the
-    horizon whatever the robot does, and those whose safety sphere the robot is in;
+    COLUMNS): the assessment per obstacle; ``hot``: the threats, most urgent first (the
+    earliest contact, then the least d_cpa; ties in obstacle order); ``reach`` and ``inside``
+    (empty without a threat): the obstacles that could matter within the horizon whatever
+    the robot does, and those whose safety sphere the robot is in;
     ``least_clearance``: the obstacle with the least d_cpa - R; ``d_min_m``: the least d_cpa;
-    ``reach_rows``: ``reach`` as an int64 array (not to be written to).
+    ``reach_rows`` and ``hot_rows``: ``reach`` and ``hot`` as int64 arrays (not to be written
+    to).
     """
 
     pv: F64
@@ -286,6 +303,7 @@ class Assessment(NamedTuple):
     least_clearance: int
     d_min_m: float
     reach_rows: I64 = np.empty(0, dtype=np.int64)  # ``reach`` as an array (for the kernels)
+    hot_rows: I64 = np.empty(0, dtype=np.int64)  # ``hot`` as an array (for the kernels)
 
 
 def assess(
@@ -330,9 +348,11 @@ def assess(
     n_hot, n_reach, n_inside, k, d_min = got
     if not n_hot:  # no threat: nothing to solve, so no lists of who is in reach
         return Assessment(pv, table, [], [], [], k, d_min)
-    rows = index[1, :n_reach]
-    hot, reach = index[0, :n_hot].tolist(), rows.tolist()
-    return Assessment(pv, table, hot, reach, index[2, :n_inside].tolist(), k, d_min, rows)
+    rows, hot_rows = index[1, :n_reach], index[0, :n_hot]
+    return Assessment(
+        pv, table, hot_rows.tolist(), rows.tolist(), index[2, :n_inside].tolist(), k, d_min,
+        rows, hot_rows,
+    )  # fmt: skip
 
 
 @kernel("float64(float64[:, :, :], float64, float64, float64)")
@@ -493,11 +513,11 @@ def first_fit_clear(
 
 @kernel(
     "Tuple((int64, float64, float64, float64))(float64[:, :, :], float64[:, :], int64[:], "
-    "int64[:], float64, float64, float64, float64, float64, float64, boolean[:])"
+    "int64[:], float64, float64, float64, float64, float64, float64)"
 )
 def _first_tangent_kernel(
     pv: F64, table: F64, hot: I64, reach: I64, vx: float, vy: float, vz: float, speed: float,
-    vd_min: float, vd_max: float, blocked: B8,
+    vd_min: float, vd_max: float,
 ) -> tuple[int, float, float, float]:  # fmt: skip
     """The first threat of ``hot`` whose own least-rotation tangent at ``speed``
     (cone.min_rotation_fast) keeps the vertical speed within [vd_min, vd_max] (up to 1e-9 m/s)
@@ -505,6 +525,7 @@ def _first_tangent_kernel(
     test, with its shortcut): (its position in ``hot``, the velocity NED m/s); -1 when none.
     Each threat's tangent is made only when the ones before it failed."""
     vs = np.empty((1, 3))
+    blocked = np.empty(reach.shape[0], dtype=np.bool_)
     for n in range(hot.shape[0]):
         k = hot[n]
         p = (pv[k, 0, 0], pv[k, 0, 1], pv[k, 0, 2])
@@ -525,11 +546,10 @@ def first_tangent(
     """(k, v): the first threat k of ``hot`` whose own least rotation keeps the altitude
     limits and clears every other cone in reach (it touches its own), None when none does
     (see :func:`_first_tangent_kernel`)."""
-    reach = found.reach
+    rows = found.hot_rows if hot is found.hot else np.array(hot, dtype=np.int64)
     n, x, y, z = _first_tangent_kernel(
-        found.pv, found.table, np.array(hot, dtype=np.int64), found.reach_rows,
-        v_robot[0], v_robot[1], v_robot[2], speed, vd_min, vd_max,
-        np.empty(len(reach), dtype=np.bool_),
+        found.pv, found.table, rows, found.reach_rows, v_robot[0], v_robot[1], v_robot[2],
+        speed, vd_min, vd_max,
     )  # fmt: skip
     return None if n < 0 else (hot[n], (x, y, z))
 

@@ -417,25 +417,16 @@ def _refine_kernel(
     return found
 
 
-@kernel(
-    "float64(float64, float64, float64, float64[:, :], float64[:, :], float64[:], float64, float64)"
-)
-def _escape_score_kernel(
-    x: float, y: float, z: float, p: F64, vo: F64, r: F64, vd_min: float, vd_max: float
-) -> float:
-    """:func:`_escape_kernel`'s score of flying (x, y, z): clearance less 1e6 x the vertical
-    limits' violation (m/s)."""
-    clear = math.inf
-    for i in range(p.shape[0]):
-        wx, wy, wz = vo[i, 0] - x, vo[i, 1] - y, vo[i, 2] - z
-        w2 = wx * wx + wy * wy + wz * wz
-        t = 0.0
-        if w2 > _TINY:
-            t = max(-(wx * p[i, 0] + wy * p[i, 1] + wz * p[i, 2]) / w2, 0.0)
-        dx, dy, dz = p[i, 0] + wx * t, p[i, 1] + wy * t, p[i, 2] + wz * t
-        clear = min(clear, math.sqrt(dx * dx + dy * dy + dz * dz) - r[i])
-    viol = max(vd_min - z, 0.0) + max(z - vd_max, 0.0)
-    return clear - 1e6 * viol
+# The escape's scores: a candidate's score is only compared with the best so far (the first of
+# each list is taken whatever its score), so its smallest clearance stops being computed once
+# it cannot exceed that (the minimum only falls with each obstacle, and rounding is monotonic:
+# the comparison comes out as in full). That holds when every value on the way is finite (no
+# NaN to make a later minimum jump back up), which these bounds guarantee: with |p|, |R| <=
+# 1e7 m and |v_o|, |v| <= 1e4 m/s per component, the closest approach's time is at most
+# ~6e23 s (|w|^2 > _TINY) and every product below 1e60. Beyond them (the solver's inputs never
+# are: assess's limits are 1e6 m and 1e3 m/s) every score is computed in full.
+_PRUNE_POSITION_M = 1e7
+_PRUNE_SPEED_M_S = 1e4
 
 
 @kernel(
@@ -460,32 +451,75 @@ def _escape_kernel(
 
     Score: the smallest clearance over the obstacles (closest approach over all future time
     minus the safety radius, :func:`general.clearance`) less 1e6 per m/s outside the vertical
-    limits. ``cands`` must hold at least one row.
+    limits. ``cands`` must hold at least one row. The first candidate, and each round's first
+    trial, is taken whatever its score; a later one when its score is higher than the best so
+    far (of the candidates; of the round's trials, and the round's best when higher than the
+    candidates' best). One loop over the candidates then the rounds' trials, the score
+    written once in it (a kernel called per candidate cost more than the scoring).
     """
+    lim = _PRUNE_SPEED_M_S
+    bounded = True  # every obstacle value finite and within the pruning bounds (see above)
+    for i in range(p.shape[0]):
+        bounded = bounded and abs(r[i]) <= _PRUNE_POSITION_M
+        for c in range(3):
+            bounded = bounded and abs(p[i, c]) <= _PRUNE_POSITION_M and abs(vo[i, c]) <= lim
+    n_cands, per_round = cands.shape[0], normals.shape[1]
     best_s = -math.inf
     bx = by = bz = 0.0
-    for k in range(cands.shape[0]):
-        s = _escape_score_kernel(cands[k, 0], cands[k, 1], cands[k, 2], p, vo, r, vd_min, vd_max)
-        if k == 0 or s > best_s:
-            best_s, bx, by, bz = s, cands[k, 0], cands[k, 1], cands[k, 2]
+    tb_s = -math.inf  # the round's best trial
+    tx = ty = tz = 0.0
     spread = 0.05
-    for d in range(normals.shape[0]):
-        scale = max(math.sqrt(bx * bx + by * by + bz * bz), 1.0)
-        tb_s = -math.inf
-        tx = ty = tz = 0.0
-        for j in range(normals.shape[1]):
+    scale = 1.0
+    d = j = 0
+    for step in range(n_cands + normals.shape[0] * per_round):
+        if step < n_cands:
+            x, y, z = cands[step, 0], cands[step, 1], cands[step, 2]
+            first = step == 0
+            beat = best_s
+        else:
+            d, j = (step - n_cands) // per_round, (step - n_cands) % per_round
+            if j == 0:
+                scale = max(math.sqrt(bx * bx + by * by + bz * bz), 1.0)
+                tb_s = -math.inf
+                tx = ty = tz = 0.0
             x = bx + normals[d, j, 0] * spread * scale
             y = by + normals[d, j, 1] * spread * scale
             z = bz + normals[d, j, 2] * spread * scale
             n = math.sqrt(x * x + y * y + z * z)
             f = min(max(n, speed_lo), speed_hi) / (n if n > _TINY else 1.0)
             x, y, z = x * f, y * f, z * f
-            s = _escape_score_kernel(x, y, z, p, vo, r, vd_min, vd_max)
-            if j == 0 or s > tb_s:
-                tb_s, tx, ty, tz = s, x, y, z
-        if tb_s > best_s:
-            best_s, bx, by, bz = tb_s, tx, ty, tz
-        spread *= 0.5
+            first = j == 0
+            beat = tb_s
+        # the score; once it cannot exceed ``beat`` (not for a first: taken whatever it is),
+        # the rest of the obstacles cannot change the comparison
+        viol = max(vd_min - z, 0.0) + max(z - vd_max, 0.0)
+        penalty = 1e6 * viol
+        prune = (
+            bounded and not first and beat > -math.inf and math.isfinite(penalty)
+            and abs(x) <= lim and abs(y) <= lim and abs(z) <= lim
+        )  # fmt: skip
+        clear = math.inf
+        for i in range(p.shape[0]):
+            wx, wy, wz = vo[i, 0] - x, vo[i, 1] - y, vo[i, 2] - z
+            w2 = wx * wx + wy * wy + wz * wz
+            t = 0.0
+            if w2 > _TINY:
+                t = max(-(wx * p[i, 0] + wy * p[i, 1] + wz * p[i, 2]) / w2, 0.0)
+            dx, dy, dz = p[i, 0] + wx * t, p[i, 1] + wy * t, p[i, 2] + wz * t
+            clear = min(clear, math.sqrt(dx * dx + dy * dy + dz * dz) - r[i])
+            if prune and clear - penalty <= beat:
+                break
+        s = clear - penalty
+        if step < n_cands:
+            if first or s > best_s:
+                best_s, bx, by, bz = s, x, y, z
+            continue
+        if first or s > tb_s:
+            tb_s, tx, ty, tz = s, x, y, z
+        if j == per_round - 1:  # the round's end
+            if tb_s > best_s:
+                best_s, bx, by, bz = tb_s, tx, ty, tz
+            spread *= 0.5
     out[0], out[1], out[2] = bx, by, bz
 
 

@@ -221,14 +221,8 @@ def decide_fields(
             False, True, v_r, _ZERO, 0.0, 0.0, 0.0, 0.0, 0.0, None, (), "no obstacles", cfg.mode,
             0.0, ids, "", None, False,
         )  # fmt: skip
-    hot, table = found.hot, found.table
-    if hot:
-        if len(hot) > 1:
-            hot.sort(key=lambda i: (table[i, assess.T_CONTACT], table[i, assess.D_CPA]))
-        k = hot[0]
-    else:
-        k = found.least_clearance
-    tk = table[k].tolist()
+    hot = found.hot  # (most urgent first)
+    tk = found.table[hot[0] if hot else found.least_clearance].tolist()
     t_contact = tk[assess.T_CONTACT] if tk[assess.HAS_CONTACT] else None
     if not hot:
         return DecisionFields(
@@ -346,9 +340,6 @@ def _solve(
         if first is not None:
             kk, v = first
             return v, True, f"turned onto the tangent of obstacle {kk}'s safety cone", ""
-    names = ", ".join(str(i) for i in hot)
-    turned = "turned" if cfg.mode == "paper" else "changed velocity"
-    passed = f"{turned} to pass obstacle(s) {names} on or outside their safety cones"
     if hint is not None and hint.feasible and not inside and paper_mode:
         # paper mode only: in speed mode the search's threats-first shortcut is cheaper than a
         # refinement against every obstacle in reach on three speed spheres (measured)
@@ -359,13 +350,13 @@ def _solve(
             # (measured: 1 in 5) and costs as much as the search that follows
             warm = _refine(v_r, speed, found, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
         if warm is not None:
-            return warm, True, passed, "warm"
+            return warm, True, _passed(hot, cfg), "warm"
     # the obstacles in reach as one problem: the lazy search's subsets and the escape share it
     pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg)
     best = _search_lazily(pr, found, hot)
     if best is not None:
         v = (float(best[0]), float(best[1]), float(best[2]))
-        return v, True, passed, "global"
+        return v, True, _passed(hot, cfg), "global"
     start = (
         None if hint is None or hint.feasible or not paper_mode else np.array(hint.v_new_ned_m_s)
     )
@@ -381,6 +372,13 @@ def _solve(
         why = "no velocity at the allowed speeds clears every safety sphere and altitude limit"
     how = "global" if start is None else "warm"
     return v, False, f"no safe velocity ({why}): best escape, largest smallest clearance", how
+
+
+def _passed(hot: list[int], cfg: ProtectionConfig) -> str:
+    """The reason of a searched (or refined) safe answer."""
+    turned = "turned" if cfg.mode == "paper" else "changed velocity"
+    names = ", ".join(map(str, hot))
+    return f"{turned} to pass obstacle(s) {names} on or outside their safety cones"
 
 
 def _search_lazily(

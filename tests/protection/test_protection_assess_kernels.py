@@ -72,8 +72,12 @@ def test_assess_matches_numpy(mode: str) -> None:
         clear_of_edge = np.abs(dh - r) > 1e-9
         threat = dh < r
         assert np.array_equal((tab[:, assess.THREAT] == 1.0)[clear_of_edge], threat[clear_of_edge])
-        hot = [i for i in range(m) if tab[i, assess.THREAT] == 1.0]
-        assert got.hot == hot
+        # the threats most urgent first: Python's stable sort on (t_contact, d_cpa)
+        hot = sorted(
+            [i for i in range(m) if tab[i, assess.THREAT] == 1.0],
+            key=lambda i: (tab[i, assess.T_CONTACT], tab[i, assess.D_CPA]),
+        )
+        assert got.hot == hot and got.hot_rows.tolist() == hot
         vmax = float(np.linalg.norm(v_r)) if mode == "paper" else cfg.speed_max_m_s
         if hot:
             seen_hot += 1
@@ -89,6 +93,34 @@ def test_assess_matches_numpy(mode: str) -> None:
         assert got.least_clearance == int(np.argmin(tab[:, assess.D_CPA] - r))
         assert got.d_min_m == float(tab[:, assess.D_CPA].min())
     assert seen_hot >= 50 and seen_inside >= 5, (seen_hot, seen_inside)
+
+
+def test_threats_most_urgent_first_ties_in_obstacle_order() -> None:
+    """Equal contact times (0: inside) ordered by d_cpa; equal both in obstacle order."""
+    rng = np.random.default_rng(67)
+    v_r = (4.0, 0.0, 0.0)
+    seen = 0
+    for _ in range(200):
+        m = int(rng.integers(2, 12))
+        # a few distinct obstacles, repeated (equal keys), some inside (contact time 0)
+        kinds = [
+            ObstacleEstimate(
+                np.array([rng.uniform(0.5, 30.0), rng.uniform(-3.0, 3.0), 0.0]),
+                np.array([rng.uniform(-3.0, 1.0), rng.uniform(-1.0, 1.0), 0.0]),
+                float(rng.uniform(0.2, 2.0)),
+            )
+            for _ in range(3)
+        ]
+        obs = [kinds[int(rng.integers(0, 3))] for _ in range(m)]
+        got = assess.assess(obs, v_r, CFG)
+        tab = got.table
+        want = sorted(
+            [i for i in range(m) if tab[i, assess.THREAT] == 1.0],
+            key=lambda i: (tab[i, assess.T_CONTACT], tab[i, assess.D_CPA]),
+        )
+        assert got.hot == want
+        seen += len(want) > 1 and len(set(tab[want, assess.T_CONTACT].tolist())) < len(want)
+    assert seen > 20, seen
 
 
 def _one(p: Any = (10.0, 0.0, 0.0), vo: Any = (0.0, 0.0, 0.0), r: Any = 0.5) -> ObstacleEstimate:

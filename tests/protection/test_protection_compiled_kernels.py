@@ -96,23 +96,26 @@ def test_pack_flags_a_robot_inside_a_safety_sphere() -> None:
 
 @pytest.mark.parametrize("m", [0, 1, 4])
 def test_escape_score_is_clearance_less_the_limit_violation(m: int) -> None:
-    rng = np.random.default_rng(200 + m)
-    for _ in range(20):
+    # the escape kernel without jitter rounds picks the candidate of the largest score
+    no_rounds = np.zeros((0, 64, 3))
+    for trial in range(20):
+        rng = np.random.default_rng(200 + 100 * m + trial)
         pr = _problem(rng, m, "angle")
         v = rng.normal(size=(100, 3)) * 6.0
         if m:
             v[0] = pr.v_obstacle_m_s[0]  # w = 0: the closest approach is now
         viol = np.maximum(pr.vd_min_m_s - v[:, 2], 0.0) + np.maximum(v[:, 2] - pr.vd_max_m_s, 0.0)
         want = general.clearance(pr, v) - 1e6 * viol
-        p, vo, r = pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m
-        lo, hi = pr.vd_min_m_s, pr.vd_max_m_s
-        got = np.array(
-            [compiled._escape_score_kernel(x, y, z, p, vo, r, lo, hi) for x, y, z in v.tolist()]
-        )
-        if m == 0:
-            assert np.isinf(want).all() and np.isinf(got).all()
+        out = np.empty(3)
+        compiled._escape_kernel(
+            v, pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, pr.vd_min_m_s, pr.vd_max_m_s,
+            no_rounds, 1.0, 1.0, out,
+        )  # fmt: skip
+        k = int(np.flatnonzero((v == out).all(axis=1))[0])
+        if m == 0:  # every score is inf: the first is kept
+            assert np.isinf(want).all() and k == 0
         else:
-            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+            assert want[k] >= want.max() - 1e-9 * max(1.0, abs(float(want.max())))
 
 
 def test_curve_point_is_eq_1_to_3_in_numpy() -> None:
@@ -268,7 +271,6 @@ def test_the_kernels_are_registered() -> None:
             "_zoom_row_kernel",
             "_search_kernel",
             "_refine_kernel",
-            "_escape_score_kernel",
             "_escape_kernel",
             "_escape_sines_kernel",
             "_escape_search_kernel",
