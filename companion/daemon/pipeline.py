@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from companion.daemon.policy import CommandPolicy, PolicyAction, Verdict
 from companion.jit import kernel
 from companion.perception import Perception, PerceptionSnapshot, StackedTracks, TrackEstimate
+from companion.perception.slots import positional_constructor
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, beam_directions_scanner
 
@@ -345,6 +346,11 @@ class StepResult:
     verdict: Verdict
 
 
+# StepResult(...) by position through its slots' setters: one a scan, and a frozen
+# dataclass's __init__ costs twice as much (ImportError if its fields change)
+_new_step_result = positional_constructor(StepResult)
+
+
 @dataclass(slots=True)
 class Decision:
     """One scan decided, its record not built yet (:meth:`ScanPipeline.record` builds it).
@@ -509,7 +515,7 @@ class ScanPipeline:
 
     def result(self, d: Decision) -> StepResult:
         """The decision with its record (see :meth:`record`)."""
-        return StepResult(self.record(d), d.actions, d.snapshot, d.verdict)
+        return _new_step_result(self.record(d), d.actions, d.snapshot, d.verdict)
 
     @staticmethod
     def record(d: Decision) -> dict[str, Any]:

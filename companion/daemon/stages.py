@@ -93,7 +93,9 @@ class Solver:
             return kept[1]
         tracks = snapshot.tracks
         obstacles: Sequence[ObstacleEstimate] | None = None
-        if isinstance(tracks, StackedTracks):  # perception's: its rows, no object per track
+        if isinstance(tracks, StackedTracks):
+            # perception's: its rows as they are (views, not copied: the snapshot's own arrays,
+            # never written again; the solver only reads them), no object per track
             obstacles = ObstacleArrays.from_rows(
                 tracks.p_rel_ned_m, tracks.v_obstacle_ned_m_s, tracks.radius_m, tracks.track_ids
             )
