@@ -511,3 +511,26 @@ def _plane(
         return v_r, False, f"eq. (1) has no real non-negative root for obstacle {k}: no turn"
     vw = paper.v_want_eq3(voa, u, vd)
     return (float(vw[0]), float(vw[1]), float(vw[2])), True, f"plane tangent for obstacle {k}"
+
+
+def _warm_up() -> None:
+    """Run decide()'s own kernels once, at import (as general._warm_up runs the general
+    solver's): numba's first call of a kernel links its cached machine code (0.2-16 ms), paid
+    here, before the daemon says READY, rather than on the first threat's scan."""
+    cfg = ProtectionConfig()
+    v = (5.0, 0.0, 0.0)
+    rows = ObstacleArrays.from_rows(
+        np.array([[10.0, 0.5, 0.0], [12.0, -3.0, 0.0]]),
+        np.array([[-1.0, 0.0, 0.0], [0.0, 6.0, 0.0]]),
+        np.array([1.0, 0.5]),
+        (1, 2),
+    )
+    assert rows is not None
+    found = assess.assess(rows, v, cfg)  # (obstacle 0 is a threat, head-on)
+    assess.first_tangent(found, found.hot, v, 5.0, -1.0, 1.0)
+    warm.warm_answer(v, 5.0, found.pv, found.table, found.reach_rows, -1.0, 1.0, v, 0.5)
+    assess.closest_m(found.pv, v)
+    decide_fields(v, rows, 20.0, cfg)
+
+
+_warm_up()
