@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from itertools import islice
 from typing import Any, Protocol
 
 import numpy as np
@@ -240,7 +241,8 @@ def _rounded_record(
 
 def _track_dicts(ids: list[int], values: list[float | None], start: int) -> list[dict[str, Any]]:
     """The tracks' records from their rounded rows (``values[start:]``, 7 per track)."""
-    it = iter(values[start:])  # seven at a time: the same iterator, zipped seven times
+    # seven at a time: the same iterator, zipped seven times (islice: no copy of the rows)
+    it = islice(values, start, None)
     return [
         {"id": i, "p_rel_ned_m": [x, y, z], "v_obstacle_ned_m_s": [a, b, c], "radius_m": rad}
         for i, x, y, z, a, b, c, rad in zip(ids, it, it, it, it, it, it, it, strict=True)
