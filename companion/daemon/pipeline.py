@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from companion.daemon.policy import CommandPolicy, PolicyAction, Verdict
 from companion.jit import kernel
 from companion.perception import Perception, PerceptionSnapshot, StackedTracks, TrackEstimate
-from companion.perception.slots import positional_constructor
+from companion.perception.slots import slot_setters
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, beam_directions_scanner
 
@@ -348,9 +348,23 @@ class StepResult:
     verdict: Verdict
 
 
-# StepResult(...) by position through its slots' setters: one a scan, and a frozen
-# dataclass's __init__ costs twice as much (ImportError if its fields change)
-_new_step_result = positional_constructor(StepResult)
+# StepResult(...) through its slots' setters, one by one: one a scan, and a frozen dataclass's
+# __init__ costs twice as much (ImportError if its fields are not these)
+_STEP_RESULT_SETTERS = slot_setters(StepResult, ("record", "actions", "snapshot", "verdict"))
+
+
+def _new_step_result(
+    record: dict[str, Any], actions: list[PolicyAction], snapshot: PerceptionSnapshot,
+    verdict: Verdict,
+) -> StepResult:  # fmt: skip
+    """``StepResult(record, actions, snapshot, verdict)``."""
+    s0, s1, s2, s3 = _STEP_RESULT_SETTERS
+    r: StepResult = object.__new__(StepResult)
+    s0(r, record)
+    s1(r, actions)
+    s2(r, snapshot)
+    s3(r, verdict)
+    return r
 
 
 @dataclass(slots=True)
