@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from itertools import islice
 from typing import Any, Protocol
 
 import numpy as np
@@ -24,6 +25,7 @@ from numpy.typing import NDArray
 from companion.daemon.policy import CommandPolicy, PolicyAction, Verdict
 from companion.jit import kernel
 from companion.perception import Perception, PerceptionSnapshot, StackedTracks, TrackEstimate
+from companion.perception.slots import slot_setters
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, beam_directions_scanner
 
@@ -239,7 +241,8 @@ def _rounded_record(
 
 def _track_dicts(ids: list[int], values: list[float | None], start: int) -> list[dict[str, Any]]:
     """The tracks' records from their rounded rows (``values[start:]``, 7 per track)."""
-    it = iter(values[start:])  # seven at a time: the same iterator, zipped seven times
+    # seven at a time: the same iterator, zipped seven times (islice: no copy of the rows)
+    it = islice(values, start, None)
     return [
         {"id": i, "p_rel_ned_m": [x, y, z], "v_obstacle_ned_m_s": [a, b, c], "radius_m": rad}
         for i, x, y, z, a, b, c, rad in zip(ids, it, it, it, it, it, it, it, strict=True)
@@ -343,6 +346,25 @@ class StepResult:
     actions: list[PolicyAction]
     snapshot: PerceptionSnapshot
     verdict: Verdict
+
+
+# StepResult(...) through its slots' setters, one by one: one a scan, and a frozen dataclass's
+# __init__ costs twice as much (ImportError if its fields are not these)
+_STEP_RESULT_SETTERS = slot_setters(StepResult, ("record", "actions", "snapshot", "verdict"))
+
+
+def _new_step_result(
+    record: dict[str, Any], actions: list[PolicyAction], snapshot: PerceptionSnapshot,
+    verdict: Verdict,
+) -> StepResult:  # fmt: skip
+    """``StepResult(record, actions, snapshot, verdict)``."""
+    s0, s1, s2, s3 = _STEP_RESULT_SETTERS
+    r: StepResult = object.__new__(StepResult)
+    s0(r, record)
+    s1(r, actions)
+    s2(r, snapshot)
+    s3(r, verdict)
+    return r
 
 
 @dataclass(slots=True)
@@ -509,7 +531,7 @@ class ScanPipeline:
 
     def result(self, d: Decision) -> StepResult:
         """The decision with its record (see :meth:`record`)."""
-        return StepResult(self.record(d), d.actions, d.snapshot, d.verdict)
+        return _new_step_result(self.record(d), d.actions, d.snapshot, d.verdict)
 
     @staticmethod
     def record(d: Decision) -> dict[str, Any]:

@@ -221,14 +221,8 @@ def decide_fields(
             False, True, v_r, _ZERO, 0.0, 0.0, 0.0, 0.0, 0.0, None, (), "no obstacles", cfg.mode,
             0.0, ids, "", None, False,
         )  # fmt: skip
-    hot, table = found.hot, found.table
-    if hot:
-        if len(hot) > 1:
-            hot.sort(key=lambda i: (table[i, assess.T_CONTACT], table[i, assess.D_CPA]))
-        k = hot[0]
-    else:
-        k = found.least_clearance
-    tk = table[k].tolist()
+    hot = found.hot  # (most urgent first)
+    tk = found.table[hot[0] if hot else found.least_clearance].tolist()
     t_contact = tk[assess.T_CONTACT] if tk[assess.HAS_CONTACT] else None
     if not hot:
         return DecisionFields(
@@ -346,9 +340,6 @@ def _solve(
         if first is not None:
             kk, v = first
             return v, True, f"turned onto the tangent of obstacle {kk}'s safety cone", ""
-    names = ", ".join(str(i) for i in hot)
-    turned = "turned" if cfg.mode == "paper" else "changed velocity"
-    passed = f"{turned} to pass obstacle(s) {names} on or outside their safety cones"
     if hint is not None and hint.feasible and not inside and paper_mode:
         # paper mode only: in speed mode the search's threats-first shortcut is cheaper than a
         # refinement against every obstacle in reach on three speed spheres (measured)
@@ -359,13 +350,13 @@ def _solve(
             # (measured: 1 in 5) and costs as much as the search that follows
             warm = _refine(v_r, speed, found, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
         if warm is not None:
-            return warm, True, passed, "warm"
+            return warm, True, _passed(hot, cfg), "warm"
     # the obstacles in reach as one problem: the lazy search's subsets and the escape share it
     pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg)
     best = _search_lazily(pr, found, hot)
     if best is not None:
         v = (float(best[0]), float(best[1]), float(best[2]))
-        return v, True, passed, "global"
+        return v, True, _passed(hot, cfg), "global"
     start = (
         None if hint is None or hint.feasible or not paper_mode else np.array(hint.v_new_ned_m_s)
     )
@@ -381,6 +372,13 @@ def _solve(
         why = "no velocity at the allowed speeds clears every safety sphere and altitude limit"
     how = "global" if start is None else "warm"
     return v, False, f"no safe velocity ({why}): best escape, largest smallest clearance", how
+
+
+def _passed(hot: list[int], cfg: ProtectionConfig) -> str:
+    """The reason of a searched (or refined) safe answer."""
+    turned = "turned" if cfg.mode == "paper" else "changed velocity"
+    names = ", ".join(map(str, hot))
+    return f"{turned} to pass obstacle(s) {names} on or outside their safety cones"
 
 
 def _search_lazily(
@@ -427,21 +425,12 @@ def _warm_exact(
     check (off every cone in reach, altitude limits, the robot's speed) and stays within
     ``general.WARM_NEAR`` of the hint, None when none does; ``applies`` is False when the
     candidates do not apply at all (see :func:`warm.candidates`)."""
-    reach, pv = found.reach, found.pv
-    # the assessment's arrays as they are: the obstacles in reach by index, not copied out
-    got = warm.candidate_rows_of(
-        v_r, speed, pv[:, 0], pv[:, 1], found.table[:, assess.SAFETY_RADIUS], found.reach_rows,
-        vd_min, vd_max, v_hint,
-    )  # fmt: skip
-    if got is None:
-        return None, False
     near = general.WARM_NEAR * max(_norm(v_hint), 1.0)
-    # the best that fits (altitude limits, the robot's speed, near the hint) and clears
-    first = assess.first_fit_clear(found, reach, got, vd_min, vd_max, speed, v_hint, near)
-    if first < 0:
-        return None, True
-    x, y, z = got[first].tolist()
-    return (x, y, z), True
+    # the assessment's arrays as they are: the obstacles in reach by index, not copied out;
+    # the candidates made, checked and the best that fits and clears picked in one kernel call
+    return warm.warm_answer(
+        v_r, speed, found.pv, found.table, found.reach_rows, vd_min, vd_max, v_hint, near
+    )
 
 
 def _refine(
@@ -522,3 +511,26 @@ def _plane(
         return v_r, False, f"eq. (1) has no real non-negative root for obstacle {k}: no turn"
     vw = paper.v_want_eq3(voa, u, vd)
     return (float(vw[0]), float(vw[1]), float(vw[2])), True, f"plane tangent for obstacle {k}"
+
+
+def _warm_up() -> None:
+    """Run decide()'s own kernels once, at import (as general._warm_up runs the general
+    solver's): numba's first call of a kernel links its cached machine code (0.2-16 ms), paid
+    here, before the daemon says READY, rather than on the first threat's scan."""
+    cfg = ProtectionConfig()
+    v = (5.0, 0.0, 0.0)
+    rows = ObstacleArrays.from_rows(
+        np.array([[10.0, 0.5, 0.0], [12.0, -3.0, 0.0]]),
+        np.array([[-1.0, 0.0, 0.0], [0.0, 6.0, 0.0]]),
+        np.array([1.0, 0.5]),
+        (1, 2),
+    )
+    assert rows is not None
+    found = assess.assess(rows, v, cfg)  # (obstacle 0 is a threat, head-on)
+    assess.first_tangent(found, found.hot, v, 5.0, -1.0, 1.0)
+    warm.warm_answer(v, 5.0, found.pv, found.table, found.reach_rows, -1.0, 1.0, v, 0.5)
+    assess.closest_m(found.pv, v)
+    decide_fields(v, rows, 20.0, cfg)
+
+
+_warm_up()
