@@ -428,7 +428,12 @@ def test_encoder_frames_are_recorded_when_the_mount_nods(tmp_path: Path) -> None
     rec = read_recording(out.recording)
     frames = rec.topic(topics.ENCODER_FRAMES)
     assert len(frames) > 100  # the simulator's CAN frames crossed processes (udp_multicast)
-    assert out.decisions > 50
+    # From its first scan to its last, the daemon kept up with the nodding scanner (~37 scans
+    # a second): a rate, not a count, so a daemon that starts late on a loaded machine is not
+    # failed for it
+    stamps = [m.time_s for m in rec.topic(topics.DECISIONS)]
+    assert len(stamps) == out.decisions > 25, out
+    assert out.decisions >= 25.0 * (stamps[-1] - stamps[0]), (out.decisions, stamps[-1] - stamps[0])
 
 
 def test_mavsdk_backend_avoids_and_hands_back(flights: dict[str, Flight]) -> None:
