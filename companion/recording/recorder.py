@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from companion.errors import RecordingError
 from companion.jit import kernel
 from companion.recording import topics
+from companion.recording.jsonnum import _scan_number_kernel
 from companion.types import PoseSample
 
 log = logging.getLogger(__name__)
@@ -243,55 +244,11 @@ def _pose_numbers_kernel(
                 break
             # -?(0|[1-9][0-9]*)(\.[0-9]+([eE][-+]?[0-9]+)?|[eE][-+]?[0-9]+), and its value
             first = pos
-            negative = pos < end and text[pos] == 45  # -
-            if negative:
-                pos += 1
-            if pos >= end or not 48 <= text[pos] <= 57:
-                good = False
+            pos, good, negative, mantissa, significant, shift, exponent, fraction_or_exponent = (
+                _scan_number_kernel(text, pos, end)
+            )
+            if not good:
                 break
-            mantissa = 0
-            significant = 0  # digits from the first non-zero one (18 kept at most: int64)
-            shift = 0  # fraction digits
-            if text[pos] == 48:  # a leading 0 stands alone
-                pos += 1
-            else:
-                while pos < end and 48 <= text[pos] <= 57:
-                    if significant < 18:
-                        mantissa = mantissa * 10 + (text[pos] - 48)
-                    significant += 1
-                    pos += 1
-            fraction_or_exponent = False
-            if pos < end and text[pos] == 46:  # .
-                pos += 1
-                digits = pos
-                while pos < end and 48 <= text[pos] <= 57:
-                    if significant < 18:
-                        mantissa = mantissa * 10 + (text[pos] - 48)
-                        shift += 1
-                    if mantissa:
-                        significant += 1
-                    pos += 1
-                if pos == digits:
-                    good = False
-                    break
-                fraction_or_exponent = True
-            exponent = 0
-            if pos < end and (text[pos] == 69 or text[pos] == 101):  # E e
-                pos += 1
-                exponent_negative = pos < end and text[pos] == 45
-                if pos < end and (text[pos] == 43 or text[pos] == 45):  # + -
-                    pos += 1
-                digits = pos
-                while pos < end and 48 <= text[pos] <= 57:
-                    if exponent < 100000:
-                        exponent = exponent * 10 + (text[pos] - 48)
-                    pos += 1
-                if pos == digits:
-                    good = False
-                    break
-                if exponent_negative:
-                    exponent = -exponent
-                fraction_or_exponent = True
             if not fraction_or_exponent:
                 good = False
                 break
