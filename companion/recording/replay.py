@@ -488,18 +488,26 @@ class Replayer:
         return None
 
     def _advance(self, t: float) -> None:
-        """Run the link's timer and the daemon's tick up to ``t``, as the live loop did."""
+        """Run the link's timer and the daemon's tick up to ``t``, as the live loop did: in
+        the order they fall due (the link's first at the same time), so that advancing to t and
+        then to t2 runs them as advancing to t2 at once does (_without_idle relies on it)."""
         if t < self._next_link_s and t < self._next_tick_s:
             self.now_s = t  # the common case: nothing due between two messages
             return
-        while self._next_link_s <= t:
-            self.now_s = self._next_link_s
-            self.link.step(self.now_s)
-            self._next_link_s += LINK_STEP_S
-        while self._next_tick_s <= t:
-            self.now_s = self._next_tick_s
-            self.core.tick()
-            self._next_tick_s += TICK_S
+        while True:
+            link_s, tick_s = self._next_link_s, self._next_tick_s
+            if link_s <= tick_s:
+                if link_s > t:
+                    break
+                self.now_s = link_s
+                self.link.step(link_s)
+                self._next_link_s = link_s + LINK_STEP_S
+            else:
+                if tick_s > t:
+                    break
+                self.now_s = tick_s
+                self.core.tick()
+                self._next_tick_s = tick_s + TICK_S
         self.now_s = t
 
     def _mavlink_rx(self) -> list[RecordedMessage]:
