@@ -13,19 +13,21 @@ policy (:mod:`companion.daemon.policy`) -> actions for the link.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from itertools import islice
 from typing import Any, Protocol
 
+import msgpack
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.daemon.policy import CommandPolicy, PolicyAction, Verdict
 from companion.jit import kernel
 from companion.perception import Perception, PerceptionSnapshot, StackedTracks, TrackEstimate
-from companion.perception.slots import slot_setters
+from companion.recording.packed import _msgpack_item_end_kernel
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, beam_directions_scanner
 
@@ -207,11 +209,10 @@ def _pose_vector(x: Sequence[float] | F64) -> F64 | None:
     return a if a.shape == (3,) else None
 
 
-def _rounded_record(
-    d: Decision, pos: F64, vel: F64
-) -> tuple[list[float | None], list[int], int] | None:
-    """The record's floats (``_HEAD_SCALE``'s, then see :func:`_record_kernel`), the tracks'
-    ids and where their rows start, or None when the per-value form must give them."""
+def _rounded_rows(d: Decision, pos: F64, vel: F64) -> tuple[F64, int, list[int]] | None:
+    """The record's floats (``_HEAD_SCALE``'s, then see :func:`_record_kernel`) rounded, NaN
+    where not finite (the stamps the kernel declined rounded by round() itself), how many are
+    NaN, and the tracks' ids; or None when the per-value form must give them."""
     rows = _track_arrays(d.snapshot.tracks)
     if rows is None:
         return None
@@ -230,13 +231,339 @@ def _rounded_record(
         bad = _record_kernel(head, _HEAD_SCALE, _STAMPS, pos, vel, p, v, r, out)
     except (TypeError, ValueError):  # not numbers, or arrays not of the kernel's types
         return None
-    values = _listed(out, bad)
-    if values is None:
+    if bad < 0:
         return None
-    if values[0] == math.inf or values[1] == math.inf or values[2] == math.inf:
-        values[0:3] = [_stamp(d.scan_s, values[0]), _stamp(d.now_s, values[1]),
-                       None if pose is None else _stamp(pose.time_s, values[2])]  # fmt: skip
+    if out[0] == math.inf or out[1] == math.inf or out[2] == math.inf:
+        # (a declined stamp is finite, so round() gives a finite float: not one more NaN)
+        for i, x in enumerate((d.scan_s, d.now_s, None if pose is None else pose.time_s)):
+            if out[i] == math.inf:
+                stamp = _round(x, 9)
+                out[i] = math.nan if stamp is None else stamp
+    return out, bad, ids
+
+
+def _rounded_record(
+    d: Decision, pos: F64, vel: F64
+) -> tuple[list[float | None], list[int], int] | None:
+    """The record's floats (see :func:`_rounded_rows`) as Python floats, None where not finite,
+    the tracks' ids and where their rows start, or None when the per-value form must give
+    them."""
+    got = _rounded_rows(d, pos, vel)
+    if got is None:
+        return None
+    out, bad, ids = got
+    values = _listed(out, bad)
+    assert values is not None  # (bad >= 0)
     return values, ids, _HEAD + 2 * pos.shape[0]
+
+
+# The record's msgpack bytes written straight from its rounded floats (_record_msgpack_kernel),
+# as msgpack.packb gives them for the record ScanPipeline.record builds, with the record's other
+# values packed by msgpack itself (one tuple, its items copied in place): each row of the layout
+# is a key, then what its value comes from (_record_values' floats: the head, the vehicle's
+# vectors, the track rows after them; or an item of that tuple)
+_P_ITEM, _P_FLOAT, _P_VEC3, _P_TRACKS = range(4)
+# the tuple's items (see _record_msgpack)
+(_I_SEQ, _I_SCANNER, _I_STATUS, _I_PROBLEMS, _I_ACCEPTED, _I_N_POINTS, _I_THREAT, _I_FEASIBLE,
+ _I_REASON, _I_COMMAND, _I_ENGAGED, _I_RESUME, _I_MODE, _I_POSES, _I_IDS) = range(15)  # fmt: skip
+_LAYOUT = (
+    ("seq", _P_ITEM, _I_SEQ), ("scanner", _P_ITEM, _I_SCANNER), ("scan_s", _P_FLOAT, 0),
+    ("time_s", _P_FLOAT, 1), ("status", _P_ITEM, _I_STATUS), ("problems", _P_ITEM, _I_PROBLEMS),
+    ("accepted", _P_ITEM, _I_ACCEPTED), ("n_points", _P_ITEM, _I_N_POINTS),
+    ("tracks", _P_TRACKS, _I_IDS), ("threat", _P_ITEM, _I_THREAT),
+    ("feasible", _P_ITEM, _I_FEASIBLE), ("accel_ned_m_s2", _P_VEC3, 3), ("t_cpa_s", _P_FLOAT, 6),
+    ("d_cpa_m", _P_FLOAT, 7), ("d_cpa_new_m", _P_FLOAT, 8), ("rotation_deg", _P_FLOAT, 9),
+    ("reason", _P_ITEM, _I_REASON), ("command", _P_ITEM, _I_COMMAND),
+    ("engaged", _P_ITEM, _I_ENGAGED), ("resume_clear", _P_ITEM, _I_RESUME),
+    ("mode", _P_ITEM, _I_MODE),
+)  # fmt: skip
+_POSE_LAYOUT = (
+    ("pose_s", _P_FLOAT, 2), ("poses", _P_ITEM, _I_POSES), ("vehicle_ned_m", _P_VEC3, 10),
+    ("vehicle_v_ned_m_s", _P_VEC3, 13),
+)  # fmt: skip
+_TRACK_KEYS = ("id", "p_rel_ned_m", "v_obstacle_ned_m_s", "radius_m")  # (the kernel's order)
+_KEY_NAMES = tuple(k for k, _, _ in _LAYOUT + _POSE_LAYOUT) + _TRACK_KEYS
+_KEY_BYTES = [msgpack.packb(k) for k in _KEY_NAMES]
+_KEYS = np.frombuffer(b"".join(_KEY_BYTES), np.uint8)
+_KEY_ENDS = np.cumsum([len(b) for b in _KEY_BYTES]).astype(np.int64)
+_KEY_ENDS.setflags(write=False)  # (constants, as the compiled code sees them)
+
+
+def _program(layout: tuple[tuple[str, int, int], ...], rows_start: int) -> NDArray[np.int64]:
+    """The kernel's rows (key, kind, source, where the track rows start) of a layout."""
+    return np.array(
+        [(_KEY_NAMES.index(k), kind, src, rows_start) for k, kind, src in layout], np.int64
+    ).reshape(-1, 4)
+
+
+_PROGRAM = _program(_LAYOUT, _HEAD)
+_PROGRAM_POSE = _program(_LAYOUT + _POSE_LAYOUT, _HEAD + 6)
+_PROGRAM.setflags(write=False)
+_PROGRAM_POSE.setflags(write=False)
+
+
+@kernel(
+    "int64(float64[:], Array(uint8, 1, 'C', readonly=True), Array(uint8, 1, 'C', readonly=True), "
+    "Array(int64, 1, 'C', readonly=True), Array(int64, 2, 'C', readonly=True), uint8[:])"
+)
+def _write_record_kernel(
+    values: F64,
+    items: NDArray[np.uint8],
+    keys: NDArray[np.uint8],
+    key_ends: NDArray[np.int64],
+    program: NDArray[np.int64],
+    out: NDArray[np.uint8],
+) -> int:  # pragma: no cover (compiled; tested against msgpack.packb of the record)
+    """The msgpack bytes (msgpack-python's default form: the smallest headers, floats as 0xcb
+    and their 8 big-endian bytes, None as nil) of the map whose rows ``program`` lists: each row
+    (key, kind, source, rows start) is the key ``keys[key_ends[key - 1]:key_ends[key]]`` (msgpack
+    bytes) and its value: an item of the msgpack array ``items`` (copied as it is), the float
+    ``values[source]`` or the array of the 3 from there (NaN: nil), or the tracks: per id of the
+    array ``items[source]``, the map (id, the 3 values, the next 3, the next one) of the next 7
+    values from ``rows start`` (``key_ends``' last 4 keys), which must use them up. Written into
+    ``out``; returns how many bytes, or -1 when it does not fit in ``out``, an index is out of
+    range, or an item is not one :func:`_msgpack_item_end_kernel` reads."""
+    fs = np.empty(1, np.float64)
+    bits = fs.view(np.uint64)
+    n_in = items.shape[0]
+    if n_in == 0:
+        return -1
+    head = items[0]
+    if 0x90 <= head <= 0x9F:
+        count = np.int64(head & 0x0F)
+        pos = 1
+    elif head == 0xDC and n_in >= 3:
+        count = (np.int64(items[1]) << 8) | np.int64(items[2])
+        pos = 3
+    else:
+        return -1
+    starts = np.empty(count + 1, np.int64)
+    for i in range(count):
+        starts[i] = pos
+        pos = _msgpack_item_end_kernel(items, pos)
+        if pos < 0:
+            return -1
+    starts[count] = pos
+    if pos != n_in:
+        return -1
+    cap = out.shape[0]
+    n_values = values.shape[0]
+    n_keys = key_ends.shape[0]
+    rows = program.shape[0]
+    if cap < 3 or rows >= 65536 or n_keys < 4:
+        return -1
+    if rows < 16:
+        out[0] = 0x80 | rows
+        o = 1
+    else:
+        out[0] = 0xDE
+        out[1] = rows >> 8
+        out[2] = rows & 0xFF
+        o = 3
+    track_key = n_keys - 4
+    for r in range(rows):
+        key, kind, src, rows_start = program[r, 0], program[r, 1], program[r, 2], program[r, 3]
+        # the segments: (key, then a value), each checked to fit before it is written
+        n_floats = 0  # the floats of this row's value (then written below)
+        first = 0
+        for part in range(2):
+            if part == 0:
+                if not 0 <= key < n_keys:
+                    return -1
+                a, b = (key_ends[key - 1] if key else 0), key_ends[key]
+                if o + (b - a) > cap:
+                    return -1
+                for q in range(a, b):
+                    out[o] = keys[q]
+                    o += 1
+            elif kind == 0:  # an item, as it is
+                if not 0 <= src < count or o + (starts[src + 1] - starts[src]) > cap:
+                    return -1
+                for q in range(starts[src], starts[src + 1]):
+                    out[o] = items[q]
+                    o += 1
+            elif kind == 1 or kind == 2:
+                n_floats = 1 if kind == 1 else 3
+                first = src
+                if not 0 <= src <= n_values - n_floats or o + 1 + 9 * n_floats > cap:
+                    return -1
+                if kind == 2:
+                    out[o] = 0x93
+                    o += 1
+            elif kind == 3:  # the tracks
+                if not 0 <= src < count:
+                    return -1
+                s, e = starts[src], starts[src + 1]
+                h = items[s]
+                if 0x90 <= h <= 0x9F:
+                    k = np.int64(h & 0x0F)
+                    q = s + 1
+                elif h == 0xDC and e - s >= 3:
+                    k = (np.int64(items[s + 1]) << 8) | np.int64(items[s + 2])
+                    q = s + 3
+                else:
+                    return -1
+                if rows_start < 0 or rows_start + _TRACK_VALUES * k != n_values or o + 3 > cap:
+                    return -1
+                if k < 16:
+                    out[o] = 0x90 | k
+                    o += 1
+                else:
+                    out[o] = 0xDC
+                    out[o + 1] = k >> 8
+                    out[o + 2] = k & 0xFF
+                    o += 3
+                v = rows_start
+                for _ in range(k):
+                    id_end = _msgpack_item_end_kernel(items, q)
+                    if id_end < 0 or id_end > e:
+                        return -1
+                    # the map, its 4 keys, the id, 2 arrays, 7 floats
+                    need = 1 + (key_ends[n_keys - 1] - key_ends[track_key - 1]) + (id_end - q)
+                    if o + need + 2 + 63 > cap:
+                        return -1
+                    out[o] = 0x84
+                    o += 1
+                    for t in range(4):
+                        kk = track_key + t
+                        for z in range(key_ends[kk - 1], key_ends[kk]):
+                            out[o] = keys[z]
+                            o += 1
+                        if t == 0:
+                            for z in range(q, id_end):
+                                out[o] = items[z]
+                                o += 1
+                            continue
+                        m = 3 if t < 3 else 1
+                        if m == 3:
+                            out[o] = 0x93
+                            o += 1
+                        for _ in range(m):
+                            x = values[v]
+                            v += 1
+                            if x != x:
+                                out[o] = 0xC0
+                                o += 1
+                                continue
+                            fs[0] = x
+                            bb = bits[0]
+                            out[o] = 0xCB
+                            for z in range(8):
+                                out[o + 8 - z] = bb & np.uint64(0xFF)
+                                bb = bb >> np.uint64(8)
+                            o += 9
+                    q = id_end
+                if q != e:
+                    return -1
+            else:
+                return -1
+        for c in range(n_floats):
+            x = values[first + c]
+            if x != x:  # NaN: None
+                out[o] = 0xC0
+                o += 1
+                continue
+            fs[0] = x
+            bb = bits[0]
+            out[o] = 0xCB
+            for z in range(8):
+                out[o + 8 - z] = bb & np.uint64(0xFF)
+                bb = bb >> np.uint64(8)
+            o += 9
+    return o
+
+
+def _record_bytes_bound(n_items: int, n_values: int, k: int) -> int:
+    """Room enough for a record's bytes: every key once and the tracks' k times, the items, each
+    float as 9 bytes, the headers."""
+    return len(_KEYS) * (1 + k) + n_items + 9 * n_values + 8 * (k + 8)
+
+
+@kernel(
+    "Array(uint8, 1, 'C')(float64[:], float64[:], float64[:], float64[:, :], float64[:, :], "
+    "float64[:], Array(uint8, 1, 'C', readonly=True))"
+)
+def _record_msgpack_kernel(
+    head: F64, pos: F64, vel: F64, p: F64, v: F64, r: F64, items: NDArray[np.uint8]
+) -> NDArray[np.uint8]:  # pragma: no cover (compiled; tested against msgpack.packb)
+    """:func:`_record_kernel` (``head`` at ``_HEAD_SCALE``'s decimals, the vehicle's ``pos`` and
+    ``vel``, the track rows ``p``, ``v``, ``r``) then :func:`_write_record_kernel` of its values
+    and ``items`` (the layout with the pose's keys when ``pos`` has 3 values, without when it has
+    none) in one call: the record's msgpack bytes; none (an empty array) when the rounding
+    declines, a stamp included (:func:`_record_msgpack` then goes step by step), the writer
+    does, or ``pos`` has neither 0 nor 3 values."""
+    n = pos.shape[0]
+    if n != 0 and n != 3:
+        return np.empty(0, np.uint8)
+    values = np.empty(_HEAD + 2 * n + _TRACK_VALUES * r.shape[0])
+    bad = _record_kernel(head, _HEAD_SCALE.copy(), _STAMPS, pos, vel, p, v, r, values)
+    if bad < 0 or values[0] == np.inf or values[1] == np.inf or values[2] == np.inf:
+        return np.empty(0, np.uint8)
+    # (the constants' own bound, as _record_bytes_bound gives it)
+    size = _KEYS.shape[0] * (1 + r.shape[0]) + items.shape[0] + 9 * values.shape[0]
+    size += 8 * (r.shape[0] + 8)
+    buf = np.empty(size, np.uint8)
+    program = _PROGRAM if n == 0 else _PROGRAM_POSE
+    written = _write_record_kernel(values, items, _KEYS, _KEY_ENDS, program, buf)
+    return buf[: max(written, 0)]
+
+
+Pack = Callable[[Any], bytes]
+
+
+def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
+    """``msgpack.packb(ScanPipeline.record(d))`` (``pack``: a default msgpack Packer's) built
+    without the record: its floats rounded as :func:`_rounded_rows` rounds them and its other
+    values packed by ``pack`` as one tuple, written together (:func:`_record_msgpack_kernel`,
+    or step by step when it declines: a stamp it does not round). None when the one-pass
+    rounding declines (the per-value form gives the record then) or msgpack cannot pack a value
+    (as it could not pack the record): build the record as a dict then."""
+    pose = d.pose
+    if pose is None:
+        pos = vel = _EMPTY
+    else:
+        got_pos, got_vel = _pose_vector(pose.position_ned_m), _pose_vector(pose.velocity_ned_m_s)
+        if got_pos is None or got_vel is None:
+            return None
+        pos, vel = got_pos, got_vel
+    rows = _track_arrays(d.snapshot.tracks)
+    if rows is None:
+        return None
+    ids, p, v, r = rows
+    verdict = d.verdict
+    accel = _floats(verdict.accel_ned_m_s2)
+    if len(accel) != 3:
+        return None
+    try:
+        # (msgpack packs a tuple as the list the record holds: problems, the tuple itself)
+        items = np.frombuffer(pack((
+            d.seq, d.scanner, "ok" if d.healthy else "unknown", d.problems, d.accepted,
+            d.n_points, verdict.threat, verdict.feasible, verdict.reason, d.command, d.engaged,
+            d.resume_clear, d.mode, d.n_poses, ids,
+        )), np.uint8)  # fmt: skip
+    except (TypeError, ValueError, OverflowError):  # (UnicodeEncodeError is a ValueError)
+        return None
+    try:
+        # (None, here: no pose stamp, or a verdict value not known, becomes NaN, then None)
+        head = np.array(
+            [d.scan_s, d.now_s, None if pose is None else pose.time_s, *accel, verdict.t_cpa_s,
+             verdict.d_cpa_m, verdict.d_cpa_new_m, verdict.rotation_deg], dtype=np.float64,
+        )  # fmt: skip
+        data = _record_msgpack_kernel(head, pos, vel, p, v, r, items)
+    except (TypeError, ValueError):  # not numbers, or arrays not of the kernel's types
+        return None
+    if data.shape[0]:
+        return data.tobytes()
+    # step by step: the stamps the kernel declined rounded by round(), or declined for good
+    got = _rounded_rows(d, pos, vel)
+    if got is None:
+        return None
+    out = got[0]
+    buf = np.empty(_record_bytes_bound(items.shape[0], out.shape[0], len(ids)), np.uint8)
+    n = _write_record_kernel(
+        out, items, _KEYS, _KEY_ENDS, _PROGRAM if pose is None else _PROGRAM_POSE, buf
+    )
+    return None if n < 0 else buf[:n].tobytes()
 
 
 def _track_dicts(ids: list[int], values: list[float | None], start: int) -> list[dict[str, Any]]:
@@ -338,19 +665,75 @@ def _track_record(t: TrackEstimate) -> dict[str, Any]:
 _UNKNOWN = Verdict(False, True, (0.0, 0.0, 0.0), reason="unknown")
 
 
-@dataclass(frozen=True, slots=True)
 class StepResult:
-    """What one scan produced: the record (JSON-ready) and the actions for the link."""
+    """What one scan produced: the record (JSON-ready) and the actions for the link.
 
-    record: dict[str, Any]
+    The record may be held as its msgpack bytes (:attr:`packed`, what ``msgpack.packb`` gives
+    for it: replay compares those with the recorded decision's), decoded into the dict when
+    :attr:`record` is first read (``msgpack.unpackb``: the same dict, item for item and bit for
+    bit), then kept. Immutable, as a frozen dataclass (assigning raises FrozenInstanceError),
+    equal when the record, actions, snapshot and verdict are."""
+
+    __slots__ = ("_record", "actions", "packed", "snapshot", "verdict")
+    _record: dict[str, Any] | None
+    packed: bytes | None  # the record's msgpack bytes, when it was made so; else None
     actions: list[PolicyAction]
     snapshot: PerceptionSnapshot
     verdict: Verdict
 
+    def __init__(
+        self, record: dict[str, Any], actions: list[PolicyAction], snapshot: PerceptionSnapshot,
+        verdict: Verdict,
+    ) -> None:  # fmt: skip
+        _set_step_result(self, record, None, actions, snapshot, verdict)
 
-# StepResult(...) through its slots' setters, one by one: one a scan, and a frozen dataclass's
-# __init__ costs twice as much (ImportError if its fields are not these)
-_STEP_RESULT_SETTERS = slot_setters(StepResult, ("record", "actions", "snapshot", "verdict"))
+    @property
+    def record(self) -> dict[str, Any]:
+        record = self._record
+        if record is None:
+            record = msgpack.unpackb(self.packed)
+            _SET_RECORD(self, record)
+        assert isinstance(record, dict)
+        return record
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise dataclasses.FrozenInstanceError(f"cannot assign to field {name!r}")
+
+    def __delattr__(self, name: str) -> None:
+        raise dataclasses.FrozenInstanceError(f"cannot delete field {name!r}")
+
+    def __eq__(self, other: object) -> bool:
+        if other.__class__ is not self.__class__:
+            return NotImplemented
+        assert isinstance(other, StepResult)
+        return (self.record, self.actions, self.snapshot, self.verdict) == (
+            other.record, other.actions, other.snapshot, other.verdict,
+        )  # fmt: skip
+
+    __hash__ = None  # type: ignore[assignment]  # (the record is a dict: as the dataclass was)
+
+    def __repr__(self) -> str:
+        return (
+            f"StepResult(record={self.record!r}, actions={self.actions!r}, "
+            f"snapshot={self.snapshot!r}, verdict={self.verdict!r})"
+        )
+
+
+# the slots' own setters: past the frozen __setattr__, and a third of object.__setattr__'s cost
+_STEP_SLOTS = tuple(StepResult.__dict__[n].__set__ for n in StepResult.__slots__)
+_SET_RECORD = _STEP_SLOTS[0]
+
+
+def _set_step_result(
+    r: StepResult, record: dict[str, Any] | None, packed: bytes | None,
+    actions: list[PolicyAction], snapshot: PerceptionSnapshot, verdict: Verdict,
+) -> None:  # fmt: skip
+    s0, s1, s2, s3, s4 = _STEP_SLOTS
+    s0(r, record)
+    s1(r, actions)
+    s2(r, packed)
+    s3(r, snapshot)
+    s4(r, verdict)
 
 
 def _new_step_result(
@@ -358,12 +741,17 @@ def _new_step_result(
     verdict: Verdict,
 ) -> StepResult:  # fmt: skip
     """``StepResult(record, actions, snapshot, verdict)``."""
-    s0, s1, s2, s3 = _STEP_RESULT_SETTERS
     r: StepResult = object.__new__(StepResult)
-    s0(r, record)
-    s1(r, actions)
-    s2(r, snapshot)
-    s3(r, verdict)
+    _set_step_result(r, record, None, actions, snapshot, verdict)
+    return r
+
+
+def _packed_step_result(
+    packed: bytes, actions: list[PolicyAction], snapshot: PerceptionSnapshot, verdict: Verdict
+) -> StepResult:
+    """A StepResult whose record is ``msgpack.unpackb(packed)``, decoded when first read."""
+    r: StepResult = object.__new__(StepResult)
+    _set_step_result(r, None, packed, actions, snapshot, verdict)
     return r
 
 
@@ -420,6 +808,9 @@ class ScanPipeline:
     # work that may wait until the scan's setpoint has left (the solver's periodic global
     # search); the daemon calls it after acting and recording, replay at the same point
     idle: Callable[[], None] | None = None
+    # msgpack-python's default packer, for the record's bytes (one per pipeline: not shared
+    # between threads)
+    _pack: Pack = field(default_factory=lambda: msgpack.Packer().pack, repr=False, compare=False)
 
     def on_scan(
         self,
@@ -530,8 +921,13 @@ class ScanPipeline:
         )
 
     def result(self, d: Decision) -> StepResult:
-        """The decision with its record (see :meth:`record`)."""
-        return _new_step_result(self.record(d), d.actions, d.snapshot, d.verdict)
+        """The decision with its record (see :meth:`record`), made as its msgpack bytes when
+        that is exact (:func:`_record_msgpack`: the dict is then decoded from them only when
+        read; replay compares the bytes), else as the dict."""
+        packed = _record_msgpack(d, self._pack)
+        if packed is None:
+            return _new_step_result(self.record(d), d.actions, d.snapshot, d.verdict)
+        return _packed_step_result(packed, d.actions, d.snapshot, d.verdict)
 
     @staticmethod
     def record(d: Decision) -> dict[str, Any]:

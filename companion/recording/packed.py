@@ -24,9 +24,10 @@ caller decodes that payload with ``json``, which reads it (or raises) as it alwa
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import NamedTuple
+from collections.abc import Iterable, Iterator, Sequence
+from typing import Any, NamedTuple, overload
 
+import msgpack
 import numpy as np
 from numpy.typing import NDArray
 
@@ -417,3 +418,129 @@ def json_as_msgpack(payloads: Sequence[bytes]) -> list[Packed | None]:
             result.append(Packed(packed[a:b], (name, scan_s, time_s)))
         a = b
     return result
+
+
+@kernel("int64(Array(uint8, 1, 'C', readonly=True), int64)")
+def _msgpack_item_end_kernel(data: NDArray[np.uint8], pos: int) -> int:  # pragma: no cover
+    """Where the msgpack item at ``data[pos]`` ends (nested arrays and maps whole), or -1 when
+    it runs past the end or is of a type this does not read (the ext types, 0xc1). Every other
+    type's size is in its first bytes: no value is decoded."""
+    n = data.shape[0]
+    remaining = 1  # items still to step over (a container adds its own)
+    while remaining > 0:
+        if pos >= n:
+            return -1
+        b = data[pos]
+        if b <= 0x7F or b >= 0xE0:  # positive, negative fixint
+            pos += 1
+        elif b <= 0x8F:  # fixmap
+            remaining += 2 * (b & 0x0F)
+            pos += 1
+        elif b <= 0x9F:  # fixarray
+            remaining += b & 0x0F
+            pos += 1
+        elif b <= 0xBF:  # fixstr
+            pos += 1 + (b & 0x1F)
+        elif b == 0xC0 or b == 0xC2 or b == 0xC3:  # nil, false, true
+            pos += 1
+        elif b == 0xC4 or b == 0xD9:  # bin8, str8
+            if pos + 1 >= n:
+                return -1
+            pos += 2 + data[pos + 1]
+        elif b == 0xC5 or b == 0xDA or b == 0xDC or b == 0xDE:  # bin16 str16 array16 map16
+            if pos + 2 >= n:
+                return -1
+            size = (int(data[pos + 1]) << 8) | int(data[pos + 2])
+            if b == 0xDC:
+                remaining += size
+                pos += 3
+            elif b == 0xDE:
+                remaining += 2 * size
+                pos += 3
+            else:
+                pos += 3 + size
+        elif b == 0xC6 or b == 0xDB or b == 0xDD or b == 0xDF:  # bin32 str32 array32 map32
+            if pos + 4 >= n:
+                return -1
+            size = (
+                (int(data[pos + 1]) << 24) | (int(data[pos + 2]) << 16)
+                | (int(data[pos + 3]) << 8) | int(data[pos + 4])
+            )  # fmt: skip
+            if b == 0xDD:
+                remaining += size
+                pos += 5
+            elif b == 0xDF:
+                remaining += 2 * size
+                pos += 5
+            else:
+                pos += 5 + size
+        elif b == 0xCA:  # float 32
+            pos += 5
+        elif b == 0xCB:  # float 64
+            pos += 9
+        elif b == 0xCC or b == 0xD0:  # uint8, int8
+            pos += 2
+        elif b == 0xCD or b == 0xD1:
+            pos += 3
+        elif b == 0xCE or b == 0xD2:
+            pos += 5
+        elif b == 0xCF or b == 0xD3:
+            pos += 9
+        else:  # 0xc1 (never used), the ext types
+            return -1
+        remaining -= 1
+    return pos if pos <= n else -1
+
+
+class PackedRecords(Sequence[dict[str, Any]]):
+    """Records (JSON-ready dicts), each held as the dict or as its ``msgpack.packb`` bytes,
+    decoded (``msgpack.unpackb``: the same dict, item for item and bit for bit, for what the
+    pipeline's records hold: dicts, lists, str, int, float, bool, None) when first read, then
+    kept: replay's decisions, most never read as dicts. Reads as a list of the dicts would."""
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items: Iterable[dict[str, Any]] = ()) -> None:
+        self._items: list[dict[str, Any] | bytes] = list(items)
+
+    def append(self, record: dict[str, Any]) -> None:
+        self._items.append(record)
+
+    def append_packed(self, data: bytes) -> None:
+        """A record as its msgpack bytes (a map at the top)."""
+        self._items.append(data)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    @overload
+    def __getitem__(self, index: int) -> dict[str, Any]: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> list[dict[str, Any]]: ...
+
+    def __getitem__(self, index: int | slice) -> dict[str, Any] | list[dict[str, Any]]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self._items)))]
+        item = self._items[index]
+        if type(item) is bytes:
+            record: dict[str, Any] = msgpack.unpackb(item)
+            self._items[index] = record
+            return record
+        assert isinstance(item, dict)
+        return item
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        for i in range(len(self._items)):
+            yield self[i]
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, PackedRecords | list):
+            return list(self) == list(other)
+        return NotImplemented
+
+    # mutable, as a list
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"PackedRecords({list(self)!r})"

@@ -67,7 +67,7 @@ from companion.daemon.pipeline import comparable
 from companion.daemon.stages import bind_parameters, build_stages, encoder_scanner
 from companion.errors import ConfigError, RecordingError, SelfProtectError
 from companion.recording import topics
-from companion.recording.packed import Packed, json_as_msgpack
+from companion.recording.packed import Packed, PackedRecords, json_as_msgpack
 from companion.recording.reader import RecordedMessage, read_recording, read_tlog
 from companion.recording.recorder import (
     CAN_HEADER_BYTES,
@@ -239,7 +239,8 @@ class _NullTransport(ByteTransport):
 class ReplayResult:
     """What replay decided, and how it compares with the recording."""
 
-    decisions: list[dict[str, Any]] = field(default_factory=list)
+    # (each held as its msgpack bytes until read, when it was made so: a list of the records)
+    decisions: PackedRecords = field(default_factory=PackedRecords)
     recorded: RecordedDecisions = field(default_factory=RecordedDecisions)
     mismatches: list[tuple[int, dict[str, Any], dict[str, Any]]] = field(default_factory=list)
     scans_decoded: int = 0
@@ -787,10 +788,12 @@ class Replayer:
     def _replay_packed(self, packed: Packed, result: ReplayResult) -> None:
         """:meth:`_replay_decision` of the last recorded decision (``result.recorded[-1]``, not
         decoded yet) from what :func:`json_as_msgpack` read of it: its head (scanner, scan_s,
-        time_s, as the decoded record's) and its msgpack bytes. The new record packed the same
-        way (``msgpack.packb``) and equal to them is the same value, item for item and bit for
-        bit, so :meth:`_process`'s comparison would find nothing; anything else (other bytes, a
-        record msgpack cannot pack) is compared as there, with the recorded one decoded."""
+        time_s, as the decoded record's) and its msgpack bytes. The new record's msgpack bytes
+        (the pipeline's :attr:`StepResult.packed`, or ``msgpack.packb`` of its dict) equal to
+        them is the same value, item for item and bit for bit, so :meth:`_process`'s comparison
+        would find nothing: the new record is then kept as those bytes, not decoded (unless
+        ``on_decision`` wants it). Anything else (other bytes, a record msgpack cannot pack) is
+        compared as there, field by field, with both records decoded."""
         assert packed.head is not None
         name, scan_s, time_s = packed.head
         if name not in self._scanners:
@@ -804,13 +807,18 @@ class Replayer:
         if step is None:  # the pipeline failed on it, as it may have live (a pipeline_error)
             self._not_made(result.recorded[-1], result)
             return
+        data = step.packed
+        if data is not None and data == packed.data and self.on_decision is None:
+            result.decisions.append_packed(data)  # the recorded value exactly: nothing differs
+            return
         new = step.record
         result.decisions.append(new)
-        try:
-            same = self._pack(new) == packed.data
-        except Exception:  # (TypeError, OverflowError, ...: what msgpack cannot pack)
-            same = False
-        if not same:
+        if data is None:
+            try:
+                data = self._pack(new)
+            except Exception:  # (TypeError, OverflowError, ...: what msgpack cannot pack)
+                data = None
+        if data != packed.data:
             rec = result.recorded[-1]
             if new != rec and comparable(new) != comparable(rec):
                 result.mismatches.append(
@@ -826,6 +834,9 @@ class Replayer:
         if step is None:  # the pipeline failed on it, as it may have live (a pipeline_error)
             if rec is not None:
                 self._not_made(rec, result)
+            return
+        if rec is None and self.on_decision is None and step.packed is not None:
+            result.decisions.append_packed(step.packed)  # nothing to compare it with: kept so
             return
         new = step.record
         result.decisions.append(new)
