@@ -147,6 +147,7 @@ def test_a_record_msgpack_cannot_pack_is_compared_by_decoding(
         raise TypeError("can not serialize")
 
     replayer._pack = refuse
+    replayer.core.pipeline._pack = refuse  # (the record's own bytes: the dict form then)
     result = replayer.run()
     assert result.reproduced
     items = result.recorded
