@@ -860,30 +860,24 @@ class ScanPipeline:
         if clock is not None:
             self.stages.perception_s = clock()
         pose = poses[-1] if poses else None
-        all_problems = tuple(problems)
-        if not snapshot.ok:
+        ok = snapshot.ok  # (a property: read once)
+        all_problems = problems if type(problems) is tuple else tuple(problems)
+        if not ok:
             all_problems = (*all_problems, f"perception: {snapshot.reason}")
-        healthy_now = healthy and snapshot.ok
-        verdict = self.solve(snapshot, pose) if snapshot.ok else _UNKNOWN
+        healthy_now = healthy and ok
+        verdict = self.solve(snapshot, pose) if ok else _UNKNOWN
         policy = self.policy
         resume_clear = True
         resume_checked = False
         resume_v = policy.resume_velocity_ned_m_s
         # The resume check costs a second solve; the policy only reads it once the threat has
         # been gone for clear_hold_s, so skip it before then.
-        clear_long_enough = (
-            policy.last_threat_s is None or now_s - policy.last_threat_s >= policy.clear_hold_s
-        )
-        if (
-            policy.engaged
-            and resume_v is not None
-            and snapshot.ok
-            and not verdict.threat
-            and clear_long_enough
-        ):
-            v_resume = np.asarray(resume_v, dtype=np.float64)
-            resume_clear = not self.solve(snapshot, pose, v_resume).threat
-            resume_checked = True
+        if policy.engaged and resume_v is not None and ok and not verdict.threat:
+            last_threat_s = policy.last_threat_s
+            if last_threat_s is None or now_s - last_threat_s >= policy.clear_hold_s:
+                v_resume = np.asarray(resume_v, dtype=np.float64)
+                resume_clear = not self.solve(snapshot, pose, v_resume).threat
+                resume_checked = True
         actions, command = policy.step(
             verdict,
             now_s=now_s,
@@ -892,33 +886,21 @@ class ScanPipeline:
             problems=all_problems,
             resume_clear=resume_clear,
         )
-        if policy.engaged and policy.resume_velocity_ned_m_s is None and pose is not None:
+        engaged = policy.engaged
+        if engaged and policy.resume_velocity_ned_m_s is None and pose is not None:
             # the velocity the vehicle flew before we took over: its mission's course
             v = pose.velocity_ned_m_s
             policy.resume_velocity_ned_m_s = (float(v[0]), float(v[1]), float(v[2]))
-        elif not policy.engaged:
+        elif not engaged:
             policy.resume_velocity_ned_m_s = None
         if clock is not None:
             self.stages.solver_s = clock()
+        # (by position, in the fields' order: keywords cost a third more)
         return Decision(
-            seq=self.seq,
-            scanner=scanner,
-            scan_s=scan.received_s,
-            now_s=now_s,
-            healthy=healthy_now,
-            problems=all_problems,
-            accepted=result.accepted,
-            n_points=result.n_points,
-            snapshot=snapshot,
-            verdict=verdict,
-            actions=actions,
-            command=command,
-            engaged=policy.engaged,
-            resume_clear=resume_clear if resume_checked else None,
-            mode=policy.mode,
-            pose=pose,
-            n_poses=len(poses),
-        )
+            self.seq, scanner, scan.received_s, now_s, healthy_now, all_problems,
+            result.accepted, result.n_points, snapshot, verdict, actions, command, engaged,
+            resume_clear if resume_checked else None, policy.mode, pose, len(poses),
+        )  # fmt: skip
 
     def result(self, d: Decision) -> StepResult:
         """The decision with its record (see :meth:`record`), made as its msgpack bytes when
