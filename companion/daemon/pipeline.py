@@ -6,6 +6,11 @@ explicit ``now_s``, acts, then builds the record and runs :attr:`ScanPipeline.id
 :meth:`ScanPipeline.on_scan` does the same steps in one call. The same scan with the same state
 gives the same decision wherever it runs (the replay test checks exactly that).
 
+The record is made as its msgpack bytes (:meth:`ScanPipeline.result`: one compiled pass from
+the rounded floats, byte for byte what ``msgpack.packb`` gives for the record
+:meth:`ScanPipeline.record` builds) and decoded into that dict only when read
+(:attr:`StepResult.record`: the live daemon's recorder reads it; replay compares the bytes).
+
 Data flow per scan: perception (points -> tracks -> snapshot, companion.perception) -> solver
 (companion.protection.decide, wrapped by :class:`~companion.daemon.stages.Solver`) -> command
 policy (:mod:`companion.daemon.policy`) -> actions for the link.
@@ -303,12 +308,12 @@ _PROGRAM_POSE.setflags(write=False)
 
 
 @kernel(
-    "int64(float64[:], Array(uint8, 1, 'C', readonly=True), Array(uint8, 1, 'C', readonly=True), "
+    "int64(float64[:], Bytes(uint8, 1, 'C', readonly=True), Array(uint8, 1, 'C', readonly=True), "
     "Array(int64, 1, 'C', readonly=True), Array(int64, 2, 'C', readonly=True), uint8[:])"
 )
 def _write_record_kernel(
     values: F64,
-    items: NDArray[np.uint8],
+    items: bytes,
     keys: NDArray[np.uint8],
     key_ends: NDArray[np.int64],
     program: NDArray[np.int64],
@@ -325,7 +330,7 @@ def _write_record_kernel(
     range, or an item is not one :func:`_msgpack_item_end_kernel` reads."""
     fs = np.empty(1, np.float64)
     bits = fs.view(np.uint64)
-    n_in = items.shape[0]
+    n_in = len(items)
     if n_in == 0:
         return -1
     head = items[0]
@@ -480,27 +485,31 @@ def _record_bytes_bound(n_items: int, n_values: int, k: int) -> int:
 
 
 @kernel(
-    "Array(uint8, 1, 'C')(float64[:], float64[:], float64[:], float64[:, :], float64[:, :], "
-    "float64[:], Array(uint8, 1, 'C', readonly=True))"
+    "Array(uint8, 1, 'C')(float64[:], float64[:, :], float64[:, :], float64[:], "
+    "Bytes(uint8, 1, 'C', readonly=True))"
 )
 def _record_msgpack_kernel(
-    head: F64, pos: F64, vel: F64, p: F64, v: F64, r: F64, items: NDArray[np.uint8]
+    head: F64, p: F64, v: F64, r: F64, items: bytes
 ) -> NDArray[np.uint8]:  # pragma: no cover (compiled; tested against msgpack.packb)
-    """:func:`_record_kernel` (``head`` at ``_HEAD_SCALE``'s decimals, the vehicle's ``pos`` and
-    ``vel``, the track rows ``p``, ``v``, ``r``) then :func:`_write_record_kernel` of its values
-    and ``items`` (the layout with the pose's keys when ``pos`` has 3 values, without when it has
-    none) in one call: the record's msgpack bytes; none (an empty array) when the rounding
-    declines, a stamp included (:func:`_record_msgpack` then goes step by step), the writer
-    does, or ``pos`` has neither 0 nor 3 values."""
-    n = pos.shape[0]
-    if n != 0 and n != 3:
+    """:func:`_record_kernel` (``head``: the ``_HEAD`` values at ``_HEAD_SCALE``'s decimals,
+    then the vehicle's position and velocity, 3 each, or nothing; the track rows ``p``, ``v``,
+    ``r``) then :func:`_write_record_kernel` of its values and ``items`` (the layout with the
+    pose's keys when ``head`` has the vehicle's vectors, without when not) in one call: the
+    record's msgpack bytes; none (an empty array) when the rounding declines, a stamp included
+    (:func:`_record_msgpack` then goes step by step), the writer does, or ``head`` is of
+    another length."""
+    n = head.shape[0] - _HEAD
+    if n != 0 and n != 6:
         return np.empty(0, np.uint8)
-    values = np.empty(_HEAD + 2 * n + _TRACK_VALUES * r.shape[0])
-    bad = _record_kernel(head, _HEAD_SCALE.copy(), _STAMPS, pos, vel, p, v, r, values)
+    values = np.empty(head.shape[0] + _TRACK_VALUES * r.shape[0])
+    bad = _record_kernel(
+        head[:_HEAD], _HEAD_SCALE.copy(), _STAMPS, head[_HEAD : _HEAD + n // 2],
+        head[_HEAD + n // 2 :], p, v, r, values,
+    )  # fmt: skip
     if bad < 0 or values[0] == np.inf or values[1] == np.inf or values[2] == np.inf:
         return np.empty(0, np.uint8)
     # (the constants' own bound, as _record_bytes_bound gives it)
-    size = _KEYS.shape[0] * (1 + r.shape[0]) + items.shape[0] + 9 * values.shape[0]
+    size = _KEYS.shape[0] * (1 + r.shape[0]) + len(items) + 9 * values.shape[0]
     size += 8 * (r.shape[0] + 8)
     buf = np.empty(size, np.uint8)
     program = _PROGRAM if n == 0 else _PROGRAM_POSE
@@ -518,7 +527,40 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
     or step by step when it declines: a stamp it does not round). None when the one-pass
     rounding declines (the per-value form gives the record then) or msgpack cannot pack a value
     (as it could not pack the record): build the record as a dict then."""
-    pose = d.pose
+    rows = _track_arrays(d.snapshot.tracks)
+    if rows is None:
+        return None
+    ids, p, v, r = rows
+    verdict, pose = d.verdict, d.pose
+    accel = _floats(verdict.accel_ned_m_s2)
+    try:
+        if len(accel) != 3:
+            return None
+        # (msgpack packs a tuple as the list the record holds: problems, the tuple itself)
+        items = pack((
+            d.seq, d.scanner, "ok" if d.healthy else "unknown", d.problems, d.accepted,
+            d.n_points, verdict.threat, verdict.feasible, verdict.reason, d.command, d.engaged,
+            d.resume_clear, d.mode, d.n_poses, ids,
+        ))  # fmt: skip
+        # (None, here: no pose stamp, or a verdict value not known, becomes NaN, then None;
+        # the vehicle's vectors unpacked after them, 3 numbers each as _pose_vector takes them)
+        values = [d.scan_s, d.now_s, None if pose is None else pose.time_s, *accel,
+                  verdict.t_cpa_s, verdict.d_cpa_m, verdict.d_cpa_new_m, verdict.rotation_deg]  # fmt: skip
+        if pose is not None:
+            position, velocity = _items(pose.position_ned_m), _items(pose.velocity_ned_m_s)
+            if len(position) != 3 or len(velocity) != 3:
+                return None
+            values += position
+            values += velocity
+        head = np.array(values, dtype=np.float64)
+        data = _record_msgpack_kernel(head, p, v, r, items)
+    except (TypeError, ValueError, OverflowError):
+        # what msgpack cannot pack (as it could not pack the record; UnicodeEncodeError is a
+        # ValueError), not numbers, arrays not of the kernel's types
+        return None
+    if data.shape[0]:
+        return data.tobytes()
+    # step by step: the stamps the kernel declined rounded by round(), or declined for good
     if pose is None:
         pos = vel = _EMPTY
     else:
@@ -526,40 +568,11 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
         if got_pos is None or got_vel is None:
             return None
         pos, vel = got_pos, got_vel
-    rows = _track_arrays(d.snapshot.tracks)
-    if rows is None:
-        return None
-    ids, p, v, r = rows
-    verdict = d.verdict
-    accel = _floats(verdict.accel_ned_m_s2)
-    if len(accel) != 3:
-        return None
-    try:
-        # (msgpack packs a tuple as the list the record holds: problems, the tuple itself)
-        items = np.frombuffer(pack((
-            d.seq, d.scanner, "ok" if d.healthy else "unknown", d.problems, d.accepted,
-            d.n_points, verdict.threat, verdict.feasible, verdict.reason, d.command, d.engaged,
-            d.resume_clear, d.mode, d.n_poses, ids,
-        )), np.uint8)  # fmt: skip
-    except (TypeError, ValueError, OverflowError):  # (UnicodeEncodeError is a ValueError)
-        return None
-    try:
-        # (None, here: no pose stamp, or a verdict value not known, becomes NaN, then None)
-        head = np.array(
-            [d.scan_s, d.now_s, None if pose is None else pose.time_s, *accel, verdict.t_cpa_s,
-             verdict.d_cpa_m, verdict.d_cpa_new_m, verdict.rotation_deg], dtype=np.float64,
-        )  # fmt: skip
-        data = _record_msgpack_kernel(head, pos, vel, p, v, r, items)
-    except (TypeError, ValueError):  # not numbers, or arrays not of the kernel's types
-        return None
-    if data.shape[0]:
-        return data.tobytes()
-    # step by step: the stamps the kernel declined rounded by round(), or declined for good
     got = _rounded_rows(d, pos, vel)
     if got is None:
         return None
     out = got[0]
-    buf = np.empty(_record_bytes_bound(items.shape[0], out.shape[0], len(ids)), np.uint8)
+    buf = np.empty(_record_bytes_bound(len(items), out.shape[0], len(ids)), np.uint8)
     n = _write_record_kernel(
         out, items, _KEYS, _KEY_ENDS, _PROGRAM if pose is None else _PROGRAM_POSE, buf
     )
@@ -643,6 +656,12 @@ def _record_values_per_value(d: Decision) -> _RecordValues:
         _round(v.t_cpa_s), _round(v.d_cpa_m), _round(v.d_cpa_new_m), _round(v.rotation_deg),
         p, vel, _tracks_record(d.snapshot.tracks),
     )  # fmt: skip
+
+
+def _items(v: Sequence[float] | F64) -> list[Any]:
+    """A vector's items in a list: an array's as Python objects (tolist: unpacking one makes
+    numpy scalars one by one, which np.array then reads one by one)."""
+    return v.tolist() if isinstance(v, np.ndarray) else list(v)  # type: ignore[no-any-return]
 
 
 def _floats(v: Sequence[float] | F64) -> Sequence[float]:

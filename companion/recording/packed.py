@@ -13,6 +13,11 @@ by decoding, as before. (msgpack packs a tuple as an array, as a list: a tuple i
 would compare equal to the recorded list where ``!=`` says they differ. The pipeline's records
 hold lists only, as JSON does; a record built otherwise must not rely on that difference.)
 
+The new record's side: the pipeline writes its msgpack bytes straight from its rounded floats
+(:class:`companion.daemon.pipeline.StepResult`'s ``packed``, stepping over msgpack items with
+:func:`_msgpack_item_end_kernel`), so a reproduced decision needs no dict at all; replay keeps
+its decisions as those bytes (:class:`PackedRecords`), each decoded when first read.
+
 Only the plain form a JSON encoder writes without options is taken (what the recorder writes):
 no whitespace, strings of printable ASCII without escapes, integers of at most 18 digits,
 numbers with a fraction or an exponent whose value the fast exact path gives (Clinger's: an
@@ -420,12 +425,12 @@ def json_as_msgpack(payloads: Sequence[bytes]) -> list[Packed | None]:
     return result
 
 
-@kernel("int64(Array(uint8, 1, 'C', readonly=True), int64)")
-def _msgpack_item_end_kernel(data: NDArray[np.uint8], pos: int) -> int:  # pragma: no cover
-    """Where the msgpack item at ``data[pos]`` ends (nested arrays and maps whole), or -1 when
-    it runs past the end or is of a type this does not read (the ext types, 0xc1). Every other
-    type's size is in its first bytes: no value is decoded."""
-    n = data.shape[0]
+@kernel("int64(Bytes(uint8, 1, 'C', readonly=True), int64)")
+def _msgpack_item_end_kernel(data: bytes, pos: int) -> int:  # pragma: no cover
+    """Where the msgpack item at ``data[pos]`` (msgpack bytes) ends (nested arrays and maps
+    whole), or -1 when it runs past the end or is of a type this does not read (the ext types,
+    0xc1). Every other type's size is in its first bytes: no value is decoded."""
+    n = len(data)
     remaining = 1  # items still to step over (a container adds its own)
     while remaining > 0:
         if pos >= n:

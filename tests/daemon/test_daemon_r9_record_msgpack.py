@@ -162,18 +162,18 @@ MSGPACK_VALUES = st.recursive(
 @given(st.lists(MSGPACK_VALUES, min_size=1, max_size=5))
 def test_item_walker_finds_each_item_end(values: list[Any]) -> None:
     parts = [msgpack.packb(v) for v in values]
-    data = np.frombuffer(b"".join(parts), np.uint8)
+    data = b"".join(parts)
     pos = 0
     for part in parts:
         end = _msgpack_item_end_kernel(data, pos)
         assert end == pos + len(part)
         pos = end
     for cut in range(1, len(parts[0])):  # a cut item runs past the end
-        assert _msgpack_item_end_kernel(data[:cut].copy(), 0) == -1
+        assert _msgpack_item_end_kernel(data[:cut], 0) == -1
 
 
 def test_item_walker_refuses_ext_types() -> None:
-    data = np.frombuffer(msgpack.packb(msgpack.ExtType(1, b"ab")), np.uint8)
+    data = msgpack.packb(msgpack.ExtType(1, b"ab"))
     assert _msgpack_item_end_kernel(data, 0) == -1
 
 
