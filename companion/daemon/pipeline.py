@@ -543,9 +543,11 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
             d.resume_clear, d.mode, d.n_poses, ids,
         ))  # fmt: skip
         # (None, here: no pose stamp, or a verdict value not known, becomes NaN, then None;
-        # the vehicle's vectors unpacked after them, 3 numbers each as _pose_vector takes them)
-        values = [d.scan_s, d.now_s, None if pose is None else pose.time_s, *accel,
-                  verdict.t_cpa_s, verdict.d_cpa_m, verdict.d_cpa_new_m, verdict.rotation_deg]  # fmt: skip
+        # then the vehicle's vectors, 3 numbers each as _pose_vector takes them)
+        values = [
+            d.scan_s, d.now_s, None if pose is None else pose.time_s, *accel, verdict.t_cpa_s,
+            verdict.d_cpa_m, verdict.d_cpa_new_m, verdict.rotation_deg,
+        ]  # fmt: skip
         if pose is not None:
             position, velocity = _items(pose.position_ned_m), _items(pose.velocity_ned_m_s)
             if len(position) != 3 or len(velocity) != 3:
