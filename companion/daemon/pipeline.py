@@ -733,6 +733,12 @@ class StepResult:
 
     __hash__ = None  # type: ignore[assignment]  # (the record is a dict: as the dataclass was)
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # (copy and pickle, past the frozen __setattr__: the record as it is held)
+        return _restored_step_result, (
+            self._record, self.packed, self.actions, self.snapshot, self.verdict,
+        )  # fmt: skip
+
     def __repr__(self) -> str:
         return (
             f"StepResult(record={self.record!r}, actions={self.actions!r}, "
@@ -755,6 +761,16 @@ def _set_step_result(
     s2(r, packed)
     s3(r, snapshot)
     s4(r, verdict)
+
+
+def _restored_step_result(
+    record: dict[str, Any] | None, packed: bytes | None, actions: list[PolicyAction],
+    snapshot: PerceptionSnapshot, verdict: Verdict,
+) -> StepResult:  # fmt: skip
+    """A StepResult as :meth:`StepResult.__reduce__` gave it."""
+    r: StepResult = object.__new__(StepResult)
+    _set_step_result(r, record, packed, actions, snapshot, verdict)
+    return r
 
 
 def _new_step_result(

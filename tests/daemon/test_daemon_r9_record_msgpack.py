@@ -187,3 +187,14 @@ def test_packed_records_read_as_the_list() -> None:
     assert math.copysign(1.0, seq[2]["e"]) == -1.0
     assert seq[0] is seq[0]  # decoded once, kept
     assert seq != recs[:2] and seq != "no" and seq == PackedRecords(recs)
+
+
+def test_step_result_copies_and_pickles() -> None:
+    import copy
+    import pickle
+
+    d = _decision([1.0, 2.0, 0.0], (1, 2, 3), [1, 2, 3, 4], None, (), ["r", "f"])
+    step = ScanPipeline(None, None, None).result(d)  # type: ignore[arg-type]
+    for other in (copy.copy(step), pickle.loads(pickle.dumps(step))):
+        assert type(other) is StepResult and other.packed == step.packed
+        assert other.record == step.record
