@@ -302,13 +302,16 @@ def window_rows(samples: Sequence[PoseSample]) -> F64 | None:
     row i sample i's), else None (the caller converts the samples it needs)."""
     rows = getattr(samples, "rows", None)
     if (
-        isinstance(rows, np.ndarray)
-        and rows.shape == (len(samples), 10)
-        and rows.dtype == np.float64
+        type(rows) is np.ndarray  # (exactly an array, as PoseWindow's; a subclass: converted)
         and rows.flags.writeable  # (the kernels take writable arrays)
+        and (rows.dtype is _F64_DTYPE or rows.dtype == np.float64)
+        and rows.shape == (len(samples), 10)
     ):
         return rows
     return None
+
+
+_F64_DTYPE = np.dtype(np.float64)
 
 
 @kernel(f"boolean({_F2}, float64, float64, float64[:, :])")
@@ -372,12 +375,17 @@ def position_velocity_at(
     vectors are rows of one (2, 3) array."""
     rows = window_rows(samples)
     if rows is None:
-        rows = pose_rows(samples, math.inf, -math.inf)  # (all of them: the kernel bisects)
-        if rows is None:
-            rows = _NO_ROWS
+        rows = plain_pose_rows(samples)
     out = np.empty((2, 3))
     ok = _position_velocity_kernel(rows, float(time_s), float(max_extrapolation_s), out)
     return out[0], out[1], ok
+
+
+def plain_pose_rows(samples: Sequence[PoseSample]) -> F64:
+    """All the samples' rows (:func:`pose_rows`' layout) for a sequence without ready ones
+    (:func:`window_rows` None): an empty (0, 10) array for no samples."""
+    rows = pose_rows(samples, math.inf, -math.inf)  # (all of them: the kernels bisect)
+    return _NO_ROWS if rows is None else rows
 
 
 _NO_ROWS = np.zeros((0, 10))  # (empty: nothing in it to protect)

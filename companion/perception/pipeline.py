@@ -6,7 +6,6 @@ an explicit time, so the daemon, ``sim --fast`` and replay drive it the same way
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -19,11 +18,11 @@ from companion.jit import kernel
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, SpecialValue
 
-from .geometry import position_velocity_at
-from .mount import ScannerMount
-from .points import ScanPoints, scan_to_points
-from .segmentation import Measurement, SegmentationConfig, segment_scan
-from .slots import positional_constructor
+from .geometry import _position_velocity_kernel, plain_pose_rows, window_rows
+from .mount import FixedTilt, ScannerMount
+from .points import ScanPoints
+from .segmentation import Measurement, SegmentationConfig, points_and_measurements
+from .slots import slot_setters
 from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
 from .timing import BeamTimingModel
 from .tracker import (
@@ -224,6 +223,47 @@ def _snapshot_rows_kernel(
     return tentative, coasting, k
 
 
+@kernel(
+    "UniTuple(int64, 4)(float64[:, :], float64, float64, float64[:, :], float64[:, :], "
+    "float64[:, :, :], float64[:, :], int64[:, :], int64, int64[:], float64, float64, "
+    "float64, float64, float64[:, :], float64[:, :, :], float64[:, :], boolean[:, :], "
+    "float64[:, :], int64[:])"
+)
+def _snapshot_kernel(
+    pose_rows: F64,
+    now_s: float,
+    pose_timeout_s: float,
+    pv: F64,
+    X_all: F64,
+    P_all: F64,
+    F: F64,
+    IC: NDArray[np.int64],
+    n_tracks: int,
+    idx: NDArray[np.int64],
+    stale_after_s: float,
+    q: float,
+    confident_sigma_m: float,
+    static_speed_m_s: float,
+    Xp: F64,
+    Pp: F64,
+    rel: F64,
+    flags: NDArray[np.bool_],
+    history: F64,
+    track_ids: NDArray[np.int64],
+) -> tuple[int, int, int, int]:
+    """Perception.snapshot's arithmetic in one call: the vehicle's position and velocity at
+    now_s into ``pv`` rows 0, 1 (geometry._position_velocity_kernel of the pose window's
+    ``pose_rows``, pose_timeout_s its extrapolation limit), then _snapshot_rows_kernel of the
+    fresh tracks (k = _CHOOSE_FRESH) relative to them. Returns (pose ok, tentative, coasting,
+    k)."""
+    ok = _position_velocity_kernel(pose_rows, now_s, pose_timeout_s, pv)
+    tentative, coasting, k = _snapshot_rows_kernel(
+        X_all, P_all, F, IC, n_tracks, idx, _CHOOSE_FRESH, now_s, stale_after_s, q, pv[0],
+        pv[1], confident_sigma_m, static_speed_m_s, Xp, Pp, rel, flags, history, track_ids,
+    )  # fmt: skip
+    return int(ok), tentative, coasting, k
+
+
 _Outputs = tuple[F64, F64, F64, NDArray[np.bool_], F64, NDArray[np.int64], NDArray[np.int64]]
 
 
@@ -291,8 +331,26 @@ def _stacked_estimates(
     return tentative, coasting, fresh
 
 
-_new_snapshot = positional_constructor(PerceptionSnapshot)
-_new_scan_result = positional_constructor(ScanResult)
+(
+    _snap_time, _snap_status, _snap_reason, _snap_tracks, _snap_position, _snap_velocity,
+    _snap_coasting, _snap_tentative,
+) = slot_setters(
+    PerceptionSnapshot,
+    (
+        "time_s", "status", "reason", "tracks", "vehicle_position_ned_m",
+        "vehicle_velocity_ned_m_s", "coasting", "tentative",
+    ),
+)  # fmt: skip
+_OK, _UNKNOWN = PerceptionStatus.OK, PerceptionStatus.UNKNOWN
+# One accepted ScanResult a scan, through its slots' setters unrolled (positional_constructor's
+# loop costs twice as much): ImportError if the fields are not these.
+(
+    _set_accepted, _set_reason, _set_n_points, _set_measurements, _set_associations,
+    _set_points,
+) = slot_setters(
+    ScanResult, ("accepted", "reason", "n_points", "measurements", "associations", "points")
+)  # fmt: skip
+_new_object = object.__new__
 
 
 class Perception:
@@ -348,7 +406,12 @@ class Perception:
         n = int(scan.ranges_m.shape[0])
         if n == 0:
             return self._reject(st, f"scan from {name!r} has no values")
-        points = scan_to_points(scan, st.mount, poses, cfg.timing, cfg.max_pose_extrapolation_s)
+        # (the points and their segments in one compiled call: a rejected scan's segments
+        # are computed and dropped, which changes nothing the tracker sees)
+        points, measurements = points_and_measurements(
+            scan, st.mount, poses, cfg.timing, cfg.max_pose_extrapolation_s, cfg.segmentation,
+            ground_down_m,
+        )  # fmt: skip
         if points.n_blind > cfg.max_blind_fraction * n:
             return self._reject(
                 st, f"{points.n_blind} of {n} returns dazzled or unusable (sensor blinded)", points
@@ -373,20 +436,21 @@ class Perception:
                     f"{points.n_untimed} of {n_valid} returns without tilt or pose at their time",
                     points,
                 )
-        seg_cfg = cfg.segmentation
-        if ground_down_m is not None:
-            seg_cfg = dataclasses.replace(seg_cfg, ground_down_m=ground_down_m)
-        measurements = segment_scan(points, seg_cfg)
         # (the angles' extremes come with the points, computed once per angle grid)
         assoc = self.tracker.process(
             measurements, points, points.angle_min_rad, points.angle_max_rad
         )
         st.last_accepted_s = scan.received_s
         st.problem = ""
-        # (positional, every field in order: one per scan, without the frozen __init__)
-        return _new_scan_result(
-            True, "", points.points_ned_m.shape[0], measurements, tuple(assoc), points
-        )
+        # (ScanResult(True, "", ...) without the frozen __init__: one per scan)
+        result: ScanResult = _new_object(ScanResult)
+        _set_accepted(result, True)
+        _set_reason(result, "")
+        _set_n_points(result, points.points_ned_m.shape[0])
+        _set_measurements(result, measurements)
+        _set_associations(result, tuple(assoc))
+        _set_points(result, points)
+        return result
 
     def _estimates(
         self, chosen: Sequence[int] | NDArray[np.int64], now_s: float, p_veh: F64, v_veh: F64
@@ -400,33 +464,57 @@ class Perception:
     def snapshot(self, now_s: float, poses: Sequence[PoseSample]) -> PerceptionSnapshot:
         """Confirmed fresh tracks predicted to ``now_s``, and whether perception can be trusted."""
         cfg = self.config
-        self.tracker.prune(now_s)
+        tracker = self.tracker
+        tracker.prune(now_s)
         reasons = []
         for name, st in self._scanners.items():
             if st.problem:
                 reasons.append(f"{name}: {st.problem}")
             elif now_s - st.last_accepted_s > cfg.scan_timeout_s:
                 reasons.append(f"{name}: no scan for {now_s - st.last_accepted_s:.2f} s")
-            tilt_problem = st.mount.tilt.problem(now_s)
-            if tilt_problem and tilt_problem not in st.problem:
-                reasons.append(f"{name}: {tilt_problem}")
-        p_veh, v_veh, pose_ok = position_velocity_at(poses, now_s, cfg.pose_timeout_s)
+            tilt = st.mount.tilt
+            if type(tilt) is not FixedTilt:  # (a fixed tilt has no problem: "")
+                tilt_problem = tilt.problem(now_s)
+                if tilt_problem and tilt_problem not in st.problem:
+                    reasons.append(f"{name}: {tilt_problem}")
+        pose_rows = window_rows(poses)
+        if pose_rows is None:
+            pose_rows = plain_pose_rows(poses)
+        # The vehicle's position and velocity (position_velocity_at), then the tentative,
+        # coasting and fresh tracks sorted on the tracker's stacked rows, in one kernel call
+        # (_stacked_estimates' arithmetic).
+        tcfg = cfg.tracker
+        rows = tracker.rows()  # (read, not written)
+        out = _outputs(rows.n, self._spare_outputs)
+        Xp, Pp, rel, flags, history, track_ids, idx = out
+        pv = np.empty((2, 3))
+        pose_ok, tentative, coasting, k = _snapshot_kernel(
+            pose_rows, float(now_s), cfg.pose_timeout_s, pv, rows.X, rows.P, rows.F, rows.IC,
+            rows.n, idx, tcfg.stale_after_s, tcfg.accel_noise_m2_s3,
+            tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags,
+            history, track_ids,
+        )  # fmt: skip
         if not pose_ok:
             reasons.append("no vehicle pose at the snapshot time")
-        # (tentative, coasting and fresh tracks sorted on the stacked rows, in one kernel call)
-        tentative, coasting, fresh = _stacked_estimates(
-            self.tracker, cfg.tracker, now_s, p_veh, v_veh, None, self._spare_outputs
-        )
-        status = PerceptionStatus.UNKNOWN if reasons else PerceptionStatus.OK
-        # Positional, in PerceptionSnapshot's field order (one per scan, without the frozen
-        # __init__'s cost).
-        return _new_snapshot(
-            now_s,  # time_s
-            status,
-            "; ".join(reasons),  # reason
-            fresh,  # tracks
-            p_veh,  # vehicle_position_ned_m
-            v_veh,  # vehicle_velocity_ned_m_s
-            coasting,
-            tentative,
-        )
+        fresh: StackedTracks | tuple[()]
+        if k == 0:  # (nothing written: the arrays serve the next snapshot)
+            self._spare_outputs.append(out)
+            fresh = ()
+        else:
+            if k < Xp.shape[0]:  # (some not fresh, or spare arrays: the rows written)
+                Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
+                track_ids = track_ids[:k]
+            # The rows are nearest first, the tracks' scalars with them, captured now (the
+            # tracks move on, the snapshot must not).
+            fresh = StackedTracks.of_rows(track_ids.tolist(), Xp, rel, Pp, flags, history, now_s)
+        # PerceptionSnapshot(...) in its field order, without the frozen __init__ (one a scan)
+        snap: PerceptionSnapshot = _new_object(PerceptionSnapshot)
+        _snap_time(snap, now_s)
+        _snap_status(snap, _UNKNOWN if reasons else _OK)
+        _snap_reason(snap, "; ".join(reasons))
+        _snap_tracks(snap, fresh)
+        _snap_position(snap, pv[0])
+        _snap_velocity(snap, pv[1])
+        _snap_coasting(snap, coasting)
+        _snap_tentative(snap, tentative)
+        return snap

@@ -36,6 +36,7 @@ objects are built from the same rows only when someone asks for them (tests, too
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -46,10 +47,24 @@ from numpy.typing import NDArray
 
 from companion.errors import ConfigError
 from companion.jit import kernel
+from companion.types import PoseSample
+from drivers.lms2xx.scan import Scan
 
-from .geometry import writable
-from .points import ScanPoints
+from .geometry import window_rows, writable
+from .mount import FixedTilt, ScannerMount
+from .points import (
+    ScanPoints,
+    _fill_returns_kernel,
+    _fixed_directions,
+    _FixedDirections,
+    _Grid,
+    _grid,
+    _last_key,
+    _scan_points,
+    scan_to_points,
+)
 from .slots import slot_setters
+from .timing import BeamTimingModel
 
 F64 = NDArray[np.float64]
 
@@ -598,6 +613,20 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
         k_n, n_ret = _segments_kernel(cols, *args)
     except TypeError:  # (read-only columns, another dtype: a copy the kernel takes)
         k_n, n_ret = _segments_kernel(writable(cols, np.float64), *args)
+    return _measurements_of(seg, per_return, starts, occ, k_n, n_ret, points.scanner)
+
+
+def _measurements_of(
+    seg: F64,
+    per_return: F64,
+    starts: NDArray[np.intp],
+    occ: NDArray[np.bool_],
+    k_n: int,
+    n_ret: int,
+    scanner: str,
+) -> Measurements:
+    """segment_scan's result from _segments_kernel's outputs (k_n kept segments, n_ret kept
+    returns): the stacked arrays as views of its rows."""
     if k_n == 0:
         return _no_measurements()
     seg = seg[:k_n]
@@ -622,7 +651,145 @@ def segment_scan(points: ScanPoints, cfg: SegmentationConfig) -> Measurements:
         per_return[1],  # points_uv_m
         offsets,  # uv_offsets
     )
-    return Measurements(arrays, seg, points.scanner)
+    return Measurements(arrays, seg, scanner)
+
+
+@kernel(
+    "Tuple((int64, int64, int64, float64, int64, int64))(uint8[:], float64[:], float64, "
+    "float64[:, :], int64, float64[:, :], float64[:, :], float64[:, :], float64, float64, "
+    "float64, float64, float64, float64, int64, float64, float64[:, :], int64[:], "
+    "float64[:, :], float64[:, :], float64[:, :, :], int64[:], boolean[:])"
+)
+def _points_segments_kernel(
+    codes: NDArray[np.uint8],
+    ranges_m: F64,
+    scan_end_s: float,
+    beams: F64,
+    mid: int,
+    frame_body: F64,
+    R_bs_fixed: F64,
+    history_rows: F64,
+    max_extrapolation_s: float,
+    ground_limit_down_m: float,
+    gap_m: float,
+    gap_beams: float,
+    step_rad: float,
+    max_segment_m: float,
+    min_points: int,
+    range_sigma_m: float,
+    buf: F64,
+    idx: NDArray[np.int64],
+    mid_out: F64,
+    seg: F64,
+    per_return: F64,
+    starts: NDArray[np.int64],
+    occluded: NDArray[np.bool_],
+) -> tuple[int, int, int, float, int, int]:
+    """scan_to_points and segment_scan of a fixed-tilt scan in one call: points._fill_returns_kernel
+    (valid returns picked here, the poses from all of ``history_rows``) into ``buf``/``idx``/
+    ``mid_out``, then _segments_kernel of those m returns into ``seg``/``per_return``/
+    ``starts``/``occluded`` (the kernels' own arithmetic, unchanged: the same numbers as the
+    two calls). Returns (m, k, blind codes, middle time, kept segments, kept returns); m < 0
+    (codes or ranges not one per beam): nothing done."""
+    m, k, blind, t_mid = _fill_returns_kernel(
+        buf, idx, mid_out, codes, ranges_m, scan_end_s, beams, mid, frame_body, R_bs_fixed,
+        np.empty(0), np.empty(0, dtype=np.bool_), np.empty(0), np.empty(0, dtype=np.int64),
+        0.0, 0.0, True, history_rows, True, max_extrapolation_s,
+    )  # fmt: skip
+    if m <= 0:
+        return m, k, blind, t_mid, 0, 0
+    k_n, n_ret = _segments_kernel(
+        buf[:m], ground_limit_down_m, gap_m, gap_beams, step_rad, max_segment_m, min_points,
+        range_sigma_m, seg, per_return, starts, occluded,
+    )  # fmt: skip
+    return m, k, blind, t_mid, k_n, n_ret
+
+
+# points_and_measurements' previous grid and directions, with what they were made from:
+# (angle bytes, mount rotation bytes, timing model, tilt source, _Grid, _FixedDirections)
+_last_plan: list[tuple[bytes, bytes, BeamTimingModel, FixedTilt, _Grid, _FixedDirections] | None]
+_last_plan = [None]
+
+
+def points_and_measurements(
+    scan: Scan,
+    mount: ScannerMount,
+    poses: Sequence[PoseSample],
+    timing: BeamTimingModel,
+    max_pose_extrapolation_s: float,
+    cfg: SegmentationConfig,
+    ground_down_m: float | None = None,
+) -> tuple[ScanPoints, Measurements]:
+    """``scan_to_points(scan, ...)`` and ``segment_scan(points, cfg)`` (with ``ground_down_m``
+    for cfg's ground plane if given): one compiled call (_points_segments_kernel) for a
+    fixed-tilt scan with the pose window's rows, else the two functions."""
+    ground = cfg.ground_down_m if ground_down_m is None else ground_down_m
+    angles = scan.angles_rad
+    tilt_src = mount.tilt
+    rows = window_rows(poses)
+    if (
+        type(tilt_src) is FixedTilt
+        and rows is not None
+        and type(angles) is np.ndarray
+        and angles.ndim == 1
+        and angles.shape[0] > 0
+        and angles.dtype == np.float64
+    ):
+        n = angles.shape[0]
+        key = angles.tobytes()
+        R_m = mount.rotation_body_from_scanner
+        R_key = R_m.tobytes()
+        plan = _last_plan[0]
+        # The previous scan's grid and directions when made of the same values (the same
+        # timing model and tilt objects: frozen, so the same values), else the caches'.
+        if (
+            plan is not None
+            and plan[2] is timing
+            and plan[3] is tilt_src
+            and plan[0] == key
+            and plan[1] == R_key
+        ):
+            g, fd = plan[4], plan[5]
+        else:
+            if key == _last_key[0]:
+                key = _last_key[0]  # (its hash computed already)
+            else:
+                _last_key[0] = key
+            g = _grid(angles, timing, key)
+            fd = _fixed_directions(key, g, float(tilt_src.tilt_deg), R_m)
+            _last_plan[0] = (key, R_key, timing, tilt_src, g, fd)
+        buf = np.empty((n, 12))
+        idx = np.empty(n, dtype=np.intp)
+        mid_out = np.empty((4, 3))
+        seg = np.empty((n, _SEG_W))
+        per_return = np.empty((2, n, 2))
+        starts = np.empty(n + 1, dtype=np.intp)
+        occ = np.empty(n, dtype=np.bool_)
+        step = abs(g.step_rad)
+        try:
+            m, k, blind, t_mid, k_n, n_ret = _points_segments_kernel(
+                scan.codes, scan.ranges_m, timing.scan_end_s(scan.received_s, n), fd.beams,
+                g.mid, mount.frame_body, fd.R_body_from_scanner, rows, max_pose_extrapolation_s,
+                ground - cfg.ground_band_m, cfg.gap_m, cfg.gap_beams, step, cfg.max_segment_m,
+                cfg.min_points, cfg.range_sigma_m, buf, idx, mid_out, seg, per_return, starts,
+                occ,
+            )  # fmt: skip
+        except TypeError:  # another dtype, or read-only (a decoded buffer): the general path
+            m = -1
+        if m >= 0:
+            if m < n:
+                buf, idx = buf[:m], idx[:m]
+            points = _scan_points(mount.name, buf, idx, g, n, blind, k - m, t_mid, mid_out)
+            if m == 0:
+                return points, _no_measurements()
+            # (per_return: m rows, as segment_scan's; those past n_ret unused)
+            return points, _measurements_of(
+                seg, per_return[:, :m], starts, occ, k_n, n_ret, mount.name
+            )
+    points = scan_to_points(scan, mount, poses, timing, max_pose_extrapolation_s)
+    if ground_down_m is not None:
+        cfg = dataclasses.replace(cfg, ground_down_m=ground_down_m)
+    return points, segment_scan(points, cfg)
 
 
 # fit_arcs: a fit with a standard deviation above this fraction of its radius gets an infinite
