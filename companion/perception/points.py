@@ -344,6 +344,12 @@ def _fill_returns_kernel(
     # The rotations: one, or one per time (the middle's last), ZYX as rot_ned_from_body.
     n_rot = 1 if one_attitude else k + 1
     Rs = np.empty((n_rot, 3, 3))
+    # An angle equal to the previous time's (often the yaw, or all three between two pose
+    # samples' equal values) has the same cosine and sine: taken again, not recomputed (the
+    # trigonometry is most of a turning scan's cost). Zero is always recomputed: -0.0 == 0.0,
+    # but their sines differ in sign. (NaN never equals: recomputed.)
+    last_r = last_p = last_y = np.nan
+    cr = sr = cp = sp = cy = sy = 0.0
     for i in range(n_rot):
         if history_rows.shape[0] == 0:
             Rs[i] = np.eye(3)
@@ -352,9 +358,15 @@ def _fill_returns_kernel(
             roll, pitch, yaw = history_rows[0, 7], history_rows[0, 8], history_rows[0, 9]
         else:
             roll, pitch, yaw = poses[i, 6], poses[i, 7], poses[i, 8]
-        cr, sr = np.cos(roll), np.sin(roll)
-        cp, sp = np.cos(pitch), np.sin(pitch)
-        cy, sy = np.cos(yaw), np.sin(yaw)
+        if not (roll == last_r and roll != 0.0):
+            cr, sr = np.cos(roll), np.sin(roll)
+            last_r = roll
+        if not (pitch == last_p and pitch != 0.0):
+            cp, sp = np.cos(pitch), np.sin(pitch)
+            last_p = pitch
+        if not (yaw == last_y and yaw != 0.0):
+            cy, sy = np.cos(yaw), np.sin(yaw)
+            last_y = yaw
         cy_sp, sy_sp = cy * sp, sy * sp
         Rs[i, 0, 0], Rs[i, 0, 1], Rs[i, 0, 2] = cy * cp, cy_sp * sr - sy * cr, cy_sp * cr + sy * sr
         Rs[i, 1, 0], Rs[i, 1, 1], Rs[i, 1, 2] = sy * cp, sy_sp * sr + cy * cr, sy_sp * cr - cy * sr

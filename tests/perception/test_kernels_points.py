@@ -279,3 +279,38 @@ def test_scan_whose_arrays_disagree_is_refused_not_read_past(
     )
     with pytest.raises(LocalUsageError, match="one value per beam"):
         scan_to_points(scan, ScannerMount(), [], BeamTimingModel())
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_scan_to_points_with_repeated_and_signed_zero_angles(seed: int) -> None:
+    """Per-beam attitudes where some angles repeat from one beam to the next (a constant yaw,
+    samples of equal roll) and others pass through 0.0 and -0.0: the kernel takes a repeated
+    angle's cosine and sine again rather than recomputing them, so a stale pair would show
+    here as points off the per-beam formula."""
+    rng = np.random.default_rng(700 + seed)
+    received = 30.0
+    scan = _scan(rng, 361, received, "plain")
+    timing = BeamTimingModel(baud=500_000)
+    t0 = received - 0.3
+    dt = 0.01
+    yaw = float(rng.uniform(-math.pi, math.pi)) if seed % 3 else 0.0
+    vel = rng.normal(0.0, 3.0, 3)
+    samples = []
+    for i in range(60):
+        t = t0 + dt * i
+        roll = [0.0, -0.0, 0.05, 0.05][i % 4] if seed % 2 else 0.1 * math.sin(3.0 * t)
+        pitch = -0.0 if seed % 4 == 1 else 0.02 * (i // 3)  # steps: equal runs of samples
+        samples.append(PoseSample(t, vel * (t - t0), vel.copy(), roll, pitch, yaw))
+    mount = ScannerMount(name="front", orientation_rpy_deg=(0.0, 2.0, 0.0), tilt=FixedTilt(1.0))
+    got = scan_to_points(scan, mount, samples, timing, 0.05)
+    pts, normals, origins, beams, _, _ = _reference_points(scan, mount, samples, timing, 0.05)
+    np.testing.assert_array_equal(got.beam_index, beams)
+    np.testing.assert_allclose(got.points_ned_m, pts, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(got.plane_normal_ned, normals, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got.origin_ned_m, origins, rtol=1e-12, atol=1e-9)
+    # the zeros' signs as the formula gives them (the middle's rotation, from its attitude)
+    mid = timing.beam_times_s(received, scan.angles_rad)[361 // 2]
+    _, _, att, _ = _reference_poses(samples, np.array([mid]), 0.05)
+    R_nb = rot_ned_from_body(att[0, 0], att[0, 1], att[0, 2])[0]
+    want = R_nb @ (mount.rotation_body_from_scanner @ rot_y(np.array([math.radians(1.0)]))[0])
+    np.testing.assert_allclose(got.R_ned_from_scanner_mid, want, atol=1e-12)
