@@ -5,7 +5,9 @@ Data flow (each stage a pure function or a plain object; no I/O, no clock):
 - :mod:`.timing` ``BeamTimingModel``: each beam's time (scan end = received - wire - latency).
 - :mod:`.mount` ``ScannerMount`` + tilt source (``FixedTilt``, ``ProfileTilt``, ``EncoderTilt``).
 - :mod:`.points` ``scan_to_points``: body FRD and local NED points, vectorised over the scan.
-- :mod:`.segmentation` ``segment_scan``: ground removal, segments, centre + radius measurements.
+- :mod:`.segmentation` ``segment_scan``: ground removal, segments, centre + radius measurements;
+  ``points_and_measurements``: both stages in one compiled call (a fixed tilt and the daemon's
+  pose window; otherwise the two functions), as ``process_scan`` runs them.
 - :mod:`.tracker` ``Tracker``: CV Kalman filters, Mahalanobis gating, optimal association
   (:mod:`.assignment`), M-of-N confirmation, coasting and deletion.
 - :mod:`.pipeline` ``Perception``: ``process_scan(scan, poses, scanner)`` and

@@ -425,9 +425,11 @@ class Perception:
                 "the scan's last beam",
                 points,
             )
-        tilt_problem = st.mount.tilt.problem(scan.received_s)
-        if tilt_problem:
-            return self._reject(st, tilt_problem, points)
+        tilt = st.mount.tilt
+        if type(tilt) is not FixedTilt:  # (a fixed tilt has no problem: "")
+            tilt_problem = tilt.problem(scan.received_s)
+            if tilt_problem:
+                return self._reject(st, tilt_problem, points)
         if points.n_untimed:  # (none untimed: no need to count the valid returns)
             n_valid = int(np.count_nonzero(scan.codes == _MEASURED))  # scan.valid, minus the enum
             if points.n_untimed > 0.5 * max(n_valid, 1):

@@ -9,7 +9,9 @@ What depends only on the angle grid and the timing model (beam lags, sin/cos of 
 for a FixedTilt mount, each beam's direction in body FRD is computed once and cached by value;
 when the vehicle's attitude is the same over the whole scan, one rotation serves every return.
 Per scan, two compiled kernels (companion.jit): one picks the valid returns and their times,
-the other interpolates the poses and fills every return's columns (ScanPoints.columns).
+the other interpolates the poses and fills every return's columns (ScanPoints.columns); for
+a fixed tilt the fill kernel picks them itself, and Perception.process_scan calls it together
+with segmentation's kernel (segmentation.points_and_measurements).
 """
 
 from __future__ import annotations

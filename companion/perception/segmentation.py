@@ -32,6 +32,9 @@ plane (``measurement_arcs``, from ``points_uv_m``) give the centre's offset from
 segment_scan computes every segment in one compiled pass; what it returns (``Measurements``)
 is those rows stacked (``MeasurementArrays``, what the tracker reads), and the Measurement
 objects are built from the same rows only when someone asks for them (tests, tools).
+``points_and_measurements`` (what Perception.process_scan calls) runs scan_to_points' kernel
+and this one in one compiled call when it can (a fixed tilt, the pose window's rows): the
+same numbers, one call and one set of Python objects fewer a scan.
 """
 
 from __future__ import annotations
@@ -632,26 +635,40 @@ def _measurements_of(
     seg = seg[:k_n]
     starts[k_n] = n_ret  # kept segments' returns are contiguous, in order
     offsets = starts[: k_n + 1]
-    # (positional, in the field order)
-    arrays = MeasurementArrays(
-        seg[:, 22],  # time_s
-        seg[:, 0:3],  # center_ned_m
-        seg[:, 12:14],  # near_ne_m
-        seg[:, 9:11],  # los_ne
-        seg[:, 23],  # radius_m
-        seg[:, 18:22].reshape(k_n, 2, 2),  # horizontal_cov_m2
-        seg[:, 26],  # down_min_m
-        seg[:, 27],  # down_max_m
-        seg[:, 14],  # near_down_m
-        seg[:, 15:18],  # normal_ned
-        seg[:, 28],  # inplane_var_m2
-        occ[:k_n],  # occluded
-        per_return[0],  # points_ne_m
-        offsets,  # ne_offsets
-        per_return[1],  # points_uv_m
-        offsets,  # uv_offsets
+    # (in the field order: MeasurementArrays(*fields) as its own __new__ makes it, a tuple of
+    # the fields, without the generated __new__'s argument handling: one a scan)
+    arrays: MeasurementArrays = _new_tuple(
+        MeasurementArrays,
+        (
+            seg[:, 22],  # time_s
+            seg[:, 0:3],  # center_ned_m
+            seg[:, 12:14],  # near_ne_m
+            seg[:, 9:11],  # los_ne
+            seg[:, 23],  # radius_m
+            seg[:, 18:22].reshape(k_n, 2, 2),  # horizontal_cov_m2
+            seg[:, 26],  # down_min_m
+            seg[:, 27],  # down_max_m
+            seg[:, 14],  # near_down_m
+            seg[:, 15:18],  # normal_ned
+            seg[:, 28],  # inplane_var_m2
+            occ[:k_n],  # occluded
+            per_return[0],  # points_ne_m
+            offsets,  # ne_offsets
+            per_return[1],  # points_uv_m
+            offsets,  # uv_offsets
+        ),
     )
     return Measurements(arrays, seg, scanner)
+
+
+_new_tuple = tuple.__new__
+# _measurements_of builds the tuple by position: it must be these fields, in this order.
+if MeasurementArrays._fields != (
+    "time_s", "center_ned_m", "near_ne_m", "los_ne", "radius_m", "horizontal_cov_m2",
+    "down_min_m", "down_max_m", "near_down_m", "normal_ned", "inplane_var_m2", "occluded",
+    "points_ne_m", "ne_offsets", "points_uv_m", "uv_offsets",
+):  # fmt: skip
+    raise ImportError(f"_measurements_of expects other fields than {MeasurementArrays._fields}")
 
 
 @kernel(
