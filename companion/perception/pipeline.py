@@ -448,7 +448,7 @@ class Perception:
         result: ScanResult = _new_object(ScanResult)
         _set_accepted(result, True)
         _set_reason(result, "")
-        _set_n_points(result, points.points_ned_m.shape[0])
+        _set_n_points(result, points.beam_index.shape[0])  # (one a return, as its points)
         _set_measurements(result, measurements)
         _set_associations(result, tuple(assoc))
         _set_points(result, points)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
@@ -142,11 +142,49 @@ class ScanPoints:
         return bool(self.points_ned_m.shape[0] == 0)
 
 
+class _ColumnScanPoints(ScanPoints):
+    """What scan_to_points returns: a ScanPoints whose per-return fields (points, origins,
+    plane normals, times, ranges) are views of ``columns`` made when read, not five views
+    made for every scan (in flight the tracker reads the middle's rotation and origin and the
+    segments read the columns; the per-return fields are for tests and tools). Read-only as
+    a ScanPoints is; a copy or a pickle is a plain ScanPoints of the same values."""
+
+    __slots__ = ()
+
+    def _columns(self) -> F64:
+        columns = self.columns
+        assert columns is not None  # (always set by _scan_points)
+        return columns
+
+    @property  # type: ignore[misc]
+    def points_ned_m(self) -> F64:
+        return self._columns()[:, 0:3]
+
+    @property  # type: ignore[misc]
+    def origin_ned_m(self) -> F64:
+        return self._columns()[:, 7:10]
+
+    @property  # type: ignore[misc]
+    def plane_normal_ned(self) -> F64:
+        return self._columns()[:, 4:7]
+
+    @property  # type: ignore[misc]
+    def time_s(self) -> F64:
+        return self._columns()[:, 10]
+
+    @property  # type: ignore[misc]
+    def range_m(self) -> F64:
+        return self._columns()[:, 3]
+
+    def __reduce__(self) -> tuple[type[ScanPoints], tuple[object, ...]]:
+        return ScanPoints, tuple(getattr(self, f.name) for f in fields(ScanPoints))
+
+
 # One ScanPoints a scan, its fields set through the slots' own setters (a frozen __init__ sets
 # each through object.__setattr__ at three times the cost; positional_constructor's loop at
 # twice), unrolled: ImportError if the fields are not these.
 (
-    _set_scanner, _set_points, _set_origin, _set_normal, _set_time, _set_range, _set_beam,
+    _set_scanner, _, _, _, _, _, _set_beam,  # (the per-return fields: _ColumnScanPoints')
     _set_step, _set_n_beams, _set_n_blind, _set_n_untimed, _set_mid_s, _set_rot_mid,
     _set_origin_mid, _set_columns, _set_angle_min, _set_angle_max,
 ) = slot_setters(
@@ -173,14 +211,10 @@ def _scan_points(
     mid_out: F64,
 ) -> ScanPoints:
     """scan_to_points' result: the per-return fields views of ``buf`` (ScanPoints.columns'
-    layout), the middle's rotation and origin views of ``mid_out``."""
-    sp: ScanPoints = _new_object(ScanPoints)
+    layout) when read (_ColumnScanPoints), the middle's rotation and origin views of
+    ``mid_out``."""
+    sp: ScanPoints = _new_object(_ColumnScanPoints)
     _set_scanner(sp, scanner)
-    _set_points(sp, buf[:, 0:3])
-    _set_origin(sp, buf[:, 7:10])
-    _set_normal(sp, buf[:, 4:7])
-    _set_time(sp, buf[:, 10])
-    _set_range(sp, buf[:, 3])
     _set_beam(sp, idx)
     _set_step(sp, abs(g.step_rad))
     _set_n_beams(sp, n)

@@ -6,6 +6,7 @@ degenerate and NaN returns, and a selection of segments."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -25,6 +26,9 @@ from companion.perception.segmentation import (
 from companion.perception.timing import BeamTimingModel
 from companion.types import PoseSample
 from drivers.lms2xx.scan import Scan, SpecialValue
+
+# (every field, whichever ScanPoints class scan_to_points returns: it views some in columns)
+_POINT_FIELDS = tuple(f.name for f in dataclasses.fields(ScanPoints))
 
 F64 = NDArray[np.float64]
 
@@ -158,9 +162,7 @@ def test_segment_scan_matches_the_per_segment_formulas(seed: int) -> None:
     points = _random_points(seed)
     cfg = _configs(seed)
     if seed % 3 == 0:  # hand-made points: no column buffer
-        points = ScanPoints(
-            **{**{f: getattr(points, f) for f in points.__slots__}, "columns": None}
-        )
+        points = ScanPoints(**{**{f: getattr(points, f) for f in _POINT_FIELDS}, "columns": None})
     got = segment_scan(points, cfg)
     ref = _reference(points, cfg)
     assert [m.n_points for m in got] == [m["n_points"] for m in ref]
@@ -201,11 +203,11 @@ def test_segment_scan_of_nothing_and_of_ground_only() -> None:
     points = _random_points(1)
     assert points.columns is not None
     empty = ScanPoints(
-        **{**{f: getattr(points, f) for f in points.__slots__}, "columns": points.columns[:0]}
+        **{**{f: getattr(points, f) for f in _POINT_FIELDS}, "columns": points.columns[:0]}
     )
     empty = ScanPoints(
         **{
-            **{f: getattr(empty, f) for f in empty.__slots__},
+            **{f: getattr(empty, f) for f in _POINT_FIELDS},
             "points_ned_m": points.points_ned_m[:0],
         }
     )

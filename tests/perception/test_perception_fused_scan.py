@@ -196,3 +196,24 @@ def test_snapshot_is_position_velocity_at_then_the_stacked_estimates(seed: int) 
                 np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
             checked += 1
     assert checked > 0  # (tracks were confirmed: the fresh rows were compared)
+
+
+def test_scan_points_views_of_columns_copy_and_pickle_as_plain_scan_points() -> None:
+    import copy
+    import pickle
+
+    rng = np.random.default_rng(11)
+    scan = _scan(rng, 361, 10.0, "plain")
+    poses = pose_window(_history(rng, 300, 9.5))  # (covering the scan)
+    p = scan_to_points(scan, ScannerMount(), poses, BeamTimingModel(), 0.05)
+    assert p.columns is not None and p.points_ned_m.shape[0] > 0
+    for name, cols in (
+        ("points_ned_m", slice(0, 3)), ("range_m", 3), ("plane_normal_ned", slice(4, 7)),
+        ("origin_ned_m", slice(7, 10)), ("time_s", 10),
+    ):  # fmt: skip
+        view = getattr(p, name)
+        assert np.shares_memory(view, p.columns), name
+        np.testing.assert_array_equal(view, p.columns[:, cols])
+    for other in (copy.copy(p), copy.deepcopy(p), pickle.loads(pickle.dumps(p))):
+        assert type(other) is ScanPoints
+        _same_points(other, p)
