@@ -778,7 +778,9 @@ def points_and_measurements(
         buf = np.empty((n, 12))
         idx = np.empty(n, dtype=np.intp)
         mid_out = np.empty((4, 3))
-        seg = np.empty((n, _SEG_W))
+        # (kept segments are disjoint runs of at least min_points returns: at most
+        # n // min_points of them; rows for every beam would be twice the memory a scan)
+        seg = np.empty((n // max(int(cfg.min_points), 1), _SEG_W))
         per_return = np.empty((2, n, 2))
         starts = np.empty(n + 1, dtype=np.intp)
         occ = np.empty(n, dtype=np.bool_)

@@ -118,7 +118,7 @@ def test_points_and_measurements_are_the_two_calls(seed: int) -> None:
         orientation_rpy_deg=tuple(rng.uniform(-15.0, 15.0, 3)),
         tilt=tilt,
     )
-    cfg = SegmentationConfig(ground_down_m=float(rng.uniform(0.0, 3.0)), min_points=2)
+    cfg = SegmentationConfig(ground_down_m=float(rng.uniform(0.0, 3.0)), min_points=1 + seed % 3)
     ground = None if seed % 2 else float(rng.uniform(-2.0, 3.0))
     got_p, got_m = points_and_measurements(scan, mount, poses, timing, 0.05, cfg, ground)
     want_p = scan_to_points(scan, mount, poses, timing, 0.05)
