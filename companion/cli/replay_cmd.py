@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -167,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plot(decisions: list[dict[str, Any]], path: Path) -> None:
+def _plot(decisions: Sequence[dict[str, Any]], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
