@@ -81,6 +81,8 @@ from drivers.encoder.history import TiltHistory, TiltHistoryConfig
 from drivers.lms2xx.codec import Lms2xxCodec, Telegram
 from drivers.lms2xx.constants import HEADER_BYTES, MEASURING_MODE_DEFAULT, RPL_MEASURED
 from drivers.lms2xx.replies import frames_measured_scans, measured_scan
+from drivers.lms2xx.reply_types import SCAN_FIELDS as SCAN_FIELDS  # restamped's (a test's)
+from drivers.lms2xx.reply_types import new_scan
 from drivers.lms2xx.scan import Scan
 
 log = logging.getLogger(__name__)
@@ -189,18 +191,11 @@ def _decisions_ahead(msgs: list[RecordedMessage]) -> list[Any]:
     return [p if p is not None and p.head else next(decoded) for p in packed]
 
 
-SCAN_FIELDS = (
-    "ranges_m", "codes", "angles_rad", "unit", "status", "received_s", "partial_scan",
-    "interlaced", "scan_index", "telegram_index",
-)  # fmt: skip
-"""The :class:`Scan` fields :func:`restamped` copies, in their order (a test checks them)."""
-
-
 def restamped(scan: Scan, received_s: float) -> Scan:
     """``dataclasses.replace(scan, received_s=received_s)``: the same scan stamped as the live
     daemon stamped it (a real-time recording's chunk time is a few microseconds earlier: every
-    scan of one comes here), built by the constructor at a third of ``replace``'s cost."""
-    return Scan(
+    scan of one comes here), built by :func:`new_scan` (a sixth of ``replace``'s cost)."""
+    return new_scan(
         scan.ranges_m, scan.codes, scan.angles_rad, scan.unit, scan.status, received_s,
         scan.partial_scan, scan.interlaced, scan.scan_index, scan.telegram_index,
     )  # fmt: skip

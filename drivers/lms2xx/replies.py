@@ -55,6 +55,7 @@ from .reply_types import (
     TypeReply,
     VariantReply,
     measured_to_scan,
+    new_scan,
 )
 from .scan import Scan
 from .status_block import StatusReply, decode_status_data, encode_status_data
@@ -201,7 +202,7 @@ def frames_measured_scans(
         if variant is None:
             continue
         partial_scan, interlaced, angles_rad = variant
-        out[i] = Scan(
+        out[i] = new_scan(
             range_row,
             code_row,
             angles_rad,

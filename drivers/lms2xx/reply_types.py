@@ -5,7 +5,7 @@ Decoding and encoding live in :mod:`drivers.lms2xx.replies`, which re-exports th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,6 +25,49 @@ from .lms_config import LmsConfig
 from .measured import decode_range_words, default_angles_rad
 from .scan import Scan
 from .status_block import StatusReply
+
+SCAN_FIELDS = (
+    "ranges_m", "codes", "angles_rad", "unit", "status", "received_s", "partial_scan",
+    "interlaced", "scan_index", "telegram_index",
+)  # fmt: skip
+""":class:`Scan`'s fields in their order: :func:`new_scan`'s arguments."""
+
+if tuple(f.name for f in fields(Scan)) != SCAN_FIELDS:  # new_scan would fill the wrong fields
+    raise ImportError(f"new_scan expects Scan's fields {SCAN_FIELDS}, it has {fields(Scan)}")
+(
+    _set_ranges_m, _set_codes, _set_angles_rad, _set_unit, _set_status, _set_received_s,
+    _set_partial_scan, _set_interlaced, _set_scan_index, _set_telegram_index,
+) = (Scan.__dict__[name].__set__ for name in SCAN_FIELDS)  # fmt: skip
+_new = object.__new__
+
+
+def new_scan(
+    ranges_m: NDArray[np.float64],
+    codes: NDArray[np.uint8],
+    angles_rad: NDArray[np.float64],
+    unit: str,
+    status: int,
+    received_s: float,
+    partial_scan: int,
+    interlaced: bool,
+    scan_index: int | None,
+    telegram_index: int | None,
+) -> Scan:
+    """``Scan(...)`` of every field, by position: the same instance at half the cost (a frozen
+    dataclass's ``__init__`` sets each field through ``object.__setattr__``; the slots' own
+    setters, called here, cost less). Every scan a scanner or a replay makes comes here."""
+    scan: Scan = _new(Scan)
+    _set_ranges_m(scan, ranges_m)
+    _set_codes(scan, codes)
+    _set_angles_rad(scan, angles_rad)
+    _set_unit(scan, unit)
+    _set_status(scan, status)
+    _set_received_s(scan, received_s)
+    _set_partial_scan(scan, partial_scan)
+    _set_interlaced(scan, interlaced)
+    _set_scan_index(scan, scan_index)
+    _set_telegram_index(scan, telegram_index)
+    return scan
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,8 +162,7 @@ def measured_to_scan(
             f"{angles_rad.shape[0]} angles given for a scan of {words.shape[0]} values"
         )
     range_m, codes = decode_range_words(words, unit=unit, measuring_mode=measuring_mode)
-    # positional, in Scan's field order: keywords cost more than the rest of the call
-    return Scan(
+    return new_scan(
         range_m,
         codes,
         angles_rad,
