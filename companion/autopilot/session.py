@@ -541,7 +541,12 @@ class MavlinkSession:
         if now_s - self._last_setpoint_s < 1.0 / self.settings.setpoint_rate_hz:
             return  # not due (most polls): checked first, the checks below have no effects
         st = self._state
-        if st is None or self._lost or self.passive or not self.healthy(now_s):
+        if (
+            st is None
+            or self._lost
+            or self.passive
+            or not now_s - st.heartbeat_s <= self.settings.heartbeat_timeout_s
+        ):  # (healthy(), inlined: every due tick asks)
             return
         cmd_fresh = self._cmd is not None and now_s - self._cmd_s <= self.settings.command_hold_s
         px4 = st.kind is AutopilotKind.PX4

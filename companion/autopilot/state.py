@@ -88,25 +88,28 @@ class PoseHistory:
         return len(self._samples)
 
     def append(self, sample: PoseSample) -> None:
-        # Out-of-order samples (a late UDP datagram) would break bisection: drop them.
-        if self._samples and sample.time_s < self._samples[-1].time_s:
-            return
         samples = self._samples
-        self._count += 1
         t = sample.time_s
+        # Out-of-order samples (a late UDP datagram) would break bisection: drop them.
+        if samples and t < samples[-1].time_s:
+            return
+        self._count += 1
         if t != t:  # (NaN)
             self._unsorted_until = self._count + self._capacity  # held until then
         samples.append(sample)
         distinct = self._distinct
-        if distinct and sample.time_s <= distinct[-1].time_s:  # recent_poses' test, as it runs
+        n = len(distinct)
+        if n and t <= distinct[-1].time_s:  # recent_poses' test, as it runs
             distinct[-1] = sample
-            if self._rows_ok == len(distinct):
-                self._rows_ok -= 1  # (that row is made again)
+            if self._rows_ok == n:
+                self._rows_ok = n - 1  # (that row is made again)
         else:
             distinct.append(sample)
+            n += 1
         slots = self._slots
-        slots.append(self._distinct_base + len(distinct) - 1)
-        drop = slots[0] - self._distinct_base  # entries before the oldest held sample's slot
+        base = self._distinct_base
+        slots.append(base + n - 1)
+        drop = slots[0] - base  # entries before the oldest held sample's slot
         if drop > len(slots):  # (now and then: the cut copies what is left)
             del distinct[:drop]
             ok = self._rows_ok

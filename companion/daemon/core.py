@@ -277,7 +277,8 @@ class DaemonCore:
         st = link.state
         latest = link.poses.latest()
         enc = self._encoder_last_s
-        events = self.health.update(
+        health = self.health
+        events = health.update(
             now_s,
             scans_s=self.last_scan_s,
             attitude_s=None if latest is None else latest.time_s,
@@ -286,7 +287,13 @@ class DaemonCore:
         )
         for ev in events:  # (none in the steady state)
             self._health_note(now_s, ev.text, lost=ev.lost, source=ev.input)
-        self._sync_keepalive()
+        # _sync_keepalive(), inlined (every scan and tick): the same test
+        want = (
+            self.pipeline.policy.mode == "protect" and health.ok and self.processing_error is None
+        )
+        if want != self._keepalive:
+            self._keepalive = want
+            link.set_keepalive(want)
 
     def _event(self, now_s: float, kind: str, text: str, **extra: Any) -> None:
         if self.recorder is not None:
@@ -313,21 +320,24 @@ class DaemonCore:
         if clock is not None:
             stages["entry"] = clock()
         now_s = self.clock()
-        history = self.link.poses
+        link = self.link
+        history = link.poses
         recorder = self.recorder
         # the whole history only for the recorder (which writes the samples it has not yet)
         samples = history.samples() if recorder is not None else []
         self.last_scan_s[scanner] = scan.received_s
         self._update_health(now_s)
-        commanding = self.link.takeover_phase in _COMMANDING
+        commanding = link.takeover_phase in _COMMANDING
+        health = self.health
+        pipeline = self.pipeline
         try:
-            decision = self.pipeline.decide(
+            decision = pipeline.decide(
                 scanner,
                 scan,
                 now_s=now_s,
                 poses=history.recent(scan.received_s - POSE_WINDOW_S),
-                healthy=self.health.ok,
-                problems=self.health.problems,
+                healthy=health.ok,
+                problems=health.problems,
                 link_commanding=commanding,
             )
         except Exception as exc:  # one bad scan must not take the service down
@@ -350,10 +360,11 @@ class DaemonCore:
         if clock is not None:
             stages["sent"] = clock()
         # -- after acting: nothing below is on the scan -> setpoint path --------------------
-        self.stats.scans += 1
+        stats = self.stats
+        stats.scans += 1
         if decision.verdict.threat:
-            self.stats.decisions_threat += 1
-        result = self.pipeline.result(decision)
+            stats.decisions_threat += 1
+        result = pipeline.result(decision)
         if recorder is not None:
             # the poses this decision was made from, then the decision (replay feeds them back
             # in this order; only the samples not recorded yet are written)
@@ -363,8 +374,9 @@ class DaemonCore:
             self.decisions.append(result.record)
         if clock is not None:
             stages["recorded"] = clock()
-        if self.pipeline.idle is not None:
-            self.pipeline.idle()
+        idle = pipeline.idle
+        if idle is not None:
+            idle()
         if now_s >= self._next_od_s and self.publish_obstacle_distance:
             self._next_od_s = now_s + self._od_interval_s
             self._publish_obstacles(scanner, scan)
@@ -412,9 +424,11 @@ class DaemonCore:
                     continue  # the link would not take control: there is nothing to command
                 a = action.accel_ned_m_s2  # three floats: the link bounds them too
                 if self.link.send_acceleration(a):
-                    self.stats.commands += 1
+                    stats = self.stats
+                    stats.commands += 1
                     norm = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-                    self.stats.max_accel_m_s2 = max(self.stats.max_accel_m_s2, norm)
+                    if norm > stats.max_accel_m_s2:  # (max(), without its call: the same)
+                        stats.max_accel_m_s2 = norm
             elif isinstance(action, RequestTakeover):
                 self.link.request_takeover()
                 if self.link.takeover_phase not in _COMMANDING:

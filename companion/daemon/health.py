@@ -70,7 +70,11 @@ class HealthSupervisor:
         self._inputs["heartbeat"] = limits.heartbeat_s
         if encoder:
             self._inputs["encoder"] = limits.encoder_s
-        self._scan_keys = tuple((n, f"scan:{n}") for n in scanners)  # for the steady state
+        # for the steady state's test (update): each limit as it is in ``_inputs``
+        self._scan_limits = tuple((n, self._inputs[f"scan:{n}"]) for n in scanners)
+        self._attitude_limit_s = self._inputs["attitude"]
+        self._heartbeat_limit_s = self._inputs["heartbeat"]
+        self._encoder_limit_s = self._inputs.get("encoder")
         # Nothing has been seen at start: every input is lost until it shows up, but the
         # start-up state is not reported as a transition (it would flood STATUSTEXT at boot);
         # an input still not seen ``never_seen_after_s`` after the first update is, once.
@@ -100,8 +104,25 @@ class HealthSupervisor:
         """Feed the last-seen times; returns the transitions since the previous call."""
         if self._start_s is None:
             self._start_s = now_s
-        if not self._lost and self._all_fresh(now_s, scans_s, attitude_s, heartbeat_s, encoder_s):
-            return []  # the steady state: nothing lost and nothing stale, so no transition
+        if (
+            not self._lost
+            # every watched input fresh, by the loop's test below (seen, and
+            # ``now_s - seen <= limit``), without building its name -> time table
+            and attitude_s is not None
+            and now_s - attitude_s <= self._attitude_limit_s
+            and heartbeat_s is not None
+            and now_s - heartbeat_s <= self._heartbeat_limit_s
+            and (
+                self._encoder_limit_s is None
+                or (encoder_s is not None and now_s - encoder_s <= self._encoder_limit_s)
+            )
+        ):
+            for name, limit in self._scan_limits:
+                t_s = scans_s.get(name)
+                if t_s is None or not now_s - t_s <= limit:
+                    break
+            else:
+                return []  # the steady state: nothing lost and nothing stale, so no transition
         seen: dict[str, float | None] = {f"scan:{k}": v for k, v in scans_s.items()}
         seen["attitude"] = attitude_s
         seen["heartbeat"] = heartbeat_s
@@ -132,27 +153,3 @@ class HealthSupervisor:
                 since = "never" if age is None else f"{age:.1f}s"
                 events.append(HealthEvent(now_s, name, True, f"SP: {_label(name)} ({since})"))
         return events
-
-    def _all_fresh(
-        self,
-        now_s: float,
-        scans_s: Mapping[str, float | None],
-        attitude_s: float | None,
-        heartbeat_s: float | None,
-        encoder_s: float | None,
-    ) -> bool:
-        """Every watched input fresh, by the same test as :meth:`update`'s loop (seen, and
-        ``now_s - seen <= limit``), without building its name -> time table."""
-        limit = self._inputs
-        if attitude_s is None or not now_s - attitude_s <= limit["attitude"]:
-            return False
-        if heartbeat_s is None or not now_s - heartbeat_s <= limit["heartbeat"]:
-            return False
-        enc_limit = limit.get("encoder")
-        if enc_limit is not None and (encoder_s is None or not now_s - encoder_s <= enc_limit):
-            return False
-        for name, key in self._scan_keys:
-            t = scans_s.get(name)
-            if t is None or not now_s - t <= limit[key]:
-                return False
-        return True

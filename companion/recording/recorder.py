@@ -27,6 +27,7 @@ import os
 import re
 import struct
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import fields
 from pathlib import Path
 from typing import IO, Any
 
@@ -310,10 +311,28 @@ def poses_from_json(payloads: Sequence[bytes]) -> list[PoseSample | None]:
         values[rest] = read
     rows = values.reshape(-1, 10)
     t, roll, pitch, yaw = rows[:, [0, 7, 8, 9]].T.tolist()
-    samples = map(PoseSample, t, list(rows[:, 1:4]), list(rows[:, 4:7]), roll, pitch, yaw)
-    for i, sample in zip(idx, samples, strict=True):
+    # PoseSample(...) of each, positionally, through its slots' setters (half the cost)
+    new = object.__new__
+    for i, time_s, p, v, r, pi, y in zip(
+        idx, t, list(rows[:, 1:4]), list(rows[:, 4:7]), roll, pitch, yaw, strict=True
+    ):
+        sample = new(PoseSample)
+        _set_time_s(sample, time_s)
+        _set_position(sample, p)
+        _set_velocity(sample, v)
+        _set_roll(sample, r)
+        _set_pitch(sample, pi)
+        _set_yaw(sample, y)
         out[i] = sample
     return out
+
+
+_POSE_FIELDS = ("time_s", "position_ned_m", "velocity_ned_m_s", "roll_rad", "pitch_rad", "yaw_rad")
+if tuple(f.name for f in fields(PoseSample)) != _POSE_FIELDS:  # the setters would mix them up
+    raise ImportError(f"poses_from_json expects PoseSample's fields {_POSE_FIELDS}")
+_set_time_s, _set_position, _set_velocity, _set_roll, _set_pitch, _set_yaw = (
+    PoseSample.__dict__[name].__set__ for name in _POSE_FIELDS
+)
 
 
 _CAN_HEADER = struct.Struct("<IB")  # arbitration id, flags (bit 0: extended id)

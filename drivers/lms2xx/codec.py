@@ -279,7 +279,8 @@ class Lms2xxCodec:
             return False
         self.stats.telegrams += 1
         self._base += n
-        self._quiet = max(0, self._quiet - n)
+        if self._quiet:  # (never below 0: at 0, as it nearly always is, it stays 0)
+            self._quiet = max(0, self._quiet - n)
         self._awaiting = 1
         return True
 
