@@ -90,6 +90,10 @@ X = TypeVar("X")
 Y = TypeVar("Y")
 
 LINK_STEP_S = 0.01  # the live link's timer period
+REPLAY_GC_THRESHOLDS = (20_000, 50, 100)
+"""The collector's thresholds during an unpaced replay, at least (:meth:`Replayer.run`): the
+live service's (companion.daemon.service.GC_THRESHOLDS, which a test keeps them equal to; not
+imported from there: that module's imports cost a replay ~25 ms at start)."""
 TICK_S = 0.05  # the live daemon's tick
 MATCH_TOLERANCE_S = 0.005  # a recorded decision's scan time vs the chunk that completed it
 # what a recorded topic carries (Replayer._kind)
@@ -542,14 +546,24 @@ class Replayer:
         nothing from it, does not freeze. Unfrozen at the end (a freeze made meanwhile, by an
         ``on_decision`` callback or another thread, is undone with it: telling it apart would
         take gc.get_freeze_count(), which walks every frozen object); left alone when the
-        caller has frozen objects itself (checked before freezing, when it is cheap)."""
+        caller has frozen objects itself (checked before freezing, when it is cheap).
+
+        While it runs so, the collector's thresholds are at least the live service's
+        (:data:`REPLAY_GC_THRESHOLDS`), the caller's put back after: what a replay keeps (every
+        decision record, a few dozen objects each) is walked by each young collection that
+        finds it and again by each older one; the replays find no cyclic garbage, and what
+        there is, is still freed, only in fewer, larger collections (the older ones cost ~3 us
+        a scan with ten tracks at the default thresholds)."""
         freeze = speed is None and gc.isenabled() and gc.get_freeze_count() == 0
+        thresholds = gc.get_threshold()
         if freeze:
             gc.freeze()
+            gc.set_threshold(*map(max, thresholds, REPLAY_GC_THRESHOLDS))
         try:
             return self._run(speed)
         finally:
             if freeze:
+                gc.set_threshold(*thresholds)
                 gc.unfreeze()
 
     def _run(self, speed: float | None) -> ReplayResult:
