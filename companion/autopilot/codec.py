@@ -12,7 +12,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.jit import kernel
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +65,74 @@ _CRC_EXTRA_REV: dict[int, bytes] = {
     msg_id: bytes((_REV8[cls.crc_extra],)) for msg_id, cls in mavlink.mavlink_map.items()
 }
 _CRC_INIT_REV = (_REV8[0xFF] << 8) | _REV8[0xFF]
+
+# Each message id's crc_extra, -1 for the ids outside the dialect (for the compiled walk).
+_CRC_EXTRA_TABLE = np.full(max(mavlink.mavlink_map) + 1, -1, np.int16)
+for _msg_id, _cls in mavlink.mavlink_map.items():
+    _CRC_EXTRA_TABLE[_msg_id] = _cls.crc_extra
+_CRC_EXTRA_TABLE.flags.writeable = False  # (the kernel's signature takes it read-only)
+
+
+@kernel(
+    "void(Array(uint8, 1, 'C', readonly=True), int64[:], Array(int16, 1, 'C', readonly=True), "
+    "boolean[:], int64[:])"
+)
+def _dropped_frames_kernel(
+    data: NDArray[np.uint8],
+    ends: NDArray[np.int64],
+    crc_extra: NDArray[np.int16],
+    kept: NDArray[np.bool_],
+    out: NDArray[np.int64],
+) -> None:  # pragma: no cover (compiled; tested against the Python walk)
+    """For the datagrams ``data`` holds back to back (datagram j ends at ``ends[j]``), the
+    number of frames in datagram j when it is nothing but frames :meth:`MavlinkCodec.feed_datagram`
+    drops unparsed, else 0, into ``out[j]``: its walk from the datagram's start, frame by frame
+    (a v2 or v1 start marker, a length that ends the datagram or is followed by a marker), up to
+    the first frame that is ``kept`` (by id), signed, of an id outside the dialect
+    (``crc_extra`` -1 or beyond it) or whose CRC (MAVLink's X.25, CRC-16/MCRF4XX, over the
+    frame after its marker, then the id's crc_extra byte) is not its last two bytes."""
+    start = 0
+    for j in range(ends.shape[0]):
+        end_j = ends[j]
+        n = end_j - start
+        i = 0
+        frames = 0
+        while i + 10 <= n:
+            at = start + i
+            marker = data[at]
+            if marker == 0xFD:
+                msg_id = np.int64(data[at + 7]) | (np.int64(data[at + 8]) << 8)
+                msg_id |= np.int64(data[at + 9]) << 16
+                signed = (data[at + 2] & 1) != 0
+                total = np.int64(data[at + 1]) + 12 + (13 if signed else 0)
+            elif marker == 0xFE:
+                msg_id = np.int64(data[at + 5])
+                signed = False
+                total = np.int64(data[at + 1]) + 8
+            else:
+                break
+            end = i + total
+            if end > n or (end < n and data[start + end] != 0xFD and data[start + end] != 0xFE):
+                break
+            if msg_id >= kept.shape[0] or kept[msg_id]:
+                break
+            if msg_id >= crc_extra.shape[0] or crc_extra[msg_id] < 0 or signed:
+                break
+            crc = np.int64(0xFFFF)
+            for q in range(at + 1, start + end - 2):
+                tmp = (np.int64(data[q]) ^ crc) & 0xFF
+                tmp = (tmp ^ (tmp << 4)) & 0xFF
+                crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+            tmp = (np.int64(crc_extra[msg_id]) ^ crc) & 0xFF
+            tmp = (tmp ^ (tmp << 4)) & 0xFF
+            crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+            wire = np.int64(data[start + end - 2]) | (np.int64(data[start + end - 1]) << 8)
+            if crc != wire:
+                break  # a corrupt length could swallow a frame we need: pymavlink resyncs
+            frames += 1
+            i = end
+        out[j] = frames if i == n and frames else 0
+        start = end_j
 
 
 def signing_timestamp(unix_time_s: float) -> int:
@@ -222,42 +294,22 @@ class MavlinkCodec:
         """For each datagram, how many frames :meth:`feed_datagram` would drop unparsed when it
         drops every frame in it and so returns nothing (most telemetry, when the owner keeps few
         ids), else 0 (feed that one). The same walk and checks as :meth:`feed_datagram`, for
-        many datagrams at once (a recording's, read ahead: one bit reversal for all of them).
-        Pure: only ``keep_ids`` is read, nothing changed; :meth:`drop_datagram` then makes the
-        state change :meth:`feed_datagram` would have made for such a datagram."""
+        many datagrams at once (a recording's, read ahead: one compiled pass over all of them,
+        :func:`_dropped_frames_kernel`). Pure: only ``keep_ids`` is read, nothing changed;
+        :meth:`drop_datagram` then makes the state change :meth:`feed_datagram` would have made
+        for such a datagram."""
         keep = self.keep_ids
-        out = [0] * len(datagrams)
-        if keep is None:
-            return out
-        rev = b"".join(datagrams).translate(_REV8)
-        base = 0  # of the datagram in ``rev``
-        for j, data in enumerate(datagrams):
-            n = len(data)
-            i = 0
-            frames = 0
-            while i + 10 <= n:
-                marker = data[i]
-                if marker == 0xFD:
-                    msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-                    signed = data[i + 2] & 1
-                    total = data[i + 1] + _V2_OVERHEAD + (_V2_SIGNATURE if signed else 0)
-                elif marker == 0xFE:
-                    msg_id = data[i + 5]
-                    signed = 0
-                    total = data[i + 1] + _V1_OVERHEAD
-                else:
-                    break
-                end = i + total
-                if end > n or (end < n and data[end] not in _MARKERS) or msg_id in keep:
-                    break
-                if not _crc_ok_rev(rev, base + i, base + end, msg_id, signed=signed):
-                    break
-                frames += 1
-                i = end
-            if i == n and frames:
-                out[j] = frames
-            base += n
-        return out
+        k = len(datagrams)
+        if keep is None or not k:
+            return [0] * k
+        data = np.frombuffer(b"".join(datagrams), np.uint8)
+        ends = np.cumsum(np.fromiter(map(len, datagrams), np.int64, k))
+        kept = np.zeros(_CRC_EXTRA_TABLE.shape[0], np.bool_)
+        # (an id beyond the table is outside the dialect: such a frame is never dropped)
+        kept[[i for i in keep if 0 <= i < kept.shape[0]]] = True
+        out = np.zeros(k, np.int64)
+        _dropped_frames_kernel(data, ends, _CRC_EXTRA_TABLE, kept, out)
+        return out.tolist()  # type: ignore[no-any-return]
 
     def drop_datagram(self, frames: int) -> None:
         """:meth:`feed_datagram` of a datagram :meth:`dropped_frames` counted ``frames`` for
