@@ -63,11 +63,37 @@ def crc16_lms(data: bytes | bytearray | memoryview) -> int:
 
 @kernel("void(Array(uint8, 2, 'A', readonly=True), int64[:])")
 def _crc16_lms_rows_kernel(frames: Any, out: Any) -> None:  # pragma: no cover (compiled)
-    """The CRC of each row of ``frames`` into ``out`` (the loop of _crc16_lms_kernel per row)."""
-    for r in range(frames.shape[0]):
+    """The CRC of each row of ``frames`` into ``out`` (the loop of _crc16_lms_kernel per row).
+
+    Four rows at a time, their registers updated side by side: each register's update waits
+    for the one before (a chain of a few cycles a byte), and four independent chains run in
+    the time of one. The rows left over (fewer than four) one at a time."""
+    k, n = frames.shape
+    r = 0
+    while r + 4 <= k:
+        c0 = c1 = c2 = c3 = 0
+        p0 = p1 = p2 = p3 = 0
+        for i in range(n):
+            b0 = frames[r, i]
+            b1 = frames[r + 1, i]
+            b2 = frames[r + 2, i]
+            b3 = frames[r + 3, i]
+            # the listing's step: ((crc & 0x7FFF) << 1) ^ poly when bit 15 is set, else
+            # (crc << 1) & 0xFFFF; both are (crc << 1) & 0xFFFF, the poly XORed in or not
+            c0 = ((c0 << 1) & 0xFFFF) ^ (_POLY if c0 & 0x8000 else 0) ^ (b0 | (p0 << 8))
+            c1 = ((c1 << 1) & 0xFFFF) ^ (_POLY if c1 & 0x8000 else 0) ^ (b1 | (p1 << 8))
+            c2 = ((c2 << 1) & 0xFFFF) ^ (_POLY if c2 & 0x8000 else 0) ^ (b2 | (p2 << 8))
+            c3 = ((c3 << 1) & 0xFFFF) ^ (_POLY if c3 & 0x8000 else 0) ^ (b3 | (p3 << 8))
+            p0, p1, p2, p3 = b0, b1, b2, b3
+        out[r] = c0
+        out[r + 1] = c1
+        out[r + 2] = c2
+        out[r + 3] = c3
+        r += 4
+    while r < k:
         crc = 0
         prev = 0
-        for i in range(frames.shape[1]):
+        for i in range(n):
             b = frames[r, i]
             if crc & 0x8000:  # noqa: SIM108 (the listing's shape, as above)
                 crc = ((crc & 0x7FFF) << 1) ^ _POLY
@@ -76,6 +102,7 @@ def _crc16_lms_rows_kernel(frames: Any, out: Any) -> None:  # pragma: no cover (
             crc ^= b | (prev << 8)
             prev = b
         out[r] = crc
+        r += 1
 
 
 def crc16_lms_rows(frames: NDArray[np.uint8]) -> NDArray[np.int64]:
