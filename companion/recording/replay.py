@@ -321,23 +321,30 @@ class _ScannerDecoder:
         of now (the events before the batch's first chunk are in), by chunk length."""
         out: list[tuple[bytes, float, int, Scan] | None] = [None] * len(chunks)
         mode = self._mode()
+        datas = [m.data for m in chunks]
+        lengths = list(map(len, datas))
         by_length: dict[int, list[int]] = {}
-        for i, m in enumerate(chunks):
-            by_length.setdefault(len(m.data), []).append(i)
+        if lengths and lengths.count(lengths[0]) == len(lengths):
+            by_length[lengths[0]] = list(range(len(lengths)))  # (the usual batch: one length)
+        else:
+            for i, size in enumerate(lengths):
+                by_length.setdefault(size, []).append(i)
         for size, where in by_length.items():
             if size <= HEADER_BYTES:
                 continue
-            frames = np.frombuffer(b"".join(chunks[i].data for i in where), np.uint8)
+            frames = np.frombuffer(b"".join([datas[i] for i in where]), np.uint8)
             frames = frames.reshape(len(where), size)
             whole = np.flatnonzero(self.codec.whole_frames(frames)).tolist()
             if not whole:
                 continue
             taken = [where[j] for j in whole]
             times = [chunks[i].time_s for i in taken]
-            scans = frames_measured_scans(frames[whole], times, mode)
-            for i, scan in zip(taken, scans, strict=True):
+            # (every row taken, as usual: the rows as they are, not a copy of them)
+            rows = frames if len(whole) == len(where) else frames[whole]
+            scans = frames_measured_scans(rows, times, mode)
+            for i, t, scan in zip(taken, times, scans, strict=True):
                 if scan is not None:
-                    out[i] = (chunks[i].data, chunks[i].time_s, mode, scan)
+                    out[i] = (datas[i], t, mode, scan)
         return out
 
     def feed(self, data: bytes, t: float) -> list[Scan]:
