@@ -95,7 +95,7 @@ def _dropped_frames_kernel(
     for j in range(ends.shape[0]):
         end_j = ends[j]
         n = end_j - start
-        i = 0
+        i = np.int64(0)
         frames = 0
         while i + 10 <= n:
             at = start + i

@@ -26,7 +26,7 @@ _SIGNED.signing.sign_outgoing = True
 def _unknown_id_frame() -> bytes:
     """A well-formed v2 frame of an id no dialect message has (60000)."""
     body = bytes([5, 0, 0, 7, 1, 1]) + (60000).to_bytes(3, "little") + b"\x01\x02\x03\x04\x05"
-    crc = x25crc(body).crc
+    crc: int = x25crc(body).crc
     return b"\xfd" + body + crc.to_bytes(2, "little")
 
 
