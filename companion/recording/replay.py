@@ -81,6 +81,8 @@ from drivers.encoder.history import TiltHistory, TiltHistoryConfig
 from drivers.lms2xx.codec import Lms2xxCodec, Telegram
 from drivers.lms2xx.constants import HEADER_BYTES, MEASURING_MODE_DEFAULT, RPL_MEASURED
 from drivers.lms2xx.replies import frames_measured_scans, measured_scan
+from drivers.lms2xx.reply_types import SCAN_FIELDS as SCAN_FIELDS  # restamped's (a test's)
+from drivers.lms2xx.reply_types import new_scan
 from drivers.lms2xx.scan import Scan
 
 log = logging.getLogger(__name__)
@@ -88,6 +90,10 @@ X = TypeVar("X")
 Y = TypeVar("Y")
 
 LINK_STEP_S = 0.01  # the live link's timer period
+REPLAY_GC_THRESHOLDS = (20_000, 50, 100)
+"""The collector's thresholds during an unpaced replay, at least (:meth:`Replayer.run`): the
+live service's (companion.daemon.service.GC_THRESHOLDS, which a test keeps them equal to; not
+imported from there: that module's imports cost a replay ~25 ms at start)."""
 TICK_S = 0.05  # the live daemon's tick
 MATCH_TOLERANCE_S = 0.005  # a recorded decision's scan time vs the chunk that completed it
 # what a recorded topic carries (Replayer._kind)
@@ -189,18 +195,11 @@ def _decisions_ahead(msgs: list[RecordedMessage]) -> list[Any]:
     return [p if p is not None and p.head else next(decoded) for p in packed]
 
 
-SCAN_FIELDS = (
-    "ranges_m", "codes", "angles_rad", "unit", "status", "received_s", "partial_scan",
-    "interlaced", "scan_index", "telegram_index",
-)  # fmt: skip
-"""The :class:`Scan` fields :func:`restamped` copies, in their order (a test checks them)."""
-
-
 def restamped(scan: Scan, received_s: float) -> Scan:
     """``dataclasses.replace(scan, received_s=received_s)``: the same scan stamped as the live
     daemon stamped it (a real-time recording's chunk time is a few microseconds earlier: every
-    scan of one comes here), built by the constructor at a third of ``replace``'s cost."""
-    return Scan(
+    scan of one comes here), built by :func:`new_scan` (a sixth of ``replace``'s cost)."""
+    return new_scan(
         scan.ranges_m, scan.codes, scan.angles_rad, scan.unit, scan.status, received_s,
         scan.partial_scan, scan.interlaced, scan.scan_index, scan.telegram_index,
     )  # fmt: skip
@@ -323,23 +322,30 @@ class _ScannerDecoder:
         of now (the events before the batch's first chunk are in), by chunk length."""
         out: list[tuple[bytes, float, int, Scan] | None] = [None] * len(chunks)
         mode = self._mode()
+        datas = [m.data for m in chunks]
+        lengths = list(map(len, datas))
         by_length: dict[int, list[int]] = {}
-        for i, m in enumerate(chunks):
-            by_length.setdefault(len(m.data), []).append(i)
+        if lengths and lengths.count(lengths[0]) == len(lengths):
+            by_length[lengths[0]] = list(range(len(lengths)))  # (the usual batch: one length)
+        else:
+            for i, size in enumerate(lengths):
+                by_length.setdefault(size, []).append(i)
         for size, where in by_length.items():
             if size <= HEADER_BYTES:
                 continue
-            frames = np.frombuffer(b"".join(chunks[i].data for i in where), np.uint8)
+            frames = np.frombuffer(b"".join([datas[i] for i in where]), np.uint8)
             frames = frames.reshape(len(where), size)
             whole = np.flatnonzero(self.codec.whole_frames(frames)).tolist()
             if not whole:
                 continue
             taken = [where[j] for j in whole]
             times = [chunks[i].time_s for i in taken]
-            scans = frames_measured_scans(frames[whole], times, mode)
-            for i, scan in zip(taken, scans, strict=True):
+            # (every row taken, as usual: the rows as they are, not a copy of them)
+            rows = frames if len(whole) == len(where) else frames[whole]
+            scans = frames_measured_scans(rows, times, mode)
+            for i, t, scan in zip(taken, times, scans, strict=True):
                 if scan is not None:
-                    out[i] = (chunks[i].data, chunks[i].time_s, mode, scan)
+                    out[i] = (datas[i], t, mode, scan)
         return out
 
     def feed(self, data: bytes, t: float) -> list[Scan]:
@@ -548,14 +554,24 @@ class Replayer:
         nothing from it, does not freeze. Unfrozen at the end (a freeze made meanwhile, by an
         ``on_decision`` callback or another thread, is undone with it: telling it apart would
         take gc.get_freeze_count(), which walks every frozen object); left alone when the
-        caller has frozen objects itself (checked before freezing, when it is cheap)."""
+        caller has frozen objects itself (checked before freezing, when it is cheap).
+
+        While it runs so, the collector's thresholds are at least the live service's
+        (:data:`REPLAY_GC_THRESHOLDS`), the caller's put back after: what a replay keeps (every
+        decision record, a few dozen objects each) is walked by each young collection that
+        finds it and again by each older one; the replays find no cyclic garbage, and what
+        there is, is still freed, only in fewer, larger collections (the older ones cost ~3 us
+        a scan with ten tracks at the default thresholds)."""
         freeze = speed is None and gc.isenabled() and gc.get_freeze_count() == 0
+        thresholds = gc.get_threshold()
         if freeze:
             gc.freeze()
+            gc.set_threshold(*map(max, thresholds, REPLAY_GC_THRESHOLDS))
         try:
             return self._run(speed)
         finally:
             if freeze:
+                gc.set_threshold(*thresholds)
                 gc.unfreeze()
 
     def _run(self, speed: float | None) -> ReplayResult:
