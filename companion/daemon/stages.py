@@ -32,14 +32,17 @@ from companion.perception import (
     TiltSource,
 )
 from companion.perception.slots import slot_setters
+from companion.protection.assess import Assessment
 from companion.protection.config import ProtectionConfig
 from companion.protection.solver import (
     GLOBAL_EVERY_SCANS,
     Hint,
     ObstacleArrays,
     ObstacleEstimate,
+    decide_assessed,
     decide_fields,
     threatened,
+    threatened_assessed,
 )
 from companion.types import PoseSample, Vec3
 from drivers.encoder.history import TiltHistory
@@ -69,6 +72,9 @@ class Solver:
         self._snapshot_obstacles: tuple[PerceptionSnapshot, Sequence[ObstacleEstimate]] | None = (
             None
         )
+        # the last real decision's snapshot, configuration and assessment of its obstacles:
+        # the scan's "what if" check asks about the same obstacles (only the velocity differs)
+        self._assessed: tuple[PerceptionSnapshot, ProtectionConfig, Assessment] | None = None
 
     def idle(self) -> None:
         """After the setpoint left: the global search the last decision deferred (its threats
@@ -123,18 +129,25 @@ class Solver:
             if not what_if:
                 self.hint, self._due = None, None
             return _NO_OBSTACLES
-        obstacles = self._obstacles(snapshot)
         altitude_m = None
         try:
             if velocity_ned_m_s is not None:
                 # the "what if" check neither uses nor replaces the hint of the real decision
-                # (nor reads the altitude)
-                threat = threatened(velocity_ned_m_s, obstacles, self.config)
+                # (nor reads the altitude). Of the snapshot the decision assessed, with the
+                # same configuration: its assessment (the obstacles validated and their safety
+                # radii), the threat test alone for this velocity; else the whole way.
+                kept = self._assessed
+                if kept is not None and kept[0] is snapshot and kept[1] is self.config:
+                    threat = threatened_assessed(velocity_ned_m_s, kept[2], self.config)
+                else:
+                    threat = threatened(velocity_ned_m_s, self._obstacles(snapshot), self.config)
                 return _WHAT_IF_THREAT if threat else _WHAT_IF_CLEAR
+            self._assessed = None
+            obstacles = self._obstacles(snapshot)
             if pose is not None:
                 altitude_m = self.ground_down_m - float(snapshot.vehicle_position_ned_m[2])
             v = snapshot.vehicle_velocity_ned_m_s
-            d = decide_fields(
+            d, found = decide_assessed(
                 v,
                 obstacles,
                 altitude_m,
@@ -142,6 +155,7 @@ class Solver:
                 hint=self.hint,
                 defer_global=True,
             )
+            self._assessed = (snapshot, self.config, found)
         except LocalUsageError as exc:
             # Perception handed over something the solver cannot use: say so, command nothing.
             if not what_if:

@@ -355,6 +355,53 @@ def assess(
     )  # fmt: skip
 
 
+@kernel("int64(float64[:, :, :], float64[:, :], float64, float64, float64, float64)")
+def _any_threat_kernel(
+    pv: F64, table: F64, vx: float, vy: float, vz: float, horizon_s: float
+) -> int:
+    """1 when flying v = (vx, vy, vz) makes any obstacle of ``pv`` a threat, 0 when none,
+    -1 when ``table`` has not one row of COLUMNS per obstacle: :func:`_assess_kernel`'s threat
+    test (its arithmetic, operation by operation) on an :class:`Assessment`'s validated rows
+    and safety radii, stopping at the first threat."""
+    m = pv.shape[0]
+    if pv.shape[1] != 2 or pv.shape[2] != 3 or table.shape[0] != m or table.shape[1] != COLUMNS:
+        return -1
+    for i in range(m):
+        p0, p1, p2_ = pv[i, 0, 0], pv[i, 0, 1], pv[i, 0, 2]
+        w0, w1, w2_ = pv[i, 1, 0] - vx, pv[i, 1, 1] - vy, pv[i, 1, 2] - vz
+        r = table[i, SAFETY_RADIUS]
+        pw = p0 * w0 + p1 * w1 + p2_ * w2_
+        p2 = p0 * p0 + p1 * p1 + p2_ * p2_
+        if pw >= 0.0:
+            threat = math.sqrt(p2) < r
+        else:
+            w2 = w0 * w0 + w1 * w1 + w2_ * w2_
+            t = 0.0
+            if w2 > _W2_EPS:
+                t = -pw / w2
+                if t < 0.0:
+                    t = 0.0
+            th = horizon_s if horizon_s < t else t  # min(t, horizon_s)
+            x = p2 + 2.0 * pw * th + w2 * th * th
+            threat = math.sqrt(0.0 if x < 0.0 else x) < r
+        if threat:
+            return 1
+    return 0
+
+
+def threatened_by(found: Assessment, v_robot: Vec, horizon_s: float) -> bool:
+    """Whether flying ``v_robot`` (finite, validated) makes any obstacle of ``found`` a
+    threat: :func:`assess`'s ``hot`` non-empty for the same obstacles and configuration (whose
+    horizon is ``horizon_s``), without assessing them again (see :func:`_any_threat_kernel`)."""
+    got = _any_threat_kernel(found.pv, found.table, v_robot[0], v_robot[1], v_robot[2], horizon_s)
+    if got < 0:
+        raise ValueError(
+            f"threatened_by: the assessment's arrays do not fit: {found.pv.shape} rows, "
+            f"{found.table.shape} table"
+        )
+    return got == 1
+
+
 @kernel("float64(float64[:, :, :], float64, float64, float64)")
 def _closest_kernel(pv: F64, vx: float, vy: float, vz: float) -> float:
     """The least closest approach (m) over all obstacles if v = (vx, vy, vz) is flown: as in

@@ -206,6 +206,23 @@ def decide_fields(
 ) -> DecisionFields:
     """:func:`decide`'s answer as plain values (:class:`DecisionFields`), the same inputs and
     checks: for the daemon, which reads some of them every scan."""
+    return decide_assessed(
+        v_robot_ned_m_s, obstacles, altitude_m, config, hint=hint, defer_global=defer_global
+    )[0]
+
+
+def decide_assessed(
+    v_robot_ned_m_s: FloatArray | Sequence[float],
+    obstacles: Sequence[ObstacleEstimate],
+    altitude_m: float | None = None,
+    config: ProtectionConfig | None = None,
+    *,
+    hint: Hint | None = None,
+    defer_global: bool = False,
+) -> tuple[DecisionFields, assess.Assessment]:
+    """:func:`decide_fields` and the obstacles' assessment it made (validated rows and safety
+    radii): :func:`threatened_assessed` asks the "what if" question of the same obstacles and
+    configuration with it, without validating and assessing them again."""
     cfg = config if config is not None else ProtectionConfig()
     v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s", limit=MAX_SPEED_M_S)
     if altitude_m is not None and not math.isfinite(altitude_m):
@@ -220,7 +237,7 @@ def decide_fields(
         return DecisionFields(
             False, True, v_r, _ZERO, 0.0, 0.0, 0.0, 0.0, 0.0, None, (), "no obstacles", cfg.mode,
             0.0, ids, "", None, False,
-        )  # fmt: skip
+        ), found  # fmt: skip
     hot = found.hot  # (most urgent first)
     tk = found.table[hot[0] if hot else found.least_clearance].tolist()
     t_contact = tk[assess.T_CONTACT] if tk[assess.HAS_CONTACT] else None
@@ -229,7 +246,7 @@ def decide_fields(
             False, True, v_r, _ZERO, 0.0, 0.0, tk[assess.T_CPA], tk[assess.D_CPA], found.d_min_m,
             t_contact, (), "clear: no obstacle inside its safety radius within the horizon",
             cfg.mode, tk[assess.SAFETY_RADIUS], ids, "", None, False,
-        )  # fmt: skip
+        ), found  # fmt: skip
     key: tuple[int, ...] | None = None
     due = False
     if hint is not None:
@@ -254,7 +271,7 @@ def decide_fields(
         since = hint.scans_since_global + 1 if hint is not None and how == "warm" else 0
         next_hint = Hint(v_new, feasible, key if key is not None else _threat_key(ids, hot), since)
     # positional, in field order (a NamedTuple's keywords cost more than the rest of this)
-    return DecisionFields(
+    fields = DecisionFields(
         True,  # threat
         feasible,
         v_new,
@@ -274,6 +291,7 @@ def decide_fields(
         next_hint,
         due and how == "warm",  # global_due
     )
+    return fields, found
 
 
 def threatened(
@@ -286,6 +304,18 @@ def threatened(
     cfg = config if config is not None else ProtectionConfig()
     v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s", limit=MAX_SPEED_M_S)
     return bool(assess.assess(obstacles, v_r, cfg).hot)
+
+
+def threatened_assessed(
+    v_robot_ned_m_s: FloatArray | Sequence[float],
+    found: assess.Assessment,
+    config: ProtectionConfig,
+) -> bool:
+    """:func:`threatened` of the obstacles that ``found`` (:func:`decide_assessed`'s
+    assessment, made with ``config``) assessed: the same answer, the velocity validated the
+    same way, the obstacles not validated and assessed again (they were, with ``config``)."""
+    v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s", limit=MAX_SPEED_M_S)
+    return assess.threatened_by(found, v_r, config.horizon_s)
 
 
 def _threat_key(ids: tuple[int | None, ...] | list[int | None], hot: list[int]) -> tuple[int, ...]:
@@ -530,6 +560,7 @@ def _warm_up() -> None:
     assess.first_tangent(found, found.hot, v, 5.0, -1.0, 1.0)
     warm.warm_answer(v, 5.0, found.pv, found.table, found.reach_rows, -1.0, 1.0, v, 0.5)
     assess.closest_m(found.pv, v)
+    assess.threatened_by(found, v, cfg.horizon_s)
     decide_fields(v, rows, 20.0, cfg)
 
 
