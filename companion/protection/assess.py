@@ -424,6 +424,36 @@ def _closest_kernel(pv: F64, vx: float, vy: float, vz: float) -> float:
     return d_min
 
 
+@kernel(
+    "UniTuple(float64, 7)(float64[:, :, :], float64, float64, float64, float64, float64, "
+    "float64, float64, float64)"
+)
+def _answer_kernel(
+    pv: F64, nx: float, ny: float, nz: float, rx: float, ry: float, rz: float, tau_s: float,
+    accel_max_m_s2: float,
+) -> tuple[float, float, float, float, float, float, float]:  # fmt: skip
+    """What the solver reports of a threat's answer v_new = (nx, ny, nz) for the robot's
+    velocity v_r = (rx, ry, rz) (NED, m/s), in one call: (a_n, a_e, a_d, |v_new|,
+    |v_r x v_new|, v_r . v_new, d_cpa_new). The command a is eq. (13)'s velocity change over
+    the time constant ``tau_s``, its norm bounded to ``accel_max_m_s2`` (both > 0: the
+    configuration's); d_cpa_new is :func:`_closest_kernel`'s over all obstacles of ``pv``.
+    Plain-float arithmetic in the order of the Python it replaced (solver._command, _norm, the
+    angle's cross and dot products), so every value is bit for bit the same."""
+    ax, ay, az = (nx - rx) / tau_s, (ny - ry) / tau_s, (nz - rz) / tau_s
+    n = math.sqrt(ax * ax + ay * ay + az * az)
+    scale = accel_max_m_s2 / n if n > accel_max_m_s2 else 1.0
+    cx, cy, cz = ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx
+    return (
+        ax * scale,
+        ay * scale,
+        az * scale,
+        math.sqrt(nx * nx + ny * ny + nz * nz),
+        math.sqrt(cx * cx + cy * cy + cz * cz),
+        rx * nx + ry * ny + rz * nz,
+        _closest_kernel(pv, nx, ny, nz),
+    )
+
+
 def closest_m(pv: F64, v: Vec) -> float:
     """The least closest approach (m) over every obstacle of ``pv`` (:class:`Assessment`'s)
     if ``v`` is flown."""

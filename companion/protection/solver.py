@@ -122,23 +122,6 @@ def _norm(v: Vec) -> float:
     return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 
-def _angle_deg(a: Vec, b: Vec, na: float, nb: float) -> float:
-    """The angle (deg) between a and b, of norms (:func:`_norm`) na and nb."""
-    if na <= _TINY or nb <= _TINY:
-        return 0.0
-    cross = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-    return math.degrees(math.atan2(_norm(cross), a[0] * b[0] + a[1] * b[1] + a[2] * b[2]))
-
-
-def _command(v_new: Vec, v_r: Vec, cfg: ProtectionConfig) -> Vec:
-    """Plain-float :func:`companion.protection.paper.command_accel_m_s2` of v_new - v_r."""
-    tau = cfg.time_constant_s
-    a = ((v_new[0] - v_r[0]) / tau, (v_new[1] - v_r[1]) / tau, (v_new[2] - v_r[2]) / tau)
-    n = _norm(a)
-    scale = cfg.accel_max_m_s2 / n if n > cfg.accel_max_m_s2 else 1.0
-    return (a[0] * scale, a[1] * scale, a[2] * scale)
-
-
 def vertical_limits(altitude_m: float | None, config: ProtectionConfig) -> tuple[float, float]:
     """(vd_min, vd_max) in m/s (NED, down positive) so no escape crosses floor or ceiling.
 
@@ -262,7 +245,13 @@ def decide_assessed(
                 hint = None
     speed = _norm(v_r)  # (once: every step below reads it)
     v_new, feasible, reason, how = _solve(v_r, speed, found, hot, altitude_m, cfg, hint)
-    n_new = _norm(v_new)
+    # the command, |v_new|, the rotation's cross and dot products and the closest approach
+    # flying v_new, in one kernel call (the plain-float arithmetic of _command, _norm and
+    # _angle_deg, bit for bit)
+    ax, ay, az, n_new, cross_n, dot, d_new = assess._answer_kernel(
+        found.pv, v_new[0], v_new[1], v_new[2], v_r[0], v_r[1], v_r[2], cfg.time_constant_s,
+        cfg.accel_max_m_s2,
+    )  # fmt: skip
     # a searched answer, or a tangent that cleared several obstacles, is worth refining next
     # scan (the search would come next); a lone obstacle's tangent needs no start, and
     # building a hint on each of those cost the single-obstacle path ~10 %
@@ -275,12 +264,13 @@ def decide_assessed(
         True,  # threat
         feasible,
         v_new,
-        _command(v_new, v_r, cfg),  # accel_ned_m_s2
-        _angle_deg(v_r, v_new, speed, n_new),  # rotation_deg
+        (ax, ay, az),  # accel_ned_m_s2 (_command's)
+        # rotation_deg (_angle_deg's)
+        0.0 if speed <= _TINY or n_new <= _TINY else math.degrees(math.atan2(cross_n, dot)),
         n_new - speed,  # speed_change_m_s
         tk[assess.T_CPA],
         tk[assess.D_CPA],
-        assess.closest_m(found.pv, v_new),  # d_cpa_new_m
+        d_new,  # d_cpa_new_m
         t_contact,
         tuple(hot),  # drivers
         reason,
@@ -560,6 +550,7 @@ def _warm_up() -> None:
     assess.first_tangent(found, found.hot, v, 5.0, -1.0, 1.0)
     warm.warm_answer(v, 5.0, found.pv, found.table, found.reach_rows, -1.0, 1.0, v, 0.5)
     assess.closest_m(found.pv, v)
+    assess._answer_kernel(found.pv, 4.0, 3.0, 0.0, *v, cfg.time_constant_s, cfg.accel_max_m_s2)
     assess.threatened_by(found, v, cfg.horizon_s)
     decide_fields(v, rows, 20.0, cfg)
 
