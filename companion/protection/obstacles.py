@@ -78,9 +78,12 @@ class ObstacleArrays(Sequence[ObstacleEstimate]):
         general ones). float64 arrays are kept as they are (views, any strides); other
         numeric rows are converted to float64 (a copy)."""
         m = len(track_ids)
-        p = _rows(p_rel_ned_m)
-        v = _rows(v_obstacle_ned_m_s)
-        r = radius_m
+        p, v, r = p_rel_ned_m, v_obstacle_ned_m_s, radius_m
+        # (float64 arrays, perception's rows, as they are: _rows's first case, inline)
+        if type(p) is not np.ndarray or p.dtype is not _F64:
+            p = _rows(p)
+        if type(v) is not np.ndarray or v.dtype is not _F64:
+            v = _rows(v)
         # float64 radii only, as the estimates' assessment takes them (a float32 radius would
         # add in float32 in the element-by-element validation)
         if type(r) is not np.ndarray or r.dtype is not _F64:

@@ -371,12 +371,19 @@ def _solve(
             warm = _refine(v_r, speed, found, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
         if warm is not None:
             return warm, True, _passed(hot, cfg), "warm"
-    # the obstacles in reach as one problem: the lazy search's subsets and the escape share it
-    pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg)
-    best = _search_lazily(pr, found, hot)
-    if best is not None:
-        v = (float(best[0]), float(best[1]), float(best[2]))
-        return v, True, _passed(hot, cfg), "global"
+    if inside:
+        # inside a safety sphere no velocity is safe (general.safe_mask; the search is not
+        # run, as _search_lazily runs none): the escape at once, on the assessment's rows as
+        # they are when every obstacle is in reach (the escape's kernels read any strides)
+        pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg, views=True)
+    else:
+        # the obstacles in reach as one problem: the lazy search's subsets and the escape
+        # share it
+        pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg)
+        best = _search_lazily(pr, found, hot)
+        if best is not None:
+            v = (float(best[0]), float(best[1]), float(best[2]))
+            return v, True, _passed(hot, cfg), "global"
     start = (
         None if hint is None or hint.feasible or not paper_mode else np.array(hint.v_new_ned_m_s)
     )
@@ -489,9 +496,12 @@ def _problem(
     vd_min: float,
     vd_max: float,
     cfg: ProtectionConfig,
+    views: bool = False,
 ) -> general.Problem:
     """The general solver's problem over the obstacles ``idx`` (in that order); ``speed``:
-    |v_r| (:func:`_norm`)."""
+    |v_r| (:func:`_norm`). ``views``: when ``idx`` is every obstacle, the problem's arrays
+    are views of the assessment's (strided), not copies: only for a problem that only
+    compiled kernels read (numpy's reductions may round strided rows differently)."""
     if cfg.mode == "paper":
         speeds: tuple[float, ...] = (speed,)
         smin = smax = speed
@@ -500,12 +510,17 @@ def _problem(
         smin, smax = cfg.speed_min_m_s, cfg.speed_max_m_s
         speeds = tuple(sorted({smin, min(max(speed, smin), smax), smax}))
         cost = "dv"
-    rows = found.reach_rows if idx is found.reach else idx
+    pv, table = found.pv, found.table
+    if views and len(idx) == pv.shape[0]:  # (idx in obstacle order: every one of them)
+        p, vo, r = pv[:, 0], pv[:, 1], table[:, assess.SAFETY_RADIUS]
+    else:
+        rows = found.reach_rows if idx is found.reach else idx
+        p, vo, r = pv[rows, 0], pv[rows, 1], table[rows, assess.SAFETY_RADIUS]
     return general.Problem(
         v_robot_m_s=np.array(v_r),
-        p_rel_m=found.pv[rows, 0],
-        v_obstacle_m_s=found.pv[rows, 1],
-        radius_m=found.table[rows, assess.SAFETY_RADIUS],
+        p_rel_m=p,
+        v_obstacle_m_s=vo,
+        radius_m=r,
         speeds_m_s=speeds,
         speed_min_m_s=smin,
         speed_max_m_s=smax,
