@@ -351,26 +351,41 @@ def _solve(
     inside, reach = found.inside, found.reach
     if paper_mode and cfg.tangent == "plane":
         return (*_plane(v_r, *_obstacle(found, k), k, speed, inside), "")
+    # the warm start's hint (paper mode only: in speed mode the search's threats-first
+    # shortcut is cheaper than a refinement against every obstacle in reach on three speed
+    # spheres, measured)
+    v_hint = (
+        hint.v_new_ned_m_s
+        if hint is not None and hint.feasible and not inside and paper_mode
+        else None
+    )
+    kind = 3  # (no tangent tried)
     if paper_mode and not inside and m > 1 and cfg.tangent == "min_rotation":
         # a threat's own least rotation, if it keeps the altitude limits and clears every other
         # cone, is the answer: the whole safe set lies inside that threat's safe set
         # lazily, in order of urgency: the first candidate that clears every cone in reach wins
-        # (its own cone it touches); most scenes stop at the first threat's candidate
-        first = assess.first_tangent(found, hot, v_r, speed, vd_min, vd_max)
-        if first is not None:
-            kk, v = first
-            return v, True, f"turned onto the tangent of obstacle {kk}'s safety cone", ""
-    if hint is not None and hint.feasible and not inside and paper_mode:
-        # paper mode only: in speed mode the search's threats-first shortcut is cheaper than a
-        # refinement against every obstacle in reach on three speed spheres (measured)
-        warm, applies = _warm_exact(v_r, speed, found, vd_min, vd_max, hint.v_new_ned_m_s)
-        if warm is None and not applies:
+        # (its own cone it touches); most scenes stop at the first threat's candidate. Then,
+        # with a hint, the exact warm answer: both in one kernel call
+        near = 0.0 if v_hint is None else general.WARM_NEAR * max(_norm(v_hint), 1.0)
+        rows = found.hot_rows if hot is found.hot else np.array(hot, dtype=np.int64)
+        kind, n, v = warm.tangent_or_warm(
+            v_r, speed, found.pv, found.table, rows, found.reach_rows, vd_min, vd_max, v_hint,
+            near,
+        )  # fmt: skip
+        if kind == 1:
+            return v, True, f"turned onto the tangent of obstacle {hot[n]}'s safety cone", ""
+    if v_hint is not None:
+        if kind == 3:  # (not tried with the tangents)
+            answer, applies = _warm_exact(v_r, speed, found, vd_min, vd_max, v_hint)
+        else:
+            answer, applies = (v if kind == 2 else None), kind >= 0
+        if answer is None and not applies:
             # folding curves near the hint (a faster obstacle): the sampled refinement handles
             # them; where the exact candidates applied and none passed, it rarely finds one
             # (measured: 1 in 5) and costs as much as the search that follows
-            warm = _refine(v_r, speed, found, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
-        if warm is not None:
-            return warm, True, _passed(hot, cfg), "warm"
+            answer = _refine(v_r, speed, found, vd_min, vd_max, cfg, v_hint)
+        if answer is not None:
+            return answer, True, _passed(hot, cfg), "warm"
     if inside:
         # inside a safety sphere no velocity is safe (general.safe_mask; the search is not
         # run, as _search_lazily runs none): the escape at once, on the assessment's rows as
@@ -564,6 +579,9 @@ def _warm_up() -> None:
     found = assess.assess(rows, v, cfg)  # (obstacle 0 is a threat, head-on)
     assess.first_tangent(found, found.hot, v, 5.0, -1.0, 1.0)
     warm.warm_answer(v, 5.0, found.pv, found.table, found.reach_rows, -1.0, 1.0, v, 0.5)
+    warm.tangent_or_warm(
+        v, 5.0, found.pv, found.table, found.hot_rows, found.reach_rows, -1.0, 1.0, v, 0.5
+    )
     assess.closest_m(found.pv, v)
     assess._answer_kernel(found.pv, 4.0, 3.0, 0.0, *v, cfg.time_constant_s, cfg.accel_max_m_s2)
     assess.threatened_by(found, v, cfg.horizon_s)

@@ -31,7 +31,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.jit import kernel
-from companion.protection.assess import SAFETY_RADIUS, _first_fit_clear_kernel
+from companion.protection.assess import (
+    SAFETY_RADIUS,
+    _first_fit_clear_kernel,
+    _first_tangent_kernel,
+)
 from companion.protection.cone import Vec, _cone_frame_kernel, _slope_curvature_kernel
 
 F64 = NDArray[np.float64]
@@ -393,6 +397,56 @@ def warm_answer(
     hint = (float(v_hint[0]), float(v_hint[1]), float(v_hint[2]))
     got, x, y, z = _warm_answer_kernel(pv, table, reach, v_robot, s, vd_min, vd_max, hint, near)
     return ((x, y, z) if got > 0 else None), got >= 0
+
+
+@kernel(
+    "Tuple((int64, int64, float64, float64, float64))(float64[:, :, :], float64[:, :], "
+    "int64[:], int64[:], UniTuple(float64, 3), float64, float64, float64, boolean, "
+    "UniTuple(float64, 3), float64)"
+)
+def _tangent_or_warm_kernel(
+    pv: F64, table: F64, hot: I64, reach: I64, v_robot: Vec, s: float, vd_min: float,
+    vd_max: float, warm: bool, v_hint: Vec, near: float,
+) -> tuple[int, int, float, float, float]:  # fmt: skip
+    """The solver's two answers tried before a search, in its order, in one call: the first
+    threat of ``hot`` whose own least-rotation tangent clears every other cone in reach
+    (assess._first_tangent_kernel): (1, its position in ``hot``, v); else, with ``warm``,
+    the exact warm answer near ``v_hint`` (:func:`_warm_answer_kernel`): (2, 0, v), (0, 0, 0,
+    0, 0) when none passes, (-1, 0, 0, 0, 0) when its candidates do not apply; without
+    ``warm``, (3, 0, 0, 0, 0). ``pv``, ``table``: an assessment's; ``s``: |v_robot|."""
+    vx, vy, vz = v_robot
+    n, x, y, z = _first_tangent_kernel(pv, table, hot, reach, vx, vy, vz, s, vd_min, vd_max)
+    if n >= 0:
+        return 1, n, x, y, z
+    if not warm:
+        return 3, 0, 0.0, 0.0, 0.0
+    got, x, y, z = _warm_answer_kernel(pv, table, reach, v_robot, s, vd_min, vd_max, v_hint, near)
+    return (2 if got > 0 else got), 0, x, y, z
+
+
+def tangent_or_warm(
+    v_robot: Vec,
+    s: float,
+    pv: F64,
+    table: F64,
+    hot: I64,
+    reach: I64,
+    vd_min: float,
+    vd_max: float,
+    v_hint: Vec | None,
+    near: float,
+) -> tuple[int, int, Vec]:
+    """(kind, n, v): :func:`_tangent_or_warm_kernel`, the warm answer tried when ``v_hint``
+    is given: kind 1, the tangent of threat ``hot[n]``; 2, the warm answer; 0, no warm
+    answer passed; -1, the warm candidates do not apply; 3, no tangent and no hint."""
+    hint = _NO_HINT if v_hint is None else (float(v_hint[0]), float(v_hint[1]), float(v_hint[2]))
+    kind, n, x, y, z = _tangent_or_warm_kernel(
+        pv, table, hot, reach, v_robot, s, vd_min, vd_max, v_hint is not None, hint, near
+    )
+    return kind, n, (x, y, z)
+
+
+_NO_HINT = (0.0, 0.0, 0.0)
 
 
 def candidates(
