@@ -28,6 +28,7 @@ from typing import Literal
 
 import numpy as np
 
+from companion.perception.slots import slot_setters
 from companion.types import Vec3
 
 MAV_SEVERITY_CRITICAL = 2
@@ -86,6 +87,19 @@ class Announce:
 
 
 PolicyAction = Accelerate | RequestTakeover | RequestHandBack | StopCommanding | Announce
+
+# Accelerate(a, t) through its slots' setters: every commanded scan makes one, and a frozen
+# dataclass's __init__ costs three times as much (ImportError if its fields are not these)
+_SET_ACCEL, _SET_VALID_UNTIL = slot_setters(Accelerate, ("accel_ned_m_s2", "valid_until_s"))
+_ZERO_ACCEL = (0.0, 0.0, 0.0)
+
+
+def _accelerate(accel_ned_m_s2: tuple[float, float, float], valid_until_s: float) -> Accelerate:
+    """``Accelerate(accel_ned_m_s2, valid_until_s)``, the same instance."""
+    a: Accelerate = object.__new__(Accelerate)
+    _SET_ACCEL(a, accel_ned_m_s2)
+    _SET_VALID_UNTIL(a, valid_until_s)
+    return a
 
 
 def bound_accel(accel_ned_m_s2: Vec3 | tuple[float, float, float], limit_m_s2: float) -> Vec3:
@@ -199,7 +213,7 @@ class CommandPolicy:
                 self.engaged = True
             ax, ay, az = verdict.accel_ned_m_s2
             a3 = _bound_norm(float(ax), float(ay), float(az), self.accel_max_m_s2)
-            actions.append(Accelerate(a3, now_s + self.command_hold_s))
+            actions.append(_accelerate(a3, now_s + self.command_hold_s))
             return actions, "accel"
         if self.engaged:
             since = now_s - (self.last_threat_s if self.last_threat_s is not None else now_s)
@@ -207,6 +221,6 @@ class CommandPolicy:
                 self.engaged = False
                 actions.append(RequestHandBack(f"clear for {since:.1f} s"))
                 return actions, "hand_back"
-            actions.append(Accelerate((0.0, 0.0, 0.0), now_s + self.command_hold_s))
+            actions.append(_accelerate(_ZERO_ACCEL, now_s + self.command_hold_s))
             return actions, "hold"
         return actions, "none"

@@ -125,7 +125,9 @@ class Solver:
         what_if = velocity_ned_m_s is not None
         if not what_if and self._due is not None:
             self.idle()  # a caller that did not run the deferred search: run it before deciding
-        if not snapshot.tracks:
+        tracks = snapshot.tracks
+        # (perception's stacked tracks: their id list's emptiness, no __len__ call)
+        if not (tracks.track_ids if type(tracks) is StackedTracks else tracks):
             if not what_if:
                 self.hint, self._due = None, None
             return _NO_OBSTACLES

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import NamedTuple
 
 import numpy as np
@@ -116,6 +116,28 @@ class DecisionFields(NamedTuple):
     search: str
     hint: Hint | None
     global_due: bool
+
+
+# Hint(...) and DecisionFields(...) by position, without their Python-level constructors (a
+# frozen dataclass's __init__ and a NamedTuple's __new__ cost about twice as much): decide makes
+# one of each per threat scan. The hint's slot setters only in its field order (else the module
+# does not load: values would land in the wrong fields).
+_HINT_FIELDS = ("v_new_ned_m_s", "feasible", "threat_key", "scans_since_global")
+if tuple(f.name for f in fields(Hint)) != _HINT_FIELDS:
+    raise ImportError(f"solver._hint expects Hint's fields {_HINT_FIELDS}")
+_SET_HINT = tuple(Hint.__dict__[name].__set__ for name in _HINT_FIELDS)
+_new_fields = tuple.__new__
+
+
+def _hint(v_new: Vec, feasible: bool, threat_key: tuple[int, ...], since: int) -> Hint:
+    """``Hint(v_new, feasible, threat_key, since)``, the same instance."""
+    s0, s1, s2, s3 = _SET_HINT
+    h: Hint = object.__new__(Hint)
+    s0(h, v_new)
+    s1(h, feasible)
+    s2(h, threat_key)
+    s3(h, since)
+    return h
 
 
 def _norm(v: Vec) -> float:
@@ -217,19 +239,19 @@ def decide_assessed(
     else:
         ids = tuple([ob.track_id for ob in obstacles])
     if not ids:
-        return DecisionFields(
+        return _new_fields(DecisionFields, (
             False, True, v_r, _ZERO, 0.0, 0.0, 0.0, 0.0, 0.0, None, (), "no obstacles", cfg.mode,
             0.0, ids, "", None, False,
-        ), found  # fmt: skip
+        )), found  # fmt: skip
     hot = found.hot  # (most urgent first)
     tk = found.table[hot[0] if hot else found.least_clearance].tolist()
     t_contact = tk[assess.T_CONTACT] if tk[assess.HAS_CONTACT] else None
     if not hot:
-        return DecisionFields(
+        return _new_fields(DecisionFields, (
             False, True, v_r, _ZERO, 0.0, 0.0, tk[assess.T_CPA], tk[assess.D_CPA], found.d_min_m,
             t_contact, (), "clear: no obstacle inside its safety radius within the horizon",
             cfg.mode, tk[assess.SAFETY_RADIUS], ids, "", None, False,
-        ), found  # fmt: skip
+        )), found  # fmt: skip
     key: tuple[int, ...] | None = None
     due = False
     if hint is not None:
@@ -258,9 +280,9 @@ def decide_assessed(
     next_hint = None
     if how or len(ids) > 1:
         since = hint.scans_since_global + 1 if hint is not None and how == "warm" else 0
-        next_hint = Hint(v_new, feasible, key if key is not None else _threat_key(ids, hot), since)
+        next_hint = _hint(v_new, feasible, key if key is not None else _threat_key(ids, hot), since)
     # positional, in field order (a NamedTuple's keywords cost more than the rest of this)
-    fields = DecisionFields(
+    answer = _new_fields(DecisionFields, (
         True,  # threat
         feasible,
         v_new,
@@ -280,8 +302,8 @@ def decide_assessed(
         how,  # search
         next_hint,
         due and how == "warm",  # global_due
-    )
-    return fields, found
+    ))  # fmt: skip
+    return answer, found
 
 
 def threatened(

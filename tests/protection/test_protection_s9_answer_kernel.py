@@ -68,3 +68,28 @@ def test_answer_kernel_is_the_python(seed: int) -> None:
     assert d_new == assess.closest_m(pv, v_new)
     assert d_new == pytest.approx(_closest(pv, v_new), rel=1e-9, abs=1e-9) or m == 0
     assert m or d_new == math.inf
+
+
+def test_positional_hint_and_fields_are_the_classes_own() -> None:
+    import dataclasses
+
+    from companion.protection import solver
+
+    h = solver._hint((1.0, -2.0, 0.5), True, (3, 7), 4)
+    assert type(h) is solver.Hint and h == solver.Hint((1.0, -2.0, 0.5), True, (3, 7), 4)
+    assert dataclasses.astuple(h) == ((1.0, -2.0, 0.5), True, (3, 7), 4)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        h.feasible = False  # type: ignore[misc]
+    rows = solver.ObstacleArrays.from_rows(
+        np.array([[10.0, 0.5, 0.0], [12.0, -3.0, 0.0]]),
+        np.array([[-1.0, 0.0, 0.0], [0.0, 6.0, 0.0]]),
+        np.array([1.0, 0.5]),
+        (1, 2),
+    )
+    assert rows is not None
+    for v in ((5.0, 0.0, 0.0), (0.0, -5.0, 0.0)):  # a threat (head-on), and clear
+        f = solver.decide_fields(v, rows, 20.0)
+        assert type(f) is solver.DecisionFields and f._asdict()["threat"] == f.threat
+        assert f == solver.DecisionFields(*f)
+    assert solver.decide_fields((5.0, 0.0, 0.0), rows, 20.0).threat
+    assert not solver.decide_fields((0.0, -5.0, 0.0), rows, 20.0).threat
