@@ -26,12 +26,45 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.jit import kernel
-from companion.protection.cone import _escape_tangent_kernel
+from companion.protection.cone import _cone_frame_kernel, _escape_tangent_kernel
 
 F64 = NDArray[np.float64]
 _TINY = 1e-12
 _LIMIT_TOL = 1e-9  # the vertical and speed limits' tolerance (general.safe_mask's)
 ANGLE_TOL_RAD = 1e-9  # the cone test's angle tolerance (general.ANGLE_TOL_RAD)
+
+
+@kernel(
+    "boolean(float64[:, :], float64[:, :], float64[:], float64[:], float64[:], int64[:], "
+    "float64[:, :, :])"
+)
+def _frames_kernel(
+    p: F64, vo: F64, r: F64, v_robot: F64, d: F64, rows: NDArray[np.int64], out: F64
+) -> bool:
+    """The cone frames of the obstacles ``rows`` (rows of ``p``, ``vo``, ``r``), each written
+    into ``out[i]`` (3, 3): cos(alpha) a, sin(alpha) e1, sin(alpha) e2 of
+    cone._cone_frame_kernel for p_i, w = v_o,i - v_robot and the direction ``d`` (rows need
+    |p| > R). The arithmetic of general._frames's Python loop over that kernel, which it
+    replaces, bit for bit. False (nothing written) unless the shapes fit (3 columns, 3
+    values, rows within every array)."""
+    m = p.shape[0]
+    if (
+        p.shape[1] != 3 or vo.shape[0] != m or vo.shape[1] != 3 or r.shape[0] != m
+        or v_robot.shape[0] != 3 or d.shape[0] != 3 or out.shape[1] != 3 or out.shape[2] != 3
+    ):  # fmt: skip
+        return False
+    for j in range(rows.shape[0]):
+        if not 0 <= rows[j] < m or rows[j] >= out.shape[0]:
+            return False
+    dd = (d[0], d[1], d[2])
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        w = (vo[i, 0] - v_robot[0], vo[i, 1] - v_robot[1], vo[i, 2] - v_robot[2])
+        a, e1, e2, ca, sa = _cone_frame_kernel((p[i, 0], p[i, 1], p[i, 2]), w, dd, r[i])
+        out[i, 0, 0], out[i, 0, 1], out[i, 0, 2] = ca * a[0], ca * a[1], ca * a[2]
+        out[i, 1, 0], out[i, 1, 1], out[i, 1, 2] = sa * e1[0], sa * e1[1], sa * e1[2]
+        out[i, 2, 0], out[i, 2, 1], out[i, 2, 2] = sa * e2[0], sa * e2[1], sa * e2[2]
+    return True
 
 
 @kernel("boolean(float64[:, :], float64[:, :], float64[:], float64[:, :])")

@@ -16,14 +16,14 @@ is :func:`safe_mask`, :func:`cost_of` and :func:`clearance`.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.protection import compiled
-from companion.protection.cone import cone_frame, cone_frames
+from companion.protection.cone import cone_frames
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -138,29 +138,30 @@ class _Curves:
     @classmethod
     def of(cls, pr: Problem, direction: FloatArray) -> _Curves:
         """The curves of all of ``pr``'s obstacles."""
-        return cls(_frames(pr, direction, range(pr.p_rel_m.shape[0])), pr.v_obstacle_m_s, pr)
+        m = pr.p_rel_m.shape[0]
+        frames = np.empty((m, 3, 3))
+        _frames_into(pr, np.asarray(direction, dtype=np.float64), np.arange(m), frames)
+        return cls(frames, pr.v_obstacle_m_s, pr)
 
 
-def _frames(pr: Problem, direction: FloatArray, rows: Iterable[int]) -> FloatArray:
-    """(len(rows), 3, 3): obstacle rows' cone frames cos(alpha) a, sin(alpha) e1, sin(alpha) e2.
+def _frames_into(
+    pr: Problem, direction: FloatArray, rows: NDArray[np.int64], out: FloatArray
+) -> None:
+    """``out[i]`` (3, 3) for each obstacle row i of ``rows``: its cone frame cos(alpha) a,
+    sin(alpha) e1, sin(alpha) e2 (rows here have |p| > R), in one kernel call
+    (:func:`compiled._frames_kernel`).
 
-    u(psi) = U0 + cos(psi) U1 + sin(psi) U2; q = v_o·u is linear in (1, cos, sin) too. The
-    frames of these few cones in plain floats: cone.cone_frame is the same arithmetic as
-    cone.cone_frames (rows here have |p| > R), without numpy's per-call cost.
+    u(psi) = U0 + cos(psi) U1 + sin(psi) U2; q = v_o·u is linear in (1, cos, sin) too.
+    cone.cone_frame is the same arithmetic as cone.cone_frames.
     """
-    d = (float(direction[0]), float(direction[1]), float(direction[2]))
-    v_r = pr.v_robot_m_s.tolist()
-    ps, vos, rs = pr.p_rel_m.tolist(), pr.v_obstacle_m_s.tolist(), pr.radius_m.tolist()
-    frames = []
-    for i in rows:
-        p, vo_i = ps[i], vos[i]
-        w = (vo_i[0] - v_r[0], vo_i[1] - v_r[1], vo_i[2] - v_r[2])
-        a, e1, e2, ca, sa = cone_frame((p[0], p[1], p[2]), w, d, rs[i])
-        frames.append(
-            [[ca * a[0], ca * a[1], ca * a[2]], [sa * e1[0], sa * e1[1], sa * e1[2]],
-             [sa * e2[0], sa * e2[1], sa * e2[2]]]
-        )  # fmt: skip
-    return np.array(frames, dtype=np.float64).reshape(-1, 3, 3)
+    if not compiled._frames_kernel(
+        pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, pr.v_robot_m_s, direction, rows, out
+    ):
+        raise ValueError(
+            f"cone frames: the problem's arrays do not fit: {pr.p_rel_m.shape} positions, "
+            f"{pr.v_obstacle_m_s.shape} velocities, {pr.radius_m.shape} radii, rows "
+            f"{rows.tolist()} into {out.shape}"
+        )
 
 
 def _points(pr: Problem, d: FloatArray, rows: Sequence[int] | None = None) -> FloatArray:
@@ -252,7 +253,7 @@ class Searcher:
             return None
         new = idx[~self.framed[idx]]
         if new.shape[0]:
-            self.frames[new] = _frames(pr, self.lim[5:8], new.tolist())
+            _frames_into(pr, self.lim[5:8], new, self.frames)
             self.framed[new] = True
         curves = _Curves(self.frames[idx], pr.v_obstacle_m_s[idx], pr)
         out = np.empty(3)
