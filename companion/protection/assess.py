@@ -306,6 +306,12 @@ class Assessment(NamedTuple):
     hot_rows: I64 = np.empty(0, dtype=np.int64)  # ``hot`` as an array (for the kernels)
 
 
+# Assessment(...) by position without its Python-level __new__ (once or twice a scan); its
+# defaults, the empty index arrays, passed explicitly
+_new_assessment = tuple.__new__
+_NO_ROWS: I64 = Assessment._field_defaults["reach_rows"]
+
+
 def assess(
     obstacles: Sequence[ObstacleEstimate], v_robot: Vec, cfg: ProtectionConfig
 ) -> Assessment:
@@ -316,10 +322,11 @@ def assess(
     kernel; anything else, or anything invalid, is converted element by element as
     ``float()`` converts, which raises the error, obstacle by obstacle and field by field.
     """
-    m = len(obstacles)
+    # (stacked rows: their ids' count, no __len__ call)
+    m = len(obstacles.track_ids) if type(obstacles) is ObstacleArrays else len(obstacles)
     pv = np.empty((m, 2, 3))
     table = np.empty((m, COLUMNS))
-    index = np.empty((3, m), dtype=np.int64)
+    index = np.empty((3, m), np.int64)
     vx, vy, vz = v_robot
     # the speed the robot may fly: its own in the paper's mode (the speed is kept)
     vmax = math.sqrt(vx * vx + vy * vy + vz * vz) if cfg.mode == "paper" else cfg.speed_max_m_s
@@ -347,12 +354,12 @@ def assess(
         )  # fmt: skip
     n_hot, n_reach, n_inside, k, d_min = got
     if not n_hot:  # no threat: nothing to solve, so no lists of who is in reach
-        return Assessment(pv, table, [], [], [], k, d_min)
+        return _new_assessment(Assessment, (pv, table, [], [], [], k, d_min, _NO_ROWS, _NO_ROWS))
     rows, hot_rows = index[1, :n_reach], index[0, :n_hot]
-    return Assessment(
-        pv, table, hot_rows.tolist(), rows.tolist(), index[2, :n_inside].tolist(), k, d_min,
-        rows, hot_rows,
-    )  # fmt: skip
+    inside = index[2, :n_inside].tolist() if n_inside else []
+    return _new_assessment(Assessment, (
+        pv, table, hot_rows.tolist(), rows.tolist(), inside, k, d_min, rows, hot_rows,
+    ))  # fmt: skip
 
 
 @kernel("int64(float64[:, :, :], float64[:, :], float64, float64, float64, float64)")

@@ -294,7 +294,7 @@ def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
         raise ValueError("escape needs at least one allowed speed >= 0")
     first = _NO_START
     if start is not None:
-        n0 = float(np.sqrt(start @ start))
+        n0 = math.sqrt(start @ start)  # (a square root rounds the same in math and numpy)
         target0 = min(max(n0, min(speeds)), max(speeds)) if pr.cost == "dv" else speeds[0]
         first = np.asarray(start * (target0 / (n0 if n0 > _TINY else 1.0)), dtype=np.float64)
     # the candidates (the zero velocity, the start or the sphere of directions at each speed,
@@ -304,9 +304,11 @@ def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
     sines = np.empty(speed_arr.shape[0] * pr.v_obstacle_m_s.shape[0])
     n = compiled._escape_sines_kernel(pr.v_obstacle_m_s, speed_arr, sines)
     best = np.empty(3)
+    # (no obstacle faster than a speed, the common case: no angles, no arcsin call)
+    gamma = np.arcsin(sines[:n]) if n else _NO_START
     if not compiled._escape_search_kernel(
         first, speed_arr, _ESCAPE_DIRS, pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m,
-        pr.v_robot_m_s, np.arcsin(sines[:n]), pr.vd_min_m_s, pr.vd_max_m_s, _ESCAPE_NORMALS, best,
+        pr.v_robot_m_s, gamma, pr.vd_min_m_s, pr.vd_max_m_s, _ESCAPE_NORMALS, best,
     ):  # fmt: skip
         raise ValueError(
             f"escape: the problem's arrays do not fit: {pr.p_rel_m.shape} positions, "

@@ -274,6 +274,7 @@ def test_the_kernels_are_registered() -> None:
             "_escape_kernel",
             "_escape_sines_kernel",
             "_escape_search_kernel",
+            "_frames_kernel",
         )
     }
 
