@@ -306,6 +306,12 @@ class Assessment(NamedTuple):
     hot_rows: I64 = np.empty(0, dtype=np.int64)  # ``hot`` as an array (for the kernels)
 
 
+# Assessment(...) by position without its Python-level __new__ (once or twice a scan); its
+# defaults, the empty index arrays, passed explicitly
+_new_assessment = tuple.__new__
+_NO_ROWS: I64 = Assessment._field_defaults["reach_rows"]
+
+
 def assess(
     obstacles: Sequence[ObstacleEstimate], v_robot: Vec, cfg: ProtectionConfig
 ) -> Assessment:
@@ -316,10 +322,11 @@ def assess(
     kernel; anything else, or anything invalid, is converted element by element as
     ``float()`` converts, which raises the error, obstacle by obstacle and field by field.
     """
-    m = len(obstacles)
+    # (stacked rows: their ids' count, no __len__ call)
+    m = len(obstacles.track_ids) if type(obstacles) is ObstacleArrays else len(obstacles)
     pv = np.empty((m, 2, 3))
     table = np.empty((m, COLUMNS))
-    index = np.empty((3, m), dtype=np.int64)
+    index = np.empty((3, m), np.int64)
     vx, vy, vz = v_robot
     # the speed the robot may fly: its own in the paper's mode (the speed is kept)
     vmax = math.sqrt(vx * vx + vy * vy + vz * vz) if cfg.mode == "paper" else cfg.speed_max_m_s
@@ -347,12 +354,59 @@ def assess(
         )  # fmt: skip
     n_hot, n_reach, n_inside, k, d_min = got
     if not n_hot:  # no threat: nothing to solve, so no lists of who is in reach
-        return Assessment(pv, table, [], [], [], k, d_min)
+        return _new_assessment(Assessment, (pv, table, [], [], [], k, d_min, _NO_ROWS, _NO_ROWS))
     rows, hot_rows = index[1, :n_reach], index[0, :n_hot]
-    return Assessment(
-        pv, table, hot_rows.tolist(), rows.tolist(), index[2, :n_inside].tolist(), k, d_min,
-        rows, hot_rows,
-    )  # fmt: skip
+    inside = index[2, :n_inside].tolist() if n_inside else []
+    return _new_assessment(Assessment, (
+        pv, table, hot_rows.tolist(), rows.tolist(), inside, k, d_min, rows, hot_rows,
+    ))  # fmt: skip
+
+
+@kernel("int64(float64[:, :, :], float64[:, :], float64, float64, float64, float64)")
+def _any_threat_kernel(
+    pv: F64, table: F64, vx: float, vy: float, vz: float, horizon_s: float
+) -> int:
+    """1 when flying v = (vx, vy, vz) makes any obstacle of ``pv`` a threat, 0 when none,
+    -1 when ``table`` has not one row of COLUMNS per obstacle: :func:`_assess_kernel`'s threat
+    test (its arithmetic, operation by operation) on an :class:`Assessment`'s validated rows
+    and safety radii, stopping at the first threat."""
+    m = pv.shape[0]
+    if pv.shape[1] != 2 or pv.shape[2] != 3 or table.shape[0] != m or table.shape[1] != COLUMNS:
+        return -1
+    for i in range(m):
+        p0, p1, p2_ = pv[i, 0, 0], pv[i, 0, 1], pv[i, 0, 2]
+        w0, w1, w2_ = pv[i, 1, 0] - vx, pv[i, 1, 1] - vy, pv[i, 1, 2] - vz
+        r = table[i, SAFETY_RADIUS]
+        pw = p0 * w0 + p1 * w1 + p2_ * w2_
+        p2 = p0 * p0 + p1 * p1 + p2_ * p2_
+        if pw >= 0.0:
+            threat = math.sqrt(p2) < r
+        else:
+            w2 = w0 * w0 + w1 * w1 + w2_ * w2_
+            t = 0.0
+            if w2 > _W2_EPS:
+                t = -pw / w2
+                if t < 0.0:
+                    t = 0.0
+            th = horizon_s if horizon_s < t else t  # min(t, horizon_s)
+            x = p2 + 2.0 * pw * th + w2 * th * th
+            threat = math.sqrt(0.0 if x < 0.0 else x) < r
+        if threat:
+            return 1
+    return 0
+
+
+def threatened_by(found: Assessment, v_robot: Vec, horizon_s: float) -> bool:
+    """Whether flying ``v_robot`` (finite, validated) makes any obstacle of ``found`` a
+    threat: :func:`assess`'s ``hot`` non-empty for the same obstacles and configuration (whose
+    horizon is ``horizon_s``), without assessing them again (see :func:`_any_threat_kernel`)."""
+    got = _any_threat_kernel(found.pv, found.table, v_robot[0], v_robot[1], v_robot[2], horizon_s)
+    if got < 0:
+        raise ValueError(
+            f"threatened_by: the assessment's arrays do not fit: {found.pv.shape} rows, "
+            f"{found.table.shape} table"
+        )
+    return got == 1
 
 
 @kernel("float64(float64[:, :, :], float64, float64, float64)")
@@ -375,6 +429,36 @@ def _closest_kernel(pv: F64, vx: float, vy: float, vz: float) -> float:
         if d < d_min:
             d_min = d
     return d_min
+
+
+@kernel(
+    "UniTuple(float64, 7)(float64[:, :, :], float64, float64, float64, float64, float64, "
+    "float64, float64, float64)"
+)
+def _answer_kernel(
+    pv: F64, nx: float, ny: float, nz: float, rx: float, ry: float, rz: float, tau_s: float,
+    accel_max_m_s2: float,
+) -> tuple[float, float, float, float, float, float, float]:  # fmt: skip
+    """What the solver reports of a threat's answer v_new = (nx, ny, nz) for the robot's
+    velocity v_r = (rx, ry, rz) (NED, m/s), in one call: (a_n, a_e, a_d, |v_new|,
+    |v_r x v_new|, v_r . v_new, d_cpa_new). The command a is eq. (13)'s velocity change over
+    the time constant ``tau_s``, its norm bounded to ``accel_max_m_s2`` (both > 0: the
+    configuration's); d_cpa_new is :func:`_closest_kernel`'s over all obstacles of ``pv``.
+    Plain-float arithmetic in the order of the Python it replaced (solver._command, _norm, the
+    angle's cross and dot products), so every value is bit for bit the same."""
+    ax, ay, az = (nx - rx) / tau_s, (ny - ry) / tau_s, (nz - rz) / tau_s
+    n = math.sqrt(ax * ax + ay * ay + az * az)
+    scale = accel_max_m_s2 / n if n > accel_max_m_s2 else 1.0
+    cx, cy, cz = ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx
+    return (
+        ax * scale,
+        ay * scale,
+        az * scale,
+        math.sqrt(nx * nx + ny * ny + nz * nz),
+        math.sqrt(cx * cx + cy * cy + cz * cz),
+        rx * nx + ry * ny + rz * nz,
+        _closest_kernel(pv, nx, ny, nz),
+    )
 
 
 def closest_m(pv: F64, v: Vec) -> float:

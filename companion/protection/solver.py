@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import NamedTuple
 
 import numpy as np
@@ -118,25 +118,30 @@ class DecisionFields(NamedTuple):
     global_due: bool
 
 
+# Hint(...) and DecisionFields(...) by position, without their Python-level constructors (a
+# frozen dataclass's __init__ and a NamedTuple's __new__ cost about twice as much): decide makes
+# one of each per threat scan. The hint's slot setters only in its field order (else the module
+# does not load: values would land in the wrong fields).
+_HINT_FIELDS = ("v_new_ned_m_s", "feasible", "threat_key", "scans_since_global")
+if tuple(f.name for f in fields(Hint)) != _HINT_FIELDS:
+    raise ImportError(f"solver._hint expects Hint's fields {_HINT_FIELDS}")
+_SET_HINT = tuple(Hint.__dict__[name].__set__ for name in _HINT_FIELDS)
+_new_fields = tuple.__new__
+
+
+def _hint(v_new: Vec, feasible: bool, threat_key: tuple[int, ...], since: int) -> Hint:
+    """``Hint(v_new, feasible, threat_key, since)``, the same instance."""
+    s0, s1, s2, s3 = _SET_HINT
+    h: Hint = object.__new__(Hint)
+    s0(h, v_new)
+    s1(h, feasible)
+    s2(h, threat_key)
+    s3(h, since)
+    return h
+
+
 def _norm(v: Vec) -> float:
     return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-
-
-def _angle_deg(a: Vec, b: Vec, na: float, nb: float) -> float:
-    """The angle (deg) between a and b, of norms (:func:`_norm`) na and nb."""
-    if na <= _TINY or nb <= _TINY:
-        return 0.0
-    cross = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-    return math.degrees(math.atan2(_norm(cross), a[0] * b[0] + a[1] * b[1] + a[2] * b[2]))
-
-
-def _command(v_new: Vec, v_r: Vec, cfg: ProtectionConfig) -> Vec:
-    """Plain-float :func:`companion.protection.paper.command_accel_m_s2` of v_new - v_r."""
-    tau = cfg.time_constant_s
-    a = ((v_new[0] - v_r[0]) / tau, (v_new[1] - v_r[1]) / tau, (v_new[2] - v_r[2]) / tau)
-    n = _norm(a)
-    scale = cfg.accel_max_m_s2 / n if n > cfg.accel_max_m_s2 else 1.0
-    return (a[0] * scale, a[1] * scale, a[2] * scale)
 
 
 def vertical_limits(altitude_m: float | None, config: ProtectionConfig) -> tuple[float, float]:
@@ -206,6 +211,23 @@ def decide_fields(
 ) -> DecisionFields:
     """:func:`decide`'s answer as plain values (:class:`DecisionFields`), the same inputs and
     checks: for the daemon, which reads some of them every scan."""
+    return decide_assessed(
+        v_robot_ned_m_s, obstacles, altitude_m, config, hint=hint, defer_global=defer_global
+    )[0]
+
+
+def decide_assessed(
+    v_robot_ned_m_s: FloatArray | Sequence[float],
+    obstacles: Sequence[ObstacleEstimate],
+    altitude_m: float | None = None,
+    config: ProtectionConfig | None = None,
+    *,
+    hint: Hint | None = None,
+    defer_global: bool = False,
+) -> tuple[DecisionFields, assess.Assessment]:
+    """:func:`decide_fields` and the obstacles' assessment it made (validated rows and safety
+    radii): :func:`threatened_assessed` asks the "what if" question of the same obstacles and
+    configuration with it, without validating and assessing them again."""
     cfg = config if config is not None else ProtectionConfig()
     v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s", limit=MAX_SPEED_M_S)
     if altitude_m is not None and not math.isfinite(altitude_m):
@@ -217,19 +239,19 @@ def decide_fields(
     else:
         ids = tuple([ob.track_id for ob in obstacles])
     if not ids:
-        return DecisionFields(
+        return _new_fields(DecisionFields, (
             False, True, v_r, _ZERO, 0.0, 0.0, 0.0, 0.0, 0.0, None, (), "no obstacles", cfg.mode,
             0.0, ids, "", None, False,
-        )  # fmt: skip
+        )), found  # fmt: skip
     hot = found.hot  # (most urgent first)
     tk = found.table[hot[0] if hot else found.least_clearance].tolist()
     t_contact = tk[assess.T_CONTACT] if tk[assess.HAS_CONTACT] else None
     if not hot:
-        return DecisionFields(
+        return _new_fields(DecisionFields, (
             False, True, v_r, _ZERO, 0.0, 0.0, tk[assess.T_CPA], tk[assess.D_CPA], found.d_min_m,
             t_contact, (), "clear: no obstacle inside its safety radius within the horizon",
             cfg.mode, tk[assess.SAFETY_RADIUS], ids, "", None, False,
-        )  # fmt: skip
+        )), found  # fmt: skip
     key: tuple[int, ...] | None = None
     due = False
     if hint is not None:
@@ -245,25 +267,32 @@ def decide_fields(
                 hint = None
     speed = _norm(v_r)  # (once: every step below reads it)
     v_new, feasible, reason, how = _solve(v_r, speed, found, hot, altitude_m, cfg, hint)
-    n_new = _norm(v_new)
+    # the command, |v_new|, the rotation's cross and dot products and the closest approach
+    # flying v_new, in one kernel call (the plain-float arithmetic of _command, _norm and
+    # _angle_deg, bit for bit)
+    ax, ay, az, n_new, cross_n, dot, d_new = assess._answer_kernel(
+        found.pv, v_new[0], v_new[1], v_new[2], v_r[0], v_r[1], v_r[2], cfg.time_constant_s,
+        cfg.accel_max_m_s2,
+    )  # fmt: skip
     # a searched answer, or a tangent that cleared several obstacles, is worth refining next
     # scan (the search would come next); a lone obstacle's tangent needs no start, and
     # building a hint on each of those cost the single-obstacle path ~10 %
     next_hint = None
     if how or len(ids) > 1:
         since = hint.scans_since_global + 1 if hint is not None and how == "warm" else 0
-        next_hint = Hint(v_new, feasible, key if key is not None else _threat_key(ids, hot), since)
+        next_hint = _hint(v_new, feasible, key if key is not None else _threat_key(ids, hot), since)
     # positional, in field order (a NamedTuple's keywords cost more than the rest of this)
-    return DecisionFields(
+    answer = _new_fields(DecisionFields, (
         True,  # threat
         feasible,
         v_new,
-        _command(v_new, v_r, cfg),  # accel_ned_m_s2
-        _angle_deg(v_r, v_new, speed, n_new),  # rotation_deg
+        (ax, ay, az),  # accel_ned_m_s2 (_command's)
+        # rotation_deg (_angle_deg's)
+        0.0 if speed <= _TINY or n_new <= _TINY else math.degrees(math.atan2(cross_n, dot)),
         n_new - speed,  # speed_change_m_s
         tk[assess.T_CPA],
         tk[assess.D_CPA],
-        assess.closest_m(found.pv, v_new),  # d_cpa_new_m
+        d_new,  # d_cpa_new_m
         t_contact,
         tuple(hot),  # drivers
         reason,
@@ -273,7 +302,8 @@ def decide_fields(
         how,  # search
         next_hint,
         due and how == "warm",  # global_due
-    )
+    ))  # fmt: skip
+    return answer, found
 
 
 def threatened(
@@ -286,6 +316,18 @@ def threatened(
     cfg = config if config is not None else ProtectionConfig()
     v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s", limit=MAX_SPEED_M_S)
     return bool(assess.assess(obstacles, v_r, cfg).hot)
+
+
+def threatened_assessed(
+    v_robot_ned_m_s: FloatArray | Sequence[float],
+    found: assess.Assessment,
+    config: ProtectionConfig,
+) -> bool:
+    """:func:`threatened` of the obstacles that ``found`` (:func:`decide_assessed`'s
+    assessment, made with ``config``) assessed: the same answer, the velocity validated the
+    same way, the obstacles not validated and assessed again (they were, with ``config``)."""
+    v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s", limit=MAX_SPEED_M_S)
+    return assess.threatened_by(found, v_r, config.horizon_s)
 
 
 def _threat_key(ids: tuple[int | None, ...] | list[int | None], hot: list[int]) -> tuple[int, ...]:
@@ -331,32 +373,54 @@ def _solve(
     inside, reach = found.inside, found.reach
     if paper_mode and cfg.tangent == "plane":
         return (*_plane(v_r, *_obstacle(found, k), k, speed, inside), "")
+    # the warm start's hint (paper mode only: in speed mode the search's threats-first
+    # shortcut is cheaper than a refinement against every obstacle in reach on three speed
+    # spheres, measured)
+    v_hint = (
+        hint.v_new_ned_m_s
+        if hint is not None and hint.feasible and not inside and paper_mode
+        else None
+    )
+    kind = 3  # (no tangent tried)
     if paper_mode and not inside and m > 1 and cfg.tangent == "min_rotation":
         # a threat's own least rotation, if it keeps the altitude limits and clears every other
         # cone, is the answer: the whole safe set lies inside that threat's safe set
         # lazily, in order of urgency: the first candidate that clears every cone in reach wins
-        # (its own cone it touches); most scenes stop at the first threat's candidate
-        first = assess.first_tangent(found, hot, v_r, speed, vd_min, vd_max)
-        if first is not None:
-            kk, v = first
-            return v, True, f"turned onto the tangent of obstacle {kk}'s safety cone", ""
-    if hint is not None and hint.feasible and not inside and paper_mode:
-        # paper mode only: in speed mode the search's threats-first shortcut is cheaper than a
-        # refinement against every obstacle in reach on three speed spheres (measured)
-        warm, applies = _warm_exact(v_r, speed, found, vd_min, vd_max, hint.v_new_ned_m_s)
-        if warm is None and not applies:
+        # (its own cone it touches); most scenes stop at the first threat's candidate. Then,
+        # with a hint, the exact warm answer: both in one kernel call
+        near = 0.0 if v_hint is None else general.WARM_NEAR * max(_norm(v_hint), 1.0)
+        rows = found.hot_rows if hot is found.hot else np.array(hot, dtype=np.int64)
+        kind, n, v = warm.tangent_or_warm(
+            v_r, speed, found.pv, found.table, rows, found.reach_rows, vd_min, vd_max, v_hint,
+            near,
+        )  # fmt: skip
+        if kind == 1:
+            return v, True, f"turned onto the tangent of obstacle {hot[n]}'s safety cone", ""
+    if v_hint is not None:
+        if kind == 3:  # (not tried with the tangents)
+            answer, applies = _warm_exact(v_r, speed, found, vd_min, vd_max, v_hint)
+        else:
+            answer, applies = (v if kind == 2 else None), kind >= 0
+        if answer is None and not applies:
             # folding curves near the hint (a faster obstacle): the sampled refinement handles
             # them; where the exact candidates applied and none passed, it rarely finds one
             # (measured: 1 in 5) and costs as much as the search that follows
-            warm = _refine(v_r, speed, found, vd_min, vd_max, cfg, hint.v_new_ned_m_s)
-        if warm is not None:
-            return warm, True, _passed(hot, cfg), "warm"
-    # the obstacles in reach as one problem: the lazy search's subsets and the escape share it
-    pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg)
-    best = _search_lazily(pr, found, hot)
-    if best is not None:
-        v = (float(best[0]), float(best[1]), float(best[2]))
-        return v, True, _passed(hot, cfg), "global"
+            answer = _refine(v_r, speed, found, vd_min, vd_max, cfg, v_hint)
+        if answer is not None:
+            return answer, True, _passed(hot, cfg), "warm"
+    if inside:
+        # inside a safety sphere no velocity is safe (general.safe_mask; the search is not
+        # run, as _search_lazily runs none): the escape at once, on the assessment's rows as
+        # they are when every obstacle is in reach (the escape's kernels read any strides)
+        pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg, views=True)
+    else:
+        # the obstacles in reach as one problem: the lazy search's subsets and the escape
+        # share it
+        pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg)
+        best = _search_lazily(pr, found, hot)
+        if best is not None:
+            v = (float(best[0]), float(best[1]), float(best[2]))
+            return v, True, _passed(hot, cfg), "global"
     start = (
         None if hint is None or hint.feasible or not paper_mode else np.array(hint.v_new_ned_m_s)
     )
@@ -469,9 +533,12 @@ def _problem(
     vd_min: float,
     vd_max: float,
     cfg: ProtectionConfig,
+    views: bool = False,
 ) -> general.Problem:
     """The general solver's problem over the obstacles ``idx`` (in that order); ``speed``:
-    |v_r| (:func:`_norm`)."""
+    |v_r| (:func:`_norm`). ``views``: when ``idx`` is every obstacle, the problem's arrays
+    are views of the assessment's (strided), not copies: only for a problem that only
+    compiled kernels read (numpy's reductions may round strided rows differently)."""
     if cfg.mode == "paper":
         speeds: tuple[float, ...] = (speed,)
         smin = smax = speed
@@ -480,12 +547,17 @@ def _problem(
         smin, smax = cfg.speed_min_m_s, cfg.speed_max_m_s
         speeds = tuple(sorted({smin, min(max(speed, smin), smax), smax}))
         cost = "dv"
-    rows = found.reach_rows if idx is found.reach else idx
+    pv, table = found.pv, found.table
+    if views and len(idx) == pv.shape[0]:  # (idx in obstacle order: every one of them)
+        p, vo, r = pv[:, 0], pv[:, 1], table[:, assess.SAFETY_RADIUS]
+    else:
+        rows = found.reach_rows if idx is found.reach else idx
+        p, vo, r = pv[rows, 0], pv[rows, 1], table[rows, assess.SAFETY_RADIUS]
     return general.Problem(
         v_robot_m_s=np.array(v_r),
-        p_rel_m=found.pv[rows, 0],
-        v_obstacle_m_s=found.pv[rows, 1],
-        radius_m=found.table[rows, assess.SAFETY_RADIUS],
+        p_rel_m=p,
+        v_obstacle_m_s=vo,
+        radius_m=r,
         speeds_m_s=speeds,
         speed_min_m_s=smin,
         speed_max_m_s=smax,
@@ -529,7 +601,12 @@ def _warm_up() -> None:
     found = assess.assess(rows, v, cfg)  # (obstacle 0 is a threat, head-on)
     assess.first_tangent(found, found.hot, v, 5.0, -1.0, 1.0)
     warm.warm_answer(v, 5.0, found.pv, found.table, found.reach_rows, -1.0, 1.0, v, 0.5)
+    warm.tangent_or_warm(
+        v, 5.0, found.pv, found.table, found.hot_rows, found.reach_rows, -1.0, 1.0, v, 0.5
+    )
     assess.closest_m(found.pv, v)
+    assess._answer_kernel(found.pv, 4.0, 3.0, 0.0, *v, cfg.time_constant_s, cfg.accel_max_m_s2)
+    assess.threatened_by(found, v, cfg.horizon_s)
     decide_fields(v, rows, 20.0, cfg)
 
 
