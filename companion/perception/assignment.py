@@ -2,165 +2,18 @@
 
 scipy is not a dependency, and greedy nearest-neighbour swaps identities when two obstacles cross;
 the optimal assignment on the gated cost matrix does not.
+
+Compiled (companion.jit): the whole assignment, shortcuts, groups and solver, is one kernel
+(_assign_kernel), which the tracker's scan kernel calls itself: a scan whose obstacles are close
+enough to need the solver costs no Python round trip.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.jit import kernel
-
-
-def _hungarian_rows_le_cols(cost: NDArray[np.float64]) -> NDArray[np.intp]:
-    """For n <= m: column assigned to each row, minimising the total cost."""
-    n, m = cost.shape
-    INF = math.inf
-    u = np.zeros(n + 1)
-    v = np.zeros(m + 1)
-    p = np.zeros(m + 1, dtype=np.intp)  # p[j]: row (1-based) matched to column j
-    way = np.zeros(m + 1, dtype=np.intp)
-    for i in range(1, n + 1):
-        p[0] = i
-        j0 = 0
-        minv = np.full(m + 1, INF)
-        used = np.zeros(m + 1, dtype=bool)
-        while True:
-            used[j0] = True
-            i0 = p[j0]
-            cur = cost[i0 - 1, :] - u[i0] - v[1:]
-            free = ~used[1:]
-            better = free & (cur < minv[1:])
-            minv[1:][better] = cur[better]
-            way[1:][better] = j0
-            cand = np.where(free, minv[1:], INF)
-            j1 = int(np.argmin(cand)) + 1
-            delta = cand[j1 - 1]
-            used_idx = np.flatnonzero(used)
-            u[p[used_idx]] += delta
-            v[used_idx] -= delta
-            minv[1:][free] -= delta
-            j0 = j1
-            if p[j0] == 0:
-                break
-        while True:
-            j1 = way[j0]
-            p[j0] = p[j1]
-            j0 = j1
-            if j0 == 0:
-                break
-    row_to_col = np.full(n, -1, dtype=np.intp)
-    for j in range(1, m + 1):
-        if p[j] > 0:
-            row_to_col[p[j] - 1] = j - 1
-    return row_to_col
-
-
-def _hungarian_small(cost: list[list[float]], m: int) -> list[int]:
-    """:func:`_hungarian_rows_le_cols` in Python floats, for small groups (a handful of tracks
-    near each other), where each numpy call costs more than its arithmetic. The same steps in
-    the same order (first minimum on ties, as np.argmin), so the same pairs."""
-    n = len(cost)
-    INF = math.inf
-    u = [0.0] * (n + 1)
-    v = [0.0] * (m + 1)
-    p = [0] * (m + 1)
-    way = [0] * (m + 1)
-    cols = range(1, m + 1)
-    for i in range(1, n + 1):
-        p[0] = i
-        j0 = 0
-        minv = [INF] * (m + 1)
-        used = [False] * (m + 1)
-        while True:
-            used[j0] = True
-            i0 = p[j0]
-            row = cost[i0 - 1]
-            ui = u[i0]
-            delta = INF
-            j1 = 1
-            for j in cols:
-                if not used[j]:
-                    cur = row[j - 1] - ui - v[j]
-                    if cur < minv[j]:
-                        minv[j] = cur
-                        way[j] = j0
-                    if minv[j] < delta:
-                        delta = minv[j]
-                        j1 = j
-            for j in range(m + 1):
-                if used[j]:
-                    u[p[j]] += delta
-                    v[j] -= delta
-                else:
-                    minv[j] -= delta
-            j0 = j1
-            if p[j0] == 0:
-                break
-        while True:
-            j1 = way[j0]
-            p[j0] = p[j1]
-            j0 = j1
-            if j0 == 0:
-                break
-    row_to_col = [-1] * n
-    for j in cols:
-        if p[j] > 0:
-            row_to_col[p[j] - 1] = j - 1
-    return row_to_col
-
-
-# Groups up to this many cost entries are solved in Python floats: measured faster than the
-# numpy solver up to 40 x 40 (6x at 10 x 10); larger ones (a crowd) keep the numpy solver.
-_SMALL_GROUP = 1600
-
-
-def assign(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
-    """Pairs (row, col) of the minimum-cost assignment, keeping only pairs with cost <= gate.
-
-    Entries above the gate are never paired: they are replaced by a cost larger than any sum of
-    gated costs, so the solver prefers leaving a row unmatched over a pair outside the gate.
-    The common cases need no solver (:func:`shortcut_pairs`); otherwise the gated graph is
-    split into connected groups first (obstacles apart from each other form groups of one
-    track and one segment).
-    """
-    n, m = cost.shape
-    if n == 0 or m == 0:
-        return []
-    short = shortcut_pairs(cost, gate)
-    if short is not None:
-        return short
-    gated = np.isfinite(cost) & (cost <= gate) if not math.isfinite(gate) else cost <= gate
-    rows, cols = np.nonzero(gated)
-    rows_l, cols_l = rows.tolist(), cols.tolist()
-    parent = list(range(n + m))
-
-    def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for i, j in zip(rows_l, cols_l, strict=True):
-        ra, rb = find(i), find(n + j)
-        if ra != rb:
-            parent[ra] = rb
-    groups: dict[int, tuple[list[int], list[int]]] = {}
-    for i in set(rows_l):
-        groups.setdefault(find(i), ([], []))[0].append(i)
-    for j in set(cols_l):
-        groups.setdefault(find(n + j), ([], []))[1].append(j)
-    pairs: list[tuple[int, int]] = []
-    for g_rows, g_cols in groups.values():
-        if len(g_rows) == 1 and len(g_cols) == 1:
-            pairs.append((g_rows[0], g_cols[0]))
-            continue
-        sub = cost[np.ix_(g_rows, g_cols)]
-        pairs.extend((g_rows[i], g_cols[j]) for i, j in _assign_dense(sub, gate))
-    return sorted(pairs)
-
 
 # A row's gated minimum is "clear" when every other entry of the row exceeds it by this much
 # (relative to the matrix's largest gated cost): far more than the solver's rounding.
@@ -243,15 +96,207 @@ def _shortcut_pairs_kernel(
     return k
 
 
-def _assign_dense(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
+@kernel("void(float64[:, :], int64[:])")
+def _hungarian_kernel(cost: NDArray[np.float64], row_to_col: NDArray[np.int64]) -> None:
+    """The minimum-cost assignment of a dense (n, m) ``cost`` with n <= m (every row gets a
+    column): row_to_col[i] (-1 for none: only with NaN costs). Kuhn-Munkres with potentials u,
+    v, O(n^2 m); the first minimum wins a tie (as np.argmin)."""
+    n, m = cost.shape
+    u = np.zeros(n + 1)
+    v = np.zeros(m + 1)
+    p = np.zeros(m + 1, dtype=np.int64)  # p[j]: row (1-based) matched to column j
+    way = np.zeros(m + 1, dtype=np.int64)
+    minv = np.empty(m + 1)
+    used = np.empty(m + 1, dtype=np.bool_)
+    for i in range(1, n + 1):
+        p[0] = i
+        j0 = 0
+        minv[:] = np.inf
+        used[:] = False
+        while True:
+            used[j0] = True
+            i0 = p[j0]
+            ui = u[i0]
+            delta = np.inf
+            j1 = 1
+            for j in range(1, m + 1):
+                if not used[j]:
+                    cur = cost[i0 - 1, j - 1] - ui - v[j]
+                    if cur < minv[j]:
+                        minv[j] = cur
+                        way[j] = j0
+                    if minv[j] < delta:
+                        delta = minv[j]
+                        j1 = j
+            for j in range(m + 1):
+                if used[j]:
+                    u[p[j]] += delta
+                    v[j] -= delta
+                else:
+                    minv[j] -= delta
+            j0 = j1
+            if p[j0] == 0:
+                break
+        while True:
+            j1 = way[j0]
+            p[j0] = p[j1]
+            j0 = j1
+            if j0 == 0:
+                break
+    row_to_col[:] = -1
+    for j in range(1, m + 1):
+        if p[j] > 0:
+            row_to_col[p[j] - 1] = j - 1
+
+
+@kernel("int64(float64[:, :], float64, int64[:], int64[:])")
+def _assign_dense_kernel(
+    cost: NDArray[np.float64], gate: float, rows: NDArray[np.int64], cols: NDArray[np.int64]
+) -> int:
+    """The gated minimum-cost assignment of one dense group (n, m) into rows/cols (their
+    number returned; by ascending row when n <= m, by ascending column otherwise). Entries
+    not gated (above the gate, not finite) cost ``big``, more than any sum of gated costs, so
+    the solver prefers leaving a row unmatched; pairs at ``big`` are dropped. n > m is solved
+    transposed (every column gets a row)."""
     n, m = cost.shape
     big = gate * (min(n, m) + 1) + 1.0
-    c = np.where(np.isfinite(cost) & (cost <= gate), cost, big)
-    small = n * m <= _SMALL_GROUP
+    c = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            x = cost[i, j]
+            c[i, j] = x if (np.isfinite(x) and x <= gate) else big
+    k = 0
     if n <= m:
-        r2c = _hungarian_small(c.tolist(), m) if small else _hungarian_rows_le_cols(c).tolist()
-        pairs = [(i, r2c[i]) for i in range(n)]
+        r2c = np.empty(n, dtype=np.int64)
+        _hungarian_kernel(c, r2c)
+        for i in range(n):
+            j = r2c[i]
+            if j >= 0 and c[i, j] <= gate:
+                rows[k], cols[k] = i, j
+                k += 1
     else:
-        c2r = _hungarian_small(c.T.tolist(), n) if small else _hungarian_rows_le_cols(c.T).tolist()
-        pairs = [(c2r[j], j) for j in range(m)]
-    return [(i, j) for i, j in pairs if j >= 0 and i >= 0 and c[i, j] <= gate]
+        c2r = np.empty(m, dtype=np.int64)
+        _hungarian_kernel(c.T, c2r)
+        for j in range(m):
+            i = c2r[j]
+            if i >= 0 and c[i, j] <= gate:
+                rows[k], cols[k] = i, j
+                k += 1
+    return k
+
+
+@kernel("int64(int64[:], int64)")
+def _root_kernel(parent: NDArray[np.int64], a: int) -> int:
+    """Union-find's root of ``a`` (path halving)."""
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@kernel("int64(float64[:, :], float64, int64[:], int64[:])")
+def _assign_kernel(
+    cost: NDArray[np.float64], gate: float, rows: NDArray[np.int64], cols: NDArray[np.int64]
+) -> int:
+    """:func:`assign` into rows/cols (n,) (pairs by ascending row; their number returned):
+    the shortcuts (_shortcut_pairs_kernel) when they apply, else the gated graph split into
+    connected groups (union-find over rows and columns), each group of one row and one column
+    a pair and every other solved densely (_assign_dense_kernel) on its rows and columns in
+    ascending order."""
+    k = _shortcut_pairs_kernel(cost, gate, rows, cols)
+    if k >= 0:
+        return k
+    n, m = cost.shape
+    finite_gate = np.isfinite(gate)
+    parent = np.arange(n + m)
+    row_in = np.zeros(n, dtype=np.bool_)  # rows and columns with a gated entry
+    col_in = np.zeros(m, dtype=np.bool_)
+    for i in range(n):
+        for j in range(m):
+            c = cost[i, j]
+            if c <= gate and (finite_gate or np.isfinite(c)):
+                row_in[i] = col_in[j] = True
+                ra, rb = _root_kernel(parent, i), _root_kernel(parent, n + j)
+                if ra != rb:
+                    parent[ra] = rb
+    root = np.empty(n + m, dtype=np.int64)
+    for a in range(n + m):
+        root[a] = _root_kernel(parent, a)
+    row_to_col = np.full(n, -1, dtype=np.int64)
+    done = np.zeros(n + m, dtype=np.bool_)  # groups solved, by root
+    g_rows = np.empty(n, dtype=np.int64)
+    g_cols = np.empty(m, dtype=np.int64)
+    sub_rows = np.empty(max(n, m), dtype=np.int64)
+    sub_cols = np.empty(max(n, m), dtype=np.int64)
+    for i in range(n):
+        if not row_in[i] or done[root[i]]:
+            continue
+        r = root[i]
+        done[r] = True
+        nr = nc = 0
+        for a in range(i, n):
+            if row_in[a] and root[a] == r:
+                g_rows[nr] = a
+                nr += 1
+        for j in range(m):
+            if col_in[j] and root[n + j] == r:
+                g_cols[nc] = j
+                nc += 1
+        if nr == 1 and nc == 1:
+            row_to_col[g_rows[0]] = g_cols[0]
+            continue
+        sub = np.empty((nr, nc))
+        for a in range(nr):
+            for b in range(nc):
+                sub[a, b] = cost[g_rows[a], g_cols[b]]
+        q = _assign_dense_kernel(sub, gate, sub_rows, sub_cols)
+        for u in range(q):
+            row_to_col[g_rows[sub_rows[u]]] = g_cols[sub_cols[u]]
+    k = 0
+    for i in range(n):
+        if row_to_col[i] >= 0:
+            rows[k], cols[k] = i, row_to_col[i]
+            k += 1
+    return k
+
+
+def assign(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
+    """Pairs (row, col) of the minimum-cost assignment, keeping only pairs with cost <= gate,
+    sorted (_assign_kernel).
+
+    Entries above the gate are never paired: they are replaced by a cost larger than any sum of
+    gated costs, so the solver prefers leaving a row unmatched over a pair outside the gate.
+    The common cases need no solver (:func:`shortcut_pairs`); otherwise the gated graph is
+    split into connected groups first (obstacles apart from each other form groups of one
+    track and one segment), each solved on its rows and columns in ascending order (ties:
+    the first row, then the first column, wins).
+    """
+    n = cost.shape[0]
+    if n == 0 or cost.shape[1] == 0:
+        return []
+    rows, cols = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    k = _assign_kernel(np.asarray(cost, dtype=np.float64), float(gate), rows, cols)
+    return list(zip(rows[:k].tolist(), cols[:k].tolist(), strict=True))
+
+
+def _assign_dense(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
+    """The gated assignment of one dense group, without the split into groups or the
+    shortcuts (_assign_dense_kernel): pairs by ascending row (n <= m) or column."""
+    n, m = cost.shape
+    rows, cols = np.empty(max(n, m), dtype=np.int64), np.empty(max(n, m), dtype=np.int64)
+    k = _assign_dense_kernel(np.asarray(cost, dtype=np.float64), float(gate), rows, cols)
+    return list(zip(rows[:k].tolist(), cols[:k].tolist(), strict=True))
+
+
+def _hungarian_rows_le_cols(cost: NDArray[np.float64]) -> NDArray[np.intp]:
+    """For n <= m: column assigned to each row, minimising the total cost (_hungarian_kernel)."""
+    out = np.empty(cost.shape[0], dtype=np.int64)
+    _hungarian_kernel(np.asarray(cost, dtype=np.float64), out)
+    return out
+
+
+def _hungarian_small(cost: list[list[float]], m: int) -> list[int]:
+    """:func:`_hungarian_rows_le_cols` of a matrix given as lists (n rows of m)."""
+    a = np.array(cost, dtype=np.float64).reshape(len(cost), m)
+    out: list[int] = _hungarian_rows_le_cols(a).tolist()
+    return out

@@ -38,15 +38,15 @@ band's two deques. ``Track`` objects are views of their rows (``Tracker.tracks``
 the tracker's kernels never read them.
 
 Compiled (companion.jit): one scan is one call (_scan_kernel): the gate of every track against
-every segment (_gated_costs_kernel) and the assignment when it needs no solver
-(assignment._shortcut_pairs_kernel; otherwise Python solves and calls again), the pairs'
+every segment (_gated_costs_kernel) and the assignment
+(assignment._assign_kernel: the shortcuts, else the groups and their solver), the pairs'
 height bands (_bands_kernel), the prediction of the matched pairs and the choice of their
 height model (_pairs_predict_kernel) and their arc and circle fits, sphere-cut centres and
 Kalman updates (_pairs_update_kernel, both in _pairs_kernel), the matched tracks' bookkeeping
 and every radius window's expiry (_radius_kernel), which unmatched tracks the scan should have
 seen and which unmatched segments are far enough from every track to start one
 (_bookkeeping_kernel), then M-of-N confirmation and deletion (_confirm_prune_kernel). Python
-does the rare events: the solver, spawning a row, deleting rows (the rows compacted). The
+does the rare events: spawning a row, deleting rows (the rows compacted), growing a ring. The
 tracker reads a scan's measurements stacked (segmentation's MeasurementArrays, never the
 Measurement objects).
 """
@@ -66,7 +66,7 @@ from numpy.typing import NDArray
 from companion.errors import ConfigError
 from companion.jit import kernel
 
-from .assignment import _shortcut_pairs_kernel, assign
+from .assignment import _assign_kernel
 from .points import ScanPoints
 from .segmentation import (
     ARC_MIN_POINTS,
@@ -1464,7 +1464,6 @@ def _confirm_prune_kernel(
 # _scan_kernel's answers instead of a spawn count: what the caller must do before calling again
 _NEED_BAND_ROOM = -1  # a pair's height deque is full: grow the bands
 _NEED_RADII_ROOM = -2  # a pair's radius ring is full: grow the rings
-_NEED_SOLVER = -3  # the assignment needs the solver (assign), then the pairs are given
 
 
 @kernel(
@@ -1522,10 +1521,9 @@ def _scan_kernel(
     """One scan's update of the first n tracks (the stacked rows, _Rows), in Tracker.process'
     order. The pairs: with k < 0, the tracks' predicted centres at t_mid_s into ``pred_pos``
     and the gated costs into ``cost`` (_gated_costs_kernel), then the assignment's pairs
-    (track ti_buf[u], measurement mj_buf[u]) when it needs no solver
-    (assignment._shortcut_pairs_kernel), else (_NEED_SOLVER, 0, 0) is returned: the caller solves
-    cost[:n, :M] and calls again with its k pairs in ti_buf, mj_buf (and pred_pos as this call
-    left it). Then each pair's height band (_bands_kernel), prediction and update
+    (track ti_buf[u], measurement mj_buf[u]; assignment._assign_kernel); with k >= 0 (a call
+    again after a _NEED_* answer), the k pairs already in ti_buf, mj_buf and pred_pos as the
+    first call left it. Then each pair's height band (_bands_kernel), prediction and update
     (_pairs_kernel); the matched tracks' time, last update, update count, opportunity (seen)
     and radius window (not partly hidden); every track's radius window expired to t_mid_s -
     radius_window_s; the unmatched tracks the scan should have seen (a missed opportunity) and
@@ -1546,9 +1544,7 @@ def _scan_kernel(
         )  # fmt: skip
         k = 0
         if n > 0 and m > 0:
-            k = _shortcut_pairs_kernel(cost[:n, :m], cf[_C_GATE], ti_buf, mj_buf)
-            if k < 0:
-                return _NEED_SOLVER, 0, 0
+            k = _assign_kernel(cost[:n, :m], cf[_C_GATE], ti_buf, mj_buf)
     ti, mj = ti_buf[:k], mj_buf[:k]
     for u in range(k):
         t = ti[u]
@@ -1645,10 +1641,10 @@ class Tracker:
     """All tracks; feed it one scan's measurements at a time, in time order.
 
     The tracks' state is stacked (_Rows: row i is ``tracks[i]``) and one scan is one kernel
-    call (_scan_kernel) plus Python for the rare events (the assignment's
-    solver, spawns, deletions). ``tracks`` is a list of views of the rows; a list changed by
-    its users (tracks put in, taken out, reordered) is taken into the rows again before the
-    tracker next reads them."""
+    call (_scan_kernel, the assignment's solver included) plus Python for the rare events
+    (spawns, deletions, a full ring grown). ``tracks`` is a list of views of the rows; a list
+    changed by its users (tracks put in, taken out, reordered) is taken into the rows again
+    before the tracker next reads them."""
 
     def __init__(self, config: TrackerConfig | None = None) -> None:
         self.config = config or TrackerConfig()
@@ -1660,6 +1656,7 @@ class Tracker:
         # stacked_state's views, for the rows' version they were made of
         self._views: tuple[_Rows, int, F64, F64] | None = None
         self._buf = self._new_buffers(_ROWS_CAPACITY, 32)
+        self._buf_t, self._buf_m = _ROWS_CAPACITY, 32  # (the buffers' capacity)
         # _confirm_prune_kernel's horizon, and when prune may skip its call (_tested)
         self._horizon = np.full(1, math.inf)
         self._prune_skip: tuple[_Rows | None, int, float] = (None, 0, -math.inf)
@@ -1675,12 +1672,12 @@ class Tracker:
             np.empty(t, dtype=i64), np.empty(m, dtype=i64), np.empty(t, dtype=np.bool_),
         )  # fmt: skip
 
-    def _buffers(self, n_t: int, n_m: int) -> _Buffers:
-        buf = self._buf
-        t, m = buf[1].shape
-        if n_t > t or n_m > m:
-            buf = self._buf = self._new_buffers(max(n_t, 2 * t), max(n_m, 2 * m))
-        return buf
+    def _grow_buffers(self, n_t: int, n_m: int) -> None:
+        """Buffers for at least n_t tracks and n_m measurements (kept between scans: grown,
+        never shrunk, so the common scan allocates none)."""
+        t, m = max(n_t, 2 * self._buf_t), max(n_m, 2 * self._buf_m)
+        self._buf = self._new_buffers(t, m)
+        self._buf_t, self._buf_m = t, m
 
     @property
     def tracks(self) -> list[Track]:
@@ -1724,7 +1721,9 @@ class Tracker:
 
     def rows(self) -> _Rows:
         """The stacked rows (read-only to callers), up to date with ``tracks``."""
-        return self._sync()
+        if self._tracks.dirty:  # (_sync, inline: read at every snapshot)
+            self._adopt()
+        return self._rows
 
     def stacked_state(self) -> tuple[F64, F64]:
         """Every track's x and P stacked, (T, 6) and (T, 6, 6), in ``tracks`` order: views of
@@ -1775,24 +1774,28 @@ class Tracker:
 
         Reads the measurements' stacked form only (segment_scan's ``Measurements.arrays``; a
         list of Measurement objects is stacked first)."""
-        cfg = self.config
-        t_mid = scan.scan_mid_s
+        # The common scan (no solver, no room to grow, no spawn, no deletion) is straight-line
+        # code: one kernel call, the pairs' list, the prune horizon noted.
         # (segment_scan's own result: its arrays, without the isinstance test of an ABC)
         arr = (
             measurements.arrays
             if type(measurements) is Measurements
             else measurement_arrays(measurements)
         )
-        rows = self._sync()
+        if self._tracks.dirty:  # (_sync, inline)
+            self._adopt()
+        rows = self._rows
         n_t, n_m = rows.n, arr.time_s.shape[0]
         if n_t == 0 and n_m == 0:  # nothing to associate, update, spawn or delete (sky)
             return []
         if n_m == 0:  # (empty arrays of our own: a shared empty stack may be read-only)
             arr = _NO_MEASUREMENTS
-        buf = self._buffers(n_t, n_m)
-        pred_pos, cost, ti, mj, pair_ids, spawn, keep = buf
+        if n_t > self._buf_t or n_m > self._buf_m:
+            self._grow_buffers(n_t, n_m)
+        pred_pos, cost, ti, mj, pair_ids, spawn, keep = self._buf
         horizon = self._horizon
         horizon[0] = math.inf
+        t_mid = scan.scan_mid_s
         k = -1  # (the kernel gates and pairs)
         while True:
             # (the measurements' arrays by position, in MeasurementArrays' field order, which
@@ -1804,15 +1807,11 @@ class Tracker:
             )  # fmt: skip
             if n_spawn >= 0:
                 break
-            if n_spawn == _NEED_SOLVER:  # (assign's shortcuts do not apply)
-                pairs = assign(cost[:n_t, :n_m], cfg.gate_chi2)
-                k = len(pairs)
-                ti[:k], mj[:k] = _pair_indices(pairs)
-            elif n_spawn == _NEED_BAND_ROOM:  # a height deque is full: room, and again
+            if n_spawn == _NEED_BAND_ROOM:  # a height deque is full: room, and again
                 rows.grow_bands()
             else:
                 rows.grow_radii()
-        result = list(zip(pair_ids[:k].tolist(), mj[:k].tolist(), strict=True))
+        result = list(zip(pair_ids[:k].tolist(), mj[:k].tolist(), strict=True)) if k else []
         if n_spawn:
             for j in spawn[:n_spawn].tolist():
                 self._spawn(arr, j)
@@ -1822,7 +1821,8 @@ class Tracker:
             )
         if n_keep < rows.n:
             self._delete(keep)
-        self._tested(rows, float(horizon[0]))
+        # (_tested, inline)
+        self._prune_skip = (rows, rows.version, float(horizon[0]) if rows.n else math.inf)
         return result
 
     def _update_pairs(
@@ -1928,10 +1928,16 @@ class Tracker:
         Skipped while it can change nothing: the rows unchanged since they were last tested
         and now_s no later than the last time every kept track passes its time test (no
         tentative track meets the M-of-N test then either: it does not depend on the time)."""
-        rows = self._sync()
         skip_rows, version, until = self._prune_skip
-        if skip_rows is rows and version == rows.version and now_s <= until:
+        # (the time first: it decides most calls; dirty tracks are taken in below, and tested)
+        if (
+            now_s <= until
+            and skip_rows is self._rows
+            and version == skip_rows.version
+            and not self._tracks.dirty
+        ):
             return
+        rows = self._sync()
         keep = np.empty(rows.n, dtype=np.bool_)
         horizon = self._horizon
         horizon[0] = math.inf
