@@ -472,12 +472,13 @@ _OPP_MAX = 32  # (the deque(maxlen=32) the tracks kept)
 _OPP_MASK = (1 << _OPP_MAX) - 1
 _ROWS_CAPACITY = 16  # rows of a new tracker's arrays (doubled when full)
 _RADII_CAPACITY = 128  # (time, radius) entries of a track's radius window (doubled when full)
-_ROW_ARRAYS = ("X", "P", "F", "IC", "B", "BI", "RR", "RI")
+_ROW_ARRAYS = ("XF", "P", "IX", "B", "RR")  # (_Rows' base arrays)
 _I64 = NDArray[np.int64]
-_RowArrays = tuple[F64, F64, F64, _I64, F64, _I64, F64, _I64]
-# Tracker.process' work arrays: predicted centres, costs, the pairs' tracks, measurements and
-# ids, spawns, kept tracks
-_Buffers = tuple[F64, F64, _I64, _I64, _I64, _I64, NDArray[np.bool_]]
+_RowArrays = tuple[F64, F64, _I64, F64, F64]
+# Tracker.process' work arrays (_scan_kernel's ib, fb and keep): the pairs' tracks,
+# measurements and ids and the spawns (int rows); predicted centres and costs (float columns);
+# kept tracks
+_Buffers = tuple[_I64, F64, NDArray[np.bool_]]
 
 
 class _Rows:
@@ -487,32 +488,39 @@ class _Rows:
     band's two deques (B (C, 2, BC, 2), BI (C, 4): see _bands_kernel). ``version`` changes
     whenever the live rows' arrays are other objects, x or P was handed a new array or a
     track's scalar was set by hand (Tracker.stacked_state's views are made again,
-    Tracker.prune tests again)."""
+    Tracker.prune tests again).
 
-    __slots__ = ("B", "BI", "F", "IC", "P", "RI", "RR", "X", "arrays", "n", "version")
+    X and F are column views of one array (XF (C, 6 + _NF)), IC, BI and RI of another (IX (C,
+    _NI + 6)): _scan_kernel takes the five base arrays (``arrays``, _ROW_ARRAYS), since each
+    argument of a compiled call costs as much as a small kernel's arithmetic."""
+
+    __slots__ = (
+        "B", "BI", "F", "IC", "IX", "P", "RI", "RR", "X", "XF", "arrays", "n", "version",
+    )  # fmt: skip
 
     def __init__(self, capacity: int, band_capacity: int, radii_capacity: int) -> None:
         self.n = 0
         self.version = 0
-        self.X: F64 = np.zeros((capacity, 6))
+        self.XF: F64 = np.zeros((capacity, 6 + _NF))
         self.P: F64 = np.zeros((capacity, 6, 6))
-        self.F: F64 = np.zeros((capacity, _NF))
-        self.IC: NDArray[np.int64] = np.zeros((capacity, _NI), dtype=np.int64)
+        self.IX: NDArray[np.int64] = np.zeros((capacity, _NI + 6), dtype=np.int64)
         self.RR: F64 = np.zeros((capacity, radii_capacity, 2))
-        self.RI: NDArray[np.int64] = np.zeros((capacity, 2), dtype=np.int64)
         self.B: F64 = np.zeros((capacity, 2, band_capacity, 2))
-        self.BI: NDArray[np.int64] = np.zeros((capacity, 4), dtype=np.int64)
         self.arrays: _RowArrays = self._stacked()
 
     def _stacked(self) -> _RowArrays:
-        """``arrays``: the arrays in _ROW_ARRAYS' order (_scan_kernel's first arguments)."""
-        self.arrays = (self.X, self.P, self.F, self.IC, self.B, self.BI, self.RR, self.RI)
+        """``arrays``: the base arrays in _ROW_ARRAYS' order (_scan_kernel's first arguments),
+        and the views of XF and IX made again."""
+        XF, IX = self.XF, self.IX
+        self.X, self.F = XF[:, 0:6], XF[:, 6:]
+        self.IC, self.BI, self.RI = IX[:, 0:_NI], IX[:, _NI : _NI + 4], IX[:, _NI + 4 :]
+        self.arrays = (XF, self.P, IX, self.B, self.RR)
         return self.arrays
 
     def add_row(self) -> int:
         """A new zeroed row at the end (the arrays doubled when full); its index."""
         n = self.n
-        if n == self.X.shape[0]:
+        if n == self.XF.shape[0]:
             for name in _ROW_ARRAYS:
                 a = getattr(self, name)
                 grown = np.zeros((2 * a.shape[0], *a.shape[1:]), dtype=a.dtype)
@@ -1467,27 +1475,23 @@ _NEED_RADII_ROOM = -2  # a pair's radius ring is full: grow the rings
 
 
 @kernel(
-    "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], "
-    "float64[:, :, :, :], int64[:, :], float64[:, :, :], int64[:, :], int64, int64, int64[:], "
-    "int64[:], float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], "
+    "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], int64[:, :], float64[:, :, :, :], "
+    "float64[:, :, :], int64, int64, int64[:, :], "
+    "float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], "
     "float64[:, :, :], float64[:], float64[:], float64[:], float64[:, :], float64[:], boolean[:], "
     "float64[:, :], int64[:], float64[:, :], int64[:], "
-    "float64[:, :], float64[:, :], float64, float64[:, :], float64[:], float64, float64, "
-    "float64[:], int64[:], int64[:], int64[:], boolean[:], float64[:])"
+    "float64[:, :], float64, float64[:, :], float64[:], float64, float64, "
+    "float64[:], int64[:], boolean[:], float64[:])"
 )
 def _scan_kernel(
-    X: F64,
+    XF: F64,
     P: F64,
-    F: F64,
-    IC: NDArray[np.int64],
+    IX: NDArray[np.int64],
     B: F64,
-    BI: NDArray[np.int64],
     RR: F64,
-    RI: NDArray[np.int64],
     n: int,
     k: int,
-    ti_buf: NDArray[np.int64],
-    mj_buf: NDArray[np.int64],
+    ib: NDArray[np.int64],
     m_time_s: F64,
     m_center_ned_m: F64,
     near_ne_m: F64,
@@ -1504,8 +1508,7 @@ def _scan_kernel(
     ne_offsets: NDArray[np.int64],
     points_uv_m: F64,
     uv_offsets: NDArray[np.int64],
-    pred_pos: F64,
-    cost: F64,
+    fb: F64,
     t_mid_s: float,
     R_ned_from_scanner_mid: F64,
     origin_mid_ned_m: F64,
@@ -1513,8 +1516,6 @@ def _scan_kernel(
     angle_max_rad: float,
     cf: F64,
     ci: NDArray[np.int64],
-    pair_ids: NDArray[np.int64],
-    spawn: NDArray[np.int64],
     keep: NDArray[np.bool_],
     horizon: F64,
 ) -> tuple[int, int, int]:
@@ -1534,8 +1535,15 @@ def _scan_kernel(
     kept, the number of pairs k), or (_NEED_BAND_ROOM, 0, k) when a pair's height deque and
     (_NEED_RADII_ROOM, 0, k) when
     its radius ring is full, before any track is changed (grow, call again with k): the
-    _NEED_* codes."""
+    _NEED_* codes. The rows come as _Rows' base arrays (XF, P, IX, B, RR), the work arrays
+    packed (each argument of a compiled call costs about
+    as much as a small kernel's arithmetic): ``ib`` (4, W) int rows ti_buf, mj_buf, pair_ids,
+    spawn; ``fb`` (T, 3 + M) pred_pos then cost."""
     m = m_time_s.shape[0]
+    ti_buf, mj_buf, pair_ids, spawn = ib[0], ib[1], ib[2], ib[3]
+    X, F = XF[:, 0:6], XF[:, 6:]  # (_Rows' views)
+    IC, BI, RI = IX[:, 0:_NI], IX[:, _NI : _NI + 4], IX[:, _NI + 4 :]
+    pred_pos, cost = fb[:, 0:3], fb[:, 3:]
     if k < 0:
         _gated_costs_kernel(
             X[:n], P[:n], F[:n, _T], F[:n, _RAD], F[:n, _LO], F[:n, _HI], t_mid_s, cf[_C_Q],
@@ -1663,13 +1671,11 @@ class Tracker:
 
     @staticmethod
     def _new_buffers(tracks: int, measurements: int) -> _Buffers:
-        """process' work arrays, for up to that many tracks and measurements: predicted
-        centres, costs, the pairs' tracks, measurements and ids, spawns, kept tracks."""
+        """process' work arrays (_Buffers), for up to that many tracks and measurements."""
         t, m = tracks, measurements
-        i64 = np.int64
         return (
-            np.empty((t, 3)), np.empty((t, m)), np.empty(t, dtype=i64), np.empty(t, dtype=i64),
-            np.empty(t, dtype=i64), np.empty(m, dtype=i64), np.empty(t, dtype=np.bool_),
+            np.empty((4, max(t, m)), dtype=np.int64), np.empty((t, 3 + m)),
+            np.empty(t, dtype=np.bool_),
         )  # fmt: skip
 
     def _grow_buffers(self, n_t: int, n_m: int) -> None:
@@ -1792,7 +1798,7 @@ class Tracker:
             arr = _NO_MEASUREMENTS
         if n_t > self._buf_t or n_m > self._buf_m:
             self._grow_buffers(n_t, n_m)
-        pred_pos, cost, ti, mj, pair_ids, spawn, keep = self._buf
+        ib, fb, keep = self._buf
         horizon = self._horizon
         horizon[0] = math.inf
         t_mid = scan.scan_mid_s
@@ -1801,9 +1807,9 @@ class Tracker:
             # (the measurements' arrays by position, in MeasurementArrays' field order, which
             # _MEASUREMENT_FIELDS checks; mypy types a NamedTuple's * as the join of its fields)
             n_spawn, n_keep, k = _scan_kernel(
-                *rows.arrays, n_t, k, ti, mj, *arr, pred_pos, cost, t_mid,  # type: ignore[arg-type]
+                *rows.arrays, n_t, k, ib, *arr, fb, t_mid,  # type: ignore[arg-type]
                 scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, float(angle_min_rad),
-                float(angle_max_rad), self._cfg_f, self._cfg_i, pair_ids, spawn, keep, horizon,
+                float(angle_max_rad), self._cfg_f, self._cfg_i, keep, horizon,
             )  # fmt: skip
             if n_spawn >= 0:
                 break
@@ -1811,9 +1817,10 @@ class Tracker:
                 rows.grow_bands()
             else:
                 rows.grow_radii()
-        result = list(zip(pair_ids[:k].tolist(), mj[:k].tolist(), strict=True)) if k else []
+        # (pair ids, measurement indices; zip's strict= keyword would cost more than the rest)
+        result = list(zip(ib[2, :k].tolist(), ib[1, :k].tolist())) if k else []  # noqa: B905
         if n_spawn:
-            for j in spawn[:n_spawn].tolist():
+            for j in ib[3, :n_spawn].tolist():
                 self._spawn(arr, j)
             keep = np.concatenate((keep[:n_t], np.empty(rows.n - n_t, dtype=np.bool_)))
             n_keep += _confirm_prune_kernel(
