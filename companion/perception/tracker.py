@@ -475,9 +475,9 @@ _RADII_CAPACITY = 128  # (time, radius) entries of a track's radius window (doub
 _ROW_ARRAYS = ("XF", "P", "IX", "B", "RR")  # (_Rows' base arrays)
 _I64 = NDArray[np.int64]
 _RowArrays = tuple[F64, F64, _I64, F64, F64]
-# Tracker.process' work arrays (_scan_kernel's ib, fb and keep): the pairs' tracks,
-# measurements and ids and the spawns (int rows); predicted centres and costs (float columns);
-# kept tracks
+# Tracker.process' work arrays (_scan_kernel's ib, fb and keep): the pairs' tracks and
+# measurements, the pairs out (id, measurement) and the spawns (int rows); predicted centres
+# and costs (float columns); kept tracks
 _Buffers = tuple[_I64, F64, NDArray[np.bool_]]
 
 
@@ -1531,16 +1531,16 @@ def _scan_kernel(
     the measurements to spawn tracks at (_bookkeeping_kernel, into ``spawn``); then
     confirmation and deletion at t_mid_s (_confirm_prune_kernel, into ``keep`` and
     ``horizon``).
-    ``pair_ids[u]``: pair u's track id. Returns (the number of spawns, the number of tracks
-    kept, the number of pairs k), or (_NEED_BAND_ROOM, 0, k) when a pair's height deque and
-    (_NEED_RADII_ROOM, 0, k) when
-    its radius ring is full, before any track is changed (grow, call again with k): the
-    _NEED_* codes. The rows come as _Rows' base arrays (XF, P, IX, B, RR), the work arrays
-    packed (each argument of a compiled call costs about
-    as much as a small kernel's arithmetic): ``ib`` (4, W) int rows ti_buf, mj_buf, pair_ids,
-    spawn; ``fb`` (T, 3 + M) pred_pos then cost."""
+    ``pairs_out[2 u], pairs_out[2 u + 1]``: pair u's track id and measurement (interleaved:
+    the caller's list of pairs is made from one array). Returns (the number of spawns, the
+    number of tracks kept, the number of pairs k), or (_NEED_BAND_ROOM, 0, k) when a pair's
+    height deque and (_NEED_RADII_ROOM, 0, k) when its radius ring is full, before any track
+    is changed (grow, call again with k): the _NEED_* codes. The rows come as _Rows' base
+    arrays (XF, P, IX, B, RR), the work arrays packed (each argument of a compiled call costs
+    about as much as a small kernel's arithmetic): ``ib`` (4, 2 W) int rows ti_buf, mj_buf,
+    pairs_out, spawn; ``fb`` (T, 3 + M) pred_pos then cost."""
     m = m_time_s.shape[0]
-    ti_buf, mj_buf, pair_ids, spawn = ib[0], ib[1], ib[2], ib[3]
+    ti_buf, mj_buf, pairs_out, spawn = ib[0], ib[1], ib[2], ib[3]
     X, F = XF[:, 0:6], XF[:, 6:]  # (_Rows' views)
     IC, BI, RI = IX[:, 0:_NI], IX[:, _NI : _NI + 4], IX[:, _NI + 4 :]
     pred_pos, cost = fb[:, 0:3], fb[:, 3:]
@@ -1590,7 +1590,8 @@ def _scan_kernel(
         IC[i, _NOPP] = min(IC[i, _NOPP] + 1, _OPP_MAX)
         if not occluded[j]:
             _radius_kernel(RR, RI, F, i, True, t_j, m_radius_m[j], t_j - window)
-        pair_ids[u] = IC[i, _ID]
+        pairs_out[2 * u] = IC[i, _ID]
+        pairs_out[2 * u + 1] = j
     cutoff = t_mid_s - window
     radius_now = np.empty(n)
     for i in range(n):
@@ -1674,7 +1675,7 @@ class Tracker:
         """process' work arrays (_Buffers), for up to that many tracks and measurements."""
         t, m = tracks, measurements
         return (
-            np.empty((4, max(t, m)), dtype=np.int64), np.empty((t, 3 + m)),
+            np.empty((4, 2 * max(t, m)), dtype=np.int64), np.empty((t, 3 + m)),
             np.empty(t, dtype=np.bool_),
         )  # fmt: skip
 
@@ -1817,8 +1818,9 @@ class Tracker:
                 rows.grow_bands()
             else:
                 rows.grow_radii()
-        # (pair ids, measurement indices; zip's strict= keyword would cost more than the rest)
-        result = list(zip(ib[2, :k].tolist(), ib[1, :k].tolist())) if k else []  # noqa: B905
+        # (pair id and measurement index interleaved: one list, its items taken two by two)
+        pairs = iter(ib[2, : 2 * k].tolist())
+        result = list(zip(pairs, pairs))  # noqa: B905 (zip's strict= would cost more than the rest)
         if n_spawn:
             for j in ib[3, :n_spawn].tolist():
                 self._spawn(arr, j)
