@@ -49,11 +49,12 @@ def _shortcut_pairs_kernel(
        is the unique optimum, and all its pairs are within the gate. Ties are refused.
     """
     n, m = cost.shape
-    row_n = np.zeros(n, dtype=np.int64)
-    col_n = np.zeros(m, dtype=np.int64)
-    best = np.full(n, np.inf)
-    second = np.full(n, np.inf)
-    best_col = np.full(n, -1, dtype=np.int64)
+    # (one int and one float allocation for the work arrays)
+    iw = np.zeros(2 * n + m, dtype=np.int64)
+    row_n, col_n, best_col = iw[0:n], iw[n : n + m], iw[n + m :]
+    best_col[:] = -1
+    fw = np.full(2 * n, np.inf)
+    best, second = fw[0:n], fw[n:]
     unique = True
     finite_gate = np.isfinite(gate)
     for i in range(n):

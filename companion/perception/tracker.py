@@ -466,8 +466,8 @@ def _bookkeeping_kernel(
     In the operations and order of the Python floats they replace (``two`` is 2.0: squares as
     Python's ``d**2``, libm's pow, see _bands_kernel)."""
     n_t = X.shape[0]
-    matched = np.zeros(n_t, dtype=np.bool_)
-    m_matched = np.zeros(m_center_ned_m.shape[0], dtype=np.bool_)
+    both = np.zeros(n_t + m_center_ned_m.shape[0], dtype=np.bool_)  # (one allocation)
+    matched, m_matched = both[0:n_t], both[n_t:]
     for u in range(ti.shape[0]):
         matched[ti[u]] = True
         m_matched[mj[u]] = True
@@ -617,9 +617,10 @@ def _pairs_predict_kernel(
     band middle, band variance, band span (m), the track's birth time. Returns the number of
     sphere-like pairs."""
     k = ti.shape[0]
-    Xg = np.empty((k, 6))
-    Pg = np.empty((k, 6, 6))
-    dt = np.empty(k)
+    w = np.empty(43 * k)  # (one allocation for the work arrays)
+    Xg = w[0 : 6 * k].reshape((k, 6))
+    Pg = w[6 * k : 42 * k].reshape((k, 6, 6))
+    dt = w[42 * k : 43 * k]
     for n in range(k):
         i, j = ti[n], mj[n]
         Xg[n] = X[i]
@@ -696,11 +697,21 @@ def _pairs_update_kernel(
     pts_uv_m[uv_offsets[j]:uv_offsets[j + 1]]: each fit reads only its own returns). K = Pp H^T
     S^-1, x += K (z - H x), P -= K H Pp, made symmetric (K S K^T = K H Pp as K S = Pp H^T)."""
     k = Xp.shape[0]
+    # The work arrays carved out of one float, one int and one bool array (an allocation costs
+    # as much as a pair's arithmetic): per pair arc_r_m, arc_var_m2, cut (k), z (k, 3), R (k,
+    # 3, 3), then cut_centre, normal, los3, y (3), S, Si (3, 3), K (6, 3).
+    fw = np.empty(15 * k + 48)
+    iw = np.empty(2 * k + 1, dtype=np.int64)
+    bw = np.empty(k + 1, dtype=np.bool_)
     # The arcs of the sphere-like pairs (the only ones read), one segment per fit
-    arc_r_m = np.full(k, np.nan)
-    arc_var_m2 = np.full(k, np.nan)
-    first = np.zeros(1, dtype=np.int64)
-    one = np.ones(1, dtype=np.bool_)
+    arc_r_m = fw[0:k]
+    arc_var_m2 = fw[k : 2 * k]
+    arc_r_m[:] = np.nan
+    arc_var_m2[:] = np.nan
+    first = iw[2 * k : 2 * k + 1]
+    first[0] = 0
+    one = bw[k : k + 1]
+    one[0] = True
     for n in range(k):
         if sphere[n]:
             a, e = uv_offsets[mj[n]], uv_offsets[mj[n] + 1]
@@ -708,10 +719,12 @@ def _pairs_update_kernel(
                 pts_uv_m[a:e, 0], pts_uv_m[a:e, 1], first, one, ARC_MIN_POINTS, ARC_SIGMA_M,
                 arc_r_m[n : n + 1], arc_var_m2[n : n + 1],
             )  # fmt: skip
-    z = np.empty((k, 3))
-    R = np.zeros((k, 3, 3))
-    cut = np.empty(k)
-    arc_ok = np.zeros(k, dtype=np.bool_)
+    cut = fw[2 * k : 3 * k]
+    z = fw[3 * k : 6 * k].reshape((k, 3))
+    R = fw[6 * k : 15 * k].reshape((k, 3, 3))
+    R[:] = 0.0
+    arc_ok = bw[0:k]
+    arc_ok[:] = False
     for n in range(k):
         j = mj[n]
         c = cut_m[n]
@@ -730,8 +743,8 @@ def _pairs_update_kernel(
         R[n, 1, 1] = horizontal_cov_m2[j, 1, 1]
         R[n, 2, 2] = pair_f[n, 1]
     # circle fits where the measurement has 3 returns or more and is not partly hidden
-    use = np.empty(k, dtype=np.int64)
-    of_m = np.empty(k, dtype=np.int64)
+    use = iw[0:k]
+    of_m = iw[k : 2 * k]
     n_use = 0
     for n in range(k):
         j = mj[n]
@@ -740,9 +753,10 @@ def _pairs_update_kernel(
             of_m[n_use] = j
             n_use += 1
     _fit_circles_kernel(pts_ne_m, ne_offsets, of_m[:n_use], use[:n_use], z[:, 0:2], cut, 2)
-    cut_centre = np.empty(3)
-    normal = np.empty(3)
-    los3 = np.empty(3)
+    o = 15 * k
+    cut_centre = fw[o : o + 3]
+    normal = fw[o + 3 : o + 6]
+    los3 = fw[o + 6 : o + 9]
     for n in range(k):
         if not sphere[n]:
             continue
@@ -782,10 +796,10 @@ def _pairs_update_kernel(
             for a in range(3):
                 for b in range(3):
                     R[n, a, b] += (v * los3[a]) * los3[b]
-    S = np.empty((3, 3))
-    Si = np.empty((3, 3))
-    K = np.empty((6, 3))
-    y = np.empty(3)
+    y = fw[o + 9 : o + 12]
+    S = fw[o + 12 : o + 21].reshape((3, 3))
+    Si = fw[o + 21 : o + 30].reshape((3, 3))
+    K = fw[o + 30 : o + 48].reshape((6, 3))
     for n in range(k):
         for a in range(3):
             y[a] = z[n, a] - Xp[n, a]
@@ -850,14 +864,15 @@ def _pairs_kernel(
     (K, 6) and P[ti[n]] (K, 6, 6) once every pair is done (the prediction reads the rows
     before). One call per scan instead of two, their intermediate arrays and the scatter."""
     k = ti.shape[0]
-    Xp, Pp = np.empty((k, 6)), np.empty((k, 6, 6))
-    r_big, cut, sphere = np.empty(k), np.empty(k), np.empty(k, dtype=np.bool_)
+    w = np.empty(86 * k)  # (one allocation for the float work arrays)
+    Xp, Pp = w[0 : 6 * k].reshape((k, 6)), w[6 * k : 42 * k].reshape((k, 6, 6))
+    r_big, cut, sphere = w[42 * k : 43 * k], w[43 * k : 44 * k], np.empty(k, dtype=np.bool_)
     _pairs_predict_kernel(
         X, P, time_s, radius_m, ti, mj, m_time_s, m_radius_m, down_min_m, down_max_m,
         normal_ned, inplane_var_m2, pair_f, sphere_min_span_fraction, q, height_window_s,
         band_fit_fraction, tall_margin_m, tall_speed_allowance_m_s, Xp, Pp, r_big, cut, sphere,
     )  # fmt: skip
-    Xn, Pn = np.empty((k, 6)), np.empty((k, 6, 6))
+    Xn, Pn = w[44 * k : 50 * k].reshape((k, 6)), w[50 * k : 86 * k].reshape((k, 6, 6))
     _pairs_update_kernel(
         Xp, Pp, cut, r_big, sphere, pts_uv_m, uv_offsets, mj, near_ne_m, los_ne,
         horizontal_cov_m2, near_down_m, normal_ned, inplane_var_m2, occluded, pair_f, pts_ne_m,
@@ -1074,9 +1089,12 @@ def _scan_kernel(
         if not occluded[mj[u]] and RI[t, 1] - RI[t, 0] >= RR.shape[1]:
             return _NEED_RADII_ROOM, 0, k
     # the radii and statuses the scan's tests use are the ones before this scan's updates
-    radius_seen = F[:n, _RAD].copy()
+    # (one allocation: radius_seen, radius_now (n), the pairs' bands (k, 6))
+    w = np.empty(2 * n + 6 * k)
+    radius_seen, radius_now = w[0:n], w[n : 2 * n]
+    radius_seen[:] = F[:n, _RAD]
     if k > 0:
-        bands = np.empty((k, 6))
+        bands = w[2 * n :].reshape((k, 6))
         _bands_kernel(
             B, BI, ti, mj, m_time_s, down_min_m, down_max_m, F[:, _BORN],
             cf[_C_HEIGHT_WINDOW], 2.0, 0, bands,
@@ -1106,7 +1124,6 @@ def _scan_kernel(
         pairs_out[2 * u] = IC[i, _ID]
         pairs_out[2 * u + 1] = j
     cutoff = t_mid_s - window
-    radius_now = np.empty(n)
     for i in range(n):
         radius_now[i] = _radius_kernel(RR, RI, F, i, False, 0.0, 0.0, cutoff)
     visible = np.empty(n, dtype=np.bool_)
