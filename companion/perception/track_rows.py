@@ -174,22 +174,22 @@ class _Rows:
         self.arrays = (XF, self.P, IX, self.B, self.RR)
         return self.arrays
 
-    def add_row(self) -> int:
-        """A new zeroed row at the end (the arrays doubled when full); its index."""
+    def reserve(self, capacity: int) -> None:
+        """Room for ``capacity`` rows: the arrays doubled until they have it (new arrays, the
+        live rows copied; the version changed)."""
+        c = self.XF.shape[0]
+        if capacity <= c:
+            return
+        while c < capacity:
+            c *= 2
         n = self.n
-        if n == self.XF.shape[0]:
-            for name in _ROW_ARRAYS:
-                a = getattr(self, name)
-                grown = np.zeros((2 * a.shape[0], *a.shape[1:]), dtype=a.dtype)
-                grown[:n] = a[:n]
-                setattr(self, name, grown)
-            self._stacked()
-        else:
-            for a in self.arrays:
-                a[n] = 0
-        self.n = n + 1
+        for name in _ROW_ARRAYS:
+            a = getattr(self, name)
+            grown = np.zeros((c, *a.shape[1:]), dtype=a.dtype)
+            grown[:n] = a[:n]
+            setattr(self, name, grown)
+        self._stacked()
         self.version += 1
-        return n
 
     def grow_bands(self) -> None:
         """Twice the height deques' capacity (the live entries keep their places)."""

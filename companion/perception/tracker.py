@@ -916,6 +916,7 @@ def _pair_indices(pairs: list[tuple[int, int]]) -> tuple[NDArray[np.int64], NDAr
 _C_Q, _C_HEIGHT_WINDOW, _C_BAND_FIT, _C_TALL_MARGIN, _C_TALL_SPEED = 0, 1, 2, 3, 4
 _C_SPHERE_SPAN, _C_SPHERE_GATE, _C_RADIUS_WINDOW, _C_MAX_RANGE, _C_SPAWN_SEP = 5, 6, 7, 8, 9
 _C_CONFIRM_SPAN, _C_DELETE, _C_TENTATIVE_DELETE, _C_HEIGHT_GATE, _C_GATE = 10, 11, 12, 13, 14
+_C_INIT_VEL_VAR = 15  # init_velocity_sigma_m_s ** 2 (as Python squares it)
 _C_HITS, _C_WINDOW = 0, 1
 
 
@@ -926,7 +927,7 @@ def _config_arrays(cfg: TrackerConfig) -> tuple[F64, NDArray[np.int64]]:
             cfg.tall_speed_allowance_m_s, cfg.sphere_min_span_fraction, cfg.sphere_gate_chi2,
             cfg.radius_window_s, cfg.max_range_m, cfg.spawn_separation_m,
             cfg.confirm_min_span_s, cfg.delete_after_s, cfg.tentative_delete_after_s,
-            cfg.height_gate_m, cfg.gate_chi2,
+            cfg.height_gate_m, cfg.gate_chi2, cfg.init_velocity_sigma_m_s**2,
         ],
         dtype=np.float64,
     )  # fmt: skip
@@ -997,6 +998,78 @@ def _confirm_prune_kernel(
     return kept
 
 
+@kernel(
+    "void(float64[:, :], float64[:, :, :], int64[:, :], float64[:, :, :, :], float64[:, :, :], "
+    "int64, int64[:], int64, float64[:], float64[:, :], float64[:], float64[:, :, :], "
+    "float64[:], float64[:], float64[:], int64[:])"
+)
+def _spawn_rows_kernel(
+    XF: F64,
+    P: F64,
+    IX: NDArray[np.int64],
+    B: F64,
+    RR: F64,
+    n: int,
+    spawn: NDArray[np.int64],
+    next_id: int,
+    m_time_s: F64,
+    m_center_ned_m: F64,
+    m_radius_m: F64,
+    horizontal_cov_m2: F64,
+    down_min_m: F64,
+    down_max_m: F64,
+    cf: F64,
+    ci: NDArray[np.int64],
+) -> None:
+    """A tentative track at each measurement j = spawn[s]: row n + s (zeroed first; the arrays
+    have room), id next_id + s, born, seen and updated at the measurement's time, x its centre
+    (NED m) and P its horizontal covariance with init_velocity_sigma_m_s^2 on the velocities;
+    its radius window and height band started with the measurement, the band's middle and
+    variance as its down and down variance; then M-of-N confirmed at that time (a track
+    confirmed by its first hit: confirm_hits 1, confirm_min_span_s 0). In order, as the
+    Python spawn it replaces did it."""
+    X, F = XF[:, 0:6], XF[:, 6:]  # (_Rows' views)
+    IC, BI, RI = IX[:, 0:_NI], IX[:, _NI : _NI + 4], IX[:, _NI + 4 :]
+    v2 = cf[_C_INIT_VEL_VAR]
+    iw = np.empty(2, dtype=np.int64)  # (the row and the measurement, for _bands_kernel)
+    band = np.empty((1, 6))
+    until = np.empty(1)
+    one = np.empty(n + spawn.shape[0], dtype=np.bool_)
+    for s in range(spawn.shape[0]):
+        r, j = n + s, spawn[s]
+        XF[r] = 0.0
+        P[r] = 0.0
+        IX[r] = 0
+        B[r] = 0.0
+        RR[r] = 0.0
+        t_s = m_time_s[j]
+        for a in range(3):
+            X[r, a] = m_center_ned_m[j, a]
+        for a in range(2):
+            for b in range(2):
+                P[r, a, b] = horizontal_cov_m2[j, a, b]
+        for a in range(3):
+            for b in range(3):
+                P[r, 3 + a, 3 + b] = v2 * (1.0 if a == b else 0.0)  # (v2 times the identity)
+        F[r, _T] = F[r, _BORN] = F[r, _LAST] = t_s
+        F[r, _TENT] = 1.0
+        F[r, _CONF] = np.nan
+        IC[r, _ID] = next_id + s
+        IC[r, _UPD] = IC[r, _OPP] = IC[r, _NOPP] = 1
+        _radius_kernel(RR, RI, F, r, True, t_s, m_radius_m[j], t_s - cf[_C_RADIUS_WINDOW])
+        iw[0], iw[1] = r, j
+        _bands_kernel(
+            B, BI, iw[0:1], iw[1:2], m_time_s, down_min_m, down_max_m, F[:, _BORN],
+            cf[_C_HEIGHT_WINDOW], 2.0, 0, band,
+        )  # fmt: skip
+        X[r, 2] = band[0, 0]
+        P[r, 2, 2] = band[0, 1]
+        F[r, _LO] = band[0, 4]
+        F[r, _HI] = band[0, 5]
+        until[0] = np.inf
+        _confirm_prune_kernel(F, IC, r, r + 1, t_s, cf, ci, one, until)
+
+
 # _scan_kernel's answers instead of a spawn count: what the caller must do before calling again
 _NEED_BAND_ROOM = -1  # a pair's height deque is full: grow the bands
 _NEED_RADII_ROOM = -2  # a pair's radius ring is full: grow the rings
@@ -1009,7 +1082,7 @@ _NEED_RADII_ROOM = -2  # a pair's radius ring is full: grow the rings
     "float64[:, :, :], float64[:], float64[:], float64[:], float64[:, :], float64[:], boolean[:], "
     "float64[:, :], int64[:], float64[:, :], int64[:], "
     "float64[:, :], float64, float64[:, :], float64[:], float64, float64, "
-    "float64[:], int64[:], boolean[:], float64[:])"
+    "float64[:], int64[:], boolean[:], float64[:], int64)"
 )
 def _scan_kernel(
     XF: F64,
@@ -1046,6 +1119,7 @@ def _scan_kernel(
     ci: NDArray[np.int64],
     keep: NDArray[np.bool_],
     horizon: F64,
+    next_id: int,
 ) -> tuple[int, int, int]:
     """One scan's update of the first n tracks (the stacked rows, _Rows), in Tracker.process'
     order. The pairs: with k < 0, the tracks' predicted centres at t_mid_s into ``pred_pos``
@@ -1058,7 +1132,9 @@ def _scan_kernel(
     radius_window_s; the unmatched tracks the scan should have seen (a missed opportunity) and
     the measurements to spawn tracks at (_bookkeeping_kernel, into ``spawn``); then
     confirmation and deletion at t_mid_s (_confirm_prune_kernel, into ``keep`` and
-    ``horizon``).
+    ``horizon``); then the spawns (_spawn_rows_kernel: rows n .. n + spawns - 1, ids from
+    ``next_id``; the caller made room for M more rows and keep entries), confirmed and
+    deleted at t_mid_s in turn (into ``keep[n:]`` and ``horizon``).
     ``pairs_out[2 u], pairs_out[2 u + 1]``: pair u's track id and measurement (interleaved:
     the caller's list of pairs is made from one array). Returns (the number of spawns, the
     number of tracks kept, the number of pairs k), or (_NEED_BAND_ROOM, 0, k) when a pair's
@@ -1137,6 +1213,12 @@ def _scan_kernel(
             IC[i, _OPP] = (IC[i, _OPP] << 1) & _OPP_MASK
             IC[i, _NOPP] = min(IC[i, _NOPP] + 1, _OPP_MAX)
     n_keep = _confirm_prune_kernel(F, IC, 0, n, t_mid_s, cf, ci, keep, horizon)
+    if n_spawn > 0:
+        _spawn_rows_kernel(
+            XF, P, IX, B, RR, n, spawn[:n_spawn], next_id, m_time_s, m_center_ned_m,
+            m_radius_m, horizontal_cov_m2, down_min_m, down_max_m, cf, ci,
+        )  # fmt: skip
+        n_keep += _confirm_prune_kernel(F, IC, n, n + n_spawn, t_mid_s, cf, ci, keep, horizon)
     return int(n_spawn), int(n_keep), k
 
 
@@ -1291,8 +1373,11 @@ class Tracker:
             return []
         if n_m == 0:  # (empty arrays of our own: a shared empty stack may be read-only)
             arr = _NO_MEASUREMENTS
-        if n_t > self._buf_t or n_m > self._buf_m:
-            self._grow_buffers(n_t, n_m)
+        # Room for a spawn at every measurement (rows and keep), so spawns are in the call
+        if n_t + n_m > rows.XF.shape[0]:
+            rows.reserve(n_t + n_m)
+        if n_t + n_m > self._buf_t or n_m > self._buf_m:
+            self._grow_buffers(n_t + n_m, n_m)
         ib, fb, keep = self._buf
         horizon = self._horizon
         horizon[0] = math.inf
@@ -1304,7 +1389,7 @@ class Tracker:
             n_spawn, n_keep, k = _scan_kernel(
                 *rows.arrays, n_t, k, ib, *arr, fb, t_mid,  # type: ignore[arg-type]
                 scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, float(angle_min_rad),
-                float(angle_max_rad), self._cfg_f, self._cfg_i, keep, horizon,
+                float(angle_max_rad), self._cfg_f, self._cfg_i, keep, horizon, self._next_id,
             )  # fmt: skip
             if n_spawn >= 0:
                 break
@@ -1315,13 +1400,13 @@ class Tracker:
         # (pair id and measurement index interleaved: one list, its items taken two by two)
         pairs = iter(ib[2, : 2 * k].tolist())
         result = list(zip(pairs, pairs))  # noqa: B905 (zip's strict= would cost more than the rest)
-        if n_spawn:
-            for j in ib[3, :n_spawn].tolist():
-                self._spawn(arr, j)
-            keep = np.concatenate((keep[:n_t], np.empty(rows.n - n_t, dtype=np.bool_)))
-            n_keep += _confirm_prune_kernel(
-                rows.F, rows.IC, n_t, rows.n, t_mid, self._cfg_f, self._cfg_i, keep, horizon
-            )
+        if n_spawn:  # (the kernel filled rows n_t .. n_t + n_spawn - 1): their views
+            add = self._tracks._add
+            for r in range(n_t, n_t + n_spawn):
+                add(Track._view(rows, r))
+            rows.n = n_t + n_spawn
+            rows.version += 1
+            self._next_id += n_spawn
         if n_keep < rows.n:
             self._delete(keep)
         # (_tested, inline)
@@ -1373,35 +1458,6 @@ class Tracker:
             arr.radius_m, arr.horizontal_cov_m2, arr.down_min_m, arr.down_max_m, pos, cost,
         )  # fmt: skip
         return pos, cost
-
-    def _spawn(self, arr: MeasurementArrays, j: int) -> None:
-        """A tentative track at measurement j (of the stacked ``arr``): a new row."""
-        cfg = self.config
-        rows = self._rows
-        n = rows.add_row()
-        t_s, r_m = float(arr.time_s[j]), float(arr.radius_m[j])
-        rows.X[n, 0:3] = arr.center_ned_m[j]
-        rows.P[n, 0:2, 0:2] = arr.horizontal_cov_m2[j]
-        rows.P[n, 3:6, 3:6] = cfg.init_velocity_sigma_m_s**2 * np.eye(3)
-        rows.F[n] = (t_s, t_s, t_s, 0.0, 0.0, 0.0, 1.0, math.nan)
-        rows.IC[n, _ID], rows.IC[n, _UPD], rows.IC[n, _OPP], rows.IC[n, _NOPP] = (
-            self._next_id,
-            1,
-            1,
-            1,
-        )
-        _radius_kernel(rows.RR, rows.RI, rows.F, n, True, t_s, r_m, t_s - cfg.radius_window_s)
-        band = np.empty((1, 6))
-        _bands_kernel(
-            rows.B, rows.BI, np.array([n], dtype=np.int64), np.array([j], dtype=np.int64),
-            arr.time_s, arr.down_min_m, arr.down_max_m, rows.F[:, _BORN], cfg.height_window_s,
-            2.0, 0, band,
-        )  # fmt: skip
-        rows.X[n, 2], rows.P[n, 2, 2], _, _, rows.F[n, _LO], rows.F[n, _HI] = band[0].tolist()
-        self._next_id += 1
-        self._tracks._add(Track._view(rows, n))
-        one, until = np.empty(n + 1, dtype=np.bool_), np.full(1, math.inf)
-        _confirm_prune_kernel(rows.F, rows.IC, n, n + 1, t_s, self._cfg_f, self._cfg_i, one, until)
 
     def _delete(self, keep: NDArray[np.bool_]) -> None:
         """Only the tracks ``keep`` (the live rows' mask) stay; the others keep a copy of
