@@ -135,6 +135,7 @@ __all__ = [
     "_predict_kernel",
     "_radius_kernel",
     "_scan_kernel",
+    "_spawn_rows_kernel",
     "cut_radius",
     "fit_circles",
     "inv_sym3",
