@@ -1358,8 +1358,9 @@ class Tracker:
 
         Reads the measurements' stacked form only (segment_scan's ``Measurements.arrays``; a
         list of Measurement objects is stacked first)."""
-        # The common scan (no solver, no room to grow, no spawn, no deletion) is straight-line
-        # code: one kernel call, the pairs' list, the prune horizon noted.
+        # One kernel call a scan, the solver and the spawns included; Python grows a full ring
+        # (and calls again: rare), adds the new tracks' views and compacts the rows after a
+        # deletion, then notes the prune horizon.
         # (segment_scan's own result: its arrays, without the isinstance test of an ABC)
         arr = (
             measurements.arrays
@@ -1386,11 +1387,12 @@ class Tracker:
         k = -1  # (the kernel gates and pairs)
         while True:
             # (the measurements' arrays by position, in MeasurementArrays' field order, which
-            # _MEASUREMENT_FIELDS checks; mypy types a NamedTuple's * as the join of its fields)
+            # _MEASUREMENT_FIELDS checks; mypy types a NamedTuple's * as the join of its fields;
+            # the angles as given: the kernel's float64 takes ints and numpy floats too)
             n_spawn, n_keep, k = _scan_kernel(
                 *rows.arrays, n_t, k, ib, *arr, fb, t_mid,  # type: ignore[arg-type]
-                scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, float(angle_min_rad),
-                float(angle_max_rad), self._cfg_f, self._cfg_i, keep, horizon, self._next_id,
+                scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, angle_min_rad,
+                angle_max_rad, self._cfg_f, self._cfg_i, keep, horizon, self._next_id,
             )  # fmt: skip
             if n_spawn >= 0:
                 break
