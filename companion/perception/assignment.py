@@ -186,15 +186,6 @@ def _assign_dense_kernel(
     return k
 
 
-@kernel("int64(int64[:], int64)")
-def _root_kernel(parent: NDArray[np.int64], a: int) -> int:
-    """Union-find's root of ``a`` (path halving)."""
-    while parent[a] != a:
-        parent[a] = parent[parent[a]]
-        a = parent[a]
-    return a
-
-
 @kernel("int64(float64[:, :], float64, int64[:], int64[:])")
 def _assign_kernel(
     cost: NDArray[np.float64], gate: float, rows: NDArray[np.int64], cols: NDArray[np.int64]
@@ -217,12 +208,21 @@ def _assign_kernel(
             c = cost[i, j]
             if c <= gate and (finite_gate or np.isfinite(c)):
                 row_in[i] = col_in[j] = True
-                ra, rb = _root_kernel(parent, i), _root_kernel(parent, n + j)
+                ra, rb = i, n + j  # their roots (path halving), then joined
+                while parent[ra] != ra:
+                    parent[ra] = parent[parent[ra]]
+                    ra = parent[ra]
+                while parent[rb] != rb:
+                    parent[rb] = parent[parent[rb]]
+                    rb = parent[rb]
                 if ra != rb:
                     parent[ra] = rb
     root = np.empty(n + m, dtype=np.int64)
     for a in range(n + m):
-        root[a] = _root_kernel(parent, a)
+        r = a
+        while parent[r] != r:
+            r = parent[r]
+        root[a] = r
     row_to_col = np.full(n, -1, dtype=np.int64)
     done = np.zeros(n + m, dtype=np.bool_)  # groups solved, by root
     g_rows = np.empty(n, dtype=np.int64)
