@@ -2,10 +2,11 @@
 
 State x = [n, e, d, vn, ve, vd] in local NED (over ground), covariance P (6x6). Prediction with
 white-acceleration process noise of spectral density q (m^2/s^3) per axis:
-    F = [[I, dt I], [0, I]],  Q = q [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]].
-Measurements are obstacle centres in the horizontal (segmentation.Measurement: north, east with
-their 2x2 covariance), refined per track by a least-squares circle fit of the radius in which the
-scan plane cuts the track's sphere (``fit_circles``, ``cut_radius``). The height, two ways:
+    F = [[I, dt I], [0, I]],  Q = q [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]]
+(kalman.py). Measurements are obstacle centres in the horizontal (segmentation.Measurement:
+north, east with their 2x2 covariance), refined per track by a least-squares circle fit of the
+radius in which the scan plane cuts the track's sphere (``fit_circles``, ``cut_radius``). The
+height, two ways:
 
 - Sphere-cut (``sphere_centre_from_cut``), for a sphere-like track cut by planes at different
   heights (a nodding or tilted scanner, a pitching vehicle): a plane at signed distance h from
@@ -31,22 +32,23 @@ that must overlap the track's band, then the optimal assignment (assignment.py),
 obstacles keep their identities. Birth: an unmatched segment away from every track starts a
 tentative track; M of the last N opportunities, spanning ``confirm_min_span_s``, confirm it.
 
-State: the tracks are rows of stacked arrays (_Rows), the tracker's primary state: x and P,
-the per-track scalars (times, radius, band, status, update count, the M-of-N opportunities as
-a bit ring), each track's radius window as a ring of (time, radius) entries and its height
-band's two deques. ``Track`` objects are views of their rows (``Tracker.tracks``), for readers;
-the tracker's kernels never read them.
+State (track_rows.py): the tracks are rows of stacked arrays (_Rows), the tracker's primary
+state: x and P, the per-track scalars (times, radius, band, status, update count, the M-of-N
+opportunities as a bit ring), each track's radius window as a ring of (time, radius) entries
+and its height band's two deques. ``Track`` objects are views of their rows
+(``Tracker.tracks``), for readers; the tracker's kernels never read them. This module
+re-exports the names its users import from it (``__all__``).
 
 Compiled (companion.jit): one scan is one call (_scan_kernel): the gate of every track against
-every segment (_gated_costs_kernel) and the assignment when it needs no solver
-(assignment._shortcut_pairs_kernel; otherwise Python solves and calls again), the pairs'
+every segment (_gated_costs_kernel) and the assignment
+(assignment._assign_kernel: the shortcuts, else the groups and their solver), the pairs'
 height bands (_bands_kernel), the prediction of the matched pairs and the choice of their
 height model (_pairs_predict_kernel) and their arc and circle fits, sphere-cut centres and
 Kalman updates (_pairs_update_kernel, both in _pairs_kernel), the matched tracks' bookkeeping
 and every radius window's expiry (_radius_kernel), which unmatched tracks the scan should have
 seen and which unmatched segments are far enough from every track to start one
 (_bookkeeping_kernel), then M-of-N confirmation and deletion (_confirm_prune_kernel). Python
-does the rare events: the solver, spawning a row, deleting rows (the rows compacted). The
+does the rare events: spawning a row, deleting rows (the rows compacted), growing a ring. The
 tracker reads a scan's measurements stacked (segmentation's MeasurementArrays, never the
 Measurement objects).
 """
@@ -55,10 +57,8 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from enum import Enum
-from typing import Any, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,7 +66,8 @@ from numpy.typing import NDArray
 from companion.errors import ConfigError
 from companion.jit import kernel
 
-from .assignment import _shortcut_pairs_kernel, assign
+from .assignment import _assign_kernel
+from .kalman import _inv_sym3_kernel, _predict_kernel, inv_sym3, predict, predict_many, update
 from .points import ScanPoints
 from .segmentation import (
     ARC_MIN_POINTS,
@@ -77,9 +78,75 @@ from .segmentation import (
     _fit_arcs_kernel,
     measurement_arrays,
 )
+from .track_rows import (
+    _BAND_CAPACITY,
+    _BORN,
+    _CONF,
+    _HI,
+    _I64,
+    _ID,
+    _LAST,
+    _LO,
+    _NI,
+    _NOPP,
+    _OPP,
+    _OPP_MASK,
+    _OPP_MAX,
+    _RAD,
+    _RADII_CAPACITY,
+    _ROWS_CAPACITY,
+    _T,
+    _TENT,
+    _UPD,
+    Track,
+    TrackStatus,
+    _bands_kernel,
+    _radius_kernel,
+    _Rows,
+    _TrackList,
+)
+
+# The names this module's users import from it, some defined in kalman.py and track_rows.py
+# (split off this module, which re-exports them).
+__all__ = [
+    "_BAND_CAPACITY",
+    "_BORN",
+    "_CONF",
+    "_ID",
+    "_LAST",
+    "_NOPP",
+    "_OPP",
+    "_RAD",
+    "_T",
+    "_TENT",
+    "_UPD",
+    "Track",
+    "TrackStatus",
+    "Tracker",
+    "TrackerConfig",
+    "_Rows",
+    "_bands_kernel",
+    "_bookkeeping_kernel",
+    "_config_arrays",
+    "_confirm_prune_kernel",
+    "_gated_costs_kernel",
+    "_pair_indices",
+    "_pairs_kernel",
+    "_predict_kernel",
+    "_radius_kernel",
+    "_scan_kernel",
+    "_spawn_rows_kernel",
+    "cut_radius",
+    "fit_circles",
+    "inv_sym3",
+    "predict",
+    "predict_many",
+    "sphere_centre_from_cut",
+    "sphere_centre_unknown_height",
+    "update",
+]
 
 F64 = NDArray[np.float64]
-_H = np.hstack([np.eye(3), np.zeros((3, 3))])
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,109 +189,6 @@ class TrackerConfig:
         for name in ("accel_noise_m2_s3", "gate_chi2", "delete_after_s", "stale_after_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"tracker.{name} must be > 0, got {getattr(self, name)}")
-
-
-class TrackStatus(Enum):
-    TENTATIVE = "tentative"
-    CONFIRMED = "confirmed"
-
-
-@kernel(
-    "void(float64[:, :], float64[:, :, :], float64[:], float64, float64[:, :], float64[:, :, :])"
-)
-def _predict_kernel(X: F64, P: F64, dt_s: F64, q: float, Xp: F64, Pp: F64) -> None:
-    """Constant-velocity prediction of K states: X (K, 6) [p, v] NED (m, m/s), P (K, 6, 6), over
-    dt_s (K,) into Xp, Pp. With P = [[A, B], [C, D]] (3x3 blocks) and F = [[I, dt I], [0, I]],
-    F P F^T = [[A + dt (B + C) + dt^2 D, B + dt D], [C + dt D, D]]; plus q Q (module docstring)
-    with |dt| (a negative dt predicts backwards)."""
-    for k in range(X.shape[0]):
-        dt = dt_s[k]
-        a = abs(dt)
-        c_vv = q * a  # q |dt|, q dt^2 / 2, q |dt|^3 / 3
-        c_pv = c_vv * a * 0.5
-        c_pp = c_pv * a * (2.0 / 3.0)
-        for i in range(3):
-            Xp[k, i] = X[k, i] + dt * X[k, i + 3]
-            Xp[k, i + 3] = X[k, i + 3]
-            for j in range(3):
-                b = P[k, i, j + 3] + dt * P[k, i + 3, j + 3]
-                c = P[k, i + 3, j] + dt * P[k, i + 3, j + 3]
-                Pp[k, i, j + 3] = b
-                Pp[k, i + 3, j] = c
-                Pp[k, i + 3, j + 3] = P[k, i + 3, j + 3]
-                Pp[k, i, j] = (
-                    P[k, i, j]
-                    + dt * (P[k, i, j + 3] + P[k, i + 3, j])
-                    + dt * dt * (P[k, i + 3, j + 3])
-                )
-            Pp[k, i, i] += c_pp
-            Pp[k, i, i + 3] += c_pv
-            Pp[k, i + 3, i] += c_pv
-            Pp[k, i + 3, i + 3] += c_vv
-
-
-def predict(x: F64, P: F64, dt_s: float, q: float) -> tuple[F64, F64]:
-    """Constant-velocity prediction over dt_s (negative dt predicts backwards, Q uses |dt|)."""
-    Xp, Pp = predict_many(
-        x.reshape(1, 6), P.reshape(1, 6, 6), np.array([dt_s], dtype=np.float64), q
-    )
-    return Xp[0], Pp[0]
-
-
-def predict_many(X: F64, P: F64, dt_s: F64, q: float) -> tuple[F64, F64]:
-    """:func:`predict` for K tracks at once: X (K, 6), P (K, 6, 6), dt_s (K,)."""
-    k = X.shape[0]
-    Xp = np.empty((k, 6))
-    Pp = np.empty((k, 6, 6))
-    _predict_kernel(
-        np.asarray(X, dtype=np.float64), np.asarray(P, dtype=np.float64),
-        np.asarray(dt_s, dtype=np.float64), float(q), Xp, Pp,
-    )  # fmt: skip
-    return Xp, Pp
-
-
-@kernel("float64(float64[:, :], float64[:, :])")
-def _inv_sym3_kernel(S: F64, out: F64) -> float:
-    """The inverse of a symmetric 3x3 matrix S into ``out`` by cofactors (its determinant
-    returned): c00 = s11 s22 - s12^2, c01 = s02 s12 - s01 s22, ... (S's upper triangle)."""
-    s00, s01, s02 = S[0, 0], S[0, 1], S[0, 2]
-    s11, s12, s22 = S[1, 1], S[1, 2], S[2, 2]
-    c00 = s11 * s22 - s12 * s12
-    c01 = s02 * s12 - s01 * s22
-    c02 = s01 * s12 - s02 * s11
-    c11 = s00 * s22 - s02 * s02
-    c12 = s01 * s02 - s00 * s12
-    c22 = s00 * s11 - s01 * s01
-    det = s00 * c00 + s01 * c01 + s02 * c02
-    inv = 1.0 / det
-    out[0, 0] = c00 * inv
-    out[0, 1] = out[1, 0] = c01 * inv
-    out[0, 2] = out[2, 0] = c02 * inv
-    out[1, 1] = c11 * inv
-    out[1, 2] = out[2, 1] = c12 * inv
-    out[2, 2] = c22 * inv
-    return float(det)
-
-
-def inv_sym3(S: F64) -> F64:
-    """Inverses of a stack of symmetric 3x3 matrices (K, 3, 3) by cofactors (their upper
-    triangles)."""
-    Sf = np.asarray(S, dtype=np.float64).reshape(-1, 3, 3)
-    out = np.empty_like(Sf)
-    for k in range(Sf.shape[0]):
-        _inv_sym3_kernel(Sf[k], out[k])
-    return out
-
-
-def update(x: F64, P: F64, z: F64, R: F64, H: F64 = _H) -> tuple[F64, F64]:
-    """Kalman update with a linear measurement z = H x + noise(R) (Joseph form, so P stays
-    symmetric positive semi-definite)."""
-    S = H @ P @ H.T + R
-    K = P @ H.T @ np.linalg.inv(S)
-    x_new = x + K @ (z - H @ x)
-    IKH = np.eye(6) - K @ H
-    P_new = IKH @ P @ IKH.T + K @ R @ K.T
-    return x_new, 0.5 * (P_new + P_new.T)
 
 
 @kernel(
@@ -370,452 +334,10 @@ def sphere_centre_unknown_height(
     return centre, cov
 
 
-# The height band's deques: (time, down) entries per track and deque (0: the rising deque of
-# lows, 1: the falling deque of highs), live from band_idx[2 d] to band_idx[2 d + 1]. A full
-# deque is grown (_Rows.grow_bands) before the entry that would not fit.
-_BAND_CAPACITY = 32
-_BAND_VAR_A_M2 = 0.03**2  # the band middle's variance terms (as height_band always added)
-_BAND_VAR_B_M2 = 0.05**2
-
-
-@kernel(
-    "int64(float64[:, :, :, :], int64[:, :], int64[:], int64[:], float64[:], float64[:], "
-    "float64[:], float64[:], float64, float64, int64, float64[:, :])"
-)
-def _bands_kernel(
-    band: F64,
-    band_idx: NDArray[np.int64],
-    ti: NDArray[np.int64],
-    mj: NDArray[np.int64],
-    m_time_s: F64,
-    m_down_min_m: F64,
-    m_down_max_m: F64,
-    born_s: F64,
-    window_s: float,
-    two: float,
-    first: int,
-    out: F64,
-) -> int:
-    """The height band of each pair u >= ``first`` (track ti[u], measurement mj[u]): the
-    lowest and highest NED down (m) over the last ``window_s`` of the track's returns, as two
-    monotonic deques (sliding-window minimum and maximum, O(1) per measurement): the
-    measurement's (time, down_min) pushed onto the rising deque of lows after dropping the
-    entries not below it, (time, down_max) onto the falling deque of highs likewise, then
-    the front entries older than time - window dropped (the newest always kept). ``band``
-    (T, 2, C, 2), ``band_idx`` (T, 4): the deques (see _BAND_CAPACITY), updated in place.
-    ``out[u]`` = (middle, variance = half-span^2 / 3 + 0.03^2 + 0.05^2, span = high - low,
-    born_s[ti[u]], low, high). Returns the pairs done: less than all when pair u's deque is
-    full (grow C, call again from u; nothing of pair u was changed). ``two`` is 2.0: the
-    half-span is squared as Python's ``half**2`` squares it, by libm's pow, which differs from
-    half * half in the last bit about once in a thousand (a constant exponent would be folded
-    into that multiplication)."""
-    cap = band.shape[2]
-    for u in range(first, ti.shape[0]):
-        t = ti[u]
-        if band_idx[t, 1] - band_idx[t, 0] >= cap or band_idx[t, 3] - band_idx[t, 2] >= cap:
-            return u
-        j = mj[u]
-        time_s = m_time_s[j]
-        cutoff = time_s - window_s
-        for d in range(2):
-            s = band_idx[t, 2 * d]
-            e = band_idx[t, 2 * d + 1]
-            v = m_down_min_m[j] if d == 0 else m_down_max_m[j]
-            if d == 0:
-                while e > s and band[t, 0, e - 1, 1] >= v:
-                    e -= 1
-            else:
-                while e > s and band[t, 1, e - 1, 1] <= v:
-                    e -= 1
-            if e == cap:  # room at the back: the live entries moved to the front
-                for i in range(e - s):
-                    band[t, d, i, 0] = band[t, d, s + i, 0]
-                    band[t, d, i, 1] = band[t, d, s + i, 1]
-                e -= s
-                s = 0
-            band[t, d, e, 0] = time_s
-            band[t, d, e, 1] = v
-            e += 1
-            while e - s > 1 and band[t, d, s, 0] < cutoff:
-                s += 1
-            band_idx[t, 2 * d] = s
-            band_idx[t, 2 * d + 1] = e
-        lo = band[t, 0, band_idx[t, 0], 1]
-        hi = band[t, 1, band_idx[t, 2], 1]
-        half = 0.5 * (hi - lo)
-        out[u, 0] = 0.5 * (lo + hi)
-        out[u, 1] = math.pow(half, two) / 3.0 + _BAND_VAR_A_M2 + _BAND_VAR_B_M2
-        out[u, 2] = hi - lo
-        out[u, 3] = born_s[t]
-        out[u, 4] = lo
-        out[u, 5] = hi
-    return int(ti.shape[0])
-
-
-# The tracks' state as stacked arrays (_Rows): row i is track i. The per-track scalars are
-# columns of F (float64) and IC (int64); kernels index them with these constants.
-_T = 0  # time of x and P (s)
-_BORN = 1  # born_s
-_LAST = 2  # last_update_s
-_RAD = 3  # the radius window's largest cross-section (m)
-_LO = 4  # band_lo_m
-_HI = 5  # band_hi_m
-_TENT = 6  # 1.0 while tentative, 0.0 once confirmed
-_CONF = 7  # confirmed_s (NaN: not confirmed)
-_NF = 8
-_ID = 0  # track_id
-_UPD = 1  # updates
-_OPP = 2  # the M-of-N opportunities, newest in bit 0 (1: seen), the last _OPP_MAX of them
-_NOPP = 3  # how many opportunities the bits hold (at most _OPP_MAX)
-_NI = 4
-_OPP_MAX = 32  # (the deque(maxlen=32) the tracks kept)
-_OPP_MASK = (1 << _OPP_MAX) - 1
-_ROWS_CAPACITY = 16  # rows of a new tracker's arrays (doubled when full)
-_RADII_CAPACITY = 128  # (time, radius) entries of a track's radius window (doubled when full)
-_ROW_ARRAYS = ("X", "P", "F", "IC", "B", "BI", "RR", "RI")
-_I64 = NDArray[np.int64]
-_RowArrays = tuple[F64, F64, F64, _I64, F64, _I64, F64, _I64]
-# Tracker.process' work arrays: predicted centres, costs, the pairs' tracks, measurements and
-# ids, spawns, kept tracks
-_Buffers = tuple[F64, F64, _I64, _I64, _I64, _I64, NDArray[np.bool_]]
-
-
-class _Rows:
-    """Every track's state, row i for track i, the first ``n`` rows live: x (X, (C, 6)), P
-    (C, 6, 6), the scalars (F, IC: the column constants above), the radius window as a ring of
-    (time, radius) entries (RR (C, RC, 2), live from RI[i, 0] to RI[i, 1]) and the height
-    band's two deques (B (C, 2, BC, 2), BI (C, 4): see _bands_kernel). ``version`` changes
-    whenever the live rows' arrays are other objects, x or P was handed a new array or a
-    track's scalar was set by hand (Tracker.stacked_state's views are made again,
-    Tracker.prune tests again)."""
-
-    __slots__ = ("B", "BI", "F", "IC", "P", "RI", "RR", "X", "arrays", "n", "version")
-
-    def __init__(self, capacity: int, band_capacity: int, radii_capacity: int) -> None:
-        self.n = 0
-        self.version = 0
-        self.X: F64 = np.zeros((capacity, 6))
-        self.P: F64 = np.zeros((capacity, 6, 6))
-        self.F: F64 = np.zeros((capacity, _NF))
-        self.IC: NDArray[np.int64] = np.zeros((capacity, _NI), dtype=np.int64)
-        self.RR: F64 = np.zeros((capacity, radii_capacity, 2))
-        self.RI: NDArray[np.int64] = np.zeros((capacity, 2), dtype=np.int64)
-        self.B: F64 = np.zeros((capacity, 2, band_capacity, 2))
-        self.BI: NDArray[np.int64] = np.zeros((capacity, 4), dtype=np.int64)
-        self.arrays: _RowArrays = self._stacked()
-
-    def _stacked(self) -> _RowArrays:
-        """``arrays``: the arrays in _ROW_ARRAYS' order (_scan_kernel's first arguments)."""
-        self.arrays = (self.X, self.P, self.F, self.IC, self.B, self.BI, self.RR, self.RI)
-        return self.arrays
-
-    def add_row(self) -> int:
-        """A new zeroed row at the end (the arrays doubled when full); its index."""
-        n = self.n
-        if n == self.X.shape[0]:
-            for name in _ROW_ARRAYS:
-                a = getattr(self, name)
-                grown = np.zeros((2 * a.shape[0], *a.shape[1:]), dtype=a.dtype)
-                grown[:n] = a[:n]
-                setattr(self, name, grown)
-            self._stacked()
-        else:
-            for a in self.arrays:
-                a[n] = 0
-        self.n = n + 1
-        self.version += 1
-        return n
-
-    def grow_bands(self) -> None:
-        """Twice the height deques' capacity (the live entries keep their places)."""
-        B = np.zeros((self.B.shape[0], 2, 2 * self.B.shape[2], 2))
-        B[:, :, : self.B.shape[2]] = self.B
-        self.B = B
-        self._stacked()
-
-    def grow_radii(self) -> None:
-        """Twice the radius windows' capacity (the live entries keep their places)."""
-        RR = np.zeros((self.RR.shape[0], 2 * self.RR.shape[1], 2))
-        RR[:, : self.RR.shape[1]] = self.RR
-        self.RR = RR
-        self._stacked()
-
-    def keep(self, idx: NDArray[np.intp]) -> None:
-        """Only the rows ``idx`` (ascending), moved to the front in that order, in new arrays
-        (only on a scan that deletes a track): an array a reader took from a track (``x``,
-        ``P``) keeps that track's last state instead of becoming another track's row."""
-        k = idx.shape[0]
-        for name in _ROW_ARRAYS:
-            a = getattr(self, name)
-            kept = np.zeros_like(a)
-            kept[:k] = a[idx]
-            setattr(self, name, kept)
-        self._stacked()
-        self.n = k
-        self.version += 1
-
-    def copy_row(self, i: int) -> _Rows:
-        """A one-row store holding row i's state."""
-        one = _Rows(1, self.B.shape[2], self.RR.shape[1])
-        for mine, its in zip(self.arrays, one.arrays, strict=True):
-            its[0] = mine[i]
-        one.n = 1
-        return one
-
-
-class _FloatColumn:
-    """A Track's float scalar: column ``col`` of its row of F."""
-
-    __slots__ = ("col",)
-
-    def __init__(self, col: int) -> None:
-        self.col = col
-
-    @overload
-    def __get__(self, obj: None, owner: type | None = None) -> _FloatColumn: ...
-
-    @overload
-    def __get__(self, obj: Track, owner: type | None = None) -> float: ...
-
-    def __get__(self, obj: Track | None, owner: type | None = None) -> float | _FloatColumn:
-        if obj is None:
-            return self
-        return float(obj._s.F[obj._i, self.col])
-
-    def __set__(self, obj: Track, value: float) -> None:
-        obj._s.F[obj._i, self.col] = value
-        obj._s.version += 1
-
-
-class Track:
-    """One track: a view of its row of the tracker's stacked state (_Rows), so the tracker's
-    kernels update every track at once and a reader still sees one object per track.
-
-    Made by hand (tests, tools), a track holds a one-row state of its own, taken into the
-    tracker's arrays when it is put into ``Tracker.tracks``. A track the tracker deletes keeps
-    a copy of its last state. ``opportunities`` and ``radii`` are copies (read-only):
-    the tracker keeps them as a bit ring and a ring of entries."""
-
-    __slots__ = ("_i", "_s")
-
-    def __init__(
-        self,
-        track_id: int,
-        x: F64,
-        P: F64,
-        time_s: float,
-        born_s: float,
-        last_update_s: float,
-        status: TrackStatus = TrackStatus.TENTATIVE,
-        confirmed_s: float | None = None,
-        updates: int = 1,
-        opportunities: Sequence[bool] = (),
-        radii: Sequence[tuple[float, float]] = (),
-        band: F64 | None = None,
-        band_idx: NDArray[np.int64] | None = None,
-        band_lo_m: float = 0.0,
-        band_hi_m: float = 0.0,
-    ) -> None:
-        radii = list(radii)  # (a deque, as Track.radii gives, cannot be sliced)
-        band_capacity = _BAND_CAPACITY if band is None else int(band.shape[1])
-        radii_capacity = max(_RADII_CAPACITY, 2 * len(radii))
-        s = _Rows(1, band_capacity, radii_capacity)
-        s.n = 1
-        self._s, self._i = s, 0
-        s.X[0], s.P[0] = x, P
-        s.F[0] = (time_s, born_s, last_update_s, 0.0, band_lo_m, band_hi_m, 0.0, math.nan)
-        self.status = status
-        if confirmed_s is not None:
-            s.F[0, _CONF] = confirmed_s
-        s.IC[0, _ID], s.IC[0, _UPD] = track_id, updates
-        opp = list(opportunities)[-_OPP_MAX:]
-        for seen in opp:
-            s.IC[0, _OPP] = ((int(s.IC[0, _OPP]) << 1) | bool(seen)) & _OPP_MASK
-        s.IC[0, _NOPP] = len(opp)
-        if radii:
-            s.RR[0, : len(radii)] = radii
-            s.RI[0, 1] = len(radii)
-            radius = radii[0][1]
-            for _, r in radii[1:]:
-                radius = max(radius, r)
-            s.F[0, _RAD] = radius
-        if band is not None:
-            s.B[0] = band
-        if band_idx is not None:
-            s.BI[0] = band_idx
-
-    @classmethod
-    def _view(cls, rows: _Rows, i: int) -> Track:
-        tr = cls.__new__(cls)
-        tr._s, tr._i = rows, i
-        return tr
-
-    def _detach(self) -> None:
-        """Hold a copy of the row (the tracker's rows move on without this track)."""
-        self._s, self._i = self._s.copy_row(self._i), 0
-
-    time_s = _FloatColumn(_T)  # time of x and P
-    born_s = _FloatColumn(_BORN)
-    last_update_s = _FloatColumn(_LAST)
-    band_lo_m = _FloatColumn(_LO)  # the band of heights over the window (set by the tracker)
-    band_hi_m = _FloatColumn(_HI)
-
-    @property
-    def track_id(self) -> int:
-        return int(self._s.IC[self._i, _ID])
-
-    @property
-    def updates(self) -> int:
-        return int(self._s.IC[self._i, _UPD])
-
-    @updates.setter
-    def updates(self, value: int) -> None:
-        self._s.IC[self._i, _UPD] = value
-        self._s.version += 1
-
-    @property
-    def x(self) -> F64:
-        """[n, e, d, vn, ve, vd] NED: a live view of the row (writes go into the tracker's
-        state; the tracker's next update changes it): copy it to keep it."""
-        x: F64 = self._s.X[self._i]
-        return x
-
-    @x.setter
-    def x(self, value: F64) -> None:
-        self._s.X[self._i] = value
-        self._s.version += 1
-
-    @property
-    def P(self) -> F64:  # noqa: N802
-        """(6, 6): a live view of the row, as :attr:`x`."""
-        P: F64 = self._s.P[self._i]
-        return P
-
-    @P.setter
-    def P(self, value: F64) -> None:  # noqa: N802
-        self._s.P[self._i] = value
-        self._s.version += 1
-
-    @property
-    def status(self) -> TrackStatus:
-        tentative = self._s.F[self._i, _TENT] != 0.0
-        return TrackStatus.TENTATIVE if tentative else TrackStatus.CONFIRMED
-
-    @status.setter
-    def status(self, value: TrackStatus) -> None:
-        self._s.F[self._i, _TENT] = 1.0 if value is TrackStatus.TENTATIVE else 0.0
-        self._s.version += 1
-
-    @property
-    def confirmed_s(self) -> float | None:
-        t = float(self._s.F[self._i, _CONF])
-        return None if math.isnan(t) else t
-
-    @confirmed_s.setter
-    def confirmed_s(self, value: float | None) -> None:
-        self._s.F[self._i, _CONF] = math.nan if value is None else value
-        self._s.version += 1
-
-    @property
-    def opportunities(self) -> tuple[bool, ...]:
-        """The last opportunities (up to 32), oldest first: True where the track was seen (a
-        copy: the tracker keeps them as bits)."""
-        bits, n = int(self._s.IC[self._i, _OPP]), int(self._s.IC[self._i, _NOPP])
-        return tuple(bool(bits >> k & 1) for k in range(n - 1, -1, -1))
-
-    @property
-    def radii(self) -> tuple[tuple[float, float], ...]:
-        """The radius window's (time, cross-section radius) entries, oldest first (a copy:
-        add_radius and expire_radii change the window)."""
-        s, e = self._s.RI[self._i].tolist()
-        return tuple((float(t), float(r)) for t, r in self._s.RR[self._i, s:e])
-
-    @property
-    def band(self) -> F64:
-        """The height band's deques (2, capacity, 2): a view of the row."""
-        band: F64 = self._s.B[self._i]
-        return band
-
-    @property
-    def band_idx(self) -> NDArray[np.int64]:
-        idx: NDArray[np.int64] = self._s.BI[self._i]
-        return idx
-
-    def add_radius(self, time_s: float, radius_m: float, window_s: float) -> None:
-        """A cross-section into the radius window, then the entries older than the window
-        dropped (_radius_kernel)."""
-        s = self._s
-        if s.RI[self._i, 1] - s.RI[self._i, 0] >= s.RR.shape[1]:
-            s.grow_radii()
-        _radius_kernel(s.RR, s.RI, s.F, self._i, True, time_s, radius_m, time_s - window_s)
-
-    def expire_radii(self, before_s: float) -> float:
-        """Drop the cross-sections seen before ``before_s`` (the newest always kept); returns
-        :meth:`radius_m` after."""
-        s = self._s
-        return float(_radius_kernel(s.RR, s.RI, s.F, self._i, False, 0.0, 0.0, before_s))
-
-    def radius_m(self) -> float:
-        """The largest cross-section seen over the radius window (the last one if none since)."""
-        return float(self._s.F[self._i, _RAD])
-
-    def at(self, time_s: float, q: float) -> tuple[F64, F64]:
-        return predict(self.x, self.P, time_s - self.time_s, q)
-
-    def __repr__(self) -> str:
-        return (
-            f"Track(track_id={self.track_id}, status={self.status.value}, x={self.x.tolist()}, "
-            f"time_s={self.time_s}, updates={self.updates}, radius_m={self.radius_m()})"
-        )
-
-
-@kernel(
-    "float64(float64[:, :, :], int64[:, :], float64[:, :], int64, boolean, float64, float64, "
-    "float64)"
-)
-def _radius_kernel(
-    RR: F64,
-    RI: NDArray[np.int64],
-    F: F64,
-    i: int,
-    push: bool,
-    time_s: float,
-    radius_m: float,
-    before_s: float,
-) -> float:
-    """Track i's radius window (RR[i], live from RI[i, 0] to RI[i, 1]; F[i, _RAD] its largest
-    radius): with ``push``, (time_s, radius_m) appended (the caller made room: fewer live
-    entries than the ring holds) and the largest updated; then the entries older than
-    ``before_s`` dropped, the newest always kept, and the largest found again among the rest
-    when one of them was dropped. Returns the largest. Python's max: a later entry replaces
-    the largest only when greater (so NaN as the deque of (time, radius) tuples had it)."""
-    s, e = RI[i, 0], RI[i, 1]
-    if push:
-        if e == RR.shape[1]:  # room at the back: the live entries moved to the front
-            for p in range(e - s):
-                RR[i, p, 0] = RR[i, s + p, 0]
-                RR[i, p, 1] = RR[i, s + p, 1]
-            e -= s
-            s = 0
-        RR[i, e, 0] = time_s
-        RR[i, e, 1] = radius_m
-        e += 1
-        if e - s == 1 or radius_m > F[i, _RAD]:
-            F[i, _RAD] = radius_m
-    largest = F[i, _RAD]
-    dropped = False
-    while e - s > 1 and RR[i, s, 0] < before_s:
-        dropped = dropped or RR[i, s, 1] >= largest
-        s += 1
-    if dropped:
-        largest = RR[i, s, 1]
-        for p in range(s + 1, e):
-            if RR[i, p, 1] > largest:
-                largest = RR[i, p, 1]
-        F[i, _RAD] = largest
-    RI[i, 0] = s
-    RI[i, 1] = e
-    return float(largest)
+# Tracker.process' work arrays (_scan_kernel's ib, fb and keep): the pairs' tracks and
+# measurements, the pairs out (id, measurement) and the spawns (int rows); predicted centres
+# and costs (float columns); kept tracks
+_Buffers = tuple[_I64, F64, NDArray[np.bool_]]
 
 
 def cut_radius(tr: Track, m: Measurement) -> float:
@@ -945,8 +467,8 @@ def _bookkeeping_kernel(
     In the operations and order of the Python floats they replace (``two`` is 2.0: squares as
     Python's ``d**2``, libm's pow, see _bands_kernel)."""
     n_t = X.shape[0]
-    matched = np.zeros(n_t, dtype=np.bool_)
-    m_matched = np.zeros(m_center_ned_m.shape[0], dtype=np.bool_)
+    both = np.zeros(n_t + m_center_ned_m.shape[0], dtype=np.bool_)  # (one allocation)
+    matched, m_matched = both[0:n_t], both[n_t:]
     for u in range(ti.shape[0]):
         matched[ti[u]] = True
         m_matched[mj[u]] = True
@@ -1096,9 +618,10 @@ def _pairs_predict_kernel(
     band middle, band variance, band span (m), the track's birth time. Returns the number of
     sphere-like pairs."""
     k = ti.shape[0]
-    Xg = np.empty((k, 6))
-    Pg = np.empty((k, 6, 6))
-    dt = np.empty(k)
+    w = np.empty(43 * k)  # (one allocation for the work arrays)
+    Xg = w[0 : 6 * k].reshape((k, 6))
+    Pg = w[6 * k : 42 * k].reshape((k, 6, 6))
+    dt = w[42 * k : 43 * k]
     for n in range(k):
         i, j = ti[n], mj[n]
         Xg[n] = X[i]
@@ -1175,11 +698,21 @@ def _pairs_update_kernel(
     pts_uv_m[uv_offsets[j]:uv_offsets[j + 1]]: each fit reads only its own returns). K = Pp H^T
     S^-1, x += K (z - H x), P -= K H Pp, made symmetric (K S K^T = K H Pp as K S = Pp H^T)."""
     k = Xp.shape[0]
+    # The work arrays carved out of one float, one int and one bool array (an allocation costs
+    # as much as a pair's arithmetic): per pair arc_r_m, arc_var_m2, cut (k), z (k, 3), R (k,
+    # 3, 3), then cut_centre, normal, los3, y (3), S, Si (3, 3), K (6, 3).
+    fw = np.empty(15 * k + 48)
+    iw = np.empty(2 * k + 1, dtype=np.int64)
+    bw = np.empty(k + 1, dtype=np.bool_)
     # The arcs of the sphere-like pairs (the only ones read), one segment per fit
-    arc_r_m = np.full(k, np.nan)
-    arc_var_m2 = np.full(k, np.nan)
-    first = np.zeros(1, dtype=np.int64)
-    one = np.ones(1, dtype=np.bool_)
+    arc_r_m = fw[0:k]
+    arc_var_m2 = fw[k : 2 * k]
+    arc_r_m[:] = np.nan
+    arc_var_m2[:] = np.nan
+    first = iw[2 * k : 2 * k + 1]
+    first[0] = 0
+    one = bw[k : k + 1]
+    one[0] = True
     for n in range(k):
         if sphere[n]:
             a, e = uv_offsets[mj[n]], uv_offsets[mj[n] + 1]
@@ -1187,10 +720,12 @@ def _pairs_update_kernel(
                 pts_uv_m[a:e, 0], pts_uv_m[a:e, 1], first, one, ARC_MIN_POINTS, ARC_SIGMA_M,
                 arc_r_m[n : n + 1], arc_var_m2[n : n + 1],
             )  # fmt: skip
-    z = np.empty((k, 3))
-    R = np.zeros((k, 3, 3))
-    cut = np.empty(k)
-    arc_ok = np.zeros(k, dtype=np.bool_)
+    cut = fw[2 * k : 3 * k]
+    z = fw[3 * k : 6 * k].reshape((k, 3))
+    R = fw[6 * k : 15 * k].reshape((k, 3, 3))
+    R[:] = 0.0
+    arc_ok = bw[0:k]
+    arc_ok[:] = False
     for n in range(k):
         j = mj[n]
         c = cut_m[n]
@@ -1209,8 +744,8 @@ def _pairs_update_kernel(
         R[n, 1, 1] = horizontal_cov_m2[j, 1, 1]
         R[n, 2, 2] = pair_f[n, 1]
     # circle fits where the measurement has 3 returns or more and is not partly hidden
-    use = np.empty(k, dtype=np.int64)
-    of_m = np.empty(k, dtype=np.int64)
+    use = iw[0:k]
+    of_m = iw[k : 2 * k]
     n_use = 0
     for n in range(k):
         j = mj[n]
@@ -1219,9 +754,10 @@ def _pairs_update_kernel(
             of_m[n_use] = j
             n_use += 1
     _fit_circles_kernel(pts_ne_m, ne_offsets, of_m[:n_use], use[:n_use], z[:, 0:2], cut, 2)
-    cut_centre = np.empty(3)
-    normal = np.empty(3)
-    los3 = np.empty(3)
+    o = 15 * k
+    cut_centre = fw[o : o + 3]
+    normal = fw[o + 3 : o + 6]
+    los3 = fw[o + 6 : o + 9]
     for n in range(k):
         if not sphere[n]:
             continue
@@ -1261,10 +797,10 @@ def _pairs_update_kernel(
             for a in range(3):
                 for b in range(3):
                     R[n, a, b] += (v * los3[a]) * los3[b]
-    S = np.empty((3, 3))
-    Si = np.empty((3, 3))
-    K = np.empty((6, 3))
-    y = np.empty(3)
+    y = fw[o + 9 : o + 12]
+    S = fw[o + 12 : o + 21].reshape((3, 3))
+    Si = fw[o + 21 : o + 30].reshape((3, 3))
+    K = fw[o + 30 : o + 48].reshape((6, 3))
     for n in range(k):
         for a in range(3):
             y[a] = z[n, a] - Xp[n, a]
@@ -1329,14 +865,15 @@ def _pairs_kernel(
     (K, 6) and P[ti[n]] (K, 6, 6) once every pair is done (the prediction reads the rows
     before). One call per scan instead of two, their intermediate arrays and the scatter."""
     k = ti.shape[0]
-    Xp, Pp = np.empty((k, 6)), np.empty((k, 6, 6))
-    r_big, cut, sphere = np.empty(k), np.empty(k), np.empty(k, dtype=np.bool_)
+    w = np.empty(86 * k)  # (one allocation for the float work arrays)
+    Xp, Pp = w[0 : 6 * k].reshape((k, 6)), w[6 * k : 42 * k].reshape((k, 6, 6))
+    r_big, cut, sphere = w[42 * k : 43 * k], w[43 * k : 44 * k], np.empty(k, dtype=np.bool_)
     _pairs_predict_kernel(
         X, P, time_s, radius_m, ti, mj, m_time_s, m_radius_m, down_min_m, down_max_m,
         normal_ned, inplane_var_m2, pair_f, sphere_min_span_fraction, q, height_window_s,
         band_fit_fraction, tall_margin_m, tall_speed_allowance_m_s, Xp, Pp, r_big, cut, sphere,
     )  # fmt: skip
-    Xn, Pn = np.empty((k, 6)), np.empty((k, 6, 6))
+    Xn, Pn = w[44 * k : 50 * k].reshape((k, 6)), w[50 * k : 86 * k].reshape((k, 6, 6))
     _pairs_update_kernel(
         Xp, Pp, cut, r_big, sphere, pts_uv_m, uv_offsets, mj, near_ne_m, los_ne,
         horizontal_cov_m2, near_down_m, normal_ned, inplane_var_m2, occluded, pair_f, pts_ne_m,
@@ -1380,6 +917,7 @@ def _pair_indices(pairs: list[tuple[int, int]]) -> tuple[NDArray[np.int64], NDAr
 _C_Q, _C_HEIGHT_WINDOW, _C_BAND_FIT, _C_TALL_MARGIN, _C_TALL_SPEED = 0, 1, 2, 3, 4
 _C_SPHERE_SPAN, _C_SPHERE_GATE, _C_RADIUS_WINDOW, _C_MAX_RANGE, _C_SPAWN_SEP = 5, 6, 7, 8, 9
 _C_CONFIRM_SPAN, _C_DELETE, _C_TENTATIVE_DELETE, _C_HEIGHT_GATE, _C_GATE = 10, 11, 12, 13, 14
+_C_INIT_VEL_VAR = 15  # init_velocity_sigma_m_s ** 2 (as Python squares it)
 _C_HITS, _C_WINDOW = 0, 1
 
 
@@ -1390,7 +928,7 @@ def _config_arrays(cfg: TrackerConfig) -> tuple[F64, NDArray[np.int64]]:
             cfg.tall_speed_allowance_m_s, cfg.sphere_min_span_fraction, cfg.sphere_gate_chi2,
             cfg.radius_window_s, cfg.max_range_m, cfg.spawn_separation_m,
             cfg.confirm_min_span_s, cfg.delete_after_s, cfg.tentative_delete_after_s,
-            cfg.height_gate_m, cfg.gate_chi2,
+            cfg.height_gate_m, cfg.gate_chi2, cfg.init_velocity_sigma_m_s**2,
         ],
         dtype=np.float64,
     )  # fmt: skip
@@ -1461,34 +999,101 @@ def _confirm_prune_kernel(
     return kept
 
 
+@kernel(
+    "void(float64[:, :], float64[:, :, :], int64[:, :], float64[:, :, :, :], float64[:, :, :], "
+    "int64, int64[:], int64, float64[:], float64[:, :], float64[:], float64[:, :, :], "
+    "float64[:], float64[:], float64[:], int64[:])"
+)
+def _spawn_rows_kernel(
+    XF: F64,
+    P: F64,
+    IX: NDArray[np.int64],
+    B: F64,
+    RR: F64,
+    n: int,
+    spawn: NDArray[np.int64],
+    next_id: int,
+    m_time_s: F64,
+    m_center_ned_m: F64,
+    m_radius_m: F64,
+    horizontal_cov_m2: F64,
+    down_min_m: F64,
+    down_max_m: F64,
+    cf: F64,
+    ci: NDArray[np.int64],
+) -> None:
+    """A tentative track at each measurement j = spawn[s]: row n + s (zeroed first; the arrays
+    have room), id next_id + s, born, seen and updated at the measurement's time, x its centre
+    (NED m) and P its horizontal covariance with init_velocity_sigma_m_s^2 on the velocities;
+    its radius window and height band started with the measurement, the band's middle and
+    variance as its down and down variance; then M-of-N confirmed at that time (a track
+    confirmed by its first hit: confirm_hits 1, confirm_min_span_s 0). In order, as the
+    Python spawn it replaces did it."""
+    X, F = XF[:, 0:6], XF[:, 6:]  # (_Rows' views)
+    IC, BI, RI = IX[:, 0:_NI], IX[:, _NI : _NI + 4], IX[:, _NI + 4 :]
+    v2 = cf[_C_INIT_VEL_VAR]
+    iw = np.empty(2, dtype=np.int64)  # (the row and the measurement, for _bands_kernel)
+    band = np.empty((1, 6))
+    until = np.empty(1)
+    one = np.empty(n + spawn.shape[0], dtype=np.bool_)
+    for s in range(spawn.shape[0]):
+        r, j = n + s, spawn[s]
+        XF[r] = 0.0
+        P[r] = 0.0
+        IX[r] = 0
+        B[r] = 0.0
+        RR[r] = 0.0
+        t_s = m_time_s[j]
+        for a in range(3):
+            X[r, a] = m_center_ned_m[j, a]
+        for a in range(2):
+            for b in range(2):
+                P[r, a, b] = horizontal_cov_m2[j, a, b]
+        for a in range(3):
+            for b in range(3):
+                P[r, 3 + a, 3 + b] = v2 * (1.0 if a == b else 0.0)  # (v2 times the identity)
+        F[r, _T] = F[r, _BORN] = F[r, _LAST] = t_s
+        F[r, _TENT] = 1.0
+        F[r, _CONF] = np.nan
+        IC[r, _ID] = next_id + s
+        IC[r, _UPD] = IC[r, _OPP] = IC[r, _NOPP] = 1
+        _radius_kernel(RR, RI, F, r, True, t_s, m_radius_m[j], t_s - cf[_C_RADIUS_WINDOW])
+        iw[0], iw[1] = r, j
+        _bands_kernel(
+            B, BI, iw[0:1], iw[1:2], m_time_s, down_min_m, down_max_m, F[:, _BORN],
+            cf[_C_HEIGHT_WINDOW], 2.0, 0, band,
+        )  # fmt: skip
+        X[r, 2] = band[0, 0]
+        P[r, 2, 2] = band[0, 1]
+        F[r, _LO] = band[0, 4]
+        F[r, _HI] = band[0, 5]
+        until[0] = np.inf
+        _confirm_prune_kernel(F, IC, r, r + 1, t_s, cf, ci, one, until)
+
+
 # _scan_kernel's answers instead of a spawn count: what the caller must do before calling again
 _NEED_BAND_ROOM = -1  # a pair's height deque is full: grow the bands
 _NEED_RADII_ROOM = -2  # a pair's radius ring is full: grow the rings
-_NEED_SOLVER = -3  # the assignment needs the solver (assign), then the pairs are given
 
 
 @kernel(
-    "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], "
-    "float64[:, :, :, :], int64[:, :], float64[:, :, :], int64[:, :], int64, int64, int64[:], "
-    "int64[:], float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], "
+    "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], int64[:, :], float64[:, :, :, :], "
+    "float64[:, :, :], int64, int64, int64[:, :], "
+    "float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], "
     "float64[:, :, :], float64[:], float64[:], float64[:], float64[:, :], float64[:], boolean[:], "
     "float64[:, :], int64[:], float64[:, :], int64[:], "
-    "float64[:, :], float64[:, :], float64, float64[:, :], float64[:], float64, float64, "
-    "float64[:], int64[:], int64[:], int64[:], boolean[:], float64[:])"
+    "float64[:, :], float64, float64[:, :], float64[:], float64, float64, "
+    "float64[:], int64[:], boolean[:], float64[:], int64)"
 )
 def _scan_kernel(
-    X: F64,
+    XF: F64,
     P: F64,
-    F: F64,
-    IC: NDArray[np.int64],
+    IX: NDArray[np.int64],
     B: F64,
-    BI: NDArray[np.int64],
     RR: F64,
-    RI: NDArray[np.int64],
     n: int,
     k: int,
-    ti_buf: NDArray[np.int64],
-    mj_buf: NDArray[np.int64],
+    ib: NDArray[np.int64],
     m_time_s: F64,
     m_center_ned_m: F64,
     near_ne_m: F64,
@@ -1505,8 +1110,7 @@ def _scan_kernel(
     ne_offsets: NDArray[np.int64],
     points_uv_m: F64,
     uv_offsets: NDArray[np.int64],
-    pred_pos: F64,
-    cost: F64,
+    fb: F64,
     t_mid_s: float,
     R_ned_from_scanner_mid: F64,
     origin_mid_ned_m: F64,
@@ -1514,30 +1118,37 @@ def _scan_kernel(
     angle_max_rad: float,
     cf: F64,
     ci: NDArray[np.int64],
-    pair_ids: NDArray[np.int64],
-    spawn: NDArray[np.int64],
     keep: NDArray[np.bool_],
     horizon: F64,
+    next_id: int,
 ) -> tuple[int, int, int]:
     """One scan's update of the first n tracks (the stacked rows, _Rows), in Tracker.process'
     order. The pairs: with k < 0, the tracks' predicted centres at t_mid_s into ``pred_pos``
     and the gated costs into ``cost`` (_gated_costs_kernel), then the assignment's pairs
-    (track ti_buf[u], measurement mj_buf[u]) when it needs no solver
-    (assignment._shortcut_pairs_kernel), else (_NEED_SOLVER, 0, 0) is returned: the caller solves
-    cost[:n, :M] and calls again with its k pairs in ti_buf, mj_buf (and pred_pos as this call
-    left it). Then each pair's height band (_bands_kernel), prediction and update
+    (track ti_buf[u], measurement mj_buf[u]; assignment._assign_kernel); with k >= 0 (a call
+    again after a _NEED_* answer), the k pairs already in ti_buf, mj_buf and pred_pos as the
+    first call left it. Then each pair's height band (_bands_kernel), prediction and update
     (_pairs_kernel); the matched tracks' time, last update, update count, opportunity (seen)
     and radius window (not partly hidden); every track's radius window expired to t_mid_s -
     radius_window_s; the unmatched tracks the scan should have seen (a missed opportunity) and
     the measurements to spawn tracks at (_bookkeeping_kernel, into ``spawn``); then
     confirmation and deletion at t_mid_s (_confirm_prune_kernel, into ``keep`` and
-    ``horizon``).
-    ``pair_ids[u]``: pair u's track id. Returns (the number of spawns, the number of tracks
-    kept, the number of pairs k), or (_NEED_BAND_ROOM, 0, k) when a pair's height deque and
-    (_NEED_RADII_ROOM, 0, k) when
-    its radius ring is full, before any track is changed (grow, call again with k): the
-    _NEED_* codes."""
+    ``horizon``); then the spawns (_spawn_rows_kernel: rows n .. n + spawns - 1, ids from
+    ``next_id``; the caller made room for M more rows and keep entries), confirmed and
+    deleted at t_mid_s in turn (into ``keep[n:]`` and ``horizon``).
+    ``pairs_out[2 u], pairs_out[2 u + 1]``: pair u's track id and measurement (interleaved:
+    the caller's list of pairs is made from one array). Returns (the number of spawns, the
+    number of tracks kept, the number of pairs k), or (_NEED_BAND_ROOM, 0, k) when a pair's
+    height deque and (_NEED_RADII_ROOM, 0, k) when its radius ring is full, before any track
+    is changed (grow, call again with k): the _NEED_* codes. The rows come as _Rows' base
+    arrays (XF, P, IX, B, RR), the work arrays packed (each argument of a compiled call costs
+    about as much as a small kernel's arithmetic): ``ib`` (4, 2 W) int rows ti_buf, mj_buf,
+    pairs_out, spawn; ``fb`` (T, 3 + M) pred_pos then cost."""
     m = m_time_s.shape[0]
+    ti_buf, mj_buf, pairs_out, spawn = ib[0], ib[1], ib[2], ib[3]
+    X, F = XF[:, 0:6], XF[:, 6:]  # (_Rows' views)
+    IC, BI, RI = IX[:, 0:_NI], IX[:, _NI : _NI + 4], IX[:, _NI + 4 :]
+    pred_pos, cost = fb[:, 0:3], fb[:, 3:]
     if k < 0:
         _gated_costs_kernel(
             X[:n], P[:n], F[:n, _T], F[:n, _RAD], F[:n, _LO], F[:n, _HI], t_mid_s, cf[_C_Q],
@@ -1546,9 +1157,7 @@ def _scan_kernel(
         )  # fmt: skip
         k = 0
         if n > 0 and m > 0:
-            k = _shortcut_pairs_kernel(cost[:n, :m], cf[_C_GATE], ti_buf, mj_buf)
-            if k < 0:
-                return _NEED_SOLVER, 0, 0
+            k = _assign_kernel(cost[:n, :m], cf[_C_GATE], ti_buf, mj_buf)
     ti, mj = ti_buf[:k], mj_buf[:k]
     for u in range(k):
         t = ti[u]
@@ -1557,9 +1166,12 @@ def _scan_kernel(
         if not occluded[mj[u]] and RI[t, 1] - RI[t, 0] >= RR.shape[1]:
             return _NEED_RADII_ROOM, 0, k
     # the radii and statuses the scan's tests use are the ones before this scan's updates
-    radius_seen = F[:n, _RAD].copy()
+    # (one allocation: radius_seen, radius_now (n), the pairs' bands (k, 6))
+    w = np.empty(2 * n + 6 * k)
+    radius_seen, radius_now = w[0:n], w[n : 2 * n]
+    radius_seen[:] = F[:n, _RAD]
     if k > 0:
-        bands = np.empty((k, 6))
+        bands = w[2 * n :].reshape((k, 6))
         _bands_kernel(
             B, BI, ti, mj, m_time_s, down_min_m, down_max_m, F[:, _BORN],
             cf[_C_HEIGHT_WINDOW], 2.0, 0, bands,
@@ -1586,9 +1198,9 @@ def _scan_kernel(
         IC[i, _NOPP] = min(IC[i, _NOPP] + 1, _OPP_MAX)
         if not occluded[j]:
             _radius_kernel(RR, RI, F, i, True, t_j, m_radius_m[j], t_j - window)
-        pair_ids[u] = IC[i, _ID]
+        pairs_out[2 * u] = IC[i, _ID]
+        pairs_out[2 * u + 1] = j
     cutoff = t_mid_s - window
-    radius_now = np.empty(n)
     for i in range(n):
         radius_now[i] = _radius_kernel(RR, RI, F, i, False, 0.0, 0.0, cutoff)
     visible = np.empty(n, dtype=np.bool_)
@@ -1602,53 +1214,23 @@ def _scan_kernel(
             IC[i, _OPP] = (IC[i, _OPP] << 1) & _OPP_MASK
             IC[i, _NOPP] = min(IC[i, _NOPP] + 1, _OPP_MAX)
     n_keep = _confirm_prune_kernel(F, IC, 0, n, t_mid_s, cf, ci, keep, horizon)
+    if n_spawn > 0:
+        _spawn_rows_kernel(
+            XF, P, IX, B, RR, n, spawn[:n_spawn], next_id, m_time_s, m_center_ned_m,
+            m_radius_m, horizontal_cov_m2, down_min_m, down_max_m, cf, ci,
+        )  # fmt: skip
+        n_keep += _confirm_prune_kernel(F, IC, n, n + n_spawn, t_mid_s, cf, ci, keep, horizon)
     return int(n_spawn), int(n_keep), k
-
-
-class _TrackList(list[Track]):
-    """``Tracker.tracks``: a list that notes being changed by its users (``dirty``), so the
-    tracker takes its tracks into the stacked rows again before it next reads them."""
-
-    __slots__ = ("dirty",)
-
-    def __init__(self, tracks: Iterable[Track] = (), dirty: bool = False) -> None:
-        super().__init__(tracks)
-        self.dirty = dirty
-
-    def _set(self, tracks: list[Track]) -> None:
-        """The tracker's own change (the rows were changed with it)."""
-        super().__setitem__(slice(None), tracks)
-
-    def _add(self, tr: Track) -> None:
-        super().append(tr)
-
-
-def _noting(name: str) -> Callable[..., Any]:
-    method = getattr(list, name)
-
-    def changed(self: _TrackList, *args: Any, **kwargs: Any) -> Any:
-        self.dirty = True
-        return method(self, *args, **kwargs)
-
-    changed.__name__ = name
-    return changed
-
-
-for _name in (
-    "append", "extend", "insert", "remove", "pop", "clear", "sort", "reverse", "__setitem__",
-    "__delitem__", "__iadd__", "__imul__",
-):  # fmt: skip
-    setattr(_TrackList, _name, _noting(_name))
 
 
 class Tracker:
     """All tracks; feed it one scan's measurements at a time, in time order.
 
     The tracks' state is stacked (_Rows: row i is ``tracks[i]``) and one scan is one kernel
-    call (_scan_kernel) plus Python for the rare events (the assignment's
-    solver, spawns, deletions). ``tracks`` is a list of views of the rows; a list changed by
-    its users (tracks put in, taken out, reordered) is taken into the rows again before the
-    tracker next reads them."""
+    call (_scan_kernel, the assignment's solver included) plus Python for the rare events
+    (spawns, deletions, a full ring grown). ``tracks`` is a list of views of the rows; a list
+    changed by its users (tracks put in, taken out, reordered) is taken into the rows again
+    before the tracker next reads them."""
 
     def __init__(self, config: TrackerConfig | None = None) -> None:
         self.config = config or TrackerConfig()
@@ -1660,27 +1242,26 @@ class Tracker:
         # stacked_state's views, for the rows' version they were made of
         self._views: tuple[_Rows, int, F64, F64] | None = None
         self._buf = self._new_buffers(_ROWS_CAPACITY, 32)
+        self._buf_t, self._buf_m = _ROWS_CAPACITY, 32  # (the buffers' capacity)
         # _confirm_prune_kernel's horizon, and when prune may skip its call (_tested)
         self._horizon = np.full(1, math.inf)
         self._prune_skip: tuple[_Rows | None, int, float] = (None, 0, -math.inf)
 
     @staticmethod
     def _new_buffers(tracks: int, measurements: int) -> _Buffers:
-        """process' work arrays, for up to that many tracks and measurements: predicted
-        centres, costs, the pairs' tracks, measurements and ids, spawns, kept tracks."""
+        """process' work arrays (_Buffers), for up to that many tracks and measurements."""
         t, m = tracks, measurements
-        i64 = np.int64
         return (
-            np.empty((t, 3)), np.empty((t, m)), np.empty(t, dtype=i64), np.empty(t, dtype=i64),
-            np.empty(t, dtype=i64), np.empty(m, dtype=i64), np.empty(t, dtype=np.bool_),
+            np.empty((4, 2 * max(t, m)), dtype=np.int64), np.empty((t, 3 + m)),
+            np.empty(t, dtype=np.bool_),
         )  # fmt: skip
 
-    def _buffers(self, n_t: int, n_m: int) -> _Buffers:
-        buf = self._buf
-        t, m = buf[1].shape
-        if n_t > t or n_m > m:
-            buf = self._buf = self._new_buffers(max(n_t, 2 * t), max(n_m, 2 * m))
-        return buf
+    def _grow_buffers(self, n_t: int, n_m: int) -> None:
+        """Buffers for at least n_t tracks and n_m measurements (kept between scans: grown,
+        never shrunk, so the common scan allocates none)."""
+        t, m = max(n_t, 2 * self._buf_t), max(n_m, 2 * self._buf_m)
+        self._buf = self._new_buffers(t, m)
+        self._buf_t, self._buf_m = t, m
 
     @property
     def tracks(self) -> list[Track]:
@@ -1724,7 +1305,9 @@ class Tracker:
 
     def rows(self) -> _Rows:
         """The stacked rows (read-only to callers), up to date with ``tracks``."""
-        return self._sync()
+        if self._tracks.dirty:  # (_sync, inline: read at every snapshot)
+            self._adopt()
+        return self._rows
 
     def stacked_state(self) -> tuple[F64, F64]:
         """Every track's x and P stacked, (T, 6) and (T, 6, 6), in ``tracks`` order: views of
@@ -1775,54 +1358,62 @@ class Tracker:
 
         Reads the measurements' stacked form only (segment_scan's ``Measurements.arrays``; a
         list of Measurement objects is stacked first)."""
-        cfg = self.config
-        t_mid = scan.scan_mid_s
+        # One kernel call a scan, the solver and the spawns included; Python grows a full ring
+        # (and calls again: rare), adds the new tracks' views and compacts the rows after a
+        # deletion, then notes the prune horizon.
         # (segment_scan's own result: its arrays, without the isinstance test of an ABC)
         arr = (
             measurements.arrays
             if type(measurements) is Measurements
             else measurement_arrays(measurements)
         )
-        rows = self._sync()
+        if self._tracks.dirty:  # (_sync, inline)
+            self._adopt()
+        rows = self._rows
         n_t, n_m = rows.n, arr.time_s.shape[0]
         if n_t == 0 and n_m == 0:  # nothing to associate, update, spawn or delete (sky)
             return []
         if n_m == 0:  # (empty arrays of our own: a shared empty stack may be read-only)
             arr = _NO_MEASUREMENTS
-        buf = self._buffers(n_t, n_m)
-        pred_pos, cost, ti, mj, pair_ids, spawn, keep = buf
+        # Room for a spawn at every measurement (rows and keep), so spawns are in the call
+        if n_t + n_m > rows.XF.shape[0]:
+            rows.reserve(n_t + n_m)
+        if n_t + n_m > self._buf_t or n_m > self._buf_m:
+            self._grow_buffers(n_t + n_m, n_m)
+        ib, fb, keep = self._buf
         horizon = self._horizon
         horizon[0] = math.inf
+        t_mid = scan.scan_mid_s
         k = -1  # (the kernel gates and pairs)
         while True:
             # (the measurements' arrays by position, in MeasurementArrays' field order, which
-            # _MEASUREMENT_FIELDS checks; mypy types a NamedTuple's * as the join of its fields)
+            # _MEASUREMENT_FIELDS checks; mypy types a NamedTuple's * as the join of its fields;
+            # the angles as given: the kernel's float64 takes ints and numpy floats too)
             n_spawn, n_keep, k = _scan_kernel(
-                *rows.arrays, n_t, k, ti, mj, *arr, pred_pos, cost, t_mid,  # type: ignore[arg-type]
-                scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, float(angle_min_rad),
-                float(angle_max_rad), self._cfg_f, self._cfg_i, pair_ids, spawn, keep, horizon,
+                *rows.arrays, n_t, k, ib, *arr, fb, t_mid,  # type: ignore[arg-type]
+                scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, angle_min_rad,
+                angle_max_rad, self._cfg_f, self._cfg_i, keep, horizon, self._next_id,
             )  # fmt: skip
             if n_spawn >= 0:
                 break
-            if n_spawn == _NEED_SOLVER:  # (assign's shortcuts do not apply)
-                pairs = assign(cost[:n_t, :n_m], cfg.gate_chi2)
-                k = len(pairs)
-                ti[:k], mj[:k] = _pair_indices(pairs)
-            elif n_spawn == _NEED_BAND_ROOM:  # a height deque is full: room, and again
+            if n_spawn == _NEED_BAND_ROOM:  # a height deque is full: room, and again
                 rows.grow_bands()
             else:
                 rows.grow_radii()
-        result = list(zip(pair_ids[:k].tolist(), mj[:k].tolist(), strict=True))
-        if n_spawn:
-            for j in spawn[:n_spawn].tolist():
-                self._spawn(arr, j)
-            keep = np.concatenate((keep[:n_t], np.empty(rows.n - n_t, dtype=np.bool_)))
-            n_keep += _confirm_prune_kernel(
-                rows.F, rows.IC, n_t, rows.n, t_mid, self._cfg_f, self._cfg_i, keep, horizon
-            )
+        # (pair id and measurement index interleaved: one list, its items taken two by two)
+        pairs = iter(ib[2, : 2 * k].tolist())
+        result = list(zip(pairs, pairs))  # noqa: B905 (zip's strict= would cost more than the rest)
+        if n_spawn:  # (the kernel filled rows n_t .. n_t + n_spawn - 1): their views
+            add = self._tracks._add
+            for r in range(n_t, n_t + n_spawn):
+                add(Track._view(rows, r))
+            rows.n = n_t + n_spawn
+            rows.version += 1
+            self._next_id += n_spawn
         if n_keep < rows.n:
             self._delete(keep)
-        self._tested(rows, float(horizon[0]))
+        # (_tested, inline)
+        self._prune_skip = (rows, rows.version, float(horizon[0]) if rows.n else math.inf)
         return result
 
     def _update_pairs(
@@ -1871,35 +1462,6 @@ class Tracker:
         )  # fmt: skip
         return pos, cost
 
-    def _spawn(self, arr: MeasurementArrays, j: int) -> None:
-        """A tentative track at measurement j (of the stacked ``arr``): a new row."""
-        cfg = self.config
-        rows = self._rows
-        n = rows.add_row()
-        t_s, r_m = float(arr.time_s[j]), float(arr.radius_m[j])
-        rows.X[n, 0:3] = arr.center_ned_m[j]
-        rows.P[n, 0:2, 0:2] = arr.horizontal_cov_m2[j]
-        rows.P[n, 3:6, 3:6] = cfg.init_velocity_sigma_m_s**2 * np.eye(3)
-        rows.F[n] = (t_s, t_s, t_s, 0.0, 0.0, 0.0, 1.0, math.nan)
-        rows.IC[n, _ID], rows.IC[n, _UPD], rows.IC[n, _OPP], rows.IC[n, _NOPP] = (
-            self._next_id,
-            1,
-            1,
-            1,
-        )
-        _radius_kernel(rows.RR, rows.RI, rows.F, n, True, t_s, r_m, t_s - cfg.radius_window_s)
-        band = np.empty((1, 6))
-        _bands_kernel(
-            rows.B, rows.BI, np.array([n], dtype=np.int64), np.array([j], dtype=np.int64),
-            arr.time_s, arr.down_min_m, arr.down_max_m, rows.F[:, _BORN], cfg.height_window_s,
-            2.0, 0, band,
-        )  # fmt: skip
-        rows.X[n, 2], rows.P[n, 2, 2], _, _, rows.F[n, _LO], rows.F[n, _HI] = band[0].tolist()
-        self._next_id += 1
-        self._tracks._add(Track._view(rows, n))
-        one, until = np.empty(n + 1, dtype=np.bool_), np.full(1, math.inf)
-        _confirm_prune_kernel(rows.F, rows.IC, n, n + 1, t_s, self._cfg_f, self._cfg_i, one, until)
-
     def _delete(self, keep: NDArray[np.bool_]) -> None:
         """Only the tracks ``keep`` (the live rows' mask) stay; the others keep a copy of
         their state (for readers still holding them)."""
@@ -1928,10 +1490,16 @@ class Tracker:
         Skipped while it can change nothing: the rows unchanged since they were last tested
         and now_s no later than the last time every kept track passes its time test (no
         tentative track meets the M-of-N test then either: it does not depend on the time)."""
-        rows = self._sync()
         skip_rows, version, until = self._prune_skip
-        if skip_rows is rows and version == rows.version and now_s <= until:
+        # (the time first: it decides most calls; dirty tracks are taken in below, and tested)
+        if (
+            now_s <= until
+            and skip_rows is self._rows
+            and version == skip_rows.version
+            and not self._tracks.dirty
+        ):
             return
+        rows = self._sync()
         keep = np.empty(rows.n, dtype=np.bool_)
         horizon = self._horizon
         horizon[0] = math.inf
