@@ -6,10 +6,10 @@ explicit ``now_s``, acts, then builds the record and runs :attr:`ScanPipeline.id
 :meth:`ScanPipeline.on_scan` does the same steps in one call. The same scan with the same state
 gives the same decision wherever it runs (the replay test checks exactly that).
 
-The record is made as its msgpack bytes (:meth:`ScanPipeline.result`: one compiled pass from
-the rounded floats, byte for byte what ``msgpack.packb`` gives for the record
-:meth:`ScanPipeline.record` builds) and decoded into that dict only when read
-(:attr:`StepResult.record`: the live daemon's recorder reads it; replay compares the bytes).
+The record is made when first read, in the form its reader asks for (:meth:`ScanPipeline.result`,
+:class:`StepResult`): the dict :meth:`ScanPipeline.record` builds (the live daemon's recorder
+reads it), or its msgpack bytes (replay compares them with the recorded decision's: one compiled
+pass from the rounded floats, byte for byte what ``msgpack.packb`` gives for that dict).
 
 Data flow per scan: perception (points -> tracks -> snapshot, companion.perception) -> solver
 (companion.protection.decide, wrapped by :class:`~companion.daemon.stages.Solver`) -> command
@@ -686,36 +686,64 @@ def _track_record(t: TrackEstimate) -> dict[str, Any]:
 _UNKNOWN = Verdict(False, True, (0.0, 0.0, 0.0), reason="unknown")
 
 
+# the record's bytes not made yet (StepResult.packed: None is "declined")
+_NOT_YET: Any = object()
+
+
 class StepResult:
     """What one scan produced: the record (JSON-ready) and the actions for the link.
 
-    The record may be held as its msgpack bytes (:attr:`packed`, what ``msgpack.packb`` gives
-    for it: replay compares those with the recorded decision's), decoded into the dict when
-    :attr:`record` is first read (``msgpack.unpackb``: the same dict, item for item and bit for
-    bit), then kept. Immutable, as a frozen dataclass (assigning raises FrozenInstanceError),
+    The record is made when first read, from the decision it was made for (:meth:`result`),
+    in the form the reader asks for: :attr:`record` builds the dict (:meth:`ScanPipeline.record`:
+    what the live daemon records), :attr:`packed` its msgpack bytes (what ``msgpack.packb``
+    gives for it, written straight from the rounded floats: replay compares those with the
+    recorded decision's) or None where that form declines; :attr:`record` read after
+    :attr:`packed` decodes the bytes (``msgpack.unpackb``: the same dict, item for item and bit
+    for bit). Either is kept once made: a live scan pays for the dict only, a replayed one for
+    the bytes only. Immutable, as a frozen dataclass (assigning raises FrozenInstanceError),
     equal when the record, actions, snapshot and verdict are."""
 
-    __slots__ = ("_record", "actions", "packed", "snapshot", "verdict")
+    __slots__ = ("_decision", "_pack", "_packed", "_record", "actions", "snapshot", "verdict")
     _record: dict[str, Any] | None
-    packed: bytes | None  # the record's msgpack bytes, when it was made so; else None
+    _packed: Any  # bytes, None (declined) or _NOT_YET
     actions: list[PolicyAction]
     snapshot: PerceptionSnapshot
     verdict: Verdict
+    _decision: Decision | None  # what the record is made from, when it is not made yet
+    _pack: Pack | None
 
     def __init__(
         self, record: dict[str, Any], actions: list[PolicyAction], snapshot: PerceptionSnapshot,
         verdict: Verdict,
     ) -> None:  # fmt: skip
-        _set_step_result(self, record, None, actions, snapshot, verdict)
+        _set_step_result(self, record, None, actions, snapshot, verdict, None, None)
 
     @property
     def record(self) -> dict[str, Any]:
         record = self._record
         if record is None:
-            record = msgpack.unpackb(self.packed)
+            packed = self._packed
+            if type(packed) is bytes:
+                record = msgpack.unpackb(packed)
+            else:
+                assert self._decision is not None
+                record = ScanPipeline.record(self._decision)
             _SET_RECORD(self, record)
         assert isinstance(record, dict)
         return record
+
+    @property
+    def packed(self) -> bytes | None:
+        """The record's msgpack bytes (made when first read), or None when they were not made
+        so (a record the one-pass form declines: read :attr:`record`)."""
+        packed = self._packed
+        if packed is _NOT_YET:
+            d, pack = self._decision, self._pack
+            assert d is not None and pack is not None
+            packed = _record_msgpack(d, pack)
+            _SET_PACKED(self, packed)
+        assert packed is None or type(packed) is bytes
+        return packed
 
     def __setattr__(self, name: str, value: Any) -> None:
         raise dataclasses.FrozenInstanceError(f"cannot assign to field {name!r}")
@@ -734,9 +762,10 @@ class StepResult:
     __hash__ = None  # type: ignore[assignment]  # (the record is a dict: as the dataclass was)
 
     def __reduce__(self) -> tuple[Any, ...]:
-        # (copy and pickle, past the frozen __setattr__: the record as it is held)
+        # (copy and pickle, past the frozen __setattr__: the record made in both forms, so the
+        # copy reads as this one does without the decision)
         return _restored_step_result, (
-            self._record, self.packed, self.actions, self.snapshot, self.verdict,
+            self.record, self.packed, self.actions, self.snapshot, self.verdict,
         )  # fmt: skip
 
     def __repr__(self) -> str:
@@ -747,29 +776,34 @@ class StepResult:
 
 
 # the slots' own setters: past the frozen __setattr__, and a third of object.__setattr__'s cost
-_STEP_SLOTS = tuple(StepResult.__dict__[n].__set__ for n in StepResult.__slots__)
-_SET_RECORD = _STEP_SLOTS[0]
+# (in _set_step_result's order)
+_STEP_FIELDS = ("_record", "actions", "_packed", "snapshot", "verdict", "_decision", "_pack")
+_STEP_SLOTS = tuple(StepResult.__dict__[n].__set__ for n in _STEP_FIELDS)
+_SET_RECORD, _SET_PACKED = _STEP_SLOTS[0], _STEP_SLOTS[2]
 
 
 def _set_step_result(
-    r: StepResult, record: dict[str, Any] | None, packed: bytes | None,
-    actions: list[PolicyAction], snapshot: PerceptionSnapshot, verdict: Verdict,
+    r: StepResult, record: dict[str, Any] | None, packed: Any, actions: list[PolicyAction],
+    snapshot: PerceptionSnapshot, verdict: Verdict, decision: Decision | None,
+    pack: Pack | None,
 ) -> None:  # fmt: skip
-    s0, s1, s2, s3, s4 = _STEP_SLOTS
+    s0, s1, s2, s3, s4, s5, s6 = _STEP_SLOTS
     s0(r, record)
     s1(r, actions)
     s2(r, packed)
     s3(r, snapshot)
     s4(r, verdict)
+    s5(r, decision)
+    s6(r, pack)
 
 
 def _restored_step_result(
-    record: dict[str, Any] | None, packed: bytes | None, actions: list[PolicyAction],
+    record: dict[str, Any], packed: bytes | None, actions: list[PolicyAction],
     snapshot: PerceptionSnapshot, verdict: Verdict,
 ) -> StepResult:  # fmt: skip
     """A StepResult as :meth:`StepResult.__reduce__` gave it."""
     r: StepResult = object.__new__(StepResult)
-    _set_step_result(r, record, packed, actions, snapshot, verdict)
+    _set_step_result(r, record, packed, actions, snapshot, verdict, None, None)
     return r
 
 
@@ -779,16 +813,14 @@ def _new_step_result(
 ) -> StepResult:  # fmt: skip
     """``StepResult(record, actions, snapshot, verdict)``."""
     r: StepResult = object.__new__(StepResult)
-    _set_step_result(r, record, None, actions, snapshot, verdict)
+    _set_step_result(r, record, None, actions, snapshot, verdict, None, None)
     return r
 
 
-def _packed_step_result(
-    packed: bytes, actions: list[PolicyAction], snapshot: PerceptionSnapshot, verdict: Verdict
-) -> StepResult:
-    """A StepResult whose record is ``msgpack.unpackb(packed)``, decoded when first read."""
+def _unmade_step_result(d: Decision, pack: Pack) -> StepResult:
+    """The StepResult of ``d``, its record made (as the dict or the bytes) when first read."""
     r: StepResult = object.__new__(StepResult)
-    _set_step_result(r, None, packed, actions, snapshot, verdict)
+    _set_step_result(r, None, _NOT_YET, d.actions, d.snapshot, d.verdict, d, pack)
     return r
 
 
@@ -940,13 +972,11 @@ class ScanPipeline:
         )  # fmt: skip
 
     def result(self, d: Decision) -> StepResult:
-        """The decision with its record (see :meth:`record`), made as its msgpack bytes when
-        that is exact (:func:`_record_msgpack`: the dict is then decoded from them only when
-        read; replay compares the bytes), else as the dict."""
-        packed = _record_msgpack(d, self._pack)
-        if packed is None:
-            return _new_step_result(self.record(d), d.actions, d.snapshot, d.verdict)
-        return _packed_step_result(packed, d.actions, d.snapshot, d.verdict)
+        """The decision with its record (see :meth:`record`), made when first read in the form
+        asked for (:class:`StepResult`: the dict the live daemon records, or the msgpack bytes
+        replay compares): nothing is made for the form nobody reads. ``d`` must not change
+        after this (the record is made from it then)."""
+        return _unmade_step_result(d, self._pack)
 
     @staticmethod
     def record(d: Decision) -> dict[str, Any]:

@@ -17,6 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.daemon import pipeline as pipeline_module
 from companion.daemon.pipeline import (
     Decision,
     ScanPipeline,
@@ -198,3 +199,22 @@ def test_step_result_copies_and_pickles() -> None:
     for other in (copy.copy(step), pickle.loads(pickle.dumps(step))):
         assert type(other) is StepResult and other.packed == step.packed
         assert other.record == step.record
+
+
+def test_step_result_makes_only_the_form_read() -> None:
+    """Live reads the dict (built as ScanPipeline.record builds it, no bytes made), replay the
+    bytes (no dict made): each equal to what the other form gives."""
+    pose = PoseSample(0.9, np.array([1.0, 2.0, 3.0]), np.array([0.5, 0.25, -0.125]), 0, 0, 0)
+    rows = [[1.23456, 2.0, -0.0, 0.1, math.nan, 0.3, 0.5]]
+    d = _decision(
+        [1.0, 2.0, 0.0], (0.1, 0.2, 0.3), [1, 2, 3, 4], pose, _stacked(rows, [5]), ["r", "f"]
+    )
+    pipe = ScanPipeline(None, None, None)  # type: ignore[arg-type]
+    live = pipe.result(d)
+    assert live.record == ScanPipeline.record(d)
+    assert live._packed is pipeline_module._NOT_YET  # (no bytes made for it)
+    assert live.packed == msgpack.packb(live.record)  # made when asked, after the dict
+    replayed = pipe.result(d)
+    assert replayed.packed == _record_msgpack(d, PACK)
+    assert replayed._record is None  # (no dict made for it)
+    assert replayed.record == live.record  # decoded from the bytes
