@@ -1,5 +1,7 @@
-"""JSON's number grammar for the recording's compiled readers (replay's batches of /poses and of
-/decisions): one scanner, two readers, each applying its own rule to what it finds."""
+"""JSON's number grammar for the recording's compiled readers: replay's batches of /poses call
+this scanner and apply their own rule to what it finds; the /decisions reader
+(:mod:`companion.recording.packed`) carries the same steps written out in its pass (a call a
+number cost a sixth of that pass) and is tested against ``json`` on the same grammar."""
 
 from __future__ import annotations
 

@@ -37,7 +37,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.jit import kernel
-from companion.recording.jsonnum import _scan_number_kernel
 
 # 10**0 .. 10**22: every one exact in float64 (5**22 < 2**53), from exact integers
 _EXACT_POWERS_OF_TEN = np.array([float(10**i) for i in range(23)])
@@ -235,12 +234,59 @@ def _json_msgpack_kernel(
                 pos += size
                 state = 5 if depth else 6
                 continue
-            # a number: -?(0|[1-9][0-9]*)(\.[0-9]+)?([eE][-+]?[0-9]+)?
-            pos, good, negative, mantissa, significant, shift, exponent, is_float = (
-                _scan_number_kernel(text, pos, end)
-            )
-            if not good:
+            # a number: -?(0|[1-9][0-9]*)(\.[0-9]+)?([eE][-+]?[0-9]+)?, read as
+            # jsonnum._scan_number_kernel reads it (the same steps, written out here: a call a
+            # number was a sixth of this pass): the mantissa of its first 18 significant
+            # digits, how many it has, the fraction digits in the mantissa, the exponent
+            negative = c == 45  # -
+            if negative:
+                pos += 1
+            if pos >= end or not 48 <= text[pos] <= 57:
+                good = False
                 break
+            mantissa = 0
+            significant = 0  # digits from the first non-zero one
+            shift = 0  # fraction digits in the mantissa
+            if text[pos] == 48:  # a leading 0 stands alone
+                pos += 1
+            else:
+                while pos < end and 48 <= text[pos] <= 57:
+                    if significant < 18:
+                        mantissa = mantissa * 10 + (text[pos] - 48)
+                    significant += 1
+                    pos += 1
+            is_float = False  # a fraction or an exponent
+            if pos < end and text[pos] == 46:  # .
+                pos += 1
+                digits = pos
+                while pos < end and 48 <= text[pos] <= 57:
+                    if significant < 18:
+                        mantissa = mantissa * 10 + (text[pos] - 48)
+                        shift += 1
+                    if mantissa:
+                        significant += 1
+                    pos += 1
+                if pos == digits:
+                    good = False
+                    break
+                is_float = True
+            exponent = 0
+            if pos < end and (text[pos] == 69 or text[pos] == 101):  # E e
+                pos += 1
+                exponent_negative = pos < end and text[pos] == 45
+                if pos < end and (text[pos] == 43 or text[pos] == 45):  # + -
+                    pos += 1
+                digits = pos
+                while pos < end and 48 <= text[pos] <= 57:
+                    if exponent < 100000:  # (capped: far outside any exact double)
+                        exponent = exponent * 10 + (text[pos] - 48)
+                    pos += 1
+                if pos == digits:
+                    good = False
+                    break
+                if exponent_negative:
+                    exponent = -exponent
+                is_float = True
             if is_float:
                 e10 = exponent - shift
                 if not (significant < 18 and mantissa <= 9007199254740992 and -22 <= e10 <= 22):
@@ -377,9 +423,18 @@ def json_as_msgpack(payloads: Sequence[bytes]) -> list[Packed | None]:
     (:class:`Packed`) when the payload is in the plain subset the compiled pass takes (the
     module docstring; every record the recorder writes), else None (decode that one with
     ``json``: it reads any JSON, or raises). One pass over all of them."""
+    return _json_as_msgpack(payloads)[0]
+
+
+_new_packed = tuple.__new__  # (Packed(data, head) without its Python-level __new__)
+
+
+def _json_as_msgpack(payloads: Sequence[bytes]) -> tuple[list[Packed | None], bool]:
+    """:func:`json_as_msgpack`, and whether every payload was read with its head (the usual
+    case: then none needs ``json``)."""
     k = len(payloads)
     if not k:
-        return []
+        return [], True
     joined = b"".join(payloads)
     text = np.frombuffer(joined, np.uint8)
     ends = np.cumsum(np.fromiter(map(len, payloads), np.int64, k))
@@ -400,29 +455,31 @@ def json_as_msgpack(payloads: Sequence[bytes]) -> list[Packed | None]:
         kinds, ints, lengths, floats, stack,
     )  # fmt: skip
     packed = out[: int(out_ends[-1])].tobytes()
-    names: dict[bytes, str] = {}  # (one scanner or a few: decoded once)
+    b_list: list[int] = out_ends.tolist()
+    a_list = [0, *b_list[:-1]]
+    # (the columns as lists: one list each, not one per payload)
+    name_at, name_len = head_name.T.tolist()
+    scan_s, time_s = head_times.T.tolist()
+    raw_names = [joined[s : s + n] for s, n in zip(name_at, name_len, strict=True)]
+    # (one scanner or a few: each decoded once; the kernel's strings are printable ASCII)
+    decoded = {raw: raw.decode("ascii") for raw in set(raw_names)}
+    names = map(decoded.__getitem__, raw_names)
+    if head_ok.all():  # every one taken with its head: no test per payload
+        return [
+            _new_packed(Packed, (packed[a:b], (name, t0, t1)))
+            for a, b, name, t0, t1 in zip(a_list, b_list, names, scan_s, time_s, strict=True)
+        ], True
     result: list[Packed | None] = []
-    a = 0
-    for b, ok, has_head, (s, n), (scan_s, time_s) in zip(
-        out_ends.tolist(),
-        taken.tolist(),
-        head_ok.tolist(),
-        head_name.tolist(),
-        head_times.tolist(),
-        strict=True,
+    for a, b, ok, has_head, name, t0, t1 in zip(
+        a_list, b_list, taken.tolist(), head_ok.tolist(), names, scan_s, time_s, strict=True
     ):
         if not ok:
             result.append(None)
         elif not has_head:
             result.append(Packed(packed[a:b], None))
         else:
-            raw = joined[s : s + n]
-            name = names.get(raw)
-            if name is None:
-                name = names[raw] = raw.decode("ascii")
-            result.append(Packed(packed[a:b], (name, scan_s, time_s)))
-        a = b
-    return result
+            result.append(Packed(packed[a:b], (name, t0, t1)))
+    return result, False
 
 
 @kernel("int64(Bytes(uint8, 1, 'C', readonly=True), int64)")
