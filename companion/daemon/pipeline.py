@@ -489,22 +489,23 @@ def _record_bytes_bound(n_items: int, n_values: int, k: int) -> int:
     "Bytes(uint8, 1, 'C', readonly=True))"
 )
 def _record_msgpack_kernel(
-    head: F64, p: F64, v: F64, r: F64, items: bytes
+    head: F64, rel: F64, state: F64, r: F64, items: bytes
 ) -> NDArray[np.uint8]:  # pragma: no cover (compiled; tested against msgpack.packb)
     """:func:`_record_kernel` (``head``: the ``_HEAD`` values at ``_HEAD_SCALE``'s decimals,
-    then the vehicle's position and velocity, 3 each, or nothing; the track rows ``p``, ``v``,
-    ``r``) then :func:`_write_record_kernel` of its values and ``items`` (the layout with the
-    pose's keys when ``head`` has the vehicle's vectors, without when not) in one call: the
-    record's msgpack bytes; none (an empty array) when the rounding declines, a stamp included
-    (:func:`_record_msgpack` then goes step by step), the writer does, or ``head`` is of
-    another length."""
+    then the vehicle's position and velocity, 3 each, or nothing; the track rows: p_rel_ned_m
+    ``rel[:, 0:3]``, v_obstacle_ned_m_s ``state[:, 3:6]`` (a snapshot's (k, 6) rows as they
+    are: no views made in Python), radius_m ``r``) then :func:`_write_record_kernel` of its
+    values and ``items`` (the layout with the pose's keys when ``head`` has the vehicle's
+    vectors, without when not) in one call: the record's msgpack bytes; none (an empty array)
+    when the rounding declines, a stamp included (:func:`_record_msgpack` then goes step by
+    step), the writer does, or ``head`` is of another length."""
     n = head.shape[0] - _HEAD
     if n != 0 and n != 6:
         return np.empty(0, np.uint8)
     values = np.empty(head.shape[0] + _TRACK_VALUES * r.shape[0])
     bad = _record_kernel(
         head[:_HEAD], _HEAD_SCALE.copy(), _STAMPS, head[_HEAD : _HEAD + n // 2],
-        head[_HEAD + n // 2 :], p, v, r, values,
+        head[_HEAD + n // 2 :], rel[:, 0:3], state[:, 3:6], r, values,
     )  # fmt: skip
     if bad < 0 or values[0] == np.inf or values[1] == np.inf or values[2] == np.inf:
         return np.empty(0, np.uint8)
@@ -527,10 +528,20 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
     or step by step when it declines: a stamp it does not round). None when the one-pass
     rounding declines (the per-value form gives the record then) or msgpack cannot pack a value
     (as it could not pack the record): build the record as a dict then."""
-    rows = _track_arrays(d.snapshot.tracks)
-    if rows is None:
-        return None
-    ids, p, v, r = rows
+    tracks = d.snapshot.tracks
+    if type(tracks) is StackedTracks and tracks.track_ids:  # (perception's rows as they are)
+        ids, rel, state, radius = (
+            tracks.track_ids, tracks.rel_ned, tracks.state_ned, tracks.radius_m,
+        )  # fmt: skip
+        r = radius if isinstance(radius, np.ndarray) else np.asarray(radius, dtype=np.float64)
+    else:
+        rows = _track_arrays(tracks)
+        if rows is None:
+            return None
+        ids, p, v, r = rows
+        rel, state = np.empty((len(ids), 6)), np.empty((len(ids), 6))
+        rel[:, 0:3] = p
+        state[:, 3:6] = v
     verdict, pose = d.verdict, d.pose
     accel = _floats(verdict.accel_ned_m_s2)
     try:
@@ -555,7 +566,9 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
             values += position
             values += velocity
         head = np.array(values, dtype=np.float64)
-        data = _record_msgpack_kernel(head, p, v, r, items)
+        # (a radius column not of float64, rows not of the kernel's types: a TypeError, the
+        # dict form then)
+        data = _record_msgpack_kernel(head, rel, state, r, items)
     except (TypeError, ValueError, OverflowError):
         # what msgpack cannot pack (as it could not pack the record; UnicodeEncodeError is a
         # ValueError), not numbers, arrays not of the kernel's types

@@ -418,23 +418,25 @@ class Packed(NamedTuple):
     head: tuple[str, float, float] | None
 
 
-def json_as_msgpack(payloads: Sequence[bytes]) -> list[Packed | None]:
-    """For each JSON payload, ``msgpack.packb(json.loads(payload))`` and the head replay reads
-    (:class:`Packed`) when the payload is in the plain subset the compiled pass takes (the
-    module docstring; every record the recorder writes), else None (decode that one with
-    ``json``: it reads any JSON, or raises). One pass over all of them."""
-    return _json_as_msgpack(payloads)[0]
+class AllRead(list[Packed | None]):
+    """:func:`json_as_msgpack`'s list when every payload was read with its head (the usual
+    batch: then none needs ``json``, and its reader need not look at each)."""
+
+    __slots__ = ()
 
 
 _new_packed = tuple.__new__  # (Packed(data, head) without its Python-level __new__)
 
 
-def _json_as_msgpack(payloads: Sequence[bytes]) -> tuple[list[Packed | None], bool]:
-    """:func:`json_as_msgpack`, and whether every payload was read with its head (the usual
-    case: then none needs ``json``)."""
+def json_as_msgpack(payloads: Sequence[bytes]) -> list[Packed | None]:
+    """For each JSON payload, ``msgpack.packb(json.loads(payload))`` and the head replay reads
+    (:class:`Packed`) when the payload is in the plain subset the compiled pass takes (the
+    module docstring; every record the recorder writes), else None (decode that one with
+    ``json``: it reads any JSON, or raises). One pass over all of them; an :class:`AllRead`
+    list when every one was read with its head."""
     k = len(payloads)
     if not k:
-        return [], True
+        return AllRead()
     joined = b"".join(payloads)
     text = np.frombuffer(joined, np.uint8)
     ends = np.cumsum(np.fromiter(map(len, payloads), np.int64, k))
@@ -465,10 +467,10 @@ def _json_as_msgpack(payloads: Sequence[bytes]) -> tuple[list[Packed | None], bo
     decoded = {raw: raw.decode("ascii") for raw in set(raw_names)}
     names = map(decoded.__getitem__, raw_names)
     if head_ok.all():  # every one taken with its head: no test per payload
-        return [
+        return AllRead(
             _new_packed(Packed, (packed[a:b], (name, t0, t1)))
             for a, b, name, t0, t1 in zip(a_list, b_list, names, scan_s, time_s, strict=True)
-        ], True
+        )
     result: list[Packed | None] = []
     for a, b, ok, has_head, name, t0, t1 in zip(
         a_list, b_list, taken.tolist(), head_ok.tolist(), names, scan_s, time_s, strict=True
@@ -479,7 +481,7 @@ def _json_as_msgpack(payloads: Sequence[bytes]) -> tuple[list[Packed | None], bo
             result.append(Packed(packed[a:b], None))
         else:
             result.append(Packed(packed[a:b], (name, t0, t1)))
-    return result, False
+    return result
 
 
 @kernel("int64(Bytes(uint8, 1, 'C', readonly=True), int64)")

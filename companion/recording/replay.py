@@ -67,7 +67,7 @@ from companion.daemon.pipeline import comparable
 from companion.daemon.stages import bind_parameters, build_stages, encoder_scanner
 from companion.errors import ConfigError, RecordingError, SelfProtectError
 from companion.recording import topics
-from companion.recording.packed import Packed, PackedRecords, _json_as_msgpack
+from companion.recording.packed import AllRead, Packed, PackedRecords, json_as_msgpack
 from companion.recording.reader import RecordedMessage, read_recording, read_tlog
 from companion.recording.recorder import (
     CAN_HEADER_BYTES,
@@ -189,8 +189,8 @@ class RecordedDecisions(Sequence[dict[str, Any]]):
 def _decisions_ahead(msgs: list[RecordedMessage]) -> list[Any]:
     """Each recorded decision as :func:`json_as_msgpack` reads it (a :class:`Packed` with its
     head), or else as :func:`_json_objects` decodes it (the record, or _UNREAD)."""
-    packed, all_read = _json_as_msgpack([m.data for m in msgs])
-    if all_read:  # (the usual batch: every record the recorder wrote)
+    packed = json_as_msgpack([m.data for m in msgs])
+    if type(packed) is AllRead:  # (the usual batch: every record the recorder wrote)
         return packed
     rest = _json_objects([m for m, p in zip(msgs, packed, strict=True) if p is None or not p.head])
     decoded = iter(rest)

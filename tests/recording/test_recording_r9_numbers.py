@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.recording.jsonnum import _scan_number_kernel
-from companion.recording.packed import json_as_msgpack
+from companion.recording.packed import AllRead, json_as_msgpack
 
 _NUMBER = st.from_regex(r"\A-?(0|[1-9][0-9]{0,24})(\.[0-9]{1,24})?([eE][-+]?[0-9]{1,4})?\Z")
 
@@ -57,3 +57,12 @@ def test_short_decimals_are_always_taken(mantissa: int, shift: int, exponent: st
     payload = ('{"x":' + text + "}").encode()
     got = json_as_msgpack([payload])[0]
     assert got is not None and got.data == msgpack.packb(json.loads(payload))
+
+
+def test_all_read_only_when_every_payload_has_its_head() -> None:
+    head = b'{"scanner":"front","scan_s":1.5,"time_s":2,"x":[1,2.25]}'
+    assert type(json_as_msgpack([head, head])) is AllRead
+    assert type(json_as_msgpack([])) is AllRead
+    for other in (b'{"a": 1}', b'{"scanner":"front"}'):  # not taken; taken without a head
+        got = json_as_msgpack([head, other])
+        assert type(got) is list and got[0] is not None and got[0].head == ("front", 1.5, 2.0)
