@@ -41,6 +41,7 @@ from companion.protection.solver import (
     ObstacleEstimate,
     decide_assessed,
     decide_fields,
+    decide_rows,
     threatened,
     threatened_assessed,
 )
@@ -67,7 +68,7 @@ class Solver:
         # at least every GLOBAL_EVERY_SCANS scans), which bounds its time per scan at 75 Hz.
         self.hint: Hint | None = None
         # the last real decision's inputs when its hint is due a global search (see idle())
-        self._due: tuple[Vec3 | np.ndarray, Sequence[ObstacleEstimate], float | None] | None = None
+        self._due: tuple[Vec3 | np.ndarray, PerceptionSnapshot, float | None] | None = None
         self._clear_scans = 0  # scans without a threat since the hint was made
         self._snapshot_obstacles: tuple[PerceptionSnapshot, Sequence[ObstacleEstimate]] | None = (
             None
@@ -85,7 +86,7 @@ class Solver:
         if due is None:
             return
         try:
-            d = decide_fields(due[0], due[1], due[2], self.config)
+            d = decide_fields(due[0], self._obstacles(due[1]), due[2], self.config)
         except LocalUsageError:  # the same inputs passed a moment ago; keep the warm hint
             return
         if d.hint is not None:
@@ -145,19 +146,26 @@ class Solver:
                     threat = threatened(velocity_ned_m_s, self._obstacles(snapshot), self.config)
                 return _WHAT_IF_THREAT if threat else _WHAT_IF_CLEAR
             self._assessed = None
-            obstacles = self._obstacles(snapshot)
             if pose is not None:
                 altitude_m = self.ground_down_m - float(snapshot.vehicle_position_ned_m[2])
             v = snapshot.vehicle_velocity_ned_m_s
-            d, found = decide_assessed(
-                v,
-                obstacles,
-                altitude_m,
-                self.config,
-                hint=self.hint,
-                defer_global=True,
-            )
-            self._assessed = (snapshot, self.config, found)
+            cfg = self.config
+            got = None
+            if type(tracks) is StackedTracks:
+                # perception's rows as they are (views, not copied: the snapshot's own arrays,
+                # never written again; the solver only reads them), no obstacle object built:
+                # decide_assessed's answer on ObstacleArrays.from_rows of them
+                got = decide_rows(
+                    v, tracks.p_rel_ned_m, tracks.v_obstacle_ned_m_s, tracks.radius_m,
+                    tracks.track_ids, altitude_m, cfg, self.hint, True,
+                )  # fmt: skip
+            if got is None:  # other tracks, or rows the solver cannot use: the general way
+                got = decide_assessed(
+                    v, self._obstacles(snapshot), altitude_m, cfg, hint=self.hint,
+                    defer_global=True,
+                )  # fmt: skip
+            d, found = got
+            self._assessed = (snapshot, cfg, found)
         except LocalUsageError as exc:
             # Perception handed over something the solver cannot use: say so, command nothing.
             if not what_if:
@@ -176,7 +184,8 @@ class Solver:
                 self.hint = dataclasses.replace(self.hint, scans_since_global=GLOBAL_EVERY_SCANS)
             elif self._clear_scans >= GLOBAL_EVERY_SCANS:
                 self.hint = None
-        self._due = (v, obstacles, altitude_m) if d.global_due else None
+        # (the obstacles of the deferred search made from the snapshot only then)
+        self._due = (v, snapshot, altitude_m) if d.global_due else None
         t_cpa, d_cpa, d_new, rotation = d.t_cpa_s, d.d_cpa_m, d.d_cpa_new_m, d.rotation_deg
         # (x - x is 0.0 exactly when x is finite: NaN for NaN and for either infinity)
         return _verdict(

@@ -352,6 +352,57 @@ def assess(
             pv[:, 0], pv[:, 1], radius, r_robot, margin, vx, vy, vz, horizon, vmax, pv, table,
             index,
         )  # fmt: skip
+    return _assessment(pv, table, index, got)
+
+
+def assess_rows(
+    p_rel_ned_m: F64,
+    v_obstacle_ned_m_s: F64,
+    radius_m: F64 | Sequence[float],
+    v_robot: Vec,
+    cfg: ProtectionConfig,
+) -> Assessment | None:
+    """:func:`assess` of ``ObstacleArrays.from_rows(p_rel_ned_m, v_obstacle_ned_m_s,
+    radius_m, ids)`` without building it (the daemon's rows, once a scan): the same
+    Assessment when the rows are float64 arrays (m, 3), (m, 3), (m,) of valid obstacles;
+    None otherwise (not float64 arrays of those shapes, or invalid: the caller then goes the
+    general way, :func:`assess` on the obstacles, which raises the error)."""
+    p, v, r = p_rel_ned_m, v_obstacle_ned_m_s, radius_m
+    if (
+        type(p) is not np.ndarray
+        or type(v) is not np.ndarray
+        or type(r) is not np.ndarray
+        or p.dtype is not _F64
+        or v.dtype is not _F64
+        or r.dtype is not _F64
+        or p.ndim != 2
+        or v.ndim != 2
+        or r.ndim != 1
+    ):
+        return None
+    m = r.shape[0]
+    pv = np.empty((m, 2, 3))
+    table = np.empty((m, COLUMNS))
+    index = np.empty((3, m), np.int64)
+    vx, vy, vz = v_robot
+    vmax = math.sqrt(vx * vx + vy * vy + vz * vz) if cfg.mode == "paper" else cfg.speed_max_m_s
+    # (the kernel checks the shapes too: -2, nothing written, when they do not fit)
+    got = _assess_kernel(
+        p, v, r, cfg.robot_radius_m, cfg.margin_m, vx, vy, vz, cfg.horizon_s, vmax, pv, table,
+        index,
+    )  # fmt: skip
+    if got[0] < 0:
+        return None
+    return _assessment(pv, table, index, got)
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _assessment(
+    pv: F64, table: F64, index: I64, got: tuple[int, int, int, int, float]
+) -> Assessment:
+    """The Assessment of :func:`_assess_kernel`'s arrays and answer (threats >= 0)."""
     n_hot, n_reach, n_inside, k, d_min = got
     if not n_hot:  # no threat: nothing to solve, so no lists of who is in reach
         return _new_assessment(Assessment, (pv, table, [], [], [], k, d_min, _NO_ROWS, _NO_ROWS))

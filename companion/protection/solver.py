@@ -238,11 +238,51 @@ def decide_assessed(
         ids = obstacles.track_ids
     else:
         ids = tuple([ob.track_id for ob in obstacles])
+    return _decided(v_r, found, ids, altitude_m, cfg, hint, defer_global), found
+
+
+def decide_rows(
+    v_robot_ned_m_s: FloatArray | Sequence[float],
+    p_rel_ned_m: FloatArray,
+    v_obstacle_ned_m_s: FloatArray,
+    radius_m: FloatArray | Sequence[float],
+    track_ids: Sequence[int | None],
+    altitude_m: float | None,
+    config: ProtectionConfig,
+    hint: Hint | None,
+    defer_global: bool,
+) -> tuple[DecisionFields, assess.Assessment] | None:
+    """:func:`decide_assessed` of ``ObstacleArrays.from_rows(p_rel_ned_m, v_obstacle_ned_m_s,
+    radius_m, track_ids)`` (the daemon's case, once a scan), the obstacles not built: the
+    same answer when the rows are float64 arrays of m valid obstacles and ``track_ids`` has m
+    ids; None otherwise (nothing decided: call :func:`decide_assessed` on the obstacles, which
+    says what is wrong). The robot's velocity and the altitude are checked first, as there."""
+    v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s", limit=MAX_SPEED_M_S)
+    if altitude_m is not None and not math.isfinite(altitude_m):
+        raise LocalUsageError(f"altitude_m must be finite or None, got {altitude_m!r}")
+    found = assess.assess_rows(p_rel_ned_m, v_obstacle_ned_m_s, radius_m, v_r, config)
+    ids = tuple(track_ids)
+    if found is None or len(ids) != found.pv.shape[0]:
+        return None
+    return _decided(v_r, found, ids, altitude_m, config, hint, defer_global), found
+
+
+def _decided(
+    v_r: Vec,
+    found: assess.Assessment,
+    ids: tuple[int | None, ...],
+    altitude_m: float | None,
+    cfg: ProtectionConfig,
+    hint: Hint | None,
+    defer_global: bool,
+) -> DecisionFields:
+    """:func:`decide_assessed`'s answer for the validated velocity ``v_r`` and the obstacles'
+    assessment ``found`` (their track ids ``ids``)."""
     if not ids:
         return _new_fields(DecisionFields, (
             False, True, v_r, _ZERO, 0.0, 0.0, 0.0, 0.0, 0.0, None, (), "no obstacles", cfg.mode,
             0.0, ids, "", None, False,
-        )), found  # fmt: skip
+        ))  # fmt: skip
     hot = found.hot  # (most urgent first)
     tk = found.table[hot[0] if hot else found.least_clearance].tolist()
     t_contact = tk[assess.T_CONTACT] if tk[assess.HAS_CONTACT] else None
@@ -251,7 +291,7 @@ def decide_assessed(
             False, True, v_r, _ZERO, 0.0, 0.0, tk[assess.T_CPA], tk[assess.D_CPA], found.d_min_m,
             t_contact, (), "clear: no obstacle inside its safety radius within the horizon",
             cfg.mode, tk[assess.SAFETY_RADIUS], ids, "", None, False,
-        )), found  # fmt: skip
+        ))  # fmt: skip
     key: tuple[int, ...] | None = None
     due = False
     if hint is not None:
@@ -303,7 +343,7 @@ def decide_assessed(
         next_hint,
         due and how == "warm",  # global_due
     ))  # fmt: skip
-    return answer, found
+    return answer
 
 
 def threatened(
