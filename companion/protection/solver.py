@@ -129,6 +129,38 @@ _SET_HINT = tuple(Hint.__dict__[name].__set__ for name in _HINT_FIELDS)
 _new_fields = tuple.__new__
 
 
+# general.Problem(...) by position through its slots' setters (the escape's and the searches'
+# problem, a threat scan's; ImportError if its fields are not these, in this order)
+_PROBLEM_FIELDS = (
+    "v_robot_m_s", "p_rel_m", "v_obstacle_m_s", "radius_m", "speeds_m_s", "speed_min_m_s",
+    "speed_max_m_s", "vd_min_m_s", "vd_max_m_s", "cost",
+)  # fmt: skip
+if tuple(f.name for f in fields(general.Problem)) != _PROBLEM_FIELDS:
+    raise ImportError(f"solver._new_problem expects Problem's fields {_PROBLEM_FIELDS}")
+_SET_PROBLEM = tuple(general.Problem.__dict__[name].__set__ for name in _PROBLEM_FIELDS)
+
+
+def _new_problem(
+    v_robot_m_s: FloatArray, p_rel_m: FloatArray, v_obstacle_m_s: FloatArray,
+    radius_m: FloatArray, speeds_m_s: tuple[float, ...], speed_min_m_s: float,
+    speed_max_m_s: float, vd_min_m_s: float, vd_max_m_s: float, cost: str,
+) -> general.Problem:  # fmt: skip
+    """``general.Problem(...)`` of these fields, by position: the same instance."""
+    s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = _SET_PROBLEM
+    pr: general.Problem = object.__new__(general.Problem)
+    s0(pr, v_robot_m_s)
+    s1(pr, p_rel_m)
+    s2(pr, v_obstacle_m_s)
+    s3(pr, radius_m)
+    s4(pr, speeds_m_s)
+    s5(pr, speed_min_m_s)
+    s6(pr, speed_max_m_s)
+    s7(pr, vd_min_m_s)
+    s8(pr, vd_max_m_s)
+    s9(pr, cost)
+    return pr
+
+
 def _hint(v_new: Vec, feasible: bool, threat_key: tuple[int, ...], since: int) -> Hint:
     """``Hint(v_new, feasible, threat_key, since)``, the same instance."""
     s0, s1, s2, s3 = _SET_HINT
@@ -372,6 +404,10 @@ def threatened_assessed(
 
 def _threat_key(ids: tuple[int | None, ...] | list[int | None], hot: list[int]) -> tuple[int, ...]:
     """The threats' identity for a hint: track ids, or ``-1 - index`` without one."""
+    if len(hot) == 1:  # (most threat scans: one threat, nothing to sort)
+        i = hot[0]
+        tid = ids[i]
+        return (-1 - i if tid is None else tid,)
     return tuple(sorted([-1 - i if (tid := ids[i]) is None else tid for i in hot]))
 
 
@@ -478,11 +514,23 @@ def _solve(
     return v, False, f"no safe velocity ({why}): best escape, largest smallest clearance", how
 
 
+# _passed's reasons made so far, by (threats, mode): most threat scans repeat the last one's
+_PASSED: dict[tuple[tuple[int, ...], str], str] = {}
+_PASSED_MAX = 256  # (forgotten, all at once, beyond this many: a bounded memo, not a record)
+
+
 def _passed(hot: list[int], cfg: ProtectionConfig) -> str:
     """The reason of a searched (or refined) safe answer."""
-    turned = "turned" if cfg.mode == "paper" else "changed velocity"
-    names = ", ".join(map(str, hot))
-    return f"{turned} to pass obstacle(s) {names} on or outside their safety cones"
+    key = (tuple(hot), cfg.mode)
+    reason = _PASSED.get(key)
+    if reason is None:
+        turned = "turned" if cfg.mode == "paper" else "changed velocity"
+        names = ", ".join(map(str, hot))
+        reason = f"{turned} to pass obstacle(s) {names} on or outside their safety cones"
+        if len(_PASSED) >= _PASSED_MAX:
+            _PASSED.clear()
+        _PASSED[key] = reason
+    return reason
 
 
 def _search_lazily(
@@ -593,18 +641,7 @@ def _problem(
     else:
         rows = found.reach_rows if idx is found.reach else idx
         p, vo, r = pv[rows, 0], pv[rows, 1], table[rows, assess.SAFETY_RADIUS]
-    return general.Problem(
-        v_robot_m_s=np.array(v_r),
-        p_rel_m=p,
-        v_obstacle_m_s=vo,
-        radius_m=r,
-        speeds_m_s=speeds,
-        speed_min_m_s=smin,
-        speed_max_m_s=smax,
-        vd_min_m_s=vd_min,
-        vd_max_m_s=vd_max,
-        cost=cost,
-    )
+    return _new_problem(np.array(v_r), p, vo, r, speeds, smin, smax, vd_min, vd_max, cost)
 
 
 def _plane(
