@@ -93,8 +93,9 @@ class Solver:
             self.hint = d.hint
 
     def _obstacles(self, snapshot: PerceptionSnapshot) -> Sequence[ObstacleEstimate]:
-        """The snapshot's tracks as the solver's obstacles, built once per snapshot: the
-        "what if" check of a scan asks about the same snapshot as its decision."""
+        """The snapshot's tracks as the solver's obstacles, built once per snapshot, where the
+        rows alone do not do (the deferred search, the "what if" check without the decision's
+        assessment, tracks that are not perception's rows or rows the solver cannot use)."""
         kept = self._snapshot_obstacles
         if kept is not None and kept[0] is snapshot:
             return kept[1]

@@ -10,9 +10,10 @@ Per scan, every obstacle is validated and assessed once, in one kernel call
 safety sphere); the safety check of every answer (:func:`companion.protection.assess.first_clear`,
 the exact cone test against every obstacle in reach) is one call per candidate list.
 
-The daemon passes a scan's tracks as :class:`ObstacleArrays` (no object per obstacle) and calls
-:func:`decide_fields`, :func:`decide`'s answer in plain values (no Decision and arrays built for
-the few fields it reads every scan).
+The daemon hands over a scan's tracks as perception's rows to :func:`decide_rows` (no object per
+obstacle, not even an :class:`ObstacleArrays`), :func:`decide_assessed`'s answer in plain values
+(no Decision and arrays built for the few fields it reads every scan); rows it cannot use go the
+general way, as :class:`ObstacleArrays` or estimates.
 """
 
 from __future__ import annotations
