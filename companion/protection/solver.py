@@ -10,9 +10,10 @@ Per scan, every obstacle is validated and assessed once, in one kernel call
 safety sphere); the safety check of every answer (:func:`companion.protection.assess.first_clear`,
 the exact cone test against every obstacle in reach) is one call per candidate list.
 
-The daemon passes a scan's tracks as :class:`ObstacleArrays` (no object per obstacle) and calls
-:func:`decide_fields`, :func:`decide`'s answer in plain values (no Decision and arrays built for
-the few fields it reads every scan).
+The daemon hands over a scan's tracks as perception's rows to :func:`decide_rows` (no object per
+obstacle, not even an :class:`ObstacleArrays`), :func:`decide_assessed`'s answer in plain values
+(no Decision and arrays built for the few fields it reads every scan); rows it cannot use go the
+general way, as :class:`ObstacleArrays` or estimates.
 """
 
 from __future__ import annotations
@@ -129,6 +130,38 @@ _SET_HINT = tuple(Hint.__dict__[name].__set__ for name in _HINT_FIELDS)
 _new_fields = tuple.__new__
 
 
+# general.Problem(...) by position through its slots' setters (the escape's and the searches'
+# problem, a threat scan's; ImportError if its fields are not these, in this order)
+_PROBLEM_FIELDS = (
+    "v_robot_m_s", "p_rel_m", "v_obstacle_m_s", "radius_m", "speeds_m_s", "speed_min_m_s",
+    "speed_max_m_s", "vd_min_m_s", "vd_max_m_s", "cost",
+)  # fmt: skip
+if tuple(f.name for f in fields(general.Problem)) != _PROBLEM_FIELDS:
+    raise ImportError(f"solver._new_problem expects Problem's fields {_PROBLEM_FIELDS}")
+_SET_PROBLEM = tuple(general.Problem.__dict__[name].__set__ for name in _PROBLEM_FIELDS)
+
+
+def _new_problem(
+    v_robot_m_s: FloatArray, p_rel_m: FloatArray, v_obstacle_m_s: FloatArray,
+    radius_m: FloatArray, speeds_m_s: tuple[float, ...], speed_min_m_s: float,
+    speed_max_m_s: float, vd_min_m_s: float, vd_max_m_s: float, cost: str,
+) -> general.Problem:  # fmt: skip
+    """``general.Problem(...)`` of these fields, by position: the same instance."""
+    s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = _SET_PROBLEM
+    pr: general.Problem = object.__new__(general.Problem)
+    s0(pr, v_robot_m_s)
+    s1(pr, p_rel_m)
+    s2(pr, v_obstacle_m_s)
+    s3(pr, radius_m)
+    s4(pr, speeds_m_s)
+    s5(pr, speed_min_m_s)
+    s6(pr, speed_max_m_s)
+    s7(pr, vd_min_m_s)
+    s8(pr, vd_max_m_s)
+    s9(pr, cost)
+    return pr
+
+
 def _hint(v_new: Vec, feasible: bool, threat_key: tuple[int, ...], since: int) -> Hint:
     """``Hint(v_new, feasible, threat_key, since)``, the same instance."""
     s0, s1, s2, s3 = _SET_HINT
@@ -238,11 +271,51 @@ def decide_assessed(
         ids = obstacles.track_ids
     else:
         ids = tuple([ob.track_id for ob in obstacles])
+    return _decided(v_r, found, ids, altitude_m, cfg, hint, defer_global), found
+
+
+def decide_rows(
+    v_robot_ned_m_s: FloatArray | Sequence[float],
+    p_rel_ned_m: FloatArray,
+    v_obstacle_ned_m_s: FloatArray,
+    radius_m: FloatArray | Sequence[float],
+    track_ids: Sequence[int | None],
+    altitude_m: float | None,
+    config: ProtectionConfig,
+    hint: Hint | None,
+    defer_global: bool,
+) -> tuple[DecisionFields, assess.Assessment] | None:
+    """:func:`decide_assessed` of ``ObstacleArrays.from_rows(p_rel_ned_m, v_obstacle_ned_m_s,
+    radius_m, track_ids)`` (the daemon's case, once a scan), the obstacles not built: the
+    same answer when the rows are float64 arrays of m valid obstacles and ``track_ids`` has m
+    ids; None otherwise (nothing decided: call :func:`decide_assessed` on the obstacles, which
+    says what is wrong). The robot's velocity and the altitude are checked first, as there."""
+    v_r = vec3(v_robot_ned_m_s, "v_robot_ned_m_s", limit=MAX_SPEED_M_S)
+    if altitude_m is not None and not math.isfinite(altitude_m):
+        raise LocalUsageError(f"altitude_m must be finite or None, got {altitude_m!r}")
+    found = assess.assess_rows(p_rel_ned_m, v_obstacle_ned_m_s, radius_m, v_r, config)
+    ids = tuple(track_ids)
+    if found is None or len(ids) != found.pv.shape[0]:
+        return None
+    return _decided(v_r, found, ids, altitude_m, config, hint, defer_global), found
+
+
+def _decided(
+    v_r: Vec,
+    found: assess.Assessment,
+    ids: tuple[int | None, ...],
+    altitude_m: float | None,
+    cfg: ProtectionConfig,
+    hint: Hint | None,
+    defer_global: bool,
+) -> DecisionFields:
+    """:func:`decide_assessed`'s answer for the validated velocity ``v_r`` and the obstacles'
+    assessment ``found`` (their track ids ``ids``)."""
     if not ids:
         return _new_fields(DecisionFields, (
             False, True, v_r, _ZERO, 0.0, 0.0, 0.0, 0.0, 0.0, None, (), "no obstacles", cfg.mode,
             0.0, ids, "", None, False,
-        )), found  # fmt: skip
+        ))  # fmt: skip
     hot = found.hot  # (most urgent first)
     tk = found.table[hot[0] if hot else found.least_clearance].tolist()
     t_contact = tk[assess.T_CONTACT] if tk[assess.HAS_CONTACT] else None
@@ -251,7 +324,7 @@ def decide_assessed(
             False, True, v_r, _ZERO, 0.0, 0.0, tk[assess.T_CPA], tk[assess.D_CPA], found.d_min_m,
             t_contact, (), "clear: no obstacle inside its safety radius within the horizon",
             cfg.mode, tk[assess.SAFETY_RADIUS], ids, "", None, False,
-        )), found  # fmt: skip
+        ))  # fmt: skip
     key: tuple[int, ...] | None = None
     due = False
     if hint is not None:
@@ -303,7 +376,7 @@ def decide_assessed(
         next_hint,
         due and how == "warm",  # global_due
     ))  # fmt: skip
-    return answer, found
+    return answer
 
 
 def threatened(
@@ -332,6 +405,10 @@ def threatened_assessed(
 
 def _threat_key(ids: tuple[int | None, ...] | list[int | None], hot: list[int]) -> tuple[int, ...]:
     """The threats' identity for a hint: track ids, or ``-1 - index`` without one."""
+    if len(hot) == 1:  # (most threat scans: one threat, nothing to sort)
+        i = hot[0]
+        tid = ids[i]
+        return (-1 - i if tid is None else tid,)
     return tuple(sorted([-1 - i if (tid := ids[i]) is None else tid for i in hot]))
 
 
@@ -438,11 +515,23 @@ def _solve(
     return v, False, f"no safe velocity ({why}): best escape, largest smallest clearance", how
 
 
+# _passed's reasons made so far, by (threats, mode): most threat scans repeat the last one's
+_PASSED: dict[tuple[tuple[int, ...], str], str] = {}
+_PASSED_MAX = 256  # (forgotten, all at once, beyond this many: a bounded memo, not a record)
+
+
 def _passed(hot: list[int], cfg: ProtectionConfig) -> str:
     """The reason of a searched (or refined) safe answer."""
-    turned = "turned" if cfg.mode == "paper" else "changed velocity"
-    names = ", ".join(map(str, hot))
-    return f"{turned} to pass obstacle(s) {names} on or outside their safety cones"
+    key = (tuple(hot), cfg.mode)
+    reason = _PASSED.get(key)
+    if reason is None:
+        turned = "turned" if cfg.mode == "paper" else "changed velocity"
+        names = ", ".join(map(str, hot))
+        reason = f"{turned} to pass obstacle(s) {names} on or outside their safety cones"
+        if len(_PASSED) >= _PASSED_MAX:
+            _PASSED.clear()
+        _PASSED[key] = reason
+    return reason
 
 
 def _search_lazily(
@@ -553,18 +642,7 @@ def _problem(
     else:
         rows = found.reach_rows if idx is found.reach else idx
         p, vo, r = pv[rows, 0], pv[rows, 1], table[rows, assess.SAFETY_RADIUS]
-    return general.Problem(
-        v_robot_m_s=np.array(v_r),
-        p_rel_m=p,
-        v_obstacle_m_s=vo,
-        radius_m=r,
-        speeds_m_s=speeds,
-        speed_min_m_s=smin,
-        speed_max_m_s=smax,
-        vd_min_m_s=vd_min,
-        vd_max_m_s=vd_max,
-        cost=cost,
-    )
+    return _new_problem(np.array(v_r), p, vo, r, speeds, smin, smax, vd_min, vd_max, cost)
 
 
 def _plane(
