@@ -993,7 +993,11 @@ class ScanPipeline:
 
     @staticmethod
     def record(d: Decision) -> dict[str, Any]:
-        """The decision as the JSON-ready /decisions record (replay compares these)."""
+        """The decision as the JSON-ready /decisions record (replay compares these).
+
+        Its keys, in this order, are also ``_LAYOUT`` + ``_POSE_LAYOUT``'s (what replay's bytes
+        form writes): a key added or moved here goes there too (test_daemon_r9_record_msgpack
+        compares the two forms byte for byte)."""
         fast = _record_values(d)
         scan_s, time_s, pose_s, accel, t_cpa, d_cpa, d_cpa_new, rotation, p, v, tracks = (
             fast if fast is not None else _record_values_per_value(d)

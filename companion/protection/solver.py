@@ -458,7 +458,7 @@ def _solve(
         if hint is not None and hint.feasible and not inside and paper_mode
         else None
     )
-    kind = 3  # (no tangent tried)
+    kind = warm.NOT_TRIED  # (no tangent tried yet)
     if paper_mode and not inside and m > 1 and cfg.tangent == "min_rotation":
         # a threat's own least rotation, if it keeps the altitude limits and clears every other
         # cone, is the answer: the whole safe set lies inside that threat's safe set
@@ -471,13 +471,13 @@ def _solve(
             v_r, speed, found.pv, found.table, rows, found.reach_rows, vd_min, vd_max, v_hint,
             near,
         )  # fmt: skip
-        if kind == 1:
+        if kind == warm.TANGENT:
             return v, True, f"turned onto the tangent of obstacle {hot[n]}'s safety cone", ""
     if v_hint is not None:
-        if kind == 3:  # (not tried with the tangents)
+        if kind == warm.NOT_TRIED:  # (not tried with the tangents)
             answer, applies = _warm_exact(v_r, speed, found, vd_min, vd_max, v_hint)
         else:
-            answer, applies = (v if kind == 2 else None), kind >= 0
+            answer, applies = (v if kind == warm.WARM else None), kind != warm.WARM_NOT_APPLICABLE
         if answer is None and not applies:
             # folding curves near the hint (a faster obstacle): the sampled refinement handles
             # them; where the exact candidates applied and none passed, it rarely finds one

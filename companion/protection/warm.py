@@ -424,6 +424,14 @@ def _tangent_or_warm_kernel(
     return (2 if got > 0 else got), 0, x, y, z
 
 
+# tangent_or_warm's kinds of answer (the kernel's first value)
+TANGENT = 1  # the tangent of threat hot[n]
+WARM = 2  # the exact warm answer
+NO_WARM = 0  # no warm answer passed
+WARM_NOT_APPLICABLE = -1  # the warm candidates do not apply
+NOT_TRIED = 3  # no tangent and no hint
+
+
 def tangent_or_warm(
     v_robot: Vec,
     s: float,
@@ -437,8 +445,9 @@ def tangent_or_warm(
     near: float,
 ) -> tuple[int, int, Vec]:
     """(kind, n, v): :func:`_tangent_or_warm_kernel`, the warm answer tried when ``v_hint``
-    is given: kind 1, the tangent of threat ``hot[n]``; 2, the warm answer; 0, no warm
-    answer passed; -1, the warm candidates do not apply; 3, no tangent and no hint."""
+    is given: kind TANGENT (1), the tangent of threat ``hot[n]``; WARM (2), the warm answer;
+    NO_WARM (0), no warm answer passed; WARM_NOT_APPLICABLE (-1), the warm candidates do not
+    apply; NOT_TRIED (3), no tangent and no hint."""
     hint = _NO_HINT if v_hint is None else (float(v_hint[0]), float(v_hint[1]), float(v_hint[2]))
     kind, n, x, y, z = _tangent_or_warm_kernel(
         pv, table, hot, reach, v_robot, s, vd_min, vd_max, v_hint is not None, hint, near

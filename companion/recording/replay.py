@@ -240,7 +240,9 @@ class _NullTransport(ByteTransport):
 class ReplayResult:
     """What replay decided, and how it compares with the recording."""
 
-    # (each held as its msgpack bytes until read, when it was made so: a list of the records)
+    # the new decision records, in order: a read-only sequence (len, index, slice, iterate,
+    # == a list), each held as its msgpack bytes until read when it was made so; for
+    # json.dumps or to change it, take list(result.decisions)
     decisions: PackedRecords = field(default_factory=PackedRecords)
     recorded: RecordedDecisions = field(default_factory=RecordedDecisions)
     mismatches: list[tuple[int, dict[str, Any], dict[str, Any]]] = field(default_factory=list)
