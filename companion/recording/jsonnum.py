@@ -1,21 +1,18 @@
-"""JSON's number grammar for the recording's compiled readers: replay's batches of /poses call
-this scanner and apply their own rule to what it finds; the /decisions reader
-(:mod:`companion.recording.packed`) carries the same steps written out in its pass (a call a
-number cost a sixth of that pass) and is tested against ``json`` on the same grammar."""
+"""JSON's number grammar for the recording's compiled readers (replay's batches of /poses and of
+/decisions): one scanner, two readers, each applying its own rule to what it finds. The
+/decisions pass (:mod:`companion.recording.packed`) takes it inlined (:data:`scan_number`: a
+call a number cost a sixth of that pass)."""
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.jit import kernel
 
 
-@kernel(
-    "Tuple((int64, boolean, boolean, int64, int64, int64, int64, boolean))"
-    "(Array(uint8, 1, 'C', readonly=True), int64, int64)"
-)
-def _scan_number_kernel(
+def _scan_number(
     text: NDArray[np.uint8], pos: int, end: int
 ) -> tuple[int, bool, bool, int, int, int, int, bool]:
     """The number -?(0|[1-9][0-9]*)(\\.[0-9]+)?([eE][-+]?[0-9]+)? at text[pos:end], as
@@ -71,3 +68,12 @@ def _scan_number_kernel(
             exponent = -exponent
         fraction_or_exponent = True
     return pos, True, negative, mantissa, significant, shift, exponent, fraction_or_exponent
+
+
+# (the same function twice: a kernel of its own for the /poses reader, and numba's inlined form
+# for the /decisions pass, which compiles it into its own loop)
+_scan_number_kernel = kernel(
+    "Tuple((int64, boolean, boolean, int64, int64, int64, int64, boolean))"
+    "(Array(uint8, 1, 'C', readonly=True), int64, int64)"
+)(_scan_number)
+scan_number = numba.njit(inline="always")(_scan_number)

@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.jit import kernel
+from companion.recording.jsonnum import scan_number
 
 # 10**0 .. 10**22: every one exact in float64 (5**22 < 2**53), from exact integers
 _EXACT_POWERS_OF_TEN = np.array([float(10**i) for i in range(23)])
@@ -234,59 +235,15 @@ def _json_msgpack_kernel(
                 pos += size
                 state = 5 if depth else 6
                 continue
-            # a number: -?(0|[1-9][0-9]*)(\.[0-9]+)?([eE][-+]?[0-9]+)?, read as
-            # jsonnum._scan_number_kernel reads it (the same steps, written out here: a call a
-            # number was a sixth of this pass): the mantissa of its first 18 significant
-            # digits, how many it has, the fraction digits in the mantissa, the exponent
-            negative = c == 45  # -
-            if negative:
-                pos += 1
-            if pos >= end or not 48 <= text[pos] <= 57:
+            # a number: -?(0|[1-9][0-9]*)(\.[0-9]+)?([eE][-+]?[0-9]+)? (jsonnum's scanner,
+            # inlined): the mantissa of its first 18 significant digits, how many it has, the
+            # fraction digits in the mantissa, the exponent
+            pos, found, negative, mantissa, significant, shift, exponent, is_float = scan_number(
+                text, pos, end
+            )
+            if not found:
                 good = False
                 break
-            mantissa = 0
-            significant = 0  # digits from the first non-zero one
-            shift = 0  # fraction digits in the mantissa
-            if text[pos] == 48:  # a leading 0 stands alone
-                pos += 1
-            else:
-                while pos < end and 48 <= text[pos] <= 57:
-                    if significant < 18:
-                        mantissa = mantissa * 10 + (text[pos] - 48)
-                    significant += 1
-                    pos += 1
-            is_float = False  # a fraction or an exponent
-            if pos < end and text[pos] == 46:  # .
-                pos += 1
-                digits = pos
-                while pos < end and 48 <= text[pos] <= 57:
-                    if significant < 18:
-                        mantissa = mantissa * 10 + (text[pos] - 48)
-                        shift += 1
-                    if mantissa:
-                        significant += 1
-                    pos += 1
-                if pos == digits:
-                    good = False
-                    break
-                is_float = True
-            exponent = 0
-            if pos < end and (text[pos] == 69 or text[pos] == 101):  # E e
-                pos += 1
-                exponent_negative = pos < end and text[pos] == 45
-                if pos < end and (text[pos] == 43 or text[pos] == 45):  # + -
-                    pos += 1
-                digits = pos
-                while pos < end and 48 <= text[pos] <= 57:
-                    if exponent < 100000:  # (capped: far outside any exact double)
-                        exponent = exponent * 10 + (text[pos] - 48)
-                    pos += 1
-                if pos == digits:
-                    good = False
-                    break
-                if exponent_negative:
-                    exponent = -exponent
-                is_float = True
             if is_float:
                 e10 = exponent - shift
                 if not (significant < 18 and mantissa <= 9007199254740992 and -22 <= e10 <= 22):
