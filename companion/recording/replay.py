@@ -418,55 +418,6 @@ def _without_idle(
     )
 
 
-def _timers_after(link_s: float, tick_s: float, t: float) -> tuple[float, float]:
-    """The link's and the tick's next due times after :meth:`Replayer._advance` to ``t`` from
-    ``link_s``, ``tick_s``: its loop's arithmetic, without running the timers."""
-    while True:
-        if link_s <= tick_s:
-            if link_s > t:
-                return link_s, tick_s
-            link_s = link_s + LINK_STEP_S
-        else:
-            if tick_s > t:
-                return link_s, tick_s
-            tick_s = tick_s + TICK_S
-
-
-def _without_untimed(
-    msgs: list[RecordedMessage],
-    kinds: list[tuple[int, str, _ScannerDecoder | None]],
-    link_s: float,
-    tick_s: float,
-) -> tuple[list[RecordedMessage], list[tuple[int, str, _ScannerDecoder | None]]]:
-    """Of the messages :func:`_without_idle` kept, those of a topic nothing reads (``_K_OTHER``)
-    at whose time no timer is due, left out (``link_s``, ``tick_s``: the timers' next due
-    times when the loop starts). Such a message only sets the replay's time, which the next
-    message sets again before anything reads it (a real-time recording's /mavlink/tx setpoint,
-    stamped after the next chunk: ~0.9 a scan). Where a timer is due the message stays, and the
-    due times after it are :meth:`Replayer._advance`'s (:func:`_timers_after`): the schedule
-    depends on nothing but the times met, and a message left out here changed none of it.
-    The last message is kept (the replay's time after the run is its); a time that is not
-    finite ends the walk (what follows is kept, as it was)."""
-    keep = [True] * len(msgs)
-    due = min(link_s, tick_s)
-    for i in range(len(msgs) - 1):
-        t = msgs[i].time_s
-        if t < due:
-            if kinds[i][0] == _K_OTHER:
-                keep[i] = False
-            continue
-        if not (math.isfinite(t) and math.isfinite(due)):
-            break  # (the timers' loop would not end: the replay's own is met as it was)
-        link_s, tick_s = _timers_after(link_s, tick_s, t)
-        due = min(link_s, tick_s)
-    if all(keep):
-        return msgs, kinds
-    return (
-        [m for m, kept in zip(msgs, keep, strict=True) if kept],
-        [k for k, kept in zip(kinds, keep, strict=True) if kept],
-    )
-
-
 class Replayer:
     """Feeds one recording through the stages; see the module docstring."""
 
@@ -677,12 +628,7 @@ class Replayer:
         # before the next one is handled, and a recording's times need not be in file order)
         loop = zip(msgs, kinds, strict=True)
         if not paced:  # (a paced replay sleeps until each message's time: all of them)
-            loop = zip(
-                *_without_untimed(
-                    *_without_idle(msgs, kinds), self._next_link_s, self._next_tick_s
-                ),
-                strict=True,
-            )
+            loop = zip(*_without_idle(msgs, kinds), strict=True)
         for m, kind in loop:
             k = kind[0]
             t = m.time_s
