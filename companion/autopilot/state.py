@@ -119,6 +119,21 @@ class PoseHistory:
             self._rows_ok = max(ok - drop, 0)
             self._distinct_base += drop
 
+    def made_row(self, sample: PoseSample, row: NDArray[np.float64]) -> None:
+        """``row`` is :func:`pose_row` of ``sample``, just appended (the caller's word: replay
+        has the row each recorded sample was decoded from): kept as its row, so :meth:`recent`
+        need not make it. Only when the sample is the last distinct entry and every row before
+        it is made (as :meth:`recent` leaves them); else nothing: made when asked for."""
+        distinct = self._distinct
+        n = len(distinct)
+        if not n or distinct[-1] is not sample or self._rows_ok != n - 1:
+            return
+        rows = self._rows
+        if n > rows.shape[0]:  # (as recent grows it)
+            rows = self._rows = np.concatenate((rows, np.empty_like(rows)))
+        rows[n - 1] = row
+        self._rows_ok = n
+
     def latest(self) -> PoseSample | None:
         return self._samples[-1] if self._samples else None
 

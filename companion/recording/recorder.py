@@ -274,7 +274,16 @@ def _pose_numbers_kernel(
     return n_out
 
 
-def poses_from_json(payloads: Sequence[bytes]) -> list[PoseSample | None]:
+class PoseBatch(list[PoseSample | None]):
+    """What :func:`poses_from_json` returns: the samples (a list), and in ``rows`` each taken
+    one's :func:`~companion.autopilot.state.pose_row` as the float64 row it was read into (a
+    view; None where the sample is None): the same ten values, not made again."""
+
+    __slots__ = ("rows",)
+    rows: list[NDArray[np.float64] | None]
+
+
+def poses_from_json(payloads: Sequence[bytes]) -> PoseBatch:
     """:func:`pose_from_json` of many /poses payloads at once (replay reads ~2.5 a scan): the
     same samples, or None for a payload this batch path does not take (call
     :func:`pose_from_json` on that one: it reads any layout, and raises where it is malformed,
@@ -287,7 +296,8 @@ def poses_from_json(payloads: Sequence[bytes]) -> list[PoseSample | None]:
     with: the same values. The ten numbers of every taken payload are one row of one array; the
     samples' vectors are views of its rows (one allocation a batch instead of one a sample)."""
     k = len(payloads)
-    out: list[PoseSample | None] = [None] * k
+    out = PoseBatch([None] * k)
+    out.rows = [None] * k
     if not k:
         return out
     text = np.frombuffer(b"".join(payloads), np.uint8)
@@ -307,15 +317,18 @@ def poses_from_json(payloads: Sequence[bytes]) -> list[PoseSample | None]:
     if rest.shape[0]:  # (np.fromstring of nothing but spaces is not empty: only called so)
         read = np.fromstring(numbers[:size].tobytes(), np.float64, sep=" ")
         if read.shape[0] != rest.shape[0]:  # cannot happen (each was written for it)
-            return [None] * k
+            return out
         values[rest] = read
     rows = values.reshape(-1, 10)
     t, roll, pitch, yaw = rows[:, [0, 7, 8, 9]].T.tolist()
     # PoseSample(...) of each, positionally, through its slots' setters (half the cost)
     new = object.__new__
-    for i, time_s, p, v, r, pi, y in zip(
-        idx, t, list(rows[:, 1:4]), list(rows[:, 4:7]), roll, pitch, yaw, strict=True
+    # (the rows' columns are pose_row's: time, position, velocity, roll, pitch, yaw)
+    row_of = out.rows
+    for i, time_s, p, v, r, pi, y, row in zip(
+        idx, t, list(rows[:, 1:4]), list(rows[:, 4:7]), roll, pitch, yaw, list(rows), strict=True
     ):
+        row_of[i] = row
         sample = new(PoseSample)
         _set_time_s(sample, time_s)
         _set_position(sample, p)

@@ -186,6 +186,17 @@ class RecordedDecisions(Sequence[dict[str, Any]]):
         return f"RecordedDecisions({list(self)!r})"
 
 
+def _poses_with_rows(payloads: list[bytes]) -> list[tuple[PoseSample | None, Any]]:
+    """:func:`poses_from_json` of the payloads, each sample with the row it was read into
+    (its :attr:`PoseBatch.rows`: its ``pose_row``, which the pose history then need not make)
+    or None (a payload the batch left, or a batch without rows)."""
+    samples = poses_from_json(payloads)
+    rows = getattr(samples, "rows", None)
+    if rows is None:
+        return [(sample, None) for sample in samples]
+    return list(zip(samples, rows, strict=True))
+
+
 def _decisions_ahead(msgs: list[RecordedMessage]) -> list[Any]:
     """Each recorded decision as :func:`json_as_msgpack` reads it (a :class:`Packed` with its
     head), or else as :func:`_json_objects` decodes it (the record, or _UNREAD)."""
@@ -214,6 +225,13 @@ class _RecordedPoses(PoseHistory):
 
     def feed(self, sample: PoseSample) -> None:
         super().append(sample)
+
+    def feed_with_row(self, sample: PoseSample, row: Any) -> None:
+        """:meth:`feed`, with the sample's row as it was decoded (:class:`PoseBatch`), kept
+        as its row when it can be (:meth:`PoseHistory.made_row`), None: made when asked for."""
+        PoseHistory.append(self, sample)
+        if row is not None:
+            self.made_row(sample, row)
 
 
 class _NullTransport(ByteTransport):
@@ -591,7 +609,7 @@ class Replayer:
         # at its turn, where its error, if any, belongs.
         pose_samples = _in_batches(
             [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_POSES],
-            poses_from_json,
+            _poses_with_rows,
         )
         records = _in_batches(
             [m for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_DECISIONS],
@@ -617,8 +635,7 @@ class Replayer:
         last_mode: str | None = None
         session = self.link.session
         poses = self._recorded_poses
-        # _RecordedPoses.feed without its own call: the history's append itself
-        feed_pose = None if poses is None else PoseHistory.append.__get__(poses)
+        feed_with_row = None if poses is None else poses.feed_with_row
         advance = self._advance
         taps = session.taps  # (the list itself: a tap added meanwhile is in it)
         drop = session.codec.drop_datagram
@@ -656,9 +673,9 @@ class Replayer:
                     last_mode = st.mode.name
                     result.vehicle_modes.append((t, last_mode))
             elif k == _K_POSES:
-                sample = next(pose_samples)
-                if feed_pose is not None:
-                    feed_pose(pose_from_json(m.data) if sample is None else sample)
+                sample, row = next(pose_samples)  # (row: None when sample is)
+                if feed_with_row is not None:
+                    feed_with_row(pose_from_json(m.data) if sample is None else sample, row)
             elif k == _K_SCANNER:
                 name, dec = kind[1], kind[2]
                 assert dec is not None
