@@ -42,7 +42,7 @@ import json
 import logging
 import math
 import time
-from collections import deque
+from collections import defaultdict, deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from itertools import chain
@@ -329,6 +329,10 @@ class _ScannerDecoder:
     def _mode(self) -> int:
         return MEASURING_MODE_DEFAULT if self.measuring_mode is None else self.measuring_mode
 
+    def reads(self, kind: tuple[int, str, _ScannerDecoder | None]) -> bool:
+        """Whether a topic of this kind (:meth:`Replayer._kind`) is this decoder's."""
+        return kind[2] is self
+
     def read_ahead(self, chunks: list[RecordedMessage]) -> None:
         """The chunks :meth:`feed` will be given, in that order (this scanner's /rx)."""
         self._ahead = _in_batches(chunks, self._scans_ahead)
@@ -600,38 +604,43 @@ class Replayer:
         wall0 = time.perf_counter()
         t0 = msgs[0].time_s if msgs else 0.0
         paced = speed is not None and speed > 0
-        # what each topic is (one of the _K_ kinds, and its scanner decoder), looked up once
-        kind_of = {topic: self._kind(topic) for topic in {m.topic for m in msgs}}
+        # each topic's messages in file order (one pass), and what each topic is (one of the
+        # _K_ kinds, and its scanner decoder), looked up once
+        by_topic: defaultdict[str, list[RecordedMessage]] = defaultdict(list)
+        for m in msgs:
+            by_topic[m.topic].append(m)
+        kind_of = {topic: self._kind(topic) for topic in by_topic}
         kinds = [kind_of[m.topic] for m in msgs]
         has_decisions = any(kind[0] == _K_DECISIONS for kind in kind_of.values())
+
+        def taken(want: Callable[[tuple[int, str, _ScannerDecoder | None]], bool]) -> list[Any]:
+            """The messages of the topics of the kinds ``want`` takes, in file order."""
+            chosen = [topic for topic, kind in kind_of.items() if want(kind)]
+            if len(chosen) == 1:  # (every kind is one topic's: each scanner's /rx its own)
+                return by_topic[chosen[0]]
+            return [m for m, kind in zip(msgs, kinds, strict=True) if want(kind)]
+
         # The recorded poses are decoded many at a time (the same samples: poses_from_json),
         # in the order the loop below meets them; one the batch path leaves (None) is decoded
         # at its turn, where its error, if any, belongs.
         pose_samples = _in_batches(
-            [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_POSES],
-            _poses_with_rows,
+            [m.data for m in taken(lambda kind: kind[0] == _K_POSES)], _poses_with_rows
         )
-        records = _in_batches(
-            [m for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_DECISIONS],
-            _decisions_ahead,
-        )
+        records = _in_batches(taken(lambda kind: kind[0] == _K_DECISIONS), _decisions_ahead)
         tilts = _in_batches(
-            [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_ENCODER],
-            self._tilts,
+            [m.data for m in taken(lambda kind: kind[0] == _K_ENCODER)], self._tilts
         )
         # The recorded MAVLink datagrams made only of frames the session drops unparsed (most
         # telemetry) are found a batch at a time (the same walk and CRC checks); at its turn
         # such a datagram makes the same state change, without being walked again.
         dropped = _in_batches(
-            [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_MAVLINK],
+            [m.data for m in taken(lambda kind: kind[0] == _K_MAVLINK)],
             self.link.session.codec.dropped_frames
             if self.link.session.datagrams
             else lambda chunk: [0] * len(chunk),
         )
         for scanner in self._scanners.values():
-            scanner.read_ahead(
-                [m for m, kind in zip(msgs, kinds, strict=True) if kind[2] is scanner]
-            )
+            scanner.read_ahead(taken(scanner.reads))
         last_mode: str | None = None
         session = self.link.session
         poses = self._recorded_poses
