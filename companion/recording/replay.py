@@ -42,7 +42,7 @@ import json
 import logging
 import math
 import time
-from collections import deque
+from collections import defaultdict, deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from itertools import chain
@@ -186,6 +186,17 @@ class RecordedDecisions(Sequence[dict[str, Any]]):
         return f"RecordedDecisions({list(self)!r})"
 
 
+def _poses_with_rows(payloads: list[bytes]) -> list[tuple[PoseSample | None, Any]]:
+    """:func:`poses_from_json` of the payloads, each sample with the row it was read into
+    (its :attr:`PoseBatch.rows`: its ``pose_row``, which the pose history then need not make)
+    or None (a payload the batch left, or a batch without rows)."""
+    samples = poses_from_json(payloads)
+    rows = getattr(samples, "rows", None)
+    if rows is None:
+        return [(sample, None) for sample in samples]
+    return list(zip(samples, rows, strict=True))
+
+
 def _decisions_ahead(msgs: list[RecordedMessage]) -> list[Any]:
     """Each recorded decision as :func:`json_as_msgpack` reads it (a :class:`Packed` with its
     head), or else as :func:`_json_objects` decodes it (the record, or _UNREAD)."""
@@ -216,6 +227,13 @@ class _RecordedPoses(PoseHistory):
 
     def feed(self, sample: PoseSample) -> None:
         super().append(sample)
+
+    def feed_with_row(self, sample: PoseSample, row: Any) -> None:
+        """:meth:`feed`, with the sample's row as it was decoded (:class:`PoseBatch`), kept
+        as its row when it can be (:meth:`PoseHistory.made_row`), None: made when asked for."""
+        PoseHistory.append(self, sample)
+        if row is not None:
+            self.made_row(sample, row)
 
 
 class _NullTransport(ByteTransport):
@@ -314,6 +332,10 @@ class _ScannerDecoder:
 
     def _mode(self) -> int:
         return MEASURING_MODE_DEFAULT if self.measuring_mode is None else self.measuring_mode
+
+    def reads(self, kind: tuple[int, str, _ScannerDecoder | None]) -> bool:
+        """Whether a topic of this kind (:meth:`Replayer._kind`) is this decoder's."""
+        return kind[2] is self
 
     def read_ahead(self, chunks: list[RecordedMessage]) -> None:
         """The chunks :meth:`feed` will be given, in that order (this scanner's /rx)."""
@@ -586,43 +608,47 @@ class Replayer:
         wall0 = time.perf_counter()
         t0 = msgs[0].time_s if msgs else 0.0
         paced = speed is not None and speed > 0
-        # what each topic is (one of the _K_ kinds, and its scanner decoder), looked up once
-        kind_of = {topic: self._kind(topic) for topic in {m.topic for m in msgs}}
+        # each topic's messages in file order (one pass), and what each topic is (one of the
+        # _K_ kinds, and its scanner decoder), looked up once
+        by_topic: defaultdict[str, list[RecordedMessage]] = defaultdict(list)
+        for m in msgs:
+            by_topic[m.topic].append(m)
+        kind_of = {topic: self._kind(topic) for topic in by_topic}
         kinds = [kind_of[m.topic] for m in msgs]
         has_decisions = any(kind[0] == _K_DECISIONS for kind in kind_of.values())
+
+        def taken(want: Callable[[tuple[int, str, _ScannerDecoder | None]], bool]) -> list[Any]:
+            """The messages of the topics of the kinds ``want`` takes, in file order."""
+            chosen = [topic for topic, kind in kind_of.items() if want(kind)]
+            if len(chosen) == 1:  # (every kind is one topic's: each scanner's /rx its own)
+                return by_topic[chosen[0]]
+            return [m for m, kind in zip(msgs, kinds, strict=True) if want(kind)]
+
         # The recorded poses are decoded many at a time (the same samples: poses_from_json),
         # in the order the loop below meets them; one the batch path leaves (None) is decoded
         # at its turn, where its error, if any, belongs.
         pose_samples = _in_batches(
-            [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_POSES],
-            poses_from_json,
+            [m.data for m in taken(lambda kind: kind[0] == _K_POSES)], _poses_with_rows
         )
-        records = _in_batches(
-            [m for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_DECISIONS],
-            _decisions_ahead,
-        )
+        records = _in_batches(taken(lambda kind: kind[0] == _K_DECISIONS), _decisions_ahead)
         tilts = _in_batches(
-            [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_ENCODER],
-            self._tilts,
+            [m.data for m in taken(lambda kind: kind[0] == _K_ENCODER)], self._tilts
         )
         # The recorded MAVLink datagrams made only of frames the session drops unparsed (most
         # telemetry) are found a batch at a time (the same walk and CRC checks); at its turn
         # such a datagram makes the same state change, without being walked again.
         dropped = _in_batches(
-            [m.data for m, kind in zip(msgs, kinds, strict=True) if kind[0] == _K_MAVLINK],
+            [m.data for m in taken(lambda kind: kind[0] == _K_MAVLINK)],
             self.link.session.codec.dropped_frames
             if self.link.session.datagrams
             else lambda chunk: [0] * len(chunk),
         )
         for scanner in self._scanners.values():
-            scanner.read_ahead(
-                [m for m, kind in zip(msgs, kinds, strict=True) if kind[2] is scanner]
-            )
+            scanner.read_ahead(taken(scanner.reads))
         last_mode: str | None = None
         session = self.link.session
         poses = self._recorded_poses
-        # _RecordedPoses.feed without its own call: the history's append itself
-        feed_pose = None if poses is None else PoseHistory.append.__get__(poses)
+        feed_with_row = None if poses is None else poses.feed_with_row
         advance = self._advance
         taps = session.taps  # (the list itself: a tap added meanwhile is in it)
         drop = session.codec.drop_datagram
@@ -660,9 +686,9 @@ class Replayer:
                     last_mode = st.mode.name
                     result.vehicle_modes.append((t, last_mode))
             elif k == _K_POSES:
-                sample = next(pose_samples)
-                if feed_pose is not None:
-                    feed_pose(pose_from_json(m.data) if sample is None else sample)
+                sample, row = next(pose_samples)  # (row: None when sample is)
+                if feed_with_row is not None:
+                    feed_with_row(pose_from_json(m.data) if sample is None else sample, row)
             elif k == _K_SCANNER:
                 name, dec = kind[1], kind[2]
                 assert dec is not None
