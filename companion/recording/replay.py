@@ -588,8 +588,11 @@ class Replayer:
         finds it and again by each older one; the replays find no cyclic garbage, and what
         there is, is still freed, only in fewer, larger collections (the older ones cost ~3 us
         a scan with ten tracks at the default thresholds)."""
-        freeze = speed is None and gc.isenabled() and gc.get_freeze_count() == 0
         thresholds = gc.get_threshold()
+        # (a threshold 0 is the caller's way of turning automatic collection off: left so)
+        freeze = (
+            speed is None and gc.isenabled() and thresholds[0] != 0 and gc.get_freeze_count() == 0
+        )
         if freeze:
             gc.freeze()
             gc.set_threshold(*map(max, thresholds, REPLAY_GC_THRESHOLDS))

@@ -48,3 +48,16 @@ def test_unpaced_replay_raises_the_thresholds_only_while_it_runs(
         assert gc.get_threshold() == before
     finally:
         gc.set_threshold(*saved)
+
+
+def test_a_caller_who_turned_automatic_collection_off_keeps_it_off(recording: Path) -> None:
+    saved = gc.get_threshold()
+    gc.set_threshold(0, 10, 10)  # threshold 0: no automatic collection
+    try:
+        seen: list[tuple[int, int, int]] = []
+        rp = Replayer(recording, on_decision=lambda new, rec: seen.append(gc.get_threshold()))
+        assert rp.run().reproduced
+        assert set(seen) == {(0, 10, 10)}
+        assert gc.get_threshold() == (0, 10, 10)
+    finally:
+        gc.set_threshold(*saved)
