@@ -229,42 +229,53 @@ class MeasurementArrays(NamedTuple):
 
     @staticmethod
     def of(measurements: Sequence[Measurement]) -> MeasurementArrays:
-        """Stacked from Measurement objects (segment_scan's result carries them ready)."""
-        ms = measurements
-        has = [m.near_point_ned_m is not None and m.los_ned is not None for m in ms]
-        near3 = [
-            m.near_point_ned_m if h and m.near_point_ned_m is not None else m.center_ned_m
-            for m, h in zip(ms, has, strict=True)
-        ]
-        near = [q[0:2] for q in near3]
-        los = [
-            m.los_ned[0:2] if h and m.los_ned is not None else np.zeros(2)
-            for m, h in zip(ms, has, strict=True)
-        ]
-        k = len(ms)
-        normal = [m.plane_normal_ned if m.plane_normal_ned is not None else np.zeros(3) for m in ms]
-        pts_ne, ne_offsets = _stacked_returns([m.points_ne_m for m in ms])
-        pts_uv, uv_offsets = _stacked_returns([m.points_uv_m for m in ms])
-        return MeasurementArrays(
-            time_s=np.array([m.time_s for m in ms], dtype=np.float64),
-            center_ned_m=np.array([m.center_ned_m for m in ms], dtype=np.float64).reshape(k, 3),
-            near_ne_m=np.array(near, dtype=np.float64).reshape(k, 2),
-            los_ne=np.array(los, dtype=np.float64).reshape(k, 2),
-            radius_m=np.array([m.radius_m for m in ms], dtype=np.float64),
-            horizontal_cov_m2=np.array([m.horizontal_cov_m2 for m in ms], dtype=np.float64).reshape(
-                k, 2, 2
-            ),
-            down_min_m=np.array([m.down_min_m for m in ms], dtype=np.float64),
-            down_max_m=np.array([m.down_max_m for m in ms], dtype=np.float64),
-            near_down_m=np.array([q[2] for q in near3], dtype=np.float64),
-            normal_ned=np.array(normal, dtype=np.float64).reshape(k, 3),
-            inplane_var_m2=np.array([m.inplane_var_m2 for m in ms], dtype=np.float64),
-            occluded=np.array([m.occluded for m in ms], dtype=bool),
-            points_ne_m=pts_ne,
-            ne_offsets=ne_offsets,
-            points_uv_m=pts_uv,
-            uv_offsets=uv_offsets,
-        )
+        """Stacked from Measurement objects (segment_scan's result carries them ready): views
+        of their rows (measurement_rows), the returns exactly theirs."""
+        seg, occ, per_return, ne_offsets, uv_offsets = measurement_rows(measurements)
+        return Measurements((seg, occ, per_return, ne_offsets, uv_offsets)).arrays
+
+
+# A scan's measurements as the tracker's kernel reads them (tracker._scan_kernel): the
+# per-segment rows (M, _SEG_W) (see _SEG_W), occluded (at least M), the returns (2, N, 2):
+# [0] points_ne_m's, [1] points_uv_m's rows, and their offsets (each at least M + 1: measurement
+# n's returns are rows offsets[n]:offsets[n + 1]). Five arrays, made by the kernels that fill
+# them: the sixteen MeasurementArrays views are built only if someone reads them.
+MeasurementRows = tuple[F64, NDArray[np.bool_], F64, NDArray[np.int64], NDArray[np.int64]]
+
+
+def measurement_rows(measurements: Sequence[Measurement]) -> MeasurementRows:
+    """The measurements' MeasurementRows: segment_scan's own, else filled from the objects (a
+    hand-made list: without a near point and line of sight the centre and a zero line of
+    sight, without a plane normal a zero one, as MeasurementArrays' fields say)."""
+    if type(measurements) is Measurements:
+        return measurements.rows
+    ms = measurements
+    k = len(ms)
+    seg = np.zeros((k, _SEG_W))
+    for j, m in enumerate(ms):
+        row = seg[j]
+        row[0:3] = m.center_ned_m
+        near, los = m.near_point_ned_m, m.los_ned
+        if near is not None and los is not None:
+            row[12:15] = near
+            row[9:11] = los[0:2]
+        else:
+            row[12:15] = m.center_ned_m
+        if m.plane_normal_ned is not None:
+            row[15:18] = m.plane_normal_ned
+        row[18:22] = np.asarray(m.horizontal_cov_m2, dtype=np.float64).reshape(4)
+        row[22] = m.time_s
+        row[23] = m.radius_m
+        row[26] = m.down_min_m
+        row[27] = m.down_max_m
+        row[28] = m.inplane_var_m2
+    occ = np.array([m.occluded for m in ms], dtype=np.bool_)
+    pts_ne, ne_offsets = _stacked_returns([m.points_ne_m for m in ms])
+    pts_uv, uv_offsets = _stacked_returns([m.points_uv_m for m in ms])
+    per_return = np.zeros((2, max(pts_ne.shape[0], pts_uv.shape[0]), 2))
+    per_return[0, : pts_ne.shape[0]] = pts_ne
+    per_return[1, : pts_uv.shape[0]] = pts_uv
+    return seg, occ, per_return, ne_offsets, uv_offsets
 
 
 def _stacked_returns(per_measurement: list[F64 | None]) -> tuple[F64, NDArray[np.int64]]:
@@ -284,23 +295,36 @@ class Measurements(Sequence[Measurement]):
     ``process_scan``; tests, tools and ``ScanResult.measurements`` get the same objects as
     before, on demand."""
 
-    __slots__ = ("_items", "_rows", "_scanner", "arrays")
+    __slots__ = ("_arrays", "_items", "_scanner", "rows")
 
-    def __init__(self, arrays: MeasurementArrays, rows: F64 | None = None, scanner: str = ""):
-        self.arrays = arrays
-        self._rows = rows  # segment_scan's per-segment rows (None: no measurements)
+    def __init__(self, rows: MeasurementRows, scanner: str = ""):
+        self.rows = rows  # (MeasurementRows: what the tracker reads)
         self._scanner = scanner
+        self._arrays: MeasurementArrays | None = None
         self._items: list[Measurement] | None = None
+
+    @property
+    def arrays(self) -> MeasurementArrays:
+        """The measurements stacked (views of ``rows``, the returns those of the
+        measurements), made when first read."""
+        if self._arrays is None:
+            seg, occ, per_return, ne_offsets, uv_offsets = self.rows
+            k_n = seg.shape[0]
+            self._arrays = _arrays_of_rows(
+                seg, occ, per_return[0, : int(ne_offsets[k_n])], ne_offsets,
+                per_return[1, : int(uv_offsets[k_n])], uv_offsets,
+            )  # fmt: skip
+        return self._arrays
 
     def _objects(self) -> list[Measurement]:
         if self._items is None:
-            rows = self._rows
-            self._items = [] if rows is None else _measurement_objects(self.arrays, rows,
-                                                                       self._scanner)  # fmt: skip
+            seg = self.rows[0]
+            made = _measurement_objects(self.arrays, seg, self._scanner) if seg.shape[0] else []
+            self._items = made
         return self._items
 
     def __len__(self) -> int:
-        return int(self.arrays.time_s.shape[0])
+        return int(self.rows[0].shape[0])
 
     @overload
     def __getitem__(self, index: int) -> Measurement: ...
@@ -629,14 +653,26 @@ def _measurements_of(
     scanner: str,
 ) -> Measurements:
     """segment_scan's result from _segments_kernel's outputs (k_n kept segments, n_ret kept
-    returns): the stacked arrays as views of its rows."""
+    returns): its rows (the arrays views of them when read)."""
     if k_n == 0:
         return _no_measurements()
-    seg = seg[:k_n]
     starts[k_n] = n_ret  # kept segments' returns are contiguous, in order
-    offsets = starts[: k_n + 1]
+    # (occ and starts longer than k_n, k_n + 1: MeasurementRows reads only their first ones)
+    return Measurements((seg[:k_n], occ, per_return, starts, starts), scanner)
+
+
+def _arrays_of_rows(
+    seg: F64,
+    occ: NDArray[np.bool_],
+    points_ne_m: F64,
+    ne_offsets: NDArray[np.int64],
+    points_uv_m: F64,
+    uv_offsets: NDArray[np.int64],
+) -> MeasurementArrays:
+    """MeasurementArrays as views of MeasurementRows (the returns given as their 2-D rows)."""
+    k_n = seg.shape[0]
     # (in the field order: MeasurementArrays(*fields) as its own __new__ makes it, a tuple of
-    # the fields, without the generated __new__'s argument handling: one a scan)
+    # the fields, without the generated __new__'s argument handling)
     arrays: MeasurementArrays = _new_tuple(
         MeasurementArrays,
         (
@@ -652,23 +688,23 @@ def _measurements_of(
             seg[:, 15:18],  # normal_ned
             seg[:, 28],  # inplane_var_m2
             occ[:k_n],  # occluded
-            per_return[0],  # points_ne_m
-            offsets,  # ne_offsets
-            per_return[1],  # points_uv_m
-            offsets,  # uv_offsets
+            points_ne_m,  # points_ne_m
+            ne_offsets[: k_n + 1],  # ne_offsets
+            points_uv_m,  # points_uv_m
+            uv_offsets[: k_n + 1],  # uv_offsets
         ),
     )
-    return Measurements(arrays, seg, scanner)
+    return arrays
 
 
 _new_tuple = tuple.__new__
-# _measurements_of builds the tuple by position: it must be these fields, in this order.
+# _arrays_of_rows builds the tuple by position: it must be these fields, in this order.
 if MeasurementArrays._fields != (
     "time_s", "center_ned_m", "near_ne_m", "los_ne", "radius_m", "horizontal_cov_m2",
     "down_min_m", "down_max_m", "near_down_m", "normal_ned", "inplane_var_m2", "occluded",
     "points_ne_m", "ne_offsets", "points_uv_m", "uv_offsets",
 ):  # fmt: skip
-    raise ImportError(f"_measurements_of expects other fields than {MeasurementArrays._fields}")
+    raise ImportError(f"_arrays_of_rows expects other fields than {MeasurementArrays._fields}")
 
 
 @kernel(
@@ -801,10 +837,8 @@ def points_and_measurements(
             points = _scan_points(mount.name, buf, idx, g, n, blind, k - m, t_mid, mid_out)
             if m == 0:
                 return points, _no_measurements()
-            # (per_return: m rows, as segment_scan's; those past n_ret unused)
-            return points, _measurements_of(
-                seg, per_return[:, :m], starts, occ, k_n, n_ret, mount.name
-            )
+            # (per_return: rows past n_ret unused)
+            return points, _measurements_of(seg, per_return, starts, occ, k_n, n_ret, mount.name)
     points = scan_to_points(scan, mount, poses, timing, max_pose_extrapolation_s)
     if ground_down_m is not None:
         cfg = dataclasses.replace(cfg, ground_down_m=ground_down_m)
@@ -995,10 +1029,10 @@ def arcs_of(
 
 
 def _no_measurements() -> Measurements:
-    return Measurements(_NO_ARRAYS)
+    return Measurements(_NO_ROWS)
 
 
 # One scan's worth of nothing, stacked (shared: a scan of sky is common in flight and twelve
 # empty arrays cost more than the rest of its segmentation). Not flagged read-only: they hold
 # nothing to protect, and compiled kernels take writable arrays.
-_NO_ARRAYS = MeasurementArrays.of(())
+_NO_ROWS = measurement_rows(())

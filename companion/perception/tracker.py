@@ -77,6 +77,7 @@ from .segmentation import (
     Measurements,
     _fit_arcs_kernel,
     measurement_arrays,
+    measurement_rows,
 )
 from .track_rows import (
     _BAND_CAPACITY,
@@ -885,18 +886,7 @@ def _pairs_kernel(
 
 
 _NO_MEASUREMENTS = MeasurementArrays.of(())
-# Tracker.process hands _scan_kernel a scan's MeasurementArrays by position (*arr): the kernel's
-# parameters m_time_s .. uv_offsets are its fields in this order.
-_MEASUREMENT_FIELDS = (
-    "time_s", "center_ned_m", "near_ne_m", "los_ne", "radius_m", "horizontal_cov_m2",
-    "down_min_m", "down_max_m", "near_down_m", "normal_ned", "inplane_var_m2", "occluded",
-    "points_ne_m", "ne_offsets", "points_uv_m", "uv_offsets",
-)  # fmt: skip
-if MeasurementArrays._fields != _MEASUREMENT_FIELDS:
-    raise ImportError(
-        f"tracker: _scan_kernel takes MeasurementArrays' fields {_MEASUREMENT_FIELDS} by "
-        f"position, the class has {MeasurementArrays._fields}"
-    )
+_NO_MEASUREMENT_ROWS = measurement_rows(())
 # Pairs (i, i) up to this many, and their index array
 _DIAG_N = 64
 _DIAG_PAIRS = [(i, i) for i in range(_DIAG_N)]
@@ -1079,9 +1069,7 @@ _NEED_RADII_ROOM = -2  # a pair's radius ring is full: grow the rings
 @kernel(
     "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], int64[:, :], float64[:, :, :, :], "
     "float64[:, :, :], int64, int64, int64[:, :], "
-    "float64[:], float64[:, :], float64[:, :], float64[:, :], float64[:], "
-    "float64[:, :, :], float64[:], float64[:], float64[:], float64[:, :], float64[:], boolean[:], "
-    "float64[:, :], int64[:], float64[:, :], int64[:], "
+    "float64[:, :], boolean[:], float64[:, :, :], int64[:], int64[:], "
     "float64[:, :], float64, float64[:, :], float64[:], float64, float64, "
     "float64[:], int64[:], boolean[:], float64[:], int64)"
 )
@@ -1094,21 +1082,10 @@ def _scan_kernel(
     n: int,
     k: int,
     ib: NDArray[np.int64],
-    m_time_s: F64,
-    m_center_ned_m: F64,
-    near_ne_m: F64,
-    los_ne: F64,
-    m_radius_m: F64,
-    horizontal_cov_m2: F64,
-    down_min_m: F64,
-    down_max_m: F64,
-    near_down_m: F64,
-    normal_ned: F64,
-    inplane_var_m2: F64,
+    seg: F64,
     occluded: NDArray[np.bool_],
-    points_ne_m: F64,
+    per_return: F64,
     ne_offsets: NDArray[np.int64],
-    points_uv_m: F64,
     uv_offsets: NDArray[np.int64],
     fb: F64,
     t_mid_s: float,
@@ -1143,8 +1120,23 @@ def _scan_kernel(
     is changed (grow, call again with k): the _NEED_* codes. The rows come as _Rows' base
     arrays (XF, P, IX, B, RR), the work arrays packed (each argument of a compiled call costs
     about as much as a small kernel's arithmetic): ``ib`` (4, 2 W) int rows ti_buf, mj_buf,
-    pairs_out, spawn; ``fb`` (T, 3 + M) pred_pos then cost."""
-    m = m_time_s.shape[0]
+    pairs_out, spawn; ``fb`` (T, 3 + M) pred_pos then cost. The M measurements come as their
+    segmentation.MeasurementRows (seg, occluded, per_return, ne_offsets, uv_offsets: five
+    arguments, not MeasurementArrays' sixteen views), read here as those fields."""
+    m = seg.shape[0]
+    # (MeasurementArrays' fields: segmentation._arrays_of_rows' columns of the rows)
+    m_time_s, m_center_ned_m, m_radius_m = seg[:, 22], seg[:, 0:3], seg[:, 23]
+    near_ne_m, los_ne, near_down_m = seg[:, 12:14], seg[:, 9:11], seg[:, 14]
+    down_min_m, down_max_m = seg[:, 26], seg[:, 27]
+    normal_ned, inplane_var_m2 = seg[:, 15:18], seg[:, 28]
+    points_ne_m, points_uv_m = per_return[0], per_return[1]
+    # (a copy: numba reshapes only contiguous arrays; the same values)
+    horizontal_cov_m2 = np.empty((m, 2, 2))
+    for j in range(m):
+        horizontal_cov_m2[j, 0, 0] = seg[j, 18]
+        horizontal_cov_m2[j, 0, 1] = seg[j, 19]
+        horizontal_cov_m2[j, 1, 0] = seg[j, 20]
+        horizontal_cov_m2[j, 1, 1] = seg[j, 21]
     ti_buf, mj_buf, pairs_out, spawn = ib[0], ib[1], ib[2], ib[3]
     X, F = XF[:, 0:6], XF[:, 6:]  # (_Rows' views)
     IC, BI, RI = IX[:, 0:_NI], IX[:, _NI : _NI + 4], IX[:, _NI + 4 :]
@@ -1361,20 +1353,20 @@ class Tracker:
         # One kernel call a scan, the solver and the spawns included; Python grows a full ring
         # (and calls again: rare), adds the new tracks' views and compacts the rows after a
         # deletion, then notes the prune horizon.
-        # (segment_scan's own result: its arrays, without the isinstance test of an ABC)
-        arr = (
-            measurements.arrays
+        # (segment_scan's own result: its rows, without the isinstance test of an ABC)
+        mrows = (
+            measurements.rows
             if type(measurements) is Measurements
-            else measurement_arrays(measurements)
+            else measurement_rows(measurements)
         )
         if self._tracks.dirty:  # (_sync, inline)
             self._adopt()
         rows = self._rows
-        n_t, n_m = rows.n, arr.time_s.shape[0]
+        n_t, n_m = rows.n, mrows[0].shape[0]
         if n_t == 0 and n_m == 0:  # nothing to associate, update, spawn or delete (sky)
             return []
-        if n_m == 0:  # (empty arrays of our own: a shared empty stack may be read-only)
-            arr = _NO_MEASUREMENTS
+        if n_m == 0:  # (empty rows of our own: a shared empty stack may be read-only)
+            mrows = _NO_MEASUREMENT_ROWS
         # Room for a spawn at every measurement (rows and keep), so spawns are in the call
         if n_t + n_m > rows.XF.shape[0]:
             rows.reserve(n_t + n_m)
@@ -1386,11 +1378,11 @@ class Tracker:
         t_mid = scan.scan_mid_s
         k = -1  # (the kernel gates and pairs)
         while True:
-            # (the measurements' arrays by position, in MeasurementArrays' field order, which
-            # _MEASUREMENT_FIELDS checks; mypy types a NamedTuple's * as the join of its fields;
-            # the angles as given: the kernel's float64 takes ints and numpy floats too)
+            # (the measurements' rows by position, MeasurementRows' order; mypy types a tuple's
+            # * as the join of its items; the angles as given: the kernel's float64 takes ints
+            # and numpy floats too)
             n_spawn, n_keep, k = _scan_kernel(
-                *rows.arrays, n_t, k, ib, *arr, fb, t_mid,  # type: ignore[arg-type]
+                *rows.arrays, n_t, k, ib, *mrows, fb, t_mid,  # type: ignore[arg-type]
                 scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, angle_min_rad,
                 angle_max_rad, self._cfg_f, self._cfg_i, keep, horizon, self._next_id,
             )  # fmt: skip
