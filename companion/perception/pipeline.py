@@ -70,8 +70,16 @@ class ScanResult:
     n_points: int
     # segmentation.Measurements (the objects built when first read) or ()
     measurements: Sequence[Measurement]
-    associations: tuple[tuple[int, int], ...]  # (track_id, measurement index)
+    # the associations flat: [track_id, measurement index, track_id, ...] (Tracker.process_flat)
+    pairs: Sequence[int]
     points: ScanPoints | None = None
+
+    @property
+    def associations(self) -> tuple[tuple[int, int], ...]:
+        """(track_id, measurement index) of each association (made when read: in flight
+        nobody reads them)."""
+        it = iter(self.pairs)
+        return tuple(zip(it, it))  # noqa: B905 (pairs of a flat list)
 
 
 @dataclass(slots=True)
@@ -345,10 +353,9 @@ _OK, _UNKNOWN = PerceptionStatus.OK, PerceptionStatus.UNKNOWN
 # One accepted ScanResult a scan, through its slots' setters unrolled (positional_constructor's
 # loop costs twice as much): ImportError if the fields are not these.
 (
-    _set_accepted, _set_reason, _set_n_points, _set_measurements, _set_associations,
-    _set_points,
+    _set_accepted, _set_reason, _set_n_points, _set_measurements, _set_pairs, _set_points,
 ) = slot_setters(
-    ScanResult, ("accepted", "reason", "n_points", "measurements", "associations", "points")
+    ScanResult, ("accepted", "reason", "n_points", "measurements", "pairs", "points")
 )  # fmt: skip
 _new_object = object.__new__
 
@@ -439,7 +446,7 @@ class Perception:
                     points,
                 )
         # (the angles' extremes come with the points, computed once per angle grid)
-        assoc = self.tracker.process(
+        pairs = self.tracker.process_flat(
             measurements, points, points.angle_min_rad, points.angle_max_rad
         )
         st.last_accepted_s = scan.received_s
@@ -450,7 +457,7 @@ class Perception:
         _set_reason(result, "")
         _set_n_points(result, points.beam_index.shape[0])  # (one a return, as its points)
         _set_measurements(result, measurements)
-        _set_associations(result, tuple(assoc))
+        _set_pairs(result, pairs)
         _set_points(result, points)
         return result
 

@@ -149,7 +149,11 @@ class _ColumnScanPoints(ScanPoints):
     segments read the columns; the per-return fields are for tests and tools). Read-only as
     a ScanPoints is; a copy or a pickle is a plain ScanPoints of the same values."""
 
-    __slots__ = ()
+    # (4, 3): rows 0:3 R_ned_from_scanner_mid, row 3 origin_mid_ned_m (the tracker's kernel
+    # takes the block: one argument, no views)
+    __slots__ = ("mid_rows",)
+
+    mid_rows: F64
 
     def _columns(self) -> F64:
         columns = self.columns
@@ -176,6 +180,15 @@ class _ColumnScanPoints(ScanPoints):
     def range_m(self) -> F64:
         return self._columns()[:, 3]
 
+    @property  # type: ignore[misc]
+    def R_ned_from_scanner_mid(self) -> F64:  # noqa: N802 (the field's name)
+        return self.mid_rows[0:3]
+
+    @property  # type: ignore[misc]
+    def origin_mid_ned_m(self) -> F64:
+        origin: F64 = self.mid_rows[3]
+        return origin
+
     def __reduce__(self) -> tuple[type[ScanPoints], tuple[object, ...]]:
         return ScanPoints, tuple(getattr(self, f.name) for f in fields(ScanPoints))
 
@@ -185,8 +198,8 @@ class _ColumnScanPoints(ScanPoints):
 # twice), unrolled: ImportError if the fields are not these.
 (
     _set_scanner, _, _, _, _, _, _set_beam,  # (the per-return fields: _ColumnScanPoints')
-    _set_step, _set_n_beams, _set_n_blind, _set_n_untimed, _set_mid_s, _set_rot_mid,
-    _set_origin_mid, _set_columns, _set_angle_min, _set_angle_max,
+    _set_step, _set_n_beams, _set_n_blind, _set_n_untimed, _set_mid_s, _, _,
+    _set_columns, _set_angle_min, _set_angle_max,
 ) = slot_setters(
     ScanPoints,
     (
@@ -197,6 +210,8 @@ class _ColumnScanPoints(ScanPoints):
     ),
 )  # fmt: skip
 _new_object = object.__new__
+# (the frozen class's own slot, set as the others are)
+_set_mid_rows = _ColumnScanPoints.__dict__["mid_rows"].__set__
 
 
 def _scan_points(
@@ -212,7 +227,7 @@ def _scan_points(
 ) -> ScanPoints:
     """scan_to_points' result: the per-return fields views of ``buf`` (ScanPoints.columns'
     layout) when read (_ColumnScanPoints), the middle's rotation and origin views of
-    ``mid_out``."""
+    ``mid_out`` (its mid_rows) when read."""
     sp: ScanPoints = _new_object(_ColumnScanPoints)
     _set_scanner(sp, scanner)
     _set_beam(sp, idx)
@@ -221,8 +236,7 @@ def _scan_points(
     _set_n_blind(sp, n_blind)
     _set_n_untimed(sp, n_untimed)
     _set_mid_s(sp, mid_s)
-    _set_rot_mid(sp, mid_out[0:3])
-    _set_origin_mid(sp, mid_out[3])
+    _set_mid_rows(sp, mid_out)  # (R_ned_from_scanner_mid, origin_mid_ned_m: views when read)
     _set_columns(sp, buf)
     _set_angle_min(sp, g.angle_min_rad)
     _set_angle_max(sp, g.angle_max_rad)

@@ -68,7 +68,7 @@ from companion.jit import kernel
 
 from .assignment import _assign_kernel
 from .kalman import _inv_sym3_kernel, _predict_kernel, inv_sym3, predict, predict_many, update
-from .points import ScanPoints
+from .points import ScanPoints, _ColumnScanPoints
 from .segmentation import (
     ARC_MIN_POINTS,
     ARC_SIGMA_M,
@@ -1070,7 +1070,7 @@ _NEED_RADII_ROOM = -2  # a pair's radius ring is full: grow the rings
     "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], int64[:, :], float64[:, :, :, :], "
     "float64[:, :, :], int64, int64, int64[:, :], "
     "float64[:, :], boolean[:], float64[:, :, :], int64[:], int64[:], "
-    "float64[:, :], float64, float64[:, :], float64[:], float64, float64, "
+    "float64[:, :], float64, float64[:, :], float64, float64, "
     "float64[:], int64[:], boolean[:], float64[:], int64)"
 )
 def _scan_kernel(
@@ -1089,8 +1089,7 @@ def _scan_kernel(
     uv_offsets: NDArray[np.int64],
     fb: F64,
     t_mid_s: float,
-    R_ned_from_scanner_mid: F64,
-    origin_mid_ned_m: F64,
+    mid_rows: F64,
     angle_min_rad: float,
     angle_max_rad: float,
     cf: F64,
@@ -1122,8 +1121,10 @@ def _scan_kernel(
     about as much as a small kernel's arithmetic): ``ib`` (4, 2 W) int rows ti_buf, mj_buf,
     pairs_out, spawn; ``fb`` (T, 3 + M) pred_pos then cost. The M measurements come as their
     segmentation.MeasurementRows (seg, occluded, per_return, ne_offsets, uv_offsets: five
-    arguments, not MeasurementArrays' sixteen views), read here as those fields."""
+    arguments, not MeasurementArrays' sixteen views), read here as those fields; the scan's
+    middle as ``mid_rows`` (4, 3): R_ned_from_scanner_mid, then origin_mid_ned_m (_mid_rows)."""
     m = seg.shape[0]
+    R_ned_from_scanner_mid, origin_mid_ned_m = mid_rows[0:3], mid_rows[3]
     # (MeasurementArrays' fields: segmentation._arrays_of_rows' columns of the rows)
     m_time_s, m_center_ned_m, m_radius_m = seg[:, 22], seg[:, 0:3], seg[:, 23]
     near_ne_m, los_ne, near_down_m = seg[:, 12:14], seg[:, 9:11], seg[:, 14]
@@ -1348,8 +1349,20 @@ class Tracker:
     ) -> list[tuple[int, int]]:
         """Associate, update, spawn, confirm and delete; returns (track_id, measurement index).
 
-        Reads the measurements' stacked form only (segment_scan's ``Measurements.arrays``; a
-        list of Measurement objects is stacked first)."""
+        Reads the measurements' rows only (segment_scan's ``Measurements.rows``; a list of
+        Measurement objects is stacked first: segmentation.measurement_rows)."""
+        pairs = iter(self.process_flat(measurements, scan, angle_min_rad, angle_max_rad))
+        return list(zip(pairs, pairs))  # noqa: B905 (zip's strict= would cost more than the rest)
+
+    def process_flat(
+        self,
+        measurements: Sequence[Measurement],
+        scan: ScanPoints,
+        angle_min_rad: float = 0.0,
+        angle_max_rad: float = math.pi,
+    ) -> list[int]:
+        """:meth:`process`, its pairs flat: [track_id, measurement index, track_id, ...] (the
+        pipeline keeps them so; the tuples are made if someone reads them)."""
         # One kernel call a scan, the solver and the spawns included; Python grows a full ring
         # (and calls again: rare), adds the new tracks' views and compacts the rows after a
         # deletion, then notes the prune horizon.
@@ -1376,6 +1389,12 @@ class Tracker:
         horizon = self._horizon
         horizon[0] = math.inf
         t_mid = scan.scan_mid_s
+        # (scan_to_points' own block, else the two stacked)
+        mid = (
+            scan.mid_rows
+            if type(scan) is _ColumnScanPoints
+            else np.vstack((scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m)).astype(np.float64)
+        )
         k = -1  # (the kernel gates and pairs)
         while True:
             # (the measurements' rows by position, MeasurementRows' order; mypy types a tuple's
@@ -1383,8 +1402,8 @@ class Tracker:
             # and numpy floats too)
             n_spawn, n_keep, k = _scan_kernel(
                 *rows.arrays, n_t, k, ib, *mrows, fb, t_mid,  # type: ignore[arg-type]
-                scan.R_ned_from_scanner_mid, scan.origin_mid_ned_m, angle_min_rad,
-                angle_max_rad, self._cfg_f, self._cfg_i, keep, horizon, self._next_id,
+                mid, angle_min_rad, angle_max_rad, self._cfg_f, self._cfg_i, keep, horizon,
+                self._next_id,
             )  # fmt: skip
             if n_spawn >= 0:
                 break
@@ -1392,9 +1411,8 @@ class Tracker:
                 rows.grow_bands()
             else:
                 rows.grow_radii()
-        # (pair id and measurement index interleaved: one list, its items taken two by two)
-        pairs = iter(ib[2, : 2 * k].tolist())
-        result = list(zip(pairs, pairs))  # noqa: B905 (zip's strict= would cost more than the rest)
+        # (pair id and measurement index interleaved: one list)
+        result: list[int] = ib[2, : 2 * k].tolist()
         if n_spawn:  # (the kernel filled rows n_t .. n_t + n_spawn - 1): their views
             add = self._tracks._add
             for r in range(n_t, n_t + n_spawn):
