@@ -413,17 +413,17 @@ class Perception:
         n = int(scan.ranges_m.shape[0])
         if n == 0:
             return self._reject(st, f"scan from {name!r} has no values")
+        end_s = cfg.timing.scan_end_s(scan.received_s, n)  # (the last beam's time)
         # (the points and their segments in one compiled call: a rejected scan's segments
         # are computed and dropped, which changes nothing the tracker sees)
         points, measurements = points_and_measurements(
             scan, st.mount, poses, cfg.timing, cfg.max_pose_extrapolation_s, cfg.segmentation,
-            ground_down_m,
+            ground_down_m, end_s,
         )  # fmt: skip
         if points.n_blind > cfg.max_blind_fraction * n:
             return self._reject(
                 st, f"{points.n_blind} of {n} returns dazzled or unusable (sensor blinded)", points
             )
-        end_s = cfg.timing.scan_end_s(scan.received_s, n)
         newest_pose = poses[-1].time_s if poses else -math.inf
         if newest_pose < end_s - cfg.max_pose_extrapolation_s:
             return self._reject(

@@ -772,10 +772,13 @@ def points_and_measurements(
     max_pose_extrapolation_s: float,
     cfg: SegmentationConfig,
     ground_down_m: float | None = None,
+    scan_end_s: float | None = None,
 ) -> tuple[ScanPoints, Measurements]:
     """``scan_to_points(scan, ...)`` and ``segment_scan(points, cfg)`` (with ``ground_down_m``
     for cfg's ground plane if given): one compiled call (_points_segments_kernel) for a
-    fixed-tilt scan with the pose window's rows, else the two functions."""
+    fixed-tilt scan with the pose window's rows, else the two functions. ``scan_end_s``:
+    ``timing.scan_end_s(scan.received_s, len(scan.ranges_m))`` when the caller has it (the
+    one call uses it only for a scan of one range per beam, which it checks)."""
     ground = cfg.ground_down_m if ground_down_m is None else ground_down_m
     angles = scan.angles_rad
     tilt_src = mount.tilt
@@ -821,9 +824,10 @@ def points_and_measurements(
         starts = np.empty(n + 1, dtype=np.intp)
         occ = np.empty(n, dtype=np.bool_)
         step = abs(g.step_rad)
+        end_s = timing.scan_end_s(scan.received_s, n) if scan_end_s is None else scan_end_s
         try:
             m, k, blind, t_mid, k_n, n_ret = _points_segments_kernel(
-                scan.codes, scan.ranges_m, timing.scan_end_s(scan.received_s, n), fd.beams,
+                scan.codes, scan.ranges_m, end_s, fd.beams,
                 g.mid, mount.frame_body, fd.R_body_from_scanner, rows, max_pose_extrapolation_s,
                 ground - cfg.ground_band_m, cfg.gap_m, cfg.gap_beams, step, cfg.max_segment_m,
                 cfg.min_points, cfg.range_sigma_m, buf, idx, mid_out, seg, per_return, starts,
