@@ -487,7 +487,10 @@ def _segments_kernel(
         dz = cols[p1, 2] - cols[p0, 2]
         chord = np.sqrt(dx * dx + dy * dy + dz * dz)  # first to last return
         if chord > max_segment_m:  # rare (walls): cut into equal pieces
-            pieces = int(np.ceil(chord / max_segment_m))
+            # (never more pieces than returns: more would add no boundary, every index being
+            # one already, and a huge chord (1e10 m) would loop billions of times)
+            pieces_f = np.ceil(chord / max_segment_m)
+            pieces = int(pieces_f) if pieces_f < i - a else i - a
             for j in range(1, pieces):
                 c = a + (i - a) * j // pieces
                 if c != bounds[nb - 1]:

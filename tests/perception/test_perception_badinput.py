@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from perception_simscan import ANGLES_361, SimScanner, level_vehicle, run
@@ -207,3 +208,34 @@ def test_arbitrary_scans_never_raise_and_noise_confirms_nothing(seed: int, n: in
         assert all(np.all(np.isfinite(tr.position_ned_m)) for tr in snap.tracks)
     # Returns scattered at random ranges are not an object that stays: nothing confirmed.
     assert per.snapshot(t, poses).tracks == ()
+
+
+@pytest.mark.timeout(60)
+def test_a_wall_of_absurd_ranges_is_cut_into_pieces_without_hanging() -> None:
+    # A long segment is cut into pieces of at most max_segment_m: once into as many pieces as
+    # its chord asked for, which for returns at 1e300 m looped without end; never more pieces
+    # than returns now (the review's case: a moving, yawed vehicle, a few returns missing, one
+    # pose with a NaN).
+    # (a fast sim's clock: the exact stamps matter, the segment's chord must come out finite)
+    times = [100.47000000000007, 100.47500000000007, 100.48000000000008, 100.4833333333334,
+             100.4883333333334, 100.49333333333341, 100.49666666666674, 100.50166666666674,
+             100.50666666666675, 100.51500000000007, 100.52000000000008, 100.52333333333341,
+             100.5283333333334, 100.53333333333342]  # fmt: skip
+    north = [50.235000000000035, 50.23750000000003, 50.24000000000004, 50.2416666666667,
+             50.2441666666667, 50.246666666666705, 50.24833333333337, 50.25083333333337,
+             50.25333333333337, 50.257500000000036, 50.26000000000004, 50.261666666666706,
+             50.2641666666667, 50.26666666666671]  # fmt: skip
+    t_scan = times[-1]
+    poses = [
+        PoseSample(t, np.array([n, 0.0, -10.0]), np.array([0.5, 0.0, 0.0]), 0.0, 0.0, 0.1)
+        for t, n in zip(times, north, strict=True)
+    ]
+    poses[8].position_ned_m[1] = math.nan  # (one bad pose sample among them)
+    codes = np.full(361, SpecialValue.MEASURED, dtype=np.uint8)
+    codes[[6, 30, 42, 43, 69, 73, 99, 117, 139, 140, 146, 164, 172, 173, 189, 200, 203, 215,
+           223, 224, 252, 255, 272, 274, 284, 295, 318, 338, 352]] = 1  # fmt: skip
+    for range_m in (1e10, 1e300):
+        per = Perception([ScannerMount()])
+        res = per.process_scan(_scan(t_scan, np.where(codes == 0, range_m, np.nan), codes), poses)
+        assert res.accepted
+        assert sum(m.n_points for m in res.measurements) <= res.n_points
