@@ -270,7 +270,11 @@ def assign(cost: NDArray[np.float64], gate: float) -> list[tuple[int, int]]:
     The common cases need no solver (:func:`shortcut_pairs`); otherwise the gated graph is
     split into connected groups first (obstacles apart from each other form groups of one
     track and one segment), each solved on its rows and columns in ascending order (ties:
-    the first row, then the first column, wins).
+    the first row, then the first column, wins). Until session 14 the groups' rows came in a
+    Python set's order, which is not ascending once an index wraps the set's table: of two
+    assignments of exactly equal total cost the other could be chosen then. Exactly equal
+    costs do not occur with the tracker's Mahalanobis costs in practice (every golden
+    recording reproduces); the ascending order is deterministic and tested.
     """
     n = cost.shape[0]
     if n == 0 or cost.shape[1] == 0:

@@ -175,3 +175,14 @@ def test_hungarian_kernel_is_the_plain_solver(n: int, m: int) -> None:
     # a transposed view (the kernel takes any layout)
     ct = np.ascontiguousarray(c.T).T
     assert _hungarian_rows_le_cols(ct).tolist() == _hungarian_plain(c.tolist(), m)
+
+
+def test_exact_ties_go_to_the_first_rows_in_ascending_order() -> None:
+    # Row 1 takes column 1 (cost 0); rows 4, 6 and 8 then tie for column 0 (cost 1): the
+    # first of them in ascending order wins. (The review's case: a Python set of
+    # {1, 4, 6, 8} iterates 8 first, so the old grouping paired (8, 0) instead.)
+    c = np.full((9, 2), 9.0)
+    c[1], c[4], c[6], c[8] = [1, 0], [1, 1], [1, 0], [1, 0]
+    pairs = assign(c, 1.0)
+    assert sum(c[r, k] for r, k in pairs) == 1.0  # optimal: one pair at 0, one at 1
+    assert pairs == [(1, 1), (4, 0)]
