@@ -18,9 +18,12 @@ T = TypeVar("T")
 def slot_setters(cls: type, names: tuple[str, ...]) -> tuple[Setter, ...]:
     """The slot setters of ``cls``'s fields ``names``, which must be all its fields in order.
 
-    ImportError otherwise: a positional constructor built on them would put values into the
-    wrong fields, so the module defining it must not load.
+    ImportError otherwise, or when the class has a ``__post_init__`` (which the setters would
+    skip): a positional constructor built on them would put values into the wrong fields or
+    pass what the class refuses, so the module defining it must not load.
     """
+    if hasattr(cls, "__post_init__"):  # its checks would be skipped: take the __init__
+        raise ImportError(f"{cls.__name__} has a __post_init__: no positional constructor")
     have = tuple(f.name for f in fields(cls))
     if have != names:
         raise ImportError(

@@ -124,6 +124,8 @@ class DecisionFields(NamedTuple):
 # one of each per threat scan. The hint's slot setters only in its field order (else the module
 # does not load: values would land in the wrong fields).
 _HINT_FIELDS = ("v_new_ned_m_s", "feasible", "threat_key", "scans_since_global")
+if hasattr(Hint, "__post_init__") or hasattr(general.Problem, "__post_init__"):
+    raise ImportError("solver builds Hint and Problem without a __post_init__ (by slot setters)")
 if tuple(f.name for f in fields(Hint)) != _HINT_FIELDS:
     raise ImportError(f"solver._hint expects Hint's fields {_HINT_FIELDS}")
 _SET_HINT = tuple(Hint.__dict__[name].__set__ for name in _HINT_FIELDS)

@@ -341,6 +341,8 @@ def poses_from_json(payloads: Sequence[bytes]) -> PoseBatch:
 
 
 _POSE_FIELDS = ("time_s", "position_ned_m", "velocity_ned_m_s", "roll_rad", "pitch_rad", "yaw_rad")
+if hasattr(PoseSample, "__post_init__"):  # the setters would skip its checks
+    raise ImportError("poses_from_json builds PoseSample without its __post_init__")
 if tuple(f.name for f in fields(PoseSample)) != _POSE_FIELDS:  # the setters would mix them up
     raise ImportError(f"poses_from_json expects PoseSample's fields {_POSE_FIELDS}")
 _set_time_s, _set_position, _set_velocity, _set_roll, _set_pitch, _set_yaw = (

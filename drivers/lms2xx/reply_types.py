@@ -32,6 +32,8 @@ SCAN_FIELDS = (
 )  # fmt: skip
 """:class:`Scan`'s fields in their order: :func:`new_scan`'s arguments."""
 
+if hasattr(Scan, "__post_init__"):  # new_scan would skip its checks
+    raise ImportError("new_scan builds a Scan without its __post_init__: take Scan(...)")
 if tuple(f.name for f in fields(Scan)) != SCAN_FIELDS:  # new_scan would fill the wrong fields
     raise ImportError(f"new_scan expects Scan's fields {SCAN_FIELDS}, it has {fields(Scan)}")
 (
