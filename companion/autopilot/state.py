@@ -128,11 +128,17 @@ class PoseHistory:
         n = len(distinct)
         if not n or distinct[-1] is not sample or self._rows_ok != n - 1:
             return
-        rows = self._rows
-        if n > rows.shape[0]:  # (as recent grows it)
-            rows = self._rows = np.concatenate((rows, np.empty_like(rows)))
+        rows = self._room(n)
         rows[n - 1] = row
         self._rows_ok = n
+
+    def _room(self, n: int) -> NDArray[np.float64]:
+        """The rows array, grown to hold ``n`` rows (doubled: the cut in append keeps
+        _distinct within 2 capacities)."""
+        rows = self._rows
+        if n > rows.shape[0]:
+            rows = self._rows = np.concatenate((rows, np.empty_like(rows)))
+        return rows
 
     def latest(self) -> PoseSample | None:
         return self._samples[-1] if self._samples else None
@@ -160,8 +166,7 @@ class PoseHistory:
         n = len(distinct)
         rows = self._rows
         if self._rows_ok < n:
-            if n > rows.shape[0]:  # (the cut in append keeps _distinct within 2 capacities)
-                rows = self._rows = np.concatenate((rows, np.empty_like(rows)))
+            rows = self._room(n)
             for j in range(self._rows_ok, n):
                 rows[j] = pose_row(distinct[j])
             self._rows_ok = n

@@ -60,7 +60,7 @@ def test_a_row_is_kept_only_for_the_last_sample_appended() -> None:
     h.append(a)
     h.append(b)
     h.made_row(a, np.full(10, 7.0))  # not the last: ignored
-    h.made_row(b, np.array(pose_row(b)))  # the rows before are not made: ignored
+    h.made_row(b, np.full(10, 8.0))  # the rows before are not made: ignored
     w = h.recent(0.0)
     assert w.rows.tolist() == [list(pose_row(a)), list(pose_row(b))]
     late = _sample(0.5, rng)

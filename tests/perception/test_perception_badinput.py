@@ -210,7 +210,7 @@ def test_arbitrary_scans_never_raise_and_noise_confirms_nothing(seed: int, n: in
     assert per.snapshot(t, poses).tracks == ()
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(60, method="thread")  # (a looping kernel never yields to a signal)
 def test_a_wall_of_absurd_ranges_is_cut_into_pieces_without_hanging() -> None:
     # A long segment is cut into pieces of at most max_segment_m: once into as many pieces as
     # its chord asked for, which for returns at 1e300 m looped without end; never more pieces
@@ -238,4 +238,6 @@ def test_a_wall_of_absurd_ranges_is_cut_into_pieces_without_hanging() -> None:
         per = Perception([ScannerMount()])
         res = per.process_scan(_scan(t_scan, np.where(codes == 0, range_m, np.nan), codes), poses)
         assert res.accepted
-        assert sum(m.n_points for m in res.measurements) <= res.n_points
+        # pieces of at least min_points returns each, no more of them than returns
+        assert len(res.measurements) <= res.n_points
+        assert all(m.n_points >= per.config.segmentation.min_points for m in res.measurements)

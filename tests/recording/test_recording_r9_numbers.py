@@ -1,6 +1,6 @@
-"""The /decisions reader's numbers (its pass carries jsonnum's grammar written out): every JSON
-number it takes reads as ``json`` reads it, bit for bit; one it cannot convert exactly falls
-back to ``json`` (None); and it agrees with jsonnum's scanner on where a number ends."""
+"""The /decisions reader's numbers (its pass takes jsonnum's scanner inlined): every JSON number
+it takes reads as ``json`` reads it, bit for bit; one it cannot convert exactly falls back to
+``json`` (None)."""
 
 from __future__ import annotations
 
