@@ -26,6 +26,7 @@ from itertools import islice
 from typing import Any, Protocol
 
 import msgpack
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -307,6 +308,23 @@ _PROGRAM.setflags(write=False)
 _PROGRAM_POSE.setflags(write=False)
 
 
+@numba.njit(inline="always")
+def _put_float(out: NDArray[np.uint8], o: int, x: float, fs: F64, bits: NDArray[np.uint64]) -> int:
+    """Write ``x`` at out[o] as msgpack writes a Python float (0xCB and its 8 bytes, big
+    endian), or None (0xC0) for a NaN (the record's None); the position after it. ``fs`` and
+    ``bits``: one float64 and its uint64 view (the bits without a copy)."""
+    if x != x:
+        out[o] = 0xC0
+        return o + 1
+    fs[0] = x
+    bb = bits[0]
+    out[o] = 0xCB
+    for z in range(8):
+        out[o + 8 - z] = bb & np.uint64(0xFF)
+        bb = bb >> np.uint64(8)
+    return o + 9
+
+
 @kernel(
     "int64(float64[:], Bytes(uint8, 1, 'C', readonly=True), Array(uint8, 1, 'C', readonly=True), "
     "Array(int64, 1, 'C', readonly=True), Array(int64, 2, 'C', readonly=True), uint8[:])"
@@ -444,37 +462,15 @@ def _write_record_kernel(
                             out[o] = 0x93
                             o += 1
                         for _ in range(m):
-                            x = values[v]
+                            o = _put_float(out, o, values[v], fs, bits)
                             v += 1
-                            if x != x:
-                                out[o] = 0xC0
-                                o += 1
-                                continue
-                            fs[0] = x
-                            bb = bits[0]
-                            out[o] = 0xCB
-                            for z in range(8):
-                                out[o + 8 - z] = bb & np.uint64(0xFF)
-                                bb = bb >> np.uint64(8)
-                            o += 9
                     q = id_end
                 if q != e:
                     return -1
             else:
                 return -1
         for c in range(n_floats):
-            x = values[first + c]
-            if x != x:  # NaN: None
-                out[o] = 0xC0
-                o += 1
-                continue
-            fs[0] = x
-            bb = bits[0]
-            out[o] = 0xCB
-            for z in range(8):
-                out[o + 8 - z] = bb & np.uint64(0xFF)
-                bb = bb >> np.uint64(8)
-            o += 9
+            o = _put_float(out, o, values[first + c], fs, bits)
     return o
 
 

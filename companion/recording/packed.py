@@ -29,6 +29,7 @@ caller decodes that payload with ``json``, which reads it (or raises) as it alwa
 
 from __future__ import annotations
 
+from abc import abstractmethod
 from collections.abc import Iterable, Iterator, Sequence
 from typing import Any, NamedTuple, overload
 
@@ -513,23 +514,22 @@ def _msgpack_item_end_kernel(data: bytes, pos: int) -> int:  # pragma: no cover
     return pos if pos <= n else -1
 
 
-class PackedRecords(Sequence[dict[str, Any]]):
-    """Records (JSON-ready dicts), each held as the dict or as its ``msgpack.packb`` bytes,
-    decoded (``msgpack.unpackb``: the same dict, item for item and bit for bit, for what the
-    pipeline's records hold: dicts, lists, str, int, float, bool, None) when first read, then
-    kept: replay's decisions, most never read as dicts. Reads as a list of the dicts would."""
+class LazyRecords(Sequence[dict[str, Any]]):
+    """Records (JSON-ready dicts), each held as the dict or in a form still to be decoded
+    (:meth:`_decoded`: a subclass's), decoded when first read, then kept. Reads as a list of
+    the dicts would (len, index, slice, iterate, == a list)."""
 
     __slots__ = ("_items",)
 
-    def __init__(self, items: Iterable[dict[str, Any]] = ()) -> None:
-        self._items: list[dict[str, Any] | bytes] = list(items)
+    def __init__(self, items: Iterable[Any] = ()) -> None:
+        self._items: list[Any] = list(items)
+
+    @abstractmethod
+    def _decoded(self, item: Any) -> dict[str, Any] | None:
+        """The record held as ``item``, or None when it is a dict already."""
 
     def append(self, record: dict[str, Any]) -> None:
         self._items.append(record)
-
-    def append_packed(self, data: bytes) -> None:
-        """A record as its msgpack bytes (a map at the top)."""
-        self._items.append(data)
 
     def __len__(self) -> int:
         return len(self._items)
@@ -544,19 +544,19 @@ class PackedRecords(Sequence[dict[str, Any]]):
         if isinstance(index, slice):
             return [self[i] for i in range(*index.indices(len(self._items)))]
         item = self._items[index]
-        if type(item) is bytes:
-            record: dict[str, Any] = msgpack.unpackb(item)
-            self._items[index] = record
-            return record
-        assert isinstance(item, dict)
-        return item
+        record = self._decoded(item)
+        if record is None:
+            assert isinstance(item, dict)
+            return item
+        self._items[index] = record
+        return record
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
         for i in range(len(self._items)):
             yield self[i]
 
     def __eq__(self, other: object) -> bool:
-        if isinstance(other, PackedRecords | list):
+        if isinstance(other, LazyRecords | list):
             return list(self) == list(other)
         return NotImplemented
 
@@ -564,4 +564,23 @@ class PackedRecords(Sequence[dict[str, Any]]):
     __hash__ = None  # type: ignore[assignment]
 
     def __repr__(self) -> str:
-        return f"PackedRecords({list(self)!r})"
+        return f"{type(self).__name__}({list(self)!r})"
+
+
+class PackedRecords(LazyRecords):
+    """Records each held as the dict or as its ``msgpack.packb`` bytes, decoded
+    (``msgpack.unpackb``: the same dict, item for item and bit for bit, for what the pipeline's
+    records hold: dicts, lists, str, int, float, bool, None) when first read: replay's
+    decisions, most never read as dicts."""
+
+    __slots__ = ()
+
+    def append_packed(self, data: bytes) -> None:
+        """A record as its msgpack bytes (a map at the top)."""
+        self._items.append(data)
+
+    def _decoded(self, item: Any) -> dict[str, Any] | None:
+        if type(item) is bytes:
+            record: dict[str, Any] = msgpack.unpackb(item)
+            return record
+        return None

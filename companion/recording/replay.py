@@ -43,11 +43,11 @@ import logging
 import math
 import time
 from collections import defaultdict, deque
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from itertools import chain
 from pathlib import Path
-from typing import Any, TypeVar, overload
+from typing import Any, TypeVar
 
 import msgpack
 import numpy as np
@@ -67,7 +67,7 @@ from companion.daemon.pipeline import comparable
 from companion.daemon.stages import bind_parameters, build_stages, encoder_scanner
 from companion.errors import ConfigError, RecordingError, SelfProtectError
 from companion.recording import topics
-from companion.recording.packed import AllRead, Packed, PackedRecords, json_as_msgpack
+from companion.recording.packed import AllRead, LazyRecords, Packed, PackedRecords, json_as_msgpack
 from companion.recording.reader import RecordedMessage, read_recording, read_tlog
 from companion.recording.recorder import (
     CAN_HEADER_BYTES,
@@ -136,54 +136,24 @@ def _json_objects(msgs: list[RecordedMessage]) -> list[Any]:
     return out
 
 
-class RecordedDecisions(Sequence[dict[str, Any]]):
+class RecordedDecisions(LazyRecords):
     """The recorded decision records, in file order (:attr:`ReplayResult.recorded`): each read
     from its JSON payload when first used, then kept. A replay that reproduces a decision
     compares it without decoding the recorded one (:meth:`Replayer._replay_packed`), so most are
     never needed as dicts during the replay; reading one gives what ``RecordedMessage.json``
     gives, as a list of them would."""
 
-    __slots__ = ("_items",)
-
-    def __init__(self, items: Iterable[dict[str, Any]] = ()) -> None:
-        self._items: list[dict[str, Any] | RecordedMessage] = list(items)
-
-    def append(self, record: dict[str, Any]) -> None:
-        self._items.append(record)
+    __slots__ = ()
 
     def append_unread(self, message: RecordedMessage) -> None:
         """A record still to be read from its message (a JSON object, checked by the caller)."""
         self._items.append(message)
 
-    def __len__(self) -> int:
-        return len(self._items)
-
-    @overload
-    def __getitem__(self, index: int) -> dict[str, Any]: ...
-
-    @overload
-    def __getitem__(self, index: slice) -> list[dict[str, Any]]: ...
-
-    def __getitem__(self, index: int | slice) -> dict[str, Any] | list[dict[str, Any]]:
-        if isinstance(index, slice):
-            return [self[i] for i in range(*index.indices(len(self._items)))]
-        item = self._items[index]
+    def _decoded(self, item: Any) -> dict[str, Any] | None:
         if isinstance(item, RecordedMessage):
             record: dict[str, Any] = item.json()
-            self._items[index] = record
             return record
-        return item
-
-    def __eq__(self, other: object) -> bool:
-        if isinstance(other, RecordedDecisions | list):
-            return list(self) == list(other)
-        return NotImplemented
-
-    # mutable, as a list
-    __hash__ = None  # type: ignore[assignment]
-
-    def __repr__(self) -> str:
-        return f"RecordedDecisions({list(self)!r})"
+        return None
 
 
 def _poses_with_rows(payloads: list[bytes]) -> list[tuple[PoseSample | None, Any]]:
