@@ -16,7 +16,8 @@
    balls in view (the median number of confirmed tracks is printed); its user+system CPU time
    over wall time (/proc) from 4 s to 10 s. Target <= 15 % of a core.
 3. Replay: the latency run's recording (ten tracks, 75 scans/s) through the same code, simulated
-   seconds per wall second. Target >= 100x. (``bench replay`` gives it for every shipped scenario.)
+   seconds per wall second: the median of three replays, each reproducing every decision.
+   Target >= 100x. (``bench replay`` gives it for every shipped scenario.)
 4. ``sim --fast`` on the default head-on scenario with its recording, as the CLI flies it (and
    without the recorder, for comparison): the median of three flights. Target >= 20x.
 Each figure prints PASS or FAIL against its target.
@@ -102,6 +103,7 @@ def _scanner_endpoint(endpoints: list[dict[str, Any]]) -> dict[str, str]:
 LATENCY_SAMPLES = 1000
 LATENCY_MAX_S = 35.0
 FAST_RUNS = 3  # sim --fast flights timed (the median is judged)
+REPLAY_RUNS = 3  # replays of the latency recording timed (the median is judged)
 
 
 STAGES = ("wait", "prep", "perception", "solver", "send", "record", "after")
@@ -358,12 +360,24 @@ def main() -> None:
             f"of one core (target <= 15 % at 75 scans/s with 10): "
             f"{_verdict(share <= 0.15 and tracks >= 10 and rate >= 70)}"
         )
-        result = replay_file(record)
+        # (three replays, the median judged, as for sim --fast below: one replay is a sixth of
+        # a second, and a neighbour on the other vCPU moves a single figure by a third; each
+        # is a fresh Replayer, so each must reproduce every decision on its own)
+        replays = []
+        for _ in range(REPLAY_RUNS):
+            cpu0 = time.thread_time()
+            result = replay_file(record)
+            replays.append((result, time.thread_time() - cpu0))
+        replays.sort(key=lambda rc: rc[0].speed_x)
+        result, cpu_s = replays[REPLAY_RUNS // 2]
+        reproduced = all(r.reproduced for r, _ in replays)
+        n = max(1, len(result.decisions))
         print(
             f"replay: {len(result.decisions)} decisions, {result.duration_s:.1f} s in "
-            f"{result.wall_s:.2f} s = {result.speed_x:.0f}x real time (target >= 100x): "
-            f"{_verdict(result.speed_x >= 100 and result.reproduced)}, "
-            f"reproduced: {result.reproduced}"
+            f"{result.wall_s:.2f} s = {result.speed_x:.0f}x real time (median of {REPLAY_RUNS}: "
+            f"{replays[0][0].speed_x:.0f}-{replays[-1][0].speed_x:.0f}x; "
+            f"{1e3 * cpu_s / n:.3f} ms of CPU a scan; target >= 100x): "
+            f"{_verdict(result.speed_x >= 100 and reproduced)}, reproduced: {reproduced}"
         )
         # as `selfprotect sim --fast` flies it: recording on (every run records); and without
         # the recorder, to show what the recording costs
