@@ -78,6 +78,22 @@ _ROW_SCALE = 1e4  # the pose's and the tracks' values: 4 decimals
 _TRACK_VALUES = 7  # per track: p_rel_ned_m (3), v_obstacle_ned_m_s (3), radius_m
 
 
+@numba.njit(inline="always")
+def _round_scaled(x: float, scale: float) -> float:
+    """``round(x, nd)`` for ``scale`` = 10**nd (see :func:`_rounded`), NaN when ``x`` is not
+    finite, +inf (no finite value rounds to it) when that cannot be promised: a scaled value
+    not below ``_SCALED_LIMIT`` in magnitude or within max(``_TIE_MARGIN``, |t| ``_TIE_ULPS``)
+    of a half-integer. The one formula of both record kernels."""
+    if not np.isfinite(x):
+        return np.nan
+    t = x * scale
+    rt = np.rint(t)
+    # (not below the limit: also an overflow to inf)
+    if not abs(t) < _SCALED_LIMIT or abs(abs(t - rt) - 0.5) <= max(_TIE_MARGIN, abs(t) * _TIE_ULPS):
+        return np.inf
+    return rt / scale  # type: ignore[no-any-return]
+
+
 @kernel(
     "int64(float64[:], float64[:], int64, float64[:], float64[:], float64[:, :], float64[:, :], "
     "float64[:], float64[:])"
@@ -122,23 +138,12 @@ def _record_kernel(
         o += _TRACK_VALUES
     bad = 0
     for i in range(out.shape[0]):
-        x = out[i]
-        if not np.isfinite(x):
-            out[i] = np.nan
+        x = _round_scaled(out[i], scale[i] if i < h else _ROW_SCALE)
+        if x != x:
             bad += 1
-            continue
-        s = scale[i] if i < h else _ROW_SCALE
-        t = x * s
-        rt = np.rint(t)
-        # (not below the limit: also an overflow to inf)
-        if not abs(t) < _SCALED_LIMIT or abs(abs(t - rt) - 0.5) <= max(
-            _TIE_MARGIN, abs(t) * _TIE_ULPS
-        ):
-            if i >= soft:
-                return -1
-            out[i] = np.inf
-            continue
-        out[i] = rt / s
+        elif x == np.inf and i >= soft:
+            return -1
+        out[i] = x
     return bad
 
 
@@ -263,255 +268,226 @@ def _rounded_record(
     return values, ids, _HEAD + 2 * pos.shape[0]
 
 
-# The record's msgpack bytes written straight from its rounded floats (_record_msgpack_kernel),
-# as msgpack.packb gives them for the record ScanPipeline.record builds, with the record's other
-# values packed by msgpack itself (one tuple, its items copied in place): each row of the layout
-# is a key, then what its value comes from (_record_values' floats: the head, the vehicle's
-# vectors, the track rows after them; or an item of that tuple)
-_P_ITEM, _P_FLOAT, _P_VEC3, _P_TRACKS = range(4)
-# the tuple's items (see _record_msgpack)
-(_I_SEQ, _I_SCANNER, _I_STATUS, _I_PROBLEMS, _I_ACCEPTED, _I_N_POINTS, _I_THREAT, _I_FEASIBLE,
- _I_REASON, _I_COMMAND, _I_ENGAGED, _I_RESUME, _I_MODE, _I_POSES, _I_IDS) = range(15)  # fmt: skip
+# The record's msgpack bytes written straight from its floats (_record_msgpack_kernel), as
+# msgpack.packb gives them for the record ScanPipeline.record builds, with the record's other
+# values packed by msgpack itself (one tuple, its items copied in place, in the order the
+# layout meets them). Each row of a layout is a key, then what its value comes from: the next
+# item of that tuple, the float values[index] (the head, then the vehicle's vectors, then the
+# track rows: see _record_msgpack_kernel) or the 3 from there, or the tracks (the tuple's item
+# is their ids). Its constant bytes (the map's header, the keys, a 3-array's header) are written
+# as one template, so the kernel copies runs of bytes instead of reading a key table.
+_P_ITEM, _P_FLOAT, _P_VEC3, _P_TRACKS, _P_SKIP = range(5)
 _LAYOUT = (
-    ("seq", _P_ITEM, _I_SEQ), ("scanner", _P_ITEM, _I_SCANNER), ("scan_s", _P_FLOAT, 0),
-    ("time_s", _P_FLOAT, 1), ("status", _P_ITEM, _I_STATUS), ("problems", _P_ITEM, _I_PROBLEMS),
-    ("accepted", _P_ITEM, _I_ACCEPTED), ("n_points", _P_ITEM, _I_N_POINTS),
-    ("tracks", _P_TRACKS, _I_IDS), ("threat", _P_ITEM, _I_THREAT),
-    ("feasible", _P_ITEM, _I_FEASIBLE), ("accel_ned_m_s2", _P_VEC3, 3), ("t_cpa_s", _P_FLOAT, 6),
-    ("d_cpa_m", _P_FLOAT, 7), ("d_cpa_new_m", _P_FLOAT, 8), ("rotation_deg", _P_FLOAT, 9),
-    ("reason", _P_ITEM, _I_REASON), ("command", _P_ITEM, _I_COMMAND),
-    ("engaged", _P_ITEM, _I_ENGAGED), ("resume_clear", _P_ITEM, _I_RESUME),
-    ("mode", _P_ITEM, _I_MODE),
+    ("seq", _P_ITEM, -1), ("scanner", _P_ITEM, -1), ("scan_s", _P_FLOAT, 0),
+    ("time_s", _P_FLOAT, 1), ("status", _P_ITEM, -1), ("problems", _P_ITEM, -1),
+    ("accepted", _P_ITEM, -1), ("n_points", _P_ITEM, -1), ("tracks", _P_TRACKS, -1),
+    ("threat", _P_ITEM, -1), ("feasible", _P_ITEM, -1), ("accel_ned_m_s2", _P_VEC3, 3),
+    ("t_cpa_s", _P_FLOAT, 6), ("d_cpa_m", _P_FLOAT, 7), ("d_cpa_new_m", _P_FLOAT, 8),
+    ("rotation_deg", _P_FLOAT, 9), ("reason", _P_ITEM, -1), ("command", _P_ITEM, -1),
+    ("engaged", _P_ITEM, -1), ("resume_clear", _P_ITEM, -1), ("mode", _P_ITEM, -1),
 )  # fmt: skip
 _POSE_LAYOUT = (
-    ("pose_s", _P_FLOAT, 2), ("poses", _P_ITEM, _I_POSES), ("vehicle_ned_m", _P_VEC3, 10),
+    ("pose_s", _P_FLOAT, 2), ("poses", _P_ITEM, -1), ("vehicle_ned_m", _P_VEC3, 10),
     ("vehicle_v_ned_m_s", _P_VEC3, 13),
 )  # fmt: skip
-_TRACK_KEYS = ("id", "p_rel_ned_m", "v_obstacle_ned_m_s", "radius_m")  # (the kernel's order)
-_KEY_NAMES = tuple(k for k, _, _ in _LAYOUT + _POSE_LAYOUT) + _TRACK_KEYS
-_KEY_BYTES = [msgpack.packb(k) for k in _KEY_NAMES]
-_KEYS = np.frombuffer(b"".join(_KEY_BYTES), np.uint8)
-_KEY_ENDS = np.cumsum([len(b) for b in _KEY_BYTES]).astype(np.int64)
-_KEY_ENDS.setflags(write=False)  # (constants, as the compiled code sees them)
+# the tuple's items (_record_msgpack packs them in this order): the layout's, then the pose
+# count, which a record without a pose skips (one tuple for both)
+_ITEMS = tuple(k for k, kind, _ in _LAYOUT + _POSE_LAYOUT if kind in (_P_ITEM, _P_TRACKS))
+_N_ITEMS = len(_ITEMS)
 
 
-def _program(layout: tuple[tuple[str, int, int], ...], rows_start: int) -> NDArray[np.int64]:
-    """The kernel's rows (key, kind, source, where the track rows start) of a layout."""
-    return np.array(
-        [(_KEY_NAMES.index(k), kind, src, rows_start) for k, kind, src in layout], np.int64
-    ).reshape(-1, 4)
+def _template(
+    layout: tuple[tuple[str, int, int], ...],
+) -> tuple[NDArray[np.uint8], NDArray[np.int64]]:
+    """A layout's constant bytes (the map's header, then per row its key and, for 3 floats,
+    the array's header) and its rows (where the constant bytes before its value end, the
+    value's kind, its float's index), as the kernel reads them (read-only constants)."""
+    tpl = bytearray(msgpack.Packer().pack_map_header(len(layout)))
+    rows = []
+    for key, kind, src in layout:
+        tpl += msgpack.packb(key)
+        if kind == _P_VEC3:
+            tpl += b"\x93"
+        rows.append((len(tpl), kind, src))
+    if sum(kind in (_P_ITEM, _P_TRACKS) for _, kind, _ in layout) < _N_ITEMS:
+        rows.append((len(tpl), _P_SKIP, -1))  # (the pose count, not in this record)
+    program = np.array(rows, np.int64).reshape(-1, 3)
+    program.setflags(write=False)
+    return np.frombuffer(bytes(tpl), np.uint8), program
 
 
-_PROGRAM = _program(_LAYOUT, _HEAD)
-_PROGRAM_POSE = _program(_LAYOUT + _POSE_LAYOUT, _HEAD + 6)
-_PROGRAM.setflags(write=False)
-_PROGRAM_POSE.setflags(write=False)
+_TEMPLATE, _PROGRAM = _template(_LAYOUT)
+_TEMPLATE_POSE, _PROGRAM_POSE = _template(_LAYOUT + _POSE_LAYOUT)
+# a track's map (its keys in the record's order): the map's header and the id's key, then the
+# two vectors' keys and array headers, then the radius' key; where each part ends
+_TRACK_PARTS = (
+    b"\x84" + msgpack.packb("id"), msgpack.packb("p_rel_ned_m") + b"\x93",
+    msgpack.packb("v_obstacle_ned_m_s") + b"\x93", msgpack.packb("radius_m"),
+)  # fmt: skip
+_TRACK_TEMPLATE = np.frombuffer(b"".join(_TRACK_PARTS), np.uint8)
+_T_ID, _T_P, _T_V, _T_R = (int(e) for e in np.cumsum([len(p) for p in _TRACK_PARTS]))
 
 
 @numba.njit(inline="always")
-def _put_float(out: NDArray[np.uint8], o: int, x: float, fs: F64, bits: NDArray[np.uint64]) -> int:
-    """Write ``x`` at out[o] as msgpack writes a Python float (0xCB and its 8 bytes, big
-    endian), or None (0xC0) for a NaN (the record's None); the position after it. ``fs`` and
-    ``bits``: one float64 and its uint64 view (the bits without a copy)."""
+def _put_bytes(out: NDArray[np.uint8], o: int, src: Any, a: int, b: int) -> int:
+    """``src[a:b]`` (bytes or a uint8 array) written at out[o]; the position after them."""
+    for q in range(a, b):
+        out[o] = src[q]
+        o += 1
+    return o
+
+
+@numba.njit(inline="always")
+def _put_float(out: NDArray[np.uint8], o: int, x: float, bits: np.uint64) -> int:
+    """Write ``x`` (``bits``: its IEEE bits) at out[o] as msgpack writes a Python float (0xCB
+    and its 8 bytes, big endian), or None (0xC0) for a NaN (the record's None); the position
+    after it."""
     if x != x:
         out[o] = 0xC0
         return o + 1
-    fs[0] = x
-    bb = bits[0]
     out[o] = 0xCB
-    for z in range(8):
-        out[o + 8 - z] = bb & np.uint64(0xFF)
-        bb = bb >> np.uint64(8)
+    out[o + 1] = (bits >> np.uint64(56)) & np.uint64(0xFF)
+    out[o + 2] = (bits >> np.uint64(48)) & np.uint64(0xFF)
+    out[o + 3] = (bits >> np.uint64(40)) & np.uint64(0xFF)
+    out[o + 4] = (bits >> np.uint64(32)) & np.uint64(0xFF)
+    out[o + 5] = (bits >> np.uint64(24)) & np.uint64(0xFF)
+    out[o + 6] = (bits >> np.uint64(16)) & np.uint64(0xFF)
+    out[o + 7] = (bits >> np.uint64(8)) & np.uint64(0xFF)
+    out[o + 8] = bits & np.uint64(0xFF)
     return o + 9
 
 
 @kernel(
-    "int64(float64[:], Bytes(uint8, 1, 'C', readonly=True), Array(uint8, 1, 'C', readonly=True), "
-    "Array(int64, 1, 'C', readonly=True), Array(int64, 2, 'C', readonly=True), uint8[:])"
-)
-def _write_record_kernel(
-    values: F64,
-    items: bytes,
-    keys: NDArray[np.uint8],
-    key_ends: NDArray[np.int64],
-    program: NDArray[np.int64],
-    out: NDArray[np.uint8],
-) -> int:  # pragma: no cover (compiled; tested against msgpack.packb of the record)
-    """The msgpack bytes (msgpack-python's default form: the smallest headers, floats as 0xcb
-    and their 8 big-endian bytes, None as nil) of the map whose rows ``program`` lists: each row
-    (key, kind, source, rows start) is the key ``keys[key_ends[key - 1]:key_ends[key]]`` (msgpack
-    bytes) and its value: an item of the msgpack array ``items`` (copied as it is), the float
-    ``values[source]`` or the array of the 3 from there (NaN: nil), or the tracks: per id of the
-    array ``items[source]``, the map (id, the 3 values, the next 3, the next one) of the next 7
-    values from ``rows start`` (``key_ends``' last 4 keys), which must use them up. Written into
-    ``out``; returns how many bytes, or -1 when it does not fit in ``out``, an index is out of
-    range, or an item is not one :func:`_msgpack_item_end_kernel` reads."""
-    fs = np.empty(1, np.float64)
-    bits = fs.view(np.uint64)
-    n_in = len(items)
-    if n_in == 0:
-        return -1
-    head = items[0]
-    if 0x90 <= head <= 0x9F:
-        count = np.int64(head & 0x0F)
-        pos = 1
-    elif head == 0xDC and n_in >= 3:
-        count = (np.int64(items[1]) << 8) | np.int64(items[2])
-        pos = 3
-    else:
-        return -1
-    starts = np.empty(count + 1, np.int64)
-    for i in range(count):
-        starts[i] = pos
-        pos = _msgpack_item_end_kernel(items, pos)
-        if pos < 0:
-            return -1
-    starts[count] = pos
-    if pos != n_in:
-        return -1
-    cap = out.shape[0]
-    n_values = values.shape[0]
-    n_keys = key_ends.shape[0]
-    rows = program.shape[0]
-    if cap < 3 or rows >= 65536 or n_keys < 4:
-        return -1
-    if rows < 16:
-        out[0] = 0x80 | rows
-        o = 1
-    else:
-        out[0] = 0xDE
-        out[1] = rows >> 8
-        out[2] = rows & 0xFF
-        o = 3
-    track_key = n_keys - 4
-    for r in range(rows):
-        key, kind, src, rows_start = program[r, 0], program[r, 1], program[r, 2], program[r, 3]
-        # the segments: (key, then a value), each checked to fit before it is written
-        n_floats = 0  # the floats of this row's value (then written below)
-        first = 0
-        for part in range(2):
-            if part == 0:
-                if not 0 <= key < n_keys:
-                    return -1
-                a, b = (key_ends[key - 1] if key else 0), key_ends[key]
-                if o + (b - a) > cap:
-                    return -1
-                for q in range(a, b):
-                    out[o] = keys[q]
-                    o += 1
-            elif kind == 0:  # an item, as it is
-                if not 0 <= src < count or o + (starts[src + 1] - starts[src]) > cap:
-                    return -1
-                for q in range(starts[src], starts[src + 1]):
-                    out[o] = items[q]
-                    o += 1
-            elif kind == 1 or kind == 2:
-                n_floats = 1 if kind == 1 else 3
-                first = src
-                if not 0 <= src <= n_values - n_floats or o + 1 + 9 * n_floats > cap:
-                    return -1
-                if kind == 2:
-                    out[o] = 0x93
-                    o += 1
-            elif kind == 3:  # the tracks
-                if not 0 <= src < count:
-                    return -1
-                s, e = starts[src], starts[src + 1]
-                h = items[s]
-                if 0x90 <= h <= 0x9F:
-                    k = np.int64(h & 0x0F)
-                    q = s + 1
-                elif h == 0xDC and e - s >= 3:
-                    k = (np.int64(items[s + 1]) << 8) | np.int64(items[s + 2])
-                    q = s + 3
-                else:
-                    return -1
-                if rows_start < 0 or rows_start + _TRACK_VALUES * k != n_values or o + 3 > cap:
-                    return -1
-                if k < 16:
-                    out[o] = 0x90 | k
-                    o += 1
-                else:
-                    out[o] = 0xDC
-                    out[o + 1] = k >> 8
-                    out[o + 2] = k & 0xFF
-                    o += 3
-                v = rows_start
-                for _ in range(k):
-                    id_end = _msgpack_item_end_kernel(items, q)
-                    if id_end < 0 or id_end > e:
-                        return -1
-                    # the map, its 4 keys, the id, 2 arrays, 7 floats
-                    need = 1 + (key_ends[n_keys - 1] - key_ends[track_key - 1]) + (id_end - q)
-                    if o + need + 2 + 63 > cap:
-                        return -1
-                    out[o] = 0x84
-                    o += 1
-                    for t in range(4):
-                        kk = track_key + t
-                        for z in range(key_ends[kk - 1], key_ends[kk]):
-                            out[o] = keys[z]
-                            o += 1
-                        if t == 0:
-                            for z in range(q, id_end):
-                                out[o] = items[z]
-                                o += 1
-                            continue
-                        m = 3 if t < 3 else 1
-                        if m == 3:
-                            out[o] = 0x93
-                            o += 1
-                        for _ in range(m):
-                            o = _put_float(out, o, values[v], fs, bits)
-                            v += 1
-                    q = id_end
-                if q != e:
-                    return -1
-            else:
-                return -1
-        for c in range(n_floats):
-            o = _put_float(out, o, values[first + c], fs, bits)
-    return o
-
-
-def _record_bytes_bound(n_items: int, n_values: int, k: int) -> int:
-    """Room enough for a record's bytes: every key once and the tracks' k times, the items, each
-    float as 9 bytes, the headers."""
-    return len(_KEYS) * (1 + k) + n_items + 9 * n_values + 8 * (k + 8)
-
-
-@kernel(
-    "Array(uint8, 1, 'C')(float64[:], float64[:, :], float64[:, :], float64[:], "
-    "Bytes(uint8, 1, 'C', readonly=True))"
+    "Array(uint8, 1, 'C')(float64[::1], float64[:], float64[:], float64[:, :], float64[:, :], "
+    "float64[:], Bytes(uint8, 1, 'C', readonly=True), boolean)"
 )
 def _record_msgpack_kernel(
-    head: F64, rel: F64, state: F64, r: F64, items: bytes
+    head: F64, pos: F64, vel: F64, rel: F64, state: F64, r: F64, items: bytes, rounded: bool
 ) -> NDArray[np.uint8]:  # pragma: no cover (compiled; tested against msgpack.packb)
-    """:func:`_record_kernel` (``head``: the ``_HEAD`` values at ``_HEAD_SCALE``'s decimals,
-    then the vehicle's position and velocity, 3 each, or nothing; the track rows: p_rel_ned_m
-    ``rel[:, 0:3]``, v_obstacle_ned_m_s ``state[:, 3:6]`` (a snapshot's (k, 6) rows as they
-    are: no views made in Python), radius_m ``r``) then :func:`_write_record_kernel` of its
-    values and ``items`` (the layout with the pose's keys when ``head`` has the vehicle's
-    vectors, without when not) in one call: the record's msgpack bytes; none (an empty array)
-    when the rounding declines, a stamp included (:func:`_record_msgpack` then goes step by
-    step), the writer does, or ``head`` is of another length."""
-    n = head.shape[0] - _HEAD
-    if n != 0 and n != 6:
-        return np.empty(0, np.uint8)
-    values = np.empty(head.shape[0] + _TRACK_VALUES * r.shape[0])
-    bad = _record_kernel(
-        head[:_HEAD], _HEAD_SCALE.copy(), _STAMPS, head[_HEAD : _HEAD + n // 2],
-        head[_HEAD + n // 2 :], rel[:, 0:3], state[:, 3:6], r, values,
-    )  # fmt: skip
-    if bad < 0 or values[0] == np.inf or values[1] == np.inf or values[2] == np.inf:
-        return np.empty(0, np.uint8)
-    # (the constants' own bound, as _record_bytes_bound gives it)
-    size = _KEYS.shape[0] * (1 + r.shape[0]) + len(items) + 9 * values.shape[0]
-    size += 8 * (r.shape[0] + 8)
-    buf = np.empty(size, np.uint8)
-    program = _PROGRAM if n == 0 else _PROGRAM_POSE
-    written = _write_record_kernel(values, items, _KEYS, _KEY_ENDS, program, buf)
-    return buf[: max(written, 0)]
+    """The record's msgpack bytes (msgpack-python's default form: the smallest headers, floats
+    as 0xcb and their 8 big-endian bytes, None as nil) from its floats and ``items``.
+
+    The floats: ``head``, the ``_HEAD`` values at ``_HEAD_SCALE``'s decimals; the vehicle's
+    position ``pos`` and velocity ``vel`` (3 each: the layout with the pose's keys; or none:
+    without); per track row k, p_rel_ned_m ``rel[k, 0:3]``, v_obstacle_ned_m_s
+    ``state[k, 3:6]`` (a snapshot's (k, 6) rows as they are: no views made in Python) and
+    radius_m ``r[k]``, at 4 decimals. Each is rounded as Python's ``round(x, nd)`` (see
+    :func:`_rounded`; NaN where not finite: None), unless ``rounded`` (then written as given,
+    NaN as None). ``items``: the msgpack array of the tuple :func:`_record_msgpack` packs (the
+    ``_ITEMS``), copied in place, the tracks' ids each into its track's map.
+
+    None (an empty array) when the rounding declines a value (the caller then rounds the
+    stamps by round() and calls again with ``rounded``), the shapes do not fit, or ``items``
+    is not such an array (another count, the ids not one per row, an item
+    :func:`_msgpack_item_end_kernel` does not read, bytes left over)."""
+    n, k = pos.shape[0], r.shape[0]
+    none = np.empty(0, np.uint8)
+    if (
+        head.shape[0] != _HEAD
+        or vel.shape[0] != n
+        or (n != 0 and n != 3)
+        or rel.shape[0] != k
+        or state.shape[0] != k
+        or rel.shape[1] < 3
+        or state.shape[1] < 6
+    ):
+        return none
+    # the floats in the order their indices count (the head, the vehicle's, the rows)
+    rows_start = _HEAD + 2 * n
+    n_values = rows_start + _TRACK_VALUES * k
+    values = np.empty(n_values)
+    for i in range(_HEAD):
+        values[i] = head[i]
+    for i in range(n):
+        values[_HEAD + i] = pos[i]
+        values[_HEAD + n + i] = vel[i]
+    v = rows_start
+    for j in range(k):
+        for c in range(3):
+            values[v + c] = rel[j, c]
+            values[v + 3 + c] = state[j, 3 + c]
+        values[v + 6] = r[j]
+        v += _TRACK_VALUES
+    if not rounded:
+        for i in range(n_values):
+            x = _round_scaled(values[i], _HEAD_SCALE[i] if i < _HEAD else _ROW_SCALE)
+            if x == np.inf:
+                return none
+            values[i] = x
+    bits = values.view(np.uint64)
+    n_in = len(items)
+    if n_in == 0:
+        return none
+    h = items[0]
+    if 0x90 <= h <= 0x9F:
+        count = np.int64(h & 0x0F)
+        q = 1
+    elif h == 0xDC and n_in >= 3:
+        count = (np.int64(items[1]) << 8) | np.int64(items[2])
+        q = 3
+    else:
+        return none
+    if count != _N_ITEMS:
+        return none
+    if n:
+        template, program = _TEMPLATE_POSE, _PROGRAM_POSE
+    else:
+        template, program = _TEMPLATE, _PROGRAM
+    # room for every byte it can write: the template once, a track's k times, each item once,
+    # each float as 9 bytes (no write below is checked against it)
+    out = np.empty(template.shape[0] + k * _TRACK_TEMPLATE.shape[0] + n_in + 9 * n_values, np.uint8)
+    o = 0
+    c = 0  # the template's bytes written
+    for row in range(program.shape[0]):
+        end, kind, src = program[row, 0], program[row, 1], program[row, 2]
+        o = _put_bytes(out, o, template, c, end)
+        c = end
+        if kind in (_P_ITEM, _P_SKIP):
+            e = _msgpack_item_end_kernel(items, q)
+            if e < 0:
+                return none
+            if kind == _P_ITEM:
+                o = _put_bytes(out, o, items, q, e)
+            q = e
+        elif kind == _P_FLOAT:
+            o = _put_float(out, o, values[src], bits[src])
+        elif kind == _P_VEC3:
+            for z in range(src, src + 3):
+                o = _put_float(out, o, values[z], bits[z])
+        else:  # the tracks: the ids' array header (k of them), then each track's map
+            if q >= n_in:
+                return none
+            h = items[q]
+            if 0x90 <= h <= 0x9F:
+                ids, e = np.int64(h & 0x0F), q + 1
+            elif h == 0xDC and q + 2 < n_in:
+                ids, e = (np.int64(items[q + 1]) << 8) | np.int64(items[q + 2]), q + 3
+            else:
+                return none
+            if ids != k:
+                return none
+            o = _put_bytes(out, o, items, q, e)
+            q = e
+            v = rows_start
+            for _ in range(k):
+                e = _msgpack_item_end_kernel(items, q)
+                if e < 0:
+                    return none
+                o = _put_bytes(out, o, _TRACK_TEMPLATE, 0, _T_ID)
+                o = _put_bytes(out, o, items, q, e)
+                q = e
+                o = _put_bytes(out, o, _TRACK_TEMPLATE, _T_ID, _T_P)
+                for z in range(v, v + 3):
+                    o = _put_float(out, o, values[z], bits[z])
+                o = _put_bytes(out, o, _TRACK_TEMPLATE, _T_P, _T_V)
+                for z in range(v + 3, v + 6):
+                    o = _put_float(out, o, values[z], bits[z])
+                o = _put_bytes(out, o, _TRACK_TEMPLATE, _T_V, _T_R)
+                o = _put_float(out, o, values[v + 6], bits[v + 6])
+                v += _TRACK_VALUES
+    if q != n_in:
+        return none
+    return out[:o]
 
 
 Pack = Callable[[Any], bytes]
@@ -520,10 +496,10 @@ Pack = Callable[[Any], bytes]
 def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
     """``msgpack.packb(ScanPipeline.record(d))`` (``pack``: a default msgpack Packer's) built
     without the record: its floats rounded as :func:`_rounded_rows` rounds them and its other
-    values packed by ``pack`` as one tuple, written together (:func:`_record_msgpack_kernel`,
-    or step by step when it declines: a stamp it does not round). None when the one-pass
-    rounding declines (the per-value form gives the record then) or msgpack cannot pack a value
-    (as it could not pack the record): build the record as a dict then."""
+    values packed by ``pack`` as one tuple, written together (:func:`_record_msgpack_kernel`;
+    when it declines a stamp, again from the floats rounded step by step). None when the
+    one-pass rounding declines (the per-value form gives the record then) or msgpack cannot
+    pack a value (as it could not pack the record): build the record as a dict then."""
     tracks = d.snapshot.tracks
     if type(tracks) is StackedTracks and tracks.track_ids:  # (perception's rows as they are)
         ids, rel, state, radius = (
@@ -539,32 +515,32 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
         rel[:, 0:3] = p
         state[:, 3:6] = v
     verdict, pose = d.verdict, d.pose
+    if pose is None:
+        pos = vel = _EMPTY
+    else:
+        # (3 numbers each, as the per-value form takes them; the arrays themselves as a rule)
+        got_pos, got_vel = _pose_vector(pose.position_ned_m), _pose_vector(pose.velocity_ned_m_s)
+        if got_pos is None or got_vel is None:
+            return None
+        pos, vel = got_pos, got_vel
     accel = _floats(verdict.accel_ned_m_s2)
     try:
         if len(accel) != 3:
             return None
-        # (msgpack packs a tuple as the list the record holds: problems, the tuple itself)
+        # (_ITEMS, in order; msgpack packs a tuple as the list the record holds: problems)
         items = pack((
             d.seq, d.scanner, "ok" if d.healthy else "unknown", d.problems, d.accepted,
-            d.n_points, verdict.threat, verdict.feasible, verdict.reason, d.command, d.engaged,
-            d.resume_clear, d.mode, d.n_poses, ids,
+            d.n_points, ids, verdict.threat, verdict.feasible, verdict.reason, d.command,
+            d.engaged, d.resume_clear, d.mode, d.n_poses,
         ))  # fmt: skip
-        # (None, here: no pose stamp, or a verdict value not known, becomes NaN, then None;
-        # then the vehicle's vectors, 3 numbers each as _pose_vector takes them)
-        values = [
-            d.scan_s, d.now_s, None if pose is None else pose.time_s, *accel, verdict.t_cpa_s,
-            verdict.d_cpa_m, verdict.d_cpa_new_m, verdict.rotation_deg,
-        ]  # fmt: skip
-        if pose is not None:
-            position, velocity = _items(pose.position_ned_m), _items(pose.velocity_ned_m_s)
-            if len(position) != 3 or len(velocity) != 3:
-                return None
-            values += position
-            values += velocity
-        head = np.array(values, dtype=np.float64)
+        # (None, here: no pose stamp, or a verdict value not known, becomes NaN, then None)
+        head = np.array(
+            [d.scan_s, d.now_s, None if pose is None else pose.time_s, *accel, verdict.t_cpa_s,
+             verdict.d_cpa_m, verdict.d_cpa_new_m, verdict.rotation_deg], dtype=np.float64,
+        )  # fmt: skip
         # (a radius column not of float64, rows not of the kernel's types: a TypeError, the
         # dict form then)
-        data = _record_msgpack_kernel(head, rel, state, r, items)
+        data = _record_msgpack_kernel(head, pos, vel, rel, state, r, items, False)
     except (TypeError, ValueError, OverflowError):
         # what msgpack cannot pack (as it could not pack the record; UnicodeEncodeError is a
         # ValueError), not numbers, arrays not of the kernel's types
@@ -572,22 +548,17 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
     if data.shape[0]:
         return data.tobytes()
     # step by step: the stamps the kernel declined rounded by round(), or declined for good
-    if pose is None:
-        pos = vel = _EMPTY
-    else:
-        got_pos, got_vel = _pose_vector(pose.position_ned_m), _pose_vector(pose.velocity_ned_m_s)
-        if got_pos is None or got_vel is None:
-            return None
-        pos, vel = got_pos, got_vel
     got = _rounded_rows(d, pos, vel)
     if got is None:
         return None
     out = got[0]
-    buf = np.empty(_record_bytes_bound(len(items), out.shape[0], len(ids)), np.uint8)
-    n = _write_record_kernel(
-        out, items, _KEYS, _KEY_ENDS, _PROGRAM if pose is None else _PROGRAM_POSE, buf
-    )
-    return None if n < 0 else buf[:n].tobytes()
+    n = pos.shape[0]
+    rows_rounded = out[_HEAD + 2 * n :].reshape(-1, _TRACK_VALUES)  # (p, v, r: 7 a row)
+    data = _record_msgpack_kernel(
+        out[:_HEAD], out[_HEAD : _HEAD + n], out[_HEAD + n : _HEAD + 2 * n], rows_rounded,
+        rows_rounded, rows_rounded[:, 6], items, True,
+    )  # fmt: skip
+    return data.tobytes() if data.shape[0] else None
 
 
 def _track_dicts(ids: list[int], values: list[float | None], start: int) -> list[dict[str, Any]]:
@@ -667,12 +638,6 @@ def _record_values_per_value(d: Decision) -> _RecordValues:
         _round(v.t_cpa_s), _round(v.d_cpa_m), _round(v.d_cpa_new_m), _round(v.rotation_deg),
         p, vel, _tracks_record(d.snapshot.tracks),
     )  # fmt: skip
-
-
-def _items(v: Sequence[float] | F64) -> list[Any]:
-    """A vector's items in a list: an array's as Python objects (tolist: unpacking one makes
-    numpy scalars one by one, which np.array then reads one by one)."""
-    return v.tolist() if isinstance(v, np.ndarray) else list(v)  # type: ignore[no-any-return]
 
 
 def _floats(v: Sequence[float] | F64) -> Sequence[float]:
