@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from companion.errors import RecordingError
 from companion.jit import kernel
 from companion.recording import topics
-from companion.recording.jsonnum import _scan_number_kernel
+from companion.recording.jsonnum import _scan_number_kernel, decimal_to_double
 from companion.types import PoseSample
 
 log = logging.getLogger(__name__)
@@ -214,10 +214,12 @@ def _pose_numbers_kernel(
     The numbers of the taken payloads, in order, go into ``values``. One whose digits make an
     integer M <= 2**53 and whose decimal exponent E is within +-22 is M * 10**E or M / 10**-E
     (``powers``): one IEEE operation on two exact operands, so the correctly rounded value of
-    the decimal, which is what ``float`` returns (Clinger's fast path); ``exact`` marks those.
-    Every other number is copied into ``numbers``, each followed by a space, for ``float``
-    (np.fromstring) to read; returns the bytes written (never more than ``text`` holds: a
-    piece follows every number)."""
+    the decimal, which is what ``float`` returns (Clinger's fast path); one of at most 18
+    digits otherwise (the 17 of a float's repr, a third of a pose's numbers) is
+    :func:`~companion.recording.jsonnum.decimal_to_double`'s, also the correctly rounded value,
+    where it promises it; ``exact`` marks those. Every other number is copied into
+    ``numbers``, each followed by a space, for ``float`` (np.fromstring) to read; returns the
+    bytes written (never more than ``text`` holds: a piece follows every number)."""
     n_out = 0
     n_values = 0
     start = 0
@@ -256,6 +258,11 @@ def _pose_numbers_kernel(
             e10 = exponent - shift
             if significant < 18 and mantissa <= 9007199254740992 and -22 <= e10 <= 22:  # 2**53
                 v = float(mantissa) * powers[e10] if e10 >= 0 else float(mantissa) / powers[-e10]
+            elif significant <= 18:  # (every digit in the mantissa: 17 of them, as a rule)
+                v = decimal_to_double(mantissa, e10)
+            else:
+                v = np.nan
+            if v == v:
                 values[n_values] = -v if negative else v
                 exact[n_values] = True
             else:
