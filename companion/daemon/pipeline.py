@@ -359,17 +359,25 @@ def _put_float(out: NDArray[np.uint8], o: int, x: float, bits: np.uint64) -> int
 
 @kernel(
     "Array(uint8, 1, 'C')(float64[::1], float64[:], float64[:], float64[:, :], float64[:, :], "
-    "float64[:], Bytes(uint8, 1, 'C', readonly=True), boolean)"
+    "float64[:], Bytes(uint8, 1, 'C', readonly=True), boolean, boolean)"
 )
 def _record_msgpack_kernel(
-    head: F64, pos: F64, vel: F64, rel: F64, state: F64, r: F64, items: bytes, rounded: bool
+    head: F64,
+    pos: F64,
+    vel: F64,
+    rel: F64,
+    state: F64,
+    r: F64,
+    items: bytes,
+    with_pose: bool,
+    rounded: bool,
 ) -> NDArray[np.uint8]:  # pragma: no cover (compiled; tested against msgpack.packb)
     """The record's msgpack bytes (msgpack-python's default form: the smallest headers, floats
     as 0xcb and their 8 big-endian bytes, None as nil) from its floats and ``items``.
 
     The floats: ``head``, the ``_HEAD`` values at ``_HEAD_SCALE``'s decimals; the vehicle's
-    position ``pos`` and velocity ``vel`` (3 each: the layout with the pose's keys; or none:
-    without); per track row k, p_rel_ned_m ``rel[k, 0:3]``, v_obstacle_ned_m_s
+    position ``pos`` and velocity ``vel`` (``with_pose``: 3 each, the layout with the pose's
+    keys; else none, without); per track row k, p_rel_ned_m ``rel[k, 0:3]``, v_obstacle_ned_m_s
     ``state[k, 3:6]`` (a snapshot's (k, 6) rows as they are: no views made in Python) and
     radius_m ``r[k]``, at 4 decimals. Each is rounded as Python's ``round(x, nd)`` (see
     :func:`_rounded`; NaN where not finite: None), unless ``rounded`` (then written as given,
@@ -385,7 +393,7 @@ def _record_msgpack_kernel(
     if (
         head.shape[0] != _HEAD
         or vel.shape[0] != n
-        or (n != 0 and n != 3)
+        or n != (3 if with_pose else 0)
         or rel.shape[0] != k
         or state.shape[0] != k
         or rel.shape[1] < 3
@@ -429,7 +437,7 @@ def _record_msgpack_kernel(
         return none
     if count != _N_ITEMS:
         return none
-    if n:
+    if with_pose:
         template, program = _TEMPLATE_POSE, _PROGRAM_POSE
     else:
         template, program = _TEMPLATE, _PROGRAM
@@ -518,11 +526,14 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
     if pose is None:
         pos = vel = _EMPTY
     else:
-        # (3 numbers each, as the per-value form takes them; the arrays themselves as a rule)
-        got_pos, got_vel = _pose_vector(pose.position_ned_m), _pose_vector(pose.velocity_ned_m_s)
-        if got_pos is None or got_vel is None:
-            return None
-        pos, vel = got_pos, got_vel
+        # (the arrays as they are: the kernel takes float64 3-vectors only, a TypeError or no
+        # bytes otherwise, the dict form then; others as the per-value form reads them)
+        pos, vel = pose.position_ned_m, pose.velocity_ned_m_s
+        if type(pos) is not np.ndarray or type(vel) is not np.ndarray:
+            got_pos, got_vel = _pose_vector(pos), _pose_vector(vel)
+            if got_pos is None or got_vel is None:
+                return None
+            pos, vel = got_pos, got_vel
     accel = _floats(verdict.accel_ned_m_s2)
     try:
         if len(accel) != 3:
@@ -540,7 +551,7 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
         )  # fmt: skip
         # (a radius column not of float64, rows not of the kernel's types: a TypeError, the
         # dict form then)
-        data = _record_msgpack_kernel(head, pos, vel, rel, state, r, items, False)
+        data = _record_msgpack_kernel(head, pos, vel, rel, state, r, items, pose is not None, False)
     except (TypeError, ValueError, OverflowError):
         # what msgpack cannot pack (as it could not pack the record; UnicodeEncodeError is a
         # ValueError), not numbers, arrays not of the kernel's types
@@ -556,7 +567,7 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
     rows_rounded = out[_HEAD + 2 * n :].reshape(-1, _TRACK_VALUES)  # (p, v, r: 7 a row)
     data = _record_msgpack_kernel(
         out[:_HEAD], out[_HEAD : _HEAD + n], out[_HEAD + n : _HEAD + 2 * n], rows_rounded,
-        rows_rounded, rows_rounded[:, 6], items, True,
+        rows_rounded, rows_rounded[:, 6], items, pose is not None, True,
     )  # fmt: skip
     return data.tobytes() if data.shape[0] else None
 

@@ -7,6 +7,7 @@ never bytes."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -21,6 +22,7 @@ from companion.daemon.pipeline import (
     Decision,
     ScanPipeline,
     _record_kernel,
+    _record_msgpack,
     _record_msgpack_kernel,
 )
 from companion.daemon.policy import Verdict
@@ -91,7 +93,7 @@ def test_rounded_floats_give_the_bytes_of_their_rounding(
     rel[:, 0:3], state[:, 3:6] = a[:, 0:3], a[:, 3:6]
     r = a[:, 6].copy()
     items = _items(k, pose)
-    got = _record_msgpack_kernel(head, pos, vel, rel, state, r, items, False)
+    got = _record_msgpack_kernel(head, pos, vel, rel, state, r, items, pose, False)
     # the rounding kernel's values, then the bytes of those, as given
     out = np.empty(_HEAD + 2 * pos.shape[0] + 7 * k)
     bad = _record_kernel(head, _HEAD_SCALE, 0, pos, vel, a[:, 0:3], a[:, 3:6], a[:, 6], out)
@@ -102,7 +104,7 @@ def test_rounded_floats_give_the_bytes_of_their_rounding(
     m = out[_HEAD + 2 * n :].reshape(k, 7)
     again = _record_msgpack_kernel(
         out[:_HEAD], out[_HEAD : _HEAD + n], out[_HEAD + n : _HEAD + 2 * n], m, m, m[:, 6], items,
-        True,
+        pose, True,
     )  # fmt: skip
     assert again.tobytes() == got.tobytes()
     record = msgpack.unpackb(got.tobytes())
@@ -115,12 +117,13 @@ def test_rounded_floats_give_the_bytes_of_their_rounding(
 def test_what_it_must_refuse_gives_no_bytes() -> None:
     head, pos, vel, rows, _, r = _args(3)
     items = _items(3)
-    assert _record_msgpack_kernel(head, pos, vel, rows, rows, r, items, False).shape[0] > 0
+    assert _record_msgpack_kernel(head, pos, vel, rows, rows, r, items, True, False).shape[0] > 0
     ext = PACK((*msgpack.unpackb(items)[:-1], msgpack.ExtType(1, b"x")))  # the last an ext
     none = [
         (head[:-1], pos, vel, rows, rows, r, items),  # the head short
         (head, pos, vel[:2], rows, rows, r, items),  # vectors not of one length
         (head, pos[:2], vel[:2], rows, rows, r, items),  # 2-vectors
+        (head, pos[:0], vel[:0], rows, rows, r, items),  # a pose without its vectors
         (head, pos, vel, rows[:2], rows, r, items),  # rows not one per radius
         (head, pos, vel, rows[:, :2], rows, r, items),  # p rows short
         (head, pos, vel, rows, rows[:, :5], r, items),  # v rows short
@@ -133,18 +136,39 @@ def test_what_it_must_refuse_gives_no_bytes() -> None:
         (head, pos, vel, rows, rows, r, ext),  # an item it cannot walk
     ]  # fmt: skip
     for args in none:
-        assert _record_msgpack_kernel(*args, False).shape[0] == 0
-        assert _record_msgpack_kernel(*args, True).shape[0] == 0
+        assert _record_msgpack_kernel(*args, True, False).shape[0] == 0
+        assert _record_msgpack_kernel(*args, True, True).shape[0] == 0
     # the ids not an array: the tracks' item a map
     fields = list(msgpack.unpackb(items))
     fields[6] = {"a": 1}
-    assert _record_msgpack_kernel(head, pos, vel, rows, rows, r, PACK(fields), False).size == 0
+    assert (
+        _record_msgpack_kernel(head, pos, vel, rows, rows, r, PACK(fields), True, False).size == 0
+    )
 
 
 def test_a_value_near_a_tie_is_declined_unless_rounded() -> None:
     head, pos, vel, rows, _, r = _args(1)
     head[3] = 0.0000005  # 0.5 at 6 decimals: a tie
     items = _items(1)
-    assert _record_msgpack_kernel(head, pos, vel, rows, rows, r, items, False).shape[0] == 0
-    got = _record_msgpack_kernel(head, pos, vel, rows, rows, r, items, True)
+    assert _record_msgpack_kernel(head, pos, vel, rows, rows, r, items, True, False).shape[0] == 0
+    got = _record_msgpack_kernel(head, pos, vel, rows, rows, r, items, True, True)
     assert msgpack.unpackb(got.tobytes())["accel_ned_m_s2"][0] == 0.0000005
+
+
+def test_pose_vectors_of_other_kinds() -> None:
+    """Lists, tuples, other dtypes, other shapes: the bytes are packb of the record whenever
+    they are made (float64 arrays, lists and tuples of 3 numbers), none otherwise."""
+    vectors: list[Any] = [
+        np.array([1.0, 2.0, 3.5]), [1.0, 2, 3.5], (1.0, 2.0, None), np.array([1, 2, 3]),
+        np.array([1.0, 2.0, 3.0], np.float32), np.zeros(4), np.zeros(0), np.zeros((3, 1)),
+        np.arange(6.0)[::2],
+    ]  # fmt: skip
+    made = []
+    for v in vectors:
+        pose = PoseSample(0.5, v, np.array([0.25, 0.5, 0.75]), 0.0, 0.0, 0.0)
+        d = _decision(pose, 2)
+        got = _record_msgpack(d, PACK)
+        made.append(got is not None)
+        if got is not None:
+            assert got == msgpack.packb(ScanPipeline.record(d))
+    assert made == [True, True, True, False, False, False, False, False, True]
