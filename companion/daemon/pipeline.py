@@ -534,7 +534,10 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
             if got_pos is None or got_vel is None:
                 return None
             pos, vel = got_pos, got_vel
-    accel = _floats(verdict.accel_ned_m_s2)
+    # (a tuple as a rule; an array's items as Python floats)
+    accel: Sequence[float] = verdict.accel_ned_m_s2
+    if type(accel) is not tuple:
+        accel = _floats(accel)
     try:
         if len(accel) != 3:
             return None
@@ -805,7 +808,14 @@ def _new_step_result(
 def _unmade_step_result(d: Decision, pack: Pack) -> StepResult:
     """The StepResult of ``d``, its record made (as the dict or the bytes) when first read."""
     r: StepResult = object.__new__(StepResult)
-    _set_step_result(r, None, _NOT_YET, d.actions, d.snapshot, d.verdict, d, pack)
+    s0, s1, s2, s3, s4, s5, s6 = _STEP_SLOTS  # (_set_step_result's, inlined: once a scan)
+    s0(r, None)
+    s1(r, d.actions)
+    s2(r, _NOT_YET)
+    s3(r, d.snapshot)
+    s4(r, d.verdict)
+    s5(r, d)
+    s6(r, pack)
     return r
 
 

@@ -47,6 +47,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from itertools import chain
 from pathlib import Path
+from types import MethodType
 from typing import Any, TypeVar
 
 import msgpack
@@ -389,6 +390,10 @@ def _next_pending(pending: deque[Scan], scan_s: float) -> Scan | None:
     return None
 
 
+def _unused(*_: Any) -> None:
+    """(A callable where one is needed and never called.)"""
+
+
 def _without_idle(
     msgs: list[RecordedMessage], kinds: list[tuple[int, str, _ScannerDecoder | None]]
 ) -> tuple[list[RecordedMessage], list[tuple[int, str, _ScannerDecoder | None]]]:
@@ -621,7 +626,12 @@ class Replayer:
         last_mode: str | None = None
         session = self.link.session
         poses = self._recorded_poses
-        feed_with_row = None if poses is None else poses.feed_with_row
+        # (_RecordedPoses.feed_with_row, inlined: the history's own append, the session's
+        # being ignored, then the row it was decoded into)
+        pose_append: Callable[[PoseSample], None] = _unused
+        made_row: Callable[[PoseSample, Any], None] = _unused
+        if poses is not None:
+            pose_append, made_row = MethodType(PoseHistory.append, poses), poses.made_row
         advance = self._advance
         taps = session.taps  # (the list itself: a tap added meanwhile is in it)
         drop = session.codec.drop_datagram
@@ -660,8 +670,12 @@ class Replayer:
                     result.vehicle_modes.append((t, last_mode))
             elif k == _K_POSES:
                 sample, row = next(pose_samples)  # (row: None when sample is)
-                if feed_with_row is not None:
-                    feed_with_row(pose_from_json(m.data) if sample is None else sample, row)
+                if poses is not None:
+                    if sample is None:
+                        sample = pose_from_json(m.data)
+                    pose_append(sample)
+                    if row is not None:
+                        made_row(sample, row)
             elif k == _K_SCANNER:
                 name, dec = kind[1], kind[2]
                 assert dec is not None
@@ -817,7 +831,10 @@ class Replayer:
         name, scan_s, time_s = packed.head
         if name not in self._scanners:
             return
-        scan = self._scan_for(name, scan_s, result)
+        # (_scan_for, inlined)
+        scan = _next_pending(self._scanners[name].pending, scan_s)
+        if scan is None:
+            scan = self._pending_scan(name, scan_s, result)
         if scan is None:
             self._not_made(result.recorded[-1], result, "no recorded scan")
             return
