@@ -149,6 +149,7 @@ def _record_kernel(
 
 _EMPTY = np.empty(0)
 _NO_ROWS = np.empty((0, 3))
+_NO_ROWS_6 = np.empty((0, 6))
 
 
 def _rounded(values: F64, scale: F64) -> list[float | None] | None:
@@ -514,6 +515,8 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
             tracks.track_ids, tracks.rel_ned, tracks.state_ned, tracks.radius_m,
         )  # fmt: skip
         r = radius if isinstance(radius, np.ndarray) else np.asarray(radius, dtype=np.float64)
+    elif not tracks:  # (no tracks: no rows to make)
+        ids, rel, state, r = [], _NO_ROWS_6, _NO_ROWS_6, _EMPTY
     else:
         rows = _track_arrays(tracks)
         if rows is None:
