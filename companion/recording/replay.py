@@ -600,6 +600,8 @@ class Replayer:
             chosen = [topic for topic, kind in kind_of.items() if want(kind)]
             if len(chosen) == 1:  # (every kind is one topic's: each scanner's /rx its own)
                 return by_topic[chosen[0]]
+            if not chosen:  # (no such topic, as /encoder/frames in most: no walk of them all)
+                return []
             return [m for m, kind in zip(msgs, kinds, strict=True) if want(kind)]
 
         # The recorded poses are decoded many at a time (the same samples: poses_from_json),
