@@ -405,12 +405,14 @@ def _without_idle(
     file order), or the last one, is kept: its timers are due before what follows."""
     keep = [True] * len(msgs)
     next_s = -math.inf  # the time of the next message kept (none yet: keep)
-    for i in range(len(msgs) - 1, -1, -1):
-        t = msgs[i].time_s
-        if kinds[i][0] == _K_OTHER and t <= next_s:
+    i = len(msgs)
+    # (from the last, without indexing)
+    for m, kind in zip(reversed(msgs), reversed(kinds), strict=True):
+        i -= 1
+        if kind[0] == _K_OTHER and m.time_s <= next_s:
             keep[i] = False
         else:
-            next_s = t
+            next_s = m.time_s
     if all(keep):
         return msgs, kinds
     return (
