@@ -98,6 +98,12 @@ class AutopilotLink(ABC):
     @abstractmethod
     def takeover_phase(self) -> TakeoverPhase: ...
 
+    def scan_inputs(self) -> tuple[VehicleState | None, PoseHistory, TakeoverPhase]:
+        """``(state, poses, takeover_phase)`` in one call: what the daemon reads of the link for
+        every scan (a backend may read them more cheaply than one property at a time; a
+        subclass that overrides one of those properties overrides this too)."""
+        return self.state, self.poses, self.takeover_phase
+
     def heartbeat_age_s(self) -> float | None:
         st = self.state
         return None if st is None else st.age_s(self.clock())

@@ -115,8 +115,10 @@ class PymavlinkLink(AutopilotLink):
 
     def step(self, now_s: float) -> None:
         """Run the session's timers at ``now_s`` and send what is due."""
-        self.session.poll(now_s)
-        self._flush()
+        session = self.session
+        session.poll(now_s)
+        if session._out or session._tapped_out:  # (has_output, without two calls: most steps
+            self._flush()  # send nothing)
 
     def _on_bytes(self, data: bytes) -> None:
         heard = self.session.autopilot_heartbeats
@@ -141,6 +143,10 @@ class PymavlinkLink(AutopilotLink):
     def state(self) -> VehicleState | None:
         return self.session.state
 
+    def scan_inputs(self) -> tuple[VehicleState | None, PoseHistory, TakeoverPhase]:
+        session = self.session  # (the three properties' reads, without their calls)
+        return session.state, session.poses, session.machine.phase
+
     @property
     def poses(self) -> PoseHistory:
         return self.session.poses
@@ -154,8 +160,10 @@ class PymavlinkLink(AutopilotLink):
         return self.session.takeover_phase
 
     def send_acceleration(self, accel_ned_m_s2: ArrayLike) -> bool:
-        sent = self.session.send_acceleration(accel_ned_m_s2, self.clock())
-        self._flush()
+        session = self.session
+        sent = session.send_acceleration(accel_ned_m_s2, self.clock())
+        if session._out or session._tapped_out:  # (has_output, as in step: every scan's
+            self._flush()  # command; replay's build nothing)
         return sent
 
     def cancel_command(self) -> None:

@@ -81,6 +81,9 @@ class ParameterStore:
         self._values = [s.default for s in self._specs]
         self._callbacks: list[ChangeCallback] = []
         self.refused_count = 0
+        # Counts the changes of any value (only :meth:`set` changes one): what is derived from
+        # the values may be kept while it stays the same (the session's capped limits).
+        self.version = 0
 
     def __contains__(self, name: object) -> bool:
         return name in self._index
@@ -116,6 +119,7 @@ class ParameterStore:
         changed = self._values[i] != float(value)
         self._values[i] = float(value)
         if changed:
+            self.version += 1
             for cb in self._callbacks:
                 cb(name, float(value))
         return None

@@ -272,14 +272,20 @@ class MavlinkSession:
         self._out: list[bytes] = []
         self._taps: list[TapCallback] = []
         self._tapped_out: list[tuple[float, bytes]] = []  # sent, not yet shown to the taps
-        self._state: VehicleState | None = None
+        # The latest VehicleState (None before the first autopilot heartbeat): read it, the
+        # session alone sets it. A plain attribute, not a property: the daemon reads it on
+        # every scan.
+        self.state: VehicleState | None = None
         self._lost = True  # no heartbeat yet counts as lost
         self._next_heartbeat_s = now_s
         self._last_setpoint_s = -math.inf
         self._cmd: Accel | None = None
         self._cmd_s = -math.inf
-        # accel_limits() for (settings' limits, SP_ACC_MAX): the last one built
-        self._capped_limits: tuple[AccelLimits, float, AccelLimits] | None = None
+        # accel_limits() as last built, and what from: the settings' limits (by identity:
+        # settings are frozen, but the session's may be replaced), the parameter store (by
+        # identity) and its version (SP_ACC_MAX changes only with it). None: not built yet.
+        self._limits: AccelLimits = settings.accel_limits
+        self._limits_from: tuple[AccelLimits, ParameterStore, int] | None = None
         self._keepalive = settings.px4_keepalive  # see set_keepalive
         self._position: tuple[float, tuple[float, float, float], tuple[float, float, float]] | None
         self._position = None
@@ -354,15 +360,11 @@ class MavlinkSession:
 
     # -- queries -------------------------------------------------------------------------------
     @property
-    def state(self) -> VehicleState | None:
-        return self._state
-
-    @property
     def takeover_phase(self) -> TakeoverPhase:
         return self.machine.phase
 
     def heartbeat_age_s(self, now_s: float) -> float | None:
-        return None if self._state is None else self._state.age_s(now_s)
+        return None if self.state is None else self.state.age_s(now_s)
 
     def healthy(self, now_s: float) -> bool:
         """The autopilot's heartbeat is fresh (setpoints may flow)."""
@@ -399,7 +401,7 @@ class MavlinkSession:
         self.codec.drop_datagram(frames)
 
     def _is_autopilot(self, msg: Any) -> bool:
-        st = self._state
+        st = self.state
         return (
             st is not None
             and msg.get_srcSystem() == st.system_id
@@ -452,7 +454,7 @@ class MavlinkSession:
         wanted = self.settings.target_system
         if wanted is not None and src_sys != wanted:
             return
-        st = self._state
+        st = self.state
         if st is not None and st.system_id != src_sys and not self._lost:
             return  # another vehicle on the same link; we follow the first one heard
         kind = AutopilotKind.from_heartbeat(msg.autopilot)
@@ -460,7 +462,7 @@ class MavlinkSession:
         armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         if st is None or st.mode != mode or st.armed != armed:
             log.info("autopilot %d: %s %s", src_sys, mode.name, "armed" if armed else "disarmed")
-        self._state = VehicleState(
+        self.state = VehicleState(
             system_id=src_sys,
             component_id=src_comp,
             kind=kind,
@@ -480,7 +482,7 @@ class MavlinkSession:
             hook(mode, armed, now_s)
 
     def _update_pose(self, now_s: float) -> None:
-        if self._position is None or self._attitude is None or self._state is None:
+        if self._position is None or self._attitude is None or self.state is None:
             return
         pos_s, pos, vel = self._position
         att_s, roll, pitch, yaw = self._attitude
@@ -492,7 +494,7 @@ class MavlinkSession:
         # Stamped with the older arrival: the pose is no fresher than its older half.
         pose = pose_from_telemetry(min(pos_s, att_s), pos, vel, roll, pitch, yaw)
         self.poses.append(pose)
-        self._state = replace(self._state, pose=pose)
+        self.state = replace(self.state, pose=pose)
 
     # -- timers --------------------------------------------------------------------------------
     def poll(self, now_s: float) -> None:
@@ -504,7 +506,7 @@ class MavlinkSession:
                 ),
                 now_s,
             )
-        st = self._state  # healthy(), inlined: this runs every tick
+        st = self.state  # healthy(), inlined: this runs every tick
         if (
             st is not None
             and not self._lost
@@ -540,7 +542,7 @@ class MavlinkSession:
     def _stream_setpoints(self, now_s: float) -> None:
         if now_s - self._last_setpoint_s < 1.0 / self.settings.setpoint_rate_hz:
             return  # not due (most polls): checked first, the checks below have no effects
-        st = self._state
+        st = self.state
         if (
             st is None
             or self._lost
@@ -605,7 +607,7 @@ class MavlinkSession:
             self._send_command(c, now_s)
 
     def _request_streams(self, now_s: float) -> None:
-        st = self._state
+        st = self.state
         assert st is not None
         if self.passive:
             return  # MAVSDK sets its own telemetry rates
@@ -654,7 +656,7 @@ class MavlinkSession:
         Its COMMAND_ACK goes to ``machine.on_set_mode_ack`` with the mode it asked for (so a
         late answer to an older switch is ignored); ``do`` carries out what that returns.
         """
-        st = self._state
+        st = self.state
         if st is None:
             return
         log.info("asking the autopilot for %s", action.mode_name)
@@ -673,28 +675,35 @@ class MavlinkSession:
     def sync_set_mode(self, machine: TakeoverMachine) -> None:
         """Withdraw a DO_SET_MODE still waiting for its ack once ``machine`` is not switching:
         it must not be answered into a decision, nor outlive a pilot's mode change."""
-        st = self._state
+        st = self.state
         if st is not None and not machine.switching and self.commands.pending():
             self.commands.cancel(st.system_id, MAV_CMD_DO_SET_MODE)
 
     def accel_limits(self) -> AccelLimits:
         """The configured limits, tightened to the SP_ACC_MAX parameter (a ground station's)."""
         lim = self.settings.accel_limits
-        cap = self.parameters.get("SP_ACC_MAX")
-        if cap is None:
-            return lim
-        # the same limits every setpoint until the parameter (or the settings) change: built
+        params = self.parameters
+        # the same limits every setpoint until the parameters (or the settings) change: built
         # (and validated) once, not per setpoint
-        cached = self._capped_limits
-        if cached is not None and cached[0] is lim and cached[1] == cap:
-            return cached[2]
-        capped = AccelLimits(
-            min(lim.north_max_m_s2, cap),
-            min(lim.east_max_m_s2, cap),
-            min(lim.down_max_m_s2, cap),
-            min(lim.norm_max_m_s2, cap),
-        )
-        self._capped_limits = (lim, cap, capped)
+        built = self._limits_from
+        if (
+            built is not None
+            and built[0] is lim
+            and built[1] is params
+            and built[2] == params.version
+        ):
+            return self._limits
+        cap = params.get("SP_ACC_MAX")
+        capped = lim
+        if cap is not None:
+            capped = AccelLimits(
+                min(lim.north_max_m_s2, cap),
+                min(lim.east_max_m_s2, cap),
+                min(lim.down_max_m_s2, cap),
+                min(lim.norm_max_m_s2, cap),
+            )
+        self._limits = capped
+        self._limits_from = (lim, params, params.version)
         return capped
 
     def bound_command(self, accel_ned_m_s2: ArrayLike) -> NDArray[np.float64] | None:
@@ -704,8 +713,29 @@ class MavlinkSession:
 
     def _bound(self, accel_ned_m_s2: ArrayLike) -> Accel | None:
         """:meth:`bound_command` as three floats (what the setpoint encoder packs)."""
+        a: object = accel_ned_m_s2  # (ArrayLike: mypy cannot narrow it to a tuple)
         try:
-            return bound_acceleration_xyz(*accel_xyz(accel_ned_m_s2), self.accel_limits())
+            # accel_xyz's own fast path (three Python floats, what the policy hands over:
+            # taken as they are) without its call; anything else goes through it
+            if type(a) is tuple and len(a) == 3:
+                x, y, z = a
+                if not (type(x) is float and type(y) is float and type(z) is float):
+                    x, y, z = accel_xyz(accel_ned_m_s2)
+            else:
+                x, y, z = accel_xyz(accel_ned_m_s2)
+            # accel_limits(), without its call while what it was built from is unchanged
+            built = self._limits_from
+            params = self.parameters
+            if (
+                built is not None
+                and built[0] is self.settings.accel_limits
+                and built[1] is params
+                and built[2] == params.version
+            ):
+                limits = self._limits
+            else:
+                limits = self.accel_limits()
+            return bound_acceleration_xyz(x, y, z, limits)
         except LocalUsageError as exc:
             self.stats.setpoints_refused += 1
             log.error("%s", exc)
@@ -737,7 +767,7 @@ class MavlinkSession:
             self._cmd = None
             return False
         self._cmd, self._cmd_s = a, now_s
-        st = self._state
+        st = self.state
         if (
             st is None
             or self._lost
@@ -760,7 +790,7 @@ class MavlinkSession:
         self._cmd_s = -math.inf
 
     def _send_setpoint(self, accel_ned_m_s2: Accel, now_s: float) -> None:
-        st = self._state
+        st = self.state
         assert st is not None
         mav = self.codec.mav
         if mav.signing.sign_outgoing:

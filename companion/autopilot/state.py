@@ -69,6 +69,12 @@ class PoseHistory:
         # recent_poses of the held samples from any one on is ``_distinct`` from its slot.
         self._distinct: list[PoseSample] = []
         self._distinct_base = 0  # the slot of _distinct[0]
+        # ``_times[i]`` is ``_distinct[i].time_s`` (the same object): :meth:`recent` bisects
+        # the times themselves, not the samples through a key (a compare of two floats a
+        # step, no attribute lookup); ``_start_slot`` is the slot of the window it last
+        # handed out, where the next one (of a later scan) usually starts too.
+        self._times: list[float] = []
+        self._start_slot = 0
         self._slots: deque[int] = deque(maxlen=capacity)
         # ``_rows[i]`` is ``_distinct[i]`` as a row (:data:`POSE_ROW_COLUMNS`) for i below
         # ``_rows_ok``, so a window's rows are one slice (perception reads those, not the
@@ -101,10 +107,12 @@ class PoseHistory:
         n = len(distinct)
         if n and t <= distinct[-1].time_s:  # recent_poses' test, as it runs
             distinct[-1] = sample
+            self._times[-1] = t
             if self._rows_ok == n:
                 self._rows_ok = n - 1  # (that row is made again)
         else:
             distinct.append(sample)
+            self._times.append(t)
             n += 1
         slots = self._slots
         base = self._distinct_base
@@ -112,6 +120,7 @@ class PoseHistory:
         drop = slots[0] - base  # entries before the oldest held sample's slot
         if drop > len(slots):  # (now and then: the cut copies what is left)
             del distinct[:drop]
+            del self._times[:drop]
             ok = self._rows_ok
             rows = self._rows
             if ok > drop:
@@ -128,7 +137,9 @@ class PoseHistory:
         n = len(distinct)
         if not n or distinct[-1] is not sample or self._rows_ok != n - 1:
             return
-        rows = self._room(n)
+        rows = self._rows
+        if n > rows.shape[0]:  # (_room's test, without its call: every recorded sample)
+            rows = self._room(n)
         rows[n - 1] = row
         self._rows_ok = n
 
@@ -154,15 +165,24 @@ class PoseHistory:
         if not s:
             return pose_window(())
         distinct = self._distinct
+        base = self._distinct_base
         if self._count >= self._unsorted_until:
             # The held samples are sorted and their stamps distinct in ``_distinct`` from the
             # oldest's slot on: the last before since_s is the entry before the first entry
             # not before it (or the first). The same entry as the bisection below finds.
-            h0 = self._slots[0] - self._distinct_base
-            a = max(bisect.bisect_left(distinct, since_s, lo=h0, key=_time_s) - 1, h0)
+            h0 = self._slots[0] - base
+            times = self._times
+            # The last window's start, when still held and before since_s, is a lower bound
+            # of that first entry not before it (the times from h0 on are sorted): the
+            # bisection from there finds the same entry in a few steps.
+            lo = self._start_slot - base
+            if lo <= h0 or lo >= len(times) or not times[lo] < since_s:
+                lo = h0
+            a = max(bisect.bisect_left(times, since_s, lo=lo) - 1, h0)
         else:
             i = bisect.bisect_left(s, since_s, key=_time_s)
-            a = self._slots[max(0, i - 1)] - self._distinct_base
+            a = self._slots[max(0, i - 1)] - base
+        self._start_slot = base + a
         n = len(distinct)
         rows = self._rows
         if self._rows_ok < n:

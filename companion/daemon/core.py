@@ -22,7 +22,7 @@ from companion.autopilot.link import AutopilotLink
 from companion.autopilot.obstacles import obstacle_bins_from_bearings
 from companion.autopilot.statustext import Severity
 from companion.autopilot.takeover import TakeoverPhase
-from companion.daemon.health import HealthSupervisor
+from companion.daemon.health import HealthEvent, HealthSupervisor
 from companion.daemon.pipeline import BodyBearings, Decision, ScanPipeline, StepResult
 from companion.daemon.policy import (
     Accelerate,
@@ -272,28 +272,31 @@ class DaemonCore:
         self.link.status_text(RECORDING_STOPPED_TEXT, Severity.WARNING)
 
     # -- inputs ----------------------------------------------------------------------------------
-    def _update_health(self, now_s: float) -> None:
-        link = self.link
-        st = link.state
-        latest = link.poses.latest()
+    def _update_health(
+        self, now_s: float, heartbeat_s: float | None, attitude_s: float | None
+    ) -> list[HealthEvent]:
+        """Feed the supervisor (the link's last heartbeat and pose times, as the caller read
+        them), act on its transitions (returned: none in the steady state), then sync the
+        keep-alive with the health."""
         enc = self._encoder_last_s
         health = self.health
         events = health.update(
             now_s,
             scans_s=self.last_scan_s,
-            attitude_s=None if latest is None else latest.time_s,
-            heartbeat_s=None if st is None else st.heartbeat_s,
+            attitude_s=attitude_s,
+            heartbeat_s=heartbeat_s,
             encoder_s=None if enc is None else enc(),
         )
         for ev in events:  # (none in the steady state)
             self._health_note(now_s, ev.text, lost=ev.lost, source=ev.input)
         # _sync_keepalive(), inlined (every scan and tick): the same test
         want = (
-            self.pipeline.policy.mode == "protect" and health.ok and self.processing_error is None
+            health.ok and self.processing_error is None and self.pipeline.policy.mode == "protect"
         )
         if want != self._keepalive:
             self._keepalive = want
-            link.set_keepalive(want)
+            self.link.set_keepalive(want)
+        return events
 
     def _event(self, now_s: float, kind: str, text: str, **extra: Any) -> None:
         if self.recorder is not None:
@@ -321,24 +324,34 @@ class DaemonCore:
             stages["entry"] = clock()
         now_s = self.clock()
         link = self.link
-        history = link.poses
+        # What the scan reads of the link, in one call: none of it changes during the scan
+        # (only the link's receive path and timer change it, never called from here) but the
+        # takeover phase, and that only by what a health transition does (read again then).
+        st, history, phase = link.scan_inputs()
         recorder = self.recorder
         # the whole history only for the recorder (which writes the samples it has not yet)
         samples = history.samples() if recorder is not None else []
-        self.last_scan_s[scanner] = scan.received_s
-        self._update_health(now_s)
-        commanding = link.takeover_phase in _COMMANDING
+        received_s = scan.received_s
+        self.last_scan_s[scanner] = received_s
+        latest = history.latest()
+        if self._update_health(
+            now_s,
+            None if st is None else st.heartbeat_s,
+            None if latest is None else latest.time_s,
+        ):
+            phase = link.takeover_phase
         health = self.health
+        healthy = health.ok  # (read once: only _update_health changes it)
         pipeline = self.pipeline
         try:
             decision = pipeline.decide(
                 scanner,
                 scan,
                 now_s=now_s,
-                poses=history.recent(scan.received_s - POSE_WINDOW_S),
-                healthy=health.ok,
-                problems=health.problems,
-                link_commanding=commanding,
+                poses=history.recent(received_s - POSE_WINDOW_S),
+                healthy=healthy,
+                problems=() if healthy else health.problems,  # (none while healthy)
+                link_commanding=phase in _COMMANDING,
             )
         except Exception as exc:  # one bad scan must not take the service down
             if recorder is not None:
@@ -377,7 +390,7 @@ class DaemonCore:
         idle = pipeline.idle
         if idle is not None:
             idle()
-        if now_s >= self._next_od_s and self.publish_obstacle_distance:
+        if self.publish_obstacle_distance and now_s >= self._next_od_s:
             self._next_od_s = now_s + self._od_interval_s
             self._publish_obstacles(scanner, scan)
         if recorder is not None:
@@ -489,9 +502,17 @@ class DaemonCore:
     def tick(self) -> None:
         """Health (stale inputs show even when nothing arrives), recorder flush, systemd."""
         now_s = self.clock()
+        link = self.link
+        history = link.poses
         if self.recorder is not None:
-            self.recorder.poses(self.link.poses.samples(), now_s)
-        self._update_health(now_s)
+            self.recorder.poses(history.samples(), now_s)
+        st = link.state
+        latest = history.latest()
+        self._update_health(
+            now_s,
+            None if st is None else st.heartbeat_s,
+            None if latest is None else latest.time_s,
+        )
         if self.recorder is not None:
             self.recorder.tick(now_s)
         if self.notifier is not None:
