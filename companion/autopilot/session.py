@@ -529,7 +529,9 @@ class MavlinkSession:
                 self._send_command(cmd, now_s)
             pending = commands.pending()  # (the machine's tick below submits nothing)
         machine = self.machine
-        actions = [] if machine.phase in TICK_QUIET else machine.tick(now_s)
+        # the machine's tick only outside the phases it has nothing to do in (no empty list
+        # made for those: every poll)
+        actions = None if machine.phase in TICK_QUIET else machine.tick(now_s)
         if actions:
             self._do(actions, now_s)
         elif pending:  # (sync_set_mode has nothing to withdraw otherwise)

@@ -94,25 +94,27 @@ class PoseHistory:
         return len(self._samples)
 
     def append(self, sample: PoseSample) -> None:
-        samples = self._samples
         t = sample.time_s
+        # The last sample accepted is both the last held and the last distinct one, its time
+        # ``_times[-1]`` (held samples are never all cut from ``_distinct``).
+        times = self._times
         # Out-of-order samples (a late UDP datagram) would break bisection: drop them.
-        if samples and t < samples[-1].time_s:
+        if times and t < times[-1]:
             return
         self._count += 1
         if t != t:  # (NaN)
             self._unsorted_until = self._count + self._capacity  # held until then
-        samples.append(sample)
+        self._samples.append(sample)
         distinct = self._distinct
         n = len(distinct)
-        if n and t <= distinct[-1].time_s:  # recent_poses' test, as it runs
+        if n and t <= times[-1]:  # recent_poses' test, as it runs
             distinct[-1] = sample
-            self._times[-1] = t
+            times[-1] = t
             if self._rows_ok == n:
                 self._rows_ok = n - 1  # (that row is made again)
         else:
             distinct.append(sample)
-            self._times.append(t)
+            times.append(t)
             n += 1
         slots = self._slots
         base = self._distinct_base
@@ -120,7 +122,7 @@ class PoseHistory:
         drop = slots[0] - base  # entries before the oldest held sample's slot
         if drop > len(slots):  # (now and then: the cut copies what is left)
             del distinct[:drop]
-            del self._times[:drop]
+            del times[:drop]
             ok = self._rows_ok
             rows = self._rows
             if ok > drop:

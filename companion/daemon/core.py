@@ -280,12 +280,9 @@ class DaemonCore:
         keep-alive with the health."""
         enc = self._encoder_last_s
         health = self.health
+        # (by position: scans, attitude, heartbeat, encoder)
         events = health.update(
-            now_s,
-            scans_s=self.last_scan_s,
-            attitude_s=attitude_s,
-            heartbeat_s=heartbeat_s,
-            encoder_s=None if enc is None else enc(),
+            now_s, self.last_scan_s, attitude_s, heartbeat_s, None if enc is None else enc()
         )
         for ev in events:  # (none in the steady state)
             self._health_note(now_s, ev.text, lost=ev.lost, source=ev.input)
@@ -502,11 +499,9 @@ class DaemonCore:
     def tick(self) -> None:
         """Health (stale inputs show even when nothing arrives), recorder flush, systemd."""
         now_s = self.clock()
-        link = self.link
-        history = link.poses
+        st, history, _ = self.link.scan_inputs()
         if self.recorder is not None:
             self.recorder.poses(history.samples(), now_s)
-        st = link.state
         latest = history.latest()
         self._update_health(
             now_s,

@@ -95,13 +95,15 @@ class HealthSupervisor:
     def update(
         self,
         now_s: float,
-        *,
         scans_s: Mapping[str, float | None],
         attitude_s: float | None,
         heartbeat_s: float | None,
         encoder_s: float | None = None,
     ) -> list[HealthEvent]:
-        """Feed the last-seen times; returns the transitions since the previous call."""
+        """Feed the last-seen times; returns the transitions since the previous call.
+
+        (By name or, as the daemon does on every scan, by position: a call by position skips
+        the matching of the names.)"""
         if self._start_s is None:
             self._start_s = now_s
         if (
