@@ -523,7 +523,8 @@ class MavlinkSession:
             for lost in self.lost_hooks:
                 lost(now_s)
         commands = self.commands
-        pending = commands.pending()
+        # (commands.pending(), without its call: every poll; the sender is this session's)
+        pending = len(commands._pending)
         if pending:  # (nothing to retry or time out otherwise)
             for cmd in commands.poll(now_s):
                 self._send_command(cmd, now_s)
