@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from companion.errors import LocalUsageError
 from companion.jit import kernel
+from companion.protection.compiled import _curves_kernel, _frames_kernel, _search_kernel
 from companion.protection.cone import _min_rotation_kernel
 from companion.protection.config import ProtectionConfig
 from companion.protection.general import ANGLE_TOL_RAD
@@ -702,3 +703,164 @@ def blocking(found: Assessment, idx: list[int], v: Vec) -> list[int]:
         blocked,
     )
     return [i for i, b in zip(idx, blocked.tolist(), strict=True) if b]
+
+
+@kernel(
+    "int64(float64[:, :], float64[:, :], float64[:], float64[:], boolean[:], int64[:], "
+    "float64[:, :, :], boolean[:], float64[:, :], float64[:], float64[:], float64, float64, "
+    "float64[:], float64[:], int64, float64[:])"
+)
+def _subset_search_kernel(
+    p: F64, vo: F64, r: F64, v_robot: F64, inside: B8, rows: I64, frames: F64, framed: B8,
+    obs: F64, lim: F64, speeds: F64, vd_min: float, vd_max: float, params0: F64,
+    offsets: F64, levels: int, out: F64,
+) -> int:  # fmt: skip
+    """general.Searcher.search(rows) of a moving robot's paper-mode (angle cost) problem, in
+    one call: 1 with the answer in ``out``, 0 when there is none (``out`` not written).
+
+    The problem's rows ``p``, ``vo``, ``r`` (safety radii), ``v_robot`` and the Searcher's
+    ``inside`` (|p| <= R per row), ``frames``/``framed`` (the cone frames made so far, made
+    here for the rows that need one), ``obs``/``lim`` (general._pack's) and ``speeds`` (the
+    spheres searched). The steps and the arithmetic of the Python it replaces, in order: a row
+    inside its safety sphere means nothing is safe; the new rows' frames
+    (compiled._frames_kernel, along ``lim``'s direction); the curves of the rows' frames and
+    velocities (compiled._curves_kernel); the special points s * direction for each speed
+    (general._points of the angle cost); compiled._search_kernel over the rows' ``obs``.
+    Rows are trusted (the caller's, within the problem)."""
+    k = rows.shape[0]
+    for j in range(k):
+        if inside[rows[j]]:
+            return 0
+    n_new = 0
+    for j in range(k):
+        if not framed[rows[j]]:
+            n_new += 1
+    d = lim[5:8]
+    if n_new:
+        new = np.empty(n_new, dtype=np.int64)
+        n_new = 0
+        for j in range(k):
+            if not framed[rows[j]]:
+                new[n_new] = rows[j]
+                n_new += 1
+        if not _frames_kernel(p, vo, r, v_robot, d, new, frames):
+            return 0
+        for j in range(n_new):
+            framed[new[j]] = True
+    sub_frames = np.empty((k, 3, 3))
+    sub_vo = np.empty((k, 3))
+    sub_obs = np.empty((k, obs.shape[1]))
+    for j in range(k):
+        i = rows[j]
+        for a in range(3):
+            sub_vo[j, a] = vo[i, a]
+            for c in range(3):
+                sub_frames[j, a, c] = frames[i, a, c]
+        for c in range(obs.shape[1]):
+            sub_obs[j, c] = obs[i, c]
+    u, q, k0, cvo, sign = _curves_kernel(sub_frames, sub_vo, speeds, vd_min, vd_max)
+    pts = np.empty((speeds.shape[0], 3))
+    for j in range(speeds.shape[0]):
+        s = speeds[j]
+        pts[j, 0], pts[j, 1], pts[j, 2] = s * d[0], s * d[1], s * d[2]
+    if _search_kernel(pts, u, q, k0, cvo, sign, sub_obs, lim, params0, offsets, levels, out):
+        return 1
+    return 0
+
+
+@kernel(
+    "int64(float64[:, :], float64[:, :], float64[:], float64[:], boolean[:], "
+    "float64[:, :, :], boolean[:], float64[:, :], float64[:], float64[:], float64, float64, "
+    "float64[:], float64[:], int64, float64[:, :, :], float64[:, :], int64[:], int64[:], "
+    "float64[:])"
+)
+def _lazy_search_kernel(
+    p: F64, vo: F64, r: F64, v_robot: F64, inside: B8, frames: F64, framed: B8, obs: F64,
+    lim: F64, speeds: F64, vd_min: float, vd_max: float, params0: F64, offsets: F64,
+    levels: int, pv: F64, table: F64, hot: I64, reach: I64, out: F64,
+) -> int:  # fmt: skip
+    """solver._search_lazily's loop for a moving robot's paper-mode problem, in one call: 1
+    with the answer in ``out``, 0 when there is none, -1 (nothing done) when the arrays do not
+    fit.
+
+    The problem (``p``... ``speeds``, as :func:`_subset_search_kernel` takes them) is that of
+    the obstacles ``reach`` (indices into the assessment's ``pv``/``table``, ascending), row
+    k for obstacle reach[k]; ``hot``: the threats (most urgent first, all in ``reach``).
+    Search the threats only; if the answer clears every other obstacle in reach
+    (:func:`_first_clear_kernel`'s test) it is the answer, else add the obstacles it blocks
+    (the subset then in obstacle order) and search again; without a safe answer on the way
+    (and not every obstacle searched), the whole problem in its row order. The same subsets in
+    the same order as the Python loop, so the same answer bit for bit."""
+    m = reach.shape[0]
+    n_ob = pv.shape[0]
+    if (
+        p.shape[0] != m or p.shape[1] != 3 or vo.shape[0] != m or vo.shape[1] != 3
+        or r.shape[0] != m or v_robot.shape[0] != 3 or inside.shape[0] != m
+        or frames.shape[0] != m or frames.shape[1] != 3 or frames.shape[2] != 3
+        or framed.shape[0] != m or obs.shape[0] != m or obs.shape[1] != 8
+        or lim.shape[0] != 11 or out.shape[0] != 3 or table.shape[0] != n_ob
+        or pv.shape[1] != 2 or pv.shape[2] != 3 or table.shape[1] != COLUMNS
+        or hot.shape[0] > m
+    ):  # fmt: skip
+        return -1
+    row_of = np.full(n_ob, -1, dtype=np.int64)
+    for j in range(m):
+        if not 0 <= reach[j] < n_ob:
+            return -1
+        row_of[reach[j]] = j
+    for j in range(hot.shape[0]):
+        if not 0 <= hot[j] < n_ob or row_of[hot[j]] < 0:
+            return -1
+    active = np.zeros(n_ob, dtype=np.bool_)
+    # the subset's problem rows, in search order (the threats' first, most urgent first)
+    rows = np.empty(m, dtype=np.int64)
+    n_act = hot.shape[0]
+    for j in range(n_act):
+        active[hot[j]] = True
+        rows[j] = row_of[hot[j]]
+    best = np.empty(3)
+    vs = np.empty((1, 3))
+    rest = np.empty(m, dtype=np.int64)
+    blocked = np.empty(m, dtype=np.bool_)
+    while True:
+        got = _subset_search_kernel(
+            p, vo, r, v_robot, inside, rows[:n_act], frames, framed, obs, lim, speeds, vd_min,
+            vd_max, params0, offsets, levels, best,
+        )  # fmt: skip
+        n_rest = 0
+        for j in range(m):
+            if not active[reach[j]]:
+                rest[n_rest] = reach[j]
+                n_rest += 1
+        if got == 0 or n_rest == 0:
+            break
+        vs[0, 0], vs[0, 1], vs[0, 2] = best[0], best[1], best[2]
+        _first_clear_kernel(pv, table, rest[:n_rest], -1, vs, False, blocked[:n_rest])
+        n_bad = 0
+        for j in range(n_rest):
+            if blocked[j]:
+                active[rest[j]] = True
+                n_bad += 1
+        if n_bad == 0:
+            out[0], out[1], out[2] = best[0], best[1], best[2]
+            return 1
+        # sorted(active | bad): the subset in obstacle order
+        n_act = 0
+        for i in range(n_ob):
+            if active[i]:
+                rows[n_act] = row_of[i]
+                n_act += 1
+    if got == 1:
+        out[0], out[1], out[2] = best[0], best[1], best[2]
+        return 1
+    if n_act == m:
+        return 0
+    for j in range(m):
+        rows[j] = j
+    got = _subset_search_kernel(
+        p, vo, r, v_robot, inside, rows, frames, framed, obs, lim, speeds, vd_min, vd_max,
+        params0, offsets, levels, best,
+    )  # fmt: skip
+    if got == 1:
+        out[0], out[1], out[2] = best[0], best[1], best[2]
+    return got

@@ -546,11 +546,41 @@ def _search_lazily(
     answer of the whole problem (the whole safe set lies inside the threats' safe set and
     contains the point), else add the obstacles it violates and search again. Without any
     safe answer on the way, the whole problem is searched, so nothing is lost to the shortcut.
+    In paper mode with the robot moving (the daemon's case) the loop is one kernel call
+    (:func:`assess._lazy_search_kernel`: ~100 us of Python per search around the searches'
+    kernels were most of its time); else :func:`_search_lazily_general`.
     """
     if found.inside:  # inside a safety sphere no velocity is safe (general.safe_mask)
         return None
-    reach = found.reach
     searcher = general.Searcher(pr)
+    if pr.cost == "angle" and searcher.moving:
+        # paper mode, moving (the daemon's case): the loop below in one kernel call, the
+        # subsets' frames, curves, points and searches and the blocking test in machine code
+        best = np.empty(3)
+        got = assess._lazy_search_kernel(
+            pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, pr.v_robot_m_s, searcher.inside,
+            searcher.frames, searcher.framed, searcher.obs, searcher.lim,
+            np.array(pr.speeds_m_s, dtype=np.float64), pr.vd_min_m_s, pr.vd_max_m_s,
+            general._PARAMS0, general._ZOOM_OFFSETS, general.ZOOM_LEVELS, found.pv,
+            found.table, found.hot_rows if hot is found.hot else np.array(hot, dtype=np.int64),
+            found.reach_rows, best,
+        )  # fmt: skip
+        if got < 0:
+            raise ValueError(
+                f"lazy search: the problem's arrays do not fit the assessment's: "
+                f"{pr.p_rel_m.shape} positions for {len(found.reach)} obstacles in reach"
+            )
+        return best if got else None
+    return _search_lazily_general(searcher, found, hot)
+
+
+def _search_lazily_general(
+    searcher: general.Searcher, found: assess.Assessment, hot: list[int]
+) -> FloatArray | None:
+    """:func:`_search_lazily`'s loop in Python, for any problem (speed mode, a hovering
+    robot): :func:`assess._lazy_search_kernel` is this loop for a moving robot in paper
+    mode."""
+    reach = found.reach
     row = {i: k for k, i in enumerate(reach)}
     active = list(hot)
     while True:
