@@ -289,31 +289,47 @@ def escape(pr: Problem, start: FloatArray | None = None) -> FloatArray:
     ``start`` (warm start: the last scan's escape) replaces the ``ESCAPE_DIRECTIONS`` sphere of
     candidates; the refinement around the best candidate is the same.
     """
-    speeds = sorted({s for s in pr.speeds_m_s if s >= 0.0})
+    return escape_rows(
+        pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, pr.v_robot_m_s, pr.speeds_m_s, pr.cost,
+        pr.vd_min_m_s, pr.vd_max_m_s, start,
+    )  # fmt: skip
+
+
+def escape_rows(
+    p_rel_m: FloatArray, v_obstacle_m_s: FloatArray, radius_m: FloatArray,
+    v_robot_m_s: FloatArray, speeds_m_s: tuple[float, ...], cost: str, vd_min_m_s: float,
+    vd_max_m_s: float, start: FloatArray | None = None,
+) -> FloatArray:  # fmt: skip
+    """:func:`escape` of the problem of these fields (:class:`Problem`'s), without building it:
+    for the solver's escape inside a safety sphere, on the assessment's rows as they are."""
+    if len(speeds_m_s) == 1:  # (paper mode: the robot's speed; a set of one, sorted)
+        speeds = [s for s in speeds_m_s if s >= 0.0]
+    else:
+        speeds = sorted({s for s in speeds_m_s if s >= 0.0})
     if not speeds:
         raise ValueError("escape needs at least one allowed speed >= 0")
     first = _NO_START
     if start is not None:
         n0 = math.sqrt(start @ start)  # (a square root rounds the same in math and numpy)
-        target0 = min(max(n0, min(speeds)), max(speeds)) if pr.cost == "dv" else speeds[0]
+        target0 = min(max(n0, min(speeds)), max(speeds)) if cost == "dv" else speeds[0]
         first = np.asarray(start * (target0 / (n0 if n0 > _TINY else 1.0)), dtype=np.float64)
     # the candidates (the zero velocity, the start or the sphere of directions at each speed,
     # the escape tangents of the obstacles faster than each speed), their scoring and the six
     # jittered rounds: compiled._escape_search_kernel, with numpy's arcsin between
     speed_arr = np.array(speeds, dtype=np.float64)
-    sines = np.empty(speed_arr.shape[0] * pr.v_obstacle_m_s.shape[0])
-    n = compiled._escape_sines_kernel(pr.v_obstacle_m_s, speed_arr, sines)
+    sines = np.empty(speed_arr.shape[0] * v_obstacle_m_s.shape[0])
+    n = compiled._escape_sines_kernel(v_obstacle_m_s, speed_arr, sines)
     best = np.empty(3)
     # (no obstacle faster than a speed, the common case: no angles, no arcsin call)
     gamma = np.arcsin(sines[:n]) if n else _NO_START
     if not compiled._escape_search_kernel(
-        first, speed_arr, _ESCAPE_DIRS, pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m,
-        pr.v_robot_m_s, gamma, pr.vd_min_m_s, pr.vd_max_m_s, _ESCAPE_NORMALS, best,
+        first, speed_arr, _ESCAPE_DIRS, p_rel_m, v_obstacle_m_s, radius_m, v_robot_m_s, gamma,
+        vd_min_m_s, vd_max_m_s, _ESCAPE_NORMALS, best,
     ):  # fmt: skip
         raise ValueError(
-            f"escape: the problem's arrays do not fit: {pr.p_rel_m.shape} positions, "
-            f"{pr.v_obstacle_m_s.shape} velocities, {pr.radius_m.shape} radii, "
-            f"{pr.v_robot_m_s.shape} robot velocity"
+            f"escape: the problem's arrays do not fit: {p_rel_m.shape} positions, "
+            f"{v_obstacle_m_s.shape} velocities, {radius_m.shape} radii, "
+            f"{v_robot_m_s.shape} robot velocity"
         )
     return best
 

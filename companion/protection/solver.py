@@ -487,34 +487,62 @@ def _solve(
             answer = _refine(v_r, speed, found, vd_min, vd_max, cfg, v_hint)
         if answer is not None:
             return answer, True, _passed(hot, cfg), "warm"
-    if inside:
-        # inside a safety sphere no velocity is safe (general.safe_mask; the search is not
-        # run, as _search_lazily runs none): the escape at once, on the assessment's rows as
-        # they are when every obstacle is in reach (the escape's kernels read any strides)
-        pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg, views=True)
-    else:
-        # the obstacles in reach as one problem: the lazy search's subsets and the escape
-        # share it
-        pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg)
-        best = _search_lazily(pr, found, hot)
-        if best is not None:
-            v = (float(best[0]), float(best[1]), float(best[2]))
-            return v, True, _passed(hot, cfg), "global"
     start = (
         None if hint is None or hint.feasible or not paper_mode else np.array(hint.v_new_ned_m_s)
     )
+    how = "global" if start is None else "warm"
+    if inside:
+        # inside a safety sphere no velocity is safe (general.safe_mask; the search is not
+        # run, as _search_lazily runs none): the escape at once, on the assessment's rows as
+        # they are when every obstacle is in reach (the escape's kernels read any strides),
+        # no Problem built
+        pv, table = found.pv, found.table
+        if len(reach) == pv.shape[0]:  # (reach in obstacle order: every one of them)
+            ps, vos, rs = pv[:, 0], pv[:, 1], table[:, assess.SAFETY_RADIUS]
+        else:
+            rows = found.reach_rows
+            ps, vos, rs = pv[rows, 0], pv[rows, 1], table[rows, assess.SAFETY_RADIUS]
+        speeds, cost = _speeds(speed, cfg)
+        esc = general.escape_rows(
+            ps, vos, rs, np.array(v_r), speeds, cost, vd_min, vd_max, start
+        )  # fmt: skip
+        v = (float(esc[0]), float(esc[1]), float(esc[2]))
+        return v, False, _escape_reason(tuple(inside), True), how
+    # the obstacles in reach as one problem: the lazy search's subsets and the escape share it
+    pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg)
+    best = _search_lazily(pr, found, hot)
+    if best is not None:
+        v = (float(best[0]), float(best[1]), float(best[2]))
+        return v, True, _passed(hot, cfg), "global"
     esc = general.escape(pr, start)
     v = (float(esc[0]), float(esc[1]), float(esc[2]))
     vmax = speed if paper_mode else cfg.speed_max_m_s
-    faster = [i for i in hot if found.table[i, assess.V_NORM] >= vmax]
-    if inside:
-        why = f"already inside the safety radius of obstacle(s) {', '.join(map(str, inside))}"
-    elif faster:
-        why = f"obstacle(s) {', '.join(map(str, faster))} faster than the allowed speed"
-    else:
-        why = "no velocity at the allowed speeds clears every safety sphere and altitude limit"
-    how = "global" if start is None else "warm"
-    return v, False, f"no safe velocity ({why}): best escape, largest smallest clearance", how
+    faster = tuple([i for i in hot if found.table[i, assess.V_NORM] >= vmax])
+    return v, False, _escape_reason(faster, False), how
+
+
+# _escape_reason's reasons made so far, by (obstacles, inside): an escape lasts many scans
+_ESCAPED: dict[tuple[tuple[int, ...], bool], str] = {}
+
+
+def _escape_reason(obstacles: tuple[int, ...], inside: bool) -> str:
+    """The reason of an escape: the robot is inside the safety radius of ``obstacles``
+    (``inside``), else ``obstacles`` (the threats faster than the allowed speed, maybe none)."""
+    key = (obstacles, inside)
+    reason = _ESCAPED.get(key)
+    if reason is None:
+        names = ", ".join(map(str, obstacles))
+        if inside:
+            why = f"already inside the safety radius of obstacle(s) {names}"
+        elif obstacles:
+            why = f"obstacle(s) {names} faster than the allowed speed"
+        else:
+            why = "no velocity at the allowed speeds clears every safety sphere and altitude limit"
+        reason = f"no safe velocity ({why}): best escape, largest smallest clearance"
+        if len(_ESCAPED) >= _PASSED_MAX:
+            _ESCAPED.clear()
+        _ESCAPED[key] = reason
+    return reason
 
 
 # _passed's reasons made so far, by (threats, mode): most threat scans repeat the last one's
@@ -654,27 +682,27 @@ def _problem(
     vd_min: float,
     vd_max: float,
     cfg: ProtectionConfig,
-    views: bool = False,
 ) -> general.Problem:
     """The general solver's problem over the obstacles ``idx`` (in that order); ``speed``:
-    |v_r| (:func:`_norm`). ``views``: when ``idx`` is every obstacle, the problem's arrays
-    are views of the assessment's (strided), not copies: only for a problem that only
-    compiled kernels read (numpy's reductions may round strided rows differently)."""
+    |v_r| (:func:`_norm`)."""
+    speeds, cost = _speeds(speed, cfg)
     if cfg.mode == "paper":
-        speeds: tuple[float, ...] = (speed,)
         smin = smax = speed
-        cost = "angle"
     else:
         smin, smax = cfg.speed_min_m_s, cfg.speed_max_m_s
-        speeds = tuple(sorted({smin, min(max(speed, smin), smax), smax}))
-        cost = "dv"
     pv, table = found.pv, found.table
-    if views and len(idx) == pv.shape[0]:  # (idx in obstacle order: every one of them)
-        p, vo, r = pv[:, 0], pv[:, 1], table[:, assess.SAFETY_RADIUS]
-    else:
-        rows = found.reach_rows if idx is found.reach else idx
-        p, vo, r = pv[rows, 0], pv[rows, 1], table[rows, assess.SAFETY_RADIUS]
+    rows = found.reach_rows if idx is found.reach else idx
+    p, vo, r = pv[rows, 0], pv[rows, 1], table[rows, assess.SAFETY_RADIUS]
     return _new_problem(np.array(v_r), p, vo, r, speeds, smin, smax, vd_min, vd_max, cost)
+
+
+def _speeds(speed: float, cfg: ProtectionConfig) -> tuple[tuple[float, ...], str]:
+    """(the speeds searched, the cost): the robot's speed and the angle in the paper's mode,
+    the speed limits and the robot's speed within them and the velocity change else."""
+    if cfg.mode == "paper":
+        return (speed,), "angle"
+    smin, smax = cfg.speed_min_m_s, cfg.speed_max_m_s
+    return tuple(sorted({smin, min(max(speed, smin), smax), smax})), "dv"
 
 
 def _plane(

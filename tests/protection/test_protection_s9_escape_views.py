@@ -1,6 +1,7 @@
-"""The escape inside a safety sphere on views of the assessment's rows (solver._problem with
-views=True, every obstacle in reach) gives what it gives on copies of them, bit for bit, and
-decide() still answers with the escape there (seeded random scenes, warm starts and none)."""
+"""The escape inside a safety sphere on views of the assessment's rows (general.escape_rows,
+as the solver calls it when every obstacle is in reach) gives what general.escape gives on a
+Problem of copies of them, bit for bit, and decide() answers with that escape there (seeded
+random scenes, warm starts and none)."""
 
 from __future__ import annotations
 
@@ -28,14 +29,20 @@ def test_escape_on_views_is_the_escape_on_copies(seed: int) -> None:
     assert found.inside and found.hot
     speed = float(np.linalg.norm(v_r))
     lo, hi = solver.vertical_limits(20.0 if seed % 2 else None, CFG)
-    views = solver._problem(v_r, speed, found, found.reach, lo, hi, CFG, views=True)  # type: ignore[arg-type]
     copies = solver._problem(v_r, speed, found, found.reach, lo, hi, CFG)  # type: ignore[arg-type]
-    if len(found.reach) == m:
-        assert np.shares_memory(views.p_rel_m, found.pv)
     assert not np.shares_memory(copies.p_rel_m, found.pv)
     start = None if seed % 3 else rng.uniform(-4.0, 4.0, 3)
-    a = general.escape(views, start)
     b = general.escape(copies, start)
-    assert a.tolist() == b.tolist()
+    if len(found.reach) == m:
+        views = (found.pv[:, 0], found.pv[:, 1], found.table[:, assess.SAFETY_RADIUS])
+        a = general.escape_rows(
+            *views, np.array(v_r), copies.speeds_m_s, copies.cost, lo, hi, start
+        )  # fmt: skip
+        assert a.tolist() == b.tolist()
     d = solver.decide(v_r, rows, None, CFG)
     assert not d.feasible and d.reason.startswith("no safe velocity (already inside")
+    # (the solver's speed: |v_r| as math.sqrt of the plain sum, which np.linalg.norm may round
+    # differently)
+    speed = solver._norm(v_r)  # type: ignore[arg-type]
+    no_limits = solver._problem(v_r, speed, found, found.reach, -np.inf, np.inf, CFG)  # type: ignore[arg-type]
+    assert d.v_new_ned_m_s.tolist() == general.escape(no_limits, None).tolist()
