@@ -745,6 +745,9 @@ def _warm_up() -> None:
     assess.closest_m(found.pv, v)
     assess._answer_kernel(found.pv, 4.0, 3.0, 0.0, *v, cfg.time_constant_s, cfg.accel_max_m_s2)
     assess.threatened_by(found, v, cfg.horizon_s)
+    # the lazy search's kernel (a global search: not every scene of the warm-up below needs one)
+    lo, hi = vertical_limits(20.0, cfg)
+    _search_lazily(_problem(v, 5.0, found, found.reach, lo, hi, cfg), found, found.hot)
     decide_fields(v, rows, 20.0, cfg)
 
 
