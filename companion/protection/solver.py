@@ -487,34 +487,62 @@ def _solve(
             answer = _refine(v_r, speed, found, vd_min, vd_max, cfg, v_hint)
         if answer is not None:
             return answer, True, _passed(hot, cfg), "warm"
-    if inside:
-        # inside a safety sphere no velocity is safe (general.safe_mask; the search is not
-        # run, as _search_lazily runs none): the escape at once, on the assessment's rows as
-        # they are when every obstacle is in reach (the escape's kernels read any strides)
-        pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg, views=True)
-    else:
-        # the obstacles in reach as one problem: the lazy search's subsets and the escape
-        # share it
-        pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg)
-        best = _search_lazily(pr, found, hot)
-        if best is not None:
-            v = (float(best[0]), float(best[1]), float(best[2]))
-            return v, True, _passed(hot, cfg), "global"
     start = (
         None if hint is None or hint.feasible or not paper_mode else np.array(hint.v_new_ned_m_s)
     )
+    how = "global" if start is None else "warm"
+    if inside:
+        # inside a safety sphere no velocity is safe (general.safe_mask; the search is not
+        # run, as _search_lazily runs none): the escape at once, on the assessment's rows as
+        # they are when every obstacle is in reach (the escape's kernels read any strides),
+        # no Problem built
+        pv, table = found.pv, found.table
+        if len(reach) == pv.shape[0]:  # (reach in obstacle order: every one of them)
+            ps, vos, rs = pv[:, 0], pv[:, 1], table[:, assess.SAFETY_RADIUS]
+        else:
+            rows = found.reach_rows
+            ps, vos, rs = pv[rows, 0], pv[rows, 1], table[rows, assess.SAFETY_RADIUS]
+        speeds, cost = _speeds(speed, cfg)
+        esc = general.escape_rows(
+            ps, vos, rs, np.array(v_r), speeds, cost, vd_min, vd_max, start
+        )  # fmt: skip
+        v = (float(esc[0]), float(esc[1]), float(esc[2]))
+        return v, False, _escape_reason(tuple(inside), True), how
+    # the obstacles in reach as one problem: the lazy search's subsets and the escape share it
+    pr = _problem(v_r, speed, found, reach, vd_min, vd_max, cfg)
+    best = _search_lazily(pr, found, hot)
+    if best is not None:
+        v = (float(best[0]), float(best[1]), float(best[2]))
+        return v, True, _passed(hot, cfg), "global"
     esc = general.escape(pr, start)
     v = (float(esc[0]), float(esc[1]), float(esc[2]))
     vmax = speed if paper_mode else cfg.speed_max_m_s
-    faster = [i for i in hot if found.table[i, assess.V_NORM] >= vmax]
-    if inside:
-        why = f"already inside the safety radius of obstacle(s) {', '.join(map(str, inside))}"
-    elif faster:
-        why = f"obstacle(s) {', '.join(map(str, faster))} faster than the allowed speed"
-    else:
-        why = "no velocity at the allowed speeds clears every safety sphere and altitude limit"
-    how = "global" if start is None else "warm"
-    return v, False, f"no safe velocity ({why}): best escape, largest smallest clearance", how
+    faster = tuple([i for i in hot if found.table[i, assess.V_NORM] >= vmax])
+    return v, False, _escape_reason(faster, False), how
+
+
+# _escape_reason's reasons made so far, by (obstacles, inside): an escape lasts many scans
+_ESCAPED: dict[tuple[tuple[int, ...], bool], str] = {}
+
+
+def _escape_reason(obstacles: tuple[int, ...], inside: bool) -> str:
+    """The reason of an escape: the robot is inside the safety radius of ``obstacles``
+    (``inside``), else ``obstacles`` (the threats faster than the allowed speed, maybe none)."""
+    key = (obstacles, inside)
+    reason = _ESCAPED.get(key)
+    if reason is None:
+        names = ", ".join(map(str, obstacles))
+        if inside:
+            why = f"already inside the safety radius of obstacle(s) {names}"
+        elif obstacles:
+            why = f"obstacle(s) {names} faster than the allowed speed"
+        else:
+            why = "no velocity at the allowed speeds clears every safety sphere and altitude limit"
+        reason = f"no safe velocity ({why}): best escape, largest smallest clearance"
+        if len(_ESCAPED) >= _PASSED_MAX:
+            _ESCAPED.clear()
+        _ESCAPED[key] = reason
+    return reason
 
 
 # _passed's reasons made so far, by (threats, mode): most threat scans repeat the last one's
@@ -546,11 +574,41 @@ def _search_lazily(
     answer of the whole problem (the whole safe set lies inside the threats' safe set and
     contains the point), else add the obstacles it violates and search again. Without any
     safe answer on the way, the whole problem is searched, so nothing is lost to the shortcut.
+    In paper mode with the robot moving (the daemon's case) the loop is one kernel call
+    (:func:`assess._lazy_search_kernel`: ~100 us of Python per search around the searches'
+    kernels were most of its time); else :func:`_search_lazily_general`.
     """
     if found.inside:  # inside a safety sphere no velocity is safe (general.safe_mask)
         return None
-    reach = found.reach
     searcher = general.Searcher(pr)
+    if pr.cost == "angle" and searcher.moving:
+        # paper mode, moving (the daemon's case): the loop below in one kernel call, the
+        # subsets' frames, curves, points and searches and the blocking test in machine code
+        best = np.empty(3)
+        got = assess._lazy_search_kernel(
+            pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, pr.v_robot_m_s, searcher.inside,
+            searcher.frames, searcher.framed, searcher.obs, searcher.lim,
+            np.array(pr.speeds_m_s, dtype=np.float64), pr.vd_min_m_s, pr.vd_max_m_s,
+            general._PARAMS0, general._ZOOM_OFFSETS, general.ZOOM_LEVELS, found.pv,
+            found.table, found.hot_rows if hot is found.hot else np.array(hot, dtype=np.int64),
+            found.reach_rows, best,
+        )  # fmt: skip
+        if got < 0:
+            raise ValueError(
+                f"lazy search: the problem's arrays do not fit the assessment's: "
+                f"{pr.p_rel_m.shape} positions for {len(found.reach)} obstacles in reach"
+            )
+        return best if got else None
+    return _search_lazily_general(searcher, found, hot)
+
+
+def _search_lazily_general(
+    searcher: general.Searcher, found: assess.Assessment, hot: list[int]
+) -> FloatArray | None:
+    """:func:`_search_lazily`'s loop in Python, for any problem (speed mode, a hovering
+    robot): :func:`assess._lazy_search_kernel` is this loop for a moving robot in paper
+    mode."""
+    reach = found.reach
     row = {i: k for k, i in enumerate(reach)}
     active = list(hot)
     while True:
@@ -624,27 +682,27 @@ def _problem(
     vd_min: float,
     vd_max: float,
     cfg: ProtectionConfig,
-    views: bool = False,
 ) -> general.Problem:
     """The general solver's problem over the obstacles ``idx`` (in that order); ``speed``:
-    |v_r| (:func:`_norm`). ``views``: when ``idx`` is every obstacle, the problem's arrays
-    are views of the assessment's (strided), not copies: only for a problem that only
-    compiled kernels read (numpy's reductions may round strided rows differently)."""
+    |v_r| (:func:`_norm`)."""
+    speeds, cost = _speeds(speed, cfg)
     if cfg.mode == "paper":
-        speeds: tuple[float, ...] = (speed,)
         smin = smax = speed
-        cost = "angle"
     else:
         smin, smax = cfg.speed_min_m_s, cfg.speed_max_m_s
-        speeds = tuple(sorted({smin, min(max(speed, smin), smax), smax}))
-        cost = "dv"
     pv, table = found.pv, found.table
-    if views and len(idx) == pv.shape[0]:  # (idx in obstacle order: every one of them)
-        p, vo, r = pv[:, 0], pv[:, 1], table[:, assess.SAFETY_RADIUS]
-    else:
-        rows = found.reach_rows if idx is found.reach else idx
-        p, vo, r = pv[rows, 0], pv[rows, 1], table[rows, assess.SAFETY_RADIUS]
+    rows = found.reach_rows if idx is found.reach else idx
+    p, vo, r = pv[rows, 0], pv[rows, 1], table[rows, assess.SAFETY_RADIUS]
     return _new_problem(np.array(v_r), p, vo, r, speeds, smin, smax, vd_min, vd_max, cost)
+
+
+def _speeds(speed: float, cfg: ProtectionConfig) -> tuple[tuple[float, ...], str]:
+    """(the speeds searched, the cost): the robot's speed and the angle in the paper's mode,
+    the speed limits and the robot's speed within them and the velocity change else."""
+    if cfg.mode == "paper":
+        return (speed,), "angle"
+    smin, smax = cfg.speed_min_m_s, cfg.speed_max_m_s
+    return tuple(sorted({smin, min(max(speed, smin), smax), smax})), "dv"
 
 
 def _plane(
@@ -687,6 +745,9 @@ def _warm_up() -> None:
     assess.closest_m(found.pv, v)
     assess._answer_kernel(found.pv, 4.0, 3.0, 0.0, *v, cfg.time_constant_s, cfg.accel_max_m_s2)
     assess.threatened_by(found, v, cfg.horizon_s)
+    # the lazy search's kernel (a global search: not every scene of the warm-up below needs one)
+    lo, hi = vertical_limits(20.0, cfg)
+    _search_lazily(_problem(v, 5.0, found, found.reach, lo, hi, cfg), found, found.hot)
     decide_fields(v, rows, 20.0, cfg)
 
 
