@@ -21,7 +21,8 @@ from drivers.lms2xx.scan import Scan, SpecialValue
 from .geometry import _position_velocity_kernel, plain_pose_rows, window_rows
 from .mount import FixedTilt, ScannerMount
 from .points import ScanPoints
-from .segmentation import Measurement, SegmentationConfig, points_and_measurements
+from .reuse import ArrayPool
+from .segmentation import Measurement, ScanArrays, SegmentationConfig, points_and_measurements
 from .slots import slot_setters
 from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
 from .timing import BeamTimingModel
@@ -272,23 +273,34 @@ def _snapshot_kernel(
     return int(ok), tentative, coasting, k
 
 
-_Outputs = tuple[F64, F64, F64, NDArray[np.bool_], F64, NDArray[np.int64], NDArray[np.int64]]
+_Outputs = tuple[F64, F64, F64, NDArray[np.bool_], F64, NDArray[np.int64], NDArray[np.int64], F64]
 
 
-def _outputs(size: int, spare: list[_Outputs]) -> _Outputs:
-    """_snapshot_rows_kernel's output arrays for ``size`` tracks, and room for the fresh
-    tracks' indices: ``spare`` ones if large enough (they become the snapshot's own), else
-    new. Spare arrays are those of a snapshot that found no fresh track (it wrote nothing into
-    them and handed none out): most snapshots of a scene whose tracks are all tentative."""
-    while spare:
-        out = spare.pop()
-        if out[0].shape[0] >= size:
-            return out
-    return (
-        np.empty((size, 6)), np.empty((size, 6, 6)), np.empty((size, 6)),
-        np.empty((size, 2), dtype=np.bool_), np.empty((size, 4)), np.empty(size, dtype=np.int64),
-        np.empty(size, dtype=np.int64),
+def _outputs(size: int, pool: ArrayPool[_Outputs]) -> _Outputs:
+    """_snapshot_rows_kernel's output arrays for ``size`` tracks (Xp, Pp, rel, flags, history,
+    track_ids), room for the fresh tracks' indices, and the vehicle's position and velocity
+    rows (2, 3): a set of ``pool``'s that nothing refers to any more (reuse: no reader of an
+    earlier snapshot sees them change), else new ones, kept in the pool. (track_ids and the
+    indices are never handed out: the snapshot takes the ids as a list.)"""
+    # (room for a few tracks more, so that the same arrays serve while the count varies)
+    size = max(_MIN_ROWS, 1 << (size - 1).bit_length())  # (the power of two >= size)
+    out = pool.take(size)
+    if out is not None:
+        return out
+    return pool.keep(
+        size,
+        (
+            np.empty((size, 6)), np.empty((size, 6, 6)), np.empty((size, 6)),
+            np.empty((size, 2), dtype=np.bool_), np.empty((size, 4)),
+            np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64), np.empty((2, 3)),
+        )
     )  # fmt: skip
+
+
+_MIN_ROWS = 16
+# Snapshots the daemon holds at once: the newest decision's, and a record's being written
+# (more held: new arrays, as before)
+_SNAPSHOT_SETS = 3
 
 
 def _stacked_estimates(
@@ -298,14 +310,14 @@ def _stacked_estimates(
     p_veh: F64,
     v_veh: F64,
     chosen: Sequence[int] | NDArray[np.int64] | None,
-    spare: list[_Outputs],
+    pool: ArrayPool[_Outputs],
 ) -> tuple[int, int, StackedTracks | tuple[()]]:
     """(tentative tracks, coasting ones (confirmed, not updated within stale_after_s), the
     fresh ones predicted to ``now_s``, nearest first, stacked) at now_s (_snapshot_rows_kernel
     on the tracker's stacked rows; their TrackEstimate objects are built only if a reader
     asks: the daemon's per-scan readers use the rows). ``chosen``: these tracks (indices into
-    tracker.tracks) instead of the fresh ones (and no counts). ``spare``: see _outputs (the
-    caller's own list)."""
+    tracker.tracks) instead of the fresh ones (and no counts). ``pool``: see _outputs (the
+    caller's own)."""
     rows = tracker.rows()  # (read, not written)
     if chosen is None:
         size, k_in = rows.n, _CHOOSE_FRESH
@@ -316,8 +328,7 @@ def _stacked_estimates(
             raise IndexError(f"track indices {given.tolist()} outside 0..{rows.n - 1}")
     if size == 0:
         return 0, 0, ()
-    out = _outputs(size, spare)
-    Xp, Pp, rel, flags, history, track_ids, idx = out
+    Xp, Pp, rel, flags, history, track_ids, idx, _ = _outputs(size, pool)
     if chosen is not None:
         idx = given
     # (p_veh, v_veh: position_velocity_at's own float64 3-vectors)
@@ -327,10 +338,9 @@ def _stacked_estimates(
         tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags, history,
         track_ids,
     )  # fmt: skip
-    if k == 0:  # (nothing written: the arrays serve the next snapshot)
-        spare.append(out)
+    if k == 0:  # (nothing written, nothing handed out)
         return tentative, coasting, ()
-    if k < Xp.shape[0]:  # (some not fresh, or spare arrays: the rows written)
+    if k < Xp.shape[0]:  # (some not fresh, or pooled arrays: the rows written)
         Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
         track_ids = track_ids[:k]
     # The rows are nearest first, the tracks' scalars with them, captured now (the tracks
@@ -371,7 +381,9 @@ class Perception:
             raise ConfigError(f"scanner names must be unique, got {names}")
         self.config = config or PerceptionConfig()
         self.tracker = Tracker(self.config.tracker)
-        self._spare_outputs: list[_Outputs] = []  # (see _outputs)
+        self._snapshot_arrays: ArrayPool[_Outputs] = ArrayPool(_SNAPSHOT_SETS)  # (_outputs)
+        # (points_and_measurements' arrays: a ScanResult is seldom kept past its scan)
+        self._scan_arrays: ArrayPool[ScanArrays] = ArrayPool(2)
         self._scanners = {m.name: _ScannerState(m) for m in mounts}
 
     def _reject(
@@ -418,7 +430,7 @@ class Perception:
         # are computed and dropped, which changes nothing the tracker sees)
         points, measurements = points_and_measurements(
             scan, st.mount, poses, cfg.timing, cfg.max_pose_extrapolation_s, cfg.segmentation,
-            ground_down_m, end_s,
+            ground_down_m, end_s, self._scan_arrays,
         )  # fmt: skip
         if points.n_blind > cfg.max_blind_fraction * n:
             return self._reject(
@@ -467,7 +479,7 @@ class Perception:
         """The tracks ``chosen`` (indices into tracker.tracks) predicted to ``now_s``, nearest
         first, stacked (_stacked_estimates of those tracks)."""
         return _stacked_estimates(
-            self.tracker, self.config.tracker, now_s, p_veh, v_veh, chosen, self._spare_outputs
+            self.tracker, self.config.tracker, now_s, p_veh, v_veh, chosen, self._snapshot_arrays
         )[2]
 
     def snapshot(self, now_s: float, poses: Sequence[PoseSample]) -> PerceptionSnapshot:
@@ -494,9 +506,7 @@ class Perception:
         # (_stacked_estimates' arithmetic).
         tcfg = cfg.tracker
         rows = tracker.rows()  # (read, not written)
-        out = _outputs(rows.n, self._spare_outputs)
-        Xp, Pp, rel, flags, history, track_ids, idx = out
-        pv = np.empty((2, 3))
+        Xp, Pp, rel, flags, history, track_ids, idx, pv = _outputs(rows.n, self._snapshot_arrays)
         pose_ok, tentative, coasting, k = _snapshot_kernel(
             pose_rows, float(now_s), cfg.pose_timeout_s, pv, rows.X, rows.P, rows.F, rows.IC,
             rows.n, idx, tcfg.stale_after_s, tcfg.accel_noise_m2_s3,
@@ -506,11 +516,10 @@ class Perception:
         if not pose_ok:
             reasons.append("no vehicle pose at the snapshot time")
         fresh: StackedTracks | tuple[()]
-        if k == 0:  # (nothing written: the arrays serve the next snapshot)
-            self._spare_outputs.append(out)
+        if k == 0:  # (no track written, none handed out)
             fresh = ()
         else:
-            if k < Xp.shape[0]:  # (some not fresh, or spare arrays: the rows written)
+            if k < Xp.shape[0]:  # (some not fresh, or pooled arrays: the rows written)
                 Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
                 track_ids = track_ids[:k]
             # The rows are nearest first, the tracks' scalars with them, captured now (the

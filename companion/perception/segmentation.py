@@ -66,6 +66,7 @@ from .points import (
     _scan_points,
     scan_to_points,
 )
+from .reuse import ArrayPool
 from .slots import slot_setters
 from .timing import BeamTimingModel
 
@@ -761,6 +762,11 @@ def _points_segments_kernel(
     return m, k, blind, t_mid, k_n, n_ret
 
 
+# points_and_measurements' arrays for a scan of n beams: (n, 12) columns, (n,) beam indices,
+# (4, 3) the middle's rotation and origin, (n // min_points, _SEG_W) segment rows, (2, n, 2)
+# per-return rows, (n + 1,) starts, (n,) occluded
+ScanArrays = tuple[F64, NDArray[np.intp], F64, F64, F64, NDArray[np.intp], NDArray[np.bool_]]
+
 # points_and_measurements' previous grid and directions, with what they were made from:
 # (angle bytes, mount rotation bytes, timing model, tilt source, _Grid, _FixedDirections)
 _last_plan: list[tuple[bytes, bytes, BeamTimingModel, FixedTilt, _Grid, _FixedDirections] | None]
@@ -776,12 +782,15 @@ def points_and_measurements(
     cfg: SegmentationConfig,
     ground_down_m: float | None = None,
     scan_end_s: float | None = None,
+    pool: ArrayPool[ScanArrays] | None = None,
 ) -> tuple[ScanPoints, Measurements]:
     """``scan_to_points(scan, ...)`` and ``segment_scan(points, cfg)`` (with ``ground_down_m``
     for cfg's ground plane if given): one compiled call (_points_segments_kernel) for a
     fixed-tilt scan with the pose window's rows, else the two functions. ``scan_end_s``:
     ``timing.scan_end_s(scan.received_s, len(scan.ranges_m))`` when the caller has it (the
-    one call uses it only for a scan of one range per beam, which it checks)."""
+    one call uses it only for a scan of one range per beam, which it checks). ``pool``: the
+    one call's arrays (which the results view) from there when an earlier result that viewed
+    them is gone (reuse.ArrayPool), else new ones kept there (the caller's own pool)."""
     ground = cfg.ground_down_m if ground_down_m is None else ground_down_m
     angles = scan.angles_rad
     tilt_src = mount.tilt
@@ -817,15 +826,19 @@ def points_and_measurements(
             g = _grid(angles, timing, key)
             fd = _fixed_directions(key, g, float(tilt_src.tilt_deg), R_m)
             _last_plan[0] = (key, R_key, timing, tilt_src, g, fd)
-        buf = np.empty((n, 12))
-        idx = np.empty(n, dtype=np.intp)
-        mid_out = np.empty((4, 3))
         # (kept segments are disjoint runs of at least min_points returns: at most
         # n // min_points of them; rows for every beam would be twice the memory a scan)
-        seg = np.empty((n // max(int(cfg.min_points), 1), _SEG_W))
-        per_return = np.empty((2, n, 2))
-        starts = np.empty(n + 1, dtype=np.intp)
-        occ = np.empty(n, dtype=np.bool_)
+        n_seg = n // max(int(cfg.min_points), 1)
+        arrays = pool.take((n, n_seg)) if pool is not None else None
+        if arrays is None:
+            arrays = (
+                np.empty((n, 12)), np.empty(n, dtype=np.intp), np.empty((4, 3)),
+                np.empty((n_seg, _SEG_W)), np.empty((2, n, 2)), np.empty(n + 1, dtype=np.intp),
+                np.empty(n, dtype=np.bool_),
+            )  # fmt: skip
+            if pool is not None:
+                pool.keep((n, n_seg), arrays)
+        buf, idx, mid_out, seg, per_return, starts, occ = arrays
         step = abs(g.step_rad)
         end_s = timing.scan_end_s(scan.received_s, n) if scan_end_s is None else scan_end_s
         try:

@@ -21,6 +21,7 @@ from companion.perception.geometry import position_velocity_at
 from companion.perception.mount import FixedTilt, ScannerMount
 from companion.perception.pipeline import Perception, PerceptionConfig
 from companion.perception.points import ScanPoints, scan_to_points
+from companion.perception.reuse import ArrayPool
 from companion.perception.segmentation import (
     Measurements,
     SegmentationConfig,
@@ -156,7 +157,7 @@ def _snapshot_plain(per: Perception, now_s: float, poses: list[PoseSample]) -> t
     cfg = per.config
     p, v, ok = position_velocity_at(poses, now_s, cfg.pose_timeout_s)
     tent, coast, fresh = pipeline._stacked_estimates(
-        per.tracker, cfg.tracker, now_s, p, v, None, []
+        per.tracker, cfg.tracker, now_s, p, v, None, ArrayPool(1)
     )
     return p, v, ok, tent, coast, fresh
 

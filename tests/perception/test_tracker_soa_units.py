@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.perception.pipeline import _snapshot_rows_kernel
+from companion.perception.reuse import ArrayPool
 from companion.perception.snapshot import StackedTracks
 from companion.perception.tracker import (
     _CONF,
@@ -329,7 +330,7 @@ def test_prune_horizon_of_odd_times_never_skips_wrongly() -> None:
                 break
 
 
-def test_snapshot_rows_reuse_the_arrays_of_a_snapshot_without_fresh_tracks() -> None:
+def test_snapshot_rows_reuse_arrays_only_once_no_earlier_result_views_them() -> None:
     from companion.perception import pipeline
 
     rng = np.random.default_rng(9)
@@ -338,19 +339,38 @@ def test_snapshot_rows_reuse_the_arrays_of_a_snapshot_without_fresh_tracks() -> 
     big, _ = _random_rows(rng, 8)
     for t in big.tracks:
         t.status = TrackStatus.TENTATIVE
-    spares: list[pipeline._Outputs] = []
-    assert pipeline._stacked_estimates(big, tcfg, 1.0, p_veh, v_veh, None, spares) == (8, 0, ())
-    spare = spares[-1]
+    pool: ArrayPool[pipeline._Outputs] = ArrayPool(3)
+    assert pipeline._stacked_estimates(big, tcfg, 1.0, p_veh, v_veh, None, pool) == (8, 0, ())
+    (made,) = pool._sets  # nothing handed out: free for the next snapshot
     small, _ = _random_rows(rng, 3)
     for t in small.tracks:
         t.status = TrackStatus.CONFIRMED
         t.last_update_s = 0.9
-    tent, coast, got = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None, spares)
-    assert (tent, coast) == (0, 0) and not spares
+    tent, coast, got = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None, pool)
+    assert (tent, coast) == (0, 0) and len(pool._sets) == 1
     assert isinstance(got, StackedTracks) and len(got) == 3
-    assert np.shares_memory(got.state_ned, spare[0]) and got.state_ned.shape == (3, 6)
-    _, _, want = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, [0, 1, 2], [])
+    assert np.shares_memory(got.state_ned, made[0]) and got.state_ned.shape == (3, 6)
+    # while ``got`` views them, the next snapshot gets arrays of its own
+    kept = got.state_ned.copy()
+    _, _, again = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None, pool)
+    assert isinstance(again, StackedTracks) and len(pool._sets) == 2
+    assert not np.shares_memory(again.state_ned, got.state_ned)
+    np.testing.assert_array_equal(got.state_ned, kept)
+    # one view of one array is enough to hold a set
+    view = again.covariance[1:2, 0]
+    del again
+    _, _, third = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None, pool)
+    assert isinstance(third, StackedTracks) and len(pool._sets) == 3
+    assert not np.shares_memory(third.state_ned, view)
+    del got  # now free: taken again (the oldest first)
+    _, _, fourth = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None, pool)
+    assert isinstance(fourth, StackedTracks) and len(pool._sets) == 3
+    assert np.shares_memory(fourth.state_ned, made[0])
+    _, _, want = pipeline._stacked_estimates(
+        small, tcfg, 1.0, p_veh, v_veh, [0, 1, 2], ArrayPool(1)
+    )
     assert isinstance(want, StackedTracks)
+    got = fourth
     assert got.track_ids == want.track_ids
     np.testing.assert_array_equal(got.state_ned, want.state_ned)
     np.testing.assert_array_equal(got.covariance, want.covariance)

@@ -1,0 +1,184 @@
+"""Reused output arrays (companion.perception.reuse): a set is written again only when no
+earlier result views it, and results made in reused arrays are the ones fresh arrays give."""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import math
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from companion.autopilot.state import pose_window
+from companion.perception.mount import FixedTilt, ScannerMount
+from companion.perception.pipeline import Perception, PerceptionConfig
+from companion.perception.points import ScanPoints
+from companion.perception.reuse import ArrayPool
+from companion.perception.segmentation import (
+    Measurements,
+    ScanArrays,
+    SegmentationConfig,
+    points_and_measurements,
+)
+from companion.perception.snapshot import StackedTracks
+from companion.perception.timing import BeamTimingModel
+from companion.types import PoseSample
+from drivers.lms2xx.scan import Scan, SpecialValue
+
+F64 = NDArray[np.float64]
+
+
+# (test_perception_fused_scan's scan and pose synthesis and comparisons)
+def _history(rng: np.random.Generator, n: int, t0: float) -> list[PoseSample]:
+    dt = rng.uniform(0.004, 0.03)
+    att = rng.uniform(-0.2, 0.2, 3)
+    rate = rng.normal(0.0, 1.0, 3) if rng.random() < 0.5 else np.zeros(3)
+    pos, vel = rng.normal(0.0, 5.0, 3), rng.normal(0.0, 3.0, 3)
+    pos[2] = -abs(pos[2]) - 5.0  # above the ground
+    out = []
+    for i in range(n):
+        t = t0 + dt * i
+        a = att + rate * (t - t0)
+        out.append(PoseSample(float(t), pos + vel * (t - t0), vel.copy(), a[0], a[1], a[2]))
+    return out
+
+
+def _scan(rng: np.random.Generator, n: int, received_s: float, kind: str) -> Scan:
+    angles = np.radians(np.arange(n) * (1.0 if n <= 181 else 0.5))
+    # objects: runs of near returns in a far background, some beams of sky
+    ranges = np.full(n, 40.0) + rng.normal(0.0, 0.02, n)
+    for _ in range(rng.integers(0, 8)):
+        a = int(rng.integers(0, max(n, 1)))
+        ranges[a : a + int(rng.integers(1, 12))] = rng.uniform(2.0, 30.0)
+    ranges = np.round(ranges, 2)
+    codes = np.zeros(n, dtype=np.uint8)
+    codes[rng.random(n) < 0.2] = SpecialValue.NO_ECHO
+    if kind == "sky":
+        codes[:] = SpecialValue.NO_ECHO
+    elif kind == "odd":
+        codes[rng.random(n) < 0.1] = SpecialValue.DAZZLED
+        codes[rng.random(n) < 0.05] = SpecialValue.CHANNEL1_ERROR
+        ranges[rng.random(n) < 0.05] = np.nan  # MEASURED, but NaN
+        ranges[rng.random(n) < 0.03] = np.inf
+    ranges[codes != SpecialValue.MEASURED] = np.nan
+    return Scan(ranges, codes, angles, "cm", 0, received_s)
+
+
+def _same_points(a: ScanPoints, b: ScanPoints) -> None:
+    for f in dataclasses.fields(ScanPoints):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert isinstance(y, np.ndarray) and x.dtype == y.dtype, f.name
+            np.testing.assert_array_equal(x, y, err_msg=f.name)
+        elif isinstance(x, float) and math.isnan(x):
+            assert isinstance(y, float) and math.isnan(y), f.name
+        else:
+            assert x == y, f.name
+
+
+def _same_measurements(a: Measurements, b: Measurements) -> None:
+    assert type(a) is type(b) is Measurements
+    for name, x, y in zip(a.arrays._fields, a.arrays, b.arrays, strict=True):
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        if name in ("points_ne_m", "points_uv_m"):  # (the kept returns' rows: the rest unused)
+            end = int(a.arrays.ne_offsets[-1])
+            assert end == int(b.arrays.ne_offsets[-1])
+            x, y = x[:end], y[:end]
+        np.testing.assert_array_equal(x, y, err_msg=name)
+    assert len(a) == len(b)
+    for m, n in zip(a, b, strict=True):
+        assert (m.time_s, m.radius_m, m.n_points, m.scanner, m.occluded) == (
+            n.time_s, n.radius_m, n.n_points, n.scanner, n.occluded,
+        )  # fmt: skip
+        np.testing.assert_array_equal(m.center_ned_m, n.center_ned_m)
+
+
+def test_a_pool_hands_back_a_set_only_when_nothing_else_refers_to_it() -> None:
+    pool: ArrayPool[tuple[np.ndarray, np.ndarray]] = ArrayPool(2)
+    assert pool.take("a") is None
+    made = pool.keep("a", (np.zeros(4), np.zeros((2, 3))))
+    assert pool.take("b") is None  # another key: another shape
+    assert pool.take("a") is made  # (the tuple itself is not an outside reference)
+    view = made[1][1:, 0]
+    assert pool.take("a") is None  # a view of one array holds the set
+    del view
+    assert pool.take("a") is made
+    copy_of_array = made[0]
+    assert pool.take("a") is None  # so does the array itself
+    del copy_of_array
+    assert pool.take("a") is made
+    pool.keep("b", (np.zeros(1), np.zeros(1)))
+    pool.keep("c", (np.zeros(1), np.zeros(1)))  # full: the oldest ("a") dropped
+    assert pool.take("a") is None and pool.take("b") is not None and pool.take("c") is not None
+    with pytest.raises(ValueError):
+        ArrayPool(0)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_points_and_measurements_in_reused_arrays_are_those_of_new_ones(seed: int) -> None:
+    rng = np.random.default_rng(4000 + seed)
+    timing = BeamTimingModel(fixed_latency_s=0.001)
+    mount = ScannerMount(name="front", tilt=FixedTilt(float(rng.choice([0.0, 3.0]))))
+    cfg = SegmentationConfig(min_points=1 + seed % 3)
+    pool: ArrayPool[ScanArrays] = ArrayPool(2)
+    held = []
+    for i in range(12):
+        n = [181, 181, 361][i % 3]
+        scan = _scan(rng, n, 20.0 + 0.02 * i, ["plain", "odd", "sky"][(i + seed) % 3])
+        poses = pose_window(_history(rng, 30, 19.5 + 0.02 * i))
+        got_p, got_m = points_and_measurements(
+            scan, mount, poses, timing, 0.05, cfg, None, None, pool
+        )
+        want_p, want_m = points_and_measurements(scan, mount, poses, timing, 0.05, cfg)
+        _same_points(got_p, want_p)
+        _same_measurements(got_m, want_m)
+        if rng.random() < 0.4:  # kept by its reader: never written again
+            held.append((got_p, got_m, want_p, want_m))
+        del got_p, got_m
+    gc.collect()
+    assert held
+    for got_p, got_m, want_p, want_m in held:
+        _same_points(got_p, want_p)
+        _same_measurements(got_m, want_m)
+
+
+def test_perception_keeps_the_results_and_snapshots_its_readers_hold() -> None:
+    # two Perceptions on the same scans: one whose results are all kept (fresh arrays every
+    # time), one whose results are dropped at once (reused arrays): the same numbers, and the
+    # kept ones unchanged by the scans after them
+    mounts = [ScannerMount(name="front", tilt=FixedTilt(0.0))]
+    keeper, dropper = Perception(mounts), Perception(mounts, PerceptionConfig())
+    kept = []
+    with_tracks = 0
+    for i in range(40):
+        t = 10.0 + 0.0134 * i
+        scan = _scan(np.random.default_rng(i % 5), 181, t, "plain")
+        poses = pose_window(_history(np.random.default_rng(1), 60, 9.5))
+        a = keeper.process_scan(scan, poses)
+        sa = keeper.snapshot(t + 0.001, poses)
+        b = dropper.process_scan(scan, poses)
+        sb = dropper.snapshot(t + 0.001, poses)
+        assert (a.accepted, a.n_points, list(a.pairs)) == (b.accepted, b.n_points, list(b.pairs))
+        assert a.points is not None and b.points is not None
+        _same_points(a.points, b.points)
+        np.testing.assert_array_equal(sa.vehicle_position_ned_m, sb.vehicle_position_ned_m)
+        assert len(sa.tracks) == len(sb.tracks)
+        if len(sa.tracks):
+            with_tracks += 1
+            assert isinstance(sa.tracks, StackedTracks) and isinstance(sb.tracks, StackedTracks)
+            np.testing.assert_array_equal(sa.tracks.state_ned, sb.tracks.state_ned)
+        copies = (a.points.columns.copy(), sa.vehicle_position_ned_m.copy())  # type: ignore[union-attr]
+        kept.append((a, sa, copies))
+        del b, sb
+    assert with_tracks > 10
+    # the dropped results' arrays were taken again every scan (one set for each shape), the
+    # kept ones' never (new sets, the pools bounded)
+    for pool in (dropper._scan_arrays, dropper._snapshot_arrays):
+        assert len(set(pool._keys)) == len(pool._sets)
+    assert len(keeper._scan_arrays._sets) == 2 and len(keeper._snapshot_arrays._sets) == 3
+    for a, sa, (columns, position) in kept:
+        assert a.points is not None
+        np.testing.assert_array_equal(a.points.columns, columns)
+        np.testing.assert_array_equal(sa.vehicle_position_ned_m, position)
