@@ -22,7 +22,13 @@ from .geometry import _position_velocity_kernel, plain_pose_rows, window_rows
 from .mount import FixedTilt, ScannerMount
 from .points import ScanPoints
 from .reuse import ArrayPool
-from .segmentation import Measurement, ScanArrays, SegmentationConfig, points_and_measurements
+from .segmentation import (
+    _SCAN_OWNERS,
+    Measurement,
+    ScanArrays,
+    SegmentationConfig,
+    points_and_measurements,
+)
 from .slots import slot_setters
 from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
 from .timing import BeamTimingModel
@@ -273,31 +279,42 @@ def _snapshot_kernel(
     return int(ok), tentative, coasting, k
 
 
-_Outputs = tuple[F64, F64, F64, NDArray[np.bool_], F64, NDArray[np.int64], NDArray[np.int64], F64]
+# _snapshot_rows_kernel's outputs: (float block, flags; views of the block: Xp, Pp, rel,
+# history, pv; work arrays: track_ids, idx)
+_Outputs = tuple[
+    F64, NDArray[np.bool_], F64, F64, F64, F64, NDArray[np.int64], NDArray[np.int64], F64
+]
 
 
 def _outputs(size: int, pool: ArrayPool[_Outputs]) -> _Outputs:
-    """_snapshot_rows_kernel's output arrays for ``size`` tracks (Xp, Pp, rel, flags, history,
-    track_ids), room for the fresh tracks' indices, and the vehicle's position and velocity
-    rows (2, 3): a set of ``pool``'s that nothing refers to any more (reuse: no reader of an
-    earlier snapshot sees them change), else new ones, kept in the pool. (track_ids and the
-    indices are never handed out: the snapshot takes the ids as a list.)"""
+    """_snapshot_rows_kernel's output arrays for ``size`` tracks and the vehicle's position
+    and velocity rows: a set of ``pool``'s that nothing refers to any more (no reader of an
+    earlier snapshot sees it change), else a new one kept there. The set: one float block
+    and the flags (what the snapshot's arrays view: the owners the pool tests), the block's
+    views Xp (size, 6), Pp (size, 6, 6), rel (size, 6), history (size, 4) and pv (2, 3)
+    (made with the block: no views to make per snapshot), then room for the track ids and
+    the fresh tracks' indices (never handed out: the snapshot takes the ids as a list)."""
     # (room for a few tracks more, so that the same arrays serve while the count varies)
-    size = max(_MIN_ROWS, 1 << (size - 1).bit_length())  # (the power of two >= size)
+    size = _MIN_ROWS if size <= _MIN_ROWS else 1 << (size - 1).bit_length()  # (a power of 2)
     out = pool.take(size)
     if out is not None:
         return out
-    return pool.keep(
-        size,
-        (
-            np.empty((size, 6)), np.empty((size, 6, 6)), np.empty((size, 6)),
-            np.empty((size, 2), dtype=np.bool_), np.empty((size, 4)),
-            np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64), np.empty((2, 3)),
-        )
+    return pool.make(size, lambda: _new_outputs(size))
+
+
+def _new_outputs(size: int) -> _Outputs:
+    """A new _outputs set for ``size`` tracks (its blocks referred to by its views only)."""
+    s = size
+    block = np.empty(52 * s + 6)
+    ints = np.empty(2 * s, dtype=np.int64)
+    return (
+        block, np.empty((s, 2), dtype=np.bool_), block[0 : 6 * s].reshape(s, 6),
+        block[6 * s : 42 * s].reshape(s, 6, 6), block[42 * s : 48 * s].reshape(s, 6),
+        block[48 * s : 52 * s].reshape(s, 4), ints[0:s], ints[s:], block[52 * s :].reshape(2, 3),
     )  # fmt: skip
 
 
-_MIN_ROWS = 16
+_MIN_ROWS = 16  # (a power of 2)
 # Snapshots the daemon holds at once: the newest decision's, and a record's being written
 # (more held: new arrays, as before)
 _SNAPSHOT_SETS = 3
@@ -328,7 +345,7 @@ def _stacked_estimates(
             raise IndexError(f"track indices {given.tolist()} outside 0..{rows.n - 1}")
     if size == 0:
         return 0, 0, ()
-    Xp, Pp, rel, flags, history, track_ids, idx, _ = _outputs(size, pool)
+    _, flags, Xp, Pp, rel, history, track_ids, idx, _ = _outputs(size, pool)
     if chosen is not None:
         idx = given
     # (p_veh, v_veh: position_velocity_at's own float64 3-vectors)
@@ -381,9 +398,9 @@ class Perception:
             raise ConfigError(f"scanner names must be unique, got {names}")
         self.config = config or PerceptionConfig()
         self.tracker = Tracker(self.config.tracker)
-        self._snapshot_arrays: ArrayPool[_Outputs] = ArrayPool(_SNAPSHOT_SETS)  # (_outputs)
+        self._snapshot_arrays: ArrayPool[_Outputs] = ArrayPool(_SNAPSHOT_SETS, 2)  # (_outputs)
         # (points_and_measurements' arrays: a ScanResult is seldom kept past its scan)
-        self._scan_arrays: ArrayPool[ScanArrays] = ArrayPool(2)
+        self._scan_arrays: ArrayPool[ScanArrays] = ArrayPool(2, _SCAN_OWNERS)
         self._scanners = {m.name: _ScannerState(m) for m in mounts}
 
     def _reject(
@@ -506,7 +523,7 @@ class Perception:
         # (_stacked_estimates' arithmetic).
         tcfg = cfg.tracker
         rows = tracker.rows()  # (read, not written)
-        Xp, Pp, rel, flags, history, track_ids, idx, pv = _outputs(rows.n, self._snapshot_arrays)
+        _, flags, Xp, Pp, rel, history, track_ids, idx, pv = _outputs(rows.n, self._snapshot_arrays)
         pose_ok, tentative, coasting, k = _snapshot_kernel(
             pose_rows, float(now_s), cfg.pose_timeout_s, pv, rows.X, rows.P, rows.F, rows.IC,
             rows.n, idx, tcfg.stale_after_s, tcfg.accel_noise_m2_s3,

@@ -762,10 +762,28 @@ def _points_segments_kernel(
     return m, k, blind, t_mid, k_n, n_ret
 
 
-# points_and_measurements' arrays for a scan of n beams: (n, 12) columns, (n,) beam indices,
+# points_and_measurements' arrays for a scan of n beams: the owners (a float block, an int
+# block, the occluded flags (n,)), then the blocks' views: (n, 12) columns, (n,) beam indices,
 # (4, 3) the middle's rotation and origin, (n // min_points, _SEG_W) segment rows, (2, n, 2)
-# per-return rows, (n + 1,) starts, (n,) occluded
-ScanArrays = tuple[F64, NDArray[np.intp], F64, F64, F64, NDArray[np.intp], NDArray[np.bool_]]
+# per-return rows, (n + 1,) starts, and the flags again (as the kernel takes them)
+ScanArrays = tuple[
+    F64, NDArray[np.intp], NDArray[np.bool_], F64, NDArray[np.intp], F64, F64, F64,
+    NDArray[np.intp], NDArray[np.bool_],
+]  # fmt: skip
+_SCAN_OWNERS = 3
+
+
+def _new_scan_arrays(n: int, n_seg: int) -> ScanArrays:
+    """points_and_measurements' arrays for n beams and up to n_seg segments (ScanArrays)."""
+    a, b, c = 12 * n, 12 * n + 12, 12 * n + 12 + _SEG_W * n_seg
+    floats = np.empty(c + 4 * n)
+    ints = np.empty(2 * n + 1, dtype=np.intp)
+    occ = np.empty(n, dtype=np.bool_)
+    return (
+        floats, ints, occ, floats[0:a].reshape(n, 12), ints[0:n], floats[a:b].reshape(4, 3),
+        floats[b:c].reshape(n_seg, _SEG_W), floats[c:].reshape(2, n, 2), ints[n:], occ,
+    )  # fmt: skip
+
 
 # points_and_measurements' previous grid and directions, with what they were made from:
 # (angle bytes, mount rotation bytes, timing model, tilt source, _Grid, _FixedDirections)
@@ -831,14 +849,11 @@ def points_and_measurements(
         n_seg = n // max(int(cfg.min_points), 1)
         arrays = pool.take((n, n_seg)) if pool is not None else None
         if arrays is None:
-            arrays = (
-                np.empty((n, 12)), np.empty(n, dtype=np.intp), np.empty((4, 3)),
-                np.empty((n_seg, _SEG_W)), np.empty((2, n, 2)), np.empty(n + 1, dtype=np.intp),
-                np.empty(n, dtype=np.bool_),
-            )  # fmt: skip
             if pool is not None:
-                pool.keep((n, n_seg), arrays)
-        buf, idx, mid_out, seg, per_return, starts, occ = arrays
+                arrays = pool.make((n, n_seg), lambda: _new_scan_arrays(n, n_seg))
+            else:
+                arrays = _new_scan_arrays(n, n_seg)
+        _, _, _, buf, idx, mid_out, seg, per_return, starts, occ = arrays
         step = abs(g.step_rad)
         end_s = timing.scan_end_s(scan.received_s, n) if scan_end_s is None else scan_end_s
         try:

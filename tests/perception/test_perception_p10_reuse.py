@@ -17,6 +17,7 @@ from companion.perception.pipeline import Perception, PerceptionConfig
 from companion.perception.points import ScanPoints
 from companion.perception.reuse import ArrayPool
 from companion.perception.segmentation import (
+    _SCAN_OWNERS,
     Measurements,
     ScanArrays,
     SegmentationConfig,
@@ -95,25 +96,33 @@ def _same_measurements(a: Measurements, b: Measurements) -> None:
         np.testing.assert_array_equal(m.center_ned_m, n.center_ned_m)
 
 
-def test_a_pool_hands_back_a_set_only_when_nothing_else_refers_to_it() -> None:
-    pool: ArrayPool[tuple[np.ndarray, np.ndarray]] = ArrayPool(2)
+def test_a_pool_hands_back_a_set_only_when_nothing_else_refers_to_its_owners() -> None:
+    pool: ArrayPool[tuple[np.ndarray, np.ndarray, np.ndarray]] = ArrayPool(2, 2)
     assert pool.take("a") is None
-    made = pool.keep("a", (np.zeros(4), np.zeros((2, 3))))
+
+    def new() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        block = np.zeros(6)
+        return block, np.zeros(4), block[0:6].reshape(2, 3)  # (a view made with the set)
+
+    made = pool.make("a", new)
     assert pool.take("b") is None  # another key: another shape
     assert pool.take("a") is made  # (the tuple itself is not an outside reference)
-    view = made[1][1:, 0]
-    assert pool.take("a") is None  # a view of one array holds the set
+    view = made[2][1:, 0]  # a view of the set's view: it refers to the owner
+    assert view.base is made[0]
+    assert pool.take("a") is None
     del view
     assert pool.take("a") is made
-    copy_of_array = made[0]
-    assert pool.take("a") is None  # so does the array itself
-    del copy_of_array
+    owner = made[1]
+    assert pool.take("a") is None  # so does an owner itself
+    del owner
     assert pool.take("a") is made
-    pool.keep("b", (np.zeros(1), np.zeros(1)))
-    pool.keep("c", (np.zeros(1), np.zeros(1)))  # full: the oldest ("a") dropped
-    assert pool.take("a") is None and pool.take("b") is not None and pool.take("c") is not None
+    pool.make("b", new)
+    pool.make("c", new)  # full: the oldest ("a") dropped
+    assert pool.keys == ["b", "c"] and pool.take("a") is None and pool.take("b") is not None
     with pytest.raises(ValueError):
-        ArrayPool(0)
+        ArrayPool(0, 1)
+    with pytest.raises(ValueError):
+        ArrayPool(1, 0)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -122,7 +131,7 @@ def test_points_and_measurements_in_reused_arrays_are_those_of_new_ones(seed: in
     timing = BeamTimingModel(fixed_latency_s=0.001)
     mount = ScannerMount(name="front", tilt=FixedTilt(float(rng.choice([0.0, 3.0]))))
     cfg = SegmentationConfig(min_points=1 + seed % 3)
-    pool: ArrayPool[ScanArrays] = ArrayPool(2)
+    pool: ArrayPool[ScanArrays] = ArrayPool(2, _SCAN_OWNERS)
     held = []
     for i in range(12):
         n = [181, 181, 361][i % 3]
@@ -176,8 +185,8 @@ def test_perception_keeps_the_results_and_snapshots_its_readers_hold() -> None:
     # the dropped results' arrays were taken again every scan (one set for each shape), the
     # kept ones' never (new sets, the pools bounded)
     for pool in (dropper._scan_arrays, dropper._snapshot_arrays):
-        assert len(set(pool._keys)) == len(pool._sets)
-    assert len(keeper._scan_arrays._sets) == 2 and len(keeper._snapshot_arrays._sets) == 3
+        assert len(set(pool.keys)) == len(pool.keys)
+    assert len(keeper._scan_arrays.keys) == 2 and len(keeper._snapshot_arrays.keys) == 3
     for a, sa, (columns, position) in kept:
         assert a.points is not None
         np.testing.assert_array_equal(a.points.columns, columns)

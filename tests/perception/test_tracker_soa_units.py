@@ -339,35 +339,37 @@ def test_snapshot_rows_reuse_arrays_only_once_no_earlier_result_views_them() -> 
     big, _ = _random_rows(rng, 8)
     for t in big.tracks:
         t.status = TrackStatus.TENTATIVE
-    pool: ArrayPool[pipeline._Outputs] = ArrayPool(3)
+    pool: ArrayPool[pipeline._Outputs] = ArrayPool(3, 2)
     assert pipeline._stacked_estimates(big, tcfg, 1.0, p_veh, v_veh, None, pool) == (8, 0, ())
-    (made,) = pool._sets  # nothing handed out: free for the next snapshot
+    ((_, made, _),) = pool._entries  # nothing handed out: free for the next snapshot
     small, _ = _random_rows(rng, 3)
     for t in small.tracks:
         t.status = TrackStatus.CONFIRMED
         t.last_update_s = 0.9
     tent, coast, got = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None, pool)
-    assert (tent, coast) == (0, 0) and len(pool._sets) == 1
+    assert (tent, coast) == (0, 0) and len(pool.keys) == 1
     assert isinstance(got, StackedTracks) and len(got) == 3
     assert np.shares_memory(got.state_ned, made[0]) and got.state_ned.shape == (3, 6)
+    assert got.state_ned.base is made[0] and got.covariance.base is made[0]  # (the owner)
+    assert got.flags.base is made[1]
     # while ``got`` views them, the next snapshot gets arrays of its own
     kept = got.state_ned.copy()
     _, _, again = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None, pool)
-    assert isinstance(again, StackedTracks) and len(pool._sets) == 2
+    assert isinstance(again, StackedTracks) and len(pool.keys) == 2
     assert not np.shares_memory(again.state_ned, got.state_ned)
     np.testing.assert_array_equal(got.state_ned, kept)
     # one view of one array is enough to hold a set
     view = again.covariance[1:2, 0]
     del again
     _, _, third = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None, pool)
-    assert isinstance(third, StackedTracks) and len(pool._sets) == 3
+    assert isinstance(third, StackedTracks) and len(pool.keys) == 3
     assert not np.shares_memory(third.state_ned, view)
     del got  # now free: taken again (the oldest first)
     _, _, fourth = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None, pool)
-    assert isinstance(fourth, StackedTracks) and len(pool._sets) == 3
+    assert isinstance(fourth, StackedTracks) and len(pool.keys) == 3
     assert np.shares_memory(fourth.state_ned, made[0])
     _, _, want = pipeline._stacked_estimates(
-        small, tcfg, 1.0, p_veh, v_veh, [0, 1, 2], ArrayPool(1)
+        small, tcfg, 1.0, p_veh, v_veh, [0, 1, 2], ArrayPool(1, 2)
     )
     assert isinstance(want, StackedTracks)
     got = fourth
