@@ -21,14 +21,8 @@ from drivers.lms2xx.scan import Scan, SpecialValue
 from .geometry import _position_velocity_kernel, plain_pose_rows, window_rows
 from .mount import FixedTilt, ScannerMount
 from .points import ScanPoints
-from .reuse import ArrayPool
-from .segmentation import (
-    _SCAN_OWNERS,
-    Measurement,
-    ScanArrays,
-    SegmentationConfig,
-    points_and_measurements,
-)
+from .reuse import ArrayPool, carve
+from .segmentation import Measurement, ScanArrays, SegmentationConfig, points_and_measurements
 from .slots import slot_setters
 from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
 from .timing import BeamTimingModel
@@ -279,21 +273,22 @@ def _snapshot_kernel(
     return int(ok), tentative, coasting, k
 
 
-# _snapshot_rows_kernel's outputs: (float block, flags; views of the block: Xp, Pp, rel,
-# history, pv; work arrays: track_ids, idx)
+# _snapshot_rows_kernel's outputs (_outputs): a block, then its views flags, Xp, Pp, rel,
+# history, pv, and the work arrays track_ids, idx
 _Outputs = tuple[
-    F64, NDArray[np.bool_], F64, F64, F64, F64, NDArray[np.int64], NDArray[np.int64], F64
-]
+    NDArray[np.uint8], NDArray[np.bool_], F64, F64, F64, F64, F64, NDArray[np.int64],
+    NDArray[np.int64],
+]  # fmt: skip
 
 
 def _outputs(size: int, pool: ArrayPool[_Outputs]) -> _Outputs:
     """_snapshot_rows_kernel's output arrays for ``size`` tracks and the vehicle's position
     and velocity rows: a set of ``pool``'s that nothing refers to any more (no reader of an
-    earlier snapshot sees it change), else a new one kept there. The set: one float block
-    and the flags (what the snapshot's arrays view: the owners the pool tests), the block's
-    views Xp (size, 6), Pp (size, 6, 6), rel (size, 6), history (size, 4) and pv (2, 3)
-    (made with the block: no views to make per snapshot), then room for the track ids and
-    the fresh tracks' indices (never handed out: the snapshot takes the ids as a list)."""
+    earlier snapshot sees it change), else a new one kept there. The set (reuse.carve: views
+    of one block, made with it, so there are none to make per snapshot): flags (size, 2), Xp
+    (size, 6), Pp (size, 6, 6), rel (size, 6), history (size, 4), pv (2, 3), then room for the
+    track ids and the fresh tracks' indices (size,) (never handed out: the snapshot takes the
+    ids as a list)."""
     # (room for a few tracks more, so that the same arrays serve while the count varies)
     size = _MIN_ROWS if size <= _MIN_ROWS else 1 << (size - 1).bit_length()  # (a power of 2)
     out = pool.take(size)
@@ -302,15 +297,11 @@ def _outputs(size: int, pool: ArrayPool[_Outputs]) -> _Outputs:
     return pool.make(size, lambda: _new_outputs(size))
 
 
-def _new_outputs(size: int) -> _Outputs:
-    """A new _outputs set for ``size`` tracks (its blocks referred to by its views only)."""
-    s = size
-    block = np.empty(52 * s + 6)
-    ints = np.empty(2 * s, dtype=np.int64)
-    return (
-        block, np.empty((s, 2), dtype=np.bool_), block[0 : 6 * s].reshape(s, 6),
-        block[6 * s : 42 * s].reshape(s, 6, 6), block[42 * s : 48 * s].reshape(s, 6),
-        block[48 * s : 52 * s].reshape(s, 4), ints[0:s], ints[s:], block[52 * s :].reshape(2, 3),
+def _new_outputs(s: int) -> _Outputs:
+    """A new _outputs set for s tracks."""
+    return carve(  # type: ignore[return-value]  # (the specs' shapes and dtypes)
+        ((s, 2), np.bool_), ((s, 6), np.float64), ((s, 6, 6), np.float64), ((s, 6), np.float64),
+        ((s, 4), np.float64), ((2, 3), np.float64), ((s,), np.int64), ((s,), np.int64),
     )  # fmt: skip
 
 
@@ -345,7 +336,7 @@ def _stacked_estimates(
             raise IndexError(f"track indices {given.tolist()} outside 0..{rows.n - 1}")
     if size == 0:
         return 0, 0, ()
-    _, flags, Xp, Pp, rel, history, track_ids, idx, _ = _outputs(size, pool)
+    _, flags, Xp, Pp, rel, history, _, track_ids, idx = _outputs(size, pool)
     if chosen is not None:
         idx = given
     # (p_veh, v_veh: position_velocity_at's own float64 3-vectors)
@@ -398,9 +389,9 @@ class Perception:
             raise ConfigError(f"scanner names must be unique, got {names}")
         self.config = config or PerceptionConfig()
         self.tracker = Tracker(self.config.tracker)
-        self._snapshot_arrays: ArrayPool[_Outputs] = ArrayPool(_SNAPSHOT_SETS, 2)  # (_outputs)
+        self._snapshot_arrays: ArrayPool[_Outputs] = ArrayPool(_SNAPSHOT_SETS)  # (_outputs)
         # (points_and_measurements' arrays: a ScanResult is seldom kept past its scan)
-        self._scan_arrays: ArrayPool[ScanArrays] = ArrayPool(2, _SCAN_OWNERS)
+        self._scan_arrays: ArrayPool[ScanArrays] = ArrayPool(2)
         self._scanners = {m.name: _ScannerState(m) for m in mounts}
 
     def _reject(
@@ -523,7 +514,7 @@ class Perception:
         # (_stacked_estimates' arithmetic).
         tcfg = cfg.tracker
         rows = tracker.rows()  # (read, not written)
-        _, flags, Xp, Pp, rel, history, track_ids, idx, pv = _outputs(rows.n, self._snapshot_arrays)
+        _, flags, Xp, Pp, rel, history, pv, track_ids, idx = _outputs(rows.n, self._snapshot_arrays)
         pose_ok, tentative, coasting, k = _snapshot_kernel(
             pose_rows, float(now_s), cfg.pose_timeout_s, pv, rows.X, rows.P, rows.F, rows.IC,
             rows.n, idx, tcfg.stale_after_s, tcfg.accel_noise_m2_s3,

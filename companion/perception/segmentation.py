@@ -66,7 +66,7 @@ from .points import (
     _scan_points,
     scan_to_points,
 )
-from .reuse import ArrayPool
+from .reuse import ArrayPool, carve
 from .slots import slot_setters
 from .timing import BeamTimingModel
 
@@ -762,26 +762,22 @@ def _points_segments_kernel(
     return m, k, blind, t_mid, k_n, n_ret
 
 
-# points_and_measurements' arrays for a scan of n beams: the owners (a float block, an int
-# block, the occluded flags (n,)), then the blocks' views: (n, 12) columns, (n,) beam indices,
-# (4, 3) the middle's rotation and origin, (n // min_points, _SEG_W) segment rows, (2, n, 2)
-# per-return rows, (n + 1,) starts, and the flags again (as the kernel takes them)
+# points_and_measurements' arrays for a scan of n beams (_new_scan_arrays): a block, then its
+# views (n, 12) columns, (n,) beam indices, (4, 3) the middle's rotation and origin,
+# (n // min_points, _SEG_W) segment rows, (2, n, 2) per-return rows, (n + 1,) starts, (n,)
+# occluded flags
 ScanArrays = tuple[
-    F64, NDArray[np.intp], NDArray[np.bool_], F64, NDArray[np.intp], F64, F64, F64,
-    NDArray[np.intp], NDArray[np.bool_],
+    NDArray[np.uint8], F64, NDArray[np.intp], F64, F64, F64, NDArray[np.intp],
+    NDArray[np.bool_],
 ]  # fmt: skip
-_SCAN_OWNERS = 3
 
 
 def _new_scan_arrays(n: int, n_seg: int) -> ScanArrays:
     """points_and_measurements' arrays for n beams and up to n_seg segments (ScanArrays)."""
-    a, b, c = 12 * n, 12 * n + 12, 12 * n + 12 + _SEG_W * n_seg
-    floats = np.empty(c + 4 * n)
-    ints = np.empty(2 * n + 1, dtype=np.intp)
-    occ = np.empty(n, dtype=np.bool_)
-    return (
-        floats, ints, occ, floats[0:a].reshape(n, 12), ints[0:n], floats[a:b].reshape(4, 3),
-        floats[b:c].reshape(n_seg, _SEG_W), floats[c:].reshape(2, n, 2), ints[n:], occ,
+    return carve(  # type: ignore[return-value]  # (the specs' shapes and dtypes)
+        ((n, 12), np.float64), ((n,), np.intp), ((4, 3), np.float64),
+        ((n_seg, _SEG_W), np.float64), ((2, n, 2), np.float64), ((n + 1,), np.intp),
+        ((n,), np.bool_),
     )  # fmt: skip
 
 
@@ -853,7 +849,7 @@ def points_and_measurements(
                 arrays = pool.make((n, n_seg), lambda: _new_scan_arrays(n, n_seg))
             else:
                 arrays = _new_scan_arrays(n, n_seg)
-        _, _, _, buf, idx, mid_out, seg, per_return, starts, occ = arrays
+        _, buf, idx, mid_out, seg, per_return, starts, occ = arrays
         step = abs(g.step_rad)
         end_s = timing.scan_end_s(scan.received_s, n) if scan_end_s is None else scan_end_s
         try:

@@ -297,7 +297,7 @@ def test_estimates_written_out(k: int) -> None:
     rng = np.random.default_rng(70 + k)
     tr = _tracker_with(rng, k)
     cfg = PerceptionConfig(tracker=TrackerConfig(confident_position_sigma_m=1.0))
-    per = types.SimpleNamespace(config=cfg, tracker=tr, _snapshot_arrays=ArrayPool(3, 2))
+    per = types.SimpleNamespace(config=cfg, tracker=tr, _snapshot_arrays=ArrayPool(3))
     p_veh, v_veh = rng.normal(size=3), rng.normal(size=3)
     now = 1.2
     est = Perception._estimates(per, list(range(k)), now, p_veh, v_veh)  # type: ignore[arg-type]
@@ -373,13 +373,13 @@ def test_estimates_of_some_tracks_are_those_tracks_alone() -> None:
     rng = np.random.default_rng(77)
     tr = _tracker_with(rng, 6)
     cfg = PerceptionConfig(tracker=TrackerConfig(confident_position_sigma_m=1.0))
-    per = types.SimpleNamespace(config=cfg, tracker=tr, _snapshot_arrays=ArrayPool(3, 2))
+    per = types.SimpleNamespace(config=cfg, tracker=tr, _snapshot_arrays=ArrayPool(3))
     p_veh, v_veh = rng.normal(size=3), rng.normal(size=3)
     some = Perception._estimates(per, [4, 1, 2], 1.2, p_veh, v_veh)  # type: ignore[arg-type]
     assert not isinstance(some, tuple)
     alone = _tracker_with(np.random.default_rng(77), 6)
     alone.tracks = [alone.tracks[i] for i in (4, 1, 2)]
-    per_alone = types.SimpleNamespace(config=cfg, tracker=alone, _snapshot_arrays=ArrayPool(3, 2))
+    per_alone = types.SimpleNamespace(config=cfg, tracker=alone, _snapshot_arrays=ArrayPool(3))
     want = Perception._estimates(per_alone, [0, 1, 2], 1.2, p_veh, v_veh)  # type: ignore[arg-type]
     assert not isinstance(want, tuple)
     assert some.track_ids == want.track_ids and len(some.track_ids) == 3

@@ -157,7 +157,7 @@ def _snapshot_plain(per: Perception, now_s: float, poses: list[PoseSample]) -> t
     cfg = per.config
     p, v, ok = position_velocity_at(poses, now_s, cfg.pose_timeout_s)
     tent, coast, fresh = pipeline._stacked_estimates(
-        per.tracker, cfg.tracker, now_s, p, v, None, ArrayPool(1, 2)
+        per.tracker, cfg.tracker, now_s, p, v, None, ArrayPool(1)
     )
     return p, v, ok, tent, coast, fresh
 

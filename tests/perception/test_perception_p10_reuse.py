@@ -15,9 +15,8 @@ from companion.autopilot.state import pose_window
 from companion.perception.mount import FixedTilt, ScannerMount
 from companion.perception.pipeline import Perception, PerceptionConfig
 from companion.perception.points import ScanPoints
-from companion.perception.reuse import ArrayPool
+from companion.perception.reuse import ArrayPool, carve
 from companion.perception.segmentation import (
-    _SCAN_OWNERS,
     Measurements,
     ScanArrays,
     SegmentationConfig,
@@ -96,33 +95,49 @@ def _same_measurements(a: Measurements, b: Measurements) -> None:
         np.testing.assert_array_equal(m.center_ned_m, n.center_ned_m)
 
 
-def test_a_pool_hands_back_a_set_only_when_nothing_else_refers_to_its_owners() -> None:
-    pool: ArrayPool[tuple[np.ndarray, np.ndarray, np.ndarray]] = ArrayPool(2, 2)
+def test_carve_makes_aligned_disjoint_views_of_one_block() -> None:
+    block, f, i, b, e = carve(
+        ((3, 5), np.float64), ((7,), np.int64), ((2, 3), np.bool_), ((0, 29), np.float64)
+    )
+    assert block.dtype == np.uint8
+    for view, shape, dtype in (
+        (f, (3, 5), np.float64), (i, (7,), np.int64), (b, (2, 3), np.bool_),
+        (e, (0, 29), np.float64),
+    ):  # fmt: skip
+        assert view.shape == shape and view.dtype == dtype and view.base is block
+        assert view.flags.c_contiguous and view.flags.aligned and view.flags.writeable
+        assert view.ctypes.data % 16 == 0
+    f[:] = 1.5
+    i[:] = -1
+    b[:] = True
+    assert (f == 1.5).all() and (i == -1).all() and b.all()  # (no overlap: none overwritten)
+    assert f.ctypes.data + f.nbytes <= i.ctypes.data and i.ctypes.data + i.nbytes <= b.ctypes.data
+
+
+def test_a_pool_hands_back_a_set_only_when_nothing_else_refers_to_its_block() -> None:
+    pool: ArrayPool[tuple[np.ndarray, ...]] = ArrayPool(2)
     assert pool.take("a") is None
 
-    def new() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        block = np.zeros(6)
-        return block, np.zeros(4), block[0:6].reshape(2, 3)  # (a view made with the set)
+    def new() -> tuple[np.ndarray, ...]:
+        return carve(((4,), np.float64), ((2, 3), np.int64))
 
     made = pool.make("a", new)
     assert pool.take("b") is None  # another key: another shape
     assert pool.take("a") is made  # (the tuple itself is not an outside reference)
-    view = made[2][1:, 0]  # a view of the set's view: it refers to the owner
+    view = made[2][1:, 0]  # a view of the set's view: it refers to the block
     assert view.base is made[0]
     assert pool.take("a") is None
     del view
     assert pool.take("a") is made
-    owner = made[1]
-    assert pool.take("a") is None  # so does an owner itself
+    owner = made[0]
+    assert pool.take("a") is None  # so does the block itself
     del owner
     assert pool.take("a") is made
     pool.make("b", new)
     pool.make("c", new)  # full: the oldest ("a") dropped
     assert pool.keys == ["b", "c"] and pool.take("a") is None and pool.take("b") is not None
     with pytest.raises(ValueError):
-        ArrayPool(0, 1)
-    with pytest.raises(ValueError):
-        ArrayPool(1, 0)
+        ArrayPool(0)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -131,7 +146,7 @@ def test_points_and_measurements_in_reused_arrays_are_those_of_new_ones(seed: in
     timing = BeamTimingModel(fixed_latency_s=0.001)
     mount = ScannerMount(name="front", tilt=FixedTilt(float(rng.choice([0.0, 3.0]))))
     cfg = SegmentationConfig(min_points=1 + seed % 3)
-    pool: ArrayPool[ScanArrays] = ArrayPool(2, _SCAN_OWNERS)
+    pool: ArrayPool[ScanArrays] = ArrayPool(2)
     held = []
     for i in range(12):
         n = [181, 181, 361][i % 3]

@@ -339,7 +339,7 @@ def test_snapshot_rows_reuse_arrays_only_once_no_earlier_result_views_them() -> 
     big, _ = _random_rows(rng, 8)
     for t in big.tracks:
         t.status = TrackStatus.TENTATIVE
-    pool: ArrayPool[pipeline._Outputs] = ArrayPool(3, 2)
+    pool: ArrayPool[pipeline._Outputs] = ArrayPool(3)
     assert pipeline._stacked_estimates(big, tcfg, 1.0, p_veh, v_veh, None, pool) == (8, 0, ())
     ((_, made, _),) = pool._entries  # nothing handed out: free for the next snapshot
     small, _ = _random_rows(rng, 3)
@@ -351,7 +351,7 @@ def test_snapshot_rows_reuse_arrays_only_once_no_earlier_result_views_them() -> 
     assert isinstance(got, StackedTracks) and len(got) == 3
     assert np.shares_memory(got.state_ned, made[0]) and got.state_ned.shape == (3, 6)
     assert got.state_ned.base is made[0] and got.covariance.base is made[0]  # (the owner)
-    assert got.flags.base is made[1]
+    assert got.flags.base is made[0] and got.rel_ned.base is made[0]
     # while ``got`` views them, the next snapshot gets arrays of its own
     kept = got.state_ned.copy()
     _, _, again = pipeline._stacked_estimates(small, tcfg, 1.0, p_veh, v_veh, None, pool)
@@ -369,7 +369,7 @@ def test_snapshot_rows_reuse_arrays_only_once_no_earlier_result_views_them() -> 
     assert isinstance(fourth, StackedTracks) and len(pool.keys) == 3
     assert np.shares_memory(fourth.state_ned, made[0])
     _, _, want = pipeline._stacked_estimates(
-        small, tcfg, 1.0, p_veh, v_veh, [0, 1, 2], ArrayPool(1, 2)
+        small, tcfg, 1.0, p_veh, v_veh, [0, 1, 2], ArrayPool(1)
     )
     assert isinstance(want, StackedTracks)
     got = fourth
