@@ -285,10 +285,10 @@ def _outputs(size: int, pool: ArrayPool[_Outputs]) -> _Outputs:
     """_snapshot_rows_kernel's output arrays for ``size`` tracks and the vehicle's position
     and velocity rows: a set of ``pool``'s that nothing refers to any more (no reader of an
     earlier snapshot sees it change), else a new one kept there. The set (reuse.carve: views
-    of one block, made with it, so there are none to make per snapshot): flags (size, 2), Xp
-    (size, 6), Pp (size, 6, 6), rel (size, 6), history (size, 4), pv (2, 3), then room for the
-    track ids and the fresh tracks' indices (size,) (never handed out: the snapshot takes the
-    ids as a list)."""
+    of one block, made with it): flags (size, 2), Xp (size, 6), Pp (size, 6, 6), rel (size,
+    6), history (size, 4), pv (2, 3), then room for the track ids and the fresh tracks'
+    indices (size,) (never handed out: the snapshot takes the ids as a list). The snapshot
+    hands out new views of them only (reuse: the block then counts every holder)."""
     # (room for a few tracks more, so that the same arrays serve while the count varies)
     size = _MIN_ROWS if size <= _MIN_ROWS else 1 << (size - 1).bit_length()  # (a power of 2)
     out = pool.take(size)
@@ -348,9 +348,9 @@ def _stacked_estimates(
     )  # fmt: skip
     if k == 0:  # (nothing written, nothing handed out)
         return tentative, coasting, ()
-    if k < Xp.shape[0]:  # (some not fresh, or pooled arrays: the rows written)
-        Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
-        track_ids = track_ids[:k]
+    # (the rows written, as new views: see _outputs)
+    Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
+    track_ids = track_ids[:k]
     # The rows are nearest first, the tracks' scalars with them, captured now (the tracks
     # move on, the snapshot must not).
     fresh = StackedTracks.of_rows(track_ids.tolist(), Xp, rel, Pp, flags, history, now_s)
@@ -527,19 +527,20 @@ class Perception:
         if k == 0:  # (no track written, none handed out)
             fresh = ()
         else:
-            if k < Xp.shape[0]:  # (some not fresh, or pooled arrays: the rows written)
-                Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
-                track_ids = track_ids[:k]
+            # The rows written, the first k: new views (never the pool's own view objects,
+            # which a holder could keep without the block counting it: see reuse).
+            Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
             # The rows are nearest first, the tracks' scalars with them, captured now (the
             # tracks move on, the snapshot must not).
-            fresh = StackedTracks.of_rows(track_ids.tolist(), Xp, rel, Pp, flags, history, now_s)
+            ids = track_ids.tolist()[:k]
+            fresh = StackedTracks.of_rows(ids, Xp, rel, Pp, flags, history, now_s)
         # PerceptionSnapshot(...) in its field order, without the frozen __init__ (one a scan)
         snap: PerceptionSnapshot = _new_object(PerceptionSnapshot)
         _snap_time(snap, now_s)
         _snap_status(snap, _UNKNOWN if reasons else _OK)
-        _snap_reason(snap, "; ".join(reasons))
+        _snap_reason(snap, "; ".join(reasons) if reasons else "")
         _snap_tracks(snap, fresh)
-        _snap_position(snap, pv[0])
+        _snap_position(snap, pv[0])  # (new views, as the tracks')
         _snap_velocity(snap, pv[1])
         _snap_coasting(snap, coasting)
         _snap_tentative(snap, tentative)

@@ -224,14 +224,15 @@ def _scan_points(
     n_untimed: int,
     mid_s: float,
     mid_out: F64,
+    step_rad: float | None = None,
 ) -> ScanPoints:
     """scan_to_points' result: the per-return fields views of ``buf`` (ScanPoints.columns'
     layout) when read (_ColumnScanPoints), the middle's rotation and origin views of
-    ``mid_out`` (its mid_rows) when read."""
+    ``mid_out`` (its mid_rows) when read. ``step_rad``: abs(g.step_rad) if the caller has it."""
     sp: ScanPoints = _new_object(_ColumnScanPoints)
     _set_scanner(sp, scanner)
     _set_beam(sp, idx)
-    _set_step(sp, abs(g.step_rad))
+    _set_step(sp, abs(g.step_rad) if step_rad is None else step_rad)
     _set_n_beams(sp, n)
     _set_n_blind(sp, n_blind)
     _set_n_untimed(sp, n_untimed)

@@ -47,7 +47,9 @@ def carve(*specs: tuple[tuple[int, ...], type[np.generic]]) -> tuple[NDArray[Any
 class ArrayPool(Generic[S]):
     """Up to ``size`` sets of arrays (tuples: the block, then its views; see :func:`carve`),
     each with the key its shapes were made for (what the user needs them to fit), newest
-    last. Not shared between threads: each user (a Perception) owns its pools."""
+    last. A user hands out new views of a set's arrays only (a slice, even ``a[:]``), never
+    the set's own view objects: a reader could keep one of those without the block counting
+    it. Not shared between threads: each user (a Perception) owns its pools."""
 
     __slots__ = ("_entries", "_size")
 

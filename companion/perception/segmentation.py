@@ -781,10 +781,16 @@ def _new_scan_arrays(n: int, n_seg: int) -> ScanArrays:
     )  # fmt: skip
 
 
-# points_and_measurements' previous grid and directions, with what they were made from:
-# (angle bytes, mount rotation bytes, timing model, tilt source, _Grid, _FixedDirections)
-_last_plan: list[tuple[bytes, bytes, BeamTimingModel, FixedTilt, _Grid, _FixedDirections] | None]
-_last_plan = [None]
+# points_and_measurements' previous grid and directions, with what they were made from, and
+# what the one call takes of them: (angle bytes, mount rotation bytes, timing model, tilt
+# source, _Grid, _FixedDirections, |angle step|, segmentation config, its segment rows for
+# the grid's n beams)
+_Plan = tuple[
+    bytes, bytes, BeamTimingModel, FixedTilt, _Grid, _FixedDirections, float,
+    SegmentationConfig, int,
+]  # fmt: skip
+_last_plan: list[_Plan | None] = [None]
+_F64_DTYPE = np.dtype(np.float64)
 
 
 def points_and_measurements(
@@ -815,7 +821,7 @@ def points_and_measurements(
         and type(angles) is np.ndarray
         and angles.ndim == 1
         and angles.shape[0] > 0
-        and angles.dtype == np.float64
+        and (angles.dtype is _F64_DTYPE or angles.dtype == np.float64)
     ):
         n = angles.shape[0]
         key = angles.tobytes()
@@ -823,26 +829,28 @@ def points_and_measurements(
         R_key = R_m.tobytes()
         plan = _last_plan[0]
         # The previous scan's grid and directions when made of the same values (the same
-        # timing model and tilt objects: frozen, so the same values), else the caches'.
+        # timing model, tilt and segmentation config objects: frozen, so the same values),
+        # else the caches'.
         if (
-            plan is not None
-            and plan[2] is timing
-            and plan[3] is tilt_src
-            and plan[0] == key
-            and plan[1] == R_key
+            plan is None
+            or plan[2] is not timing
+            or plan[3] is not tilt_src
+            or plan[7] is not cfg
+            or plan[0] != key
+            or plan[1] != R_key
         ):
-            g, fd = plan[4], plan[5]
-        else:
             if key == _last_key[0]:
                 key = _last_key[0]  # (its hash computed already)
             else:
                 _last_key[0] = key
             g = _grid(angles, timing, key)
             fd = _fixed_directions(key, g, float(tilt_src.tilt_deg), R_m)
-            _last_plan[0] = (key, R_key, timing, tilt_src, g, fd)
-        # (kept segments are disjoint runs of at least min_points returns: at most
-        # n // min_points of them; rows for every beam would be twice the memory a scan)
-        n_seg = n // max(int(cfg.min_points), 1)
+            # (kept segments are disjoint runs of at least min_points returns: at most
+            # n // min_points of them; rows for every beam would be twice the memory a scan)
+            n_seg = n // max(int(cfg.min_points), 1)
+            plan = (key, R_key, timing, tilt_src, g, fd, abs(g.step_rad), cfg, n_seg)
+            _last_plan[0] = plan
+        _, _, _, _, g, fd, step, _, n_seg = plan
         arrays = pool.take((n, n_seg)) if pool is not None else None
         if arrays is None:
             if pool is not None:
@@ -850,7 +858,6 @@ def points_and_measurements(
             else:
                 arrays = _new_scan_arrays(n, n_seg)
         _, buf, idx, mid_out, seg, per_return, starts, occ = arrays
-        step = abs(g.step_rad)
         end_s = timing.scan_end_s(scan.received_s, n) if scan_end_s is None else scan_end_s
         try:
             m, k, blind, t_mid, k_n, n_ret = _points_segments_kernel(
@@ -863,13 +870,17 @@ def points_and_measurements(
         except TypeError:  # another dtype, or read-only (a decoded buffer): the general path
             m = -1
         if m >= 0:
-            if m < n:
-                buf, idx = buf[:m], idx[:m]
-            points = _scan_points(mount.name, buf, idx, g, n, blind, k - m, t_mid, mid_out)
+            # The results hold new views of the arrays, never the pool's own view objects
+            # (a holder of one of those would not count on the block: see reuse).
+            points = _scan_points(
+                mount.name, buf[:m], idx[:m], g, n, blind, k - m, t_mid, mid_out[:], step
+            )
             if m == 0:
                 return points, _no_measurements()
             # (per_return: rows past n_ret unused)
-            return points, _measurements_of(seg, per_return, starts, occ, k_n, n_ret, mount.name)
+            return points, _measurements_of(
+                seg, per_return[:], starts[:], occ[:], k_n, n_ret, mount.name
+            )
     points = scan_to_points(scan, mount, poses, timing, max_pose_extrapolation_s)
     if ground_down_m is not None:
         cfg = dataclasses.replace(cfg, ground_down_m=ground_down_m)

@@ -206,3 +206,33 @@ def test_perception_keeps_the_results_and_snapshots_its_readers_hold() -> None:
         assert a.points is not None
         np.testing.assert_array_equal(a.points.columns, columns)
         np.testing.assert_array_equal(sa.vehicle_position_ned_m, position)
+
+
+def test_arrays_taken_out_of_dropped_results_are_never_written_again() -> None:
+    # a reader keeps some arrays of each result (each field a result hands out) and drops the
+    # results themselves: the arrays must keep their values while later scans reuse the pools
+    mounts = [ScannerMount(name="front", tilt=FixedTilt(0.0))]
+    per = Perception(mounts)
+    kept: list[tuple[np.ndarray, np.ndarray]] = []  # (array, its values)
+    for i in range(40):
+        t = 10.0 + 0.0134 * i
+        scan = _scan(np.random.default_rng(i % 5), 181, t, "sky" if i % 7 == 6 else "plain")
+        poses = pose_window(_history(np.random.default_rng(1), 60, 9.5))
+        r = per.process_scan(scan, poses)
+        snap = per.snapshot(t + 0.001, poses)
+        assert r.points is not None
+        arrays: list[object] = [r.points.columns, r.points.beam_index]
+        arrays.append(r.points.R_ned_from_scanner_mid)
+        arrays.append(r.points.mid_rows)  # type: ignore[attr-defined]  # (the column form's)
+        if isinstance(r.measurements, Measurements):
+            arrays.extend(r.measurements.rows)
+        arrays += [snap.vehicle_position_ned_m, snap.vehicle_velocity_ned_m_s]
+        if isinstance(snap.tracks, StackedTracks):
+            tr = snap.tracks
+            arrays += [tr.state_ned, tr.rel_ned, tr.covariance, tr.flags, tr.radius_m]
+        keep = arrays[i % len(arrays)]  # one of them, the rest dropped with the results
+        assert isinstance(keep, np.ndarray)
+        kept.append((keep, keep.copy()))
+        del r, snap, arrays, keep
+    for a, values in kept:
+        np.testing.assert_array_equal(a, values)
