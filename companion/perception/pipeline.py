@@ -26,6 +26,7 @@ from .segmentation import Measurement, ScanArrays, SegmentationConfig, points_an
 from .slots import slot_setters
 from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
 from .timing import BeamTimingModel
+from .track_rows import _NI
 from .tracker import (
     _BORN,
     _ID,
@@ -233,51 +234,56 @@ def _snapshot_rows_kernel(
 
 
 @kernel(
-    "UniTuple(int64, 4)(float64[:, :], float64, float64, float64[:, :], float64[:, :], "
-    "float64[:, :, :], float64[:, :], int64[:, :], int64, int64[:], float64, float64, "
-    "float64, float64, float64[:, :], float64[:, :, :], float64[:, :], boolean[:, :], "
-    "float64[:, :], int64[:])"
+    "UniTuple(int64, 4)(float64[:, :], float64, float64, float64[:, :], float64[:, :, :], "
+    "int64[:, :], int64, float64, float64, float64, float64, float64[::1], boolean[:, :], "
+    "int64[::1])"
 )
 def _snapshot_kernel(
     pose_rows: F64,
     now_s: float,
     pose_timeout_s: float,
-    pv: F64,
-    X_all: F64,
+    XF: F64,
     P_all: F64,
-    F: F64,
-    IC: NDArray[np.int64],
+    IX: NDArray[np.int64],
     n_tracks: int,
-    idx: NDArray[np.int64],
     stale_after_s: float,
     q: float,
     confident_sigma_m: float,
     static_speed_m_s: float,
-    Xp: F64,
-    Pp: F64,
-    rel: F64,
+    out_f: F64,
     flags: NDArray[np.bool_],
-    history: F64,
-    track_ids: NDArray[np.int64],
+    out_i: NDArray[np.int64],
 ) -> tuple[int, int, int, int]:
     """Perception.snapshot's arithmetic in one call: the vehicle's position and velocity at
     now_s into ``pv`` rows 0, 1 (geometry._position_velocity_kernel of the pose window's
     ``pose_rows``, pose_timeout_s its extrapolation limit), then _snapshot_rows_kernel of the
-    fresh tracks (k = _CHOOSE_FRESH) relative to them. Returns (pose ok, tentative, coasting,
-    k)."""
+    fresh tracks (k = _CHOOSE_FRESH) relative to them. The rows come as _Rows' base arrays
+    (XF: X then F, P, IX: IC first), the outputs for s = flags.shape[0] tracks as _outputs'
+    parts (few arguments: each costs a compiled call about as much as a small kernel's
+    arithmetic): ``out_f`` Xp (s, 6), Pp (s, 6, 6), rel (s, 6), history (s, 4), pv (2, 3) one
+    after the other (_new_outputs' layout), ``out_i`` the track ids (s,), then room for the
+    fresh tracks' indices (s,). Returns (pose ok, tentative, coasting, k)."""
+    s = flags.shape[0]
+    Xp = out_f[0 : 6 * s].reshape((s, 6))
+    Pp = out_f[6 * s : 42 * s].reshape((s, 6, 6))
+    rel = out_f[42 * s : 48 * s].reshape((s, 6))
+    history = out_f[48 * s : 52 * s].reshape((s, 4))
+    pv = out_f[52 * s : 52 * s + 6].reshape((2, 3))
     ok = _position_velocity_kernel(pose_rows, now_s, pose_timeout_s, pv)
     tentative, coasting, k = _snapshot_rows_kernel(
-        X_all, P_all, F, IC, n_tracks, idx, _CHOOSE_FRESH, now_s, stale_after_s, q, pv[0],
-        pv[1], confident_sigma_m, static_speed_m_s, Xp, Pp, rel, flags, history, track_ids,
+        XF[:, 0:6], P_all, XF[:, 6:], IX[:, 0:_NI], n_tracks, out_i[s : 2 * s], _CHOOSE_FRESH,
+        now_s, stale_after_s, q, pv[0], pv[1], confident_sigma_m, static_speed_m_s, Xp, Pp,
+        rel, flags, history, out_i[0:s],
     )  # fmt: skip
     return int(ok), tentative, coasting, k
 
 
 # _snapshot_rows_kernel's outputs (_outputs): a block, then its views flags, Xp, Pp, rel,
-# history, pv, and the work arrays track_ids, idx
+# history, pv, the work arrays track_ids, idx, and the float and int parts as
+# _snapshot_kernel takes them
 _Outputs = tuple[
     NDArray[np.uint8], NDArray[np.bool_], F64, F64, F64, F64, F64, NDArray[np.int64],
-    NDArray[np.int64],
+    NDArray[np.int64], F64, NDArray[np.int64],
 ]  # fmt: skip
 
 
@@ -298,10 +304,15 @@ def _outputs(size: int, pool: ArrayPool[_Outputs]) -> _Outputs:
 
 
 def _new_outputs(s: int) -> _Outputs:
-    """A new _outputs set for s tracks."""
-    return carve(  # type: ignore[return-value]  # (the specs' shapes and dtypes)
-        ((s, 2), np.bool_), ((s, 6), np.float64), ((s, 6, 6), np.float64), ((s, 6), np.float64),
-        ((s, 4), np.float64), ((2, 3), np.float64), ((s,), np.int64), ((s,), np.int64),
+    """A new _outputs set for s tracks: a block carved into the float rows (_snapshot_kernel's
+    out_f, in its layout: Xp, Pp, rel, history, pv), the flags and the ints (track ids, then
+    the indices), then views of those."""
+    parts = carve(((52 * s + 6,), np.float64), ((s, 2), np.bool_), ((2 * s,), np.int64))
+    block, out_f, flags, out_i = parts
+    return (  # type: ignore[return-value]  # (carve's specs)
+        block, flags, out_f[0 : 6 * s].reshape(s, 6), out_f[6 * s : 42 * s].reshape(s, 6, 6),
+        out_f[42 * s : 48 * s].reshape(s, 6), out_f[48 * s : 52 * s].reshape(s, 4),
+        out_f[52 * s :].reshape(2, 3), out_i[0:s], out_i[s:], out_f, out_i,
     )  # fmt: skip
 
 
@@ -336,7 +347,7 @@ def _stacked_estimates(
             raise IndexError(f"track indices {given.tolist()} outside 0..{rows.n - 1}")
     if size == 0:
         return 0, 0, ()
-    _, flags, Xp, Pp, rel, history, _, track_ids, idx = _outputs(size, pool)
+    _, flags, Xp, Pp, rel, history, _, track_ids, idx, _, _ = _outputs(size, pool)
     if chosen is not None:
         idx = given
     # (p_veh, v_veh: position_velocity_at's own float64 3-vectors)
@@ -514,12 +525,13 @@ class Perception:
         # (_stacked_estimates' arithmetic).
         tcfg = cfg.tracker
         rows = tracker.rows()  # (read, not written)
-        _, flags, Xp, Pp, rel, history, pv, track_ids, idx = _outputs(rows.n, self._snapshot_arrays)
+        _, flags, Xp, Pp, rel, history, pv, track_ids, _, out_f, out_i = _outputs(
+            rows.n, self._snapshot_arrays
+        )
         pose_ok, tentative, coasting, k = _snapshot_kernel(
-            pose_rows, float(now_s), cfg.pose_timeout_s, pv, rows.X, rows.P, rows.F, rows.IC,
-            rows.n, idx, tcfg.stale_after_s, tcfg.accel_noise_m2_s3,
-            tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags,
-            history, track_ids,
+            pose_rows, float(now_s), cfg.pose_timeout_s, rows.XF, rows.P, rows.IX, rows.n,
+            tcfg.stale_after_s, tcfg.accel_noise_m2_s3, tcfg.confident_position_sigma_m,
+            tcfg.static_speed_m_s, out_f, flags, out_i,
         )  # fmt: skip
         if not pose_ok:
             reasons.append("no vehicle pose at the snapshot time")
