@@ -714,8 +714,8 @@ if MeasurementArrays._fields != (
 @kernel(
     "Tuple((int64, int64, int64, float64, int64, int64))(uint8[:], float64[:], float64, "
     "float64[:, :], int64, float64[:, :], float64[:, :], float64[:, :], float64, float64, "
-    "float64, float64, float64, float64, int64, float64, float64[:, :], int64[:], "
-    "float64[:, :], float64[:, :], float64[:, :, :], int64[:], boolean[:])"
+    "float64, float64, float64, float64, int64, float64, int64, float64[::1], int64[::1], "
+    "boolean[:])"
 )
 def _points_segments_kernel(
     codes: NDArray[np.uint8],
@@ -734,20 +734,29 @@ def _points_segments_kernel(
     max_segment_m: float,
     min_points: int,
     range_sigma_m: float,
-    buf: F64,
-    idx: NDArray[np.int64],
-    mid_out: F64,
-    seg: F64,
-    per_return: F64,
-    starts: NDArray[np.int64],
+    n_seg: int,
+    out_f: F64,
+    out_i: NDArray[np.int64],
     occluded: NDArray[np.bool_],
 ) -> tuple[int, int, int, float, int, int]:
     """scan_to_points and segment_scan of a fixed-tilt scan in one call: points._fill_returns_kernel
     (valid returns picked here, the poses from all of ``history_rows``) into ``buf``/``idx``/
     ``mid_out``, then _segments_kernel of those m returns into ``seg``/``per_return``/
     ``starts``/``occluded`` (the kernels' own arithmetic, unchanged: the same numbers as the
-    two calls). Returns (m, k, blind codes, middle time, kept segments, kept returns); m < 0
-    (codes or ranges not one per beam): nothing done."""
+    two calls). For n = beams.shape[1] beams, the outputs come as _new_scan_arrays' parts
+    (few arguments: each costs a compiled call about as much as a small kernel's arithmetic):
+    ``out_f`` buf (n, 12), mid_out (4, 3), seg (n_seg, _SEG_W), per_return (2, n, 2) one
+    after the other, ``out_i`` idx (n,), then starts (n + 1,). Returns (m, k, blind codes,
+    middle time, kept segments, kept returns); m < 0 (codes or ranges not one per beam):
+    nothing done."""
+    n = beams.shape[1]
+    a, b, c = 12 * n, 12 * n + 12, 12 * n + 12 + _SEG_W * n_seg
+    buf = out_f[0:a].reshape((n, 12))
+    mid_out = out_f[a:b].reshape((4, 3))
+    seg = out_f[b:c].reshape((n_seg, _SEG_W))
+    per_return = out_f[c : c + 4 * n].reshape((2, n, 2))
+    idx = out_i[0:n]
+    starts = out_i[n : 2 * n + 1]
     m, k, blind, t_mid = _fill_returns_kernel(
         buf, idx, mid_out, codes, ranges_m, scan_end_s, beams, mid, frame_body, R_bs_fixed,
         np.empty(0), np.empty(0, dtype=np.bool_), np.empty(0), np.empty(0, dtype=np.int64),
@@ -765,19 +774,24 @@ def _points_segments_kernel(
 # points_and_measurements' arrays for a scan of n beams (_new_scan_arrays): a block, then its
 # views (n, 12) columns, (n,) beam indices, (4, 3) the middle's rotation and origin,
 # (n // min_points, _SEG_W) segment rows, (2, n, 2) per-return rows, (n + 1,) starts, (n,)
-# occluded flags
+# occluded flags, then the float and int parts as _points_segments_kernel takes them
 ScanArrays = tuple[
     NDArray[np.uint8], F64, NDArray[np.intp], F64, F64, F64, NDArray[np.intp],
-    NDArray[np.bool_],
+    NDArray[np.bool_], F64, NDArray[np.intp],
 ]  # fmt: skip
 
 
 def _new_scan_arrays(n: int, n_seg: int) -> ScanArrays:
-    """points_and_measurements' arrays for n beams and up to n_seg segments (ScanArrays)."""
-    return carve(  # type: ignore[return-value]  # (the specs' shapes and dtypes)
-        ((n, 12), np.float64), ((n,), np.intp), ((4, 3), np.float64),
-        ((n_seg, _SEG_W), np.float64), ((2, n, 2), np.float64), ((n + 1,), np.intp),
-        ((n,), np.bool_),
+    """points_and_measurements' arrays for n beams and up to n_seg segments (ScanArrays): a
+    block carved into the floats (in _points_segments_kernel's layout: columns, middle,
+    segment rows, per-return rows), the ints (beam indices, then starts) and the flags."""
+    a, b, c = 12 * n, 12 * n + 12, 12 * n + 12 + _SEG_W * n_seg
+    parts = carve(((c + 4 * n,), np.float64), ((2 * n + 1,), np.intp), ((n,), np.bool_))
+    block, out_f, out_i, occ = parts
+    return (  # type: ignore[return-value]  # (carve's specs)
+        block, out_f[0:a].reshape(n, 12), out_i[0:n], out_f[a:b].reshape(4, 3),
+        out_f[b:c].reshape(n_seg, _SEG_W), out_f[c:].reshape(2, n, 2), out_i[n:], occ, out_f,
+        out_i,
     )  # fmt: skip
 
 
@@ -857,15 +871,14 @@ def points_and_measurements(
                 arrays = pool.make((n, n_seg), lambda: _new_scan_arrays(n, n_seg))
             else:
                 arrays = _new_scan_arrays(n, n_seg)
-        _, buf, idx, mid_out, seg, per_return, starts, occ = arrays
+        _, buf, idx, mid_out, seg, per_return, starts, occ, out_f, out_i = arrays
         end_s = timing.scan_end_s(scan.received_s, n) if scan_end_s is None else scan_end_s
         try:
             m, k, blind, t_mid, k_n, n_ret = _points_segments_kernel(
                 scan.codes, scan.ranges_m, end_s, fd.beams,
                 g.mid, mount.frame_body, fd.R_body_from_scanner, rows, max_pose_extrapolation_s,
                 ground - cfg.ground_band_m, cfg.gap_m, cfg.gap_beams, step, cfg.max_segment_m,
-                cfg.min_points, cfg.range_sigma_m, buf, idx, mid_out, seg, per_return, starts,
-                occ,
+                cfg.min_points, cfg.range_sigma_m, n_seg, out_f, out_i, occ,
             )  # fmt: skip
         except TypeError:  # another dtype, or read-only (a decoded buffer): the general path
             m = -1
