@@ -403,6 +403,8 @@ class Perception:
         self._snapshot_arrays: ArrayPool[_Outputs] = ArrayPool(_SNAPSHOT_SETS)  # (_outputs)
         # (points_and_measurements' arrays: a ScanResult is seldom kept past its scan)
         self._scan_arrays: ArrayPool[ScanArrays] = ArrayPool(2)
+        # (process_scan's scan_end_s terms: timing model, values, wire time, fixed latency)
+        self._end_lags: tuple[BeamTimingModel | None, int, float, float] = (None, -1, 0.0, 0.0)
         self._scanners = {m.name: _ScannerState(m) for m in mounts}
 
     def _reject(
@@ -444,11 +446,17 @@ class Perception:
         n = int(scan.ranges_m.shape[0])
         if n == 0:
             return self._reject(st, f"scan from {name!r} has no values")
-        end_s = cfg.timing.scan_end_s(scan.received_s, n)  # (the last beam's time)
+        # (the last beam's time, timing.scan_end_s: received - wire time - latency, the two
+        # taken once per scan length)
+        timing = cfg.timing
+        lags = self._end_lags
+        if lags[0] is not timing or lags[1] != n:
+            lags = self._end_lags = (timing, n, timing.wire_time_s(n), timing.fixed_latency_s)
+        end_s = scan.received_s - lags[2] - lags[3]
         # (the points and their segments in one compiled call: a rejected scan's segments
         # are computed and dropped, which changes nothing the tracker sees)
         points, measurements = points_and_measurements(
-            scan, st.mount, poses, cfg.timing, cfg.max_pose_extrapolation_s, cfg.segmentation,
+            scan, st.mount, poses, timing, cfg.max_pose_extrapolation_s, cfg.segmentation,
             ground_down_m, end_s, self._scan_arrays,
         )  # fmt: skip
         if points.n_blind > cfg.max_blind_fraction * n:
