@@ -338,7 +338,7 @@ def sphere_centre_unknown_height(
 # Tracker.process' work arrays (_scan_kernel's ib, fb and keep): the pairs' tracks and
 # measurements, the pairs out (id, measurement) and the spawns (int rows); predicted centres
 # and costs (float columns); kept tracks
-_Buffers = tuple[_I64, F64, NDArray[np.bool_]]
+_Buffers = tuple[_I64, F64, NDArray[np.bool_], _I64]  # (ib, fb, keep, ib[2]: the pairs' row)
 
 
 def cut_radius(tr: Track, m: Measurement) -> float:
@@ -1244,10 +1244,10 @@ class Tracker:
     def _new_buffers(tracks: int, measurements: int) -> _Buffers:
         """process' work arrays (_Buffers), for up to that many tracks and measurements."""
         t, m = tracks, measurements
-        return (
-            np.empty((4, 2 * max(t, m)), dtype=np.int64), np.empty((t, 3 + m)),
-            np.empty(t, dtype=np.bool_),
-        )  # fmt: skip
+        ib = np.empty((4, 2 * max(t, m)), dtype=np.int64)
+        # (ib's pairs row as a view of its own: the kernel writes the pairs there and the
+        # caller reads them back every scan)
+        return ib, np.empty((t, 3 + m)), np.empty(t, dtype=np.bool_), ib[2]
 
     def _grow_buffers(self, n_t: int, n_m: int) -> None:
         """Buffers for at least n_t tracks and n_m measurements (kept between scans: grown,
@@ -1385,7 +1385,7 @@ class Tracker:
             rows.reserve(n_t + n_m)
         if n_t + n_m > self._buf_t or n_m > self._buf_m:
             self._grow_buffers(n_t + n_m, n_m)
-        ib, fb, keep = self._buf
+        ib, fb, keep, pairs_row = self._buf
         horizon = self._horizon
         horizon[0] = math.inf
         t_mid = scan.scan_mid_s
@@ -1412,7 +1412,7 @@ class Tracker:
             else:
                 rows.grow_radii()
         # (pair id and measurement index interleaved: one list)
-        result: list[int] = ib[2, : 2 * k].tolist()
+        result: list[int] = pairs_row[: 2 * k].tolist()
         if n_spawn:  # (the kernel filled rows n_t .. n_t + n_spawn - 1): their views
             add = self._tracks._add
             for r in range(n_t, n_t + n_spawn):
