@@ -883,16 +883,16 @@ def points_and_measurements(
         except TypeError:  # another dtype, or read-only (a decoded buffer): the general path
             m = -1
         if m >= 0:
-            # The results hold new views of the arrays, never the pool's own view objects
-            # (a holder of one of those would not count on the block: see reuse).
+            # The results hold new views of the arrays (slices, view()), never the pool's own
+            # view objects (a holder of one of those would not count on the block: see reuse).
             points = _scan_points(
-                mount.name, buf[:m], idx[:m], g, n, blind, k - m, t_mid, mid_out[:], step
+                mount.name, buf[:m], idx[:m], g, n, blind, k - m, t_mid, mid_out.view(), step
             )
             if m == 0:
                 return points, _no_measurements()
             # (per_return: rows past n_ret unused)
             return points, _measurements_of(
-                seg, per_return[:], starts[:], occ[:], k_n, n_ret, mount.name
+                seg, per_return.view(), starts.view(), occ.view(), k_n, n_ret, mount.name
             )
     points = scan_to_points(scan, mount, poses, timing, max_pose_extrapolation_s)
     if ground_down_m is not None:
