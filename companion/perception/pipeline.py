@@ -21,10 +21,12 @@ from drivers.lms2xx.scan import Scan, SpecialValue
 from .geometry import _position_velocity_kernel, plain_pose_rows, window_rows
 from .mount import FixedTilt, ScannerMount
 from .points import ScanPoints
-from .segmentation import Measurement, SegmentationConfig, points_and_measurements
+from .reuse import ArrayPool, carve
+from .segmentation import Measurement, ScanArrays, SegmentationConfig, points_and_measurements
 from .slots import slot_setters
 from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
 from .timing import BeamTimingModel
+from .track_rows import _NI
 from .tracker import (
     _BORN,
     _ID,
@@ -232,63 +234,92 @@ def _snapshot_rows_kernel(
 
 
 @kernel(
-    "UniTuple(int64, 4)(float64[:, :], float64, float64, float64[:, :], float64[:, :], "
-    "float64[:, :, :], float64[:, :], int64[:, :], int64, int64[:], float64, float64, "
-    "float64, float64, float64[:, :], float64[:, :, :], float64[:, :], boolean[:, :], "
-    "float64[:, :], int64[:])"
+    "UniTuple(int64, 4)(float64[:, :], float64, float64, float64[:, :], float64[:, :, :], "
+    "int64[:, :], int64, float64, float64, float64, float64, float64[::1], boolean[:, :], "
+    "int64[::1])"
 )
 def _snapshot_kernel(
     pose_rows: F64,
     now_s: float,
     pose_timeout_s: float,
-    pv: F64,
-    X_all: F64,
+    XF: F64,
     P_all: F64,
-    F: F64,
-    IC: NDArray[np.int64],
+    IX: NDArray[np.int64],
     n_tracks: int,
-    idx: NDArray[np.int64],
     stale_after_s: float,
     q: float,
     confident_sigma_m: float,
     static_speed_m_s: float,
-    Xp: F64,
-    Pp: F64,
-    rel: F64,
+    out_f: F64,
     flags: NDArray[np.bool_],
-    history: F64,
-    track_ids: NDArray[np.int64],
+    out_i: NDArray[np.int64],
 ) -> tuple[int, int, int, int]:
     """Perception.snapshot's arithmetic in one call: the vehicle's position and velocity at
     now_s into ``pv`` rows 0, 1 (geometry._position_velocity_kernel of the pose window's
     ``pose_rows``, pose_timeout_s its extrapolation limit), then _snapshot_rows_kernel of the
-    fresh tracks (k = _CHOOSE_FRESH) relative to them. Returns (pose ok, tentative, coasting,
-    k)."""
+    fresh tracks (k = _CHOOSE_FRESH) relative to them. The rows come as _Rows' base arrays
+    (XF: X then F, P, IX: IC first), the outputs for s = flags.shape[0] tracks as _outputs'
+    parts (few arguments: each costs a compiled call about as much as a small kernel's
+    arithmetic): ``out_f`` Xp (s, 6), Pp (s, 6, 6), rel (s, 6), history (s, 4), pv (2, 3) one
+    after the other (_new_outputs' layout), ``out_i`` the track ids (s,), then room for the
+    fresh tracks' indices (s,). Returns (pose ok, tentative, coasting, k)."""
+    s = flags.shape[0]
+    Xp = out_f[0 : 6 * s].reshape((s, 6))
+    Pp = out_f[6 * s : 42 * s].reshape((s, 6, 6))
+    rel = out_f[42 * s : 48 * s].reshape((s, 6))
+    history = out_f[48 * s : 52 * s].reshape((s, 4))
+    pv = out_f[52 * s : 52 * s + 6].reshape((2, 3))
     ok = _position_velocity_kernel(pose_rows, now_s, pose_timeout_s, pv)
     tentative, coasting, k = _snapshot_rows_kernel(
-        X_all, P_all, F, IC, n_tracks, idx, _CHOOSE_FRESH, now_s, stale_after_s, q, pv[0],
-        pv[1], confident_sigma_m, static_speed_m_s, Xp, Pp, rel, flags, history, track_ids,
+        XF[:, 0:6], P_all, XF[:, 6:], IX[:, 0:_NI], n_tracks, out_i[s : 2 * s], _CHOOSE_FRESH,
+        now_s, stale_after_s, q, pv[0], pv[1], confident_sigma_m, static_speed_m_s, Xp, Pp,
+        rel, flags, history, out_i[0:s],
     )  # fmt: skip
     return int(ok), tentative, coasting, k
 
 
-_Outputs = tuple[F64, F64, F64, NDArray[np.bool_], F64, NDArray[np.int64], NDArray[np.int64]]
+# _snapshot_rows_kernel's outputs (_outputs): a block, then its views flags, Xp, Pp, rel,
+# history, pv, the work arrays track_ids, idx, and the float and int parts as
+# _snapshot_kernel takes them
+_Outputs = tuple[
+    NDArray[np.uint8], NDArray[np.bool_], F64, F64, F64, F64, F64, NDArray[np.int64],
+    NDArray[np.int64], F64, NDArray[np.int64],
+]  # fmt: skip
 
 
-def _outputs(size: int, spare: list[_Outputs]) -> _Outputs:
-    """_snapshot_rows_kernel's output arrays for ``size`` tracks, and room for the fresh
-    tracks' indices: ``spare`` ones if large enough (they become the snapshot's own), else
-    new. Spare arrays are those of a snapshot that found no fresh track (it wrote nothing into
-    them and handed none out): most snapshots of a scene whose tracks are all tentative."""
-    while spare:
-        out = spare.pop()
-        if out[0].shape[0] >= size:
-            return out
-    return (
-        np.empty((size, 6)), np.empty((size, 6, 6)), np.empty((size, 6)),
-        np.empty((size, 2), dtype=np.bool_), np.empty((size, 4)), np.empty(size, dtype=np.int64),
-        np.empty(size, dtype=np.int64),
+def _outputs(size: int, pool: ArrayPool[_Outputs]) -> _Outputs:
+    """_snapshot_rows_kernel's output arrays for ``size`` tracks and the vehicle's position
+    and velocity rows: a set of ``pool``'s that nothing refers to any more (no reader of an
+    earlier snapshot sees it change), else a new one kept there. The set (reuse.carve: views
+    of one block, made with it): flags (size, 2), Xp (size, 6), Pp (size, 6, 6), rel (size,
+    6), history (size, 4), pv (2, 3), then room for the track ids and the fresh tracks'
+    indices (size,) (never handed out: the snapshot takes the ids as a list). The snapshot
+    hands out new views of them only (reuse: the block then counts every holder)."""
+    # (room for a few tracks more, so that the same arrays serve while the count varies)
+    size = _MIN_ROWS if size <= _MIN_ROWS else 1 << (size - 1).bit_length()  # (a power of 2)
+    out = pool.take(size)
+    if out is not None:
+        return out
+    return pool.make(size, lambda: _new_outputs(size))
+
+
+def _new_outputs(s: int) -> _Outputs:
+    """A new _outputs set for s tracks: a block carved into the float rows (_snapshot_kernel's
+    out_f, in its layout: Xp, Pp, rel, history, pv), the flags and the ints (track ids, then
+    the indices), then views of those."""
+    parts = carve(((52 * s + 6,), np.float64), ((s, 2), np.bool_), ((2 * s,), np.int64))
+    block, out_f, flags, out_i = parts
+    return (  # type: ignore[return-value]  # (carve's specs)
+        block, flags, out_f[0 : 6 * s].reshape(s, 6), out_f[6 * s : 42 * s].reshape(s, 6, 6),
+        out_f[42 * s : 48 * s].reshape(s, 6), out_f[48 * s : 52 * s].reshape(s, 4),
+        out_f[52 * s :].reshape(2, 3), out_i[0:s], out_i[s:], out_f, out_i,
     )  # fmt: skip
+
+
+_MIN_ROWS = 16  # (a power of 2)
+# Snapshots the daemon holds at once: the newest decision's, and a record's being written
+# (more held: new arrays, as before)
+_SNAPSHOT_SETS = 3
 
 
 def _stacked_estimates(
@@ -298,14 +329,14 @@ def _stacked_estimates(
     p_veh: F64,
     v_veh: F64,
     chosen: Sequence[int] | NDArray[np.int64] | None,
-    spare: list[_Outputs],
+    pool: ArrayPool[_Outputs],
 ) -> tuple[int, int, StackedTracks | tuple[()]]:
     """(tentative tracks, coasting ones (confirmed, not updated within stale_after_s), the
     fresh ones predicted to ``now_s``, nearest first, stacked) at now_s (_snapshot_rows_kernel
     on the tracker's stacked rows; their TrackEstimate objects are built only if a reader
     asks: the daemon's per-scan readers use the rows). ``chosen``: these tracks (indices into
-    tracker.tracks) instead of the fresh ones (and no counts). ``spare``: see _outputs (the
-    caller's own list)."""
+    tracker.tracks) instead of the fresh ones (and no counts). ``pool``: see _outputs (the
+    caller's own)."""
     rows = tracker.rows()  # (read, not written)
     if chosen is None:
         size, k_in = rows.n, _CHOOSE_FRESH
@@ -316,8 +347,7 @@ def _stacked_estimates(
             raise IndexError(f"track indices {given.tolist()} outside 0..{rows.n - 1}")
     if size == 0:
         return 0, 0, ()
-    out = _outputs(size, spare)
-    Xp, Pp, rel, flags, history, track_ids, idx = out
+    _, flags, Xp, Pp, rel, history, _, track_ids, idx, _, _ = _outputs(size, pool)
     if chosen is not None:
         idx = given
     # (p_veh, v_veh: position_velocity_at's own float64 3-vectors)
@@ -327,12 +357,11 @@ def _stacked_estimates(
         tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags, history,
         track_ids,
     )  # fmt: skip
-    if k == 0:  # (nothing written: the arrays serve the next snapshot)
-        spare.append(out)
+    if k == 0:  # (nothing written, nothing handed out)
         return tentative, coasting, ()
-    if k < Xp.shape[0]:  # (some not fresh, or spare arrays: the rows written)
-        Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
-        track_ids = track_ids[:k]
+    # (the rows written, as new views: see _outputs)
+    Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
+    track_ids = track_ids[:k]
     # The rows are nearest first, the tracks' scalars with them, captured now (the tracks
     # move on, the snapshot must not).
     fresh = StackedTracks.of_rows(track_ids.tolist(), Xp, rel, Pp, flags, history, now_s)
@@ -371,7 +400,11 @@ class Perception:
             raise ConfigError(f"scanner names must be unique, got {names}")
         self.config = config or PerceptionConfig()
         self.tracker = Tracker(self.config.tracker)
-        self._spare_outputs: list[_Outputs] = []  # (see _outputs)
+        self._snapshot_arrays: ArrayPool[_Outputs] = ArrayPool(_SNAPSHOT_SETS)  # (_outputs)
+        # (points_and_measurements' arrays: a ScanResult is seldom kept past its scan)
+        self._scan_arrays: ArrayPool[ScanArrays] = ArrayPool(2)
+        # (process_scan's scan_end_s terms: timing model, values, wire time, fixed latency)
+        self._end_lags: tuple[BeamTimingModel | None, int, float, float] = (None, -1, 0.0, 0.0)
         self._scanners = {m.name: _ScannerState(m) for m in mounts}
 
     def _reject(
@@ -413,12 +446,18 @@ class Perception:
         n = int(scan.ranges_m.shape[0])
         if n == 0:
             return self._reject(st, f"scan from {name!r} has no values")
-        end_s = cfg.timing.scan_end_s(scan.received_s, n)  # (the last beam's time)
+        # (the last beam's time, timing.scan_end_s: received - wire time - latency, the two
+        # taken once per scan length)
+        timing = cfg.timing
+        lags = self._end_lags
+        if lags[0] is not timing or lags[1] != n:
+            lags = self._end_lags = (timing, n, timing.wire_time_s(n), timing.fixed_latency_s)
+        end_s = scan.received_s - lags[2] - lags[3]
         # (the points and their segments in one compiled call: a rejected scan's segments
         # are computed and dropped, which changes nothing the tracker sees)
         points, measurements = points_and_measurements(
-            scan, st.mount, poses, cfg.timing, cfg.max_pose_extrapolation_s, cfg.segmentation,
-            ground_down_m, end_s,
+            scan, st.mount, poses, timing, cfg.max_pose_extrapolation_s, cfg.segmentation,
+            ground_down_m, end_s, self._scan_arrays,
         )  # fmt: skip
         if points.n_blind > cfg.max_blind_fraction * n:
             return self._reject(
@@ -467,7 +506,7 @@ class Perception:
         """The tracks ``chosen`` (indices into tracker.tracks) predicted to ``now_s``, nearest
         first, stacked (_stacked_estimates of those tracks)."""
         return _stacked_estimates(
-            self.tracker, self.config.tracker, now_s, p_veh, v_veh, chosen, self._spare_outputs
+            self.tracker, self.config.tracker, now_s, p_veh, v_veh, chosen, self._snapshot_arrays
         )[2]
 
     def snapshot(self, now_s: float, poses: Sequence[PoseSample]) -> PerceptionSnapshot:
@@ -494,35 +533,34 @@ class Perception:
         # (_stacked_estimates' arithmetic).
         tcfg = cfg.tracker
         rows = tracker.rows()  # (read, not written)
-        out = _outputs(rows.n, self._spare_outputs)
-        Xp, Pp, rel, flags, history, track_ids, idx = out
-        pv = np.empty((2, 3))
+        _, flags, Xp, Pp, rel, history, pv, track_ids, _, out_f, out_i = _outputs(
+            rows.n, self._snapshot_arrays
+        )
         pose_ok, tentative, coasting, k = _snapshot_kernel(
-            pose_rows, float(now_s), cfg.pose_timeout_s, pv, rows.X, rows.P, rows.F, rows.IC,
-            rows.n, idx, tcfg.stale_after_s, tcfg.accel_noise_m2_s3,
-            tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags,
-            history, track_ids,
+            pose_rows, float(now_s), cfg.pose_timeout_s, rows.XF, rows.P, rows.IX, rows.n,
+            tcfg.stale_after_s, tcfg.accel_noise_m2_s3, tcfg.confident_position_sigma_m,
+            tcfg.static_speed_m_s, out_f, flags, out_i,
         )  # fmt: skip
         if not pose_ok:
             reasons.append("no vehicle pose at the snapshot time")
         fresh: StackedTracks | tuple[()]
-        if k == 0:  # (nothing written: the arrays serve the next snapshot)
-            self._spare_outputs.append(out)
+        if k == 0:  # (no track written, none handed out)
             fresh = ()
         else:
-            if k < Xp.shape[0]:  # (some not fresh, or spare arrays: the rows written)
-                Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
-                track_ids = track_ids[:k]
+            # The rows written, the first k: new views (never the pool's own view objects,
+            # which a holder could keep without the block counting it: see reuse).
+            Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
             # The rows are nearest first, the tracks' scalars with them, captured now (the
             # tracks move on, the snapshot must not).
-            fresh = StackedTracks.of_rows(track_ids.tolist(), Xp, rel, Pp, flags, history, now_s)
+            ids = track_ids.tolist()[:k]
+            fresh = StackedTracks.of_rows(ids, Xp, rel, Pp, flags, history, now_s)
         # PerceptionSnapshot(...) in its field order, without the frozen __init__ (one a scan)
         snap: PerceptionSnapshot = _new_object(PerceptionSnapshot)
         _snap_time(snap, now_s)
         _snap_status(snap, _UNKNOWN if reasons else _OK)
-        _snap_reason(snap, "; ".join(reasons))
+        _snap_reason(snap, "; ".join(reasons) if reasons else "")
         _snap_tracks(snap, fresh)
-        _snap_position(snap, pv[0])
+        _snap_position(snap, pv[0])  # (new views, as the tracks')
         _snap_velocity(snap, pv[1])
         _snap_coasting(snap, coasting)
         _snap_tentative(snap, tentative)

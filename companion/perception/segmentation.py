@@ -66,6 +66,7 @@ from .points import (
     _scan_points,
     scan_to_points,
 )
+from .reuse import ArrayPool, carve
 from .slots import slot_setters
 from .timing import BeamTimingModel
 
@@ -713,8 +714,8 @@ if MeasurementArrays._fields != (
 @kernel(
     "Tuple((int64, int64, int64, float64, int64, int64))(uint8[:], float64[:], float64, "
     "float64[:, :], int64, float64[:, :], float64[:, :], float64[:, :], float64, float64, "
-    "float64, float64, float64, float64, int64, float64, float64[:, :], int64[:], "
-    "float64[:, :], float64[:, :], float64[:, :, :], int64[:], boolean[:])"
+    "float64, float64, float64, float64, int64, float64, int64, float64[::1], int64[::1], "
+    "boolean[:])"
 )
 def _points_segments_kernel(
     codes: NDArray[np.uint8],
@@ -733,20 +734,29 @@ def _points_segments_kernel(
     max_segment_m: float,
     min_points: int,
     range_sigma_m: float,
-    buf: F64,
-    idx: NDArray[np.int64],
-    mid_out: F64,
-    seg: F64,
-    per_return: F64,
-    starts: NDArray[np.int64],
+    n_seg: int,
+    out_f: F64,
+    out_i: NDArray[np.int64],
     occluded: NDArray[np.bool_],
 ) -> tuple[int, int, int, float, int, int]:
     """scan_to_points and segment_scan of a fixed-tilt scan in one call: points._fill_returns_kernel
     (valid returns picked here, the poses from all of ``history_rows``) into ``buf``/``idx``/
     ``mid_out``, then _segments_kernel of those m returns into ``seg``/``per_return``/
     ``starts``/``occluded`` (the kernels' own arithmetic, unchanged: the same numbers as the
-    two calls). Returns (m, k, blind codes, middle time, kept segments, kept returns); m < 0
-    (codes or ranges not one per beam): nothing done."""
+    two calls). For n = beams.shape[1] beams, the outputs come as _new_scan_arrays' parts
+    (few arguments: each costs a compiled call about as much as a small kernel's arithmetic):
+    ``out_f`` buf (n, 12), mid_out (4, 3), seg (n_seg, _SEG_W), per_return (2, n, 2) one
+    after the other, ``out_i`` idx (n,), then starts (n + 1,). Returns (m, k, blind codes,
+    middle time, kept segments, kept returns); m < 0 (codes or ranges not one per beam):
+    nothing done."""
+    n = beams.shape[1]
+    a, b, c = 12 * n, 12 * n + 12, 12 * n + 12 + _SEG_W * n_seg
+    buf = out_f[0:a].reshape((n, 12))
+    mid_out = out_f[a:b].reshape((4, 3))
+    seg = out_f[b:c].reshape((n_seg, _SEG_W))
+    per_return = out_f[c : c + 4 * n].reshape((2, n, 2))
+    idx = out_i[0:n]
+    starts = out_i[n : 2 * n + 1]
     m, k, blind, t_mid = _fill_returns_kernel(
         buf, idx, mid_out, codes, ranges_m, scan_end_s, beams, mid, frame_body, R_bs_fixed,
         np.empty(0), np.empty(0, dtype=np.bool_), np.empty(0), np.empty(0, dtype=np.int64),
@@ -761,10 +771,40 @@ def _points_segments_kernel(
     return m, k, blind, t_mid, k_n, n_ret
 
 
-# points_and_measurements' previous grid and directions, with what they were made from:
-# (angle bytes, mount rotation bytes, timing model, tilt source, _Grid, _FixedDirections)
-_last_plan: list[tuple[bytes, bytes, BeamTimingModel, FixedTilt, _Grid, _FixedDirections] | None]
-_last_plan = [None]
+# points_and_measurements' arrays for a scan of n beams (_new_scan_arrays): a block, then its
+# views (n, 12) columns, (n,) beam indices, (4, 3) the middle's rotation and origin,
+# (n // min_points, _SEG_W) segment rows, (2, n, 2) per-return rows, (n + 1,) starts, (n,)
+# occluded flags, then the float and int parts as _points_segments_kernel takes them
+ScanArrays = tuple[
+    NDArray[np.uint8], F64, NDArray[np.intp], F64, F64, F64, NDArray[np.intp],
+    NDArray[np.bool_], F64, NDArray[np.intp],
+]  # fmt: skip
+
+
+def _new_scan_arrays(n: int, n_seg: int) -> ScanArrays:
+    """points_and_measurements' arrays for n beams and up to n_seg segments (ScanArrays): a
+    block carved into the floats (in _points_segments_kernel's layout: columns, middle,
+    segment rows, per-return rows), the ints (beam indices, then starts) and the flags."""
+    a, b, c = 12 * n, 12 * n + 12, 12 * n + 12 + _SEG_W * n_seg
+    parts = carve(((c + 4 * n,), np.float64), ((2 * n + 1,), np.intp), ((n,), np.bool_))
+    block, out_f, out_i, occ = parts
+    return (  # type: ignore[return-value]  # (carve's specs)
+        block, out_f[0:a].reshape(n, 12), out_i[0:n], out_f[a:b].reshape(4, 3),
+        out_f[b:c].reshape(n_seg, _SEG_W), out_f[c:].reshape(2, n, 2), out_i[n:], occ, out_f,
+        out_i,
+    )  # fmt: skip
+
+
+# points_and_measurements' previous grid and directions, with what they were made from, and
+# what the one call takes of them: (angle bytes, mount rotation bytes, timing model, tilt
+# source, _Grid, _FixedDirections, |angle step|, segmentation config, its segment rows for
+# the grid's n beams)
+_Plan = tuple[
+    bytes, bytes, BeamTimingModel, FixedTilt, _Grid, _FixedDirections, float,
+    SegmentationConfig, int,
+]  # fmt: skip
+_last_plan: list[_Plan | None] = [None]
+_F64_DTYPE = np.dtype(np.float64)
 
 
 def points_and_measurements(
@@ -776,12 +816,15 @@ def points_and_measurements(
     cfg: SegmentationConfig,
     ground_down_m: float | None = None,
     scan_end_s: float | None = None,
+    pool: ArrayPool[ScanArrays] | None = None,
 ) -> tuple[ScanPoints, Measurements]:
     """``scan_to_points(scan, ...)`` and ``segment_scan(points, cfg)`` (with ``ground_down_m``
     for cfg's ground plane if given): one compiled call (_points_segments_kernel) for a
     fixed-tilt scan with the pose window's rows, else the two functions. ``scan_end_s``:
     ``timing.scan_end_s(scan.received_s, len(scan.ranges_m))`` when the caller has it (the
-    one call uses it only for a scan of one range per beam, which it checks)."""
+    one call uses it only for a scan of one range per beam, which it checks). ``pool``: the
+    one call's arrays (which the results view) from there when an earlier result that viewed
+    them is gone (reuse.ArrayPool), else new ones kept there (the caller's own pool)."""
     ground = cfg.ground_down_m if ground_down_m is None else ground_down_m
     angles = scan.angles_rad
     tilt_src = mount.tilt
@@ -792,7 +835,7 @@ def points_and_measurements(
         and type(angles) is np.ndarray
         and angles.ndim == 1
         and angles.shape[0] > 0
-        and angles.dtype == np.float64
+        and (angles.dtype is _F64_DTYPE or angles.dtype == np.float64)
     ):
         n = angles.shape[0]
         key = angles.tobytes()
@@ -800,52 +843,57 @@ def points_and_measurements(
         R_key = R_m.tobytes()
         plan = _last_plan[0]
         # The previous scan's grid and directions when made of the same values (the same
-        # timing model and tilt objects: frozen, so the same values), else the caches'.
+        # timing model, tilt and segmentation config objects: frozen, so the same values),
+        # else the caches'.
         if (
-            plan is not None
-            and plan[2] is timing
-            and plan[3] is tilt_src
-            and plan[0] == key
-            and plan[1] == R_key
+            plan is None
+            or plan[2] is not timing
+            or plan[3] is not tilt_src
+            or plan[7] is not cfg
+            or plan[0] != key
+            or plan[1] != R_key
         ):
-            g, fd = plan[4], plan[5]
-        else:
             if key == _last_key[0]:
                 key = _last_key[0]  # (its hash computed already)
             else:
                 _last_key[0] = key
             g = _grid(angles, timing, key)
             fd = _fixed_directions(key, g, float(tilt_src.tilt_deg), R_m)
-            _last_plan[0] = (key, R_key, timing, tilt_src, g, fd)
-        buf = np.empty((n, 12))
-        idx = np.empty(n, dtype=np.intp)
-        mid_out = np.empty((4, 3))
-        # (kept segments are disjoint runs of at least min_points returns: at most
-        # n // min_points of them; rows for every beam would be twice the memory a scan)
-        seg = np.empty((n // max(int(cfg.min_points), 1), _SEG_W))
-        per_return = np.empty((2, n, 2))
-        starts = np.empty(n + 1, dtype=np.intp)
-        occ = np.empty(n, dtype=np.bool_)
-        step = abs(g.step_rad)
+            # (kept segments are disjoint runs of at least min_points returns: at most
+            # n // min_points of them; rows for every beam would be twice the memory a scan)
+            n_seg = n // max(int(cfg.min_points), 1)
+            plan = (key, R_key, timing, tilt_src, g, fd, abs(g.step_rad), cfg, n_seg)
+            _last_plan[0] = plan
+        _, _, _, _, g, fd, step, _, n_seg = plan
+        arrays = pool.take((n, n_seg)) if pool is not None else None
+        if arrays is None:
+            if pool is not None:
+                arrays = pool.make((n, n_seg), lambda: _new_scan_arrays(n, n_seg))
+            else:
+                arrays = _new_scan_arrays(n, n_seg)
+        _, buf, idx, mid_out, seg, per_return, starts, occ, out_f, out_i = arrays
         end_s = timing.scan_end_s(scan.received_s, n) if scan_end_s is None else scan_end_s
         try:
             m, k, blind, t_mid, k_n, n_ret = _points_segments_kernel(
                 scan.codes, scan.ranges_m, end_s, fd.beams,
                 g.mid, mount.frame_body, fd.R_body_from_scanner, rows, max_pose_extrapolation_s,
                 ground - cfg.ground_band_m, cfg.gap_m, cfg.gap_beams, step, cfg.max_segment_m,
-                cfg.min_points, cfg.range_sigma_m, buf, idx, mid_out, seg, per_return, starts,
-                occ,
+                cfg.min_points, cfg.range_sigma_m, n_seg, out_f, out_i, occ,
             )  # fmt: skip
         except TypeError:  # another dtype, or read-only (a decoded buffer): the general path
             m = -1
         if m >= 0:
-            if m < n:
-                buf, idx = buf[:m], idx[:m]
-            points = _scan_points(mount.name, buf, idx, g, n, blind, k - m, t_mid, mid_out)
+            # The results hold new views of the arrays (slices, view()), never the pool's own
+            # view objects (a holder of one of those would not count on the block: see reuse).
+            points = _scan_points(
+                mount.name, buf[:m], idx[:m], g, n, blind, k - m, t_mid, mid_out.view(), step
+            )
             if m == 0:
                 return points, _no_measurements()
             # (per_return: rows past n_ret unused)
-            return points, _measurements_of(seg, per_return, starts, occ, k_n, n_ret, mount.name)
+            return points, _measurements_of(
+                seg, per_return.view(), starts.view(), occ.view(), k_n, n_ret, mount.name
+            )
     points = scan_to_points(scan, mount, poses, timing, max_pose_extrapolation_s)
     if ground_down_m is not None:
         cfg = dataclasses.replace(cfg, ground_down_m=ground_down_m)
