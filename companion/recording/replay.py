@@ -181,12 +181,30 @@ def _decisions_ahead(msgs: list[RecordedMessage]) -> list[Any]:
 
 def restamped(scan: Scan, received_s: float) -> Scan:
     """``dataclasses.replace(scan, received_s=received_s)``: the same scan stamped as the live
-    daemon stamped it (a real-time recording's chunk time is a few microseconds earlier: every
-    scan of one comes here), built by :func:`new_scan` (a sixth of ``replace``'s cost)."""
+    daemon stamped it (a real-time recording's chunk time is a few microseconds earlier), a new
+    scan built by :func:`new_scan` (a sixth of ``replace``'s cost). Replay's own pending scans
+    are stamped in place instead (:func:`_stamped_pending`: the same fields)."""
     return new_scan(
         scan.ranges_m, scan.codes, scan.angles_rad, scan.unit, scan.status, received_s,
         scan.partial_scan, scan.interlaced, scan.scan_index, scan.telegram_index,
     )  # fmt: skip
+
+
+# Scan's own slot setter for received_s (what new_scan sets it with): a pending scan is stamped
+# with it in place (_stamped_pending)
+_set_received_s = Scan.__dict__["received_s"].__set__
+
+
+def _stamped_pending(scan: Scan, received_s: float) -> Scan:
+    """:func:`restamped` of a scan just taken out of a scanner decoder's ``pending`` queue,
+    without building it again: the scan itself, stamped ``received_s`` (a real-time
+    recording's every scan comes here). Safe only there: such a scan is the replay's own
+    (decoded by :meth:`_ScannerDecoder.feed` from the recorded bytes, held by nothing but the
+    queue, and by no one once it is taken out: the read-ahead's tuple for its chunk is never
+    read again), so no one can see it stamped otherwise. Nothing of it is hashed or compared
+    before this (a frozen dataclass's fields may be set through its slots, as new_scan does)."""
+    _set_received_s(scan, received_s)
+    return scan
 
 
 class _RecordedPoses(PoseHistory):
@@ -385,8 +403,7 @@ def _next_pending(pending: deque[Scan], scan_s: float) -> Scan | None:
         return pending.popleft()
     # _pending_scan's tests on its first candidate, in its order: not too old, then close
     if not t < scan_s - MATCH_TOLERANCE_S and abs(t - scan_s) <= MATCH_TOLERANCE_S:
-        pending.popleft()
-        return restamped(cand, float(scan_s))
+        return _stamped_pending(pending.popleft(), float(scan_s))
     return None
 
 
@@ -769,7 +786,7 @@ class Replayer:
             if cand.received_s == scan_s:
                 scan = cand  # stamped as live (a fast sim's chunk time is the scan's)
             elif abs(cand.received_s - scan_s) <= MATCH_TOLERANCE_S:
-                scan = restamped(cand, float(scan_s))
+                scan = _stamped_pending(cand, float(scan_s))  # (taken out above)
             else:
                 dec.pending.appendleft(cand)
             break
