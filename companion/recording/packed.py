@@ -44,14 +44,10 @@ from companion.recording.jsonnum import scan_number
 _EXACT_POWERS_OF_TEN = np.array([float(10**i) for i in range(23)])
 _MAX_DEPTH = 64
 
-# token kinds (the first pass's output, the second pass's input)
-_T_OBJECT, _T_ARRAY, _T_STRING, _T_FLOAT, _T_INT, _T_TRUE, _T_FALSE, _T_NULL = range(8)
-
 
 @kernel(
     "void(Array(uint8, 1, 'C', readonly=True), int64[:], float64[:], uint8[:], int64[:], "
-    "boolean[:], int64[:, :], float64[:, :], boolean[:], int64[:], int64[:], int64[:], "
-    "float64[:], int64[:])"
+    "boolean[:], int64[:, :], float64[:, :], boolean[:], int64[:, :])"
 )
 def _json_msgpack_kernel(
     text: NDArray[np.uint8],
@@ -63,10 +59,6 @@ def _json_msgpack_kernel(
     head_name: NDArray[np.int64],
     head_times: NDArray[np.float64],
     head_ok: NDArray[np.bool_],
-    kinds: NDArray[np.int64],
-    ints: NDArray[np.int64],
-    lengths: NDArray[np.int64],
-    floats: NDArray[np.float64],
     stack: NDArray[np.int64],
 ) -> None:  # pragma: no cover (compiled; tested against json.loads and msgpack.packb)
     """The payloads ``text`` holds back to back (payload i ends at ``ends[i]``), each as the
@@ -82,18 +74,22 @@ def _json_msgpack_kernel(
     ``head_ok[i]`` when the payload is taken and each of the three is there once with a value
     of that kind (so json's dict holds exactly these: a repeated key would hold the last).
 
-    ``out`` holds at least 3 bytes a byte of ``text`` plus 16 a payload; ``kinds``,
-    ``ints``, ``lengths`` and ``floats`` one entry a byte of the longest payload (its tokens:
-    kind; container count, string start or integer; string length; float), ``stack``
-    ``_MAX_DEPTH`` (the open containers' tokens)."""
+    One pass: each value is written as it is read. A container's count is known only at its
+    close, its header comes first: the header's room is kept at its open (3 bytes at the top,
+    where a record's 16 or more keys need a map16; 1 byte, a fix header, inside), and at the
+    close the body is moved when the header needs other room (rare: the same bytes as written
+    with the count known). ``out`` holds at least 3 bytes a byte of ``text`` plus 16 a payload
+    (no value's msgpack is longer than 3 bytes a byte of its JSON; the room kept never exceeds
+    the header's own but at the top); ``stack`` ``_MAX_DEPTH`` rows (each open container's
+    kind: 0 an object, 1 an array; its count; where its header's room starts in ``out``)."""
     fs = np.empty(1, np.float64)
     bits = fs.view(np.uint64)
     o = 0
     start = 0
     for i in range(ends.shape[0]):
         end = ends[i]
+        base = o
         pos = start
-        n_tok = 0
         depth = 0
         good = end > start and text[start] == 123  # {
         want = 0  # the next value is the top-level scanner (1), scan_s (2), time_s (3)
@@ -114,34 +110,58 @@ def _json_msgpack_kernel(
                 pos += 1
                 state = 0
                 continue
+            closing = False
             if state == 5:
-                top = stack[depth - 1]
-                is_object = kinds[top] == 0
+                is_object = stack[depth - 1, 0] == 0
                 if c == 44:  # ,
                     pos += 1
                     state = 3 if is_object else 0
                     continue
                 if (is_object and c == 125) or (not is_object and c == 93):  # } ]
-                    pos += 1
-                    depth -= 1
-                    state = 5 if depth else 6
-                    continue
-                good = False
-                break
-            if (state == 2 and c == 125) or (state == 1 and c == 93):  # empty {} or []
+                    closing = True
+                else:
+                    good = False
+                    break
+            elif (state == 2 and c == 125) or (state == 1 and c == 93):  # empty {} or []
+                closing = True
+            if closing:  # the container's header, now that its count is known
                 pos += 1
                 depth -= 1
+                kind = stack[depth, 0]
+                n = stack[depth, 1]
+                at = stack[depth, 2]
+                kept = 3 if depth == 0 else 1
+                size = 1 if n < 16 else (3 if n < 65536 else 5)
+                if size != kept:  # move the body to the header's own room
+                    delta = size - kept
+                    if delta > 0:
+                        for q in range(o - 1, at + kept - 1, -1):
+                            out[q + delta] = out[q]
+                    else:
+                        for q in range(at + kept, o):
+                            out[q + delta] = out[q]
+                    o += delta
+                if size == 1:
+                    out[at] = (0x80 if kind == 0 else 0x90) | n
+                elif size == 3:
+                    out[at] = 0xDE if kind == 0 else 0xDC
+                    out[at + 1] = n >> 8
+                    out[at + 2] = n & 0xFF
+                else:
+                    out[at] = 0xDF if kind == 0 else 0xDD
+                    out[at + 1] = (n >> 24) & 0xFF
+                    out[at + 2] = (n >> 16) & 0xFF
+                    out[at + 3] = (n >> 8) & 0xFF
+                    out[at + 4] = n & 0xFF
                 state = 5 if depth else 6
                 continue
             if state == 2 or state == 3:
                 if c != 34:  # a key is a string
                     good = False
                     break
-                ints[stack[depth - 1]] += 1  # one more pair in the object
-            elif depth:  # a value in a container
-                top = stack[depth - 1]
-                if kinds[top] == 1:
-                    ints[top] += 1  # one more item in the array
+                stack[depth - 1, 1] += 1  # one more pair in the object
+            elif depth and stack[depth - 1, 0] == 1:  # a value in an array
+                stack[depth - 1, 1] += 1  # one more item in it
             # a token at pos: a key (state 2, 3) or a value (state 0, 1)
             is_key = state == 2 or state == 3
             if c == 34:  # "
@@ -159,9 +179,29 @@ def _json_msgpack_kernel(
                     break
                 s = pos + 1
                 size = q - s
-                kinds[n_tok] = 2
-                ints[n_tok] = s
-                lengths[n_tok] = size
+                # str: fixstr, str8, str16, str32, then the bytes
+                if size < 32:
+                    out[o] = 0xA0 | size
+                    o += 1
+                elif size < 256:
+                    out[o] = 0xD9
+                    out[o + 1] = size
+                    o += 2
+                elif size < 65536:
+                    out[o] = 0xDA
+                    out[o + 1] = size >> 8
+                    out[o + 2] = size & 0xFF
+                    o += 3
+                else:
+                    out[o] = 0xDB
+                    out[o + 1] = (size >> 24) & 0xFF
+                    out[o + 2] = (size >> 16) & 0xFF
+                    out[o + 3] = (size >> 8) & 0xFF
+                    out[o + 4] = size & 0xFF
+                    o += 5
+                for q2 in range(size):
+                    out[o + q2] = text[s + q2]
+                o += size
                 if is_key:
                     want = 0
                     if depth == 1 and size == 7:
@@ -192,7 +232,6 @@ def _json_msgpack_kernel(
                     else:
                         head_bad = True
                     want = 0
-                n_tok += 1
                 pos = q + 1
                 state = 4 if is_key else (5 if depth else 6)
                 continue
@@ -203,36 +242,38 @@ def _json_msgpack_kernel(
                 if depth == stack.shape[0]:
                     good = False
                     break
-                kinds[n_tok] = 0 if c == 123 else 1
-                ints[n_tok] = 0
-                stack[depth] = n_tok
+                stack[depth, 0] = 0 if c == 123 else 1
+                stack[depth, 1] = 0
+                stack[depth, 2] = o
+                o += 3 if depth == 0 else 1  # the header's room (see the docstring)
                 depth += 1
-                n_tok += 1
                 pos += 1
                 state = 2 if c == 123 else 1
                 continue
             if c == 116 or c == 102 or c == 110:  # true false null
                 if c == 116:
-                    size, kind = 4, 5
+                    size = 4
                     good = end - pos >= 4 and (
                         text[pos + 1] == 114 and text[pos + 2] == 117 and text[pos + 3] == 101
                     )
+                    out[o] = 0xC3
                 elif c == 102:
-                    size, kind = 5, 6
+                    size = 5
                     good = end - pos >= 5 and (
                         text[pos + 1] == 97 and text[pos + 2] == 108 and text[pos + 3] == 115
                         and text[pos + 4] == 101
                     )  # fmt: skip
+                    out[o] = 0xC2
                 else:
-                    size, kind = 4, 7
+                    size = 4
                     good = end - pos >= 4 and (
                         text[pos + 1] == 117 and text[pos + 2] == 108 and text[pos + 3] == 108
                     )
+                    out[o] = 0xC0
                 if not good:
                     break
-                kinds[n_tok] = kind
+                o += 1
                 want = 0
-                n_tok += 1
                 pos += size
                 state = 5 if depth else 6
                 continue
@@ -251,86 +292,26 @@ def _json_msgpack_kernel(
                     good = False  # not the exact fast path: json reads it
                     break
                 v = float(mantissa) * powers[e10] if e10 >= 0 else float(mantissa) / powers[-e10]
-                kinds[n_tok] = 3
                 v = -v if negative else v
-                floats[n_tok] = v
+                # float 64, big-endian
+                fs[0] = v
+                b = bits[0]
+                out[o] = 0xCB
+                for q in range(8):
+                    out[o + 8 - q] = b & np.uint64(0xFF)
+                    b = b >> np.uint64(8)
+                o += 9
             else:
                 if significant > 18:
                     good = False  # beyond int64's sure range: json reads it
                     break
-                kinds[n_tok] = 4
-                whole = -mantissa if negative else mantissa
-                ints[n_tok] = whole
-                v = float(whole)  # correctly rounded, as float() of json's int
-            if want == 1:
-                head_bad = True
-            elif want:
-                head_times[i, want - 2] = v
-            want = 0
-            n_tok += 1
-            state = 5 if depth else 6
-        good = good and state == 6
-        taken[i] = good
-        head_ok[i] = good and not head_bad and seen_name == 1 and seen_scan == 1 and seen_time == 1
-        if good:
-            for t in range(n_tok):
-                kind = kinds[t]
-                if kind == 0 or kind == 1:  # map, array: the count first
-                    n = ints[t]
-                    if n < 16:
-                        out[o] = (0x80 if kind == 0 else 0x90) | n
-                        o += 1
-                    elif n < 65536:
-                        out[o] = 0xDE if kind == 0 else 0xDC
-                        out[o + 1] = n >> 8
-                        out[o + 2] = n & 0xFF
-                        o += 3
-                    else:
-                        out[o] = 0xDF if kind == 0 else 0xDD
-                        out[o + 1] = (n >> 24) & 0xFF
-                        out[o + 2] = (n >> 16) & 0xFF
-                        out[o + 3] = (n >> 8) & 0xFF
-                        out[o + 4] = n & 0xFF
-                        o += 5
-                elif kind == 2:  # str: fixstr, str8, str16, str32, then the bytes
-                    n = lengths[t]
-                    if n < 32:
-                        out[o] = 0xA0 | n
-                        o += 1
-                    elif n < 256:
-                        out[o] = 0xD9
-                        out[o + 1] = n
-                        o += 2
-                    elif n < 65536:
-                        out[o] = 0xDA
-                        out[o + 1] = n >> 8
-                        out[o + 2] = n & 0xFF
-                        o += 3
-                    else:
-                        out[o] = 0xDB
-                        out[o + 1] = (n >> 24) & 0xFF
-                        out[o + 2] = (n >> 16) & 0xFF
-                        out[o + 3] = (n >> 8) & 0xFF
-                        out[o + 4] = n & 0xFF
-                        o += 5
-                    s = ints[t]
-                    for q in range(n):
-                        out[o + q] = text[s + q]
-                    o += n
-                elif kind == 3:  # float 64, big-endian
-                    fs[0] = floats[t]
-                    b = bits[0]
-                    out[o] = 0xCB
-                    for q in range(8):
-                        out[o + 8 - q] = b & np.uint64(0xFF)
-                        b = b >> np.uint64(8)
-                    o += 9
-                elif kind == 4:  # int: the smallest form msgpack-python packs it in
-                    n = ints[t]
-                    if 0 <= n < 128 or -32 <= n < 0:
-                        out[o] = n & 0xFF
-                        o += 1
-                        continue
+                n = -mantissa if negative else mantissa
+                v = float(n)  # correctly rounded, as float() of json's int
+                # int: the smallest form msgpack-python packs it in
+                if 0 <= n < 128 or -32 <= n < 0:
+                    out[o] = n & 0xFF
+                    o += 1
+                else:
                     if n >= 0:
                         if n < 256:
                             out[o] = 0xCC
@@ -360,9 +341,17 @@ def _json_msgpack_kernel(
                         out[o + size - q] = n & 0xFF
                         n = n >> 8
                     o += size + 1
-                else:  # true false nil
-                    out[o] = 0xC3 if kind == 5 else (0xC2 if kind == 6 else 0xC0)
-                    o += 1
+            if want == 1:
+                head_bad = True
+            elif want:
+                head_times[i, want - 2] = v
+            want = 0
+            state = 5 if depth else 6
+        good = good and state == 6
+        taken[i] = good
+        head_ok[i] = good and not head_bad and seen_name == 1 and seen_scan == 1 and seen_time == 1
+        if not good:
+            o = base  # none of its bytes
         out_ends[i] = o
         start = end
 
@@ -398,21 +387,16 @@ def json_as_msgpack(payloads: Sequence[bytes]) -> list[Packed | None]:
     joined = b"".join(payloads)
     text = np.frombuffer(joined, np.uint8)
     ends = np.cumsum(np.fromiter(map(len, payloads), np.int64, k))
-    longest = max(map(len, payloads)) + 1
     out = np.empty(3 * text.shape[0] + 16 * k, np.uint8)
     out_ends = np.empty(k, np.int64)
     taken = np.empty(k, np.bool_)
     head_name = np.zeros((k, 2), np.int64)
     head_times = np.zeros((k, 2), np.float64)
     head_ok = np.empty(k, np.bool_)
-    kinds = np.empty(longest, np.int64)
-    ints = np.empty(longest, np.int64)
-    lengths = np.empty(longest, np.int64)
-    floats = np.empty(longest, np.float64)
-    stack = np.empty(_MAX_DEPTH, np.int64)
+    stack = np.empty((_MAX_DEPTH, 3), np.int64)
     _json_msgpack_kernel(
         text, ends, _EXACT_POWERS_OF_TEN, out, out_ends, taken, head_name, head_times, head_ok,
-        kinds, ints, lengths, floats, stack,
+        stack,
     )  # fmt: skip
     packed = out[: int(out_ends[-1])].tobytes()
     b_list: list[int] = out_ends.tolist()
