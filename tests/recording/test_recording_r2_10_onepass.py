@@ -64,18 +64,22 @@ _LEAF = (
     )
     | st.builds(round, st.floats(-1e6, 1e6), st.integers(0, 6))
 )
+# cheap leaves (one draw each: hypothesis' data budget goes to the containers' sizes)
+_CHEAP_LEAF = st.sampled_from(
+    [None, True, False, 0, -1, 127, 128, -33, 70000, 0.5, -2.25, 1e22, "", "ab", "x" * 40]
+)
 _WIDE = st.recursive(
-    _LEAF,
+    _CHEAP_LEAF | _LEAF,
     lambda inner: (
-        st.lists(inner, min_size=10, max_size=40)
-        | st.dictionaries(st.text("abcdefghijklmnopqrstuvwxyz", max_size=4), inner, max_size=40)
+        st.lists(inner, min_size=12, max_size=20)
+        | st.dictionaries(st.sampled_from([f"k{i}" for i in range(30)]), inner, max_size=20)
     ),
-    max_leaves=120,
+    max_leaves=60,
 )
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.dictionaries(st.text("abcdefgh", max_size=3), _WIDE, max_size=30), max_size=4))
+@given(st.lists(st.dictionaries(st.text("abcdefgh", max_size=3), _WIDE, max_size=20), max_size=3))
 def test_wide_nested_records(objs: list[dict[str, Any]]) -> None:
     # containers around the fix/16 boundary at every depth, several to a batch
     if objs:
