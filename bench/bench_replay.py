@@ -1,8 +1,9 @@
 """Replay speed on every shipped scenario and on ten balls; where a replayed scan's time goes.
 
 Each scenario is flown once by ``sim --fast`` with protection on and its recording kept; that
-recording is then replayed (``selfprotect replay FILE --fast``: the same driver, perception,
-solver and link code, every recorded decision compared). Printed per recording: simulated seconds
+recording is then replayed three times (``selfprotect replay FILE --fast``: the same driver,
+perception, solver and link code, every recorded decision compared). Printed per recording, for
+the median of the three by speed (each must reproduce on its own): simulated seconds
 per wall second of the replay (target >= 100x), whether every decision was reproduced, and the
 wall time split into the pipeline (perception + solver + command, ``DaemonCore.on_scan``) and
 everything else replay does (decoding the recorded scanner and MAVLink bytes, the link's timers,
@@ -32,6 +33,12 @@ from sitl_mock.scenario import load_scenario
 SCENARIOS = Path(__file__).resolve().parents[1] / "sitl_mock" / "scenarios"
 TARGET_X = 100.0
 TEN_BALLS_S = 15.0
+REPLAY_RUNS = 3  # replays of each recording timed (the median is printed and judged)
+
+
+def _speed(r: dict[str, Any]) -> float:
+    speed: float = r["speed_x"]
+    return speed
 
 
 def _ten_balls(workdir: Path) -> Path:
@@ -107,7 +114,17 @@ def main() -> None:
                     f"sim --fast {name:<20s} {fast.sim_s:5.1f} s in {fast.wall_s:5.2f} s = "
                     f"{fast.speed_x:5.1f}x (recording on), {fast.decisions} decisions"
                 )
-                print(_line(name, _replay(record)), flush=True)
+                # (three replays, the median by speed printed, as bench_daemon judges its own:
+                # one replay is a few hundredths of a second, and a neighbour on the other vCPU
+                # moves a single figure by a third; each must reproduce on its own)
+                runs = sorted((_replay(record) for _ in range(REPLAY_RUNS)), key=_speed)
+                mid = dict(runs[REPLAY_RUNS // 2])
+                mid["reproduced"] = all(r["reproduced"] for r in runs)
+                print(
+                    _line(name, mid) + f" (median of {REPLAY_RUNS}: {runs[0]['speed_x']:.0f}-"
+                    f"{runs[-1]['speed_x']:.0f}x)",
+                    flush=True,
+                )
     finally:
         logging.disable(logging.NOTSET)
 
