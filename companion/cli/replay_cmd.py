@@ -130,7 +130,11 @@ def run(args: argparse.Namespace) -> int:
         else:
             out.write(_line(d, rec) + "\n")
 
-    replayer = Replayer(args.file, config=config, tlog=args.tlog, on_decision=on_decision)
+    # (--quiet: no callback at all, so replay keeps each reproduced record as its bytes, not
+    # decoded for a callback that would print nothing: what replay_file does)
+    replayer = Replayer(
+        args.file, config=config, tlog=args.tlog, on_decision=None if args.quiet else on_decision
+    )
     result = replayer.run(speed=args.speed)
     summary = {
         "file": str(args.file),
