@@ -61,12 +61,28 @@ class EncoderHealth:
     reason: str  # "" when ok
 
 
-@kernel("void(float64[:], float64[:], float64[:], float64, float64, float64[:], boolean[:])")
+@kernel(
+    "void(float64[:], float64[:], float64[:], float64, float64, float64, float64[:], boolean[:])"
+)
 def _interpolate_kernel(
-    t: F64, v: F64, q: F64, max_extrapolation_s: float, max_gap_s: float, tilt: F64, ok: B1
+    t: F64,
+    v: F64,
+    q: F64,
+    max_extrapolation_s: float,
+    max_gap_s: float,
+    max_rate_rad_s: float,
+    tilt: F64,
+    ok: B1,
 ) -> None:  # pragma: no cover (compiled; tested against the same maths in numpy)
     """Per query: the samples around it (numpy's searchsorted, side right, clipped to the
-    inner pairs), linear interpolation, and whether it lies inside the trusted span."""
+    inner pairs), linear interpolation, and whether it lies inside the trusted span.
+
+    Outside the span the pair's slope is extrapolated. Two samples close in time can differ by
+    up to the jump tolerance without being a jump, so their slope can be far beyond what the
+    mount can turn: there the slope is the rate limit instead. When they are a subnormal apart
+    the weight overflows (inf * 0 = NaN): there the slope is used directly. Every answer to a
+    finite query is finite.
+    """
     n = t.shape[0]
     for k in range(q.shape[0]):
         x = q[k]
@@ -80,8 +96,15 @@ def _interpolate_kernel(
         hi = min(max(a, 1), n - 1)
         lo = hi - 1
         dt = t[hi] - t[lo]
+        dv = v[hi] - v[lo]
         w = (x - t[lo]) / dt if dt > 0 else 0.0
-        tilt[k] = v[lo] + w * (v[hi] - v[lo])
+        within_rate = abs(dv) <= max_rate_rad_s * dt
+        if (x < t[lo] or x > t[hi]) and not (within_rate and abs(w) < np.inf):
+            edge = lo if x < t[lo] else hi
+            slope = dv / dt if within_rate else math.copysign(max_rate_rad_s, dv)
+            tilt[k] = v[edge] + slope * (x - t[edge])
+        else:
+            tilt[k] = v[lo] + w * dv
         ok[k] = x >= t[0] and x <= t[n - 1] + max_extrapolation_s and dt <= max_gap_s
 
 
@@ -164,7 +187,8 @@ class TiltHistory:
         cfg = self.config
         tilt = np.empty_like(q)
         ok = np.empty(q.shape, dtype=bool)
-        _interpolate_kernel(t, v, q, cfg.max_extrapolation_s, cfg.max_gap_s, tilt, ok)
+        rate = math.radians(cfg.max_rate_deg_s)
+        _interpolate_kernel(t, v, q, cfg.max_extrapolation_s, cfg.max_gap_s, rate, tilt, ok)
         for tj in self._jump_times:
             # The sample before a jump and the jump sample are from different "zeros": no
             # interpolation across it, and a hold afterwards while it may still be settling.

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from companion.errors import LocalUsageError, RemoteProtocolError
@@ -169,6 +169,7 @@ def test_decode_rows_leaves_other_frames_to_decode_frame() -> None:
 
 
 @settings(max_examples=50, deadline=None)
+@example(steps=[(0.0, 0.0), (1.1125369292536007e-308, 0.0)])  # a subnormal step (was NaN)
 @given(
     st.lists(
         st.tuples(

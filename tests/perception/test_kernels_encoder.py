@@ -18,8 +18,19 @@ def _numpy_reference(
     hi = np.clip(np.searchsorted(t, q, side="right"), 1, t.shape[0] - 1)
     lo = hi - 1
     dt = t[hi] - t[lo]
-    w = np.where(dt > 0, (q - t[lo]) / np.where(dt > 0, dt, 1.0), 0.0)
-    tilt = v[lo] + w * (v[hi] - v[lo])
+    dv = v[hi] - v[lo]
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        w = np.where(dt > 0, (q - t[lo]) / np.where(dt > 0, dt, 1.0), 0.0)
+        tilt = v[lo] + w * dv
+        # outside the pair, a slope beyond the rate limit (or a weight that overflowed) is
+        # extrapolated from the nearer sample, at the limit (or at the pair's own slope)
+        rate = np.radians(cfg.max_rate_deg_s)
+        within = np.abs(dv) <= rate * dt
+        outside = (q < t[lo]) | (q > t[hi])
+        edge = np.where(q < t[lo], lo, hi)
+        slope = np.where(within, dv / np.where(within & (dt > 0), dt, 1.0), np.copysign(rate, dv))
+        special = outside & ~(within & (np.abs(w) < np.inf))
+        tilt = np.where(special, v[edge] + slope * (q - t[edge]), tilt)
     ok = (q >= t[0]) & (q <= t[-1] + cfg.max_extrapolation_s) & (dt <= cfg.max_gap_s)
     return tilt, ok
 
@@ -56,6 +67,25 @@ def test_the_kernel_matches_numpy_on_wrapped_rings_with_gaps_and_repeats() -> No
         tilt_n, ok_n = _numpy_reference(ring_t, ring_v, q, cfg)
         assert np.array_equal(ok_k, ok_n), trial
         assert np.array_equal(tilt_k, tilt_n), trial  # the same operations in the same order
+
+
+def test_samples_a_subnormal_apart_extrapolate_finitely_at_the_rate_limit() -> None:
+    # found by hypothesis: (x - t0) / 1e-308 overflowed to inf, and inf * 0 gave a NaN tilt
+    cfg = TiltHistoryConfig()
+    h = TiltHistory(cfg)
+    h.add(TiltSample(0.0, 0.0))
+    h.add(TiltSample(1.1125369292536007e-308, 0.0))
+    tilt, _ = h.tilt_rad_at(np.linspace(-2.0, 1.0, 25))
+    assert np.isfinite(tilt).all() and not tilt.any()
+    # a step within the jump tolerance but 1 µs long: its slope (~8700 rad/s) is not the
+    # mount's; 10 ms after it the tilt is at most the rate limit's 10 ms further on
+    g = TiltHistory(cfg)
+    g.add(TiltSample(0.0, 0.0))
+    assert g.add(TiltSample(1e-6, np.radians(0.5)))  # no jump
+    tilt, ok = g.tilt_rad_at(np.array([1e-6 + 0.01, -0.01]))
+    rate = np.radians(cfg.max_rate_deg_s)
+    assert ok.tolist() == [True, False]
+    assert np.allclose(tilt, [np.radians(0.5) + rate * 0.01, -rate * 0.01], rtol=0, atol=1e-12)
 
 
 def test_a_nan_query_time_is_never_trusted() -> None:
