@@ -98,7 +98,14 @@ class TcpCable:
 
 class GroundStation:
     """A plain pymavlink parser on the simulator's ground-station link. The first time the
-    vehicle shows OFFBOARD/GUIDED (self-protection in control) it calls ``on_takeover``."""
+    vehicle shows OFFBOARD/GUIDED (self-protection in control) it calls ``on_takeover``.
+
+    A command is resent until its COMMAND_ACK arrives (every 0.25 s, 5 tries), as QGroundControl
+    and MAVSDK do: one UDP datagram dropped on a loaded machine must not turn a pilot's mode
+    change into no mode change."""
+
+    RETRY_S = 0.25
+    TRIES = 5
 
     def __init__(self, on_takeover: Callable[[GroundStation], None] | None = None) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -111,6 +118,10 @@ class GroundStation:
         self.vehicle_addr: tuple[str, int] | None = None
         self.autopilot: int | None = None
         self.takeover_at: float | None = None
+        self.sent_at: list[float] = []  # every send of the pending command
+        self.acked: tuple[int, int] | None = None  # (command, result) of its ACK
+        self._pending: bytes | None = None
+        self._pending_command = 0
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -125,10 +136,14 @@ class GroundStation:
             try:
                 data, addr = self.sock.recvfrom(65536)
             except TimeoutError:
+                self._resend()
                 continue
             except OSError:
                 return
+            self._resend()
             for msg in self.mav.parse_buffer(data) or []:
+                if msg.get_type() == "COMMAND_ACK" and msg.command == self._pending_command:
+                    self.acked, self._pending = (msg.command, msg.result), None
                 if msg.get_type() != "HEARTBEAT" or msg.get_srcComponent() != 1:
                     continue
                 self.vehicle_addr, self.autopilot = addr, msg.autopilot
@@ -143,7 +158,21 @@ class GroundStation:
         msg = mavlink.MAVLink_command_long_message(
             1, 1, MAV_CMD_DO_SET_MODE, 0, 1.0, main_or_number, sub, 0, 0, 0, 0
         )
-        self.sock.sendto(msg.pack(self.mav), self.vehicle_addr)
+        self._pending, self._pending_command = msg.pack(self.mav), MAV_CMD_DO_SET_MODE
+        self._send_pending()
+
+    def _send_pending(self) -> None:
+        assert self._pending is not None and self.vehicle_addr is not None
+        self.sent_at.append(time.monotonic())
+        self.sock.sendto(self._pending, self.vehicle_addr)
+
+    def _resend(self) -> None:
+        if self._pending is None or not self.sent_at:
+            return
+        if len(self.sent_at) >= self.TRIES:
+            self._pending = None  # given up, as a GCS does: the test reports sent_at
+        elif time.monotonic() - self.sent_at[-1] >= self.RETRY_S:
+            self._send_pending()
 
     def close(self) -> None:
         self._stop.set()
@@ -324,10 +353,16 @@ def test_fast_and_real_time_agree_on_the_shipped_scenarios(flights: dict[str, Fl
 # -- failure handling ----------------------------------------------------------------------------
 def test_pilot_mode_change_mid_avoidance_hands_control_back(flights: dict[str, Flight]) -> None:
     out = _get(flights, "pilot")
+    gcs = flights["pilot"].extra["gcs"]
     modes = [m for _, m in out.mode_history]
     assert "OFFBOARD" in modes
     after = modes[modes.index("OFFBOARD") + 1 :]
-    assert after and all(m == "POSCTL" for m in after)  # the pilot's choice stands
+    said = (
+        f"modes {out.mode_history}; the GCS saw OFFBOARD at {gcs.takeover_at}, sent the "
+        f"change at {gcs.sent_at}, ACK {gcs.acked}; protection {out.first_activation_s}-"
+        f"{out.last_activation_end_s} s"
+    )
+    assert after and all(m == "POSCTL" for m in after), said  # the pilot's choice stands
     assert out.truth["final_mode"] == "POSCTL"
     log = (flights["pilot"].run.workdir / "daemon.log").read_text()
     assert "yielded" in log
