@@ -359,8 +359,8 @@ def _put_float(out: NDArray[np.uint8], o: int, x: float, bits: np.uint64) -> int
 
 
 @kernel(
-    "Array(uint8, 1, 'C')(float64[::1], float64[:], float64[:], float64[:, :], float64[:, :], "
-    "float64[:], Bytes(uint8, 1, 'C', readonly=True), boolean, boolean)"
+    "int64(float64[::1], float64[:], float64[:], float64[:, :], float64[:, :], float64[:], "
+    "Bytes(uint8, 1, 'C', readonly=True), boolean, boolean, uint8[::1])"
 )
 def _record_msgpack_kernel(
     head: F64,
@@ -372,9 +372,15 @@ def _record_msgpack_kernel(
     items: bytes,
     with_pose: bool,
     rounded: bool,
-) -> NDArray[np.uint8]:  # pragma: no cover (compiled; tested against msgpack.packb)
+    out: NDArray[np.uint8],
+) -> int:  # pragma: no cover (compiled; tested against msgpack.packb)
     """The record's msgpack bytes (msgpack-python's default form: the smallest headers, floats
-    as 0xcb and their 8 big-endian bytes, None as nil) from its floats and ``items``.
+    as 0xcb and their 8 big-endian bytes, None as nil) from its floats and ``items``, written
+    to ``out[:n]``; returns n (> 0: a record is never empty).
+
+    (Into the caller's buffer, a count returned: boxing a new array as the result cost more
+    than the rest of the call.) When ``out`` is shorter than the most the record can take, it
+    returns -m (m: that room, > 0) before writing anything: call again with m bytes or more.
 
     The floats: ``head``, the ``_HEAD`` values at ``_HEAD_SCALE``'s decimals; the vehicle's
     position ``pos`` and velocity ``vel`` (``with_pose``: 3 each, the layout with the pose's
@@ -385,12 +391,12 @@ def _record_msgpack_kernel(
     NaN as None). ``items``: the msgpack array of the tuple :func:`_record_msgpack` packs (the
     ``_ITEMS``), copied in place, the tracks' ids each into its track's map.
 
-    None (an empty array) when the rounding declines a value (the caller then rounds the
-    stamps by round() and calls again with ``rounded``), the shapes do not fit, or ``items``
-    is not such an array (another count, the ids not one per row, an item
+    0 (none: ``out`` then holds nothing of use) when the rounding declines a value (the
+    caller then rounds the stamps by round() and calls again with ``rounded``), the shapes do
+    not fit, or ``items`` is not such an array (another count, the ids not one per row, an item
     :func:`_msgpack_item_end_kernel` does not read, bytes left over)."""
     n, k = pos.shape[0], r.shape[0]
-    none = np.empty(0, np.uint8)
+    none = 0
     if (
         head.shape[0] != _HEAD
         or vel.shape[0] != n
@@ -443,8 +449,10 @@ def _record_msgpack_kernel(
     else:
         template, program = _TEMPLATE, _PROGRAM
     # room for every byte it can write: the template once, a track's k times, each item once,
-    # each float as 9 bytes (no write below is checked against it)
-    out = np.empty(template.shape[0] + k * _TRACK_TEMPLATE.shape[0] + n_in + 9 * n_values, np.uint8)
+    # each float as 9 bytes (no write below is checked against it: out must hold it all)
+    room: int = template.shape[0] + k * _TRACK_TEMPLATE.shape[0] + n_in + 9 * n_values
+    if out.shape[0] < room:
+        return -room
     o = 0
     c = 0  # the template's bytes written
     for row in range(program.shape[0]):
@@ -496,7 +504,7 @@ def _record_msgpack_kernel(
                 v += _TRACK_VALUES
     if q != n_in:
         return none
-    return out[:o]
+    return o
 
 
 Pack = Callable[[Any], bytes]
@@ -556,14 +564,25 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
              verdict.d_cpa_m, verdict.d_cpa_new_m, verdict.rotation_deg], dtype=np.float64,
         )  # fmt: skip
         # (a radius column not of float64, rows not of the kernel's types: a TypeError, the
-        # dict form then)
-        data = _record_msgpack_kernel(head, pos, vel, rel, state, r, items, pose is not None, False)
+        # dict form then; _record_bytes, inlined: once a scan)
+        buffers = _RECORD_BUFFERS
+        buf = buffers.pop() if buffers else np.empty(_RECORD_BUFFER_BYTES, np.uint8)
+        size = _record_msgpack_kernel(
+            head, pos, vel, rel, state, r, items, pose is not None, False, buf
+        )
+        if size > 0:
+            data = buf[:size].tobytes()
+            buffers.append(buf)
+            return data
+        buffers.append(buf)
+        if size < 0:  # (more tracks than the buffer has room for)
+            grown = _record_bytes(head, pos, vel, rel, state, r, items, pose is not None, False)
+            if grown is not None:
+                return grown
     except (TypeError, ValueError, OverflowError):
         # what msgpack cannot pack (as it could not pack the record; UnicodeEncodeError is a
         # ValueError), not numbers, arrays not of the kernel's types
         return None
-    if data.shape[0]:
-        return data.tobytes()
     # step by step: the stamps the kernel declined rounded by round(), or declined for good
     got = _rounded_rows(d, pos, vel)
     if got is None:
@@ -571,11 +590,35 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
     out = got[0]
     n = pos.shape[0]
     rows_rounded = out[_HEAD + 2 * n :].reshape(-1, _TRACK_VALUES)  # (p, v, r: 7 a row)
-    data = _record_msgpack_kernel(
+    return _record_bytes(
         out[:_HEAD], out[_HEAD : _HEAD + n], out[_HEAD + n : _HEAD + 2 * n], rows_rounded,
         rows_rounded, rows_rounded[:, 6], items, pose is not None, True,
     )  # fmt: skip
-    return data.tobytes() if data.shape[0] else None
+
+
+# _record_msgpack_kernel's output buffers, reused: each taken off this list for a call and put
+# back after its bytes are copied out (a list's pop and append are atomic, so no two threads
+# ever write one buffer; one lost to an exception is simply made anew)
+_RECORD_BUFFERS: list[NDArray[np.uint8]] = []
+_RECORD_BUFFER_BYTES = 4096  # (a record of ten tracks takes ~1.5 kB)
+
+
+def _record_bytes(
+    head: F64, pos: F64, vel: F64, rel: F64, state: F64, r: F64, items: bytes, with_pose: bool,
+    rounded: bool,
+) -> bytes | None:  # fmt: skip
+    """:func:`_record_msgpack_kernel`'s bytes (None: declined), in a buffer of
+    ``_RECORD_BUFFERS`` or, when it asks for more room, in one as large as it asks (which is
+    then kept for the next records)."""
+    buffers = _RECORD_BUFFERS
+    buf = buffers.pop() if buffers else np.empty(_RECORD_BUFFER_BYTES, np.uint8)
+    size = _record_msgpack_kernel(head, pos, vel, rel, state, r, items, with_pose, rounded, buf)
+    if size < 0:
+        buf = np.empty(-size, np.uint8)
+        size = _record_msgpack_kernel(head, pos, vel, rel, state, r, items, with_pose, rounded, buf)
+    data = buf[:size].tobytes() if size > 0 else None
+    buffers.append(buf)
+    return data
 
 
 def _track_dicts(ids: list[int], values: list[float | None], start: int) -> list[dict[str, Any]]:

@@ -21,6 +21,7 @@ from companion.daemon.pipeline import (
     _POSE_LAYOUT,
     Decision,
     ScanPipeline,
+    _record_bytes,
     _record_kernel,
     _record_msgpack,
     _record_msgpack_kernel,
@@ -54,6 +55,34 @@ def _items(k: int, pose: bool = True) -> bytes:
     fields = [1, "front", "ok", [], True, 12, list(range(k)), False, True, "", "none", False]
     data: bytes = PACK((*fields, None, "m", 4 if pose else 0))
     return data
+
+
+def _kernel(
+    head: np.ndarray, pos: np.ndarray, vel: np.ndarray, rel: np.ndarray, state: np.ndarray,
+    r: np.ndarray, items: bytes, with_pose: bool, rounded: bool,
+) -> np.ndarray:  # fmt: skip
+    """The kernel's bytes as an array (none: empty), in a buffer with room to spare; a buffer
+    one byte short of the room it asks for gets nothing written and the same request."""
+
+    def call(out: np.ndarray) -> int:
+        n: int = _record_msgpack_kernel(
+            head, pos, vel, rel, state, r, items, with_pose, rounded, out
+        )
+        return n
+
+    out = np.full(1 << 16, 0xEE, np.uint8)
+    n = call(out)
+    assert n >= 0  # (room enough)
+    if n:
+        room = -call(np.empty(0, np.uint8))
+        assert n <= room
+        short = np.full(room - 1, 0xEE, np.uint8)
+        assert call(short) == -room
+        assert (short == 0xEE).all()
+        exact = np.empty(room, np.uint8)
+        assert call(exact) == n
+        assert exact[:n].tobytes() == out[:n].tobytes()
+    return out[:n].copy()
 
 
 def _args(k: int, pose: bool = True) -> tuple[np.ndarray, ...]:
@@ -93,7 +122,7 @@ def test_rounded_floats_give_the_bytes_of_their_rounding(
     rel[:, 0:3], state[:, 3:6] = a[:, 0:3], a[:, 3:6]
     r = a[:, 6].copy()
     items = _items(k, pose)
-    got = _record_msgpack_kernel(head, pos, vel, rel, state, r, items, pose, False)
+    got = _kernel(head, pos, vel, rel, state, r, items, pose, False)
     # the rounding kernel's values, then the bytes of those, as given
     out = np.empty(_HEAD + 2 * pos.shape[0] + 7 * k)
     bad = _record_kernel(head, _HEAD_SCALE, 0, pos, vel, a[:, 0:3], a[:, 3:6], a[:, 6], out)
@@ -102,7 +131,7 @@ def test_rounded_floats_give_the_bytes_of_their_rounding(
         return
     n = pos.shape[0]
     m = out[_HEAD + 2 * n :].reshape(k, 7)
-    again = _record_msgpack_kernel(
+    again = _kernel(
         out[:_HEAD], out[_HEAD : _HEAD + n], out[_HEAD + n : _HEAD + 2 * n], m, m, m[:, 6], items,
         pose, True,
     )  # fmt: skip
@@ -117,7 +146,7 @@ def test_rounded_floats_give_the_bytes_of_their_rounding(
 def test_what_it_must_refuse_gives_no_bytes() -> None:
     head, pos, vel, rows, _, r = _args(3)
     items = _items(3)
-    assert _record_msgpack_kernel(head, pos, vel, rows, rows, r, items, True, False).shape[0] > 0
+    assert _kernel(head, pos, vel, rows, rows, r, items, True, False).shape[0] > 0
     ext = PACK((*msgpack.unpackb(items)[:-1], msgpack.ExtType(1, b"x")))  # the last an ext
     none = [
         (head[:-1], pos, vel, rows, rows, r, items),  # the head short
@@ -136,22 +165,20 @@ def test_what_it_must_refuse_gives_no_bytes() -> None:
         (head, pos, vel, rows, rows, r, ext),  # an item it cannot walk
     ]  # fmt: skip
     for args in none:
-        assert _record_msgpack_kernel(*args, True, False).shape[0] == 0
-        assert _record_msgpack_kernel(*args, True, True).shape[0] == 0
+        assert _kernel(*args, True, False).shape[0] == 0
+        assert _kernel(*args, True, True).shape[0] == 0
     # the ids not an array: the tracks' item a map
     fields = list(msgpack.unpackb(items))
     fields[6] = {"a": 1}
-    assert (
-        _record_msgpack_kernel(head, pos, vel, rows, rows, r, PACK(fields), True, False).size == 0
-    )
+    assert _kernel(head, pos, vel, rows, rows, r, PACK(fields), True, False).size == 0
 
 
 def test_a_value_near_a_tie_is_declined_unless_rounded() -> None:
     head, pos, vel, rows, _, r = _args(1)
     head[3] = 0.0000005  # 0.5 at 6 decimals: a tie
     items = _items(1)
-    assert _record_msgpack_kernel(head, pos, vel, rows, rows, r, items, True, False).shape[0] == 0
-    got = _record_msgpack_kernel(head, pos, vel, rows, rows, r, items, True, True)
+    assert _kernel(head, pos, vel, rows, rows, r, items, True, False).shape[0] == 0
+    got = _kernel(head, pos, vel, rows, rows, r, items, True, True)
     assert msgpack.unpackb(got.tobytes())["accel_ned_m_s2"][0] == 0.0000005
 
 
@@ -172,3 +199,14 @@ def test_pose_vectors_of_other_kinds() -> None:
         if got is not None:
             assert got == msgpack.packb(ScanPipeline.record(d))
     assert made == [True, True, True, False, False, False, False, False, True]
+
+
+def test_many_tracks_take_a_larger_buffer() -> None:
+    """A record with more tracks than the reused buffer has room for: the kernel asks for the
+    room and _record_bytes gives the same bytes from a buffer that large."""
+    head, pos, vel, rows, _, r = _args(60)
+    items = _items(60)
+    want = _kernel(head, pos, vel, rows, rows, r, items, True, False).tobytes()
+    assert len(want) > 4096
+    assert _record_bytes(head, pos, vel, rows, rows, r, items, True, False) == want
+    assert _record_bytes(head, pos, vel, rows, rows, r, items + b"\xc0", True, False) is None
