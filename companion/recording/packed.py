@@ -95,21 +95,14 @@ def _json_msgpack_kernel(
         want = 0  # the next value is the top-level scanner (1), scan_s (2), time_s (3)
         seen_name = seen_scan = seen_time = 0
         head_bad = False
-        # state: 0 a value, 1 a value or ']', 2 a key or '}', 3 a key, 4 ':', 5 ',' or close,
-        # 6 done
+        # state: 0 a value, 1 a value or ']', 2 a key or '}', 3 a key, 5 ',' or close, 6 done
+        # (a key's ':' is read with the key)
         state = 0
         while good and pos < end:
             c = text[pos]
             if state == 6:
                 good = False
                 break
-            if state == 4:
-                if c != 58:  # :
-                    good = False
-                    break
-                pos += 1
-                state = 0
-                continue
             closing = False
             if state == 5:
                 is_object = stack[depth - 1, 0] == 0
@@ -165,7 +158,10 @@ def _json_msgpack_kernel(
             # a token at pos: a key (state 2, 3) or a value (state 0, 1)
             is_key = state == 2 or state == 3
             if c == 34:  # "
+                # the bytes copied as they are checked, after a fixstr header's room (moved
+                # up when the string is longer: rare)
                 q = pos + 1
+                w = o + 1
                 while q < end:
                     b = text[q]
                     if b == 34:
@@ -173,6 +169,8 @@ def _json_msgpack_kernel(
                     if b < 32 or b > 126 or b == 92:  # control, non-ASCII, \ (escapes)
                         good = False
                         break
+                    out[w] = b
+                    w += 1
                     q += 1
                 if not good or q >= end:
                     good = False
@@ -182,26 +180,25 @@ def _json_msgpack_kernel(
                 # str: fixstr, str8, str16, str32, then the bytes
                 if size < 32:
                     out[o] = 0xA0 | size
-                    o += 1
-                elif size < 256:
-                    out[o] = 0xD9
-                    out[o + 1] = size
-                    o += 2
-                elif size < 65536:
-                    out[o] = 0xDA
-                    out[o + 1] = size >> 8
-                    out[o + 2] = size & 0xFF
-                    o += 3
+                    o += 1 + size
                 else:
-                    out[o] = 0xDB
-                    out[o + 1] = (size >> 24) & 0xFF
-                    out[o + 2] = (size >> 16) & 0xFF
-                    out[o + 3] = (size >> 8) & 0xFF
-                    out[o + 4] = size & 0xFF
-                    o += 5
-                for q2 in range(size):
-                    out[o + q2] = text[s + q2]
-                o += size
+                    extra = 1 if size < 256 else (2 if size < 65536 else 4)
+                    for q2 in range(size - 1, -1, -1):
+                        out[o + 1 + extra + q2] = out[o + 1 + q2]
+                    if size < 256:
+                        out[o] = 0xD9
+                        out[o + 1] = size
+                    elif size < 65536:
+                        out[o] = 0xDA
+                        out[o + 1] = size >> 8
+                        out[o + 2] = size & 0xFF
+                    else:
+                        out[o] = 0xDB
+                        out[o + 1] = (size >> 24) & 0xFF
+                        out[o + 2] = (size >> 16) & 0xFF
+                        out[o + 3] = (size >> 8) & 0xFF
+                        out[o + 4] = size & 0xFF
+                    o += 1 + extra + size
                 if is_key:
                     want = 0
                     if depth == 1 and size == 7:
@@ -233,7 +230,14 @@ def _json_msgpack_kernel(
                         head_bad = True
                     want = 0
                 pos = q + 1
-                state = 4 if is_key else (5 if depth else 6)
+                if is_key:  # its ':' at once (no whitespace in the plain form)
+                    if pos >= end or text[pos] != 58:
+                        good = False
+                        break
+                    pos += 1
+                    state = 0
+                else:
+                    state = 5 if depth else 6
                 continue
             if want and (c == 123 or c == 91 or c == 116 or c == 102 or c == 110):
                 head_bad = True  # the head's keys have a string or a number
