@@ -222,16 +222,15 @@ def _sphere_cut_kernel(
         var_h = big2 / 3.0
     var_h = np.maximum(var_h, 1e-4)
     # In the plane: the cut centre's own (isotropic) uncertainty; along n: that of h.
-    S = np.empty((3, 3))
+    w = np.empty(21)  # (one allocation: S, its inverse, y0)
+    S, Si, y0 = w[0:9].reshape((3, 3)), w[9:18].reshape((3, 3)), w[18:21]
     for i in range(3):
         for j in range(3):
             nn = normal_ned[i] * normal_ned[j]
             eye = 1.0 if i == j else 0.0
             cov_out[i, j] = inplane_var_m2 * (eye - nn) + var_h * nn
             S[i, j] = predicted_cov_m2[i, j] + cov_out[i, j]
-    Si = np.empty((3, 3))
     _inv_sym3_kernel(S, Si)
-    y0 = np.empty(3)
     for i in range(3):
         y0[i] = cut_centre_ned_m[i] - predicted_ned_m[i]
     a = 0.0
@@ -336,8 +335,9 @@ def sphere_centre_unknown_height(
 
 
 # Tracker.process' work arrays (_scan_kernel's ib, fb and keep): the pairs' tracks and
-# measurements, the pairs out (id, measurement) and the spawns (int rows); predicted centres
-# and costs (float columns); kept tracks
+# measurements, the pairs out (id, measurement), the spawns and the configuration's ints then
+# int work (int rows); the configuration's floats, the prune horizon, predicted centres, costs
+# and the float work (flat); kept tracks then bool work. The kernels allocate nothing a scan.
 _Buffers = tuple[_I64, F64, NDArray[np.bool_], _I64]  # (ib, fb, keep, ib[2]: the pairs' row)
 
 
@@ -479,8 +479,10 @@ def _bookkeeping_kernel(
         visible[i] = False
         if matched[i]:
             continue
-        c = X[i] if status[i] != 0.0 else pred_pos[i]
-        d0, d1, d2 = c[0] - o0, c[1] - o1, c[2] - o2
+        if status[i] != 0.0:  # (scalars: a row view costs a reference count each way)
+            d0, d1, d2 = X[i, 0] - o0, X[i, 1] - o1, X[i, 2] - o2
+        else:
+            d0, d1, d2 = pred_pos[i, 0] - o0, pred_pos[i, 1] - o1, pred_pos[i, 2] - o2
         s0 = R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2
         s1 = R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2
         s2 = R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2
@@ -584,7 +586,7 @@ def _gated_costs_kernel(
     "int64(float64[:, :], float64[:, :, :], float64[:], float64[:], int64[:], int64[:], "
     "float64[:], float64[:], float64[:], float64[:], float64[:, :], float64[:], float64[:, :], "
     "float64, float64, float64, float64, float64, float64, "
-    "float64[:, :], float64[:, :, :], float64[:], float64[:], boolean[:])"
+    "float64[:, :], float64[:, :, :], float64[:], float64[:], boolean[:], float64[::1])"
 )
 def _pairs_predict_kernel(
     X: F64,
@@ -611,22 +613,25 @@ def _pairs_predict_kernel(
     r_big_m: F64,
     cut_m: F64,
     sphere: NDArray[np.bool_],
+    w: F64,
 ) -> int:
     """For each matched pair (track ti[n], measurement mj[n]): the track predicted to the
     measurement's time (Xp, Pp), the sphere's radius r_big = max(track's, segment's), the cut
     radius sqrt(max(R^2 - h^2, r^2)) (:func:`cut_radius`), and whether the sphere-cut height
     model applies (see TrackerConfig and :meth:`Tracker._update_pairs`). ``pair_f`` (k, 4):
-    band middle, band variance, band span (m), the track's birth time. Returns the number of
-    sphere-like pairs."""
+    band middle, band variance, band span (m), the track's birth time. ``w``: work room, 43 k
+    floats or more (the caller's: an allocation costs as much as a pair's arithmetic). Returns
+    the number of sphere-like pairs."""
     k = ti.shape[0]
-    w = np.empty(43 * k)  # (one allocation for the work arrays)
     Xg = w[0 : 6 * k].reshape((k, 6))
     Pg = w[6 * k : 42 * k].reshape((k, 6, 6))
     dt = w[42 * k : 43 * k]
     for n in range(k):
         i, j = ti[n], mj[n]
-        Xg[n] = X[i]
-        Pg[n] = P[i]
+        for a in range(6):  # (element by element: no row views)
+            Xg[n, a] = X[i, a]
+            for b in range(6):
+                Pg[n, a, b] = P[i, a, b]
         dt[n] = m_time_s[j] - time_s[i]
     _predict_kernel(Xg, Pg, dt, q, Xp, Pp)
     smf = sphere_min_span_fraction
@@ -663,7 +668,7 @@ def _pairs_predict_kernel(
     "void(float64[:, :], float64[:, :, :], float64[:], float64[:], boolean[:], float64[:, :], "
     "int64[:], int64[:], float64[:, :], float64[:, :], float64[:, :, :], float64[:], "
     "float64[:, :], float64[:], boolean[:], float64[:, :], float64[:, :], int64[:], "
-    "float64, float64[:, :], float64[:, :, :])"
+    "float64, float64[:, :], float64[:, :, :], float64[::1], int64[:], boolean[:])"
 )
 def _pairs_update_kernel(
     Xp: F64,
@@ -687,6 +692,9 @@ def _pairs_update_kernel(
     sphere_gate_chi2: float,
     Xn: F64,
     Pn: F64,
+    fw: F64,
+    iw: NDArray[np.int64],
+    bw: NDArray[np.bool_],
 ) -> None:
     """The Kalman update (H = [I3 0]) of each predicted pair (Xp, Pp) with its centre z (NED m)
     and covariance R, into Xn, Pn. z: the cross-section's (north, east), near + cut los refined
@@ -697,14 +705,13 @@ def _pairs_update_kernel(
     plus the fitted radius's variance along the line of sight; the cut's own radius and its
     variance fitted to its arc (segmentation.fit_arcs of measurement j's returns in its plane,
     pts_uv_m[uv_offsets[j]:uv_offsets[j + 1]]: each fit reads only its own returns). K = Pp H^T
-    S^-1, x += K (z - H x), P -= K H Pp, made symmetric (K S K^T = K H Pp as K S = Pp H^T)."""
+    S^-1, x += K (z - H x), P -= K H Pp, made symmetric (K S K^T = K H Pp as K S = Pp H^T).
+    ``fw``, ``iw``, ``bw``: work room of the caller's, at least 15 k + 48 floats, 2 k + 1 ints
+    and k + 1 bools."""
     k = Xp.shape[0]
-    # The work arrays carved out of one float, one int and one bool array (an allocation costs
-    # as much as a pair's arithmetic): per pair arc_r_m, arc_var_m2, cut (k), z (k, 3), R (k,
-    # 3, 3), then cut_centre, normal, los3, y (3), S, Si (3, 3), K (6, 3).
-    fw = np.empty(15 * k + 48)
-    iw = np.empty(2 * k + 1, dtype=np.int64)
-    bw = np.empty(k + 1, dtype=np.bool_)
+    # The work arrays carved out of the caller's float, int and bool arrays (an allocation
+    # costs as much as a pair's arithmetic): per pair arc_r_m, arc_var_m2, cut (k), z (k, 3),
+    # R (k, 3, 3), then cut_centre, normal, los3, y (3), S, Si (3, 3), K (6, 3).
     # The arcs of the sphere-like pairs (the only ones read), one segment per fit
     arc_r_m = fw[0:k]
     arc_var_m2 = fw[k : 2 * k]
@@ -828,7 +835,8 @@ def _pairs_update_kernel(
     "float64[:], float64[:], float64[:], float64[:], float64[:, :], float64[:], float64[:, :], "
     "float64[:, :], float64[:, :], float64[:, :, :], float64[:], boolean[:], float64[:, :], "
     "int64[:], float64[:, :], int64[:], "
-    "float64, float64, float64, float64, float64, float64, float64)"
+    "float64, float64, float64, float64, float64, float64, float64, "
+    "float64[::1], int64[:], boolean[:])"
 )
 def _pairs_kernel(
     X: F64,
@@ -860,29 +868,48 @@ def _pairs_kernel(
     tall_margin_m: float,
     tall_speed_allowance_m_s: float,
     sphere_gate_chi2: float,
+    fw: F64,
+    iw: NDArray[np.int64],
+    bw: NDArray[np.bool_],
 ) -> None:
     """The matched pairs (track ti[n], measurement mj[n]) predicted (_pairs_predict_kernel)
     and updated (_pairs_update_kernel), the results written into the tracks' rows X[ti[n]]
     (K, 6) and P[ti[n]] (K, 6, 6) once every pair is done (the prediction reads the rows
-    before). One call per scan instead of two, their intermediate arrays and the scatter."""
+    before). One call per scan instead of two, their intermediate arrays and the scatter.
+    ``fw``, ``iw``, ``bw``: work room of the caller's (kernels allocate nothing a scan), at
+    least _pairs_work(k)'s sizes: 144 k + 48 floats, 2 k + 1 ints, 2 k + 1 bools."""
     k = ti.shape[0]
-    w = np.empty(86 * k)  # (one allocation for the float work arrays)
+    w = fw  # (the float work arrays: 86 k here, 43 k the prediction's, 15 k + 48 the update's)
     Xp, Pp = w[0 : 6 * k].reshape((k, 6)), w[6 * k : 42 * k].reshape((k, 6, 6))
-    r_big, cut, sphere = w[42 * k : 43 * k], w[43 * k : 44 * k], np.empty(k, dtype=np.bool_)
+    r_big, cut, sphere = w[42 * k : 43 * k], w[43 * k : 44 * k], bw[0:k]
     _pairs_predict_kernel(
         X, P, time_s, radius_m, ti, mj, m_time_s, m_radius_m, down_min_m, down_max_m,
         normal_ned, inplane_var_m2, pair_f, sphere_min_span_fraction, q, height_window_s,
         band_fit_fraction, tall_margin_m, tall_speed_allowance_m_s, Xp, Pp, r_big, cut, sphere,
+        w[86 * k : 129 * k],
     )  # fmt: skip
     Xn, Pn = w[44 * k : 50 * k].reshape((k, 6)), w[50 * k : 86 * k].reshape((k, 6, 6))
     _pairs_update_kernel(
         Xp, Pp, cut, r_big, sphere, pts_uv_m, uv_offsets, mj, near_ne_m, los_ne,
         horizontal_cov_m2, near_down_m, normal_ned, inplane_var_m2, occluded, pair_f, pts_ne_m,
-        ne_offsets, sphere_gate_chi2, Xn, Pn,
+        ne_offsets, sphere_gate_chi2, Xn, Pn, w[129 * k :], iw, bw[k:],
     )  # fmt: skip
+    # (element by element: a row view a pair costs a reference count each way)
     for n in range(k):
-        X[ti[n]] = Xn[n]
-        P[ti[n]] = Pn[n]
+        i = ti[n]
+        for a in range(6):
+            X[i, a] = Xn[n, a]
+            for b in range(6):
+                P[i, a, b] = Pn[n, a, b]
+
+
+def _pairs_work(k: int) -> tuple[F64, NDArray[np.int64], NDArray[np.bool_]]:
+    """_pairs_kernel's work arrays for k pairs (float, int, bool)."""
+    return (
+        np.empty(144 * k + 48),
+        np.empty(2 * k + 1, dtype=np.int64),
+        np.empty(2 * k + 1, np.bool_),
+    )
 
 
 _NO_MEASUREMENTS = MeasurementArrays.of(())
@@ -909,6 +936,12 @@ _C_SPHERE_SPAN, _C_SPHERE_GATE, _C_RADIUS_WINDOW, _C_MAX_RANGE, _C_SPAWN_SEP = 5
 _C_CONFIRM_SPAN, _C_DELETE, _C_TENTATIVE_DELETE, _C_HEIGHT_GATE, _C_GATE = 10, 11, 12, 13, 14
 _C_INIT_VEL_VAR = 15  # init_velocity_sigma_m_s ** 2 (as Python squares it)
 _C_HITS, _C_WINDOW = 0, 1
+_C_NF, _C_NI = 16, 2  # (how many of each)
+# _scan_kernel's float work ``fb`` starts with the configuration's floats, then the horizon;
+# its int work row ib[4] with the configuration's ints (one array argument fewer each: an
+# argument costs a compiled call ~0.1 us)
+_FB_HORIZON = _C_NF
+_FB_WORK = _C_NF + 1
 
 
 def _config_arrays(cfg: TrackerConfig) -> tuple[F64, NDArray[np.int64]]:
@@ -1070,8 +1103,7 @@ _NEED_RADII_ROOM = -2  # a pair's radius ring is full: grow the rings
     "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], int64[:, :], float64[:, :, :, :], "
     "float64[:, :, :], int64, int64, int64[:, :], "
     "float64[:, :], boolean[:], float64[:, :, :], int64[:], int64[:], "
-    "float64[:, :], float64, float64[:, :], float64, float64, "
-    "float64[:], int64[:], boolean[:], float64[:], int64)"
+    "float64[::1], float64, float64[:, :], float64, float64, boolean[:], int64)"
 )
 def _scan_kernel(
     XF: F64,
@@ -1092,10 +1124,7 @@ def _scan_kernel(
     mid_rows: F64,
     angle_min_rad: float,
     angle_max_rad: float,
-    cf: F64,
-    ci: NDArray[np.int64],
     keep: NDArray[np.bool_],
-    horizon: F64,
     next_id: int,
 ) -> tuple[int, int, int]:
     """One scan's update of the first n tracks (the stacked rows, _Rows), in Tracker.process'
@@ -1118,8 +1147,13 @@ def _scan_kernel(
     height deque and (_NEED_RADII_ROOM, 0, k) when its radius ring is full, before any track
     is changed (grow, call again with k): the _NEED_* codes. The rows come as _Rows' base
     arrays (XF, P, IX, B, RR), the work arrays packed (each argument of a compiled call costs
-    about as much as a small kernel's arithmetic): ``ib`` (4, 2 W) int rows ti_buf, mj_buf,
-    pairs_out, spawn; ``fb`` (T, 3 + M) pred_pos then cost. The M measurements come as their
+    about as much as a small kernel's arithmetic, an allocation more): ``ib`` (5, 2 W + 1)
+    int rows ti_buf, mj_buf, pairs_out, spawn, then the configuration's ints (ci) and work
+    room; ``fb`` the float work, flat: the configuration's floats (cf), ``horizon`` (one),
+    pred_pos (n, 3), cost (n, m), then the measurements' horizontal covariances, the radii and bands
+    below and _pairs_kernel's work (their sizes from n and m only, so a call again finds
+    pred_pos where the first left it; Tracker._new_buffers' room); ``keep`` the first n + m
+    entries, then the bool work. The M measurements come as their
     segmentation.MeasurementRows (seg, occluded, per_return, ne_offsets, uv_offsets: five
     arguments, not MeasurementArrays' sixteen views), read here as those fields; the scan's
     middle as ``mid_rows`` (4, 3): R_ned_from_scanner_mid, then origin_mid_ned_m (_mid_rows)."""
@@ -1131,8 +1165,17 @@ def _scan_kernel(
     down_min_m, down_max_m = seg[:, 26], seg[:, 27]
     normal_ned, inplane_var_m2 = seg[:, 15:18], seg[:, 28]
     points_ne_m, points_uv_m = per_return[0], per_return[1]
+    cf, horizon = fb[0:_C_NF], fb[_FB_HORIZON : _FB_HORIZON + 1]
+    ci, iw = ib[4, 0:_C_NI], ib[4, _C_NI:]
+    horizon[0] = np.inf  # (lowered by the confirmation below)
+    # The float work carved from fb (an allocation in a kernel costs ~0.1 us): the offsets
+    # from n and m alone (the same in a call again after a _NEED_* answer).
+    o = _FB_WORK + 3 * n
+    pred_pos, cost = fb[_FB_WORK:o].reshape((n, 3)), fb[o : o + n * m].reshape((n, m))
+    o += n * m
     # (a copy: numba reshapes only contiguous arrays; the same values)
-    horizontal_cov_m2 = np.empty((m, 2, 2))
+    horizontal_cov_m2 = fb[o : o + 4 * m].reshape((m, 2, 2))
+    o += 4 * m
     for j in range(m):
         horizontal_cov_m2[j, 0, 0] = seg[j, 18]
         horizontal_cov_m2[j, 0, 1] = seg[j, 19]
@@ -1141,7 +1184,6 @@ def _scan_kernel(
     ti_buf, mj_buf, pairs_out, spawn = ib[0], ib[1], ib[2], ib[3]
     X, F = XF[:, 0:6], XF[:, 6:]  # (_Rows' views)
     IC, BI, RI = IX[:, 0:_NI], IX[:, _NI : _NI + 4], IX[:, _NI + 4 :]
-    pred_pos, cost = fb[:, 0:3], fb[:, 3:]
     if k < 0:
         _gated_costs_kernel(
             X[:n], P[:n], F[:n, _T], F[:n, _RAD], F[:n, _LO], F[:n, _HI], t_mid_s, cf[_C_Q],
@@ -1150,7 +1192,7 @@ def _scan_kernel(
         )  # fmt: skip
         k = 0
         if n > 0 and m > 0:
-            k = _assign_kernel(cost[:n, :m], cf[_C_GATE], ti_buf, mj_buf)
+            k = _assign_kernel(cost, cf[_C_GATE], ti_buf, mj_buf)
     ti, mj = ti_buf[:k], mj_buf[:k]
     for u in range(k):
         t = ti[u]
@@ -1159,12 +1201,12 @@ def _scan_kernel(
         if not occluded[mj[u]] and RI[t, 1] - RI[t, 0] >= RR.shape[1]:
             return _NEED_RADII_ROOM, 0, k
     # the radii and statuses the scan's tests use are the ones before this scan's updates
-    # (one allocation: radius_seen, radius_now (n), the pairs' bands (k, 6))
-    w = np.empty(2 * n + 6 * k)
-    radius_seen, radius_now = w[0:n], w[n : 2 * n]
+    # (from fb: radius_seen, radius_now (n), the pairs' bands (k, 6), _pairs_kernel's work)
+    radius_seen, radius_now = fb[o : o + n], fb[o + n : o + 2 * n]
+    o += 2 * n
     radius_seen[:] = F[:n, _RAD]
     if k > 0:
-        bands = w[2 * n :].reshape((k, 6))
+        bands = fb[o : o + 6 * k].reshape((k, 6))
         _bands_kernel(
             B, BI, ti, mj, m_time_s, down_min_m, down_max_m, F[:, _BORN],
             cf[_C_HEIGHT_WINDOW], 2.0, 0, bands,
@@ -1178,6 +1220,7 @@ def _scan_kernel(
             near_down_m, occluded, points_ne_m, ne_offsets, points_uv_m, uv_offsets,
             cf[_C_SPHERE_SPAN], cf[_C_Q], cf[_C_HEIGHT_WINDOW], cf[_C_BAND_FIT],
             cf[_C_TALL_MARGIN], cf[_C_TALL_SPEED], cf[_C_SPHERE_GATE],
+            fb[o + 6 * k : o + 150 * k + 48], iw, keep[2 * n + m :],
         )  # fmt: skip
     window = cf[_C_RADIUS_WINDOW]
     for u in range(k):
@@ -1196,7 +1239,7 @@ def _scan_kernel(
     cutoff = t_mid_s - window
     for i in range(n):
         radius_now[i] = _radius_kernel(RR, RI, F, i, False, 0.0, 0.0, cutoff)
-    visible = np.empty(n, dtype=np.bool_)
+    visible = keep[n + m : 2 * n + m]  # (keep's first n + m entries are written below)
     n_spawn = _bookkeeping_kernel(
         X[:n], pred_pos[:n], F[:n, _TENT], ti, mj, radius_seen, radius_now, R_ned_from_scanner_mid,
         origin_mid_ned_m, angle_min_rad, angle_max_rad, cf[_C_MAX_RANGE], m_center_ned_m,
@@ -1240,14 +1283,21 @@ class Tracker:
         self._horizon = np.full(1, math.inf)
         self._prune_skip: tuple[_Rows | None, int, float] = (None, 0, -math.inf)
 
-    @staticmethod
-    def _new_buffers(tracks: int, measurements: int) -> _Buffers:
-        """process' work arrays (_Buffers), for up to that many tracks and measurements."""
+    def _new_buffers(self, tracks: int, measurements: int) -> _Buffers:
+        """process' work arrays (_Buffers), for up to that many tracks and measurements, the
+        configuration's numbers in them (_scan_kernel's layout)."""
         t, m = tracks, measurements
-        ib = np.empty((4, 2 * max(t, m)), dtype=np.int64)
+        ib = np.empty((5, 2 * max(t, m) + 1 + _C_NI), dtype=np.int64)
+        ib[4, 0:_C_NI] = self._cfg_i
+        # _scan_kernel's float work for up to t tracks (n + m <= t) and m measurements (its
+        # docstring's layout: 3 n + n m + 4 m + 2 n + 6 k + 144 k + 48, k <= m), its keep and
+        # bool work (n + m, n, 2 k + 1)
+        fb = np.empty(_FB_WORK + t * (3 + m) + 4 * m + 2 * t + 150 * m + 48)
+        fb[0:_C_NF] = self._cfg_f
+        keep = np.empty(2 * t + 2 * m + 1, dtype=np.bool_)
         # (ib's pairs row as a view of its own: the kernel writes the pairs there and the
         # caller reads them back every scan)
-        return ib, np.empty((t, 3 + m)), np.empty(t, dtype=np.bool_), ib[2]
+        return ib, fb, keep, ib[2]
 
     def _grow_buffers(self, n_t: int, n_m: int) -> None:
         """Buffers for at least n_t tracks and n_m measurements (kept between scans: grown,
@@ -1386,8 +1436,6 @@ class Tracker:
         if n_t + n_m > self._buf_t or n_m > self._buf_m:
             self._grow_buffers(n_t + n_m, n_m)
         ib, fb, keep, pairs_row = self._buf
-        horizon = self._horizon
-        horizon[0] = math.inf
         t_mid = scan.scan_mid_s
         # (scan_to_points' own block, else the two stacked)
         mid = (
@@ -1402,8 +1450,7 @@ class Tracker:
             # and numpy floats too)
             n_spawn, n_keep, k = _scan_kernel(
                 *rows.arrays, n_t, k, ib, *mrows, fb, t_mid,  # type: ignore[arg-type]
-                mid, angle_min_rad, angle_max_rad, self._cfg_f, self._cfg_i, keep, horizon,
-                self._next_id,
+                mid, angle_min_rad, angle_max_rad, keep, self._next_id,
             )  # fmt: skip
             if n_spawn >= 0:
                 break
@@ -1423,7 +1470,7 @@ class Tracker:
         if n_keep < rows.n:
             self._delete(keep)
         # (_tested, inline)
-        self._prune_skip = (rows, rows.version, float(horizon[0]) if rows.n else math.inf)
+        self._prune_skip = (rows, rows.version, float(fb[_FB_HORIZON]) if rows.n else math.inf)
         return result
 
     def _update_pairs(
@@ -1452,7 +1499,7 @@ class Tracker:
             arr.points_ne_m, arr.ne_offsets, arr.points_uv_m, arr.uv_offsets,
             cfg.sphere_min_span_fraction, cfg.accel_noise_m2_s3, cfg.height_window_s,
             cfg.band_fit_fraction, cfg.tall_margin_m, cfg.tall_speed_allowance_m_s,
-            cfg.sphere_gate_chi2,
+            cfg.sphere_gate_chi2, *_pairs_work(ti.shape[0]),
         )  # fmt: skip
 
     def _gated_costs(self, measurements: Sequence[Measurement], t_s: float) -> tuple[F64, F64]:

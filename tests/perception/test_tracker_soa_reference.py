@@ -39,6 +39,7 @@ from companion.perception.tracker import (
     _gated_costs_kernel,
     _pair_indices,
     _pairs_kernel,
+    _pairs_work,
     _Rows,
 )
 from companion.types import PoseSample
@@ -143,7 +144,7 @@ class _PlainTracker:
                 arr.points_ne_m, arr.ne_offsets, arr.points_uv_m, arr.uv_offsets,
                 cfg.sphere_min_span_fraction, cfg.accel_noise_m2_s3, cfg.height_window_s,
                 cfg.band_fit_fraction, cfg.tall_margin_m, cfg.tall_speed_allowance_m_s,
-                cfg.sphere_gate_chi2,
+                cfg.sphere_gate_chi2, *_pairs_work(len(pairs)),
             )  # fmt: skip
             for n, t in enumerate(tracks):
                 t.x, t.P = X[n].copy(), P[n].copy()
