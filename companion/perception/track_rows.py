@@ -134,6 +134,7 @@ _OPP_MASK = (1 << _OPP_MAX) - 1
 _ROWS_CAPACITY = 16  # rows of a new tracker's arrays (doubled when full)
 _RADII_CAPACITY = 128  # (time, radius) entries of a track's radius window (doubled when full)
 _ROW_ARRAYS = ("XF", "P", "IX", "B", "RR")  # (_Rows' base arrays)
+_COMPACTED_IN_PLACE = ("B", "RR")  # (by _Rows.keep: see there)
 _I64 = NDArray[np.int64]
 _RowArrays = tuple[F64, F64, _I64, F64, F64]
 
@@ -206,15 +207,23 @@ class _Rows:
         self._stacked()
 
     def keep(self, idx: NDArray[np.intp]) -> None:
-        """Only the rows ``idx`` (ascending), moved to the front in that order, in new arrays
-        (only on a scan that deletes a track): an array a reader took from a track (``x``,
-        ``P``) keeps that track's last state instead of becoming another track's row."""
-        k = idx.shape[0]
+        """Only the rows ``idx`` (ascending), moved to the front in that order (only on a scan
+        that deletes a track), the rows after them zeroed. The state readers see (x, P, the
+        scalars) in new arrays: an array a reader took from a track (``x``, ``P``) keeps that
+        track's last state instead of becoming another track's row. The radius rings and
+        height deques in place: with grown rings they are 100 KB or more each, and new ones
+        cost fresh pages, ~0.2 ms a deletion here; readers get copies of the rings, and a
+        track's ``band`` is a view of its row until the next deletion."""
+        k, n = idx.shape[0], self.n
         for name in _ROW_ARRAYS:
             a = getattr(self, name)
-            kept = np.zeros_like(a)
-            kept[:k] = a[idx]
-            setattr(self, name, kept)
+            if name in _COMPACTED_IN_PLACE:
+                a[:k] = a[idx]  # (a[idx] is a copy: no overlap)
+                a[k:n] = 0.0  # (rows from n on are zero already)
+            else:
+                kept = np.zeros_like(a)
+                kept[:k] = a[idx]
+                setattr(self, name, kept)
         self._stacked()
         self.n = k
         self.version += 1
@@ -397,7 +406,8 @@ class Track:
 
     @property
     def band(self) -> F64:
-        """The height band's deques (2, capacity, 2): a view of the row."""
+        """The height band's deques (2, capacity, 2): a view of the row (until the tracker
+        next deletes a track, which compacts the rows in place: copy it to keep it)."""
         band: F64 = self._s.B[self._i]
         return band
 
