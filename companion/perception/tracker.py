@@ -1238,7 +1238,14 @@ def _scan_kernel(
         pairs_out[2 * u + 1] = j
     cutoff = t_mid_s - window
     for i in range(n):
-        radius_now[i] = _radius_kernel(RR, RI, F, i, False, 0.0, 0.0, cutoff)
+        # (_radius_kernel's expiry, called only when its loop drops an entry: else it changes
+        # nothing and returns F[i, _RAD]; most tracks, and a call costs its arguments'
+        # reference counts)
+        s0 = RI[i, 0]
+        if RI[i, 1] - s0 > 1 and RR[i, s0, 0] < cutoff:
+            radius_now[i] = _radius_kernel(RR, RI, F, i, False, 0.0, 0.0, cutoff)
+        else:
+            radius_now[i] = F[i, _RAD]
     visible = keep[n + m : 2 * n + m]  # (keep's first n + m entries are written below)
     n_spawn = _bookkeeping_kernel(
         X[:n], pred_pos[:n], F[:n, _TENT], ti, mj, radius_seen, radius_now, R_ned_from_scanner_mid,
