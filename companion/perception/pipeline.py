@@ -233,31 +233,46 @@ def _snapshot_rows_kernel(
     return tentative, coasting, k
 
 
+# _snapshot_kernel's configuration scalars (_snapshot_params), in one array: one argument
+# instead of five (numba unboxes each argument at every call)
+_SP_POSE_TIMEOUT, _SP_STALE, _SP_Q, _SP_CONFIDENT, _SP_STATIC = 0, 1, 2, 3, 4
+
+
+def _snapshot_params(cfg: PerceptionConfig) -> F64:
+    """_snapshot_kernel's ``params`` for ``cfg``: pose_timeout_s, the tracker's stale_after_s,
+    accel_noise_m2_s3, confident_position_sigma_m, static_speed_m_s."""
+    t = cfg.tracker
+    return np.array(
+        (
+            cfg.pose_timeout_s, t.stale_after_s, t.accel_noise_m2_s3,
+            t.confident_position_sigma_m, t.static_speed_m_s,
+        ),
+        dtype=np.float64,
+    )  # fmt: skip
+
+
 @kernel(
-    "UniTuple(int64, 4)(float64[:, :], float64, float64, float64[:, :], float64[:, :, :], "
-    "int64[:, :], int64, float64, float64, float64, float64, float64[::1], boolean[:, :], "
-    "int64[::1])"
+    "UniTuple(int64, 4)(float64[:, :], float64, float64[::1], float64[:, :], "
+    "float64[:, :, :], int64[:, :], int64, float64[::1], boolean[:, :], int64[::1])"
 )
 def _snapshot_kernel(
     pose_rows: F64,
     now_s: float,
-    pose_timeout_s: float,
+    params: F64,
     XF: F64,
     P_all: F64,
     IX: NDArray[np.int64],
     n_tracks: int,
-    stale_after_s: float,
-    q: float,
-    confident_sigma_m: float,
-    static_speed_m_s: float,
     out_f: F64,
     flags: NDArray[np.bool_],
     out_i: NDArray[np.int64],
 ) -> tuple[int, int, int, int]:
     """Perception.snapshot's arithmetic in one call: the vehicle's position and velocity at
     now_s into ``pv`` rows 0, 1 (geometry._position_velocity_kernel of the pose window's
-    ``pose_rows``, pose_timeout_s its extrapolation limit), then _snapshot_rows_kernel of the
-    fresh tracks (k = _CHOOSE_FRESH) relative to them. The rows come as _Rows' base arrays
+    ``pose_rows``, the pose timeout its extrapolation limit), then _snapshot_rows_kernel of
+    the fresh tracks (k = _CHOOSE_FRESH) relative to them; the configuration's scalars in
+    ``params`` (_snapshot_params: pose timeout, stale_after_s, q, confident sigma, static
+    speed). The rows come as _Rows' base arrays
     (XF: X then F, P, IX: IC first), the outputs for s = flags.shape[0] tracks as _outputs'
     parts (few arguments: each costs a compiled call about as much as a small kernel's
     arithmetic): ``out_f`` Xp (s, 6), Pp (s, 6, 6), rel (s, 6), history (s, 4), pv (2, 3) one
@@ -269,11 +284,11 @@ def _snapshot_kernel(
     rel = out_f[42 * s : 48 * s].reshape((s, 6))
     history = out_f[48 * s : 52 * s].reshape((s, 4))
     pv = out_f[52 * s : 52 * s + 6].reshape((2, 3))
-    ok = _position_velocity_kernel(pose_rows, now_s, pose_timeout_s, pv)
+    ok = _position_velocity_kernel(pose_rows, now_s, params[_SP_POSE_TIMEOUT], pv)
     tentative, coasting, k = _snapshot_rows_kernel(
         XF[:, 0:6], P_all, XF[:, 6:], IX[:, 0:_NI], n_tracks, out_i[s : 2 * s], _CHOOSE_FRESH,
-        now_s, stale_after_s, q, pv[0], pv[1], confident_sigma_m, static_speed_m_s, Xp, Pp,
-        rel, flags, history, out_i[0:s],
+        now_s, params[_SP_STALE], params[_SP_Q], pv[0], pv[1], params[_SP_CONFIDENT],
+        params[_SP_STATIC], Xp, Pp, rel, flags, history, out_i[0:s],
     )  # fmt: skip
     return int(ok), tentative, coasting, k
 
@@ -401,6 +416,8 @@ class Perception:
         self.config = config or PerceptionConfig()
         self.tracker = Tracker(self.config.tracker)
         self._snapshot_arrays: ArrayPool[_Outputs] = ArrayPool(_SNAPSHOT_SETS)  # (_outputs)
+        # (snapshot's _snapshot_params, with the config they were made of)
+        self._snapshot_params: tuple[PerceptionConfig | None, F64] = (None, np.zeros(0))
         # (points_and_measurements' arrays: a ScanResult is seldom kept past its scan)
         self._scan_arrays: ArrayPool[ScanArrays] = ArrayPool(2)
         # (process_scan's scan_end_s terms: timing model, values, wire time, fixed latency)
@@ -531,15 +548,19 @@ class Perception:
         # The vehicle's position and velocity (position_velocity_at), then the tentative,
         # coasting and fresh tracks sorted on the tracker's stacked rows, in one kernel call
         # (_stacked_estimates' arithmetic).
-        tcfg = cfg.tracker
+        # (the configuration's scalars as one array, made again when the config object is
+        # another: a frozen one, so the same object has the same values)
+        params = self._snapshot_params
+        if params[0] is not cfg:
+            params = self._snapshot_params = (cfg, _snapshot_params(cfg))
         rows = tracker.rows()  # (read, not written)
+        n_tracks = rows.n
         _, flags, Xp, Pp, rel, history, pv, track_ids, _, out_f, out_i = _outputs(
-            rows.n, self._snapshot_arrays
+            n_tracks, self._snapshot_arrays
         )
         pose_ok, tentative, coasting, k = _snapshot_kernel(
-            pose_rows, float(now_s), cfg.pose_timeout_s, rows.XF, rows.P, rows.IX, rows.n,
-            tcfg.stale_after_s, tcfg.accel_noise_m2_s3, tcfg.confident_position_sigma_m,
-            tcfg.static_speed_m_s, out_f, flags, out_i,
+            pose_rows, float(now_s), params[1], rows.XF, rows.P, rows.IX, n_tracks, out_f,
+            flags, out_i,
         )  # fmt: skip
         if not pose_ok:
             reasons.append("no vehicle pose at the snapshot time")

@@ -512,7 +512,6 @@ def _segments_kernel(
                 occ_all[k] = True
             if r_after < r_before - 0.3:
                 occ_all[k - 1] = True
-    sums = np.empty(11)
     n_seg = 0
     n_ret = 0
     sig_r2 = range_sigma_m * range_sigma_m
@@ -529,23 +528,35 @@ def _segments_kernel(
         dy = cols[p1, 1] - cols[p0, 1]
         dz = cols[p1, 2] - cols[p0, 2]
         chord = np.sqrt(dx * dx + dy * dy + dz * dz)
-        sums[:] = 0.0
+        # Column means of point, range, normal, origin, time: each a running sum in return
+        # order, then / c (scalars, not a small array: its loads and stores were a third of
+        # this kernel's time; the same additions in the same order).
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = 0.0
         for i in range(a, e):
-            for col in range(11):
-                sums[col] += cols[kidx[i], col]
-        for col in range(11):
-            sums[col] /= c
+            q = kidx[i]
+            s0 += cols[q, 0]
+            s1 += cols[q, 1]
+            s2 += cols[q, 2]
+            s3 += cols[q, 3]
+            s4 += cols[q, 4]
+            s5 += cols[q, 5]
+            s6 += cols[q, 6]
+            s7 += cols[q, 7]
+            s8 += cols[q, 8]
+            s9 += cols[q, 9]
+            s10 += cols[q, 10]
+        s0, s1, s2, s3, s4, s5 = s0 / c, s1 / c, s2 / c, s3 / c, s4 / c, s5 / c
+        s6, s7, s8, s9, s10 = s6 / c, s7 / c, s8 / c, s9 / c, s10 / c
         # centroid, mean range, normal, origin, time
-        for j in range(3):
-            row[3 + j] = sums[j]
-            row[6 + j] = sums[7 + j]
-        mean_range = sums[3]
+        row[3], row[4], row[5] = s0, s1, s2
+        row[6], row[7], row[8] = s7, s8, s9
+        mean_range = s3
         rho = 0.5 * (chord + mean_range * step_rad)
-        n0, n1, n2 = sums[4], sums[5], sums[6]
+        n0, n1, n2 = s4, s5, s6
         nn = max(np.sqrt(n0 * n0 + n1 * n1 + n2 * n2), 1e-9)
         n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
         # The line of sight, kept in the scan plane (it is in it up to noise).
-        l0, l1, l2 = sums[0] - sums[7], sums[1] - sums[8], sums[2] - sums[9]
+        l0, l1, l2 = s0 - s7, s1 - s8, s2 - s9
         d = l0 * n0 + l1 * n1 + l2 * n2
         l0, l1, l2 = l0 - n0 * d, l1 - n1 * d, l2 - n2 * d
         ln = max(np.sqrt(l0 * l0 + l1 * l1 + l2 * l2), 1e-9)
@@ -553,7 +564,7 @@ def _segments_kernel(
         # The across axis n x los.
         x0, x1, x2 = n1 * l2 - n2 * l1, n2 * l0 - n0 * l2, n0 * l1 - n1 * l0
         off = (np.pi / 4.0) * rho
-        row[0], row[1], row[2] = sums[0] + l0 * off, sums[1] + l1 * off, sums[2] + l2 * off
+        row[0], row[1], row[2] = s0 + l0 * off, s1 + l1 * off, s2 + l2 * off
         row[9], row[10], row[11] = l0, l1, l2
         row[15], row[16], row[17] = n0, n1, n2
         # Nearest return's depth along the sight line (a sphere's centre is one radius behind
@@ -564,21 +575,21 @@ def _segments_kernel(
         for i in range(a, e):
             q = kidx[i]
             px, py, pz = cols[q, 0], cols[q, 1], cols[q, 2]
-            depth = (px - sums[7]) * l0 + (py - sums[8]) * l1 + (pz - sums[9]) * l2
+            depth = (px - s7) * l0 + (py - s8) * l1 + (pz - s9) * l2
             near = min(near, depth)
             d_min = min(d_min, pz)
             d_max = max(d_max, pz)
             o = n_ret + i - a
             per_return[0, o, 0] = px
             per_return[0, o, 1] = py
-            ux, uy, uz = px - sums[0], py - sums[1], pz - sums[2]
+            ux, uy, uz = px - s0, py - s1, pz - s2
             per_return[1, o, 0] = ux * l0 + uy * l1 + uz * l2
             per_return[1, o, 1] = ux * x0 + uy * x1 + uz * x2
-        cd = (sums[0] - sums[7]) * l0 + (sums[1] - sums[8]) * l1 + (sums[2] - sums[9]) * l2
+        cd = (s0 - s7) * l0 + (s1 - s8) * l1 + (s2 - s9) * l2
         row[12], row[13], row[14] = (
-            sums[0] + l0 * (near - cd),
-            sums[1] + l1 * (near - cd),
-            sums[2] + l2 * (near - cd),
+            s0 + l0 * (near - cd),
+            s1 + l1 * (near - cd),
+            s2 + l2 * (near - cd),
         )
         # In-plane: range noise + beam quantisation + the circle-shape assumption (~10% of
         # rho); a tilted plane also shifts a sphere cut off-centre horizontally.
@@ -598,7 +609,7 @@ def _segments_kernel(
             row[19] += cross
             row[20] += cross
             row[21] += b2 * (an * an) + h2 * (ae * ae)
-        row[22] = sums[10]
+        row[22] = s10
         row[23] = rho
         row[24] = near
         row[25] = mean_range
@@ -711,45 +722,50 @@ if MeasurementArrays._fields != (
     raise ImportError(f"_arrays_of_rows expects other fields than {MeasurementArrays._fields}")
 
 
+# _points_segments_kernel's plan (_new_plan): what stays the same from scan to scan (the grid's
+# and the mount's numbers, the configs' scalars) in one float64 array, made when one of them
+# changes: one argument instead of fourteen (numba unboxes each argument at every call). Its
+# head holds the scalars (integers as floats: exact below 2^53), from _PLAN_FRAME the mount's
+# frame_body (4, 3), from _PLAN_RBS R_body_from_scanner (3, 3), from _PLAN_BEAMS the
+# directions' beams (6, n).
+_PLAN_N, _PLAN_MID, _PLAN_EXTRAP, _PLAN_GAP, _PLAN_GAP_BEAMS, _PLAN_STEP = 0, 1, 2, 3, 4, 5
+_PLAN_MAX_SEG, _PLAN_MIN_POINTS, _PLAN_SIGMA, _PLAN_N_SEG = 6, 7, 8, 9
+_PLAN_FRAME, _PLAN_RBS, _PLAN_BEAMS = 16, 28, 40
+
+
 @kernel(
     "Tuple((int64, int64, int64, float64, int64, int64))(uint8[:], float64[:], float64, "
-    "float64[:, :], int64, float64[:, :], float64[:, :], float64[:, :], float64, float64, "
-    "float64, float64, float64, float64, int64, float64, int64, float64[::1], int64[::1], "
-    "boolean[:])"
+    "float64, float64[::1], float64[:, :], float64[::1], int64[::1], boolean[:])"
 )
 def _points_segments_kernel(
     codes: NDArray[np.uint8],
     ranges_m: F64,
     scan_end_s: float,
-    beams: F64,
-    mid: int,
-    frame_body: F64,
-    R_bs_fixed: F64,
-    history_rows: F64,
-    max_extrapolation_s: float,
     ground_limit_down_m: float,
-    gap_m: float,
-    gap_beams: float,
-    step_rad: float,
-    max_segment_m: float,
-    min_points: int,
-    range_sigma_m: float,
-    n_seg: int,
+    plan: F64,
+    history_rows: F64,
     out_f: F64,
     out_i: NDArray[np.int64],
     occluded: NDArray[np.bool_],
 ) -> tuple[int, int, int, float, int, int]:
     """scan_to_points and segment_scan of a fixed-tilt scan in one call: points._fill_returns_kernel
     (valid returns picked here, the poses from all of ``history_rows``) into ``buf``/``idx``/
-    ``mid_out``, then _segments_kernel of those m returns into ``seg``/``per_return``/
-    ``starts``/``occluded`` (the kernels' own arithmetic, unchanged: the same numbers as the
-    two calls). For n = beams.shape[1] beams, the outputs come as _new_scan_arrays' parts
-    (few arguments: each costs a compiled call about as much as a small kernel's arithmetic):
-    ``out_f`` buf (n, 12), mid_out (4, 3), seg (n_seg, _SEG_W), per_return (2, n, 2) one
-    after the other, ``out_i`` idx (n,), then starts (n + 1,). Returns (m, k, blind codes,
-    middle time, kept segments, kept returns); m < 0 (codes or ranges not one per beam):
-    nothing done."""
-    n = beams.shape[1]
+    ``mid_out``, then _segments_kernel of those m returns (above ``ground_limit_down_m``) into
+    ``seg``/``per_return``/``starts``/``occluded`` (the kernels' own arithmetic, unchanged: the
+    same numbers as the two calls). The grid's, mount's and configs' numbers come in ``plan``
+    (_new_plan's layout: n beams, the middle beam, the pose extrapolation limit, gap_m,
+    gap_beams, |angle step|, max_segment_m, min_points, range_sigma_m, n_seg segment rows,
+    the mount's frame_body, R_body_from_scanner, the beams (6, n)). The outputs come as
+    _new_scan_arrays' parts (few arguments: each costs a compiled call about as much as a
+    small kernel's arithmetic): ``out_f`` buf (n, 12), mid_out (4, 3), seg (n_seg, _SEG_W),
+    per_return (2, n, 2) one after the other, ``out_i`` idx (n,), then starts (n + 1,).
+    Returns (m, k, blind codes, middle time, kept segments, kept returns); m < 0 (codes or
+    ranges not one per beam): nothing done."""
+    n = int(plan[_PLAN_N])
+    n_seg = int(plan[_PLAN_N_SEG])
+    beams = plan[_PLAN_BEAMS : _PLAN_BEAMS + 6 * n].reshape((6, n))
+    frame_body = plan[_PLAN_FRAME : _PLAN_FRAME + 12].reshape((4, 3))
+    R_bs_fixed = plan[_PLAN_RBS : _PLAN_RBS + 9].reshape((3, 3))
     a, b, c = 12 * n, 12 * n + 12, 12 * n + 12 + _SEG_W * n_seg
     buf = out_f[0:a].reshape((n, 12))
     mid_out = out_f[a:b].reshape((4, 3))
@@ -757,18 +773,52 @@ def _points_segments_kernel(
     per_return = out_f[c : c + 4 * n].reshape((2, n, 2))
     idx = out_i[0:n]
     starts = out_i[n : 2 * n + 1]
+    # (the fill's tilt and given-returns inputs, unused with a fixed tilt and select: empty
+    # slices, not new arrays)
     m, k, blind, t_mid = _fill_returns_kernel(
-        buf, idx, mid_out, codes, ranges_m, scan_end_s, beams, mid, frame_body, R_bs_fixed,
-        np.empty(0), np.empty(0, dtype=np.bool_), np.empty(0), np.empty(0, dtype=np.int64),
-        0.0, 0.0, True, history_rows, True, max_extrapolation_s,
+        buf, idx, mid_out, codes, ranges_m, scan_end_s, beams, int(plan[_PLAN_MID]),
+        frame_body, R_bs_fixed, out_f[0:0], occluded[0:0], out_f[0:0], out_i[0:0],
+        0.0, 0.0, True, history_rows, True, plan[_PLAN_EXTRAP],
     )  # fmt: skip
     if m <= 0:
         return m, k, blind, t_mid, 0, 0
     k_n, n_ret = _segments_kernel(
-        buf[:m], ground_limit_down_m, gap_m, gap_beams, step_rad, max_segment_m, min_points,
-        range_sigma_m, seg, per_return, starts, occluded,
+        buf[:m], ground_limit_down_m, plan[_PLAN_GAP], plan[_PLAN_GAP_BEAMS], plan[_PLAN_STEP],
+        plan[_PLAN_MAX_SEG], int(plan[_PLAN_MIN_POINTS]), plan[_PLAN_SIGMA], seg, per_return,
+        starts, occluded,
     )  # fmt: skip
     return m, k, blind, t_mid, k_n, n_ret
+
+
+def _new_plan(
+    g: _Grid,
+    fd: _FixedDirections,
+    frame_body: F64,
+    max_extrapolation_s: float,
+    cfg: SegmentationConfig,
+    n_seg: int,
+) -> F64:
+    """_points_segments_kernel's plan (its layout: see there) for a grid, its fixed
+    directions, the mount's frame_body, the pose extrapolation limit, the segmentation config
+    and its segment rows: the same values the kernel took as arguments, copied."""
+    n = g.beams.shape[1]
+    plan = np.zeros(_PLAN_BEAMS + 6 * n)
+    plan[_PLAN_N] = n
+    plan[_PLAN_MID] = g.mid
+    plan[_PLAN_EXTRAP] = max_extrapolation_s
+    plan[_PLAN_GAP] = cfg.gap_m
+    plan[_PLAN_GAP_BEAMS] = cfg.gap_beams
+    plan[_PLAN_STEP] = abs(g.step_rad)
+    plan[_PLAN_MAX_SEG] = cfg.max_segment_m
+    # (a segment has at most n returns: any min_points above n keeps none, as n + 1 does,
+    # and n + 1 is exact as a float)
+    plan[_PLAN_MIN_POINTS] = min(int(cfg.min_points), n + 1)
+    plan[_PLAN_SIGMA] = cfg.range_sigma_m
+    plan[_PLAN_N_SEG] = n_seg
+    plan[_PLAN_FRAME : _PLAN_FRAME + 12] = frame_body.reshape(12)
+    plan[_PLAN_RBS : _PLAN_RBS + 9] = fd.R_body_from_scanner.reshape(9)
+    plan[_PLAN_BEAMS:] = fd.beams.reshape(6 * n)
+    return plan
 
 
 # points_and_measurements' arrays for a scan of n beams (_new_scan_arrays): a block, then its
@@ -795,13 +845,13 @@ def _new_scan_arrays(n: int, n_seg: int) -> ScanArrays:
     )  # fmt: skip
 
 
-# points_and_measurements' previous grid and directions, with what they were made from, and
-# what the one call takes of them: (angle bytes, mount rotation bytes, timing model, tilt
-# source, _Grid, _FixedDirections, |angle step|, segmentation config, its segment rows for
-# the grid's n beams)
+# points_and_measurements' previous plan, with what it was made from: (angle bytes, mount
+# frame_body bytes, timing model, tilt source, segmentation config, pose extrapolation limit,
+# _Grid, |angle step|, the pool's key (n beams, segment rows), the plan array, cfg's ground
+# limit (ground_down_m - ground_band_m))
 _Plan = tuple[
-    bytes, bytes, BeamTimingModel, FixedTilt, _Grid, _FixedDirections, float,
-    SegmentationConfig, int,
+    bytes, bytes, BeamTimingModel, FixedTilt, SegmentationConfig, float, _Grid, float,
+    tuple[int, int], F64, float,
 ]  # fmt: skip
 _last_plan: list[_Plan | None] = [None]
 _F64_DTYPE = np.dtype(np.float64)
@@ -825,7 +875,6 @@ def points_and_measurements(
     one call uses it only for a scan of one range per beam, which it checks). ``pool``: the
     one call's arrays (which the results view) from there when an earlier result that viewed
     them is gone (reuse.ArrayPool), else new ones kept there (the caller's own pool)."""
-    ground = cfg.ground_down_m if ground_down_m is None else ground_down_m
     angles = scan.angles_rad
     tilt_src = mount.tilt
     rows = window_rows(poses)
@@ -837,49 +886,41 @@ def points_and_measurements(
         and angles.shape[0] > 0
         and (angles.dtype is _F64_DTYPE or angles.dtype == np.float64)
     ):
-        n = angles.shape[0]
         key = angles.tobytes()
-        R_m = mount.rotation_body_from_scanner
-        R_key = R_m.tobytes()
+        frame = mount.frame_body
+        frame_key = frame.tobytes()
         plan = _last_plan[0]
-        # The previous scan's grid and directions when made of the same values (the same
-        # timing model, tilt and segmentation config objects: frozen, so the same values),
-        # else the caches'.
+        # The previous scan's plan when made of the same values (the same timing model, tilt
+        # and segmentation config objects: frozen, so the same values; the angles, the mount's
+        # frame and the extrapolation limit compared by value), else a new one from the
+        # caches' grid and directions.
         if (
             plan is None
             or plan[2] is not timing
             or plan[3] is not tilt_src
-            or plan[7] is not cfg
+            or plan[4] is not cfg
             or plan[0] != key
-            or plan[1] != R_key
+            or plan[1] != frame_key
+            or plan[5] != max_pose_extrapolation_s
         ):
-            if key == _last_key[0]:
-                key = _last_key[0]  # (its hash computed already)
-            else:
-                _last_key[0] = key
-            g = _grid(angles, timing, key)
-            fd = _fixed_directions(key, g, float(tilt_src.tilt_deg), R_m)
-            # (kept segments are disjoint runs of at least min_points returns: at most
-            # n // min_points of them; rows for every beam would be twice the memory a scan)
-            n_seg = n // max(int(cfg.min_points), 1)
-            plan = (key, R_key, timing, tilt_src, g, fd, abs(g.step_rad), cfg, n_seg)
-            _last_plan[0] = plan
-        _, _, _, _, g, fd, step, _, n_seg = plan
-        arrays = pool.take((n, n_seg)) if pool is not None else None
+            plan = _make_plan(angles, key, frame, frame_key, timing, tilt_src, cfg,
+                              max_pose_extrapolation_s)  # fmt: skip
+        _, _, _, _, _, _, g, step, pool_key, plan_f, cfg_limit = plan
+        n = pool_key[0]
+        arrays = pool.take(pool_key) if pool is not None else None
         if arrays is None:
+            n_seg = pool_key[1]
             if pool is not None:
-                arrays = pool.make((n, n_seg), lambda: _new_scan_arrays(n, n_seg))
+                arrays = pool.make(pool_key, lambda: _new_scan_arrays(n, n_seg))
             else:
                 arrays = _new_scan_arrays(n, n_seg)
         _, buf, idx, mid_out, seg, per_return, starts, occ, out_f, out_i = arrays
         end_s = timing.scan_end_s(scan.received_s, n) if scan_end_s is None else scan_end_s
+        limit = cfg_limit if ground_down_m is None else ground_down_m - cfg.ground_band_m
         try:
             m, k, blind, t_mid, k_n, n_ret = _points_segments_kernel(
-                scan.codes, scan.ranges_m, end_s, fd.beams,
-                g.mid, mount.frame_body, fd.R_body_from_scanner, rows, max_pose_extrapolation_s,
-                ground - cfg.ground_band_m, cfg.gap_m, cfg.gap_beams, step, cfg.max_segment_m,
-                cfg.min_points, cfg.range_sigma_m, n_seg, out_f, out_i, occ,
-            )  # fmt: skip
+                scan.codes, scan.ranges_m, end_s, limit, plan_f, rows, out_f, out_i, occ
+            )
         except TypeError:  # another dtype, or read-only (a decoded buffer): the general path
             m = -1
         if m >= 0:
@@ -898,6 +939,38 @@ def points_and_measurements(
     if ground_down_m is not None:
         cfg = dataclasses.replace(cfg, ground_down_m=ground_down_m)
     return points, segment_scan(points, cfg)
+
+
+def _make_plan(
+    angles: F64,
+    key: bytes,
+    frame: F64,
+    frame_key: bytes,
+    timing: BeamTimingModel,
+    tilt_src: FixedTilt,
+    cfg: SegmentationConfig,
+    max_pose_extrapolation_s: float,
+) -> _Plan:
+    """points_and_measurements' plan for these values (kept as the previous one): the grid
+    and directions from points' caches, the plan array (_new_plan)."""
+    if key == _last_key[0]:
+        key = _last_key[0]  # (its hash computed already)
+    else:
+        _last_key[0] = key
+    g = _grid(angles, timing, key)
+    fd = _fixed_directions(key, g, float(tilt_src.tilt_deg), frame[0:3])
+    n = angles.shape[0]
+    # (kept segments are disjoint runs of at least min_points returns: at most
+    # n // min_points of them; rows for every beam would be twice the memory a scan)
+    n_seg = n // max(int(cfg.min_points), 1)
+    plan_f = _new_plan(g, fd, frame, max_pose_extrapolation_s, cfg, n_seg)
+    limit = cfg.ground_down_m - cfg.ground_band_m
+    plan = (
+        key, frame_key, timing, tilt_src, cfg, max_pose_extrapolation_s, g, abs(g.step_rad),
+        (n, n_seg), plan_f, limit,
+    )  # fmt: skip
+    _last_plan[0] = plan
+    return plan
 
 
 # fit_arcs: a fit with a standard deviation above this fraction of its radius gets an infinite
