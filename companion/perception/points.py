@@ -364,8 +364,9 @@ def _fill_returns_kernel(
         vidx = vidx_in
     k = vidx.shape[0]
     fixed = tilt_rad.shape[0] == 0
-    poses = np.zeros((k + 1, 9))
-    pose_ok = np.zeros(k + 1, dtype=np.bool_)
+    # (written whole by _interp_pose_kernel; zeroed only without a history, below)
+    poses = np.empty((k + 1, 9))
+    pose_ok = np.empty(k + 1, dtype=np.bool_)
     one_attitude = True
     n_rows = history_rows.shape[0]
     if bracket and n_rows > 4 and not q_lo > q_hi:
@@ -392,6 +393,9 @@ def _fill_returns_kernel(
         one_attitude = _interp_pose_kernel(
             history_rows, q_s, q_lo, q_hi, max_extrapolation_s, poses, pose_ok
         )
+    else:  # (no pose: nothing trusted, the middle at the origin)
+        poses[:] = 0.0
+        pose_ok[:] = False
     # The rotations: one, or one per time (the middle's last), ZYX as rot_ned_from_body.
     n_rot = 1 if one_attitude else k + 1
     Rs = np.empty((n_rot, 3, 3))
@@ -428,6 +432,7 @@ def _fill_returns_kernel(
     nb0 = nb1 = nb2 = 0.0
     if fixed:
         nb0, nb1, nb2 = R_bs_fixed[0, 2], R_bs_fixed[1, 2], R_bs_fixed[2, 2]
+    pm0, pm1, pm2 = p_m[0], p_m[1], p_m[2]
     m = 0
     for i in range(k):
         if not (pose_ok[i] and (fixed or tilt_ok[i])):
@@ -435,25 +440,25 @@ def _fill_returns_kernel(
         b = vidx[i]
         r = ranges_m[b]
         if fixed:
-            b0 = r * beams[3, b] + p_m[0]
-            b1 = r * beams[4, b] + p_m[1]
-            b2 = r * beams[5, b] + p_m[2]
+            b0 = r * beams[3, b] + pm0
+            b1 = r * beams[4, b] + pm1
+            b2 = r * beams[5, b] + pm2
         else:
             ct = np.cos(tilt_rad[i])
             st = np.sin(tilt_rad[i])
             u0, u1, u2 = ct * beams[1, b], beams[2, b], -st * beams[1, b]
-            b0 = r * (u0 * R_m[0, 0] + u1 * R_m[0, 1] + u2 * R_m[0, 2]) + p_m[0]
-            b1 = r * (u0 * R_m[1, 0] + u1 * R_m[1, 1] + u2 * R_m[1, 2]) + p_m[1]
-            b2 = r * (u0 * R_m[2, 0] + u1 * R_m[2, 1] + u2 * R_m[2, 2]) + p_m[2]
+            b0 = r * (u0 * R_m[0, 0] + u1 * R_m[0, 1] + u2 * R_m[0, 2]) + pm0
+            b1 = r * (u0 * R_m[1, 0] + u1 * R_m[1, 1] + u2 * R_m[1, 2]) + pm1
+            b2 = r * (u0 * R_m[2, 0] + u1 * R_m[2, 1] + u2 * R_m[2, 2]) + pm2
             nb0 = st * R_m[0, 0] + ct * R_m[0, 2]
             nb1 = st * R_m[1, 0] + ct * R_m[1, 2]
             nb2 = st * R_m[2, 0] + ct * R_m[2, 2]
-        R = Rs[0] if one_attitude else Rs[i]
+        ri = 0 if one_attitude else i  # (an index, not a view of Rs per return)
         for j in range(3):
-            r0, r1, r2 = R[j, 0], R[j, 1], R[j, 2]
+            r0, r1, r2 = Rs[ri, j, 0], Rs[ri, j, 1], Rs[ri, j, 2]
             buf[m, j] = poses[i, j] + (b0 * r0 + b1 * r1 + b2 * r2)
             buf[m, 4 + j] = nb0 * r0 + nb1 * r1 + nb2 * r2
-            buf[m, 7 + j] = poses[i, j] + (r0 * p_m[0] + r1 * p_m[1] + r2 * p_m[2])
+            buf[m, 7 + j] = poses[i, j] + (r0 * pm0 + r1 * pm1 + r2 * pm2)
         buf[m, 3] = r
         buf[m, 10] = q_s[i]
         buf[m, 11] = b
