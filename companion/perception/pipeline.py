@@ -568,13 +568,12 @@ class Perception:
         if k == 0:  # (no track written, none handed out)
             fresh = ()
         else:
-            # The rows written, the first k: new views (never the pool's own view objects,
-            # which a holder could keep without the block counting it: see reuse).
-            Xp, Pp, rel, flags, history = Xp[:k], Pp[:k], rel[:k], flags[:k], history[:k]
-            # The rows are nearest first, the tracks' scalars with them, captured now (the
-            # tracks move on, the snapshot must not).
+            # The rows written, the first k, as new views (never the pool's own view objects,
+            # which a holder could keep without the block counting it: see reuse; of_pool_rows
+            # makes them). The rows are nearest first, the tracks' scalars with them, captured
+            # now (the tracks move on, the snapshot must not).
             ids = track_ids.tolist()[:k]
-            fresh = StackedTracks.of_rows(ids, Xp, rel, Pp, flags, history, now_s)
+            fresh = StackedTracks.of_pool_rows(ids, Xp, rel, Pp, flags, history, k, now_s)
         # PerceptionSnapshot(...) in its field order, without the frozen __init__ (one a scan)
         snap: PerceptionSnapshot = _new_object(PerceptionSnapshot)
         _snap_time(snap, now_s)

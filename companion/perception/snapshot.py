@@ -123,10 +123,12 @@ class StackedTracks(Sequence[TrackEstimate]):
 
     __slots__ = (
         "_built",
+        "_cov",
+        "_flags",
+        "_held",
         "_history",
+        "_k",
         "_now_s",
-        "covariance",
-        "flags",
         "radius_m",
         "rel_ned",
         "state_ned",
@@ -150,8 +152,10 @@ class StackedTracks(Sequence[TrackEstimate]):
         self.track_ids = track_ids
         self.state_ned = state_ned
         self.rel_ned = rel_ned
-        self.covariance = covariance
-        self.flags = flags
+        self._cov = covariance
+        self._flags = flags
+        self._k = -1  # (covariance and flags as given)
+        self._held: object = None
         self.radius_m: Sequence[float] | F64 = radius_m
         self._now_s = now_s
         self._history: list[tuple[float, float, int]] | F64 = history
@@ -171,23 +175,60 @@ class StackedTracks(Sequence[TrackEstimate]):
         """As the constructor, with the scalars as one (k, 4) array ``history`` [radius_m,
         born_s, last_update_s, updates] (``radius_m`` is its first column: a float64 array;
         the per-track tuples are made only with the TrackEstimate objects)."""
+        return cls.of_pool_rows(
+            track_ids, state_ned, rel_ned, covariance, flags, history, len(track_ids), now_s
+        )
+
+    @classmethod
+    def of_pool_rows(
+        cls,
+        track_ids: list[int],
+        state_ned: F64,
+        rel_ned: F64,
+        covariance: F64,
+        flags: NDArray[np.bool_],
+        history: F64,
+        k: int,
+        now_s: float,
+    ) -> StackedTracks:
+        """:meth:`of_rows` of the first ``k`` rows of each array (k = len(track_ids)), the
+        arrays a reuse.ArrayPool set's own views: ``state_ned``, ``rel_ned`` and ``radius_m``
+        (read every scan) become new views of their first k rows now; ``covariance`` and
+        ``flags`` (read only to build TrackEstimate objects) when read. The pool sees the set
+        in use while this object lives: it keeps its new view of ``state_ned`` (a reference
+        to the set's block) for as long, whatever is later assigned to its attributes."""
         tracks = cls.__new__(cls)
         tracks.track_ids = track_ids
-        tracks.state_ned = state_ned
-        tracks.rel_ned = rel_ned
-        tracks.covariance = covariance
-        tracks.flags = flags
-        tracks.radius_m = history[:, 0]
+        held = state_ned[:k]
+        tracks.state_ned = held
+        tracks._held = held
+        tracks.rel_ned = rel_ned[:k]
+        tracks._cov = covariance
+        tracks._flags = flags
+        tracks._k = k
+        tracks.radius_m = history[:k, 0]
         tracks._now_s = now_s
         tracks._history = history
         tracks._built = None
         return tracks
 
+    @property
+    def covariance(self) -> F64:
+        """(k, 6, 6): each track's state covariance (of pool rows: a new view when read)."""
+        k = self._k
+        return self._cov if k < 0 else self._cov[:k]
+
+    @property
+    def flags(self) -> NDArray[np.bool_]:
+        """(k, 2): each track's [confident, static] (of pool rows: a new view when read)."""
+        k = self._k
+        return self._flags if k < 0 else self._flags[:k]
+
     def _scalars(self) -> tuple[list[float], list[tuple[float, float, int]]]:
         """The radii (Python floats) and (born_s, last_update_s, updates) per track."""
         h = self._history
         if isinstance(h, np.ndarray):
-            radius, born, last, updates = h.T.tolist()
+            radius, born, last, updates = (h if self._k < 0 else h[: self._k]).T.tolist()
             return radius, list(zip(born, last, [int(u) for u in updates], strict=True))
         r = self.radius_m
         return (r.tolist() if isinstance(r, np.ndarray) else list(r)), h
