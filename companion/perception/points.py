@@ -282,23 +282,28 @@ def _select_kernel(
     times, NaN if one is)."""
     k = 0
     blind = 0
+    # The extremes as the returns are picked (one pass, not a second over their times): from
+    # the middle's time, each return's in beam order, until the first NaN (which both take).
+    t_mid = scan_end_s - lag_s[mid]
+    lo = hi = t_mid
+    seen_nan = False
     for i in range(codes.shape[0]):
         c = codes[i]
         if c >= _BLIND_LO and c <= _BLIND_HI:
             blind += 1
         elif c == _MEASURED and np.isfinite(ranges_m[i]):
+            t = scan_end_s - lag_s[i]
             vidx[k] = i
-            q_s[k] = scan_end_s - lag_s[i]
+            q_s[k] = t
             k += 1
-    q_s[k] = scan_end_s - lag_s[mid]
-    lo = hi = q_s[k]
-    for i in range(k):
-        t = q_s[i]
-        if t != t:
-            lo = hi = t
-            break
-        lo = min(lo, t)
-        hi = max(hi, t)
+            if not seen_nan:
+                if t != t:
+                    lo = hi = t
+                    seen_nan = True
+                else:
+                    lo = min(lo, t)
+                    hi = max(hi, t)
+    q_s[k] = t_mid
     return k, blind, lo, hi
 
 
@@ -353,7 +358,9 @@ def _fill_returns_kernel(
         if codes.shape[0] != n_beams or ranges_m.shape[0] != n_beams:
             return -1, 0, 0, np.nan  # (not one value per beam: the caller refuses the scan)
         q_sel = np.empty(codes.shape[0] + 1)
-        v_sel = np.empty(codes.shape[0], dtype=np.int64)
+        # (the valid beams' indices in idx itself: the fill below reads entry i before it
+        # writes entry m <= i)
+        v_sel = idx if idx.shape[0] >= n_beams else np.empty(n_beams, dtype=np.int64)
         k, blind, q_lo, q_hi = _select_kernel(
             codes, ranges_m, beams[0], scan_end_s, mid, q_sel, v_sel
         )
