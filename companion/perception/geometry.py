@@ -243,16 +243,19 @@ def _interp_pose_kernel(
             for c in range(9):
                 out[i, c] = pve[0, c]
         else:
-            # searchsorted(t, q, "right") clipped to 1 .. n - 1 (NaN sorts last)
-            lo_i = 0
-            hi_i = n
-            while lo_i < hi_i:
-                mid = (lo_i + hi_i) // 2
-                if q < t_s[mid]:
-                    hi_i = mid
-                else:
-                    lo_i = mid + 1
-            hi = min(max(lo_i, 1), n - 1)
+            # searchsorted(t, q, "right") clipped to 1 .. n - 1 (NaN sorts last); with two
+            # samples (a scan's poses mostly fall between two) that is 1 whatever q is
+            hi = 1
+            if n > 2:
+                lo_i = 0
+                hi_i = n
+                while lo_i < hi_i:
+                    mid = (lo_i + hi_i) // 2
+                    if q < t_s[mid]:
+                        hi_i = mid
+                    else:
+                        lo_i = mid + 1
+                hi = min(max(lo_i, 1), n - 1)
             lo = hi - 1
             dt = t_s[hi] - t_s[lo]
             if strict:
