@@ -1,0 +1,82 @@
+"""Review (round 11): a snapshot's tracks (StackedTracks of a pool's rows, covariance and flags
+as lazy views) and anything taken from them stay as they were while later scans and snapshots
+run: the pool never writes a block a live object still shows."""
+
+from __future__ import annotations
+
+import gc
+
+import numpy as np
+from perception_synth import history as _history
+from perception_synth import scan as _scan
+
+from companion.autopilot.state import pose_window
+from companion.perception.mount import ScannerMount
+from companion.perception.pipeline import Perception, PerceptionConfig
+from companion.perception.snapshot import StackedTracks
+from companion.perception.tracker import TrackerConfig
+
+
+def _frozen(t: StackedTracks) -> tuple[np.ndarray, ...]:
+    return (
+        t.state_ned.copy(), t.rel_ned.copy(), t.covariance.copy(), t.flags.copy(),
+        np.array(t.radius_m, dtype=np.float64),
+    )  # fmt: skip
+
+
+def _run(keep_what: str) -> int:
+    cfg = PerceptionConfig(tracker=TrackerConfig(stale_after_s=1.0))
+    per = Perception([ScannerMount()], cfg)
+    samples = _history(np.random.default_rng(5), 600, 0.0)
+    kept: list[tuple[object, tuple[np.ndarray, ...] | np.ndarray]] = []
+    checked = 0
+    for i in range(60):
+        received = 0.2 + i * 0.0133
+        window = pose_window([s for s in samples if s.time_s <= received + 0.001])
+        # the same objects every scan (a seeded scan), so tracks confirm and stay fresh
+        per.process_scan(_scan(np.random.default_rng(1234), 361, received, "plain"), window)
+        snap = per.snapshot(received + 0.001, window)
+        tracks = snap.tracks
+        if not isinstance(tracks, StackedTracks) or len(tracks) == 0:
+            continue
+        if keep_what == "tracks":
+            kept.append((tracks, _frozen(tracks)))
+        elif keep_what == "covariance":
+            kept.append((tracks.covariance, tracks.covariance.copy()))
+        elif keep_what == "flags":
+            kept.append((tracks.flags, tracks.flags.copy()))
+        elif keep_what == "estimate":
+            e = tracks[0]
+            kept.append((e, np.concatenate((e.covariance.ravel(), e.p_rel_ned_m, [e.confident]))))
+        del snap, tracks
+        gc.collect()
+        for obj, want in kept:
+            checked += 1
+            if isinstance(obj, StackedTracks):
+                assert isinstance(want, tuple)
+                for got, w in zip(_frozen(obj), want, strict=True):
+                    np.testing.assert_array_equal(got, w)
+            elif isinstance(obj, np.ndarray):
+                np.testing.assert_array_equal(obj, want)
+            else:
+                got = np.concatenate(
+                    (obj.covariance.ravel(), obj.p_rel_ned_m, [obj.confident])  # type: ignore[attr-defined]
+                )
+                np.testing.assert_array_equal(got, want)
+    return checked
+
+
+def test_kept_stacked_tracks_do_not_change() -> None:
+    assert _run("tracks") > 20
+
+
+def test_a_kept_covariance_view_does_not_change() -> None:
+    assert _run("covariance") > 20
+
+
+def test_a_kept_flags_view_does_not_change() -> None:
+    assert _run("flags") > 20
+
+
+def test_a_kept_track_estimate_does_not_change() -> None:
+    assert _run("estimate") > 20
