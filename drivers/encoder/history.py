@@ -77,11 +77,13 @@ def _interpolate_kernel(
     """Per query: the samples around it (numpy's searchsorted, side right, clipped to the
     inner pairs), linear interpolation, and whether it lies inside the trusted span.
 
-    Outside the span the pair's slope is extrapolated. Two samples close in time can differ by
-    up to the jump tolerance without being a jump, so their slope can be far beyond what the
-    mount can turn: there the slope is the rate limit instead. When they are a subnormal apart
-    the weight overflows (inf * 0 = NaN): there the slope is used directly. Every answer to a
-    finite query is finite.
+    Outside the span the pair's slope is extrapolated, when it is one the mount can turn. Two
+    samples close in time (or read in one poll: the same stamp) can differ by up to the jump
+    tolerance without being a jump, and their "slope" is then jitter over nothing: the nearer
+    sample is held instead, so the error is the mount's true motion only. When they are a
+    subnormal apart the weight overflows (inf * 0 = NaN): the pair's own slope is used
+    directly. Every answer to a finite query from finite samples is finite, and a tilt that is
+    not (a NaN sample handed in) is never trusted.
     """
     n = t.shape[0]
     for k in range(q.shape[0]):
@@ -101,11 +103,15 @@ def _interpolate_kernel(
         within_rate = abs(dv) <= max_rate_rad_s * dt
         if (x < t[lo] or x > t[hi]) and not (within_rate and abs(w) < np.inf):
             edge = lo if x < t[lo] else hi
-            slope = dv / dt if within_rate else math.copysign(max_rate_rad_s, dv)
-            tilt[k] = v[edge] + slope * (x - t[edge])
+            if within_rate:
+                tilt[k] = v[edge] + dv / dt * (x - t[edge])
+            else:
+                tilt[k] = v[edge]
         else:
             tilt[k] = v[lo] + w * dv
-        ok[k] = x >= t[0] and x <= t[n - 1] + max_extrapolation_s and dt <= max_gap_s
+        ok[k] = (x >= t[0] and x <= t[n - 1] + max_extrapolation_s and dt <= max_gap_s) and tilt[
+            k
+        ] == tilt[k]
 
 
 class TiltHistory:

@@ -55,8 +55,8 @@ def test_repeated_stamps_at_the_end_do_not_ramp_at_the_rate_limit() -> None:
     the same clock() on a simulated clock). A still mount whose last two frames share a stamp
     and differ by one count of jitter (within the jump tolerance): extrapolating 20 ms past
     them (max_extrapolation_s, still trusted) at the mount's rate limit moves the tilt by
-    400 deg/s * 20 ms = 8 degrees, though the mount has not moved at all (before 7cd29b6: held
-    at a sample's value, off by the jitter only)."""
+    400 deg/s * 20 ms = 8 degrees, though the mount has not moved at all (as 7cd29b6 did; the
+    nearer sample is held now, off by the jitter only)."""
     one_count = math.radians(0.1)
     samples = [(0.01 * i, 0.0) for i in range(10)]
     samples.append((0.09, one_count))  # the same stamp as the last sample: one poll
@@ -71,9 +71,9 @@ def test_repeated_stamps_at_the_end_do_not_ramp_at_the_rate_limit() -> None:
 
 def test_a_nan_tilt_sample_is_not_made_finite_and_trusted() -> None:
     """A NaN tilt (not a jump: NaN compares false) followed by a finite one: before 7cd29b6 a
-    query just past the last sample gave NaN; the rate-limited branch (NaN is never within the
-    rate) now extrapolates from the finite sample at +-the rate limit, the sign taken from the
-    NaN's sign bit, and reports it trusted."""
+    query just past the last sample gave NaN; 7cd29b6's rate-limited branch (NaN is never within
+    the rate) extrapolated from the finite sample at +-the rate limit, the sign taken from the
+    NaN's sign bit, and reported it trusted. The finite sample is held now."""
     h = _history([(0.0, 0.0), (0.01, math.nan), (0.02, 0.1)])
     tilt, ok = h.tilt_rad_at(np.array([0.025]))
     # either not trusted, or not an invented ramp: the old answer was NaN (ok True)
@@ -87,9 +87,9 @@ def test_a_pumped_stream_with_shared_stamps_extrapolates_no_worse_than_holding()
     """sim_fast's encoder_pump drains the virtual bus every 5 ms and stamps every frame it
     drains with one clock(): with the mock encoder's 200 Hz frames, now and then two frames
     share a stamp. For the beams of the next 5 ms (past the newest sample, trusted), a 10 deg,
-    0.8 s nod (~80 deg/s) is extrapolated at the 400 deg/s rate limit: ~2 deg off at worst
-    (before 7cd29b6, holding a sample: under 0.9 deg). Holding the newer sample would be off by
-    the true motion only."""
+    0.8 s nod (~80 deg/s) extrapolated at the 400 deg/s rate limit (7cd29b6) was ~2 deg off at
+    worst (before it, holding a sample: under 0.9 deg). Holding the newer sample, as now, is off
+    by the true motion only."""
     from drivers.encoder.profile import SweepProfile
 
     prof = SweepProfile(amplitude_deg=10.0, period_s=0.8)
@@ -111,3 +111,10 @@ def test_a_pumped_stream_with_shared_stamps_extrapolates_no_worse_than_holding()
         pump += 0.005 + (0.0051 if i % 37 == 0 else 0.0)
     assert shared >= 5 and h.jumps == 0
     assert worst <= 1.0, f"{worst:.2f} deg"
+
+
+def test_a_nan_tilt_inside_the_span_is_not_trusted() -> None:
+    """Interpolating with a NaN sample gives NaN: reported untrusted, not handed on as a tilt."""
+    h = _history([(0.0, 0.0), (0.01, math.nan), (0.02, 0.1)])
+    tilt, ok = h.tilt_rad_at(np.array([0.005, 0.015]))
+    assert np.isnan(tilt).all() and not ok.any()

@@ -22,16 +22,17 @@ def _numpy_reference(
     with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
         w = np.where(dt > 0, (q - t[lo]) / np.where(dt > 0, dt, 1.0), 0.0)
         tilt = v[lo] + w * dv
-        # outside the pair, a slope beyond the rate limit (or a weight that overflowed) is
-        # extrapolated from the nearer sample, at the limit (or at the pair's own slope)
+        # outside the pair, a slope beyond the rate limit holds the nearer sample, and a weight
+        # that overflowed extrapolates from it at the pair's own slope
         rate = np.radians(cfg.max_rate_deg_s)
         within = np.abs(dv) <= rate * dt
         outside = (q < t[lo]) | (q > t[hi])
         edge = np.where(q < t[lo], lo, hi)
-        slope = np.where(within, dv / np.where(within & (dt > 0), dt, 1.0), np.copysign(rate, dv))
+        slope = np.where(within, dv / np.where(within & (dt > 0), dt, 1.0), 0.0)
         special = outside & ~(within & (np.abs(w) < np.inf))
         tilt = np.where(special, v[edge] + slope * (q - t[edge]), tilt)
     ok = (q >= t[0]) & (q <= t[-1] + cfg.max_extrapolation_s) & (dt <= cfg.max_gap_s)
+    ok &= ~np.isnan(tilt)
     return tilt, ok
 
 
@@ -69,7 +70,7 @@ def test_the_kernel_matches_numpy_on_wrapped_rings_with_gaps_and_repeats() -> No
         assert np.array_equal(tilt_k, tilt_n), trial  # the same operations in the same order
 
 
-def test_samples_a_subnormal_apart_extrapolate_finitely_at_the_rate_limit() -> None:
+def test_samples_a_subnormal_apart_or_too_steep_extrapolate_finitely() -> None:
     # found by hypothesis: (x - t0) / 1e-308 overflowed to inf, and inf * 0 gave a NaN tilt
     cfg = TiltHistoryConfig()
     h = TiltHistory(cfg)
@@ -78,14 +79,13 @@ def test_samples_a_subnormal_apart_extrapolate_finitely_at_the_rate_limit() -> N
     tilt, _ = h.tilt_rad_at(np.linspace(-2.0, 1.0, 25))
     assert np.isfinite(tilt).all() and not tilt.any()
     # a step within the jump tolerance but 1 µs long: its slope (~8700 rad/s) is not the
-    # mount's; 10 ms after it the tilt is at most the rate limit's 10 ms further on
+    # mount's, it is jitter: outside the pair the nearer sample is held
     g = TiltHistory(cfg)
     g.add(TiltSample(0.0, 0.0))
     assert g.add(TiltSample(1e-6, np.radians(0.5)))  # no jump
     tilt, ok = g.tilt_rad_at(np.array([1e-6 + 0.01, -0.01]))
-    rate = np.radians(cfg.max_rate_deg_s)
     assert ok.tolist() == [True, False]
-    assert np.allclose(tilt, [np.radians(0.5) + rate * 0.01, -rate * 0.01], rtol=0, atol=1e-12)
+    assert tilt.tolist() == [np.radians(0.5), 0.0]
 
 
 def test_a_nan_query_time_is_never_trusted() -> None:
