@@ -566,7 +566,10 @@ def _record_msgpack(d: Decision, pack: Pack) -> bytes | None:
         # (a radius column not of float64, rows not of the kernel's types: a TypeError, the
         # dict form then; _record_bytes, inlined: once a scan)
         buffers = _RECORD_BUFFERS
-        buf = buffers.pop() if buffers else np.empty(_RECORD_BUFFER_BYTES, np.uint8)
+        try:  # (_take_buffer, inlined: once a scan)
+            buf = buffers.pop()
+        except IndexError:
+            buf = np.empty(_RECORD_BUFFER_BYTES, np.uint8)
         size = _record_msgpack_kernel(
             head, pos, vel, rel, state, r, items, pose is not None, False, buf
         )
@@ -603,6 +606,16 @@ _RECORD_BUFFERS: list[NDArray[np.uint8]] = []
 _RECORD_BUFFER_BYTES = 4096  # (a record of ten tracks takes ~1.5 kB)
 
 
+def _take_buffer(buffers: list[NDArray[np.uint8]]) -> NDArray[np.uint8]:
+    """A buffer off ``buffers``, or a new one when it is empty. (The pop itself is the test:
+    checking the list first and then popping would be two steps, a race where threads run at
+    once, as on a free-threaded build.)"""
+    try:
+        return buffers.pop()
+    except IndexError:
+        return np.empty(_RECORD_BUFFER_BYTES, np.uint8)
+
+
 def _record_bytes(
     head: F64, pos: F64, vel: F64, rel: F64, state: F64, r: F64, items: bytes, with_pose: bool,
     rounded: bool,
@@ -611,7 +624,7 @@ def _record_bytes(
     ``_RECORD_BUFFERS`` or, when it asks for more room, in one as large as it asks (which is
     then kept for the next records)."""
     buffers = _RECORD_BUFFERS
-    buf = buffers.pop() if buffers else np.empty(_RECORD_BUFFER_BYTES, np.uint8)
+    buf = _take_buffer(buffers)
     size = _record_msgpack_kernel(head, pos, vel, rel, state, r, items, with_pose, rounded, buf)
     if size < 0:
         buf = np.empty(-size, np.uint8)
