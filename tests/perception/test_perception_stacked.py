@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 from perception_simscan import ANGLES_361, SimScanner
+from perception_synth import SineNod
 
 from companion.perception import BeamTimingModel, Perception, PerceptionConfig, ScannerMount
 from companion.perception.points import ScanPoints, scan_to_points
@@ -38,17 +39,6 @@ from sitl_mock.world import World, box, sphere
 
 F64 = NDArray[np.float64]
 NOD_RAD = math.radians(4.0)
-
-
-class _NodTilt:
-    """+-4 deg at 1 Hz: tilted scan planes, so tracks become sphere-like (arc fits run)."""
-
-    def tilt_rad_at(self, times_s: F64) -> tuple[F64, NDArray[np.bool_]]:
-        t = np.asarray(times_s, dtype=np.float64)
-        return NOD_RAD * np.sin(2 * np.pi * t), np.ones(t.shape[0], dtype=bool)
-
-    def problem(self, now_s: float) -> str:
-        return ""
 
 
 def _vehicle(t: float) -> PoseSample:
@@ -80,7 +70,7 @@ def _sim(seed: int, nod: bool) -> SimScanner:
 
 
 def _mount(nod: bool) -> ScannerMount:
-    return ScannerMount(tilt=_NodTilt()) if nod else ScannerMount()
+    return ScannerMount(tilt=SineNod(NOD_RAD)) if nod else ScannerMount()
 
 
 def _scans(seed: int, nod: bool, n: int) -> list[tuple[Measurements, ScanPoints, PoseSample]]:

@@ -19,16 +19,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 from numpy.typing import NDArray
-from perception_simscan import ANGLES_361, SimScanner
+from perception_synth import SineNod, random_balls, world_scans
 
-from companion.perception import BeamTimingModel, ScannerMount
 from companion.perception.assignment import assign
-from companion.perception.points import ScanPoints, scan_to_points
+from companion.perception.points import ScanPoints
 from companion.perception.segmentation import (
     MeasurementArrays,
     Measurements,
-    SegmentationConfig,
-    segment_scan,
 )
 from companion.perception.tracker import (
     Tracker,
@@ -216,16 +213,7 @@ class _PlainTracker:
 
 
 def _world(seed: int) -> World:
-    rng = np.random.default_rng(seed)
-    balls = tuple(
-        sphere(
-            f"s{k}",
-            float(rng.uniform(0.3, 0.9)),
-            [float(rng.uniform(6, 16)), float(rng.uniform(-6, 6)), float(rng.uniform(-10.5, -9.5))],
-            [float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2)), 0.0],
-        )
-        for k in range(5)
-    )
+    balls = random_balls(np.random.default_rng(seed), 5, (6, 16), (-6, 6), (-10.5, -9.5), 2.0)
     crossing = (
         sphere("x1", 0.5, [10.0, -3.0, -10.0], [0.0, 2.0, 0.0]),
         sphere("x2", 0.5, [10.6, 3.0, -10.0], [0.0, -2.0, 0.0]),
@@ -240,32 +228,8 @@ def _vehicle(t: float) -> PoseSample:
                       0.0, 0.0, 0.2 * math.sin(t))  # fmt: skip
 
 
-class _NodTilt:
-    def tilt_rad_at(self, times_s: F64) -> tuple[F64, NDArray[np.bool_]]:
-        t = np.asarray(times_s, dtype=np.float64)
-        return NOD_RAD * np.sin(2 * np.pi * t), np.ones(t.shape[0], dtype=bool)
-
-    def problem(self, now_s: float) -> str:
-        return ""
-
-
 def _scans(seed: int, nod: bool, n: int) -> list[tuple[Measurements, ScanPoints]]:
-    sim = SimScanner(
-        _world(seed),
-        _vehicle,
-        tilt_at=(lambda t: NOD_RAD * math.sin(2 * math.pi * t)) if nod else (lambda t: 0.0),
-        dropout_rate=0.05,
-        rng=np.random.default_rng(seed),
-        angles_rad=ANGLES_361.copy(),
-    )
-    mount = ScannerMount(tilt=_NodTilt()) if nod else ScannerMount()
-    timing = BeamTimingModel(baud=500_000)
-    out = []
-    for k in range(n):
-        t = 0.5 + k / 37.5
-        points = scan_to_points(sim.scan(t), mount, sim.poses(t - 1.0, t), timing)
-        out.append((segment_scan(points, SegmentationConfig()), points))
-    return out
+    return world_scans(_world(seed), _vehicle, SineNod() if nod else None, 0.05, seed, n)
 
 
 def _same(a: float, b: float) -> bool:

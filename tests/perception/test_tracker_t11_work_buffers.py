@@ -16,11 +16,10 @@ import math
 import numpy as np
 import pytest
 from numpy.typing import NDArray
-from perception_simscan import ANGLES_361, SimScanner
+from perception_synth import SineNod, random_balls, world_scans
 
-from companion.perception import BeamTimingModel, ScannerMount
-from companion.perception.points import ScanPoints, scan_to_points
-from companion.perception.segmentation import Measurements, SegmentationConfig, segment_scan
+from companion.perception.points import ScanPoints
+from companion.perception.segmentation import Measurements
 from companion.perception.track_rows import _Rows
 from companion.perception.tracker import (
     _C_NF,
@@ -31,22 +30,13 @@ from companion.perception.tracker import (
     TrackerConfig,
 )
 from companion.types import PoseSample
-from sitl_mock.world import World, sphere
+from sitl_mock.world import World
 
 F64 = NDArray[np.float64]
 
 
 def _world(seed: int) -> World:
-    rng = np.random.default_rng(seed)
-    balls = tuple(
-        sphere(
-            f"s{k}",
-            float(rng.uniform(0.3, 0.9)),
-            [float(rng.uniform(6, 14)), float(rng.uniform(-5, 5)), float(rng.uniform(-10.4, -9.6))],
-            [float(rng.uniform(-3, 3)), float(rng.uniform(-3, 3)), 0.0],
-        )
-        for k in range(6)
-    )
+    balls = random_balls(np.random.default_rng(seed), 6, (6, 14), (-5, 5), (-10.4, -9.6), 3.0)
     return World(balls, ground_down_m=0.0)
 
 
@@ -55,31 +45,8 @@ def _vehicle(t: float) -> PoseSample:
                       0.0, 0.0, 0.3 * math.sin(t))  # fmt: skip
 
 
-class _NodTilt:
-    def tilt_rad_at(self, times_s: F64) -> tuple[F64, NDArray[np.bool_]]:
-        t = np.asarray(times_s, dtype=np.float64)
-        return math.radians(4.0) * np.sin(2 * np.pi * t), np.ones(t.shape[0], dtype=bool)
-
-    def problem(self, now_s: float) -> str:
-        return ""
-
-
 def _scans(seed: int, n: int) -> list[tuple[Measurements, ScanPoints]]:
-    sim = SimScanner(
-        _world(seed),
-        _vehicle,
-        tilt_at=lambda t: math.radians(4.0) * math.sin(2 * math.pi * t),
-        dropout_rate=0.1,
-        rng=np.random.default_rng(seed),
-        angles_rad=ANGLES_361.copy(),
-    )
-    mount, timing = ScannerMount(tilt=_NodTilt()), BeamTimingModel(baud=500_000)
-    out = []
-    for k in range(n):
-        t = 0.5 + k / 37.5
-        points = scan_to_points(sim.scan(t), mount, sim.poses(t - 1.0, t), timing)
-        out.append((segment_scan(points, SegmentationConfig()), points))
-    return out
+    return world_scans(_world(seed), _vehicle, SineNod(), 0.1, seed, n)
 
 
 def _poison(tr: Tracker, rng: np.random.Generator) -> None:
