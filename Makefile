@@ -18,9 +18,14 @@ $(STAMP): pyproject.toml
 sim: $(STAMP)
 	$(BIN)/selfprotect sim --compare
 
-## Every test (unit, property, end-to-end).
+## Every test (unit, property, end-to-end): first everything but the real-time end-to-end
+## flights, over TEST_JOBS processes (pytest-xdist); then the flights alone, so no other test
+## competes with their real-time deadlines. The kernels are compiled (or loaded) once up front.
+TEST_JOBS ?= auto
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -c "import companion.daemon.service, sitl_mock.simulator"
+	$(BIN)/python -m pytest -q -n $(TEST_JOBS) -m "not e2e"
+	$(BIN)/python -m pytest -q -m e2e
 
 ## Benchmarks: print figures against the targets in the issues.
 bench: $(STAMP)

@@ -21,7 +21,14 @@ Once ready it prints one JSON object per line: ``{"endpoint": "mavlink", ...}`` 
 ``selfprotect mock-vehicle``), ``{"endpoint": "scanner", "scanner": "front", "kind": "tcp",
 "address": "127.0.0.1:40123"}`` or ``... "kind": "pty", "path": "/tmp/lms291-sim"}``,
 ``{"endpoint": "can", "interface": ..., "channel": ..., "rate_hz": ...}``, then
-``{"ready": true, "pid": N}``; at the end ``{"truth": PATH, "collision": ..., ...}``.
+``{"ready": true, "pid": N, "held": false}``, then ``{"started": true, "t0_monotonic": T}`` when
+the scenario clock starts (T is ``time.monotonic()`` at scenario time 0: CLOCK_MONOTONIC is one
+clock for every process of the machine); at the end ``{"truth": PATH, "collision": ..., ...}``.
+
+``--hold`` opens every endpoint but keeps the scenario clock at 0 until SIGUSR1: a parent starts
+its companion first and releases the world once the companion is up, as a SITL's world waits
+paused. While held the world does not move and nothing is sent (no heartbeat, no scan); a host's
+bytes are read and answered at time 0, a connecting scanner host is accepted.
 It stops after the scenario's ``duration_s`` (or ``--duration``), or on SIGTERM/SIGINT, and
 writes the truth summary either way. ``--fast`` flies the scenario without any endpoint, as fast
 as the CPU allows (the vehicle alone, without a companion: the "no protection" baseline).
@@ -199,6 +206,32 @@ class Simulation:
 
 
 # -- real time -------------------------------------------------------------------------------
+class ScenarioClock:
+    """Scenario seconds on the machine's monotonic clock; it stands at ``start_s`` until
+    :meth:`start` (a held world), then runs in real time from there."""
+
+    def __init__(self, start_s: float = 0.0) -> None:
+        self._start_s = start_s
+        self.t0_monotonic: float | None = None  # time.monotonic() at scenario time 0
+
+    def start(self) -> None:
+        if self.t0_monotonic is None:
+            self.t0_monotonic = time.monotonic() - self._start_s
+
+    def __call__(self) -> float:
+        t0 = self.t0_monotonic
+        return self._start_s if t0 is None else time.monotonic() - t0
+
+
+async def _until_either(a: asyncio.Event, b: asyncio.Event) -> None:
+    waits = [asyncio.ensure_future(a.wait()), asyncio.ensure_future(b.wait())]
+    try:
+        await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for w in waits:
+            w.cancel()
+
+
 async def run_realtime(
     sim: Simulation,
     *,
@@ -210,15 +243,18 @@ async def run_realtime(
     announce: Callable[[str], None] = print,
     stop: asyncio.Event | None = None,
     step_s: float = DEFAULT_STEP_S,
+    hold: bool = False,
 ) -> None:
-    """Serve ``sim`` on real endpoints until the duration, ``stop`` or a signal."""
+    """Serve ``sim`` on real endpoints until the duration, ``stop`` or a signal; with ``hold``,
+    the scenario clock waits at its start for SIGUSR1 (see the module's docstring)."""
     from sitl_mock.lms291.run import EndpointSpec as ScannerSpec
     from sitl_mock.lms291.run import start_endpoints
 
     stop = stop or asyncio.Event()
     end_s = sim.scenario.duration_s if duration_s is None else duration_s
-    t0 = time.monotonic() - sim.now_s
-    clock: Callable[[], float] = lambda: time.monotonic() - t0  # noqa: E731 - scenario time
+    clock = ScenarioClock(sim.now_s)
+    if not hold:
+        clock.start()
 
     def check_end(_: MockVehicle) -> None:
         if sim.now_s >= end_s:
@@ -244,9 +280,11 @@ async def run_realtime(
             names.append(sc.name)
     endpoints = await start_endpoints(pairs, clock)
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    go = asyncio.Event()
+    handled = {signal.SIGINT: stop.set, signal.SIGTERM: stop.set, signal.SIGUSR1: go.set}
+    for sig, handler in handled.items():
         with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-            loop.add_signal_handler(sig, stop.set)
+            loop.add_signal_handler(sig, handler)
     try:
         for line in server.endpoint_lines():
             announce(line)
@@ -256,10 +294,16 @@ async def run_realtime(
             announce(json.dumps({"endpoint": "scanner", "scanner": name, "kind": kind, key: where}))
         if can_info is not None:
             announce(json.dumps({"endpoint": "can", **can_info}))
-        announce(json.dumps({"ready": True, "pid": os.getpid()}))
+        announce(json.dumps({"ready": True, "pid": os.getpid(), "held": hold}))
+        if hold:
+            await _until_either(go, stop)
+            if stop.is_set():
+                return
+            clock.start()
+        announce(json.dumps({"started": True, "t0_monotonic": clock.t0_monotonic}))
         await server.run(stop)
     finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in handled:
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.remove_signal_handler(sig)
         for e in endpoints:
@@ -293,6 +337,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="seconds [scenario duration_s]")
     p.add_argument("--no-noise", action="store_true", help="scanner without range noise")
     p.add_argument("--fast", action="store_true", help="no endpoints: fly at CPU speed")
+    p.add_argument(
+        "--hold",
+        action="store_true",
+        help="open the endpoints, keep the scenario clock at 0 until SIGUSR1",
+    )
     from companion.cli.mock_vehicle_cmd import add_signing_arguments
 
     add_signing_arguments(p)
@@ -379,6 +428,7 @@ def main(argv: list[str] | None = None) -> int:
                         can_info=can_info,
                         duration_s=end_s,
                         announce=lambda s: print(s, flush=True),
+                        hold=args.hold,
                     )
                 )
         _finish(sim, args.truth_out, sys.stdout)

@@ -22,7 +22,9 @@ Differences from the pymavlink backend, all forced by MAVSDK:
   current command (not cancelled, within ``command_hold_s``), or, for PX4 outside OFFBOARD while
   the keep-alive is enabled and SP_ENABLE = 1, when it is the zero keep-alive (after a cancel and
   a new command, one MAVSDK repeat of the old value may still pass before MAVSDK has the new one);
-- the PX4 pre-stream before OFFBOARD is MAVSDK's zero setpoint, refreshed once a second.
+- the PX4 pre-stream before OFFBOARD is MAVSDK's zero setpoint, set again five times a second:
+  MAVSDK's own 20 Hz repeats were seen to stop for 0.5 s (right at a vehicle heartbeat), and
+  PX4 takes a gap over 0.5 s as a new stream that must be a second old before OFFBOARD.
 """
 
 from __future__ import annotations
@@ -66,7 +68,9 @@ from companion.errors import AutopilotError, ConfigError
 
 log = logging.getLogger(__name__)
 
-PRESTREAM_REFRESH_S = 1.0
+# MAVSDK's zero pre-stream is set again this often: a stop of MAVSDK's own repeats costs at
+# most this much of the stream (PX4 restarts its one-second count after a 0.5 s gap)
+PRESTREAM_REFRESH_S = 0.2
 # Where MAVSDK's offboard.stop() may leave the vehicle ("Hold"): PX4 AUTO.LOITER (4/3 packed);
 # ArduCopter LOITER (5) or BRAKE (17).
 MAVSDK_STOP_MODES = {AutopilotKind.PX4: {(4 << 16) | (3 << 24)}, AutopilotKind.ARDUPILOT: {5, 17}}

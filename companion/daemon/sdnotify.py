@@ -19,7 +19,8 @@ from collections.abc import Mapping
 log = logging.getLogger(__name__)
 
 
-def _address(name: str) -> str | bytes:
+def socket_address(name: str) -> str | bytes:
+    """The address of the socket ``$NOTIFY_SOCKET`` names (``@name``: the abstract namespace)."""
     if name.startswith("@"):
         return b"\0" + name[1:].encode()
     return name
@@ -54,7 +55,7 @@ class Notifier:
             return False
         payload = "\n".join(f.replace("\n", " ") for f in fields).encode()
         try:
-            self._sock.sendto(payload, _address(self._name))
+            self._sock.sendto(payload, socket_address(self._name))
         except OSError as exc:
             # The manager may be restarting; the watchdog will tell if this persists.
             log.debug("sd_notify failed: %s", exc)

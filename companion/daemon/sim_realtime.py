@@ -5,6 +5,12 @@ The simulator (``python -m sitl_mock.simulator``) serves MAVLink over UDP (to th
 CAN frames on python-can ``udp_multicast``; the daemon (``selfprotect run``) connects to them as it
 would to the real vehicle. Every port is picked free at run time and every file lives in the run's
 own folder, so several runs can fly side by side.
+
+The world waits for the daemon, as a paused SITL world does: the simulator starts held
+(``--hold``: endpoints open, scenario clock at 0), the daemon starts with ``$NOTIFY_SOCKET``
+pointing at us, and its systemd ``READY=1`` (sent once its kernels are loaded and its link is
+open) releases the world with SIGUSR1. A daemon that starts slowly on a loaded machine therefore
+costs wall time, never encounter time.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ import contextlib
 import json
 import os
 import random
+import secrets
 import signal
 import socket
 import subprocess
@@ -24,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from companion.daemon.sdnotify import socket_address
 from companion.daemon.sim_setup import daemon_table, toml_text
 from companion.daemon.sim_summary import SimOutcome, outcome_from
 from companion.errors import SelfProtectError
@@ -136,36 +144,111 @@ def _exited_early(what: str, code: int, log_path: Path, lines: int = 12) -> SimR
     return SimRunError(f"the {what} exited early (code {code}); {log_path}, last lines:\n{shown}")
 
 
-def _read_ready(proc: subprocess.Popen[str], timeout_s: float) -> list[dict[str, Any]]:
-    """Endpoint lines until {"ready": true}, with a timeout (a reader thread never blocks us)."""
-    lines: list[dict[str, Any]] = []
-    done = threading.Event()
-    failed: list[str] = []
+class _SimOutput:
+    """The simulator's stdout, one JSON object a line, read by a thread (so a pipe never fills):
+    the endpoint lines up to ``{"ready": true}``, then ``{"started": true, "t0_monotonic": T}``."""
 
-    def reader() -> None:
-        assert proc.stdout is not None
-        for raw in proc.stdout:
-            raw = raw.strip()
-            if not raw:
-                continue
+    def __init__(self, proc: subprocess.Popen[str]) -> None:
+        self.proc = proc
+        self.lines: list[dict[str, Any]] = []
+        self.t0_monotonic: float | None = None
+        self.ready = threading.Event()
+        self.started = threading.Event()
+        self.ended = False
+        threading.Thread(target=self._read, daemon=True, name="sim-stdout").start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for raw in self.proc.stdout:
             try:
                 obj = json.loads(raw)
             except json.JSONDecodeError:
                 continue
-            lines.append(obj)
-            if obj.get("ready"):
-                done.set()
-                return
-        failed.append("simulator output ended before it was ready")
-        done.set()
+            if not isinstance(obj, dict):
+                continue
+            if obj.get("started"):
+                self.t0_monotonic = float(obj["t0_monotonic"])
+                self.started.set()
+            elif not self.ready.is_set():
+                self.lines.append(obj)
+                if obj.get("ready"):
+                    self.ready.set()
+        self.ended = True
+        self.ready.set()  # wakes a waiter, which sees `ended`
+        self.started.set()
 
-    threading.Thread(target=reader, daemon=True, name="sim-ready").start()
-    if not done.wait(timeout_s) or failed:
-        raise SimRunError(
-            f"the simulator did not get ready within {timeout_s:.0f} s: "
-            f"{failed[0] if failed else 'timeout'}"
-        )
-    return lines
+    def wait_ready(self, timeout_s: float) -> list[dict[str, Any]]:
+        """The endpoint lines; SimRunError when the simulator did not get ready in time."""
+        if not self.ready.wait(timeout_s) or not self.lines or not self.lines[-1].get("ready"):
+            why = "its output ended before it was ready" if self.ended else "timeout"
+            raise SimRunError(f"the simulator did not get ready within {timeout_s:.0f} s: {why}")
+        return self.lines
+
+    def wait_started(self, timeout_s: float) -> float:
+        """``time.monotonic()`` at scenario time 0, once the simulator's clock has started."""
+        if not self.started.wait(timeout_s) or self.t0_monotonic is None:
+            why = "its output ended" if self.ended else "timeout"
+            raise SimRunError(
+                f"the simulator's clock did not start within {timeout_s:.0f} s: {why}"
+            )
+        return self.t0_monotonic
+
+
+class _NotifyRelay:
+    """The daemon's ``$NOTIFY_SOCKET``, in the abstract namespace: notes its ``READY=1`` and
+    passes every datagram on to ``forward_to`` (a test's stand-in for systemd) when given."""
+
+    def __init__(self, forward_to: str | None = None) -> None:
+        self.name = f"@selfprotect-sim-{os.getpid()}-{secrets.token_hex(6)}"
+        self.forward_to = forward_to
+        self.ready = threading.Event()
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(socket_address(self.name))
+        self.sock.settimeout(0.2)
+        self._out = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="sd-notify-relay")
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if b"READY=1" in data.split(b"\n"):
+                self.ready.set()
+            if self.forward_to is not None:
+                with contextlib.suppress(OSError):
+                    self._out.sendto(data, socket_address(self.forward_to))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.sock.close()
+        self._out.close()
+
+
+def _wait_for_daemon(
+    relay: _NotifyRelay,
+    daemon: subprocess.Popen[str],
+    sim: subprocess.Popen[str],
+    logs: tuple[Path, Path],
+    timeout_s: float,
+) -> None:
+    """Until the daemon says READY=1; SimRunError (with its log's end) if a process dies first."""
+    deadline = time.monotonic() + timeout_s
+    while not relay.ready.wait(0.02):
+        if daemon.poll() is not None:
+            raise _exited_early("daemon", daemon.returncode, logs[0])
+        if sim.poll() is not None:
+            raise _exited_early("simulator", sim.returncode, logs[1])
+        if time.monotonic() >= deadline:
+            raise SimRunError(
+                f"the daemon did not say READY within {timeout_s:.0f} s; see {logs[0]}"
+            )
 
 
 def _drain(stream: IO[str] | None, sink: list[str]) -> None:
@@ -213,6 +296,7 @@ def fly_realtime(
         cmd += ["--can-port", str(can_port)]
     if run.gcs_port is not None:
         cmd += ["--gcs", f"udpout:127.0.0.1:{run.gcs_port}"]
+    cmd += ["--hold"]  # the world waits for the daemon's READY
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     sim = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=sim_log, text=True, env=env, start_new_session=True
@@ -220,10 +304,11 @@ def fly_realtime(
     flight = RunningFlight(sim=sim)
     daemon: subprocess.Popen[str] | None = None
     daemon_exit: int | None = None
+    relay: _NotifyRelay | None = None
     wall0 = time.perf_counter()
     try:
-        endpoints = _read_ready(sim, READY_TIMEOUT_S)
-        flight.t0_wall = time.monotonic()  # the simulator's scenario clock started ~now
+        sim_out = _SimOutput(sim)
+        endpoints = sim_out.wait_ready(READY_TIMEOUT_S)
         flight.endpoints = endpoints
         scanners: dict[str, dict[str, str]] = {}
         for ep in endpoints:
@@ -252,13 +337,20 @@ def fly_realtime(
         )
         config_path = run.workdir / "selfprotect.toml"
         config_path.write_text(toml_text(table), encoding="utf-8")
+        relay = _NotifyRelay(forward_to=run.daemon_env.get("NOTIFY_SOCKET"))
         daemon = subprocess.Popen(
             [run.python, "-m", "companion.cli.main", "run", "--config", str(config_path),
              "--record-file", str(record_path)],
-            stdout=daemon_log, stderr=daemon_log, text=True, env=dict(env, **run.daemon_env),
-            start_new_session=True,
+            stdout=daemon_log, stderr=daemon_log, text=True,
+            env={**env, **run.daemon_env, "NOTIFY_SOCKET": relay.name}, start_new_session=True,
         )  # fmt: skip
         flight.daemon = daemon
+        if run.progress is not None:
+            run.progress(0.0, end_s)
+        logs = (Path(daemon_log.name), Path(sim_log.name))
+        _wait_for_daemon(relay, daemon, sim, logs, READY_TIMEOUT_S)
+        sim.send_signal(signal.SIGUSR1)  # release the world
+        flight.t0_wall = sim_out.wait_started(READY_TIMEOUT_S)
         if on_start is not None:
             on_start(flight)
         pending = sorted(run.at, key=lambda a: a[0])
@@ -297,6 +389,8 @@ def fly_realtime(
                 with contextlib.suppress(ProcessLookupError):
                     proc.kill()
                 proc.wait(5)
+        if relay is not None:
+            relay.close()
         sim_log.close()
         daemon_log.close()
     wall = time.perf_counter() - wall0
@@ -315,7 +409,6 @@ def fly_realtime(
         recording=record_path if record_path.exists() else None,
         wall_s=wall,
         daemon_exit=daemon_exit,
-        # the daemon's clock is time.monotonic(), as ours; the simulator's scenario clock
-        # started (within a few ms) when it said it was ready
+        # the daemon's clock is time.monotonic(), as the simulator's: one CLOCK_MONOTONIC
         daemon_clock_at_start_s=flight.t0_wall,
     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +13,7 @@ from companion.autopilot import TakeoverPhase
 from companion.autopilot.commands import CommandLong
 from companion.autopilot.link import AutopilotLink
 from companion.autopilot.mavlink_link import PymavlinkLink
+from companion.autopilot.mavsdk_link import MavsdkLink
 from sitl_mock.autopilot import MessageLog
 
 from .mockrig import command_for, rig, wait_until
@@ -292,6 +294,33 @@ async def test_mavsdk_sends_no_setpoint_after_heartbeat_loss_and_the_failsafe_tr
         assert any(t < lost_s and afy == 1.0 for t, _, afy in sent)  # it was streaming before
         assert [s for s in sent if s[0] > lost_s] == []
         assert link.takeover_phase is TakeoverPhase.IDLE
+
+
+async def test_mavsdk_keeps_the_px4_prestream_alive_across_1_hz_heartbeats() -> None:
+    """MAVSDK repeats the zero pre-stream at 20 Hz by itself, but those repeats were seen to stop
+    for ~0.5 s at a vehicle heartbeat, and PX4 takes a gap over 0.5 s as a new stream that must
+    be a second old before OFFBOARD (a takeover was rejected so, and came 1.2 s late). The link
+    sets the zero setpoint again five times a second, so no gap reaches the vehicle."""
+    async with rig("px4", "mavsdk", fast_heartbeat=False) as r:
+        link = r.link
+        assert isinstance(link, MavsdkLink)
+        await wait_until(lambda: link._offboard is not None, 5.0, "MAVSDK's offboard plugin")
+        calls: list[float] = []
+        real = link._offboard.set_acceleration_ned
+
+        async def counted(a: Any) -> None:
+            calls.append(asyncio.get_running_loop().time())
+            await real(a)
+
+        link._offboard.set_acceleration_ned = counted
+        await wait_until(lambda: setpoints(r.vehicle.log), 5.0, "the pre-stream")
+        since = r.vehicle.now_s
+        await asyncio.sleep(3.2)  # three 1 Hz heartbeats
+        times = [rec.time_s for rec in r.vehicle.log.find("SET_POSITION_TARGET_LOCAL_NED")]
+        times = [t for t in times if t >= since]
+        assert len(calls) >= 12, calls  # ~5 a second, not once a second
+        gaps = [b - a for a, b in itertools.pairwise(times)]
+        assert len(times) > 30 and max(gaps) < 0.5, max(gaps)
 
 
 async def test_ardupilot_at_1_hz_heartbeat_commands_before_guided_shows() -> None:

@@ -47,7 +47,10 @@ OUTCOME_SCENARIOS = (
 MAV_CMD_DO_SET_MODE = 176
 # Each flight is two busy processes (simulator, daemon) on real-time staleness limits of 0.25 s:
 # more flights than cores/2 at once and a scheduling stall can flip an outcome.
-PARALLEL_FLIGHTS = max(1, (os.cpu_count() or 1) // 2)
+# SELFPROTECT_E2E_FLIGHTS overrides it.
+PARALLEL_FLIGHTS = int(
+    os.environ.get("SELFPROTECT_E2E_FLIGHTS") or max(1, (os.cpu_count() or 1) // 2)
+)
 COMMAND_HOLD_S = HealthConfig().command_hold_s  # the sim config's: the default
 
 

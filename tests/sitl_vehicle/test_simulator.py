@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import random
@@ -232,6 +233,58 @@ def test_simulator_process_serves_mavlink_scanner_can_and_writes_truth_on_sigter
     assert 0.5 < doc["end_time_s"] < 30
     for key in ("collision", "min_separation_m", "vehicle_path", "obstacle_paths", "events"):
         assert key in doc
+
+
+def test_a_held_simulator_keeps_its_world_still_until_sigusr1(tmp_path):
+    """--hold (selfprotect sim starts its daemon first): endpoints open, the scanner accepts a
+    host, but no MAVLink leaves and no scenario time passes until SIGUSR1; then the clock starts
+    at 0 and says when (t0_monotonic), and the held seconds are not in the truth."""
+    truth = tmp_path / "truth.json"
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.2)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sitl_mock.simulator", "--scenario", "head_on", "--hold",
+         "--mavlink", f"udpout:127.0.0.1:{gcs.getsockname()[1]}", "--scanner-tcp", "127.0.0.1:0",
+         "--truth-out", str(truth), "--duration", "30"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        lines = []
+        while not lines or "ready" not in lines[-1]:
+            line = proc.stdout.readline()
+            assert line, proc.stderr.read() if proc.stderr else "simulator exited"
+            lines.append(json.loads(line))
+        assert lines[-1]["held"] is True
+        held_from = time.monotonic()
+        scanner = next(d for d in lines if d.get("endpoint") == "scanner")["address"]
+        host, port = scanner.rsplit(":", 1)
+        with socket.create_connection((host, int(port)), timeout=5):
+            pass  # a host can connect to a held scanner
+        quiet = []
+        while time.monotonic() - held_from < 1.0:
+            with contextlib.suppress(TimeoutError):
+                quiet.append(gcs.recv(65536))
+        assert quiet == []  # a running vehicle streams at 50 Hz and beats its heart at 1 Hz
+        before = time.monotonic()
+        proc.send_signal(signal.SIGUSR1)
+        started = json.loads(proc.stdout.readline())
+        after = time.monotonic()
+        assert started["started"] is True
+        assert before - 0.05 <= started["t0_monotonic"] <= after
+        mav = mavlink.MAVLink(None, 245, 191)
+        hb = _recv_until(gcs, mav, lambda m: m.get_type() == "HEARTBEAT", timeout_s=5.0)
+        assert hb.base_mode & 128  # armed, flying its mission
+        time.sleep(0.5)
+        flown = time.monotonic() - started["t0_monotonic"]
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=15)
+        gcs.close()
+    assert proc.returncode == 0, err
+    end_s = json.loads(truth.read_text())["end_time_s"]
+    assert after - held_from >= 1.0 and 0.4 <= end_s <= flown + 0.1, (end_s, flown)
 
 
 def test_in_memory_pipes_let_a_companion_dodge_in_simulated_time():
