@@ -1,6 +1,6 @@
 """End to end: the simulator and the daemon as separate processes over UDP, TCP, a pty and CAN.
 
-One batch of real-time flights (cpu_count // 2 at a time, every port picked free) is flown once per
+One batch of real-time flights (one per core at a time, every port picked free) is flown once per
 session; the tests below each look at one of them. Scenarios are cut to 9 s: every contact in the
 shipped head-on and crossing scenarios happens before 6 s.
 """
@@ -45,12 +45,11 @@ OUTCOME_SCENARIOS = (
     "head_on", "crossing", "head_on_ardupilot", "crossing_ardupilot", "two_crossing",
 )  # fmt: skip
 MAV_CMD_DO_SET_MODE = 176
-# Each flight is two busy processes (simulator, daemon) on real-time staleness limits of 0.25 s:
-# more flights than cores/2 at once and a scheduling stall can flip an outcome.
-# SELFPROTECT_E2E_FLIGHTS overrides it.
-PARALLEL_FLIGHTS = int(
-    os.environ.get("SELFPROTECT_E2E_FLIGHTS") or max(1, (os.cpu_count() or 1) // 2)
-)
+# Each flight is two processes (simulator, daemon) on real-time staleness limits of 0.25 s. The
+# daemon's start (a second of CPU, loading kernels) no longer eats into its own encounter (the
+# world waits for its READY); in flight the pair needs under half a core, so one flight per core
+# leaves room. SELFPROTECT_E2E_FLIGHTS overrides it.
+PARALLEL_FLIGHTS = int(os.environ.get("SELFPROTECT_E2E_FLIGHTS") or max(1, os.cpu_count() or 1))
 COMMAND_HOLD_S = HealthConfig().command_hold_s  # the sim config's: the default
 
 
