@@ -44,7 +44,7 @@ from companion.autopilot.transports import BytesCallback, ByteTransport, transpo
 from companion.config import config_from_mapping
 from companion.daemon.service import Devices, Service
 from companion.daemon.sim_fast import FastRun, fly_fast
-from companion.daemon.sim_realtime import _read_ready, free_udp_port
+from companion.daemon.sim_realtime import SimulatorOutput, free_udp_port
 from companion.daemon.sim_setup import daemon_table, toml_text
 from companion.recording.replay import replay_file
 from sitl_mock.scenario import load_scenario
@@ -92,7 +92,7 @@ def _start_simulator(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         env=dict(os.environ, PYTHONUNBUFFERED="1"),
     )  # fmt: skip
-    return sim, _read_ready(sim, 30.0)
+    return sim, SimulatorOutput(sim).wait_ready(30.0)
 
 
 def _scanner_endpoint(endpoints: list[dict[str, Any]]) -> dict[str, str]:

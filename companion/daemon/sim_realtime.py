@@ -144,7 +144,7 @@ def _exited_early(what: str, code: int, log_path: Path, lines: int = 12) -> SimR
     return SimRunError(f"the {what} exited early (code {code}); {log_path}, last lines:\n{shown}")
 
 
-class _SimOutput:
+class SimulatorOutput:
     """The simulator's stdout, one JSON object a line, read by a thread (so a pipe never fills):
     the endpoint lines up to ``{"ready": true}``, then ``{"started": true, "t0_monotonic": T}``."""
 
@@ -307,7 +307,7 @@ def fly_realtime(
     relay: _NotifyRelay | None = None
     wall0 = time.perf_counter()
     try:
-        sim_out = _SimOutput(sim)
+        sim_out = SimulatorOutput(sim)
         endpoints = sim_out.wait_ready(READY_TIMEOUT_S)
         flight.endpoints = endpoints
         scanners: dict[str, dict[str, str]] = {}
