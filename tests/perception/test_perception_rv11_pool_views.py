@@ -49,7 +49,12 @@ def _run(keep_what: str) -> int:
             e = tracks[0]
             kept.append((e, np.concatenate((e.covariance.ravel(), e.p_rel_ned_m, [e.confident]))))
         del snap, tracks
-        gc.collect()
+        # The young generations only: a full gc.collect() walks the whole test process's heap
+        # (~0.3 s a scan late in a suite run, 20 s a test). A snapshot makes no reference
+        # cycle: reference counting alone frees what is dropped (measured: the pools reuse the
+        # same 59 scan and 11 snapshot sets with gc disabled as with a full collection), so a
+        # young-generation pass still frees a cycle a later change would make in this scan.
+        gc.collect(1)
         for obj, want in kept:
             checked += 1
             if isinstance(obj, StackedTracks):
