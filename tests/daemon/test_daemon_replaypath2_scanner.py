@@ -155,11 +155,25 @@ def test_decision_json_batch_is_m_json() -> None:
 def test_replay_freezes_the_collector_only_while_it_runs_as_fast_as_it_goes(head_on: Path) -> None:
     import gc
 
+    # gc.get_freeze_count() walks every frozen object (the whole test process's heap while the
+    # fast replay runs: ~0.1 s a call late in a suite run), so it is read at every 25th
+    # decision, the first included, not at each: replay freezes once before its first
+    # decision and unfreezes once after its last, so any decision shows the same count.
     seen: list[int] = []
-    fast = Replayer(head_on, on_decision=lambda new, rec: seen.append(gc.get_freeze_count()))
+    calls = [0]
+
+    def sample(new: object, rec: object) -> None:
+        if calls[0] % 25 == 0:
+            seen.append(gc.get_freeze_count())
+        calls[0] += 1
+
+    fast = Replayer(head_on, on_decision=sample)
     assert fast.run().reproduced
+    assert len(seen) >= 4, len(seen)  # sampled all through the replay
     assert min(seen) > 0 and gc.get_freeze_count() == 0  # frozen while it ran, not after
     seen.clear()
-    paced = Replayer(head_on, on_decision=lambda new, rec: seen.append(gc.get_freeze_count()))
+    calls[0] = 0
+    paced = Replayer(head_on, on_decision=sample)
     assert paced.run(speed=1e9).reproduced  # paced (minutes, at real time): never frozen
+    assert len(seen) >= 4, len(seen)
     assert max(seen) == 0 and gc.get_freeze_count() == 0
