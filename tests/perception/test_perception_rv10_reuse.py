@@ -203,7 +203,10 @@ def test_everything_a_reader_keeps_keeps_its_values(seed: int) -> None:
             snapshots.append(snap)
         del r, snap, things, pick
         if i % 10 == 0:
-            gc.collect()
+            # (the young generations: a full collection walks the whole test process's heap,
+            # ~0.3 s late in a suite run; the pools take the same sets again with gc disabled
+            # as with full collections, reference counting alone frees what is dropped)
+            gc.collect(1)
         for what, thing, values in kept[-40:]:  # (the newest, checked as the scans go on)
             assert _freeze(thing) == values, what
     assert with_tracks > 5
