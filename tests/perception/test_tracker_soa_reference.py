@@ -12,6 +12,9 @@ process)."""
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import hashlib
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -228,8 +231,32 @@ def _vehicle(t: float) -> PoseSample:
                       0.0, 0.0, 0.2 * math.sin(t))  # fmt: skip
 
 
+@functools.cache
+def _made_scans(seed: int, nod: bool, n: int) -> tuple[list[tuple[Measurements, ScanPoints]], str]:
+    scans = world_scans(_world(seed), _vehicle, SineNod() if nod else None, 0.05, seed, n)
+    return scans, _digest(scans)
+
+
+def _digest(scans: list[tuple[Measurements, ScanPoints]]) -> str:
+    h = hashlib.sha256()
+    for ms, points in scans:
+        for a in (*ms.rows, *(getattr(points, f.name) for f in dataclasses.fields(points))):
+            h.update(a.tobytes() if isinstance(a, np.ndarray) else repr(a).encode())
+    return h.hexdigest()
+
+
 def _scans(seed: int, nod: bool, n: int) -> list[tuple[Measurements, ScanPoints]]:
-    return world_scans(_world(seed), _vehicle, SineNod() if nod else None, 0.05, seed, n)
+    """The scans of a seed's world, ray cast once for its six cases (three quarters of a
+    case's time): each case gets new Measurements of the same rows (its lazily made arrays
+    and objects its own), and checks at its end that the rows and points it was fed are as
+    they were made (:func:`_unchanged`), so no case sees what another left."""
+    scans, _ = _made_scans(seed, nod, n)
+    return [(Measurements(ms.rows, ms._scanner), points) for ms, points in scans]
+
+
+def _unchanged(seed: int, nod: bool, n: int) -> bool:
+    scans, digest = _made_scans(seed, nod, n)
+    return _digest(scans) == digest
 
 
 def _same(a: float, b: float) -> bool:
@@ -295,5 +322,6 @@ def test_stacked_tracker_decides_as_the_per_track_objects(
             _compare(soa, plain)
     assert pairs > 100 and tracked > 100
     assert soa.deleted > 0
+    assert _unchanged(seed, nod, 75), "the trackers wrote into the scans they were fed"
     if tiny_rings:
         assert soa._rows.RR.shape[1] > 1 and soa._rows.B.shape[2] > 1
