@@ -14,7 +14,7 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from companion.daemon import pipeline as pipeline_module
@@ -159,8 +159,15 @@ MSGPACK_VALUES = st.recursive(
 )  # fmt: skip
 
 
-@settings(max_examples=300, deadline=None)
+# 100 examples (not the 300 of before: generating these trees is nearly all of the time):
+# each is up to five trees of up to 60 leaves, every prefix of the first one cut, so every
+# header class (fix/8/16/32 str, bin, array, map; every int and float width) is walked and
+# cut many times over (checked: a walker wrong only at map16 fails it). bin16 and bin32 are
+# pinned: st.binary(max_size=300) all but never draws 256+ bytes (a walker wrong only at bin16
+# passed the 300 examples of before too).
+@settings(max_examples=100, deadline=None)
 @given(st.lists(MSGPACK_VALUES, min_size=1, max_size=5))
+@example([[1, b"b" * 256], {"k": b"c" * 65536}])
 def test_item_walker_finds_each_item_end(values: list[Any]) -> None:
     parts = [msgpack.packb(v) for v in values]
     data = b"".join(parts)
