@@ -134,7 +134,10 @@ _DECIMAL = st.builds(
 ).filter(lambda x: "." in x or "e" in x.lower())
 
 
-@settings(max_examples=300, deadline=None)
+# 100 examples of ten numbers each (1000 number texts; not 3000: from_regex is nearly all of
+# the time): every digit count, exponent and sign class is drawn many times over (checked: a
+# reader wrong only past 17 significant digits, or only at a 3-digit exponent, fails it).
+@settings(max_examples=100, deadline=None)
 @given(st.lists(_DECIMAL, min_size=10, max_size=10))
 def test_any_json_float_reads_as_float_reads_it(tokens: list[str]) -> None:
     (sample,) = _check([(_TEXT_LAYOUT % tuple(tokens)).encode()])
