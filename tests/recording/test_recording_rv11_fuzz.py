@@ -10,7 +10,7 @@ from typing import Any
 
 import msgpack
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from companion.recording.packed import json_as_msgpack
@@ -40,7 +40,13 @@ def _expected(payload: bytes) -> bytes | None:
     return msgpack.packb(value) if isinstance(value, dict) else None
 
 
-@settings(max_examples=150, deadline=None)
+# 75 examples (not 150: generating the payloads is nearly all of the time) of up to five
+# payloads each, plus the three fixed ones every example: each string header class (the long
+# strings are drawn as their own leaves) and nesting depth is still met many times (checked:
+# a pass wrong only at str16 fails it). Keys of each header class are pinned: a pass wrong
+# only at a str8 key was found by 150 examples, not by 75.
+@settings(max_examples=75, deadline=None)
+@example([{"k" * 32: 1, "q" * 40: {"r" * 255: [1], "s" * 256: {"t" * 31: "u" * 32}}}])
 @given(st.lists(st.dictionaries(_TEXT, _VALUE, max_size=8), min_size=1, max_size=5))
 def test_random_payloads_give_packb_of_json_loads(values: list[dict[str, Any]]) -> None:
     payloads = [json.dumps(v, separators=(",", ":")).encode() for v in values]
