@@ -10,7 +10,7 @@ from typing import Any
 
 import msgpack
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from companion.recording.packed import json_as_msgpack
@@ -62,8 +62,15 @@ def _check(payloads: list[bytes]) -> list[Any]:
     return got
 
 
-@settings(max_examples=100, deadline=None)
+# 50 examples each of the two below (not 100: generating the records is nearly all of the
+# time; every msgpack size class is pinned by test_every_size_class_of_msgpack): up to three
+# records of up to 25 keys of trees of 30 leaves (checked: a pass wrong only for a float with
+# an exponent fails each). A map16 record is pinned: a pass wrong only for map16 passed the
+# first at 100 examples too (its wide records are mostly of keys json must decide), the
+# second at 50 (at 100 it was found).
+@settings(max_examples=50, deadline=None)
 @given(st.lists(_OBJECTS, min_size=1, max_size=3))
+@example([{f"k{i}": i * 0.5 for i in range(16)}, {"m": {str(i): [i] for i in range(17)}}])
 def test_compact_json_reads_as_msgpack_of_what_json_reads(objs: list[dict[str, Any]]) -> None:
     _check([_JSON_ENCODER.encode(o).encode() for o in objs])
 
@@ -83,8 +90,9 @@ _PLAIN = st.recursive(
 )
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=50, deadline=None)  # (see above)
 @given(st.lists(st.dictionaries(_PLAIN_TEXT, _PLAIN, max_size=25), min_size=1, max_size=3))
+@example([{f"k{i}": i * 0.5 for i in range(16)}, {"m": {str(i): [i] for i in range(17)}}])
 def test_what_the_recorder_writes_is_taken(objs: list[dict[str, Any]]) -> None:
     """Records of rounded floats (at most 15 significant digits: the exact path's), plain
     strings and int64 integers, written as the recorder writes them, are all taken."""
