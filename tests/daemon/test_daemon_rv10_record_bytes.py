@@ -122,9 +122,12 @@ def _dict_bytes(d: Decision) -> bytes | None:
 _SEEN = {"bytes": 0, "declined": 0}
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# 100 examples (not 300: drawing the decisions is nearly all of the time), each a whole
+# record of ~40 floats, 0-40 tracks, strings and stamps (checked: a kernel wrong only for
+# 16+ tracks, or only for a sequence number below -2**31, fails it at 100).
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(_decisions())
-def test_bytes_are_the_records_packb(d: Decision) -> None:
+def _bytes_are_the_records_packb(d: Decision) -> None:
     got = _record_msgpack(d, PACK)
     want = _dict_bytes(d)
     if got is None:
@@ -135,10 +138,12 @@ def test_bytes_are_the_records_packb(d: Decision) -> None:
     assert got == want, (msgpack.unpackb(got), msgpack.unpackb(want))
 
 
-def test_most_generated_decisions_gave_bytes() -> None:
-    # (runs after the property above, in file order: it was not vacuous)
-    print(_SEEN)
-    assert _SEEN["bytes"] > 100, _SEEN
+def test_bytes_are_the_records_packb() -> None:
+    # the property, then that it was not vacuous: in one test (a second test reading the
+    # counts depended on running after it, in the same process: not so under xdist)
+    _SEEN.update(bytes=0, declined=0)
+    _bytes_are_the_records_packb()
+    assert _SEEN["bytes"] > 33, _SEEN  # (most generated decisions gave bytes)
 
 
 def test_nan_and_inf_are_none_in_both_forms() -> None:
