@@ -248,6 +248,7 @@ def _with_poses(src: Path, dst: Path, shift_north_m_s: float = 0.0) -> int:
         settings, transport=_NullTransport(), clock=lambda: now[0], run_timer=False
     )
     n = 0
+    newest_s = -math.inf
     north = np.array([shift_north_m_s, 0.0, 0.0])
     with Recorder(dst, clock=lambda: now[0], metadata=rec.metadata["selfprotect"]) as out:
         for m in rec.messages:
@@ -265,11 +266,23 @@ def _with_poses(src: Path, dst: Path, shift_north_m_s: float = 0.0) -> int:
                 out.raw(m.topic, m.data, m.time_s)
             if m.topic == topics.MAVLINK_RX:
                 link.session.receive_data(m.data, m.time_s)
+                # only the history's tail back to a sample a second older than the newest one
+                # recorded: Recorder.poses records what follows, from the end, the last one it
+                # recorded or an older one, so the tail gives what the whole history gives
+                # (the same file, byte for byte) without changing thousands of samples a
+                # message (14 s of the test)
+                samples = link.poses.samples()
+                start = len(samples)
+                while start > 0 and samples[start - 1].time_s >= newest_s - 1.0:
+                    start -= 1
                 shifted = [
                     dataclasses.replace(p, velocity_ned_m_s=p.velocity_ned_m_s + north)
-                    for p in link.poses.samples()
+                    for p in samples[start:]
                 ]
-                n += out.poses(shifted, m.time_s)
+                made = out.poses(shifted, m.time_s)
+                if made:
+                    newest_s = shifted[-1].time_s
+                n += made
     return n
 
 
