@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import socket
 import sys
 from pathlib import Path
 from typing import Any
@@ -90,11 +91,12 @@ async def test_scan_human_output_and_options(mock_kit: Any) -> None:
 
 
 async def test_scan_reports_a_dead_port_plainly() -> None:
-    server = await asyncio.start_server(lambda r, w: None, "127.0.0.1", 0)
-    port = server.sockets[0].getsockname()[1]
-    server.close()
-    await server.wait_closed()
-    code, out, err = await run_cli("--tcp", f"127.0.0.1:{port}", "--count", "1")
+    # A bound socket that never listens: a connect to it is refused, and no other process (a
+    # parallel test worker) can take the port meanwhile, as it could a closed one's.
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as held:
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        code, out, err = await run_cli("--tcp", f"127.0.0.1:{port}", "--count", "1")
     assert code == 1 and out == ""
     assert f"cannot connect to tcp 127.0.0.1:{port}" in err
 
