@@ -5,6 +5,7 @@ run: the pool never writes a block a live object still shows."""
 from __future__ import annotations
 
 import gc
+from typing import Any
 
 import numpy as np
 from perception_synth import history as _history
@@ -13,6 +14,7 @@ from perception_synth import scan as _scan
 from companion.autopilot.state import pose_window
 from companion.perception.mount import ScannerMount
 from companion.perception.pipeline import Perception, PerceptionConfig
+from companion.perception.reuse import ArrayPool
 from companion.perception.snapshot import StackedTracks
 from companion.perception.tracker import TrackerConfig
 
@@ -24,12 +26,30 @@ def _frozen(t: StackedTracks) -> tuple[np.ndarray, ...]:
     )  # fmt: skip
 
 
+class _CountingPool(ArrayPool[Any]):
+    """Counts the takes that found a set made for the key but in use (a live view of it)."""
+
+    def __init__(self, size: int) -> None:
+        super().__init__(size)
+        self.refused = 0
+
+    def take(self, key: object) -> Any:
+        got = super().take(key)
+        if got is None and key in self.keys:
+            self.refused += 1
+        return got
+
+
 def _run(keep_what: str) -> int:
     cfg = PerceptionConfig(tracker=TrackerConfig(stale_after_s=1.0))
     per = Perception([ScannerMount()], cfg)
     samples = _history(np.random.default_rng(5), 600, 0.0)
     kept: list[tuple[object, tuple[np.ndarray, ...] | np.ndarray]] = []
     checked = 0
+    # the case this test is about must arise: the snapshot pool held a set made for the key
+    # asked for, and handed it out not because a kept object still showed its block
+    pool = _CountingPool(per._snapshot_arrays._size)
+    per._snapshot_arrays = pool  # (still empty: no scan yet)
     for i in range(60):
         received = 0.2 + i * 0.0133
         window = pose_window([s for s in samples if s.time_s <= received + 0.001])
@@ -68,6 +88,7 @@ def _run(keep_what: str) -> int:
                     (obj.covariance.ravel(), obj.p_rel_ned_m, [obj.confident])  # type: ignore[attr-defined]
                 )
                 np.testing.assert_array_equal(got, want)
+    assert pool.refused > 0, "no kept object ever held a block the pool could have reused"
     return checked
 
 
