@@ -28,7 +28,8 @@ clock for every process of the machine); at the end ``{"truth": PATH, "collision
 ``--hold`` opens every endpoint but keeps the scenario clock at 0 until SIGUSR1: a parent starts
 its companion first and releases the world once the companion is up, as a SITL's world waits
 paused. While held the world does not move and nothing is sent (no heartbeat, no scan); a host's
-bytes are read and answered at time 0, a connecting scanner host is accepted.
+bytes are read and answered at time 0, a connecting scanner host is accepted. Not released
+within ``--hold-timeout`` seconds (120), it exits with status 1.
 It stops after the scenario's ``duration_s`` (or ``--duration``), or on SIGTERM/SIGINT, and
 writes the truth summary either way. ``--fast`` flies the scenario without any endpoint, as fast
 as the CPU allows (the vehicle alone, without a companion: the "no protection" baseline).
@@ -244,6 +245,7 @@ async def run_realtime(
     stop: asyncio.Event | None = None,
     step_s: float = DEFAULT_STEP_S,
     hold: bool = False,
+    hold_timeout_s: float = 120.0,
 ) -> None:
     """Serve ``sim`` on real endpoints until the duration, ``stop`` or a signal; with ``hold``,
     the scenario clock waits at its start for SIGUSR1 (see the module's docstring)."""
@@ -296,7 +298,13 @@ async def run_realtime(
             announce(json.dumps({"endpoint": "can", **can_info}))
         announce(json.dumps({"ready": True, "pid": os.getpid(), "held": hold}))
         if hold:
-            await _until_either(go, stop)
+            try:
+                await asyncio.wait_for(_until_either(go, stop), hold_timeout_s)
+            except TimeoutError:
+                # the parent that was to release us is gone: do not hold the ports forever
+                raise SelfProtectError(
+                    f"held for {hold_timeout_s:g} s and never released (SIGUSR1)"
+                ) from None
             if stop.is_set():
                 return
             clock.start()
@@ -341,6 +349,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--hold",
         action="store_true",
         help="open the endpoints, keep the scenario clock at 0 until SIGUSR1",
+    )
+    p.add_argument(
+        "--hold-timeout",
+        type=float,
+        default=120.0,
+        metavar="S",
+        help="with --hold: give up (exit 1) when not released this long [120]",
     )
     from companion.cli.mock_vehicle_cmd import add_signing_arguments
 
@@ -429,6 +444,7 @@ def main(argv: list[str] | None = None) -> int:
                         duration_s=end_s,
                         announce=lambda s: print(s, flush=True),
                         hold=args.hold,
+                        hold_timeout_s=args.hold_timeout,
                     )
                 )
         _finish(sim, args.truth_out, sys.stdout)

@@ -287,6 +287,19 @@ def test_a_held_simulator_keeps_its_world_still_until_sigusr1(tmp_path):
     assert after - held_from >= 1.0 and 0.4 <= end_s <= flown + 0.1, (end_s, flown)
 
 
+def test_a_held_simulator_never_released_gives_up(tmp_path):
+    """A parent that died before releasing the world must not leave the ports held forever."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "sitl_mock.simulator", "--scenario", "head_on", "--hold",
+         "--hold-timeout", "0.5", "--mavlink", "udpout:127.0.0.1:9", "--scanner-tcp",
+         "127.0.0.1:0"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 1
+    assert "never released" in proc.stderr
+    assert '"held": true' in proc.stdout and '"started"' not in proc.stdout
+
+
 def test_in_memory_pipes_let_a_companion_dodge_in_simulated_time():
     """A scripted companion on the in-memory MAVLink pipe: offboard, sidestep, no collision."""
     sim = Simulation(load_scenario("head_on"), noise=False)
