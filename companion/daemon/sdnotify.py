@@ -14,7 +14,9 @@ import logging
 import os
 import socket
 import sys
-from collections.abc import Mapping
+import threading
+import time
+from collections.abc import Callable, Mapping
 
 log = logging.getLogger(__name__)
 
@@ -24,6 +26,38 @@ def socket_address(name: str) -> str | bytes:
     if name.startswith("@"):
         return b"\0" + name[1:].encode()
     return name
+
+
+class NotifyListener:
+    """The manager's side, for a harness (``selfprotect sim``) or a test standing in for
+    systemd: binds the socket ``name`` (``$NOTIFY_SOCKET``'s syntax: a path, or ``@name`` in the
+    abstract namespace) and hands every datagram, with its ``time.monotonic()`` arrival, to
+    ``on_message``, from a thread of its own."""
+
+    def __init__(self, name: str, on_message: Callable[[float, bytes], None]) -> None:
+        self.name = name
+        self._on_message = on_message
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._sock.bind(socket_address(name))
+        self._sock.settimeout(0.2)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="sd-notify-listener")
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self._sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            self._on_message(time.monotonic(), data)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self._sock.close()
 
 
 class Notifier:

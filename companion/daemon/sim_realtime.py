@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from companion.daemon.sdnotify import socket_address
+from companion.daemon.sdnotify import NotifyListener, socket_address
 from companion.daemon.sim_setup import daemon_table, toml_text
 from companion.daemon.sim_summary import SimOutcome, outcome_from
 from companion.errors import SelfProtectError
@@ -199,35 +199,22 @@ class _NotifyRelay:
     passes every datagram on to ``forward_to`` (a test's stand-in for systemd) when given."""
 
     def __init__(self, forward_to: str | None = None) -> None:
-        self.name = f"@selfprotect-sim-{os.getpid()}-{secrets.token_hex(6)}"
         self.forward_to = forward_to
         self.ready = threading.Event()
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(socket_address(self.name))
-        self.sock.settimeout(0.2)
         self._out = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True, name="sd-notify-relay")
-        self._thread.start()
+        name = f"@selfprotect-sim-{os.getpid()}-{secrets.token_hex(6)}"
+        self._listener = NotifyListener(name, self._on_message)
+        self.name = name
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(4096)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            if b"READY=1" in data.split(b"\n"):
-                self.ready.set()
-            if self.forward_to is not None:
-                with contextlib.suppress(OSError):
-                    self._out.sendto(data, socket_address(self.forward_to))
+    def _on_message(self, _: float, data: bytes) -> None:
+        if b"READY=1" in data.split(b"\n"):
+            self.ready.set()
+        if self.forward_to is not None:
+            with contextlib.suppress(OSError):
+                self._out.sendto(data, socket_address(self.forward_to))
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        self.sock.close()
+        self._listener.close()
         self._out.close()
 
 

@@ -5,10 +5,11 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import time
 import uuid
 from pathlib import Path
 
-from companion.daemon.sdnotify import Notifier, setup_logging
+from companion.daemon.sdnotify import Notifier, NotifyListener, setup_logging
 
 
 def _listener(address: str | bytes) -> socket.socket:
@@ -81,3 +82,24 @@ def test_journald_logs_have_no_timestamp(capsys: object) -> None:
         for h in saved[0]:
             root.addHandler(h)
         root.setLevel(saved[1])
+
+
+def test_the_listener_hands_every_datagram_on_in_order(tmp_path: Path) -> None:
+    """NotifyListener (the manager's side: `selfprotect sim` waits on it for READY=1), on a path
+    and in the abstract namespace, fed by the Notifier the daemon uses."""
+    for name in (str(tmp_path / "manager.sock"), f"@selfprotect-test-{uuid.uuid4().hex}"):
+        got: list[tuple[float, bytes]] = []
+        listener = NotifyListener(name, lambda t, data, got=got: got.append((t, data)))
+        try:
+            n = Notifier({"NOTIFY_SOCKET": name})
+            before = time.monotonic()
+            assert n.ready("up") and n.watchdog() and n.stopping("bye")
+            deadline = time.monotonic() + 5.0
+            while len(got) < 3 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            n.close()
+        finally:
+            listener.close()
+        want = [b"READY=1\nSTATUS=up", b"WATCHDOG=1", b"STOPPING=1\nSTATUS=bye"]
+        assert [d for _, d in got] == want
+        assert all(t >= before for t, _ in got)

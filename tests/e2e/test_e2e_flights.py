@@ -27,6 +27,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.config import HealthConfig
+from companion.daemon.sdnotify import NotifyListener
 from companion.daemon.sim_fast import FastRun, fly_fast
 from companion.daemon.sim_realtime import RealtimeRun, RunningFlight, fly_realtime
 from companion.daemon.sim_summary import SimOutcome
@@ -182,33 +183,18 @@ class GroundStation:
         self.sock.close()
 
 
-class NotifyListener:
-    """Stands in for systemd: collects sd_notify datagrams on a unix socket."""
+class NotifyLog:
+    """Stands in for systemd: collects sd_notify datagrams on a unix socket at ``path``."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(str(path))
-        self.sock.settimeout(0.2)
         self.messages: list[tuple[float, str]] = []
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(4096)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            self.messages.append((time.monotonic(), data.decode()))
+        self._listener = NotifyListener(
+            str(path), lambda t, data: self.messages.append((t, data.decode()))
+        )
 
     def close(self) -> None:
-        self._stop.set()
-        self.thread.join(2)
-        self.sock.close()
+        self._listener.close()
 
 
 # -- the batch -----------------------------------------------------------------------------------
@@ -245,7 +231,7 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Flight]:
             # the ArduPilot head-on flight reads its scanner over a pty instead of TCP
             batch.append(_outcome_flight(base, sc, protect, use_pty=(sc == "head_on_ardupilot")))
     # systemd: the protected head-on flight runs under a fake $NOTIFY_SOCKET with a watchdog
-    notify = NotifyListener(base / "notify.sock")
+    notify = NotifyLog(base / "notify.sock")
     batch[0].run.daemon_env = {"NOTIFY_SOCKET": str(notify.path), "WATCHDOG_USEC": "1000000"}
     batch[0].extra["notify"] = notify
 

@@ -138,6 +138,16 @@ def test_encoder_frames_carry_the_tilt_the_scanner_uses():
         rx.shutdown()
 
 
+def _ready_lines(proc):
+    """The simulator's JSON lines up to and with its {"ready": true}."""
+    lines = []
+    while not lines or "ready" not in lines[-1]:
+        line = proc.stdout.readline()
+        assert line, proc.stderr.read() if proc.stderr else "simulator exited"
+        lines.append(json.loads(line))
+    return lines
+
+
 def _recv_until(sock, mav, pred, timeout_s=10.0):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -182,11 +192,7 @@ def test_simulator_process_serves_mavlink_scanner_can_and_writes_truth_on_sigter
     )
     try:
         assert proc.stdout is not None
-        lines = []
-        while not lines or "ready" not in lines[-1]:
-            line = proc.stdout.readline()
-            assert line, proc.stderr.read() if proc.stderr else "simulator exited"
-            lines.append(json.loads(line))
+        lines = _ready_lines(proc)
         by_kind = {(d.get("endpoint"), d.get("kind")): d for d in lines}
         mav_ep = by_kind[("mavlink", None)]
         scanner_ep = by_kind[("scanner", "tcp")]
@@ -251,11 +257,7 @@ def test_a_held_simulator_keeps_its_world_still_until_sigusr1(tmp_path):
     )  # fmt: skip
     try:
         assert proc.stdout is not None
-        lines = []
-        while not lines or "ready" not in lines[-1]:
-            line = proc.stdout.readline()
-            assert line, proc.stderr.read() if proc.stderr else "simulator exited"
-            lines.append(json.loads(line))
+        lines = _ready_lines(proc)
         assert lines[-1]["held"] is True
         held_from = time.monotonic()
         scanner = next(d for d in lines if d.get("endpoint") == "scanner")["address"]
