@@ -23,7 +23,7 @@ sim: $(STAMP)
 ## competes with their real-time deadlines. The kernels are compiled (or loaded) once up front.
 TEST_JOBS ?= auto
 test: $(STAMP)
-	$(BIN)/python -c "import companion.daemon.service, sitl_mock.simulator"
+	$(BIN)/python -c "from companion.cli.sim_cmd import compile_kernels; compile_kernels()"
 	$(BIN)/python -m pytest -q -n $(TEST_JOBS) -m "not e2e"
 	$(BIN)/python -m pytest -q -m e2e
 

@@ -219,7 +219,8 @@ class _Progress:
 def compile_kernels() -> float:
     """Compile (or load from the cache) every kernel the flights use, here, before any daemon or
     simulator process starts: on a fresh install each process would otherwise compile them
-    itself, at the same time, while the scenario's clock already runs. Returns the seconds."""
+    itself, all at the same time (and a daemon could outlast its READY timeout). `make test`
+    calls it too, before its test processes start. Returns the seconds."""
     t0 = time.monotonic()
     import companion.daemon.service  # noqa: F401  (perception and solver kernels)
     import sitl_mock.simulator  # noqa: F401  (the mock scanner's kernels)
