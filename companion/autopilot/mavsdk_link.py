@@ -23,7 +23,8 @@ Differences from the pymavlink backend, all forced by MAVSDK:
   the keep-alive is enabled and SP_ENABLE = 1, when it is the zero keep-alive (after a cancel and
   a new command, one MAVSDK repeat of the old value may still pass before MAVSDK has the new one);
 - the PX4 pre-stream before OFFBOARD is MAVSDK's zero setpoint, set again five times a second:
-  MAVSDK's own 20 Hz repeats were seen to stop for 0.5 s (right at a vehicle heartbeat), and
+  MAVSDK's offboard plugin drops its own 20 Hz repeats at the first autopilot heartbeat that
+  does not show OFFBOARD more than 3 s after the stream (or ``offboard.start()``) began, and
   PX4 takes a gap over 0.5 s as a new stream that must be a second old before OFFBOARD.
 """
 
@@ -68,8 +69,9 @@ from companion.errors import AutopilotError, ConfigError
 
 log = logging.getLogger(__name__)
 
-# MAVSDK's zero pre-stream is set again this often: a stop of MAVSDK's own repeats costs at
-# most this much of the stream (PX4 restarts its one-second count after a 0.5 s gap)
+# MAVSDK's zero pre-stream is set again this often: MAVSDK stops its own repeats at a heartbeat
+# outside OFFBOARD every ~3-4 s (see above), which then costs at most this much of the stream
+# (PX4 restarts its one-second count after a 0.5 s gap)
 PRESTREAM_REFRESH_S = 0.2
 # Where MAVSDK's offboard.stop() may leave the vehicle ("Hold"): PX4 AUTO.LOITER (4/3 packed);
 # ArduCopter LOITER (5) or BRAKE (17).

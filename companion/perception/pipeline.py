@@ -379,7 +379,7 @@ def _stacked_estimates(
     track_ids = track_ids[:k]
     # The rows are nearest first, the tracks' scalars with them, captured now (the tracks
     # move on, the snapshot must not).
-    fresh = StackedTracks.of_rows(track_ids.tolist(), Xp, rel, Pp, flags, history, now_s)
+    fresh = StackedTracks.of_pool_rows(track_ids.tolist(), Xp, rel, Pp, flags, history, k, now_s)
     return tentative, coasting, fresh
 
 

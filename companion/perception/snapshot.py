@@ -162,24 +162,6 @@ class StackedTracks(Sequence[TrackEstimate]):
         self._built: tuple[TrackEstimate, ...] | None = None
 
     @classmethod
-    def of_rows(
-        cls,
-        track_ids: list[int],
-        state_ned: F64,
-        rel_ned: F64,
-        covariance: F64,
-        flags: NDArray[np.bool_],
-        history: F64,
-        now_s: float,
-    ) -> StackedTracks:
-        """As the constructor, with the scalars as one (k, 4) array ``history`` [radius_m,
-        born_s, last_update_s, updates] (``radius_m`` is its first column: a float64 array;
-        the per-track tuples are made only with the TrackEstimate objects)."""
-        return cls.of_pool_rows(
-            track_ids, state_ned, rel_ned, covariance, flags, history, len(track_ids), now_s
-        )
-
-    @classmethod
     def of_pool_rows(
         cls,
         track_ids: list[int],
@@ -191,8 +173,11 @@ class StackedTracks(Sequence[TrackEstimate]):
         k: int,
         now_s: float,
     ) -> StackedTracks:
-        """:meth:`of_rows` of the first ``k`` rows of each array (k = len(track_ids)), the
-        arrays a reuse.ArrayPool set's own views: ``state_ned``, ``rel_ned`` and ``radius_m``
+        """As the constructor, from the first ``k`` rows of each array (k = len(track_ids)),
+        with the scalars as one (k, 4) array ``history`` [radius_m, born_s, last_update_s,
+        updates] (``radius_m`` is its first column: a float64 array; the per-track tuples are
+        made only with the TrackEstimate objects). The arrays may be a reuse.ArrayPool set's
+        own views, or rows of exactly k: ``state_ned``, ``rel_ned`` and ``radius_m``
         (read every scan) become new views of their first k rows now; ``covariance`` and
         ``flags`` (read only to build TrackEstimate objects) when read. The pool sees the set
         in use while this object lives: it keeps its new view of ``state_ned`` (a reference

@@ -296,11 +296,36 @@ async def test_mavsdk_sends_no_setpoint_after_heartbeat_loss_and_the_failsafe_tr
         assert link.takeover_phase is TakeoverPhase.IDLE
 
 
+async def test_mavsdk_stops_its_own_repeats_at_a_heartbeat_outside_offboard(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Why the link refreshes the pre-stream: MAVSDK's offboard plugin drops its 20 Hz repeats
+    at the first autopilot heartbeat that does not show OFFBOARD more than 3 s after the stream
+    (or ``offboard.start()``) began: its guard against streaming to a vehicle the pilot took out
+    of offboard. With the link's refresh turned off, the stream MAVSDK was given stops at such a
+    heartbeat and does not come back. (Should a MAVSDK release change this, this test says so,
+    and PRESTREAM_REFRESH_S can be looked at again.)"""
+    import companion.autopilot.mavsdk_link as mavsdk_link
+
+    monkeypatch.setattr(mavsdk_link, "PRESTREAM_REFRESH_S", 1e9)  # set once, never again
+    async with rig("px4", "mavsdk", fast_heartbeat=False) as r:
+        heard: list[float] = []
+        r.link.session.heartbeat_hooks.append(lambda _m, _a, _t: heard.append(r.vehicle.now_s))
+        await wait_until(lambda: setpoints(r.vehicle.log), 5.0, "the pre-stream")
+        await asyncio.sleep(6.0)
+        times = [rec.time_s for rec in r.vehicle.log.find("SET_POSITION_TARGET_LOCAL_NED")]
+        began, last = times[0], times[-1]
+        assert 2.9 < last - began < 4.5, (began, last)  # stopped after ~3 s of stream...
+        assert min(abs(h - last) for h in heard) < 0.1, (last, heard)  # ...at a heartbeat
+        assert r.vehicle.now_s - last > 1.5  # and not resumed
+
+
 async def test_mavsdk_keeps_the_px4_prestream_alive_across_1_hz_heartbeats() -> None:
-    """MAVSDK repeats the zero pre-stream at 20 Hz by itself, but those repeats were seen to stop
-    for ~0.5 s at a vehicle heartbeat, and PX4 takes a gap over 0.5 s as a new stream that must
-    be a second old before OFFBOARD (a takeover was rejected so, and came 1.2 s late). The link
-    sets the zero setpoint again five times a second, so no gap reaches the vehicle."""
+    """MAVSDK repeats the zero pre-stream at 20 Hz by itself, but stops at a vehicle heartbeat
+    outside OFFBOARD (the test above), and PX4 takes a gap over 0.5 s as a new stream that must
+    be a second old before OFFBOARD (a takeover was rejected so, and came 1.2 s late, when the
+    link set it once a second). The link sets the zero setpoint again five times a second, so
+    no gap reaches the vehicle."""
     async with rig("px4", "mavsdk", fast_heartbeat=False) as r:
         link = r.link
         assert isinstance(link, MavsdkLink)
