@@ -27,6 +27,7 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from companion.errors import TransportError
 from sitl_mock.lms291.emulator import Lms291Emulator
@@ -37,6 +38,7 @@ Clock = Callable[[], float]
 
 _MIN_SLEEP_S = 0.0005
 _MAX_SLEEP_S = 0.02
+_CLIENT_EXIT_S = 1.0  # close(): how long a hung-up connection's handler gets to return
 
 _BAUD_BY_TERMIOS: dict[int, int] = {
     getattr(termios, f"B{b}"): b
@@ -140,6 +142,10 @@ class TcpScannerServer:
         self._pump = _Pump(emulator, clock, self._write, lambda: None, self._hang_up, self.stats)
         self._pump_task: asyncio.Task[None] | None = None
         self._port: int | None = None
+        # the connection handlers still running: close() waits for them, else asyncio.run()
+        # cancels them at exit and Python 3.11's StreamReaderProtocol logs a CancelledError
+        # traceback for each ("Exception in callback ... connection_made")
+        self._clients: set[asyncio.Task[Any]] = set()
 
     @property
     def port(self) -> int:
@@ -174,6 +180,17 @@ class TcpScannerServer:
         self._hang_up()
         if self._server is not None:
             self._server.close()
+        # hung up, each handler sees EOF and returns; one that does not is cancelled here,
+        # while close() can still collect it
+        clients = {t for t in self._clients if not t.done()}
+        if clients:
+            _done, pending = await asyncio.wait(clients, timeout=_CLIENT_EXIT_S)
+            for task in pending:
+                task.cancel()
+            for task in pending:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+        if self._server is not None:
             await self._server.wait_closed()
 
     async def __aenter__(self) -> TcpScannerServer:
@@ -197,6 +214,10 @@ class TcpScannerServer:
             self._writer = None
 
     async def _on_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        task = asyncio.current_task()
+        if task is not None:
+            self._clients.add(task)
+            task.add_done_callback(self._clients.discard)
         self._hang_up()  # one host at a time: the newest wins
         self._writer = writer
         self.stats.connections += 1

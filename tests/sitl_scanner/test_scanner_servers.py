@@ -209,3 +209,32 @@ def test_cli_subprocess_prints_endpoints_and_serves(tmp_path: Path) -> None:
         code = proc.wait(10)
     assert code == 0
     assert proc.stderr is not None and "requests" in proc.stderr.read()
+
+
+def test_tcp_server_closes_with_a_client_connected_without_a_traceback() -> None:
+    # `selfprotect mock-scanner` stopped (SIGTERM) while the daemon was connected printed an
+    # asyncio "Exception in callback ... connection_made" CancelledError traceback: close()
+    # left the connection's handler running, and asyncio.run() cancelled it at exit.
+    reported: list[dict[str, object]] = []
+    handler_done: list[bool] = []
+
+    async def main() -> None:
+        asyncio.get_running_loop().set_exception_handler(lambda _loop, ctx: reported.append(ctx))
+        emu, clock = _emulator()
+        server = TcpScannerServer(emu, clock, "127.0.0.1", 0)
+        await server.start()
+        _reader, writer = await asyncio.open_connection("127.0.0.1", server.port)
+        for _ in range(100):  # until the server has accepted it
+            if server.stats.connections:
+                break
+            await asyncio.sleep(0.01)
+        assert server.stats.connections == 1
+        clients = set(server._clients)
+        assert len(clients) == 1
+        await server.close()
+        handler_done.append(all(t.done() for t in clients))
+        writer.close()
+
+    asyncio.run(main())
+    assert handler_done == [True]
+    assert reported == [], reported
