@@ -107,6 +107,7 @@ class AutopilotConfig:
     system_id: int = 1  # our own MAVLink system id (the autopilot's, as companions do)
     component_id: int = 196  # MAV_COMP_ID_OBSTACLE_AVOIDANCE
     signing_key_file: str | None = None
+    require_signed: bool = False  # drop unsigned or badly signed incoming messages (needs a key)
     heartbeat_timeout_s: float = 2.0  # lost heartbeat after this long: no commands
     attitude_timeout_s: float = 0.3  # attitude older than this: "stale attitude"
     setpoint_rate_hz: float = 20.0
@@ -349,6 +350,7 @@ def _check(config: Config) -> None:
             raise ConfigError(f"{key}.name {sc.name!r} is used twice")
         seen.add(sc.name)
     _check_url(config.autopilot.url)
+    _check_signing(config.autopilot)
     _check_hold(config)
     if not 1 <= config.autopilot.system_id <= 255:
         raise ConfigError(f"autopilot.system_id must be 1..255, got {config.autopilot.system_id}")
@@ -401,6 +403,20 @@ def _check_url(url: str) -> None:
         raise ConfigError(
             f"autopilot.url must be {scheme}:HOST:PORT with a port {lowest}..65535 "
             f"(e.g. {scheme}:0.0.0.0:14540), got {url!r}"
+        )
+
+
+def _check_signing(ap: AutopilotConfig) -> None:
+    """Signing needs a key, and the pymavlink backend (MAVSDK 4 cannot sign)."""
+    if ap.require_signed and ap.signing_key_file is None:
+        raise ConfigError(
+            "autopilot.require_signed = true needs autopilot.signing_key_file (the shared key)"
+        )
+    if ap.backend == "mavsdk" and (ap.signing_key_file is not None or ap.require_signed):
+        key = "signing_key_file" if ap.signing_key_file is not None else "require_signed"
+        raise ConfigError(
+            f"autopilot.{key} needs autopilot.backend = 'pymavlink': the mavsdk backend "
+            "(MAVSDK 4) cannot sign MAVLink"
         )
 
 

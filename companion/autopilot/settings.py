@@ -92,6 +92,7 @@ class LinkSettings:
             "system_id": cfg.system_id,
             "component_id": cfg.component_id,
             "signing_key_file": cfg.signing_key_file,
+            "require_signed": cfg.require_signed,
             "heartbeat_timeout_s": cfg.heartbeat_timeout_s,
             "setpoint_rate_hz": cfg.setpoint_rate_hz,
             "accel_limits": AccelLimits(a, a, a, a),

@@ -184,3 +184,34 @@ def test_encoder_interface_override_is_checked() -> None:
     assert apply_overrides(c, encoder_interface="virtual").encoder is not None
     with pytest.raises(ConfigError, match="--encoder-interface must be 'socketcan'"):
         apply_overrides(c, encoder_interface="socketcann")
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "needle"),
+    [
+        # the link refused these only at start (MavlinkLink / MavsdkLink), after `run --check`
+        # had said OK; and require_signed had no key at all
+        ({"require_signed": True}, "autopilot.require_signed = true needs autopilot.signing_key"),
+        (
+            {"backend": "mavsdk", "signing_key_file": "/etc/selfprotect/mavlink.key"},
+            "autopilot.signing_key_file needs autopilot.backend = 'pymavlink'",
+        ),
+        (
+            {"backend": "mavsdk", "signing_key_file": "/k", "require_signed": True},
+            "needs autopilot.backend = 'pymavlink'",
+        ),
+    ],
+)
+def test_signing_settings_are_checked(autopilot: dict[str, object], needle: str) -> None:
+    with pytest.raises(ConfigError, match=needle.replace("(", r"\(").replace(")", r"\)")):
+        config_from_mapping({**_base(), "autopilot": autopilot})
+
+
+def test_require_signed_reaches_the_link() -> None:
+    from companion.autopilot.settings import LinkSettings
+
+    c = config_from_mapping(
+        {**_base(), "autopilot": {"signing_key_file": "/k", "require_signed": True}}
+    )
+    assert LinkSettings.from_config(c.autopilot, c.health).require_signed
+    assert not LinkSettings.from_config(config_from_mapping(_base()).autopilot).require_signed
