@@ -467,7 +467,7 @@ class DaemonCore:
                 log.warning("self-protection: no commands: %s", action.reason)
                 self._event(now_s, "stop_commanding", action.reason)
             elif isinstance(action, Announce):
-                log.info("%s", action.text)
+                log.info("%s", action.detail or action.text)  # the STATUSTEXT may be cut
                 self.link.status_text(action.text, Severity(action.severity))
                 self._event(now_s, "announce", action.text)
 
@@ -517,7 +517,10 @@ class DaemonCore:
                 self.notifier.watchdog()
             if now_s >= self._next_status_s:
                 self._next_status_s = now_s + self._status_interval_s
-                self.notifier.status(self.status_line())
+                line = self.status_line()
+                self.notifier.status(line)
+                # on a bench (no systemd, no `systemctl status`) the summary is in the log
+                log.debug("status: %s", line)
 
     def status_line(self) -> str:
         """One line for systemd STATUS= and the periodic log."""

@@ -82,8 +82,9 @@ class StopCommanding:
 
 @dataclass(frozen=True, slots=True)
 class Announce:
-    text: str
+    text: str  # the STATUSTEXT: at most 50 characters, so one message carries it
     severity: int
+    detail: str = ""  # the whole text when ``text`` had to be cut (the log line says it all)
 
 
 PolicyAction = Accelerate | RequestTakeover | RequestHandBack | StopCommanding | Announce
@@ -168,7 +169,10 @@ class CommandPolicy:
         if threat and not self.threat_active:
             self.threat_active = True
             what = "avoiding" if self.mode == "protect" else "monitor: threat"
-            actions.append(Announce(f"SP {what} ({verdict.reason})"[:50], MAV_SEVERITY_WARNING))
+            full = f"SP {what} ({verdict.reason})"
+            actions.append(
+                Announce(full[:50], MAV_SEVERITY_WARNING, full if len(full) > 50 else "")
+            )
         elif healthy and not verdict.threat and self.threat_active:
             self.threat_active = False
             actions.append(Announce("SP threat cleared", MAV_SEVERITY_NOTICE))
