@@ -10,6 +10,7 @@ URLs follow mavlink-router's endpoint forms:
   what comes back.
 - ``tcp:HOST:PORT``: a TCP client (e.g. SITL's 5760).
 - ``serial:/dev/ttyAMA0:921600``: a UART (pyserial-asyncio-fast).
+- ``udp:HOST:PORT``: the same as ``udpin:`` (pymavlink's and MAVSDK's meaning).
 - ``memory``: only via :class:`MemoryTransport.pair`, for one-process simulations and tests.
 
 A transport delivers whatever bytes arrive to ``on_bytes`` (one call per datagram or read) and
@@ -62,6 +63,19 @@ def parse_url(url: str) -> Endpoint:
     if scheme == "serial" and port <= 0:
         raise ConfigError(f"autopilot url {url!r}: baud rate {port} must be positive")
     return Endpoint(scheme, host, port)
+
+
+def describe_url(url: str) -> str:
+    """What a link URL does, in words (for `run --check`): ``udp:`` is spelt out as listening,
+    so a typo for ``udpout:`` shows."""
+    e = parse_url(url)
+    if e.scheme == "udpin":
+        return f"listens on UDP {e.host}:{e.port}"
+    if e.scheme == "udpout":
+        return f"sends to UDP {e.host}:{e.port}"
+    if e.scheme == "tcp":
+        return f"connects to TCP {e.host}:{e.port}"
+    return f"opens serial {e.host} at {e.port} baud"
 
 
 class ByteTransport(ABC):

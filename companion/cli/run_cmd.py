@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import sys
 
 from companion.config import apply_overrides, load_config
+from companion.errors import ConfigError
 
 HELP = "run the self-protection service (the daemon)"
 
@@ -44,6 +46,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.config is None and args.scanner_port is None and args.scanner_tcp is None:
+        raise ConfigError(
+            "no configuration: give --config FILE (deploy/selfprotect.toml is the annotated "
+            "example), or at least --scanner-port DEV or --scanner-tcp HOST:PORT"
+        )
     config = apply_overrides(
         load_config(args.config),
         mode=args.mode,
@@ -57,13 +64,17 @@ def run(args: argparse.Namespace) -> int:
         record_dir=args.record_dir,
         no_record=args.no_record,
     )
-    from companion.daemon.service import Service, validate_stages
+    from companion.autopilot.transports import describe_url
+    from companion.daemon.service import Service, device_warnings, validate_stages
 
     validate_stages(config)
     if args.check:
+        for warning in device_warnings(config):
+            print(f"selfprotect run: warning: {warning}", file=sys.stderr)
         scanners = ", ".join(f"{s.name}@{s.endpoint()}" for s in config.scanner)
+        url = config.autopilot.url
         print(
-            f"configuration OK: mode {config.mode}, autopilot {config.autopilot.url}, "
+            f"configuration OK: mode {config.mode}, autopilot {url} ({describe_url(url)}), "
             f"scanners {scanners}"
         )
         return 0

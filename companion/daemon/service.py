@@ -22,6 +22,7 @@ import dataclasses
 import gc
 import json
 import logging
+import os
 import signal
 import time
 from collections.abc import Awaitable, Callable, Coroutine
@@ -34,14 +35,14 @@ import can
 from companion import __version__
 from companion.autopilot import open_link
 from companion.autopilot.link import AutopilotLink
-from companion.autopilot.settings import LinkSettings
-from companion.autopilot.transports import ByteTransport
+from companion.autopilot.settings import LinkSettings, load_signing_key
+from companion.autopilot.transports import ByteTransport, parse_url
 from companion.config import Config, ScannerConfig, config_to_mapping
 from companion.daemon.core import DaemonCore, SafeRecorder
 from companion.daemon.sdnotify import Notifier
 from companion.daemon.stages import bind_parameters, build_stages, encoder_scanner
 from companion.daemon.taps import TappedTransport
-from companion.errors import RecordingError, SelfProtectError
+from companion.errors import ConfigError, RecordingError, SelfProtectError
 from companion.jit import KERNELS
 from companion.recording import Recorder, prune_recordings, recording_path, topics
 from drivers.encoder.frame import EncoderFrameFormat
@@ -49,6 +50,7 @@ from drivers.encoder.history import TiltHistoryConfig
 from drivers.encoder.reader import EncoderReader, open_bus
 from drivers.lms2xx.client import Lms2xxClient
 from drivers.lms2xx.client_options import Lms2xxOptions
+from drivers.lms2xx.scan import streaming_interval_s
 from drivers.lms2xx.transport import (
     Lms2xxTransport,
     TransportConfig,
@@ -99,12 +101,73 @@ def scanner_transport_config(sc: ScannerConfig) -> TransportConfig:
 
 
 def validate_stages(config: Config) -> None:
-    """Build every pure stage once, so a bad value stops `run --check` and the start alike."""
+    """Build every pure stage once, so a bad value stops `run --check` and the start alike.
+
+    The signing key file is read here too: the link cannot start without it, so `run --check`
+    must fail on it as the start would, naming the key."""
     build_stages(config)
     LinkSettings.from_config(config.autopilot, config.health)
     for sc in config.scanner:
         scanner_options(sc)
         scanner_transport_config(sc)
+    key_file = config.autopilot.signing_key_file
+    if key_file is not None:
+        try:
+            load_signing_key(key_file)
+        except ConfigError as exc:
+            raise ConfigError(f"autopilot.signing_key_file: {exc}") from exc
+
+
+def device_warnings(config: Config) -> list[str]:
+    """What `run --check` can see is not there yet: a serial device that does not exist.
+
+    Warnings, not errors: the service waits for a missing device (it retries the scanner's port
+    and the link's UART), and install.sh checks the configuration before the adapter is plugged
+    in or the udev rule is installed."""
+    out: list[str] = []
+    for i, sc in enumerate(config.scanner):
+        if sc.port is not None and not os.path.exists(sc.port):
+            out.append(
+                f"scanner[{i}].port: {sc.port} does not exist (yet): the service will keep "
+                "retrying it; is the adapter plugged in, the udev rule installed "
+                "(deploy/99-lms291.rules) and the path right?"
+            )
+    endpoint = parse_url(config.autopilot.url)
+    if endpoint.scheme == "serial" and not os.path.exists(endpoint.host):
+        out.append(
+            f"autopilot.url: serial device {endpoint.host} does not exist (yet): the link will "
+            "keep retrying it"
+        )
+    return out
+
+
+def stream_rate_problem(sc: ScannerConfig, index: int, baud: int | None) -> str | None:
+    """Why this scanner's scans will always be stale at the rate it streams at, or None.
+
+    At 9600 baud a 180-degree, 0.5-degree scan takes 0.76 s on the line: with the default
+    ``stale_after_s`` (0.25 s) every scan is stale before the next one, the service flaps between
+    "stale scans" and "recovered" and never commands. Over TCP with ``tcp_baud_policy = "skip"``
+    (the default) the sensor stays at the rate it was found at."""
+    if baud is None:
+        return None
+    interval_s = streaming_interval_s(baud, sc.angle_deg, round(sc.resolution_deg * 100))
+    if interval_s <= sc.stale_after_s:
+        return None
+    if sc.tcp is not None and sc.tcp_baud_policy == "skip":
+        fix = (
+            f"set the converter's serial side and scanner[{index}].target_baud to a faster rate "
+            f'with tcp_baud_policy = "send", or raise stale_after_s'
+        )
+    else:
+        fix = (
+            f"check scanner[{index}].target_baud (the switch did not happen) or raise stale_after_s"
+        )
+    return (
+        f"scanner {sc.name} streams at {baud} baud: one {sc.angle_deg}-degree / "
+        f"{sc.resolution_deg:g}-degree scan every {interval_s:.2f} s at best, longer than "
+        f"scanner[{index}].stale_after_s ({sc.stale_after_s:g} s): every scan will be stale "
+        f"before the next and nothing will be commanded; {fix}"
+    )
 
 
 class RecordingEncoderReader(EncoderReader):
@@ -282,6 +345,10 @@ class Service:
             info.resolution_cdeg / 100,
             info.unit,
         )
+        slow = stream_rate_problem(sc, self.config.scanner.index(sc), info.baud)
+        if slow is not None:
+            log.error("%s", slow)
+            self._record_event("scanner_too_slow", slow, scanner=sc.name, baud=info.baud)
         first = True
         try:
             scans = client.scans()
@@ -318,6 +385,15 @@ class Service:
         raise _StopRequestedError(self.stop_reason)
 
     def request_stop(self, reason: str) -> None:
+        if self._stop.is_set():
+            # a second SIGTERM/SIGINT: the stop is under way (hand-back, scanners, recording),
+            # bounded by HAND_BACK_WAIT_S and the closes' timeouts; say so rather than nothing
+            log.warning(
+                "%s: already stopping (%s): handing back and closing the recording first",
+                reason,
+                self.stop_reason,
+            )
+            return
         self.stop_reason = reason
         self._stop.set()
 

@@ -17,6 +17,19 @@ MIRROR_PERIOD_S = 1.0 / 75.0
 """One mirror turn (75 Hz, 13.32 ms): a full 180-degree scan sweeps in half of it."""
 
 
+def streaming_interval_s(baud: int, angle_deg: int, resolution_cdeg: int) -> float:
+    """The shortest time between two streamed scans (B0h telegrams) at ``baud``.
+
+    A scan takes ``100 // resolution_cdeg`` mirror turns (its beams interleaved over them), and
+    its telegram (2 bytes a value plus 10 of frame: STX, address, length, command, count, status,
+    CRC) 10 bits a byte on the 8N1 line; the sensor skips the scans the line has no time for.
+    180 deg / 0.5 deg: 0.76 s at 9600, 0.19 s at 38400, 26.7 ms (two turns) at 500 kBd.
+    """
+    values = angle_deg * 100 // resolution_cdeg + 1
+    line_s = (2 * values + 10) * 10 / baud
+    return max(max(1, 100 // resolution_cdeg) * MIRROR_PERIOD_S, line_s)
+
+
 class SpecialValue(IntEnum):
     """Named special values of a measured-value word; 0 (MEASURED) means a real range."""
 

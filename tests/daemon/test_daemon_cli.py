@@ -94,3 +94,27 @@ def test_replay_of_a_missing_file_is_a_clear_error(tmp_path: Path) -> None:
     out = _cli("replay", str(tmp_path / "nope.mcap"))
     assert out.returncode == 1
     assert "cannot open recording" in out.stderr
+
+
+def test_run_check_reports_what_the_start_would_meet(tmp_path: Path) -> None:
+    # A bench bring-up: each of these passed `run --check` silently ("configuration OK").
+    text = (ROOT / "deploy" / "selfprotect.toml").read_text()
+    missing_port = tmp_path / "port.toml"
+    missing_port.write_text(text.replace('"/dev/lms291"', f'"{tmp_path / "ttyUSB9"}"'))
+    out = _cli("run", "--config", str(missing_port), "--check")
+    # a warning, not an error: install.sh checks before the adapter is there; the service waits
+    assert out.returncode == 0, out.stderr
+    assert f"warning: scanner[0].port: {tmp_path / 'ttyUSB9'} does not exist" in out.stderr
+    udp = tmp_path / "udp.toml"
+    udp.write_text(text.replace('"udpin:0.0.0.0:14540"', '"udp:10.0.0.2:14550"'))
+    out = _cli("run", "--config", str(udp), "--check")
+    assert out.returncode == 0 and "(listens on UDP 10.0.0.2:14550)" in out.stdout
+    key = tmp_path / "key.toml"
+    key.write_text(
+        text.replace("# signing_key_file = ", f'signing_key_file = "{tmp_path / "no.key"}" # ')
+    )
+    out = _cli("run", "--config", str(key), "--check")
+    assert out.returncode == 1
+    assert "autopilot.signing_key_file: cannot read signing key file" in out.stderr
+    out = _cli("run", "--check")
+    assert out.returncode == 1 and "give --config FILE" in out.stderr
