@@ -1,12 +1,25 @@
 #!/usr/bin/env bash
 # Install selfprotect as a systemd service on the companion computer (run as root from a clone):
 #   sudo deploy/install.sh            # venv under /opt/selfprotect/venv, unit, config, udev rule
-# Re-running upgrades the code and keeps an existing /etc/selfprotect/selfprotect.toml.
+#   PREFIX=/srv/selfprotect sudo -E deploy/install.sh   # elsewhere: the unit's paths follow
+#   PREFIX=... deploy/install.sh --print-unit           # show the unit it would install (no root)
+# Re-running upgrades the code and keeps an existing /etc/selfprotect/selfprotect.toml; restart
+# the service (systemctl restart selfprotect) to run the new code.
 set -euo pipefail
 
 PREFIX=${PREFIX:-/opt/selfprotect}
 PYTHON=${PYTHON:-python3}
 SRC=$(cd "$(dirname "$0")/.." && pwd)
+
+# The unit names /opt/selfprotect (ExecStart, Documentation): rewrite it for another PREFIX.
+render_unit() {
+  sed "s#/opt/selfprotect#${PREFIX%/}#g" "$SRC/deploy/selfprotect.service"
+}
+
+if [[ ${1:-} == "--print-unit" ]]; then
+  render_unit
+  exit 0
+fi
 
 if [[ $EUID -ne 0 ]]; then
   echo "install.sh: run as root (sudo $0)" >&2
@@ -41,7 +54,8 @@ install -d -m 0750 -o selfprotect -g selfprotect /var/cache/selfprotect
 runuser -u selfprotect -- env NUMBA_CACHE_DIR=/var/cache/selfprotect/numba \
   "$PREFIX/venv/bin/selfprotect" run --config /etc/selfprotect/selfprotect.toml --check
 
-install -m 0644 "$SRC/deploy/selfprotect.service" /etc/systemd/system/selfprotect.service
+render_unit > /etc/systemd/system/selfprotect.service
+chmod 0644 /etc/systemd/system/selfprotect.service
 install -m 0644 "$SRC/deploy/99-lms291.rules" /etc/udev/rules.d/99-lms291.rules
 udevadm control --reload || true
 udevadm trigger --subsystem-match=tty || true
@@ -49,4 +63,5 @@ udevadm trigger --subsystem-match=tty || true
 systemd-analyze verify /etc/systemd/system/selfprotect.service
 systemctl daemon-reload
 systemctl enable selfprotect.service
-echo "installed. Start with: systemctl start selfprotect; follow with: journalctl -fu selfprotect"
+echo "installed. Start with: systemctl start selfprotect (restart after an upgrade);"
+echo "follow with: journalctl -fu selfprotect"

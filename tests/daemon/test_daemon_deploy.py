@@ -126,3 +126,32 @@ def test_unit_caches_the_compiled_kernels_in_its_cache_directory() -> None:
     # install.sh compiles them once, as the service user, into that same directory
     script = (DEPLOY / "install.sh").read_text()
     assert f"NUMBA_CACHE_DIR={cache_dirs[0]}" in script and "runuser -u selfprotect" in script
+
+
+def test_install_script_installs_the_unit_for_its_prefix(tmp_path: Path) -> None:
+    # PREFIX=... install.sh put the venv there but installed the unit as shipped, whose
+    # ExecStart is /opt/selfprotect/venv/bin/selfprotect: the service would not start.
+    def unit_for(prefix: str | None) -> str:
+        env = {"PATH": "/usr/bin:/bin"} | ({} if prefix is None else {"PREFIX": prefix})
+        result = subprocess.run(
+            ["bash", str(DEPLOY / "install.sh"), "--print-unit"],
+            capture_output=True, text=True, timeout=30, env=env, check=False,
+        )  # fmt: skip
+        assert result.returncode == 0, result.stderr
+        return result.stdout
+
+    assert unit_for(None) == (DEPLOY / "selfprotect.service").read_text()
+    unit = unit_for(str(tmp_path / "sp") + "/")
+    assert f"ExecStart={tmp_path}/sp/venv/bin/selfprotect run --config" in unit
+    assert "/opt/selfprotect" not in unit
+    script = (DEPLOY / "install.sh").read_text()
+    assert "render_unit > /etc/systemd/system/selfprotect.service" in script
+    # and it still verifies: the rendered unit for an existing binary passes
+    lines = [
+        "ExecStart=/bin/true " + line.split(" ", 1)[1] if line.startswith("ExecStart=") else line
+        for line in unit.splitlines()
+    ]
+    copy = tmp_path / "selfprotect.service"
+    copy.write_text("\n".join(lines) + "\n")
+    result = _verify(copy)
+    assert result.returncode == 0 and "selfprotect.service" not in result.stderr, result.stderr
