@@ -5,10 +5,17 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import signal
 import sys
+from collections.abc import Callable
+from types import FrameType
+from typing import TYPE_CHECKING
 
 from companion.config import apply_overrides, load_config
 from companion.errors import ConfigError
+
+if TYPE_CHECKING:
+    from companion.daemon.service import Service
 
 HELP = "run the self-protection service (the daemon)"
 
@@ -89,4 +96,41 @@ def run(args: argparse.Namespace) -> int:
     if int(getattr(args, "verbose", 0)) > 0:
         level = min(level, logging.WARNING - 10 * min(int(args.verbose), 2))
     setup_logging(level)
-    return asyncio.run(Service(config, record_file=args.record_file).run())
+    return run_service(Service(config, record_file=args.record_file))
+
+
+def run_service(service: Service) -> int:
+    """Run the service in this process, as `selfprotect run` does, and return its exit code.
+
+    A second SIGTERM/SIGINT must not turn a clean stop (0) into death by signal (143/130):
+    outside the service's own handlers :func:`late_signal_handler` takes them, and once the
+    service has returned both are ignored. Python's finalization puts SIG_DFL back in place of
+    a handler written in Python (not of SIG_IGN), so a signal arriving while the interpreter
+    shuts down would otherwise kill the process. (Blocking them would not do: the mask is the
+    main thread's, and a signal to the process goes to any thread that does not block it.)
+    """
+    handler = late_signal_handler(service)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, handler)
+    try:
+        return asyncio.run(service.run())
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, signal.SIG_IGN)
+
+
+def late_signal_handler(service: Service) -> Callable[[int, FrameType | None], None]:
+    """SIGTERM/SIGINT outside the service's own handlers (before its loop runs, and after it
+    has stopped, while the process exits): before a stop, exit as the signal would (128 + its
+    number); once stopping, a second signal is logged and changes nothing, so the stop's exit
+    code (0) stands."""
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        name = signal.Signals(signum).name
+        if not service.stopping:
+            raise SystemExit(128 + signum)
+        logging.getLogger("companion.daemon.service").warning(
+            "%s: already stopping (%s)", name, service.stop_reason
+        )
+
+    return handler

@@ -400,9 +400,13 @@ class Service:
     # -- run -------------------------------------------------------------------------------------
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
+        # each signal's handler before ours: put back once stopped (see _restore_signals)
+        installed: list[tuple[signal.Signals, Any]] = []
         for sig in (signal.SIGTERM, signal.SIGINT) if self.devices.signals else ():
+            previous = signal.getsignal(sig)
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, self.request_stop, signal.Signals(sig).name)
+                installed.append((sig, previous))
         cfg = self.config
         self.recorder = self._open_recorder()
         settings = LinkSettings.from_config(cfg.autopilot, cfg.health)
@@ -486,7 +490,13 @@ class Service:
         finally:
             self.notifier.stopping(f"stopping ({self.stop_reason or 'error'})")
             await self._shutdown(core, link)
+            _restore_signals(loop, installed)
         return code
+
+    @property
+    def stopping(self) -> bool:
+        """A stop was requested (a signal, or request_stop)."""
+        return self._stop.is_set()
 
     async def _shutdown(self, core: DaemonCore, link: AutopilotLink) -> None:
         core.shutdown()
@@ -508,6 +518,18 @@ class Service:
             self.recorder.close()  # logs, never raises: a requested stop still exits 0
         log.info("stopped: %s", core.status_line())
         self.notifier.close()
+
+
+def _restore_signals(
+    loop: asyncio.AbstractEventLoop, installed: list[tuple[signal.Signals, Any]]
+) -> None:
+    """Put back the handlers the service found. Left to the loop, its close would set SIG_DFL:
+    a second SIGTERM arriving after the stop, while the process exits, would then kill it with
+    status 143 instead of the stop's 0 (`selfprotect run` installs a handler that ignores it)."""
+    for sig, previous in installed:
+        loop.remove_signal_handler(sig)
+        if previous is not None:
+            signal.signal(sig, previous)
 
 
 class _StopRequestedError(Exception):

@@ -120,3 +120,95 @@ def test_an_announcement_cut_for_statustext_is_logged_whole(
         core._act(SimpleNamespace(actions=ann), 1.0)  # type: ignore[arg-type]
     assert sent == [ann[0].text]  # the STATUSTEXT stays one message
     assert any(r.getMessage() == f"SP avoiding ({reason})" for r in caplog.records)
+
+
+def test_a_stopped_service_puts_the_signal_handlers_back(caplog: pytest.LogCaptureFixture) -> None:
+    # `kill -TERM PID; kill -TERM PID` exited 143: the first stop finished, the loop's close set
+    # SIGTERM back to SIG_DFL, and the second one, arriving then, killed the process.
+    import os
+    import signal
+
+    from companion.autopilot.transports import MemoryTransport
+    from companion.cli.run_cmd import late_signal_handler
+    from companion.daemon.service import Devices
+
+    # a scanner that never answers (port 1 refuses), an in-memory link: the service just runs
+    service = Service(
+        _config({"tcp": "127.0.0.1:1"}, recording={"enabled": False}),
+        devices=Devices(link_transport=MemoryTransport(), tune_gc=False),
+    )
+    late = late_signal_handler(service)
+    before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        signal.signal(signal.SIGTERM, late)
+        signal.signal(signal.SIGINT, late)
+        with pytest.raises(SystemExit) as stopped:  # not stopping yet: as the signal would
+            late(signal.SIGTERM, None)
+        assert stopped.value.code == 128 + signal.SIGTERM
+
+        async def main() -> int:
+            loop = asyncio.get_running_loop()
+            loop.call_later(0.5, os.kill, os.getpid(), signal.SIGTERM)
+            loop.call_later(0.6, os.kill, os.getpid(), signal.SIGTERM)  # while stopping
+            return await service.run()
+
+        with caplog.at_level(logging.WARNING, logger="companion.daemon.service"):
+            code = asyncio.run(asyncio.wait_for(main(), 30))
+            assert code == 0 and service.stop_reason == "SIGTERM"
+            assert signal.getsignal(signal.SIGTERM) is late  # not SIG_DFL
+            assert signal.getsignal(signal.SIGINT) is late
+            os.kill(os.getpid(), signal.SIGTERM)  # after the stop: logged, nothing else
+        messages = [r.getMessage() for r in caplog.records]
+        assert sum("already stopping (SIGTERM)" in m for m in messages) >= 1
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
+
+
+_LATE_SIGNALS = r"""
+import asyncio, os, signal, sys, time
+from companion.autopilot.transports import MemoryTransport
+from companion.cli.run_cmd import run_service
+from companion.config import config_from_mapping
+from companion.daemon.service import Devices, Service
+
+service = Service(
+    config_from_mapping({"scanner": [{"name": "front", "tcp": "127.0.0.1:1"}],
+                         "recording": {"enabled": False}}),
+    devices=Devices(link_transport=MemoryTransport(), tune_gc=False),
+)
+loop_kill = lambda: asyncio.get_running_loop().call_later(0.5, os.kill, os.getpid(), signal.SIGTERM)
+orig_run = service.run
+async def run():
+    loop_kill()
+    return await orig_run()
+service.run = run
+code = run_service(service)
+# what Python's finalization (_PySignal_Fini) does: a handler written in Python becomes SIG_DFL,
+# SIG_IGN and SIG_DFL stay
+for s in (signal.SIGTERM, signal.SIGINT):
+    if callable(signal.getsignal(s)):
+        signal.signal(s, signal.SIG_DFL)
+os.kill(os.getpid(), signal.SIGTERM)  # a second `kill PID` while the process exits
+os.kill(os.getpid(), signal.SIGINT)
+time.sleep(0.2)
+sys.exit(code)
+"""
+
+
+def test_a_signal_while_the_process_exits_keeps_the_exit_code(tmp_path: Path) -> None:
+    # `kill -TERM PID; kill -TERM PID; kill -INT PID` on a bench: exit 130 or 143 (killed while
+    # the interpreter shut down) for a stop that had completed cleanly.
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    script = tmp_path / "late.py"
+    script.write_text(_LATE_SIGNALS)
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    out = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=240, env=env,
+        check=False,
+    )  # fmt: skip
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
