@@ -44,9 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="python-can interface of the tilt encoder",
     )
     parser.add_argument("--encoder-channel", metavar="CH", help="CAN channel of the tilt encoder")
-    parser.add_argument("--record-dir", metavar="DIR", help="write recordings here")
-    parser.add_argument("--record-file", metavar="FILE", help="record to exactly this file")
-    parser.add_argument("--no-record", action="store_true", help="do not record")
+    # one of them (README: --record-dir DIR | --record-file FILE | --no-record): together, the
+    # file silently won over --no-record
+    record = parser.add_mutually_exclusive_group()
+    record.add_argument("--record-dir", metavar="DIR", help="write recordings here")
+    record.add_argument("--record-file", metavar="FILE", help="record to exactly this file")
+    record.add_argument("--no-record", action="store_true", help="do not record")
     parser.add_argument(
         "--check", action="store_true", help="validate the configuration, print a summary and exit"
     )

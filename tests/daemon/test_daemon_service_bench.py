@@ -212,3 +212,20 @@ def test_a_signal_while_the_process_exits_keeps_the_exit_code(tmp_path: Path) ->
         check=False,
     )  # fmt: skip
     assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+
+
+def test_the_recording_options_exclude_each_other(capsys: pytest.CaptureFixture[str]) -> None:
+    from companion.cli.main import build_parser
+
+    for extra in (
+        ["--no-record", "--record-file", "/tmp/x.mcap"],
+        ["--record-dir", "/tmp", "--no-record"],
+        ["--record-dir", "/tmp", "--record-file", "/tmp/x.mcap"],
+    ):
+        argv = ["run", "--config", "c.toml", *extra]
+        with pytest.raises(SystemExit) as exc:
+            build_parser(argv).parse_args(argv)
+        assert exc.value.code == 2
+        assert "not allowed with argument" in capsys.readouterr().err
+    argv = ["run", "--config", "c.toml", "--record-file", "/tmp/x.mcap"]
+    assert build_parser(argv).parse_args(argv).record_file == "/tmp/x.mcap"
