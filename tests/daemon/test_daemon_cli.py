@@ -118,3 +118,30 @@ def test_run_check_reports_what_the_start_would_meet(tmp_path: Path) -> None:
     assert "autopilot.signing_key_file: cannot read signing key file" in out.stderr
     out = _cli("run", "--check")
     assert out.returncode == 1 and "give --config FILE" in out.stderr
+
+
+def test_a_closed_pipe_is_not_a_traceback(tmp_path: Path) -> None:
+    # `selfprotect replay run.mcap | head` ended in a BrokenPipeError traceback.
+    import os
+
+    from pymavlink.dialects.v20 import common
+
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = common.MAVLink_heartbeat_message(2, 12, 129, 4 << 16 | 4 << 24, 4, 3).pack(mav)
+    path = tmp_path / "flight.tlog"
+    path.write_bytes(b"".join(struct.pack(">Q", 1_700_000_000_000_000 + k) + hb for k in range(3)))
+    # unbuffered: the write itself fails; buffered: the flush at the end does
+    for unbuffered in ("1", ""):
+        read_end, write_end = os.pipe()
+        os.close(read_end)  # the reader has gone before anything is written
+        env = {**os.environ, "PYTHONUNBUFFERED": unbuffered}
+        try:
+            out = subprocess.run(
+                [sys.executable, "-m", "companion.cli.main", "replay", str(path), "--json"],
+                stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=60, cwd=ROOT,
+                env=env, check=False,
+            )  # fmt: skip
+        finally:
+            os.close(write_end)
+        assert "Traceback" not in out.stderr and "BrokenPipe" not in out.stderr, out.stderr
+        assert out.returncode == 141, (unbuffered, out.returncode, out.stderr)
