@@ -5,8 +5,17 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import signal
+import sys
+from collections.abc import Callable
+from types import FrameType
+from typing import TYPE_CHECKING
 
 from companion.config import apply_overrides, load_config
+from companion.errors import ConfigError
+
+if TYPE_CHECKING:
+    from companion.daemon.service import Service
 
 HELP = "run the self-protection service (the daemon)"
 
@@ -35,15 +44,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="python-can interface of the tilt encoder",
     )
     parser.add_argument("--encoder-channel", metavar="CH", help="CAN channel of the tilt encoder")
-    parser.add_argument("--record-dir", metavar="DIR", help="write recordings here")
-    parser.add_argument("--record-file", metavar="FILE", help="record to exactly this file")
-    parser.add_argument("--no-record", action="store_true", help="do not record")
+    # one of them (README: --record-dir DIR | --record-file FILE | --no-record): together, the
+    # file silently won over --no-record
+    record = parser.add_mutually_exclusive_group()
+    record.add_argument("--record-dir", metavar="DIR", help="write recordings here")
+    record.add_argument("--record-file", metavar="FILE", help="record to exactly this file")
+    record.add_argument("--no-record", action="store_true", help="do not record")
     parser.add_argument(
         "--check", action="store_true", help="validate the configuration, print a summary and exit"
     )
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.config is None and args.scanner_port is None and args.scanner_tcp is None:
+        raise ConfigError(
+            "no configuration: give --config FILE (deploy/selfprotect.toml is the annotated "
+            "example), or at least --scanner-port DEV or --scanner-tcp HOST:PORT"
+        )
     config = apply_overrides(
         load_config(args.config),
         mode=args.mode,
@@ -57,13 +74,17 @@ def run(args: argparse.Namespace) -> int:
         record_dir=args.record_dir,
         no_record=args.no_record,
     )
-    from companion.daemon.service import Service, validate_stages
+    from companion.autopilot.transports import describe_url
+    from companion.daemon.service import Service, device_warnings, validate_stages
 
     validate_stages(config)
     if args.check:
+        for warning in device_warnings(config):
+            print(f"selfprotect run: warning: {warning}", file=sys.stderr)
         scanners = ", ".join(f"{s.name}@{s.endpoint()}" for s in config.scanner)
+        url = config.autopilot.url
         print(
-            f"configuration OK: mode {config.mode}, autopilot {config.autopilot.url}, "
+            f"configuration OK: mode {config.mode}, autopilot {url} ({describe_url(url)}), "
             f"scanners {scanners}"
         )
         return 0
@@ -78,4 +99,41 @@ def run(args: argparse.Namespace) -> int:
     if int(getattr(args, "verbose", 0)) > 0:
         level = min(level, logging.WARNING - 10 * min(int(args.verbose), 2))
     setup_logging(level)
-    return asyncio.run(Service(config, record_file=args.record_file).run())
+    return run_service(Service(config, record_file=args.record_file))
+
+
+def run_service(service: Service) -> int:
+    """Run the service in this process, as `selfprotect run` does, and return its exit code.
+
+    A second SIGTERM/SIGINT must not turn a clean stop (0) into death by signal (143/130):
+    outside the service's own handlers :func:`late_signal_handler` takes them, and once the
+    service has returned both are ignored. Python's finalization puts SIG_DFL back in place of
+    a handler written in Python (not of SIG_IGN), so a signal arriving while the interpreter
+    shuts down would otherwise kill the process. (Blocking them would not do: the mask is the
+    main thread's, and a signal to the process goes to any thread that does not block it.)
+    """
+    handler = late_signal_handler(service)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, handler)
+    try:
+        return asyncio.run(service.run())
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, signal.SIG_IGN)
+
+
+def late_signal_handler(service: Service) -> Callable[[int, FrameType | None], None]:
+    """SIGTERM/SIGINT outside the service's own handlers (before its loop runs, and after it
+    has stopped, while the process exits): before a stop, exit as the signal would (128 + its
+    number); once stopping, a second signal is logged and changes nothing, so the stop's exit
+    code (0) stands."""
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        name = signal.Signals(signum).name
+        if not service.stopping:
+            raise SystemExit(128 + signum)
+        logging.getLogger("companion.daemon.service").warning(
+            "%s: already stopping (%s)", name, service.stop_reason
+        )
+
+    return handler
