@@ -377,7 +377,11 @@ def _check(config: Config) -> None:
     try:
         ProtectionConfig.from_mapping(config.protection)
     except ConfigError as exc:
-        raise ConfigError(f"protection: {exc}") from exc
+        # (the solver's messages start with the key's name: "margin_m must be >= 0.0, ...")
+        msg = str(exc)
+        raise ConfigError(
+            f"protection.{msg}" if msg.split(" ", 1)[0] in known else f"protection: {msg}"
+        ) from exc
     perception_config(config)
 
 

@@ -574,7 +574,10 @@ class MavlinkSession:
     def set_keepalive(self, enabled: bool) -> None:
         """Turn the PX4 zero-acceleration keep-alive (outside OFFBOARD) on or off."""
         if enabled != self._keepalive:
-            log.info("PX4 setpoint keep-alive %s", "enabled" if enabled else "disabled")
+            st = self.state
+            # (said only where it does something: PX4, or a vehicle not heard from yet)
+            level = logging.INFO if st is None or st.kind is AutopilotKind.PX4 else logging.DEBUG
+            log.log(level, "PX4 setpoint keep-alive %s", "enabled" if enabled else "disabled")
         self._keepalive = enabled
 
     def keepalive_allowed(self, st: VehicleState) -> bool:

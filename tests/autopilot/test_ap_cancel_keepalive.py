@@ -217,3 +217,30 @@ async def test_keepalive_disabled_over_udp_the_mock_gets_no_setpoints_in_auto(
         await wait_until(
             lambda: setpoints(v.log, since_s=since_s), 2.0, "the keep-alive once re-enabled"
         )
+
+
+@pytest.mark.parametrize(("personality", "level"), [("px4", "INFO"), ("ardupilot", "DEBUG")])
+async def test_the_keepalive_switch_is_announced_only_where_it_acts(
+    personality: str, level: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The zero keep-alive is PX4's: switching it with an ArduPilot vehicle is said at debug
+    level, not as an info line that suggests PX4 (a bench bring-up found the log misleading)."""
+    from sitl_mock.autopilot import ARDUPILOT
+
+    clock = SimClock()
+    ours, theirs = MemoryTransport.pair()
+    v = MockVehicle(
+        VehicleConfig(PX4 if personality == "px4" else ARDUPILOT, armed_in_mission=True),
+        start_time_s=0.0,
+    )
+    v.add_link("onboard")
+    theirs.open_sync(lambda data: v.receive("onboard", data))
+    link = PymavlinkLink(
+        LinkSettings(url="udpin:0.0.0.0:0"), transport=ours, clock=clock, run_timer=False
+    )
+    await link.connect()
+    advance(link, v, clock, theirs, 1.5)  # the vehicle heard: its kind known
+    caplog.set_level("DEBUG", logger="companion.autopilot.session")
+    link.set_keepalive(not link.session.keepalive_enabled)
+    said = [r for r in caplog.records if "keep-alive" in r.getMessage()]
+    assert [r.levelname for r in said] == [level]

@@ -115,7 +115,7 @@ def test_mavlink_parameters_follow_and_steer_the_settings() -> None:
 def test_solver_and_perception_keys_are_checked_too() -> None:
     with pytest.raises(ConfigError, match=r"'protection\.margn_m' \(did you mean 'margin_m'\?\)"):
         config_from_mapping(_base() | {"protection": {"margn_m": 1.0}})
-    with pytest.raises(ConfigError, match=r"protection: .*horizon_s"):
+    with pytest.raises(ConfigError, match=r"^protection\.horizon_s must be > 0"):
         config_from_mapping(_base() | {"protection": {"horizon_s": -1.0}})
     with pytest.raises(ConfigError, match=r"'perception\.tracker\.confirm_hit'"):
         config_from_mapping(_base() | {"perception": {"tracker": {"confirm_hit": 2}}})
