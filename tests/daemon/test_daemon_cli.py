@@ -106,7 +106,7 @@ def test_run_check_reports_what_the_start_would_meet(tmp_path: Path) -> None:
     assert out.returncode == 0, out.stderr
     assert f"warning: scanner[0].port: {tmp_path / 'ttyUSB9'} does not exist" in out.stderr
     udp = tmp_path / "udp.toml"
-    udp.write_text(text.replace('"udpin:0.0.0.0:14540"', '"udp:10.0.0.2:14550"'))
+    udp.write_text(text.replace('"udpin:127.0.0.1:14540"', '"udp:10.0.0.2:14550"'))
     out = _cli("run", "--config", str(udp), "--check")
     assert out.returncode == 0 and "(listens on UDP 10.0.0.2:14550)" in out.stdout
     key = tmp_path / "key.toml"
