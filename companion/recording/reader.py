@@ -233,10 +233,34 @@ def _mavlink_packet_length(buf: bytes, i: int) -> int | None:
     return None
 
 
+def _tlog_packet_ok(buf: bytes, i: int, n: int) -> bool:
+    """Whether the ``n`` bytes at ``buf[i]`` are a MAVLink packet of a known id whose CRC holds.
+
+    A start byte and a length alone are found in any file (random bytes hold one every 128):
+    without the CRC a damaged or foreign file yields "packets" with stamps thousands of years
+    apart, and replay's timers would then run through all of them. An id outside the dialect
+    cannot be checked, and nothing downstream could parse it either: skipped as damage."""
+    from companion.autopilot.codec import _CRC_EXTRA_BYTE, mcrf4xx_crc
+
+    if buf[i] == 0xFE:  # v1: the id is byte 5; the CRC covers bytes 1..end-2
+        msg_id, crc_end = buf[i + 5], i + n
+    else:  # v2: 24-bit id at 7..9; a signature (13 bytes) follows the CRC
+        if n < 12:
+            return False
+        msg_id = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+        crc_end = i + n - (13 if buf[i + 2] & 0x01 else 0)
+    extra = _CRC_EXTRA_BYTE.get(msg_id)
+    if extra is None:
+        return False
+    crc = mcrf4xx_crc(buf[i + 1 : crc_end - 2] + extra)
+    return bool(crc == buf[crc_end - 2] | (buf[crc_end - 1] << 8))
+
+
 def read_tlog(path: str | Path) -> Iterator[tuple[float, bytes]]:
     """(unix time in s, packet bytes) for each packet of a .tlog (8-byte BE us stamp + packet).
 
-    A damaged entry is skipped by hunting for the next plausible stamp + start byte.
+    A damaged entry is skipped by hunting for the next stamp + packet whose CRC holds. A file
+    with no such packet at all is not a .tlog: RecordingError, naming the file.
     """
     p = Path(path)
     try:
@@ -245,14 +269,21 @@ def read_tlog(path: str | Path) -> Iterator[tuple[float, bytes]]:
         raise RecordingError(f"cannot open telemetry log {p}: {exc.strerror or exc}") from exc
     i = 0
     skipped = 0
+    found = 0
     while i + 8 < len(buf):
         (stamp_us,) = _TLOG_STAMP.unpack_from(buf, i)
         n = _mavlink_packet_length(buf, i + 8)
-        if n is None or i + 8 + n > len(buf):
+        if n is None or i + 8 + n > len(buf) or not _tlog_packet_ok(buf, i + 8, n):
             i += 1
             skipped += 1
             continue
+        found += 1
         yield stamp_us / 1e6, buf[i + 8 : i + 8 + n]
         i += 8 + n
+    if not found:
+        raise RecordingError(
+            f"{p} holds no MAVLink packet ({len(buf)} bytes): not a .tlog "
+            "(8-byte big-endian microsecond stamps, each before one MAVLink packet)"
+        )
     if skipped:
         log.warning("%s: skipped %d bytes that were not stamp+packet", p, skipped)

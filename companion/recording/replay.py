@@ -548,10 +548,21 @@ class Replayer:
             raise RecordingError(
                 "cannot align the .tlog: the recording has no start times"
             ) from exc
-        return [
+        rx = [
             RecordedMessage(topics.MAVLINK_RX, t + offset, data, topics.RAW_ENCODING)
             for t, data in read_tlog(self.tlog)
         ]
+        own = self.recording.messages
+        if own and not (rx[0].time_s <= own[-1].time_s and rx[-1].time_s >= own[0].time_s):
+            # Another flight's log: its packets would all fall outside the scans, and the link's
+            # timers would run through the gap between them (days, for yesterday's flight).
+            tlog_span = _unix_span(rx[0].time_s - offset, rx[-1].time_s - offset)
+            own_span = _unix_span(own[0].time_s - offset, own[-1].time_s - offset)
+            raise RecordingError(
+                f"the .tlog {self.tlog} ({tlog_span}) does not overlap the recording "
+                f"({own_span}): another flight's log?"
+            )
+        return rx
 
     def messages(self) -> list[RecordedMessage]:
         msgs = self.recording.messages
@@ -915,6 +926,19 @@ def replay_file(
 ) -> ReplayResult:
     """Replay one recording (see :class:`Replayer`)."""
     return Replayer(path, config=config, tlog=tlog, on_decision=on_decision).run(speed=speed)
+
+
+def _unix_span(start_s: float, end_s: float) -> str:
+    """``start_s``..``end_s`` (unix time) as UTC date-times, for a message."""
+    import datetime
+
+    def fmt(t: float) -> str:
+        try:
+            return datetime.datetime.fromtimestamp(t, datetime.UTC).strftime("%Y-%m-%d %H:%M:%S")
+        except (OverflowError, OSError, ValueError):
+            return f"{t:.0f} s"
+
+    return f"{fmt(start_s)} to {fmt(end_s)} UTC"
 
 
 @dataclass(slots=True)

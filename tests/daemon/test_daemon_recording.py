@@ -185,6 +185,35 @@ def test_tlog_reader(tmp_path: Path) -> None:
     assert abs(out[1][0] - out[0][0] - 0.001) < 1e-6
 
 
+def test_tlog_reader_checks_each_packets_crc(tmp_path: Path) -> None:
+    """A start byte and a length are found in any file: without the CRC, random bytes gave
+    "packets" stamped thousands of years apart (and a replay with them never ended)."""
+    import random
+
+    import pytest
+    from pymavlink.dialects.v20 import common
+
+    from companion.errors import RecordingError
+
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = common.MAVLink_heartbeat_message(2, 12, 129, 0x60000, 4, 3).pack(mav)
+    hurt = bytearray(common.MAVLink_heartbeat_message(2, 12, 129, 0x60000, 4, 3).pack(mav))
+    hurt[12] ^= 0x01  # one payload bit: the CRC no longer holds
+    stamp = struct.pack(">Q", 1_700_000_000_000_000)
+    path = tmp_path / "x.tlog"
+    path.write_bytes(stamp + bytes(hurt) + stamp + good)
+    assert [p for _, p in read_tlog(path)] == [good]
+    rng = random.Random(7)
+    noise = tmp_path / "noise.tlog"
+    noise.write_bytes(bytes(rng.randrange(256) for _ in range(20000)))
+    with pytest.raises(RecordingError, match=r"holds no MAVLink packet .*not a \.tlog"):
+        list(read_tlog(noise))
+    empty = tmp_path / "empty.tlog"
+    empty.write_bytes(b"")
+    with pytest.raises(RecordingError, match="holds no MAVLink packet"):
+        list(read_tlog(empty))
+
+
 def test_prune_by_count_size_and_free_space(tmp_path: Path) -> None:
     from companion.recording import prune_recordings
 
