@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from companion.errors import ConfigError
+from companion.errors import ConfigError, RecordingError
 
 HELP = "feed a recording back through the same code and report its decisions, scan by scan"
 
@@ -104,8 +105,10 @@ def _replay_tlog(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.speed is not None and args.speed <= 0:
-        raise ConfigError(f"--speed must be > 0, got {args.speed}")
+    if args.speed is not None and not (0 < args.speed < math.inf):
+        raise ConfigError(
+            f"--speed must be a number > 0 (leave it out: as fast as possible), got {args.speed}"
+        )
     if args.file.suffix.lower() == ".tlog":
         return _replay_tlog(args)
     from companion.config import load_config
@@ -214,5 +217,9 @@ def _plot(decisions: Sequence[dict[str, Any]], path: Path) -> None:
     ax.set_title("replay: vehicle and tracks (red: threat)")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise RecordingError(f"cannot write the plot {path}: {exc.strerror or exc}") from exc
+    finally:
+        plt.close(fig)
