@@ -202,6 +202,11 @@ def scenario_path(name_or_path: str | Path) -> Path:
     builtin = SCENARIO_DIR / f"{stem}.toml"
     if p.parent == Path(".") and builtin.is_file():
         return builtin
+    if p.is_dir():
+        raise ConfigError(
+            f"scenario {str(name_or_path)!r} is a directory, not a scenario file "
+            "(to fly every *.toml in it: selfprotect sim --suite DIR)"
+        )
     raise ConfigError(
         f"scenario {str(name_or_path)!r} is neither a file nor a built-in scenario; built-ins: "
         f"{', '.join(builtin_scenario_names())}"
@@ -218,7 +223,11 @@ def load_scenario(name_or_path: str | Path = DEFAULT_SCENARIO) -> Scenario:
         raise ConfigError(f"scenario file {path} is not valid TOML: {exc}") from exc
     except OSError as exc:
         raise ConfigError(f"cannot read scenario file {path}: {exc}") from exc
-    return parse_scenario(data, source=str(path))
+    try:
+        return parse_scenario(data, source=str(path))
+    except ConfigError as exc:
+        # The key alone ("name is required") does not say which file, in a --suite of seven.
+        raise ConfigError(f"scenario file {path}: {exc}") from exc
 
 
 def parse_scenario(data: Mapping[str, Any], source: str = "<memory>") -> Scenario:

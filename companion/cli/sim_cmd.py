@@ -6,6 +6,7 @@ import argparse
 import concurrent.futures
 import json
 import logging
+import math
 import sys
 import tempfile
 import threading
@@ -166,7 +167,10 @@ def _print_table(rows: Sequence[tuple[str, ...]], header: tuple[str, ...], title
         table.add_column(h)
     for r in rows:
         table.add_row(*r)
-    Console(file=sys.stdout).print(table)
+    # Written to a file or a pipe, rich would assume 80 columns and cut the scenario names to
+    # "head_…" (two rows then read alike); there, the table gets the width it needs.
+    width = None if sys.stdout.isatty() else 200
+    Console(file=sys.stdout, width=width).print(table)
 
 
 def _print_outcomes(outcomes: list[Any]) -> None:
@@ -243,8 +247,17 @@ def run(args: argparse.Namespace) -> int:
             "--fast runs the pymavlink backend over in-memory pipes; "
             "--autopilot-backend mavsdk needs real time (MAVSDK opens its own UDP)"
         )
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError(f"--duration must be > 0, got {args.duration}")
+    if args.duration is not None and not (0 < args.duration < math.inf):
+        raise ConfigError(f"--duration must be a number of seconds > 0, got {args.duration}")
+    if args.suite is not None:
+        if not args.suite.is_dir():
+            raise ConfigError(f"--suite {args.suite}: not a directory (give the folder of *.toml)")
+    else:
+        from sitl_mock.scenario import load_scenario
+
+        # Before the kernels: on a fresh clone they take a minute to compile, and a typo in the
+        # scenario should not cost that minute to be reported.
+        load_scenario(name)
     if int(getattr(args, "verbose", 0)) == 0:
         # --fast runs the daemon in this process: its flight log belongs in the recording and
         # -v, not between the progress bar and the summary.
@@ -287,6 +300,9 @@ def run(args: argparse.Namespace) -> int:
             from companion.daemon.sim_plot import plot_outcomes
 
             plot_outcomes(outcomes, args.plot)
+        if tmp is not None:
+            for o in outcomes:
+                o.recording = None  # in a temporary folder, removed below: not kept
         if args.json:
             if len(outcomes) == 1:
                 doc: dict[str, Any] = outcomes[0].to_json()
@@ -317,6 +333,11 @@ def _run_suite(args: argparse.Namespace, base: Path, kw: dict[str, Any]) -> int:
         futures = {pool.submit(_fly_pair, str(f), base / f.stem, **kw): f for f in files}
         for fut in concurrent.futures.as_completed(futures):
             results.append(fut.result())
+    if args.workdir is None:  # the flights' folders are temporary: their recordings are gone
+        for r in results:
+            for side in ("protected", "unprotected"):
+                if "recording" in r[side]:
+                    r[side]["recording"] = None
     results.sort(key=lambda r: str(r["scenario"]))
 
     def cell(r: dict[str, Any], side: str, key: str) -> str:
@@ -361,4 +382,9 @@ def _run_suite(args: argparse.Namespace, base: Path, kw: dict[str, Any]) -> int:
             rows, header, title=f"suite {folder} ({'fast' if kw.get('fast') else 'real time'})"
         )
         print(json.dumps({k: v for k, v in summary.items() if k != "scenarios"}))
+    # A cell that says "error" is no help without the error itself.
+    for r in results:
+        for side in ("protected", "unprotected"):
+            if "error" in r[side]:
+                print(f"{r['scenario']} ({side}): {r[side]['error']}", file=sys.stderr)
     return 1 if summary["errors"] else 0

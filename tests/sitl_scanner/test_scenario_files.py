@@ -179,6 +179,15 @@ def test_unknown_scenario_and_bad_toml(tmp_path: Path) -> None:
         load_scenario(bad)
 
 
+def test_a_bad_value_names_its_file_and_a_directory_is_said_so(tmp_path: Path) -> None:
+    bad = tmp_path / "typo.toml"
+    bad.write_text('description = "no name"\n')
+    with pytest.raises(ConfigError, match=r"scenario file .*typo\.toml: name is required"):
+        load_scenario(bad)
+    with pytest.raises(ConfigError, match=r"is a directory, not a scenario file .*--suite DIR"):
+        load_scenario(tmp_path)
+
+
 def test_unknown_scanner_name() -> None:
     with pytest.raises(ConfigError, match="has no scanner 'rear'"):
         load_scenario("head_on").scanner("rear")
