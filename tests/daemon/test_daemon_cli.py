@@ -94,3 +94,102 @@ def test_replay_of_a_missing_file_is_a_clear_error(tmp_path: Path) -> None:
     out = _cli("replay", str(tmp_path / "nope.mcap"))
     assert out.returncode == 1
     assert "cannot open recording" in out.stderr
+
+
+# -- bad input: a clear error, a non-zero exit, no traceback (session 18's user review) --------
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A kept 3-second fast flight (its recording), for the replay forms below."""
+    work = tmp_path_factory.mktemp("short")
+    out = _cli("sim", "--fast", "--json", "--duration", "3", "--workdir", str(work))
+    assert out.returncode == 0, out.stderr[-2000:]
+    rec = Path(json.loads(out.stdout)["recording"])
+    assert rec.is_file()  # --workdir keeps it, and the summary says where
+    return rec
+
+
+def test_sim_without_workdir_names_no_recording_it_deleted() -> None:
+    out = _cli("sim", "--fast", "--json", "--duration", "1")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout)["recording"] is None
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "0"])
+def test_sim_refuses_a_duration_that_is_not_a_positive_number(value: str) -> None:
+    out = _cli("sim", "--fast", "--duration", value, timeout=30)  # inf flew forever before
+    assert out.returncode == 1 and "--duration must be a number of seconds > 0" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_sim_reports_a_bad_scenario_before_the_kernels_load(tmp_path: Path) -> None:
+    """On a fresh clone the kernels take a minute to compile: a typo must not wait for it."""
+    bad = tmp_path / "typo.toml"
+    bad.write_text('name = "x"\nduration_s = "ten"\n')
+    code = (
+        "import sys; from companion.cli.main import main; rc = main(sys.argv[1:]); "
+        "print('LOADED' if 'companion.daemon.service' in sys.modules else 'NOT LOADED')"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, "sim", "--fast", str(bad)],
+        capture_output=True, text=True, timeout=60, cwd=ROOT,
+    )  # fmt: skip
+    assert f"scenario file {bad}: duration_s must be a finite number" in out.stderr
+    assert out.stdout.strip() == "NOT LOADED"
+    folder = _cli("sim", str(tmp_path), "--fast", timeout=60)
+    assert folder.returncode == 1 and "is a directory" in folder.stderr
+
+
+def test_suite_says_what_failed_and_keeps_the_names_whole(tmp_path: Path) -> None:
+    suite = tmp_path / "suite"
+    suite.mkdir()
+    (suite / "a_rather_long_scenario_name.toml").write_text(
+        'name = "x"\n[[obstacle]]\nshape = "sphere"\nradius_m = -2\nstart_ned_m = [9, 0, -10]\n'
+    )
+    out = _cli("sim", "--suite", str(suite), "--fast", "--no-progress")
+    assert out.returncode == 1
+    assert "obstacle[0].radius_m must be > 0, got -2" in out.stderr  # not just "error"
+    assert "a_rather_long_scenario_name" in out.stdout  # not "a_rat…" in a pipe's 80 columns
+    none = _cli("sim", "--suite", str(suite / "a_rather_long_scenario_name.toml"), "--fast")
+    assert none.returncode == 1 and "not a directory" in none.stderr
+
+
+def test_replay_refuses_what_is_not_a_tlog_and_another_flights_tlog(
+    tmp_path: Path, short_run: Path
+) -> None:
+    from pymavlink.dialects.v20 import common
+
+    garbage = tmp_path / "garbage.tlog"
+    garbage.write_bytes(bytes((i * 131 + 7) % 256 for i in range(5000)))
+    for args in (
+        ("replay", str(garbage)),
+        ("replay", str(short_run), "--quiet", "--tlog", str(garbage)),
+    ):
+        out = _cli(*args, timeout=60)  # with --tlog: it never ended before
+        assert out.returncode == 1 and "holds no MAVLink packet" in out.stderr, out.stderr
+        assert "Traceback" not in out.stderr
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = common.MAVLink_heartbeat_message(2, 12, 129, 0, 4, 3).pack(mav)
+    old = tmp_path / "2020.tlog"  # a flight of 2020: nowhere near the recording
+    old.write_bytes(b"".join(struct.pack(">Q", 1_600_000_000_000_000 + k * 10**6) + hb
+                             for k in range(3)))  # fmt: skip
+    out = _cli("replay", str(short_run), "--quiet", "--tlog", str(old), timeout=60)
+    assert out.returncode == 1 and "does not overlap the recording" in out.stderr, out.stderr
+    assert "2020-09-13" in out.stderr
+
+
+def test_replay_bad_options_and_a_closed_pipe(tmp_path: Path, short_run: Path) -> None:
+    out = _cli("replay", str(short_run), "--speed", "nan", timeout=60)
+    assert out.returncode == 1 and "--speed must be a number > 0" in out.stderr
+    out = _cli("replay", str(short_run), "--quiet", "--plot", str(tmp_path / "no" / "x.png"))
+    assert out.returncode == 1 and "cannot write the plot" in out.stderr
+    assert "Traceback" not in out.stderr
+    # `| head -1`: the reader leaves after one line; the writer ends quietly (141, as SIGPIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "companion.cli.main", "replay", str(short_run), "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.stdout is not None and proc.stderr is not None
+    assert json.loads(proc.stdout.readline())["seq"] == 1
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(60) == 141 and "Traceback" not in err and "BrokenPipe" not in err
