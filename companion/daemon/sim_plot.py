@@ -55,18 +55,14 @@ def plot_outcomes(outcomes: list[SimOutcome], path: str | Path, *, title: str = 
                 obs = _path(samples, "center_ned_m")
                 if not obs.size:
                     continue
-                ax3.plot(
-                    obs[:, 0],
-                    obs[:, 1],
-                    -obs[:, 2],
-                    ":",
-                    color="0.35",
-                    lw=1.5,
-                    label=f"obstacle {name}",
-                )
-                ax2.plot(obs[:, 1], obs[:, 0], ":", color="0.35", lw=1.5, label=f"obstacle {name}")
-                axs.plot(obs[:, 0], -obs[:, 2], ":", color="0.35", lw=1.5, label=f"obstacle {name}")
-                ax3.scatter(*obs[0, :2], -obs[0, 2], color="0.35", marker="s", s=20)
+                # On top (zorder): a head-on ball flies along the unprotected robot's line, and
+                # drawn below it, its track was hidden in both 2D views.
+                style_obs: dict[str, Any] = {"color": "0.15", "lw": 1.5, "zorder": 4}
+                label_obs = f"obstacle {name}"
+                ax3.plot(obs[:, 0], obs[:, 1], -obs[:, 2], ":", label=label_obs, **style_obs)
+                ax2.plot(obs[:, 1], obs[:, 0], ":", label=label_obs, **style_obs)
+                axs.plot(obs[:, 0], -obs[:, 2], ":", label=label_obs, **style_obs)
+                ax3.scatter(*obs[0, :2], -obs[0, 2], color="0.15", marker="s", s=20)
         t_min = truth.get("min_separation_time_s")
         if t_min is not None and veh.size:
             ts = np.array([s["t"] for s in truth.get("vehicle_path", [])], dtype=float)
@@ -74,6 +70,23 @@ def plot_outcomes(outcomes: list[SimOutcome], path: str | Path, *, title: str = 
             ax3.scatter(veh[k, 0], veh[k, 1], -veh[k, 2], color=c, marker="x", s=60)
             ax2.scatter(veh[k, 1], veh[k, 0], color=c, marker="x", s=60)
             axs.scatter(veh[k, 0], -veh[k, 2], color=c, marker="x", s=60)
+            # Where the nearest obstacle was at that instant (an open circle of the flight's
+            # colour): the "x" alone does not show what it passed.
+            near = truth.get("obstacle_paths", {}).get(truth.get("min_separation_obstacle"), [])
+            if near:
+                ot = np.array([s["t"] for s in near], dtype=float)
+                q = near[int(np.argmin(np.abs(ot - float(t_min))))]["center_ned_m"]
+                ring: dict[str, Any] = {"facecolors": "none", "edgecolors": c, "s": 80, "zorder": 5}
+                ax3.scatter(q[0], q[1], -q[2], marker="o", **ring)
+                ax2.scatter(q[1], q[0], marker="o", **ring)
+                axs.scatter(
+                    q[0],
+                    -q[2],
+                    marker="o",
+                    label=f"{truth.get('min_separation_obstacle')}"
+                    f" at the closest approach ({'on' if o.protect else 'off'})",
+                    **ring,
+                )
     ax3.set_xlabel("north [m]")
     ax3.set_ylabel("east [m]")
     ax3.set_zlabel("up [m]")
@@ -90,6 +103,9 @@ def plot_outcomes(outcomes: list[SimOutcome], path: str | Path, *, title: str = 
     first = outcomes[0]
     fig.suptitle(title or f"{first.scenario} ({first.autopilot}): self-protection on and off")
     fig.tight_layout()
+    # tight_layout does not see the 3D axes' z label, which then ran into the top view's
+    # "north [m]": more room between the panels.
+    fig.subplots_adjust(wspace=0.32)
     out = Path(path)
     try:
         fig.savefig(out, dpi=110)
