@@ -91,7 +91,16 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"{e.endpoint}: {s.requests} requests, {s.telegrams_sent} telegrams "
             f"({s.scans_sent} streamed scans, {s.scans_skipped} skipped), "
-            f"faults {e.emulator.faults.counters}",
+            "faults " + _counts(e.emulator.faults.counters),
             file=sys.stderr,
         )
     return 0
+
+
+def _counts(counters: object) -> str:
+    """``crc_corrupted=0, bytes_dropped=1, ...``: the summary a user reads, not a repr."""
+    import dataclasses
+
+    if not dataclasses.is_dataclass(counters):
+        return str(counters)
+    return ", ".join(f"{f.name}={getattr(counters, f.name)}" for f in dataclasses.fields(counters))

@@ -230,7 +230,9 @@ def compile_kernels() -> float:
     import sitl_mock.simulator  # noqa: F401  (the mock scanner's kernels)
 
     took = time.monotonic() - t0
-    if took > 2.0:
+    # Loading them from the cache takes ~1.3 s, over 2 s on a loaded machine; compiling takes a
+    # minute. Said only then: "compiled the kernels in 2.3 s" after a cache load was not true.
+    if took > 10.0:
         print(
             f"compiled the kernels in {took:.1f} s (once: later runs load them from the cache)",
             file=sys.stderr,

@@ -193,3 +193,11 @@ def test_replay_bad_options_and_a_closed_pipe(tmp_path: Path, short_run: Path) -
     proc.stdout.close()
     err = proc.stderr.read().decode()
     assert proc.wait(60) == 141 and "Traceback" not in err and "BrokenPipe" not in err
+
+
+def test_mock_scanner_summary_lists_the_fault_counts_not_a_repr() -> None:
+    from companion.cli.mock_scanner_cmd import _counts
+    from sitl_mock.lms291.faults import FaultCounters
+
+    text = _counts(FaultCounters(crc_corrupted=2))
+    assert text == "crc_corrupted=2, bytes_dropped=0, naks_injected=0, disconnects=0"
