@@ -101,7 +101,7 @@ def _main(argv: Sequence[str] | None) -> int:
         return 1
     except KeyboardInterrupt:
         return 130
-    return code
+    return code  # (a closed stdout pipe: main)
 
 
 if __name__ == "__main__":  # pragma: no cover
