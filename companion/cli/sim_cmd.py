@@ -18,6 +18,7 @@ from typing import Any
 from companion.errors import ConfigError
 
 HELP = "fly a scenario: simulator and daemon as separate processes (or --fast in one)"
+SUITE_JOBS = 2  # --suite's processes unless --jobs says
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,7 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="fly every *.toml in DIR (with and without protection)",
     )
-    parser.add_argument("--jobs", type=int, default=2, help="parallel processes for --suite [2]")
+    parser.add_argument(
+        "--jobs", type=int, default=None, help=f"parallel processes for --suite [{SUITE_JOBS}]"
+    )
     parser.add_argument(
         "--autopilot",
         choices=("px4", "ardupilot"),
@@ -240,10 +243,36 @@ def compile_kernels() -> float:
     return took
 
 
+def _check_suite_options(args: argparse.Namespace) -> None:
+    """--suite flies every scenario of its folder with and without protection, and prints a
+    table: the options of a single flight would be ignored there, so they are refused, as
+    --jobs is without --suite (a user review found them ignored without a word)."""
+    if args.suite is None:
+        if args.jobs is not None:
+            raise ConfigError("--jobs sets the processes of --suite: give --suite DIR too")
+        return
+    given = [
+        opt
+        for opt, value in (
+            ("a scenario", args.scenario or args.scenario_opt),
+            ("--plot", args.plot),
+            ("--no-protect", args.no_protect),
+            ("--compare", args.compare),
+        )
+        if value
+    ]
+    if given:
+        raise ConfigError(
+            f"--suite flies every scenario in {args.suite} with and without protection: "
+            f"{', '.join(given)} cannot go with it"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     name = args.scenario_opt or args.scenario or "head_on"
-    if args.jobs < 1:
+    if args.jobs is not None and args.jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    _check_suite_options(args)
     if args.fast and args.autopilot_backend != "pymavlink":
         raise ConfigError(
             "--fast runs the pymavlink backend over in-memory pipes; "
@@ -331,7 +360,8 @@ def _run_suite(args: argparse.Namespace, base: Path, kw: dict[str, Any]) -> int:
     if not files:
         raise ConfigError(f"--suite {folder}: no *.toml scenario files there")
     results: list[dict[str, Any]] = []
-    with concurrent.futures.ProcessPoolExecutor(max_workers=args.jobs) as pool:
+    jobs = args.jobs if args.jobs is not None else SUITE_JOBS
+    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs) as pool:
         futures = {pool.submit(_fly_pair, str(f), base / f.stem, **kw): f for f in files}
         for fut in concurrent.futures.as_completed(futures):
             results.append(fut.result())

@@ -252,3 +252,20 @@ def test_mock_scanner_summary_lists_the_fault_counts_not_a_repr() -> None:
 
     text = _counts(FaultCounters(crc_corrupted=2))
     assert text == "crc_corrupted=2, bytes_dropped=0, naks_injected=0, disconnects=0"
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (("--suite", "sitl_mock/scenarios", "--plot", "x.png"), "--plot cannot go with it"),
+        (("--suite", "sitl_mock/scenarios", "--no-protect"), "--no-protect cannot go with it"),
+        (("crossing", "--suite", "sitl_mock/scenarios"), "a scenario cannot go with it"),
+        (("--jobs", "4"), "give --suite DIR too"),
+    ],
+)
+def test_sim_refuses_options_that_would_be_ignored(args: tuple[str, ...], says: str) -> None:
+    # a user review found --suite ignoring --plot, --no-protect and a scenario without a word,
+    # and --jobs doing nothing without --suite
+    out = _cli("sim", "--fast", *args, timeout=60)
+    assert out.returncode == 1 and says in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr
