@@ -38,7 +38,13 @@ class TruthTracker:
         start_ned_m: tuple[float, float, float],
         cruise_velocity_ned_m_s: tuple[float, float, float],
         sample_s: float = 0.05,
+        judge_until_s: float = math.inf,
     ) -> None:
+        # The outcome (separations, collisions, ground contact, deviation) is judged up to
+        # judge_until_s, the scenario's end; the paths go on being sampled after it (a real-time
+        # flight keeps flying while the daemon stops and hands back: that is shown, not judged,
+        # so a real-time outcome covers what a --fast one covers).
+        self.judge_until_s = judge_until_s
         self.world = world
         self.radius_m = vehicle_radius_m
         self.sample_s = sample_s
@@ -61,6 +67,7 @@ class TruthTracker:
         }
         self._next_sample_s = -math.inf
         self.last_time_s = 0.0
+        self.judged_time_s = 0.0  # the last time judged (<= judge_until_s)
         self.start_time_s: float | None = None
 
     def update(self, pose: PoseSample, mode: str, on_ground: bool) -> None:
@@ -69,6 +76,10 @@ class TruthTracker:
             self.start_time_s = t
         self.last_time_s = t
         p = pose.position_ned_m
+        if t > self.judge_until_s + 1e-9:
+            self._sample(t, pose, mode)
+            return
+        self.judged_time_s = t
         if self.world.obstacles:
             seps = self.world.separations(p, self.radius_m, t)
             i = int(seps.argmin())
@@ -93,6 +104,11 @@ class TruthTracker:
         dx, dy, dz = px - (sx + cx * elapsed), py - (sy + cy * elapsed), pz - (sz + cz * elapsed)
         deviation = math.sqrt(dx * dx + dy * dy + dz * dz)
         self.max_deviation_m = max(self.max_deviation_m, deviation)
+        self._sample(t, pose, mode)
+
+    def _sample(self, t: float, pose: PoseSample, mode: str) -> None:
+        """The paths' sample at ``t``, every ``sample_s``."""
+        p = pose.position_ned_m
         if t + 1e-9 >= self._next_sample_s:
             self._next_sample_s = t + self.sample_s
             self.vehicle_path.append(
@@ -142,6 +158,8 @@ class TruthTracker:
             "vehicle_radius_m": self.radius_m,
             "start_time_s": self.start_time_s,
             "end_time_s": _r(self.last_time_s),
+            # the outcome above covers start_time_s .. judged_end_time_s (the scenario's end)
+            "judged_end_time_s": _r(self.judged_time_s),
             "obstacles": obstacles,
             "vehicle_path": self.vehicle_path,
             "obstacle_paths": self.obstacle_paths,

@@ -42,6 +42,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -90,6 +91,7 @@ class Simulation:
         message_log: MessageLog | None = None,
         truth_sample_s: float = 0.05,
         signing: SigningConfig | None = None,
+        judge_until_s: float = math.inf,
     ) -> None:
         self.scenario = scenario
         self.world = scenario.build_world()
@@ -118,6 +120,7 @@ class Simulation:
             start_ned_m=v.start_ned_m,
             cruise_velocity_ned_m_s=v.cruise_velocity_ned_m_s,
             sample_s=truth_sample_s,
+            judge_until_s=judge_until_s,
         )
         self._observe()
 
@@ -343,6 +346,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth-out", type=Path, default=None, help="write the truth JSON here")
     p.add_argument("--record", type=Path, default=None, help="received MAVLink as JSON lines")
     p.add_argument("--duration", type=float, default=None, help="seconds [scenario duration_s]")
+    p.add_argument(
+        "--judge-until",
+        type=float,
+        default=None,
+        metavar="S",
+        help="judge the outcome (separations, collision) up to S s; fly on to --duration [all]",
+    )
     p.add_argument("--no-noise", action="store_true", help="scanner without range noise")
     p.add_argument("--fast", action="store_true", help="no endpoints: fly at CPU speed")
     p.add_argument(
@@ -420,6 +430,7 @@ def main(argv: list[str] | None = None) -> int:
             noise=not args.no_noise,
             message_log=MessageLog(sink=sink, max_records=200_000),
             signing=signing_from_args(args),
+            judge_until_s=math.inf if args.judge_until is None else args.judge_until,
         )
         end_s = scenario.duration_s if args.duration is None else args.duration
         if args.fast:

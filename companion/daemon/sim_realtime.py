@@ -271,6 +271,7 @@ def fly_realtime(
         "--mavlink", "tcpin:127.0.0.1:0" if run.mavlink_tcp else f"udpout:127.0.0.1:{mav_port}",
         "--truth-out", str(truth_path),
         "--duration", f"{end_s + STOP_GRACE_S:.3f}",
+        "--judge-until", f"{end_s:.3f}",  # (the grace is flown, not judged: as --fast)
     ]  # fmt: skip
     if run.autopilot is not None:
         cmd += ["--autopilot", run.autopilot]

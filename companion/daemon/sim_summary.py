@@ -191,7 +191,8 @@ def outcome_from(
     n_sp, amax, n_dec, n_threat, first_dec = _recording_stats(recording)
     start = float(truth.get("start_time_s") or 0.0)
     fc = truth.get("first_collision_s")
-    sim_s = float(truth.get("end_time_s") or 0.0) - start
+    # (the span judged: a real-time flight flies on while the daemon stops, unjudged)
+    sim_s = float(truth.get("judged_end_time_s") or truth.get("end_time_s") or 0.0) - start
     return SimOutcome(
         scenario=scenario,
         autopilot=autopilot,

@@ -46,6 +46,18 @@ def test_head_on_without_avoidance_collides_and_truth_says_so():
     json.dumps(doc, allow_nan=False)  # the document is strict JSON
 
 
+def test_the_outcome_is_judged_up_to_judge_until_and_the_paths_go_on():
+    # head-on unprotected collides at 5.89 s: judged up to 5 s it has not yet; the vehicle's
+    # path is still sampled to the end (a real-time flight's grace after the daemon stopped)
+    sim = Simulation(load_scenario("head_on"), noise=False, judge_until_s=5.0)
+    sim.run_until(8.0)
+    doc = sim.summary()
+    assert doc["collision"] is False and doc["first_collision_s"] is None
+    assert 0.0 < doc["min_separation_m"] < 10.0  # the separation at 5 s, still closing
+    assert abs(doc["judged_end_time_s"] - 5.0) < 0.02 and abs(doc["end_time_s"] - 8.0) < 0.02
+    assert abs(doc["vehicle_path"][-1]["t"] - 8.0) < 0.06
+
+
 def test_a_miss_is_no_collision_and_reports_the_separation():
     data = {
         "name": "miss",
