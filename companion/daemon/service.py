@@ -265,6 +265,7 @@ class Service:
                         rec.keep_files,
                         max_total_bytes=round(rec.max_total_mb * MB),
                         min_free_bytes=round(rec.min_free_mb * MB),
+                        new_files=1,  # keep_files counts this run's recording
                     )
                 except OSError as exc:
                     log.warning("old recordings in %s not pruned: %s", rec.dir, exc)

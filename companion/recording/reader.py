@@ -130,6 +130,11 @@ class _Walk:
         n = len(buf)
         pos = len(_MAGIC)
         while True:
+            if pos == n:  # every record whole, the summary and footer never written
+                raise RecordingError(
+                    f"the file ends after its last complete record (byte {pos}) without its "
+                    "summary and footer: the writer never closed it (killed?)"
+                )
             if pos + _RECORD_HEAD.size > n:
                 raise RecordingError(f"the file ends inside a record header at byte {pos}")
             opcode, length = _RECORD_HEAD.unpack_from(buf, pos)

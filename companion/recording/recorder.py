@@ -55,7 +55,7 @@ _DECISION_SCHEMA = {
         "threat": {"type": "boolean"},
         "feasible": {"type": "boolean"},
         "accel_ned_m_s2": {"type": "array", "items": {"type": "number"}},
-        "command": {"type": "string", "description": "what was sent: none, accel, hand_back"},
+        "command": {"type": "string", "description": "what was sent: none, accel, hold, hand_back"},
     },
     "additionalProperties": True,
 }
@@ -620,15 +620,19 @@ def prune_recordings(
     max_total_bytes: int = 0,
     min_free_bytes: int = 0,
     free_bytes: Callable[[Path], int] = _free_bytes,
+    new_files: int = 0,
+    prefix: str = "run",
 ) -> list[Path]:
-    """Remove the oldest *.mcap files: beyond ``keep`` files, then while all of them take more
-    than ``max_total_bytes``, then while the disk has less than ``min_free_bytes`` free (0: that
-    limit is off). Returns the removed paths, oldest first. Call it before opening a new file:
-    the newest recordings are the ones kept, and a full disk must not stop the next run's
-    recording. ``free_bytes`` is injectable for tests."""
+    """Remove the oldest recordings (``prefix``-*.mcap, the names :func:`recording_path` gives:
+    another .mcap in the directory, an analyst's edited copy, is not ours to remove): beyond
+    ``keep`` files counting the ``new_files`` about to be opened, then while all of them take
+    more than ``max_total_bytes``, then while the disk has less than ``min_free_bytes`` free
+    (0: that limit is off). Returns the removed paths, oldest first, and logs each one. Call it
+    before opening a new file: the newest recordings are the ones kept, and a full disk must not
+    stop the next run's recording. ``free_bytes`` is injectable for tests."""
     base = Path(directory)
     sized: list[tuple[Path, float, int]] = []
-    for f in base.glob("*.mcap"):
+    for f in base.glob(f"{prefix}-*.mcap"):
         try:
             st = f.stat()
         except OSError:
@@ -639,7 +643,7 @@ def prune_recordings(
     free = free_bytes(base) if min_free_bytes > 0 and sized else 0
     removed: list[Path] = []
     for i, (f, _, size) in enumerate(sized):
-        over_count = keep > 0 and len(sized) - i > keep
+        over_count = keep > 0 and len(sized) - i + new_files > keep
         over_size = max_total_bytes > 0 and total > max_total_bytes
         short_free = min_free_bytes > 0 and free < min_free_bytes
         if not (over_count or over_size or short_free):
@@ -652,6 +656,18 @@ def prune_recordings(
         removed.append(f)
         total -= size
         free += size
+        why = "count" if over_count else "total size" if over_size else "free space"
+        log.info("removed old recording %s (%d bytes; recording.%s)", f, size,
+                 {"count": "keep_files", "total size": "max_total_mb",
+                  "free space": "min_free_mb"}[why])  # fmt: skip
     if removed:
         log.info("removed %d old recording(s) from %s", len(removed), base)
+    if min_free_bytes > 0 and sized and free < min_free_bytes:
+        # Every recording was removed and the disk is still short: something else fills it,
+        # and the service has just deleted the flight logs for nothing. Say so loudly.
+        log.warning(
+            "the disk of %s has %.0f MB free, less than recording.min_free_mb = %.0f even with "
+            "every old recording removed (%d): something else is filling it",
+            base, free / 1e6, min_free_bytes / 1e6, len(removed),
+        )  # fmt: skip
     return removed

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import socket
@@ -11,6 +12,8 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+
+import pytest
 
 from companion.daemon.sim_realtime import free_udp_port
 from companion.recording import Recorder, read_recording, read_tlog, topics
@@ -236,3 +239,44 @@ def test_prune_by_count_size_and_free_space(tmp_path: Path) -> None:
     assert sorted(tmp_path.glob("*.mcap")) == files[8:]
     # nothing over any limit: nothing removed
     assert prune_recordings(tmp_path, keep=2, max_total_bytes=2000, min_free_bytes=1) == []
+
+
+def test_prune_leaves_other_files_counts_the_new_one_and_names_what_it_removes(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """An analyst's edited copy in recording.dir is not a recording to prune; keep_files counts
+    the file the run is about to open; each removal is logged by name, and a disk that stays
+    short of min_free_mb with every recording gone is a warning (they were all removed)."""
+    from companion.recording import prune_recordings
+
+    files = []
+    for i in range(4):
+        f = tmp_path / f"run-{i:02d}.mcap"
+        f.write_bytes(b"x" * 1000)
+        os.utime(f, (1000.0 + i, 1000.0 + i))
+        files.append(f)
+    edited = tmp_path / "head-on-edited.mcap"  # the oldest file of all
+    edited.write_bytes(b"x" * 1000)
+    os.utime(edited, (1.0, 1.0))
+    # keep 3 with one about to be opened: two old ones stay
+    assert prune_recordings(tmp_path, keep=3, new_files=1) == files[:2]
+    assert edited.exists()
+    with caplog.at_level(logging.INFO, logger="companion.recording.recorder"):
+        got = prune_recordings(tmp_path, keep=0, min_free_bytes=10**9, free_bytes=lambda _: 0)
+    assert got == files[2:] and edited.exists()
+    assert str(files[2]) in caplog.text and str(files[3]) in caplog.text
+    warned = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warned) == 1 and "less than recording.min_free_mb" in warned[0].getMessage()
+
+
+def test_a_never_closed_recording_says_it_was_not_closed(tmp_path: Path) -> None:
+    """A killed writer's file ends after a whole chunk: not 'inside a record header'."""
+    path = tmp_path / "open.mcap"
+    rec = Recorder(path, clock=lambda: 0.0)
+    rec.json(topics.EVENTS, {"time_s": 0.0, "kind": "x", "text": "y"}, 0.0)
+    rec.tick(10.0)  # the chunk is closed and written out; the file is never finished
+    r = read_recording(path)
+    assert not r.complete and len(r.messages) == 1
+    assert r.recovered_error is not None
+    assert "without its summary and footer" in r.recovered_error
+    rec.close()

@@ -339,3 +339,27 @@ def test_service_prunes_old_recordings_by_total_size(tmp_path: Path) -> None:
     rec.close()
     # 12 kB of old files against a 9 kB budget: the oldest one goes
     assert [f.exists() for f in old] == [False, True, True]
+
+
+def test_service_keep_files_counts_the_recording_it_opens(tmp_path: Path) -> None:
+    """keep_files = 2: after start there are 2 recordings, the newest old one and this run's."""
+    import os
+
+    from companion.daemon.service import Service
+
+    for i in range(3):
+        f = tmp_path / f"run-2026010{i}-000000.mcap"
+        f.write_bytes(b"x" * 10)
+        os.utime(f, (1000.0 + i, 1000.0 + i))
+    cfg = config_from_mapping(
+        {
+            "scanner": [{"name": "front", "tcp": "127.0.0.1:1"}],
+            "recording": {"dir": str(tmp_path), "keep_files": 2, "min_free_mb": 0.0},
+        }
+    )
+    service = Service(cfg, clock=lambda: 0.0)
+    rec = service._open_recorder()
+    assert rec is not None and service.recording_error is None
+    rec.close()
+    names = sorted(f.name for f in tmp_path.glob("run-*.mcap"))
+    assert len(names) == 2 and names[0] == "run-20260102-000000.mcap", names
