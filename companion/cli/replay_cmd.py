@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from companion import __version__
 from companion.errors import ConfigError, RecordingError
 
 HELP = "feed a recording back through the same code and report its decisions, scan by scan"
@@ -56,7 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _line(d: dict[str, Any], rec: dict[str, Any] | None) -> str:
     acc = d.get("accel_ned_m_s2") or [0, 0, 0]
-    same = "" if rec is None else ("  =" if _same(d, rec) else "  DIFFERS")
+    differs = [] if rec is None else _differing(d, rec)
+    same = "" if rec is None else f"  DIFFERS ({', '.join(differs)})" if differs else "  ="
     tracks = d.get("tracks") or []
     nearest = ""
     if tracks:
@@ -71,10 +73,13 @@ def _line(d: dict[str, Any], rec: dict[str, Any] | None) -> str:
     )
 
 
-def _same(a: dict[str, Any], b: dict[str, Any]) -> bool:
+def _differing(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """The compared fields (``comparable``) in which decision ``a`` differs from ``b``: what an
+    analyst reads first (``seq``: a scan missing; ``accel_ned_m_s2``: the solver)."""
     from companion.daemon.pipeline import comparable
 
-    return comparable(a) == comparable(b)
+    ca, cb = comparable(a), comparable(b)
+    return [k for k in ca if ca[k] != cb[k]]
 
 
 def _replay_tlog(args: argparse.Namespace) -> int:
@@ -128,7 +133,10 @@ def run(args: argparse.Namespace) -> int:
         if args.json:
             line = dict(d)
             if rec is not None:
-                line["reproduced"] = _same(d, rec)
+                differs = _differing(d, rec)
+                line["reproduced"] = not differs
+                if differs:
+                    line["differs"] = differs
             out.write(json.dumps(line) + "\n")
         else:
             out.write(_line(d, rec) + "\n")
@@ -139,8 +147,11 @@ def run(args: argparse.Namespace) -> int:
         args.file, config=config, tlog=args.tlog, on_decision=None if args.quiet else on_decision
     )
     result = replayer.run(speed=args.speed)
+    recorded_version = replayer.recording.metadata.get("selfprotect", {}).get("version")
     summary = {
         "file": str(args.file),
+        "recorded_version": recorded_version,
+        "replayed_version": __version__,
         "complete_file": result.complete_file,
         "decisions": len(result.decisions),
         "recorded_decisions": len(result.recorded),
@@ -169,6 +180,11 @@ def run(args: argparse.Namespace) -> int:
             f"{summary['decisions']} decisions over {result.duration_s:.1f} s in "
             f"{result.wall_s:.2f} s ({summary['speed_x']}x): {verdict}"
             + ("" if result.complete_file else " (the file was cut short; read what was whole)")
+            + (
+                ""
+                if recorded_version in (None, __version__)
+                else f" (recorded by selfprotect {recorded_version}, replayed by {__version__})"
+            )
         )
     if result.recorded and not result.reproduced:
         return 3

@@ -228,6 +228,51 @@ def test_replay_refuses_what_is_not_a_tlog_and_another_flights_tlog(
     assert "2020-09-13" in out.stderr
 
 
+def test_replay_names_the_fields_that_differ_and_another_version(
+    tmp_path: Path, short_run: Path
+) -> None:
+    """A recorded decision dropped (as an edited copy would): the next ones differ in their
+    seq (the same scans, numbered one lower), and the line says so; a file another version
+    wrote is named in the summary."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    edited = tmp_path / "edited.mcap"
+    with open(short_run, "rb") as f, open(edited, "wb") as o:
+        reader = make_reader(f)
+        w = Writer(o)
+        w.start(profile="", library="selfprotect")
+        for md in reader.iter_metadata():
+            w.add_metadata(md.name, {**md.metadata, "version": "9.9.9"})
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        n = 0
+        for sch, ch, msg in reader.iter_messages(log_time_order=False):
+            if ch.topic == "/decisions":
+                n += 1
+                if n == 20:
+                    continue
+            if ch.id not in channels:
+                sid = 0
+                if sch is not None:
+                    if sch.id not in schemas:
+                        schemas[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
+                    sid = schemas[sch.id]
+                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid)
+            w.add_message(channels[ch.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        w.finish()
+    out = _cli("replay", str(edited), timeout=60)
+    assert out.returncode == 3, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[18].endswith("=") and lines[19].endswith("DIFFERS (seq)"), lines[17:21]
+    assert "(recorded by selfprotect 9.9.9, replayed by " in lines[-1]
+    js = _cli("replay", str(edited), "--json", timeout=60)
+    docs = [json.loads(line) for line in js.stdout.splitlines()]
+    assert docs[19]["reproduced"] is False and docs[19]["differs"] == ["seq"]
+    assert "differs" not in docs[18]
+    assert docs[-1]["summary"]["recorded_version"] == "9.9.9"
+
+
 def test_replay_bad_options_and_a_closed_pipe(tmp_path: Path, short_run: Path) -> None:
     out = _cli("replay", str(short_run), "--speed", "nan", timeout=60)
     assert out.returncode == 1 and "--speed must be a number > 0" in out.stderr
