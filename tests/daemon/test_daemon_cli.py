@@ -260,7 +260,7 @@ def test_replay_names_the_fields_that_differ_and_another_version(
                     sid = schemas[sch.id]
                 channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid)
             w.add_message(channels[ch.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
-        w.finish()
+        w.finish()  # type: ignore[no-untyped-call]
     out = _cli("replay", str(edited), timeout=60)
     assert out.returncode == 3, out.stderr
     lines = out.stdout.splitlines()
