@@ -641,11 +641,15 @@ def prune_recordings(
     sized.sort(key=lambda item: item[1])
     total = sum(size for _, _, size in sized)
     free = free_bytes(base) if min_free_bytes > 0 and sized else 0
+    # The free-space rule removes recordings only where removing them can meet it: a disk that
+    # would stay short with every recording gone is filled by something else, and deleting the
+    # flight logs would lose them for nothing (then a warning says so, below).
+    free_rule = min_free_bytes > 0 and free + total >= min_free_bytes
     removed: list[Path] = []
     for i, (f, _, size) in enumerate(sized):
         over_count = keep > 0 and len(sized) - i + new_files > keep
         over_size = max_total_bytes > 0 and total > max_total_bytes
-        short_free = min_free_bytes > 0 and free < min_free_bytes
+        short_free = free_rule and free < min_free_bytes
         if not (over_count or over_size or short_free):
             break
         try:
@@ -663,11 +667,12 @@ def prune_recordings(
     if removed:
         log.info("removed %d old recording(s) from %s", len(removed), base)
     if min_free_bytes > 0 and sized and free < min_free_bytes:
-        # Every recording was removed and the disk is still short: something else fills it,
-        # and the service has just deleted the flight logs for nothing. Say so loudly.
+        # Short of the limit with the recordings kept: something else fills the disk. Say so
+        # loudly (the recordings are kept for it: removing them all would not have been enough).
         log.warning(
-            "the disk of %s has %.0f MB free, less than recording.min_free_mb = %.0f even with "
-            "every old recording removed (%d): something else is filling it",
-            base, free / 1e6, min_free_bytes / 1e6, len(removed),
+            "the disk of %s has %.0f MB free, less than recording.min_free_mb = %.0f, and "
+            "removing every old recording (%.0f MB) would not free enough: none removed for "
+            "it; something else is filling the disk",
+            base, free / 1e6, min_free_bytes / 1e6, total / 1e6,
         )  # fmt: skip
     return removed

@@ -245,8 +245,8 @@ def test_prune_leaves_other_files_counts_the_new_one_and_names_what_it_removes(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     """An analyst's edited copy in recording.dir is not a recording to prune; keep_files counts
-    the file the run is about to open; each removal is logged by name, and a disk that stays
-    short of min_free_mb with every recording gone is a warning (they were all removed)."""
+    the file the run is about to open; each removal is logged by name; a disk that would stay
+    short of min_free_mb with every recording gone keeps them, with a warning."""
     from companion.recording import prune_recordings
 
     files = []
@@ -261,12 +261,22 @@ def test_prune_leaves_other_files_counts_the_new_one_and_names_what_it_removes(
     # keep 3 with one about to be opened: two old ones stay
     assert prune_recordings(tmp_path, keep=3, new_files=1) == files[:2]
     assert edited.exists()
+    # a disk short by more than every recording frees: none removed for it, and a warning
     with caplog.at_level(logging.INFO, logger="companion.recording.recorder"):
         got = prune_recordings(tmp_path, keep=0, min_free_bytes=10**9, free_bytes=lambda _: 0)
-    assert got == files[2:] and edited.exists()
-    assert str(files[2]) in caplog.text and str(files[3]) in caplog.text
+    assert got == [] and files[2].exists() and files[3].exists()
     warned = [r for r in caplog.records if r.levelno == logging.WARNING]
     assert len(warned) == 1 and "less than recording.min_free_mb" in warned[0].getMessage()
+    assert "would not free enough" in warned[0].getMessage()
+    # short by less than they free: the oldest go, each named, until the limit is met
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="companion.recording.recorder"):
+        got = prune_recordings(tmp_path, keep=0, min_free_bytes=1500, free_bytes=lambda _: 0)
+    assert got == files[2:] and edited.exists()
+    assert str(files[2]) in caplog.text and str(files[3]) in caplog.text
+    with caplog.at_level(logging.INFO, logger="companion.recording.recorder"):
+        got = prune_recordings(tmp_path, keep=0, min_free_bytes=1500, free_bytes=lambda _: 0)
+    assert got == []
 
 
 def test_a_never_closed_recording_says_it_was_not_closed(tmp_path: Path) -> None:
