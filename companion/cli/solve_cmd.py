@@ -10,6 +10,7 @@ from collections.abc import Iterable, Mapping
 from typing import Any, TextIO
 
 from companion.errors import ConfigError, LocalUsageError
+from companion.protection.assess import MAX_POSITION_M, MAX_SPEED_M_S
 from companion.protection.config import ProtectionConfig
 from companion.protection.solver import Decision, ObstacleEstimate, decide
 
@@ -34,6 +35,7 @@ _LINE_KEYS = {
     "speed_max_m_s",
     "time_constant_s",
 }
+_OBSTACLE_KEYS = {"p_rel_m", "v_obstacle_m_s", "radius_m"}
 _OVERRIDES = (
     "horizon_s",
     "mode",
@@ -64,7 +66,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _vec3(obj: Mapping[str, Any], key: str, where: str = "") -> tuple[float, float, float]:
+def _vec3(
+    obj: Mapping[str, Any], key: str, where: str = "", limit: float = math.inf
+) -> tuple[float, float, float]:
     if key not in obj:
         raise LineError(f"{where}{key} is missing")
     val = obj[key]
@@ -75,18 +79,36 @@ def _vec3(obj: Mapping[str, Any], key: str, where: str = "") -> tuple[float, flo
         or not all(math.isfinite(float(x)) for x in val)
     ):
         raise LineError(f"{where}{key} must be 3 finite numbers")
+    if not all(abs(float(x)) <= limit for x in val):
+        # the solver's own limit (assess.MAX_*), checked here so that the message names the
+        # key of the input line, not the solver's field (p_rel_ned_m) nor obstacles[0]
+        raise LineError(f"{where}{key} must be 3 numbers of magnitude at most {limit:g}, got {val}")
     return (float(val[0]), float(val[1]), float(val[2]))
 
 
-def _number(obj: Mapping[str, Any], key: str, where: str = "", positive: bool = False) -> float:
+def _number(
+    obj: Mapping[str, Any],
+    key: str,
+    where: str = "",
+    positive: bool = False,
+    limit: float = math.inf,
+) -> float:
     if key not in obj:
         raise LineError(f"{where}{key} is missing")
     val = obj[key]
     if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
-        raise LineError(f"{where}{key} must be a finite number")
-    if positive and val <= 0:
-        raise LineError(f"{where}{key} must be > 0")
+        raise LineError(f"{where}{key} must be a finite number, got {val!r}")
+    if positive and not 0 < val <= limit:
+        raise LineError(f"{where}{key} must be > 0 and at most {limit:g}, got {val!r}")
     return float(val)
+
+
+def _obstacle(obj: Mapping[str, Any], where: str = "") -> ObstacleEstimate:
+    return ObstacleEstimate(
+        p_rel_ned_m=_vec3(obj, "p_rel_m", where, MAX_POSITION_M),  # type: ignore[arg-type]
+        v_obstacle_ned_m_s=_vec3(obj, "v_obstacle_m_s", where, MAX_SPEED_M_S),  # type: ignore[arg-type]
+        radius_m=_number(obj, "radius_m", where, positive=True, limit=MAX_POSITION_M),
+    )
 
 
 def parse_line(
@@ -98,7 +120,7 @@ def parse_line(
     unknown = sorted(set(obj) - _LINE_KEYS)
     if unknown:
         raise LineError(f"unknown key(s) {', '.join(unknown)}")
-    v_r = _vec3(obj, "v_robot_m_s")
+    v_r = _vec3(obj, "v_robot_m_s", limit=MAX_SPEED_M_S)
     obstacles: list[ObstacleEstimate] = []
     if "obstacles" in obj:
         if any(k in obj for k in ("p_rel_m", "v_obstacle_m_s", "radius_m")):
@@ -110,21 +132,12 @@ def parse_line(
             where = f"obstacles[{i}]."
             if not isinstance(ob, dict):
                 raise LineError(f"obstacles[{i}] must be an object")
-            obstacles.append(
-                ObstacleEstimate(
-                    p_rel_ned_m=_vec3(ob, "p_rel_m", where),  # type: ignore[arg-type]
-                    v_obstacle_ned_m_s=_vec3(ob, "v_obstacle_m_s", where),  # type: ignore[arg-type]
-                    radius_m=_number(ob, "radius_m", where, positive=True),
-                )
-            )
+            unknown = sorted(set(ob) - _OBSTACLE_KEYS)
+            if unknown:  # a misspelt key must not pass silently, as at the top level
+                raise LineError(f"unknown key(s) in obstacles[{i}]: {', '.join(unknown)}")
+            obstacles.append(_obstacle(ob, where))
     else:
-        obstacles.append(
-            ObstacleEstimate(
-                p_rel_ned_m=_vec3(obj, "p_rel_m"),  # type: ignore[arg-type]
-                v_obstacle_ned_m_s=_vec3(obj, "v_obstacle_m_s"),  # type: ignore[arg-type]
-                radius_m=_number(obj, "radius_m", positive=True),
-            )
-        )
+        obstacles.append(_obstacle(obj))
     altitude = None
     if obj.get("altitude_m") is not None:
         altitude = _number(obj, "altitude_m")

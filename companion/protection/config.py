@@ -15,6 +15,8 @@ Mode = Literal["paper", "speed"]
 Tangent = Literal["min_rotation", "plane"]
 MODES: tuple[str, ...] = ("paper", "speed")
 TANGENTS: tuple[str, ...] = ("min_rotation", "plane")
+# command = dv / time_constant_s: with speeds bounded (assess.MAX_SPEED_M_S) this keeps it finite
+MIN_TIME_CONSTANT_S = 0.001
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,6 +65,12 @@ class ProtectionConfig:
             _check_number(name, getattr(self, name), minimum=0.0, strict=False)
         for name in ("horizon_s", "accel_max_m_s2", "time_constant_s", "speed_max_m_s"):
             _check_number(name, getattr(self, name), minimum=0.0, strict=True)
+        if self.time_constant_s < MIN_TIME_CONSTANT_S:
+            # dv / time_constant_s overflowed for tiny constants (1e-300: inf, whose bounded
+            # norm came out as a zero command on a threat); below one 1 kHz tick it means nothing
+            raise ConfigError(
+                f"time_constant_s must be >= {MIN_TIME_CONSTANT_S}, got {self.time_constant_s}"
+            )
         if self.speed_min_m_s > self.speed_max_m_s:
             raise ConfigError(
                 f"speed_min_m_s ({self.speed_min_m_s}) must not exceed "

@@ -55,7 +55,7 @@ def test_bad_lines_get_errors_and_the_rest_go_on() -> None:
     assert bad == 7
     assert res[1] == {"line": 3, "error": "p_rel_m must be 3 finite numbers"}
     assert res[2]["line"] == 4 and "not valid JSON" in str(res[2]["error"])
-    assert res[3] == {"line": 5, "error": "radius_m must be > 0"}
+    assert res[3] == {"line": 5, "error": "radius_m must be > 0 and at most 1e+06, got -1"}
     assert res[4]["line"] == 6 and "mode" in str(res[4]["error"])
     assert res[5] == {"line": 7, "error": "unknown key(s) extra"}
     assert res[6] == {"line": 8, "error": "a line must be a JSON object"}
@@ -109,3 +109,37 @@ def test_plot_writes_a_png(tmp_path: Path, capsys: object) -> None:
     assert main(["solve", "--plot", str(png)]) == 0
     data = png.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_limits_and_unknown_keys_are_named_as_the_input_spells_them() -> None:
+    """A huge value names the line's key (p_rel_m, not the solver's p_rel_ned_m or obstacles[0]),
+    and a misspelt key inside an obstacle is refused as at the top level (it passed silently)."""
+    one = {k: GOOD[k] for k in ("p_rel_m", "v_obstacle_m_s", "radius_m")}
+    lines = [
+        json.dumps({**GOOD, "p_rel_m": [1e300, 0, 0]}),
+        json.dumps({**GOOD, "v_robot_m_s": [1e5, 0, 0]}),
+        json.dumps({**GOOD, "v_obstacle_m_s": [0, 2e3, 0]}),
+        json.dumps({**GOOD, "radius_m": 1e300}),
+        json.dumps({"v_robot_m_s": [6, 0, 0], "obstacles": [one, {**one, "p_rel_m": [0, 0, 2e6]}]}),
+        json.dumps({"v_robot_m_s": [6, 0, 0], "obstacles": [{**one, "radius_mm": 3}]}),
+    ]
+    bad, res = _run(lines)
+    assert bad == 6
+    assert [r["error"] for r in res] == [
+        "p_rel_m must be 3 numbers of magnitude at most 1e+06, got [1e+300, 0, 0]",
+        "v_robot_m_s must be 3 numbers of magnitude at most 1000, got [100000.0, 0, 0]",
+        "v_obstacle_m_s must be 3 numbers of magnitude at most 1000, got [0, 2000.0, 0]",
+        "radius_m must be > 0 and at most 1e+06, got 1e+300",
+        "obstacles[1].p_rel_m must be 3 numbers of magnitude at most 1e+06, got [0, 0, 2000000.0]",
+        "unknown key(s) in obstacles[0]: radius_mm",
+    ]
+
+
+def test_a_tiny_time_constant_is_refused_not_turned_into_a_zero_command() -> None:
+    """time_constant_s = 1e-300 made dv / tau infinite and the bounded command 0 on a threat."""
+    bad, res = _run([json.dumps({**GOOD, "time_constant_s": 1e-300}),
+                     json.dumps({**GOOD, "time_constant_s": 0.001})])  # fmt: skip
+    assert bad == 1
+    assert res[0] == {"line": 1, "error": "time_constant_s must be >= 0.001, got 1e-300"}
+    assert res[1]["threat"] is True
+    assert abs(float(np.linalg.norm(res[1]["accel_m_s2"])) - 6.0) < 1e-9  # type: ignore[call-overload]

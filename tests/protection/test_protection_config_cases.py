@@ -29,6 +29,7 @@ def test_defaults_are_the_papers_mode() -> None:
         ({"robot_radius_m": "big"}, "robot_radius_m"),
         ({"radius": 1}, "radius"),
         ({"time_constant_s": True}, "time_constant_s"),
+        ({"time_constant_s": 1e-200}, "time_constant_s must be >= 0.001"),
     ],
 )
 def test_bad_values_name_the_key(data: dict[str, object], key: str) -> None:
