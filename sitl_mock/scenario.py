@@ -277,6 +277,14 @@ def _vehicle(r: _Reader) -> VehicleConfig:
         max_speed_m_s=r.number("max_speed_m_s", 12.0, positive=True),
     )
     r.done()
+    cruise_m_s = math.hypot(*out.cruise_velocity_ned_m_s)
+    if cruise_m_s > out.max_speed_m_s:
+        # the mock vehicle caps its speed: it would fly another leg than the file says (and
+        # the cruise line the path deviation is measured from)
+        raise ConfigError(
+            f"{r.prefix}cruise_velocity_ned_m_s ({cruise_m_s:g} m/s) must not exceed "
+            f"max_speed_m_s ({out.max_speed_m_s:g})"
+        )
     return out
 
 
@@ -342,6 +350,8 @@ def _obstacle(r: _Reader, index: int) -> ObstacleConfig:
             raise ConfigError(f"{r.prefix}radius_m is required for a sphere")
         if size is not None:
             raise ConfigError(f"{r.prefix}size_m is for boxes; a sphere takes radius_m")
+        if r.has("yaw_deg"):  # a sphere has no heading: the key would do nothing
+            raise ConfigError(f"{r.prefix}yaw_deg is for boxes; a sphere has no heading")
     else:
         if size is None:
             raise ConfigError(f"{r.prefix}size_m = [n, e, d] is required for a box")

@@ -150,6 +150,11 @@ def _base() -> dict[str, object]:
         (lambda d: d["obstacle"][0].update(reflectivity=2.0), "reflectivity must be in (0, 1]"),
         (lambda d: d["vehicle"].update(radius_m="big"), "vehicle.radius_m must be a finite number"),
         (lambda d: d.pop("name"), "name is required"),
+        (lambda d: d["obstacle"][0].update(yaw_deg=30), "obstacle[0].yaw_deg is for boxes"),
+        (
+            lambda d: d["vehicle"].update(max_speed_m_s=3.0),
+            "vehicle.cruise_velocity_ned_m_s (5 m/s) must not exceed max_speed_m_s (3)",
+        ),
     ],
 )
 def test_bad_values_name_the_key(patch, message: str) -> None:  # type: ignore[no-untyped-def]
