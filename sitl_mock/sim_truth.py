@@ -48,6 +48,9 @@ class TruthTracker:
         self._cruise_l = tuple(
             float(x) for x in np.asarray(cruise_velocity_ned_m_s, dtype=np.float64).reshape(3)
         )
+        cx, cy, cz = self._cruise_l
+        speed = math.sqrt(cx * cx + cy * cy + cz * cz)
+        self._cruise_dir = (cx / speed, cy / speed, cz / speed) if speed > 0.0 else (0.0, 0.0, 0.0)
         self.min_separation_m = math.inf
         self.min_separation_time_s: float | None = None
         self.min_separation_obstacle: str | None = None
@@ -86,11 +89,15 @@ class TruthTracker:
                         self.collided_with.append(name)
         if on_ground and self.ground_contact_s is None:
             self.ground_contact_s = t
-        elapsed = t - (self.start_time_s or 0.0)
-        # |p - (start + cruise * elapsed)| in plain floats (once per step: numpy's per-call cost
-        # on 3-vectors was most of it)
-        (px, py, pz), (sx, sy, sz), (cx, cy, cz) = p.tolist(), self._start_l, self._cruise_l
-        dx, dy, dz = px - (sx + cx * elapsed), py - (sy + cy * elapsed), pz - (sz + cz * elapsed)
+        # Distance from the cruise line (start + s * cruise, any s): a turn that keeps the speed
+        # leaves the vehicle behind its schedule for the rest of the flight, and that lag is not
+        # a deviation from the path (measured against the scheduled point, it grew with the
+        # scenario's length). Without a cruise velocity the "line" is the start point. Plain
+        # floats, once per step: numpy's per-call cost on 3-vectors was most of it.
+        (px, py, pz), (sx, sy, sz), (ux, uy, uz) = p.tolist(), self._start_l, self._cruise_dir
+        dx, dy, dz = px - sx, py - sy, pz - sz
+        along = dx * ux + dy * uy + dz * uz
+        dx, dy, dz = dx - along * ux, dy - along * uy, dz - along * uz
         deviation = math.sqrt(dx * dx + dy * dy + dz * dz)
         self.max_deviation_m = max(self.max_deviation_m, deviation)
         if t + 1e-9 >= self._next_sample_s:

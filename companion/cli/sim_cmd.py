@@ -129,6 +129,7 @@ def fly(
                 autopilot=autopilot,
                 duration_s=duration_s,
                 record_file=workdir / "run.mcap",
+                truth_file=workdir / "truth.json",
                 progress=progress,
             )
         )

@@ -31,6 +31,7 @@ from companion.errors import TransportClosedError
 from drivers.encoder.reader import EncoderReader
 from drivers.lms2xx.transport import Lms2xxTransport, MemoryTransport, memory_pair
 from sitl_mock.scenario import Scenario, load_scenario
+from sitl_mock.sim_truth import write_truth
 from sitl_mock.simulator import Simulation
 
 log = logging.getLogger(__name__)
@@ -55,6 +56,8 @@ class FastRun:
     # called once per step: tests inject faults (a silent scanner, a pilot's mode change)
     on_step: Callable[[FastControls], None] | None = None
     protection: dict[str, Any] | None = None
+    # the truth (sitl_mock.sim_truth's document, as the real-time simulator's --truth-out)
+    truth_file: Path | None = None
 
 
 @dataclass(slots=True)
@@ -202,10 +205,12 @@ async def _fly(run: FastRun, clock: SimClock) -> tuple[Simulation, int]:
                     state.poll = 0
                     step()
                     # After the scenario's end the daemon is stopped (it hands back, closes the
-                    # scanner); the world keeps running until it has, as in a real-time run.
-                    if sim.now_s >= end_s + STOP_GRACE_S - 1e-9 or (
-                        daemon is not None and daemon.done()
-                    ):
+                    # scanner); the world keeps running for STOP_GRACE_S, as in a real-time run.
+                    # Always the full grace, not until the daemon is done: a daemon in control
+                    # takes longer to stop than a monitoring one, and the truth (collision,
+                    # separation) of a flight with and without protection must cover the same
+                    # span, or a hand-back's aftermath counts against one side only.
+                    if sim.now_s >= end_s + STOP_GRACE_S - 1e-9:
                         finish()
                         return
             except Exception as exc:  # the simulator's error ends the run (raised below)
@@ -259,6 +264,8 @@ def fly_fast(run: FastRun) -> SimOutcome:
     sim, code = run_virtual(_fly(run, clock), clock)
     wall = time.perf_counter() - wall0
     truth = sim.summary()
+    if run.truth_file is not None:
+        write_truth(run.truth_file, truth)
     return outcome_from(
         truth,
         scenario=run.scenario.name,

@@ -6,6 +6,7 @@ edges swapped for in-memory pipes; a 14 s scenario takes about a second or two.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -13,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.daemon.sim_fast import FastControls, FastRun, fly_fast
+from companion.daemon.sim_fast import STOP_GRACE_S, FastControls, FastRun, fly_fast
 from companion.daemon.sim_summary import SimOutcome
 from companion.recording import read_recording, topics
 from companion.recording.replay import Replayer, replay_file
@@ -336,3 +337,31 @@ def test_a_simulator_error_ends_the_run_and_is_raised() -> None:
 
     with pytest.raises(BoomError, match="hook failed"):
         fly_fast(FastRun(load_scenario("head_on"), duration_s=2.0, on_step=hook))
+
+
+def test_with_and_without_protection_cover_the_same_span_past_the_end() -> None:
+    """Stopped mid-avoidance at the scenario's end (5 s here), the protecting daemon hands back
+    and takes longer to stop than a monitoring one; the world ran until each daemon was done, so
+    the protected flight's truth covered a second more and its hand-back collision (5.92 s)
+    counted against it while the unprotected one (contact at 5.89 s) was cut off before it."""
+    on = fly_fast(FastRun(load_scenario("head_on"), duration_s=5.0))
+    off = fly_fast(FastRun(load_scenario("head_on"), duration_s=5.0, protect=False))
+    assert on.sim_s == pytest.approx(5.0 + STOP_GRACE_S, abs=0.02)
+    assert off.sim_s == pytest.approx(on.sim_s, abs=1e-9)
+    assert off.collision and off.first_collision_s == pytest.approx(5.89, abs=0.02)
+
+
+def test_the_truth_file_and_the_path_deviation_from_the_cruise_line(tmp_path: Path) -> None:
+    """--fast writes the truth as real time does; the path deviation is the distance from the
+    cruise line (north through the start here), not from the scheduled point: the keep-speed
+    turn's along-track lag made it 8.06 m on head_on where the vehicle left the line by ~3 m."""
+    truth_file = tmp_path / "truth.json"
+    out = fly_fast(FastRun(load_scenario("head_on"), truth_file=truth_file))
+    truth = json.loads(truth_file.read_text(encoding="utf-8"))
+    assert truth["format"] == "selfprotect-truth/1" and truth["collision"] is out.collision
+    assert truth["max_deviation_from_cruise_m"] == out.path_deviation_m
+    # start (0, 0, -10), cruise north: the cross-track offset is (east, down + 10)
+    cross = max(math.hypot(s["position_ned_m"][1], s["position_ned_m"][2] + 10.0)
+                for s in truth["vehicle_path"])  # fmt: skip
+    assert out.path_deviation_m is not None and cross > 1.0
+    assert cross - 1e-3 <= out.path_deviation_m <= cross + 0.05  # sampled every 0.05 s
