@@ -127,7 +127,7 @@ def test_replay_flags(ten_balls: Path, capsys: pytest.CaptureFixture[str]) -> No
     assert _replay_args([str(ten_balls), "--speed", "20"]).speed == 20.0
     with pytest.raises(SystemExit):
         _replay_args([str(ten_balls), "--fast", "--speed", "2"])  # one or the other
-    with pytest.raises(ConfigError, match="--speed must be > 0"):
+    with pytest.raises(ConfigError, match="--speed must be a number > 0"):
         replay_cmd.run(_replay_args([str(ten_balls), "--speed", "0"]))
     assert replay_cmd.run(_replay_args([str(ten_balls), "--fast", "--quiet"])) == 0
     assert "reproduces the recorded decisions exactly" in capsys.readouterr().out
