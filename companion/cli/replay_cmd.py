@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from companion import __version__
-from companion.errors import ConfigError, RecordingError
+from companion.errors import ConfigError
 
 HELP = "feed a recording back through the same code and report its decisions, scan by scan"
 
@@ -233,9 +233,6 @@ def _plot(decisions: Sequence[dict[str, Any]], path: Path) -> None:
     ax.set_title("replay: vehicle and tracks (red: threat)")
     ax.legend()
     fig.tight_layout()
-    try:
-        fig.savefig(path, dpi=110)
-    except OSError as exc:
-        raise RecordingError(f"cannot write the plot {path}: {exc.strerror or exc}") from exc
-    finally:
-        plt.close(fig)
+    from companion.daemon.sim_plot import save_figure
+
+    save_figure(plt, fig, Path(path))

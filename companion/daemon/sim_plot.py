@@ -107,10 +107,16 @@ def plot_outcomes(outcomes: list[SimOutcome], path: str | Path, *, title: str = 
     # "north [m]": more room between the panels.
     fig.subplots_adjust(wspace=0.32)
     out = Path(path)
+    save_figure(plt, fig, out)
+    return out
+
+
+def save_figure(plt: Any, fig: Any, path: Path) -> None:
+    """Write ``fig`` (a pyplot figure) to ``path`` and close it; an unwritable path is a
+    RecordingError naming it, not a traceback."""
     try:
-        fig.savefig(out, dpi=110)
+        fig.savefig(path, dpi=110)
     except OSError as exc:
-        raise RecordingError(f"cannot write the plot {out}: {exc}") from exc
+        raise RecordingError(f"cannot write the plot {path}: {exc.strerror or exc}") from exc
     finally:
         plt.close(fig)
-    return out
