@@ -19,6 +19,8 @@ from companion.daemon.sim_realtime import free_udp_port
 from companion.recording import Recorder, read_recording, read_tlog, topics
 from companion.recording.recorder import decode_can_frame
 
+from .conftest import MakeRecordings  # type: ignore[import-not-found]
+
 
 def test_round_trip_and_complete_file(tmp_path: Path) -> None:
     now = [10.0]
@@ -217,17 +219,13 @@ def test_tlog_reader_checks_each_packets_crc(tmp_path: Path) -> None:
         list(read_tlog(empty))
 
 
-def test_prune_by_count_size_and_free_space(tmp_path: Path) -> None:
+def test_prune_by_count_size_and_free_space(
+    tmp_path: Path, make_recordings: MakeRecordings
+) -> None:
     from companion.recording import prune_recordings
 
     def make(n: int) -> list[Path]:
-        files = []
-        for i in range(n):
-            f = tmp_path / f"run-{i:02d}.mcap"
-            f.write_bytes(b"x" * 1000)
-            os.utime(f, (1000.0 + i, 1000.0 + i))  # run-00 is the oldest
-            files.append(f)
-        return files
+        return make_recordings(tmp_path, n)  # run-00 is the oldest
 
     files = make(10)
     assert prune_recordings(tmp_path, keep=8) == files[:2]
@@ -242,19 +240,14 @@ def test_prune_by_count_size_and_free_space(tmp_path: Path) -> None:
 
 
 def test_prune_leaves_other_files_counts_the_new_one_and_names_what_it_removes(
-    tmp_path: Path, caplog: pytest.LogCaptureFixture
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, make_recordings: MakeRecordings
 ) -> None:
     """An analyst's edited copy in recording.dir is not a recording to prune; keep_files counts
     the file the run is about to open; each removal is logged by name; a disk that would stay
     short of min_free_mb with every recording gone keeps them, with a warning."""
     from companion.recording import prune_recordings
 
-    files = []
-    for i in range(4):
-        f = tmp_path / f"run-{i:02d}.mcap"
-        f.write_bytes(b"x" * 1000)
-        os.utime(f, (1000.0 + i, 1000.0 + i))
-        files.append(f)
+    files = make_recordings(tmp_path, 4)
     edited = tmp_path / "head-on-edited.mcap"  # the oldest file of all
     edited.write_bytes(b"x" * 1000)
     os.utime(edited, (1.0, 1.0))

@@ -42,6 +42,8 @@ from companion.recording import Recorder, read_recording, topics
 from companion.recording.replay import _NullTransport
 from drivers.lms2xx.scan import Scan
 
+from .conftest import MakeRecordings  # type: ignore[import-not-found]
+
 THREAT = Verdict(threat=True, feasible=True, accel_ned_m_s2=(0.0, 3.0, 0.0), reason="ball")
 
 
@@ -311,17 +313,12 @@ def test_comparable_includes_pose_problems_and_engaged(key: str, a: object, b: o
 
 
 # -- 4: the recordings folder is pruned by size too --------------------------------------------
-def test_service_prunes_old_recordings_by_total_size(tmp_path: Path) -> None:
-    import os
-
+def test_service_prunes_old_recordings_by_total_size(
+    tmp_path: Path, make_recordings: MakeRecordings
+) -> None:
     from companion.daemon.service import Service
 
-    old = []
-    for i in range(3):
-        f = tmp_path / f"run-2026010{i}-000000.mcap"
-        f.write_bytes(b"x" * 4000)
-        os.utime(f, (1000.0 + i, 1000.0 + i))
-        old.append(f)
+    old = make_recordings(tmp_path, 3, 4000, "run-2026010{i}-000000.mcap")
     cfg = config_from_mapping(
         {
             "scanner": [{"name": "front", "tcp": "127.0.0.1:1"}],
@@ -341,16 +338,13 @@ def test_service_prunes_old_recordings_by_total_size(tmp_path: Path) -> None:
     assert [f.exists() for f in old] == [False, True, True]
 
 
-def test_service_keep_files_counts_the_recording_it_opens(tmp_path: Path) -> None:
+def test_service_keep_files_counts_the_recording_it_opens(
+    tmp_path: Path, make_recordings: MakeRecordings
+) -> None:
     """keep_files = 2: after start there are 2 recordings, the newest old one and this run's."""
-    import os
-
     from companion.daemon.service import Service
 
-    for i in range(3):
-        f = tmp_path / f"run-2026010{i}-000000.mcap"
-        f.write_bytes(b"x" * 10)
-        os.utime(f, (1000.0 + i, 1000.0 + i))
+    make_recordings(tmp_path, 3, 10, "run-2026010{i}-000000.mcap")
     cfg = config_from_mapping(
         {
             "scanner": [{"name": "front", "tcp": "127.0.0.1:1"}],
