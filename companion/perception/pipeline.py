@@ -26,7 +26,7 @@ from .segmentation import Measurement, ScanArrays, SegmentationConfig, points_an
 from .slots import slot_setters
 from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
 from .timing import BeamTimingModel
-from .track_rows import _NI
+from .track_rows import _NI, _NOPP, _OPP
 from .tracker import (
     _BORN,
     _ID,
@@ -38,6 +38,7 @@ from .tracker import (
     Tracker,
     TrackerConfig,
     _predict_kernel,
+    out_of_view_kept,
 )
 
 F64 = NDArray[np.float64]
@@ -172,7 +173,8 @@ _CHOOSE_FRESH = -1  # _snapshot_rows_kernel's k: the kernel chooses the fresh tr
 
 @kernel(
     "UniTuple(int64, 3)(float64[:, :], float64[:, :, :], float64[:, :], int64[:, :], int64, "
-    "int64[:], int64, float64, float64, float64, float64[:], float64[:], float64, float64, "
+    "int64[:], int64, float64, float64, float64, int64, float64, float64[:], float64[:], "
+    "float64, float64, "
     "float64[:, :], float64[:, :, :], float64[:, :], boolean[:, :], float64[:, :], int64[:])"
 )
 def _snapshot_rows_kernel(
@@ -185,6 +187,8 @@ def _snapshot_rows_kernel(
     k: int,
     now_s: float,
     stale_after_s: float,
+    out_of_view_keep_s: float,
+    out_of_view_max_misses: int,
     q: float,
     p_veh_ned_m: F64,
     v_veh_ned_m_s: F64,
@@ -201,15 +205,19 @@ def _snapshot_rows_kernel(
     rows), and their scalars in the same order, nearest first: ``history`` (k, 4) [radius m,
     born_s, last_update_s, updates], ``track_ids``. With k = _CHOOSE_FRESH, the rows are the
     fresh ones of the first n_tracks, written into ``idx``: confirmed and updated within
-    stale_after_s of now_s. Returns (tentative tracks, coasting ones (confirmed, not fresh),
-    k); with k given, the first two are 0."""
+    stale_after_s of now_s, or out of view within out_of_view_keep_s (tracker.out_of_view_kept:
+    an obstacle the scan plane left is still there). Returns (tentative tracks, coasting ones
+    (confirmed, not presented), k); with k given, the first two are 0."""
     tentative = coasting = 0
     if k == _CHOOSE_FRESH:
         k = 0
         for i in range(n_tracks):
+            age_s = now_s - F[i, _LAST]
             if F[i, _TENT] != 0.0:
                 tentative += 1
-            elif now_s - F[i, _LAST] > stale_after_s:
+            elif age_s > stale_after_s and not out_of_view_kept(
+                age_s, out_of_view_keep_s, IC[i, _OPP], IC[i, _NOPP], out_of_view_max_misses
+            ):
                 coasting += 1
             else:
                 idx[k] = i
@@ -236,28 +244,41 @@ def _snapshot_rows_kernel(
 # _snapshot_kernel's configuration scalars (_snapshot_params), in one array: one argument
 # instead of five (numba unboxes each argument at every call)
 _SP_POSE_TIMEOUT, _SP_STALE, _SP_Q, _SP_CONFIDENT, _SP_STATIC = 0, 1, 2, 3, 4
+_SP_OUT_OF_VIEW_KEEP, _SP_OUT_OF_VIEW_MISSES = 5, 6  # (the misses as a float: exact)
+_SP_SCAN_TIMEOUT = 7
+
+
+def out_of_view_keep_s_at(cfg: PerceptionConfig, now_s: float, last_scan_s: float) -> float:
+    """The tracker's out_of_view_keep_s while scans arrive (the newest accepted at
+    ``last_scan_s``, within scan_timeout_s of now_s), else 0: out of view is a claim about
+    scans that did not look at a track, and a silent scanner saw nothing (_snapshot_kernel's
+    rule)."""
+    return cfg.tracker.out_of_view_keep_s if now_s - last_scan_s <= cfg.scan_timeout_s else 0.0
 
 
 def _snapshot_params(cfg: PerceptionConfig) -> F64:
     """_snapshot_kernel's ``params`` for ``cfg``: pose_timeout_s, the tracker's stale_after_s,
-    accel_noise_m2_s3, confident_position_sigma_m, static_speed_m_s."""
+    accel_noise_m2_s3, confident_position_sigma_m, static_speed_m_s, out_of_view_keep_s,
+    out_of_view_max_misses, scan_timeout_s."""
     t = cfg.tracker
     return np.array(
         (
             cfg.pose_timeout_s, t.stale_after_s, t.accel_noise_m2_s3,
-            t.confident_position_sigma_m, t.static_speed_m_s,
+            t.confident_position_sigma_m, t.static_speed_m_s, t.out_of_view_keep_s,
+            t.out_of_view_max_misses, cfg.scan_timeout_s,
         ),
         dtype=np.float64,
     )  # fmt: skip
 
 
 @kernel(
-    "UniTuple(int64, 4)(float64[:, :], float64, float64[::1], float64[:, :], "
+    "UniTuple(int64, 4)(float64[:, :], float64, float64, float64[::1], float64[:, :], "
     "float64[:, :, :], int64[:, :], int64, float64[::1], boolean[:, :], int64[::1])"
 )
 def _snapshot_kernel(
     pose_rows: F64,
     now_s: float,
+    last_scan_s: float,
     params: F64,
     XF: F64,
     P_all: F64,
@@ -285,9 +306,14 @@ def _snapshot_kernel(
     history = out_f[48 * s : 52 * s].reshape((s, 4))
     pv = out_f[52 * s : 52 * s + 6].reshape((2, 3))
     ok = _position_velocity_kernel(pose_rows, now_s, params[_SP_POSE_TIMEOUT], pv)
+    # (out_of_view_keep_s_at: only while scans arrive is an unseen track out of view)
+    keep_s = 0.0
+    if now_s - last_scan_s <= params[_SP_SCAN_TIMEOUT]:
+        keep_s = params[_SP_OUT_OF_VIEW_KEEP]
     tentative, coasting, k = _snapshot_rows_kernel(
         XF[:, 0:6], P_all, XF[:, 6:], IX[:, 0:_NI], n_tracks, out_i[s : 2 * s], _CHOOSE_FRESH,
-        now_s, params[_SP_STALE], params[_SP_Q], pv[0], pv[1], params[_SP_CONFIDENT],
+        now_s, params[_SP_STALE], keep_s,
+        int(params[_SP_OUT_OF_VIEW_MISSES]), params[_SP_Q], pv[0], pv[1], params[_SP_CONFIDENT],
         params[_SP_STATIC], Xp, Pp, rel, flags, history, out_i[0:s],
     )  # fmt: skip
     return int(ok), tentative, coasting, k
@@ -345,13 +371,15 @@ def _stacked_estimates(
     v_veh: F64,
     chosen: Sequence[int] | NDArray[np.int64] | None,
     pool: ArrayPool[_Outputs],
+    out_of_view_keep_s: float | None = None,
 ) -> tuple[int, int, StackedTracks | tuple[()]]:
     """(tentative tracks, coasting ones (confirmed, not updated within stale_after_s), the
     fresh ones predicted to ``now_s``, nearest first, stacked) at now_s (_snapshot_rows_kernel
     on the tracker's stacked rows; their TrackEstimate objects are built only if a reader
     asks: the daemon's per-scan readers use the rows). ``chosen``: these tracks (indices into
     tracker.tracks) instead of the fresh ones (and no counts). ``pool``: see _outputs (the
-    caller's own)."""
+    caller's own). ``out_of_view_keep_s``: the one in force (out_of_view_keep_s_at), the
+    tracker's by default."""
     rows = tracker.rows()  # (read, not written)
     if chosen is None:
         size, k_in = rows.n, _CHOOSE_FRESH
@@ -368,7 +396,10 @@ def _stacked_estimates(
     # (p_veh, v_veh: position_velocity_at's own float64 3-vectors)
     tentative, coasting, k = _snapshot_rows_kernel(
         rows.X, rows.P, rows.F, rows.IC, rows.n, idx, k_in, float(now_s),
-        tcfg.stale_after_s, tcfg.accel_noise_m2_s3, p_veh, v_veh,
+        tcfg.stale_after_s,
+        tcfg.out_of_view_keep_s if out_of_view_keep_s is None else out_of_view_keep_s,
+        tcfg.out_of_view_max_misses,
+        tcfg.accel_noise_m2_s3, p_veh, v_veh,
         tcfg.confident_position_sigma_m, tcfg.static_speed_m_s, Xp, Pp, rel, flags, history,
         track_ids,
     )  # fmt: skip
@@ -532,7 +563,10 @@ class Perception:
         tracker = self.tracker
         tracker.prune(now_s)
         reasons = []
+        last_scan_s = -math.inf
         for name, st in self._scanners.items():
+            if st.last_accepted_s > last_scan_s:
+                last_scan_s = st.last_accepted_s
             if st.problem:
                 reasons.append(f"{name}: {st.problem}")
             elif now_s - st.last_accepted_s > cfg.scan_timeout_s:
@@ -559,8 +593,8 @@ class Perception:
             n_tracks, self._snapshot_arrays
         )
         pose_ok, tentative, coasting, k = _snapshot_kernel(
-            pose_rows, float(now_s), params[1], rows.XF, rows.P, rows.IX, n_tracks, out_f,
-            flags, out_i,
+            pose_rows, float(now_s), last_scan_s, params[1], rows.XF, rows.P, rows.IX, n_tracks,
+            out_f, flags, out_i,
         )  # fmt: skip
         if not pose_ok:
             reasons.append("no vehicle pose at the snapshot time")

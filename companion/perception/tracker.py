@@ -25,7 +25,11 @@ height, two ways:
 A track is an "opportunity" in a scan when its predicted centre lies in that scan's field of view
 (within its radius of the scan plane, inside the angle span and range): only then does a miss
 count. So a nodding mount that looks away for a second neither confirms nor kills tracks; they
-coast with growing covariance and are deleted only after ``delete_after_s`` unseen.
+coast with growing covariance and are deleted only after ``delete_after_s`` unseen, or
+``out_of_view_keep_s`` while they are out of view (missed at most ``out_of_view_max_misses``
+times since their last update): a level scanner's plane leaves an obstacle whenever the vehicle
+banks, pitches or climbs, and the obstacle is still there (the snapshot presents such tracks,
+predicted, for as long; see pipeline).
 
 Association: Mahalanobis distance of the horizontal innovation (chi-square gate, 2 dof), heights
 that must overlap the track's band, then the optimal assignment (assignment.py), so crossing
@@ -163,7 +167,14 @@ class TrackerConfig:
     confirm_min_span_s: float = 0.15
     delete_after_s: float = 2.0  # a confirmed track unseen this long is deleted
     tentative_delete_after_s: float = 1.2  # unseen: longer than a nod period
-    stale_after_s: float = 0.6  # not updated for longer: not presented as fresh
+    stale_after_s: float = 0.6  # not updated for longer: not presented as fresh ...
+    # ... unless it left the field of view (out_of_view: at most out_of_view_max_misses missed
+    # opportunities since its last update, so it was not looked at and missed): then it is
+    # presented, predicted, and kept, for up to out_of_view_keep_s after its last update. An
+    # obstacle the scan plane no longer cuts (the vehicle banked, climbed, or a nod looked
+    # away) is still there; forgetting it would count its course as clear (0: off).
+    out_of_view_keep_s: float = 4.0
+    out_of_view_max_misses: int = 8
     spawn_separation_m: float = 0.5  # no new track this close to an existing track's surface
     radius_window_s: float = 2.0  # radius = largest cross-section seen over this window
     height_window_s: float = 1.0  # >= the nod period: the band of heights seen over it
@@ -190,6 +201,16 @@ class TrackerConfig:
         for name in ("accel_noise_m2_s3", "gate_chi2", "delete_after_s", "stale_after_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"tracker.{name} must be > 0, got {getattr(self, name)}")
+        if not (math.isfinite(self.out_of_view_keep_s) and self.out_of_view_keep_s >= 0):
+            raise ConfigError(
+                f"tracker.out_of_view_keep_s must be >= 0 (0: off), got {self.out_of_view_keep_s}"
+            )
+        if not 0 <= self.out_of_view_max_misses <= _OPP_MAX:
+            # (the misses are counted in the opportunities' ring of _OPP_MAX bits)
+            raise ConfigError(
+                f"tracker.out_of_view_max_misses must be in 0..{_OPP_MAX}, "
+                f"got {self.out_of_view_max_misses}"
+            )
 
 
 @kernel(
@@ -935,8 +956,9 @@ _C_Q, _C_HEIGHT_WINDOW, _C_BAND_FIT, _C_TALL_MARGIN, _C_TALL_SPEED = 0, 1, 2, 3,
 _C_SPHERE_SPAN, _C_SPHERE_GATE, _C_RADIUS_WINDOW, _C_MAX_RANGE, _C_SPAWN_SEP = 5, 6, 7, 8, 9
 _C_CONFIRM_SPAN, _C_DELETE, _C_TENTATIVE_DELETE, _C_HEIGHT_GATE, _C_GATE = 10, 11, 12, 13, 14
 _C_INIT_VEL_VAR = 15  # init_velocity_sigma_m_s ** 2 (as Python squares it)
-_C_HITS, _C_WINDOW = 0, 1
-_C_NF, _C_NI = 16, 2  # (how many of each)
+_C_OUT_OF_VIEW_KEEP = 16
+_C_HITS, _C_WINDOW, _C_OUT_OF_VIEW_MISSES = 0, 1, 2
+_C_NF, _C_NI = 17, 3  # (how many of each)
 # _scan_kernel's float work ``fb`` starts with the configuration's floats, then the horizon;
 # its int work row ib[4] with the configuration's ints (one array argument fewer each: an
 # argument costs a compiled call ~0.1 us)
@@ -952,10 +974,42 @@ def _config_arrays(cfg: TrackerConfig) -> tuple[F64, NDArray[np.int64]]:
             cfg.radius_window_s, cfg.max_range_m, cfg.spawn_separation_m,
             cfg.confirm_min_span_s, cfg.delete_after_s, cfg.tentative_delete_after_s,
             cfg.height_gate_m, cfg.gate_chi2, cfg.init_velocity_sigma_m_s**2,
+            cfg.out_of_view_keep_s,
         ],
         dtype=np.float64,
     )  # fmt: skip
-    return f, np.array([cfg.confirm_hits, cfg.confirm_window], dtype=np.int64)
+    return f, np.array(
+        [cfg.confirm_hits, cfg.confirm_window, cfg.out_of_view_max_misses], dtype=np.int64
+    )
+
+
+@kernel("int64(int64, int64)")
+def misses_since_hit(bits: int, n_opp: int) -> int:
+    """The missed opportunities since the last hit: the zero bits below the lowest set one of
+    a track's opportunity ring (``bits``, newest in bit 0, ``n_opp`` of them held)."""
+    n = 0
+    while n < n_opp and (bits >> n) & 1 == 0:
+        n += 1
+    return n
+
+
+@kernel("boolean(float64, float64, int64, int64, int64)")
+def out_of_view_kept(age_s: float, keep_s: float, bits: int, n_opp: int, max_misses: int) -> bool:
+    """A confirmed track unseen for ``age_s`` is still presented and kept as out of view:
+    within ``keep_s`` of its last update and missed at most ``max_misses`` times since (it left
+    the field of view rather than being looked at and not found)."""
+    return age_s <= keep_s and misses_since_hit(bits, n_opp) <= max_misses
+
+
+@kernel("float64(float64, int64, int64, float64[:], int64[:])")
+def _confirmed_delay(age_s: float, bits: int, n_opp: int, cf: F64, ci: NDArray[np.int64]) -> float:
+    """How long a confirmed track may go unseen (since its last update) and be kept:
+    delete_after_s, or out_of_view_keep_s while it is out of view (out_of_view_kept)."""
+    delay: float = cf[_C_DELETE]
+    keep_s = cf[_C_OUT_OF_VIEW_KEEP]
+    if keep_s > delay and out_of_view_kept(age_s, keep_s, bits, n_opp, ci[_C_OUT_OF_VIEW_MISSES]):
+        delay = keep_s
+    return delay
 
 
 @kernel(
@@ -974,12 +1028,14 @@ def _confirm_prune_kernel(
     horizon: F64,
 ) -> int:
     """M-of-N confirmation and deletion of the tracks first..n-1 at ``now_s``: keep[i] (the
-    number kept returned). A confirmed track is kept while updated within delete_after_s; a
+    number kept returned). A confirmed track is kept while updated within delete_after_s, or
+    out of view within out_of_view_keep_s (out_of_view_kept: the misses since its last update
+    change only in a scan, so the horizon below holds between scans); a
     tentative one is confirmed (F[i, _TENT] = 0, F[i, _CONF] = now_s) when the last
     confirm_window opportunities hold confirm_hits hits and its updates span
     confirm_min_span_s, deleted when they hold more misses than the window allows, else kept
     while updated within tentative_delete_after_s. ``horizon[0]`` is lowered to a time up to
-    which each kept track still passes its time test (updated within delete_after_s, or
+    which each kept track still passes its time test (updated within _confirmed_delay, or
     tentative_delete_after_s for a tentative one; last update + delay, to the last bit): up to
     then, this test at a later time keeps and confirms no other tracks while nothing else
     changes (Tracker.prune)."""
@@ -988,8 +1044,10 @@ def _confirm_prune_kernel(
     for i in range(first, n):
         last = F[i, _LAST]
         if F[i, _TENT] == 0.0:
-            keep[i] = now_s - last <= cf[_C_DELETE]
+            delay = _confirmed_delay(now_s - last, IC[i, _OPP], IC[i, _NOPP], cf, ci)
+            keep[i] = now_s - last <= delay
         else:
+            delay = cf[_C_TENTATIVE_DELETE]
             w = min(IC[i, _NOPP], window)
             bits = IC[i, _OPP]
             hits = 0
@@ -1000,6 +1058,7 @@ def _confirm_prune_kernel(
                 F[i, _TENT] = 0.0
                 F[i, _CONF] = now_s
                 keep[i] = True
+                delay = _confirmed_delay(now_s - last, IC[i, _OPP], IC[i, _NOPP], cf, ci)
             elif w - hits > window - hits_needed:
                 keep[i] = False
             else:
@@ -1009,7 +1068,6 @@ def _confirm_prune_kernel(
             # A time t (the rounded last + delay, stepped down while it fails) at which
             # t - last <= delay holds as the test computes it: the rounded subtraction is
             # monotonic, so every earlier time passes too. None found (NaN, infinities): NaN.
-            delay = cf[_C_DELETE] if F[i, _TENT] == 0.0 else cf[_C_TENTATIVE_DELETE]
             until = last + delay
             for _ in range(4):
                 if until - last <= delay:
@@ -1282,13 +1340,18 @@ class Tracker:
         self._next_id = 1
         self.deleted = 0
         self._cfg_f, self._cfg_i = _config_arrays(self.config)
+        # prune's configuration while the scans have stopped (blind): no track is out of view
+        # then, only unseen (out_of_view_keep_s off)
+        self._cfg_f_blind = self._cfg_f.copy()
+        self._cfg_f_blind[_C_OUT_OF_VIEW_KEEP] = 0.0
+        self._last_scan_s = -math.inf  # the newest scan's middle
         # stacked_state's views, for the rows' version they were made of
         self._views: tuple[_Rows, int, F64, F64] | None = None
         self._buf = self._new_buffers(_ROWS_CAPACITY, 32)
         self._buf_t, self._buf_m = _ROWS_CAPACITY, 32  # (the buffers' capacity)
         # _confirm_prune_kernel's horizon, and when prune may skip its call (_tested)
         self._horizon = np.full(1, math.inf)
-        self._prune_skip: tuple[_Rows | None, int, float] = (None, 0, -math.inf)
+        self._prune_skip: tuple[_Rows | None, int, float, bool] = (None, 0, -math.inf, False)
 
     def _new_buffers(self, tracks: int, measurements: int) -> _Buffers:
         """process' work arrays (_Buffers), for up to that many tracks and measurements, the
@@ -1444,6 +1507,7 @@ class Tracker:
             self._grow_buffers(n_t + n_m, n_m)
         ib, fb, keep, pairs_row = self._buf
         t_mid = scan.scan_mid_s
+        self._last_scan_s = t_mid
         # (scan_to_points' own block, else the two stacked)
         mid = (
             scan.mid_rows
@@ -1477,7 +1541,9 @@ class Tracker:
         if n_keep < rows.n:
             self._delete(keep)
         # (_tested, inline)
-        self._prune_skip = (rows, rows.version, float(fb[_FB_HORIZON]) if rows.n else math.inf)
+        self._prune_skip = (
+            rows, rows.version, float(fb[_FB_HORIZON]) if rows.n else math.inf, False
+        )  # fmt: skip
         return result
 
     def _update_pairs(
@@ -1541,23 +1607,29 @@ class Tracker:
         self.deleted += len(tracks) - len(kept)
         tracks._set(kept)
 
-    def _tested(self, rows: _Rows, horizon_s: float) -> None:
+    def _tested(self, rows: _Rows, horizon_s: float, blind: bool = False) -> None:
         """The rows as they are now were just confirmed and pruned (horizon_s: see
         _confirm_prune_kernel): prune needs no kernel call up to horizon_s while they stay so
-        (the version). No tracks: nothing to do at any time; a NaN horizon: never skipped."""
+        (the version) and the scans have not stopped or resumed (``blind``). No tracks: nothing
+        to do at any time; a NaN horizon: never skipped."""
         until = math.inf if rows.n == 0 else horizon_s
-        self._prune_skip = (rows, rows.version, until)
+        self._prune_skip = (rows, rows.version, until, blind)
 
     def prune(self, now_s: float) -> None:
         """Confirm and delete tracks at now_s (call when time passes without scans).
 
         Skipped while it can change nothing: the rows unchanged since they were last tested
         and now_s no later than the last time every kept track passes its time test (no
-        tentative track meets the M-of-N test then either: it does not depend on the time)."""
-        skip_rows, version, until = self._prune_skip
+        tentative track meets the M-of-N test then either: it does not depend on the time).
+
+        Blind (no scan for longer than stale_after_s): no unseen track counts as out of view,
+        since no scan looked away from it; it is deleted after delete_after_s."""
+        skip_rows, version, until, skip_blind = self._prune_skip
+        blind = now_s - self._last_scan_s > self.config.stale_after_s
         # (the time first: it decides most calls; dirty tracks are taken in below, and tested)
         if (
             now_s <= until
+            and blind is skip_blind
             and skip_rows is self._rows
             and version == skip_rows.version
             and not self._tracks.dirty
@@ -1567,9 +1639,10 @@ class Tracker:
         keep = np.empty(rows.n, dtype=np.bool_)
         horizon = self._horizon
         horizon[0] = math.inf
+        cf = self._cfg_f_blind if blind else self._cfg_f
         n_keep = _confirm_prune_kernel(
-            rows.F, rows.IC, 0, rows.n, float(now_s), self._cfg_f, self._cfg_i, keep, horizon
+            rows.F, rows.IC, 0, rows.n, float(now_s), cf, self._cfg_i, keep, horizon
         )
         if n_keep < rows.n:
             self._delete(keep)
-        self._tested(rows, float(horizon[0]))
+        self._tested(rows, float(horizon[0]), blind)

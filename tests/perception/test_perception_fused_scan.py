@@ -93,8 +93,10 @@ def _snapshot_plain(per: Perception, now_s: float, poses: list[PoseSample]) -> t
     """What Perception.snapshot computed before its one call: the two steps."""
     cfg = per.config
     p, v, ok = position_velocity_at(poses, now_s, cfg.pose_timeout_s)
+    last_scan_s = max(st.last_accepted_s for st in per._scanners.values())
+    keep_s = pipeline.out_of_view_keep_s_at(cfg, now_s, last_scan_s)
     tent, coast, fresh = pipeline._stacked_estimates(
-        per.tracker, cfg.tracker, now_s, p, v, None, ArrayPool(1)
+        per.tracker, cfg.tracker, now_s, p, v, None, ArrayPool(1), keep_s
     )
     return p, v, ok, tent, coast, fresh
 

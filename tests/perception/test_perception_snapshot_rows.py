@@ -64,7 +64,17 @@ def test_rows_are_each_fresh_track_predicted_to_the_snapshot_time_nearest_first(
     p_veh, v_veh = snap.vehicle_position_ned_m, snap.vehicle_velocity_ned_m_s
     want = []
     for tr in per.tracker.tracks:
-        if tr.status is TrackStatus.TENTATIVE or t - tr.last_update_s > cfg.stale_after_s:
+        misses = 0
+        for seen in reversed(list(tr.opportunities)):
+            if seen:
+                break
+            misses += 1
+        out_of_view = (
+            t - tr.last_update_s <= cfg.out_of_view_keep_s and misses <= cfg.out_of_view_max_misses
+        )
+        if tr.status is TrackStatus.TENTATIVE or (
+            t - tr.last_update_s > cfg.stale_after_s and not out_of_view
+        ):
             continue
         x, P = tr.at(t, cfg.accel_noise_m2_s3)
         rel = np.concatenate([x[0:3] - p_veh, x[3:6] - v_veh])

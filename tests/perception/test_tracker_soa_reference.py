@@ -93,6 +93,7 @@ class _PlainTracker:
         self.tracks: list[_PlainTrack] = []
         self.next_id = 1
         self.deleted = 0
+        self.last_scan_s = -math.inf
 
     def _bands(
         self, trs: list[_PlainTrack], ti: I64, mj: I64, arr: MeasurementArrays, born: F64
@@ -117,6 +118,7 @@ class _PlainTracker:
         n_t, n_m = len(tracks), arr.time_s.shape[0]
         if n_t == 0 and n_m == 0:
             return []
+        self.last_scan_s = t_mid
         X = np.array([t.x for t in tracks]).reshape(n_t, 6)
         P = np.array([t.P for t in tracks]).reshape(n_t, 6, 6)
         time_s = np.array([t.time_s for t in tracks])
@@ -198,7 +200,17 @@ class _PlainTracker:
     def _keep(self, t: _PlainTrack, now_s: float) -> bool:
         cfg = self.cfg
         if t.status is TrackStatus.CONFIRMED:
-            return now_s - t.last_update_s <= cfg.delete_after_s
+            age_s = now_s - t.last_update_s
+            misses = 0
+            for seen in reversed(list(t.opportunities)):
+                if seen:
+                    break
+                misses += 1
+            blind = now_s - self.last_scan_s > cfg.stale_after_s  # no scan looked away from it
+            out_of_view = age_s <= cfg.out_of_view_keep_s and misses <= cfg.out_of_view_max_misses
+            if out_of_view and not blind:
+                return age_s <= max(cfg.delete_after_s, cfg.out_of_view_keep_s)  # out of view
+            return age_s <= cfg.delete_after_s
         window = list(t.opportunities)[-cfg.confirm_window :]
         span = t.last_update_s - t.born_s
         if sum(window) >= cfg.confirm_hits and span >= cfg.confirm_min_span_s:

@@ -98,12 +98,32 @@ def test_radius_kernel_returns_the_largest_and_keeps_the_newest() -> None:
     assert rows.RI[1, 1] - rows.RI[1, 0] == 1 and rows.RI[0].tolist() == [0, 0]  # row 0 alone
 
 
+def _plain_misses(opp: list[bool]) -> int:
+    """The missed opportunities since the last hit (the newest last)."""
+    n = 0
+    for seen in reversed(opp[-32:]):
+        if seen:
+            break
+        n += 1
+    return n
+
+
+def _plain_confirmed_delay(cfg: TrackerConfig, opp: list[bool], age_s: float) -> float:
+    """delete_after_s, or out_of_view_keep_s for a track that left the field of view: missed
+    at most out_of_view_max_misses times since its last update, and within the keep."""
+    out_of_view = age_s <= cfg.out_of_view_keep_s and (
+        _plain_misses(opp) <= cfg.out_of_view_max_misses
+    )
+    return max(cfg.delete_after_s, cfg.out_of_view_keep_s) if out_of_view else cfg.delete_after_s
+
+
 def _plain_keep(
     cfg: TrackerConfig, opp: list[bool], tentative: bool, born: float, last: float, now: float
 ) -> tuple[bool, bool]:
-    """(kept, tentative after) as Tracker._confirm_and_prune_one was."""
+    """(kept, tentative after) as Tracker._confirm_and_prune_one was, with the out-of-view
+    keep."""
     if not tentative:
-        return now - last <= cfg.delete_after_s, False
+        return now - last <= _plain_confirmed_delay(cfg, opp, now - last), False
     window = opp[-cfg.confirm_window :]
     if sum(window) >= cfg.confirm_hits and last - born >= cfg.confirm_min_span_s:
         return True, False
@@ -121,6 +141,8 @@ def test_confirm_prune_kernel_is_the_plain_m_of_n(seed: int) -> None:
         confirm_min_span_s=float(rng.choice([0.0, 0.15])),
         delete_after_s=float(rng.uniform(0.5, 3.0)),
         tentative_delete_after_s=float(rng.uniform(0.3, 2.0)),
+        out_of_view_keep_s=float(rng.choice([0.0, rng.uniform(0.5, 4.0)])),
+        out_of_view_max_misses=int(rng.integers(0, 12)),
     )  # fmt: skip
     cf, ci = _config_arrays(cfg)
     n = 60
@@ -129,6 +151,8 @@ def test_confirm_prune_kernel_is_the_plain_m_of_n(seed: int) -> None:
     opps = []
     for i in range(n):
         opp = [bool(b) for b in rng.random(int(rng.integers(0, 45))) < rng.uniform()]
+        if rng.random() < 0.4:  # then unseen a while (left the field of view, or missed)
+            opp += [False] * int(rng.integers(0, 15))
         opps.append(opp)
         status = TrackStatus.TENTATIVE if rng.random() < 0.7 else TrackStatus.CONFIRMED
         tr = Track(i + 1, np.zeros(6), np.eye(6), 0.0, float(rng.uniform(0, 1)),
@@ -141,11 +165,13 @@ def test_confirm_prune_kernel_is_the_plain_m_of_n(seed: int) -> None:
     horizon = np.full(1, math.inf)
     kept = _confirm_prune_kernel(rows.F, rows.IC, 0, n, now, cf, ci, keep, horizon)
     assert kept == int(keep.sum())
+    lasts = rows.F[:, _LAST].tolist()
     delays = [
-        cfg.tentative_delete_after_s if rows.F[i, _TENT] != 0.0 else cfg.delete_after_s
+        cfg.tentative_delete_after_s
+        if rows.F[i, _TENT] != 0.0
+        else _plain_confirmed_delay(cfg, opps[i], now - lasts[i])
         for i in range(n)
     ]
-    lasts = rows.F[:, _LAST].tolist()
     deadlines = [lasts[i] + delays[i] for i in range(n) if keep[i]]
     assert math.isinf(horizon[0]) if not deadlines else abs(horizon[0] - min(deadlines)) < 1e-12
     # a time every kept track passes the time test at, as the kernel computes it
@@ -185,6 +211,7 @@ def _random_rows(rng: np.random.Generator, n: int) -> tuple[Tracker, _Rows]:
             10 + i, rng.normal(size=6) * 5, A @ A.T + np.eye(6), float(rng.uniform(0, 1)),
             float(rng.uniform(0, 1)), float(rng.uniform(0, 1)), updates=int(rng.integers(1, 9)),
             status=TrackStatus.TENTATIVE if rng.random() < 0.3 else TrackStatus.CONFIRMED,
+            opportunities=[True] + [False] * int(rng.integers(0, 6)),
         )  # fmt: skip
         t.add_radius(0.5, float(rng.uniform(0.1, 1)), 2.0)
         tracks.append(t)
@@ -200,19 +227,29 @@ def test_snapshot_rows_kernel_is_numpy(seed: int) -> None:
     if n > 1 and seed % 2:
         rows.X[1, 0] = np.nan  # a state gone NaN sorts last
     now, stale, q = 1.3, 0.6, 0.7
+    # out of view: presented up to keep_s when missed at most max_misses times (0: off)
+    keep_s, max_misses = (0.0, 0) if seed % 3 == 0 else (1.0, 2)
     p_veh, v_veh = rng.normal(size=3), rng.normal(size=3)
     out = (np.empty((n, 6)), np.empty((n, 6, 6)), np.empty((n, 6)), np.empty((n, 2), bool),
            np.empty((n, 4)), np.empty(n, np.int64))  # fmt: skip
     idx = np.empty(n, dtype=np.int64)
     tent, coast, k = _snapshot_rows_kernel(
-        rows.X, rows.P, rows.F, rows.IC, n, idx, -1, now, stale, q, p_veh, v_veh, 1.0, 0.5, *out
-    )
+        rows.X, rows.P, rows.F, rows.IC, n, idx, -1, now, stale, keep_s, max_misses, q, p_veh,
+        v_veh, 1.0, 0.5, *out,
+    )  # fmt: skip
     tracks = tr.tracks
     want_tent = sum(t.status is TrackStatus.TENTATIVE for t in tracks)
     fresh = [
         i
         for i, t in enumerate(tracks)
-        if t.status is TrackStatus.CONFIRMED and now - t.last_update_s <= stale
+        if t.status is TrackStatus.CONFIRMED
+        and (
+            now - t.last_update_s <= stale
+            or (
+                now - t.last_update_s <= keep_s
+                and _plain_misses(list(t.opportunities)) <= max_misses
+            )
+        )
     ]
     assert (tent, coast, k) == (want_tent, n - want_tent - len(fresh), len(fresh))
     assert idx[:k].tolist() == fresh

@@ -91,11 +91,11 @@ def test_the_buffers_hold_the_configuration() -> None:
     tr = Tracker(cfg)
     ib, fb, _, _ = tr._buf
     np.testing.assert_array_equal(fb[0:_C_NF], tr._cfg_f)
-    np.testing.assert_array_equal(ib[4, 0:_C_NI], [2, 4])
+    np.testing.assert_array_equal(ib[4, 0:_C_NI], [2, 4, cfg.out_of_view_max_misses])
     tr._grow_buffers(100, 100)  # (grown: the configuration copied in again)
     ib, fb, keep, _ = tr._buf
     np.testing.assert_array_equal(fb[0:_C_NF], tr._cfg_f)
-    np.testing.assert_array_equal(ib[4, 0:_C_NI], [2, 4])
+    np.testing.assert_array_equal(ib[4, 0:_C_NI], [2, 4, cfg.out_of_view_max_misses])
     assert keep.shape[0] >= 2 * 100 + 2 * 100 + 1
 
 
