@@ -16,6 +16,11 @@ from companion.errors import ConfigError
 
 HELP = "feed a recording back through the same code and report its decisions, scan by scan"
 
+# exit codes (README, "Recordings (MCAP) and `selfprotect replay`"); 1: an error (main)
+EXIT_REPRODUCED = 0
+EXIT_DIFFERS = 3
+EXIT_NOTHING_COMPARED = 4  # no /decisions recorded: the replay's own decisions, unchecked
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", type=Path, help="a recording (.mcap) or a MAVLink .tlog")
@@ -117,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
     if args.file.suffix.lower() == ".tlog":
         return _replay_tlog(args)
     from companion.config import load_config
+    from companion.recording import topics
     from companion.recording.replay import Replayer
 
     if int(getattr(args, "verbose", 0)) == 0:
@@ -156,7 +162,10 @@ def run(args: argparse.Namespace) -> int:
         "decisions": len(result.decisions),
         "recorded_decisions": len(result.recorded),
         "mismatches": len(result.mismatches),
-        "reproduced": result.reproduced,
+        # null: not applicable (nothing recorded to compare with; "compared" says so)
+        "reproduced": result.reproduced if result.compared else None,
+        "compared": result.compared,
+        "missing_topics": [] if result.compared else [topics.DECISIONS],
         "threats": sum(1 for d in result.decisions if d.get("threat")),
         "pipeline_errors": result.pipeline_errors,
         "errors_reproduced": result.errors_reproduced,
@@ -174,7 +183,9 @@ def run(args: argparse.Namespace) -> int:
         verdict = (
             "reproduces the recorded decisions exactly" if result.reproduced
             else f"{len(result.mismatches)} decision(s) differ from the recording"
-            if result.recorded else "no recorded decisions to compare with"
+            if result.compared
+            else f"the recording has no {topics.DECISIONS}: these are the replay's own "
+            f"decisions, nothing was compared (exit {EXIT_NOTHING_COMPARED})"
         )  # fmt: skip
         print(
             f"{summary['decisions']} decisions over {result.duration_s:.1f} s in "
@@ -186,9 +197,9 @@ def run(args: argparse.Namespace) -> int:
                 else f" (recorded by selfprotect {recorded_version}, replayed by {__version__})"
             )
         )
-    if result.recorded and not result.reproduced:
-        return 3
-    return 0
+    if not result.compared:
+        return EXIT_NOTHING_COMPARED
+    return EXIT_REPRODUCED if result.reproduced else EXIT_DIFFERS
 
 
 def _plot(decisions: Sequence[dict[str, Any]], path: Path) -> None:

@@ -98,10 +98,19 @@ def read_recording(path: str | Path, topics: Collection[str] | None = None) -> R
         walk.run(buf)
         result.complete = True
     except Exception as exc:  # any damage ends the readable part
-        if not result.messages and not walk.channels:
+        if not buf:
             raise RecordingError(
-                f"{p} is not a readable MCAP recording: {type(exc).__name__}: {exc}"
+                f"{p} is empty (0 bytes): not a readable MCAP recording (its writer never "
+                "wrote to it: killed at start, or a disk full?)"
             ) from exc
+        if not result.messages and not walk.channels:
+            why = (
+                f"{exc}, before its first complete message (the file is {len(buf)} bytes: "
+                "cut short or damaged there)"
+                if buf.startswith(_MAGIC)
+                else f"{type(exc).__name__}: {exc}"
+            )
+            raise RecordingError(f"{p} is not a readable MCAP recording: {why}") from exc
         result.recovered_error = f"{type(exc).__name__}: {exc}"
         log.warning(
             "%s is cut short (%s); using the %d complete messages",

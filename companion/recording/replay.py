@@ -19,7 +19,10 @@ order the live process handled them in:
   counted it and fed perception): replay processes that scan too, at that time, and expects it to
   fail again (a decision there is a mismatch).
 
-A recording without decisions (another tool's) is processed scan by scan at arrival time.
+A recording without decisions (another tool's) is processed scan by scan at arrival time, and
+nothing is compared (:attr:`ReplayResult.compared`). One without the vehicle side (no
+``/mavlink/rx`` and no ``tlog``) or without scanner data is refused before anything runs, with
+one error naming what is missing (:func:`check_topics`).
 Timing differences cannot creep in: every time comes from the recording, none from a clock.
 
 The recorded poses, decisions and encoder frames are decoded a few hundred at a time ahead of
@@ -69,7 +72,7 @@ from companion.daemon.stages import bind_parameters, build_stages, encoder_scann
 from companion.errors import ConfigError, RecordingError, SelfProtectError
 from companion.recording import topics
 from companion.recording.packed import AllRead, LazyRecords, Packed, PackedRecords, json_as_msgpack
-from companion.recording.reader import RecordedMessage, read_recording, read_tlog
+from companion.recording.reader import RecordedMessage, Recording, read_recording, read_tlog
 from companion.recording.recorder import (
     CAN_HEADER_BYTES,
     decode_can_frame,
@@ -262,6 +265,15 @@ class ReplayResult:
     wall_s: float = 0.0
     complete_file: bool = True
     vehicle_modes: list[tuple[float, str]] = field(default_factory=list)
+    # recorded decisions replay found no recorded scan for, by scanner (one warning at the
+    # end names them: a scanner stream cut or damaged, not one warning per decision)
+    without_scan: dict[str, list[int]] = field(default_factory=dict)
+
+    @property
+    def compared(self) -> bool:
+        """Whether anything was compared: the recording has decisions (without ``/decisions``
+        replay makes its own and :attr:`reproduced` does not apply)."""
+        return bool(self.recorded)
 
     @property
     def reproduced(self) -> bool:
@@ -298,6 +310,51 @@ def config_from_recording(metadata: dict[str, dict[str, str]]) -> Config:
         return config_from_mapping(json.loads(meta["config"]))
     except (ConfigError, json.JSONDecodeError) as exc:
         raise RecordingError(f"the recording's configuration cannot be used: {exc}") from exc
+
+
+def check_topics(
+    recording: Recording, config: Config, *, path: str | Path, tlog: str | Path | None = None
+) -> None:
+    """Raise a :class:`RecordingError` naming every topic replay cannot do without that the
+    recording lacks, and what to do about it: the vehicle side (``/mavlink/rx``, unless a
+    ``tlog`` stands in for it: every decision depends on the vehicle's mode, arming and link
+    health) and the scanner data (a ``/scanner/<name>/rx`` of a configured scanner: without
+    scans there is nothing to decide on). A topic counts as present when it holds a message.
+    ``/decisions`` is not required (replay then makes its own and compares nothing:
+    :attr:`ReplayResult.compared`)."""
+    present = recording.topics()
+    if not present:
+        held = (
+            "no message (only its metadata)"
+            if recording.complete
+            else f"no complete message (cut short: {recording.recovered_error})"
+        )
+        raise RecordingError(f"{path} holds {held}: nothing to replay")
+    missing: list[str] = []
+    advice: list[str] = []
+    if tlog is None and topics.MAVLINK_RX not in present:
+        missing.append(f"{topics.MAVLINK_RX} (the vehicle side)")
+        advice.append(
+            "every decision depends on the vehicle's mode, arming and link health: take them "
+            "from the flight's telemetry log with --tlog FILE.tlog"
+        )
+    wanted = [topics.scanner_rx(sc.name) for sc in config.scanner]
+    if not any(t in present for t in wanted):
+        recorded = sorted(
+            t for t in present if topics.scanner_name(t) is not None and t.endswith("/rx")
+        )
+        missing.append(f"{' or '.join(wanted)} (the scanner data)")
+        advice.append(
+            f"the recording holds scanner data only for {', '.join(recorded)}: a --config "
+            "naming other scanners?"
+            if recorded
+            else "without scans there is nothing to decide on"
+        )
+    if missing:
+        raise RecordingError(
+            f"{path} has no {' and no '.join(missing)}: replay cannot run without "
+            f"{'it' if len(missing) == 1 else 'them'}; {'; '.join(advice)}"
+        )
 
 
 class _ScannerDecoder:
@@ -450,7 +507,10 @@ class Replayer:
         on_decision: Callable[[dict[str, Any], dict[str, Any] | None], None] | None = None,
     ) -> None:
         self.recording = read_recording(path)
+        if not self.recording.messages:  # (before the configuration: a file cut short lacks it)
+            check_topics(self.recording, config or Config(), path=path, tlog=tlog)
         self.config = config or config_from_recording(self.recording.metadata)
+        check_topics(self.recording, self.config, path=path, tlog=tlog)
         self.tlog = tlog
         self.on_decision = on_decision
         self.now_s = 0.0
@@ -750,6 +810,16 @@ class Replayer:
         result.wall_s = time.perf_counter() - wall0
         if msgs:
             result.duration_s = msgs[-1].time_s - msgs[0].time_s
+        if result.without_scan:
+            log.warning(
+                "replay: %d recorded decision(s) had no recorded scan to replay (%s): the "
+                "scanner stream is cut or damaged there",
+                sum(map(len, result.without_scan.values())),
+                "; ".join(
+                    f"scanner {name}: seq {_seq_ranges(seqs)}"
+                    for name, seqs in result.without_scan.items()
+                ),
+            )
         return result
 
     def _tilts(self, payloads: list[bytes]) -> list[Any]:
@@ -832,11 +902,13 @@ class Replayer:
         return scan if scan is not None else self._pending_scan(name, scan_s, result)
 
     @staticmethod
-    def _not_made(rec: dict[str, Any], result: ReplayResult, why: str = "") -> None:
-        """A recorded decision the replay made none for: a mismatch (against nothing)."""
-        if why:
-            log.warning("replay: %s for decision %s", why, rec.get("seq"))
-        result.mismatches.append((int(rec.get("seq", -1)), comparable(rec), {}))
+    def _not_made(rec: dict[str, Any], result: ReplayResult, no_scan: bool = False) -> None:
+        """A recorded decision the replay made none for: a mismatch (against nothing);
+        ``no_scan``: because it found no recorded scan (counted, warned about once at the end)."""
+        seq = int(rec.get("seq", -1))
+        if no_scan:
+            result.without_scan.setdefault(str(rec.get("scanner")), []).append(seq)
+        result.mismatches.append((seq, comparable(rec), {}))
 
     def _replay_decision(self, rec: dict[str, Any], result: ReplayResult) -> None:
         name = str(rec.get("scanner"))
@@ -845,7 +917,7 @@ class Replayer:
             return
         scan = self._scan_for(name, float(scan_s), result)
         if scan is None:
-            self._not_made(rec, result, "no recorded scan")
+            self._not_made(rec, result, no_scan=True)
             return
         self.now_s = float(rec.get("time_s", scan_s))
         self._process(name, scan, rec, result)
@@ -868,7 +940,7 @@ class Replayer:
         if scan is None:
             scan = self._pending_scan(name, scan_s, result)
         if scan is None:
-            self._not_made(result.recorded[-1], result, "no recorded scan")
+            self._not_made(result.recorded[-1], result, no_scan=True)
             return
         self.now_s = time_s
         step = self.core.on_scan(name, scan)
@@ -926,6 +998,20 @@ def replay_file(
 ) -> ReplayResult:
     """Replay one recording (see :class:`Replayer`)."""
     return Replayer(path, config=config, tlog=tlog, on_decision=on_decision).run(speed=speed)
+
+
+def _seq_ranges(seqs: list[int]) -> str:
+    """``[3, 4, 5, 9]`` as ``"3-5, 9"`` (at most six ranges, then how many more)."""
+    ranges: list[list[int]] = []
+    for q in seqs:
+        if ranges and q == ranges[-1][1] + 1:
+            ranges[-1][1] = q
+        else:
+            ranges.append([q, q])
+    text = [f"{a}" if a == b else f"{a}-{b}" for a, b in ranges[:6]]
+    if len(ranges) > 6:
+        text.append(f"{len(ranges) - 6} more ranges")
+    return ", ".join(text)
 
 
 def _unix_span(start_s: float, end_s: float) -> str:

@@ -1,0 +1,240 @@
+"""`selfprotect replay` of recordings that lack a topic, or are odd in another way a flight-log
+analyst meets: one clear message naming what is missing and what replay can do without it, and
+an exit code a script can tell apart (README, "Recordings (MCAP) and `selfprotect replay`"):
+0 reproduced, 3 differs, 4 nothing compared (no /decisions), 1 an error.
+
+The recordings are a real fast-sim flight's, copied without some of their messages.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import struct
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from companion.daemon.sim_fast import FastRun, fly_fast
+from companion.errors import RecordingError
+from companion.recording import read_recording, topics
+from companion.recording.reader import _mavlink_packet_length
+from companion.recording.replay import Replayer, replay_file
+from sitl_mock.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "companion.cli.main", "replay", *args],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A protected 5-second head-on flight's recording (a takeover in it)."""
+    path = tmp_path_factory.mktemp("flight") / "run.mcap"
+    fly_fast(FastRun(load_scenario("head_on"), protect=True, record_file=path, duration_s=5.0))
+    return path
+
+
+def _copy(src: Path, dst: Path, keep: Callable[[str, int], bool]) -> Path:
+    """``src`` written again with the mcap package, keeping the messages ``keep(topic, i)``
+    takes (``i``: the message's index in its topic) and all the metadata."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as o:
+        reader = make_reader(f)
+        w = Writer(o)
+        w.start(profile="", library="selfprotect")
+        for md in reader.iter_metadata():
+            w.add_metadata(md.name, md.metadata)
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        counts: dict[str, int] = {}
+        for sch, ch, msg in reader.iter_messages(log_time_order=False):
+            i = counts[ch.topic] = counts.get(ch.topic, -1) + 1
+            if not keep(ch.topic, i):
+                continue
+            if ch.id not in channels:
+                sid = 0
+                if sch is not None:
+                    if sch.id not in schemas:
+                        schemas[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
+                    sid = schemas[sch.id]
+                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid)
+            w.add_message(channels[ch.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        w.finish()  # type: ignore[no-untyped-call]
+    return dst
+
+
+def _without(src: Path, dst: Path, *prefixes: str) -> Path:
+    return _copy(src, dst, lambda topic, _: not topic.startswith(prefixes))
+
+
+def _summary(out: subprocess.CompletedProcess[str]) -> dict[str, object]:
+    doc: dict[str, object] = json.loads(out.stdout.splitlines()[-1])["summary"]
+    return doc
+
+
+def test_the_whole_recording_reproduces(flight: Path) -> None:
+    """(The copies below differ from it only in what they lack.)"""
+    whole = _copy(flight, flight.with_name("copy.mcap"), lambda _t, _i: True)
+    out = _cli(str(whole), "--json", "--quiet")
+    assert out.returncode == 0, out.stderr
+    s = _summary(out)
+    assert s["reproduced"] is True and s["compared"] is True and s["missing_topics"] == []
+
+
+def test_no_decisions_replays_but_compares_nothing(flight: Path, tmp_path: Path) -> None:
+    rec = _without(flight, tmp_path / "nodec.mcap", topics.DECISIONS)
+    out = _cli(str(rec))
+    assert out.returncode == 4, out.stderr
+    lines = out.stdout.splitlines()
+    assert len(lines) > 50 and "  =" not in out.stdout  # its own decisions, nothing compared
+    assert lines[-1].endswith(
+        "the recording has no /decisions: these are the replay's own decisions, nothing was "
+        "compared (exit 4)"
+    ), lines[-1]
+    js = _cli(str(rec), "--json")
+    assert js.returncode == 4, js.stderr
+    docs = [json.loads(line) for line in js.stdout.splitlines()]
+    assert all("reproduced" not in d for d in docs[:-1]) and len(docs) > 50
+    s = docs[-1]["summary"]
+    assert s["reproduced"] is None and s["compared"] is False
+    assert s["missing_topics"] == ["/decisions"] and s["recorded_decisions"] == 0
+    assert s["decisions"] == len(docs) - 1
+
+
+def test_no_vehicle_side_is_an_error_that_suggests_a_tlog(flight: Path, tmp_path: Path) -> None:
+    rec = _without(flight, tmp_path / "norx.mcap", topics.MAVLINK_RX)
+    for args in ((), ("--json",)):
+        out = _cli(str(rec), *args)
+        assert out.returncode == 1 and out.stdout == "", (out.stdout[-500:], out.stderr)
+        assert out.stderr.count("\n") == 1, out.stderr  # one message, not one per decision
+        assert f"{rec} has no /mavlink/rx (the vehicle side)" in out.stderr
+        assert "--tlog FILE.tlog" in out.stderr and "Traceback" not in out.stderr
+    with pytest.raises(RecordingError, match="no /mavlink/rx"):  # the library's too
+        replay_file(rec)
+
+
+def test_a_tlog_stands_in_for_the_missing_vehicle_side(flight: Path, tmp_path: Path) -> None:
+    """The flight's /mavlink/rx written as a .tlog (what QGroundControl would have logged):
+    with --tlog the recording without /mavlink/rx replays and reproduces."""
+    whole = read_recording(flight)
+    meta = whole.metadata["selfprotect"]
+    to_unix = float(meta["wall_start_s"]) - float(meta["clock_start_s"])
+    tlog = bytearray()
+    for m in whole.topic(topics.MAVLINK_RX):  # (a datagram may hold several frames)
+        i = 0
+        while (n := _mavlink_packet_length(m.data, i)) is not None and i + n <= len(m.data):
+            tlog += struct.pack(">Q", round((m.time_s + to_unix) * 1e6)) + m.data[i : i + n]
+            i += n
+    (tmp_path / "vehicle.tlog").write_bytes(bytes(tlog))
+    rec = _without(flight, tmp_path / "norx.mcap", topics.MAVLINK_RX)
+    out = _cli(str(rec), "--json", "--quiet", "--tlog", str(tmp_path / "vehicle.tlog"))
+    assert out.returncode == 0, out.stderr  # (the stamps' microseconds change no decision)
+    s = _summary(out)
+    assert (
+        s["compared"] is True
+        and s["reproduced"] is True
+        and s["recorded_decisions"] == len(whole.topic(topics.DECISIONS))
+    )
+
+
+def test_no_scanner_data_is_one_error_not_a_warning_per_scan(flight: Path, tmp_path: Path) -> None:
+    for drop in ("/scanner/", topics.scanner_rx("front")):  # all its topics, or only its /rx
+        rec = _without(flight, tmp_path / "noscan.mcap", drop)
+        out = _cli(str(rec))
+        assert out.returncode == 1 and out.stdout == "", (out.stdout[-500:], out.stderr)
+        assert out.stderr.count("\n") == 1, out.stderr[:2000]
+        assert f"{rec} has no /scanner/front/rx (the scanner data)" in out.stderr
+        assert "WARNING" not in out.stderr
+
+
+def test_both_missing_are_named_in_one_message(flight: Path, tmp_path: Path) -> None:
+    rec = _without(flight, tmp_path / "neither.mcap", topics.MAVLINK_RX, "/scanner/")
+    with pytest.raises(RecordingError) as err:
+        Replayer(rec)
+    text = str(err.value)
+    assert "has no /mavlink/rx (the vehicle side) and no /scanner/front/rx" in text
+    assert "without them" in text and "--tlog" in text
+    # the scanner data is still missing when a .tlog gives the vehicle side
+    with pytest.raises(RecordingError, match=r"no /scanner/front/rx \(the scanner data\): "):
+        Replayer(rec, tlog=tmp_path / "never-read.tlog")
+
+
+def test_a_config_naming_another_scanner_says_what_the_recording_holds(
+    flight: Path, tmp_path: Path
+) -> None:
+    from companion.config import config_from_mapping
+
+    cfg = config_from_mapping({"scanner": [{"name": "left", "tcp": "127.0.0.1:2111"}]})
+    with pytest.raises(RecordingError, match=r"scanner data only for /scanner/front/rx"):
+        Replayer(flight, config=cfg)
+
+
+def test_a_gap_in_the_scanner_stream_is_one_warning(
+    flight: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Ten scans cut out of the scanner's /rx: their decisions differ (exit 3), and one warning
+    names them, not one a decision."""
+    rx = topics.scanner_rx("front")
+    rec = _copy(flight, tmp_path / "gap.mcap", lambda t, i: t != rx or not 40 <= i < 50)
+    with caplog.at_level(logging.WARNING, logger="companion.recording.replay"):
+        result = replay_file(rec)
+    assert result.compared and not result.reproduced
+    assert sum(map(len, result.without_scan.values())) >= 10
+    warned = [r.getMessage() for r in caplog.records if "no recorded scan" in r.getMessage()]
+    assert len(warned) == 1, warned
+    assert warned[0].startswith("replay: ") and "scanner front: seq " in warned[0]
+    out = _cli(str(rec), "--quiet")
+    assert out.returncode == 3 and out.stderr.count("no recorded scan") == 1, out.stderr
+
+
+def test_a_recording_of_a_monitor_mode_flight_reproduces(tmp_path: Path) -> None:
+    path = tmp_path / "monitor.mcap"
+    fly_fast(FastRun(load_scenario("head_on"), protect=False, record_file=path, duration_s=4.0))
+    out = _cli(str(path), "--json")
+    assert out.returncode == 0, out.stderr
+    docs = [json.loads(line) for line in out.stdout.splitlines()]
+    assert all(d["reproduced"] for d in docs[:-1]) and len(docs) > 50
+    assert all(d["command"] == "none" for d in docs[:-1])  # it only watched
+    assert docs[-1]["summary"]["reproduced"] is True
+
+
+def test_empty_metadata_only_and_truncated_files(flight: Path, tmp_path: Path) -> None:
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    out = _cli(str(empty), "--json")
+    assert out.returncode == 1 and out.stdout == ""
+    assert f"{empty} is empty (0 bytes): not a readable MCAP recording" in out.stderr
+    # only the metadata (a file with every message left out)
+    bare = _copy(flight, tmp_path / "bare.mcap", lambda _t, _i: False)
+    out = _cli(str(bare))
+    assert out.returncode == 1, out.stderr
+    assert f"{bare} holds no message (only its metadata): nothing to replay" in out.stderr
+    data = flight.read_bytes()
+    # cut before the first chunk was complete: the magic is there, no message
+    head = tmp_path / "head.mcap"
+    head.write_bytes(data[:3000])
+    out = _cli(str(head))
+    assert out.returncode == 1 and "before its first complete message" in out.stderr
+    assert "(the file is 3000 bytes: cut short or damaged there)" in out.stderr
+    # cut in the middle: what was whole replays and reproduces; the summary says it was cut
+    half = tmp_path / "half.mcap"
+    half.write_bytes(data[: len(data) // 2])
+    out = _cli(str(half), "--json", "--quiet")
+    assert out.returncode == 0, out.stderr
+    s = _summary(out)
+    assert s["complete_file"] is False and s["reproduced"] is True
+    assert 0 < int(str(s["decisions"])) < len(read_recording(flight).topic(topics.DECISIONS))
+    assert "is cut short" in out.stderr
