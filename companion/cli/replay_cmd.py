@@ -9,10 +9,13 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion import __version__
 from companion.errors import ConfigError
+
+if TYPE_CHECKING:
+    from companion.recording.reader import Recording
 
 HELP = "feed a recording back through the same code and report its decisions, scan by scan"
 
@@ -159,6 +162,8 @@ def run(args: argparse.Namespace) -> int:
         "recorded_version": recorded_version,
         "replayed_version": __version__,
         "complete_file": result.complete_file,
+        # the byte where a record could not be read (damage; the rest not replayed), else null
+        "damaged_at_byte": replayer.recording.damaged_at_byte,
         "decisions": len(result.decisions),
         "recorded_decisions": len(result.recorded),
         "mismatches": len(result.mismatches),
@@ -190,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"{summary['decisions']} decisions over {result.duration_s:.1f} s in "
             f"{result.wall_s:.2f} s ({summary['speed_x']}x): {verdict}"
-            + ("" if result.complete_file else " (the file was cut short; read what was whole)")
+            + _incomplete(replayer.recording)
             + (
                 ""
                 if recorded_version in (None, __version__)
@@ -200,6 +205,19 @@ def run(args: argparse.Namespace) -> int:
     if not result.compared:
         return EXIT_NOTHING_COMPARED
     return EXIT_REPRODUCED if result.reproduced else EXIT_DIFFERS
+
+
+def _incomplete(recording: Recording) -> str:
+    """What the summary line adds for a file not read to its end."""
+    if recording.complete:
+        return ""
+    at = recording.damaged_at_byte
+    if at is None:
+        return " (the file was cut short; read what was whole)"
+    return (
+        f" (the file is damaged at byte {at} of {recording.size_bytes}: only what came before "
+        "it was replayed)"
+    )
 
 
 def _plot(decisions: Sequence[dict[str, Any]], path: Path) -> None:

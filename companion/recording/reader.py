@@ -64,6 +64,10 @@ class Recording:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     complete: bool = False  # the footer was read: the writer closed the file
     recovered_error: str | None = None  # why reading stopped early, for a truncated file
+    # where a whole record failed to read (a CRC, a bad length: damage, not a cut end), and the
+    # file's size: the bytes from there on were not read
+    damaged_at_byte: int | None = None
+    size_bytes: int = 0
 
     def topic(self, name: str) -> list[RecordedMessage]:
         return [m for m in self.messages if m.topic == name]
@@ -92,7 +96,7 @@ def read_recording(path: str | Path, topics: Collection[str] | None = None) -> R
             buf = f.read()
     except OSError as exc:
         raise RecordingError(f"cannot open recording {p}: {exc.strerror or exc}") from exc
-    result = Recording()
+    result = Recording(size_bytes=len(buf))
     walk = _Walk(wanted, result)
     try:
         walk.run(buf)
@@ -112,12 +116,24 @@ def read_recording(path: str | Path, topics: Collection[str] | None = None) -> R
             )
             raise RecordingError(f"{p} is not a readable MCAP recording: {why}") from exc
         result.recovered_error = f"{type(exc).__name__}: {exc}"
-        log.warning(
-            "%s is cut short (%s); using the %d complete messages",
-            p,
-            result.recovered_error,
-            len(result.messages),
-        )
+        result.damaged_at_byte = walk.damaged_at
+        if walk.damaged_at is None:
+            log.warning(
+                "%s is cut short (%s); using the %d complete messages",
+                p,
+                result.recovered_error,
+                len(result.messages),
+            )
+        else:  # the rest of the file is there but not read: say so, it is not a killed run
+            log.warning(
+                "%s is damaged at byte %d of %d (%s); using the %d messages before it, the "
+                "rest of the file is not read",
+                p,
+                walk.damaged_at,
+                len(buf),
+                result.recovered_error,
+                len(result.messages),
+            )
     return result
 
 
@@ -130,6 +146,7 @@ class _Walk:
         self.channels: dict[int, Channel] = {}
         # channel id -> (topic, encoding) if its messages are kept, else None
         self.kept: dict[int, tuple[str, str] | None] = {}
+        self.damaged_at: int | None = None  # a whole record that could not be read starts here
 
     def run(self, buf: bytes) -> None:
         """Raises at the first damage (the messages read so far stay in the result)."""
@@ -153,23 +170,27 @@ class _Walk:
             end = body + length
             if end > n:
                 raise RecordingError(f"the file ends inside a record at byte {pos}")
-            if opcode == _CHUNK_OPCODE:
-                self._chunk(view[body:end])
-            elif opcode == _MESSAGE_OPCODE:  # written outside a chunk
-                self._message(buf, body, end)
-            elif opcode == _CHANNEL_OPCODE:
-                self._channel(buf[body:end])
-            elif opcode == _METADATA_OPCODE:
-                md = Metadata.read(ReadDataStream(io.BytesIO(buf[body:end])))
-                self.result.metadata[md.name] = dict(md.metadata)
-            elif opcode == _DATA_END_OPCODE:
-                (crc,) = _U32.unpack_from(buf, body)
-                if crc != 0 and zlib.crc32(view[:pos]) != crc:
-                    raise RecordingError("the data section fails its CRC")
-            elif opcode == _FOOTER_OPCODE:
-                if buf[end : end + len(_MAGIC)] != _MAGIC:
-                    raise RecordingError("no MCAP magic after the footer")
-                return
+            try:
+                if opcode == _CHUNK_OPCODE:
+                    self._chunk(view[body:end])
+                elif opcode == _MESSAGE_OPCODE:  # written outside a chunk
+                    self._message(buf, body, end)
+                elif opcode == _CHANNEL_OPCODE:
+                    self._channel(buf[body:end])
+                elif opcode == _METADATA_OPCODE:
+                    md = Metadata.read(ReadDataStream(io.BytesIO(buf[body:end])))
+                    self.result.metadata[md.name] = dict(md.metadata)
+                elif opcode == _DATA_END_OPCODE:
+                    (crc,) = _U32.unpack_from(buf, body)
+                    if crc != 0 and zlib.crc32(view[:pos]) != crc:
+                        raise RecordingError("the data section fails its CRC")
+                elif opcode == _FOOTER_OPCODE:
+                    if buf[end : end + len(_MAGIC)] != _MAGIC:
+                        raise RecordingError("no MCAP magic after the footer")
+                    return
+            except Exception:
+                self.damaged_at = pos  # the record is all there and cannot be read: damage
+                raise
             pos = end  # header, indexes, statistics, summary: skipped
 
     def _channel(self, body: bytes) -> None:

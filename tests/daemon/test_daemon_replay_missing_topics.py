@@ -238,3 +238,29 @@ def test_empty_metadata_only_and_truncated_files(flight: Path, tmp_path: Path) -
     assert s["complete_file"] is False and s["reproduced"] is True
     assert 0 < int(str(s["decisions"])) < len(read_recording(flight).topic(topics.DECISIONS))
     assert "is cut short" in out.stderr
+
+
+def test_a_damaged_file_is_not_reported_as_cut_short(flight: Path, tmp_path: Path) -> None:
+    """A byte flipped mid-file (a chunk fails its CRC): the part before it replays, and the
+    summary says where the damage is (the rest of the file is there, unlike a killed run's)."""
+    data = bytearray(flight.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    rec = read_recording(bad)
+    assert rec.damaged_at_byte is not None and 0 < rec.damaged_at_byte <= len(data) // 2
+    out = _cli(str(bad), "--quiet")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.rstrip().endswith(
+        f"(the file is damaged at byte {rec.damaged_at_byte} of {len(data)}: only what came "
+        "before it was replayed)"
+    ), out.stdout
+    assert "cut short" not in out.stdout + out.stderr, out.stdout + out.stderr
+    assert f"is damaged at byte {rec.damaged_at_byte} of {len(data)}" in out.stderr
+    s = _summary(_cli(str(bad), "--quiet", "--json"))
+    assert s["complete_file"] is False and s["damaged_at_byte"] == rec.damaged_at_byte
+    # a cut end is not damage
+    half = tmp_path / "half.mcap"
+    half.write_bytes(flight.read_bytes()[: len(data) // 2])
+    assert read_recording(half).damaged_at_byte is None
+    assert _summary(_cli(str(half), "--quiet", "--json"))["damaged_at_byte"] is None
