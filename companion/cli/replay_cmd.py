@@ -9,12 +9,20 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion import __version__
 from companion.errors import ConfigError
 
+if TYPE_CHECKING:
+    from companion.recording.reader import Recording
+
 HELP = "feed a recording back through the same code and report its decisions, scan by scan"
+
+# exit codes (README, "Recordings (MCAP) and `selfprotect replay`"); 1: an error (main)
+EXIT_REPRODUCED = 0
+EXIT_DIFFERS = 3
+EXIT_NOTHING_COMPARED = 4  # no /decisions recorded: the replay's own decisions, unchecked
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -117,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
     if args.file.suffix.lower() == ".tlog":
         return _replay_tlog(args)
     from companion.config import load_config
+    from companion.recording import topics
     from companion.recording.replay import Replayer
 
     if int(getattr(args, "verbose", 0)) == 0:
@@ -153,10 +162,15 @@ def run(args: argparse.Namespace) -> int:
         "recorded_version": recorded_version,
         "replayed_version": __version__,
         "complete_file": result.complete_file,
+        # the byte where a record could not be read (damage; the rest not replayed), else null
+        "damaged_at_byte": replayer.recording.damaged_at_byte,
         "decisions": len(result.decisions),
         "recorded_decisions": len(result.recorded),
         "mismatches": len(result.mismatches),
-        "reproduced": result.reproduced,
+        # null: not applicable (nothing recorded to compare with; "compared" says so)
+        "reproduced": result.reproduced if result.compared else None,
+        "compared": result.compared,
+        "missing_topics": [] if result.compared else [topics.DECISIONS],
         "threats": sum(1 for d in result.decisions if d.get("threat")),
         "pipeline_errors": result.pipeline_errors,
         "errors_reproduced": result.errors_reproduced,
@@ -174,21 +188,36 @@ def run(args: argparse.Namespace) -> int:
         verdict = (
             "reproduces the recorded decisions exactly" if result.reproduced
             else f"{len(result.mismatches)} decision(s) differ from the recording"
-            if result.recorded else "no recorded decisions to compare with"
+            if result.compared
+            else f"the recording has no {topics.DECISIONS}: these are the replay's own "
+            f"decisions, nothing was compared (exit {EXIT_NOTHING_COMPARED})"
         )  # fmt: skip
         print(
             f"{summary['decisions']} decisions over {result.duration_s:.1f} s in "
             f"{result.wall_s:.2f} s ({summary['speed_x']}x): {verdict}"
-            + ("" if result.complete_file else " (the file was cut short; read what was whole)")
+            + _incomplete(replayer.recording)
             + (
                 ""
                 if recorded_version in (None, __version__)
                 else f" (recorded by selfprotect {recorded_version}, replayed by {__version__})"
             )
         )
-    if result.recorded and not result.reproduced:
-        return 3
-    return 0
+    if not result.compared:
+        return EXIT_NOTHING_COMPARED
+    return EXIT_REPRODUCED if result.reproduced else EXIT_DIFFERS
+
+
+def _incomplete(recording: Recording) -> str:
+    """What the summary line adds for a file not read to its end."""
+    if recording.complete:
+        return ""
+    at = recording.damaged_at_byte
+    if at is None:
+        return " (the file was cut short; read what was whole)"
+    return (
+        f" (the file is damaged at byte {at} of {recording.size_bytes}: only what came before "
+        "it was replayed)"
+    )
 
 
 def _plot(decisions: Sequence[dict[str, Any]], path: Path) -> None:
