@@ -32,13 +32,13 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
 
 from companion.errors import RecordingError
 from companion.jit import kernel
 from companion.recording import topics
 from companion.recording.jsonnum import _scan_number_kernel, decimal_to_double
+from companion.recording.mcap_writer import McapWriter
 from companion.types import PoseSample
 
 log = logging.getLogger(__name__)
@@ -418,10 +418,9 @@ class Recorder:
                 ) from exc
         else:
             self._file = output  # type: ignore[assignment]
-        kind = CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE
         self._chunk_size = chunk_size_bytes
-        self._writer = Writer(
-            self._file, chunk_size=CHUNK_BACKSTOP * chunk_size_bytes, compression=kind
+        self._writer = McapWriter(
+            self._file, chunk_size=CHUNK_BACKSTOP * chunk_size_bytes, zstd=compression == "zstd"
         )
         self._writer.start(profile="", library="selfprotect")
         self._channels: dict[str, int] = {}
@@ -474,13 +473,7 @@ class Recorder:
         t_ns = _ns(time_s)
         self._sequence += 1
         try:
-            self._writer.add_message(
-                self._channel(topic),
-                log_time=t_ns,
-                data=payload,
-                publish_time=t_ns,
-                sequence=self._sequence,
-            )
+            self._writer.add_message(self._channel(topic), t_ns, payload, self._sequence)
         except OSError as exc:
             raise RecordingError(f"writing the recording failed: {exc}") from exc
         self.messages += 1
@@ -535,7 +528,7 @@ class Recorder:
     # -- durability ------------------------------------------------------------------------------
     def _flush(self) -> None:
         try:
-            self._writer.flush()  # type: ignore[no-untyped-call]
+            self._writer.flush()
         except OSError as exc:
             raise RecordingError(f"flushing the recording failed: {exc}") from exc
         self._chunk_bytes = 0
@@ -565,7 +558,7 @@ class Recorder:
             pending_error = exc
         self._closed = True
         try:
-            self._writer.finish()  # type: ignore[no-untyped-call]
+            self._writer.finish()
             self._file.flush()
             if self._owns_file:
                 os.fsync(self._file.fileno())
