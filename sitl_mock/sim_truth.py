@@ -26,7 +26,10 @@ def _r(x: float, nd: int = 4) -> float | None:
 
 
 def _vec(v: Any, nd: int = 4) -> list[float | None]:
-    return [_r(float(x), nd) for x in v]
+    # (tolist: the same floats as float() of each element, in one call)
+    return [
+        round(x, nd) if math.isfinite(x) else None for x in np.asarray(v, dtype=np.float64).tolist()
+    ]
 
 
 class TruthTracker:

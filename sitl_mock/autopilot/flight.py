@@ -204,10 +204,15 @@ class Flight:
                 hi = mid
         a, b = history[lo], history[hi]
         w = (time_s - a.time_s) / (b.time_s - a.time_s)
+        # a + w (b - a) element by element in plain floats: the IEEE operations numpy's
+        # expressions on the 3-vectors did, without their per-call cost (the mock LMS291 asks
+        # for three poses a scan)
+        pa, pb = a.position_ned_m.tolist(), b.position_ned_m.tolist()
+        va, vb = a.velocity_ned_m_s.tolist(), b.velocity_ned_m_s.tolist()
         return PoseSample(
             time_s=time_s,
-            position_ned_m=a.position_ned_m + w * (b.position_ned_m - a.position_ned_m),
-            velocity_ned_m_s=a.velocity_ned_m_s + w * (b.velocity_ned_m_s - a.velocity_ned_m_s),
+            position_ned_m=np.array([x + w * (y - x) for x, y in zip(pa, pb, strict=True)]),
+            velocity_ned_m_s=np.array([x + w * (y - x) for x, y in zip(va, vb, strict=True)]),
             roll_rad=a.roll_rad + w * (b.roll_rad - a.roll_rad),
             pitch_rad=a.pitch_rad + w * (b.pitch_rad - a.pitch_rad),
             yaw_rad=a.yaw_rad + w * _wrap(b.yaw_rad - a.yaw_rad),
