@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.errors import LocalUsageError
 from companion.protection import cone
 from companion.protection.config import ProtectionConfig
 
@@ -331,6 +332,11 @@ def solve_batch(
 ) -> BatchDecisions:
     """Decide every row; inputs are (n, 3) arrays (radius (n,) or a scalar), all finite."""
     cfg = config if config is not None else ProtectionConfig()
+    if cfg.escapes != "3d":
+        # the batch form is the fast path's 3D arithmetic: a horizontal answer it cannot give
+        raise LocalUsageError(
+            f"solve_batch: escapes = {cfg.escapes!r} is not supported (3D only); use decide"
+        )
     p = np.ascontiguousarray(p_rel_m, dtype=np.float64).reshape(-1, 3)
     v_r = np.ascontiguousarray(v_robot_m_s, dtype=np.float64).reshape(-1, 3)
     v_o = np.ascontiguousarray(v_obstacle_m_s, dtype=np.float64).reshape(-1, 3)

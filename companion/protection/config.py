@@ -15,6 +15,8 @@ Mode = Literal["paper", "speed"]
 Tangent = Literal["min_rotation", "plane"]
 MODES: tuple[str, ...] = ("paper", "speed")
 TANGENTS: tuple[str, ...] = ("min_rotation", "plane")
+Escapes = Literal["3d", "horizontal"]
+ESCAPES: tuple[str, ...] = ("3d", "horizontal")
 # command = dv / time_constant_s: with speeds bounded (assess.MAX_SPEED_M_S) this keeps it finite
 MIN_TIME_CONSTANT_S = 0.001
 
@@ -42,6 +44,12 @@ class ProtectionConfig:
     floor_m, ceiling_m
         Minimum (and optional maximum) altitude above ground that no escape may cross within the
         horizon; they apply only when an altitude is given to ``decide``.
+    escapes
+        ``3d`` (default): the paper's least rotation in space (it may climb or descend).
+        ``horizontal``: every answer, the escape too, keeps the robot's vertical velocity (the
+        turn is about the vertical only), for a scanner that cannot observe heights; the floor
+        and ceiling limits still win (then the nearest vertical speed they allow is kept).
+        Needs ``tangent = "min_rotation"``.
     """
 
     mode: Mode = "paper"
@@ -55,12 +63,20 @@ class ProtectionConfig:
     speed_max_m_s: float = 12.0
     floor_m: float = 1.0
     ceiling_m: float | None = None
+    escapes: Escapes = "3d"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.tangent not in TANGENTS:
             raise ConfigError(f"tangent must be one of {', '.join(TANGENTS)}, got {self.tangent!r}")
+        if self.escapes not in ESCAPES:
+            raise ConfigError(f"escapes must be one of {', '.join(ESCAPES)}, got {self.escapes!r}")
+        if self.escapes == "horizontal" and self.tangent != "min_rotation":
+            # the plane tangent is the paper's 3D construction, it has no horizontal form
+            raise ConfigError(
+                f"escapes = 'horizontal' needs tangent = 'min_rotation', got {self.tangent!r}"
+            )
         for name in ("robot_radius_m", "margin_m", "speed_min_m_s", "floor_m"):
             _check_number(name, getattr(self, name), minimum=0.0, strict=False)
         for name in ("horizon_s", "accel_max_m_s2", "time_constant_s", "speed_max_m_s"):
@@ -95,7 +111,7 @@ class ProtectionConfig:
             )
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
-            if key in ("mode", "tangent"):
+            if key in ("mode", "tangent", "escapes"):
                 if not isinstance(value, str):
                     raise ConfigError(f"{key} must be a string, got {value!r}")
                 kwargs[key] = value
@@ -109,11 +125,17 @@ class ProtectionConfig:
 
     @classmethod
     def from_toml_file(
-        cls, path: str | Path, defaults: Mapping[str, Any] | None = None
+        cls,
+        path: str | Path,
+        defaults: Mapping[str, Any] | None = None,
+        *,
+        auto_escapes: Escapes | None = None,
     ) -> ProtectionConfig:
         """Read a TOML file: keys at the top level or in a ``[protection]`` table.
 
-        ``defaults`` are used for keys the file does not set.
+        ``defaults`` are used for keys the file does not set. ``auto_escapes``: what
+        ``escapes = "auto"`` (the daemon's setting, resolved from its scanners) means here;
+        None refuses it.
         """
         try:
             with open(path, "rb") as fh:
@@ -127,6 +149,8 @@ class ProtectionConfig:
             raise ConfigError(f"[protection] in {path} must be a table")
         merged = dict(defaults or {})
         merged.update(table)
+        if auto_escapes is not None and merged.get("escapes") == "auto":
+            merged["escapes"] = auto_escapes
         try:
             return cls.from_mapping(merged)
         except ConfigError as exc:

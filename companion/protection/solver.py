@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.errors import LocalUsageError
-from companion.protection import assess, general, paper, warm
+from companion.protection import assess, general, horizontal, paper, warm
 from companion.protection.assess import MAX_SPEED_M_S, vec3
 from companion.protection.cone import min_rotation_fast
 from companion.protection.config import ProtectionConfig
@@ -442,6 +442,8 @@ def _solve(
             "(use mode 'speed' for a hover-capable vehicle)",
             "",
         )
+    if cfg.escapes == "horizontal":
+        return _solve_horizontal(v_r, speed, found, hot, vd_min, vd_max, cfg)
     m = found.pv.shape[0]
     if paper_mode and m == 1 and cfg.tangent == "min_rotation":
         # the common case first, before any bookkeeping (the daemon calls this every scan)
@@ -519,6 +521,62 @@ def _solve(
     vmax = speed if paper_mode else cfg.speed_max_m_s
     faster = tuple([i for i in hot if found.table[i, assess.V_NORM] >= vmax])
     return v, False, _escape_reason(faster, False), how
+
+
+def _solve_horizontal(
+    v_r: Vec,
+    speed: float,
+    found: assess.Assessment,
+    hot: list[int],
+    vd_min: float,
+    vd_max: float,
+    cfg: ProtectionConfig,
+) -> tuple[Vec, bool, str, str]:
+    """:func:`_solve` with ``escapes = "horizontal"``: every answer (the safe one and the
+    escape) keeps the robot's vertical velocity, or the nearest one the floor and ceiling
+    allow (:func:`horizontal.kept_vertical_speed`). The fast path, the warm start and the
+    general search are 3D and not used (:mod:`companion.protection.horizontal`)."""
+    vd = horizontal.kept_vertical_speed(v_r[2], vd_min, vd_max)
+    note = ""
+    if vd != v_r[2]:
+        limit = "floor" if vd < v_r[2] else "ceiling"
+        note = (
+            f"; the {limit} limit wins over keeping the vertical speed: "
+            f"{v_r[2]:.3f} -> {vd:.3f} m/s down"
+        )
+    pr = _problem(v_r, speed, found, found.reach, vd, vd, cfg)
+    if not found.inside:
+        if cfg.mode == "paper":
+            # the safety test: the compiled cone test over the obstacles in reach (the one
+            # every answer passes, general.safe_mask's)
+            rows, blocked = found.reach_rows, np.empty(len(found.reach), dtype=np.bool_)
+
+            def first_safe(vs: FloatArray) -> int:
+                return int(
+                    assess._first_clear_kernel(found.pv, found.table, rows, -1, vs, False, blocked)
+                )
+
+            got = horizontal.least_rotation(pr, first_safe)
+        else:
+            got = horizontal.least_change(pr)
+        if got is not None:
+            v = (float(got[0]), float(got[1]), float(got[2]))
+            names = ", ".join(map(str, hot))
+            turned = "turned about the vertical" if cfg.mode == "paper" else "changed velocity"
+            return (
+                v,
+                True,
+                f"{turned} to pass obstacle(s) {names} on or outside their safety cones, "
+                f"vertical speed kept{note}",
+                "global",
+            )
+    esc = horizontal.escape(pr)
+    v = (float(esc[0]), float(esc[1]), float(esc[2]))
+    if found.inside:
+        why = f"already inside the safety radius of obstacle(s) {', '.join(map(str, found.inside))}"
+    else:
+        why = "no velocity at the allowed speeds and this vertical speed clears every safety sphere"
+    return v, False, f"no safe velocity ({why}): best horizontal escape{note}", "global"
 
 
 # _escape_reason's reasons made so far, by (obstacles, inside): an escape lasts many scans

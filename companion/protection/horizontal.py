@@ -1,0 +1,302 @@
+"""Horizontal escapes: every answer keeps the vehicle's vertical velocity.
+
+A level, fixed scanner sees one plane: it cannot observe obstacle heights, and an escape that
+climbs or descends takes the obstacle out of the plane (its track is lost). With the vertical
+velocity v_d pinned, the velocities left are a horizontal plane z = v_d; in the paper's mode
+(the speed kept) a circle of radius rho = sqrt(V² - v_d²) on the speed sphere, where the least
+rotation (eqs. (1)-(12) restricted to that circle) is a turn about the vertical only.
+
+The general solver's altitude circles (general._Curves) would find these answers too when the
+vertical limits are pinned (vd_min = vd_max), but only by sampling: the cone curves' samples
+never hold the equality, and a narrow safe arc between two cones can fall between samples.
+Here the problem is one-dimensional (the yaw angle t of v = (rho cos t, rho sin t, v_d)) and
+solved directly: the cones' boundaries on the circle are the roots of a quartic, and samples
+walked outward from the current heading on both sides (uniform ones, the boundaries and the
+midpoints between them), the first safe one on each side narrowed down against its unsafe
+neighbour. The safety test is the general
+solver's (:func:`general.safe_mask`: outside every cone, with its angle tolerance).
+
+Pure numpy on a :class:`general.Problem` whose vd_min_m_s == vd_max_m_s (the kept v_d).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.protection import general
+
+FloatArray = NDArray[np.float64]
+
+YAW_SAMPLES = 1024  # per side of the heading: pi / 1024 (0.18 deg) between samples
+BRACKET_SAMPLES = 256  # each zoom narrows the boundary's bracket 255 times
+ZOOMS = 4  # pi / 1024 / 255^4: ~7e-13 rad, far below the solver's angle tolerance
+ESCAPE_YAWS = 1024  # the escape's samples around each circle
+ZOOM_SAMPLES = 48
+ZOOM_LEVELS = 3
+_TINY = 1e-12
+_OFFSETS = np.arange(YAW_SAMPLES + 1, dtype=np.float64) * (math.pi / YAW_SAMPLES)
+_BRACKET = np.linspace(0.0, 1.0, BRACKET_SAMPLES)
+
+
+def kept_vertical_speed(vd_robot_m_s: float, vd_min_m_s: float, vd_max_m_s: float) -> float:
+    """The vertical speed every horizontal answer flies: the robot's, unless the floor or
+    ceiling limits (:func:`solver.vertical_limits`) forbid it; then the nearest allowed one
+    (the limits win: keeping a descent into the floor is no escape)."""
+    return min(max(vd_robot_m_s, vd_min_m_s), vd_max_m_s)
+
+
+def _check(pr: general.Problem) -> float:
+    if pr.vd_min_m_s != pr.vd_max_m_s or not math.isfinite(pr.vd_min_m_s):
+        raise ValueError(
+            f"horizontal: the problem's vertical limits must be one finite value (the kept "
+            f"vertical speed), got [{pr.vd_min_m_s}, {pr.vd_max_m_s}]"
+        )
+    return float(pr.vd_min_m_s)
+
+
+def _circle(rho: float, vd: float, yaw: FloatArray) -> FloatArray:
+    """v = (rho cos t, rho sin t, v_d) for each yaw t, rows."""
+    out = np.empty((yaw.shape[0], 3))
+    np.cos(yaw, out=out[:, 0])
+    np.sin(yaw, out=out[:, 1])
+    out[:, :2] *= rho
+    out[:, 2] = vd
+    return out
+
+
+def _point(rho: float, vd: float, yaw: float) -> FloatArray:
+    """v = (rho cos t, rho sin t, v_d) for one yaw t (as a row of :func:`_circle`)."""
+    return np.array([rho * math.cos(yaw), rho * math.sin(yaw), vd], dtype=np.float64)
+
+
+def _heading(pr: general.Problem) -> float:
+    """The yaw the answer should stay closest to: the velocity's (hovering or moving straight
+    up or down: away from the nearest obstacle, as general._direction)."""
+    v = pr.v_robot_m_s
+    if math.hypot(float(v[0]), float(v[1])) > _TINY:
+        return math.atan2(float(v[1]), float(v[0]))
+    d = general._direction(pr)
+    return math.atan2(float(d[1]), float(d[0])) if math.hypot(d[0], d[1]) > _TINY else 0.0
+
+
+FirstSafe = Callable[[FloatArray], int]
+
+
+def first_safe_of(pr: general.Problem) -> FirstSafe:
+    """The index of the first safe row of a (k, 3) array (:func:`general.safe_mask`), -1 when
+    none is; :func:`least_rotation`'s default test."""
+
+    def first(vs: FloatArray) -> int:
+        ok = general.safe_mask(pr, vs)
+        return int(np.argmax(ok)) if ok.any() else -1
+
+    return first
+
+
+def boundary_yaws(pr: general.Problem, rho: float, vd: float) -> FloatArray:
+    """The yaws t where v = (rho cos t, rho sin t, v_d) meets a safety cone's surface (the
+    general solver's test with its tolerance, c = cos(max(alpha - tol, 0))): the real roots,
+    over every obstacle, of F(t) = (a·w)² - c² |w|², w = v_o - v, a = -p / |p|.
+
+    With a·w = A0 - P cos t - Q sin t and |w|² = B0 - R cos t - S sin t, F (1 + u²)² is a
+    quartic in u = tan(t / 2) (the Weierstrass substitution); its coefficients below. The
+    roots include the mirror cone's (a·w = -c |w|): an extra breakpoint costs one sample.
+    t = pi (u infinite) is always included.
+    """
+    out = [math.pi]
+    for p, vo, r in zip(pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, strict=True):
+        pn = math.sqrt(float(p @ p))
+        if pn <= r or pn <= _TINY:
+            continue
+        a = -p / pn
+        c = math.cos(max(math.asin(min(max(r / pn, 0.0), 1.0)) - general.ANGLE_TOL_RAD, 0.0))
+        c2 = c * c
+        a0 = float(a @ vo) - float(a[2]) * vd
+        b0 = float(vo @ vo) - 2.0 * vd * float(vo[2]) + rho * rho + vd * vd
+        pp, qq = rho * float(a[0]), rho * float(a[1])
+        rr, ss = 2.0 * rho * float(vo[0]), 2.0 * rho * float(vo[1])
+        k = a0 * a0 - c2 * b0
+        even = -2.0 * a0 * pp + c2 * rr  # the (1 - u^4) term's factor
+        odd = -4.0 * a0 * qq + 2.0 * c2 * ss  # the (u + u^3) term's
+        cross = 4.0 * pp * qq  # the (u - u^3) term's
+        coeffs = np.array([
+            k + pp * pp - even,
+            odd - cross,
+            2.0 * k - 2.0 * pp * pp + 4.0 * qq * qq,
+            odd + cross,
+            k + pp * pp + even,
+        ])  # fmt: skip
+        if not np.isfinite(coeffs).all() or not np.any(coeffs):
+            continue
+        roots = np.roots(coeffs)
+        scale = np.maximum(np.abs(roots), 1.0)
+        real = roots.real[np.abs(roots.imag) <= 1e-7 * scale]
+        out.extend((2.0 * np.arctan(real)).tolist())
+    return np.asarray(out, dtype=np.float64)
+
+
+def _side_offsets(t0: float, side: float, yaws: FloatArray) -> FloatArray:
+    """The offsets (0..pi, ascending) to try on one side of the heading t0: the uniform
+    samples, the cone boundaries ``yaws`` on that side, and the midpoints between them all
+    (an arc narrower than the samples' spacing is bounded by two boundaries: its midpoint)."""
+    off = np.mod(side * (yaws - t0), 2.0 * math.pi)
+    off = off[(off > 0.0) & (off <= math.pi)]
+    o = np.unique(np.concatenate([_OFFSETS, off]))
+    return np.sort(np.concatenate([o, 0.5 * (o[:-1] + o[1:])]))
+
+
+def least_rotation(pr: general.Problem, first_safe: FirstSafe | None = None) -> FloatArray | None:
+    """Paper mode (``pr.speeds_m_s``: the robot's speed V): the safe velocity of speed V and
+    vertical speed v_d that needs the least rotation of the robot's velocity, None when no
+    yaw is safe (or |v_d| > V).
+
+    With V and v_d fixed, cos(rotation) = (rho_r rho cos(t - t0) + v_dr v_d) / V² falls with
+    |t - t0| (t0: the robot's heading, rho_r its horizontal speed), so the answer is the safe
+    yaw nearest t0 on either side. On each side the offsets tried walking outward are the
+    uniform samples, every cone boundary (:func:`boundary_yaws`) and the midpoints between
+    them, so no safe arc is missed; the bracket between the first safe one and its unsafe
+    neighbour is then narrowed ``ZOOMS`` times by ``BRACKET_SAMPLES`` samples (to ~1e-12
+    rad), keeping the safe end. ``first_safe``: the safety test, the first safe row of an
+    array or -1 (default :func:`first_safe_of`; the solver passes its own compiled cone test
+    over the obstacles in reach, the same test).
+    """
+    vd = _check(pr)
+    first = first_safe if first_safe is not None else first_safe_of(pr)
+    speed = float(pr.speeds_m_s[0])
+    if vd * vd > speed * speed:
+        return None
+    rho = math.sqrt(speed * speed - vd * vd)
+    t0 = _heading(pr)
+    yaws = boundary_yaws(pr, rho, vd)
+    best: FloatArray | None = None
+    best_off = math.inf
+    for side in (1.0, -1.0):
+        offsets = _side_offsets(t0, side, yaws)
+        k = first(_circle(rho, vd, t0 + side * offsets))
+        if k < 0:
+            continue
+        if k == 0:  # the heading itself is safe (a kept v_d that the limits changed)
+            here: FloatArray = _circle(rho, vd, offsets[:1] + t0)[0].copy()
+            return here
+        lo, hi = float(offsets[k - 1]), float(offsets[k])  # unsafe, safe
+        for _ in range(ZOOMS):
+            offs = lo + (hi - lo) * _BRACKET
+            j = first(_circle(rho, vd, t0 + side * offs))
+            if j <= 0:  # (0: rounding made lo safe; -1: hi unsafe by rounding) keep the bracket
+                break
+            lo, hi = float(offs[j - 1]), float(offs[j])
+        if hi < best_off:
+            pt: FloatArray = _circle(rho, vd, np.array([t0 + side * hi]))[0].copy()
+            if first(pt[None, :]) == 0:
+                best_off, best = hi, pt
+    return best
+
+
+def _speed_candidates(pr: general.Problem, vd: float) -> list[FloatArray]:
+    """Speed mode's curves in the plane z = v_d, sampled: the circles of the speed limits and
+    each cone's section by the plane (its generatrices u, v = v_o - lambda u with
+    lambda = (v_o,d - v_d) / u_d >= 0), and the robot's velocity with v_d kept, its speed
+    clamped into the limits."""
+    out: list[FloatArray] = []
+    yaw = np.arange(YAW_SAMPLES * 2, dtype=np.float64) * (math.pi / YAW_SAMPLES)
+    for s in (pr.speed_min_m_s, pr.speed_max_m_s):
+        if s > 0.0 and vd * vd <= s * s:
+            out.append(_circle(math.sqrt(s * s - vd * vd), vd, yaw))
+    v = pr.v_robot_m_s
+    rho_r = math.hypot(float(v[0]), float(v[1]))
+    lo2 = max(pr.speed_min_m_s**2 - vd * vd, 0.0)
+    hi2 = pr.speed_max_m_s**2 - vd * vd
+    if hi2 >= 0.0:
+        rho = min(max(rho_r, math.sqrt(lo2)), math.sqrt(hi2))
+        t0 = _heading(pr)
+        out.append(_circle(rho, vd, np.array([t0])))
+    if pr.speed_min_m_s - 1e-9 <= abs(vd) <= pr.speed_max_m_s + 1e-9:
+        out.append(np.array([[0.0, 0.0, vd]]))  # no horizontal motion at all
+    for p, vo, r in zip(pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, strict=True):
+        pn = float(np.linalg.norm(p))
+        if pn <= r:
+            continue
+        a = -p / pn  # the cone's axis: w along -p is head-on
+        ca, sa = math.sqrt(max(1.0 - (r / pn) ** 2, 0.0)), r / pn
+        e1 = np.cross(a, [0.0, 0.0, 1.0] if abs(a[2]) < 0.9 else [1.0, 0.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(a, e1)
+        u = ca * a[None, :] + sa * (np.cos(yaw)[:, None] * e1 + np.sin(yaw)[:, None] * e2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = (vo[2] - vd) / u[:, 2]
+        keep = np.isfinite(lam) & (lam >= 0.0)
+        pts = vo[None, :] - lam[keep, None] * u[keep]
+        pts[:, 2] = vd  # (exactly: the rounding of v_o,d - lambda u_d is not the constraint)
+        out.append(pts)
+    return out
+
+
+def least_change(pr: general.Problem) -> FloatArray | None:
+    """Speed mode: the safe velocity of vertical speed v_d and speed within the limits nearest
+    the robot's velocity, None when no sample is safe. Sampled, then zoomed around the best
+    sample (a boundary curve's point: in the plane z = v_d the safe set's boundary is made of
+    the cones' sections and the speed circles)."""
+    vd = _check(pr)
+    cands = _speed_candidates(pr, vd)
+    if not cands:
+        return None
+    pts = np.concatenate(cands)
+    ok = general.safe_mask(pr, pts)
+    if not ok.any():
+        return None
+    cost = general.cost_of(pr, pts)
+    cost[~ok] = np.inf
+    best: FloatArray = pts[int(np.argmin(cost))].copy()
+    best_cost = float(cost.min())
+    # zoom: jitter in the plane around the best, scaled down each level, keeping only safe
+    # points (the curve the best lies on is not tracked: the plane is two-dimensional)
+    step = math.pi / YAW_SAMPLES * max(float(np.linalg.norm(best[:2])), 1.0)
+    grid = np.linspace(-1.0, 1.0, 13)
+    gx, gy = np.meshgrid(grid, grid)
+    offsets = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+    for _ in range(ZOOM_LEVELS * 3):
+        trial = best[None, :] + offsets * step
+        ok = general.safe_mask(pr, trial)
+        if ok.any():
+            c = general.cost_of(pr, trial)
+            c[~ok] = np.inf
+            i = int(np.argmin(c))
+            if c[i] < best_cost:
+                best, best_cost = trial[i].copy(), float(c[i])
+        step *= 0.4
+    return best
+
+
+def escape(pr: general.Problem) -> FloatArray:
+    """No safe velocity of vertical speed v_d: the one that maximises the smallest clearance
+    (:func:`general.clearance`), on the circles of the allowed speeds in the plane z = v_d
+    (paper mode: the robot's speed; speed mode: the limits and the robot's speed in them).
+    The vertical speed is kept whatever the clearance: that is the point of the mode. With
+    no speed that can hold v_d (|v_d| above every allowed speed), the fastest allowed vertical
+    velocity of its sign."""
+    vd = _check(pr)
+    speeds = sorted({s for s in pr.speeds_m_s if s >= 0.0})
+    radii = [math.sqrt(s * s - vd * vd) for s in speeds if vd * vd <= s * s]
+    if not radii:
+        s = max(speeds) if speeds else 0.0
+        return np.array([0.0, 0.0, math.copysign(s, vd)])
+    yaw = np.arange(ESCAPE_YAWS, dtype=np.float64) * (2.0 * math.pi / ESCAPE_YAWS)
+    best_score, best_rho, best_t = -math.inf, radii[0], 0.0
+    for rho in radii:
+        sc = general.clearance(pr, _circle(rho, vd, yaw))
+        i = int(np.argmax(sc))
+        if sc[i] > best_score:
+            best_score, best_rho, best_t = float(sc[i]), rho, float(yaw[i])
+    width = 2.0 * math.pi / ESCAPE_YAWS
+    for _ in range(ZOOM_LEVELS):
+        ts = best_t + np.linspace(-width, width, ZOOM_SAMPLES)
+        sc = general.clearance(pr, _circle(best_rho, vd, ts))
+        i = int(np.argmax(sc))
+        if sc[i] > best_score:
+            best_score, best_t = float(sc[i]), float(ts[i])
+        width *= 2.0 / ZOOM_SAMPLES
+    return _point(best_rho, vd, best_t)
