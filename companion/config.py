@@ -22,9 +22,12 @@ import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import TYPE_CHECKING, Any, Literal, get_args, get_origin
 
 from companion.errors import ConfigError
+
+if TYPE_CHECKING:
+    from companion.protection.config import ProtectionConfig
 
 Mode = Literal["monitor", "protect"]
 Backend = Literal["pymavlink", "mavsdk"]
@@ -374,8 +377,9 @@ def _check(config: Config) -> None:
     for key in config.protection:
         if key not in known:
             raise ConfigError(f"unknown key 'protection.{key}'{_did_you_mean(key, known)}")
+    resolved_escapes(config)  # (its own message, naming protection.escapes)
     try:
-        ProtectionConfig.from_mapping(config.protection)
+        protection_config(config)
     except ConfigError as exc:
         # (the solver's messages start with the key's name: "margin_m must be >= 0.0, ...")
         msg = str(exc)
@@ -439,6 +443,51 @@ def _check_hold(config: Config) -> None:
                 f"health.command_hold_s ({hold:g} s) must be <= {key} ({limit:g} s): a command "
                 f"must not be repeated after the data it was decided on has gone stale"
             )
+
+
+ESCAPE_SETTINGS = ("auto", "3d", "horizontal")
+
+
+def heights_observable(config: Config) -> bool:
+    """Whether some scanner can observe obstacle heights: one that nods (a ``nod`` profile, or
+    the tilt from the ``[encoder]``). A fixed scanner sees one plane, whatever its
+    orientation is configured to be."""
+    return config.encoder is not None or any(sc.nod is not None for sc in config.scanner)
+
+
+def resolved_escapes(config: Config) -> tuple[str, str]:
+    """(``protection.escapes`` as the solver takes it, why): ``auto`` (the default) is
+    ``horizontal`` when no scanner can observe heights (:func:`heights_observable`): the
+    solver's 3D escape climbs or descends out of a fixed scanner's plane and loses the track."""
+    value = config.protection.get("escapes", "auto")
+    if not isinstance(value, str) or value not in ESCAPE_SETTINGS:
+        raise ConfigError(
+            f"protection.escapes must be one of {', '.join(ESCAPE_SETTINGS)}, got {value!r}"
+        )
+    if value != "auto":
+        return value, "set"
+    if heights_observable(config):
+        return "3d", "auto: a nodding scanner observes heights"
+    return "horizontal", "auto: every scanner is fixed, heights are not observable"
+
+
+def protection_config(config: Config) -> ProtectionConfig:
+    """The [protection] table as companion.protection.ProtectionConfig (validated), with
+    ``escapes`` resolved (:func:`resolved_escapes`)."""
+    from companion.protection.config import ProtectionConfig
+
+    table = dict(config.protection)
+    table["escapes"] = resolved_escapes(config)[0]
+    return ProtectionConfig.from_mapping(table)
+
+
+def recorded_config(config: Config) -> dict[str, Any]:
+    """:func:`config_to_mapping` with ``protection.escapes`` resolved (what a recording's
+    metadata holds): a replay runs what flew, even if "auto" would resolve otherwise (or a
+    recording lacks the key: made before it existed, with the 3D solver)."""
+    table = config_to_mapping(config)
+    table["protection"] = {**table.get("protection", {}), "escapes": resolved_escapes(config)[0]}
+    return table
 
 
 def perception_config(config: Config) -> Any:

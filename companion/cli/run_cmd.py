@@ -11,7 +11,7 @@ from collections.abc import Callable
 from types import FrameType
 from typing import TYPE_CHECKING
 
-from companion.config import apply_overrides, load_config
+from companion.config import apply_overrides, load_config, resolved_escapes
 from companion.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -83,9 +83,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"selfprotect run: warning: {warning}", file=sys.stderr)
         scanners = ", ".join(f"{s.name}@{s.endpoint()}" for s in config.scanner)
         url = config.autopilot.url
+        escapes, why = resolved_escapes(config)
         print(
             f"configuration OK: mode {config.mode}, autopilot {url} ({describe_url(url)}), "
-            f"scanners {scanners}"
+            f"scanners {scanners}, escapes {escapes} ({why})"
         )
         return 0
     from companion.daemon.sdnotify import setup_logging

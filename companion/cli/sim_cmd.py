@@ -99,6 +99,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="keep the run's files (recordings, truth, logs) here",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--escapes",
+        choices=("auto", "3d", "horizontal"),
+        default=None,
+        help="the daemon's [protection] escapes (default: its own default, auto)",
+    )
 
 
 # -- one flight ----------------------------------------------------------------------------------
@@ -113,9 +119,13 @@ def fly(
     pty: bool = False,
     progress: Callable[[float, float], None] | None = None,
     backend: str = "pymavlink",
+    escapes: str | None = None,
 ) -> Any:
-    """One flight (real time or fast), its recording in ``workdir``; returns the SimOutcome."""
+    """One flight (real time or fast), its recording in ``workdir``; returns the SimOutcome.
+    ``escapes``: the daemon's ``protection.escapes`` (None: its default)."""
     from sitl_mock.scenario import load_scenario
+
+    protection = {"escapes": escapes} if escapes is not None else None
 
     scenario = load_scenario(scenario_name)
     workdir.mkdir(parents=True, exist_ok=True)
@@ -131,6 +141,7 @@ def fly(
                 record_file=workdir / "run.mcap",
                 truth_file=workdir / "truth.json",
                 progress=progress,
+                protection=protection,
             )
         )
     from companion.daemon.sim_realtime import RealtimeRun, fly_realtime
@@ -144,6 +155,7 @@ def fly(
             duration_s=duration_s,
             use_pty=pty,
             progress=progress,
+            protection=protection,
         )
     )
 
@@ -303,7 +315,7 @@ def run(args: argparse.Namespace) -> int:
         base = args.workdir
     kw: dict[str, Any] = {
         "fast": args.fast, "autopilot": args.autopilot, "duration_s": args.duration,
-        "pty": args.pty, "backend": args.autopilot_backend,
+        "pty": args.pty, "backend": args.autopilot_backend, "escapes": args.escapes,
     }  # fmt: skip
     try:
         compile_kernels()

@@ -34,6 +34,7 @@ _LINE_KEYS = {
     "speed_min_m_s",
     "speed_max_m_s",
     "time_constant_s",
+    "escapes",
 }
 _OBSTACLE_KEYS = {"p_rel_m", "v_obstacle_m_s", "radius_m"}
 _OVERRIDES = (
@@ -46,6 +47,7 @@ _OVERRIDES = (
     "speed_min_m_s",
     "speed_max_m_s",
     "time_constant_s",
+    "escapes",
 )
 
 
@@ -144,10 +146,11 @@ def parse_line(
     changes: dict[str, Any] = {}
     for key in _OVERRIDES:
         if key in obj:
-            if key in ("mode", "tangent"):
+            if key in ("mode", "tangent", "escapes"):
                 if not isinstance(obj[key], str):
                     raise LineError(f"{key} must be a string")
-                changes[key] = obj[key]
+                # (no scanner here, nothing observes heights or not: "auto" is the solver's 3D)
+                changes[key] = "3d" if key == "escapes" and obj[key] == "auto" else obj[key]
             elif key == "ceiling_m" and obj[key] is None:
                 changes[key] = None
             else:
@@ -207,7 +210,9 @@ def solve_stream(lines: Iterable[str], out: TextIO, base: ProtectionConfig) -> i
 
 def run(args: argparse.Namespace) -> int:
     if args.config:
-        base = ProtectionConfig.from_toml_file(args.config, defaults=CLI_DEFAULTS)
+        base = ProtectionConfig.from_toml_file(
+            args.config, defaults=CLI_DEFAULTS, auto_escapes="3d"
+        )
     else:
         base = ProtectionConfig.from_mapping(CLI_DEFAULTS)
     if args.plot:

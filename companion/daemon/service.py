@@ -37,7 +37,7 @@ from companion.autopilot import open_link
 from companion.autopilot.link import AutopilotLink
 from companion.autopilot.settings import LinkSettings, load_signing_key
 from companion.autopilot.transports import ByteTransport, parse_url
-from companion.config import Config, ScannerConfig, config_to_mapping
+from companion.config import Config, ScannerConfig, recorded_config, resolved_escapes
 from companion.daemon.core import DaemonCore, SafeRecorder
 from companion.daemon.sdnotify import Notifier
 from companion.daemon.stages import bind_parameters, build_stages, encoder_scanner
@@ -272,7 +272,7 @@ class Service:
             path = recording_path(rec.dir, wall_time_s=time.time())
         meta = {
             "version": __version__,
-            "config": json.dumps(config_to_mapping(self.config)),
+            "config": json.dumps(recorded_config(self.config)),
             # how the recorded /mavlink/rx pieces were delivered: replay parses them the same way
             topics.MAVLINK_DATAGRAMS_KEY: "1" if self._link_delivers_datagrams() else "0",
             "wall_start_s": repr(time.time()),
@@ -466,11 +466,13 @@ class Service:
                 core.recording_stopped(self.recording_error)
             self.notifier.ready(f"{cfg.mode}: link {cfg.autopilot.url} open, scanners starting")
             log.info(
-                "selfprotect %s running in %s mode (autopilot %s, %d compiled kernels)",
+                "selfprotect %s running in %s mode (autopilot %s, %d compiled kernels, "
+                "escapes %s (%s))",
                 __version__,
                 cfg.mode,
                 cfg.autopilot.url,
                 len(KERNELS),
+                *resolved_escapes(cfg),
             )
             try:
                 async with asyncio.TaskGroup() as tg:

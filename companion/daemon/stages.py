@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from companion.autopilot.parameters import ParameterStore
-from companion.config import Config, ScannerConfig, perception_config
+from companion.config import Config, ScannerConfig, perception_config, protection_config
 from companion.daemon.core import ScannerGeometry
 from companion.daemon.health import HealthLimits, HealthSupervisor
 from companion.daemon.pipeline import ScanPipeline
@@ -292,7 +292,7 @@ def build_stages(
     pc = _perception_config(config)
     perception = Perception(mounts, pc)
     ground = float(pc.segmentation.ground_down_m)
-    solver = Solver(ProtectionConfig.from_mapping(config.protection), ground_down_m=ground)
+    solver = Solver(protection_config(config), ground_down_m=ground)
     policy = CommandPolicy(
         mode=config.mode,
         accel_max_m_s2=config.autopilot.accel_max_m_s2,

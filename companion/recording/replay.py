@@ -295,7 +295,14 @@ def config_from_recording(metadata: dict[str, dict[str, str]]) -> Config:
             "pass --config FILE"
         )
     try:
-        return config_from_mapping(json.loads(meta["config"]))
+        table = json.loads(meta["config"])
+        if isinstance(table, dict):
+            protection = table.get("protection", {})
+            if isinstance(protection, dict) and "escapes" not in protection:
+                # recorded before protection.escapes existed (the service records the value it
+                # resolved): those flew the 3D solver, whatever "auto" would resolve to now
+                table["protection"] = {**protection, "escapes": "3d"}
+        return config_from_mapping(table)
     except (ConfigError, json.JSONDecodeError) as exc:
         raise RecordingError(f"the recording's configuration cannot be used: {exc}") from exc
 

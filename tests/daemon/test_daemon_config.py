@@ -215,3 +215,94 @@ def test_require_signed_reaches_the_link() -> None:
     )
     assert LinkSettings.from_config(c.autopilot, c.health).require_signed
     assert not LinkSettings.from_config(config_from_mapping(_base()).autopilot).require_signed
+
+
+# -- protection.escapes: "auto" resolves from the scanners' mounts ------------------------------
+_NOD = {"amplitude_deg": 10.0, "period_s": 1.0}
+
+
+@pytest.mark.parametrize(
+    ("table", "want"),
+    [
+        ({}, "horizontal"),  # one fixed scanner: heights unobservable
+        ({"scanner": [_SC | {"orientation_rpy_deg": [0.0, 2.2, 0.0]}]}, "horizontal"),
+        ({"scanner": [_SC | {"nod": _NOD}]}, "3d"),  # a nodding mount (tilt profile)
+        (
+            {"scanner": [_SC, {"name": "aft", "tcp": "127.0.0.1:2112", "nod": _NOD}]},
+            "3d",  # one nodding scanner of two is enough
+        ),
+        ({"encoder": {"interface": "virtual", "channel": "x"}}, "3d"),  # the CAN tilt encoder
+        ({"protection": {"escapes": "3d"}}, "3d"),  # set: not resolved
+        ({"scanner": [_SC | {"nod": _NOD}], "protection": {"escapes": "horizontal"}}, "horizontal"),
+    ],
+)
+def test_escapes_auto_resolves_per_the_mounts(table: dict[str, object], want: str) -> None:
+    from companion.config import protection_config, resolved_escapes
+    from companion.daemon.stages import Solver, build_stages
+
+    cfg = config_from_mapping(_base() | table)
+    assert resolved_escapes(cfg)[0] == want
+    assert protection_config(cfg).escapes == want
+    solver = build_stages(cfg).pipeline.solve
+    assert isinstance(solver, Solver)
+    assert solver.config.escapes == want  # what the daemon's solver actually runs
+
+
+def test_escapes_is_checked_with_its_key() -> None:
+    with pytest.raises(ConfigError, match=r"^protection\.escapes must be one of auto, 3d, hor"):
+        config_from_mapping(_base() | {"protection": {"escapes": "vertical"}})
+    with pytest.raises(ConfigError, match=r"^protection\.escapes must be one of"):
+        config_from_mapping(_base() | {"protection": {"escapes": 1}})
+    with pytest.raises(ConfigError, match=r"escapes = 'horizontal' needs tangent"):
+        config_from_mapping(_base() | {"protection": {"escapes": "horizontal", "tangent": "plane"}})
+
+
+def test_shipped_example_resolves_escapes() -> None:
+    from companion.config import resolved_escapes
+
+    # the example's one scanner is fixed (no nod, no [encoder])
+    assert resolved_escapes(load_config(DEPLOY)) == (
+        "horizontal",
+        "auto: every scanner is fixed, heights are not observable",
+    )
+
+
+@pytest.mark.parametrize(
+    ("scenario", "encoder", "want"),
+    [
+        ("head_on", None, "horizontal"),  # a fixed level scanner
+        ("from_above", None, "3d"),  # the nodding mount's profile
+        ("from_above", {"interface": "virtual", "channel": "x"}, "3d"),  # its CAN encoder
+    ],
+)
+def test_sim_daemon_config_resolves_escapes(
+    scenario: str, encoder: dict[str, str] | None, want: str
+) -> None:
+    from companion.config import protection_config
+    from companion.daemon.sim_setup import daemon_config
+    from sitl_mock.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    cfg = daemon_config(
+        sc, protect=True, autopilot_url="udpin:127.0.0.1:14540", encoder=encoder,
+        scanner_endpoints={s.name: {"port": f"memory:{s.name}"} for s in sc.scanners},
+    )  # fmt: skip
+    assert protection_config(cfg).escapes == want
+
+
+def test_recordings_hold_the_resolved_escapes_and_old_ones_replay_3d() -> None:
+    import json
+
+    from companion.config import config_to_mapping, protection_config, recorded_config
+    from companion.recording.replay import config_from_recording
+
+    cfg = config_from_mapping(_base())  # a fixed scanner: auto -> horizontal
+    table = recorded_config(cfg)
+    assert table["protection"]["escapes"] == "horizontal"
+    replayed = config_from_recording({"selfprotect": {"config": json.dumps(table)}})
+    assert protection_config(replayed).escapes == "horizontal"
+    # a recording made before the setting existed has no such key: it flew the 3D solver
+    old = config_to_mapping(cfg)
+    assert "escapes" not in old["protection"]
+    replayed = config_from_recording({"selfprotect": {"config": json.dumps(old)}})
+    assert protection_config(replayed).escapes == "3d"

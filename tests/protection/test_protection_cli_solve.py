@@ -143,3 +143,33 @@ def test_a_tiny_time_constant_is_refused_not_turned_into_a_zero_command() -> Non
     assert res[0] == {"line": 1, "error": "time_constant_s must be >= 0.001, got 1e-300"}
     assert res[1]["threat"] is True
     assert abs(float(np.linalg.norm(res[1]["accel_m_s2"])) - 6.0) < 1e-9  # type: ignore[call-overload]
+
+
+def test_escapes_per_line_and_in_the_config_file(tmp_path: Path) -> None:
+    tilted = {**GOOD, "p_rel_m": [30, 1, 0.5]}  # slightly below: the 3D answer climbs
+    bad, res = _run([
+        json.dumps(tilted),
+        json.dumps({**tilted, "escapes": "horizontal"}),
+        json.dumps({**tilted, "escapes": "auto"}),  # no scanner here: auto is the 3D solver
+        json.dumps({**tilted, "escapes": "up"}),
+    ])  # fmt: skip
+    assert bad == 1
+    assert res[0]["v_new_m_s"][2] != 0.0  # type: ignore[index]
+    assert res[1]["v_new_m_s"][2] == 0.0  # type: ignore[index]
+    assert res[2] == res[0]
+    assert "escapes must be one of 3d, horizontal" in str(res[3]["error"])
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('[protection]\nescapes = "auto"\n')
+    assert (
+        solve_cmd.ProtectionConfig.from_toml_file(
+            cfg, solve_cmd.CLI_DEFAULTS, auto_escapes="3d"
+        ).escapes
+        == "3d"
+    )
+    cfg.write_text('[protection]\nescapes = "horizontal"\n')
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion.cli.main", "solve", "--config", str(cfg)],
+        input=json.dumps(tilted), capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["v_new_m_s"][2] == 0.0
