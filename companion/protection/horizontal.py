@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,9 +31,13 @@ from numpy.typing import NDArray
 from companion.protection import general
 
 FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 
 YAW_SAMPLES = 1024  # per side of the heading: pi / 1024 (0.18 deg) between samples
 BRACKET_SAMPLES = 256  # each zoom narrows the boundary's bracket 255 times
+WALK_BLOCK = 128  # the outward walk's samples per safety-test call
+ROOT_CHECK_RAD = 1e-9  # a boundary root is the answer when this much nearer is unsafe
+EDGE_NUDGE_RAD = 1e-10  # the answer's yaw this far inside the safe arc from its edge
 ZOOMS = 4  # pi / 1024 / 255^4: ~7e-13 rad, far below the solver's angle tolerance
 ESCAPE_YAWS = 1024  # the escape's samples around each circle
 ZOOM_SAMPLES = 48
@@ -107,46 +112,67 @@ def boundary_yaws(pr: general.Problem, rho: float, vd: float) -> FloatArray:
     roots include the mirror cone's (a·w = -c |w|): an extra breakpoint costs one sample.
     t = pi (u infinite) is always included.
     """
-    out = [math.pi]
-    for p, vo, r in zip(pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m, strict=True):
-        pn = math.sqrt(float(p @ p))
-        if pn <= r or pn <= _TINY:
-            continue
-        a = -p / pn
-        c = math.cos(max(math.asin(min(max(r / pn, 0.0), 1.0)) - general.ANGLE_TOL_RAD, 0.0))
-        c2 = c * c
-        a0 = float(a @ vo) - float(a[2]) * vd
-        b0 = float(vo @ vo) - 2.0 * vd * float(vo[2]) + rho * rho + vd * vd
-        pp, qq = rho * float(a[0]), rho * float(a[1])
-        rr, ss = 2.0 * rho * float(vo[0]), 2.0 * rho * float(vo[1])
-        k = a0 * a0 - c2 * b0
-        even = -2.0 * a0 * pp + c2 * rr  # the (1 - u^4) term's factor
-        odd = -4.0 * a0 * qq + 2.0 * c2 * ss  # the (u + u^3) term's
-        cross = 4.0 * pp * qq  # the (u - u^3) term's
-        coeffs = np.array([
-            k + pp * pp - even,
-            odd - cross,
-            2.0 * k - 2.0 * pp * pp + 4.0 * qq * qq,
-            odd + cross,
-            k + pp * pp + even,
-        ])  # fmt: skip
-        if not np.isfinite(coeffs).all() or not np.any(coeffs):
-            continue
-        roots = np.roots(coeffs)
-        scale = np.maximum(np.abs(roots), 1.0)
-        real = roots.real[np.abs(roots.imag) <= 1e-7 * scale]
-        out.extend((2.0 * np.arctan(real)).tolist())
-    return np.asarray(out, dtype=np.float64)
+    p, vo, r = pr.p_rel_m, pr.v_obstacle_m_s, pr.radius_m
+    pn = np.sqrt(np.einsum("mi,mi->m", p, p))
+    keep = (pn > r) & (pn > _TINY)
+    p, vo, r, pn = p[keep], vo[keep], r[keep], pn[keep]
+    a = -p / pn[:, None]
+    c = np.cos(np.maximum(np.arcsin(np.clip(r / pn, 0.0, 1.0)) - general.ANGLE_TOL_RAD, 0.0))
+    c2 = c * c
+    a0 = np.einsum("mi,mi->m", a, vo) - a[:, 2] * vd
+    b0 = np.einsum("mi,mi->m", vo, vo) - 2.0 * vd * vo[:, 2] + (rho * rho + vd * vd)
+    pp, qq = rho * a[:, 0], rho * a[:, 1]
+    rr, ss = 2.0 * rho * vo[:, 0], 2.0 * rho * vo[:, 1]
+    k = a0 * a0 - c2 * b0
+    even = -2.0 * a0 * pp + c2 * rr  # the (1 - u^4) term's factor
+    odd = -4.0 * a0 * qq + 2.0 * c2 * ss  # the (u + u^3) term's
+    cross = 4.0 * pp * qq  # the (u - u^3) term's
+    coeffs = np.stack([
+        k + pp * pp - even,
+        odd - cross,
+        2.0 * k - 2.0 * pp * pp + 4.0 * qq * qq,
+        odd + cross,
+        k + pp * pp + even,
+    ], axis=1)  # fmt: skip
+    coeffs = coeffs[np.isfinite(coeffs).all(axis=1)]
+    size = np.abs(coeffs).max(axis=1) if coeffs.shape[0] else np.empty(0)
+    quartic = np.abs(coeffs[:, 0]) > 1e-12 * size
+    out = [np.array([math.pi])]
+    if quartic.any():
+        # the roots of every monic quartic at once: the eigenvalues of its companion matrix
+        # (np.roots' method, one call for all obstacles)
+        q = coeffs[quartic]
+        comp = np.zeros((q.shape[0], 4, 4))
+        comp[:, 0, :] = -q[:, 1:] / q[:, :1]
+        comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
+        out.append(_real_yaws(np.linalg.eigvals(comp).ravel()))
+    for row in coeffs[~quartic & (size > 0.0)]:  # (a root at t = pi: a lower degree)
+        out.append(_real_yaws(np.roots(row)))
+    return np.concatenate(out)
 
 
-def _side_offsets(t0: float, side: float, yaws: FloatArray) -> FloatArray:
+def _real_yaws(roots: NDArray[Any]) -> FloatArray:
+    """t = 2 atan(u) of the real roots u (up to the eigenvalues' rounding)."""
+    real = roots.real[np.abs(roots.imag) <= 1e-7 * np.maximum(np.abs(roots), 1.0)]
+    return np.asarray(2.0 * np.arctan(real), dtype=np.float64)
+
+
+def _side_offsets(t0: float, side: float, yaws: FloatArray) -> tuple[FloatArray, BoolArray]:
     """The offsets (0..pi, ascending) to try on one side of the heading t0: the uniform
     samples, the cone boundaries ``yaws`` on that side, and the midpoints between them all
-    (an arc narrower than the samples' spacing is bounded by two boundaries: its midpoint)."""
+    (an arc narrower than the samples' spacing is bounded by two boundaries: its midpoint);
+    and which of them are boundaries."""
     off = np.mod(side * (yaws - t0), 2.0 * math.pi)
     off = off[(off > 0.0) & (off <= math.pi)]
-    o = np.unique(np.concatenate([_OFFSETS, off]))
-    return np.sort(np.concatenate([o, 0.5 * (o[:-1] + o[1:])]))
+    vals = np.concatenate([_OFFSETS, off])
+    order = np.argsort(vals, kind="stable")
+    vals = vals[order]
+    out = np.empty(2 * vals.shape[0] - 1)
+    out[0::2] = vals
+    out[1::2] = 0.5 * (vals[:-1] + vals[1:])
+    is_root = np.zeros(out.shape[0], dtype=np.bool_)
+    is_root[0::2] = order >= _OFFSETS.shape[0]
+    return out, is_root
 
 
 def least_rotation(pr: general.Problem, first_safe: FirstSafe | None = None) -> FloatArray | None:
@@ -175,24 +201,44 @@ def least_rotation(pr: general.Problem, first_safe: FirstSafe | None = None) -> 
     best: FloatArray | None = None
     best_off = math.inf
     for side in (1.0, -1.0):
-        offsets = _side_offsets(t0, side, yaws)
-        k = first(_circle(rho, vd, t0 + side * offsets))
+        offsets, is_root = _side_offsets(t0, side, yaws)
+        if best is not None:  # (the other side's answer: nothing beyond it can beat it)
+            offsets = offsets[: int(np.searchsorted(offsets, best_off, side="right"))]
+        # walked outward a block at a time: most answers are a few degrees from the heading,
+        # and the circle's points (cos, sin) of a whole side cost more than the rest
+        k = -1
+        for start in range(0, offsets.shape[0], WALK_BLOCK):
+            j = first(_circle(rho, vd, t0 + side * offsets[start : start + WALK_BLOCK]))
+            if j >= 0:
+                k = start + j
+                break
         if k < 0:
             continue
         if k == 0:  # the heading itself is safe (a kept v_d that the limits changed)
             here: FloatArray = _circle(rho, vd, offsets[:1] + t0)[0].copy()
             return here
         lo, hi = float(offsets[k - 1]), float(offsets[k])  # unsafe, safe
-        for _ in range(ZOOMS):
+        if is_root[k]:
+            # a safe cone boundary (a quartic's root) right after an unsafe sample: the safe
+            # set's edge, unless the root is off by more than the tolerance (a double root,
+            # a tangency, is found to ~sqrt(eps)): then narrow down as for a sample
+            near = _circle(rho, vd, np.array([t0 + side * max(hi - ROOT_CHECK_RAD, lo)]))
+            if first(near) < 0:
+                lo = hi  # (no zoom)
+        for _ in range(ZOOMS if lo < hi else 0):
             offs = lo + (hi - lo) * _BRACKET
             j = first(_circle(rho, vd, t0 + side * offs))
             if j <= 0:  # (0: rounding made lo safe; -1: hi unsafe by rounding) keep the bracket
                 break
             lo, hi = float(offs[j - 1]), float(offs[j])
         if hi < best_off:
-            pt: FloatArray = _circle(rho, vd, np.array([t0 + side * hi]))[0].copy()
-            if first(pt[None, :]) == 0:
-                best_off, best = hi, pt
+            # a hair inside the safe arc (EDGE_NUDGE_RAD): on the edge itself, the cone tests'
+            # roundings (the compiled one, general.safe_mask) may disagree
+            ends = np.array([hi + EDGE_NUDGE_RAD, hi])
+            pts = _circle(rho, vd, t0 + side * ends)
+            j = first(pts)
+            if j >= 0:
+                best_off, best = float(ends[j]), pts[j].copy()
     return best
 
 

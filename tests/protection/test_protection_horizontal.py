@@ -112,6 +112,7 @@ def _check(v: tuple[float, float, float], obs: list[tuple[float, ...]]) -> None:
 @example((5.0, 0.0, 0.0), [(20.0, 0.3, 0.1, -3.0, 0.0, 0.0, 0.6)])  # head-on, near level
 @example((5.0, 0.0, 0.0), [(20.0, 0.0, 0.0, -3.0, 0.0, 0.0, 0.6)])  # dead ahead
 @example((5.0, 0.0, 0.0), [(10.0, 0.0, 0.0, -9.0, 0.0, 0.0, 1.5)])  # faster than the robot
+@example((1.0, -1.75, 0.0), [(6.0, 0.0, 3.0, 0.0, 3.0, 1.0, 1.0)])  # an answer on the edge
 @example((4.0, 3.0, 1.5), [(12.0, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0), (12.0, -2.0, 0.0, 0, 0, 0, 1.0)])
 def test_horizontal_answers_keep_vd_are_safe_and_least(
     v: tuple[float, float, float], obs: list[tuple[float, ...]]
