@@ -20,7 +20,11 @@ pytestmark = pytest.mark.timeout(120)
 @pytest.fixture(scope="module")
 def head_on(tmp_path_factory: pytest.TempPathFactory) -> Path:
     record = tmp_path_factory.mktemp("head_on_deferred") / "head_on.mcap"
-    out = fly_fast(FastRun(load_scenario("head_on"), record_file=record))
+    # the 3D solver: the deferred global search is its warm start's (a horizontal escape, what
+    # "auto" resolves to for head_on's fixed scanner, has no warm start to defer)
+    out = fly_fast(
+        FastRun(load_scenario("head_on"), record_file=record, protection={"escapes": "3d"})
+    )
     assert out.decisions > 100
     return record
 
