@@ -540,10 +540,7 @@ def _solve_horizontal(
     note = ""
     if vd != v_r[2]:
         limit = "floor" if vd < v_r[2] else "ceiling"
-        note = (
-            f"; the {limit} limit wins over keeping the vertical speed: "
-            f"{v_r[2]:.3f} -> {vd:.3f} m/s down"
-        )
+        note = f", but the {limit} limit wins: {v_r[2]:.3f} -> {vd:.3f} m/s down"
     pr = _problem(v_r, speed, found, found.reach, vd, vd, cfg)
     if not found.inside:
         if cfg.mode == "paper":
