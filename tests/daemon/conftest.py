@@ -1,12 +1,17 @@
-"""Fixtures shared by the daemon's tests."""
+"""Fixtures shared by the daemon's tests; the recording editor importable as ``mcap_edit``."""
 
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+
+_HERE = str(Path(__file__).parent)
+if _HERE not in sys.path:
+    sys.path.insert(0, _HERE)
 
 MakeRecordings = Callable[..., list[Path]]
 

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from mcap_edit import copy_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -236,33 +237,11 @@ def test_replay_names_the_fields_that_differ_and_another_version(
     """A recorded decision dropped (as an edited copy would): the next ones differ in their
     seq (the same scans, numbered one lower), and the line says so; a file another version
     wrote is named in the summary."""
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-
-    edited = tmp_path / "edited.mcap"
-    with open(short_run, "rb") as f, open(edited, "wb") as o:
-        reader = make_reader(f)
-        w = Writer(o)
-        w.start(profile="", library="selfprotect")
-        for md in reader.iter_metadata():
-            w.add_metadata(md.name, {**md.metadata, "version": "9.9.9"})
-        schemas: dict[int, int] = {}
-        channels: dict[int, int] = {}
-        n = 0
-        for sch, ch, msg in reader.iter_messages(log_time_order=False):
-            if ch.topic == "/decisions":
-                n += 1
-                if n == 20:
-                    continue
-            if ch.id not in channels:
-                sid = 0
-                if sch is not None:
-                    if sch.id not in schemas:
-                        schemas[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
-                    sid = schemas[sch.id]
-                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid)
-            w.add_message(channels[ch.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
-        w.finish()  # type: ignore[no-untyped-call]
+    edited = copy_recording(
+        short_run, tmp_path / "edited.mcap",
+        keep=lambda topic, i: not (topic == "/decisions" and i == 19),  # the 20th decision
+        metadata=lambda name, md: {**md, "version": "9.9.9"},
+    )  # fmt: skip
     out = _cli("replay", str(edited), timeout=60)
     assert out.returncode == 3, out.stderr
     lines = out.stdout.splitlines()

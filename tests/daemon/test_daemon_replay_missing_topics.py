@@ -17,6 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from mcap_edit import copy_recording
 
 from companion.daemon.sim_fast import FastRun, fly_fast
 from companion.errors import RecordingError
@@ -48,32 +49,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _copy(src: Path, dst: Path, keep: Callable[[str, int], bool]) -> Path:
     """``src`` written again with the mcap package, keeping the messages ``keep(topic, i)``
     takes (``i``: the message's index in its topic) and all the metadata."""
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-
-    with open(src, "rb") as f, open(dst, "wb") as o:
-        reader = make_reader(f)
-        w = Writer(o)
-        w.start(profile="", library="selfprotect")
-        for md in reader.iter_metadata():
-            w.add_metadata(md.name, md.metadata)
-        schemas: dict[int, int] = {}
-        channels: dict[int, int] = {}
-        counts: dict[str, int] = {}
-        for sch, ch, msg in reader.iter_messages(log_time_order=False):
-            i = counts[ch.topic] = counts.get(ch.topic, -1) + 1
-            if not keep(ch.topic, i):
-                continue
-            if ch.id not in channels:
-                sid = 0
-                if sch is not None:
-                    if sch.id not in schemas:
-                        schemas[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
-                    sid = schemas[sch.id]
-                channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid)
-            w.add_message(channels[ch.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
-        w.finish()  # type: ignore[no-untyped-call]
-    return dst
+    return copy_recording(src, dst, keep)
 
 
 def _without(src: Path, dst: Path, *prefixes: str) -> Path:
