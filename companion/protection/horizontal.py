@@ -28,7 +28,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.jit import kernel
 from companion.protection import general
+from companion.protection.assess import P_NORM, SAFETY_RADIUS, _first_clear_kernel
+from companion.protection.general import ANGLE_TOL_RAD
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -317,6 +320,41 @@ def least_change(pr: general.Problem) -> FloatArray | None:
     return best
 
 
+@kernel("void(float64[:, :], float64[:, :], float64[:], float64, float64, float64[:], float64[:])")
+def _circle_clearance_kernel(
+    p: FloatArray, vo: FloatArray, r: FloatArray, rho: float, vd: float, yaws: FloatArray,
+    out: FloatArray,
+) -> None:  # fmt: skip
+    """general.clearance of v = (rho cos t, rho sin t, v_d) for each yaw t, into ``out``: the
+    smallest (closest approach over all future time - safety radius) over the obstacles."""
+    for k in range(yaws.shape[0]):
+        vx, vy = math.cos(yaws[k]) * rho, math.sin(yaws[k]) * rho
+        least = math.inf
+        for i in range(p.shape[0]):
+            wx, wy, wz = vo[i, 0] - vx, vo[i, 1] - vy, vo[i, 2] - vd
+            w2 = wx * wx + wy * wy + wz * wz
+            t = 0.0
+            if w2 > _TINY:
+                t = -(wx * p[i, 0] + wy * p[i, 1] + wz * p[i, 2]) / w2
+                t = 0.0 if t < 0.0 else t
+            dx, dy, dz = p[i, 0] + wx * t, p[i, 1] + wy * t, p[i, 2] + wz * t
+            d = math.sqrt(dx * dx + dy * dy + dz * dz) - r[i]
+            if d < least:
+                least = d
+        out[k] = least
+
+
+def clearance_on_circle(pr: general.Problem, rho: float, vd: float, yaws: FloatArray) -> FloatArray:
+    """:func:`general.clearance` of the circle's points at ``yaws`` (one compiled call; the
+    same up to rounding)."""
+    out = np.empty(yaws.shape[0])
+    _circle_clearance_kernel(
+        np.asarray(pr.p_rel_m, dtype=np.float64), np.asarray(pr.v_obstacle_m_s, dtype=np.float64),
+        np.asarray(pr.radius_m, dtype=np.float64), rho, vd, np.asarray(yaws, dtype=np.float64), out,
+    )  # fmt: skip
+    return out
+
+
 def escape(pr: general.Problem) -> FloatArray:
     """No safe velocity of vertical speed v_d: the one that maximises the smallest clearance
     (:func:`general.clearance`), on the circles of the allowed speeds in the plane z = v_d
@@ -333,16 +371,192 @@ def escape(pr: general.Problem) -> FloatArray:
     yaw = np.arange(ESCAPE_YAWS, dtype=np.float64) * (2.0 * math.pi / ESCAPE_YAWS)
     best_score, best_rho, best_t = -math.inf, radii[0], 0.0
     for rho in radii:
-        sc = general.clearance(pr, _circle(rho, vd, yaw))
+        sc = clearance_on_circle(pr, rho, vd, yaw)
         i = int(np.argmax(sc))
         if sc[i] > best_score:
             best_score, best_rho, best_t = float(sc[i]), rho, float(yaw[i])
     width = 2.0 * math.pi / ESCAPE_YAWS
     for _ in range(ZOOM_LEVELS):
         ts = best_t + np.linspace(-width, width, ZOOM_SAMPLES)
-        sc = general.clearance(pr, _circle(best_rho, vd, ts))
+        sc = clearance_on_circle(pr, best_rho, vd, ts)
         i = int(np.argmax(sc))
         if sc[i] > best_score:
             best_score, best_t = float(sc[i]), float(ts[i])
         width *= 2.0 / ZOOM_SAMPLES
     return _point(best_rho, vd, best_t)
+
+
+# The daemon's path: least_rotation's answer in one compiled call (_least_rotation_kernel), with
+# least_rotation itself (numpy, the boundaries as a quartic's roots) as its reference and its
+# fallback. About 1 ms a threat scan in numpy was the solver's whole budget at 75 scans/s.
+_BISECTIONS = 64  # (pi / 1024) / 2^64: below a double's spacing; the loop stops there anyway
+
+
+@kernel("boolean(float64[:], float64[:], float64[:], float64[:], float64, float64, float64, int64)")
+def _blocks(axis: FloatArray, cos_limit: FloatArray, vo: FloatArray, w: FloatArray,
+            vx: float, vy: float, vz: float, j: int) -> bool:  # fmt: skip
+    """Whether v = (vx, vy, vz) is inside obstacle j's safety cone: assess._first_clear_kernel's
+    test in its operations and order (axis[3 j:], cos_limit[j] made as it makes them), so the
+    walk and the final check agree to the last bit. ``w``: three floats of work."""
+    w[0], w[1], w[2] = vo[3 * j] - vx, vo[3 * j + 1] - vy, vo[3 * j + 2] - vz
+    wn = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    along = w[0] * axis[3 * j] + w[1] * axis[3 * j + 1] + w[2] * axis[3 * j + 2]
+    return not (wn <= _TINY or along <= cos_limit[j] * wn)
+
+
+@kernel("boolean(float64[:], float64[:], float64[:], float64[:], float64, float64, float64, int64)")
+def _all_clear(axis: FloatArray, cos_limit: FloatArray, vo: FloatArray, w: FloatArray,
+               rho: float, vd: float, t: float, m: int) -> bool:  # fmt: skip
+    """v = (rho cos t, rho sin t, v_d) outside every cone (:func:`_blocks`)."""
+    vx, vy = math.cos(t) * rho, math.sin(t) * rho
+    for j in range(m):  # noqa: SIM110 (a generator in all() does not compile)
+        if _blocks(axis, cos_limit, vo, w, vx, vy, vd, j):
+            return False
+    return True
+
+
+@kernel("int64(float64[:, :, :], float64[:, :], int64[:], float64, float64, float64, float64[:])")
+def _least_rotation_kernel(
+    pv: FloatArray, table: FloatArray, idx: NDArray[np.int64], rho: float, vd: float,
+    t0: float, out: FloatArray,
+) -> int:  # fmt: skip
+    """:func:`least_rotation` over the obstacles ``idx`` of an assessment (``pv``, ``table``:
+    assess.Assessment's), on the circle v = (rho cos t, rho sin t, v_d) from the heading t0:
+    1 with the answer in ``out``, 0 when an obstacle's safety sphere holds the robot (nothing
+    is safe), -1 when the walk found nothing safe.
+
+    Walked outward on both sides at once, by least_rotation's uniform samples (pi / 1024);
+    per obstacle, whether each sample is inside its cone. Between two samples where some
+    obstacle's state changes, that obstacle's cone boundary is bisected (so a safe arc
+    narrower than the samples' spacing, between two cones, is found), and each piece between
+    the boundaries is tested at its middle; the first safe piece's lower end is bisected
+    against the whole test to the last bit, and the answer is EDGE_NUDGE_RAD inside when that
+    is safe too (least_rotation's nudge). The answer passes _first_clear_kernel's test.
+    Not found here: a safe arc that lies wholly between two samples inside one cone's own
+    boundary pair (a tangency)."""
+    m = idx.shape[0]
+    axis = np.empty(3 * m)
+    vo = np.empty(3 * m)
+    cos_limit = np.empty(m)
+    for j in range(m):
+        i = idx[j]
+        pn, r = table[i, P_NORM], table[i, SAFETY_RADIUS]
+        if pn <= r:
+            return 0
+        sa = 0.0
+        if pn > _TINY:
+            sa = r / pn
+            sa = 0.0 if sa < 0.0 else sa
+            sa = 1.0 if sa > 1.0 else sa
+        x = math.asin(sa) - ANGLE_TOL_RAD
+        cos_limit[j] = math.cos(0.0 if x < 0.0 else x)
+        pd = pn if pn > _TINY else 1.0
+        for c in range(3):
+            axis[3 * j + c] = -pv[i, 0, c] / pd
+            vo[3 * j + c] = pv[i, 1, c]
+    w = np.empty(3)
+    prev = np.empty((2, m), dtype=np.bool_)
+    cur = np.empty(m, dtype=np.bool_)
+    edges = np.empty(m + 2)
+    clear = True
+    vx, vy = math.cos(t0) * rho, math.sin(t0) * rho
+    for j in range(m):
+        prev[0, j] = prev[1, j] = _blocks(axis, cos_limit, vo, w, vx, vy, vd, j)
+        clear = clear and not prev[0, j]
+    best_off, best_t = math.inf, t0
+    if clear:
+        best_off = 0.0
+    step = math.pi / YAW_SAMPLES
+    k = 1
+    while best_off == math.inf and k <= YAW_SAMPLES:
+        a_off, b_off = (k - 1) * step, k * step
+        for s in range(2):
+            side = 1.0 if s == 0 else -1.0
+            changed = 0
+            for j in range(m):
+                t = t0 + side * b_off
+                vx, vy = math.cos(t) * rho, math.sin(t) * rho
+                cur[j] = _blocks(axis, cos_limit, vo, w, vx, vy, vd, j)
+                if cur[j] != prev[s, j]:
+                    changed += 1
+            if changed:
+                # the boundaries in (a, b): each changed obstacle's, by bisection of its test
+                n = 1
+                edges[0] = a_off
+                for j in range(m):
+                    if cur[j] == prev[s, j]:
+                        continue
+                    lo, hi = a_off, b_off
+                    for _ in range(_BISECTIONS):
+                        mid = 0.5 * (lo + hi)
+                        if mid <= lo or mid >= hi:
+                            break
+                        t = t0 + side * mid
+                        vx, vy = math.cos(t) * rho, math.sin(t) * rho
+                        inside = _blocks(axis, cos_limit, vo, w, vx, vy, vd, j)
+                        if inside == prev[s, j]:
+                            lo = mid
+                        else:
+                            hi = mid
+                    edges[n] = hi
+                    n += 1
+                edges[n] = b_off
+                n += 1
+                edges[1 : n - 1].sort()
+                for q in range(n - 1):
+                    lo, hi = edges[q], edges[q + 1]
+                    probe = hi if q == n - 2 else 0.5 * (lo + hi)
+                    if _all_clear(axis, cos_limit, vo, w, rho, vd, t0 + side * probe, m):
+                        # the safe piece's start, to the last bit (lo is not safe: a sample,
+                        # or a boundary where the test's rounding may still say inside)
+                        for _ in range(_BISECTIONS):
+                            mid = 0.5 * (lo + probe)
+                            if mid <= lo or mid >= probe:
+                                break
+                            if _all_clear(axis, cos_limit, vo, w, rho, vd, t0 + side * mid, m):
+                                probe = mid
+                            else:
+                                lo = mid
+                        # a hair inside (least_rotation's nudge), where it is safe too: on
+                        # the edge itself the numpy test's rounding may disagree (the piece
+                        # may be shorter than the nudge: two cones' boundaries at one yaw)
+                        nudged = probe + EDGE_NUDGE_RAD
+                        if _all_clear(axis, cos_limit, vo, w, rho, vd, t0 + side * nudged, m):
+                            probe = nudged
+                        if probe < best_off:
+                            best_off, best_t = probe, t0 + side * probe
+                        break
+            for j in range(m):
+                prev[s, j] = cur[j]
+        k += 1
+    if best_off == math.inf:
+        return -1
+    one = np.empty((1, 3))
+    one[0, 0], one[0, 1], one[0, 2] = math.cos(best_t) * rho, math.sin(best_t) * rho, vd
+    out[0], out[1], out[2] = one[0, 0], one[0, 1], one[0, 2]
+    blocked = np.empty(m, dtype=np.bool_)
+    if _first_clear_kernel(pv, table, idx, -1, one, False, blocked) != 0:
+        return -1  # (cannot happen: the same test)
+    return 1
+
+
+def least_rotation_rows(
+    pv: FloatArray, table: FloatArray, rows: NDArray[np.int64], pr: general.Problem
+) -> FloatArray | None:
+    """:func:`least_rotation` of ``pr`` (paper mode, the obstacles ``rows`` of an assessment:
+    ``pv``, ``table``, as the solver's safety test takes them), in one compiled call; the numpy
+    reference :func:`least_rotation` is the same up to an arc narrower than its samples at a
+    cone's tangency (None here: the caller escapes)."""
+    vd = _check(pr)
+    speed = float(pr.speeds_m_s[0])
+    if vd * vd > speed * speed:
+        return None
+    rho = math.sqrt(speed * speed - vd * vd)
+    out = np.empty(3)
+    got = _least_rotation_kernel(pv, table, rows, rho, vd, _heading(pr), out)
+    if got == 1:
+        return out
+    # (nothing safe on the walk: the numpy reference would walk the whole circle again, ~ms,
+    # to find at most an arc narrower than the samples inside one cone's boundary pair, a
+    # tangency; the caller's escape maximises the clearance instead)
+    return None

@@ -544,16 +544,9 @@ def _solve_horizontal(
     pr = _problem(v_r, speed, found, found.reach, vd, vd, cfg)
     if not found.inside:
         if cfg.mode == "paper":
-            # the safety test: the compiled cone test over the obstacles in reach (the one
-            # every answer passes, general.safe_mask's)
-            rows, blocked = found.reach_rows, np.empty(len(found.reach), dtype=np.bool_)
-
-            def first_safe(vs: FloatArray) -> int:
-                return int(
-                    assess._first_clear_kernel(found.pv, found.table, rows, -1, vs, False, blocked)
-                )
-
-            got = horizontal.least_rotation(pr, first_safe)
+            # one compiled call, its safety test the compiled cone test over the obstacles in
+            # reach (the one every answer passes, general.safe_mask's)
+            got = horizontal.least_rotation_rows(found.pv, found.table, found.reach_rows, pr)
         else:
             got = horizontal.least_change(pr)
         if got is not None:

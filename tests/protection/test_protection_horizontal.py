@@ -146,6 +146,72 @@ def test_narrow_gap_between_two_cones_is_found() -> None:
     assert abs(math.atan2(got[1], got[0]) - t_edge) < 1e-9  # the gap's near edge, not beyond
 
 
+def _compiled_and_reference(
+    v_r: np.ndarray, scene: list[ObstacleEstimate]
+) -> tuple[np.ndarray | None, np.ndarray | None, general.Problem] | None:
+    """(the compiled least rotation, the numpy reference's, the problem) of a threat scene."""
+    got, found = decide_assessed(v_r, scene, None, H)
+    if not got.threat or found.inside:
+        return None
+    pr = _problem(v_r, found, float(v_r[2]))
+    fast = horizontal.least_rotation_rows(found.pv, found.table, found.reach_rows, pr)
+    return fast, horizontal.least_rotation(pr), pr
+
+
+@given(st.tuples(hspeed, hspeed, vspeed), st.lists(obstacle, min_size=1, max_size=6))
+@example((4.0, 3.0, 1.5), [(12.0, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0), (12.0, -2.0, 0.0, 0, 0, 0, 1.0)])
+def test_the_compiled_least_rotation_is_the_numpy_one(
+    v: tuple[float, float, float], obs: list[tuple[float, ...]]
+) -> None:
+    v_r, scene = _scene(v, obs)
+    if math.hypot(v_r[0], v_r[1]) < 0.5:
+        return
+    both = _compiled_and_reference(v_r, scene)
+    if both is None:
+        return
+    fast, ref, pr = both
+    assert (fast is None) == (ref is None)
+    if fast is not None and ref is not None:
+        assert general.safe_mask(pr, fast[None, :])[0]
+        assert fast[2] == v_r[2]  # the vertical velocity kept, exactly
+        # the same yaw, to far below the solver's angle tolerance
+        assert abs(_yaw_offset(v_r, fast) - _yaw_offset(v_r, ref)) <= 1e-9
+
+
+def test_the_compiled_least_rotation_finds_the_narrow_gap() -> None:
+    # the narrow-gap scene above, through the solver (its compiled path): the gap's near edge
+    v_r = np.array([5.0, 0.0, 0.0])
+    one = [ObstacleEstimate(np.array([20.0, 0.0, 0.0]), np.zeros(3), 3.0 - 1.5, 0)]
+    first, _ = decide_assessed(v_r, one, None, H)
+    t_edge = math.atan2(first.v_new_ned_m_s[1], first.v_new_ned_m_s[0])
+    gap = math.radians(0.005)
+    t1 = t_edge + gap + math.radians(20.0)
+    p1 = 15.0 * np.array([math.cos(t1), math.sin(t1), 0.0])
+    r1 = 15.0 * math.sin(math.radians(20.0) - general.ANGLE_TOL_RAD) - 1.5
+    two = [*one, ObstacleEstimate(p1, np.zeros(3), r1, 1)]
+    got, _ = decide_assessed(v_r, two, None, H)
+    assert got.feasible
+    assert abs(math.atan2(got.v_new_ned_m_s[1], got.v_new_ned_m_s[0]) - t_edge) < 1e-9
+    both = _compiled_and_reference(v_r, two)
+    assert both is not None and both[0] is not None and both[1] is not None
+    assert abs(_yaw_offset(v_r, both[0]) - _yaw_offset(v_r, both[1])) <= 1e-9
+
+
+def test_the_compiled_circle_clearance_is_general_clearance() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        m = int(rng.integers(1, 8))
+        vd, rho = float(rng.normal() * 0.5), float(rng.uniform(0.5, 8.0))
+        speed = math.hypot(rho, vd)
+        pr = general.Problem(
+            np.array([rho, 0.0, vd]), rng.normal(size=(m, 3)) * 15.0, rng.normal(size=(m, 3)) * 3,
+            rng.uniform(0.2, 3.0, m), (speed,), speed, speed, vd, vd, "angle",
+        )  # fmt: skip
+        t = rng.uniform(-math.pi, math.pi, 300)
+        want = general.clearance(pr, horizontal._circle(rho, vd, t))
+        np.testing.assert_allclose(horizontal.clearance_on_circle(pr, rho, vd, t), want, atol=1e-9)
+
+
 def test_boundary_yaws_are_where_the_cone_test_flips() -> None:
     rng = np.random.default_rng(3)
     for _ in range(50):
