@@ -462,6 +462,20 @@ _PRUNE_POSITION_M = 1e7
 _PRUNE_SPEED_M_S = 1e4
 
 
+@kernel("float64(float64[:, :], float64[:, :], float64[:], int64, float64, float64, float64)")
+def _clearance_kernel(p: F64, vo: F64, r: F64, i: int, x: float, y: float, z: float) -> float:
+    """Obstacle i's clearance if v = (x, y, z) is flown: its closest approach over all future
+    time less its safety radius (one term of :func:`general.clearance`)."""
+    wx, wy, wz = vo[i, 0] - x, vo[i, 1] - y, vo[i, 2] - z
+    w2 = wx * wx + wy * wy + wz * wz
+    t = 0.0
+    if w2 > _TINY:
+        t = max(-(wx * p[i, 0] + wy * p[i, 1] + wz * p[i, 2]) / w2, 0.0)
+    dx, dy, dz = p[i, 0] + wx * t, p[i, 1] + wy * t, p[i, 2] + wz * t
+    clear: float = math.sqrt(dx * dx + dy * dy + dz * dz) - r[i]
+    return clear
+
+
 @kernel(
     "void(float64[:, :], float64[:, :], float64[:, :], float64[:], float64, float64, "
     "float64[:, :, :], float64, float64, float64[:])"
@@ -533,13 +547,7 @@ def _escape_kernel(
         )  # fmt: skip
         clear = math.inf
         for i in range(p.shape[0]):
-            wx, wy, wz = vo[i, 0] - x, vo[i, 1] - y, vo[i, 2] - z
-            w2 = wx * wx + wy * wy + wz * wz
-            t = 0.0
-            if w2 > _TINY:
-                t = max(-(wx * p[i, 0] + wy * p[i, 1] + wz * p[i, 2]) / w2, 0.0)
-            dx, dy, dz = p[i, 0] + wx * t, p[i, 1] + wy * t, p[i, 2] + wz * t
-            clear = min(clear, math.sqrt(dx * dx + dy * dy + dz * dz) - r[i])
+            clear = min(clear, _clearance_kernel(p, vo, r, i, x, y, z))
             if prune and clear - penalty <= beat:
                 break
         s = clear - penalty

@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from companion.jit import kernel
 from companion.protection import general
 from companion.protection.assess import P_NORM, SAFETY_RADIUS, _first_clear_kernel
+from companion.protection.compiled import _clearance_kernel
 from companion.protection.general import ANGLE_TOL_RAD
 
 FloatArray = NDArray[np.float64]
@@ -331,16 +332,7 @@ def _circle_clearance_kernel(
         vx, vy = math.cos(yaws[k]) * rho, math.sin(yaws[k]) * rho
         least = math.inf
         for i in range(p.shape[0]):
-            wx, wy, wz = vo[i, 0] - vx, vo[i, 1] - vy, vo[i, 2] - vd
-            w2 = wx * wx + wy * wy + wz * wz
-            t = 0.0
-            if w2 > _TINY:
-                t = -(wx * p[i, 0] + wy * p[i, 1] + wz * p[i, 2]) / w2
-                t = 0.0 if t < 0.0 else t
-            dx, dy, dz = p[i, 0] + wx * t, p[i, 1] + wy * t, p[i, 2] + wz * t
-            d = math.sqrt(dx * dx + dy * dy + dz * dz) - r[i]
-            if d < least:
-                least = d
+            least = min(least, _clearance_kernel(p, vo, r, i, vx, vy, vd))
         out[k] = least
 
 

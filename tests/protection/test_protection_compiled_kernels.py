@@ -271,6 +271,7 @@ def test_the_kernels_are_registered() -> None:
             "_zoom_row_kernel",
             "_search_kernel",
             "_refine_kernel",
+            "_clearance_kernel",
             "_escape_kernel",
             "_escape_sines_kernel",
             "_escape_search_kernel",
