@@ -519,6 +519,31 @@ def closest_m(pv: F64, v: Vec) -> float:
     return float(_closest_kernel(pv, v[0], v[1], v[2]))
 
 
+@kernel("float64(float64, float64)")
+def cone_cos_limit(pn: float, r: float) -> float:
+    """cos(alpha - tol) of a safety cone, alpha = asin(R / |p|) (eq. (1)'s cone; 0 when
+    |p| is ~0), the tolerance ANGLE_TOL_RAD: the limit :func:`inside_cone` compares with."""
+    sa = 0.0
+    if pn > _TINY:
+        sa = r / pn
+        sa = 0.0 if sa < 0.0 else sa  # min(max(r / pn, 0.0), 1.0) as in Python
+        sa = 1.0 if sa > 1.0 else sa
+    x = math.asin(sa) - ANGLE_TOL_RAD
+    limit: float = math.cos(0.0 if x < 0.0 else x)
+    return limit
+
+
+@kernel("boolean(float64, float64, float64, float64, float64, float64, float64)")
+def inside_cone(
+    wx: float, wy: float, wz: float, ax: float, ay: float, az: float, cos_limit: float
+) -> bool:
+    """Whether the relative velocity w = v_o - v is inside the safety cone of axis a = -p/|p|:
+    a . w > cos(alpha - tol) |w| (and w not ~0). The one cone test of every compiled safety
+    check (general.safe_mask is its numpy reference)."""
+    wn = math.sqrt(wx * wx + wy * wy + wz * wz)
+    return not (wn <= _TINY or wx * ax + wy * ay + wz * az <= cos_limit * wn)
+
+
 @kernel(
     "int64(float64[:, :, :], float64[:, :], int64[:], int64, float64[:, :], boolean, boolean[:])"
 )
@@ -557,17 +582,9 @@ def _first_clear_kernel(
                 <= 0.0
             ):
                 continue
-            sa = 0.0
-            if pn > _TINY:
-                sa = r / pn
-                sa = 0.0 if sa < 0.0 else sa  # min(max(r / pn, 0.0), 1.0) as in Python
-                sa = 1.0 if sa > 1.0 else sa
-            x = math.asin(sa) - ANGLE_TOL_RAD
-            cos_limit = math.cos(0.0 if x < 0.0 else x)
+            cos_limit = cone_cos_limit(pn, r)
             pd = pn if pn > _TINY else 1.0
-            ax, ay, az = -p0 / pd, -p1 / pd, -p2 / pd
-            wn = math.sqrt(wx * wx + wy * wy + wz * wz)
-            if not (wn <= _TINY or wx * ax + wy * ay + wz * az <= cos_limit * wn):
+            if inside_cone(wx, wy, wz, -p0 / pd, -p1 / pd, -p2 / pd, cos_limit):
                 blocked[j] = True
                 clear = False
         if clear:

@@ -30,9 +30,14 @@ from numpy.typing import NDArray
 
 from companion.jit import kernel
 from companion.protection import general
-from companion.protection.assess import P_NORM, SAFETY_RADIUS, _first_clear_kernel
+from companion.protection.assess import (
+    P_NORM,
+    SAFETY_RADIUS,
+    _first_clear_kernel,
+    cone_cos_limit,
+    inside_cone,
+)
 from companion.protection.compiled import _clearance_kernel
-from companion.protection.general import ANGLE_TOL_RAD
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -384,25 +389,25 @@ def escape(pr: general.Problem) -> FloatArray:
 _BISECTIONS = 64  # (pi / 1024) / 2^64: below a double's spacing; the loop stops there anyway
 
 
-@kernel("boolean(float64[:], float64[:], float64[:], float64[:], float64, float64, float64, int64)")
-def _blocks(axis: FloatArray, cos_limit: FloatArray, vo: FloatArray, w: FloatArray,
+@kernel("boolean(float64[:], float64[:], float64[:], float64, float64, float64, int64)")
+def _blocks(axis: FloatArray, cos_limit: FloatArray, vo: FloatArray,
             vx: float, vy: float, vz: float, j: int) -> bool:  # fmt: skip
-    """Whether v = (vx, vy, vz) is inside obstacle j's safety cone: assess._first_clear_kernel's
-    test in its operations and order (axis[3 j:], cos_limit[j] made as it makes them), so the
-    walk and the final check agree to the last bit. ``w``: three floats of work."""
-    w[0], w[1], w[2] = vo[3 * j] - vx, vo[3 * j + 1] - vy, vo[3 * j + 2] - vz
-    wn = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-    along = w[0] * axis[3 * j] + w[1] * axis[3 * j + 1] + w[2] * axis[3 * j + 2]
-    return not (wn <= _TINY or along <= cos_limit[j] * wn)
+    """Whether v = (vx, vy, vz) is inside obstacle j's safety cone (assess.inside_cone, the
+    test of _first_clear_kernel, on axis[3 j:] and cos_limit[j] made as it makes them), so
+    the walk and the final check agree to the last bit."""
+    return inside_cone(
+        vo[3 * j] - vx, vo[3 * j + 1] - vy, vo[3 * j + 2] - vz,
+        axis[3 * j], axis[3 * j + 1], axis[3 * j + 2], cos_limit[j],
+    )  # fmt: skip
 
 
-@kernel("boolean(float64[:], float64[:], float64[:], float64[:], float64, float64, float64, int64)")
-def _all_clear(axis: FloatArray, cos_limit: FloatArray, vo: FloatArray, w: FloatArray,
+@kernel("boolean(float64[:], float64[:], float64[:], float64, float64, float64, int64)")
+def _all_clear(axis: FloatArray, cos_limit: FloatArray, vo: FloatArray,
                rho: float, vd: float, t: float, m: int) -> bool:  # fmt: skip
     """v = (rho cos t, rho sin t, v_d) outside every cone (:func:`_blocks`)."""
     vx, vy = math.cos(t) * rho, math.sin(t) * rho
     for j in range(m):  # noqa: SIM110 (a generator in all() does not compile)
-        if _blocks(axis, cos_limit, vo, w, vx, vy, vd, j):
+        if _blocks(axis, cos_limit, vo, vx, vy, vd, j):
             return False
     return True
 
@@ -435,25 +440,18 @@ def _least_rotation_kernel(
         pn, r = table[i, P_NORM], table[i, SAFETY_RADIUS]
         if pn <= r:
             return 0
-        sa = 0.0
-        if pn > _TINY:
-            sa = r / pn
-            sa = 0.0 if sa < 0.0 else sa
-            sa = 1.0 if sa > 1.0 else sa
-        x = math.asin(sa) - ANGLE_TOL_RAD
-        cos_limit[j] = math.cos(0.0 if x < 0.0 else x)
+        cos_limit[j] = cone_cos_limit(pn, r)
         pd = pn if pn > _TINY else 1.0
         for c in range(3):
             axis[3 * j + c] = -pv[i, 0, c] / pd
             vo[3 * j + c] = pv[i, 1, c]
-    w = np.empty(3)
     prev = np.empty((2, m), dtype=np.bool_)
     cur = np.empty(m, dtype=np.bool_)
     edges = np.empty(m + 2)
     clear = True
     vx, vy = math.cos(t0) * rho, math.sin(t0) * rho
     for j in range(m):
-        prev[0, j] = prev[1, j] = _blocks(axis, cos_limit, vo, w, vx, vy, vd, j)
+        prev[0, j] = prev[1, j] = _blocks(axis, cos_limit, vo, vx, vy, vd, j)
         clear = clear and not prev[0, j]
     best_off, best_t = math.inf, t0
     if clear:
@@ -468,7 +466,7 @@ def _least_rotation_kernel(
             for j in range(m):
                 t = t0 + side * b_off
                 vx, vy = math.cos(t) * rho, math.sin(t) * rho
-                cur[j] = _blocks(axis, cos_limit, vo, w, vx, vy, vd, j)
+                cur[j] = _blocks(axis, cos_limit, vo, vx, vy, vd, j)
                 if cur[j] != prev[s, j]:
                     changed += 1
             if changed:
@@ -485,7 +483,7 @@ def _least_rotation_kernel(
                             break
                         t = t0 + side * mid
                         vx, vy = math.cos(t) * rho, math.sin(t) * rho
-                        inside = _blocks(axis, cos_limit, vo, w, vx, vy, vd, j)
+                        inside = _blocks(axis, cos_limit, vo, vx, vy, vd, j)
                         if inside == prev[s, j]:
                             lo = mid
                         else:
@@ -498,14 +496,14 @@ def _least_rotation_kernel(
                 for q in range(n - 1):
                     lo, hi = edges[q], edges[q + 1]
                     probe = hi if q == n - 2 else 0.5 * (lo + hi)
-                    if _all_clear(axis, cos_limit, vo, w, rho, vd, t0 + side * probe, m):
+                    if _all_clear(axis, cos_limit, vo, rho, vd, t0 + side * probe, m):
                         # the safe piece's start, to the last bit (lo is not safe: a sample,
                         # or a boundary where the test's rounding may still say inside)
                         for _ in range(_BISECTIONS):
                             mid = 0.5 * (lo + probe)
                             if mid <= lo or mid >= probe:
                                 break
-                            if _all_clear(axis, cos_limit, vo, w, rho, vd, t0 + side * mid, m):
+                            if _all_clear(axis, cos_limit, vo, rho, vd, t0 + side * mid, m):
                                 probe = mid
                             else:
                                 lo = mid
@@ -513,7 +511,7 @@ def _least_rotation_kernel(
                         # the edge itself the numpy test's rounding may disagree (the piece
                         # may be shorter than the nudge: two cones' boundaries at one yaw)
                         nudged = probe + EDGE_NUDGE_RAD
-                        if _all_clear(axis, cos_limit, vo, w, rho, vd, t0 + side * nudged, m):
+                        if _all_clear(axis, cos_limit, vo, rho, vd, t0 + side * nudged, m):
                             probe = nudged
                         if probe < best_off:
                             best_off, best_t = probe, t0 + side * probe
