@@ -89,12 +89,18 @@ def test_without_the_keep_the_same_track_goes_stale() -> None:
     assert snap.ok and snap.tracks == () and snap.coasting + len(per.tracker.tracks) <= 1
 
 
-def test_a_track_looked_at_and_not_found_is_not_kept_out_of_view() -> None:
+def _hovering_with_the_ball_tracked() -> tuple[Perception, TrackerConfig, SimScanner, float]:
+    """(perception, its tracker config, the scanner, the last scan's time): the ball tracked
+    from a hovering vehicle for 0.95 s."""
     per = Perception([ScannerMount()])
-    cfg = per.config.tracker
     sim = SimScanner(_ball(), _hovering)
     last = _fly(per, sim, 0.0, 0.95)
     assert len(_snapshot(per, sim, last).tracks) == 1
+    return per, per.config.tracker, sim, last
+
+
+def test_a_track_looked_at_and_not_found_is_not_kept_out_of_view() -> None:
+    per, cfg, sim, last = _hovering_with_the_ball_tracked()
     sim.world = World((), ground_down_m=0.0)  # gone, where the plane still looks
     last = _fly(per, sim, 1.0, 1.0 + cfg.stale_after_s + 0.2)
     snap = _snapshot(per, sim, last)
@@ -104,11 +110,7 @@ def test_a_track_looked_at_and_not_found_is_not_kept_out_of_view() -> None:
 
 
 def test_while_the_scans_stop_no_track_is_out_of_view() -> None:
-    per = Perception([ScannerMount()])
-    cfg = per.config.tracker
-    sim = SimScanner(_ball(), _hovering)
-    last = _fly(per, sim, 0.0, 0.95)
-    assert len(_snapshot(per, sim, last).tracks) == 1
+    per, cfg, sim, last = _hovering_with_the_ball_tracked()
     # no scan since: not a scan that looked away, so the track goes stale and is deleted
     snap = _snapshot(per, sim, last + cfg.stale_after_s + 0.1)
     assert not snap.ok and snap.tracks == () and snap.coasting == 1
