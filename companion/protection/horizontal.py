@@ -211,8 +211,12 @@ def least_rotation(pr: general.Problem, first_safe: FirstSafe | None = None) -> 
     best_off = math.inf
     for side in (1.0, -1.0):
         offsets, is_root = _side_offsets(t0, side, yaws)
-        if best is not None:  # (the other side's answer: nothing beyond it can beat it)
-            offsets = offsets[: int(np.searchsorted(offsets, best_off, side="right"))]
+        if best is not None:
+            # the other side's answer: nothing beyond it can beat it, but the first offset
+            # past it stays, as the safe end of a bracket whose unsafe end is nearer (a cone
+            # boundary that rounding puts just inside its cone is such an unsafe end)
+            cut = int(np.searchsorted(offsets, best_off, side="right")) + 1
+            offsets, is_root = offsets[:cut], is_root[:cut]
         # walked outward a block at a time: most answers are a few degrees from the heading,
         # and the circle's points (cos, sin) of a whole side cost more than the rest
         k = -1

@@ -160,6 +160,10 @@ def _compiled_and_reference(
 
 @given(st.tuples(hspeed, hspeed, vspeed), st.lists(obstacle, min_size=1, max_size=6))
 @example((4.0, 3.0, 1.5), [(12.0, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0), (12.0, -2.0, 0.0, 0, 0, 0, 1.0)])
+# (CI found it: the nearer side's cone boundary is unsafe by rounding, its safe neighbour lies
+# past the other side's answer; the reference once cut that neighbour off and answered 0.06 deg
+# too far)
+@example((3.75, 0.0, 0.0), [(9.0, 0.0, 0.0, 0.0, 0.001953125, 0.0, 1.25)])
 def test_the_compiled_least_rotation_is_the_numpy_one(
     v: tuple[float, float, float], obs: list[tuple[float, ...]]
 ) -> None:
