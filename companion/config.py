@@ -455,19 +455,11 @@ def heights_observable(config: Config) -> bool:
     return config.encoder is not None or any(sc.nod is not None for sc in config.scanner)
 
 
-# The default stays the paper's 3D least rotation: with horizontal escapes the real-time crossing
-# flight is bistable (the turn about the vertical runs ahead of the ball or behind it, by timing:
-# 0.14 m, 1.69 m and a collision in three runs), where the 3D one has passed every e2e run.
-ESCAPES_DEFAULT = "3d"
-
-
 def resolved_escapes(config: Config) -> tuple[str, str]:
-    """(``protection.escapes`` as the solver takes it, why): ``auto`` is ``horizontal`` when no
-    scanner can observe heights (:func:`heights_observable`: the 3D escape climbs or descends
-    out of a fixed scanner's plane), else ``3d``; unset, ESCAPES_DEFAULT."""
-    if "escapes" not in config.protection:
-        return ESCAPES_DEFAULT, "default"
-    value = config.protection["escapes"]
+    """(``protection.escapes`` as the solver takes it, why): ``auto`` (the default) is
+    ``horizontal`` when no scanner can observe heights (:func:`heights_observable`): the
+    solver's 3D escape climbs or descends out of a fixed scanner's plane and loses the track."""
+    value = config.protection.get("escapes", "auto")
     if not isinstance(value, str) or value not in ESCAPE_SETTINGS:
         raise ConfigError(
             f"protection.escapes must be one of {', '.join(ESCAPE_SETTINGS)}, got {value!r}"

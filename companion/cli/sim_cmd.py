@@ -103,7 +103,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--escapes",
         choices=("auto", "3d", "horizontal"),
         default=None,
-        help="the daemon's [protection] escapes (default: its own default, 3d)",
+        help="the daemon's [protection] escapes (default: its own default, auto)",
     )
 
 

@@ -48,6 +48,7 @@ class SolveFn(Protocol):
         snapshot: PerceptionSnapshot,
         pose: PoseSample | None,
         velocity_ned_m_s: F64 | None = None,
+        keep_speed_m_s: float | None = None,
     ) -> Verdict: ...
 
 
@@ -988,11 +989,16 @@ class ScanPipeline:
         if not ok:
             all_problems = (*all_problems, f"perception: {snapshot.reason}")
         healthy_now = healthy and ok
-        verdict = self.solve(snapshot, pose) if ok else _UNKNOWN
         policy = self.policy
+        resume_v = policy.resume_velocity_ned_m_s
+        keep_speed = None
+        if policy.engaged and resume_v is not None:
+            # in control: the speed flown before the takeover is kept (drag would take it)
+            rx, ry, rz = resume_v
+            keep_speed = math.sqrt(rx * rx + ry * ry + rz * rz)
+        verdict = self.solve(snapshot, pose, None, keep_speed) if ok else _UNKNOWN
         resume_clear = True
         resume_checked = False
-        resume_v = policy.resume_velocity_ned_m_s
         # The resume check costs a second solve; the policy only reads it once the threat has
         # been gone for clear_hold_s, so skip it before then.
         if policy.engaged and resume_v is not None and ok and not verdict.threat:

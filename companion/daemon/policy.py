@@ -7,10 +7,12 @@ the link. The rules:
 - ``monitor``: never take over, never command; announce a threat's start and end (STATUSTEXT).
 - ``protect``: a threat with fresh inputs -> take over (once) and command the bounded
   acceleration, valid for ``command_hold_s`` only (the setpoint streamer never repeats it longer).
-  While in control and the threat is gone, command zero acceleration (keep the escape velocity)
-  until it has stayed gone for ``clear_hold_s`` *and* the course flown before the takeover (the
-  mission's velocity) would be clear too, then hand back: handing back while the mission would
-  steer straight back at the obstacle only starts the encounter again.
+  While in control and the threat is gone, hold the escape course (the verdict's acceleration:
+  zero, or what keeps the speed flown before the takeover against drag, see
+  ``stages.speed_kept``) until it has stayed gone for ``clear_hold_s`` *and* the course flown
+  before the takeover (the mission's velocity) would be clear too, then hand back: handing
+  back while the mission would steer straight back at the obstacle only starts the encounter
+  again.
 - Inputs not fresh: command nothing at all. The autopilot's own offboard-loss failsafe
   (COM_OF_LOSS_T on PX4, GUID_TIMEOUT on ArduPilot) then owns the vehicle; the policy does not
   switch modes on data it cannot trust.
@@ -92,7 +94,6 @@ PolicyAction = Accelerate | RequestTakeover | RequestHandBack | StopCommanding |
 # Accelerate(a, t) through its slots' setters: every commanded scan makes one, and a frozen
 # dataclass's __init__ costs three times as much (ImportError if its fields are not these)
 _SET_ACCEL, _SET_VALID_UNTIL = slot_setters(Accelerate, ("accel_ned_m_s2", "valid_until_s"))
-_ZERO_ACCEL = (0.0, 0.0, 0.0)
 
 
 def _accelerate(accel_ned_m_s2: tuple[float, float, float], valid_until_s: float) -> Accelerate:
@@ -106,10 +107,10 @@ def _accelerate(accel_ned_m_s2: tuple[float, float, float], valid_until_s: float
 def bound_accel(accel_ned_m_s2: Vec3 | tuple[float, float, float], limit_m_s2: float) -> Vec3:
     """Clamp the norm to ``limit_m_s2``; NaN or inf become zero (never sent)."""
     x, y, z = np.asarray(accel_ned_m_s2, dtype=np.float64).reshape(3).tolist()
-    return np.array(_bound_norm(x, y, z, limit_m_s2))
+    return np.array(bound_norm(x, y, z, limit_m_s2))
 
 
-def _bound_norm(x: float, y: float, z: float, limit_m_s2: float) -> tuple[float, float, float]:
+def bound_norm(x: float, y: float, z: float, limit_m_s2: float) -> tuple[float, float, float]:
     """:func:`bound_accel` on three floats (every commanded scan runs it: numpy's per-call
     cost on a 3-vector is most of the time there)."""
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
@@ -216,7 +217,7 @@ class CommandPolicy:
                 actions.append(RequestTakeover(verdict.reason or "threat"))
                 self.engaged = True
             ax, ay, az = verdict.accel_ned_m_s2
-            a3 = _bound_norm(float(ax), float(ay), float(az), self.accel_max_m_s2)
+            a3 = bound_norm(float(ax), float(ay), float(az), self.accel_max_m_s2)
             actions.append(_accelerate(a3, now_s + self.command_hold_s))
             return actions, "accel"
         if self.engaged:
@@ -225,6 +226,10 @@ class CommandPolicy:
                 self.engaged = False
                 actions.append(RequestHandBack(f"clear for {since:.1f} s"))
                 return actions, "hand_back"
-            actions.append(_accelerate(_ZERO_ACCEL, now_s + self.command_hold_s))
+            # the verdict's acceleration: zero, or (the solver stage keeping the speed flown
+            # before the takeover) what brings the speed back to it against drag
+            ax, ay, az = verdict.accel_ned_m_s2
+            a3 = bound_norm(float(ax), float(ay), float(az), self.accel_max_m_s2)
+            actions.append(_accelerate(a3, now_s + self.command_hold_s))
             return actions, "hold"
         return actions, "none"

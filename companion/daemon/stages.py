@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -18,7 +19,7 @@ from companion.config import Config, ScannerConfig, perception_config, protectio
 from companion.daemon.core import ScannerGeometry
 from companion.daemon.health import HealthLimits, HealthSupervisor
 from companion.daemon.pipeline import ScanPipeline
-from companion.daemon.policy import CommandPolicy, Verdict
+from companion.daemon.policy import CommandPolicy, Verdict, bound_norm
 from companion.errors import ConfigError, LocalUsageError
 from companion.perception import (
     EncoderTilt,
@@ -120,18 +121,32 @@ class Solver:
         snapshot: PerceptionSnapshot,
         pose: PoseSample | None,
         velocity_ned_m_s: Vec3 | None = None,
+        keep_speed_m_s: float | None = None,
     ) -> Verdict:
         """The verdict for the vehicle's velocity (or ``velocity_ned_m_s``: "what if we flew
         this?", used to check that the mission's course is clear before handing back; that
-        verdict says only whether it is threatened, with no answer solved for)."""
+        verdict says only whether it is threatened, with no answer solved for).
+
+        ``keep_speed_m_s`` (while in control: the speed flown before the takeover): in the
+        paper's mode the answer keeps this speed rather than the vehicle's present one, and a
+        verdict without a threat carries the acceleration that brings the speed back to it
+        along the present course (see :func:`speed_kept`)."""
         what_if = velocity_ned_m_s is not None
         if not what_if and self._due is not None:
             self.idle()  # a caller that did not run the deferred search: run it before deciding
         tracks = snapshot.tracks
+        v_flown = snapshot.vehicle_velocity_ned_m_s
+        v = v_flown
+        if keep_speed_m_s is not None and not what_if and self.config.mode == "paper":
+            v = speed_kept(v_flown, keep_speed_m_s, self.config.speed_max_m_s)
         # (perception's stacked tracks: their id list's emptiness, no __len__ call)
         if not (tracks.track_ids if type(tracks) is StackedTracks else tracks):
             if not what_if:
                 self.hint, self._due = None, None
+            if v is not v_flown:
+                return Verdict(
+                    False, True, self._command(v, v_flown), reason="no obstacles"
+                )  # fmt: skip
             return _NO_OBSTACLES
         altitude_m = None
         try:
@@ -149,7 +164,6 @@ class Solver:
             self._assessed = None
             if pose is not None:
                 altitude_m = self.ground_down_m - float(snapshot.vehicle_position_ned_m[2])
-            v = snapshot.vehicle_velocity_ned_m_s
             cfg = self.config
             got = None
             if type(tracks) is StackedTracks:
@@ -188,11 +202,15 @@ class Solver:
         # (the obstacles of the deferred search made from the snapshot only then)
         self._due = (v, snapshot, altitude_m) if d.global_due else None
         t_cpa, d_cpa, d_new, rotation = d.t_cpa_s, d.d_cpa_m, d.d_cpa_new_m, d.rotation_deg
+        accel = d.accel_ned_m_s2
+        if v is not v_flown:
+            # eq. (13) from the velocity flown, to the answer (a threat) or the kept speed
+            accel = self._command(d.v_new_ned_m_s if d.threat else v, v_flown)
         # (x - x is 0.0 exactly when x is finite: NaN for NaN and for either infinity)
         return _verdict(
             d.threat,
             d.feasible,
-            d.accel_ned_m_s2,
+            accel,
             d.reason,
             t_cpa if t_cpa - t_cpa == 0.0 else None,
             d_cpa if d_cpa - d_cpa == 0.0 else None,
@@ -200,6 +218,37 @@ class Solver:
             rotation if rotation - rotation == 0.0 and rotation else 0.0,
             d.drivers[0] if d.drivers else None,
         )
+
+    def _command(
+        self, v_target: Vec3 | Sequence[float], v_flown: Vec3
+    ) -> tuple[float, float, float]:
+        """Eq. (13)'s command for the velocity change from ``v_flown`` to ``v_target``: the
+        change over the time constant, bounded to accel_max_m_s2 (as the solver bounds it)."""
+        tc, top = self.config.time_constant_s, self.config.accel_max_m_s2
+        tx, ty, tz = (float(x) for x in v_target)
+        fx, fy, fz = (float(x) for x in v_flown)
+        return bound_norm((tx - fx) / tc, (ty - fy) / tc, (tz - fz) / tc, top)
+
+
+KEEP_SPEED_MIN_M_S = 0.5  # below this (a hover, a stop) the course has no direction to keep
+
+
+def speed_kept(v_flown: Vec3, keep_speed_m_s: float, speed_max_m_s: float) -> Vec3:
+    """The velocity the paper's mode keeps while in control: the present course at the speed
+    flown before the takeover (at most ``speed_max_m_s``); ``v_flown`` itself (the same
+    object) when either speed is below KEEP_SPEED_MIN_M_S or not finite.
+
+    Why: an autopilot fed acceleration setpoints only (PX4 offboard, ArduPilot guided) does
+    not hold a speed against air drag. The least rotation keeps the present speed, so every
+    scan of an avoidance would take the speed drag left: several metres a second lost over a
+    long avoidance, which turns a pass ahead of a crossing obstacle into a collision."""
+    x, y, z = (float(c) for c in v_flown)
+    n = math.sqrt(x * x + y * y + z * z)
+    keep = min(keep_speed_m_s, speed_max_m_s)
+    if not (math.isfinite(n) and math.isfinite(keep)) or min(n, keep) < KEEP_SPEED_MIN_M_S:
+        return v_flown
+    s = keep / n
+    return np.array([x * s, y * s, z * s])
 
 
 # Verdict(...) by position through its slots' setters: the solver stage makes one a scan, and a

@@ -28,7 +28,7 @@ def test_run_check_validates_and_names_the_key(tmp_path: Path) -> None:
     assert ok.returncode == 0, ok.stderr
     assert "configuration OK: mode monitor" in ok.stdout
     # the example's scanner is fixed: escapes "auto" resolves to horizontal, and says why
-    assert "escapes 3d (default)" in ok.stdout
+    assert "escapes horizontal (auto: every scanner is fixed" in ok.stdout
     bad = tmp_path / "bad.toml"
     bad.write_text('mode = "protect"\n[[scanner]]\ntcp = "127.0.0.1:1"\nbaud = 9601\n')
     out = _cli("run", "--config", str(bad), "--check")

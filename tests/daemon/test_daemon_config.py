@@ -234,14 +234,12 @@ _NOD = {"amplitude_deg": 10.0, "period_s": 1.0}
         ({"encoder": {"interface": "virtual", "channel": "x"}}, "3d"),  # the CAN tilt encoder
         ({"protection": {"escapes": "3d"}}, "3d"),  # set: not resolved
         ({"scanner": [_SC | {"nod": _NOD}], "protection": {"escapes": "horizontal"}}, "horizontal"),
-        ({"protection": {}}, "3d"),  # unset: the default (ESCAPES_DEFAULT)
     ],
 )
 def test_escapes_auto_resolves_per_the_mounts(table: dict[str, object], want: str) -> None:
     from companion.config import protection_config, resolved_escapes
     from companion.daemon.stages import Solver, build_stages
 
-    table = {"protection": {"escapes": "auto"}} | table  # (auto unless the case sets it)
     cfg = config_from_mapping(_base() | table)
     assert resolved_escapes(cfg)[0] == want
     assert protection_config(cfg).escapes == want
@@ -262,15 +260,18 @@ def test_escapes_is_checked_with_its_key() -> None:
 def test_shipped_example_resolves_escapes() -> None:
     from companion.config import resolved_escapes
 
-    # the example leaves it unset: the default
-    assert resolved_escapes(load_config(DEPLOY)) == ("3d", "default")
+    # the example's one scanner is fixed (no nod, no [encoder])
+    assert resolved_escapes(load_config(DEPLOY)) == (
+        "horizontal",
+        "auto: every scanner is fixed, heights are not observable",
+    )
 
 
 @pytest.mark.parametrize(
     ("scenario", "encoder", "want"),
     [
-        ("head_on", None, "3d"),  # unset: the default
-        ("from_above", None, "3d"),
+        ("head_on", None, "horizontal"),  # a fixed level scanner
+        ("from_above", None, "3d"),  # the nodding mount's profile
         ("from_above", {"interface": "virtual", "channel": "x"}, "3d"),  # its CAN encoder
     ],
 )
@@ -295,13 +296,13 @@ def test_recordings_hold_the_resolved_escapes_and_old_ones_replay_3d() -> None:
     from companion.config import config_to_mapping, protection_config, recorded_config
     from companion.recording.replay import config_from_recording
 
-    cfg = config_from_mapping(_base() | {"protection": {"escapes": "auto"}})  # -> horizontal
+    cfg = config_from_mapping(_base())  # a fixed scanner: auto -> horizontal
     table = recorded_config(cfg)
     assert table["protection"]["escapes"] == "horizontal"
     replayed = config_from_recording({"selfprotect": {"config": json.dumps(table)}})
     assert protection_config(replayed).escapes == "horizontal"
     # a recording made before the setting existed has no such key: it flew the 3D solver
-    old = config_to_mapping(config_from_mapping(_base()))
+    old = config_to_mapping(cfg)
     assert "escapes" not in old["protection"]
     replayed = config_from_recording({"selfprotect": {"config": json.dumps(old)}})
     assert protection_config(replayed).escapes == "3d"

@@ -21,10 +21,15 @@ pytestmark = pytest.mark.timeout(120)
 def head_on(tmp_path_factory: pytest.TempPathFactory) -> Path:
     record = tmp_path_factory.mktemp("head_on_deferred") / "head_on.mcap"
     # the 3D solver: the deferred global search is its warm start's (a horizontal escape, what
-    # "auto" resolves to for head_on's fixed scanner, has no warm start to defer)
+    # "auto" resolves to for head_on's fixed scanner, has no warm start to defer); a 2 m margin
+    # for a longer avoidance: a search is deferred only after 32 warm scans or when the threats
+    # change, and the default's avoidance at the kept speed is over before either
     out = fly_fast(
-        FastRun(load_scenario("head_on"), record_file=record, protection={"escapes": "3d"})
-    )
+        FastRun(
+            load_scenario("head_on"), record_file=record,
+            protection={"escapes": "3d", "margin_m": 2.0},
+        )
+    )  # fmt: skip
     assert out.decisions > 100
     return record
 
