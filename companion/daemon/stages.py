@@ -225,8 +225,8 @@ class Solver:
         """Eq. (13)'s command for the velocity change from ``v_flown`` to ``v_target``: the
         change over the time constant, bounded to accel_max_m_s2 (as the solver bounds it)."""
         tc, top = self.config.time_constant_s, self.config.accel_max_m_s2
-        tx, ty, tz = (float(x) for x in v_target)
-        fx, fy, fz = (float(x) for x in v_flown)
+        tx, ty, tz = (float(v_target[0]), float(v_target[1]), float(v_target[2]))
+        fx, fy, fz = v_flown.tolist()
         return bound_norm((tx - fx) / tc, (ty - fy) / tc, (tz - fz) / tc, top)
 
 
@@ -242,7 +242,7 @@ def speed_kept(v_flown: Vec3, keep_speed_m_s: float, speed_max_m_s: float) -> Ve
     not hold a speed against air drag. The least rotation keeps the present speed, so every
     scan of an avoidance would take the speed drag left: several metres a second lost over a
     long avoidance, which turns a pass ahead of a crossing obstacle into a collision."""
-    x, y, z = (float(c) for c in v_flown)
+    x, y, z = v_flown.tolist()
     n = math.sqrt(x * x + y * y + z * z)
     keep = min(keep_speed_m_s, speed_max_m_s)
     if not (math.isfinite(n) and math.isfinite(keep)) or min(n, keep) < KEEP_SPEED_MIN_M_S:

@@ -48,7 +48,12 @@ WALK_BLOCK = 128  # the outward walk's samples per safety-test call
 ROOT_CHECK_RAD = 1e-9  # a boundary root is the answer when this much nearer is unsafe
 EDGE_NUDGE_RAD = 1e-10  # the answer's yaw this far inside the safe arc from its edge
 ZOOMS = 4  # pi / 1024 / 255^4: ~7e-13 rad, far below the solver's angle tolerance
-ESCAPE_YAWS = 1024  # the escape's samples around each circle
+# The escape's samples around each circle (1.4 deg apart: a clearance's peaks are a safety
+# cone's width, several degrees at any range the horizon reaches), then ESCAPE_ZOOMS zooms of
+# ZOOM_SAMPLES each around the best (to ~1e-7 rad). It runs on every scan that has no safe
+# velocity, for seconds on end against a wall: 256 + 4 x 48 clearances a circle, not 1024 + 3 x 48.
+ESCAPE_YAWS = 256
+ESCAPE_ZOOMS = 4
 ZOOM_SAMPLES = 48
 ZOOM_LEVELS = 3
 _TINY = 1e-12
@@ -330,19 +335,27 @@ def least_change(pr: general.Problem) -> FloatArray | None:
     return best
 
 
+@kernel("float64(float64[:, :], float64[:, :], float64[:], float64, float64, float64)")
+def _clearance_at_yaw(
+    p: FloatArray, vo: FloatArray, r: FloatArray, rho: float, vd: float, t: float
+) -> float:
+    """general.clearance of v = (rho cos t, rho sin t, v_d): the smallest (closest approach
+    over all future time - safety radius) over the obstacles."""
+    vx, vy = math.cos(t) * rho, math.sin(t) * rho
+    least = math.inf
+    for i in range(p.shape[0]):
+        least = min(least, _clearance_kernel(p, vo, r, i, vx, vy, vd))
+    return least
+
+
 @kernel("void(float64[:, :], float64[:, :], float64[:], float64, float64, float64[:], float64[:])")
 def _circle_clearance_kernel(
     p: FloatArray, vo: FloatArray, r: FloatArray, rho: float, vd: float, yaws: FloatArray,
     out: FloatArray,
 ) -> None:  # fmt: skip
-    """general.clearance of v = (rho cos t, rho sin t, v_d) for each yaw t, into ``out``: the
-    smallest (closest approach over all future time - safety radius) over the obstacles."""
+    """:func:`_clearance_at_yaw` for each yaw t, into ``out``."""
     for k in range(yaws.shape[0]):
-        vx, vy = math.cos(yaws[k]) * rho, math.sin(yaws[k]) * rho
-        least = math.inf
-        for i in range(p.shape[0]):
-            least = min(least, _clearance_kernel(p, vo, r, i, vx, vy, vd))
-        out[k] = least
+        out[k] = _clearance_at_yaw(p, vo, r, rho, vd, yaws[k])
 
 
 def clearance_on_circle(pr: general.Problem, rho: float, vd: float, yaws: FloatArray) -> FloatArray:
@@ -356,19 +369,90 @@ def clearance_on_circle(pr: general.Problem, rho: float, vd: float, yaws: FloatA
     return out
 
 
+def _escape_radii(pr: general.Problem, vd: float) -> list[float]:
+    """The radii of the allowed speeds' circles in the plane z = v_d, ascending speeds."""
+    speeds = sorted({s for s in pr.speeds_m_s if s >= 0.0})
+    return [math.sqrt(s * s - vd * vd) for s in speeds if vd * vd <= s * s]
+
+
+def _no_circle(pr: general.Problem, vd: float) -> FloatArray:
+    """No speed can hold v_d: the fastest allowed vertical velocity of its sign."""
+    speeds = [s for s in pr.speeds_m_s if s >= 0.0]
+    return np.array([0.0, 0.0, math.copysign(max(speeds) if speeds else 0.0, vd)])
+
+
 def escape(pr: general.Problem) -> FloatArray:
     """No safe velocity of vertical speed v_d: the one that maximises the smallest clearance
     (:func:`general.clearance`), on the circles of the allowed speeds in the plane z = v_d
     (paper mode: the robot's speed; speed mode: the limits and the robot's speed in them).
     The vertical speed is kept whatever the clearance: that is the point of the mode. With
     no speed that can hold v_d (|v_d| above every allowed speed), the fastest allowed vertical
-    velocity of its sign."""
+    velocity of its sign.
+
+    One compiled call (:func:`_escape_kernel`); :func:`escape_numpy` is its reference, the
+    same answer bit for bit. The daemon runs this on every scan with no safe velocity (most
+    scans of a wall of obstacles): four kernel calls and their arrays a scan cost 0.1 ms."""
     vd = _check(pr)
-    speeds = sorted({s for s in pr.speeds_m_s if s >= 0.0})
-    radii = [math.sqrt(s * s - vd * vd) for s in speeds if vd * vd <= s * s]
+    radii = _escape_radii(pr, vd)
     if not radii:
-        s = max(speeds) if speeds else 0.0
-        return np.array([0.0, 0.0, math.copysign(s, vd)])
+        return _no_circle(pr, vd)
+    out = np.empty(2)
+    _escape_kernel(
+        np.asarray(pr.p_rel_m, dtype=np.float64), np.asarray(pr.v_obstacle_m_s, dtype=np.float64),
+        np.asarray(pr.radius_m, dtype=np.float64), np.array(radii, dtype=np.float64), vd, out,
+    )  # fmt: skip
+    return _point(float(out[0]), vd, float(out[1]))
+
+
+@kernel("void(float64[:, :], float64[:, :], float64[:], float64[:], float64, float64[:])")
+def _escape_kernel(
+    p: FloatArray, vo: FloatArray, r: FloatArray, radii: FloatArray, vd: float, out: FloatArray
+) -> None:  # fmt: skip
+    """:func:`escape_numpy`'s search, its arithmetic step for step (the yaws as np.arange and
+    np.linspace make them, np.argmax's first maximum, a NaN counting as the maximum): out =
+    (the circle's radius, the yaw)."""
+    step = 2.0 * math.pi / ESCAPE_YAWS
+    best_score, best_rho, best_t = -math.inf, radii[0], 0.0
+    for ri in range(radii.shape[0]):
+        rho = radii[ri]
+        k_best, s_best, nan_seen = -1, -math.inf, False
+        for k in range(ESCAPE_YAWS):
+            sc = _clearance_at_yaw(p, vo, r, rho, vd, k * step)
+            if math.isnan(sc):
+                if not nan_seen:
+                    k_best, s_best, nan_seen = k, sc, True
+            elif not nan_seen and (k_best < 0 or sc > s_best):
+                k_best, s_best = k, sc
+        if s_best > best_score:
+            best_score, best_rho, best_t = s_best, rho, k_best * step
+    width = 2.0 * math.pi / ESCAPE_YAWS
+    div = ZOOM_SAMPLES - 1
+    for _ in range(ESCAPE_ZOOMS):
+        lin_step = (width - (-width)) / div
+        k_best, s_best, t_best, nan_seen = -1, -math.inf, 0.0, False
+        for k in range(ZOOM_SAMPLES):
+            y = width if k == div else k * lin_step + (-width)
+            t = best_t + y
+            sc = _clearance_at_yaw(p, vo, r, best_rho, vd, t)
+            if math.isnan(sc):
+                if not nan_seen:
+                    k_best, s_best, t_best, nan_seen = k, sc, t, True
+            elif not nan_seen and (k_best < 0 or sc > s_best):
+                k_best, s_best, t_best = k, sc, t
+        if s_best > best_score:
+            best_score, best_t = s_best, t_best
+        width *= 2.0 / ZOOM_SAMPLES
+    out[0] = best_rho
+    out[1] = best_t
+
+
+def escape_numpy(pr: general.Problem) -> FloatArray:
+    """:func:`escape` in numpy (its reference): every circle sampled at ESCAPE_YAWS yaws, the
+    best sample zoomed ESCAPE_ZOOMS times by ZOOM_SAMPLES around it."""
+    vd = _check(pr)
+    radii = _escape_radii(pr, vd)
+    if not radii:
+        return _no_circle(pr, vd)
     yaw = np.arange(ESCAPE_YAWS, dtype=np.float64) * (2.0 * math.pi / ESCAPE_YAWS)
     best_score, best_rho, best_t = -math.inf, radii[0], 0.0
     for rho in radii:
@@ -377,7 +461,7 @@ def escape(pr: general.Problem) -> FloatArray:
         if sc[i] > best_score:
             best_score, best_rho, best_t = float(sc[i]), rho, float(yaw[i])
     width = 2.0 * math.pi / ESCAPE_YAWS
-    for _ in range(ZOOM_LEVELS):
+    for _ in range(ESCAPE_ZOOMS):
         ts = best_t + np.linspace(-width, width, ZOOM_SAMPLES)
         sc = clearance_on_circle(pr, best_rho, vd, ts)
         i = int(np.argmax(sc))

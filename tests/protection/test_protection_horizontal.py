@@ -216,6 +216,30 @@ def test_the_compiled_circle_clearance_is_general_clearance() -> None:
         np.testing.assert_allclose(horizontal.clearance_on_circle(pr, rho, vd, t), want, atol=1e-9)
 
 
+@given(
+    st.lists(st.tuples(ahead, offset, offset, ovel, ovel, ovel, st.floats(0.5, 12.0)),
+             min_size=1, max_size=8),
+    st.floats(-2.0, 2.0, allow_nan=False),
+    st.lists(st.floats(0.0, 10.0, allow_nan=False), min_size=1, max_size=3),
+)  # fmt: skip
+@example([(8.0, 0.0, 0.0, -3.0, 0.0, 0.0, 12.0)], 0.5, [0.4])  # |v_d| above every speed
+def test_the_compiled_escape_is_the_numpy_one(
+    obs: list[tuple[float, ...]], vd: float, speeds: list[float]
+) -> None:
+    # any scene (obstacles all around, large radii: mostly no safe yaw, the robot often
+    # inside), paper and speed modes' speed sets: the same velocity, bit for bit
+    p = np.array([[d * math.cos(s), d * math.sin(s), u] for d, s, u, *_ in obs])
+    vo = np.array([o[3:6] for o in obs], dtype=np.float64)
+    r = np.array([o[6] for o in obs], dtype=np.float64)
+    v = np.array([max(speeds), 0.0, vd])
+    pr = general.Problem(
+        v, p, vo, r, tuple(speeds), min(speeds), max(speeds), vd, vd, "angle"
+    )  # fmt: skip
+    fast, ref = horizontal.escape(pr), horizontal.escape_numpy(pr)
+    assert np.array_equal(fast, ref), (fast, ref)
+    assert fast[2] == vd or not any(vd * vd <= s * s for s in speeds)
+
+
 def test_boundary_yaws_are_where_the_cone_test_flips() -> None:
     rng = np.random.default_rng(3)
     for _ in range(50):
