@@ -16,12 +16,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Metadata
+from numpy.typing import NDArray
 
 from companion.errors import RecordingError
+from companion.jit import kernel
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +57,27 @@ class RecordedMessage:
             # without the sniff: a replay parses ~3 of these per scan
             return _DECODER.decode(data.decode("utf-8", "surrogatepass"))
         return json.loads(data)
+
+
+# RecordedMessage(topic, time_s, data, encoding) through its slots' setters: the reader makes
+# one per recorded message (thousands a replay), and the frozen dataclass's __init__ costs
+# twice as much (its object.__setattr__ per field)
+_new_object = object.__new__
+_SET_TOPIC, _SET_TIME_S, _SET_DATA, _SET_ENCODING = (
+    RecordedMessage.__dict__[name].__set__ for name in ("topic", "time_s", "data", "encoding")
+)
+if RecordedMessage.__slots__ != ("topic", "time_s", "data", "encoding"):
+    raise ImportError(f"_recorded_message expects other fields than {RecordedMessage.__slots__}")
+
+
+def _recorded_message(topic: str, time_s: float, data: bytes, encoding: str) -> RecordedMessage:
+    """``RecordedMessage(topic, time_s, data, encoding)``, every field by position."""
+    m: RecordedMessage = _new_object(RecordedMessage)
+    _SET_TOPIC(m, topic)
+    _SET_TIME_S(m, time_s)
+    _SET_DATA(m, data)
+    _SET_ENCODING(m, encoding)
+    return m
 
 
 @dataclass(slots=True)
@@ -147,6 +171,7 @@ class _Walk:
         # channel id -> (topic, encoding) if its messages are kept, else None
         self.kept: dict[int, tuple[str, str] | None] = {}
         self.damaged_at: int | None = None  # a whole record that could not be read starts here
+        self._rows = np.empty((_CHUNK_ROWS, _CHUNK_ROW), np.uint64)  # (_chunk_records' rows)
 
     def run(self, buf: bytes) -> None:
         """Raises at the first damage (the messages read so far stay in the result)."""
@@ -206,7 +231,7 @@ class _Walk:
         ch = self.kept.get(channel_id)
         if ch is not None:
             payload = data[body + _MESSAGE_HEAD.size : end]
-            self.result.messages.append(RecordedMessage(ch[0], log_time / 1e9, payload, ch[1]))
+            self.result.messages.append(_recorded_message(ch[0], log_time / 1e9, payload, ch[1]))
 
     def _chunk(self, body: memoryview) -> None:
         """A chunk: message start and end times u64, uncompressed size u64, uncompressed CRC
@@ -234,6 +259,9 @@ class _Walk:
             raise RecordingError(f"unknown chunk compression {compression!r}")
         if crc != 0 and zlib.crc32(data) != crc:
             raise RecordingError("a chunk fails its CRC")
+        if self._chunk_records(data):
+            return
+        # (a record the compiled walk declined: one by one, to raise where it is damaged)
         n = len(data)
         pos = 0
         while pos < n:
@@ -247,6 +275,82 @@ class _Walk:
             elif opcode == _CHANNEL_OPCODE:
                 self._channel(data[start:end])
             pos = end  # schemas and unknown records: skipped, as mcap's reader skips them
+
+    def _chunk_records(self, data: bytes) -> bool:
+        """The chunk's records (``data``, decompressed) as :meth:`_chunk`'s loop reads them, the
+        records' bounds found by one compiled walk (:func:`_chunk_records_kernel`) and the
+        messages made in one loop; False, nothing read, when the walk finds a record that loop
+        would raise on (it then reads the chunk, and raises where it did)."""
+        rows = self._rows
+        k = _chunk_records_kernel(data, rows)
+        if k > rows.shape[0]:  # (more records than rows: room for them all, then again)
+            rows = self._rows = np.empty((k, _CHUNK_ROW), np.uint64)
+            k = _chunk_records_kernel(data, rows)
+        if k < 0:
+            return False
+        kept = self.kept
+        append = self.result.messages.append
+        head = _MESSAGE_HEAD.size
+        opcodes, starts, ends, channel_ids, log_times = rows[:k].T.tolist()
+        for opcode, start, end, channel_id, log_time in zip(
+            opcodes, starts, ends, channel_ids, log_times, strict=True
+        ):
+            if opcode == _MESSAGE_OPCODE:  # (_message, its checks made by the walk)
+                ch = kept.get(channel_id)
+                if ch is not None:
+                    append(
+                        _recorded_message(ch[0], log_time / 1e9, data[start + head : end], ch[1])
+                    )
+            elif opcode == _CHANNEL_OPCODE:
+                self._channel(data[start:end])
+        return True
+
+
+# _chunk_records_kernel's row per record: opcode, body start, end, and for a message its
+# channel id and log time (ns)
+_CHUNK_ROW = 5
+_CHUNK_ROWS = 1024  # rows a walk starts with (a chunk of the recorder's holds ~150 records)
+
+
+@kernel("int64(Bytes(uint8, 1, 'C', readonly=True), uint64[:, ::1])")
+def _chunk_records_kernel(data: bytes, rows: NDArray[np.uint64]) -> int:  # pragma: no cover
+    """The records of a decompressed chunk (opcode u8, length u64 LE, body), in order: per
+    record (opcode, body start, body end, channel id, log time) into ``rows`` (the last two
+    for a message record only: its u16 channel id and u64 log time, little endian; 0 else).
+    Returns how many; more than ``rows`` holds: only that count is meaningful (call again with
+    as many rows); -1 when :meth:`_Walk._chunk`'s loop would raise on a record (a header or a
+    body past the chunk's end, a message shorter than its 22-byte head)."""
+    n = len(data)
+    pos = 0
+    k = 0
+    while pos < n:
+        if n - pos < 9:
+            return -1
+        opcode = data[pos]
+        length = np.uint64(0)
+        for q in range(8):
+            length |= np.uint64(data[pos + 1 + q]) << np.uint64(8 * q)
+        start = pos + 9
+        if length > np.uint64(n - start):
+            return -1
+        end = start + int(np.int64(length))  # (below n - start: an int64)
+        channel_id = np.uint64(0)
+        log_time = np.uint64(0)
+        if opcode == _MESSAGE_OPCODE:  # channel id u16, sequence u32, log time u64, ...
+            if end - start < 22:
+                return -1
+            channel_id = np.uint64(data[start]) | (np.uint64(data[start + 1]) << np.uint64(8))
+            for q in range(8):
+                log_time |= np.uint64(data[start + 6 + q]) << np.uint64(8 * q)
+        if k < rows.shape[0]:
+            rows[k, 0] = opcode
+            rows[k, 1] = start
+            rows[k, 2] = end
+            rows[k, 3] = channel_id
+            rows[k, 4] = log_time
+        k += 1
+        pos = end
+    return k
 
 
 # -- MAVLink telemetry logs (.tlog) ----------------------------------------------------------------
