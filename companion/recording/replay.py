@@ -268,6 +268,9 @@ class ReplayResult:
     # recorded decisions replay found no recorded scan for, by scanner (one warning at the
     # end names them: a scanner stream cut or damaged, not one warning per decision)
     without_scan: dict[str, list[int]] = field(default_factory=dict)
+    # recorded decisions of scanners the replay's configuration has none of (a --config
+    # without them), by scanner: not made, so not reproduced; one warning at the end
+    not_configured: dict[str, int] = field(default_factory=dict)
 
     @property
     def compared(self) -> bool:
@@ -817,6 +820,15 @@ class Replayer:
         result.wall_s = time.perf_counter() - wall0
         if msgs:
             result.duration_s = msgs[-1].time_s - msgs[0].time_s
+        if result.not_configured:
+            log.warning(
+                "replay: %d recorded decision(s) of scanner(s) the configuration has none of "
+                "were not replayed (%s; configured: %s): replay with the recording's own "
+                "configuration, or add a [[scanner]] of that name to --config",
+                sum(result.not_configured.values()),
+                ", ".join(f"{name}: {n}" for name, n in result.not_configured.items()),
+                ", ".join(self._scanners) or "none",
+            )
         if result.without_scan:
             log.warning(
                 "replay: %d recorded decision(s) had no recorded scan to replay (%s): the "
@@ -920,7 +932,10 @@ class Replayer:
     def _replay_decision(self, rec: dict[str, Any], result: ReplayResult) -> None:
         name = str(rec.get("scanner"))
         scan_s = rec.get("scan_s")
-        if name not in self._scanners or scan_s is None:
+        if name not in self._scanners:
+            result.not_configured[name] = result.not_configured.get(name, 0) + 1
+            return
+        if scan_s is None:
             return
         scan = self._scan_for(name, float(scan_s), result)
         if scan is None:
@@ -941,6 +956,7 @@ class Replayer:
         assert packed.head is not None
         name, scan_s, time_s = packed.head
         if name not in self._scanners:
+            result.not_configured[name] = result.not_configured.get(name, 0) + 1
             return
         # (_scan_for, inlined)
         scan = _next_pending(self._scanners[name].pending, scan_s)

@@ -240,3 +240,37 @@ def test_a_damaged_file_is_not_reported_as_cut_short(flight: Path, tmp_path: Pat
     half.write_bytes(flight.read_bytes()[: len(data) // 2])
     assert read_recording(half).damaged_at_byte is None
     assert _summary(_cli(str(half), "--quiet", "--json"))["damaged_at_byte"] is None
+
+
+def test_decisions_of_a_scanner_not_in_the_config_are_named(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A two-scanner flight replayed with a --config that has only one of them: the other's
+    decisions are not made (not reproduced), and one warning names the scanner and how many."""
+    import dataclasses
+
+    from companion.recording.replay import config_from_recording
+
+    text = (Path(__file__).parents[2] / "sitl_mock/scenarios/head_on.toml").read_text()
+    rear = (
+        '\n[[scanner]]\nname = "rear"\nposition_body_m = [-0.2, 0.0, 0.05]\n'
+        "orientation_rpy_deg = [0.0, 0.0, 180.0]\nangle_deg = 180\nresolution_deg = 0.5\n"
+        'unit = "cm"\n'
+    )
+    scen = tmp_path / "two.toml"
+    scen.write_text(text.replace("\n[world]", rear + "\n[world]", 1))
+    rec = tmp_path / "two.mcap"
+    fly_fast(FastRun(load_scenario(str(scen)), record_file=rec, duration_s=2.0))
+    recorded = read_recording(rec)
+    cfg = config_from_recording(recorded.metadata)
+    assert [sc.name for sc in cfg.scanner] == ["front", "rear"]
+    assert replay_file(rec).reproduced  # with the recording's own configuration
+    front_only = dataclasses.replace(cfg, scanner=cfg.scanner[:1])
+    with caplog.at_level(logging.WARNING, logger="companion.recording.replay"):
+        result = Replayer(rec, config=front_only).run()
+    assert not result.reproduced
+    assert set(result.not_configured) == {"rear"} and result.not_configured["rear"] > 10
+    warned = [r.getMessage() for r in caplog.records if "has none of" in r.getMessage()]
+    assert len(warned) == 1, warned
+    assert f"rear: {result.not_configured['rear']}" in warned[0]
+    assert "configured: front" in warned[0]
