@@ -551,9 +551,9 @@ def _least_rotation_kernel(
         for s in range(2):
             side = 1.0 if s == 0 else -1.0
             changed = 0
+            t = t0 + side * b_off
+            vx, vy = math.cos(t) * rho, math.sin(t) * rho  # (once a sample, not an obstacle)
             for j in range(m):
-                t = t0 + side * b_off
-                vx, vy = math.cos(t) * rho, math.sin(t) * rho
                 cur[j] = _blocks(axis, cos_limit, vo, vx, vy, vd, j)
                 if cur[j] != prev[s, j]:
                     changed += 1
