@@ -56,15 +56,23 @@ def _sequences(
 
 
 def _assert_safe(d: Decision, v_r: np.ndarray, obs: list[ObstacleEstimate]) -> None:
-    """The exact check: speed kept, floor kept, every obstacle passed outside its radius."""
+    """The exact check: speed kept, floor kept, the threats passed outside their radius (on or
+    outside their cones: at any time) and every other obstacle within the horizon.
+
+    The others within the horizon, as decide() defines a threat (config.horizon_s): one that
+    cannot reach its safety sphere within it is no constraint, and the answer may pass it
+    closer later (seed 25289: one at 29 m passed at 2.01 m < 2.07 m after 8.4 s, 12 m away
+    within the 5 s; the global search's answer too)."""
     cfg = CFG
     v = d.v_new_ned_m_s
     assert math.isclose(float(np.linalg.norm(v)), float(np.linalg.norm(v_r)), rel_tol=1e-9)
     _, vd_max = vertical_limits(ALTITUDE_M, cfg)
     assert v[2] <= vd_max + 1e-9
-    for ob in obs:
+    for i, ob in enumerate(obs):
         r = ob.radius_m + cfg.robot_radius_m + cfg.margin_m
-        miss = float(closest_approach(ob.p_rel_ned_m, ob.v_obstacle_ned_m_s - v)[1])
+        horizon_s = math.inf if i in d.drivers else cfg.horizon_s
+        w = ob.v_obstacle_ned_m_s - v
+        miss = float(closest_approach(ob.p_rel_ned_m, w, horizon_s)[1])
         assert miss >= r * (1 - 1e-9), (miss, r, d.reason, d.search)
 
 
@@ -141,6 +149,7 @@ def test_warm_answers_are_safe_and_match_the_global_search() -> None:
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), stride=st.integers(1, 3))
 @example(seed=1236, stride=1)  # a better basin opens while the warm answer keeps the old one
+@example(seed=25289, stride=1)  # an obstacle out of reach within the horizon, passed closer later
 def test_warm_property_over_slowly_changing_encounters(seed: int, stride: int) -> None:
     """Any seeded encounter, flown forward 1-3 scans per step: every warm answer is safe, and
     one that is worse than the global search's is kept at most until the next global search.
