@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from companion.protection import assess
@@ -52,6 +52,7 @@ def test_arrays_broadcast() -> None:
 
 
 @given(st.tuples(f, f, f), st.tuples(f, f, f), st.floats(0.1, 10), st.floats(0.1, 10))
+@example((4.8042499867750445e-08, 4.8042499867750445e-08, 6.0), (0.0, 0.0, 0.0), 6.0, 1.0)
 def test_assess_kernel_matches_arrays(
     p: tuple[float, float, float], w: tuple[float, float, float], r: float, h: float
 ) -> None:
@@ -65,8 +66,13 @@ def test_assess_kernel_matches_arrays(
     has, tc = time_to_contact(np.array(p), np.array(w), r)
     assert math.isclose(row[assess.T_CPA], float(t), rel_tol=1e-9, abs_tol=1e-9)
     assert math.isclose(row[assess.D_CPA], float(d), rel_tol=1e-7, abs_tol=1e-6)
-    assert bool(row[assess.HAS_CONTACT]) == bool(has)
-    assert math.isclose(row[assess.T_CONTACT], float(tc), rel_tol=1e-9, abs_tol=1e-9)
+    # On the safety sphere now, or grazing it, to rounding: inside or not, contact or not, is
+    # the sign of |p|² - r² or of the discriminant, the last bit of sums the two paths add in
+    # another order (p = (4.8e-8, 4.8e-8, 6), r = 6: each 2.3e-15 added to 36 alone is below
+    # half its ulp and lost, the two summed first are not). The 1e-6 m of the threat's below.
+    if min(abs(float(np.linalg.norm(p)) - r), abs(float(d) - r)) > 1e-6:
+        assert bool(row[assess.HAS_CONTACT]) == bool(has)
+        assert math.isclose(row[assess.T_CONTACT], float(tc), rel_tol=1e-9, abs_tol=1e-9)
     assert row[assess.SAFETY_RADIUS] == r
     assert math.isclose(row[assess.P_NORM], float(np.linalg.norm(p)), rel_tol=1e-12)
     assert math.isclose(row[assess.V_NORM], float(np.linalg.norm(w)), rel_tol=1e-12)
