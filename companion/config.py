@@ -455,6 +455,19 @@ def heights_observable(config: Config) -> bool:
     return config.encoder is not None or any(sc.nod is not None for sc in config.scanner)
 
 
+def escapes_warning(config: Config) -> str | None:
+    """What is unsafe about the configured escapes, else None: the 3D least rotation with no
+    scanner that observes heights (its climbs and descents leave a fixed scanner's plane, and
+    a track's height and vertical velocity are then the plane's, not the obstacle's)."""
+    if resolved_escapes(config)[0] != "3d" or heights_observable(config):
+        return None
+    return (
+        'protection.escapes = "3d" with only fixed scanners: a fixed scanner cannot observe '
+        "obstacle heights, and a 3D escape that climbs or descends leaves its plane (the sim's "
+        'crossing scenario collides so); "auto" or "horizontal" keeps the vertical speed'
+    )
+
+
 def resolved_escapes(config: Config) -> tuple[str, str]:
     """(``protection.escapes`` as the solver takes it, why): ``auto`` (the default) is
     ``horizontal`` when no scanner can observe heights (:func:`heights_observable`): the

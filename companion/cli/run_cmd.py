@@ -11,7 +11,7 @@ from collections.abc import Callable
 from types import FrameType
 from typing import TYPE_CHECKING
 
-from companion.config import apply_overrides, load_config, resolved_escapes
+from companion.config import apply_overrides, escapes_warning, load_config, resolved_escapes
 from companion.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -88,6 +88,9 @@ def run(args: argparse.Namespace) -> int:
             f"configuration OK: mode {config.mode}, autopilot {url} ({describe_url(url)}), "
             f"scanners {scanners}, escapes {escapes} ({why})"
         )
+        unsafe = escapes_warning(config)
+        if unsafe is not None:
+            print(f"warning: {unsafe}", file=sys.stderr)
         return 0
     from companion.daemon.sdnotify import setup_logging
 

@@ -37,7 +37,13 @@ from companion.autopilot import open_link
 from companion.autopilot.link import AutopilotLink
 from companion.autopilot.settings import LinkSettings, load_signing_key
 from companion.autopilot.transports import ByteTransport, parse_url
-from companion.config import Config, ScannerConfig, recorded_config, resolved_escapes
+from companion.config import (
+    Config,
+    ScannerConfig,
+    escapes_warning,
+    recorded_config,
+    resolved_escapes,
+)
 from companion.daemon.core import DaemonCore, SafeRecorder
 from companion.daemon.sdnotify import Notifier
 from companion.daemon.stages import bind_parameters, build_stages, encoder_scanner
@@ -474,6 +480,9 @@ class Service:
                 len(KERNELS),
                 *resolved_escapes(cfg),
             )
+            unsafe = escapes_warning(cfg)
+            if unsafe is not None:
+                log.warning("%s", unsafe)
             try:
                 async with asyncio.TaskGroup() as tg:
                     for sc in cfg.scanner:

@@ -29,6 +29,16 @@ def test_run_check_validates_and_names_the_key(tmp_path: Path) -> None:
     assert "configuration OK: mode monitor" in ok.stdout
     # the example's scanner is fixed: escapes "auto" resolves to horizontal, and says why
     assert "escapes horizontal (auto: every scanner is fixed" in ok.stdout
+    assert "escapes" not in ok.stderr
+    # 3D escapes with the example's fixed scanner: still valid, and a warning says why not
+    example = (ROOT / "deploy" / "selfprotect.toml").read_text(encoding="utf-8")
+    assert '# escapes = "auto"' in example
+    three_d = tmp_path / "three_d.toml"
+    three_d.write_text(example.replace('# escapes = "auto"', 'escapes = "3d"', 1))
+    warned = _cli("run", "--config", str(three_d), "--check")
+    assert warned.returncode == 0, warned.stderr
+    assert "escapes 3d (set)" in warned.stdout
+    assert 'warning: protection.escapes = "3d" with only fixed scanners' in warned.stderr
     bad = tmp_path / "bad.toml"
     bad.write_text('mode = "protect"\n[[scanner]]\ntcp = "127.0.0.1:1"\nbaud = 9601\n')
     out = _cli("run", "--config", str(bad), "--check")

@@ -257,6 +257,19 @@ def test_escapes_is_checked_with_its_key() -> None:
         config_from_mapping(_base() | {"protection": {"escapes": "horizontal", "tangent": "plane"}})
 
 
+def test_3d_escapes_with_only_fixed_scanners_are_warned_about() -> None:
+    from companion.config import escapes_warning
+
+    fixed_3d = config_from_mapping(_base() | {"protection": {"escapes": "3d"}})
+    text = escapes_warning(fixed_3d)
+    assert text is not None and 'escapes = "3d" with only fixed scanners' in text
+    assert escapes_warning(config_from_mapping(_base())) is None  # auto: horizontal
+    nodding = {"scanner": [_SC | {"nod": _NOD}], "protection": {"escapes": "3d"}}
+    assert escapes_warning(config_from_mapping(_base() | nodding)) is None  # heights observed
+    horizontal = {"protection": {"escapes": "horizontal"}}
+    assert escapes_warning(config_from_mapping(_base() | horizontal)) is None
+
+
 def test_shipped_example_resolves_escapes() -> None:
     from companion.config import resolved_escapes
 
