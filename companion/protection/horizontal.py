@@ -404,41 +404,52 @@ def escape(pr: general.Problem) -> FloatArray:
     return _point(float(out[0]), vd, float(out[1]))
 
 
+@kernel(
+    "UniTuple(float64, 2)(float64[:, :], float64[:, :], float64[:], float64, float64, float64,"
+    " float64, float64, int64, boolean, float64)"
+)
+def _best_on_arc(
+    p: FloatArray, vo: FloatArray, r: FloatArray, rho: float, vd: float, base: float,
+    step: float, start: float, n: int, last_is_end: bool, end: float,
+) -> tuple[float, float]:  # fmt: skip
+    """(the largest clearance, its yaw) over the yaws base + (k step + start), k < n, the last
+    one base + end when ``last_is_end`` (np.linspace's endpoint): np.argmax's first maximum, a
+    NaN counting as the maximum, as :func:`escape_numpy` takes it of its samples."""
+    s_best, t_best, nan_seen = -math.inf, 0.0, False
+    for k in range(n):
+        y = end if last_is_end and k == n - 1 else k * step + start
+        t = base + y
+        sc = _clearance_at_yaw(p, vo, r, rho, vd, t)
+        if math.isnan(sc):
+            if not nan_seen:
+                s_best, t_best, nan_seen = sc, t, True
+        elif not nan_seen and (k == 0 or sc > s_best):
+            s_best, t_best = sc, t
+    return s_best, t_best
+
+
 @kernel("void(float64[:, :], float64[:, :], float64[:], float64[:], float64, float64[:])")
 def _escape_kernel(
     p: FloatArray, vo: FloatArray, r: FloatArray, radii: FloatArray, vd: float, out: FloatArray
 ) -> None:  # fmt: skip
     """:func:`escape_numpy`'s search, its arithmetic step for step (the yaws as np.arange and
-    np.linspace make them, np.argmax's first maximum, a NaN counting as the maximum): out =
-    (the circle's radius, the yaw)."""
+    np.linspace make them, np.argmax's first maximum): out = (the circle's radius, the yaw)."""
     step = 2.0 * math.pi / ESCAPE_YAWS
     best_score, best_rho, best_t = -math.inf, radii[0], 0.0
     for ri in range(radii.shape[0]):
-        rho = radii[ri]
-        k_best, s_best, nan_seen = -1, -math.inf, False
-        for k in range(ESCAPE_YAWS):
-            sc = _clearance_at_yaw(p, vo, r, rho, vd, k * step)
-            if math.isnan(sc):
-                if not nan_seen:
-                    k_best, s_best, nan_seen = k, sc, True
-            elif not nan_seen and (k_best < 0 or sc > s_best):
-                k_best, s_best = k, sc
+        # (0.0 + (k step + 0.0) is k step, as np.arange(n) * step makes it)
+        s_best, t_best = _best_on_arc(
+            p, vo, r, radii[ri], vd, 0.0, step, 0.0, ESCAPE_YAWS, False, 0.0
+        )  # fmt: skip
         if s_best > best_score:
-            best_score, best_rho, best_t = s_best, rho, k_best * step
+            best_score, best_rho, best_t = s_best, radii[ri], t_best
     width = 2.0 * math.pi / ESCAPE_YAWS
-    div = ZOOM_SAMPLES - 1
     for _ in range(ESCAPE_ZOOMS):
-        lin_step = (width - (-width)) / div
-        k_best, s_best, t_best, nan_seen = -1, -math.inf, 0.0, False
-        for k in range(ZOOM_SAMPLES):
-            y = width if k == div else k * lin_step + (-width)
-            t = best_t + y
-            sc = _clearance_at_yaw(p, vo, r, best_rho, vd, t)
-            if math.isnan(sc):
-                if not nan_seen:
-                    k_best, s_best, t_best, nan_seen = k, sc, t, True
-            elif not nan_seen and (k_best < 0 or sc > s_best):
-                k_best, s_best, t_best = k, sc, t
+        # best_t + np.linspace(-width, width, ZOOM_SAMPLES)
+        lin_step = (width - (-width)) / (ZOOM_SAMPLES - 1)
+        s_best, t_best = _best_on_arc(
+            p, vo, r, best_rho, vd, best_t, lin_step, -width, ZOOM_SAMPLES, True, width
+        )  # fmt: skip
         if s_best > best_score:
             best_score, best_t = s_best, t_best
         width *= 2.0 / ZOOM_SAMPLES
