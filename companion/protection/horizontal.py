@@ -406,26 +406,62 @@ def escape(pr: general.Problem) -> FloatArray:
 
 @kernel(
     "UniTuple(float64, 2)(float64[:, :], float64[:, :], float64[:], float64, float64, float64,"
-    " float64, float64, int64, boolean, float64)"
+    " float64, float64, int64, boolean, float64, float64, boolean)"
 )
 def _best_on_arc(
     p: FloatArray, vo: FloatArray, r: FloatArray, rho: float, vd: float, base: float,
-    step: float, start: float, n: int, last_is_end: bool, end: float,
+    step: float, start: float, n: int, last_is_end: bool, end: float, beat: float,
+    prune: bool,
 ) -> tuple[float, float]:  # fmt: skip
     """(the largest clearance, its yaw) over the yaws base + (k step + start), k < n, the last
     one base + end when ``last_is_end`` (np.linspace's endpoint): np.argmax's first maximum, a
-    NaN counting as the maximum, as :func:`escape_numpy` takes it of its samples."""
+    NaN counting as the maximum, as :func:`escape_numpy` takes it of its samples.
+
+    ``prune`` (no NaN can arise): a sample's clearances stop once their least is no more than
+    the best so far or ``beat`` (it cannot be the first maximum, or that maximum does not beat
+    ``beat``); the answer is the same whenever its clearance is above ``beat``. The obstacle
+    that was least at the last sample is tried first (against a wall: most samples stop there)."""
     s_best, t_best, nan_seen = -math.inf, 0.0, False
+    lead = 0
+    m = p.shape[0]
     for k in range(n):
         y = end if last_is_end and k == n - 1 else k * step + start
         t = base + y
-        sc = _clearance_at_yaw(p, vo, r, rho, vd, t)
-        if math.isnan(sc):
-            if not nan_seen:
-                s_best, t_best, nan_seen = sc, t, True
-        elif not nan_seen and (k == 0 or sc > s_best):
-            s_best, t_best = sc, t
+        if not prune:
+            sc = _clearance_at_yaw(p, vo, r, rho, vd, t)
+            if math.isnan(sc):
+                if not nan_seen:
+                    s_best, t_best, nan_seen = sc, t, True
+            elif not nan_seen and (k == 0 or sc > s_best):
+                s_best, t_best = sc, t
+            continue
+        # (k == 0 is taken whatever its clearance, unless it cannot beat ``beat``)
+        floor = beat if k == 0 else max(s_best, beat)
+        vx, vy = math.cos(t) * rho, math.sin(t) * rho  # (as _clearance_at_yaw)
+        least = _clearance_kernel(p, vo, r, lead, vx, vy, vd)
+        for i in range(m):
+            if least <= floor:
+                break
+            if i != lead:
+                ci = _clearance_kernel(p, vo, r, i, vx, vy, vd)
+                if ci < least:
+                    least, lead = ci, i
+        if least > floor or (k == 0 and beat == -math.inf):
+            s_best, t_best = least, t
     return s_best, t_best
+
+
+@kernel("boolean(float64[:, :], float64[:, :], float64[:], float64[:], float64)")
+def _no_nan(p: FloatArray, vo: FloatArray, r: FloatArray, radii: FloatArray, vd: float) -> bool:
+    """Every input finite and far from overflow: no clearance can be NaN (see _best_on_arc)."""
+    ok = abs(vd) < 1e100
+    for k in range(radii.shape[0]):
+        ok = ok and abs(radii[k]) < 1e100
+    for i in range(p.shape[0]):
+        ok = ok and abs(r[i]) < 1e100
+        for c in range(3):
+            ok = ok and abs(p[i, c]) < 1e100 and abs(vo[i, c]) < 1e100
+    return ok
 
 
 @kernel("void(float64[:, :], float64[:, :], float64[:], float64[:], float64, float64[:])")
@@ -433,13 +469,15 @@ def _escape_kernel(
     p: FloatArray, vo: FloatArray, r: FloatArray, radii: FloatArray, vd: float, out: FloatArray
 ) -> None:  # fmt: skip
     """:func:`escape_numpy`'s search, its arithmetic step for step (the yaws as np.arange and
-    np.linspace make them, np.argmax's first maximum): out = (the circle's radius, the yaw)."""
+    np.linspace make them, np.argmax's first maximum): out = (the circle's radius, the yaw).
+    A sample that cannot beat the best so far is not scored to the end (_best_on_arc)."""
+    prune = _no_nan(p, vo, r, radii, vd)
     step = 2.0 * math.pi / ESCAPE_YAWS
     best_score, best_rho, best_t = -math.inf, radii[0], 0.0
     for ri in range(radii.shape[0]):
         # (0.0 + (k step + 0.0) is k step, as np.arange(n) * step makes it)
         s_best, t_best = _best_on_arc(
-            p, vo, r, radii[ri], vd, 0.0, step, 0.0, ESCAPE_YAWS, False, 0.0
+            p, vo, r, radii[ri], vd, 0.0, step, 0.0, ESCAPE_YAWS, False, 0.0, best_score, prune
         )  # fmt: skip
         if s_best > best_score:
             best_score, best_rho, best_t = s_best, radii[ri], t_best
@@ -448,7 +486,8 @@ def _escape_kernel(
         # best_t + np.linspace(-width, width, ZOOM_SAMPLES)
         lin_step = (width - (-width)) / (ZOOM_SAMPLES - 1)
         s_best, t_best = _best_on_arc(
-            p, vo, r, best_rho, vd, best_t, lin_step, -width, ZOOM_SAMPLES, True, width
+            p, vo, r, best_rho, vd, best_t, lin_step, -width, ZOOM_SAMPLES, True, width,
+            best_score, prune,
         )  # fmt: skip
         if s_best > best_score:
             best_score, best_t = s_best, t_best
@@ -500,15 +539,212 @@ def _blocks(axis: FloatArray, cos_limit: FloatArray, vo: FloatArray,
     )  # fmt: skip
 
 
-@kernel("boolean(float64[:], float64[:], float64[:], float64, float64, float64, int64)")
-def _all_clear(axis: FloatArray, cos_limit: FloatArray, vo: FloatArray,
-               rho: float, vd: float, t: float, m: int) -> bool:  # fmt: skip
-    """v = (rho cos t, rho sin t, v_d) outside every cone (:func:`_blocks`)."""
-    vx, vy = math.cos(t) * rho, math.sin(t) * rho
-    for j in range(m):  # noqa: SIM110 (a generator in all() does not compile)
-        if _blocks(axis, cos_limit, vo, vx, vy, vd, j):
+# The walk's certificates. Along the circle, obstacle j's cone test is the sign of
+# g(t) = a.w - c |w| (w = v_o - v(t), v(t) = (rho cos t, rho sin t, v_d)); inside_cone's
+# rounding of it is far below _MARGIN (a few ulps of the speeds). Where the test is evaluated
+# (a "centre"), g and g' = dg/dt are kept, and |g''| <= rho |a_xy| + c (rho + rho^2 / |w|min)
+# (a.w'' = a.(rho cos t, rho sin t, 0); |w|'' = (|w'|^2 + w.w'' - |w|'^2) / |w| with
+# |w'| = |w''| = rho) bounds g between centres: where |g| cannot reach _MARGIN, the test
+# cannot change, and is not evaluated. The walk's outcome is the full walk's, sample for sample.
+_CENTRE, _G, _DG, _WN = 0, 1, 2, 3  # a model row: centre (offset), g, dg/dt, |w| there
+_T_SLACK_RAD = 1e-12  # the yaws' rounding (t0 + side offset) in the distance from a centre
+_WN_MIN = 1e-10  # no certificate where |w| is this small (|w| stays > _TINY: inside_cone's case)
+
+
+@kernel("float64(float64, float64, float64[:])")
+def _margin(rho: float, vd: float, vo: FloatArray) -> float:
+    """A bound, with a wide safety factor, on |inside_cone's a.w - c |w| - the exact g| (and
+    on g's rounding here): 1e-13 of the speeds involved (the roundings are ~20 ulps of them).
+    """
+    big = rho + abs(vd)
+    for k in range(vo.shape[0]):
+        big = max(big, rho + abs(vd) + abs(vo[k]) * 3.0)
+    return 1e-13 * big + 1e-300
+
+
+@kernel("boolean(float64[:], float64[:], float64[:], float64[:, :], float64, float64, float64,"
+        " int64, float64)")  # fmt: skip
+def _evaluate(axis: FloatArray, cos_limit: FloatArray, vo: FloatArray, model: FloatArray,
+              vx: float, vy: float, vd: float, j: int, off: float) -> bool:  # fmt: skip
+    """:func:`_blocks` (bit for bit), and obstacle j's model row re-centred at offset ``off``
+    (v = (vx, vy, v_d) there)."""
+    inside = _blocks(axis, cos_limit, vo, vx, vy, vd, j)
+    wx, wy, wz = vo[3 * j] - vx, vo[3 * j + 1] - vy, vo[3 * j + 2] - vd
+    ax, ay, az = axis[3 * j], axis[3 * j + 1], axis[3 * j + 2]
+    wn = math.sqrt(wx * wx + wy * wy + wz * wz)
+    model[j, _CENTRE] = off
+    model[j, _G] = wx * ax + wy * ay + wz * az - cos_limit[j] * wn
+    # w' = -v' = (vy, -vx, 0): (a.w)' = a.w', |w|' = w.w' / |w|
+    dwn = (wx * vy - wy * vx) / wn if wn > _TINY else 0.0
+    model[j, _DG] = ax * vy - ay * vx - cos_limit[j] * dwn
+    model[j, _WN] = wn
+    return inside
+
+
+@kernel("float64(float64[:], float64[:], float64[:, :], int64, float64, float64)")
+def _curvature(axis: FloatArray, cos_limit: FloatArray, model: FloatArray, j: int,
+               rho: float, wn_min: float) -> float:  # fmt: skip
+    """The bound on |g''| while |w| >= wn_min (> 0), 1 % wider for the roundings."""
+    axy = abs(axis[3 * j]) + abs(axis[3 * j + 1])
+    bound: float = 1.01 * (rho * axy + cos_limit[j] * (rho + rho * rho / wn_min))
+    return bound
+
+
+@kernel("int64(float64[:], float64[:], float64[:, :], int64, float64, float64, float64, float64)")
+def _predict(axis: FloatArray, cos_limit: FloatArray, model: FloatArray, j: int,
+             off: float, side: float, rho: float, margin: float) -> int:  # fmt: skip
+    """Obstacle j's cone test at offset ``off`` from its model, when certain: 1 inside, 0
+    outside, -1 unknown (evaluate it)."""
+    wn = model[j, _WN]
+    u = off - model[j, _CENTRE]
+    au = abs(u) + _T_SLACK_RAD
+    if wn <= _WN_MIN or rho * au > 0.49 * wn:
+        return -1
+    bound = 0.5 * _curvature(axis, cos_limit, model, j, rho, 0.51 * wn) * au * au
+    bound += 2.0 * margin + 1e-12 * (1.0 + rho) * au  # (g' rounded too)
+    g = model[j, _G] + model[j, _DG] * side * u
+    if g > bound:
+        return 1
+    if g < -bound:
+        return 0
+    return -1
+
+
+@kernel("int64(float64[:], float64[:], float64[:, :], int64, float64, float64, float64, int64,"
+        " int64)")  # fmt: skip
+def _next_sample(axis: FloatArray, cos_limit: FloatArray, model: FloatArray, j: int,
+                 side: float, rho: float, margin: float, k: int, k_end: int) -> int:  # fmt: skip
+    """The first sample after sample k (obstacle j's model centre) where its test may differ
+    from sample k's: the samples before it are certified (k_end + 1: all of them)."""
+    step = math.pi / YAW_SAMPLES
+    if rho <= 0.0:  # (one point: nothing changes along it)
+        return k_end + 1
+    g, wn = model[j, _G], model[j, _WN]
+    room = abs(g) - 2.0 * margin
+    if room <= 0.0 or wn <= _WN_MIN:
+        return k + 1
+    # |g| falls at most at rate D forward, curvature M: safe while room - D u - M u^2 / 2 > 0
+    rate = (-model[j, _DG] if g > 0.0 else model[j, _DG]) * side + 1e-12 * (1.0 + rho)
+    curv = _curvature(axis, cos_limit, model, j, rho, 0.51 * wn)
+    den = rate + math.sqrt(rate * rate + 2.0 * curv * room)
+    reach = 2.0 * room / den if den > 0.0 else math.inf
+    reach = min(reach, 0.49 * wn / rho) - _T_SLACK_RAD
+    last = (k * step + reach) / step
+    if last >= k_end + 1:
+        return k_end + 1
+    first: int = max(k + 1, math.floor(last))
+    return first
+
+
+@kernel("boolean(float64[:], float64[:], float64[:], float64[:, :], float64, float64, float64,"
+        " float64, float64, int64, float64)")  # fmt: skip
+def _clear_at(axis: FloatArray, cos_limit: FloatArray, vo: FloatArray, model: FloatArray,
+              rho: float, vd: float, t0: float, side: float, off: float, m: int,
+              margin: float) -> bool:  # fmt: skip
+    """v at offset ``off`` outside every cone (every obstacle's :func:`_blocks` at
+    t0 + side off, bit for bit), the obstacles whose model is certain not evaluated (the
+    others re-centred there)."""
+    unknown = 0
+    for j in range(m):
+        got = _predict(axis, cos_limit, model, j, off, side, rho, margin)
+        if got == 1:
             return False
-    return True
+        if got < 0:
+            unknown += 1
+    if unknown == 0:
+        return True
+    t = t0 + side * off
+    vx, vy = math.cos(t) * rho, math.sin(t) * rho
+    clear = True
+    for j in range(m):
+        if _predict(axis, cos_limit, model, j, off, side, rho, margin) < 0 and _evaluate(
+            axis, cos_limit, vo, model, vx, vy, vd, j, off
+        ):
+            clear = False
+    return clear
+
+
+@kernel("float64(float64[:], float64[:], float64[:], float64, float64, float64, float64, int64,"
+        " boolean[:], boolean[:], float64[:], float64[:, :], int64[:], float64)")  # fmt: skip
+def _visit(
+    axis: FloatArray, cos_limit: FloatArray, vo: FloatArray, rho: float, vd: float, t0: float,
+    side: float, k: int, prev: NDArray[np.bool_], cur: NDArray[np.bool_], edges: FloatArray,
+    model: FloatArray, nxt: NDArray[np.int64], margin: float,
+) -> float:  # fmt: skip
+    """Sample k of one side of :func:`_least_rotation_kernel`'s walk (``prev``: the tests at
+    the sample before; updated): the offset of the safe piece found there, inf when none.
+    The obstacles whose next uncertain sample (``nxt``) is later keep their test (certified
+    by their model); the others are tested as the full walk tests them, and given their next
+    uncertain sample."""
+    m = prev.shape[0]
+    step = math.pi / YAW_SAMPLES
+    a_off, b_off = (k - 1) * step, k * step
+    changed = 0
+    t = t0 + side * b_off
+    vx, vy = math.cos(t) * rho, math.sin(t) * rho  # (once a sample, not an obstacle)
+    for j in range(m):
+        if nxt[j] > k:  # certified: as at the sample before
+            cur[j] = prev[j]
+            continue
+        cur[j] = _evaluate(axis, cos_limit, vo, model, vx, vy, vd, j, b_off)
+        nxt[j] = _next_sample(axis, cos_limit, model, j, side, rho, margin, k, YAW_SAMPLES)
+        if cur[j] != prev[j]:
+            changed += 1
+    if changed:
+        # the boundaries in (a, b): each changed obstacle's, by bisection of its test
+        n = 1
+        edges[0] = a_off
+        for j in range(m):
+            if cur[j] == prev[j]:
+                continue
+            lo, hi = a_off, b_off
+            for _ in range(_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                if mid <= lo or mid >= hi:
+                    break
+                got = _predict(axis, cos_limit, model, j, mid, side, rho, margin)
+                if got < 0:
+                    t = t0 + side * mid
+                    vx, vy = math.cos(t) * rho, math.sin(t) * rho
+                    inside = _evaluate(axis, cos_limit, vo, model, vx, vy, vd, j, mid)
+                else:
+                    inside = got == 1
+                if inside == prev[j]:
+                    lo = mid
+                else:
+                    hi = mid
+            edges[n] = hi
+            n += 1
+        edges[n] = b_off
+        n += 1
+        edges[1 : n - 1].sort()
+        for q in range(n - 1):
+            lo, hi = edges[q], edges[q + 1]
+            probe = hi if q == n - 2 else 0.5 * (lo + hi)
+            if _clear_at(axis, cos_limit, vo, model, rho, vd, t0, side, probe, m, margin):
+                # the safe piece's start, to the last bit (lo is not safe: a sample,
+                # or a boundary where the test's rounding may still say inside)
+                for _ in range(_BISECTIONS):
+                    mid = 0.5 * (lo + probe)
+                    if mid <= lo or mid >= probe:
+                        break
+                    if _clear_at(axis, cos_limit, vo, model, rho, vd, t0, side, mid, m,
+                                 margin):  # fmt: skip
+                        probe = mid
+                    else:
+                        lo = mid
+                # a hair inside (least_rotation's nudge), where it is safe too: on
+                # the edge itself the numpy test's rounding may disagree (the piece
+                # may be shorter than the nudge: two cones' boundaries at one yaw)
+                nudged = probe + EDGE_NUDGE_RAD
+                if _clear_at(axis, cos_limit, vo, model, rho, vd, t0, side, nudged, m,
+                             margin):  # fmt: skip
+                    probe = nudged
+                found: float = probe
+                return found
+    for j in range(m):
+        prev[j] = cur[j]
+    return math.inf
 
 
 @kernel("int64(float64[:, :, :], float64[:, :], int64[:], float64, float64, float64, float64[:])")
@@ -521,15 +757,16 @@ def _least_rotation_kernel(
     1 with the answer in ``out``, 0 when an obstacle's safety sphere holds the robot (nothing
     is safe), -1 when the walk found nothing safe.
 
-    Walked outward on both sides at once, by least_rotation's uniform samples (pi / 1024);
-    per obstacle, whether each sample is inside its cone. Between two samples where some
-    obstacle's state changes, that obstacle's cone boundary is bisected (so a safe arc
-    narrower than the samples' spacing, between two cones, is found), and each piece between
-    the boundaries is tested at its middle; the first safe piece's lower end is bisected
-    against the whole test to the last bit, and the answer is EDGE_NUDGE_RAD inside when that
-    is safe too (least_rotation's nudge). The answer passes _first_clear_kernel's test.
-    Not found here: a safe arc that lies wholly between two samples inside one cone's own
-    boundary pair (a tangency)."""
+    Walked outward from the heading by least_rotation's uniform samples (pi / 1024), on each
+    side (:func:`_walk_side`); per obstacle, whether each sample is inside its cone. Between
+    two samples where some obstacle's state changes, that obstacle's cone boundary is bisected
+    (so a safe arc narrower than the samples' spacing, between two cones, is found), and each
+    piece between the boundaries is tested at its middle; the first safe piece's lower end is
+    bisected against the whole test to the last bit, and the answer is EDGE_NUDGE_RAD inside
+    when that is safe too (least_rotation's nudge). The nearer side's first find wins (by
+    sample, then by offset; the + side on a tie), as walking both sides sample by sample.
+    The answer passes _first_clear_kernel's test. Not found here: a safe arc that lies wholly
+    between two samples inside one cone's own boundary pair (a tangency)."""
     m = idx.shape[0]
     axis = np.empty(3 * m)
     vo = np.empty(3 * m)
@@ -544,82 +781,55 @@ def _least_rotation_kernel(
         for c in range(3):
             axis[3 * j + c] = -pv[i, 0, c] / pd
             vo[3 * j + c] = pv[i, 1, c]
-    prev = np.empty((2, m), dtype=np.bool_)
-    cur = np.empty(m, dtype=np.bool_)
-    edges = np.empty(m + 2)
+    start = np.empty(m, dtype=np.bool_)
     clear = True
     vx, vy = math.cos(t0) * rho, math.sin(t0) * rho
     for j in range(m):
-        prev[0, j] = prev[1, j] = _blocks(axis, cos_limit, vo, vx, vy, vd, j)
-        clear = clear and not prev[0, j]
-    best_off, best_t = math.inf, t0
-    if clear:
-        best_off = 0.0
-    step = math.pi / YAW_SAMPLES
-    k = 1
-    while best_off == math.inf and k <= YAW_SAMPLES:
-        a_off, b_off = (k - 1) * step, k * step
+        start[j] = _blocks(axis, cos_limit, vo, vx, vy, vd, j)
+        clear = clear and not start[j]
+    best_t = t0
+    if not clear:
+        # both sides sample by sample (the + side first at a sample), each only at the samples
+        # where a test may change, until the first find and the other side's same sample
+        margin = _margin(rho, vd, vo)
+        model = np.empty((2, m, 4))
+        nxt = np.empty((2, m), dtype=np.int64)
+        prev = np.empty((2, m), dtype=np.bool_)
+        cur = np.empty(m, dtype=np.bool_)
+        edges = np.empty(m + 2)
+        upcoming = np.empty(2, dtype=np.int64)
         for s in range(2):
             side = 1.0 if s == 0 else -1.0
-            changed = 0
-            t = t0 + side * b_off
-            vx, vy = math.cos(t) * rho, math.sin(t) * rho  # (once a sample, not an obstacle)
+            upcoming[s] = YAW_SAMPLES + 1
             for j in range(m):
-                cur[j] = _blocks(axis, cos_limit, vo, vx, vy, vd, j)
-                if cur[j] != prev[s, j]:
-                    changed += 1
-            if changed:
-                # the boundaries in (a, b): each changed obstacle's, by bisection of its test
-                n = 1
-                edges[0] = a_off
-                for j in range(m):
-                    if cur[j] == prev[s, j]:
-                        continue
-                    lo, hi = a_off, b_off
-                    for _ in range(_BISECTIONS):
-                        mid = 0.5 * (lo + hi)
-                        if mid <= lo or mid >= hi:
-                            break
-                        t = t0 + side * mid
-                        vx, vy = math.cos(t) * rho, math.sin(t) * rho
-                        inside = _blocks(axis, cos_limit, vo, vx, vy, vd, j)
-                        if inside == prev[s, j]:
-                            lo = mid
-                        else:
-                            hi = mid
-                    edges[n] = hi
-                    n += 1
-                edges[n] = b_off
-                n += 1
-                edges[1 : n - 1].sort()
-                for q in range(n - 1):
-                    lo, hi = edges[q], edges[q + 1]
-                    probe = hi if q == n - 2 else 0.5 * (lo + hi)
-                    if _all_clear(axis, cos_limit, vo, rho, vd, t0 + side * probe, m):
-                        # the safe piece's start, to the last bit (lo is not safe: a sample,
-                        # or a boundary where the test's rounding may still say inside)
-                        for _ in range(_BISECTIONS):
-                            mid = 0.5 * (lo + probe)
-                            if mid <= lo or mid >= probe:
-                                break
-                            if _all_clear(axis, cos_limit, vo, rho, vd, t0 + side * mid, m):
-                                probe = mid
-                            else:
-                                lo = mid
-                        # a hair inside (least_rotation's nudge), where it is safe too: on
-                        # the edge itself the numpy test's rounding may disagree (the piece
-                        # may be shorter than the nudge: two cones' boundaries at one yaw)
-                        nudged = probe + EDGE_NUDGE_RAD
-                        if _all_clear(axis, cos_limit, vo, rho, vd, t0 + side * nudged, m):
-                            probe = nudged
-                        if probe < best_off:
-                            best_off, best_t = probe, t0 + side * probe
-                        break
+                prev[s, j] = start[j]
+                _evaluate(axis, cos_limit, vo, model[s], vx, vy, vd, j, 0.0)
+                nxt[s, j] = _next_sample(
+                    axis, cos_limit, model[s], j, side, rho, margin, 0, YAW_SAMPLES
+                )  # fmt: skip
+                upcoming[s] = min(upcoming[s], nxt[s, j])
+        found_k, best_off, best_s = YAW_SAMPLES + 1, math.inf, 0
+        while True:
+            s = 0 if upcoming[0] <= upcoming[1] else 1
+            k = upcoming[s]
+            if k > YAW_SAMPLES or k > found_k:
+                break
+            side = 1.0 if s == 0 else -1.0
+            off = _visit(
+                axis, cos_limit, vo, rho, vd, t0, side, k, prev[s], cur, edges, model[s],
+                nxt[s], margin,
+            )  # fmt: skip
+            if off < math.inf:
+                if off < best_off:
+                    found_k, best_off, best_s = k, off, s
+                upcoming[s] = YAW_SAMPLES + 1  # (this side is done)
+                continue
+            upcoming[s] = YAW_SAMPLES + 1
             for j in range(m):
-                prev[s, j] = cur[j]
-        k += 1
-    if best_off == math.inf:
-        return -1
+                upcoming[s] = min(upcoming[s], nxt[s, j])
+        if best_off == math.inf:
+            return -1
+        best_t = t0 + (1.0 if best_s == 0 else -1.0) * best_off
     one = np.empty((1, 3))
     one[0, 0], one[0, 1], one[0, 2] = math.cos(best_t) * rho, math.sin(best_t) * rho, vd
     out[0], out[1], out[2] = one[0, 0], one[0, 1], one[0, 2]
