@@ -20,32 +20,39 @@ _H = np.hstack([np.eye(3), np.zeros((3, 3))])
 
 
 @kernel(
-    "void(float64[:, :], float64[:, :, :], float64[:], float64, float64[:, :], float64[:, :, :])"
+    "void(float64[:, :], float64[:, :, :], int64[:], float64[:], float64, float64[:, :], "
+    "float64[:, :, :])"
 )
-def _predict_kernel(X: F64, P: F64, dt_s: F64, q: float, Xp: F64, Pp: F64) -> None:
-    """Constant-velocity prediction of K states: X (K, 6) [p, v] NED (m, m/s), P (K, 6, 6), over
-    dt_s (K,) into Xp, Pp. With P = [[A, B], [C, D]] (3x3 blocks) and F = [[I, dt I], [0, I]],
-    F P F^T = [[A + dt (B + C) + dt^2 D, B + dt D], [C + dt D, D]]; plus q Q (module docstring)
-    with |dt| (a negative dt predicts backwards)."""
-    for k in range(X.shape[0]):
+def _predict_kernel(
+    X: F64, P: F64, rows: NDArray[np.int64], dt_s: F64, q: float, Xp: F64, Pp: F64
+) -> None:
+    """Constant-velocity prediction of K states, the rows ``rows`` (K,) of X (T, 6) [p, v] NED
+    (m, m/s) and P (T, 6, 6), over dt_s (K,) into Xp (K, 6), Pp (K, 6, 6) (row k: state
+    rows[k]; the callers' stacked rows read in place, with no copy and no row view per state,
+    each of which costs a compiled kernel two atomic reference counts). With P = [[A, B], [C,
+    D]] (3x3 blocks) and F = [[I, dt I], [0, I]], F P F^T = [[A + dt (B + C) + dt^2 D, B + dt
+    D], [C + dt D, D]]; plus q Q (module docstring) with |dt| (a negative dt predicts
+    backwards)."""
+    for k in range(rows.shape[0]):
+        r = rows[k]
         dt = dt_s[k]
         a = abs(dt)
         c_vv = q * a  # q |dt|, q dt^2 / 2, q |dt|^3 / 3
         c_pv = c_vv * a * 0.5
         c_pp = c_pv * a * (2.0 / 3.0)
         for i in range(3):
-            Xp[k, i] = X[k, i] + dt * X[k, i + 3]
-            Xp[k, i + 3] = X[k, i + 3]
+            Xp[k, i] = X[r, i] + dt * X[r, i + 3]
+            Xp[k, i + 3] = X[r, i + 3]
             for j in range(3):
-                b = P[k, i, j + 3] + dt * P[k, i + 3, j + 3]
-                c = P[k, i + 3, j] + dt * P[k, i + 3, j + 3]
+                b = P[r, i, j + 3] + dt * P[r, i + 3, j + 3]
+                c = P[r, i + 3, j] + dt * P[r, i + 3, j + 3]
                 Pp[k, i, j + 3] = b
                 Pp[k, i + 3, j] = c
-                Pp[k, i + 3, j + 3] = P[k, i + 3, j + 3]
+                Pp[k, i + 3, j + 3] = P[r, i + 3, j + 3]
                 Pp[k, i, j] = (
-                    P[k, i, j]
-                    + dt * (P[k, i, j + 3] + P[k, i + 3, j])
-                    + dt * dt * (P[k, i + 3, j + 3])
+                    P[r, i, j]
+                    + dt * (P[r, i, j + 3] + P[r, i + 3, j])
+                    + dt * dt * (P[r, i + 3, j + 3])
                 )
             Pp[k, i, i] += c_pp
             Pp[k, i, i + 3] += c_pv
@@ -68,7 +75,7 @@ def predict_many(X: F64, P: F64, dt_s: F64, q: float) -> tuple[F64, F64]:
     Pp = np.empty((k, 6, 6))
     _predict_kernel(
         np.asarray(X, dtype=np.float64), np.asarray(P, dtype=np.float64),
-        np.asarray(dt_s, dtype=np.float64), float(q), Xp, Pp,
+        np.arange(k, dtype=np.int64), np.asarray(dt_s, dtype=np.float64), float(q), Xp, Pp,
     )  # fmt: skip
     return Xp, Pp
 

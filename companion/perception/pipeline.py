@@ -127,9 +127,11 @@ def _estimates_kernel(
     and Xp, Pp, rel, flags are written in that order (row n is track order[n])."""
     k = idx.shape[0]
     # The range of each predicted centre (Xp's position: X + dt v, as _predict_kernel makes
-    # it), to sort first; then each track predicted straight into its row of the outputs.
-    dt = np.empty(k)
-    range_m = np.empty(k)
+    # it), to sort first; then the tracks predicted straight into their rows of the outputs,
+    # in one call (the rows and times in the sorted order: no row view per track).
+    w = np.empty(3 * k)  # (one allocation: dt, range_m, then the sorted times)
+    dt, range_m, dt_sorted = w[0:k], w[k : 2 * k], w[2 * k : 3 * k]
+    rows_sorted = np.empty(k, dtype=np.int64)
     for n in range(k):
         i = idx[n]
         dt[n] = now_s - time_s[n]
@@ -154,10 +156,10 @@ def _estimates_kernel(
     # the outputs nearest first, so the caller walks them in step with the sorted tracks
     for n in range(k):
         o = order[n]
-        i = idx[o]
-        _predict_kernel(
-            X_all[i : i + 1], P_all[i : i + 1], dt[o : o + 1], q, Xp[n : n + 1], Pp[n : n + 1]
-        )
+        rows_sorted[n] = idx[o]
+        dt_sorted[n] = dt[o]
+    _predict_kernel(X_all, P_all, rows_sorted, dt_sorted, q, Xp, Pp)
+    for n in range(k):
         s2 = 0.0
         for d in range(3):
             rel[n, d] = Xp[n, d] - p_veh_ned_m[d]

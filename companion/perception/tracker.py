@@ -644,17 +644,11 @@ def _pairs_predict_kernel(
     floats or more (the caller's: an allocation costs as much as a pair's arithmetic). Returns
     the number of sphere-like pairs."""
     k = ti.shape[0]
-    Xg = w[0 : 6 * k].reshape((k, 6))
-    Pg = w[6 * k : 42 * k].reshape((k, 6, 6))
+    # (the tracks' rows read in place by the prediction: no copy of them)
     dt = w[42 * k : 43 * k]
     for n in range(k):
-        i, j = ti[n], mj[n]
-        for a in range(6):  # (element by element: no row views)
-            Xg[n, a] = X[i, a]
-            for b in range(6):
-                Pg[n, a, b] = P[i, a, b]
-        dt[n] = m_time_s[j] - time_s[i]
-    _predict_kernel(Xg, Pg, dt, q, Xp, Pp)
+        dt[n] = m_time_s[mj[n]] - time_s[ti[n]]
+    _predict_kernel(X, P, ti, dt, q, Xp, Pp)
     smf = sphere_min_span_fraction
     n_sphere = 0
     for n in range(k):
@@ -1001,13 +995,16 @@ def out_of_view_kept(age_s: float, keep_s: float, bits: int, n_opp: int, max_mis
     return age_s <= keep_s and misses_since_hit(bits, n_opp) <= max_misses
 
 
-@kernel("float64(float64, int64, int64, float64[:], int64[:])")
-def _confirmed_delay(age_s: float, bits: int, n_opp: int, cf: F64, ci: NDArray[np.int64]) -> float:
+@kernel("float64(float64, int64, int64, float64, float64, int64)")
+def _confirmed_delay(
+    age_s: float, bits: int, n_opp: int, delete_s: float, keep_s: float, max_misses: int
+) -> float:
     """How long a confirmed track may go unseen (since its last update) and be kept:
-    delete_after_s, or out_of_view_keep_s while it is out of view (out_of_view_kept)."""
-    delay: float = cf[_C_DELETE]
-    keep_s = cf[_C_OUT_OF_VIEW_KEEP]
-    if keep_s > delay and out_of_view_kept(age_s, keep_s, bits, n_opp, ci[_C_OUT_OF_VIEW_MISSES]):
+    ``delete_s`` (delete_after_s), or ``keep_s`` (out_of_view_keep_s) while it is out of view
+    (out_of_view_kept, with ``max_misses``). (Scalars only: an array argument costs a compiled
+    call two atomic reference counts, and this is called per track.)"""
+    delay = delete_s
+    if keep_s > delay and out_of_view_kept(age_s, keep_s, bits, n_opp, max_misses):
         delay = keep_s
     return delay
 
@@ -1040,29 +1037,36 @@ def _confirm_prune_kernel(
     then, this test at a later time keeps and confirms no other tracks while nothing else
     changes (Tracker.prune)."""
     hits_needed, window = ci[_C_HITS], ci[_C_WINDOW]
+    # (_confirmed_delay's configuration, read once)
+    delete_s, keep_s, max_misses = cf[_C_DELETE], cf[_C_OUT_OF_VIEW_KEEP], ci[_C_OUT_OF_VIEW_MISSES]
+    tentative_s, span_s = cf[_C_TENTATIVE_DELETE], cf[_C_CONFIRM_SPAN]
     kept = 0
     for i in range(first, n):
         last = F[i, _LAST]
         if F[i, _TENT] == 0.0:
-            delay = _confirmed_delay(now_s - last, IC[i, _OPP], IC[i, _NOPP], cf, ci)
+            delay = _confirmed_delay(
+                now_s - last, IC[i, _OPP], IC[i, _NOPP], delete_s, keep_s, max_misses
+            )
             keep[i] = now_s - last <= delay
         else:
-            delay = cf[_C_TENTATIVE_DELETE]
+            delay = tentative_s
             w = min(IC[i, _NOPP], window)
             bits = IC[i, _OPP]
             hits = 0
             for b in range(w):
                 hits += (bits >> b) & 1
             span = last - F[i, _BORN]
-            if hits >= hits_needed and span >= cf[_C_CONFIRM_SPAN]:
+            if hits >= hits_needed and span >= span_s:
                 F[i, _TENT] = 0.0
                 F[i, _CONF] = now_s
                 keep[i] = True
-                delay = _confirmed_delay(now_s - last, IC[i, _OPP], IC[i, _NOPP], cf, ci)
+                delay = _confirmed_delay(
+                    now_s - last, IC[i, _OPP], IC[i, _NOPP], delete_s, keep_s, max_misses
+                )
             elif w - hits > window - hits_needed:
                 keep[i] = False
             else:
-                keep[i] = now_s - last <= cf[_C_TENTATIVE_DELETE]
+                keep[i] = now_s - last <= tentative_s
         if keep[i]:
             kept += 1
             # A time t (the rounded last + delay, stepped down while it fails) at which

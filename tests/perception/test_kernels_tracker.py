@@ -82,6 +82,24 @@ def test_predict_many_is_f_p_ft_plus_q(k: int) -> None:
         np.testing.assert_allclose(P1, Pe[0], rtol=1e-12, atol=1e-12)
 
 
+def test_predict_kernel_reads_the_given_rows_in_place() -> None:
+    # rows[k] of the stacked states into output row k, repeats and any order: the same bits
+    # as predicting copies of those rows one by one
+    from companion.perception.kalman import _predict_kernel
+
+    rng = np.random.default_rng(11)
+    X = rng.normal(size=(9, 6)) * 10
+    P = _spd(rng, 9, 6)
+    rows = np.array([7, 2, 2, 0, 8], dtype=np.int64)
+    dt = rng.uniform(-0.5, 2.0, size=rows.shape[0])
+    Xp, Pp = np.empty((5, 6)), np.empty((5, 6, 6))
+    _predict_kernel(X, P, rows, dt, 0.7, Xp, Pp)
+    for k, r in enumerate(rows.tolist()):
+        x1, P1 = predict_many(X[r : r + 1].copy(), P[r : r + 1].copy(), dt[k : k + 1], 0.7)
+        assert Xp[k].tobytes() == x1[0].tobytes()
+        assert Pp[k].tobytes() == P1[0].tobytes()
+
+
 def test_predict_many_takes_views_of_other_layouts() -> None:
     rng = np.random.default_rng(5)
     X = rng.normal(size=(6, 12))[:, ::2]  # (6, 6), a strided view
