@@ -4,8 +4,8 @@ State x = [n, e, d, vn, ve, vd] in local NED (over ground), covariance P (6x6). 
 white-acceleration process noise of spectral density q (m^2/s^3) per axis:
     F = [[I, dt I], [0, I]],  Q = q [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]].
 The update is linear, z = H x + noise(R). Compiled (companion.jit): the prediction of K states
-(_predict_kernel) and the inverse of a symmetric 3x3 matrix (_inv_sym3_kernel, of arrays, and
-_inv_sym3_scalars), which the tracker's kernels call.
+(_predict_kernel) and the inverse of a symmetric 3x3 matrix (_inv_sym3_kernel), which the
+tracker's kernels call.
 """
 
 from __future__ import annotations
@@ -80,14 +80,12 @@ def predict_many(X: F64, P: F64, dt_s: F64, q: float) -> tuple[F64, F64]:
     return Xp, Pp
 
 
-@kernel("UniTuple(float64, 7)(float64, float64, float64, float64, float64, float64)")
-def _inv_sym3_scalars(
-    s00: float, s01: float, s02: float, s11: float, s12: float, s22: float
-) -> tuple[float, float, float, float, float, float, float]:
-    """The inverse of the symmetric 3x3 matrix of upper triangle (s00, s01, s02, s11, s12,
-    s22) by cofactors: its upper triangle (i00, i01, i02, i11, i12, i22), then the determinant
-    (scalars in and out, for a caller's per-pair loop: an array argument costs a compiled call
-    two atomic reference counts). c00 = s11 s22 - s12^2, c01 = s02 s12 - s01 s22, ..."""
+@kernel("float64(float64[:, :], float64[:, :])")
+def _inv_sym3_kernel(S: F64, out: F64) -> float:
+    """The inverse of a symmetric 3x3 matrix S into ``out`` by cofactors (its determinant
+    returned): c00 = s11 s22 - s12^2, c01 = s02 s12 - s01 s22, ... (S's upper triangle)."""
+    s00, s01, s02 = S[0, 0], S[0, 1], S[0, 2]
+    s11, s12, s22 = S[1, 1], S[1, 2], S[2, 2]
     c00 = s11 * s22 - s12 * s12
     c01 = s02 * s12 - s01 * s22
     c02 = s01 * s12 - s02 * s11
@@ -96,23 +94,13 @@ def _inv_sym3_scalars(
     c22 = s00 * s11 - s01 * s01
     det = s00 * c00 + s01 * c01 + s02 * c02
     inv = 1.0 / det
-    return c00 * inv, c01 * inv, c02 * inv, c11 * inv, c12 * inv, c22 * inv, det
-
-
-@kernel("float64(float64[:, :], float64[:, :])")
-def _inv_sym3_kernel(S: F64, out: F64) -> float:
-    """The inverse of a symmetric 3x3 matrix S into ``out`` by cofactors (its determinant
-    returned; _inv_sym3_scalars of S's upper triangle)."""
-    i00, i01, i02, i11, i12, i22, det = _inv_sym3_scalars(
-        S[0, 0], S[0, 1], S[0, 2], S[1, 1], S[1, 2], S[2, 2]
-    )
-    out[0, 0] = i00
-    out[0, 1] = out[1, 0] = i01
-    out[0, 2] = out[2, 0] = i02
-    out[1, 1] = i11
-    out[1, 2] = out[2, 1] = i12
-    out[2, 2] = i22
-    return det
+    out[0, 0] = c00 * inv
+    out[0, 1] = out[1, 0] = c01 * inv
+    out[0, 2] = out[2, 0] = c02 * inv
+    out[1, 1] = c11 * inv
+    out[1, 2] = out[2, 1] = c12 * inv
+    out[2, 2] = c22 * inv
+    return float(det)
 
 
 def inv_sym3(S: F64) -> F64:

@@ -71,15 +71,7 @@ from companion.errors import ConfigError
 from companion.jit import kernel
 
 from .assignment import _assign_kernel
-from .kalman import (
-    _inv_sym3_kernel,
-    _inv_sym3_scalars,
-    _predict_kernel,
-    inv_sym3,
-    predict,
-    predict_many,
-    update,
-)
+from .kalman import _inv_sym3_kernel, _predict_kernel, inv_sym3, predict, predict_many, update
 from .points import ScanPoints, _ColumnScanPoints
 from .segmentation import (
     ARC_MIN_POINTS,
@@ -837,16 +829,7 @@ def _pairs_update_kernel(
             y[a] = z[n, a] - Xp[n, a]
             for b in range(3):
                 S[a, b] = Pp[n, a, b] + R[n, a, b]
-        # (_inv_sym3_kernel's arithmetic on scalars: no array arguments per pair)
-        i00, i01, i02, i11, i12, i22, _ = _inv_sym3_scalars(
-            S[0, 0], S[0, 1], S[0, 2], S[1, 1], S[1, 2], S[2, 2]
-        )
-        Si[0, 0] = i00
-        Si[0, 1] = Si[1, 0] = i01
-        Si[0, 2] = Si[2, 0] = i02
-        Si[1, 1] = i11
-        Si[1, 2] = Si[2, 1] = i12
-        Si[2, 2] = i22
+        _inv_sym3_kernel(S, Si)
         for a in range(6):
             for b in range(3):
                 K[a, b] = Pp[n, a, 0] * Si[0, b] + Pp[n, a, 1] * Si[1, b] + Pp[n, a, 2] * Si[2, b]

@@ -56,7 +56,6 @@ def test_the_tracker_kernels_are_compiled_at_import() -> None:
     assert {
         "_predict_kernel",
         "_inv_sym3_kernel",
-        "_inv_sym3_scalars",
         "_sphere_cut_kernel",
         "_unknown_height_kernel",
         "_fit_circles_kernel",
