@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import orjson
 from numpy.typing import NDArray
 
 from companion.errors import RecordingError
@@ -497,9 +498,7 @@ class Recorder:
 
     def json(self, topic: str, obj: Mapping[str, Any], time_s: float) -> None:
         """Record a decision or an event (a JSON object)."""
-        # json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_plain), its encoder
-        # built once (dumps builds one per call)
-        self.json_bytes(topic, _JSON_ENCODER.encode(obj).encode(), time_s)
+        self.json_bytes(topic, json_payload(obj), time_s)
 
     def json_bytes(self, topic: str, payload: bytes, time_s: float) -> None:
         """Record a JSON object already encoded (compact UTF-8); every JSON message, :meth:`json`
@@ -583,7 +582,20 @@ def _plain(value: Any) -> Any:
     raise TypeError(f"cannot record {type(value).__name__} as JSON")
 
 
-_JSON_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_plain)
+def json_payload(obj: Mapping[str, Any]) -> bytes:
+    """A decision or an event as compact UTF-8 JSON, by orjson: the values that ``json.dumps(obj,
+    separators=(",", ":"), default=_plain)`` writes, mostly the same bytes (orjson writes 1e-05
+    as 0.00001 and 1e-07 as 1e-7: each reads back as the same double, and replay's readers take
+    both forms).
+
+    Why orjson: the standard library's encoder took ~40 us for a decision with ten tracks, a
+    fifth of the live daemon's CPU at 75 scans/s; orjson takes ~3 us. One difference: a
+    non-finite number (which no record should hold) is written as null, where the standard
+    encoder (allow_nan=False) raised; replay then reports that decision as a mismatch."""
+    try:
+        return orjson.dumps(obj, default=_plain)
+    except orjson.JSONEncodeError as exc:  # (a TypeError: what json.dumps raises there)
+        raise TypeError(f"cannot record as JSON: {exc}") from exc
 
 
 def recording_path(directory: str | Path, *, wall_time_s: float, prefix: str = "run") -> Path:

@@ -14,11 +14,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.recording.packed import AllRead, json_as_msgpack
-from companion.recording.recorder import _JSON_ENCODER
+from companion.recording.recorder import json_payload
 
 
 def _encoded(obj: Any) -> bytes:
-    return _JSON_ENCODER.encode(obj).encode()
+    return json_payload(obj)
 
 
 def _assert_packs(payloads: list[bytes]) -> None:
