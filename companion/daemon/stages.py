@@ -52,6 +52,7 @@ from drivers.encoder.profile import SweepProfile
 
 log = logging.getLogger(__name__)
 
+_ZERO = (0.0, 0.0, 0.0)
 # the answers that carry no numbers, made once (verdicts are immutable)
 _NO_OBSTACLES = Verdict(False, True, (0.0, 0.0, 0.0), reason="no obstacles")
 _WHAT_IF_CLEAR = Verdict(False, True, (0.0, 0.0, 0.0), reason="what-if check only")
@@ -69,7 +70,9 @@ class Solver:
         # at least every GLOBAL_EVERY_SCANS scans), which bounds its time per scan at 75 Hz.
         self.hint: Hint | None = None
         # the last real decision's inputs when its hint is due a global search (see idle())
-        self._due: tuple[Vec3 | np.ndarray, PerceptionSnapshot, float | None] | None = None
+        self._due: (
+            tuple[Vec3 | tuple[float, float, float], PerceptionSnapshot, float | None] | None
+        ) = None
         self._clear_scans = 0  # scans without a threat since the hint was made
         self._snapshot_obstacles: tuple[PerceptionSnapshot, Sequence[ObstacleEstimate]] | None = (
             None
@@ -136,16 +139,23 @@ class Solver:
             self.idle()  # a caller that did not run the deferred search: run it before deciding
         tracks = snapshot.tracks
         v_flown = snapshot.vehicle_velocity_ned_m_s
-        v = v_flown
+        v: Vec3 | tuple[float, float, float] = v_flown
+        flown: Sequence[float] = _ZERO  # (v_flown's floats, read only when v is not v_flown)
         if keep_speed_m_s is not None and not what_if and self.config.mode == "paper":
-            v = speed_kept(v_flown, keep_speed_m_s, self.config.speed_max_m_s)
+            # speed_kept's velocity as three floats (the solver validates a tuple as it is,
+            # and the command below reads v_flown's floats again: one tolist() for both)
+            flown = v_flown.tolist()
+            fx, fy, fz = flown
+            v_kept = _kept_xyz(fx, fy, fz, keep_speed_m_s, self.config.speed_max_m_s)
+            if v_kept is not None:
+                v = v_kept
         # (perception's stacked tracks: their id list's emptiness, no __len__ call)
         if not (tracks.track_ids if type(tracks) is StackedTracks else tracks):
             if not what_if:
                 self.hint, self._due = None, None
             if v is not v_flown:
                 return Verdict(
-                    False, True, self._command(v, v_flown), reason="no obstacles"
+                    False, True, self._command(v, flown), reason="no obstacles"
                 )  # fmt: skip
             return _NO_OBSTACLES
         altitude_m = None
@@ -205,7 +215,7 @@ class Solver:
         accel = d.accel_ned_m_s2
         if v is not v_flown:
             # eq. (13) from the velocity flown, to the answer (a threat) or the kept speed
-            accel = self._command(d.v_new_ned_m_s if d.threat else v, v_flown)
+            accel = self._command(d.v_new_ned_m_s if d.threat else v, flown)
         # (x - x is 0.0 exactly when x is finite: NaN for NaN and for either infinity)
         return _verdict(
             d.threat,
@@ -220,14 +230,17 @@ class Solver:
         )
 
     def _command(
-        self, v_target: Vec3 | Sequence[float], v_flown: Vec3
+        self, v_target: Vec3 | Sequence[float], v_flown: Sequence[float]
     ) -> tuple[float, float, float]:
-        """Eq. (13)'s command for the velocity change from ``v_flown`` to ``v_target``: the
-        change over the time constant, bounded to accel_max_m_s2 (as the solver bounds it)."""
+        """Eq. (13)'s command for the velocity change from ``v_flown`` (three floats) to
+        ``v_target``: the change over the time constant, bounded to accel_max_m_s2 (as the
+        solver bounds it)."""
         tc, top = self.config.time_constant_s, self.config.accel_max_m_s2
-        tx, ty, tz = (float(v_target[0]), float(v_target[1]), float(v_target[2]))
-        fx, fy, fz = v_flown.tolist()
-        return bound_norm((tx - fx) / tc, (ty - fy) / tc, (tz - fz) / tc, top)
+        tx, ty, tz = v_target
+        fx, fy, fz = v_flown
+        return bound_norm(
+            (float(tx) - fx) / tc, (float(ty) - fy) / tc, (float(tz) - fz) / tc, top
+        )  # fmt: skip
 
 
 KEEP_SPEED_MIN_M_S = 0.5  # below this (a hover, a stop) the course has no direction to keep
@@ -243,12 +256,21 @@ def speed_kept(v_flown: Vec3, keep_speed_m_s: float, speed_max_m_s: float) -> Ve
     scan of an avoidance would take the speed drag left: several metres a second lost over a
     long avoidance, which turns a pass ahead of a crossing obstacle into a collision."""
     x, y, z = v_flown.tolist()
+    kept = _kept_xyz(x, y, z, keep_speed_m_s, speed_max_m_s)
+    return v_flown if kept is None else np.array(kept)
+
+
+def _kept_xyz(
+    x: float, y: float, z: float, keep_speed_m_s: float, speed_max_m_s: float
+) -> tuple[float, float, float] | None:
+    """:func:`speed_kept` of the velocity (x, y, z) as three floats, None where it keeps
+    ``v_flown`` itself (the solver stage's form: once a scan in control)."""
     n = math.sqrt(x * x + y * y + z * z)
     keep = min(keep_speed_m_s, speed_max_m_s)
     if not (math.isfinite(n) and math.isfinite(keep)) or min(n, keep) < KEEP_SPEED_MIN_M_S:
-        return v_flown
+        return None
     s = keep / n
-    return np.array([x * s, y * s, z * s])
+    return (x * s, y * s, z * s)
 
 
 # Verdict(...) by position through its slots' setters: the solver stage makes one a scan, and a

@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +39,7 @@ BoolArray = NDArray[np.bool_]
 Vec = tuple[float, float, float]
 _TINY = 1e-12
 _ZERO = (0.0, 0.0, 0.0)
+K = TypeVar("K")
 # a warm start is refreshed by a global search at least this often (scans; 75 scans/s): a
 # better basin than the hint's is missed for at most this long
 GLOBAL_EVERY_SCANS = 32
@@ -541,32 +542,80 @@ def _solve_horizontal(
     if vd != v_r[2]:
         limit = "floor" if vd < v_r[2] else "ceiling"
         note = f", but the {limit} limit wins: {v_r[2]:.3f} -> {vd:.3f} m/s down"
-    pr = _problem(v_r, speed, found, found.reach, vd, vd, cfg)
+    paper_mode = cfg.mode == "paper"
+    pv, table = found.pv, found.table
+    if paper_mode and len(found.reach) == pv.shape[0]:
+        # every obstacle in reach (the daemon's wall of obstacles, every threat scan of it):
+        # the assessment's rows as they are, views, not the three copies _problem makes (reach
+        # is in obstacle order: all of them). The paper mode's consumers only read them, and
+        # any strides: the least rotation reads the vertical speed and heading alone (the
+        # rows, a hover's, through numpy, which makes its products contiguous), the escape's
+        # kernel is compiled for any layout (the same machine code, the same answer)
+        pr = _new_problem(
+            np.array(v_r), pv[:, 0], pv[:, 1], table[:, assess.SAFETY_RADIUS], (speed,), speed,
+            speed, vd, vd, "angle",
+        )  # fmt: skip
+    else:
+        pr = _problem(v_r, speed, found, found.reach, vd, vd, cfg)
     if not found.inside:
-        if cfg.mode == "paper":
+        if paper_mode:
             # one compiled call, its safety test the compiled cone test over the obstacles in
             # reach (the one every answer passes, general.safe_mask's)
-            got = horizontal.least_rotation_rows(found.pv, found.table, found.reach_rows, pr)
+            got = horizontal.least_rotation_rows(pv, table, found.reach_rows, pr)
         else:
             got = horizontal.least_change(pr)
         if got is not None:
             v = (float(got[0]), float(got[1]), float(got[2]))
-            names = ", ".join(map(str, hot))
-            turned = "turned about the vertical" if cfg.mode == "paper" else "changed velocity"
-            return (
-                v,
-                True,
-                f"{turned} to pass obstacle(s) {names} on or outside their safety cones, "
-                f"vertical speed kept{note}",
-                "global",
-            )
+            return v, True, _turned_horizontally(hot, paper_mode, note), "global"
     esc = horizontal.escape(pr)
     v = (float(esc[0]), float(esc[1]), float(esc[2]))
-    if found.inside:
-        why = f"already inside the safety radius of obstacle(s) {', '.join(map(str, found.inside))}"
-    else:
-        why = "no velocity at the allowed speeds and this vertical speed clears every safety sphere"
-    return v, False, f"no safe velocity ({why}): best horizontal escape{note}", "global"
+    return v, False, _escaped_horizontally(found.inside, note), "global"
+
+
+# _solve_horizontal's reasons made so far, by what they say (the threats, the mode and the
+# limit's note; those inside and the note): most threat scans of a wall repeat the last one's
+_TURNED: dict[tuple[tuple[int, ...], bool, str], str] = {}
+_ESCAPED_HORIZONTALLY: dict[tuple[tuple[int, ...], str], str] = {}
+
+
+def _turned_horizontally(hot: list[int], paper_mode: bool, note: str) -> str:
+    """The reason of a safe horizontal answer (``note``: the floor or ceiling's, or "")."""
+    key = (tuple(hot), paper_mode, note)
+    reason = _TURNED.get(key)
+    if reason is None:
+        names = ", ".join(map(str, hot))
+        turned = "turned about the vertical" if paper_mode else "changed velocity"
+        reason = (
+            f"{turned} to pass obstacle(s) {names} on or outside their safety cones, "
+            f"vertical speed kept{note}"
+        )
+        _remember(_TURNED, key, reason)
+    return reason
+
+
+def _escaped_horizontally(inside: list[int], note: str) -> str:
+    """The reason of a horizontal escape: inside the safety radius of ``inside`` (if any)."""
+    key = (tuple(inside), note)
+    reason = _ESCAPED_HORIZONTALLY.get(key)
+    if reason is None:
+        if inside:
+            why = f"already inside the safety radius of obstacle(s) {', '.join(map(str, inside))}"
+        else:
+            why = (
+                "no velocity at the allowed speeds and this vertical speed clears every safety "
+                "sphere"
+            )
+        reason = f"no safe velocity ({why}): best horizontal escape{note}"
+        _remember(_ESCAPED_HORIZONTALLY, key, reason)
+    return reason
+
+
+def _remember(memo: dict[K, str], key: K, reason: str) -> None:
+    """``memo[key] = reason``, the memo forgotten, all at once, beyond _PASSED_MAX entries (a
+    bounded memo, not a record)."""
+    if len(memo) >= _PASSED_MAX:
+        memo.clear()
+    memo[key] = reason
 
 
 # _escape_reason's reasons made so far, by (obstacles, inside): an escape lasts many scans
