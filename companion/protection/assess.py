@@ -369,35 +369,29 @@ def assess_rows(
     None otherwise (not float64 arrays of those shapes, or invalid: the caller then goes the
     general way, :func:`assess` on the obstacles, which raises the error)."""
     p, v, r = p_rel_ned_m, v_obstacle_ned_m_s, radius_m
-    if (
-        type(p) is not np.ndarray
-        or type(v) is not np.ndarray
-        or type(r) is not np.ndarray
-        or p.dtype is not _F64
-        or v.dtype is not _F64
-        or r.dtype is not _F64
-        or p.ndim != 2
-        or v.ndim != 2
-        or r.ndim != 1
-    ):
-        return None
-    m = r.shape[0]
-    pv = np.empty((m, 2, 3))
-    table = np.empty((m, COLUMNS))
-    index = np.empty((3, m), np.int64)
+    if type(p) is not np.ndarray or type(v) is not np.ndarray or type(r) is not np.ndarray:
+        return None  # (not an ndarray subclass either: the kernel would read past a mask)
     vx, vy, vz = v_robot
     vmax = math.sqrt(vx * vx + vy * vy + vz * vz) if cfg.mode == "paper" else cfg.speed_max_m_s
-    # (the kernel checks the shapes too: -2, nothing written, when they do not fit)
-    got = _assess_kernel(
-        p, v, r, cfg.robot_radius_m, cfg.margin_m, vx, vy, vz, cfg.horizon_s, vmax, pv, table,
-        index,
-    )  # fmt: skip
+    try:
+        m = len(r)
+        pv = np.empty((m, 2, 3))
+        table = np.empty((m, COLUMNS))
+        index = np.empty((3, m), np.int64)
+        # (the kernel checks the shapes too: -2, nothing written, when they do not fit)
+        got = _assess_kernel(
+            p, v, r, cfg.robot_radius_m, cfg.margin_m, vx, vy, vz, cfg.horizon_s, vmax, pv,
+            table, index,
+        )  # fmt: skip
+    except TypeError:
+        # arrays not of float64 (any byte order but the native one), of other dimensions (2,
+        # 2, 1), or an unsized radius: the kernel's signature matches none (its dispatcher
+        # raises), the test that costs nothing on the rows it takes (six dtype and ndim reads
+        # a scan were a fifth of this function)
+        return None
     if got[0] < 0:
         return None
     return _assessment(pv, table, index, got)
-
-
-_F64 = np.dtype(np.float64)
 
 
 def _assessment(

@@ -80,6 +80,12 @@ def _bad_rows() -> list[tuple[str, Any, Any, Any, list[int]]]:
         ("a NaN position", nan_p, vo, r, [1, 2, 3]),
         ("a position too far", far, vo, r, [1, 2, 3]),
         ("a negative radius", p, vo, neg, [1, 2, 3]),
+        # (refused by the kernel's signature: its dispatcher's TypeError, no dtype test)
+        ("big-endian positions", p.astype(">f8"), vo, r, [1, 2, 3]),
+        ("integer radii", p, vo, np.ones(3, dtype=np.int64), [1, 2, 3]),
+        ("radii as a column", p, vo, r.reshape(-1, 1), [1, 2, 3]),
+        ("one radius, unsized", p, vo, np.array(1.0), [1, 2, 3]),
+        ("masked positions", np.ma.masked_array(p, mask=np.zeros_like(p, bool)), vo, r, [1, 2, 3]),
     ]
 
 
