@@ -370,7 +370,7 @@ def assess_rows(
     general way, :func:`assess` on the obstacles, which raises the error)."""
     p, v, r = p_rel_ned_m, v_obstacle_ned_m_s, radius_m
     if type(p) is not np.ndarray or type(v) is not np.ndarray or type(r) is not np.ndarray:
-        return None  # (not an ndarray subclass either: the kernel would read past a mask)
+        return None  # (nor a subclass: the kernel would read a masked array's data, unmasked)
     vx, vy, vz = v_robot
     vmax = math.sqrt(vx * vx + vy * vy + vz * vz) if cfg.mode == "paper" else cfg.speed_max_m_s
     try:
