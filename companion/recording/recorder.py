@@ -497,8 +497,16 @@ class Recorder:
         self._add(topics.ENCODER_FRAMES, payload, time_s)
 
     def json(self, topic: str, obj: Mapping[str, Any], time_s: float) -> None:
-        """Record a decision or an event (a JSON object)."""
-        self.json_bytes(topic, json_payload(obj), time_s)
+        """Record a decision or an event (a JSON object): a decision, one a scan, by
+        :func:`decision_payload`; anything else by the standard encoder (compact, and a NaN
+        raises ValueError: JSON has none)."""
+        if topic == topics.DECISIONS:
+            payload = decision_payload(obj)
+        else:
+            # (json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_plain), its
+            # encoder built once: dumps builds one a call)
+            payload = _JSON_ENCODER.encode(obj).encode()
+        self.json_bytes(topic, payload, time_s)
 
     def json_bytes(self, topic: str, payload: bytes, time_s: float) -> None:
         """Record a JSON object already encoded (compact UTF-8); every JSON message, :meth:`json`
@@ -582,16 +590,23 @@ def _plain(value: Any) -> Any:
     raise TypeError(f"cannot record {type(value).__name__} as JSON")
 
 
-def json_payload(obj: Mapping[str, Any]) -> bytes:
-    """A decision or an event as compact UTF-8 JSON, by orjson: the values that ``json.dumps(obj,
-    separators=(",", ":"), default=_plain)`` writes, mostly the same bytes (orjson writes 1e-05
-    as 0.00001 and 1e-07 as 1e-7: each reads back as the same double, and replay's readers take
-    both forms).
+_JSON_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_plain)
 
-    Why orjson: the standard library's encoder took ~40 us for a decision with ten tracks, a
-    fifth of the live daemon's CPU at 75 scans/s; orjson takes ~3 us. One difference: a
-    non-finite number (which no record should hold) is written as null, where the standard
-    encoder (allow_nan=False) raised; replay then reports that decision as a mismatch."""
+
+def decision_payload(obj: Mapping[str, Any]) -> bytes:
+    """A decision record as compact UTF-8 JSON, by orjson: the values the standard encoder
+    writes (:meth:`Recorder.json`'s form for other messages), mostly the same bytes: orjson
+    writes 1e-05 as 0.00001 and 1e-07 as 1e-7 (the same doubles read back), and a non-ASCII
+    character as itself where the standard encoder escapes it (both valid JSON, both read by
+    replay's readers).
+
+    Why orjson: the standard encoder took ~40 us for a decision with ten tracks (a float's
+    repr a number, ~80 of them); orjson takes ~3 us, and the daemon records one decision a scan.
+    Why decisions only: a non-finite number, which JSON cannot hold, is written by orjson as
+    null, where the standard encoder raises (the message is then skipped, and said so). A
+    decision's numbers are finite by construction (validated tracks and telemetry; a
+    non-finite closest approach is recorded as None) and a replay would report such a record
+    as a mismatch; events, rarer and written from anything, keep the standard encoder's check."""
     try:
         return orjson.dumps(obj, default=_plain)
     except orjson.JSONEncodeError as exc:  # (a TypeError: what json.dumps raises there)

@@ -226,6 +226,7 @@ def test_recorder_json_is_compact_dumps() -> None:
     rec = Recorder(buf, clock=lambda: 1.0, compression="none")
     obj = {"seq": 1, "x": [1.5, -0.0, None], "text": "é", "f": np.float64(0.1)}
     rec.json("/decisions", obj, 1.0)
+    rec.json("/events", obj, 1.0)
     rec.close()
     path_data = buf.getvalue()
     # read it back through the reader, from a file
@@ -235,5 +236,7 @@ def test_recorder_json_is_compact_dumps() -> None:
     with TemporaryDirectory() as d:
         p = Path(d) / "r.mcap"
         p.write_bytes(path_data)
-        (msg,) = read_recording(p, topics=["/decisions"]).messages
-    assert msg.data == b'{"seq":1,"x":[1.5,-0.0,null],"text":"\\u00e9","f":0.1}'
+        decision, event = read_recording(p, topics=["/decisions", "/events"]).messages
+    # a decision by orjson (a non-ASCII character as itself), an event by the standard encoder
+    assert decision.data == b'{"seq":1,"x":[1.5,-0.0,null],"text":"\xc3\xa9","f":0.1}'
+    assert event.data == b'{"seq":1,"x":[1.5,-0.0,null],"text":"\\u00e9","f":0.1}'

@@ -16,7 +16,7 @@ from companion.daemon.sim_fast import FastRun, fly_fast
 from companion.recording import replay as replay_mod
 from companion.recording import topics
 from companion.recording.reader import RecordedMessage
-from companion.recording.recorder import json_payload
+from companion.recording.recorder import decision_payload
 from companion.recording.replay import RecordedDecisions, Replayer, ReplayResult
 from sitl_mock.scenario import load_scenario
 
@@ -44,7 +44,7 @@ def _edit(replayer: Replayer, index: int, edit: Any) -> int:
     at = [i for i, m in enumerate(msgs) if m.topic == topics.DECISIONS][index]
     rec = msgs[at].json()
     edit(rec)
-    msgs[at] = dataclasses.replace(msgs[at], data=json_payload(rec))
+    msgs[at] = dataclasses.replace(msgs[at], data=decision_payload(rec))
     return int(rec["seq"])
 
 
@@ -125,7 +125,7 @@ def test_a_changed_track_float_by_one_ulp_is_reported(head_on: Path) -> None:
     at = next(i for i in decisions if msgs[i].json()["tracks"])
     rec = msgs[at].json()
     rec["tracks"][0]["radius_m"] = math.nextafter(rec["tracks"][0]["radius_m"], math.inf)
-    msgs[at] = dataclasses.replace(msgs[at], data=json_payload(rec))
+    msgs[at] = dataclasses.replace(msgs[at], data=decision_payload(rec))
     result = replayer.run()
     assert [m[0] for m in result.mismatches] == [rec["seq"]]
     assert result.mismatches[0][1]["tracks"] == rec["tracks"]

@@ -17,7 +17,7 @@ from companion.daemon.pipeline import comparable
 from companion.daemon.sim_fast import FastRun, fly_fast
 from companion.recording import replay as replay_mod
 from companion.recording import topics
-from companion.recording.recorder import json_payload
+from companion.recording.recorder import decision_payload
 from companion.recording.replay import Replayer, ReplayResult
 from sitl_mock.scenario import load_scenario
 
@@ -38,7 +38,7 @@ def _edit(replayer: Replayer, edit: Any) -> int:
     n, at = next((n, i) for n, i in enumerate(decisions) if msgs[i].json()["tracks"])
     rec = msgs[at].json()
     edit(rec)
-    msgs[at] = dataclasses.replace(msgs[at], data=json_payload(rec))
+    msgs[at] = dataclasses.replace(msgs[at], data=decision_payload(rec))
     return n
 
 

@@ -14,7 +14,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from companion.recording.packed import json_as_msgpack
-from companion.recording.recorder import json_payload
+from companion.recording.recorder import decision_payload
 
 _KEYS = st.text(st.characters(min_codepoint=32, max_codepoint=126), max_size=40)
 _FLOATS = st.floats(allow_nan=False, allow_infinity=False)
@@ -72,7 +72,7 @@ def _check(payloads: list[bytes]) -> list[Any]:
 @given(st.lists(_OBJECTS, min_size=1, max_size=3))
 @example([{f"k{i}": i * 0.5 for i in range(16)}, {"m": {str(i): [i] for i in range(17)}}])
 def test_compact_json_reads_as_msgpack_of_what_json_reads(objs: list[dict[str, Any]]) -> None:
-    _check([json_payload(o) for o in objs])
+    _check([decision_payload(o) for o in objs])
 
 
 _PLAIN_TEXT = st.text(
@@ -96,7 +96,7 @@ _PLAIN = st.recursive(
 def test_what_the_recorder_writes_is_taken(objs: list[dict[str, Any]]) -> None:
     """Records of rounded floats (at most 15 significant digits: the exact path's), plain
     strings and int64 integers, written as the recorder writes them, are all taken."""
-    got = _check([json_payload(o) for o in objs])
+    got = _check([decision_payload(o) for o in objs])
     assert all(g is not None for g in got)
 
 
@@ -143,7 +143,7 @@ def test_arbitrary_text_is_taken_only_when_it_is_json_that_reads_so(pieces: list
     ],
 )  # fmt: skip
 def test_every_size_class_of_msgpack(value: Any) -> None:
-    payload = json_payload({"v": value})
+    payload = decision_payload({"v": value})
     got = _check([payload])[0]
     assert got is not None
 

@@ -14,11 +14,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.recording.packed import AllRead, json_as_msgpack
-from companion.recording.recorder import json_payload
+from companion.recording.recorder import decision_payload
 
 
 def _encoded(obj: Any) -> bytes:
-    return json_payload(obj)
+    return decision_payload(obj)
 
 
 def _assert_packs(payloads: list[bytes]) -> None:
