@@ -160,7 +160,8 @@ class Simulation:
 
     def _observe(self) -> None:
         v = self.vehicle
-        self.truth.update(v.pose(), v.mode.name, v.state.on_ground)
+        # the step's remembered pose (the truth only reads it): pose() would copy it again
+        self.truth.update(v.last_pose(), v.mode.name, v.state.on_ground)
 
     # -- in-memory pipes (the --fast mode) -------------------------------------------------------
     def mavlink_write(self, link: str, data: bytes) -> None:

@@ -80,14 +80,20 @@ def attitude_from_accel(accel_ned_m_s2: Vec3, yaw_rad: float) -> tuple[float, fl
     Body z (down) is opposite the thrust: z_b = -(a - g)/|a - g|. Expressed in the yaw-rotated
     frame z_b = [cos(roll) sin(pitch), -sin(roll), cos(roll) cos(pitch)].
     """
-    thrust = accel_ned_m_s2 - np.array([0.0, 0.0, GRAVITY_M_S2])
-    norm = norm3(thrust)
+    # plain floats (once per simulator step): the same equations as the 3-vector forms, which
+    # differ from these at rounding level only (numpy's products may fuse multiply-adds)
+    ax, ay, az = np.asarray(accel_ned_m_s2, dtype=np.float64).tolist()
+    tx, ty, tz = ax - 0.0, ay - 0.0, az - GRAVITY_M_S2
+    norm = math.sqrt(tx * tx + ty * ty + tz * tz)
     if norm < 1e-6:
         return 0.0, 0.0
-    z_body = -thrust / norm
-    z_yaw = rot_z(yaw_rad).T @ z_body
-    roll = math.asin(max(-1.0, min(1.0, -float(z_yaw[1]))))
-    pitch = math.atan2(float(z_yaw[0]), float(z_yaw[2]))
+    zx, zy, zz = -tx / norm, -ty / norm, -tz / norm
+    # z_yaw = Rz(yaw)^T z_body
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    z_yaw_x = c * zx + s * zy
+    z_yaw_y = -s * zx + c * zy
+    roll = math.asin(max(-1.0, min(1.0, -z_yaw_y)))
+    pitch = math.atan2(z_yaw_x, zz)
     return roll, pitch
 
 

@@ -45,6 +45,7 @@ RTL_SPEED_M_S = 5.0
 YAW_RATE_LIMIT_RAD_S = math.radians(90.0)
 HOLD_CAPTURE_SPEED_M_S = 0.3
 POSE_HISTORY_LEN = 1000
+_RECENT_STEPS = 8  # Flight.pose_at: steps searched back from the newest before bisecting
 
 
 @dataclass(frozen=True, slots=True)
@@ -188,6 +189,11 @@ class Flight:
             yaw_rad=self._state.yaw_rad,
         )
 
+    def last_pose(self) -> PoseSample:
+        """The pose at the end of the last step, as :meth:`pose` gives it, without a new copy:
+        the sample the history keeps (read it, do not change its arrays)."""
+        return self._pose_history[-1]
+
     def pose_at(self, time_s: float) -> PoseSample:
         """The truth pose at ``time_s``, interpolated between steps (extrapolated past the ends)."""
         history = self._pose_history
@@ -195,7 +201,13 @@ class Flight:
             return _extrapolate(history[-1], time_s)
         if time_s <= history[0].time_s:
             return _extrapolate(history[0], time_s)
-        lo, hi = 0, len(history) - 1
+        # the mock LMS291 asks for times within the last few steps: look there first
+        hi = len(history) - 1
+        for _ in range(_RECENT_STEPS):
+            if history[hi - 1].time_s <= time_s:
+                break
+            hi -= 1
+        lo = hi - 1 if history[hi - 1].time_s <= time_s else 0
         while hi - lo > 1:
             mid = (lo + hi) // 2
             if history[mid].time_s <= time_s:

@@ -48,6 +48,10 @@ class Motion:
 
     def position_ned_m(self, time_s: float | FloatArray) -> FloatArray:
         """Position at each time: shape (3,) for a scalar time, (N, 3) for N times."""
+        if self.waypoints_tned is None and isinstance(time_s, float):
+            # one instant (the truth, every step): the same products without the broadcast
+            one: FloatArray = self.start_ned_m + time_s * self.velocity_ned_m_s
+            return one
         t = np.asarray(time_s, dtype=np.float64)
         if self.waypoints_tned is None:
             out: FloatArray = self.start_ned_m + t[..., None] * self.velocity_ned_m_s
@@ -58,6 +62,8 @@ class Motion:
 
     def velocity_at_ned_m_s(self, time_s: float | FloatArray) -> FloatArray:
         """Velocity at each time; on a waypoint the segment that starts there applies."""
+        if self.waypoints_tned is None and isinstance(time_s, float):
+            return self.velocity_ned_m_s.copy()
         t = np.asarray(time_s, dtype=np.float64)
         if self.waypoints_tned is None:
             return np.broadcast_to(self.velocity_ned_m_s, (*t.shape, 3)).copy()

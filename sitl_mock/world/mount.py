@@ -11,6 +11,7 @@ tilt encoder); ``SweepProfile.tilt_rad`` is a valid ``tilt_at``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -67,8 +68,37 @@ class ScannerMount:
         )
 
     def pose_from_sample(self, sample: PoseSample) -> ScannerPose:
-        r = rotation_zyx(sample.roll_rad, sample.pitch_rad, sample.yaw_rad)
-        return self.pose_in_ned(sample.position_ned_m, r)
+        """:meth:`pose_in_ned` at the sample's position and attitude (R = rotation_zyx).
+
+        Written out in plain floats (the mock LMS291 asks for three of these a scan): the same
+        products as the matrix forms, which differ from these at rounding level only (numpy's
+        products may fuse multiply-adds)."""
+        cr, sr = math.cos(sample.roll_rad), math.sin(sample.roll_rad)
+        cp, sp = math.cos(sample.pitch_rad), math.sin(sample.pitch_rad)
+        cy, sy = math.cos(sample.yaw_rad), math.sin(sample.yaw_rad)
+        rows = (
+            (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+            (-sp, cp * sr, cp * cr),
+        )
+        px, py, pz = np.asarray(sample.position_ned_m, dtype=np.float64).tolist()
+        mx, my, mz = self.position_body_m.tolist()
+        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self.rotation_body_from_scanner.tolist()
+        origin = [
+            p_i + (r0 * mx + r1 * my + r2 * mz)
+            for p_i, (r0, r1, r2) in zip((px, py, pz), rows, strict=True)
+        ]
+        rotation = [
+            [
+                r0 * m00 + r1 * m10 + r2 * m20,
+                r0 * m01 + r1 * m11 + r2 * m21,
+                r0 * m02 + r1 * m12 + r2 * m22,
+            ]
+            for r0, r1, r2 in rows
+        ]
+        return ScannerPose(
+            origin_ned_m=np.array(origin), rotation_ned_from_scanner=np.array(rotation)
+        )
 
     def pose_fn(self, vehicle_at: VehiclePoseFn) -> PoseFn:
         """Turn a vehicle-state callback into the scanner's ``pose_at`` callback."""

@@ -174,7 +174,10 @@ class World:
 
     def separations(self, point_ned_m: ArrayLike, radius_m: float, time_s: float) -> FloatArray:
         """Surface-to-surface distance from a sphere (point, radius) to each obstacle (m)."""
-        p = _writable(np.asarray(point_ned_m, dtype=np.float64).reshape(3))
+        p = np.asarray(point_ned_m, dtype=np.float64)
+        if p.shape != (3,):
+            p = p.reshape(3)
+        p = _writable(p)
         st = self._stack
         t = float(time_s)
         if st.moving_motions:

@@ -1,0 +1,135 @@
+"""The simulator's plain-float paths are the same equations as their numpy 3-vector forms.
+
+attitude_from_accel, ScannerMount.pose_from_sample and the constant-velocity Motion at one
+instant are written out in floats (once per step / three times a scan); they agree with the
+matrix forms to rounding, and Flight.pose_at's look at the newest steps brackets a time as the
+bisection over the whole history does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.types import PoseSample
+from sitl_mock.autopilot.dynamics import GRAVITY_M_S2, attitude_from_accel, rot_z
+from sitl_mock.autopilot.flight import _RECENT_STEPS, Flight
+from sitl_mock.autopilot.personality import PX4
+from sitl_mock.autopilot.vehicle import MissionLeg, VehicleConfig
+from sitl_mock.world.geometry import rotation_zyx
+from sitl_mock.world.motion import Motion
+from sitl_mock.world.mount import ScannerMount
+
+finite = st.floats(min_value=-20.0, max_value=20.0, allow_nan=False)
+angle = st.floats(min_value=-3.2, max_value=3.2)
+
+
+def _attitude_reference(accel: np.ndarray, yaw_rad: float) -> tuple[float, float]:
+    thrust = accel - np.array([0.0, 0.0, GRAVITY_M_S2])
+    norm = float(np.linalg.norm(thrust))
+    if norm < 1e-6:
+        return 0.0, 0.0
+    z_yaw = rot_z(yaw_rad).T @ (-thrust / norm)
+    roll = math.asin(max(-1.0, min(1.0, -float(z_yaw[1]))))
+    return roll, math.atan2(float(z_yaw[0]), float(z_yaw[2]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(ax=finite, ay=finite, az=finite, yaw=angle)
+def test_attitude_from_accel_is_the_matrix_form(
+    ax: float, ay: float, az: float, yaw: float
+) -> None:
+    accel = np.array([ax, ay, az])
+    roll, pitch = attitude_from_accel(accel, yaw)
+    want_roll, want_pitch = _attitude_reference(accel, yaw)
+    assert math.isclose(roll, want_roll, abs_tol=1e-9)
+    # pitch wraps at +-pi (thrust pointing down): compare on the circle
+    assert abs(math.remainder(pitch - want_pitch, 2.0 * math.pi)) < 1e-9
+
+
+def test_attitude_from_accel_tilts_towards_the_acceleration() -> None:
+    # accelerating north: nose down (negative pitch), no roll; east: roll right (positive)
+    roll, pitch = attitude_from_accel(np.array([3.0, 0.0, 0.0]), 0.0)
+    assert roll == 0.0 and math.isclose(pitch, -math.atan2(3.0, GRAVITY_M_S2))
+    roll, pitch = attitude_from_accel(np.array([0.0, 3.0, 0.0]), 0.0)
+    assert math.isclose(roll, math.asin(3.0 / math.hypot(3.0, GRAVITY_M_S2)))
+    assert abs(pitch) < 1e-15
+    # the same east acceleration seen by a vehicle yawed to the east: nose down
+    roll, pitch = attitude_from_accel(np.array([0.0, 3.0, 0.0]), math.pi / 2)
+    assert abs(roll) < 1e-12 and math.isclose(pitch, -math.atan2(3.0, GRAVITY_M_S2))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    p=st.lists(finite, min_size=3, max_size=3),
+    m=st.lists(finite, min_size=3, max_size=3),
+    rpy=st.lists(angle, min_size=3, max_size=3),
+    mount_rpy=st.lists(angle, min_size=3, max_size=3),
+)
+def test_pose_from_sample_is_pose_in_ned(
+    p: list[float], m: list[float], rpy: list[float], mount_rpy: list[float]
+) -> None:
+    mount = ScannerMount.from_rpy_deg(m, np.degrees(mount_rpy))
+    sample = PoseSample(0.0, np.array(p), np.zeros(3), rpy[0], rpy[1], rpy[2])
+    got = mount.pose_from_sample(sample)
+    want = mount.pose_in_ned(np.array(p), rotation_zyx(rpy[0], rpy[1], rpy[2]))
+    assert got.origin_ned_m.shape == (3,) and got.rotation_ned_from_scanner.shape == (3, 3)
+    np.testing.assert_allclose(got.origin_ned_m, want.origin_ned_m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        got.rotation_ned_from_scanner, want.rotation_ned_from_scanner, rtol=0, atol=1e-14
+    )
+
+
+def test_motion_at_one_instant_is_the_vectorised_form() -> None:
+    m = Motion.constant([60.0, -1.5, -10.0], [-5.0, 0.25, 0.1])
+    for t in (0.0, 0.01, 3.37, 14.0):
+        one, many = m.position_ned_m(t), m.position_ned_m(np.array([t]))[0]
+        assert one.shape == (3,) and one.tobytes() == many.tobytes()
+        v = m.velocity_at_ned_m_s(t)
+        assert v.tobytes() == m.velocity_at_ned_m_s(np.array([t]))[0].tobytes()
+        v[0] = 99.0  # a copy: the motion is not changed through it
+    assert m.velocity_ned_m_s[0] == -5.0
+
+
+def _bisect_pose_at(flight: Flight, t: float) -> PoseSample:
+    """The bracket by bisection over the whole history (what pose_at did before)."""
+    history = list(flight._pose_history)
+    lo, hi = 0, len(history) - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if history[mid].time_s <= t:
+            lo = mid
+        else:
+            hi = mid
+    a, b = history[lo], history[hi]
+    w = (t - a.time_s) / (b.time_s - a.time_s)
+    return PoseSample(t, a.position_ned_m + w * (b.position_ned_m - a.position_ned_m),
+                      a.velocity_ned_m_s, 0.0, 0.0, 0.0)  # fmt: skip
+
+
+def test_pose_at_near_and_far_back_brackets_as_bisection() -> None:
+    config = VehicleConfig(
+        personality=PX4,
+        armed_in_mission=True,
+        start_position_ned_m=(0.0, 0.0, -10.0),
+        mission=(MissionLeg((5.0, 0.0, 0.0), 0.5), MissionLeg((0.0, 4.0, 0.0))),
+    )
+    flight = Flight(config)
+    for _ in range(150):
+        flight.step(0.01)
+    assert flight.last_pose() is flight._pose_history[-1]
+    assert flight.last_pose().time_s == flight.now_s
+    now = flight.now_s
+    # within the newest steps, just past them, and far back (bisection)
+    backs = [0.0005, 0.003, 0.0101, 0.037, 0.01 * _RECENT_STEPS + 0.004, 0.2, 0.9, 1.4995]
+    for back in backs:
+        t = now - back
+        got, want = flight.pose_at(t), _bisect_pose_at(flight, t)
+        np.testing.assert_allclose(got.position_ned_m, want.position_ned_m, rtol=0, atol=1e-12)
+    # a time on a step is that step's pose
+    on_step = flight._pose_history[-20]
+    got = flight.pose_at(on_step.time_s)
+    assert got.position_ned_m.tobytes() == on_step.position_ned_m.tobytes()
