@@ -75,8 +75,8 @@ def accel_command_ned_m_s2(
     # the integrators of real firmware, summarised: feed the drag forward
     speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
     drag_per_s = dynamics.drag_linear_per_s + dynamics.drag_quadratic_per_m * speed
-    out = np.empty(3)
+    out = [0.0, 0.0, 0.0]
     for i in range(3):
         ff = acc_t[i] if math.isfinite(acc_t[i]) else 0.0
         out[i] = (kv * (v_target[i] - v[i]) + drag_per_s * v[i] if loop[i] else 0.0) + ff
-    return out
+    return np.array(out)

@@ -62,6 +62,8 @@ class _Link:
     outbox: list[bytes] = field(default_factory=list)  # packed messages, in order
     intervals_s: dict[int, float] = field(default_factory=dict)  # msgid -> interval; <= 0 off
     next_due_s: dict[int, float] = field(default_factory=dict)
+    # the earliest next_due_s of a stream that is on (-inf: not known, look at every stream)
+    first_due_s: float = -math.inf
     bad_data: int = 0
 
 
@@ -217,10 +219,16 @@ class MockVehicle(Flight):
     def _emit_streams(self) -> None:
         snap: telemetry.Snapshot | None = None
         for lk in self._links.values():
+            if self._now_s + 1e-9 < lk.first_due_s:
+                continue  # no stream due on this link (most steps: the fastest runs at 50 Hz)
             mav = lk.mav
             signed = mav.signing.sign_outgoing
+            first_due = math.inf
             for msgid, interval in lk.intervals_s.items():
-                if interval <= 0.0 or self._now_s + 1e-9 < lk.next_due_s[msgid]:
+                if interval <= 0.0:
+                    continue
+                if self._now_s + 1e-9 < lk.next_due_s[msgid]:
+                    first_due = min(first_due, lk.next_due_s[msgid])
                     continue
                 snap = snap or self._snapshot()
                 fast = None if signed else telemetry.FAST_PAYLOADS.get(msgid)
@@ -241,6 +249,8 @@ class MockVehicle(Flight):
                 # keep the phase, but do not burst to catch up after a long step
                 due = lk.next_due_s[msgid] + interval
                 lk.next_due_s[msgid] = due if due > self._now_s else self._now_s + interval
+                first_due = min(first_due, lk.next_due_s[msgid])
+            lk.first_due_s = first_due
 
     def _send(self, lk: _Link, msg: Any) -> None:
         lk.outbox.append(pack_message(lk.mav, msg))
@@ -376,6 +386,7 @@ class MockVehicle(Flight):
         else:
             lk.intervals_s[msgid] = interval_us / 1e6
         lk.next_due_s[msgid] = self._now_s
+        lk.first_due_s = -math.inf
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
     def _cmd_get_message_interval(self, lk: _Link, p: list[float]) -> tuple[int, str]:

@@ -133,3 +133,33 @@ def test_pose_at_near_and_far_back_brackets_as_bisection() -> None:
     on_step = flight._pose_history[-20]
     got = flight.pose_at(on_step.time_s)
     assert got.position_ned_m.tobytes() == on_step.position_ned_m.tobytes()
+
+
+def test_a_stream_switched_on_goes_out_at_the_next_step() -> None:
+    # the vehicle skips a link whose streams are all not yet due; a new interval must be
+    # seen at once, not after the earliest due time it had remembered
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from sitl_mock.autopilot.vehicle import MockVehicle
+
+    vehicle = MockVehicle(VehicleConfig(personality=PX4, armed_in_mission=True))
+    vehicle.add_link("onboard")
+    mav = mavlink.MAVLink(None, 255, 190)
+    for _ in range(4):
+        vehicle.step(0.01)
+    vehicle.messages_to_send("onboard")
+    # at 0.04 s: nothing else is due at 0.05 s (ATTITUDE next at 0.06 s)
+    assert vehicle._links["onboard"].first_due_s > 0.05
+    # HIGHRES_IMU (105) is off by default; on at 10 Hz, due now
+    cmd = mav.command_long_encode(1, 1, 511, 0, 105, 100_000, 0, 0, 0, 0, 0)
+    vehicle.receive("onboard", cmd.pack(mav))
+    vehicle.step(0.01)
+    ids = [m[7] | m[8] << 8 | m[9] << 16 for m in vehicle.messages_to_send("onboard")]
+    assert 105 in ids
+    # and the other streams keep their rates: ATTITUDE (30) at 50 Hz over one second
+    seen = 0
+    for _ in range(100):
+        vehicle.step(0.01)
+        ids = [m[7] | m[8] << 8 | m[9] << 16 for m in vehicle.messages_to_send("onboard")]
+        seen += ids.count(30)
+    assert seen in (50, 51)
