@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from companion.jit import kernel
 from drivers.lms2xx.scan import MIRROR_PERIOD_S, beam_directions_scanner
-from sitl_mock.world import PoseFn, RayHits, TiltFn, World
+from sitl_mock.world import MountedPoseFn, PoseFn, RayHits, TiltFn, World
 
 FloatArray = NDArray[np.float64]
 
@@ -184,9 +184,13 @@ def cast_scan(
     t_hi = scan_start_s + tab.last_offset_s
     step = (t_hi - t_lo) / (_POSE_SAMPLES - 1)
     sample_t = [t_lo + j * step for j in range(_POSE_SAMPLES - 1)] + [t_hi]
-    poses = [pose_at(t) for t in sample_t]
-    origins = np.array([p.origin_ned_m for p in poses], dtype=np.float64)  # (S, 3)
-    rotations = np.array([p.rotation_ned_from_scanner for p in poses], dtype=np.float64)
+    if isinstance(pose_at, MountedPoseFn):
+        # a scanner on a mount (every emulator's): the samples stacked as they are computed
+        origins, rotations = pose_at.poses_at(sample_t)
+    else:
+        poses = [pose_at(t) for t in sample_t]
+        origins = np.array([p.origin_ned_m for p in poses], dtype=np.float64)  # (S, 3)
+        rotations = np.array([p.rotation_ned_from_scanner for p in poses], dtype=np.float64)
     tilt = _NO_TILT if tilt_at is None else _tilts_rad(tilt_at, times)
     n = variant.n_values
     beam_origin = np.empty((n, 3))

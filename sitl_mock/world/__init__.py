@@ -15,6 +15,7 @@ start) explicitly.
 
 from sitl_mock.world.motion import Motion
 from sitl_mock.world.mount import (
+    MountedPoseFn,
     PoseFn,
     ScannerMount,
     ScannerPose,
@@ -39,6 +40,7 @@ __all__ = [
     "DEFAULT_MAX_RANGE_M",
     "Box",
     "Motion",
+    "MountedPoseFn",
     "Obstacle",
     "ObstacleState",
     "PoseFn",

@@ -68,11 +68,18 @@ class ScannerMount:
         )
 
     def pose_from_sample(self, sample: PoseSample) -> ScannerPose:
-        """:meth:`pose_in_ned` at the sample's position and attitude (R = rotation_zyx).
+        """:meth:`pose_in_ned` at the sample's position and attitude (R = rotation_zyx)."""
+        origin, rotation = self._pose_floats(sample)
+        return ScannerPose(
+            origin_ned_m=np.array(origin), rotation_ned_from_scanner=np.array(rotation)
+        )
 
-        Written out in plain floats (the mock LMS291 asks for three of these a scan): the same
-        products as the matrix forms, which differ from these at rounding level only (numpy's
-        products may fuse multiply-adds)."""
+    def _pose_floats(self, sample: PoseSample) -> tuple[list[float], list[list[float]]]:
+        """(origin, rotation rows) of :meth:`pose_from_sample` as plain floats.
+
+        Written out (the mock LMS291 asks for three of these a scan): the same products as the
+        matrix forms, which differ from these at rounding level only (numpy's products may fuse
+        multiply-adds)."""
         cr, sr = math.cos(sample.roll_rad), math.sin(sample.roll_rad)
         cp, sp = math.cos(sample.pitch_rad), math.sin(sample.pitch_rad)
         cy, sy = math.cos(sample.yaw_rad), math.sin(sample.yaw_rad)
@@ -96,17 +103,28 @@ class ScannerMount:
             ]
             for r0, r1, r2 in rows
         ]
-        return ScannerPose(
-            origin_ned_m=np.array(origin), rotation_ned_from_scanner=np.array(rotation)
-        )
+        return origin, rotation
 
-    def pose_fn(self, vehicle_at: VehiclePoseFn) -> PoseFn:
+    def pose_fn(self, vehicle_at: VehiclePoseFn) -> MountedPoseFn:
         """Turn a vehicle-state callback into the scanner's ``pose_at`` callback."""
+        return MountedPoseFn(self, vehicle_at)
 
-        def pose_at(time_s: float) -> ScannerPose:
-            return self.pose_from_sample(vehicle_at(time_s))
 
-        return pose_at
+@dataclass(frozen=True, slots=True, eq=False)
+class MountedPoseFn:
+    """``pose_at`` of a scanner on its mount (a :data:`PoseFn`), with a batch form."""
+
+    mount: ScannerMount
+    vehicle_at: VehiclePoseFn
+
+    def __call__(self, time_s: float) -> ScannerPose:
+        return self.mount.pose_from_sample(self.vehicle_at(time_s))
+
+    def poses_at(self, times_s: list[float]) -> tuple[FloatArray, FloatArray]:
+        """(origins (S, 3), rotations (S, 3, 3)) at each time: what stacking ``self(t)``
+        gives, one array each (the mock LMS291's pose samples of a scan)."""
+        floats = [self.mount._pose_floats(self.vehicle_at(t)) for t in times_s]
+        return np.array([o for o, _ in floats]), np.array([r for _, r in floats])
 
 
 def cruise_vehicle(
