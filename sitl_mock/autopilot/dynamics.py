@@ -88,12 +88,14 @@ def attitude_from_accel(accel_ned_m_s2: Vec3, yaw_rad: float) -> tuple[float, fl
     if norm < 1e-6:
         return 0.0, 0.0
     zx, zy, zz = -tx / norm, -ty / norm, -tz / norm
-    # z_yaw = Rz(yaw)^T z_body
+    # z_yaw = Rz(yaw)^T z_body. The matrix product sums from +0.0, so a zero component is +0.0,
+    # never -0.0 (x + 0.0 does the same): atan2 tells them apart (level thrust: pitch 0, not pi)
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    z_yaw_x = c * zx + s * zy
-    z_yaw_y = -s * zx + c * zy
+    z_yaw_x = (c * zx + s * zy) + 0.0
+    z_yaw_y = (-s * zx + c * zy) + 0.0
+    z_yaw_z = zz + 0.0
     roll = math.asin(max(-1.0, min(1.0, -z_yaw_y)))
-    pitch = math.atan2(z_yaw_x, zz)
+    pitch = math.atan2(z_yaw_x, z_yaw_z)
     return roll, pitch
 
 

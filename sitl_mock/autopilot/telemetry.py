@@ -126,14 +126,14 @@ def local_position_ned_payload(s: Snapshot) -> bytes:
     )
 
 
-def global_position_int(mav: mavlink.MAVLink, s: Snapshot) -> Any:
+def _global_position_int_fields(s: Snapshot) -> tuple[int, ...]:
     lat, lon = lat_lon_from_ned(
         float(s.position_ned_m[0]), float(s.position_ned_m[1]), s.home_lat_deg, s.home_lon_deg
     )
     rel_alt_m = -float(s.position_ned_m[2])
     heading_cdeg = round(math.degrees(s.yaw_rad) * 100.0) % 36000
     vx, vy, vz = (round(float(v) * 100.0) for v in s.velocity_ned_m_s)
-    return mav.global_position_int_encode(
+    return (
         s.time_boot_ms,
         round(lat * 1e7),
         round(lon * 1e7),
@@ -146,8 +146,26 @@ def global_position_int(mav: mavlink.MAVLink, s: Snapshot) -> Any:
     )
 
 
+def global_position_int(mav: mavlink.MAVLink, s: Snapshot) -> Any:
+    return mav.global_position_int_encode(*_global_position_int_fields(s))
+
+
 def extended_sys_state(mav: mavlink.MAVLink, s: Snapshot) -> Any:
     return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, s.landed_state)
+
+
+# GLOBAL_POSITION_INT (10 Hz) and EXTENDED_SYS_STATE (5 Hz) packed the same way: their fields'
+# definition order is their wire order too (sizes already descending)
+_GLOBAL_POSITION_STRUCT: struct.Struct = mavlink.MAVLink_global_position_int_message.unpacker
+_EXTENDED_SYS_STATE_STRUCT: struct.Struct = mavlink.MAVLink_extended_sys_state_message.unpacker
+
+
+def global_position_int_payload(s: Snapshot) -> bytes:
+    return _GLOBAL_POSITION_STRUCT.pack(*_global_position_int_fields(s))
+
+
+def extended_sys_state_payload(s: Snapshot) -> bytes:
+    return _EXTENDED_SYS_STATE_STRUCT.pack(mavlink.MAV_VTOL_STATE_UNDEFINED, s.landed_state)
 
 
 def home_position(mav: mavlink.MAVLink, s: Snapshot) -> Any:
@@ -235,6 +253,14 @@ FAST_PAYLOADS: dict[int, tuple[Callable[[Snapshot], bytes], int]] = {
     MSG_LOCAL_POSITION_NED: (
         local_position_ned_payload,
         mavlink.MAVLink_local_position_ned_message.crc_extra,
+    ),
+    MSG_GLOBAL_POSITION_INT: (
+        global_position_int_payload,
+        mavlink.MAVLink_global_position_int_message.crc_extra,
+    ),
+    MSG_EXTENDED_SYS_STATE: (
+        extended_sys_state_payload,
+        mavlink.MAVLink_extended_sys_state_message.crc_extra,
     ),
 }
 """Message id -> (payload from a snapshot, crc_extra): what the vehicle frames itself on an

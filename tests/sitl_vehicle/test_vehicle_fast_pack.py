@@ -132,3 +132,23 @@ def test_fast_stream_payloads_frame_like_the_encoders(
         msg = telemetry.STREAMS[msgid][0](mav, snap)
         fast = frame_v2(msgid, crc_extra, payload(snap), seq=seq, system_id=sysid, component_id=1)
         assert fast == pack_message(mav, msg) == msg.pack(mav), msgid
+
+
+def test_every_landed_state_and_a_standing_vehicle_frame_like_the_encoders() -> None:
+    # zeros at the payload's end are trimmed in MAVLink 2 (landed state 0, a vehicle at rest
+    # at home heading north): the fast payloads must frame as pymavlink does there too
+    from dataclasses import replace
+
+    from companion.autopilot.session import frame_v2
+
+    assert {33, 245} <= set(telemetry.FAST_PAYLOADS)
+    base = _snapshot([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    for landed in range(5):
+        snap = replace(base, landed_state=landed)
+        for msgid, (payload, crc_extra) in telemetry.FAST_PAYLOADS.items():
+            mav = _mav(7, 1, landed)
+            msg = telemetry.STREAMS[msgid][0](mav, snap)
+            fast = frame_v2(
+                msgid, crc_extra, payload(snap), seq=landed, system_id=7, component_id=1
+            )
+            assert fast == msg.pack(mav), (msgid, landed)

@@ -50,6 +50,16 @@ def test_attitude_from_accel_is_the_matrix_form(
     assert abs(math.remainder(pitch - want_pitch, 2.0 * math.pi)) < 1e-9
 
 
+def test_level_thrust_pitches_zero_not_pi() -> None:
+    # thrust exactly horizontal (a_z = g): z_body's down component is -0.0; the level answer
+    # (atan2 of +0) is what the matrix product gives
+    for accel in ([0.0, 1.0, GRAVITY_M_S2], [0.0, -1.0, GRAVITY_M_S2], [-1.0, -1.0, GRAVITY_M_S2]):
+        got = attitude_from_accel(np.array(accel), 0.0)
+        want = _attitude_reference(np.array(accel), 0.0)
+        assert math.copysign(1.0, got[1]) == math.copysign(1.0, want[1]), accel
+        assert abs(got[1] - want[1]) < 1e-12, accel
+
+
 def test_attitude_from_accel_tilts_towards_the_acceleration() -> None:
     # accelerating north: nose down (negative pitch), no roll; east: roll right (positive)
     roll, pitch = attitude_from_accel(np.array([3.0, 0.0, 0.0]), 0.0)
