@@ -131,7 +131,7 @@ class Simulation:
         return emulator_for_scenario(
             self.scenario,
             sc.name,
-            pose_at=sc.mount.pose_fn(self.vehicle.pose_at),
+            pose_at=sc.mount.pose_fn(self.vehicle.pose_at, self.vehicle.position_attitude_at),
             tilt_at=sc.nod.tilt_rad if sc.nod is not None else None,
             world=self.world,
             noise=self._noise,

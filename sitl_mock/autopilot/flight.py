@@ -196,25 +196,9 @@ class Flight:
 
     def pose_at(self, time_s: float) -> PoseSample:
         """The truth pose at ``time_s``, interpolated between steps (extrapolated past the ends)."""
-        history = self._pose_history
-        if time_s >= history[-1].time_s or len(history) == 1:
-            return _extrapolate(history[-1], time_s)
-        if time_s <= history[0].time_s:
-            return _extrapolate(history[0], time_s)
-        # the mock LMS291 asks for times within the last few steps: look there first
-        hi = len(history) - 1
-        for _ in range(_RECENT_STEPS):
-            if history[hi - 1].time_s <= time_s:
-                break
-            hi -= 1
-        lo = hi - 1 if history[hi - 1].time_s <= time_s else 0
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if history[mid].time_s <= time_s:
-                lo = mid
-            else:
-                hi = mid
-        a, b = history[lo], history[hi]
+        a, b = self._bracket(time_s)
+        if b is None:
+            return _extrapolate(a, time_s)
         w = (time_s - a.time_s) / (b.time_s - a.time_s)
         # a + w (b - a) element by element in plain floats: the IEEE operations numpy's
         # expressions on the 3-vectors did, without their per-call cost (the mock LMS291 asks
@@ -229,6 +213,52 @@ class Flight:
             pitch_rad=a.pitch_rad + w * (b.pitch_rad - a.pitch_rad),
             yaw_rad=a.yaw_rad + w * _wrap(b.yaw_rad - a.yaw_rad),
         )
+
+    def position_attitude_at(
+        self, time_s: float
+    ) -> tuple[float, float, float, float, float, float]:
+        """(north, east, down, roll, pitch, yaw) of :meth:`pose_at` as plain floats (the same
+        operations), without the sample's arrays: what a scanner's pose is made of."""
+        a, b = self._bracket(time_s)
+        px, py, pz = a.position_ned_m.tolist()
+        if b is None:
+            dt = time_s - a.time_s
+            vx, vy, vz = a.velocity_ned_m_s.tolist()
+            return (
+                px + vx * dt, py + vy * dt, pz + vz * dt, a.roll_rad, a.pitch_rad, a.yaw_rad
+            )  # fmt: skip
+        w = (time_s - a.time_s) / (b.time_s - a.time_s)
+        qx, qy, qz = b.position_ned_m.tolist()
+        return (
+            px + w * (qx - px),
+            py + w * (qy - py),
+            pz + w * (qz - pz),
+            a.roll_rad + w * (b.roll_rad - a.roll_rad),
+            a.pitch_rad + w * (b.pitch_rad - a.pitch_rad),
+            a.yaw_rad + w * _wrap(b.yaw_rad - a.yaw_rad),
+        )
+
+    def _bracket(self, time_s: float) -> tuple[PoseSample, PoseSample | None]:
+        """The remembered poses either side of ``time_s``; (end, None) past either end."""
+        history = self._pose_history
+        if time_s >= history[-1].time_s or len(history) == 1:
+            return history[-1], None
+        if time_s <= history[0].time_s:
+            return history[0], None
+        # the mock LMS291 asks for times within the last few steps: look there first
+        hi = len(history) - 1
+        for _ in range(_RECENT_STEPS):
+            if history[hi - 1].time_s <= time_s:
+                break
+            hi -= 1
+        lo = hi - 1 if history[hi - 1].time_s <= time_s else 0
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if history[mid].time_s <= time_s:
+                lo = mid
+            else:
+                hi = mid
+        return history[lo], history[hi]
 
     def set_mode(self, name: str) -> None:
         self._enter_mode(self.personality.mode_by_name(name))

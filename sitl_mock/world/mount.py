@@ -42,6 +42,9 @@ TiltFn = Callable[[float], "float | FloatArray"]
 VehiclePoseFn = Callable[[float], PoseSample]
 """``vehicle_at(time_s) -> PoseSample``: the vehicle's state at a scenario time."""
 
+VehicleFloatsFn = Callable[[float], tuple[float, float, float, float, float, float]]
+"""``(north, east, down, roll, pitch, yaw)`` of the vehicle at a scenario time, plain floats."""
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class ScannerMount:
@@ -75,20 +78,27 @@ class ScannerMount:
         )
 
     def _pose_floats(self, sample: PoseSample) -> tuple[list[float], list[list[float]]]:
-        """(origin, rotation rows) of :meth:`pose_from_sample` as plain floats.
+        """(origin, rotation rows) of :meth:`pose_from_sample` as plain floats."""
+        px, py, pz = np.asarray(sample.position_ned_m, dtype=np.float64).tolist()
+        return self._pose_floats_of((px, py, pz, sample.roll_rad, sample.pitch_rad, sample.yaw_rad))
+
+    def _pose_floats_of(
+        self, state: tuple[float, float, float, float, float, float]
+    ) -> tuple[list[float], list[list[float]]]:
+        """(origin, rotation rows) for a vehicle at (north, east, down, roll, pitch, yaw).
 
         Written out (the mock LMS291 asks for three of these a scan): the same products as the
         matrix forms, which differ from these at rounding level only (numpy's products may fuse
         multiply-adds)."""
-        cr, sr = math.cos(sample.roll_rad), math.sin(sample.roll_rad)
-        cp, sp = math.cos(sample.pitch_rad), math.sin(sample.pitch_rad)
-        cy, sy = math.cos(sample.yaw_rad), math.sin(sample.yaw_rad)
+        px, py, pz, roll, pitch, yaw = state
+        cr, sr = math.cos(roll), math.sin(roll)
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        cy, sy = math.cos(yaw), math.sin(yaw)
         rows = (
             (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
             (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
             (-sp, cp * sr, cp * cr),
         )
-        px, py, pz = np.asarray(sample.position_ned_m, dtype=np.float64).tolist()
         mx, my, mz = self.position_body_m.tolist()
         (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self.rotation_body_from_scanner.tolist()
         origin = [
@@ -105,9 +115,14 @@ class ScannerMount:
         ]
         return origin, rotation
 
-    def pose_fn(self, vehicle_at: VehiclePoseFn) -> MountedPoseFn:
-        """Turn a vehicle-state callback into the scanner's ``pose_at`` callback."""
-        return MountedPoseFn(self, vehicle_at)
+    def pose_fn(
+        self, vehicle_at: VehiclePoseFn, vehicle_floats_at: VehicleFloatsFn | None = None
+    ) -> MountedPoseFn:
+        """Turn a vehicle-state callback into the scanner's ``pose_at`` callback.
+
+        ``vehicle_floats_at`` (optional) gives the same state as plain floats
+        (``Flight.position_attitude_at``): the batch of a scan's samples is made from it."""
+        return MountedPoseFn(self, vehicle_at, vehicle_floats_at)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -116,6 +131,7 @@ class MountedPoseFn:
 
     mount: ScannerMount
     vehicle_at: VehiclePoseFn
+    vehicle_floats_at: VehicleFloatsFn | None = None
 
     def __call__(self, time_s: float) -> ScannerPose:
         return self.mount.pose_from_sample(self.vehicle_at(time_s))
@@ -123,7 +139,12 @@ class MountedPoseFn:
     def poses_at(self, times_s: list[float]) -> tuple[FloatArray, FloatArray]:
         """(origins (S, 3), rotations (S, 3, 3)) at each time: what stacking ``self(t)``
         gives, one array each (the mock LMS291's pose samples of a scan)."""
-        floats = [self.mount._pose_floats(self.vehicle_at(t)) for t in times_s]
+        m = self.mount
+        floats_at = self.vehicle_floats_at
+        if floats_at is not None:
+            floats = [m._pose_floats_of(floats_at(t)) for t in times_s]
+        else:
+            floats = [m._pose_floats(self.vehicle_at(t)) for t in times_s]
         return np.array([o for o, _ in floats]), np.array([r for _, r in floats])
 
 

@@ -21,7 +21,7 @@ from sitl_mock.autopilot.personality import PX4
 from sitl_mock.autopilot.vehicle import MissionLeg, VehicleConfig
 from sitl_mock.world.geometry import rotation_zyx
 from sitl_mock.world.motion import Motion
-from sitl_mock.world.mount import ScannerMount
+from sitl_mock.world.mount import MountedPoseFn, ScannerMount
 
 finite = st.floats(min_value=-20.0, max_value=20.0, allow_nan=False)
 angle = st.floats(min_value=-3.2, max_value=3.2)
@@ -173,3 +173,26 @@ def test_a_stream_switched_on_goes_out_at_the_next_step() -> None:
         ids = [m[7] | m[8] << 8 | m[9] << 16 for m in vehicle.messages_to_send("onboard")]
         seen += ids.count(30)
     assert seen in (50, 51)
+
+
+def test_position_attitude_at_is_pose_at_in_floats_and_the_scanner_batch_uses_it() -> None:
+    from sitl_mock.scenario import load_scenario
+    from sitl_mock.simulator import Simulation
+
+    sim = Simulation(load_scenario("head_on"))
+    for _ in range(120):
+        sim.step(0.01)
+    v = sim.vehicle
+    pose_at = sim.emulators["front"].pose_at
+    assert isinstance(pose_at, MountedPoseFn) and pose_at.vehicle_floats_at is not None
+    # interpolated, on a step, extrapolated past the newest step and before the oldest
+    times = [v.now_s - 0.0047, v.now_s - 0.02, v.now_s + 0.003, v.now_s - 0.3333, -0.5]
+    for t in times:
+        pose, floats = v.pose_at(t), v.position_attitude_at(t)
+        want = (*pose.position_ned_m.tolist(), pose.roll_rad, pose.pitch_rad, pose.yaw_rad)
+        assert floats == want, t
+    origins, rotations = pose_at.poses_at(times)
+    for j, t in enumerate(times):
+        one = pose_at(t)
+        assert origins[j].tobytes() == one.origin_ned_m.tobytes(), t
+        assert rotations[j].tobytes() == one.rotation_ned_from_scanner.tobytes(), t
