@@ -131,7 +131,7 @@ class Simulation:
         return emulator_for_scenario(
             self.scenario,
             sc.name,
-            pose_at=sc.mount.pose_fn(self.vehicle.pose_at),
+            pose_at=sc.mount.pose_fn(self.vehicle.pose_at, self.vehicle.position_attitude_at),
             tilt_at=sc.nod.tilt_rad if sc.nod is not None else None,
             world=self.world,
             noise=self._noise,
@@ -160,7 +160,8 @@ class Simulation:
 
     def _observe(self) -> None:
         v = self.vehicle
-        self.truth.update(v.pose(), v.mode.name, v.state.on_ground)
+        # the step's remembered pose (the truth only reads it): pose() would copy it again
+        self.truth.update(v.last_pose(), v.mode.name, v.state.on_ground)
 
     # -- in-memory pipes (the --fast mode) -------------------------------------------------------
     def mavlink_write(self, link: str, data: bytes) -> None:

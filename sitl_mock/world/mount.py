@@ -11,6 +11,7 @@ tilt encoder); ``SweepProfile.tilt_rad`` is a valid ``tilt_at``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -41,6 +42,9 @@ TiltFn = Callable[[float], "float | FloatArray"]
 VehiclePoseFn = Callable[[float], PoseSample]
 """``vehicle_at(time_s) -> PoseSample``: the vehicle's state at a scenario time."""
 
+VehicleFloatsFn = Callable[[float], tuple[float, float, float, float, float, float]]
+"""``(north, east, down, roll, pitch, yaw)`` of the vehicle at a scenario time, plain floats."""
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class ScannerMount:
@@ -67,16 +71,81 @@ class ScannerMount:
         )
 
     def pose_from_sample(self, sample: PoseSample) -> ScannerPose:
-        r = rotation_zyx(sample.roll_rad, sample.pitch_rad, sample.yaw_rad)
-        return self.pose_in_ned(sample.position_ned_m, r)
+        """:meth:`pose_in_ned` at the sample's position and attitude (R = rotation_zyx)."""
+        origin, rotation = self._pose_floats(sample)
+        return ScannerPose(
+            origin_ned_m=np.array(origin), rotation_ned_from_scanner=np.array(rotation)
+        )
 
-    def pose_fn(self, vehicle_at: VehiclePoseFn) -> PoseFn:
-        """Turn a vehicle-state callback into the scanner's ``pose_at`` callback."""
+    def _pose_floats(self, sample: PoseSample) -> tuple[list[float], list[list[float]]]:
+        """(origin, rotation rows) of :meth:`pose_from_sample` as plain floats."""
+        px, py, pz = np.asarray(sample.position_ned_m, dtype=np.float64).tolist()
+        return self._pose_floats_of((px, py, pz, sample.roll_rad, sample.pitch_rad, sample.yaw_rad))
 
-        def pose_at(time_s: float) -> ScannerPose:
-            return self.pose_from_sample(vehicle_at(time_s))
+    def _pose_floats_of(
+        self, state: tuple[float, float, float, float, float, float]
+    ) -> tuple[list[float], list[list[float]]]:
+        """(origin, rotation rows) for a vehicle at (north, east, down, roll, pitch, yaw).
 
-        return pose_at
+        Written out (the mock LMS291 asks for three of these a scan): the same products as the
+        matrix forms, which differ from these at rounding level only (numpy's products may fuse
+        multiply-adds)."""
+        px, py, pz, roll, pitch, yaw = state
+        cr, sr = math.cos(roll), math.sin(roll)
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        rows = (
+            (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+            (-sp, cp * sr, cp * cr),
+        )
+        mx, my, mz = self.position_body_m.tolist()
+        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self.rotation_body_from_scanner.tolist()
+        origin = [
+            p_i + (r0 * mx + r1 * my + r2 * mz)
+            for p_i, (r0, r1, r2) in zip((px, py, pz), rows, strict=True)
+        ]
+        rotation = [
+            [
+                r0 * m00 + r1 * m10 + r2 * m20,
+                r0 * m01 + r1 * m11 + r2 * m21,
+                r0 * m02 + r1 * m12 + r2 * m22,
+            ]
+            for r0, r1, r2 in rows
+        ]
+        return origin, rotation
+
+    def pose_fn(
+        self, vehicle_at: VehiclePoseFn, vehicle_floats_at: VehicleFloatsFn | None = None
+    ) -> MountedPoseFn:
+        """Turn a vehicle-state callback into the scanner's ``pose_at`` callback.
+
+        ``vehicle_floats_at`` (optional) gives the same state as plain floats
+        (``Flight.position_attitude_at``): the batch of a scan's samples is made from it."""
+        return MountedPoseFn(self, vehicle_at, vehicle_floats_at)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class MountedPoseFn:
+    """``pose_at`` of a scanner on its mount (a :data:`PoseFn`), with a batch form."""
+
+    mount: ScannerMount
+    vehicle_at: VehiclePoseFn
+    vehicle_floats_at: VehicleFloatsFn | None = None
+
+    def __call__(self, time_s: float) -> ScannerPose:
+        return self.mount.pose_from_sample(self.vehicle_at(time_s))
+
+    def poses_at(self, times_s: list[float]) -> tuple[FloatArray, FloatArray]:
+        """(origins (S, 3), rotations (S, 3, 3)) at each time: what stacking ``self(t)``
+        gives, one array each (the mock LMS291's pose samples of a scan)."""
+        m = self.mount
+        floats_at = self.vehicle_floats_at
+        if floats_at is not None:
+            floats = [m._pose_floats_of(floats_at(t)) for t in times_s]
+        else:
+            floats = [m._pose_floats(self.vehicle_at(t)) for t in times_s]
+        return np.array([o for o, _ in floats]), np.array([r for _, r in floats])
 
 
 def cruise_vehicle(
