@@ -112,8 +112,14 @@ def test_fit_arcs_matches_the_lapack_formulation(
     fin = ~np.isnan(r_ref)
     # Different (equally valid) solvers of the same normal equations: short arcs are poorly
     # conditioned, so agreement is to rounding amplified by the condition, not to the last bit
-    # (a 4-point noisy arc fitted with a 1.5 cm circle differed by 1.5e-8 m: atol 0.1 um).
-    np.testing.assert_allclose(r[fin], r_ref[fin], rtol=1e-6, atol=1e-7)
+    # (a 4-point noisy arc fitted with a 1.5 cm circle differed by 1.5e-8 m). The condition
+    # shows in the fit's own uncertainty: a millionth of the radius' standard deviation is
+    # allowed on top of 0.1 um (a 1.5 cm fit with sigma 0.13 m differed by 4e-8 m over rtol,
+    # one with a larger sigma by 3.2e-7 m in a stress run of ~1.7 M examples).
+    sigma = np.sqrt(np.where(np.isfinite(var_ref[fin]), var_ref[fin], 0.0))
+    np.testing.assert_array_less(
+        np.abs(r[fin] - r_ref[fin]), 1e-6 * np.abs(r_ref[fin]) + 1e-7 + 1e-6 * sigma
+    )
     # The reference's variance is the plain linearised one; fit_arcs makes it infinite past
     # ARC_MAX_REL_SIGMA of the radius (fits within rounding of the limit may go either way).
     rel = np.sqrt(var_ref[fin]) / r_ref[fin]
