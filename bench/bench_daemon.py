@@ -17,7 +17,10 @@
    over wall time (/proc) from 4 s to 10 s. Target <= 15 % of a core.
 3. Replay: the latency run's recording (ten tracks, 75 scans/s) through the same code, simulated
    seconds per wall second: the median of three replays, each reproducing every decision.
-   Target >= 100x. (``bench replay`` gives it for every shipped scenario.)
+   Target >= 100x. Judged as ``selfprotect replay`` runs it by default: perception ahead in a
+   second process on a machine with two cores (companion.recording.ahead; the CPU time of
+   both processes is printed); the one-process figure (``--jobs 1``) is printed after it,
+   the two kinds alternated. (``bench replay`` gives it for every shipped scenario.)
 4. ``sim --fast`` on the default head-on scenario with its recording, as the CLI flies it (and
    without the recorder, for comparison): the median of three flights. Target >= 20x.
 Each figure prints PASS or FAIL against its target.
@@ -363,22 +366,38 @@ def main() -> None:
         # (three replays, the median judged, as for sim --fast below: one replay is a sixth of
         # a second, and a neighbour on the other vCPU moves a single figure by a third; each
         # is a fresh Replayer, so each must reproduce every decision on its own)
-        replays = []
+        # (the default and --jobs 1 alternated, so that both meet the same machine)
+        replays: dict[int | None, list[tuple[Any, float]]] = {None: [], 1: []}
         for _ in range(REPLAY_RUNS):
-            cpu0 = time.thread_time()
-            result = replay_file(record)
-            replays.append((result, time.thread_time() - cpu0))
-        replays.sort(key=lambda rc: rc[0].speed_x)
-        result, cpu_s = replays[REPLAY_RUNS // 2]
-        reproduced = all(r.reproduced for r, _ in replays)
-        n = max(1, len(result.decisions))
-        print(
-            f"replay: {len(result.decisions)} decisions, {result.duration_s:.1f} s in "
-            f"{result.wall_s:.2f} s = {result.speed_x:.0f}x real time (median of {REPLAY_RUNS}: "
-            f"{replays[0][0].speed_x:.0f}-{replays[-1][0].speed_x:.0f}x; "
-            f"{1e3 * cpu_s / n:.3f} ms of CPU a scan; target >= 100x): "
-            f"{_verdict(result.speed_x >= 100 and reproduced)}, reproduced: {reproduced}"
-        )
+            for jobs, runs in replays.items():
+                cpu0 = time.thread_time()
+                result = replay_file(record, jobs=jobs)
+                runs.append((result, time.thread_time() - cpu0))
+        for jobs, runs in replays.items():
+            runs.sort(key=lambda rc: rc[0].speed_x)
+            result, cpu_s = runs[REPLAY_RUNS // 2]
+            reproduced = all(r.reproduced for r, _ in runs)
+            n = max(1, len(result.decisions))
+            how = (
+                "in one process (--jobs 1)"
+                if result.processes == 1
+                else "perception in a second process (the default), "
+                f"{1e3 * (result.ahead_cpu_s or 0.0) / n:.3f} ms of its CPU a scan"
+            )
+            line = (
+                f"replay: {len(result.decisions)} decisions, {result.duration_s:.1f} s in "
+                f"{result.wall_s:.2f} s = {result.speed_x:.0f}x real time {how} (median of "
+                f"{REPLAY_RUNS}: {runs[0][0].speed_x:.0f}-{runs[-1][0].speed_x:.0f}x; "
+                f"{1e3 * cpu_s / n:.3f} ms of this process's CPU a scan"
+            )
+            if jobs is None:  # (the figure judged: what `selfprotect replay` does)
+                line += (
+                    f"; target >= 100x): {_verdict(result.speed_x >= 100 and reproduced)}, "
+                    f"reproduced: {reproduced}"
+                )
+            else:
+                line += f"), reproduced: {reproduced}"
+            print(line)
         # as `selfprotect sim --fast` flies it: recording on (every run records); and without
         # the recorder, to show what the recording costs
         # (three flights each, the median judged: one flight is half a second, and a neighbour

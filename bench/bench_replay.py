@@ -14,7 +14,9 @@ time counts that). The file is
 read before the clock starts (as ``selfprotect replay`` reports); its read time is printed apart.
 The flights' own ``sim --fast`` speed (with the recorder on) is printed too. The ten-ball
 recording here comes from ``sim --fast``; the headline figure, on the real-time latency
-recording, is bench_daemon's.
+recording, is bench_daemon's. The replays run as ``selfprotect replay`` runs them by default:
+those of 5 s or more with perception ahead in a second process on a machine with two cores
+(companion.recording.ahead), the pipeline figure then without perception; which is printed.
 """
 
 from __future__ import annotations
@@ -84,6 +86,8 @@ def _replay(record: Path) -> dict[str, Any]:
         "rest_ms": 1e3 * (result.wall_s - pipeline_s[0]) / n,
         "pipeline_cpu_ms": 1e3 * pipeline_cpu_s[0] / n,
         "rest_cpu_ms": 1e3 * (thread_s - pipeline_cpu_s[0]) / n,
+        "processes": result.processes,
+        "ahead_cpu_ms": 1e3 * (result.ahead_cpu_s or 0.0) / n,
     }
 
 
@@ -92,9 +96,15 @@ def _line(name: str, r: dict[str, Any]) -> str:
     return (
         f"replay {name:<20s} {r['decisions']:5d} decisions, {r['duration_s']:5.1f} s in "
         f"{r['wall_s']:5.2f} s = {r['speed_x']:5.1f}x (target >= {TARGET_X:.0f}x): "
-        f"{'PASS' if ok else 'FAIL'}, reproduced: {r['reproduced']}; {r['cpu_x']:.1f}x on this "
-        f"process's CPU time; per scan: pipeline "
-        f"{r['pipeline_ms']:.2f} ms, rest of replay {r['rest_ms']:.2f} ms (on this thread's CPU "
+        f"{'PASS' if ok else 'FAIL'}, reproduced: {r['reproduced']}; "
+        + (
+            f"perception in a second process ({r['ahead_cpu_ms']:.3f} ms of its CPU a scan); "
+            if r["processes"] == 2
+            else "in one process; "
+        )
+        + f"{r['cpu_x']:.1f}x on this process's CPU time; per scan: pipeline "
+        + ("(without perception) " if r["processes"] == 2 else "")
+        + f"{r['pipeline_ms']:.2f} ms, rest of replay {r['rest_ms']:.2f} ms (on this thread's CPU "
         f"time: {r['pipeline_cpu_ms']:.2f} + {r['rest_cpu_ms']:.3f} ms); file read "
         f"{r['read_s']:.2f} s"
     )

@@ -60,6 +60,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE.png",
         help="plot the vehicle's track and the tracked obstacles",
     )
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        choices=(1, 2),
+        default=None,
+        help="2: run perception ahead in a second process (the same decisions, on two cores); "
+        "1: one process (default: 2 for an unpaced replay of 5 s or more on two cores or more)",
+    )
     parser.add_argument("--quiet", action="store_true", help="only the summary")
 
 
@@ -155,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     replayer = Replayer(
         args.file, config=config, tlog=args.tlog, on_decision=None if args.quiet else on_decision
     )
-    result = replayer.run(speed=args.speed)
+    result = replayer.run(speed=args.speed, jobs=getattr(args, "jobs", None))
     recorded_version = replayer.recording.metadata.get("selfprotect", {}).get("version")
     summary = {
         "file": str(args.file),
@@ -178,6 +186,11 @@ def run(args: argparse.Namespace) -> int:
         "duration_s": round(result.duration_s, 3),
         "wall_s": round(result.wall_s, 3),
         "speed_x": round(result.speed_x, 1) if result.wall_s > 0 else None,
+        # 2: perception ran ahead in a second process (--jobs); its CPU seconds
+        "processes": result.processes,
+        "perception_process_cpu_s": None
+        if result.ahead_cpu_s is None
+        else round(result.ahead_cpu_s, 3),
         "vehicle_modes": [[round(t, 3), m] for t, m in result.vehicle_modes],
     }
     if args.plot is not None:
@@ -194,7 +207,9 @@ def run(args: argparse.Namespace) -> int:
         )  # fmt: skip
         print(
             f"{summary['decisions']} decisions over {result.duration_s:.1f} s in "
-            f"{result.wall_s:.2f} s ({summary['speed_x']}x): {verdict}"
+            f"{result.wall_s:.2f} s ({summary['speed_x']}x"
+            + (", perception in a second process" if result.processes == 2 else "")
+            + f"): {verdict}"
             + _incomplete(replayer.recording)
             + (
                 ""

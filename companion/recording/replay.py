@@ -40,18 +40,22 @@ through the codec at its turn, as before (see :class:`_ScannerDecoder`).
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import logging
 import math
+import os
+import threading
 import time
+import warnings
 from collections import defaultdict, deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from itertools import chain
 from pathlib import Path
 from types import MethodType
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 import msgpack
 import numpy as np
@@ -71,6 +75,14 @@ from companion.daemon.pipeline import comparable
 from companion.daemon.stages import bind_parameters, build_stages, encoder_scanner
 from companion.errors import ConfigError, RecordingError, SelfProtectError
 from companion.recording import topics
+from companion.recording.ahead import (
+    PIPE_BYTES,
+    AheadLost,
+    PerceptionAhead,
+    StepWriter,
+    perceive_only,
+    pipe_reader,
+)
 from companion.recording.packed import AllRead, LazyRecords, Packed, PackedRecords, json_as_msgpack
 from companion.recording.reader import RecordedMessage, Recording, read_recording, read_tlog
 from companion.recording.recorder import (
@@ -99,6 +111,11 @@ REPLAY_GC_THRESHOLDS = (20_000, 50, 100)
 live service's (companion.daemon.service.GC_THRESHOLDS, which a test keeps them equal to; not
 imported from there: that module's imports cost a replay ~25 ms at start)."""
 TICK_S = 0.05  # the live daemon's tick
+AHEAD_MIN_S = 5.0
+"""Recorded seconds from which an unpaced replay runs its perception ahead in a second process
+when it may (:meth:`Replayer.run`, ``jobs=None``): starting it costs ~5 ms, a few percent of a
+shorter replay."""
+_F_SETPIPE_SZ = 1031  # fcntl's F_SETPIPE_SZ (Linux; the fcntl module names it from 3.10 only there)
 MATCH_TOLERANCE_S = 0.005  # a recorded decision's scan time vs the chunk that completed it
 # what a recorded topic carries (Replayer._kind)
 _K_OTHER, _K_MAVLINK, _K_POSES, _K_SCANNER, _K_DECISIONS, _K_ENCODER, _K_EVENTS = range(7)
@@ -271,6 +288,10 @@ class ReplayResult:
     # recorded decisions of scanners the replay's configuration has none of (a --config
     # without them), by scanner: not made, so not reproduced; one warning at the end
     not_configured: dict[str, int] = field(default_factory=dict)
+    # 2 when perception ran ahead in a second process (Replayer.run's jobs), and that
+    # process's CPU seconds (None when it did not say)
+    processes: int = 1
+    ahead_cpu_s: float | None = None
 
     @property
     def compared(self) -> bool:
@@ -523,6 +544,11 @@ class Replayer:
         check_topics(self.recording, self.config, path=path, tlog=tlog)
         self.tlog = tlog
         self.on_decision = on_decision
+        self._set_up()
+
+    def _set_up(self) -> None:
+        """The stages, the link and the core, as the recording's start finds them (again, for
+        a replay that starts over: :meth:`run`)."""
         self.now_s = 0.0
         cfg = self.config
         histories: dict[str, TiltHistory] = {}
@@ -643,8 +669,17 @@ class Replayer:
         merged.sort(key=lambda m: m.time_s)  # stable: recorded order kept among equal times
         return merged
 
-    def run(self, *, speed: float | None = None) -> ReplayResult:
+    def run(self, *, speed: float | None = None, jobs: int | None = None) -> ReplayResult:
         """Replay everything; ``speed`` paces it (x real time), None as fast as it goes.
+
+        ``jobs``: 2 runs perception ahead in a second process (companion.recording.ahead: the
+        same decisions, on two cores), 1 keeps the replay in this one, None (the default) takes
+        2 for an unpaced replay of at least AHEAD_MIN_S recorded seconds on a machine with two
+        cores or more, from a process with no other thread (a fork copies only the thread that
+        makes it). A paced replay, or one where the second process cannot start, runs in one.
+        If the second process is lost or its outcomes cannot be followed, a warning says so
+        and the replay starts over in one process (``on_decision`` is then told only the
+        decisions it has not had yet).
 
         What exists when it starts (the recording's messages, the stages, the modules) stays
         alive throughout, so it is frozen out of the cyclic garbage collector's way for the
@@ -668,17 +703,163 @@ class Replayer:
         freeze = (
             speed is None and gc.isenabled() and thresholds[0] != 0 and gc.get_freeze_count() == 0
         )
+        if jobs not in (None, 1, 2):
+            raise ConfigError(f"replay jobs must be 1 or 2 (or None: chosen), got {jobs!r}")
         if freeze:
             gc.freeze()
             gc.set_threshold(*map(max, thresholds, REPLAY_GC_THRESHOLDS))
         try:
+            if self._ahead_wanted(speed, jobs):
+                return self._run_ahead(speed)
             return self._run(speed)
         finally:
             if freeze:
                 gc.set_threshold(*thresholds)
                 gc.unfreeze()
 
-    def _run(self, speed: float | None) -> ReplayResult:
+    def _ahead_wanted(self, speed: float | None, jobs: int | None) -> bool:
+        if jobs == 1 or (speed is not None and speed > 0) or not hasattr(os, "fork"):
+            return False
+        if threading.active_count() > 1:
+            if jobs == 2:
+                log.warning("replay: other threads are running: perception stays in this process")
+            return False
+        if jobs == 2:
+            return True
+        msgs = self.recording.messages
+        if not msgs or msgs[-1].time_s - msgs[0].time_s < AHEAD_MIN_S:
+            return False
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        return (cores or 1) >= 2
+
+    def _run_ahead(self, speed: float | None) -> ReplayResult:
+        """:meth:`_run` with perception from a second process (companion.recording.ahead);
+        in one process from the start when that process is lost."""
+        t0 = time.perf_counter()
+        child = self._fork_perception()
+        if child is None:
+            return self._run(speed)
+        pid, fd, ahead = child
+        start_s = time.perf_counter() - t0
+        callback = self.on_decision
+        told = [0]
+        if callback is not None:
+
+            def counted(new: dict[str, Any], rec: dict[str, Any] | None) -> None:
+                told[0] += 1
+                callback(new, rec)
+
+            self.on_decision = counted
+        self.core.pipeline.perception = ahead  # type: ignore[assignment]
+        try:
+            result = self._run(speed, ahead=ahead)
+            ahead.drain()
+        except AheadLost as exc:
+            _stop_child(pid, fd, kill=True)
+            log.warning(
+                "replay: the perception process is lost (%s): replaying again in this process", exc
+            )
+            skip = told[0]
+            if callback is not None:
+
+                def untold(new: dict[str, Any], rec: dict[str, Any] | None) -> None:
+                    nonlocal skip
+                    if skip > 0:
+                        skip -= 1  # (told already: the same decision, made again)
+                        return
+                    callback(new, rec)
+
+                self.on_decision = untold
+            self._set_up()
+            try:
+                return self._run(speed)
+            finally:
+                self.on_decision = callback
+        except BaseException:
+            _stop_child(pid, fd, kill=True)
+            self.on_decision = callback
+            raise
+        _stop_child(pid, fd, kill=False)
+        self.on_decision = callback
+        result.wall_s += start_s  # (the fork and the pipe: part of the replay's time)
+        result.processes = 2
+        result.ahead_cpu_s = ahead.child_cpu_s
+        return result
+
+    def _fork_perception(self) -> tuple[int, int, PerceptionAhead] | None:
+        """The perception process, started: (its pid, the pipe's read end, the parent's side);
+        None when it cannot start (said why)."""
+        try:
+            rfd, wfd = os.pipe()
+        except OSError as exc:
+            log.warning("replay: no pipe for a perception process (%s): one process", exc)
+            return None
+        try:
+            import fcntl
+
+            fcntl.fcntl(wfd, _F_SETPIPE_SZ, PIPE_BYTES)
+        except (ImportError, OSError):
+            pass  # (the default size: the child waits for the parent more often)
+        try:
+            pid = os.fork()
+        except OSError as exc:
+            os.close(rfd)
+            os.close(wfd)
+            log.warning("replay: cannot start a perception process (%s): one process", exc)
+            return None
+        if pid == 0:  # the child: never returns
+            self._perception_child(rfd, wfd)
+        os.close(wfd)
+        return pid, rfd, PerceptionAhead(pipe_reader(rfd))
+
+    def _perception_child(self, rfd: int, wfd: int) -> NoReturn:
+        """The perception process's whole life: the replay loop with perception only in place
+        of the core's on_scan, the outcomes down the pipe; then out, without Python's exit
+        (nothing of the parent's, its buffers or atexit handlers, runs twice)."""
+        code = 0
+        writer: StepWriter | None = None
+        try:
+            os.close(rfd)
+            logging.disable(logging.CRITICAL)  # the parent says what the replay has to say
+            warnings.simplefilter("ignore")
+            cpu0 = time.process_time()
+            writer = StepWriter(lambda data: _write_all(wfd, data))
+            link = self.link
+            self.core.on_scan = perceive_only(  # type: ignore[method-assign,assignment]
+                self.core.pipeline.perception, link.scan_inputs, lambda: self.now_s, writer
+            )
+            self._not_made = _not_made_ignored  # type: ignore[method-assign,assignment]
+            self.on_decision = None
+            self._run(None, child=writer)
+            writer.end(time.process_time() - cpu0)
+        except BrokenPipeError:
+            pass  # the parent stopped reading: nothing more is wanted
+        except BaseException as exc:
+            code = 1
+            try:
+                if writer is not None:
+                    writer.broken(f"{type(exc).__name__}: {exc}")
+            except BaseException:
+                pass
+        finally:
+            os._exit(code)
+
+    def _run(
+        self,
+        speed: float | None,
+        *,
+        child: StepWriter | None = None,
+        ahead: PerceptionAhead | None = None,
+    ) -> ReplayResult:
+        """The replay loop.
+
+        ``child``: the perception process's loop (the core's on_scan then perception alone,
+        its outcomes to ``child``): what cannot reach perception is left out, the link's timers
+        and the daemon's tick (health and the link's own messages), and, when the poses are
+        the recorded ones, the vehicle's MAVLink (the session's poses are then not used); the
+        recorded decisions it reads are sent too. ``ahead``: the parent's loop with that
+        process, which takes the recorded decisions from it rather than reading them again."""
+        perception_only = child is not None
         result = ReplayResult(
             complete_file=self.recording.complete, poses_recorded=self._recorded_poses is not None
         )
@@ -710,7 +891,13 @@ class Replayer:
         pose_samples = _in_batches(
             [m.data for m in taken(lambda kind: kind[0] == _K_POSES)], _poses_with_rows
         )
-        records = _in_batches(taken(lambda kind: kind[0] == _K_DECISIONS), _decisions_ahead)
+        records: Iterator[Any]
+        if ahead is not None:
+            records = ahead.records(_UNREAD)
+        else:
+            records = _in_batches(taken(lambda kind: kind[0] == _K_DECISIONS), _decisions_ahead)
+            if child is not None:
+                records = child.passing_records(records, _UNREAD)
         tilts = _in_batches(
             [m.data for m in taken(lambda kind: kind[0] == _K_ENCODER)], self._tilts
         )
@@ -739,6 +926,9 @@ class Replayer:
         drop = session.codec.drop_datagram
         # the first time a timer is due (only _advance changes it)
         due = min(self._next_link_s, self._next_tick_s)
+        if perception_only:
+            due = math.inf  # no timer ever due
+        skip_mavlink = perception_only and poses is not None
         # (every message counts, those nothing here reads too: the timers run up to its time
         # before the next one is handled, and a recording's times need not be in file order)
         loop = zip(msgs, kinds, strict=True)
@@ -758,6 +948,8 @@ class Replayer:
                 advance(t)
                 due = min(self._next_link_s, self._next_tick_s)
             if k == _K_MAVLINK:
+                if skip_mavlink:
+                    continue
                 frames = next(dropped)
                 if frames:  # nothing parsed: the vehicle's state (its mode) is unchanged
                     if taps:
@@ -921,9 +1113,12 @@ class Replayer:
         return scan if scan is not None else self._pending_scan(name, scan_s, result)
 
     @staticmethod
-    def _not_made(rec: dict[str, Any], result: ReplayResult, no_scan: bool = False) -> None:
-        """A recorded decision the replay made none for: a mismatch (against nothing);
-        ``no_scan``: because it found no recorded scan (counted, warned about once at the end)."""
+    def _not_made(rec: dict[str, Any] | None, result: ReplayResult, no_scan: bool = False) -> None:
+        """A recorded decision the replay made none for (``rec``, None: the last one recorded,
+        read only now): a mismatch (against nothing); ``no_scan``: because it found no
+        recorded scan (counted, warned about once at the end)."""
+        if rec is None:
+            rec = result.recorded[-1]
         seq = int(rec.get("seq", -1))
         if no_scan:
             result.without_scan.setdefault(str(rec.get("scanner")), []).append(seq)
@@ -963,12 +1158,12 @@ class Replayer:
         if scan is None:
             scan = self._pending_scan(name, scan_s, result)
         if scan is None:
-            self._not_made(result.recorded[-1], result, no_scan=True)
+            self._not_made(None, result, no_scan=True)
             return
         self.now_s = time_s
         step = self.core.on_scan(name, scan)
         if step is None:  # the pipeline failed on it, as it may have live (a pipeline_error)
-            self._not_made(result.recorded[-1], result)
+            self._not_made(None, result)
             return
         data = step.packed
         if data is not None and data == packed.data and self.on_decision is None:
@@ -1011,6 +1206,28 @@ class Replayer:
             self.on_decision(new, rec)
 
 
+def _not_made_ignored(
+    rec: dict[str, Any] | None, result: ReplayResult, no_scan: bool = False
+) -> None:
+    """The perception process's Replayer._not_made: it makes no decision, and compares none."""
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+def _stop_child(pid: int, fd: int, *, kill: bool) -> None:
+    """Close the pipe (a child still writing then stops: EPIPE) and reap the child; ``kill``:
+    at once (a replay that stopped early)."""
+    os.close(fd)
+    if kill:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, 9)  # (SIGKILL)
+    os.waitpid(pid, 0)
+
+
 def replay_file(
     path: str | Path,
     *,
@@ -1018,9 +1235,12 @@ def replay_file(
     tlog: str | Path | None = None,
     speed: float | None = None,
     on_decision: Callable[[dict[str, Any], dict[str, Any] | None], None] | None = None,
+    jobs: int | None = None,
 ) -> ReplayResult:
-    """Replay one recording (see :class:`Replayer`)."""
-    return Replayer(path, config=config, tlog=tlog, on_decision=on_decision).run(speed=speed)
+    """Replay one recording (see :class:`Replayer` and its :meth:`~Replayer.run`)."""
+    return Replayer(path, config=config, tlog=tlog, on_decision=on_decision).run(
+        speed=speed, jobs=jobs
+    )
 
 
 def _seq_ranges(seqs: list[int]) -> str:

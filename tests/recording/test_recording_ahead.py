@@ -1,0 +1,251 @@
+"""Replay with perception run ahead in a second process (``jobs=2``, companion.recording.ahead):
+the same decisions as in one process, bit for bit, on shipped scenarios of both personalities
+and the nodding scanner; the snapshots handed over are the ones perception made; a lost or
+diverging perception process is noticed and the replay starts over in one process, telling
+``on_decision`` each decision once; a perception failure reaches the pipeline as in one process.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from companion.daemon.sim_fast import FastRun, fly_fast
+from companion.errors import ConfigError
+from companion.perception import Perception, PerceptionSnapshot, StackedTracks
+from companion.perception.transfer import SnapshotPacker, SnapshotRows, same_snapshot
+from companion.recording import ahead
+from companion.recording import replay as replay_mod
+from companion.recording.replay import Replayer
+from sitl_mock.scenario import load_scenario
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def _flown(tmp: Path, name: str, duration_s: float) -> Path:
+    record = tmp / f"{name}.mcap"
+    out = fly_fast(FastRun(load_scenario(name), record_file=record, duration_s=duration_s))
+    assert out.decisions > 20 * duration_s
+    return record
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    tmp = tmp_path_factory.mktemp("ahead")
+    return {
+        "head_on": _flown(tmp, "head_on", 7.0),
+        "crossing_ardupilot": _flown(tmp, "crossing_ardupilot", 7.0),
+        "from_above": _flown(tmp, "from_above", 7.0),
+    }
+
+
+def _decisions(result: Any) -> list[dict[str, Any]]:
+    return list(result.decisions)
+
+
+@pytest.mark.parametrize("name", ["head_on", "crossing_ardupilot", "from_above"])
+def test_two_processes_make_the_same_decisions_as_one(flights: dict[str, Path], name: str) -> None:
+    one = Replayer(flights[name]).run(jobs=1)
+    two = Replayer(flights[name]).run(jobs=2)
+    assert one.processes == 1 and two.processes == 2
+    assert one.reproduced and two.reproduced
+    assert _decisions(two) == _decisions(one)
+    assert two.scans_decoded == one.scans_decoded and two.vehicle_modes == one.vehicle_modes
+    assert two.ahead_cpu_s is not None and two.ahead_cpu_s > 0
+    # a threat was met and avoided in these flights: the comparison saw real decisions
+    assert any(d.get("threat") for d in _decisions(two))
+
+
+def test_the_default_uses_two_processes_for_a_long_unpaced_replay(
+    flights: dict[str, Path],
+) -> None:
+    cores = len(os.sched_getaffinity(0))
+    result = Replayer(flights["head_on"]).run()
+    assert result.processes == (2 if cores >= 2 else 1)
+    assert result.reproduced
+
+
+def test_a_short_or_paced_replay_stays_in_one_process(tmp_path: Path) -> None:
+    short = _flown(tmp_path, "head_on", 3.0)
+    assert Replayer(short).run().processes == 1  # (below AHEAD_MIN_S: the fork costs more)
+    paced = Replayer(short).run(speed=1000.0, jobs=2)
+    assert paced.processes == 1 and paced.reproduced
+
+
+def test_jobs_other_than_one_or_two_are_refused(flights: dict[str, Path]) -> None:
+    with pytest.raises(ConfigError, match="jobs must be 1 or 2"):
+        Replayer(flights["head_on"]).run(jobs=3)
+
+
+def _snapshots(record: Path) -> list[PerceptionSnapshot]:
+    """Every snapshot perception makes in a one-process replay of ``record``."""
+    replayer = Replayer(record)
+    perception = replayer.core.pipeline.perception
+    made: list[PerceptionSnapshot] = []
+    inner = perception.snapshot
+
+    def kept(now_s: float, poses: Any) -> PerceptionSnapshot:
+        snap = inner(now_s, poses)
+        made.append(snap)
+        return snap
+
+    perception.snapshot = kept  # type: ignore[method-assign]
+    assert replayer.run(jobs=1).reproduced
+    return made
+
+
+def test_snapshots_come_back_bit_for_bit_in_batches_of_any_size(
+    flights: dict[str, Path],
+) -> None:
+    made = _snapshots(flights["crossing_ardupilot"])
+    assert any(isinstance(s.tracks, StackedTracks) and len(s.tracks) >= 2 for s in made)
+    assert any(not s.tracks for s in made)
+    rng = random.Random(7)
+    packer = SnapshotPacker(tracks_hint=1, snapshots_hint=1)  # (made to grow)
+    i = 0
+    while i < len(made):
+        batch = made[i : i + rng.randint(1, 80)]
+        i += len(batch)
+        heads = [packer.add(s) for s in batch]
+        snapshots, tracks = packer.snapshots, packer.tracks
+        body = bytearray(b"".join(a.tobytes() for a in packer.take()))
+        rows = SnapshotRows(body, 0, snapshots, tracks)
+        for head, snap in zip(heads, batch, strict=True):
+            back = rows.next(head)
+            assert same_snapshot(back, snap)
+            assert back.ok == snap.ok and back.reason == snap.reason
+            if snap.tracks:
+                st, sb = snap.tracks, back.tracks
+                assert isinstance(st, StackedTracks) and isinstance(sb, StackedTracks)
+                for a, b in ((st.state_ned, sb.state_ned), (st.rel_ned, sb.rel_ned),
+                             (st.covariance, sb.covariance), (st.flags, sb.flags)):  # fmt: skip
+                    assert a.dtype == b.dtype and a.shape == b.shape
+                    assert b.flags.c_contiguous and b.flags.writeable and b.flags.aligned
+                    assert a.tobytes() == b.tobytes()
+                assert np.asarray(sb.radius_m).tobytes() == np.asarray(st.radius_m).tobytes()
+                assert [t.track_id for t in sb] == [t.track_id for t in st]
+                assert [t.updates for t in sb] == [t.updates for t in st]
+
+
+def test_tracks_that_are_not_stacked_are_not_sent(flights: dict[str, Path]) -> None:
+    made = [s for s in _snapshots(flights["head_on"]) if s.tracks][:1]
+    snap = made[0]
+    listed = PerceptionSnapshot(
+        snap.time_s, snap.status, snap.reason, tuple(snap.tracks),
+        snap.vehicle_position_ned_m, snap.vehicle_velocity_ned_m_s,
+    )  # fmt: skip
+    packer = SnapshotPacker()
+    with pytest.raises(TypeError, match="not sent"):
+        packer.add(listed)
+    assert packer.snapshots == 0 and packer.tracks == 0
+
+
+def _dies_after(n: int) -> Any:
+    """perceive_only whose child process dies, without a word, after ``n`` scans."""
+    real = replay_mod.perceive_only
+
+    def perceive_only(*args: Any) -> Any:
+        on_scan = real(*args)
+        count = [0]
+
+        def dying(scanner: str, scan: Any) -> None:
+            count[0] += 1
+            if count[0] > n:
+                os._exit(3)
+            on_scan(scanner, scan)
+
+        return dying
+
+    return perceive_only
+
+
+def test_a_lost_perception_process_means_one_process_from_the_start(
+    flights: dict[str, Path], monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    monkeypatch.setattr(replay_mod, "perceive_only", _dies_after(150))
+    told: list[int] = []
+    replayer = Replayer(flights["head_on"], on_decision=lambda new, rec: told.append(new["seq"]))
+    with caplog.at_level(logging.WARNING, logger="companion.recording.replay"):
+        result = replayer.run(jobs=2)
+    assert "perception process is lost" in caplog.text
+    assert "stopped without saying so" in caplog.text
+    assert result.processes == 1 and result.reproduced
+    # each decision told once, in order, though the first 150 or so were made twice
+    assert told == [d["seq"] for d in result.decisions]
+    assert len(told) == len(set(told)) and len(told) > 150
+
+
+def test_an_outcome_of_another_call_is_never_used(
+    flights: dict[str, Path], monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A child whose poses differ from the parent's (here: one pose fewer from scan 100 on)
+    is caught by the key check, and the replay is right all the same."""
+    real = ahead.StepWriter.scanned
+    count = [0]
+
+    def shifted(self: Any, scanner: str, scan: Any, poses: Any, result: Any) -> None:
+        count[0] += 1
+        real(self, scanner, scan, poses[1:] if count[0] > 100 else poses, result)
+
+    monkeypatch.setattr(ahead.StepWriter, "scanned", shifted)
+    with caplog.at_level(logging.WARNING, logger="companion.recording.replay"):
+        result = Replayer(flights["head_on"]).run(jobs=2)
+    assert "is not that of the scan asked for" in caplog.text
+    assert result.processes == 1 and result.reproduced
+
+
+class _BadScanError(RuntimeError):
+    pass
+
+
+def test_a_perception_failure_reaches_the_pipeline_as_in_one_process(
+    flights: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real = Perception.process_scan
+    calls = [0]
+
+    def failing(self: Perception, *args: Any, **kwargs: Any) -> Any:
+        calls[0] += 1
+        if calls[0] == 120:
+            raise _BadScanError("scan 120 is bad")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(Perception, "process_scan", failing)
+    one = Replayer(flights["head_on"]).run(jobs=1)
+    calls[0] = 0  # (the child starts from this count too: it is forked after this)
+    two = Replayer(flights["head_on"]).run(jobs=2)
+    assert two.processes == 2
+    # the live run did not fail there: both report that one decision as not made, the same way
+    assert len(one.mismatches) == 1 and two.mismatches == one.mismatches
+    assert _decisions(two) == _decisions(one)
+
+
+def test_perception_ahead_checks_every_outcome() -> None:
+    """PerceptionAhead on frames made in memory: an END before the replay's end, a BROKEN
+    child, an unknown kind: each is AheadLost, never an outcome handed on."""
+    for outcomes, what in (
+        ([(ahead.END, 0.1)], "ended before"),
+        ([(ahead.BROKEN, "RecordingError: bad")], "stopped: RecordingError"),
+        ([(99, None)], "unknown kind"),
+    ):
+        frames = iter([(SnapshotRows(bytearray(), 0, 0, 0), outcomes)])
+        proxy = ahead.PerceptionAhead(lambda frames=frames: next(frames))
+        with pytest.raises(ahead.AheadLost, match=what):
+            proxy.snapshot(1.0, [])
+
+
+def test_frames_round_trip() -> None:
+    packer = SnapshotPacker()
+    outcomes = [(ahead.RECORD, b"\x81\xa1a\x01", ("front", 1.0, 1.25)), (ahead.END, 0.5)]
+    data = ahead.frame_bytes(0, 0, packer.take(), outcomes)
+    header = ahead.HEADER.unpack(data[: ahead.HEADER.size])
+    body = bytearray(data[ahead.HEADER.size :])
+    assert len(body) == ahead.frame_body_bytes(header)
+    _, back = ahead.frame_outcomes(body, header)
+    assert back == outcomes
