@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         return _replay_tlog(args)
     from companion.config import load_config
     from companion.recording import topics
-    from companion.recording.replay import Replayer
+    from companion.recording.replay import replayed
 
     if int(getattr(args, "verbose", 0)) == 0:
         # The replayed daemon's own warnings ("taking over") would read as if it were flying.
@@ -160,10 +160,14 @@ def run(args: argparse.Namespace) -> int:
 
     # (--quiet: no callback at all, so replay keeps each reproduced record as its bytes, not
     # decoded for a callback that would print nothing: what replay_file does)
-    replayer = Replayer(
-        args.file, config=config, tlog=args.tlog, on_decision=None if args.quiet else on_decision
+    replayer, result = replayed(
+        args.file,
+        config=config,
+        tlog=args.tlog,
+        on_decision=None if args.quiet else on_decision,
+        speed=args.speed,
+        jobs=getattr(args, "jobs", None),
     )
-    result = replayer.run(speed=args.speed, jobs=getattr(args, "jobs", None))
     recorded_version = replayer.recording.metadata.get("selfprotect", {}).get("version")
     summary = {
         "file": str(args.file),

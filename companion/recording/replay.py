@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 from itertools import chain
 from pathlib import Path
 from types import MethodType
-from typing import Any, NoReturn, TypeVar
+from typing import Any, TypeVar
 
 import msgpack
 import numpy as np
@@ -544,6 +544,8 @@ class Replayer:
         check_topics(self.recording, self.config, path=path, tlog=tlog)
         self.tlog = tlog
         self.on_decision = on_decision
+        # a perception process started before the recording was read (replayed()), for run()
+        self._early: _Child | None = None
         self._set_up()
 
     def _set_up(self) -> None:
@@ -703,14 +705,19 @@ class Replayer:
         freeze = (
             speed is None and gc.isenabled() and thresholds[0] != 0 and gc.get_freeze_count() == 0
         )
+        early, self._early = self._early, None
         if jobs not in (None, 1, 2):
+            if early is not None:
+                early.stop(kill=True)
             raise ConfigError(f"replay jobs must be 1 or 2 (or None: chosen), got {jobs!r}")
         if freeze:
             gc.freeze()
             gc.set_threshold(*map(max, thresholds, REPLAY_GC_THRESHOLDS))
         try:
             if self._ahead_wanted(speed, jobs):
-                return self._run_ahead(speed)
+                return self._run_ahead(speed, early)
+            if early is not None:
+                early.stop(kill=True)  # (started from the file's size: not wanted after all)
             return self._run(speed)
         finally:
             if freeze:
@@ -732,15 +739,15 @@ class Replayer:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
         return (cores or 1) >= 2
 
-    def _run_ahead(self, speed: float | None) -> ReplayResult:
-        """:meth:`_run` with perception from a second process (companion.recording.ahead);
-        in one process from the start when that process is lost."""
-        t0 = time.perf_counter()
-        child = self._fork_perception()
+    def _run_ahead(self, speed: float | None, child: _Child | None = None) -> ReplayResult:
+        """:meth:`_run` with perception from a second process (companion.recording.ahead:
+        ``child``, one started before the recording was read, or one forked now); in one
+        process from the start when that process is lost."""
+        if child is None:
+            child = _start_child(self._perception_child)
         if child is None:
             return self._run(speed)
-        pid, fd, ahead = child
-        start_s = time.perf_counter() - t0
+        ahead = child.ahead
         callback = self.on_decision
         told = [0]
         if callback is not None:
@@ -755,7 +762,7 @@ class Replayer:
             result = self._run(speed, ahead=ahead)
             ahead.drain()
         except AheadLost as exc:
-            _stop_child(pid, fd, kill=True)
+            child.stop(kill=True)
             log.warning(
                 "replay: the perception process is lost (%s): replaying again in this process", exc
             )
@@ -776,73 +783,28 @@ class Replayer:
             finally:
                 self.on_decision = callback
         except BaseException:
-            _stop_child(pid, fd, kill=True)
+            child.stop(kill=True)
             self.on_decision = callback
             raise
-        _stop_child(pid, fd, kill=False)
+        child.stop(kill=False)
         self.on_decision = callback
-        result.wall_s += start_s  # (the fork and the pipe: part of the replay's time)
+        result.wall_s += child.start_s  # (the fork and the pipe: part of the replay's time)
         result.processes = 2
         result.ahead_cpu_s = ahead.child_cpu_s
         return result
 
-    def _fork_perception(self) -> tuple[int, int, PerceptionAhead] | None:
-        """The perception process, started: (its pid, the pipe's read end, the parent's side);
-        None when it cannot start (said why)."""
-        try:
-            rfd, wfd = os.pipe()
-        except OSError as exc:
-            log.warning("replay: no pipe for a perception process (%s): one process", exc)
-            return None
-        try:
-            import fcntl
-
-            fcntl.fcntl(wfd, _F_SETPIPE_SZ, PIPE_BYTES)
-        except (ImportError, OSError):
-            pass  # (the default size: the child waits for the parent more often)
-        try:
-            pid = os.fork()
-        except OSError as exc:
-            os.close(rfd)
-            os.close(wfd)
-            log.warning("replay: cannot start a perception process (%s): one process", exc)
-            return None
-        if pid == 0:  # the child: never returns
-            self._perception_child(rfd, wfd)
-        os.close(wfd)
-        return pid, rfd, PerceptionAhead(pipe_reader(rfd))
-
-    def _perception_child(self, rfd: int, wfd: int) -> NoReturn:
-        """The perception process's whole life: the replay loop with perception only in place
-        of the core's on_scan, the outcomes down the pipe; then out, without Python's exit
-        (nothing of the parent's, its buffers or atexit handlers, runs twice)."""
-        code = 0
-        writer: StepWriter | None = None
-        try:
-            os.close(rfd)
-            logging.disable(logging.CRITICAL)  # the parent says what the replay has to say
-            warnings.simplefilter("ignore")
-            cpu0 = time.process_time()
-            writer = StepWriter(lambda data: _write_all(wfd, data))
-            link = self.link
-            self.core.on_scan = perceive_only(  # type: ignore[method-assign,assignment]
-                self.core.pipeline.perception, link.scan_inputs, lambda: self.now_s, writer
-            )
-            self._not_made = _not_made_ignored  # type: ignore[method-assign,assignment]
-            self.on_decision = None
-            self._run(None, child=writer)
-            writer.end(time.process_time() - cpu0)
-        except BrokenPipeError:
-            pass  # the parent stopped reading: nothing more is wanted
-        except BaseException as exc:
-            code = 1
-            try:
-                if writer is not None:
-                    writer.broken(f"{type(exc).__name__}: {exc}")
-            except BaseException:
-                pass
-        finally:
-            os._exit(code)
+    def _perception_child(self, writer: StepWriter) -> None:
+        """The perception process's work (in it, started by :func:`_start_child`): the replay
+        loop with perception only in place of the core's on_scan, the outcomes to ``writer``."""
+        cpu0 = time.process_time()
+        link = self.link
+        self.core.on_scan = perceive_only(  # type: ignore[method-assign,assignment]
+            self.core.pipeline.perception, link.scan_inputs, lambda: self.now_s, writer
+        )
+        self._not_made = _not_made_ignored  # type: ignore[method-assign,assignment]
+        self.on_decision = None
+        self._run(None, child=writer)
+        writer.end(time.process_time() - cpu0)
 
     def _run(
         self,
@@ -1218,14 +1180,137 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view) :]
 
 
-def _stop_child(pid: int, fd: int, *, kill: bool) -> None:
-    """Close the pipe (a child still writing then stops: EPIPE) and reap the child; ``kill``:
-    at once (a replay that stopped early)."""
-    os.close(fd)
-    if kill:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, 9)  # (SIGKILL)
-    os.waitpid(pid, 0)
+@dataclass(slots=True)
+class _Child:
+    """A started perception process: its pid, the pipe's read end, the parent's side of it,
+    and how long starting it took (wall seconds: counted in the replay's time)."""
+
+    pid: int
+    fd: int
+    ahead: PerceptionAhead
+    start_s: float
+
+    def stop(self, *, kill: bool) -> None:
+        """Close the pipe (a child still writing then stops: EPIPE) and reap the child;
+        ``kill``: at once (a replay that stopped early, or that does not want it)."""
+        os.close(self.fd)
+        if kill:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, 9)  # (SIGKILL)
+        os.waitpid(self.pid, 0)
+
+
+def _start_child(work: Callable[[StepWriter], None]) -> _Child | None:
+    """Fork a perception process that does ``work`` (a replayer's _perception_child, or one
+    that builds its replayer first) with a writer on a pipe to this one; None when it cannot
+    start (said why). The child never returns: it leaves without Python's exit (nothing of
+    the parent's, its buffers or atexit handlers, runs twice), after saying, if it can, why
+    its work stopped."""
+    t0 = time.perf_counter()
+    try:
+        rfd, wfd = os.pipe()
+    except OSError as exc:
+        log.warning("replay: no pipe for a perception process (%s): one process", exc)
+        return None
+    try:
+        import fcntl
+
+        fcntl.fcntl(wfd, _F_SETPIPE_SZ, PIPE_BYTES)
+    except (ImportError, OSError):
+        pass  # (the default size: the child waits for the parent more often)
+    try:
+        pid = os.fork()
+    except OSError as exc:
+        os.close(rfd)
+        os.close(wfd)
+        log.warning("replay: cannot start a perception process (%s): one process", exc)
+        return None
+    if pid == 0:
+        code = 0
+        writer: StepWriter | None = None
+        try:
+            os.close(rfd)
+            logging.disable(logging.CRITICAL)  # the parent says what the replay has to say
+            warnings.simplefilter("ignore")
+            writer = StepWriter(lambda data: _write_all(wfd, data))
+            work(writer)
+        except BrokenPipeError:
+            pass  # the parent stopped reading: nothing more is wanted
+        except BaseException as exc:
+            code = 1
+            with contextlib.suppress(BaseException):
+                if writer is not None:
+                    writer.broken(f"{type(exc).__name__}: {exc}")
+        finally:
+            os._exit(code)
+    os.close(wfd)
+    return _Child(pid, rfd, PerceptionAhead(pipe_reader(rfd)), time.perf_counter() - t0)
+
+
+AHEAD_MIN_BYTES = 200_000
+"""A recording's size from which :func:`replayed` starts the perception process before reading
+it (a 5 s single-scanner recording is about 250 kB); Replayer.run still checks AHEAD_MIN_S."""
+
+
+def _early_wanted(path: str | Path, speed: float | None, jobs: int | None) -> bool:
+    if jobs == 1 or (speed is not None and speed > 0) or not hasattr(os, "fork"):
+        return False
+    if threading.active_count() > 1:
+        return False  # (run() says so for jobs=2)
+    if jobs == 2:
+        return True
+    try:
+        if os.path.getsize(path) < AHEAD_MIN_BYTES:
+            return False
+    except OSError:
+        return False  # (reading it will say what is wrong)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return (cores or 1) >= 2
+
+
+def replayed(
+    path: str | Path,
+    *,
+    config: Config | None = None,
+    tlog: str | Path | None = None,
+    speed: float | None = None,
+    on_decision: Callable[[dict[str, Any], dict[str, Any] | None], None] | None = None,
+    jobs: int | None = None,
+) -> tuple[Replayer, ReplayResult]:
+    """``Replayer(path, ...)`` and its :meth:`~Replayer.run`, with the perception process,
+    when the replay will want one, started before the recording is read: the child then reads
+    it and builds its stages itself, at the same time as this process, and neither has the
+    other's copy of them (after a fork, the first write to each page either process had
+    before it copies the page: ~1500 page faults fewer in this process for the ten-track
+    recording, ~5 % of its replay). What it then replays is what the parent reads and builds
+    from the same file and arguments; nothing runs between the two (a caller that changes the
+    replayer before running it uses Replayer, which forks after)."""
+    early = None
+    if _early_wanted(path, speed, jobs):
+
+        def work(writer: StepWriter) -> None:
+            replayer = Replayer(path, config=config, tlog=tlog)
+            _replay_collector()
+            replayer._perception_child(writer)
+
+        early = _start_child(work)
+    try:
+        replayer = Replayer(path, config=config, tlog=tlog, on_decision=on_decision)
+    except BaseException:
+        if early is not None:
+            early.stop(kill=True)
+        raise
+    replayer._early = early
+    return replayer, replayer.run(speed=speed, jobs=jobs)
+
+
+def _replay_collector() -> None:
+    """The collector as Replayer.run sets it for an unpaced replay (the early child's, which
+    does not go through run)."""
+    thresholds = gc.get_threshold()
+    if gc.isenabled() and thresholds[0] != 0:
+        gc.freeze()
+        gc.set_threshold(*map(max, thresholds, REPLAY_GC_THRESHOLDS))
 
 
 def replay_file(
@@ -1237,10 +1322,11 @@ def replay_file(
     on_decision: Callable[[dict[str, Any], dict[str, Any] | None], None] | None = None,
     jobs: int | None = None,
 ) -> ReplayResult:
-    """Replay one recording (see :class:`Replayer` and its :meth:`~Replayer.run`)."""
-    return Replayer(path, config=config, tlog=tlog, on_decision=on_decision).run(
-        speed=speed, jobs=jobs
-    )
+    """Replay one recording (see :class:`Replayer` and its :meth:`~Replayer.run`; the
+    perception process, if any, started early: :func:`replayed`)."""
+    return replayed(
+        path, config=config, tlog=tlog, speed=speed, on_decision=on_decision, jobs=jobs
+    )[1]
 
 
 def _seq_ranges(seqs: list[int]) -> str:

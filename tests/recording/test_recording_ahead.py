@@ -249,3 +249,55 @@ def test_frames_round_trip() -> None:
     assert len(body) == ahead.frame_body_bytes(header)
     _, back = ahead.frame_outcomes(body, header)
     assert back == outcomes
+
+
+def _children() -> list[str]:
+    """This process's child processes (Linux), zombies included: none may be left over."""
+    pid = os.getpid()
+    with open(f"/proc/{pid}/task/{pid}/children") as f:
+        return f.read().split()
+
+
+def test_replayed_starts_the_process_before_reading_with_the_same_decisions(
+    flights: dict[str, Path],
+) -> None:
+    before = _children()
+    one = Replayer(flights["from_above"]).run(jobs=1)
+    replayer, early = replay_mod.replayed(flights["from_above"], jobs=2)
+    assert early.processes == 2 and early.reproduced
+    assert _decisions(early) == _decisions(one)
+    assert replayer._early is None  # (taken by run)
+    assert _children() == before
+
+
+def test_replayed_with_one_job_or_a_bad_file_leaves_no_process(
+    flights: dict[str, Path], tmp_path: Path
+) -> None:
+    before = _children()
+    _, result = replay_mod.replayed(flights["head_on"], jobs=1)
+    assert result.processes == 1 and _children() == before
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + os.urandom(300_000))  # (big enough to start one early)
+    with pytest.raises(Exception) as one_process:
+        Replayer(bad).run(jobs=1)
+    with pytest.raises(type(one_process.value)):
+        replay_mod.replayed(bad, jobs=2)
+    assert _children() == before
+
+
+def test_the_cli_says_how_many_processes(
+    flights: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    import argparse
+    import json
+
+    from companion.cli import replay_cmd
+
+    for jobs, processes in (("1", 1), ("2", 2)):
+        parser = argparse.ArgumentParser()
+        replay_cmd.add_arguments(parser)
+        args = parser.parse_args([str(flights["head_on"]), "--json", "--quiet", "--jobs", jobs])
+        assert replay_cmd.run(args) == 0
+        summary = json.loads(capsys.readouterr().out.splitlines()[-1])["summary"]
+        assert summary["processes"] == processes and summary["reproduced"] is True
+        assert (summary["perception_process_cpu_s"] is None) == (processes == 1)
