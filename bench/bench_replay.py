@@ -28,6 +28,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from companion.daemon.core import DaemonCore
 from companion.daemon.sim_fast import FastRun, fly_fast
 from companion.recording.replay import Replayer
 from sitl_mock.scenario import load_scenario
@@ -55,8 +56,7 @@ def _replay(record: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     replayer = Replayer(record)
     read_s = time.perf_counter() - t0
-    core = replayer.core
-    inner: Callable[..., Any] = core.on_scan
+    inner: Callable[..., Any] = DaemonCore.on_scan
     pipeline_s = [0.0]
     pipeline_cpu_s = [0.0]
 
@@ -68,11 +68,16 @@ def _replay(record: Path) -> dict[str, Any]:
             pipeline_s[0] += time.perf_counter() - t
             pipeline_cpu_s[0] += time.thread_time() - c
 
-    core.on_scan = timed  # type: ignore[method-assign,assignment]
-    cpu0, thread0 = time.process_time(), time.thread_time()
-    result = replayer.run()
-    cpu_s = time.process_time() - cpu0
-    thread_s = time.thread_time() - thread0
+    # (the class's method, for this replay: a replayer whose own core was changed after it
+    # was built would stay in one process, not run as `selfprotect replay` does)
+    DaemonCore.on_scan = timed  # type: ignore[method-assign,assignment]
+    try:
+        cpu0, thread0 = time.process_time(), time.thread_time()
+        result = replayer.run()
+        cpu_s = time.process_time() - cpu0
+        thread_s = time.thread_time() - thread0
+    finally:
+        DaemonCore.on_scan = inner  # type: ignore[method-assign]
     n = max(1, len(result.decisions))
     return {
         "decisions": len(result.decisions),

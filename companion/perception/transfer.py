@@ -80,9 +80,15 @@ class SnapshotPacker:
             rows = (tracks.state_ned, tracks.rel_ned, tracks.covariance, tracks.scalar_rows(),
                     tracks.flags)  # fmt: skip
             k = len(ids)
-            for got, (shape, _) in zip(rows, TRACK_ROWS, strict=True):
-                if got.shape != (k, *shape):
-                    raise TypeError(f"stacked tracks' rows of shape {got.shape}, not {shape}")
+            for got, (shape, dt) in zip(rows, TRACK_ROWS, strict=True):
+                if got.shape != (k, *shape) or got.dtype != dt:
+                    raise TypeError(
+                        f"stacked tracks' rows of {got.dtype} {got.shape}, not {shape} {dt}"
+                    )
+            if type(tracks.radius_m) is not np.ndarray:
+                # (made by the constructor, not of perception's rows: given back as an array,
+                # a reader could take another path)
+                raise TypeError("stacked tracks whose radii are not an array are not sent")
         else:
             raise TypeError(f"snapshot tracks of type {type(tracks).__name__} are not sent")
         pos = np.asarray(snap.vehicle_position_ned_m, dtype=np.float64)

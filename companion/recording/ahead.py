@@ -48,15 +48,17 @@ FIRST_BATCH = 8  # snapshots in the first frame (the parent waits for it: a smal
 BATCH = 128  # snapshots in each frame after it (~0.6 MB with ten tracks: within PIPE_BYTES)
 PIPE_BYTES = 1 << 20  # asked of the pipe (Linux: F_SETPIPE_SZ): how far the child may run ahead
 
-# the outcomes: (kind, the call's key..., what it made)
+# the outcomes: (kind, the call's key..., what it made); the kinds from _CONTROL on are the
+# child's own news, not a call's outcome
 SCANNED = 0  # (SCANNED, scanner, received_s, n_poses, newest pose_s, accepted, reason, n_points)
 SNAPSHOT = 1  # (SNAPSHOT, now_s, n_poses, head)
-FAILED = 2  # (FAILED, which call: SCANNED or SNAPSHOT, its key, the exception)
-UNSENDABLE = 3  # (UNSENDABLE, what): an outcome that could not be sent
-END = 4  # (END, the child's CPU seconds): the child's replay is over
-BROKEN = 5  # (BROKEN, what): the child's replay stopped on an error
-RECORD = 6  # (RECORD, msgpack bytes, head): a recorded decision as json_as_msgpack read it
-RECORD_OTHER = 7  # (RECORD_OTHER, the record): one it read otherwise (a dict, or unread: None)
+RECORD = 2  # (RECORD, msgpack bytes, head): a recorded decision as json_as_msgpack read it
+RECORD_OTHER = 3  # (RECORD_OTHER, the record): one it read otherwise (a dict, or unread: None)
+FAILED = 4  # (FAILED, which call: SCANNED or SNAPSHOT, its key, the exception)
+_CONTROL = 5
+END = 5  # (END, the child's CPU seconds): the child's replay is over
+BROKEN = 6  # (BROKEN, what): the child's replay stopped on an error
+UNSENDABLE = 7  # (UNSENDABLE, what): an outcome that could not be sent
 
 Frame = tuple[SnapshotRows, list[Any]]
 
@@ -220,6 +222,8 @@ class PerceptionAhead:
 
     def _next(self) -> Any:
         item = next(self._outcomes, None)
+        if item is not None and 0 <= item[0] < _CONTROL:
+            return item  # (the usual case)
         while item is None:
             if self.ended:
                 raise AheadLost("it ended before this replay did")
@@ -227,7 +231,7 @@ class PerceptionAhead:
             self._outcomes = iter(outcomes)
             item = next(self._outcomes, None)
         kind = item[0]
-        if kind > RECORD_OTHER or kind < SCANNED:
+        if not 0 <= kind <= UNSENDABLE:
             raise AheadLost(f"an outcome of unknown kind {kind!r}")
         if kind == END:
             self.ended = True
@@ -290,14 +294,17 @@ class PerceptionAhead:
             else:
                 raise AheadLost(f"its outcome {item[:3]!r} is not a recorded decision's")
 
-    def drain(self) -> None:
-        """Read to the child's END (its CPU time), after the replay: the outcomes left over
-        were for no call (none are, when the child followed the same loop)."""
+    def drain(self) -> int:
+        """Read to the child's END (its CPU time), after the replay; how many outcomes were
+        left over, for no call (none, when the child followed the same loop)."""
+        left = 0
         while not self.ended:
             try:
                 self._next()
             except AheadLost:
-                return
+                break
+            left += 1
+        return left
 
 
 def pipe_reader(fd: int) -> Callable[[], Frame]:

@@ -46,6 +46,7 @@ import json
 import logging
 import math
 import os
+import signal
 import threading
 import time
 import warnings
@@ -605,6 +606,20 @@ class Replayer:
         self._next_tick_s = first
         # msgpack-python's default form, what json_as_msgpack writes (one packer, reused)
         self._pack: Callable[[Any], bytes] = msgpack.Packer().pack
+        self._built_marks = self._marks()
+
+    def _marks(self) -> tuple[Any, ...]:
+        """What a caller may have changed in the built state before run(): the attributes
+        (their objects' identities) of the core, the pipeline, perception, the policy, the
+        health supervisor, the link and its session, and their types. Equal to the marks taken
+        when _set_up built them: nothing was replaced there (a test's or tool's replaced
+        solver, on_scan or perception would not be known to a perception process, nor kept
+        by a restart, so the replay then stays in one process)."""
+        core = self.core
+        pipeline = core.pipeline
+        objs = (core, pipeline, pipeline.perception, pipeline.policy, core.health, self.link,
+                self.link.session)  # fmt: skip
+        return tuple((type(o), id(o), _attribute_ids(o)) for o in objs)
 
     def _encoder_last(self) -> float | None:
         for h in self._histories.values():
@@ -731,6 +746,13 @@ class Replayer:
             if jobs == 2:
                 log.warning("replay: other threads are running: perception stays in this process")
             return False
+        if self._marks() != self._built_marks:
+            if jobs == 2:
+                log.warning(
+                    "replay: the replayer's stages were changed after they were built: "
+                    "perception stays in this process"
+                )
+            return False
         if jobs == 2:
             return True
         msgs = self.recording.messages
@@ -748,6 +770,9 @@ class Replayer:
         if child is None:
             return self._run(speed)
         ahead = child.ahead
+        attempt0 = time.perf_counter()
+        pipeline = self.core.pipeline
+        own = pipeline.perception
         callback = self.on_decision
         told = [0]
         if callback is not None:
@@ -757,12 +782,16 @@ class Replayer:
                 callback(new, rec)
 
             self.on_decision = counted
-        self.core.pipeline.perception = ahead  # type: ignore[assignment]
+        pipeline.perception = ahead  # type: ignore[assignment]
         try:
             result = self._run(speed, ahead=ahead)
-            ahead.drain()
+            left = ahead.drain()
+            if left:
+                log.warning("replay: the perception process made %d outcome(s) no call took", left)
         except AheadLost as exc:
+            pipeline.perception = own
             child.stop(kill=True)
+            lost_s = time.perf_counter() - attempt0 + child.start_s
             log.warning(
                 "replay: the perception process is lost (%s): replaying again in this process", exc
             )
@@ -779,13 +808,17 @@ class Replayer:
                 self.on_decision = untold
             self._set_up()
             try:
-                return self._run(speed)
+                again = self._run(speed)
+                again.wall_s += lost_s  # (the lost attempt: part of this replay's time)
+                return again
             finally:
                 self.on_decision = callback
         except BaseException:
+            pipeline.perception = own
             child.stop(kill=True)
             self.on_decision = callback
             raise
+        pipeline.perception = own  # (a replayer run again finds its own, as before)
         child.stop(kill=False)
         self.on_decision = callback
         result.wall_s += child.start_s  # (the fork and the pipe: part of the replay's time)
@@ -816,9 +849,9 @@ class Replayer:
         """The replay loop.
 
         ``child``: the perception process's loop (the core's on_scan then perception alone,
-        its outcomes to ``child``): what cannot reach perception is left out, the link's timers
-        and the daemon's tick (health and the link's own messages), and, when the poses are
-        the recorded ones, the vehicle's MAVLink (the session's poses are then not used); the
+        its outcomes to ``child``): when the poses are the recorded ones, what cannot reach
+        perception is left out: the vehicle's MAVLink (the session's poses are then not used),
+        the link's timers and the daemon's tick (health and the link's own messages); the
         recorded decisions it reads are sent too. ``ahead``: the parent's loop with that
         process, which takes the recorded decisions from it rather than reading them again."""
         perception_only = child is not None
@@ -888,9 +921,12 @@ class Replayer:
         drop = session.codec.drop_datagram
         # the first time a timer is due (only _advance changes it)
         due = min(self._next_link_s, self._next_tick_s)
-        if perception_only:
-            due = math.inf  # no timer ever due
+        # (the perception process's shortcut: with recorded poses, nothing of the vehicle's
+        # MAVLink or the timers reaches perception; from MAVLink's poses, the session's
+        # timer decides which system is followed, so both stay)
         skip_mavlink = perception_only and poses is not None
+        if skip_mavlink:
+            due = math.inf  # no timer ever due
         # (every message counts, those nothing here reads too: the timers run up to its time
         # before the next one is handled, and a recording's times need not be in file order)
         loop = zip(msgs, kinds, strict=True)
@@ -1180,6 +1216,15 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view) :]
 
 
+def _attribute_ids(obj: object) -> tuple[tuple[str, int], ...]:
+    """(name, id of its value) of each instance attribute of ``obj``: __dict__'s and slots'."""
+    names = list(getattr(obj, "__dict__", ()))
+    for cls in type(obj).__mro__:
+        slots = cls.__dict__.get("__slots__", ())
+        names.extend((slots,) if isinstance(slots, str) else slots)
+    return tuple((n, id(getattr(obj, n, None))) for n in names if n != "__weakref__")
+
+
 @dataclass(slots=True)
 class _Child:
     """A started perception process: its pid, the pipe's read end, the parent's side of it,
@@ -1196,8 +1241,9 @@ class _Child:
         os.close(self.fd)
         if kill:
             with contextlib.suppress(ProcessLookupError):
-                os.kill(self.pid, 9)  # (SIGKILL)
-        os.waitpid(self.pid, 0)
+                os.kill(self.pid, signal.SIGKILL)
+        with contextlib.suppress(ChildProcessError):  # (a host that reaps children itself)
+            os.waitpid(self.pid, 0)
 
 
 def _start_child(work: Callable[[StepWriter], None]) -> _Child | None:
@@ -1219,7 +1265,11 @@ def _start_child(work: Callable[[StepWriter], None]) -> _Child | None:
     except (ImportError, OSError):
         pass  # (the default size: the child waits for the parent more often)
     try:
-        pid = os.fork()
+        with warnings.catch_warnings():
+            # (3.12+ warns of a fork with threads: numpy's own native ones are always there,
+            # and the child runs no code of theirs)
+            warnings.simplefilter("ignore", DeprecationWarning)
+            pid = os.fork()
     except OSError as exc:
         os.close(rfd)
         os.close(wfd)
@@ -1230,6 +1280,9 @@ def _start_child(work: Callable[[StepWriter], None]) -> _Child | None:
         writer: StepWriter | None = None
         try:
             os.close(rfd)
+            # Ctrl-C is the parent's to handle: it stops the child (not the child itself, whose
+            # stop would read as a lost process, to replay again)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
             logging.disable(logging.CRITICAL)  # the parent says what the replay has to say
             warnings.simplefilter("ignore")
             writer = StepWriter(lambda data: _write_all(wfd, data))

@@ -301,3 +301,65 @@ def test_the_cli_says_how_many_processes(
         summary = json.loads(capsys.readouterr().out.splitlines()[-1])["summary"]
         assert summary["processes"] == processes and summary["reproduced"] is True
         assert (summary["perception_process_cpu_s"] is None) == (processes == 1)
+
+
+def test_a_replayer_changed_after_it_was_built_stays_in_one_process(
+    flights: dict[str, Path], caplog: pytest.LogCaptureFixture
+) -> None:
+    """A replaced solver (as a test injecting a fault does) is not known to a perception
+    process, and a restart would lose it: one process, said so when two were asked for."""
+    replayer = Replayer(flights["head_on"])
+    inner = replayer.core.pipeline.solve
+
+    def wrapped(*args: Any, **kwargs: Any) -> Any:
+        return inner(*args, **kwargs)
+
+    replayer.core.pipeline.solve = wrapped
+    with caplog.at_level(logging.WARNING, logger="companion.recording.replay"):
+        result = replayer.run(jobs=2)
+    assert result.processes == 1 and result.reproduced
+    assert "were changed after they were built" in caplog.text
+
+
+def test_poses_from_mavlink_replay_the_same_in_two_processes(flights: dict[str, Path]) -> None:
+    """Without /poses the child follows the vehicle's MAVLink itself, timers included (the
+    session's timer decides which system it follows)."""
+    from companion.recording import topics
+
+    def without_poses() -> Replayer:
+        r = Replayer(flights["crossing_ardupilot"])
+        r.recording.messages[:] = [m for m in r.recording.messages if m.topic != topics.POSES]
+        r._set_up()  # (built again from the messages as they now are)
+        return r
+
+    one = without_poses().run(jobs=1)
+    two = without_poses().run(jobs=2)
+    assert not one.poses_recorded and not two.poses_recorded
+    assert two.processes == 2
+    assert _decisions(two) == _decisions(one) and one.mismatches == two.mismatches
+
+
+def test_the_replayer_keeps_its_own_perception_after_two_processes(
+    flights: dict[str, Path],
+) -> None:
+    replayer = Replayer(flights["head_on"])
+    assert replayer.run(jobs=2).processes == 2
+    assert isinstance(replayer.core.pipeline.perception, Perception)
+
+
+def test_rows_of_another_dtype_are_not_sent(flights: dict[str, Path]) -> None:
+    snap = next(s for s in _snapshots(flights["head_on"]) if s.tracks)
+    tracks = snap.tracks
+    assert isinstance(tracks, StackedTracks)
+    k = len(tracks)
+    odd = StackedTracks.of_rows(
+        list(tracks.track_ids), tracks.state_ned.astype(np.float32), tracks.rel_ned,
+        tracks.covariance, tracks.flags, tracks.scalar_rows(), snap.time_s,
+    )  # fmt: skip
+    assert len(odd) == k
+    changed = PerceptionSnapshot(
+        snap.time_s, snap.status, snap.reason, odd, snap.vehicle_position_ned_m,
+        snap.vehicle_velocity_ned_m_s,
+    )  # fmt: skip
+    with pytest.raises(TypeError, match="float32"):
+        SnapshotPacker().add(changed)
