@@ -10,8 +10,8 @@ everything else replay does (decoding the recorded scanner and MAVLink bytes, th
 the comparison), in wall time and in this thread's CPU time (which a loaded machine's preemption
 does not inflate: compare those across runs); and the speed on the process's CPU time (about
 what the figure would be on an idle machine: on a loaded one the replay is preempted, and wall
-time counts that). The file is
-read before the clock starts (as ``selfprotect replay`` reports); its read time is printed apart.
+time counts that). The replay's wall time starts once the file is read (as ``selfprotect
+replay`` reports); the read (with the setting up) is printed apart, and is in the CPU times.
 The flights' own ``sim --fast`` speed (with the recorder on) is printed too. The ten-ball
 recording here comes from ``sim --fast``; the headline figure, on the real-time latency
 recording, is bench_daemon's. The replays run as ``selfprotect replay`` runs them by default:
@@ -30,7 +30,7 @@ from typing import Any
 
 from companion.daemon.core import DaemonCore
 from companion.daemon.sim_fast import FastRun, fly_fast
-from companion.recording.replay import Replayer
+from companion.recording.replay import replayed
 from sitl_mock.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "sitl_mock" / "scenarios"
@@ -53,9 +53,6 @@ def _ten_balls(workdir: Path) -> Path:
 
 
 def _replay(record: Path) -> dict[str, Any]:
-    t0 = time.perf_counter()
-    replayer = Replayer(record)
-    read_s = time.perf_counter() - t0
     inner: Callable[..., Any] = DaemonCore.on_scan
     pipeline_s = [0.0]
     pipeline_cpu_s = [0.0]
@@ -72,10 +69,15 @@ def _replay(record: Path) -> dict[str, Any]:
     # was built would stay in one process, not run as `selfprotect replay` does)
     DaemonCore.on_scan = timed  # type: ignore[method-assign,assignment]
     try:
+        # as `selfprotect replay` runs it (replayed(): a perception process, if any, started
+        # before the file is read); the read, and the setting up before the clock starts, is
+        # what the whole call took beyond the replay's own wall time
+        t0 = time.perf_counter()
         cpu0, thread0 = time.process_time(), time.thread_time()
-        result = replayer.run()
+        _, result = replayed(record)
         cpu_s = time.process_time() - cpu0
         thread_s = time.thread_time() - thread0
+        read_s = time.perf_counter() - t0 - result.wall_s
     finally:
         DaemonCore.on_scan = inner  # type: ignore[method-assign]
     n = max(1, len(result.decisions))

@@ -45,7 +45,7 @@ from drivers.lms2xx.scan import Scan
 
 HEADER = struct.Struct("<III")  # snapshots, tracks, pickled outcome bytes
 FIRST_BATCH = 8  # snapshots in the first frame (the parent waits for it: a small one)
-BATCH = 128  # snapshots in each frame after it (~0.6 MB with ten tracks: within PIPE_BYTES)
+BATCH = 32  # snapshots in each frame after it (~0.15 MB with ten tracks; 64 and 128 gave less)
 PIPE_BYTES = 1 << 20  # asked of the pipe (Linux: F_SETPIPE_SZ): how far the child may run ahead
 
 # the outcomes: (kind, the call's key..., what it made); the kinds from _CONTROL on are the
