@@ -166,7 +166,31 @@ class PoseHistory:
         s = self._samples
         if not s:
             return pose_window(())
+        a = self._window_start(since_s)
         distinct = self._distinct
+        n = len(distinct)
+        rows = self._rows
+        if self._rows_ok < n:
+            rows = self._room(n)
+            for j in range(self._rows_ok, n):
+                rows[j] = pose_row(distinct[j])
+            self._rows_ok = n
+        w = PoseWindow(distinct[a:])
+        # (a copy, a few dozen rows: the last row is made again when a sample of the same
+        # time supersedes it, and a window handed out must keep what it was given)
+        w.rows = rows[a:n].copy()
+        return w
+
+    def recent_without_rows(self, since_s: float) -> PoseWindow:
+        """:meth:`recent`'s samples, without their rows (none made: for a reader that does not
+        interpolate them, such as replay's parent process when perception runs in another)."""
+        if not self._samples:
+            return pose_window(())
+        return PoseWindow(self._distinct[self._window_start(since_s) :])
+
+    def _window_start(self, since_s: float) -> int:
+        """The index in ``_distinct`` of :meth:`recent`'s first sample (noted for the next)."""
+        s = self._samples
         base = self._distinct_base
         if self._count >= self._unsorted_until:
             # The held samples are sorted and their stamps distinct in ``_distinct`` from the
@@ -185,18 +209,7 @@ class PoseHistory:
             i = bisect.bisect_left(s, since_s, key=_time_s)
             a = self._slots[max(0, i - 1)] - base
         self._start_slot = base + a
-        n = len(distinct)
-        rows = self._rows
-        if self._rows_ok < n:
-            rows = self._room(n)
-            for j in range(self._rows_ok, n):
-                rows[j] = pose_row(distinct[j])
-            self._rows_ok = n
-        w = PoseWindow(distinct[a:])
-        # (a copy, a few dozen rows: the last row is made again when a sample of the same
-        # time supersedes it, and a window handed out must keep what it was given)
-        w.rows = rows[a:n].copy()
-        return w
+        return a
 
     def at(self, time_s: float, max_gap_s: float = 0.5) -> PoseSample | None:
         """The pose at ``time_s`` (see the class docstring)."""

@@ -783,6 +783,10 @@ class Replayer:
 
             self.on_decision = counted
         pipeline.perception = ahead  # type: ignore[assignment]
+        poses = self._recorded_poses
+        if poses is not None:
+            # the parent reads a window's samples (the newest, the count), never their rows
+            poses.recent = poses.recent_without_rows  # type: ignore[method-assign]
         try:
             result = self._run(speed, ahead=ahead)
             left = ahead.drain()
@@ -790,6 +794,7 @@ class Replayer:
                 log.warning("replay: the perception process made %d outcome(s) no call took", left)
         except AheadLost as exc:
             pipeline.perception = own
+            _own_windows(poses)
             child.stop(kill=True)
             lost_s = time.perf_counter() - attempt0 + child.start_s
             log.warning(
@@ -815,10 +820,12 @@ class Replayer:
                 self.on_decision = callback
         except BaseException:
             pipeline.perception = own
+            _own_windows(poses)
             child.stop(kill=True)
             self.on_decision = callback
             raise
         pipeline.perception = own  # (a replayer run again finds its own, as before)
+        _own_windows(poses)
         child.stop(kill=False)
         self.on_decision = callback
         result.wall_s += child.start_s  # (the fork and the pipe: part of the replay's time)
@@ -916,6 +923,10 @@ class Replayer:
         made_row: Callable[[PoseSample, Any], None] = _unused
         if poses is not None:
             pose_append, made_row = MethodType(PoseHistory.append, poses), poses.made_row
+            if ahead is not None:
+                # (perception is the other process's: no pose rows wanted here, none kept;
+                # the core's windows come without them, _run_ahead)
+                made_row = _unused
         advance = self._advance
         taps = session.taps  # (the list itself: a tap added meanwhile is in it)
         drop = session.codec.drop_datagram
@@ -1214,6 +1225,12 @@ def _write_all(fd: int, data: bytes) -> None:
     view = memoryview(data)
     while view:
         view = view[os.write(fd, view) :]
+
+
+def _own_windows(poses: PoseHistory | None) -> None:
+    """The pose history's own ``recent`` again (after _run_ahead's)."""
+    if poses is not None:
+        poses.__dict__.pop("recent", None)
 
 
 def _attribute_ids(obj: object) -> tuple[tuple[str, int], ...]:

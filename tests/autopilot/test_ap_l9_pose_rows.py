@@ -91,3 +91,31 @@ def test_declined_payloads_have_no_row() -> None:
     assert got == [None, None, None] and got.rows == [None, None, None]
     empty = poses_from_json([])
     assert empty == [] and empty.rows == []
+
+
+def test_windows_without_rows_have_the_windows_samples() -> None:
+    """recent_without_rows (replay's parent when perception runs in another process) gives the
+    samples recent gives, the same objects, whatever the order, duplicates and NaN times, and
+    whichever of the two was asked before (both note where the window starts)."""
+    rng = random.Random(11)
+    for _ in range(60):
+        capacity = rng.choice([2, 3, 8, 32])
+        rows, bare = PoseHistory(capacity), PoseHistory(capacity)
+        t = 0.0
+        for _ in range(rng.randrange(1, 200)):
+            r = rng.random()
+            t = t if r < 0.2 else t - 0.05 if r < 0.3 else math.nan if r < 0.32 else t + 0.01
+            if t != t and rng.random() < 0.5:
+                t = 1.0
+            sample = _sample(t, rng)
+            rows.append(sample)
+            bare.append(sample)
+            if rng.random() < 0.4:
+                since = t - rng.uniform(0.0, 0.3) if t == t else 0.0
+                with_rows = rows.recent(since)
+                without = bare.recent_without_rows(since)
+                assert len(without) == len(with_rows)
+                assert all(x is y for x, y in zip(without, with_rows, strict=True))
+                assert getattr(without, "rows", None) is None
+        everything = rows.recent(-math.inf)
+        assert [id(x) for x in bare.recent_without_rows(-math.inf)] == [id(x) for x in everything]
