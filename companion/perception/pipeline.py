@@ -24,7 +24,7 @@ from .points import ScanPoints
 from .reuse import ArrayPool, carve
 from .segmentation import Measurement, ScanArrays, SegmentationConfig, points_and_measurements
 from .slots import slot_setters
-from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
+from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks, new_snapshot
 from .timing import BeamTimingModel
 from .track_rows import _NI, _NOPP, _OPP
 from .tracker import (
@@ -416,16 +416,6 @@ def _stacked_estimates(
     return tentative, coasting, fresh
 
 
-(
-    _snap_time, _snap_status, _snap_reason, _snap_tracks, _snap_position, _snap_velocity,
-    _snap_coasting, _snap_tentative,
-) = slot_setters(
-    PerceptionSnapshot,
-    (
-        "time_s", "status", "reason", "tracks", "vehicle_position_ned_m",
-        "vehicle_velocity_ned_m_s", "coasting", "tentative",
-    ),
-)  # fmt: skip
 _OK, _UNKNOWN = PerceptionStatus.OK, PerceptionStatus.UNKNOWN
 # One accepted ScanResult a scan, through its slots' setters unrolled (positional_constructor's
 # loop costs twice as much): ImportError if the fields are not these.
@@ -610,14 +600,8 @@ class Perception:
             # now (the tracks move on, the snapshot must not).
             ids = track_ids.tolist()[:k]
             fresh = StackedTracks.of_pool_rows(ids, Xp, rel, Pp, flags, history, k, now_s)
-        # PerceptionSnapshot(...) in its field order, without the frozen __init__ (one a scan)
-        snap: PerceptionSnapshot = _new_object(PerceptionSnapshot)
-        _snap_time(snap, now_s)
-        _snap_status(snap, _UNKNOWN if reasons else _OK)
-        _snap_reason(snap, "; ".join(reasons) if reasons else "")
-        _snap_tracks(snap, fresh)
-        _snap_position(snap, pv[0])  # (new views, as the tracks')
-        _snap_velocity(snap, pv[1])
-        _snap_coasting(snap, coasting)
-        _snap_tentative(snap, tentative)
-        return snap
+        # (the vehicle's position and velocity as new views, as the tracks')
+        return new_snapshot(
+            now_s, _UNKNOWN if reasons else _OK, "; ".join(reasons) if reasons else "", fresh,
+            pv[0], pv[1], coasting, tentative,
+        )  # fmt: skip

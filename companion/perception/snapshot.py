@@ -358,3 +358,41 @@ class PerceptionSnapshot:
     @property
     def ok(self) -> bool:
         return self.status is PerceptionStatus.OK
+
+
+# PerceptionSnapshot(...) without the frozen __init__ (one a scan: Perception.snapshot's, and
+# replay's hand-over in companion.perception.transfer): its slots' setters, unrolled below
+(
+    _snap_time, _snap_status, _snap_reason, _snap_tracks, _snap_position, _snap_velocity,
+    _snap_coasting, _snap_tentative,
+) = slot_setters(
+    PerceptionSnapshot,
+    (
+        "time_s", "status", "reason", "tracks", "vehicle_position_ned_m",
+        "vehicle_velocity_ned_m_s", "coasting", "tentative",
+    ),
+)  # fmt: skip
+
+
+def new_snapshot(
+    time_s: float,
+    status: PerceptionStatus,
+    reason: str,
+    tracks: Sequence[TrackEstimate],
+    vehicle_position_ned_m: F64,
+    vehicle_velocity_ned_m_s: F64,
+    coasting: int,
+    tentative: int,
+) -> PerceptionSnapshot:
+    """``PerceptionSnapshot(*fields)`` (positional, in field order) without the frozen
+    __init__: the same object."""
+    snap: PerceptionSnapshot = _NEW(PerceptionSnapshot)
+    _snap_time(snap, time_s)
+    _snap_status(snap, status)
+    _snap_reason(snap, reason)
+    _snap_tracks(snap, tracks)
+    _snap_position(snap, vehicle_position_ned_m)
+    _snap_velocity(snap, vehicle_velocity_ned_m_s)
+    _snap_coasting(snap, coasting)
+    _snap_tentative(snap, tentative)
+    return snap

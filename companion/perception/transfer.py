@@ -20,8 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .slots import slot_setters
-from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks
+from .snapshot import PerceptionSnapshot, PerceptionStatus, StackedTracks, new_snapshot
 
 F64 = NDArray[np.float64]
 
@@ -33,18 +32,6 @@ rows (the ids nearest first; k, the number of tracks, is their count)."""
 VEHICLE_ROW = ((2, 3), np.float64)
 TRACK_ROWS = (((6,), np.float64), ((6,), np.float64), ((6, 6), np.float64), ((4,), np.float64),
               ((2,), np.bool_))  # fmt: skip
-
-(
-    _snap_time, _snap_status, _snap_reason, _snap_tracks, _snap_position, _snap_velocity,
-    _snap_coasting, _snap_tentative,
-) = slot_setters(
-    PerceptionSnapshot,
-    (
-        "time_s", "status", "reason", "tracks", "vehicle_position_ned_m",
-        "vehicle_velocity_ned_m_s", "coasting", "tentative",
-    ),
-)  # fmt: skip
-_new_object = object.__new__
 
 
 def _grown(a: NDArray[Any], need: int) -> NDArray[Any]:
@@ -174,18 +161,10 @@ class SnapshotRows:
                 ids, self._state[a:b], self._rel[a:b], self._cov[a:b], self._flags[a:b],
                 self._scalars[a:b], time_s,
             )  # fmt: skip
-        # PerceptionSnapshot(...) in its field order, without the frozen __init__ (as
-        # Perception.snapshot makes it)
-        snap: PerceptionSnapshot = _new_object(PerceptionSnapshot)
-        _snap_time(snap, time_s)
-        _snap_status(snap, status)
-        _snap_reason(snap, reason)
-        _snap_tracks(snap, tracks)
-        _snap_position(snap, vehicle[0])
-        _snap_velocity(snap, vehicle[1])
-        _snap_coasting(snap, coasting)
-        _snap_tentative(snap, tentative)
-        return snap
+        # (as Perception.snapshot makes it)
+        return new_snapshot(
+            time_s, status, reason, tracks, vehicle[0], vehicle[1], coasting, tentative
+        )
 
 
 def same_snapshot(a: PerceptionSnapshot, b: PerceptionSnapshot) -> bool:

@@ -740,11 +740,8 @@ class Replayer:
                 gc.unfreeze()
 
     def _ahead_wanted(self, speed: float | None, jobs: int | None) -> bool:
-        if jobs == 1 or (speed is not None and speed > 0) or not hasattr(os, "fork"):
-            return False
-        if threading.active_count() > 1:
-            if jobs == 2:
-                log.warning("replay: other threads are running: perception stays in this process")
+        possible = _fork_possible(speed, jobs, warn=True)
+        if possible is False:
             return False
         if self._marks() != self._built_marks:
             if jobs == 2:
@@ -753,13 +750,10 @@ class Replayer:
                     "perception stays in this process"
                 )
             return False
-        if jobs == 2:
+        if possible:
             return True
         msgs = self.recording.messages
-        if not msgs or msgs[-1].time_s - msgs[0].time_s < AHEAD_MIN_S:
-            return False
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        return (cores or 1) >= 2
+        return bool(msgs) and msgs[-1].time_s - msgs[0].time_s >= AHEAD_MIN_S and _two_cores()
 
     def _run_ahead(self, speed: float | None, child: _Child | None = None) -> ReplayResult:
         """:meth:`_run` with perception from a second process (companion.recording.ahead:
@@ -1322,20 +1316,32 @@ AHEAD_MIN_BYTES = 200_000
 it (a 5 s single-scanner recording is about 250 kB); Replayer.run still checks AHEAD_MIN_S."""
 
 
-def _early_wanted(path: str | Path, speed: float | None, jobs: int | None) -> bool:
+def _fork_possible(speed: float | None, jobs: int | None, *, warn: bool) -> bool | None:
+    """Whether a replay at ``speed`` with ``jobs`` may have a perception process: False (it may
+    not: one job asked for, a paced replay, no fork, other threads running; ``warn``: said so
+    when two were asked for), True (two were asked for), None (the caller chooses)."""
     if jobs == 1 or (speed is not None and speed > 0) or not hasattr(os, "fork"):
         return False
     if threading.active_count() > 1:
-        return False  # (run() says so for jobs=2)
-    if jobs == 2:
-        return True
-    try:
-        if os.path.getsize(path) < AHEAD_MIN_BYTES:
-            return False
-    except OSError:
-        return False  # (reading it will say what is wrong)
+        if warn and jobs == 2:
+            log.warning("replay: other threads are running: perception stays in this process")
+        return False
+    return True if jobs == 2 else None
+
+
+def _two_cores() -> bool:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return (cores or 1) >= 2
+
+
+def _early_wanted(path: str | Path, speed: float | None, jobs: int | None) -> bool:
+    possible = _fork_possible(speed, jobs, warn=False)  # (run() warns)
+    if possible is not None:
+        return possible
+    try:
+        return os.path.getsize(path) >= AHEAD_MIN_BYTES and _two_cores()
+    except OSError:
+        return False  # (reading it will say what is wrong)
 
 
 def replayed(
