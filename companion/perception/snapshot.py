@@ -197,34 +197,6 @@ class StackedTracks(Sequence[TrackEstimate]):
         tracks._built = None
         return tracks
 
-    @classmethod
-    def of_rows(
-        cls,
-        track_ids: list[int],
-        state_ned: F64,
-        rel_ned: F64,
-        covariance: F64,
-        flags: NDArray[np.bool_],
-        scalars: F64,
-        now_s: float,
-    ) -> StackedTracks:
-        """As :meth:`of_pool_rows`, from arrays of exactly k rows each (k = len(track_ids)),
-        used as they are (no new views: the caller hands over views nobody else writes to;
-        companion.perception.transfer's)."""
-        tracks = cls.__new__(cls)
-        tracks.track_ids = track_ids
-        tracks.state_ned = state_ned
-        tracks._held = None
-        tracks.rel_ned = rel_ned
-        tracks._cov = covariance
-        tracks._flags = flags
-        tracks._k = -1  # (covariance and flags as given)
-        tracks.radius_m = scalars[:, 0]
-        tracks._now_s = now_s
-        tracks._history = scalars
-        tracks._built = None
-        return tracks
-
     @property
     def covariance(self) -> F64:
         """(k, 6, 6): each track's state covariance (of pool rows: a new view when read)."""

@@ -8,9 +8,9 @@ states minus the vehicle's (6), their covariances (6, 6), their scalars [radius,
 update, updates] (4) and their [confident, static] flags (bools). :class:`SnapshotPacker` fills
 them; :class:`SnapshotRows` gives each snapshot back from them. Every value is copied bit for
 bit, so the snapshot given back is the one :meth:`Perception.snapshot` made, to the last bit: a
-:class:`StackedTracks` over C-contiguous, writable views of exactly k rows, the vehicle's
-position and velocity views of one (2, 3) row, as there. No I/O here: the caller moves the
-arrays' bytes (:attr:`SnapshotPacker.FIELDS` order).
+:class:`StackedTracks` (``of_pool_rows``) over C-contiguous, writable views of exactly k rows,
+the vehicle's position and velocity views of one (2, 3) row, as there. No I/O here: the caller
+moves the arrays' bytes (in :meth:`SnapshotPacker.take`'s order).
 """
 
 from __future__ import annotations
@@ -157,9 +157,9 @@ class SnapshotRows:
         else:
             a = self._a
             b = self._a = a + k
-            tracks = StackedTracks.of_rows(
+            tracks = StackedTracks.of_pool_rows(
                 ids, self._state[a:b], self._rel[a:b], self._cov[a:b], self._flags[a:b],
-                self._scalars[a:b], time_s,
+                self._scalars[a:b], k, time_s,
             )  # fmt: skip
         # (as Perception.snapshot makes it)
         return new_snapshot(

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Iterator
 
 import numpy as np
 from hypothesis import given, settings
@@ -30,18 +31,24 @@ def _same_window(a: PoseHistory, b: PoseHistory, since_s: float) -> None:
     assert wa.rows.tobytes() == wb.rows.tobytes()  # bit for bit (NaN times included)
 
 
+def _stamps(rng: random.Random) -> Iterator[float]:
+    """Sample times as a link meets them: the same time (superseding), later, earlier
+    (dropped), NaN, and on again after a NaN."""
+    t = 0.0
+    for _ in range(rng.randrange(1, 200)):
+        r = rng.random()
+        t = t if r < 0.2 else t - 0.05 if r < 0.3 else math.nan if r < 0.32 else t + 0.01
+        if t != t and rng.random() < 0.5:
+            t = 1.0
+        yield t
+
+
 def test_rows_given_give_the_rows_made() -> None:
     rng = random.Random(5)
     for _ in range(60):
         capacity = rng.choice([2, 3, 8, 32])
         made, given_rows = PoseHistory(capacity), PoseHistory(capacity)
-        t = 0.0
-        for _ in range(rng.randrange(1, 200)):
-            r = rng.random()
-            # same time (superseding), later, earlier (dropped), NaN
-            t = t if r < 0.2 else t - 0.05 if r < 0.3 else math.nan if r < 0.32 else t + 0.01
-            if t != t and rng.random() < 0.5:
-                t = 1.0  # (and on again after a NaN)
+        for t in _stamps(rng):
             sample = _sample(t, rng)
             made.append(sample)
             given_rows.append(sample)
@@ -101,12 +108,7 @@ def test_windows_without_rows_have_the_windows_samples() -> None:
     for _ in range(60):
         capacity = rng.choice([2, 3, 8, 32])
         rows, bare = PoseHistory(capacity), PoseHistory(capacity)
-        t = 0.0
-        for _ in range(rng.randrange(1, 200)):
-            r = rng.random()
-            t = t if r < 0.2 else t - 0.05 if r < 0.3 else math.nan if r < 0.32 else t + 0.01
-            if t != t and rng.random() < 0.5:
-                t = 1.0
+        for t in _stamps(rng):
             sample = _sample(t, rng)
             rows.append(sample)
             bare.append(sample)

@@ -352,9 +352,9 @@ def test_rows_of_another_dtype_are_not_sent(flights: dict[str, Path]) -> None:
     tracks = snap.tracks
     assert isinstance(tracks, StackedTracks)
     k = len(tracks)
-    odd = StackedTracks.of_rows(
+    odd = StackedTracks.of_pool_rows(
         list(tracks.track_ids), tracks.state_ned.astype(np.float32), tracks.rel_ned,
-        tracks.covariance, tracks.flags, tracks.scalar_rows(), snap.time_s,
+        tracks.covariance, tracks.flags, tracks.scalar_rows(), k, snap.time_s,
     )  # fmt: skip
     assert len(odd) == k
     changed = PerceptionSnapshot(
