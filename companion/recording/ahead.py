@@ -12,7 +12,8 @@ How (:meth:`companion.recording.replay.Replayer.run`): the replayer forks once i
 the same replay loop with the core's ``on_scan`` replaced by perception alone: the two calls
 the daemon's pipeline makes, on the same pose window (:func:`perceive_only`). Each call's
 outcome goes into a :class:`StepWriter`, which sends them down a pipe a batch at a time, with
-the recorded decisions the loop read (which the parent then need not read again). In the
+the recorded decisions the loop read and the stamps of the scans it decoded (which the parent
+then need not read or decode again: a scan's stamp is all the parent reads of it). In the
 parent, :class:`PerceptionAhead` stands in for the pipeline's perception: each call takes the
 next outcome, after checking that it is the outcome of this very call (the same scanner, scan
 time, pose count and newest pose; the same snapshot time). An outcome that does not match, the
@@ -44,8 +45,12 @@ from companion.recording.packed import Packed
 from drivers.lms2xx.scan import Scan
 
 HEADER = struct.Struct("<III")  # snapshots, tracks, pickled outcome bytes
-FIRST_BATCH = 8  # snapshots in the first frame (the parent waits for it: a small one)
-BATCH = 32  # snapshots in each frame after it (~0.15 MB with ten tracks; 64 and 128 gave less)
+# snapshots in a frame: FIRST_BATCH in the first, each frame's twice the one before's up to
+# BATCH (~0.15 MB with ten tracks; 64 and 128 gave less): the parent waits for the first ones
+# (the child's first scans are its slowest: their pages copied after the fork, the first
+# batches of each kind decoded), so they are small
+FIRST_BATCH = 2
+BATCH = 32
 PIPE_BYTES = 1 << 20  # asked of the pipe (Linux: F_SETPIPE_SZ): how far the child may run ahead
 
 # the outcomes: (kind, the call's key..., what it made); the kinds from _CONTROL on are the
@@ -55,10 +60,11 @@ SNAPSHOT = 1  # (SNAPSHOT, now_s, n_poses, head)
 RECORD = 2  # (RECORD, msgpack bytes, head): a recorded decision as json_as_msgpack read it
 RECORD_OTHER = 3  # (RECORD_OTHER, the record): one it read otherwise (a dict, or unread: None)
 FAILED = 4  # (FAILED, which call: SCANNED or SNAPSHOT, its key, the exception)
-_CONTROL = 5
-END = 5  # (END, the child's CPU seconds): the child's replay is over
-BROKEN = 6  # (BROKEN, what): the child's replay stopped on an error
-UNSENDABLE = 7  # (UNSENDABLE, what): an outcome that could not be sent
+SCANS = 5  # (SCANS, scanner, the received_s of each scan decoded from one recorded chunk)
+_CONTROL = 6
+END = 6  # (END, the child's CPU seconds): the child's replay is over
+BROKEN = 7  # (BROKEN, what): the child's replay stopped on an error
+UNSENDABLE = 8  # (UNSENDABLE, what): an outcome that could not be sent
 
 Frame = tuple[SnapshotRows, list[Any]]
 
@@ -67,6 +73,8 @@ _set_accepted, _set_reason, _set_n_points, _set_measurements, _set_pairs, _set_p
     slot_setters(ScanResult, ("accepted", "reason", "n_points", "measurements", "pairs", "points"))
 )
 _new_object = object.__new__
+# (Scan's own slot setter for received_s: the parent's stand-in scans, PerceptionAhead.scans)
+_set_scan_received_s = Scan.__dict__["received_s"].__set__
 _new_tuple = tuple.__new__
 
 
@@ -119,6 +127,11 @@ class StepWriter:
              result.accepted, result.reason, result.n_points)
         )  # fmt: skip
 
+    def scans(self, scanner: str, scans: list[Scan]) -> None:
+        """The scans decoded from one recorded chunk of ``scanner``'s (often none or one): their
+        stamps are all the parent needs of them (:meth:`PerceptionAhead.scans`)."""
+        self._outcomes.append((SCANS, scanner, tuple([scan.received_s for scan in scans])))
+
     def snapshot(self, now_s: float, poses: Any, snap: PerceptionSnapshot) -> None:
         packer = self._packer
         try:
@@ -169,7 +182,7 @@ class StepWriter:
         snapshots, tracks = packer.snapshots, packer.tracks
         data = frame_bytes(snapshots, tracks, packer.take(), self._outcomes)
         self._outcomes = []
-        self._limit = BATCH
+        self._limit = min(BATCH, 2 * self._limit)
         self._write(data)
 
 
@@ -280,6 +293,22 @@ class PerceptionAhead:
             f"its outcome {item[:3]!r} is not that of the snapshot asked for ({now_s!r} s, "
             f"{len(poses)} poses)"
         )
+
+    def scans(self, scanner: str) -> list[Scan]:
+        """The scans the child decoded from the recorded chunk of ``scanner``'s that the
+        replay loop meets now, as the parent uses them: stand-ins that hold only their stamp
+        (``received_s``, the one field the core, the pipeline and this stand-in read of a scan
+        in the parent; perception, which reads the rest, is the child's). Reading any other
+        field of one raises AttributeError."""
+        item = self._next()
+        if item[0] != SCANS or item[1] != scanner:
+            raise AheadLost(f"its outcome {item[:2]!r} is not the scans of {scanner!r}")
+        out = []
+        for received_s in item[2]:
+            scan = _new_object(Scan)
+            _set_scan_received_s(scan, received_s)
+            out.append(scan)
+        return out
 
     def records(self, unread: object) -> Iterator[Any]:
         """The recorded decisions the child read (its :meth:`StepWriter.passing_records`), in

@@ -123,13 +123,20 @@ _K_OTHER, _K_MAVLINK, _K_POSES, _K_SCANNER, _K_DECISIONS, _K_ENCODER, _K_EVENTS 
 
 
 _BATCH = 256  # recorded messages of one kind decoded together
+# ... but the first few only, first: the loop's first scans wait for every kind's first batch,
+# and with perception ahead the parent waits for those of the child (256 of each kind, ~10 ms)
+_FIRST_BATCH = 16
 
 
 def _in_batches(items: list[X], decode: Callable[[list[X]], list[Y]]) -> Iterator[Y]:
-    """``decode`` of ``items``, ``_BATCH`` at a time (the decoded ones held: a few hundred),
-    each batch decoded when the one before has been used up (a C-level chain: the next item
-    is one call, not a generator's resumption)."""
-    return chain.from_iterable(decode(items[i : i + _BATCH]) for i in range(0, len(items), _BATCH))
+    """``decode`` of ``items``: the first ``_FIRST_BATCH``, then ``_BATCH`` at a time (the
+    decoded ones held: a few hundred), each batch decoded when the one before has been used up
+    (a C-level chain: the next item is one call, not a generator's resumption)."""
+    if not items:
+        return iter(())
+    starts = [0, *range(_FIRST_BATCH, len(items), _BATCH)]
+    ends = [*starts[1:], len(items)]
+    return chain.from_iterable(decode(items[a:b]) for a, b in zip(starts, ends, strict=True))
 
 
 _UNREAD: Any = object()  # a payload _json_objects could not read
@@ -853,8 +860,11 @@ class Replayer:
         its outcomes to ``child``): when the poses are the recorded ones, what cannot reach
         perception is left out: the vehicle's MAVLink (the session's poses are then not used),
         the link's timers and the daemon's tick (health and the link's own messages); the
-        recorded decisions it reads are sent too. ``ahead``: the parent's loop with that
-        process, which takes the recorded decisions from it rather than reading them again."""
+        recorded decisions it reads, and the stamps of the scans it decodes, are sent too.
+        ``ahead``: the parent's loop with that process, which takes the recorded decisions and
+        the scans' stamps from it rather than reading and decoding them again (the parent's
+        scans are stand-ins holding their stamp: all the core and the pipeline read of a scan
+        once perception is the child's)."""
         perception_only = child is not None
         result = ReplayResult(
             complete_file=self.recording.complete, poses_recorded=self._recorded_poses is not None
@@ -976,7 +986,13 @@ class Replayer:
             elif k == _K_SCANNER:
                 name, dec = kind[1], kind[2]
                 assert dec is not None
-                for scan in dec.feed(m.data, t):
+                if ahead is not None:
+                    scans = ahead.scans(name)  # (decoded by the child: only their stamps here)
+                else:
+                    scans = dec.feed(m.data, t)
+                    if child is not None:
+                        child.scans(name, scans)
+                for scan in scans:
                     result.scans_decoded += 1
                     if has_decisions:
                         dec.pending.append(scan)

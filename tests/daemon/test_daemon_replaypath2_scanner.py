@@ -37,7 +37,7 @@ def _run(replayer: Replayer, monkeypatch: pytest.MonkeyPatch, ahead: bool) -> Re
     with monkeypatch.context() as m:
         if not ahead:
             m.setattr(replay_mod._ScannerDecoder, "read_ahead", lambda self, chunks: None)
-        return replayer.run()
+        return replayer.run(jobs=1)  # (the decoders are this process's then)
 
 
 def _compare(

@@ -240,6 +240,77 @@ def test_perception_ahead_checks_every_outcome() -> None:
             proxy.snapshot(1.0, [])
 
 
+def test_the_parent_takes_the_scans_stamps_from_the_child() -> None:
+    """PerceptionAhead.scans: stand-in scans holding the child's stamps (nothing else: any
+    other field raises), and AheadLost for another scanner's chunk or an outcome of another
+    kind."""
+    sent: list[bytes] = []
+    writer = ahead.StepWriter(sent.append)
+    writer.scans("front", [])
+    writer.scans("front", [_stamped(1.25), _stamped(1.5)])
+    writer.scans("rear", [_stamped(2.0)])
+    writer.end(0.1)
+    data = sent[0]
+    header = ahead.HEADER.unpack(data[: ahead.HEADER.size])
+    frames = iter([ahead.frame_outcomes(bytearray(data[ahead.HEADER.size :]), header)])
+    proxy = ahead.PerceptionAhead(lambda: next(frames))
+    assert proxy.scans("front") == []
+    two = proxy.scans("front")
+    assert [s.received_s for s in two] == [1.25, 1.5]
+    with pytest.raises(AttributeError):
+        _ = two[0].ranges_m  # (perception's fields stay in the child)
+    with pytest.raises(ahead.AheadLost, match="not the scans of 'front'"):
+        proxy.scans("front")  # (the next chunk is the rear scanner's)
+    for outcomes in ([(ahead.SNAPSHOT, 1.0, 3, None)], [(ahead.RECORD, b"", None)]):
+        frames = iter([(SnapshotRows(bytearray(), 0, 0, 0), outcomes)])
+        other = ahead.PerceptionAhead(lambda frames=frames: next(frames))
+        with pytest.raises(ahead.AheadLost, match="is not the scans of"):
+            other.scans("front")
+
+
+def _stamped(received_s: float) -> Any:
+    from drivers.lms2xx.scan import Scan
+
+    n = 3
+    return Scan(np.zeros(n), np.zeros(n, np.uint8), np.zeros(n), "mm", 0, received_s)
+
+
+def test_the_parent_decodes_no_scan_in_two_processes(
+    flights: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The scanner's bytes are decoded in the child only: the parent's decoders are never fed
+    (counted in this process; the child's count is its own), and the replay is the same."""
+    fed = [0]
+    real = replay_mod._ScannerDecoder.feed
+
+    def counted(self: Any, data: bytes, t: float) -> Any:
+        fed[0] += 1
+        return real(self, data, t)
+
+    monkeypatch.setattr(replay_mod._ScannerDecoder, "feed", counted)
+    one = Replayer(flights["crossing_ardupilot"]).run(jobs=1)
+    in_one = fed[0]
+    two = Replayer(flights["crossing_ardupilot"]).run(jobs=2)
+    assert in_one > 100 and fed[0] == in_one  # (none more in the parent)
+    assert two.processes == 2 and two.reproduced
+    assert _decisions(two) == _decisions(one) and two.scans_decoded == one.scans_decoded
+
+
+def test_the_first_frames_are_small_then_grow_to_a_batch(flights: dict[str, Path]) -> None:
+    """The parent waits for the first frames (the child's slowest scans): 2 snapshots, then
+    twice as many each frame, up to BATCH."""
+    sent: list[bytes] = []
+    writer = ahead.StepWriter(sent.append)
+    made = _snapshots(flights["head_on"])[:200]
+    assert len(made) == 200
+    sizes = []
+    for snap in made:
+        writer.snapshot(snap.time_s, [], snap)
+        if len(sent) > len(sizes):
+            sizes.append(ahead.HEADER.unpack(sent[-1][: ahead.HEADER.size])[0])
+    assert sizes[:6] == [2, 4, 8, 16, 32, 32]
+
+
 def test_frames_round_trip() -> None:
     packer = SnapshotPacker()
     outcomes = [(ahead.RECORD, b"\x81\xa1a\x01", ("front", 1.0, 1.25)), (ahead.END, 0.5)]
