@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+from bench.machine import machine_line, stolen
+
 
 def main(argv: list[str]) -> int:
     here = Path(__file__).parent
@@ -15,6 +17,8 @@ def main(argv: list[str]) -> int:
     if argv:
         names = [n for n in names if any(a in n for a in argv)]
     failed = 0
+    start = stolen()
+    print(machine_line("before"), flush=True)
     for name in names:
         print(f"\n=== {name} ===", flush=True)
         t0 = time.perf_counter()
@@ -24,6 +28,7 @@ def main(argv: list[str]) -> int:
             failed += 1
             print(f"!!! {name} failed: {type(exc).__name__}: {exc}", flush=True)
         print(f"--- {name}: {time.perf_counter() - t0:.1f} s", flush=True)
+    print(machine_line("after", start), flush=True)
     return 1 if failed else 0
 
 

@@ -43,6 +43,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench.machine import machine_line
 from companion.autopilot.transports import BytesCallback, ByteTransport, transport_for_url
 from companion.config import config_from_mapping
 from companion.daemon.service import Devices, Service
@@ -368,6 +369,7 @@ def main() -> None:
         # is a fresh Replayer, so each must reproduce every decision on its own)
         # (the default and --jobs 1 alternated, so that both meet the same machine)
         replays: dict[int | None, list[tuple[Any, float]]] = {None: [], 1: []}
+        print(machine_line("the replays next"), flush=True)
         for _ in range(REPLAY_RUNS):
             for jobs, runs in replays.items():
                 cpu0 = time.thread_time()
@@ -403,6 +405,7 @@ def main() -> None:
         # (three flights each, the median judged: one flight is half a second, and a neighbour
         # on the other vCPU moves a single figure by a third)
         head_on = load_scenario("head_on")
+        print(machine_line("sim --fast next"), flush=True)
         bare = sorted(fly_fast(FastRun(head_on, protect=True)).speed_x for _ in range(FAST_RUNS))
         fast = sorted(
             fly_fast(FastRun(head_on, protect=True, record_file=work / f"fast{i}.mcap")).speed_x
