@@ -51,6 +51,10 @@ HEADER = struct.Struct("<III")  # snapshots, tracks, pickled outcome bytes
 # batches of each kind decoded), so they are small
 FIRST_BATCH = 2
 BATCH = 32
+# outcomes in a frame at most, whatever its snapshots: a stretch of scanner chunks or recorded
+# decisions without a scan decided (a gap in the scans, another scanner's decisions) is sent
+# on, not held until the next snapshot while the parent waits
+OUTCOMES_MAX = 8 * BATCH
 PIPE_BYTES = 1 << 20  # asked of the pipe (Linux: F_SETPIPE_SZ): how far the child may run ahead
 
 # the outcomes: (kind, the call's key..., what it made); the kinds from _CONTROL on are the
@@ -130,7 +134,10 @@ class StepWriter:
     def scans(self, scanner: str, scans: list[Scan]) -> None:
         """The scans decoded from one recorded chunk of ``scanner``'s (often none or one): their
         stamps are all the parent needs of them (:meth:`PerceptionAhead.scans`)."""
-        self._outcomes.append((SCANS, scanner, tuple([scan.received_s for scan in scans])))
+        outcomes = self._outcomes
+        outcomes.append((SCANS, scanner, tuple([scan.received_s for scan in scans])))
+        if len(outcomes) >= OUTCOMES_MAX:
+            self.flush()
 
     def snapshot(self, now_s: float, poses: Any, snap: PerceptionSnapshot) -> None:
         packer = self._packer
@@ -148,10 +155,13 @@ class StepWriter:
         as replay read them: Packed, a dict, or ``unread``), each also sent, so that the parent
         need not read them again."""
         for rec in records:
+            outcomes = self._outcomes  # (a new list after each flush)
             if type(rec) is Packed:
-                self._outcomes.append((RECORD, rec.data, rec.head))
+                outcomes.append((RECORD, rec.data, rec.head))
             else:
-                self._outcomes.append((RECORD_OTHER, None if rec is unread else rec))
+                outcomes.append((RECORD_OTHER, None if rec is unread else rec))
+            if len(outcomes) >= OUTCOMES_MAX:
+                self.flush()
             yield rec
 
     def failed(self, call: int, key: tuple[Any, ...], exc: Exception) -> None:

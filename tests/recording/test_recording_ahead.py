@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+import sitl_mock
 from companion.daemon.sim_fast import FastRun, fly_fast
 from companion.errors import ConfigError
 from companion.perception import Perception, PerceptionSnapshot, StackedTracks
@@ -268,6 +269,23 @@ def test_the_parent_takes_the_scans_stamps_from_the_child() -> None:
             other.scans("front")
 
 
+def test_a_stretch_without_snapshots_is_sent_on() -> None:
+    """Scanner chunks and recorded decisions with no scan decided (a gap, another scanner's
+    decisions) fill a frame of OUTCOMES_MAX outcomes, sent without waiting for a snapshot."""
+    sent: list[bytes] = []
+    writer = ahead.StepWriter(sent.append)
+    for i in range(ahead.OUTCOMES_MAX - 1):
+        writer.scans("front", [_stamped(float(i))])
+    assert sent == []
+    records = writer.passing_records(iter([{"seq": 1}, {"seq": 2}]), object())
+    assert next(records) == {"seq": 1} and len(sent) == 1
+    header = ahead.HEADER.unpack(sent[0][: ahead.HEADER.size])
+    _, outcomes = ahead.frame_outcomes(bytearray(sent[0][ahead.HEADER.size :]), header)
+    assert header[0] == 0 and len(outcomes) == ahead.OUTCOMES_MAX
+    assert outcomes[-1] == (ahead.RECORD_OTHER, {"seq": 1})
+    assert next(records) == {"seq": 2} and len(sent) == 1  # (a new frame begun)
+
+
 def _stamped(received_s: float) -> Any:
     from drivers.lms2xx.scan import Scan
 
@@ -434,3 +452,126 @@ def test_rows_of_another_dtype_are_not_sent(flights: dict[str, Path]) -> None:
     )  # fmt: skip
     with pytest.raises(TypeError, match="float32"):
         SnapshotPacker().add(changed)
+
+
+# -- every field of the result the same in two processes, on recordings that take the
+# replay's other paths (a second scanner, no /decisions, decisions or scanner chunks missing,
+# damaged chunks, a scan the live pipeline failed on)
+
+
+def _result_fields(result: Any) -> dict[str, Any]:
+    return {
+        "decisions": list(result.decisions), "recorded": list(result.recorded),
+        "mismatches": result.mismatches, "scans_decoded": result.scans_decoded,
+        "scans_unmatched": result.scans_unmatched, "vehicle_modes": result.vehicle_modes,
+        "pipeline_errors": result.pipeline_errors, "errors_reproduced": result.errors_reproduced,
+        "not_configured": result.not_configured, "without_scan": result.without_scan,
+        "reproduced": result.reproduced, "duration_s": result.duration_s,
+    }  # fmt: skip
+
+
+def _both_ways(path: Path, edit: Any = None) -> tuple[Any, Any]:
+    results = []
+    for jobs in (1, 2):
+        replayer = Replayer(path)
+        if edit is not None:
+            edit(replayer.recording.messages)
+        results.append(replayer.run(jobs=jobs))
+    one, two = results
+    assert (one.processes, two.processes) == (1, 2)
+    assert _result_fields(two) == _result_fields(one)
+    return one, two
+
+
+def _rx_chunks(msgs: list[Any]) -> list[int]:
+    return [i for i, m in enumerate(msgs) if m.topic == "/scanner/front/rx" and len(m.data) > 700]
+
+
+def _no_decisions(msgs: list[Any]) -> None:
+    msgs[:] = [m for m in msgs if m.topic != "/decisions"]
+
+
+def _some_decisions_dropped(msgs: list[Any]) -> None:
+    at = [i for i, m in enumerate(msgs) if m.topic == "/decisions"]
+    for i in reversed(at[50:400:7]):
+        del msgs[i]
+
+
+def _some_chunks_dropped(msgs: list[Any]) -> None:
+    for i in reversed(_rx_chunks(msgs)[30:300:11]):
+        del msgs[i]
+
+
+def _some_chunks_damaged(msgs: list[Any]) -> None:
+    for i in _rx_chunks(msgs)[20:200:13]:
+        data = bytearray(msgs[i].data)
+        data[len(data) // 2] ^= 0xFF
+        msgs[i] = type(msgs[i])(msgs[i].topic, msgs[i].time_s, bytes(data), msgs[i].encoding)
+
+
+@pytest.mark.parametrize(
+    ("edit", "what"),
+    [
+        (_no_decisions, "decided at each scan's arrival"),
+        (_some_decisions_dropped, "scans_unmatched"),
+        (_some_chunks_dropped, "without_scan"),
+        (_some_chunks_damaged, "damaged chunks"),
+    ],
+)
+def test_other_paths_give_the_same_result_in_two_processes(
+    flights: dict[str, Path], edit: Any, what: str
+) -> None:
+    one, _ = _both_ways(flights["head_on"], edit)
+    if what == "decided at each scan's arrival":
+        assert not one.compared and len(one.decisions) > 100
+    elif what == "scans_unmatched":
+        assert one.scans_unmatched > 10
+    elif what == "without_scan":
+        assert sum(map(len, one.without_scan.values())) > 10
+    else:
+        assert not one.reproduced and one.scans_decoded < len(one.recorded)
+
+
+def test_two_scanners_give_the_same_result_in_two_processes(tmp_path: Path) -> None:
+    text = (Path(sitl_mock.__file__).parent / "scenarios" / "head_on.toml").read_text()
+    rear = (
+        '\n[[scanner]]\nname = "rear"\nposition_body_m = [-0.2, 0.0, 0.05]\n'
+        "orientation_rpy_deg = [0.0, 0.0, 180.0]\nangle_deg = 180\nresolution_deg = 0.5\n"
+        'unit = "cm"\n'
+    )
+    scenario = tmp_path / "two.toml"
+    scenario.write_text(text.replace("\n[world]", rear + "\n[world]", 1))
+    record = tmp_path / "two.mcap"
+    fly_fast(FastRun(load_scenario(str(scenario)), record_file=record, duration_s=7.0))
+    one, _ = _both_ways(record)
+    assert one.reproduced
+    assert {d["scanner"] for d in one.decisions} == {"front", "rear"}
+
+
+class _FailsOnce:
+    """A pipeline's solver whose ``nth`` call raises (a solver bug on one scan, live)."""
+
+    def __init__(self, solve: Any, nth: int) -> None:
+        self.solve, self.nth, self.calls = solve, nth, 0
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        self.calls += 1
+        if self.calls == self.nth:
+            raise ZeroDivisionError("injected solver fault")
+        return self.solve(*args, **kwargs)
+
+
+def test_a_scan_the_live_pipeline_failed_on_gives_the_same_result_in_two_processes(
+    tmp_path: Path,
+) -> None:
+    record = tmp_path / "err.mcap"
+
+    def hook(c: Any) -> None:
+        core = c.service.core
+        if core is not None and not isinstance(core.pipeline.solve, _FailsOnce):
+            core.pipeline.solve = _FailsOnce(core.pipeline.solve, nth=40)
+
+    fly_fast(FastRun(load_scenario("head_on"), record_file=record, on_step=hook, duration_s=7.0))
+    one, _ = _both_ways(record)
+    # replayed without the fault: decided where the live run failed, in both ways alike
+    assert one.pipeline_errors == 1 and one.errors_reproduced == 0 and len(one.mismatches) == 1
