@@ -123,20 +123,31 @@ _K_OTHER, _K_MAVLINK, _K_POSES, _K_SCANNER, _K_DECISIONS, _K_ENCODER, _K_EVENTS 
 
 
 _BATCH = 256  # recorded messages of one kind decoded together
-# ... but the first few only, first: the loop's first scans wait for every kind's first batch,
-# and with perception ahead the parent waits for those of the child (256 of each kind, ~10 ms)
+# ... but fewer at first (_FIRST_BATCH, then twice as many each batch up to _BATCH): the
+# loop's first scans wait for every kind's first batch, and with perception ahead the parent
+# waits for the child's (256 of each kind take ~10 ms; a large batch later is a pause of a few
+# ms in the child, which the parent feels while the child is not yet far ahead)
 _FIRST_BATCH = 16
 
 
+def _batch_starts(n: int) -> list[int]:
+    """Where each batch of ``n`` items starts (:func:`_in_batches`), and ``n`` last."""
+    starts, at, size = [], 0, _FIRST_BATCH
+    while at < n:
+        starts.append(at)
+        at += size
+        size = min(_BATCH, 2 * size)
+    return [*starts, n]
+
+
 def _in_batches(items: list[X], decode: Callable[[list[X]], list[Y]]) -> Iterator[Y]:
-    """``decode`` of ``items``: the first ``_FIRST_BATCH``, then ``_BATCH`` at a time (the
-    decoded ones held: a few hundred), each batch decoded when the one before has been used up
+    """``decode`` of ``items``, a batch at a time (16, 32, ... then ``_BATCH`` items: the
+    decoded ones held, a few hundred), each batch decoded when the one before has been used up
     (a C-level chain: the next item is one call, not a generator's resumption)."""
-    if not items:
-        return iter(())
-    starts = [0, *range(_FIRST_BATCH, len(items), _BATCH)]
-    ends = [*starts[1:], len(items)]
-    return chain.from_iterable(decode(items[a:b]) for a, b in zip(starts, ends, strict=True))
+    bounds = _batch_starts(len(items))
+    return chain.from_iterable(
+        decode(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+    )
 
 
 _UNREAD: Any = object()  # a payload _json_objects could not read

@@ -104,3 +104,22 @@ def test_an_unreadable_pose_fails_at_its_turn(from_above: Path) -> None:
     with pytest.raises(Exception, match="malformed /poses record"):
         replayer.run()
     assert len(seen) == before > 0
+
+
+def test_batches_start_small_and_grow() -> None:
+    """16 items first, twice as many each batch after, up to _BATCH; every item once, in
+    order, and nothing decoded before the first item is asked for."""
+    for n in (0, 1, 16, 17, 600, 2000):
+        sizes: list[int] = []
+        items = replay_mod._in_batches(
+            list(range(n)), lambda b, sizes=sizes: sizes.append(len(b)) or b
+        )
+        assert sizes == []
+        assert list(items) == list(range(n))
+        expected, left, size = [], n, replay_mod._FIRST_BATCH
+        while left > 0:
+            expected.append(min(size, left))
+            left -= size
+            size = min(replay_mod._BATCH, 2 * size)
+        assert sizes == expected
+    assert replay_mod._FIRST_BATCH == 16 and replay_mod._BATCH == 256
