@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
+from typing import Any
 
+import pytest
 from hypothesis import HealthCheck, settings
+
+import sitl_mock
 
 # CI runs on 2 cores; keep property tests bounded and free of wall-clock deadlines. CI is the
 # gate a change must pass, so it draws the same examples every run (derandomize): only a change
@@ -19,3 +24,39 @@ settings.register_profile(
 )
 settings.register_profile("dev", max_examples=100, deadline=None)
 settings.load_profile("ci" if os.environ.get("CI") else "dev")
+
+
+# -- shared by the tests that fly a second scanner or inject a live pipeline fault
+
+_REAR_SCANNER = (
+    '\n[[scanner]]\nname = "rear"\nposition_body_m = [-0.2, 0.0, 0.05]\n'
+    'orientation_rpy_deg = [0.0, 0.0, 180.0]\nangle_deg = 180\nresolution_deg = 0.5\nunit = "cm"\n'
+)
+
+
+@pytest.fixture
+def two_scanner_scenario(tmp_path: Path) -> Path:
+    """The shipped head-on scenario with a second, rear-facing scanner ("rear")."""
+    text = (Path(sitl_mock.__file__).parent / "scenarios" / "head_on.toml").read_text()
+    scenario = tmp_path / "two_scanners.toml"
+    scenario.write_text(text.replace("\n[world]", _REAR_SCANNER + "\n[world]", 1))
+    return scenario
+
+
+class FailsOnce:
+    """Wraps a pipeline's solver: its ``nth`` call raises (a solver bug on one scan)."""
+
+    def __init__(self, solve: Any, nth: int) -> None:
+        self.solve, self.nth, self.calls = solve, nth, 0
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        self.calls += 1
+        if self.calls == self.nth:
+            raise ZeroDivisionError("injected solver fault")
+        return self.solve(*args, **kwargs)
+
+
+@pytest.fixture
+def fails_once() -> type[FailsOnce]:
+    """:class:`FailsOnce` (a class, for the tests' isinstance checks)."""
+    return FailsOnce

@@ -192,26 +192,15 @@ def test_ardupilot_personality_avoids_too() -> None:
     assert out.mode_history[-1][1] == "AUTO"
 
 
-class _FailOnce:
-    """Wraps a pipeline's solver: its ``nth`` call raises (a solver bug on one scan)."""
-
-    def __init__(self, solve: Any, nth: int) -> None:
-        self.solve, self.nth, self.calls = solve, nth, 0
-
-    def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        self.calls += 1
-        if self.calls == self.nth:
-            raise ZeroDivisionError("injected solver fault")
-        return self.solve(*args, **kwargs)
-
-
-def test_replay_processes_a_scan_the_live_pipeline_failed_on(tmp_path: Path) -> None:
+def test_replay_processes_a_scan_the_live_pipeline_failed_on(
+    tmp_path: Path, fails_once: Any
+) -> None:
     path = tmp_path / "err.mcap"
 
     def hook(c: FastControls) -> None:
         core = c.service.core
-        if core is not None and not isinstance(core.pipeline.solve, _FailOnce):
-            core.pipeline.solve = _FailOnce(core.pipeline.solve, nth=40)
+        if core is not None and not isinstance(core.pipeline.solve, fails_once):
+            core.pipeline.solve = fails_once(core.pipeline.solve, nth=40)
 
     out = fly_fast(FastRun(load_scenario("head_on"), record_file=path, on_step=hook, duration_s=6))
     rec = read_recording(path)
@@ -219,7 +208,7 @@ def test_replay_processes_a_scan_the_live_pipeline_failed_on(tmp_path: Path) -> 
     assert len(errors) == 1 and errors[0]["scan_s"] is not None
     # the same build with the same fault: that scan fails again, everything else matches
     replayer = Replayer(path)
-    replayer.core.pipeline.solve = _FailOnce(replayer.core.pipeline.solve, nth=40)
+    replayer.core.pipeline.solve = fails_once(replayer.core.pipeline.solve, nth=40)
     result = replayer.run()
     assert result.pipeline_errors == 1 and result.errors_reproduced == 1
     assert result.mismatches == [], result.mismatches[:2]

@@ -243,7 +243,7 @@ def test_a_damaged_file_is_not_reported_as_cut_short(flight: Path, tmp_path: Pat
 
 
 def test_decisions_of_a_scanner_not_in_the_config_are_named(
-    tmp_path: Path, caplog: pytest.LogCaptureFixture
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, two_scanner_scenario: Path
 ) -> None:
     """A two-scanner flight replayed with a --config that has only one of them: the other's
     decisions are not made (not reproduced), and one warning names the scanner and how many."""
@@ -251,16 +251,8 @@ def test_decisions_of_a_scanner_not_in_the_config_are_named(
 
     from companion.recording.replay import config_from_recording
 
-    text = (Path(__file__).parents[2] / "sitl_mock/scenarios/head_on.toml").read_text()
-    rear = (
-        '\n[[scanner]]\nname = "rear"\nposition_body_m = [-0.2, 0.0, 0.05]\n'
-        "orientation_rpy_deg = [0.0, 0.0, 180.0]\nangle_deg = 180\nresolution_deg = 0.5\n"
-        'unit = "cm"\n'
-    )
-    scen = tmp_path / "two.toml"
-    scen.write_text(text.replace("\n[world]", rear + "\n[world]", 1))
     rec = tmp_path / "two.mcap"
-    fly_fast(FastRun(load_scenario(str(scen)), record_file=rec, duration_s=2.0))
+    fly_fast(FastRun(load_scenario(str(two_scanner_scenario)), record_file=rec, duration_s=2.0))
     recorded = read_recording(rec)
     cfg = config_from_recording(recorded.metadata)
     assert [sc.name for sc in cfg.scanner] == ["front", "rear"]

@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-import sitl_mock
 from companion.daemon.sim_fast import FastRun, fly_fast
 from companion.errors import ConfigError
 from companion.perception import Perception, PerceptionSnapshot, StackedTracks
@@ -532,44 +531,25 @@ def test_other_paths_give_the_same_result_in_two_processes(
         assert not one.reproduced and one.scans_decoded < len(one.recorded)
 
 
-def test_two_scanners_give_the_same_result_in_two_processes(tmp_path: Path) -> None:
-    text = (Path(sitl_mock.__file__).parent / "scenarios" / "head_on.toml").read_text()
-    rear = (
-        '\n[[scanner]]\nname = "rear"\nposition_body_m = [-0.2, 0.0, 0.05]\n'
-        "orientation_rpy_deg = [0.0, 0.0, 180.0]\nangle_deg = 180\nresolution_deg = 0.5\n"
-        'unit = "cm"\n'
-    )
-    scenario = tmp_path / "two.toml"
-    scenario.write_text(text.replace("\n[world]", rear + "\n[world]", 1))
+def test_two_scanners_give_the_same_result_in_two_processes(
+    tmp_path: Path, two_scanner_scenario: Path
+) -> None:
     record = tmp_path / "two.mcap"
-    fly_fast(FastRun(load_scenario(str(scenario)), record_file=record, duration_s=7.0))
+    fly_fast(FastRun(load_scenario(str(two_scanner_scenario)), record_file=record, duration_s=7.0))
     one, _ = _both_ways(record)
     assert one.reproduced
     assert {d["scanner"] for d in one.decisions} == {"front", "rear"}
 
 
-class _FailsOnce:
-    """A pipeline's solver whose ``nth`` call raises (a solver bug on one scan, live)."""
-
-    def __init__(self, solve: Any, nth: int) -> None:
-        self.solve, self.nth, self.calls = solve, nth, 0
-
-    def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        self.calls += 1
-        if self.calls == self.nth:
-            raise ZeroDivisionError("injected solver fault")
-        return self.solve(*args, **kwargs)
-
-
 def test_a_scan_the_live_pipeline_failed_on_gives_the_same_result_in_two_processes(
-    tmp_path: Path,
+    tmp_path: Path, fails_once: Any
 ) -> None:
     record = tmp_path / "err.mcap"
 
     def hook(c: Any) -> None:
         core = c.service.core
-        if core is not None and not isinstance(core.pipeline.solve, _FailsOnce):
-            core.pipeline.solve = _FailsOnce(core.pipeline.solve, nth=40)
+        if core is not None and not isinstance(core.pipeline.solve, fails_once):
+            core.pipeline.solve = fails_once(core.pipeline.solve, nth=40)
 
     fly_fast(FastRun(load_scenario("head_on"), record_file=record, on_step=hook, duration_s=7.0))
     one, _ = _both_ways(record)
