@@ -53,7 +53,7 @@ import warnings
 from collections import defaultdict, deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from itertools import chain
+from itertools import chain, pairwise
 from pathlib import Path
 from types import MethodType
 from typing import Any, TypeVar
@@ -145,9 +145,7 @@ def _in_batches(items: list[X], decode: Callable[[list[X]], list[Y]]) -> Iterato
     decoded ones held, a few hundred), each batch decoded when the one before has been used up
     (a C-level chain: the next item is one call, not a generator's resumption)."""
     bounds = _batch_starts(len(items))
-    return chain.from_iterable(
-        decode(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)
-    )
+    return chain.from_iterable(decode(items[a:b]) for a, b in pairwise(bounds))
 
 
 _UNREAD: Any = object()  # a payload _json_objects could not read
