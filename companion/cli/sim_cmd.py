@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import importlib
 import json
 import logging
 import math
+import os
+import subprocess
 import sys
 import tempfile
 import threading
@@ -236,12 +239,55 @@ class _Progress:
 
 
 # -- run -----------------------------------------------------------------------------------------
+# The solver's kernels (about half of them) import nothing of the rest's, and the rest nothing of
+# theirs: on a cold cache the solver's compile in a second process while this one compiles the
+# others (perception's, the driver's, the recorder's, the mock scanner's and world's).
+_SOLVER_KERNELS = ("companion.protection",)
+_OTHER_KERNELS = (
+    "companion.perception", "drivers.lms2xx.crc", "drivers.lms2xx.measured",
+    "drivers.encoder.history", "companion.recording.recorder", "companion.recording.reader",
+    "companion.recording.packed", "companion.autopilot.codec", "sitl_mock.world.world",
+    "sitl_mock.lms291.sensor_model", "sitl_mock.lms291.optics",
+)  # fmt: skip
+
+
+def _cache_cold() -> bool:
+    """Whether the solver's kernels have never been cached where numba caches them by default
+    (next to their sources: a fresh clone or install). A cache elsewhere (NUMBA_CACHE_DIR) or
+    one made with other sources (then stale) counts as warm: compiled in one process, as
+    before."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return False
+    pycache = Path(__file__).resolve().parents[1] / "protection" / "__pycache__"
+    return not any(pycache.glob("horizontal.*.nbi"))
+
+
+def _solver_kernels_elsewhere() -> subprocess.Popen[bytes] | None:
+    """A second process compiling the solver's kernels into the cache, when that can help (a
+    cold cache, two cores or more); None otherwise or when it cannot start."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if (cores or 1) < 2 or not _cache_cold():
+        return None
+    code = "; ".join(f"import {name}" for name in _SOLVER_KERNELS)
+    try:
+        return subprocess.Popen([sys.executable, "-c", code])
+    except OSError:
+        return None  # (compiled here then)
+
+
 def compile_kernels() -> float:
     """Compile (or load from the cache) every kernel the flights use, here, before any daemon or
     simulator process starts: on a fresh install each process would otherwise compile them
     itself, all at the same time (and a daemon could outlast its READY timeout). `make test`
-    calls it too, before its test processes start. Returns the seconds."""
+    calls it too, before its test processes start. On a cold cache with two cores, the solver's
+    kernels compile in a second process meanwhile (~half the time); whatever it did not cache
+    (it failed, say) is compiled here after it. Returns the seconds."""
     t0 = time.monotonic()
+    helper = _solver_kernels_elsewhere()
+    if helper is not None:
+        for name in _OTHER_KERNELS:
+            importlib.import_module(name)
+        helper.wait()
     import companion.daemon.service  # noqa: F401  (perception and solver kernels)
     import sitl_mock.simulator  # noqa: F401  (the mock scanner's kernels)
 
@@ -250,7 +296,8 @@ def compile_kernels() -> float:
     # minute. Said only then: "compiled the kernels in 2.3 s" after a cache load was not true.
     if took > 10.0:
         print(
-            f"compiled the kernels in {took:.1f} s (once: later runs load them from the cache)",
+            f"compiled the kernels in {took:.1f} s (once: later runs load them from the cache)"
+            + (", two processes" if helper is not None else ""),
             file=sys.stderr,
         )
     return took
