@@ -60,3 +60,23 @@ class FailsOnce:
 def fails_once() -> type[FailsOnce]:
     """:class:`FailsOnce` (a class, for the tests' isinstance checks)."""
     return FailsOnce
+
+
+@pytest.fixture
+def fly_with_solver_fault(fails_once: type[FailsOnce]) -> Any:
+    """A --fast head-on flight recorded to ``path`` whose live pipeline's 40th solve raises
+    (one ``pipeline_error`` event): ``fly(path, duration_s)`` gives its outcome."""
+    from companion.daemon.sim_fast import FastControls, FastRun, fly_fast
+    from sitl_mock.scenario import load_scenario
+
+    def hook(c: FastControls) -> None:
+        core = c.service.core
+        if core is not None and not isinstance(core.pipeline.solve, fails_once):
+            core.pipeline.solve = fails_once(core.pipeline.solve, nth=40)
+
+    def fly(path: Path, duration_s: float) -> Any:
+        return fly_fast(
+            FastRun(load_scenario("head_on"), record_file=path, on_step=hook, duration_s=duration_s)
+        )
+
+    return fly

@@ -193,16 +193,10 @@ def test_ardupilot_personality_avoids_too() -> None:
 
 
 def test_replay_processes_a_scan_the_live_pipeline_failed_on(
-    tmp_path: Path, fails_once: Any
+    tmp_path: Path, fails_once: Any, fly_with_solver_fault: Any
 ) -> None:
     path = tmp_path / "err.mcap"
-
-    def hook(c: FastControls) -> None:
-        core = c.service.core
-        if core is not None and not isinstance(core.pipeline.solve, fails_once):
-            core.pipeline.solve = fails_once(core.pipeline.solve, nth=40)
-
-    out = fly_fast(FastRun(load_scenario("head_on"), record_file=path, on_step=hook, duration_s=6))
+    out = fly_with_solver_fault(path, 6.0)
     rec = read_recording(path)
     errors = [m.json() for m in rec.topic(topics.EVENTS) if m.json()["kind"] == "pipeline_error"]
     assert len(errors) == 1 and errors[0]["scan_s"] is not None

@@ -542,16 +542,10 @@ def test_two_scanners_give_the_same_result_in_two_processes(
 
 
 def test_a_scan_the_live_pipeline_failed_on_gives_the_same_result_in_two_processes(
-    tmp_path: Path, fails_once: Any
+    tmp_path: Path, fly_with_solver_fault: Any
 ) -> None:
     record = tmp_path / "err.mcap"
-
-    def hook(c: Any) -> None:
-        core = c.service.core
-        if core is not None and not isinstance(core.pipeline.solve, fails_once):
-            core.pipeline.solve = fails_once(core.pipeline.solve, nth=40)
-
-    fly_fast(FastRun(load_scenario("head_on"), record_file=record, on_step=hook, duration_s=7.0))
+    fly_with_solver_fault(record, 7.0)
     one, _ = _both_ways(record)
     # replayed without the fault: decided where the live run failed, in both ways alike
     assert one.pipeline_errors == 1 and one.errors_reproduced == 0 and len(one.mismatches) == 1
