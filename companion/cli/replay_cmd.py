@@ -23,6 +23,9 @@ HELP = "feed a recording back through the same code and report its decisions, sc
 EXIT_REPRODUCED = 0
 EXIT_DIFFERS = 3
 EXIT_NOTHING_COMPARED = 4  # no /decisions recorded: the replay's own decisions, unchecked
+# the part before a damaged chunk reproduced, but the decisions after it were never compared
+# (a killed run's cut end is not damage: nothing was recorded after it)
+EXIT_DAMAGED = 5
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -223,7 +226,9 @@ def run(args: argparse.Namespace) -> int:
         )
     if not result.compared:
         return EXIT_NOTHING_COMPARED
-    return EXIT_REPRODUCED if result.reproduced else EXIT_DIFFERS
+    if not result.reproduced:
+        return EXIT_DIFFERS
+    return EXIT_DAMAGED if replayer.recording.damaged_at_byte is not None else EXIT_REPRODUCED
 
 
 def _incomplete(recording: Recording) -> str:
@@ -235,7 +240,7 @@ def _incomplete(recording: Recording) -> str:
         return " (the file was cut short; read what was whole)"
     return (
         f" (the file is damaged at byte {at} of {recording.size_bytes}: only what came before "
-        "it was replayed)"
+        f"it was replayed, exit {EXIT_DAMAGED})"
     )
 
 

@@ -218,7 +218,8 @@ def test_empty_metadata_only_and_truncated_files(flight: Path, tmp_path: Path) -
 
 def test_a_damaged_file_is_not_reported_as_cut_short(flight: Path, tmp_path: Path) -> None:
     """A byte flipped mid-file (a chunk fails its CRC): the part before it replays, and the
-    summary says where the damage is (the rest of the file is there, unlike a killed run's)."""
+    summary says where the damage is (the rest of the file is there, unlike a killed run's), and
+    the exit status is 5, not 0: the decisions after the damage were never compared."""
     data = bytearray(flight.read_bytes())
     data[len(data) // 2] ^= 0xFF
     bad = tmp_path / "bad.mcap"
@@ -226,10 +227,11 @@ def test_a_damaged_file_is_not_reported_as_cut_short(flight: Path, tmp_path: Pat
     rec = read_recording(bad)
     assert rec.damaged_at_byte is not None and 0 < rec.damaged_at_byte <= len(data) // 2
     out = _cli(str(bad), "--quiet")
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == 5, out.stderr
+    assert "reproduces the recorded decisions exactly" in out.stdout, out.stdout
     assert out.stdout.rstrip().endswith(
         f"(the file is damaged at byte {rec.damaged_at_byte} of {len(data)}: only what came "
-        "before it was replayed)"
+        "before it was replayed, exit 5)"
     ), out.stdout
     assert "cut short" not in out.stdout + out.stderr, out.stdout + out.stderr
     assert f"is damaged at byte {rec.damaged_at_byte} of {len(data)}" in out.stderr
@@ -239,7 +241,9 @@ def test_a_damaged_file_is_not_reported_as_cut_short(flight: Path, tmp_path: Pat
     half = tmp_path / "half.mcap"
     half.write_bytes(flight.read_bytes()[: len(data) // 2])
     assert read_recording(half).damaged_at_byte is None
-    assert _summary(_cli(str(half), "--quiet", "--json"))["damaged_at_byte"] is None
+    cut = _cli(str(half), "--quiet", "--json")
+    assert cut.returncode == 0, cut.stderr
+    assert _summary(cut)["damaged_at_byte"] is None
 
 
 def test_decisions_of_a_scanner_not_in_the_config_are_named(
