@@ -797,43 +797,56 @@ class Replayer:
         if poses is not None:
             # the parent reads a window's samples (the newest, the count), never their rows
             poses.recent = poses.recent_without_rows  # type: ignore[method-assign]
-        try:
-            result = self._run(speed, ahead=ahead)
-            left = ahead.drain()
-            if left:
-                log.warning("replay: the perception process made %d outcome(s) no call took", left)
-        except AheadLost as exc:
-            pipeline.perception = own
-            _own_windows(poses)
-            child.stop(kill=True)
-            lost_s = time.perf_counter() - attempt0 + child.start_s
-            log.warning(
-                "replay: the perception process is lost (%s): replaying again in this process", exc
-            )
-            skip = told[0]
-            if callback is not None:
-
-                def untold(new: dict[str, Any], rec: dict[str, Any] | None) -> None:
-                    nonlocal skip
-                    if skip > 0:
-                        skip -= 1  # (told already: the same decision, made again)
-                        return
-                    callback(new, rec)
-
-                self.on_decision = untold
-            self._set_up()
+        with _Repeats() as repeats:
             try:
-                again = self._run(speed)
-                again.wall_s += lost_s  # (the lost attempt: part of this replay's time)
-                return again
-            finally:
+                result = self._run(speed, ahead=ahead)
+                left = ahead.drain()
+                if left:
+                    log.warning(
+                        "replay: the perception process made %d outcome(s) no call took", left
+                    )
+            except AheadLost as exc:
+                pipeline.perception = own
+                _own_windows(poses)
+                child.stop(kill=True)
+                lost_s = time.perf_counter() - attempt0 + child.start_s
+                # (what the lost attempt said, the replay again says once: its warnings are not
+                # repeated, as its decisions are not told twice)
+                repeats.dropping = True
+                log.warning(
+                    "replay: the perception process is lost (%s): replaying again in this process",
+                    exc,
+                )
+                skip = told[0]
+                if callback is not None:
+
+                    def untold(new: dict[str, Any], rec: dict[str, Any] | None) -> None:
+                        nonlocal skip
+                        if skip > 0:
+                            skip -= 1  # (told already: the same decision, made again)
+                            return
+                        callback(new, rec)
+
+                    self.on_decision = untold
+                # (the stages built again as the replayer's construction built them: what that
+                # said, said then, is not said again)
+                try:
+                    repeats.muted = True
+                    try:
+                        self._set_up()
+                    finally:
+                        repeats.muted = False
+                    again = self._run(speed)
+                    again.wall_s += lost_s  # (the lost attempt: part of this replay's time)
+                    return again
+                finally:
+                    self.on_decision = callback
+            except BaseException:
+                pipeline.perception = own
+                _own_windows(poses)
+                child.stop(kill=True)
                 self.on_decision = callback
-        except BaseException:
-            pipeline.perception = own
-            _own_windows(poses)
-            child.stop(kill=True)
-            self.on_decision = callback
-            raise
+                raise
         pipeline.perception = own  # (a replayer run again finds its own, as before)
         _own_windows(poses)
         child.stop(kill=False)
@@ -1280,6 +1293,48 @@ class _Child:
                 os.kill(self.pid, signal.SIGKILL)
         with contextlib.suppress(ChildProcessError):  # (a host that reaps children itself)
             os.waitpid(self.pid, 0)
+
+
+class _Repeats(logging.Filter):
+    """What a lost two-process attempt logged, said once: while the attempt runs each record is
+    counted; once it is lost (:meth:`dropping`), the replay in one process makes the same
+    records again for the same part of the recording, and each is dropped as many times as it
+    was said; what the stages' building again says is dropped whole (:attr:`muted`: the
+    replayer's construction said it). On every logger of our packages (a logger's filter sees
+    only its own records, not those its children propagate), inside its ``with``."""
+
+    PACKAGES = ("companion", "drivers")
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.said: defaultdict[tuple[str, int, str], int] = defaultdict(int)
+        self.dropping = False
+        self.muted = False  # (everything dropped)
+        self.loggers: list[logging.Logger] = []
+
+    def __enter__(self) -> _Repeats:
+        names = [n for n in logging.Logger.manager.loggerDict if n.split(".")[0] in self.PACKAGES]
+        self.loggers = [logging.getLogger(n) for n in names]
+        for lg in self.loggers:
+            lg.addFilter(self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for lg in self.loggers:
+            lg.removeFilter(self)
+        self.loggers = []
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if self.muted:
+            return False
+        key = (record.name, record.levelno, record.getMessage())
+        if not self.dropping:
+            self.said[key] += 1
+            return True
+        if self.said.get(key, 0) > 0:
+            self.said[key] -= 1
+            return False
+        return True
 
 
 def _start_child(work: Callable[[StepWriter], None]) -> _Child | None:

@@ -181,6 +181,42 @@ def test_a_lost_perception_process_means_one_process_from_the_start(
     assert len(told) == len(set(told)) and len(told) > 150
 
 
+def test_what_a_lost_attempt_said_is_not_said_again(
+    flights: dict[str, Path], monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The replay in one process after a lost perception process makes the lost attempt's
+    warnings again: each is said once, and a warning only the second replay reaches is said."""
+    from companion.daemon import stages
+
+    monkeypatch.setattr(replay_mod, "perceive_only", _dies_after(150))
+    real = stages.Solver.__call__
+    calls: dict[int, int] = {}  # Solver instance -> its calls (the retry builds a new one)
+    core_log = logging.getLogger("companion.daemon.core")
+
+    def counted(self: Any, *args: Any, **kwargs: Any) -> Any:
+        n = calls[id(self)] = calls.get(id(self), 0) + 1
+        if n in (10, 40):
+            core_log.warning("solver call %d", n)  # (in both attempts)
+        first = next(iter(calls.values()))
+        if len(calls) == 2 and n == first + 10:
+            core_log.warning("past the lost attempt's end")  # (in the retry only)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(stages.Solver, "__call__", counted)
+    # (its own level: an in-process `replay` CLI run before quiets companion.daemon)
+    caplog.set_level(logging.WARNING, logger="companion.daemon.core")
+    with caplog.at_level(logging.WARNING):
+        result = Replayer(flights["head_on"]).run(jobs=2)
+    assert result.processes == 1 and result.reproduced and len(calls) == 2
+    said = [r.getMessage() for r in caplog.records]
+    assert sum("perception process is lost" in m for m in said) == 1, said
+    assert said.count("solver call 10") == 1 and said.count("solver call 40") == 1, said
+    assert said.count("past the lost attempt's end") == 1, said
+    # ... and the filter is gone: the same warning, said again after the replay, is said
+    core_log.warning("solver call 40")
+    assert [r.getMessage() for r in caplog.records].count("solver call 40") == 2
+
+
 def test_an_outcome_of_another_call_is_never_used(
     flights: dict[str, Path], monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
