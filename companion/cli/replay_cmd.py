@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from companion import __version__
-from companion.errors import ConfigError
+from companion.errors import ConfigError, RecordingError
 
 if TYPE_CHECKING:
     from companion.recording.reader import Recording
@@ -128,6 +128,16 @@ def _replay_tlog(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_readable(path: Path) -> None:
+    """The reader's error for a recording that cannot be opened (missing, a folder, no
+    permission), without reading it."""
+    try:
+        with open(path, "rb"):
+            pass
+    except OSError as exc:
+        raise RecordingError(f"cannot open recording {path}: {exc.strerror or exc}") from exc
+
+
 def run(args: argparse.Namespace) -> int:
     if args.speed is not None and not (0 < args.speed < math.inf):
         raise ConfigError(
@@ -136,6 +146,10 @@ def run(args: argparse.Namespace) -> int:
     if args.file.suffix.lower() == ".tlog":
         return _replay_tlog(args)
     from companion.config import load_config
+
+    # A mistyped path or config is said before the replay's machinery loads (its kernels: ~2 s)
+    _check_readable(args.file)
+    config = load_config(args.config) if args.config is not None else None
     from companion.recording import topics
     from companion.recording.replay import replayed
 
@@ -144,7 +158,6 @@ def run(args: argparse.Namespace) -> int:
         for name in ("companion.daemon", "companion.autopilot", "companion.perception"):
             logging.getLogger(name).setLevel(logging.ERROR)
 
-    config = load_config(args.config) if args.config is not None else None
     out = sys.stdout
 
     def on_decision(d: dict[str, Any], rec: dict[str, Any] | None) -> None:

@@ -107,6 +107,29 @@ def test_replay_of_a_missing_file_is_a_clear_error(tmp_path: Path) -> None:
     out = _cli("replay", str(tmp_path / "nope.mcap"))
     assert out.returncode == 1
     assert "cannot open recording" in out.stderr
+    # said before the replay's machinery (its kernels) loads; so is a config that is not there
+    code = (
+        "import sys; from companion.cli.main import main; rc = main(sys.argv[1:]); "
+        "print('LOADED' if 'companion.recording.replay' in sys.modules else 'NOT LOADED', rc)"
+    )
+    for args, said in (
+        ([str(tmp_path / "nope.mcap")], f"cannot open recording {tmp_path / 'nope.mcap'}: No such"),
+        ([str(tmp_path)], f"cannot open recording {tmp_path}: Is a directory"),
+    ):
+        early = subprocess.run(
+            [sys.executable, "-c", code, "replay", *args],
+            capture_output=True, text=True, timeout=60, cwd=ROOT,
+        )  # fmt: skip
+        assert said in early.stderr, early.stderr
+        assert early.stdout.split() == ["NOT", "LOADED", "1"], early.stdout
+    rec = tmp_path / "any.mcap"
+    rec.write_bytes(b"")
+    no_config = subprocess.run(
+        [sys.executable, "-c", code, "replay", str(rec), "--config", str(tmp_path / "c.toml")],
+        capture_output=True, text=True, timeout=60, cwd=ROOT,
+    )  # fmt: skip
+    assert f"cannot read config file {tmp_path / 'c.toml'}" in no_config.stderr
+    assert no_config.stdout.split() == ["NOT", "LOADED", "1"], no_config.stdout
 
 
 def test_run_check_reports_what_the_start_would_meet(tmp_path: Path) -> None:
