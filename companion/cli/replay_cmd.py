@@ -28,7 +28,21 @@ EXIT_NOTHING_COMPARED = 4  # no /decisions recorded: the replay's own decisions,
 EXIT_DAMAGED = 5
 
 
+EPILOG = f"""exit status:
+  {EXIT_REPRODUCED}  every recorded decision reproduced
+  {EXIT_DIFFERS}  some decisions differ from the recording (each line says which fields)
+  {EXIT_NOTHING_COMPARED}  nothing compared: the recording has no /decisions
+  {EXIT_DAMAGED}  the file is damaged: what came before the damage reproduced, the rest was
+     never compared
+  1  an error (an unreadable or unusable file, a bad option value)
+  2  a usage error
+  141  stdout closed early (replay FILE | head), as SIGPIPE"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    # (the exit statuses as written: a script's author reads them here, not in the README)
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = EPILOG
     parser.add_argument("file", type=Path, help="a recording (.mcap) or a MAVLink .tlog")
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument(

@@ -103,6 +103,17 @@ def test_replay_reads_a_tlog(tmp_path: Path) -> None:
     assert doc["status_texts"][0][1] == "SP avoiding"
 
 
+def test_replay_help_lists_every_exit_status() -> None:
+    from companion.cli import replay_cmd
+
+    out = _cli("replay", "--help")
+    assert out.returncode == 0 and "exit status:" in out.stdout
+    listed = {int(line.split()[0]) for line in out.stdout.split("exit status:")[1].splitlines()
+              if line.strip() and line.split()[0].isdigit()}  # fmt: skip
+    codes = {getattr(replay_cmd, n) for n in dir(replay_cmd) if n.startswith("EXIT_")}
+    assert codes <= listed and {1, 2, 141} <= listed, out.stdout
+
+
 def test_replay_of_a_missing_file_is_a_clear_error(tmp_path: Path) -> None:
     out = _cli("replay", str(tmp_path / "nope.mcap"))
     assert out.returncode == 1
