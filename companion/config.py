@@ -150,6 +150,9 @@ class Config:
 
     mode: Mode = "monitor"
     log_level: Literal["debug", "info", "warning", "error"] = "info"
+    # the override of :func:`escapes_refusal` (a circuit breaker, as PX4's CBRK_ parameters):
+    # protect mode with 3D escapes that no scanner can observe, knowingly
+    allow_3d_escapes_with_fixed_scanners: bool = False
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     scanner: tuple[ScannerConfig, ...] = (ScannerConfig(),)
     encoder: EncoderConfig | None = None
@@ -465,6 +468,21 @@ def escapes_warning(config: Config) -> str | None:
         'protection.escapes = "3d" with only fixed scanners: a fixed scanner cannot observe '
         "obstacle heights, and a 3D escape that climbs or descends leaves its plane (the sim's "
         'crossing scenario collides so); "auto" or "horizontal" keeps the vertical speed'
+    )
+
+
+def escapes_refusal(config: Config) -> str | None:
+    """Why the service must not start, else None: protect mode with the unsafe escapes of
+    :func:`escapes_warning` (they collide in the shipped crossing scenario), unless
+    ``allow_3d_escapes_with_fixed_scanners`` says so. Monitor mode never commands: a warning
+    there. Checked where the service starts (and by `run --check`), not when a configuration is
+    read, so that a recording made with it still replays."""
+    unsafe = escapes_warning(config)
+    if unsafe is None or config.mode != "protect" or config.allow_3d_escapes_with_fixed_scanners:
+        return None
+    return (
+        f'{unsafe}. Refusing to start in protect mode: set protection.escapes to "auto" or '
+        '"horizontal", or allow_3d_escapes_with_fixed_scanners = true to fly it knowingly'
     )
 
 

@@ -40,6 +40,7 @@ from companion.autopilot.transports import ByteTransport, parse_url
 from companion.config import (
     Config,
     ScannerConfig,
+    escapes_refusal,
     escapes_warning,
     recorded_config,
     resolved_escapes,
@@ -111,6 +112,9 @@ def validate_stages(config: Config) -> None:
 
     The signing key file is read here too: the link cannot start without it, so `run --check`
     must fail on it as the start would, naming the key."""
+    refusal = escapes_refusal(config)
+    if refusal is not None:
+        raise ConfigError(refusal)
     build_stages(config)
     LinkSettings.from_config(config.autopilot, config.health)
     for sc in config.scanner:
@@ -230,6 +234,9 @@ class Service:
         notifier: Notifier | None = None,
         devices: Devices | None = None,
     ) -> None:
+        refusal = escapes_refusal(config)  # (here too: a service built in code, as sim --fast)
+        if refusal is not None:
+            raise ConfigError(refusal)
         self.config = config
         self.clock = clock
         self.devices = devices or Devices()

@@ -83,6 +83,10 @@ def daemon_table(
     }
     if encoder is not None:
         table["encoder"] = encoder
+    if protection.get("escapes") == "3d":
+        # (asked for by name, `sim --escapes 3d`: the comparison the README's table makes; the
+        # daemon still warns when no scanner observes heights)
+        table["allow_3d_escapes_with_fixed_scanners"] = True
     return table
 
 

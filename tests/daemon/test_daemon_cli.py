@@ -39,6 +39,21 @@ def test_run_check_validates_and_names_the_key(tmp_path: Path) -> None:
     assert warned.returncode == 0, warned.stderr
     assert "escapes 3d (set)" in warned.stdout
     assert 'warning: protection.escapes = "3d" with only fixed scanners' in warned.stderr
+    # ... in monitor mode; in protect mode the start refuses it, unless allowed by name
+    protect_3d = tmp_path / "protect_3d.toml"
+    protect_3d.write_text(three_d.read_text().replace('mode = "monitor"', 'mode = "protect"', 1))
+    refused = _cli("run", "--config", str(protect_3d), "--check")
+    assert refused.returncode == 1, refused.stdout
+    assert "Refusing to start in protect mode" in refused.stderr
+    assert "configuration OK" not in refused.stdout
+    allowed = tmp_path / "allowed.toml"
+    breaker = "allow_3d_escapes_with_fixed_scanners = "
+    assert f"\n{breaker}false\n" in example
+    allowed.write_text(protect_3d.read_text().replace(f"{breaker}false", f"{breaker}true", 1))
+    flown = _cli("run", "--config", str(allowed), "--check")
+    assert flown.returncode == 0, flown.stderr
+    assert "configuration OK: mode protect" in flown.stdout
+    assert 'warning: protection.escapes = "3d" with only fixed scanners' in flown.stderr
     bad = tmp_path / "bad.toml"
     bad.write_text('mode = "protect"\n[[scanner]]\ntcp = "127.0.0.1:1"\nbaud = 9601\n')
     out = _cli("run", "--config", str(bad), "--check")

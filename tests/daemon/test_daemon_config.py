@@ -270,6 +270,48 @@ def test_3d_escapes_with_only_fixed_scanners_are_warned_about() -> None:
     assert escapes_warning(config_from_mapping(_base() | horizontal)) is None
 
 
+def test_protect_mode_refuses_3d_escapes_no_scanner_observes_unless_allowed() -> None:
+    import dataclasses
+
+    from companion.config import escapes_refusal
+    from companion.daemon.service import Service, validate_stages
+    from companion.daemon.sim_setup import daemon_table
+    from sitl_mock.scenario import load_scenario
+
+    fixed_3d = config_from_mapping(_base() | {"protection": {"escapes": "3d"}})
+    said = escapes_refusal(fixed_3d)
+    assert said is not None and said.startswith('protection.escapes = "3d" with only fixed')
+    assert "Refusing to start in protect mode" in said
+    assert "allow_3d_escapes_with_fixed_scanners = true" in said
+    # the start refuses it, `run --check` (validate_stages) and a service built in code alike
+    with pytest.raises(ConfigError, match="Refusing to start in protect mode"):
+        validate_stages(fixed_3d)
+    with pytest.raises(ConfigError, match="Refusing to start in protect mode"):
+        Service(fixed_3d)
+    # monitor mode never commands: no refusal (the warning stays)
+    assert escapes_refusal(dataclasses.replace(fixed_3d, mode="monitor")) is None
+    # the circuit breaker, a bool like any key
+    allowed = config_from_mapping(
+        _base() | {"protection": {"escapes": "3d"}, "allow_3d_escapes_with_fixed_scanners": True}
+    )
+    assert escapes_refusal(allowed) is None
+    with pytest.raises(ConfigError, match=r"^allow_3d_escapes_with_fixed_scanners must be true"):
+        config_from_mapping(_base() | {"allow_3d_escapes_with_fixed_scanners": "yes"})
+    # heights observed, or escapes that keep the vertical speed: nothing to refuse
+    nodding = {"scanner": [_SC | {"nod": _NOD}], "protection": {"escapes": "3d"}}
+    assert escapes_refusal(config_from_mapping(_base() | nodding)) is None
+    assert escapes_refusal(config_from_mapping(_base())) is None
+    # `sim --escapes 3d` asks for it by name: the simulated daemon is allowed it
+    scenario = load_scenario("crossing")
+    table = daemon_table(
+        scenario, protect=True, autopilot_url="udpin:127.0.0.1:14540",
+        scanner_endpoints={"front": {"tcp": "127.0.0.1:2111"}}, extra_protection={"escapes": "3d"},
+    )  # fmt: skip
+    assert escapes_refusal(config_from_mapping(table)) is None
+    table.pop("allow_3d_escapes_with_fixed_scanners")
+    assert escapes_refusal(config_from_mapping(table)) is not None
+
+
 def test_shipped_example_resolves_escapes() -> None:
     from companion.config import resolved_escapes
 
