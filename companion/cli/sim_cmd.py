@@ -328,6 +328,13 @@ def _check_suite_options(args: argparse.Namespace) -> None:
         )
 
 
+UNSAFE_3D_NOTE = (
+    "--escapes 3d with only fixed scanners: they cannot observe obstacle heights, and a 3D "
+    "escape that climbs or descends leaves their plane (crossing collides so); `selfprotect "
+    "run` refuses it in protect mode unless allow_3d_escapes_with_fixed_scanners = true"
+)
+
+
 def run(args: argparse.Namespace) -> int:
     name = args.scenario_opt or args.scenario or "head_on"
     if args.jobs is not None and args.jobs < 1:
@@ -343,12 +350,17 @@ def run(args: argparse.Namespace) -> int:
     if args.suite is not None:
         if not args.suite.is_dir():
             raise ConfigError(f"--suite {args.suite}: not a directory (give the folder of *.toml)")
+        if args.escapes == "3d":
+            print(f"selfprotect sim: warning: {UNSAFE_3D_NOTE}", file=sys.stderr)
     else:
         from sitl_mock.scenario import load_scenario
 
         # Before the kernels: on a fresh clone they take a minute to compile, and a typo in the
         # scenario should not cost that minute to be reported.
-        load_scenario(name)
+        scenario = load_scenario(name)
+        if args.escapes == "3d" and all(sc.nod is None for sc in scenario.scanners):
+            # (the daemon's own warning goes to its log, unseen here without -v)
+            print(f"selfprotect sim: warning: {UNSAFE_3D_NOTE}", file=sys.stderr)
     if int(getattr(args, "verbose", 0)) == 0:
         # --fast runs the daemon in this process: its flight log belongs in the recording and
         # -v, not between the progress bar and the summary.

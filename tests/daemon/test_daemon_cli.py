@@ -252,6 +252,25 @@ def test_sim_reports_a_bad_scenario_before_the_kernels_load(tmp_path: Path) -> N
     assert folder.returncode == 1 and "is a directory" in folder.stderr
 
 
+def test_sim_says_3d_escapes_with_fixed_scanners_are_unsafe(tmp_path: Path) -> None:
+    """The daemon's own warning goes to its log (unseen without -v): sim says it itself."""
+    nodding = tmp_path / "nodding.toml"
+    nodding.write_text(
+        'name = "nodding"\nduration_s = 0.3\n[[scanner]]\n'
+        "nod = { amplitude_deg = 10.0, period_s = 1.0 }\n"
+    )
+    said = "warning: --escapes 3d with only fixed scanners"
+    for args, warned in (
+        (["head_on", "--escapes", "3d"], True),
+        (["head_on"], False),
+        (["head_on", "--escapes", "horizontal"], False),
+        ([str(nodding), "--escapes", "3d"], False),  # a nodding scanner sees heights
+    ):
+        out = _cli("sim", *args, "--fast", "--no-progress", "--json", "--duration", "0.3")
+        assert out.returncode == 0, out.stderr
+        assert (said in out.stderr) is warned, (args, out.stderr)
+
+
 def test_suite_says_what_failed_and_keeps_the_names_whole(tmp_path: Path) -> None:
     suite = tmp_path / "suite"
     suite.mkdir()
