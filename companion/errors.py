@@ -15,10 +15,23 @@ from __future__ import annotations
 class SelfProtectError(Exception):
     """Root of every selfprotect error."""
 
+    exit_code = 1  # the command line's status when it ends a command (companion.cli.main)
+
 
 # -- configuration -------------------------------------------------------------------------------
 class ConfigError(SelfProtectError):
     """A configuration file, key or value is wrong. The message names the key and the problem."""
+
+
+EX_CONFIG = 78  # sysexits.h; systemd shows it as status=78/CONFIG
+
+
+class StartConfigError(ConfigError):
+    """The service's configuration stopped it before it started (`selfprotect run`): the same
+    configuration stops every start, so the unit's ``RestartPreventExitStatus=78`` does not
+    restart it. (Errors once running, a device or a link, keep status 1: restarted.)"""
+
+    exit_code = EX_CONFIG
 
 
 # -- protocol ------------------------------------------------------------------------------------

@@ -98,7 +98,7 @@ def _main(argv: Sequence[str] | None) -> int:
         code: int = _load(args.command).run(args)
     except SelfProtectError as exc:
         print(f"selfprotect {args.command}: error: {exc}", file=sys.stderr)
-        return 1
+        return exc.exit_code
     except KeyboardInterrupt:
         return 130
     return code  # (a closed stdout pipe: main)

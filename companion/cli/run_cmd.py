@@ -11,8 +11,14 @@ from collections.abc import Callable
 from types import FrameType
 from typing import TYPE_CHECKING
 
-from companion.config import apply_overrides, escapes_warning, load_config, resolved_escapes
-from companion.errors import ConfigError
+from companion.config import (
+    Config,
+    apply_overrides,
+    escapes_warning,
+    load_config,
+    resolved_escapes,
+)
+from companion.errors import ConfigError, StartConfigError
 
 if TYPE_CHECKING:
     from companion.daemon.service import Service
@@ -55,7 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run(args: argparse.Namespace) -> int:
+def _configured(args: argparse.Namespace) -> Config:
+    """The file, the command line's overrides and every pure stage built once: what the start
+    needs of the configuration, checked (ConfigError naming the key)."""
     if args.config is None and args.scanner_port is None and args.scanner_tcp is None:
         raise ConfigError(
             "no configuration: give --config FILE (deploy/selfprotect.toml is the annotated "
@@ -74,10 +82,22 @@ def run(args: argparse.Namespace) -> int:
         record_dir=args.record_dir,
         no_record=args.no_record,
     )
-    from companion.autopilot.transports import describe_url
-    from companion.daemon.service import Service, device_warnings, validate_stages
+    from companion.daemon.service import validate_stages
 
     validate_stages(config)
+    return config
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = _configured(args)
+    except ConfigError as exc:
+        # (status 78, EX_CONFIG: the unit's RestartPreventExitStatus does not restart a start
+        # that the same configuration will stop again)
+        raise StartConfigError(str(exc)) from exc
+    from companion.autopilot.transports import describe_url
+    from companion.daemon.service import Service, device_warnings
+
     if args.check:
         for warning in device_warnings(config):
             print(f"selfprotect run: warning: {warning}", file=sys.stderr)

@@ -23,6 +23,23 @@ def _cli(*args: str, timeout: float = 150) -> subprocess.CompletedProcess[str]:
     )  # fmt: skip
 
 
+def test_a_start_stopped_by_its_configuration_is_status_78_not_restarted(tmp_path: Path) -> None:
+    """EX_CONFIG: the unit's RestartPreventExitStatus keeps systemd from restarting a start the
+    same file will stop again; other errors keep status 1 (another command's, here)."""
+    from companion.errors import EX_CONFIG
+
+    unit = (ROOT / "deploy" / "selfprotect.service").read_text()
+    assert f"\nRestartPreventExitStatus={EX_CONFIG}\n" in unit and "\nRestart=on-failure\n" in unit
+    bad = tmp_path / "bad.toml"
+    bad.write_text('mode = "protect"\nlog_level = "loud"\n[[scanner]]\ntcp = "127.0.0.1:1"\n')
+    for args in (["run", "--config", str(bad)], ["run", "--config", str(bad), "--check"]):
+        out = _cli(*args)
+        assert out.returncode == EX_CONFIG, (args, out.stderr)
+        assert "selfprotect run: error:" in out.stderr and "log_level" in out.stderr
+    other = _cli("replay", str(tmp_path / "nope.mcap"))
+    assert other.returncode == 1, other.stderr
+
+
 def test_run_check_validates_and_names_the_key(tmp_path: Path) -> None:
     ok = _cli("run", "--config", str(ROOT / "deploy" / "selfprotect.toml"), "--check")
     assert ok.returncode == 0, ok.stderr
@@ -43,7 +60,7 @@ def test_run_check_validates_and_names_the_key(tmp_path: Path) -> None:
     protect_3d = tmp_path / "protect_3d.toml"
     protect_3d.write_text(three_d.read_text().replace('mode = "monitor"', 'mode = "protect"', 1))
     refused = _cli("run", "--config", str(protect_3d), "--check")
-    assert refused.returncode == 1, refused.stdout
+    assert refused.returncode == 78, refused.stdout
     assert "Refusing to start in protect mode" in refused.stderr
     assert "configuration OK" not in refused.stdout
     allowed = tmp_path / "allowed.toml"
@@ -57,7 +74,7 @@ def test_run_check_validates_and_names_the_key(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('mode = "protect"\n[[scanner]]\ntcp = "127.0.0.1:1"\nbaud = 9601\n')
     out = _cli("run", "--config", str(bad), "--check")
-    assert out.returncode == 1
+    assert out.returncode == 78
     assert "scanner[0].baud must be one of" in out.stderr
     over = _cli("run", "--config", str(ROOT / "deploy" / "selfprotect.toml"), "--check",
                 "--mode", "protect", "--scanner-tcp", "10.0.0.7:4001")  # fmt: skip
@@ -75,9 +92,9 @@ def test_run_check_refuses_unsafe_limits_and_bad_overrides(tmp_path: Path) -> No
         'mode = "protect"\n[[scanner]]\ntcp = "127.0.0.1:1"\n[health]\ncommand_hold_s = 60.0\n'
     )
     out = _cli("run", "--config", str(bad), "--check")
-    assert out.returncode == 1 and "health.command_hold_s must be > 0 and <= 0.5" in out.stderr
+    assert out.returncode == 78 and "health.command_hold_s must be > 0 and <= 0.5" in out.stderr
     out = _cli("run", "--config", deploy, "--check", "--autopilot-url", "udpin:nohost")
-    assert out.returncode == 1 and "autopilot.url must be udpin:HOST:PORT" in out.stderr
+    assert out.returncode == 78 and "autopilot.url must be udpin:HOST:PORT" in out.stderr
     out = _cli("run", "--config", deploy, "--check", "--encoder-interface", "socketcann")
     assert out.returncode == 2 and "--encoder-interface" in out.stderr
 
@@ -176,10 +193,10 @@ def test_run_check_reports_what_the_start_would_meet(tmp_path: Path) -> None:
         text.replace("# signing_key_file = ", f'signing_key_file = "{tmp_path / "no.key"}" # ')
     )
     out = _cli("run", "--config", str(key), "--check")
-    assert out.returncode == 1
+    assert out.returncode == 78
     assert "autopilot.signing_key_file: cannot read signing key file" in out.stderr
     out = _cli("run", "--check")
-    assert out.returncode == 1 and "give --config FILE" in out.stderr
+    assert out.returncode == 78 and "give --config FILE" in out.stderr
 
 
 def test_a_closed_pipe_is_not_a_traceback(tmp_path: Path) -> None:
