@@ -486,6 +486,14 @@ def escapes_refusal(config: Config) -> str | None:
     )
 
 
+def refuse_unsafe_escapes(config: Config) -> None:
+    """ConfigError with :func:`escapes_refusal`'s reason, if it has one (the service's start
+    and `run --check`)."""
+    refusal = escapes_refusal(config)
+    if refusal is not None:
+        raise ConfigError(refusal)
+
+
 def resolved_escapes(config: Config) -> tuple[str, str]:
     """(``protection.escapes`` as the solver takes it, why): ``auto`` (the default) is
     ``horizontal`` when no scanner can observe heights (:func:`heights_observable`): the

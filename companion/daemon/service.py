@@ -40,9 +40,9 @@ from companion.autopilot.transports import ByteTransport, parse_url
 from companion.config import (
     Config,
     ScannerConfig,
-    escapes_refusal,
     escapes_warning,
     recorded_config,
+    refuse_unsafe_escapes,
     resolved_escapes,
 )
 from companion.daemon.core import DaemonCore, SafeRecorder
@@ -112,9 +112,7 @@ def validate_stages(config: Config) -> None:
 
     The signing key file is read here too: the link cannot start without it, so `run --check`
     must fail on it as the start would, naming the key."""
-    refusal = escapes_refusal(config)
-    if refusal is not None:
-        raise ConfigError(refusal)
+    refuse_unsafe_escapes(config)
     build_stages(config)
     LinkSettings.from_config(config.autopilot, config.health)
     for sc in config.scanner:
@@ -234,9 +232,7 @@ class Service:
         notifier: Notifier | None = None,
         devices: Devices | None = None,
     ) -> None:
-        refusal = escapes_refusal(config)  # (here too: a service built in code, as sim --fast)
-        if refusal is not None:
-            raise ConfigError(refusal)
+        refuse_unsafe_escapes(config)  # (here too: a service built in code, as sim --fast)
         self.config = config
         self.clock = clock
         self.devices = devices or Devices()

@@ -831,11 +831,8 @@ class Replayer:
                 # (the stages built again as the replayer's construction built them: what that
                 # said, said then, is not said again)
                 try:
-                    repeats.muted = True
-                    try:
+                    with repeats.mute():
                         self._set_up()
-                    finally:
-                        repeats.muted = False
                     again = self._run(speed)
                     again.wall_s += lost_s  # (the lost attempt: part of this replay's time)
                     return again
@@ -1299,7 +1296,7 @@ class _Repeats(logging.Filter):
     """What a lost two-process attempt logged, said once: while the attempt runs each record is
     counted; once it is lost (:meth:`dropping`), the replay in one process makes the same
     records again for the same part of the recording, and each is dropped as many times as it
-    was said; what the stages' building again says is dropped whole (:attr:`muted`: the
+    was said; what the stages' building again says is dropped whole (:meth:`mute`: the
     replayer's construction said it). On every logger of our packages (a logger's filter sees
     only its own records, not those its children propagate), inside its ``with``."""
 
@@ -1323,6 +1320,15 @@ class _Repeats(logging.Filter):
         for lg in self.loggers:
             lg.removeFilter(self)
         self.loggers = []
+
+    @contextlib.contextmanager
+    def mute(self) -> Iterator[None]:
+        """Everything our loggers say inside it is dropped."""
+        self.muted = True
+        try:
+            yield
+        finally:
+            self.muted = False
 
     def filter(self, record: logging.LogRecord) -> bool:
         if self.muted:
