@@ -31,6 +31,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("companion.cli.replay_cmd", "feed a recording back through the same code"),
     "scan": ("companion.cli.scan_cmd", "initialise an LMS2xx and print its scans"),
     "solve": ("companion.cli.solve_cmd", "solve encounters given as JSON lines on stdin"),
+    "encounters": (
+        "companion.cli.encounters_cmd",
+        "write random collision-course scenarios for `sim --suite`",
+    ),
     "mock-scanner": ("companion.cli.mock_scanner_cmd", "run the mock LMS291 (TCP and/or pty)"),
     "mock-vehicle": ("companion.cli.mock_vehicle_cmd", "run the mock PX4/ArduPilot vehicle"),
 }

@@ -9,6 +9,7 @@ import json
 import logging
 import math
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -426,6 +427,43 @@ def run(args: argparse.Namespace) -> int:
             tmp.cleanup()
 
 
+def _avoided(r: dict[str, Any]) -> bool:
+    return bool(r.get("unprotected", {}).get("collision")) and not r.get("protected", {}).get(
+        "collision", True
+    )
+
+
+def _smallest(results: Sequence[dict[str, Any]]) -> float | None:
+    """The smallest separation (m) of the flights with protection that gave one."""
+    seps = [r.get("protected", {}).get("min_separation_m") for r in results]
+    numbers = [float(x) for x in seps if isinstance(x, int | float)]
+    return min(numbers) if numbers else None
+
+
+def _by_family(results: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Counts by family for the scenarios named FAMILY-NNN (as ``selfprotect encounters``
+    names them); empty when none is."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in results:
+        m = re.fullmatch(r"(.+)-\d+", Path(str(r["scenario"])).stem)
+        if m:
+            groups.setdefault(m.group(1), []).append(r)
+    return {
+        family: {
+            "scenarios": len(rs),
+            "collisions_without_protection": sum(
+                1 for r in rs if r.get("unprotected", {}).get("collision")
+            ),
+            "avoided": sum(1 for r in rs if _avoided(r)),
+            "collisions_with_protection": sum(
+                1 for r in rs if r.get("protected", {}).get("collision")
+            ),
+            "min_separation_with_protection_m": _smallest(rs),
+        }
+        for family, rs in sorted(groups.items())
+    }
+
+
 def _run_suite(args: argparse.Namespace, base: Path, kw: dict[str, Any]) -> int:
     folder: Path = args.suite
     files = sorted(folder.glob("*.toml"))
@@ -469,16 +507,19 @@ def _run_suite(args: argparse.Namespace, base: Path, kw: dict[str, Any]) -> int:
         "suite": str(folder),
         "fast": bool(kw.get("fast")),
         "scenarios": results,
-        "avoided": sum(
-            1 for r in results
-            if r.get("unprotected", {}).get("collision") and not r.get("protected", {}).get(
-                "collision", True)
+        "collisions_without_protection": sum(
+            1 for r in results if r.get("unprotected", {}).get("collision")
         ),
+        "avoided": sum(1 for r in results if _avoided(r)),
         "collisions_with_protection": sum(
             1 for r in results if r.get("protected", {}).get("collision")
         ),
         "errors": sum(1 for r in results for s in ("protected", "unprotected") if "error" in r[s]),
+        "min_separation_with_protection_m": _smallest(results),
     }  # fmt: skip
+    families = _by_family(results)
+    if families:
+        summary["by_family"] = families
     if args.json:
         print(json.dumps(summary, indent=1))
     else:
