@@ -72,7 +72,7 @@ Action = SetMode | Notify
 @dataclass(frozen=True, slots=True)
 class TakeoverTimings:
     holdoff_s: float = 5.0  # after a pilot's mode change
-    retry_s: float = 0.5  # DO_SET_MODE re-sent this often while the heartbeat does not show it
+    retry_s: float = 0.5  # DO_SET_MODE re-sent at most this often, after a heartbeat not showing it
     switch_timeout_s: float = 2.5  # give up on a mode switch after this long
     require_armed: bool = True
 
@@ -97,6 +97,7 @@ class TakeoverMachine:
         self._target: FlightMode | None = None  # the mode asked for in ENTERING/RESTORING
         self._switch_started_s = 0.0
         self._last_sent_s = 0.0
+        self._heartbeat_s = -1.0  # when the last heartbeat came in (-1: none yet)
         self._fallback_tried = False
         self.last_refusal: str | None = None
         # The mode to restore after a takeover that ended without a hand-back (link loss, abort)
@@ -131,6 +132,7 @@ class TakeoverMachine:
     # -- events --------------------------------------------------------------------------------
     def on_heartbeat(self, mode: FlightMode, armed: bool, now_s: float) -> list[Action]:
         self.mode, self.armed = mode, armed
+        self._heartbeat_s = now_s
         actions: list[Action] = []
         if self.phase is TakeoverPhase.HOLDOFF and now_s >= self.holdoff_until_s:
             self.phase = TakeoverPhase.IDLE
@@ -290,7 +292,14 @@ class TakeoverMachine:
                 self._end(TakeoverPhase.IDLE)
                 return [Notify(f"Self-protection failed: {reason}", 2)]
             return self._fallback(now_s, reason)
-        if now_s - self._last_sent_s >= self.timings.retry_s:
+        if (
+            now_s - self._last_sent_s >= self.timings.retry_s
+            and self._heartbeat_s > self._last_sent_s
+        ):
+            # Re-sent only once a heartbeat newer than the last attempt still shows the mode it
+            # is switching from (on_heartbeat ended the switch otherwise). Heartbeats come at
+            # 1 Hz: a pilot's switch made between two blind retries would be overwritten by the
+            # second before the machine could see it.
             self._last_sent_s = now_s
             return [SetMode(target.set_mode_params(), target.name)]
         return []

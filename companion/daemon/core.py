@@ -216,6 +216,7 @@ class DaemonCore:
         # decision depends on it
         self.publish_obstacle_distance = True
         self._next_od_s = -math.inf
+        self._shut_down = False  # shutdown() ran (it runs once)
         self._status_interval_s = status_rate_s
         self._next_status_s = -math.inf
         self._next_watchdog_s = -math.inf
@@ -315,6 +316,10 @@ class DaemonCore:
         scan's ``scan_s`` and ``seq`` (so replay can process that scan too), and the service
         stays up: the next scan processed recovers.
         """
+        if self._shut_down:
+            # The stop has handed back: a scan still buffered when the tasks were cancelled must
+            # not take over again (replay skips scans without a decision, as live did)
+            return None
         clock = self.stage_clock
         stages = self.last_stages
         if clock is not None:
@@ -503,11 +508,12 @@ class DaemonCore:
         if self.recorder is not None:
             self.recorder.poses(history.samples(), now_s)
         latest = history.latest()
-        self._update_health(
-            now_s,
-            None if st is None else st.heartbeat_s,
-            None if latest is None else latest.time_s,
-        )
+        if not self._shut_down:  # (health would turn the PX4 keep-alive on again)
+            self._update_health(
+                now_s,
+                None if st is None else st.heartbeat_s,
+                None if latest is None else latest.time_s,
+            )
         if self.recorder is not None:
             self.recorder.tick(now_s)
         if self.notifier is not None:
@@ -533,7 +539,12 @@ class DaemonCore:
         )
 
     def shutdown(self) -> None:
-        """Stop commanding and hand back if in control; the caller then closes the recorder."""
+        """Stop commanding and hand back if in control; the caller then closes the recorder.
+        Once only: the stop calls it as soon as it is requested, and the service's shut-down
+        again in case the stop came another way (an error)."""
+        if self._shut_down:
+            return
+        self._shut_down = True
         now_s = self.clock()
         self.pipeline.policy.engaged = False
         self.link.cancel_command()

@@ -195,7 +195,14 @@ class CommandPolicy:
             if self._was_healthy and self.engaged:
                 actions.append(StopCommanding(", ".join(problems) or "inputs not fresh"))
             if not link_commanding:
-                self.engaged = False  # the autopilot's failsafe (or a pilot) has the vehicle
+                # The autopilot's failsafe or a pilot has the vehicle. Let go while engaged, it
+                # is the pilot's as in the healthy case below: a pilot may well take over
+                # *because* the service went blind, and must not have the vehicle taken back when
+                # the data returns with the threat still there. Only a fresh scan that shows this
+                # threat gone lets a new one ask again.
+                if self.engaged:
+                    self.yielded = True
+                self.engaged = False
             self._was_healthy = False
             return actions, "none"
         self._was_healthy = True

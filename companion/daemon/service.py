@@ -376,7 +376,12 @@ class Service:
                         )
                     core.on_scan(sc.name, scan)
         finally:
-            await client.close()
+            # On a stop, _shutdown closes the scanners, after the hand-back: closing one here
+            # first would hold the hand-back up for as long as a scanner takes to answer its
+            # stop (retried, seconds when it is mute), with the vehicle in OFFBOARD/GUIDED and
+            # no setpoints. On an error (the task group's others are cancelled) it closes here.
+            if not self._stop.is_set():
+                await client.close()
 
     def _record_event(self, kind: str, text: str, **extra: Any) -> None:
         if self.recorder is not None:
@@ -390,8 +395,11 @@ class Service:
             core.tick()
             await self.devices.sleep(TICK_S)
 
-    async def _stop_task(self) -> None:
+    async def _stop_task(self, core: DaemonCore) -> None:
         await self._stop.wait()
+        # Hand back first, before the task group's other tasks are cancelled and the scanners
+        # closed: the link's own tasks carry the DO_SET_MODE while the rest winds down.
+        core.shutdown()
         raise _StopRequestedError(self.stop_reason)
 
     def request_stop(self, reason: str) -> None:
@@ -495,7 +503,7 @@ class Service:
                         job = reader.run() if pump is None else pump(reader)
                         tg.create_task(job, name="encoder")
                     tg.create_task(self._tick_task(core), name="tick")
-                    tg.create_task(self._stop_task(), name="stop")
+                    tg.create_task(self._stop_task(core), name="stop")
             except* _StopRequestedError:
                 log.warning("stop requested (%s)", self.stop_reason)
             except* SelfProtectError as group:

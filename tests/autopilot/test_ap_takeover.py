@@ -84,9 +84,32 @@ def test_refused_switch_and_timeout() -> None:
     assert m.phase is TakeoverPhase.IDLE and any(isinstance(a, Notify) for a in acts)
     m.request_takeover(1.0)
     assert set_modes(m.tick(1.2)) == []
-    assert set_modes(m.tick(1.5)) == [(1.0, 6.0, 0.0)]  # retry
+    assert set_modes(m.tick(1.5)) == []  # no heartbeat since the attempt: nothing seen, no retry
+    m.on_heartbeat(MISSION, True, 1.6)  # still the old mode
+    assert set_modes(m.tick(1.6)) == [(1.0, 6.0, 0.0)]  # retry
+    assert set_modes(m.tick(2.2)) == []  # again only after a newer heartbeat
     m.tick(3.1)
     assert m.phase is TakeoverPhase.IDLE and "not shown" in (m.last_refusal or "")
+
+
+def test_a_retry_never_overwrites_a_pilots_switch_it_has_not_seen() -> None:
+    # A review finding: PX4 and ArduPilot send HEARTBEAT at 1 Hz and DO_SET_MODE was re-sent every
+    # 0.5 s, so a pilot's switch made between two attempts was overwritten by the next one.
+    for entering in (True, False):
+        m = TakeoverMachine(TakeoverTimings(retry_s=0.5, switch_timeout_s=2.5))
+        m.on_heartbeat(MISSION, True, 0.0)
+        m.request_takeover(0.2)
+        if not entering:
+            m.on_heartbeat(OFFBOARD, True, 1.0)
+            assert set_modes(m.request_hand_back(1.2)) == [(1.0, 4.0, 4.0)]
+        t0 = 0.2 if entering else 1.2
+        m.on_set_mode_ack(1, t0 + 0.05)  # TEMPORARILY_REJECTED: the first attempt failed
+        # the pilot switches to POSCTL at t0 + 0.25; the vehicle's heartbeat shows it at t0 + 0.8
+        for dt in (0.3, 0.5, 0.6, 0.7):
+            assert set_modes(m.tick(t0 + dt)) == [], (entering, dt)
+        m.on_heartbeat(POSCTL, True, t0 + 0.8)
+        assert m.phase is TakeoverPhase.HOLDOFF, entering
+        assert set_modes(m.tick(t0 + 1.0)) == []
 
 
 def test_restore_refused_falls_back_to_hold() -> None:

@@ -191,6 +191,38 @@ def test_pilot_mode_change_mid_threat_drops_engagement_and_records_none() -> Non
     assert cmd == "accel" and any(isinstance(a, RequestTakeover) for a in acts)
 
 
+def test_a_pilot_who_takes_over_while_the_inputs_are_stale_keeps_the_vehicle() -> None:
+    # A review finding: the unhealthy branch dropped the engagement but forgot the pilot, so when
+    # the data came back with the threat still there, the policy asked for control again.
+    p = CommandPolicy(mode="protect")
+    p.step(THREAT, now_s=0.0, healthy=True, link_commanding=False)
+    p.step(THREAT, now_s=0.1, healthy=True, link_commanding=True)
+    assert p.engaged
+    p.step(THREAT, now_s=0.2, healthy=False, link_commanding=True, problems=("stale attitude",))
+    # the pilot switches modes while the service is blind
+    acts, cmd = p.step(THREAT, now_s=0.4, healthy=False, link_commanding=False)
+    assert cmd == "none" and not p.engaged and p.yielded
+    # the data returns, the threat is still there: the pilot keeps the vehicle
+    for t in (0.6, 1.0, 2.0, 6.0, 9.0):
+        acts, cmd = p.step(THREAT, now_s=t, healthy=True, link_commanding=False)
+        assert cmd == "none" and not p.engaged, t
+        assert not any(isinstance(a, RequestTakeover | Accelerate) for a in acts)
+    # blind again, then that threat seen cleared: a new threat is handled again
+    p.step(THREAT, now_s=9.5, healthy=False, link_commanding=False)
+    assert p.yielded  # not cleared by a scan that could not see
+    p.step(NO_THREAT, now_s=10.0, healthy=True, link_commanding=False)
+    acts, cmd = p.step(THREAT, now_s=10.1, healthy=True, link_commanding=False)
+    assert cmd == "accel" and any(isinstance(a, RequestTakeover) for a in acts)
+
+
+def test_blind_without_being_engaged_yields_nothing() -> None:
+    p = CommandPolicy(mode="protect")
+    p.step(THREAT, now_s=0.0, healthy=False, link_commanding=False)
+    assert not p.yielded
+    acts, cmd = p.step(THREAT, now_s=0.1, healthy=True, link_commanding=False)
+    assert cmd == "accel" and any(isinstance(a, RequestTakeover) for a in acts)
+
+
 # -- 7: the keep-alive --------------------------------------------------------------------------
 def test_keepalive_is_off_while_unhealthy_and_in_monitor_mode() -> None:
     h = Harness()
