@@ -15,7 +15,13 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from companion.autopilot.parameters import ParameterStore
-from companion.config import Config, ScannerConfig, perception_config, protection_config
+from companion.config import (
+    Config,
+    ScannerConfig,
+    heights_observable,
+    perception_config,
+    protection_config,
+)
 from companion.daemon.core import ScannerGeometry
 from companion.daemon.health import HealthLimits, HealthSupervisor
 from companion.daemon.pipeline import ScanPipeline
@@ -62,9 +68,22 @@ _WHAT_IF_THREAT = Verdict(True, True, (0.0, 0.0, 0.0), reason="what-if check onl
 class Solver:
     """companion.protection's ``decide`` on a perception snapshot, reduced to a :class:`Verdict`."""
 
-    def __init__(self, config: ProtectionConfig, *, ground_down_m: float = 0.0) -> None:
+    def __init__(
+        self,
+        config: ProtectionConfig,
+        *,
+        ground_down_m: float = 0.0,
+        vertical_velocity_observable: bool = True,
+    ) -> None:
         self.config = config
         self.ground_down_m = ground_down_m
+        # False when every scanner is fixed (config.heights_observable): one plane's cuts do not
+        # show how an obstacle moves vertically, and the tracker's estimate of it (the sphere-cut
+        # height as the vehicle pitches) swings by +-1 m/s from scan to scan. Believed, it
+        # predicted balls on a collision course passing metres above or below, the course
+        # "clear", a hand-back into the ball (a random crossing, session 25). So the solver takes
+        # such obstacles at the height they were seen, moving vertically with the vehicle.
+        self.vertical_velocity_observable = vertical_velocity_observable
         self.refused = 0
         # The last scan's answer: the solver refines around it (verified, and a global search
         # at least every GLOBAL_EVERY_SCANS scans), which bounds its time per scan at 75 Hz.
@@ -109,15 +128,32 @@ class Solver:
             # perception's: its rows as they are (views, not copied: the snapshot's own arrays,
             # never written again; the solver only reads them), no object per track
             obstacles = ObstacleArrays.from_rows(
-                tracks.p_rel_ned_m, tracks.v_obstacle_ned_m_s, tracks.radius_m, tracks.track_ids
+                tracks.p_rel_ned_m,
+                self._velocities(tracks.v_obstacle_ned_m_s, snapshot),
+                tracks.radius_m,
+                tracks.track_ids,
             )
         if obstacles is None:
             obstacles = [
-                ObstacleEstimate(t.p_rel_ned_m, t.v_obstacle_ned_m_s, t.radius_m, t.track_id)
+                ObstacleEstimate(
+                    t.p_rel_ned_m,
+                    self._velocities(t.v_obstacle_ned_m_s, snapshot),
+                    t.radius_m,
+                    t.track_id,
+                )
                 for t in tracks
             ]
         self._snapshot_obstacles = (snapshot, obstacles)
         return obstacles
+
+    def _velocities(self, v_obstacle_ned_m_s: Vec3, snapshot: PerceptionSnapshot) -> Vec3:
+        """The obstacles' velocities (one, or rows of them) as the solver takes them: as
+        tracked, or with the vehicle's vertical velocity where that is not observable."""
+        if self.vertical_velocity_observable:
+            return v_obstacle_ned_m_s
+        v = np.array(v_obstacle_ned_m_s, dtype=np.float64)  # (a copy: the snapshot's stay)
+        v[..., 2] = float(snapshot.vehicle_velocity_ned_m_s[2])
+        return v
 
     def __call__(
         self,
@@ -181,8 +217,8 @@ class Solver:
                 # never written again; the solver only reads them), no obstacle object built:
                 # decide_assessed's answer on ObstacleArrays.from_rows of them
                 got = decide_rows(
-                    v, tracks.p_rel_ned_m, tracks.v_obstacle_ned_m_s, tracks.radius_m,
-                    tracks.track_ids, altitude_m, cfg, self.hint, True,
+                    v, tracks.p_rel_ned_m, self._velocities(tracks.v_obstacle_ned_m_s, snapshot),
+                    tracks.radius_m, tracks.track_ids, altitude_m, cfg, self.hint, True,
                 )  # fmt: skip
             if got is None:  # other tracks, or rows the solver cannot use: the general way
                 got = decide_assessed(
@@ -363,7 +399,11 @@ def build_stages(
     pc = _perception_config(config)
     perception = Perception(mounts, pc)
     ground = float(pc.segmentation.ground_down_m)
-    solver = Solver(protection_config(config), ground_down_m=ground)
+    solver = Solver(
+        protection_config(config),
+        ground_down_m=ground,
+        vertical_velocity_observable=heights_observable(config),
+    )
     policy = CommandPolicy(
         mode=config.mode,
         accel_max_m_s2=config.autopilot.accel_max_m_s2,
