@@ -7,6 +7,8 @@ Bad input (CRC, length, signature) never raises: it is counted and skipped.
 from __future__ import annotations
 
 import binascii
+import hashlib
+import hmac
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,6 +29,9 @@ _MIN_FRAME = 8  # pymavlink's HEADER_LEN_V1 + 2: what it expects before a header
 _V2_OVERHEAD = 12  # STX LEN INCOMPAT COMPAT SEQ SYS COMP MSGID(3) + CRC(2)
 _V2_SIGNATURE = 13
 _V1_OVERHEAD = 8  # STX LEN SEQ SYS COMP MSGID + CRC(2)
+# A stream (link id, system, component) first heard with a signing timestamp this far (10 us
+# units: one minute) behind ours is refused, as pymavlink and the C library refuse it.
+_NEW_STREAM_MAX_BEHIND = 6_000_000
 
 
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
@@ -165,6 +170,7 @@ class MavlinkCodec:
         # before pymavlink parses them (most telemetry: pymavlink costs ~50 us a message).
         self.keep_ids = keep_ids
         self.skipped_count = 0
+        self._accept_unsigned = signing is None or not signing.require_signed
         if signing is not None:
             if len(signing.key) != 32:
                 raise ValueError(f"signing key must be 32 bytes, got {len(signing.key)}")
@@ -173,8 +179,53 @@ class MavlinkCodec:
             s.link_id = signing.link_id & 0xFF
             s.timestamp = signing_timestamp(signing.unix_time_s)
             s.sign_outgoing = True
-            accept_unsigned = not signing.require_signed
-            s.allow_unsigned_callback = lambda _mav, _msg_id: accept_unsigned
+            s.allow_unsigned_callback = self._allow_unsigned
+            # pymavlink's own check stores a stream's timestamp before it verifies the
+            # signature: one garbled (or forged, no key needed) frame stamped 0xFFFFFFFFFFFF
+            # would make every later genuine frame "old" and lock the autopilot out. Its
+            # decode calls ``self.check_signature``: this instance's attribute wins.
+            self.mav.check_signature = self._check_signature
+        # Why the last frame was refused for its signature (for the owner's throttled
+        # warning), and why the frame being decoded failed its check (until pymavlink asks
+        # :meth:`_allow_unsigned` about it, which it does next).
+        self.last_refusal = ""
+        self._check_failure = ""
+
+    def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        """Whether a signed frame (CRC already good) carries a valid signature with a
+        timestamp newer than its stream's last: the rules of pymavlink's ``check_signature``,
+        but the stream's timestamp (and our outgoing one) advance only for a frame whose
+        signature is verified, so bytes without the key can never change the signing state."""
+        signing = self.mav.signing
+        key: bytes = signing.secret_key
+        link_id = msgbuf[-13]
+        timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+        stream = (link_id, src_system, src_component)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None and timestamp <= last:
+            return self._signature_failed(f"old timestamp from {src_system}/{src_component}")
+        if last is None and timestamp + _NEW_STREAM_MAX_BEHIND < signing.timestamp:
+            return self._signature_failed(
+                f"new stream {src_system}/{src_component} more than a minute behind our clock"
+            )
+        digest = hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+            return self._signature_failed(f"bad signature from {src_system}/{src_component}")
+        signing.stream_timestamps[stream] = timestamp
+        # the next outgoing timestamp is never behind one a verified peer has used
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+    def _signature_failed(self, why: str) -> bool:
+        self._check_failure = why
+        return False
+
+    def _allow_unsigned(self, _mav: Any, msg_id: int) -> bool:
+        """pymavlink's question for a frame without a valid signature: take it anyway?"""
+        why, self._check_failure = self._check_failure, ""
+        if not self._accept_unsigned:
+            self.last_refusal = why or f"unsigned message {msg_id}"
+        return self._accept_unsigned
 
     @property
     def rejected_count(self) -> int:

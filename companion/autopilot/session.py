@@ -83,6 +83,7 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MSG_ID_ATTITUDE = 30
 MSG_ID_LOCAL_POSITION_NED = 32
 POSE_SKEW_FLOOR_S = 0.1  # position and attitude this far apart still make one pose
+REFUSAL_LOG_INTERVAL_S = 10.0  # at most one warning this often about badly signed frames
 MSG_ID_SET_POSITION_TARGET_LOCAL_NED = 84
 CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED = 143  # from the message definition (pymavlink's too)
 
@@ -291,6 +292,10 @@ class MavlinkSession:
         self._position = None
         self._attitude: tuple[float, float, float, float] | None = None
         self._status_id = 0
+        # Frames refused for their signature up to the last warning, and when the next
+        # warning may come (see _report_refusals).
+        self._refusals_reported = 0
+        self._next_refusal_log_s = -math.inf
         self._notify_hooks: list[Callable[[Notify], None]] = []
         # Counts the followed autopilot's heartbeats: a link sees which datagram carried one
         # and answers to that sender only (UDP listen mode).
@@ -375,11 +380,15 @@ class MavlinkSession:
     def receive_data(self, data: bytes, now_s: float) -> None:
         for tap in self._taps:
             tap("in", now_s, data)
+        codec = self.codec
         if self.datagrams:
-            self.codec.discard_partial()
-            messages = self.codec.feed_datagram(data)
+            codec.discard_partial()
+            messages = codec.feed_datagram(data)
         else:
-            messages = self.codec.feed(data)
+            messages = codec.feed(data)
+        # (codec.rejected_count, without its call: every datagram)
+        if codec.mav.signing.reject_count != self._refusals_reported:
+            self._report_refusals(now_s)
         for msg in messages:
             self.stats.packets_in += 1
             try:
@@ -388,6 +397,22 @@ class MavlinkSession:
                 # A well-framed message with nonsense in it: count and move on.
                 self.codec.bad_count += 1
                 log.warning("MAVLink %s skipped: %s", msg.get_type(), exc)
+
+    def _report_refusals(self, now_s: float) -> None:
+        """Warn of frames refused for their signature: at once for the first, then at most
+        once per REFUSAL_LOG_INTERVAL_S (a flood of bad frames must not flood the log)."""
+        if now_s < self._next_refusal_log_s:
+            return
+        codec = self.codec
+        total = codec.rejected_count
+        log.warning(
+            "%d MAVLink frame(s) refused for their signature (last: %s; %d in all)",
+            total - self._refusals_reported,
+            codec.last_refusal,
+            total,
+        )
+        self._refusals_reported = total
+        self._next_refusal_log_s = now_s + REFUSAL_LOG_INTERVAL_S
 
     def receive_dropped(self, data: bytes, frames: int, now_s: float) -> None:
         """:meth:`receive_data` of a datagram (``datagrams`` is set) in which
