@@ -248,9 +248,10 @@ class MavlinkCodec:
     def feed(self, data: bytes) -> list[Any]:
         """Parse bytes; returns the complete, valid messages (bad ones are counted).
 
-        pymavlink consumes a whole frame's claimed length when the frame turns out bad, so a
-        stray 0xFD/0xFE in noise would swallow the good frames behind it; like the C library, we
-        resynchronise one byte after the false start marker instead.
+        pymavlink consumes a whole frame's claimed length when the frame turns out bad (or of
+        an id outside the dialect, which it cannot check), so a stray 0xFD/0xFE in noise would
+        swallow the good frames behind it; we resynchronise one byte after the false start
+        marker instead.
         """
         out: list[Any] = []
         mav = self.mav
@@ -266,7 +267,15 @@ class MavlinkCodec:
                         mav.buf = bytearray(bad[1:]) + mav.buf[mav.buf_index :]
                         mav.buf_index = 0
                         mav.expected_length = _MIN_FRAME
-                elif not kind.startswith("UNKNOWN"):  # outside our dialect: not ours to judge
+                elif kind.startswith("UNKNOWN"):
+                    # Outside our dialect: not ours to judge, but pymavlink takes its length on
+                    # trust (no crc_extra, no CRC check), so a stray marker before bytes that
+                    # read as an unknown id would swallow the real frames it covers. Look again
+                    # one byte after its start (a real unknown frame is dropped either way).
+                    mav.buf = bytearray(m.get_msgbuf()[1:]) + mav.buf[mav.buf_index :]
+                    mav.buf_index = 0
+                    mav.expected_length = _MIN_FRAME
+                else:
                     out.append(m)
                 m = mav.parse_char(b"")
         except Exception as exc:  # pymavlink raises MAVError (and worse) on some garbage
@@ -277,15 +286,33 @@ class MavlinkCodec:
             log.debug("undecodable MAVLink input skipped: %s", exc)
         return out
 
+    def feed_whole(self, data: bytes) -> list[Any]:
+        """:meth:`feed` for bytes that end where a frame must end (a UDP datagram: a frame
+        never continues in the next one). A frame still incomplete at the end can never
+        complete: its start marker was a stray 0xFD/0xFE, or its length byte was corrupted,
+        and the frames it seemed to swallow are real. So its first byte is dropped (counted
+        as bad) and the rest parsed again, until nothing is held: a real frame after a false
+        start is found, as the C library would find it one byte later on a stream."""
+        out = self.feed(data)
+        mav = self.mav
+        while mav.buf_index < len(mav.buf):
+            held = bytes(mav.buf[mav.buf_index + 1 :])
+            self.bad_count += 1
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = _MIN_FRAME
+            out += self.feed(held)
+        return out
+
     def feed_datagram(self, data: bytes) -> list[Any]:
-        """:meth:`feed` for one whole datagram (no partial frame is held), dropping the frames
-        whose message id is not in ``keep_ids`` unparsed. A frame is dropped only when its
-        length is plausible (the datagram ends, or a start marker follows, right after it);
-        from the first byte that is not a frame start, the rest goes to pymavlink as it is.
-        Only messages with an id in ``keep_ids`` are returned."""
+        """:meth:`feed_whole` for one datagram, dropping the frames whose message id is not in
+        ``keep_ids`` unparsed. A frame is dropped only when its length is plausible (the
+        datagram ends, or a start marker follows, right after it); from the first byte that
+        is not a frame start, the rest goes to pymavlink as it is. Only messages with an id
+        in ``keep_ids`` are returned."""
         keep = self.keep_ids
         if keep is None:
-            return self.feed(data)
+            return self.feed_whole(data)
         n = len(data)
         i = 0
         kept: list[bytes] = []
@@ -326,7 +353,7 @@ class MavlinkCodec:
                     if i > start:  # in wire order: what came before it first
                         kept.append(data[start:i])
                     if kept:
-                        out += self.feed(b"".join(kept))
+                        out += self.feed_whole(b"".join(kept))
                         kept = []
                     out.append(msg)
                     start = end
@@ -338,7 +365,7 @@ class MavlinkCodec:
             data = b"".join(kept)
         if data:
             # what pymavlink parsed after a bail-out may hold other messages still
-            out += [m for m in self.feed(data) if m.get_msgId() in keep]
+            out += [m for m in self.feed_whole(data) if m.get_msgId() in keep]
         return out
 
     def dropped_frames(self, datagrams: Sequence[bytes]) -> list[int]:

@@ -381,11 +381,8 @@ class MavlinkSession:
         for tap in self._taps:
             tap("in", now_s, data)
         codec = self.codec
-        if self.datagrams:
-            codec.discard_partial()
-            messages = codec.feed_datagram(data)
-        else:
-            messages = codec.feed(data)
+        # (a datagram is whole: feed_datagram leaves no partial frame for the next one)
+        messages = codec.feed_datagram(data) if self.datagrams else codec.feed(data)
         # (codec.rejected_count, without its call: every datagram)
         if codec.mav.signing.reject_count != self._refusals_reported:
             self._report_refusals(now_s)

@@ -9,10 +9,13 @@ import time
 from typing import Any
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.autopilot.codec import MavlinkCodec, SigningSetup, mcrf4xx_crc, signing_timestamp
 from companion.autopilot.session import (
+    HANDLED_MESSAGE_IDS,
     REFUSAL_LOG_INTERVAL_S,
     MavlinkSession,
 )
@@ -128,3 +131,102 @@ def test_refused_frames_are_warned_of_throttled(caplog: pytest.LogCaptureFixture
     refusals = [r for r in caplog.records if "refused for their signature" in r.getMessage()]
     assert len(refusals) == 2 and "50 MAVLink frame(s)" in refusals[1].getMessage()
     assert "51 in all" in refusals[1].getMessage()
+
+
+# -- 2. a datagram is whole: a false start never swallows the frames after it ------------------
+@pytest.mark.parametrize("stray", [b"\xfd", b"\xfe", b"\xfd\x05", b"\xfe\xfd\xfe"])
+def test_a_stray_start_marker_does_not_hide_the_heartbeat_behind_it(stray: bytes) -> None:
+    sess = MavlinkSession(LinkSettings(), now_s=0.0, datagrams=True)
+    sess.receive_data(stray + HEARTBEAT, 1.0)
+    assert sess.autopilot_heartbeats == 1
+    assert sess.codec.bad_count >= 1
+
+
+def _sender() -> Any:
+    return mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+
+
+def test_a_corrupt_length_does_not_hide_the_frames_after_it() -> None:
+    mav = _sender()
+    att = bytearray(mavlink.MAVLink_attitude_message(1000, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav))
+    att[1] ^= 0x80  # length 28 -> 156: longer than what is left of the datagram
+    lpn = mavlink.MAVLink_local_position_ned_message(1000, 1.0, 2.0, -3.0, 0, 0, 0).pack(mav)
+    sess = MavlinkSession(LinkSettings(), now_s=0.0, datagrams=True)
+    sess.receive_data(bytes(att) + bytes(lpn) + HEARTBEAT, 1.0)
+    assert sess.autopilot_heartbeats == 1
+
+
+def _valid_frames() -> list[bytes]:
+    mav = _sender()
+    return [
+        bytes(m.pack(mav))
+        for m in (
+            _heartbeat_msg(),
+            mavlink.MAVLink_command_ack_message(511, 0, 0, 0, 1, 196),
+            mavlink.MAVLink_attitude_message(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0),
+            mavlink.MAVLink_local_position_ned_message(10, 1.0, 2.0, -3.0, 0.1, 0.0, 0.0),
+            mavlink.MAVLink_param_request_list_message(1, 196),
+            mavlink.MAVLink_sys_status_message(0, 0, 0, 500, 12000, -1, 80, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_highres_imu_message(1, *([0.5] * 13), 0),
+            mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3),  # v1 below
+        )
+    ] + [bytes(_heartbeat_msg().pack(mav, force_mavlink1=True))]
+
+
+_VALID = _valid_frames()
+
+# Garbage rich in start markers and in bytes that look like lengths.
+_GARBAGE = st.lists(
+    st.one_of(st.sampled_from([0xFD, 0xFE, 0x00, 0x01, 0x09, 0x1C, 0xFF]), st.integers(0, 255)),
+    min_size=1,
+    max_size=40,
+).map(bytes)
+_PIECES = st.lists(
+    st.one_of(st.sampled_from(range(len(_VALID))), _GARBAGE), min_size=1, max_size=10
+)
+
+
+def _assemble(pieces: list[int | bytes]) -> tuple[bytes, list[bytes]]:
+    data = b"".join(_VALID[p] if isinstance(p, int) else p for p in pieces)
+    frames = [_VALID[p] for p in pieces if isinstance(p, int)]
+    return data, frames
+
+
+def _decoded(msgs: list[Any]) -> list[bytes]:
+    return [bytes(m.get_msgbuf()) for m in msgs]
+
+
+@given(_PIECES, st.sampled_from([HANDLED_MESSAGE_IDS, None]))
+def test_every_valid_frame_in_a_datagram_with_garbage_is_decoded(
+    pieces: list[int | bytes], keep: frozenset[int] | None
+) -> None:
+    data, frames = _assemble(pieces)
+    codec = MavlinkCodec(1, 196, keep_ids=keep)
+    got = _decoded(codec.feed_datagram(data))
+    want = [f for f in frames if keep is None or _msg_id(f) in keep]
+    # in order (garbage may, rarely, make a message of its own: extra messages are allowed)
+    it = iter(got)
+    assert all(any(g == w for g in it) for w in want), (got, want)
+    mav = codec.mav
+    assert mav.buf_index == len(mav.buf)  # nothing held for the next datagram
+    again = _decoded(codec.feed_datagram(_VALID[0]))
+    assert again == [_VALID[0]]  # the next datagram is parsed from its start
+
+
+@given(_PIECES)
+def test_a_stream_with_garbage_still_yields_every_valid_frame(pieces: list[int | bytes]) -> None:
+    # A stream (serial, TCP) may continue a frame in the next read: nothing is dropped at the
+    # end of a read, and the frames a false start seemed to swallow come out once it fails.
+    data, frames = _assemble(pieces)
+    codec = MavlinkCodec(1, 196)
+    half = len(data) // 2
+    got = _decoded(codec.feed(data[:half]) + codec.feed(data[half:]))
+    got += _decoded(codec.feed(HEARTBEAT * 14))  # longer than any frame: every false start fails
+    it = iter(got)
+    assert all(any(g == w for g in it) for w in frames), (got, frames)
+
+
+def _msg_id(frame: bytes) -> int:
+    if frame[0] == 0xFD:
+        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    return frame[5]
