@@ -471,6 +471,8 @@ class MavlinkSession:
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
         if src_comp != MAV_COMP_ID_AUTOPILOT1 or msg.autopilot == MAV_AUTOPILOT_INVALID:
             return
+        if src_sys == 0:
+            return  # 0 is the broadcast address, never a sender: no vehicle to follow
         if msg.type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER):
             return
         wanted = self.settings.target_system

@@ -230,3 +230,15 @@ def _msg_id(frame: bytes) -> int:
     if frame[0] == 0xFD:
         return frame[7] | (frame[8] << 8) | (frame[9] << 16)
     return frame[5]
+
+
+# -- 3. system id 0 is never a vehicle ---------------------------------------------------------
+def test_a_heartbeat_from_system_0_is_not_followed() -> None:
+    zero = bytes(_heartbeat_msg().pack(mavlink.MAVLink(None, srcSystem=0, srcComponent=1)))
+    sess = MavlinkSession(LinkSettings(), now_s=0.0, datagrams=True)
+    sess.receive_data(zero, 1.0)
+    assert sess.state is None and sess.autopilot_heartbeats == 0
+    sess.receive_data(HEARTBEAT, 1.1)
+    assert sess.state is not None and sess.state.system_id == 1
+    sess.receive_data(zero, 1.2)
+    assert sess.state.system_id == 1 and sess.autopilot_heartbeats == 1
