@@ -20,18 +20,23 @@ def _rate(n: int, seconds: float) -> float:
 
 def main() -> None:
     ap: Any = mavlink.MAVLink(None, 1, 1)
-    telemetry = b"".join(
-        bytes(m.pack(ap))
-        for m in (
-            mavlink.MAVLink_heartbeat_message(2, 12, 129, 4 << 16 | 4 << 24, 4, 3),
-            mavlink.MAVLink_local_position_ned_message(1000, 1.0, 2.0, -10.0, 1.0, 0.0, 0.0),
-            mavlink.MAVLink_attitude_message(1000, 0.01, 0.02, 0.5, 0.0, 0.0, 0.0),
-        )
-    )
-    sess = MavlinkSession(LinkSettings(url="udpin:0.0.0.0:0"), now_s=0.0, datagrams=True)
     n = 5000
+    # (each datagram's telemetry newer than the last, as a vehicle sends it: the session drops
+    # a LOCAL_POSITION_NED or ATTITUDE whose time_boot_ms is not newer than its stream's last)
+    datagrams = [
+        b"".join(
+            bytes(m.pack(ap))
+            for m in (
+                mavlink.MAVLink_heartbeat_message(2, 12, 129, 4 << 16 | 4 << 24, 4, 3),
+                mavlink.MAVLink_local_position_ned_message(10 * i, 1.0, 2.0, -10.0, 1.0, 0.0, 0.0),
+                mavlink.MAVLink_attitude_message(10 * i, 0.01, 0.02, 0.5, 0.0, 0.0, 0.0),
+            )
+        )
+        for i in range(n)
+    ]
+    sess = MavlinkSession(LinkSettings(url="udpin:0.0.0.0:0"), now_s=0.0, datagrams=True)
     t0 = time.perf_counter()
-    for i in range(n):
+    for i, telemetry in enumerate(datagrams):
         sess.receive_data(telemetry, i * 0.01)
     dt = time.perf_counter() - t0
     parse_rate = _rate(3 * n, dt)

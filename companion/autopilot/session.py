@@ -51,6 +51,7 @@ from companion.autopilot.takeover import (
     TakeoverMachine,
     TakeoverPhase,
 )
+from companion.autopilot.telemetry_time import TelemetryTimes
 from companion.errors import LocalUsageError
 
 log = logging.getLogger(__name__)
@@ -231,6 +232,9 @@ class LinkStats:
     setpoints_refused: int = 0  # NaN/inf or wrong shape offered by the caller
     heartbeats_lost: int = 0
     stream_requests_refused: int = 0
+    # LOCAL_POSITION_NED/ATTITUDE not newer (by time_boot_ms) than their stream's last: dropped
+    telemetry_out_of_order: int = 0
+    telemetry_late: int = 0  # held back beyond the link's usual delay: stamped with their age
 
 
 class MavlinkSession:
@@ -291,6 +295,8 @@ class MavlinkSession:
         self._position: tuple[float, tuple[float, float, float], tuple[float, float, float]] | None
         self._position = None
         self._attitude: tuple[float, float, float, float] | None = None
+        # The followed autopilot's telemetry times: order and lateness (telemetry_time.py).
+        self.telemetry_times = TelemetryTimes()
         self._status_id = 0
         # Frames refused for their signature up to the last warning, and when the next
         # warning may come (see _report_refusals).
@@ -442,11 +448,15 @@ class MavlinkSession:
         if t == "HEARTBEAT":
             self._on_heartbeat(msg, now_s)
         elif t == "LOCAL_POSITION_NED" and self._is_autopilot(msg):
-            self._position = (now_s, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
-            self._update_pose(now_s)
+            stamp_s = self._telemetry_stamp(MSG_ID_LOCAL_POSITION_NED, msg, now_s)
+            if stamp_s is not None:
+                self._position = (stamp_s, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+                self._update_pose()
         elif t == "ATTITUDE" and self._is_autopilot(msg):
-            self._attitude = (now_s, msg.roll, msg.pitch, msg.yaw)
-            self._update_pose(now_s)
+            stamp_s = self._telemetry_stamp(MSG_ID_ATTITUDE, msg, now_s)
+            if stamp_s is not None:
+                self._attitude = (stamp_s, msg.roll, msg.pitch, msg.yaw)
+                self._update_pose()
         elif t == "COMMAND_ACK":
             if msg.target_system in (0, self.settings.system_id):
                 self.commands.on_ack(
@@ -467,6 +477,16 @@ class MavlinkSession:
             name = decode_param_id(msg.param_id)
             self._send_params(self.parameters.handle_set(name, float(msg.param_value)), now_s)
 
+    def _telemetry_stamp(self, msg_id: int, msg: Any, now_s: float) -> float | None:
+        """The time to stamp a telemetry message with (see TelemetryTimes.stamp), counted;
+        None: out of order, drop it."""
+        stamp_s = self.telemetry_times.stamp(msg_id, msg.time_boot_ms, now_s)
+        if stamp_s is None:
+            self.stats.telemetry_out_of_order += 1
+        elif stamp_s < now_s:
+            self.stats.telemetry_late += 1
+        return stamp_s
+
     def _on_heartbeat(self, msg: Any, now_s: float) -> None:
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
         if src_comp != MAV_COMP_ID_AUTOPILOT1 or msg.autopilot == MAV_AUTOPILOT_INVALID:
@@ -486,6 +506,10 @@ class MavlinkSession:
         armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         if st is None or st.mode != mode or st.armed != armed:
             log.info("autopilot %d: %s %s", src_sys, mode.name, "armed" if armed else "disarmed")
+        if st is not None and st.system_id != src_sys:
+            # another vehicle: the last one's telemetry and clock say nothing about this one
+            self.telemetry_times.reset()
+            self._position = self._attitude = None
         self.state = VehicleState(
             system_id=src_sys,
             component_id=src_comp,
@@ -505,7 +529,7 @@ class MavlinkSession:
         for hook in self.heartbeat_hooks:
             hook(mode, armed, now_s)
 
-    def _update_pose(self, now_s: float) -> None:
+    def _update_pose(self) -> None:
         if self._position is None or self._attitude is None or self.state is None:
             return
         pos_s, pos, vel = self._position
@@ -515,7 +539,8 @@ class MavlinkSession:
         values = (*pos, *vel, roll, pitch, yaw)
         if not all(math.isfinite(v) for v in values):
             return  # e.g. PX4 before its estimator converges: no pose rather than a NaN pose
-        # Stamped with the older arrival: the pose is no fresher than its older half.
+        # Stamped with the older half's time (its arrival, or earlier when it came late): the
+        # pose is no fresher than its older half.
         pose = pose_from_telemetry(min(pos_s, att_s), pos, vel, roll, pitch, yaw)
         self.poses.append(pose)
         self.state = replace(self.state, pose=pose)

@@ -1,7 +1,8 @@
 """What the link knows about the vehicle: the latest state and a pose history.
 
-Every time here is on the companion's clock (monotonic, or simulated in --fast runs), taken when
-the message arrived; the autopilot's own time_boot_ms is kept only for the record.
+Every time here is on the companion's clock (monotonic, or simulated in --fast runs): when the
+message arrived, or, for telemetry held back on the way, the time it would have arrived at on
+time (the session maps the autopilot's time_boot_ms onto our clock: telemetry_time.py).
 """
 
 from __future__ import annotations

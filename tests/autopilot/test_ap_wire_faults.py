@@ -16,10 +16,18 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.autopilot.codec import MavlinkCodec, SigningSetup, mcrf4xx_crc, signing_timestamp
 from companion.autopilot.session import (
     HANDLED_MESSAGE_IDS,
+    MSG_ID_ATTITUDE,
+    MSG_ID_LOCAL_POSITION_NED,
     REFUSAL_LOG_INTERVAL_S,
     MavlinkSession,
 )
 from companion.autopilot.settings import LinkSettings
+from companion.autopilot.telemetry_time import (
+    LATE_BOUND_S,
+    RESTART_JUMP_S,
+    TelemetryTimes,
+)
+from companion.daemon.health import HealthLimits, HealthSupervisor
 
 KEY = bytes(range(32))
 PX4_MISSION = (4 << 16) | (4 << 24)
@@ -242,3 +250,116 @@ def test_a_heartbeat_from_system_0_is_not_followed() -> None:
     assert sess.state is not None and sess.state.system_id == 1
     sess.receive_data(zero, 1.2)
     assert sess.state.system_id == 1 and sess.autopilot_heartbeats == 1
+
+
+# -- 4. telemetry by the autopilot's own time -------------------------------------------------
+class _Vehicle:
+    """Flies north at 2 m/s; its telemetry carries time_boot_ms."""
+
+    def __init__(self) -> None:
+        self.mav: Any = _sender()
+
+    def heartbeat(self) -> bytes:
+        return _pack(self.mav, _heartbeat_msg())
+
+    def position(self, t_ms: int) -> bytes:
+        x = 2.0 * t_ms / 1000.0
+        msg = mavlink.MAVLink_local_position_ned_message(t_ms, x, 0.0, -10.0, 2.0, 0.0, 0.0)
+        return _pack(self.mav, msg)
+
+    def attitude(self, t_ms: int) -> bytes:
+        return _pack(self.mav, mavlink.MAVLink_attitude_message(t_ms, 0, 0, 0.5, 0, 0, 0))
+
+
+def _flying(until_s: float, dt: float = 0.02) -> tuple[MavlinkSession, _Vehicle, float]:
+    sess = MavlinkSession(LinkSettings(), now_s=0.0, datagrams=True)
+    v = _Vehicle()
+    t = 0.0
+    while t < until_s - 1e-9:
+        ms = round(t * 1000)
+        sess.receive_data(v.heartbeat() + v.position(ms) + v.attitude(ms), t + 0.002)
+        t = round(t + dt, 6)
+    return sess, v, t
+
+
+def test_an_older_position_arriving_late_does_not_become_the_newest_pose() -> None:
+    sess, v, t = _flying(5.0)
+    newest = sess.poses.latest()
+    assert newest is not None and newest.position_ned_m[0] == pytest.approx(2.0 * (t - 0.02))
+    sess.receive_data(v.position(4000), t)  # a datagram from a second ago, reordered
+    sess.receive_data(v.attitude(round(t * 1000)), t)
+    latest = sess.poses.latest()
+    assert latest is not None and latest.position_ned_m[0] == pytest.approx(2.0 * (t - 0.02))
+    assert sess.stats.telemetry_out_of_order == 1
+    sess.receive_data(v.attitude(round(t * 1000)), t + 0.001)  # duplicated
+    assert sess.stats.telemetry_out_of_order == 2
+
+
+def test_on_time_telemetry_keeps_its_arrival_time() -> None:
+    sess, _, t = _flying(2.0)
+    latest = sess.poses.latest()
+    assert latest is not None and latest.time_s == pytest.approx(t - 0.02 + 0.002, abs=1e-12)
+    assert sess.stats.telemetry_late == 0 and sess.stats.telemetry_out_of_order == 0
+
+
+def test_an_autopilot_restart_starts_its_streams_again() -> None:
+    sess, v, t = _flying(RESTART_JUMP_S + 2.0)
+    # rebooted: time_boot_ms from 100 ms again
+    sess.receive_data(v.heartbeat() + v.position(100) + v.attitude(100), t)
+    latest = sess.poses.latest()
+    assert latest is not None and latest.position_ned_m[0] == pytest.approx(0.2)
+    assert latest.time_s == t  # on time on its new clock
+    assert sess.telemetry_times.restarts == 2 and sess.stats.telemetry_out_of_order == 0
+
+
+def test_a_held_back_backlog_is_stamped_with_its_age_and_is_not_fresh() -> None:
+    # the reviewers' f3 (b): telemetry stalls for a second (heartbeats go on), then what was
+    # held back arrives at once. Its poses are a second old: health must not call them fresh.
+    sess, v, t = _flying(3.0)
+    stall_start = t
+    limits = HealthLimits()
+    health = HealthSupervisor(limits, scanners=(), encoder=False)
+    while t < 4.0:
+        sess.receive_data(v.heartbeat(), t)
+        t = round(t + 0.02, 6)
+    backlog = b"".join(
+        v.position(ms) + v.attitude(ms) for ms in range(round(stall_start * 1000), 3100, 20)
+    )
+    sess.receive_data(backlog, t)
+    latest = sess.poses.latest()
+    assert latest is not None
+    # (its source time, the least delay seen, the bound, and the 1 ms drift allowance of 1 s)
+    assert latest.time_s <= 3.08 + 0.002 + LATE_BOUND_S + 0.0011
+    assert sess.stats.telemetry_late >= 8
+    st = sess.state
+    assert st is not None
+    health.update(t, {}, latest.time_s, st.heartbeat_s)
+    assert "attitude" in " ".join(health.problems)
+    # fresh telemetry again: on time, stamped on arrival, healthy
+    ms = round(t * 1000)
+    sess.receive_data(v.heartbeat() + v.position(ms) + v.attitude(ms), t + 0.002)
+    latest = sess.poses.latest()
+    assert latest is not None and latest.time_s == t + 0.002
+    health.update(t + 0.002, {}, latest.time_s, t + 0.002)
+    assert health.ok
+
+
+def test_clocks_at_slightly_different_rates_are_followed() -> None:
+    # the autopilot's clock 500 ppm slow against ours, an hour of 50 Hz: never "late"
+    times = TelemetryTimes()
+    late = 0
+    for k in range(180_000):
+        boot_ms = 20 * k
+        arrival_s = 100.0 + boot_ms * 1e-3 * (1 + 5e-4) + 0.003 * (k % 7) / 7
+        stamp = times.stamp(MSG_ID_ATTITUDE, boot_ms, arrival_s)
+        assert stamp is not None
+        late += stamp < arrival_s
+    assert late == 0
+
+
+def test_streams_are_ordered_separately() -> None:
+    times = TelemetryTimes()
+    assert times.stamp(MSG_ID_ATTITUDE, 1000, 1.0) == 1.0
+    assert times.stamp(MSG_ID_LOCAL_POSITION_NED, 990, 1.0) == 1.0  # its own stream
+    assert times.stamp(MSG_ID_ATTITUDE, 1000, 1.01) is None
+    assert times.stamp(MSG_ID_LOCAL_POSITION_NED, 1010, 1.02) == 1.02
