@@ -7,6 +7,8 @@ Bad input (CRC, length, signature) never raises: it is counted and skipped.
 from __future__ import annotations
 
 import binascii
+import hashlib
+import hmac
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,6 +29,9 @@ _MIN_FRAME = 8  # pymavlink's HEADER_LEN_V1 + 2: what it expects before a header
 _V2_OVERHEAD = 12  # STX LEN INCOMPAT COMPAT SEQ SYS COMP MSGID(3) + CRC(2)
 _V2_SIGNATURE = 13
 _V1_OVERHEAD = 8  # STX LEN SEQ SYS COMP MSGID + CRC(2)
+# A stream (link id, system, component) first heard with a signing timestamp this far (10 us
+# units: one minute) behind ours is refused, as pymavlink and the C library refuse it.
+_NEW_STREAM_MAX_BEHIND = 6_000_000
 
 
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
@@ -165,6 +170,7 @@ class MavlinkCodec:
         # before pymavlink parses them (most telemetry: pymavlink costs ~50 us a message).
         self.keep_ids = keep_ids
         self.skipped_count = 0
+        self._accept_unsigned = signing is None or not signing.require_signed
         if signing is not None:
             if len(signing.key) != 32:
                 raise ValueError(f"signing key must be 32 bytes, got {len(signing.key)}")
@@ -173,8 +179,53 @@ class MavlinkCodec:
             s.link_id = signing.link_id & 0xFF
             s.timestamp = signing_timestamp(signing.unix_time_s)
             s.sign_outgoing = True
-            accept_unsigned = not signing.require_signed
-            s.allow_unsigned_callback = lambda _mav, _msg_id: accept_unsigned
+            s.allow_unsigned_callback = self._allow_unsigned
+            # pymavlink's own check stores a stream's timestamp before it verifies the
+            # signature: one garbled (or forged, no key needed) frame stamped 0xFFFFFFFFFFFF
+            # would make every later genuine frame "old" and lock the autopilot out. Its
+            # decode calls ``self.check_signature``: this instance's attribute wins.
+            self.mav.check_signature = self._check_signature
+        # Why the last frame was refused for its signature (for the owner's throttled
+        # warning), and why the frame being decoded failed its check (until pymavlink asks
+        # :meth:`_allow_unsigned` about it, which it does next).
+        self.last_refusal = ""
+        self._check_failure = ""
+
+    def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        """Whether a signed frame (CRC already good) carries a valid signature with a
+        timestamp newer than its stream's last: the rules of pymavlink's ``check_signature``,
+        but the stream's timestamp (and our outgoing one) advance only for a frame whose
+        signature is verified, so bytes without the key can never change the signing state."""
+        signing = self.mav.signing
+        key: bytes = signing.secret_key
+        link_id = msgbuf[-13]
+        timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+        stream = (link_id, src_system, src_component)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None and timestamp <= last:
+            return self._signature_failed(f"old timestamp from {src_system}/{src_component}")
+        if last is None and timestamp + _NEW_STREAM_MAX_BEHIND < signing.timestamp:
+            return self._signature_failed(
+                f"new stream {src_system}/{src_component} more than a minute behind our clock"
+            )
+        digest = hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+            return self._signature_failed(f"bad signature from {src_system}/{src_component}")
+        signing.stream_timestamps[stream] = timestamp
+        # the next outgoing timestamp is never behind one a verified peer has used
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+    def _signature_failed(self, why: str) -> bool:
+        self._check_failure = why
+        return False
+
+    def _allow_unsigned(self, _mav: Any, msg_id: int) -> bool:
+        """pymavlink's question for a frame without a valid signature: take it anyway?"""
+        why, self._check_failure = self._check_failure, ""
+        if not self._accept_unsigned:
+            self.last_refusal = why or f"unsigned message {msg_id}"
+        return self._accept_unsigned
 
     @property
     def rejected_count(self) -> int:
@@ -197,9 +248,10 @@ class MavlinkCodec:
     def feed(self, data: bytes) -> list[Any]:
         """Parse bytes; returns the complete, valid messages (bad ones are counted).
 
-        pymavlink consumes a whole frame's claimed length when the frame turns out bad, so a
-        stray 0xFD/0xFE in noise would swallow the good frames behind it; like the C library, we
-        resynchronise one byte after the false start marker instead.
+        pymavlink consumes a whole frame's claimed length when the frame turns out bad (or of
+        an id outside the dialect, which it cannot check), so a stray 0xFD/0xFE in noise would
+        swallow the good frames behind it; we resynchronise one byte after the false start
+        marker instead.
         """
         out: list[Any] = []
         mav = self.mav
@@ -215,7 +267,15 @@ class MavlinkCodec:
                         mav.buf = bytearray(bad[1:]) + mav.buf[mav.buf_index :]
                         mav.buf_index = 0
                         mav.expected_length = _MIN_FRAME
-                elif not kind.startswith("UNKNOWN"):  # outside our dialect: not ours to judge
+                elif kind.startswith("UNKNOWN"):
+                    # Outside our dialect: not ours to judge, but pymavlink takes its length on
+                    # trust (no crc_extra, no CRC check), so a stray marker before bytes that
+                    # read as an unknown id would swallow the real frames it covers. Look again
+                    # one byte after its start (a real unknown frame is dropped either way).
+                    mav.buf = bytearray(m.get_msgbuf()[1:]) + mav.buf[mav.buf_index :]
+                    mav.buf_index = 0
+                    mav.expected_length = _MIN_FRAME
+                else:
                     out.append(m)
                 m = mav.parse_char(b"")
         except Exception as exc:  # pymavlink raises MAVError (and worse) on some garbage
@@ -226,15 +286,33 @@ class MavlinkCodec:
             log.debug("undecodable MAVLink input skipped: %s", exc)
         return out
 
+    def feed_whole(self, data: bytes) -> list[Any]:
+        """:meth:`feed` for bytes that end where a frame must end (a UDP datagram: a frame
+        never continues in the next one). A frame still incomplete at the end can never
+        complete: its start marker was a stray 0xFD/0xFE, or its length byte was corrupted,
+        and the frames it seemed to swallow are real. So its first byte is dropped (counted
+        as bad) and the rest parsed again, until nothing is held: a real frame after a false
+        start is found, as the C library would find it one byte later on a stream."""
+        out = self.feed(data)
+        mav = self.mav
+        while mav.buf_index < len(mav.buf):
+            held = bytes(mav.buf[mav.buf_index + 1 :])
+            self.bad_count += 1
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = _MIN_FRAME
+            out += self.feed(held)
+        return out
+
     def feed_datagram(self, data: bytes) -> list[Any]:
-        """:meth:`feed` for one whole datagram (no partial frame is held), dropping the frames
-        whose message id is not in ``keep_ids`` unparsed. A frame is dropped only when its
-        length is plausible (the datagram ends, or a start marker follows, right after it);
-        from the first byte that is not a frame start, the rest goes to pymavlink as it is.
-        Only messages with an id in ``keep_ids`` are returned."""
+        """:meth:`feed_whole` for one datagram, dropping the frames whose message id is not in
+        ``keep_ids`` unparsed. A frame is dropped only when its length is plausible (the
+        datagram ends, or a start marker follows, right after it); from the first byte that
+        is not a frame start, the rest goes to pymavlink as it is. Only messages with an id
+        in ``keep_ids`` are returned."""
         keep = self.keep_ids
         if keep is None:
-            return self.feed(data)
+            return self.feed_whole(data)
         n = len(data)
         i = 0
         kept: list[bytes] = []
@@ -275,7 +353,7 @@ class MavlinkCodec:
                     if i > start:  # in wire order: what came before it first
                         kept.append(data[start:i])
                     if kept:
-                        out += self.feed(b"".join(kept))
+                        out += self.feed_whole(b"".join(kept))
                         kept = []
                     out.append(msg)
                     start = end
@@ -287,7 +365,7 @@ class MavlinkCodec:
             data = b"".join(kept)
         if data:
             # what pymavlink parsed after a bail-out may hold other messages still
-            out += [m for m in self.feed(data) if m.get_msgId() in keep]
+            out += [m for m in self.feed_whole(data) if m.get_msgId() in keep]
         return out
 
     def dropped_frames(self, datagrams: Sequence[bytes]) -> list[int]:

@@ -51,6 +51,7 @@ from companion.autopilot.takeover import (
     TakeoverMachine,
     TakeoverPhase,
 )
+from companion.autopilot.telemetry_time import TelemetryTimes
 from companion.errors import LocalUsageError
 
 log = logging.getLogger(__name__)
@@ -83,6 +84,7 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MSG_ID_ATTITUDE = 30
 MSG_ID_LOCAL_POSITION_NED = 32
 POSE_SKEW_FLOOR_S = 0.1  # position and attitude this far apart still make one pose
+REFUSAL_LOG_INTERVAL_S = 10.0  # at most one warning this often about badly signed frames
 MSG_ID_SET_POSITION_TARGET_LOCAL_NED = 84
 CRC_EXTRA_SET_POSITION_TARGET_LOCAL_NED = 143  # from the message definition (pymavlink's too)
 
@@ -230,6 +232,9 @@ class LinkStats:
     setpoints_refused: int = 0  # NaN/inf or wrong shape offered by the caller
     heartbeats_lost: int = 0
     stream_requests_refused: int = 0
+    # LOCAL_POSITION_NED/ATTITUDE not newer (by time_boot_ms) than their stream's last: dropped
+    telemetry_out_of_order: int = 0
+    telemetry_late: int = 0  # held back beyond the link's usual delay: stamped with their age
 
 
 class MavlinkSession:
@@ -290,7 +295,13 @@ class MavlinkSession:
         self._position: tuple[float, tuple[float, float, float], tuple[float, float, float]] | None
         self._position = None
         self._attitude: tuple[float, float, float, float] | None = None
+        # The followed autopilot's telemetry times: order and lateness (telemetry_time.py).
+        self.telemetry_times = TelemetryTimes()
         self._status_id = 0
+        # Frames refused for their signature up to the last warning, and when the next
+        # warning may come (see _report_refusals).
+        self._refusals_reported = 0
+        self._next_refusal_log_s = -math.inf
         self._notify_hooks: list[Callable[[Notify], None]] = []
         # Counts the followed autopilot's heartbeats: a link sees which datagram carried one
         # and answers to that sender only (UDP listen mode).
@@ -375,11 +386,12 @@ class MavlinkSession:
     def receive_data(self, data: bytes, now_s: float) -> None:
         for tap in self._taps:
             tap("in", now_s, data)
-        if self.datagrams:
-            self.codec.discard_partial()
-            messages = self.codec.feed_datagram(data)
-        else:
-            messages = self.codec.feed(data)
+        codec = self.codec
+        # (a datagram is whole: feed_datagram leaves no partial frame for the next one)
+        messages = codec.feed_datagram(data) if self.datagrams else codec.feed(data)
+        # (codec.rejected_count, without its call: every datagram)
+        if codec.mav.signing.reject_count != self._refusals_reported:
+            self._report_refusals(now_s)
         for msg in messages:
             self.stats.packets_in += 1
             try:
@@ -388,6 +400,22 @@ class MavlinkSession:
                 # A well-framed message with nonsense in it: count and move on.
                 self.codec.bad_count += 1
                 log.warning("MAVLink %s skipped: %s", msg.get_type(), exc)
+
+    def _report_refusals(self, now_s: float) -> None:
+        """Warn of frames refused for their signature: at once for the first, then at most
+        once per REFUSAL_LOG_INTERVAL_S (a flood of bad frames must not flood the log)."""
+        if now_s < self._next_refusal_log_s:
+            return
+        codec = self.codec
+        total = codec.rejected_count
+        log.warning(
+            "%d MAVLink frame(s) refused for their signature (last: %s; %d in all)",
+            total - self._refusals_reported,
+            codec.last_refusal,
+            total,
+        )
+        self._refusals_reported = total
+        self._next_refusal_log_s = now_s + REFUSAL_LOG_INTERVAL_S
 
     def receive_dropped(self, data: bytes, frames: int, now_s: float) -> None:
         """:meth:`receive_data` of a datagram (``datagrams`` is set) in which
@@ -420,11 +448,15 @@ class MavlinkSession:
         if t == "HEARTBEAT":
             self._on_heartbeat(msg, now_s)
         elif t == "LOCAL_POSITION_NED" and self._is_autopilot(msg):
-            self._position = (now_s, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
-            self._update_pose(now_s)
+            stamp_s = self._telemetry_stamp(MSG_ID_LOCAL_POSITION_NED, msg, now_s)
+            if stamp_s is not None:
+                self._position = (stamp_s, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+                self._update_pose()
         elif t == "ATTITUDE" and self._is_autopilot(msg):
-            self._attitude = (now_s, msg.roll, msg.pitch, msg.yaw)
-            self._update_pose(now_s)
+            stamp_s = self._telemetry_stamp(MSG_ID_ATTITUDE, msg, now_s)
+            if stamp_s is not None:
+                self._attitude = (stamp_s, msg.roll, msg.pitch, msg.yaw)
+                self._update_pose()
         elif t == "COMMAND_ACK":
             if msg.target_system in (0, self.settings.system_id):
                 self.commands.on_ack(
@@ -445,10 +477,22 @@ class MavlinkSession:
             name = decode_param_id(msg.param_id)
             self._send_params(self.parameters.handle_set(name, float(msg.param_value)), now_s)
 
+    def _telemetry_stamp(self, msg_id: int, msg: Any, now_s: float) -> float | None:
+        """The time to stamp a telemetry message with (see TelemetryTimes.stamp), counted;
+        None: out of order, drop it."""
+        stamp_s = self.telemetry_times.stamp(msg_id, msg.time_boot_ms, now_s)
+        if stamp_s is None:
+            self.stats.telemetry_out_of_order += 1
+        elif stamp_s < now_s:
+            self.stats.telemetry_late += 1
+        return stamp_s
+
     def _on_heartbeat(self, msg: Any, now_s: float) -> None:
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
         if src_comp != MAV_COMP_ID_AUTOPILOT1 or msg.autopilot == MAV_AUTOPILOT_INVALID:
             return
+        if src_sys == 0:
+            return  # 0 is the broadcast address, never a sender: no vehicle to follow
         if msg.type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER):
             return
         wanted = self.settings.target_system
@@ -462,6 +506,10 @@ class MavlinkSession:
         armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         if st is None or st.mode != mode or st.armed != armed:
             log.info("autopilot %d: %s %s", src_sys, mode.name, "armed" if armed else "disarmed")
+        if st is not None and st.system_id != src_sys:
+            # another vehicle: the last one's telemetry and clock say nothing about this one
+            self.telemetry_times.reset()
+            self._position = self._attitude = None
         self.state = VehicleState(
             system_id=src_sys,
             component_id=src_comp,
@@ -481,7 +529,7 @@ class MavlinkSession:
         for hook in self.heartbeat_hooks:
             hook(mode, armed, now_s)
 
-    def _update_pose(self, now_s: float) -> None:
+    def _update_pose(self) -> None:
         if self._position is None or self._attitude is None or self.state is None:
             return
         pos_s, pos, vel = self._position
@@ -491,7 +539,8 @@ class MavlinkSession:
         values = (*pos, *vel, roll, pitch, yaw)
         if not all(math.isfinite(v) for v in values):
             return  # e.g. PX4 before its estimator converges: no pose rather than a NaN pose
-        # Stamped with the older arrival: the pose is no fresher than its older half.
+        # Stamped with the older half's time (its arrival, or earlier when it came late): the
+        # pose is no fresher than its older half.
         pose = pose_from_telemetry(min(pos_s, att_s), pos, vel, roll, pitch, yaw)
         self.poses.append(pose)
         self.state = replace(self.state, pose=pose)
