@@ -4,7 +4,8 @@ The recording's own configuration (stored in its metadata) rebuilds the same sta
 (:func:`companion.daemon.stages.build_stages`). Messages are fed in file order, which is the
 order the live process handled them in:
 
-- scanner bytes -> the LMS2xx codec and reply decoder (the client's own parsing path) -> scans;
+- scanner bytes -> the LMS2xx codec and reply decoder (the client's own parsing path) -> scans,
+  less those the live link withholds for their status byte (erroneous, fatal, implausible);
 - MAVLink bytes in -> a :class:`MavlinkSession` (vehicle state, pose history, takeover phase);
 - encoder frames -> the encoder decoder -> the tilt history;
 - recorded pose samples (``/poses``, the samples the live link held, whatever its backend: MAVSDK
@@ -101,6 +102,7 @@ from drivers.lms2xx.replies import frames_measured_scans, measured_scan
 from drivers.lms2xx.reply_types import SCAN_FIELDS as SCAN_FIELDS  # restamped's (a test's)
 from drivers.lms2xx.reply_types import new_scan
 from drivers.lms2xx.scan import Scan
+from drivers.lms2xx.status_byte import WITHHELD_BY_STATUS
 
 log = logging.getLogger(__name__)
 X = TypeVar("X")
@@ -478,11 +480,15 @@ class _ScannerDecoder:
             and ahead[2] == (MEASURING_MODE_DEFAULT if mode is None else mode)  # (_mode())
             and self.codec.take_whole_frame(len(data))
         ):
-            return [ahead[3]]
+            scan = ahead[3]
+            # a scan the live link withheld (its status byte: error, fatal, implausible)
+            return [] if WITHHELD_BY_STATUS[scan.status] else [scan]
         out: list[Scan] = []
         for event in self.codec.feed(data):
             if not isinstance(event, Telegram) or event.command != RPL_MEASURED:
                 continue
+            if event.status is not None and WITHHELD_BY_STATUS[event.status]:
+                continue  # withheld live too (drivers.lms2xx.status_byte)
             try:
                 if self.measuring_mode is None:
                     scan = measured_scan(event, t)

@@ -8,9 +8,12 @@
 The client opens the injected transport, runs the initialisation sequence
 (:mod:`drivers.lms2xx.client_init`) over a :class:`~drivers.lms2xx.client_link.Lms2xxLink` (the
 reader task and request/answer exchanges on the sans-I/O codec), starts continuous output and
-yields :class:`~drivers.lms2xx.scan.Scan` s. When the link is lost (transport closed, or no scan
-for ``scan_timeout_s``) it reconnects with capped exponential backoff and initialises again,
-logging what happened. Leaving (context manager, generator ``finally``) stops streaming.
+yields :class:`~drivers.lms2xx.scan.Scan` s; scans whose status byte the scanner flags as
+erroneous, fatal or implausible are withheld (counted and logged by the link, never yielded:
+:mod:`drivers.lms2xx.status_byte`). When the link is lost (transport closed, or no scan,
+not even a withheld one, for ``scan_timeout_s``) it reconnects with capped exponential backoff
+and initialises again, logging what happened. Leaving (context manager, generator ``finally``)
+stops streaming.
 Clock and sleep are injected so the simulator can run it on simulated time.
 """
 
@@ -197,9 +200,14 @@ class Lms2xxClient:
         try:
             while True:
                 link = self._require_link()
+                withheld_before = self._health.withheld_scans
                 item = await link.next_scan(link.scan_timeout_s())
                 if isinstance(item, Scan):
                     yield item
+                    continue
+                if item is None and self._health.withheld_scans != withheld_before:
+                    # The scanner streams, but flags every scan (the link logs what it reports):
+                    # a reconnect would not change what it measures, and would hide why.
                     continue
                 if item is None:
                     reason = f"no scan for {link.scan_timeout_s():.2f} s"

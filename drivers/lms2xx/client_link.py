@@ -20,7 +20,8 @@ import collections
 import contextlib
 import dataclasses
 import logging
-from collections.abc import Awaitable, Callable
+import math
+from collections.abc import Awaitable, Callable, Hashable
 from typing import TypeVar
 
 from companion.errors import (
@@ -50,6 +51,12 @@ from .constants import (
 from .replies import ModeChangeReply, Reply, decode_reply, measured_scan
 from .scan import Scan
 from .status_block import StatusReply
+from .status_byte import (
+    SCAN_STATUS_CONCERNS,
+    WITHHELD_BY_STATUS,
+    scan_worth_a_warning,
+    status_in_words,
+)
 from .transport import Lms2xxTransport
 
 log = logging.getLogger(__name__)
@@ -60,6 +67,31 @@ T = TypeVar("T")
 
 REPLY_QUEUE_SIZE = 64
 """Replies kept while a request waits (a reply and its ACK are 2; the rest is noise)."""
+REPEAT_LOG_INTERVAL_S = 1.0
+"""A condition met with every telegram (75 a second) is logged at most this often."""
+
+
+class _RepeatLog:
+    """When to log a condition that can repeat with every telegram: the first time each key
+    (a status byte, a kind of fault) is met, then at most once per ``interval_s`` for that key,
+    on the link's clock (simulated time in the simulator). :meth:`due` counts the meetings in
+    between, so the line that is logged can say how many it stands for."""
+
+    def __init__(self, interval_s: float = REPEAT_LOG_INTERVAL_S) -> None:
+        self.interval_s = interval_s
+        self._next_s: dict[Hashable, float] = {}
+        self._met: dict[Hashable, int] = {}
+
+    def due(self, key: Hashable, now_s: float) -> int:
+        """0 when this meeting is not to be logged, else how many it stands for (itself and
+        the ones not logged since the key's last line)."""
+        met = self._met.get(key, 0) + 1
+        if now_s < self._next_s.get(key, -math.inf):
+            self._met[key] = met
+            return 0
+        self._next_s[key] = now_s + self.interval_s
+        self._met[key] = 0
+        return met
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -169,6 +201,8 @@ class Lms2xxLink:
         self._awaiting_reply = False  # a request() is in progress: replies are kept for it
         self._scans = _ScanQueue()
         self._reader: asyncio.Task[None] | None = None
+        self._repeats = _RepeatLog()
+        self._withheld_in_a_row = 0  # since the last scan delivered (for the "usable again" line)
 
     @property
     def description(self) -> str:
@@ -270,12 +304,29 @@ class Lms2xxLink:
         return self._replies.qsize()
 
     def _on_measured(self, telegram: Telegram, now_s: float) -> None:
+        status = telegram.status
+        if status is not None and status & SCAN_STATUS_CONCERNS:  # (the usual 0x10 has none)
+            if WITHHELD_BY_STATUS[status]:
+                self._withhold(status, now_s)
+                return  # not even decoded: nothing of it may reach perception
+            if scan_worth_a_warning(status):
+                self._warn_of_status(status, now_s)
         try:
             scan = measured_scan(telegram, now_s, self.measuring_mode)
         except (RemoteProtocolError, LocalUsageError) as exc:
             self.health.unexpected_replies += 1
             log.info("%s: skipped a measured-values telegram: %s", self.description, exc)
             return
+        if self._withheld_in_a_row:
+            # (throttled too: a scanner flagging every other scan would say it 37 times a second)
+            if self._repeats.due("usable again", now_s):
+                log.info(
+                    "%s: scans usable again (status 0x%02X) after %d withheld in a row",
+                    self.description,
+                    scan.status,
+                    self._withheld_in_a_row,
+                )
+            self._withheld_in_a_row = 0
         if self._scans.qsize() >= self.options.scan_queue_size:
             with contextlib.suppress(asyncio.QueueEmpty):
                 self._scans.get_nowait()
@@ -283,6 +334,40 @@ class Lms2xxLink:
         self._scans.put_nowait(scan)
         self.health.scans += 1
         self.health.last_scan_s = now_s
+
+    def _withhold(self, status: int, now_s: float) -> None:
+        """A scan the scanner flags as erroneous, fatal or implausible: counted, not delivered.
+        With no scan delivered the daemon's health soon reports the scanner's scans stale and
+        stops commanding; this line says why."""
+        health = self.health
+        health.withheld_scans += 1
+        health.last_flagged_status = status
+        self._withheld_in_a_row += 1
+        withheld = self._repeats.due(status, now_s)
+        if withheld:
+            log.warning(
+                "%s: withheld %d scan(s) from perception (%d so far): the scanner reports "
+                "%s (status 0x%02X)",
+                self.description,
+                withheld,
+                health.withheld_scans,
+                status_in_words(status),
+                status,
+            )
+
+    def _warn_of_status(self, status: int, now_s: float) -> None:
+        """A scan that is used although its status warns (a dirty front screen, ...)."""
+        self.health.warned_scans += 1
+        self.health.last_flagged_status = status
+        warned = self._repeats.due(status, now_s)
+        if warned:
+            log.warning(
+                "%s: the scanner reports %s (status 0x%02X) in %d scan(s); they are used",
+                self.description,
+                status_in_words(status),
+                status,
+                warned,
+            )
 
     # -- queues ------------------------------------------------------------------------------
     async def _get(self, queue: asyncio.Queue[T], timeout_s: float) -> T | None:

@@ -103,4 +103,9 @@ class LinkHealth:
     unexpected_replies: int = 0
     dropped_scans: int = 0  # the consumer fell behind and the oldest scans were dropped
     stray_scans: int = 0  # B0h telegrams received while not streaming (a stream left running)
+    # scans the scanner's status byte calls erroneous, fatal or implausible: never delivered
+    withheld_scans: int = 0
+    # scans delivered although their status warns (pollution, restart bit, warning severity)
+    warned_scans: int = 0
+    last_flagged_status: int | None = None  # the status byte of the last withheld/warned scan
     last_error: str | None = None

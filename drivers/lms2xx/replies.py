@@ -124,7 +124,9 @@ def measured_scan(
 ) -> Scan:
     """``decode_reply(t).to_scan(received_s, measuring_mode=measuring_mode)`` for a B0h reply
     telegram, without the MeasuredValues in between: the same scan, the same errors
-    (RemoteProtocolError for a malformed reply). The client's and replay's path."""
+    (RemoteProtocolError for a malformed reply). The client's and replay's path. The status
+    byte is kept in the scan, not judged here: whether the scan may be used is the caller's
+    decision (:mod:`drivers.lms2xx.status_byte`)."""
     if t.status is None or t.command != RPL_MEASURED:
         raise LocalUsageError(
             "measured_scan needs a B0h reply telegram from a host-role codec, got command "

@@ -25,6 +25,7 @@ from drivers.lms2xx.constants import (
     MODE_INSTALLATION,
     MODE_ON_REQUEST,
     NAK,
+    STATUS_OK,
     mode_to_baud,
 )
 from drivers.lms2xx.lms_config import LmsConfig
@@ -88,7 +89,7 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         return self._jumping.now_s
 
 
-VIRTUAL_TIME_MODULES = frozenset({"test_client_init.py"})
+VIRTUAL_TIME_MODULES = frozenset({"test_client_init.py", "test_client_scan_status.py"})
 
 
 def pytest_asyncio_loop_factories(config: pytest.Config, item: pytest.Item) -> dict[str, Any]:
@@ -121,6 +122,7 @@ class Script:
     hang_up_after_scans: int | None = None
     reject_variant: bool = False
     power_on_after_scans: int | None = None  # restart (90h at 9600, request mode) mid-stream
+    scan_statuses: dict[int, int] = field(default_factory=dict)  # scan number -> status byte
 
 
 class ScriptedSensor:
@@ -219,7 +221,8 @@ class ScriptedSensor:
         words = np.full(n, 500, dtype=np.uint16)  # 5 m in cm, 0.5 m in mm
         words[0] = max(seq, 0) % 8000
         words[1] = 8191  # no echo
-        return encode_measured_values(words, unit=self.state.config.unit)
+        status = self.script.scan_statuses.get(seq, STATUS_OK)
+        return encode_measured_values(words, unit=self.state.config.unit, status=status)
 
     async def _streamer(self) -> None:
         seq = 0

@@ -1,0 +1,191 @@
+"""What the client does with a scan's status byte.
+
+Scans the scanner itself flags as erroneous, fatal or implausible are withheld (counted, logged
+at most once a second, never yielded); pollution, the restart bit and a warning severity are
+logged the same way but the scan is used; a good scan after flagged ones is delivered. Runs on
+virtual time (conftest.VirtualTimeLoop) like test_client_init.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+
+from drivers.lms2xx.client import Lms2xxClient
+from drivers.lms2xx.client_link import Lms2xxLink
+from drivers.lms2xx.client_options import LinkHealth, Lms2xxOptions
+from drivers.lms2xx.codec import Lms2xxCodec
+from drivers.lms2xx.constants import STATUS_OK
+from drivers.lms2xx.replies import encode_measured_values
+from drivers.lms2xx.scan import Scan
+from drivers.lms2xx.status_byte import (
+    WITHHELD_BY_STATUS,
+    scan_withheld,
+    scan_worth_a_warning,
+    status_in_words,
+)
+from drivers.lms2xx.transport import memory_pair
+
+pytestmark = pytest.mark.timeout(30)
+
+Make = Callable[..., Any]
+FAST: dict[str, Any] = {
+    "host_latency_s": 0.02,
+    "scan_timeout_s": 0.5,
+    "reconnect_initial_s": 0.01,
+    "reconnect_max_s": 0.05,
+    "target_baud": None,
+}
+SCAN_PERIOD_S = 0.004  # the scripted sensor's (conftest.Script)
+LINK_LOGGER = "drivers.lms2xx.client_link"
+
+
+def make_client(factory: Any, **options: Any) -> Lms2xxClient:
+    clock = asyncio.get_running_loop().time
+    return Lms2xxClient(factory, Lms2xxOptions(**{**FAST, **options}), clock=clock)
+
+
+async def take(client: Lms2xxClient, n: int) -> list[Scan]:
+    out: list[Scan] = []
+    async with contextlib.aclosing(client.scans()) as it:
+        async for scan in it:
+            out.append(scan)
+            if len(out) >= n:
+                break
+    return out
+
+
+def seq(scan: Scan) -> int:
+    return round(float(scan.ranges_m[0]) / 0.01)  # the scripted sensor's number, in cm
+
+
+def link_lines(caplog: pytest.LogCaptureFixture, text: str) -> list[logging.LogRecord]:
+    return [r for r in caplog.records if r.name == LINK_LOGGER and text in r.getMessage()]
+
+
+# -- the status byte ------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("status", "withheld", "warned"),
+    [
+        (0x10, False, False),  # the usual: ok, LMS type 6
+        (0x11, False, False),  # info
+        (0x12, False, True),  # warning
+        (0x13, True, False),  # error
+        (0x14, True, False),  # fatal
+        (0x17, True, False),  # severity 7: not defined by the manuals, not trusted
+        (0x50, True, False),  # implausible measured values
+        (0x90, False, True),  # pollution (dirty front screen)
+        (0x30, False, True),  # restart bit
+        (0x47, True, False),
+    ],
+)
+def test_status_byte_verdicts(status: int, withheld: bool, warned: bool) -> None:
+    assert scan_withheld(status) is withheld
+    assert WITHHELD_BY_STATUS[status] is withheld
+    if not withheld:
+        assert scan_worth_a_warning(status) is warned
+
+
+def test_status_in_words() -> None:
+    assert status_in_words(0x10) == "ok"
+    assert status_in_words(0x53) == "error, implausible measured values"
+    assert status_in_words(0x47) == "severity 7 (undefined), implausible measured values"
+    assert status_in_words(0xB4) == "fatal, pollution (dirty front screen), restart bit set"
+
+
+# -- withheld and warned scans --------------------------------------------------------------------
+async def test_flagged_scans_are_withheld_and_counted(
+    make_rig: Make, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO, logger="drivers.lms2xx")
+    flagged = {2: 0x13, 3: 0x14, 4: 0x50, 5: 0x47, 9: 0x17}
+    rig = make_rig(script={"scan_statuses": flagged})
+    async with make_client(rig.factory) as client:
+        scans = await take(client, 10)
+        health = client.health
+    got = [seq(s) for s in scans]
+    assert not set(flagged) & set(got)
+    # every scan not flagged is delivered, in order: nothing valid lost
+    assert got == [n for n in rig.sensor.sent_seq if n not in flagged][:10]
+    assert all(s.status == STATUS_OK for s in scans)
+    assert health.withheld_scans == len(flagged)
+    assert health.last_flagged_status == 0x17
+    assert health.warned_scans == 0 and health.reconnects == 0
+    lines = link_lines(caplog, "from perception")
+    assert lines and all(r.levelno == logging.WARNING for r in lines)
+    assert "error (status 0x13)" in lines[0].getMessage()
+    assert any("implausible measured values (status 0x47)" in r.getMessage() for r in lines)
+    assert link_lines(caplog, "scans usable again")  # said once the good scans came back
+
+
+async def test_review_statuses_are_not_delivered() -> None:
+    # the reviewer's reproduction (link_test.py): only the 0x10 scan may come out of the link
+    host, device = memory_pair()
+    health = LinkHealth()
+    link = Lms2xxLink(
+        host,
+        Lms2xxOptions(),
+        codec=Lms2xxCodec(role="host"),
+        health=health,
+        clock=asyncio.get_running_loop().time,
+        sleep=asyncio.sleep,
+        sensor_baud=9600,
+    )
+    link.start()
+    link.route_scans = link.streaming = True
+    words = np.full(361, 500, np.uint16)
+    try:
+        for status in (0x47, 0xFF, 0x64, 0x10, 0x34):
+            device.write_nowait(encode_measured_values(words, unit="cm", status=status))
+        first = await link.next_scan(0.5)
+        assert isinstance(first, Scan) and first.status == 0x10
+        assert await link.next_scan(0.5) is None
+        assert health.withheld_scans == 4 and health.scans == 1
+    finally:
+        await link.close()
+
+
+async def test_polluted_scans_are_used_with_a_warning(
+    make_rig: Make, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO, logger="drivers.lms2xx")
+    warned = {1: 0x90, 2: 0x30, 3: 0x12}
+    rig = make_rig(script={"scan_statuses": warned})
+    async with make_client(rig.factory) as client:
+        scans = await take(client, 6)
+        health = client.health
+    assert [seq(s) for s in scans] == rig.sensor.sent_seq[:6]
+    assert {seq(s): s.status for s in scans if s.status != STATUS_OK} == warned
+    assert health.warned_scans == 3 and health.withheld_scans == 0
+    lines = link_lines(caplog, "they are used")
+    assert len(lines) == 3 and all(r.levelno == logging.WARNING for r in lines)
+    assert "pollution (dirty front screen) (status 0x90)" in lines[0].getMessage()
+
+
+async def test_withheld_warning_is_throttled_and_good_scans_follow(
+    make_rig: Make, caplog: pytest.LogCaptureFixture
+) -> None:
+    # 3 s of implausible scans (750 of them, longer than the 0.5 s scan timeout), then good ones
+    caplog.set_level(logging.INFO, logger="drivers.lms2xx")
+    n_flagged = round(3.0 / SCAN_PERIOD_S)
+    rig = make_rig(script={"scan_statuses": dict.fromkeys(range(n_flagged), 0x50)})
+    async with make_client(rig.factory) as client:
+        scans = await take(client, 5)
+        health = client.health
+    assert [seq(s) for s in scans] == list(range(n_flagged, n_flagged + 5))
+    assert health.withheld_scans == n_flagged
+    # the sensor kept streaming: no reconnect, no timeout, however long nothing was usable
+    assert health.reconnects == 0 and health.timeouts == 0
+    lines = link_lines(caplog, "from perception")
+    assert 3 <= len(lines) <= 4  # once a second, not 75 a second
+    assert lines[0].getMessage().startswith("memory:host: withheld 1 scan(s) from perception")
+    # each line counts the scans it stands for: together, every one withheld
+    counts = [int(r.getMessage().split("withheld ")[1].split(" ")[0]) for r in lines]
+    assert sum(counts) <= n_flagged and counts[1] > 100
+    assert len(link_lines(caplog, "scans usable again")) == 1
