@@ -58,6 +58,9 @@ class ScannerConfig:
     # "send" asks anyway (the converter, or the mock scanner, follows)
     tcp_baud_policy: Literal["skip", "send"] = "skip"
     unit: Literal["mm", "cm"] = "cm"
+    # configuration block D, written at connect when the sensor has another; None keeps the
+    # sensor's (refused at connect if the driver cannot decode it)
+    measuring_mode: int | None = None
     angle_deg: Literal[100, 180] = 180
     resolution_deg: float = 0.5
     position_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # FRD
@@ -348,6 +351,15 @@ def _check(config: Config) -> None:
             raise ConfigError(
                 f"{key}.resolution_deg must be 0.25, 0.5 or 1, got {sc.resolution_deg}"
             )
+        if sc.measuring_mode is not None:
+            from drivers.lms2xx.constants import MEASURING_MODES
+
+            if sc.measuring_mode not in MEASURING_MODES:
+                modes = ", ".join(f"0x{m:02X}" for m in MEASURING_MODES)
+                raise ConfigError(
+                    f"{key}.measuring_mode must be one of {modes} or absent, got "
+                    f"0x{sc.measuring_mode:02X}"
+                )
         if sc.angle_deg == 180 and sc.resolution_deg == 0.25:
             raise ConfigError(f"{key}: the LMS291 has no 180-degree variant at 0.25 deg resolution")
         if not sc.name.strip():

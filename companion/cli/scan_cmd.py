@@ -22,6 +22,7 @@ import numpy as np
 from companion.errors import ConfigError
 from drivers.lms2xx.client import Lms2xxClient, SensorInfo
 from drivers.lms2xx.client_options import Lms2xxOptions
+from drivers.lms2xx.constants import MEASURING_MODES
 from drivers.lms2xx.scan import Scan, SpecialValue
 from drivers.lms2xx.transport import (
     SUPPORTED_BAUDS,
@@ -63,6 +64,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--unit", choices=("mm", "cm"), help="measured-value unit (default: keep the scanner's)"
     )
     parser.add_argument(
+        "--measuring-mode",
+        type=_measuring_mode,
+        metavar="MODE",
+        help="configuration block D to write if the scanner has another, e.g. 0x00 (default: "
+        "keep the scanner's)",
+    )
+    parser.add_argument(
         "--resolution", choices=tuple(_RESOLUTIONS_CDEG), default="0.5", help="degrees"
     )
     parser.add_argument("--angle", type=int, choices=(100, 180), default=180, help="degrees")
@@ -82,6 +90,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _measuring_mode(text: str) -> int:
+    """An LMS2xx measuring mode (00h..06h, 0Fh, 3Fh), decimal or 0x-prefixed."""
+    try:
+        mode = int(text, 0)
+    except ValueError:
+        mode = -1
+    if mode not in MEASURING_MODES:
+        modes = ", ".join(f"0x{m:02X}" for m in MEASURING_MODES)
+        raise argparse.ArgumentTypeError(f"{text!r} is not an LMS2xx measuring mode ({modes})")
+    return mode
+
+
 def _options(args: argparse.Namespace) -> Lms2xxOptions:
     tcp = args.tcp is not None
     target = args.target_baud if (tcp or args.target_baud is not None) else 38400
@@ -93,6 +113,7 @@ def _options(args: argparse.Namespace) -> Lms2xxOptions:
         angle_deg=args.angle,
         resolution_cdeg=_RESOLUTIONS_CDEG[args.resolution],
         unit=cast(Literal["mm", "cm"] | None, args.unit),
+        measuring_mode=args.measuring_mode,
         tcp_baud_policy="send" if tcp and args.target_baud is not None else "skip",
         scan_timeout_s=args.timeout,
         host_latency_s=args.host_latency,

@@ -96,6 +96,7 @@ def scanner_options(sc: ScannerConfig) -> Lms2xxOptions:
         angle_deg=sc.angle_deg,
         resolution_cdeg=round(sc.resolution_deg * 100),
         unit=sc.unit,
+        measuring_mode=sc.measuring_mode,
         tcp_baud_policy=sc.tcp_baud_policy,
     )
 

@@ -3,8 +3,9 @@
 1. find the baud rate: a status request (31h) at each rate, the first valid B1h wins;
 2. stop streaming if the sensor streams (20h 25h); read the type (3Ah);
 3. set the variant (3Bh) if it differs;
-4. read the configuration (74h); write it (installation mode, 77h) only when the unit or the
-   measuring mode differ: an EEPROM write costs;
+4. read the configuration (74h); refuse one whose measuring mode the driver cannot decode
+   unless the options name a mode to write instead; write it (installation mode, 77h) only
+   when the unit or the measuring mode differ: an EEPROM write costs;
 5. switch to the target rate: the reply comes at the OLD rate, then the port follows, then a
    status request at the new rate proves it.
 
@@ -28,6 +29,8 @@ from companion.errors import (
 from . import requests
 from .client_link import Lms2xxLink
 from .constants import (
+    MEASURING_MODE_DEFAULT,
+    MEASURING_MODES,
     MODE_INSTALLATION,
     MODE_ON_REQUEST,
     RPL_READ_CONFIG,
@@ -163,8 +166,21 @@ def wanted_config(current: LmsConfig, link: Lms2xxLink) -> LmsConfig:
     return wanted
 
 
+def unsupported_measuring_mode(description: str, measuring_mode: int) -> str:
+    """Why a sensor set to ``measuring_mode`` is refused, and how to fix it."""
+    modes = ", ".join(f"{m:02X}h" for m in MEASURING_MODES)
+    return (
+        f"{description}: the scanner is set to measuring mode {measuring_mode:02X}h "
+        f"(configuration block D), which is not an LMS2xx measuring mode ({modes}), so its "
+        "measured values cannot be decoded; set measuring_mode in the scanner's configuration "
+        f"(e.g. measuring_mode = {MEASURING_MODE_DEFAULT} for the LMS291's default 8/80 m mode, "
+        "or `selfprotect scan --measuring-mode`) and the client writes that mode at connect"
+    )
+
+
 async def set_config(link: Lms2xxLink) -> tuple[LmsConfig, bool]:
-    """Read the configuration; write it only when unit or measuring mode differ."""
+    """Read the configuration; write it only when unit or measuring mode differ. SensorError
+    for a measuring mode the driver cannot decode that the options do not replace."""
     o = link.options
     reply = await link.request(
         requests.read_config(), RPL_READ_CONFIG, "read configuration (74h)", link.reply_timeout_s()
@@ -173,6 +189,11 @@ async def set_config(link: Lms2xxLink) -> tuple[LmsConfig, bool]:
         raise RemoteProtocolError(f"{link.description}: configuration reply is {reply!r}")
     current = reply.config
     wanted = wanted_config(current, link)
+    if wanted.measuring_mode not in MEASURING_MODES:
+        # Only the sensor's own mode can be unknown (options.measuring_mode is checked). Every
+        # B0h telegram would then be undecodable: refuse here, once, saying what to do, rather
+        # than stream telegrams that are all skipped.
+        raise SensorError(unsupported_measuring_mode(link.description, wanted.measuring_mode))
     if wanted == current:
         return current, False
     log.warning(

@@ -314,8 +314,16 @@ class Lms2xxLink:
         try:
             scan = measured_scan(telegram, now_s, self.measuring_mode)
         except (RemoteProtocolError, LocalUsageError) as exc:
-            self.health.unexpected_replies += 1
-            log.info("%s: skipped a measured-values telegram: %s", self.description, exc)
+            self.health.skipped_telegrams += 1
+            skipped = self._repeats.due("skipped", now_s)
+            if skipped:
+                log.warning(
+                    "%s: skipped %d measured-values telegram(s) (%d so far): %s",
+                    self.description,
+                    skipped,
+                    self.health.skipped_telegrams,
+                    exc,
+                )
             return
         if self._withheld_in_a_row:
             # (throttled too: a scanner flagging every other scan would say it 37 times a second)

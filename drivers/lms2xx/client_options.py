@@ -108,4 +108,5 @@ class LinkHealth:
     # scans delivered although their status warns (pollution, restart bit, warning severity)
     warned_scans: int = 0
     last_flagged_status: int | None = None  # the status byte of the last withheld/warned scan
+    skipped_telegrams: int = 0  # measured-values telegrams that could not be decoded
     last_error: str | None = None

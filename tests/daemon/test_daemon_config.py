@@ -47,6 +47,10 @@ def test_shipped_example_is_valid() -> None:
         ({"scanner": [{"port": "/dev/x", "position_body_m": [1, 2]}]}, "position_body_m must be"),
         ({"scanner": [{"port": "/dev/x", "nod": {"period_s": 0}}]}, "scanner[0].nod.period_s"),
         ({"health": {"command_hold_s": True}}, "health.command_hold_s must be a number"),
+        (
+            {"scanner": [{"port": "/dev/x", "measuring_mode": 0x07}]},
+            "scanner[0].measuring_mode must be one of 0x00",
+        ),
     ],
 )
 def test_errors_name_the_key(patch: dict[str, object], needle: str) -> None:
@@ -54,6 +58,15 @@ def test_errors_name_the_key(patch: dict[str, object], needle: str) -> None:
     with pytest.raises(ConfigError) as info:
         config_from_mapping(table)
     assert needle in str(info.value)
+
+
+def test_measuring_mode_reaches_the_client_options() -> None:
+    # the remedy the client's refusal of an undecodable measuring mode names
+    from companion.daemon.service import scanner_options
+
+    table = _base() | {"scanner": [{"name": "front", "tcp": "a:1", "measuring_mode": 0x00}]}
+    assert scanner_options(config_from_mapping(table).scanner[0]).measuring_mode == 0x00
+    assert scanner_options(config_from_mapping(_base()).scanner[0]).measuring_mode is None
 
 
 def test_file_errors_name_the_file(tmp_path: Path) -> None:

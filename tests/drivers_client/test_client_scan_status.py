@@ -1,9 +1,10 @@
-"""What the client does with a scan's status byte.
+"""What the client does with a scan's status byte, and with a measuring mode it cannot decode.
 
 Scans the scanner itself flags as erroneous, fatal or implausible are withheld (counted, logged
 at most once a second, never yielded); pollution, the restart bit and a warning severity are
-logged the same way but the scan is used; a good scan after flagged ones is delivered. Runs on
-virtual time (conftest.VirtualTimeLoop) like test_client_init.
+logged the same way but the scan is used; a good scan after flagged ones is delivered. A sensor
+set to a measuring mode the driver cannot decode is refused at connect, unless the options name
+a mode to write. Runs on virtual time (conftest.VirtualTimeLoop) like test_client_init.
 """
 
 from __future__ import annotations
@@ -17,12 +18,15 @@ from typing import Any
 import numpy as np
 import pytest
 
+from companion.errors import SensorError
 from drivers.lms2xx.client import Lms2xxClient
-from drivers.lms2xx.client_link import Lms2xxLink
+from drivers.lms2xx.client_link import REPEAT_LOG_INTERVAL_S, Lms2xxLink
 from drivers.lms2xx.client_options import LinkHealth, Lms2xxOptions
 from drivers.lms2xx.codec import Lms2xxCodec
-from drivers.lms2xx.constants import STATUS_OK
+from drivers.lms2xx.constants import MODE_CONTINUOUS_ALL, STATUS_OK
+from drivers.lms2xx.lms_config import LmsConfig
 from drivers.lms2xx.replies import encode_measured_values
+from drivers.lms2xx.requests import OperatingModeRequest, WriteConfigRequest
 from drivers.lms2xx.scan import Scan
 from drivers.lms2xx.status_byte import (
     WITHHELD_BY_STATUS,
@@ -189,3 +193,67 @@ async def test_withheld_warning_is_throttled_and_good_scans_follow(
     counts = [int(r.getMessage().split("withheld ")[1].split(" ")[0]) for r in lines]
     assert sum(counts) <= n_flagged and counts[1] > 100
     assert len(link_lines(caplog, "scans usable again")) == 1
+
+
+# -- measuring mode -------------------------------------------------------------------------------
+async def test_unsupported_measuring_mode_is_refused_at_connect(make_rig: Make) -> None:
+    # a unit to change as well: the refusal comes before any EEPROM write
+    rig = make_rig(state={"config": LmsConfig(measuring_mode=0x07)})
+    client = make_client(rig.factory, unit="mm")
+    with pytest.raises(SensorError, match=r"measuring mode 07h") as refused:
+        await client.connect()
+    assert "set measuring_mode" in str(refused.value)
+    assert rig.sensor.eeprom_writes == 0
+    assert not any(isinstance(r, WriteConfigRequest) for r in rig.sensor.requests)
+    started = [
+        r
+        for r in rig.sensor.requests
+        if isinstance(r, OperatingModeRequest) and r.mode == MODE_CONTINUOUS_ALL
+    ]
+    assert not started and not client.health.connected
+
+
+async def test_configured_measuring_mode_replaces_an_unsupported_one(make_rig: Make) -> None:
+    rig = make_rig(state={"config": LmsConfig(measuring_mode=0x07)})
+    async with make_client(rig.factory, measuring_mode=0x00) as client:
+        assert client.info is not None and client.info.measuring_mode == 0x00
+        assert client.info.config_written
+        scans = await take(client, 3)
+    assert rig.state.config.measuring_mode == 0x00 and len(scans) == 3
+
+
+async def test_undecodable_telegrams_are_warned_of_throttled(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    caplog.set_level(logging.INFO, logger="drivers.lms2xx")
+    host, device = memory_pair()
+    now_s = [100.0]
+    health = LinkHealth()
+    link = Lms2xxLink(
+        host,
+        Lms2xxOptions(),
+        codec=Lms2xxCodec(role="host"),
+        health=health,
+        clock=lambda: now_s[0],
+        sleep=asyncio.sleep,
+        sensor_baud=9600,
+    )
+    link.start()
+    link.route_scans = link.streaming = True
+    link.measuring_mode = 0x07  # (what init refuses now; the link must still not flood the log)
+    frame = encode_measured_values(np.full(361, 500, np.uint16), unit="cm")
+    try:
+        device.write_nowait(frame * 100)
+        while health.skipped_telegrams < 100:
+            await asyncio.sleep(0)
+        now_s[0] += REPEAT_LOG_INTERVAL_S
+        device.write_nowait(frame)
+        while health.skipped_telegrams < 101:
+            await asyncio.sleep(0)
+    finally:
+        await link.close()
+    lines = link_lines(caplog, "skipped")
+    assert [r.levelno for r in lines] == [logging.WARNING, logging.WARNING]
+    assert "skipped 1 " in lines[0].getMessage() and "skipped 100 " in lines[1].getMessage()
+    assert "measuring mode 0x07" in lines[0].getMessage()
+    assert health.scans == 0
