@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from companion.errors import TransportClosedError
+from drivers.lms2xx.client import Lms2xxClient
 from drivers.lms2xx.codec import Lms2xxCodec, Telegram
 from drivers.lms2xx.constants import (
     ACK,
@@ -50,6 +51,7 @@ from drivers.lms2xx.requests import (
     WriteConfigRequest,
     parse_request,
 )
+from drivers.lms2xx.scan import Scan
 from drivers.lms2xx.status_block import StatusReply
 from drivers.lms2xx.transport import MemoryTransport, memory_pair
 
@@ -340,3 +342,14 @@ class MockKit:
 @pytest.fixture
 def mock_kit() -> MockKit:
     return MockKit()
+
+
+async def take(client: Lms2xxClient, n: int) -> list[Scan]:
+    """The client's first ``n`` scans (its stream closed after them)."""
+    out: list[Scan] = []
+    async with contextlib.aclosing(client.scans()) as it:
+        async for scan in it:
+            out.append(scan)
+            if len(out) >= n:
+                break
+    return out

@@ -10,7 +10,6 @@ that was not scheduled in time.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 from collections.abc import Callable
 from typing import Any
 
@@ -35,6 +34,8 @@ from drivers.lms2xx.requests import (
 )
 from drivers.lms2xx.scan import Scan, SpecialValue
 
+from .conftest import take  # type: ignore[import-not-found]
+
 pytestmark = pytest.mark.timeout(30)
 
 
@@ -55,16 +56,6 @@ FAST: dict[str, Any] = {
 
 def opts(**kw: Any) -> Lms2xxOptions:
     return Lms2xxOptions(**{**FAST, **kw})
-
-
-async def take(client: Lms2xxClient, n: int) -> list[Scan]:
-    out: list[Scan] = []
-    async with contextlib.aclosing(client.scans()) as it:
-        async for scan in it:
-            out.append(scan)
-            if len(out) >= n:
-                break
-    return out
 
 
 def seq(scan: Scan, unit_m: float = 0.01) -> int:

@@ -22,6 +22,8 @@ from drivers.lms2xx.transport import SerialTransport, TcpTransport
 from sitl_mock.lms291 import FaultConfig
 from sitl_mock.lms291.servers import PtyScannerEndpoint, TcpScannerServer, monotonic_clock
 
+from .conftest import take  # type: ignore[import-not-found]
+
 pytestmark = pytest.mark.timeout(60)
 
 # The mock's ranges: 10 mm noise (1 sigma), up to 50 mm bias in cm mode, 5 mm rounding.
@@ -69,16 +71,6 @@ async def booted(emu: Any) -> None:
     LMS does), which would spend one of the two probe attempts at the right rate."""
     while not emu.booted:
         await asyncio.sleep(0.005)
-
-
-async def take(client: Lms2xxClient, n: int) -> list[Scan]:
-    out: list[Scan] = []
-    async with contextlib.aclosing(client.scans()) as it:
-        async for scan in it:
-            out.append(scan)
-            if len(out) >= n:
-                break
-    return out
 
 
 def check_wall(scan: Scan, kit: Any) -> None:

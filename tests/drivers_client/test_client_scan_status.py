@@ -10,7 +10,6 @@ a mode to write. Runs on virtual time (conftest.VirtualTimeLoop) like test_clien
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 from collections.abc import Callable
 from typing import Any
@@ -36,6 +35,8 @@ from drivers.lms2xx.status_byte import (
 )
 from drivers.lms2xx.transport import memory_pair
 
+from .conftest import take  # type: ignore[import-not-found]
+
 pytestmark = pytest.mark.timeout(30)
 
 Make = Callable[..., Any]
@@ -53,16 +54,6 @@ LINK_LOGGER = "drivers.lms2xx.client_link"
 def make_client(factory: Any, **options: Any) -> Lms2xxClient:
     clock = asyncio.get_running_loop().time
     return Lms2xxClient(factory, Lms2xxOptions(**{**FAST, **options}), clock=clock)
-
-
-async def take(client: Lms2xxClient, n: int) -> list[Scan]:
-    out: list[Scan] = []
-    async with contextlib.aclosing(client.scans()) as it:
-        async for scan in it:
-            out.append(scan)
-            if len(out) >= n:
-                break
-    return out
 
 
 def seq(scan: Scan) -> int:
