@@ -74,6 +74,9 @@ class TakeoverTimings:
     holdoff_s: float = 5.0  # after a pilot's mode change
     retry_s: float = 0.5  # DO_SET_MODE re-sent at most this often, after a heartbeat not showing it
     switch_timeout_s: float = 2.5  # give up on a mode switch after this long
+    # ... unless the autopilot accepted it: then wait this long after the acceptance for a
+    # heartbeat to show it (they come at 1 Hz, and the accepted attempt may be a late retry)
+    accepted_show_s: float = 1.5
     require_armed: bool = True
 
 
@@ -98,6 +101,7 @@ class TakeoverMachine:
         self._switch_started_s = 0.0
         self._last_sent_s = 0.0
         self._heartbeat_s = -1.0  # when the last heartbeat came in (-1: none yet)
+        self._accepted_s: float | None = None  # when the switch under way was acknowledged
         self._fallback_tried = False
         self.last_refusal: str | None = None
         # The mode to restore after a takeover that ended without a hand-back (link loss, abort)
@@ -190,7 +194,11 @@ class TakeoverMachine:
             self.target is None or self.target.custom_mode != target.custom_mode
         ):
             return []
-        if result in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS) or result is None:
+        if result in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS):
+            if self.switching and self._accepted_s is None:
+                self._accepted_s = now_s  # no more retries; the heartbeat will show it
+            return []
+        if result is None:
             return []  # the heartbeat decides; a missing ack is handled by the switch timeout
         reason = f"autopilot refused mode {self._target.name if self._target else '?'} ({result})"
         self.last_refusal = reason
@@ -285,7 +293,10 @@ class TakeoverMachine:
             return []
         target = self._target
         assert target is not None
-        if now_s - self._switch_started_s > self.timings.switch_timeout_s:
+        accepted = self._accepted_s
+        if now_s - self._switch_started_s > self.timings.switch_timeout_s and (
+            accepted is None or now_s - accepted > self.timings.accepted_show_s
+        ):
             reason = f"mode {target.name} not shown after {self.timings.switch_timeout_s:.1f} s"
             self.last_refusal = reason
             if self.phase is TakeoverPhase.ENTERING:
@@ -293,7 +304,8 @@ class TakeoverMachine:
                 return [Notify(f"Self-protection failed: {reason}", 2)]
             return self._fallback(now_s, reason)
         if (
-            now_s - self._last_sent_s >= self.timings.retry_s
+            accepted is None
+            and now_s - self._last_sent_s >= self.timings.retry_s
             and self._heartbeat_s > self._last_sent_s
         ):
             # Re-sent only once a heartbeat newer than the last attempt still shows the mode it
@@ -321,6 +333,7 @@ class TakeoverMachine:
         self._target = target
         self._switch_started_s = now_s
         self._last_sent_s = now_s
+        self._accepted_s = None
         self._fallback_tried = False
         return [SetMode(target.set_mode_params(), target.name)]
 

@@ -210,3 +210,33 @@ def test_the_restore_mode_long_after_reactivation_is_the_pilots() -> None:
     m.on_heartbeat(OFFBOARD, True, 2.5)
     m.on_heartbeat(MISSION, True, 2.1 + m.timings.switch_timeout_s + 1.0)
     assert m.phase is TakeoverPhase.HOLDOFF
+
+
+def test_a_late_accepted_retry_is_waited_for_not_timed_out() -> None:
+    # With retries only after a heartbeat (1 Hz), PX4's "not yet" (TEMPORARILY_REJECTED: the
+    # setpoint stream is under a second old) can leave the accepted attempt 2 s into the switch;
+    # its heartbeat comes a second later, after the 2.5 s timeout (the latency bench hit this).
+    m = TakeoverMachine(TakeoverTimings(retry_s=0.5, switch_timeout_s=2.5, accepted_show_s=1.5))
+    m.on_heartbeat(MISSION, True, 0.0)
+    assert set_modes(m.request_takeover(0.2)) == [(1.0, 6.0, 0.0)]
+    m.on_set_mode_ack(1, 0.21)  # not yet
+    m.on_heartbeat(MISSION, True, 1.0)
+    assert set_modes(m.tick(1.0)) == [(1.0, 6.0, 0.0)]
+    m.on_set_mode_ack(1, 1.01)  # not yet
+    m.on_heartbeat(MISSION, True, 2.0)
+    assert set_modes(m.tick(2.0)) == [(1.0, 6.0, 0.0)]
+    m.on_set_mode_ack(0, 2.01)  # accepted: switched
+    m.on_heartbeat(MISSION, True, 2.05)  # sent before the switch: keep waiting, no retry
+    for t in (2.6, 2.8, 3.0):
+        assert set_modes(m.tick(t)) == [] and m.phase is TakeoverPhase.ENTERING, t
+    m.on_heartbeat(OFFBOARD, True, 3.0)
+    assert m.commanding
+    # an accepted switch that never shows still fails, after the acceptance's wait
+    m2 = TakeoverMachine(TakeoverTimings(switch_timeout_s=2.5, accepted_show_s=1.5))
+    m2.on_heartbeat(MISSION, True, 0.0)
+    m2.request_takeover(0.0)
+    m2.on_set_mode_ack(0, 2.0)
+    m2.tick(3.4)
+    assert m2.phase is TakeoverPhase.ENTERING
+    acts = m2.tick(3.6)
+    assert m2.phase is TakeoverPhase.IDLE and any(isinstance(a, Notify) for a in acts)
