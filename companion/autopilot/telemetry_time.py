@@ -33,9 +33,14 @@ LATE_BOUND_S = 0.1
 stamped with its (mapped) source time plus this bound. Above a link's usual jitter (a few ms on
 UDP, tens on a busy serial link), below the attitude staleness limit (0.3 s by default)."""
 
-CLOCK_DRIFT_ALLOWANCE = 1e-3
-"""How fast (s per s) the offset estimate may rise: two crystal clocks differ by well under
-this (100 ppm), and a held-back burst after a stall of T seconds hides at most 1e-3 T."""
+CLOCK_DRIFT_ALLOWANCE = 0.1
+"""How fast (s per s) the offset estimate may rise. Two crystal clocks differ by well under 100
+ppm, but a simulated autopilot's clock (PX4 SITL in Gazebo, ArduPilot SITL) runs at the
+simulation's real-time factor, often 0.9-0.99 of the wall clock the companion reads: its
+telemetry would look later and later, and after a few seconds stale. So the offset may rise by
+up to 0.1 s a second (a real-time factor down to 0.9 is followed). A burst held back through a
+stall of T seconds still shows its age less 0.1 T (1 s: 0.9 s late, far beyond the attitude's
+0.3 s limit)."""
 
 
 class _Stream:

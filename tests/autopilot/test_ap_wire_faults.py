@@ -23,6 +23,7 @@ from companion.autopilot.session import (
 )
 from companion.autopilot.settings import LinkSettings
 from companion.autopilot.telemetry_time import (
+    CLOCK_DRIFT_ALLOWANCE,
     LATE_BOUND_S,
     RESTART_JUMP_S,
     TelemetryTimes,
@@ -328,8 +329,10 @@ def test_a_held_back_backlog_is_stamped_with_its_age_and_is_not_fresh() -> None:
     sess.receive_data(backlog, t)
     latest = sess.poses.latest()
     assert latest is not None
-    # (its source time, the least delay seen, the bound, and the 1 ms drift allowance of 1 s)
-    assert latest.time_s <= 3.08 + 0.002 + LATE_BOUND_S + 0.0011
+    # (its source time, the least delay seen, the bound, and the drift allowance over the
+    # ~1 s since the last message on time)
+    since_on_time_s = t - (stall_start - 0.02 + 0.002)
+    assert latest.time_s <= 3.08 + 0.002 + LATE_BOUND_S + CLOCK_DRIFT_ALLOWANCE * since_on_time_s
     assert sess.stats.telemetry_late >= 8
     st = sess.state
     assert st is not None
@@ -355,6 +358,24 @@ def test_clocks_at_slightly_different_rates_are_followed() -> None:
         assert stamp is not None
         late += stamp < arrival_s
     assert late == 0
+
+
+@pytest.mark.parametrize(("real_time_factor", "late"), [(0.92, False), (0.8, True)])
+def test_a_simulated_autopilot_slower_than_real_time_is_followed(
+    real_time_factor: float, late: bool
+) -> None:
+    # PX4 SITL in Gazebo often runs a little slower than the wall clock: its time_boot_ms
+    # advances 0.92 s a second here. A minute of 50 Hz telemetry must not turn "late" (and
+    # then stale); at 0.8 it does, and the service says stale attitude rather than guess.
+    times = TelemetryTimes()
+    flagged = 0
+    for k in range(3000):
+        arrival_s = 10.0 + 0.02 * k
+        boot_ms = round(20 * k * real_time_factor)
+        stamp = times.stamp(MSG_ID_ATTITUDE, boot_ms, arrival_s)
+        assert stamp is not None
+        flagged += stamp < arrival_s
+    assert (flagged > 0) is late
 
 
 def test_streams_are_ordered_separately() -> None:
