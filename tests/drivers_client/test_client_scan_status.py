@@ -48,6 +48,21 @@ FAST: dict[str, Any] = {
     "target_baud": None,
 }
 SCAN_PERIOD_S = 0.004  # the scripted sensor's (conftest.Script)
+
+
+def _bare_link(host: Any, health: LinkHealth, clock: Callable[[], float]) -> Lms2xxLink:
+    """A host-side link on ``host`` with default options (no client around it)."""
+    return Lms2xxLink(
+        host,
+        Lms2xxOptions(),
+        codec=Lms2xxCodec(role="host"),
+        health=health,
+        clock=clock,
+        sleep=asyncio.sleep,
+        sensor_baud=9600,
+    )
+
+
 LINK_LOGGER = "drivers.lms2xx.client_link"
 
 
@@ -123,15 +138,7 @@ async def test_review_statuses_are_not_delivered() -> None:
     # the reviewer's reproduction (link_test.py): only the 0x10 scan may come out of the link
     host, device = memory_pair()
     health = LinkHealth()
-    link = Lms2xxLink(
-        host,
-        Lms2xxOptions(),
-        codec=Lms2xxCodec(role="host"),
-        health=health,
-        clock=asyncio.get_running_loop().time,
-        sleep=asyncio.sleep,
-        sensor_baud=9600,
-    )
+    link = _bare_link(host, health, asyncio.get_running_loop().time)
     link.start()
     link.route_scans = link.streaming = True
     words = np.full(361, 500, np.uint16)
@@ -220,15 +227,7 @@ async def test_undecodable_telegrams_are_warned_of_throttled(
     host, device = memory_pair()
     now_s = [100.0]
     health = LinkHealth()
-    link = Lms2xxLink(
-        host,
-        Lms2xxOptions(),
-        codec=Lms2xxCodec(role="host"),
-        health=health,
-        clock=lambda: now_s[0],
-        sleep=asyncio.sleep,
-        sensor_baud=9600,
-    )
+    link = _bare_link(host, health, lambda: now_s[0])
     link.start()
     link.route_scans = link.streaming = True
     link.measuring_mode = 0x07  # (what init refuses now; the link must still not flood the log)
