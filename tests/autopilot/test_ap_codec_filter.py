@@ -50,7 +50,7 @@ def test_filtered_datagram_gives_the_handled_messages(
     data = noise + body if noise_first else body + noise
     plain = MavlinkCodec(1, 1)
     filtered = MavlinkCodec(1, 1, keep_ids=HANDLED_MESSAGE_IDS)
-    want = _kept(plain.feed(data))
+    want = _kept(plain.feed_whole(data))  # (a datagram: a frame never continues past it)
     got = filtered.feed_datagram(data)
     assert _summary(got) == _summary(want)
     assert all(m.get_msgId() in HANDLED_MESSAGE_IDS for m in got)
