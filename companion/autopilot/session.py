@@ -258,6 +258,11 @@ class MavlinkSession:
         # (on an unsigned link, while no tap would see them); its sequence number, counters and
         # times still advance as if it had gone out, so nothing else the session does changes.
         self.discard_output = False
+        # The times of the timer's runs (poll), kept while a recording wants them (the daemon
+        # core sets a list and takes it at each tick): replay runs the timer at these times,
+        # not on a regular grid, so what only the timer decides (a switch timing out, a lost
+        # heartbeat) falls between the same scans as it did live.
+        self.poll_times: list[float] | None = None
         self.heartbeat_hooks: list[Callable[[FlightMode, bool, float], None]] = []
         self.lost_hooks: list[Callable[[float], None]] = []
         # Datagrams hold whole frames: the codec drops the telemetry we do not use unparsed.
@@ -547,6 +552,9 @@ class MavlinkSession:
 
     # -- timers --------------------------------------------------------------------------------
     def poll(self, now_s: float) -> None:
+        times = self.poll_times
+        if times is not None:
+            times.append(now_s)
         if now_s >= self._next_heartbeat_s and not self.passive:
             self._next_heartbeat_s = now_s + self.settings.heartbeat_interval_s
             self._send(

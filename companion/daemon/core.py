@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from companion.autopilot.link import AutopilotLink
 from companion.autopilot.obstacles import obstacle_bins_from_bearings
-from companion.autopilot.statustext import Severity
+from companion.autopilot.statustext import TEXT_LEN, Severity
 from companion.autopilot.takeover import TakeoverPhase
 from companion.daemon.health import HealthEvent, HealthSupervisor
 from companion.daemon.pipeline import BodyBearings, Decision, ScanPipeline, StepResult
@@ -136,6 +136,16 @@ class SafeRecorder:
             self._skip("a pose sample", exc)
         return 0
 
+    def timers(self, poll_s: Sequence[float], tick_s: float | None, time_s: float) -> None:
+        if not self.active:
+            return
+        try:
+            self.recorder.timers(poll_s, tick_s, time_s)
+        except (RecordingError, OSError) as exc:
+            self._fail(exc)
+        except (ValueError, TypeError) as exc:  # (a NaN time: JSON has none)
+            self._skip("the timers' times", exc)
+
     def tick(self, now_s: float | None = None, *, idle: bool = False) -> None:
         if not self.active:
             return
@@ -197,6 +207,7 @@ class DaemonCore:
         encoder_last_s: Callable[[], float | None] | None = None,
         obstacle_distance_rate_hz: float = 10.0,
         status_rate_s: float = 1.0,
+        scan_cause: Callable[[str], str | None] | None = None,
     ) -> None:
         self.pipeline = pipeline
         self.health = health
@@ -208,7 +219,12 @@ class DaemonCore:
         self.recorder: SafeRecorder | None = recorder
         if recorder is not None:
             recorder.on_failure = self.recording_stopped
+            # the link's timer runs, kept for the recording (record_timers, at each tick)
+            link.session.poll_times = []
         self.notifier = notifier
+        # why a scanner's scans are missing, when its client knows (the scanner flags them all):
+        # said at the end of the "stale scans" STATUSTEXT, so the pilot sees why too
+        self._scan_cause = scan_cause
         self._encoder_last_s = encoder_last_s
         self._od_interval_s = 1.0 / obstacle_distance_rate_hz
         self._bearings: dict[str, BodyBearings] = {}  # each scanner's beam geometry, kept
@@ -256,6 +272,14 @@ class DaemonCore:
             self._keepalive = want
             self.link.set_keepalive(want)
 
+    def _with_cause(self, ev: HealthEvent) -> str:
+        """A lost scanner's STATUSTEXT with its client's reason at the end, when there is one
+        ("SP: stale scans front (0.3s): LMS error 0x43"), within a STATUSTEXT's 50 characters."""
+        if not ev.lost or self._scan_cause is None or not ev.input.startswith("scan:"):
+            return ev.text
+        cause = self._scan_cause(ev.input[5:])
+        return ev.text if not cause else f"{ev.text}: {cause}"[:TEXT_LEN]
+
     def _health_note(self, now_s: float, text: str, *, lost: bool, source: str) -> None:
         """A health transition: log, STATUSTEXT, record; a loss cancels the command at once."""
         if lost:
@@ -286,7 +310,7 @@ class DaemonCore:
             now_s, self.last_scan_s, attitude_s, heartbeat_s, None if enc is None else enc()
         )
         for ev in events:  # (none in the steady state)
-            self._health_note(now_s, ev.text, lost=ev.lost, source=ev.input)
+            self._health_note(now_s, self._with_cause(ev), lost=ev.lost, source=ev.input)
         # _sync_keepalive(), inlined (every scan and tick): the same test
         want = (
             health.ok and self.processing_error is None and self.pipeline.policy.mode == "protect"
@@ -507,6 +531,7 @@ class DaemonCore:
         st, history, _ = self.link.scan_inputs()
         if self.recorder is not None:
             self.recorder.poses(history.samples(), now_s)
+            self.record_timers(now_s, now_s)
         latest = history.latest()
         if not self._shut_down:  # (health would turn the PX4 keep-alive on again)
             self._update_health(
@@ -533,10 +558,28 @@ class DaemonCore:
         st = self.link.state
         vehicle = "no autopilot" if st is None else f"{st.kind.value} {st.mode.name}"
         health = "healthy" if self.ok else "NOT HEALTHY: " + ", ".join(self.problems)
-        return (
+        line = (
             f"{self.pipeline.policy.mode}, {vehicle}, takeover {self.link.takeover_phase.value}, "
             f"{self.stats.scans} scans, {health}"
         )
+        # telemetry the link could not take as it came (since start): shown once there is any,
+        # so `systemctl status` shows a link that reorders or holds back the vehicle's messages
+        ls = self.link.session.stats
+        late, unordered = ls.telemetry_late, ls.telemetry_out_of_order
+        if late or unordered:
+            line += f"; telemetry {late} late, {unordered} out of order"
+        return line
+
+    def record_timers(self, now_s: float, tick_s: float | None) -> None:
+        """Record when the link's timer ran since the last call, and the tick that ran at
+        ``tick_s`` (None: the stop's, which the service calls before it closes the recorder,
+        so that the hand-back's timer runs are recorded too); replay runs both at these times."""
+        session = self.link.session
+        times = session.poll_times
+        if self.recorder is None or times is None:
+            return
+        session.poll_times = []
+        self.recorder.timers(times, tick_s, now_s)
 
     def shutdown(self) -> None:
         """Stop commanding and hand back if in control; the caller then closes the recorder.

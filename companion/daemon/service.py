@@ -58,6 +58,7 @@ from drivers.encoder.reader import EncoderReader, open_bus
 from drivers.lms2xx.client import Lms2xxClient
 from drivers.lms2xx.client_options import Lms2xxOptions
 from drivers.lms2xx.scan import streaming_interval_s
+from drivers.lms2xx.status_byte import status_brief
 from drivers.lms2xx.transport import (
     Lms2xxTransport,
     TransportConfig,
@@ -384,6 +385,18 @@ class Service:
             if not self._stop.is_set():
                 await client.close()
 
+    def _scan_cause(self, name: str) -> str | None:
+        """Why scanner ``name``'s scans are missing, when its client knows: every scan since
+        the last one delivered withheld for its status byte ("LMS error 0x43")."""
+        client = self.clients.get(name)
+        if client is None:
+            return None
+        health = client.health
+        status = health.last_flagged_status
+        if not health.withheld_in_a_row or status is None:
+            return None
+        return f"LMS {status_brief(status)}"
+
     def _record_event(self, kind: str, text: str, **extra: Any) -> None:
         if self.recorder is not None:
             now = self.clock()
@@ -472,6 +485,7 @@ class Service:
             encoder_last_s=encoder_last if reader is not None else None,
             obstacle_distance_rate_hz=cfg.health.obstacle_distance_rate_hz,
             status_rate_s=cfg.health.status_rate_s,
+            scan_cause=self._scan_cause,
         )
         self.core = core
         tune = self.devices.tune_gc
@@ -539,6 +553,7 @@ class Service:
         with contextlib.suppress(SelfProtectError, OSError):
             await link.close()
         if self.recorder is not None:
+            core.record_timers(self.clock(), None)  # (the hand-back's timer runs)
             self.recorder.close()  # logs, never raises: a requested stop still exits 0
         log.info("stopped: %s", core.status_line())
         self.notifier.close()

@@ -91,10 +91,29 @@ _POSE_SCHEMA = {
         "yaw_rad",
     ],
 }
+_TIMERS_SCHEMA = {
+    "title": "selfprotect timers",
+    "description": (
+        "When the MAVLink link's timer ran since the last such message, and the daemon's tick "
+        "that wrote it (null: written at the stop, not by a tick): replay runs both at these "
+        "times"
+    ),
+    "type": "object",
+    "properties": {
+        "poll_s": {
+            "type": "array",
+            "items": {"type": "number"},
+            "description": "companion clock, each run of the link's timer",
+        },
+        "tick_s": {"type": ["number", "null"], "description": "companion clock, the tick"},
+    },
+    "required": ["poll_s", "tick_s"],
+}
 _JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     topics.DECISIONS: _DECISION_SCHEMA,
     topics.EVENTS: _EVENT_SCHEMA,
     topics.POSES: _POSE_SCHEMA,
+    topics.TIMERS: _TIMERS_SCHEMA,
 }
 
 
@@ -531,6 +550,11 @@ class Recorder:
         if start < len(samples):
             self._last_pose = samples[-1]
         return len(samples) - start
+
+    def timers(self, poll_s: Sequence[float], tick_s: float | None, time_s: float) -> None:
+        """Record when the link's timer ran (``poll_s``, since the last call) and the tick that
+        records them (``tick_s``; None at the stop), at companion time ``time_s``."""
+        self.json(topics.TIMERS, {"poll_s": list(poll_s), "tick_s": tick_s}, time_s)
 
     # -- durability ------------------------------------------------------------------------------
     def _flush(self) -> None:

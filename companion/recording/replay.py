@@ -52,7 +52,7 @@ import threading
 import time
 import warnings
 from collections import defaultdict, deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from itertools import chain, pairwise
 from pathlib import Path
@@ -522,6 +522,66 @@ def _unused(*_: Any) -> None:
     """(A callable where one is needed and never called.)"""
 
 
+def recorded_timers(messages: Iterable[RecordedMessage]) -> tuple[list[float], list[float]]:
+    """When the live link's timer ran, and the daemon's tick, from a recording's /timers
+    messages (in file order): both lists in the order they ran. A damaged message (not JSON,
+    fields of other types) ends them there, with a warning: replay runs the timers on their
+    regular grid from there on, as for a recording without them (older than the topic)."""
+    polls: list[float] = []
+    ticks: list[float] = []
+    for m in messages:
+        try:
+            obj = m.json()
+            poll_s, tick_s = obj["poll_s"], obj["tick_s"]
+            if type(poll_s) is not list or not all(map(_finite_number, poll_s)):
+                raise TypeError("poll_s is not a list of numbers")
+            if tick_s is not None and not _finite_number(tick_s):
+                raise TypeError("tick_s is not a number")
+            times = [float(t) for t in poll_s]
+        except (ValueError, TypeError, KeyError) as exc:
+            log.warning(
+                "replay: a damaged %s message at %.3f s (%s): the timers run on a regular grid "
+                "from there",
+                topics.TIMERS, m.time_s, exc,
+            )  # fmt: skip
+            break
+        polls.extend(times)
+        if tick_s is not None:
+            ticks.append(float(tick_s))
+    return polls, ticks
+
+
+def _finite_number(value: Any) -> bool:
+    return type(value) in (float, int) and math.isfinite(value)
+
+
+class _TimerRuns:
+    """One timer's run times in a replay: the recorded ones in order, then (past the last, or
+    with none recorded) every ``period_s``, as the live timer's period."""
+
+    __slots__ = ("_i", "_period_s", "_times")
+
+    def __init__(self, times: list[float], period_s: float) -> None:
+        self._times = times
+        self._period_s = period_s
+        self._i = 0
+
+    def first(self, default_s: float) -> float:
+        """The first run: the first recorded, else ``default_s`` (the recording's start)."""
+        if not self._times:
+            return default_s
+        self._i = 1
+        return self._times[0]
+
+    def after(self, ran_s: float) -> float:
+        """The run after the one at ``ran_s``."""
+        i = self._i
+        if i < len(self._times):
+            self._i = i + 1
+            return self._times[i]
+        return ran_s + self._period_s
+
+
 def _without_idle(
     msgs: list[RecordedMessage], kinds: list[tuple[int, str, _ScannerDecoder | None]]
 ) -> tuple[list[RecordedMessage], list[tuple[int, str, _ScannerDecoder | None]]]:
@@ -567,6 +627,7 @@ class Replayer:
         check_topics(self.recording, self.config, path=path, tlog=tlog)
         self.tlog = tlog
         self.on_decision = on_decision
+        self._recorded_timers = recorded_timers(self.recording.topic(topics.TIMERS))
         # a perception process started before the recording was read (replayed()), for run()
         self._early: _Child | None = None
         self._set_up()
@@ -624,8 +685,11 @@ class Replayer:
         # obstacle picture: replay does not build it (a quarter of its per-scan bookkeeping)
         self.core.publish_obstacle_distance = False
         self._scanners = {sc.name: _ScannerDecoder() for sc in cfg.scanner}
-        self._next_link_s = first
-        self._next_tick_s = first
+        # the timers at their recorded times (a grid from the first message without them)
+        self._link_times = _TimerRuns(self._recorded_timers[0], LINK_STEP_S)
+        self._tick_times = _TimerRuns(self._recorded_timers[1], TICK_S)
+        self._next_link_s = self._link_times.first(first)
+        self._next_tick_s = self._tick_times.first(first)
         # msgpack-python's default form, what json_as_msgpack writes (one packer, reused)
         self._pack: Callable[[Any], bytes] = msgpack.Packer().pack
         self._built_marks = self._marks()
@@ -663,13 +727,13 @@ class Replayer:
                     break
                 self.now_s = link_s
                 self.link.step(link_s)
-                self._next_link_s = link_s + LINK_STEP_S
+                self._next_link_s = self._link_times.after(link_s)
             else:
                 if tick_s > t:
                     break
                 self.now_s = tick_s
                 self.core.tick()
-                self._next_tick_s = tick_s + TICK_S
+                self._next_tick_s = self._tick_times.after(tick_s)
         self.now_s = t
 
     def _mavlink_rx(self) -> list[RecordedMessage]:

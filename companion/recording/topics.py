@@ -22,6 +22,7 @@ ENCODER_FRAMES = "/encoder/frames"  # CAN frames from the tilt encoder
 DECISIONS = "/decisions"  # one JSON object per processed scan
 EVENTS = "/events"  # health transitions, takeovers, hand-backs, mode changes
 POSES = "/poses"  # the pose samples the live link used (replay feeds these, any backend)
+TIMERS = "/timers"  # when the link's timer and the daemon's tick ran (replay runs them then)
 
 # Metadata ("selfprotect" record): "1" when each /mavlink/rx message held whole frames (a UDP
 # link), "0" for a byte stream cut at read boundaries (serial, TCP); replay parses them the same

@@ -202,7 +202,6 @@ class Lms2xxLink:
         self._scans = _ScanQueue()
         self._reader: asyncio.Task[None] | None = None
         self._repeats = _RepeatLog()
-        self._withheld_in_a_row = 0  # since the last scan delivered (for the "usable again" line)
 
     @property
     def description(self) -> str:
@@ -325,16 +324,16 @@ class Lms2xxLink:
                     exc,
                 )
             return
-        if self._withheld_in_a_row:
+        if self.health.withheld_in_a_row:
             # (throttled too: a scanner flagging every other scan would say it 37 times a second)
             if self._repeats.due("usable again", now_s):
                 log.info(
                     "%s: scans usable again (status 0x%02X) after %d withheld in a row",
                     self.description,
                     scan.status,
-                    self._withheld_in_a_row,
+                    self.health.withheld_in_a_row,
                 )
-            self._withheld_in_a_row = 0
+            self.health.withheld_in_a_row = 0
         if self._scans.qsize() >= self.options.scan_queue_size:
             with contextlib.suppress(asyncio.QueueEmpty):
                 self._scans.get_nowait()
@@ -350,7 +349,7 @@ class Lms2xxLink:
         health = self.health
         health.withheld_scans += 1
         health.last_flagged_status = status
-        self._withheld_in_a_row += 1
+        health.withheld_in_a_row += 1
         withheld = self._repeats.due(status, now_s)
         if withheld:
             log.warning(

@@ -105,6 +105,7 @@ class LinkHealth:
     stray_scans: int = 0  # B0h telegrams received while not streaming (a stream left running)
     # scans the scanner's status byte calls erroneous, fatal or implausible: never delivered
     withheld_scans: int = 0
+    withheld_in_a_row: int = 0  # since the last scan delivered (a scanner flagging them all now)
     # scans delivered although their status warns (pollution, restart bit, warning severity)
     warned_scans: int = 0
     last_flagged_status: int | None = None  # the status byte of the last withheld/warned scan

@@ -61,3 +61,17 @@ def status_in_words(status: int) -> str:
     if status & STATUS_RESTART:
         words.append("restart bit set")
     return ", ".join(words) or "ok"
+
+
+def status_brief(status: int) -> str:
+    """A withheld scan's status in a few characters, for a STATUSTEXT's end: the severity
+    from error on, else the implausible flag, then the byte ("error 0x43", "implausible
+    0x50")."""
+    severity = status & STATUS_SEVERITY_MASK
+    if severity >= SEVERITY_ERROR:
+        word = _SEVERITY_NAMES[severity] if severity < len(_SEVERITY_NAMES) else "undefined"
+    elif status & STATUS_IMPLAUSIBLE:
+        word = "implausible"
+    else:
+        word = "status"
+    return f"{word} 0x{status:02X}"

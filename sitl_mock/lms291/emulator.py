@@ -476,7 +476,11 @@ class Lms291Emulator:
         self._telegram_counter += 1
         self.last_scan = EmittedScan(k, start, times, hits.ranges_m, words, unit)
         return encode_measured_values(
-            words, unit=unit, indices=indices, address=self._reply_address
+            words,
+            unit=unit,
+            indices=indices,
+            address=self._reply_address,
+            status=self.faults.scan_status(start, STATUS_OK),
         )
 
     # -- the line -----------------------------------------------------------------------------

@@ -2,13 +2,16 @@
 
 Faults the emulator applies itself (sans-I/O): a telegram sent with a corrupt CRC, a telegram
 with one byte lost on the way, a NAK instead of the ACK for a good request (the request is then
-ignored, as a sensor that missed it). Faults the edges apply: a disconnect (TCP close, pty
+ignored, as a sensor that missed it), every scan from ``status_after_s`` on (the emulator's clock)
+flagged by its status byte (``status_byte``: 0x13, error, unless set; the host must withhold
+them). Faults the edges apply: a disconnect (TCP close, pty
 hang-up) once after ``disconnect_after_s`` and/or at random at ``disconnect_rate_hz``.
 
 Spec strings (``--faults`` of ``selfprotect mock-scanner``): comma-separated ``key=value`` with
 keys ``crc`` (chance per telegram), ``drop`` (chance per telegram), ``nak`` (chance per request),
-``disconnect_after`` (seconds), ``disconnect_rate`` (per second), e.g.
-``crc=0.02,drop=0.01,nak=0.05,disconnect_after=5``.
+``disconnect_after`` (seconds), ``disconnect_rate`` (per second), ``status_after`` (seconds),
+``status_byte`` (the flagged scans' status byte, decimal or 0x..), e.g.
+``crc=0.02,drop=0.01,nak=0.05,disconnect_after=5`` or ``status_after=5,status_byte=0x54``.
 """
 
 from __future__ import annotations
@@ -26,7 +29,10 @@ _SPEC_KEYS = {
     "nak": "nak_rate",
     "disconnect_after": "disconnect_after_s",
     "disconnect_rate": "disconnect_rate_hz",
+    "status_after": "status_after_s",
+    "status_byte": "status_byte",
 }
+STATUS_ERROR = 0x13  # an LMS type 6's status byte with severity 3 (error)
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,6 +44,8 @@ class FaultConfig:
     nak_rate: float = 0.0  # chance a good request is answered NAK and ignored
     disconnect_after_s: float | None = None  # the edge hangs up once, this long after start
     disconnect_rate_hz: float = 0.0  # random hang-ups (Poisson rate)
+    status_after_s: float | None = None  # every scan from then on flagged by its status byte
+    status_byte: int = STATUS_ERROR  # ... with this status byte
 
     def __post_init__(self) -> None:
         for name in ("crc_error_rate", "drop_byte_rate", "nak_rate"):
@@ -52,10 +60,18 @@ class FaultConfig:
             raise ConfigError(
                 f"fault disconnect_rate_hz must be >= 0, got {self.disconnect_rate_hz}"
             )
+        if self.status_after_s is not None and not (
+            math.isfinite(self.status_after_s) and self.status_after_s >= 0
+        ):
+            raise ConfigError(f"fault status_after_s must be >= 0, got {self.status_after_s}")
+        if type(self.status_byte) is not int or not 0 <= self.status_byte <= 0xFF:
+            raise ConfigError(f"fault status_byte must be a byte (0..255), got {self.status_byte}")
 
     @property
     def any(self) -> bool:
-        return any(getattr(self, f.name) not in (0.0, None) for f in fields(self))
+        # (status_byte alone flags nothing: it is the byte status_after_s flags scans with)
+        rated = (f.name for f in fields(self) if f.name != "status_byte")
+        return any(getattr(self, name) not in (0.0, None) for name in rated)
 
 
 def parse_faults(spec: str) -> FaultConfig:
@@ -71,9 +87,13 @@ def parse_faults(spec: str) -> FaultConfig:
                 f"--faults: {part!r} is not key=value with a key among {', '.join(_SPEC_KEYS)}"
             )
         try:
-            values[_SPEC_KEYS[key]] = float(raw)
+            if key == "status_byte":
+                values[_SPEC_KEYS[key]] = int(raw.strip(), 0)
+            else:
+                values[_SPEC_KEYS[key]] = float(raw)
         except ValueError as exc:
-            raise ConfigError(f"--faults: {key} needs a number, got {raw!r}") from exc
+            what = "a byte (decimal or 0x..)" if key == "status_byte" else "a number"
+            raise ConfigError(f"--faults: {key} needs {what}, got {raw!r}") from exc
     return FaultConfig(**values)  # type: ignore[arg-type]
 
 
@@ -85,6 +105,7 @@ class FaultCounters:
     bytes_dropped: int = 0
     naks_injected: int = 0
     disconnects: int = 0
+    scans_flagged: int = 0
 
 
 class FaultInjector:
@@ -111,6 +132,14 @@ class FaultInjector:
             self.counters.bytes_dropped += 1
             damaged = True
         return out, damaged
+
+    def scan_status(self, start_s: float, ok: int) -> int:
+        """The status byte of the scan that starts at ``start_s`` (``ok`` unless flagged)."""
+        after = self.config.status_after_s
+        if after is None or start_s < after:
+            return ok
+        self.counters.scans_flagged += 1
+        return self.config.status_byte
 
     def inject_nak(self) -> bool:
         if self.config.nak_rate and self.rng.random() < self.config.nak_rate:

@@ -372,7 +372,9 @@ def test_mock_scanner_summary_lists_the_fault_counts_not_a_repr() -> None:
     from sitl_mock.lms291.faults import FaultCounters
 
     text = _counts(FaultCounters(crc_corrupted=2))
-    assert text == "crc_corrupted=2, bytes_dropped=0, naks_injected=0, disconnects=0"
+    assert text == (
+        "crc_corrupted=2, bytes_dropped=0, naks_injected=0, disconnects=0, scans_flagged=0"
+    )
 
 
 @pytest.mark.parametrize(

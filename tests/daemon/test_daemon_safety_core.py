@@ -389,3 +389,13 @@ def test_service_keep_files_counts_the_recording_it_opens(
     rec.close()
     names = sorted(f.name for f in tmp_path.glob("run-*.mcap"))
     assert len(names) == 2 and names[0] == "run-20260102-000000.mcap", names
+
+
+def test_the_status_line_shows_telemetry_the_link_could_not_take_as_it_came() -> None:
+    h = Harness()
+    assert "telemetry" not in h.core.status_line()  # (none: not said)
+    # (the link's own counters, as its telemetry ordering counts them: test_ap_wire_faults)
+    h.link.session.stats.telemetry_late = 3
+    assert h.core.status_line().endswith("; telemetry 3 late, 0 out of order")
+    h.link.session.stats.telemetry_out_of_order = 2
+    assert h.core.status_line().endswith("; telemetry 3 late, 2 out of order")

@@ -2,7 +2,8 @@
 
 The solver failing while in control (finding 2), SP_ENABLE = 0 mid-avoidance (3), the recording
 failing at start, mid-flight and at close (4, 14), the PX4 keep-alive in monitor mode and after a
-health loss (7) and a pilot's mode change (9), each checked on what went out on the wire.
+health loss (7) and a pilot's mode change (9), a scanner flagging every scan by its status byte
+(the mock LMS291's ``status_after`` fault), each checked on what went out on the wire.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from companion.daemon.core import PROCESSING_ERROR, RECORDING_STOPPED_TEXT
 from companion.daemon.sim_fast import FastControls, FastRun, fly_fast
 from companion.errors import RecordingError
 from companion.recording import read_recording, topics
+from sitl_mock.lms291.faults import FaultConfig
 from sitl_mock.scenario import load_scenario
 
 
@@ -222,3 +224,47 @@ def test_recording_failing_mid_flight_and_at_close_never_stops_protection(
     assert not out.collision
     assert not state["guard"].active
     assert texts.count(RECORDING_STOPPED_TEXT) == 1
+
+
+# A scanner that flags every scan (its status byte: error) mid-avoidance: the scans are withheld,
+# commanding stops, and the pilot's STATUSTEXT says why, not only that scans are stale.
+def test_a_scanner_flagging_its_scans_stops_commands_and_says_why(tmp_path: Path) -> None:
+    state: dict[str, float] = {}
+
+    def hook(c: FastControls) -> None:
+        if "flag_s" not in state and _in_control(c):
+            state["flag_s"] = c.now_s + 0.3  # mid-avoidance
+            c.sim.emulators["front"].faults.config = FaultConfig(status_after_s=state["flag_s"])
+
+    path = tmp_path / "flagged.mcap"
+    out = fly_fast(FastRun(load_scenario("head_on"), record_file=path, on_step=hook))
+    assert "flag_s" in state and out.daemon_exit == 0
+    flag_s = state["flag_s"]
+    lost = [(t, text) for t, text in _texts(path) if "stale scans front" in text]
+    assert lost, _texts(path)
+    t_lost, text = lost[0]
+    assert text.endswith(": LMS error 0x13") and len(text) <= 50, text
+    assert flag_s < t_lost < flag_s + 0.5
+    # the same words in the recorded health event
+    health = [e for e in _events(path) if e["kind"] == "health" and e.get("lost")]
+    assert [e["text"] for e in health][:1] == [text]
+    # no setpoint computed after the last good scan: the only ones after it are zero (the
+    # stop's) or none
+    assert all(a == 0.0 for t, a in _setpoints(path) if t > t_lost)
+    # no decision made on a flagged scan
+    scans_s = [m.json()["scan_s"] for m in read_recording(path).topic(topics.DECISIONS)]
+    assert not [s for s in scans_s if s > flag_s + 0.02]
+
+
+def test_the_cause_is_left_out_when_the_scanner_is_only_silent(tmp_path: Path) -> None:
+    state: dict[str, float] = {}
+
+    def hook(c: FastControls) -> None:
+        if "quiet_s" not in state and _in_control(c):
+            state["quiet_s"] = c.now_s
+            c.silence_scanner()
+
+    path = tmp_path / "silent.mcap"
+    fly_fast(FastRun(load_scenario("head_on"), record_file=path, on_step=hook))
+    lost = [text for _, text in _texts(path) if "stale scans front" in text]
+    assert lost and "LMS" not in lost[0], lost

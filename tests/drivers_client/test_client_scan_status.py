@@ -31,6 +31,7 @@ from drivers.lms2xx.status_byte import (
     WITHHELD_BY_STATUS,
     scan_withheld,
     scan_worth_a_warning,
+    status_brief,
     status_in_words,
 )
 from drivers.lms2xx.transport import memory_pair
@@ -107,6 +108,17 @@ def test_status_in_words() -> None:
     assert status_in_words(0x53) == "error, implausible measured values"
     assert status_in_words(0x47) == "severity 7 (undefined), implausible measured values"
     assert status_in_words(0xB4) == "fatal, pollution (dirty front screen), restart bit set"
+
+
+def test_status_brief_names_why_a_scan_was_withheld() -> None:
+    assert status_brief(0x13) == "error 0x13"
+    assert status_brief(0x53) == "error 0x53"  # (the severity first)
+    assert status_brief(0x14) == "fatal 0x14"
+    assert status_brief(0x17) == "undefined 0x17"
+    assert status_brief(0x50) == "implausible 0x50"
+    # every withheld byte gets a word, short enough for a STATUSTEXT's end
+    briefs = [status_brief(s) for s in range(256) if WITHHELD_BY_STATUS[s]]
+    assert all(not b.startswith("status") and len(b) <= 16 for b in briefs)
 
 
 # -- withheld and warned scans --------------------------------------------------------------------

@@ -91,3 +91,30 @@ def test_parse_faults() -> None:
         parse_faults("crc=lots")
     with pytest.raises(ConfigError, match=r"probability in \[0, 1\]"):
         parse_faults("nak=2")
+
+
+def test_parse_status_faults() -> None:
+    f = parse_faults("status_after=5,status_byte=0x54")
+    assert f == FaultConfig(status_after_s=5.0, status_byte=0x54) and f.any
+    assert parse_faults("status_after=1.5").status_byte == 0x13  # error, by default
+    assert parse_faults("status_byte=84").status_byte == 84
+    assert not parse_faults("status_byte=0x54").any  # (a byte, but no time: never flagged)
+    with pytest.raises(ConfigError, match=r"needs a byte \(decimal or 0x\.\.\)"):
+        parse_faults("status_byte=high")
+    with pytest.raises(ConfigError, match="must be a byte"):
+        parse_faults("status_byte=0x100")
+    with pytest.raises(ConfigError, match="status_after_s must be >= 0"):
+        parse_faults("status_after=-1")
+
+
+def test_scans_from_status_after_carry_the_status_byte(make_emulator) -> None:  # type: ignore[no-untyped-def]
+    host = SimHost(make_emulator(faults=FaultConfig(status_after_s=1.0, status_byte=0x54)))
+    host.run(0.2)
+    _stream_500k(host, 1.6)
+    scans = [t for _, t in host.telegrams(host.events) if t.command == 0xB0]
+    statuses = [t.status for t in scans]
+    assert 0x10 in statuses and 0x54 in statuses
+    # flagged from the first scan after 1.0 s on, every one of them
+    first = statuses.index(0x54)
+    assert set(statuses[first:]) == {0x54} and set(statuses[:first]) == {0x10}
+    assert host.emu.faults.counters.scans_flagged == len(statuses) - first
