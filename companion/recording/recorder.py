@@ -174,7 +174,7 @@ def pose_from_record(obj: Mapping[str, Any]) -> PoseSample:
             yaw_rad=float(obj["yaw_rad"]),
         )
     except (KeyError, TypeError, ValueError) as exc:
-        raise RecordingError(f"malformed /poses record {obj!r}: {exc}") from exc
+        raise RecordingError(f"malformed /poses record {repr(obj)[:200]}: {exc}") from exc
 
 
 # a JSON number with a fraction or an exponent (which json reads as a float, by ``float``); an
@@ -193,7 +193,11 @@ def pose_from_json(data: bytes) -> PoseSample:
     :func:`pose_from_record`, as before."""
     m = _POSE_RE.fullmatch(data)
     if m is None:
-        return pose_from_record(json.loads(data))
+        try:
+            obj = json.loads(data)
+        except (ValueError, RecursionError) as exc:  # (UnicodeDecodeError is a ValueError)
+            raise RecordingError(f"a /poses record that is not JSON ({exc})") from exc
+        return pose_from_record(obj)
     v = list(map(float, m.groups()))
     # position and velocity: two halves of one array (one allocation, not two)
     pv = np.array(v[1:7], dtype=np.float64)

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import itertools
 import json
 import logging
 import math
@@ -538,7 +539,14 @@ def recorded_timers(messages: Iterable[RecordedMessage]) -> tuple[list[float], l
             if tick_s is not None and not _finite_number(tick_s):
                 raise TypeError("tick_s is not a number")
             times = [float(t) for t in poll_s]
-        except (ValueError, TypeError, KeyError) as exc:
+            # (a monotonic clock's: a run before the one before it is damage, which would
+            # otherwise send the grid back in time from there)
+            last_poll = polls[-1] if polls else -math.inf
+            if any(b < a for a, b in itertools.pairwise([last_poll, *times])):
+                raise ValueError("poll_s goes back in time")
+            if tick_s is not None and ticks and tick_s < ticks[-1]:
+                raise ValueError("tick_s goes back in time")
+        except (ValueError, TypeError, KeyError, OverflowError, RecursionError) as exc:
             log.warning(
                 "replay: a damaged %s message at %.3f s (%s): the timers run on a regular grid "
                 "from there",
@@ -551,20 +559,60 @@ def recorded_timers(messages: Iterable[RecordedMessage]) -> tuple[list[float], l
     return polls, ticks
 
 
+def _json_object(m: RecordedMessage) -> dict[str, Any]:
+    """A recorded JSON message (a decision, an event) as the object it must be; a
+    RecordingError naming the topic and time when it is not (damaged, or not ours)."""
+    try:
+        obj = m.json()
+    except (ValueError, RecursionError) as exc:  # (UnicodeDecodeError is a ValueError)
+        raise RecordingError(
+            f"the {m.topic} message at {m.time_s:.3f} s is not JSON ({exc})"
+        ) from exc
+    if type(obj) is not dict:
+        raise RecordingError(
+            f"the {m.topic} message at {m.time_s:.3f} s is not a JSON object ({type(obj).__name__})"
+        )
+    return obj
+
+
 def _finite_number(value: Any) -> bool:
+    # (an int too large for a float raises OverflowError in isfinite: damage, as NaN is)
     return type(value) in (float, int) and math.isfinite(value)
+
+
+TLOG_MARGIN_S = 10.0
+"""A .tlog's packets stamped further than this before the recording's first message or after
+its last are left out (Replayer._mavlink_rx): they reach no decision."""
+GAP_S = 60.0
+"""A silence longer than this between two recorded messages (a suspended process, a clock
+jump, a damaged stamp) is not run through on the timers' grid (a stamp decades off would be
+10^11 steps): the timers run next at the message after it (:func:`silences`)."""
+
+
+def silences(times: Iterable[float], gap_s: float = GAP_S) -> list[tuple[float, float]]:
+    """The (start, end) of each stretch over ``gap_s`` with no recorded message, in order."""
+    t = np.sort(np.fromiter(times, dtype=np.float64))
+    if len(t) < 2:
+        return []
+    at = np.flatnonzero(np.diff(t) > gap_s)
+    return [(float(t[i]), float(t[i + 1])) for i in at]
 
 
 class _TimerRuns:
     """One timer's run times in a replay: the recorded ones in order, then (past the last, or
-    with none recorded) every ``period_s``, as the live timer's period."""
+    with none recorded) every ``period_s``, as the live timer's period, except through a
+    silence of the recording (``gaps``: :func:`silences`), where it runs next at its end."""
 
-    __slots__ = ("_i", "_period_s", "_times")
+    __slots__ = ("_gap", "_gaps", "_i", "_period_s", "_times")
 
-    def __init__(self, times: list[float], period_s: float) -> None:
+    def __init__(
+        self, times: list[float], period_s: float, gaps: list[tuple[float, float]] | None = None
+    ) -> None:
         self._times = times
         self._period_s = period_s
         self._i = 0
+        self._gaps = gaps or []
+        self._gap = 0  # the first gap not yet behind
 
     def first(self, default_s: float) -> float:
         """The first run: the first recorded, else ``default_s`` (the recording's start)."""
@@ -579,7 +627,14 @@ class _TimerRuns:
         if i < len(self._times):
             self._i = i + 1
             return self._times[i]
-        return ran_s + self._period_s
+        nxt = ran_s + self._period_s
+        gaps, g = self._gaps, self._gap
+        while g < len(gaps) and gaps[g][1] <= nxt:
+            g += 1
+        self._gap = g
+        if g < len(gaps) and gaps[g][0] < nxt:
+            return gaps[g][1]  # (inside a silence: at its end)
+        return nxt
 
 
 def _without_idle(
@@ -628,6 +683,8 @@ class Replayer:
         self.tlog = tlog
         self.on_decision = on_decision
         self._recorded_timers = recorded_timers(self.recording.topic(topics.TIMERS))
+        self._merged: list[RecordedMessage] | None = None  # (messages(), with a .tlog: once)
+        self._silences = silences(m.time_s for m in self.messages())
         # a perception process started before the recording was read (replayed()), for run()
         self._early: _Child | None = None
         self._set_up()
@@ -686,8 +743,8 @@ class Replayer:
         self.core.publish_obstacle_distance = False
         self._scanners = {sc.name: _ScannerDecoder() for sc in cfg.scanner}
         # the timers at their recorded times (a grid from the first message without them)
-        self._link_times = _TimerRuns(self._recorded_timers[0], LINK_STEP_S)
-        self._tick_times = _TimerRuns(self._recorded_timers[1], TICK_S)
+        self._link_times = _TimerRuns(self._recorded_timers[0], LINK_STEP_S, self._silences)
+        self._tick_times = _TimerRuns(self._recorded_timers[1], TICK_S, self._silences)
         self._next_link_s = self._link_times.first(first)
         self._next_tick_s = self._tick_times.first(first)
         # msgpack-python's default form, what json_as_msgpack writes (one packer, reused)
@@ -752,25 +809,45 @@ class Replayer:
             for t, data in read_tlog(self.tlog)
         ]
         own = self.recording.messages
-        if own and not (rx[0].time_s <= own[-1].time_s and rx[-1].time_s >= own[0].time_s):
+        if not own or not rx:
+            return rx
+        # (the spans by their extremes, not the files' first and last: a stamp need not be in
+        # order, and one stray stamp must not pass for an overlap)
+        own_lo = min(m.time_s for m in own)
+        own_hi = max(m.time_s for m in own)
+        rx_lo = min(m.time_s for m in rx)
+        rx_hi = max(m.time_s for m in rx)
+        if not (rx_lo <= own_hi and rx_hi >= own_lo):
             # Another flight's log: its packets would all fall outside the scans, and the link's
             # timers would run through the gap between them (days, for yesterday's flight).
-            tlog_span = _unix_span(rx[0].time_s - offset, rx[-1].time_s - offset)
-            own_span = _unix_span(own[0].time_s - offset, own[-1].time_s - offset)
+            tlog_span = _unix_span(rx_lo - offset, rx_hi - offset)
+            own_span = _unix_span(own_lo - offset, own_hi - offset)
             raise RecordingError(
                 f"the .tlog {self.tlog} ({tlog_span}) does not overlap the recording "
                 f"({own_span}): another flight's log?"
             )
-        return rx
+        # Packets stamped far outside the recording (a stray stamp, a log that runs on for
+        # hours) reach no decision: left out, so that the replay's span is the recording's.
+        kept = [m for m in rx if own_lo - TLOG_MARGIN_S <= m.time_s <= own_hi + TLOG_MARGIN_S]
+        if len(kept) != len(rx):
+            log.warning(
+                "replay: %d of the .tlog's %d packets are stamped more than %.0f s outside the "
+                "recording (%s): left out",
+                len(rx) - len(kept), len(rx), TLOG_MARGIN_S,
+                _unix_span(own_lo - offset, own_hi - offset),
+            )  # fmt: skip
+        return kept
 
     def messages(self) -> list[RecordedMessage]:
         msgs = self.recording.messages
         if self.tlog is None:
             return msgs
-        own = [m for m in msgs if m.topic != topics.MAVLINK_RX]
-        merged = own + self._mavlink_rx()
-        merged.sort(key=lambda m: m.time_s)  # stable: recorded order kept among equal times
-        return merged
+        if self._merged is None:
+            own = [m for m in msgs if m.topic != topics.MAVLINK_RX]
+            merged = own + self._mavlink_rx()
+            merged.sort(key=lambda m: m.time_s)  # stable: recorded order kept among equal times
+            self._merged = merged
+        return self._merged
 
     def run(self, *, speed: float | None = None, jobs: int | None = None) -> ReplayResult:
         """Replay everything; ``speed`` paces it (x real time), None as fast as it goes.
@@ -1094,7 +1171,7 @@ class Replayer:
                     self._replay_packed(rec, result)
                     continue
                 if rec is _UNREAD:
-                    rec = m.json()  # raises here, where the old loop raised
+                    rec = _json_object(m)  # raises here, where the old loop raised
                 result.recorded.append(rec)
                 self._replay_decision(rec, result)
             elif k == _K_ENCODER and self._encoder is not None:
@@ -1110,7 +1187,11 @@ class Replayer:
                     for h in self._histories.values():
                         h.add(reading)
             elif k == _K_EVENTS:
-                ev = m.json()
+                try:
+                    ev = _json_object(m)
+                except RecordingError as exc:  # (informational but for the two kinds below)
+                    log.warning("replay: %s: left out", exc)
+                    continue
                 if ev.get("kind") == "pipeline_error" and has_decisions:
                     self._replay_error(ev, result)
                 elif ev.get("kind") == "scanner_streaming":

@@ -11,10 +11,12 @@ def copy_recording(
     dst: Path,
     keep: Callable[[str, int], bool] = lambda topic, i: True,
     metadata: Callable[[str, Mapping[str, str]], dict[str, str]] = lambda name, md: dict(md),
+    edit: Callable[[str, int, int, bytes], tuple[int, bytes]] | None = None,
 ) -> Path:
     """``src`` written again to ``dst`` with the mcap package: the messages ``keep(topic, i)``
     takes (``i``: the message's index in its topic), every metadata record as
-    ``metadata(name, record)`` makes it."""
+    ``metadata(name, record)`` makes it; ``edit(topic, i, log_time_ns, data)`` gives a kept
+    message's (log_time_ns, data) (a damaged copy whose chunks are whole: an editing tool's)."""
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
@@ -38,6 +40,9 @@ def copy_recording(
                         schemas[sch.id] = w.register_schema(sch.name, sch.encoding, sch.data)
                     sid = schemas[sch.id]
                 channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid)
-            w.add_message(channels[ch.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+            log_time, data = msg.log_time, msg.data
+            if edit is not None:
+                log_time, data = edit(ch.topic, i, log_time, data)
+            w.add_message(channels[ch.id], log_time, data, msg.publish_time, msg.sequence)
         w.finish()  # type: ignore[no-untyped-call]
     return dst

@@ -4,13 +4,13 @@ results as one by one, and a payload that cannot be read still fails where it is
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from companion.daemon.sim_fast import FastRun, fly_fast
+from companion.errors import RecordingError
 from companion.recording import replay as replay_mod
 from companion.recording import topics
 from companion.recording.recorder import encode_can_frame
@@ -88,7 +88,7 @@ def test_an_unreadable_decision_fails_at_its_turn(from_above: Path) -> None:
     msgs = replayer.recording.messages
     at = [i for i, m in enumerate(msgs) if m.topic == topics.DECISIONS][40]
     msgs[at] = dataclasses.replace(msgs[at], data=msgs[at].data[:-5])
-    with pytest.raises(json.JSONDecodeError):
+    with pytest.raises(RecordingError, match=r"the /decisions message at [0-9.]+ s is not JSON"):
         replayer.run()
     assert len(seen) == 40  # the forty before it were replayed and reported
 

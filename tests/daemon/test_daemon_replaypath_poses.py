@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from hypothesis import given
@@ -114,8 +112,8 @@ def test_declined_payloads_are_pose_from_jsons_to_read_or_refuse() -> None:
     for bad in (_BAD[0], _BAD[2], _BAD[4]):
         with pytest.raises(RecordingError):
             pose_from_json(bad)
-    for bad in (_BAD[5], _BAD[6], _BAD[7], _BAD[9]):
-        with pytest.raises(json.JSONDecodeError):
+    for bad in (_BAD[5], _BAD[6], _BAD[7], _BAD[9]):  # (not JSON: one clear error too)
+        with pytest.raises(RecordingError, match="a /poses record that is not JSON"):
             pose_from_json(bad)
 
 
