@@ -262,6 +262,8 @@ def _incomplete(recording: Recording) -> str:
     """What the summary line adds for a file not read to its end."""
     if recording.complete:
         return ""
+    if recording.records_complete:
+        return " (the file's closing magic is cut or wrong; every record was read)"
     at = recording.damaged_at_byte
     if at is None:
         return " (the file was cut short; read what was whole)"

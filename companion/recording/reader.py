@@ -1,7 +1,9 @@
 """Reading recordings back: complete MCAP files, files cut short by a crash, and .tlog files.
 
-:func:`read_recording` walks the file record by record and stops quietly at the first record that
-is incomplete or fails its CRC (what a SIGKILL leaves behind), so every complete chunk is used.
+:func:`read_recording` walks the file record by record and stops at the first record that is
+incomplete (what a SIGKILL leaves behind: a cut) or damaged (it fails its CRC, its length
+contradicts its own fields, ...: the rest of the file is there but unread), so every complete
+chunk before it is used; :class:`_Walk` says how the two are told apart.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import zlib
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import zstandard
@@ -34,10 +36,39 @@ _RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, CRC, compression length
 _U32, _U64 = struct.Struct("<I"), struct.Struct("<Q")
-_RECORD_SIZE_LIMIT = 256 * 2**20  # beyond this, a length is damage (the writer's are ~256 kB)
+_CHUNK_INDEX_AT = struct.Struct("<QQ")  # a chunk index's chunk offset and record length
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, summary offset start, CRC
+_FOOTER_CRC_END = 1 + 8 + 8 + 8  # the footer's CRC covers it up to its CRC field
+# beyond this, a length is damage: no record of any writer we read is this large (the
+# recorder's chunks are ~CHUNK_BACKSTOP x 64 KiB, mcap's Writer's ~1 MiB)
+_RECORD_SIZE_LIMIT = 256 * 2**20
 _MESSAGE_OPCODE, _CHANNEL_OPCODE = int(Opcode.MESSAGE), int(Opcode.CHANNEL)
 _CHUNK_OPCODE, _METADATA_OPCODE = int(Opcode.CHUNK), int(Opcode.METADATA)
 _DATA_END_OPCODE, _FOOTER_OPCODE = int(Opcode.DATA_END), int(Opcode.FOOTER)
+_HEADER_OPCODE, _CHUNK_INDEX_OPCODE = int(Opcode.HEADER), int(Opcode.CHUNK_INDEX)
+OUR_LIBRARY = "selfprotect"  # the Header's library in the files the Recorder writes
+# Each record's body as the MCAP spec lays it out, by opcode: fixed bytes (a count) and
+# length-prefixed fields (_P4: a u32 byte count then those bytes; _P8: a u64 count), in order,
+# so a body's fields imply its length; a message's data runs to the record's end (None).
+_P4, _P8 = -4, -8
+_LAYOUTS: dict[int, tuple[int, ...] | None] = {
+    int(Opcode.HEADER): (_P4, _P4),  # profile, library
+    int(Opcode.FOOTER): (8 + 8 + 4,),
+    int(Opcode.SCHEMA): (2, _P4, _P4, _P4),  # id, name, encoding, data
+    int(Opcode.CHANNEL): (2 + 2, _P4, _P4, _P4),  # ids, topic, encoding, metadata map
+    int(Opcode.MESSAGE): None,
+    int(Opcode.CHUNK): (8 + 8 + 8 + 4, _P4, _P8),  # times, size, CRC; compression; records
+    int(Opcode.MESSAGE_INDEX): (2, _P4),  # channel id, entries
+    # times, chunk offset and length; message index offsets; their length; compression; sizes
+    int(Opcode.CHUNK_INDEX): (8 * 4, _P4, 8, _P4, 8 + 8),
+    int(Opcode.ATTACHMENT): (8 + 8, _P4, _P4, _P8, 4),  # times, name, media type, data, CRC
+    int(Opcode.ATTACHMENT_INDEX): (8 * 5, _P4, _P4),
+    int(Opcode.STATISTICS): (8 + 2 + 4 * 4 + 8 + 8, _P4),  # counts, times; per-channel counts
+    int(Opcode.METADATA): (_P4, _P4),  # name, map
+    int(Opcode.METADATA_INDEX): (8 + 8, _P4),  # offset, length, name
+    int(Opcode.SUMMARY_OFFSET): (1 + 8 + 8,),
+    int(Opcode.DATA_END): (4,),
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,10 +119,13 @@ class Recording:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     complete: bool = False  # the footer was read: the writer closed the file
     recovered_error: str | None = None  # why reading stopped early, for a truncated file
-    # where a whole record failed to read (a CRC, a bad length: damage, not a cut end), and the
+    # where a record failed to read (a CRC, a bad length: damage, not a cut end), and the
     # file's size: the bytes from there on were not read
     damaged_at_byte: int | None = None
     size_bytes: int = 0
+    # every record, the footer included, was read; only the closing magic after the footer is
+    # cut short or damaged (``complete`` stays False: other readers reject such a file)
+    records_complete: bool = False
 
     def topic(self, name: str) -> list[RecordedMessage]:
         return [m for m in self.messages if m.topic == name]
@@ -139,9 +173,18 @@ def read_recording(path: str | Path, topics: Collection[str] | None = None) -> R
                 else f"{type(exc).__name__}: {exc}"
             )
             raise RecordingError(f"{p} is not a readable MCAP recording: {why}") from exc
-        result.recovered_error = f"{type(exc).__name__}: {exc}"
+        name = RecordingError.__name__ if isinstance(exc, _CutError) else type(exc).__name__
+        result.recovered_error = f"{name}: {exc}"
         result.damaged_at_byte = walk.damaged_at
-        if walk.damaged_at is None:
+        result.records_complete = walk.records_complete
+        if walk.records_complete:
+            log.warning(
+                "%s lacks its closing magic (%s); every record was read (%d messages)",
+                p,
+                result.recovered_error,
+                len(result.messages),
+            )
+        elif walk.damaged_at is None:
             log.warning(
                 "%s is cut short (%s); using the %d complete messages",
                 p,
@@ -161,8 +204,42 @@ def read_recording(path: str | Path, topics: Collection[str] | None = None) -> R
     return result
 
 
+class _CutError(RecordingError):
+    """The walk stops with nothing after it left unread: the file ends where its writer stopped
+    (a killed run), or only the closing magic after the footer is cut or wrong. Not damage."""
+
+
 class _Walk:
-    """One pass over an MCAP file's records (see :func:`read_recording`)."""
+    """One pass over an MCAP file's records (see :func:`read_recording`).
+
+    Cut or damaged? The walk stops at the first record it cannot read. That is a cut when the
+    file ends there (a killed writer: nothing was written after it; exit 0) or damage when the
+    bytes there are not what the writer wrote (what follows may be whole, but it is not read:
+    ``damaged_at``, exit 5). A cut removes the file's end and never changes a byte before it,
+    and a record's fields (their length prefixes, ``_LAYOUTS``) repeat its length, so:
+
+    - a record that ends inside the file and cannot be read is damage (a CRC, ...);
+    - a record header whose length no writer writes is damage, wherever the record ends: over
+      ``_RECORD_SIZE_LIMIT``, or shorter than its own fields say; in a file the Recorder wrote
+      (the Header's library is ``OUR_LIBRARY``: its records are exactly as long as their fields,
+      it writes only the spec's opcodes), any other length than the fields', or an opcode the
+      spec lacks. (Another writer may append fields the spec does not have yet, and records of
+      opcodes it lacks, which the spec's readers skip: so does this one.);
+    - a record that runs past the end of the file, or a header cut short, is a cut, unless the
+      file is closed: it ends in a footer and the magic, its summary CRC stored and holding,
+      so the writer finished it and nothing was cut (then damage). In a closed file a
+      data-section record must also end by the summary's start, and each chunk the summary's
+      chunk indexes name must be where the walk reads a chunk record (else damage: an opcode
+      or a length damaged, in any writer's file);
+    - the file ending in nothing but zero bytes from a record's start is a cut (space its
+      writer never wrote: a power loss), and so is a file whose footer was read but whose
+      closing magic after it is cut or wrong (``records_complete``: nothing is missing).
+
+    So a cut of the Recorder's file is never damage (its bytes before the cut are as written),
+    and its damaged lengths and opcodes are. Undecidable, so taken for a cut: in an unclosed
+    file of another writer, a length damaged to a larger value under the limit and running past
+    the end of the file (its fields may be longer than the spec's), and an unknown opcode there.
+    """
 
     def __init__(self, wanted: frozenset[str] | None, result: Recording) -> None:
         self.wanted = wanted
@@ -170,32 +247,30 @@ class _Walk:
         self.channels: dict[int, Channel] = {}
         # channel id -> (topic, encoding) if its messages are kept, else None
         self.kept: dict[int, tuple[str, str] | None] = {}
-        self.damaged_at: int | None = None  # a whole record that could not be read starts here
+        self.damaged_at: int | None = None  # a record that could not be read starts here
+        self.records_complete = False  # (the footer read, the closing magic cut or wrong)
+        self.ours = False  # the Header's library is OUR_LIBRARY
+        self.closed = False  # the file ends in a footer and magic whose summary CRC holds
+        self.data_end = 0  # (closed) where the summary (or the footer) starts
+        # (closed) the summary's chunk indexes: (offset, record length) of each chunk
+        self.indexed: list[tuple[int, int]] = []
+        self.next_indexed = 0  # the first of `indexed` not yet met
         self._rows = np.empty((_CHUNK_ROWS, _CHUNK_ROW), np.uint64)  # (_chunk_records' rows)
 
     def run(self, buf: bytes) -> None:
-        """Raises at the first damage (the messages read so far stay in the result)."""
+        """Raises at the first cut (:class:`_CutError`) or damage (``damaged_at`` set); the messages
+        read so far stay in the result."""
         if buf[: len(_MAGIC)] != _MAGIC:
             raise RecordingError("no MCAP magic at the start")
+        closed = _closed_file(buf)
+        if closed is not None:
+            self.closed = True
+            self.data_end, self.indexed = closed
         view = memoryview(buf)
-        n = len(buf)
         pos = len(_MAGIC)
         while True:
-            if pos == n:  # every record whole, the summary and footer never written
-                raise RecordingError(
-                    f"the file ends after its last complete record (byte {pos}) without its "
-                    "summary and footer: the writer never closed it (killed?)"
-                )
-            if pos + _RECORD_HEAD.size > n:
-                raise RecordingError(f"the file ends inside a record header at byte {pos}")
-            opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
-            if length > _RECORD_SIZE_LIMIT:
-                raise RecordingError(f"a record of {length} bytes at byte {pos} (damaged)")
-            body = pos + _RECORD_HEAD.size
-            end = body + length
-            if end > n:
-                raise RecordingError(f"the file ends inside a record at byte {pos}")
             try:
+                opcode, body, end = self._record(buf, pos)
                 if opcode == _CHUNK_OPCODE:
                     self._chunk(view[body:end])
                 elif opcode == _MESSAGE_OPCODE:  # written outside a chunk
@@ -205,18 +280,103 @@ class _Walk:
                 elif opcode == _METADATA_OPCODE:
                     md = Metadata.read(ReadDataStream(io.BytesIO(buf[body:end])))
                     self.result.metadata[md.name] = dict(md.metadata)
+                elif opcode == _HEADER_OPCODE and pos == len(_MAGIC):
+                    (profile,) = _U32.unpack_from(buf, body)
+                    at = body + _U32.size + profile
+                    (library,) = _U32.unpack_from(buf, at)
+                    at += _U32.size
+                    self.ours = buf[at : at + library] == OUR_LIBRARY.encode()
                 elif opcode == _DATA_END_OPCODE:
                     (crc,) = _U32.unpack_from(buf, body)
                     if crc != 0 and zlib.crc32(view[:pos]) != crc:
                         raise RecordingError("the data section fails its CRC")
                 elif opcode == _FOOTER_OPCODE:
-                    if buf[end : end + len(_MAGIC)] != _MAGIC:
-                        raise RecordingError("no MCAP magic after the footer")
+                    tail = buf[end : end + len(_MAGIC)]
+                    if tail != _MAGIC:
+                        self.records_complete = True
+                        raise _CutError(
+                            f"the file ends inside its closing magic ({len(tail)} of "
+                            f"{len(_MAGIC)} bytes, at byte {end})"
+                            if _MAGIC.startswith(tail)
+                            else f"the closing magic after the footer (byte {end}) is wrong"
+                        )
                     return
-            except Exception:
-                self.damaged_at = pos  # the record is all there and cannot be read: damage
+            except _CutError:
                 raise
-            pos = end  # header, indexes, statistics, summary: skipped
+            except Exception:
+                self.damaged_at = pos  # the record cannot be read and is not cut: damage
+                raise
+            pos = end  # indexes, statistics, summary: skipped
+
+    def _record(self, buf: bytes, pos: int) -> tuple[int, int, int]:
+        """The record at ``pos``: (opcode, body start, end), its header checked by the class's
+        rule (raises :class:`_CutError` at a cut, RecordingError at damage)."""
+        n = len(buf)
+        if pos + _RECORD_HEAD.size > n:
+            self._ends(
+                buf,
+                pos,
+                f"the file ends after its last complete record (byte {pos}) without its "
+                "summary and footer: the writer never closed it (killed?)"
+                if pos == n
+                else f"the file ends inside a record header at byte {pos}",
+            )
+        opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+        body = pos + _RECORD_HEAD.size
+        end = body + length
+        damage = None
+        if self.ours and opcode not in _LAYOUTS:
+            damage = f"a record of the unknown opcode 0x{opcode:02x} at byte {pos}"
+        elif length > _RECORD_SIZE_LIMIT:
+            damage = f"a record of {length} bytes at byte {pos}"
+        else:
+            layout = _LAYOUTS.get(opcode)
+            implied = None if layout is None else _implied_length(layout, buf, body, length)
+            if implied is not None and (implied > length or (self.ours and implied != length)):
+                damage = (
+                    f"a record (opcode 0x{opcode:02x}) of {length} bytes at byte {pos} whose "
+                    f"fields make {implied}"
+                )
+            elif self.closed and pos < self.data_end < end:
+                damage = (
+                    f"a record of {length} bytes at byte {pos} runs past the summary's start "
+                    f"(byte {self.data_end})"
+                )
+            elif end > n:
+                self._ends(buf, pos, f"the file ends inside a record at byte {pos}")
+        if damage is not None:
+            if not self.closed and buf.count(0, pos) == n - pos:
+                self._ends(buf, pos, "")
+            raise RecordingError(f"{damage} (damaged)")
+        k = self.next_indexed
+        if k < len(self.indexed) and self.indexed[k][0] < end:
+            at, size = self.indexed[k]
+            if at != pos or opcode != _CHUNK_OPCODE or size != end - pos:
+                where = (
+                    f"inside the record of {length} bytes at byte {pos}"
+                    if at != pos
+                    else f"where a record of opcode 0x{opcode:02x} is"
+                    if opcode != _CHUNK_OPCODE
+                    else f"of {size} bytes, where one of {end - pos} is"
+                )  # fmt: skip
+                raise RecordingError(f"the summary indexes a chunk at byte {at}, {where} (damaged)")
+            self.next_indexed = k + 1
+        return opcode, body, end
+
+    def _ends(self, buf: bytes, pos: int, why: str) -> NoReturn:
+        """The file ends inside the record at ``pos``: a cut (:class:`_CutError`), unless the file
+        is closed (its writer finished it: damage)."""
+        n = len(buf)
+        if self.closed:
+            raise RecordingError(
+                f"{why}, yet the file ends in its footer (its writer closed it): damaged"
+            )
+        if buf.count(0, pos) == n - pos and n > pos:
+            why = (
+                f"the file ends in {n - pos} zero bytes from byte {pos}: space its writer never "
+                "wrote (a power loss?)"
+            )
+        raise _CutError(why)
 
     def _channel(self, body: bytes) -> None:
         record = Channel.read(ReadDataStream(io.BytesIO(body)))
@@ -304,6 +464,57 @@ class _Walk:
             elif opcode == _CHANNEL_OPCODE:
                 self._channel(data[start:end])
         return True
+
+
+def _implied_length(layout: tuple[int, ...], buf: bytes, body: int, length: int) -> int | None:
+    """The body length a record's fields (``layout``, from ``_LAYOUTS``) make, read from the
+    bytes at ``body``; more than ``length`` as soon as a field's length prefix lies past it
+    (its fields run past the record); None when the file ends before a length prefix."""
+    at = 0
+    for f in layout:
+        if f >= 0:
+            at += f
+            continue
+        if at - f > length:
+            return at - f
+        if body + at - f > len(buf):
+            return None
+        at += -f + (_U32 if f == _P4 else _U64).unpack_from(buf, body + at)[0]
+    return at
+
+
+def _closed_file(buf: bytes) -> tuple[int, list[tuple[int, int]]] | None:
+    """For a file its writer closed (it ends in a footer and the magic, and the summary CRC the
+    footer stores holds over the summary and footer): where its data section ends (the summary
+    starts, or the footer without a summary), and each chunk its chunk indexes name (offset,
+    record length), by offset; else None (a file without a summary CRC too: its summary cannot
+    be trusted)."""
+    n = len(buf)
+    footer = n - len(_MAGIC) - _FOOTER.size
+    if footer < len(_MAGIC) or buf[n - len(_MAGIC) :] != _MAGIC:
+        return None
+    opcode, length, summary_start, _, crc = _FOOTER.unpack_from(buf, footer)
+    if opcode != _FOOTER_OPCODE or length != _FOOTER.size - _RECORD_HEAD.size or crc == 0:
+        return None
+    start = summary_start or footer
+    if not len(_MAGIC) <= start <= footer:
+        return None
+    if zlib.crc32(memoryview(buf)[start : footer + _FOOTER_CRC_END]) != crc:
+        return None
+    chunks: dict[int, int] = {}
+    pos = start
+    while pos < footer:  # the summary's records, up to the footer
+        if pos + _RECORD_HEAD.size > footer:
+            return None
+        opcode, length = _RECORD_HEAD.unpack_from(buf, pos)
+        end = pos + _RECORD_HEAD.size + length
+        if end > footer:
+            return None
+        if opcode == _CHUNK_INDEX_OPCODE and length >= 32:  # (u64s: times, offset, length)
+            at, size = _CHUNK_INDEX_AT.unpack_from(buf, pos + _RECORD_HEAD.size + 16)
+            chunks[at] = size
+        pos = end
+    return start, sorted(chunks.items())
 
 
 # _chunk_records_kernel's row per record: opcode, body start, end, and for a message its

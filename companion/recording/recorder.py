@@ -40,6 +40,7 @@ from companion.jit import kernel
 from companion.recording import topics
 from companion.recording.jsonnum import _scan_number_kernel, decimal_to_double
 from companion.recording.mcap_writer import McapWriter
+from companion.recording.reader import OUR_LIBRARY
 from companion.types import PoseSample
 
 log = logging.getLogger(__name__)
@@ -442,7 +443,7 @@ class Recorder:
         self._writer = McapWriter(
             self._file, chunk_size=CHUNK_BACKSTOP * chunk_size_bytes, zstd=compression == "zstd"
         )
-        self._writer.start(profile="", library="selfprotect")
+        self._writer.start(profile="", library=OUR_LIBRARY)
         self._channels: dict[str, int] = {}
         self._flush_interval_s = flush_interval_s
         self._last_flush_s = clock()

@@ -246,6 +246,69 @@ def test_a_damaged_file_is_not_reported_as_cut_short(flight: Path, tmp_path: Pat
     assert _summary(cut)["damaged_at_byte"] is None
 
 
+def _middle_chunk(data: bytes) -> int:
+    """The offset of the file's middle chunk record (walked from the magic: opcode, length)."""
+    pos, chunks = 8, []
+    while True:
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        if opcode == 0x02:  # the footer
+            break
+        if opcode == 0x06:
+            chunks.append(pos)
+        pos += 9 + length
+    assert len(chunks) > 4
+    return chunks[len(chunks) // 2]
+
+
+@pytest.mark.parametrize("damage", ["length-high-bit", "length-past-eof", "opcode"])
+def test_a_damaged_chunk_header_exits_5(flight: Path, tmp_path: Path, damage: str) -> None:
+    """The middle chunk's length (its high bit; 1 MiB more, past the end of the file but under
+    the size limit) or opcode (0x06 -> 0x86) damaged: not a cut short file (exit 0, half of it
+    unread) nor a chunk silently skipped (exit 3, its decisions unexplained), but damage at the
+    chunk: the part before it replays and reproduces, exit 5."""
+    data = bytearray(flight.read_bytes())
+    c = _middle_chunk(bytes(data))
+    if damage == "opcode":
+        data[c] ^= 0x80
+    else:
+        (length,) = struct.unpack_from("<Q", data, c + 1)
+        struct.pack_into("<Q", data, c + 1, length | 1 << 63 if "bit" in damage else length + 2**20)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    out = _cli(str(bad), "--quiet", "--json")
+    assert out.returncode == 5, out.stderr
+    s = _summary(out)
+    assert s["damaged_at_byte"] == c and s["complete_file"] is False
+    assert s["reproduced"] is True
+    whole = len(read_recording(flight).topic(topics.DECISIONS))
+    assert 0 < int(str(s["decisions"])) < whole
+    assert f"is damaged at byte {c} of {len(data)}" in out.stderr
+    assert "cut short" not in out.stderr
+
+
+def test_a_file_cut_in_its_closing_magic_replays_whole(flight: Path, tmp_path: Path) -> None:
+    """The last 3 bytes (in the closing magic) cut, or one of them wrong: every record, the
+    footer included, was read, so every decision replays: exit 0, never "only what came before
+    it was replayed"."""
+    data = flight.read_bytes()
+    whole = len(read_recording(flight).topic(topics.DECISIONS))
+    wrong = bytearray(data)
+    wrong[-2] ^= 0x01
+    for name, content in (("cut.mcap", data[:-3]), ("wrong.mcap", bytes(wrong))):
+        path = tmp_path / name
+        path.write_bytes(content)
+        out = _cli(str(path), "--quiet")
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert out.stdout.rstrip().endswith(
+            "reproduces the recorded decisions exactly (the file's closing magic is cut or "
+            "wrong; every record was read)"
+        ), out.stdout
+        assert "damaged" not in out.stdout + out.stderr
+        s = _summary(_cli(str(path), "--quiet", "--json"))
+        assert s["decisions"] == whole and s["reproduced"] is True
+        assert s["complete_file"] is False and s["damaged_at_byte"] is None
+
+
 def test_decisions_of_a_scanner_not_in_the_config_are_named(
     tmp_path: Path, caplog: pytest.LogCaptureFixture, two_scanner_scenario: Path
 ) -> None:
