@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import ipaddress
 import math
+import os
 import tomllib
 import types
 import typing
@@ -179,7 +181,6 @@ _POSITIVE = {
     "command_hold_s",
     "obstacle_distance_rate_hz",
     "status_rate_s",
-    "scale_deg_per_count",
 }
 _NON_NEGATIVE = {
     "takeover_holdoff_s",
@@ -196,18 +197,33 @@ _NON_NEGATIVE = {
 class _Range:
     lo: float
     hi: float
-    why: str
+    why: str = ""
     lo_open: bool = True  # lo itself is not allowed
 
 
+def _closed(lo: float, hi: float, why: str = "") -> _Range:
+    return _Range(lo, hi, why, lo_open=False)
+
+
 # Safety limits: a value outside these would switch a protection off in all but name (a staleness
-# limit of an hour, a command held for a minute, 1000 m/s^2). Keyed by (table class, key) since
-# key names repeat across tables (and across [perception]'s own tables, which are not limited here).
+# limit of an hour, a command held for a minute, 1000 m/s^2), or is nonsense that would pass
+# silently (a pose timeout of 30 years for a 75 Hz scanner). Keyed by (table class, key) since
+# key names repeat across tables ([perception]'s tables are the perception dataclasses: this
+# bounds what a configuration file may set, not what code and tests may construct).
 _RANGES: dict[tuple[str, str], _Range] = {
     ("ScannerConfig", "stale_after_s"): _Range(0.0, 1.0, "scans older than this are not data"),
+    ("NodConfig", "period_s"): _closed(
+        0.2,
+        60.0,
+        "a mount nodding faster than 5 Hz is not a mount; slower than a minute, a fixed one",
+    ),
     ("AutopilotConfig", "attitude_timeout_s"): _Range(0.0, 1.0, "an attitude this old is unknown"),
     ("AutopilotConfig", "heartbeat_timeout_s"): _Range(0.0, 5.0, "a link this quiet is lost"),
-    ("AutopilotConfig", "accel_max_m_s2"): _Range(0.0, 20.0, "about 2 g, a multirotor's limit"),
+    # Below 0.05 g no command turns a vehicle at cruise speed away from an obstacle within the
+    # solver's horizon (5 m/s through 90 degrees at 0.5 m/s^2 takes 14 s): protection in name only.
+    ("AutopilotConfig", "accel_max_m_s2"): _closed(
+        0.5, 20.0, "below 0.5 m/s^2 no escape turns in time; about 2 g is a multirotor's limit"
+    ),
     ("AutopilotConfig", "setpoint_rate_hz"): _Range(
         2.0, 100.0, "PX4 needs >= 2 Hz offboard setpoints", lo_open=False
     ),
@@ -215,22 +231,113 @@ _RANGES: dict[tuple[str, str], _Range] = {
         0.0, 600.0, "a pilot's hold-off", lo_open=False
     ),
     ("EncoderConfig", "silent_after_s"): _Range(0.0, 0.5, "the tilt is unknown after this"),
+    ("EncoderConfig", "port"): _closed(1, 65535, "a UDP port"),
+    ("EncoderConfig", "zero_offset_counts"): _closed(-(2**32), 2**32, "a 32-bit encoder's counts"),
     ("RecordingConfig", "flush_interval_s"): _Range(0.0, 1.0, "a crash loses at most 1 s"),
     ("RecordingConfig", "chunk_size_bytes"): _Range(
         512.0, 16.0 * 1024 * 1024, "small chunks keep a killed recording readable", lo_open=False
     ),
     ("HealthConfig", "command_hold_s"): _Range(0.0, 0.5, "a command outliving its data"),
+    ("HealthConfig", "clear_hold_s"): _closed(
+        0.0, 60.0, "a threat gone for a minute is gone: longer keeps the vehicle from its pilot"
+    ),
+    # [perception]: the LMS291 scans at 75 Hz (a scan every 13-53 ms): timeouts of seconds are
+    # already generous, of minutes nonsense; windows and deletions of more than a minute keep
+    # obstacles that have long gone.
+    ("PerceptionConfig", "scan_timeout_s"): _Range(0.0, 2.0, "no scan for this long: unknown"),
+    ("PerceptionConfig", "pose_timeout_s"): _Range(0.0, 1.0, "a pose this old is unknown"),
+    ("PerceptionConfig", "max_pose_extrapolation_s"): _closed(
+        0.0, 0.5, "a pose extrapolated further is a guess"
+    ),
+    ("BeamTimingModel", "baud"): _closed(9600, 500000, "the LMS291's line rates"),
+    ("BeamTimingModel", "fixed_latency_s"): _closed(0.0, 1.0),
+    ("BeamTimingModel", "mirror_period_s"): _Range(0.0, 0.1, "the LMS291's mirror: 1/75 s"),
+    ("BeamTimingModel", "turns_per_scan"): _closed(1, 4, "1 to 4 interleaved mirror turns"),
+    ("SegmentationConfig", "ground_down_m"): _closed(-10000.0, 10000.0),
+    ("SegmentationConfig", "ground_band_m"): _closed(0.0, 10.0),
+    ("SegmentationConfig", "gap_m"): _Range(0.0, 10.0),
+    ("SegmentationConfig", "gap_beams"): _closed(0.0, 100.0),
+    ("SegmentationConfig", "min_points"): _closed(
+        1, 50, "a 1 m obstacle 10 m away gives about 11 returns at 0.5 deg"
+    ),
+    ("SegmentationConfig", "max_segment_m"): _Range(0.0, 100.0),
+    ("SegmentationConfig", "range_sigma_m"): _Range(
+        0.0, 1.0, "the LMS291's range noise is 1-3 cm; 0 makes every cut exact"
+    ),
+    ("TrackerConfig", "accel_noise_m2_s3"): _Range(0.0, 1000.0),
+    ("TrackerConfig", "gate_chi2"): _Range(0.0, 1000.0),
+    ("TrackerConfig", "height_gate_m"): _closed(0.0, 100.0),
+    ("TrackerConfig", "init_velocity_sigma_m_s"): _Range(0.0, 100.0),
+    # the tracker remembers the last 32 opportunities (perception.track_rows._OPP_MAX): a longer
+    # window would be counted over 32, and more hits than 32 never confirm (protection off)
+    ("TrackerConfig", "confirm_hits"): _closed(1, 32, "the tracker remembers the last 32 scans"),
+    ("TrackerConfig", "confirm_window"): _closed(1, 32, "the tracker remembers the last 32 scans"),
+    ("TrackerConfig", "confirm_min_span_s"): _closed(0.0, 10.0),
+    ("TrackerConfig", "delete_after_s"): _Range(0.0, 60.0),
+    ("TrackerConfig", "tentative_delete_after_s"): _Range(0.0, 60.0),
+    ("TrackerConfig", "stale_after_s"): _Range(0.0, 10.0),
+    ("TrackerConfig", "out_of_view_keep_s"): _closed(0.0, 60.0),
+    ("TrackerConfig", "spawn_separation_m"): _closed(0.0, 10.0),
+    ("TrackerConfig", "radius_window_s"): _Range(0.0, 60.0),
+    ("TrackerConfig", "height_window_s"): _Range(0.0, 60.0),
+    ("TrackerConfig", "sphere_min_span_fraction"): _closed(0.0, 2.0),
+    ("TrackerConfig", "tall_margin_m"): _closed(0.0, 100.0),
+    ("TrackerConfig", "tall_speed_allowance_m_s"): _closed(0.0, 100.0),
+    ("TrackerConfig", "band_fit_fraction"): _closed(0.0, 1.0),
+    ("TrackerConfig", "sphere_gate_chi2"): _Range(0.0, 1000.0),
+    ("TrackerConfig", "max_range_m"): _Range(0.0, 200.0, "the LMS291 measures to 80 m"),
+    ("TrackerConfig", "confident_position_sigma_m"): _Range(0.0, 100.0),
+    ("TrackerConfig", "static_speed_m_s"): _closed(0.0, 100.0),
+}
+
+# Integers beyond 64 bits overflow the compiled kernels' arrays (an OverflowError, not a
+# message): every integer key is at least this small, whatever its own range.
+_INT_LIMIT = 2**63
+
+
+# [protection] in a configuration file: the solver's bound is the command's too (a 1e-300 m/s^2
+# bound commands nothing; see autopilot.accel_max_m_s2), and a horizon of years, a time constant
+# of hours, a speed of 1000 m/s or a radius of 1e300 m (every obstacle a threat, its square
+# infinite) are no vehicle's. The radius and margin as the SP_RADIUS_M / SP_MARGIN_M parameters
+# allow them from a ground station. (Bounds of a file: code and tests may build other solvers.)
+_PROTECTION_RANGES: dict[str, _Range] = {
+    "robot_radius_m": _closed(0.0, 50.0, "a vehicle's bounding sphere, as SP_RADIUS_M"),
+    "margin_m": _closed(0.0, 20.0, "a safety margin, as SP_MARGIN_M"),
+    "floor_m": _closed(0.0, 1000.0, "a minimum height above ground"),
+    "ceiling_m": _Range(0.0, 10000.0, "a maximum height above ground"),
+    "accel_max_m_s2": _closed(
+        0.5, 20.0, "below 0.5 m/s^2 no escape turns in time; about 2 g is a multirotor's limit"
+    ),
+    "horizon_s": _Range(0.0, 60.0),
+    "time_constant_s": _closed(0.001, 10.0),
+    "speed_max_m_s": _Range(0.0, 100.0),
 }
 
 
 def _check_range(cls: Any, key: str, full: str, value: Any) -> None:
     rng = _RANGES.get((cls.__name__, key))
-    if rng is None or not isinstance(value, int | float) or isinstance(value, bool):
+    if rng is not None:
+        _check_range_value(rng, full, value)
+
+
+def _check_range_value(rng: _Range, full: str, value: Any) -> None:
+    if not isinstance(value, int | float) or isinstance(value, bool):
         return
     low_bad = value <= rng.lo if rng.lo_open else value < rng.lo
     if low_bad or value > rng.hi:
         lo = f"> {rng.lo:g}" if rng.lo_open else f">= {rng.lo:g}"
-        raise ConfigError(f"{full} must be {lo} and <= {rng.hi:g} ({rng.why}), got {value!r}")
+        why = f" ({rng.why})" if rng.why else ""
+        raise ConfigError(f"{full} must be {lo} and <= {rng.hi:g}{why}, got {value!r}")
+
+
+def _is_port(text: str) -> bool:
+    """ASCII decimal digits only: str.isdigit() also takes '²' and other digits int() refuses."""
+    return text.isascii() and text.isdigit()
+
+
+def _bad_host(host: str) -> bool:
+    """A blank host, or one with whitespace: no resolver takes it, so the start would fail."""
+    return not host.strip() or any(c.isspace() for c in host)
 
 
 _BAUDS = (9600, 19200, 38400, 500000)
@@ -301,6 +408,8 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
             return value
     elif tp is int:
         if isinstance(value, int) and not isinstance(value, bool):
+            if not -_INT_LIMIT <= value < _INT_LIMIT:
+                raise ConfigError(f"{key} must be a 64-bit integer, got {value}")
             return value
     elif tp is float:
         if isinstance(value, int | float) and not isinstance(value, bool):
@@ -335,14 +444,27 @@ def _check(config: Config) -> None:
     if not config.scanner:
         raise ConfigError("scanner: at least one [[scanner]] table is needed")
     seen: set[str] = set()
+    endpoints: dict[str, str] = {}  # where each scanner is reached -> the key that says so
     for i, sc in enumerate(config.scanner):
         key = f"scanner[{i}]"
         if (sc.port is None) == (sc.tcp is None):
             raise ConfigError(f"{key}: set exactly one of 'port' (serial device) or 'tcp'")
+        if sc.port is not None:
+            _check_serial_port(sc.port, f"{key}.port")
+            where = os.path.normpath(sc.port)
         if sc.tcp is not None:
             host, sep, port = sc.tcp.rpartition(":")
-            if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            if not sep or _bad_host(host) or not _is_port(port) or not 0 < int(port) < 65536:
                 raise ConfigError(f"{key}.tcp must be HOST:PORT, got {sc.tcp!r}")
+            where = f"tcp:{host.lower()}:{int(port)}"
+        if where in endpoints:
+            # a serial port is opened exclusive, and a converter serves one client: the second
+            # scanner would never connect
+            raise ConfigError(
+                f"{key} is reached at {sc.endpoint()}, as {endpoints[where]} is: each scanner "
+                "needs its own port or TCP endpoint"
+            )
+        endpoints[where] = key
         if sc.baud is not None and sc.baud not in _BAUDS:
             raise ConfigError(f"{key}.baud must be one of {_BAUDS} or absent, got {sc.baud}")
         if sc.target_baud not in _BAUDS:
@@ -367,6 +489,11 @@ def _check(config: Config) -> None:
         if sc.name in seen:
             raise ConfigError(f"{key}.name {sc.name!r} is used twice")
         seen.add(sc.name)
+        if sc.nod is not None:
+            _check_nod(sc.nod, f"{key}.nod")
+        slow = stream_rate_problem(sc, i, configured_stream_baud(sc))
+        if slow is not None:
+            raise ConfigError(slow)
     _check_url(config.autopilot.url)
     _check_signing(config.autopilot)
     _check_hold(config)
@@ -380,6 +507,7 @@ def _check(config: Config) -> None:
         from drivers.encoder.frame import EncoderFrameFormat
 
         EncoderFrameFormat.from_mapping(config.encoder.frame_format_mapping())
+        _check_encoder_channel(config.encoder)
         names = [s.name for s in config.scanner]
         if config.encoder.scanner is not None and config.encoder.scanner not in names:
             raise ConfigError(
@@ -394,35 +522,119 @@ def _check(config: Config) -> None:
             raise ConfigError(f"unknown key 'protection.{key}'{_did_you_mean(key, known)}")
     resolved_escapes(config)  # (its own message, naming protection.escapes)
     try:
-        protection_config(config)
+        solver = protection_config(config)
     except ConfigError as exc:
         # (the solver's messages start with the key's name: "margin_m must be >= 0.0, ...")
         msg = str(exc)
         raise ConfigError(
             f"protection.{msg}" if msg.split(" ", 1)[0] in known else f"protection: {msg}"
         ) from exc
+    for key, rng in _PROTECTION_RANGES.items():
+        # (bounds of a file's solver settings; the solver's own checks stay those code needs)
+        _check_range_value(rng, f"protection.{key}", getattr(solver, key))
     perception_config(config)
 
 
+def _check_serial_port(port: str, key: str) -> None:
+    """A serial device path: not blank, not a directory (the service would retry it forever).
+    A path that does not exist yet is `run --check`'s warning (the adapter may be unplugged)."""
+    if not port.strip():
+        raise ConfigError(f"{key} must name a serial device (e.g. /dev/lms291), got {port!r}")
+    if os.path.isdir(port):
+        raise ConfigError(f"{key} {port!r} is a directory, not a serial device")
+
+
+def _check_nod(nod: NodConfig, key: str) -> None:
+    """The profile's own checks (|amplitude| + |centre| below 90 degrees, ...) with the scanner's
+    key: built later, at start, its message said only "nod"."""
+    from drivers.encoder.profile import SweepProfile
+
+    try:
+        SweepProfile(nod.amplitude_deg, nod.period_s, nod.center_deg, nod.phase_deg, nod.shape)
+    except ConfigError as exc:
+        msg = str(exc)
+        # "nod.period_s must ..." / "nod: |amplitude_deg| ..."
+        rest = msg[len("nod") :] if msg.startswith("nod") else f": {msg}"
+        raise ConfigError(f"{key}{rest}") from exc
+
+
+def _check_encoder_channel(enc: EncoderConfig) -> None:
+    """udp_multicast's channel is the multicast group: anything else fails only at start."""
+    if enc.interface != "udp_multicast":
+        return
+    try:
+        group = ipaddress.ip_address(enc.channel)
+    except ValueError:
+        group = None
+    if group is None or not group.is_multicast:
+        raise ConfigError(
+            "encoder.channel must be a multicast group address with interface = "
+            f"'udp_multicast' (e.g. 239.74.163.2), got {enc.channel!r}"
+        )
+
+
+def configured_stream_baud(sc: ScannerConfig) -> int | None:
+    """The rate this scanner will stream at as far as the configuration says, or None when the
+    sensor decides: over TCP with ``tcp_baud_policy = "skip"`` it stays at the rate found at
+    connect (``baud`` when given)."""
+    if sc.tcp is not None and sc.tcp_baud_policy == "skip":
+        return sc.baud
+    return sc.target_baud
+
+
+def stream_rate_problem(sc: ScannerConfig, index: int, baud: int | None) -> str | None:
+    """Why this scanner's scans will always be stale at the rate it streams at, or None.
+
+    At 9600 baud a 180-degree, 0.5-degree scan takes 0.76 s on the line: with the default
+    ``stale_after_s`` (0.25 s) every scan is stale before the next one, the service flaps between
+    "stale scans" and "recovered" and never commands. Over TCP with ``tcp_baud_policy = "skip"``
+    (the default) the sensor stays at the rate it was found at. Checked with the configured rate
+    when the configuration is read (:func:`configured_stream_baud`) and with the rate found at
+    connect."""
+    from drivers.lms2xx.scan import streaming_interval_s
+
+    if baud is None:
+        return None
+    interval_s = streaming_interval_s(baud, sc.angle_deg, round(sc.resolution_deg * 100))
+    if interval_s <= sc.stale_after_s:
+        return None
+    if sc.tcp is not None and sc.tcp_baud_policy == "skip":
+        fix = (
+            f"set the converter's serial side and scanner[{index}].target_baud to a faster rate "
+            f'with tcp_baud_policy = "send", or raise stale_after_s'
+        )
+    elif baud == sc.target_baud:
+        fix = f"set scanner[{index}].target_baud to a faster rate, or raise stale_after_s"
+    else:
+        fix = (
+            f"check scanner[{index}].target_baud (the switch did not happen) or raise stale_after_s"
+        )
+    return (
+        f"scanner {sc.name} streams at {baud} baud: one {sc.angle_deg}-degree / "
+        f"{sc.resolution_deg:g}-degree scan every {interval_s:.2f} s at best, longer than "
+        f"scanner[{index}].stale_after_s ({sc.stale_after_s:g} s): every scan will be stale "
+        f"before the next and nothing will be commanded; {fix}"
+    )
+
+
 def _check_url(url: str) -> None:
-    """udpin:/udpout:/udp:/tcp:HOST:PORT or serial:DEVICE:BAUD (memory: is the test pipe)."""
+    """udpin:/udpout:/udp:/tcp:HOST:PORT or serial:DEVICE:BAUD. (``memory:``, the in-process
+    test pipe, is not reachable from a configuration: only code builds it.)"""
     scheme, sep, rest = url.partition(":")
-    if not sep or scheme not in ("udpin", "udpout", "udp", "tcp", "serial", "memory"):
+    if not sep or scheme not in ("udpin", "udpout", "udp", "tcp", "serial"):
         raise ConfigError(
             f"autopilot.url must start with udpin:, udpout:, tcp: or serial:, got {url!r}"
         )
-    if scheme == "memory":
-        return
     where, sep, num = rest.rpartition(":")
     if scheme == "serial":
-        if not sep or not where or not num.isdigit() or int(num) <= 0:
+        if not sep or not where.strip() or not _is_port(num) or int(num) <= 0:
             raise ConfigError(
                 f"autopilot.url must be serial:DEVICE:BAUD (e.g. serial:/dev/ttyAMA0:921600), "
                 f"got {url!r}"
             )
         return
     lowest = 0 if scheme == "udpin" else 1  # udpin:HOST:0 listens on an ephemeral port
-    if not sep or not where or not num.isdigit() or not lowest <= int(num) < 65536:
+    if not sep or _bad_host(where) or not _is_port(num) or not lowest <= int(num) < 65536:
         raise ConfigError(
             f"autopilot.url must be {scheme}:HOST:PORT with a port {lowest}..65535 "
             f"(e.g. {scheme}:0.0.0.0:14540), got {url!r}"
@@ -549,6 +761,9 @@ def perception_config(config: Config) -> Any:
         return _build(PerceptionConfig, config.perception, "perception")
     except ConfigError as exc:
         msg = str(exc)
+        if msg.split(".", 1)[0] in ("tracker", "timing", "segmentation"):
+            # the perception classes' own checks name their key within [perception]
+            msg = f"perception.{msg}"
         raise ConfigError(msg if "perception" in msg else f"perception: {msg}") from exc
 
 
@@ -569,6 +784,11 @@ def load_config(path: str | Path | None) -> Config:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read config file {p}: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{p} is not UTF-8 text, as a TOML file must be (byte {exc.start}): is it the "
+            "configuration file?"
+        ) from exc
     try:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

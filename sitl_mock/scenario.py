@@ -221,6 +221,11 @@ def load_scenario(name_or_path: str | Path = DEFAULT_SCENARIO) -> Scenario:
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"scenario file {path} is not valid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        # (tomllib.load decodes the bytes itself and lets this through, not as TOMLDecodeError)
+        raise ConfigError(
+            f"scenario file {path} is not UTF-8 text, as TOML must be (byte {exc.start})"
+        ) from exc
     except OSError as exc:
         raise ConfigError(f"cannot read scenario file {path}: {exc}") from exc
     try:

@@ -44,6 +44,7 @@ from companion.config import (
     recorded_config,
     refuse_unsafe_escapes,
     resolved_escapes,
+    stream_rate_problem,
 )
 from companion.daemon.core import DaemonCore, SafeRecorder
 from companion.daemon.sdnotify import Notifier
@@ -57,7 +58,6 @@ from drivers.encoder.history import TiltHistoryConfig
 from drivers.encoder.reader import EncoderReader, open_bus
 from drivers.lms2xx.client import Lms2xxClient
 from drivers.lms2xx.client_options import Lms2xxOptions
-from drivers.lms2xx.scan import streaming_interval_s
 from drivers.lms2xx.status_byte import status_brief
 from drivers.lms2xx.transport import (
     Lms2xxTransport,
@@ -149,35 +149,6 @@ def device_warnings(config: Config) -> list[str]:
             "keep retrying it"
         )
     return out
-
-
-def stream_rate_problem(sc: ScannerConfig, index: int, baud: int | None) -> str | None:
-    """Why this scanner's scans will always be stale at the rate it streams at, or None.
-
-    At 9600 baud a 180-degree, 0.5-degree scan takes 0.76 s on the line: with the default
-    ``stale_after_s`` (0.25 s) every scan is stale before the next one, the service flaps between
-    "stale scans" and "recovered" and never commands. Over TCP with ``tcp_baud_policy = "skip"``
-    (the default) the sensor stays at the rate it was found at."""
-    if baud is None:
-        return None
-    interval_s = streaming_interval_s(baud, sc.angle_deg, round(sc.resolution_deg * 100))
-    if interval_s <= sc.stale_after_s:
-        return None
-    if sc.tcp is not None and sc.tcp_baud_policy == "skip":
-        fix = (
-            f"set the converter's serial side and scanner[{index}].target_baud to a faster rate "
-            f'with tcp_baud_policy = "send", or raise stale_after_s'
-        )
-    else:
-        fix = (
-            f"check scanner[{index}].target_baud (the switch did not happen) or raise stale_after_s"
-        )
-    return (
-        f"scanner {sc.name} streams at {baud} baud: one {sc.angle_deg}-degree / "
-        f"{sc.resolution_deg:g}-degree scan every {interval_s:.2f} s at best, longer than "
-        f"scanner[{index}].stale_after_s ({sc.stale_after_s:g} s): every scan will be stale "
-        f"before the next and nothing will be commanded; {fix}"
-    )
 
 
 class RecordingEncoderReader(EncoderReader):

@@ -198,6 +198,14 @@ class TrackerConfig:
                 "tracker: need 1 <= confirm_hits <= confirm_window, got "
                 f"{self.confirm_hits} of {self.confirm_window}"
             )
+        if self.confirm_hits > _OPP_MAX:
+            # the opportunities are a ring of _OPP_MAX bits: more hits than that never confirm
+            # anything (no track, no threat: protection off without a word). (A longer window
+            # is counted over the last _OPP_MAX; a configuration file may not set one.)
+            raise ConfigError(
+                f"tracker.confirm_hits must be in 1..{_OPP_MAX} (the tracker remembers the "
+                f"last {_OPP_MAX} scans), got {self.confirm_hits}"
+            )
         for name in ("accel_noise_m2_s3", "gate_chi2", "delete_after_s", "stale_after_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"tracker.{name} must be > 0, got {getattr(self, name)}")

@@ -142,6 +142,8 @@ class ProtectionConfig:
                 data = tomllib.load(fh)
         except OSError as exc:
             raise ConfigError(f"cannot read solver config {path}: {exc.strerror}") from exc
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"solver config {path} is not UTF-8 text, as TOML must be") from exc
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"solver config {path} is not valid TOML: {exc}") from exc
         table = data.get("protection", data)

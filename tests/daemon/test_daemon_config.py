@@ -156,7 +156,7 @@ _SC = {"name": "front", "tcp": "127.0.0.1:2111"}
         ({"scanner": [_SC | {"stale_after_s": 1e6}]}, "scanner[0].stale_after_s must be > 0 and"),
         ({"autopilot": {"attitude_timeout_s": 2.0}}, "autopilot.attitude_timeout_s must be > 0"),
         ({"autopilot": {"heartbeat_timeout_s": 1e6}}, "autopilot.heartbeat_timeout_s must be"),
-        ({"autopilot": {"accel_max_m_s2": 1000.0}}, "autopilot.accel_max_m_s2 must be > 0 and <="),
+        ({"autopilot": {"accel_max_m_s2": 1000.0}}, "autopilot.accel_max_m_s2 must be >= 0.5 and"),
         ({"autopilot": {"setpoint_rate_hz": 1e6}}, "autopilot.setpoint_rate_hz must be >= 2 and"),
         ({"autopilot": {"setpoint_rate_hz": 1.0}}, "autopilot.setpoint_rate_hz must be >= 2"),
         ({"encoder": {"silent_after_s": 1e6}}, "encoder.silent_after_s must be > 0 and <= 0.5"),
@@ -181,7 +181,11 @@ def test_safety_limits_are_bounded(patch: dict[str, object], needle: str) -> Non
 @pytest.mark.parametrize(
     "patch",
     [
-        {"health": {"command_hold_s": 0.1}, "encoder": {"interface": "udp_multicast"}},
+        {
+            "health": {"command_hold_s": 0.1},
+            # (udp_multicast's channel is its group: the default "can0" fails at start)
+            "encoder": {"interface": "udp_multicast", "channel": "239.74.163.2"},
+        },
         {"autopilot": {"url": "serial:/dev/ttyAMA0:921600", "setpoint_rate_hz": 2.0}},
         {"autopilot": {"url": "tcp:localhost:5760", "accel_max_m_s2": 20.0}},
         {"scanner": [_SC | {"stale_after_s": 1.0}], "health": {"command_hold_s": 0.3}},
