@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import sys
 
+from companion.cli.argtypes import positive_seconds
 from companion.errors import ConfigError
 
 HELP = "run the mock LMS291 (TCP and/or pty), ranges ray-cast in a scenario's world"
@@ -43,7 +44,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
     parser.add_argument("--boot-delay", type=float, metavar="S", help="power-on delay in seconds")
     parser.add_argument(
-        "--duration", type=float, metavar="S", help="stop after S seconds (default: run until ^C)"
+        "--duration",
+        type=positive_seconds,
+        metavar="S",
+        help="stop after S seconds (default: run until ^C)",
     )
 
 

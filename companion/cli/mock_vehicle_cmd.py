@@ -14,6 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TextIO
 
+from companion.cli.argtypes import positive_seconds
 from companion.errors import ConfigError
 from sitl_mock.autopilot.personality import PERSONALITIES
 from sitl_mock.autopilot.record import MessageLog
@@ -52,7 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="start in the air, armed, flying the mission (as after takeoff)",
     )
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    parser.add_argument(
+        "--duration", type=positive_seconds, default=None, help="stop after this many seconds"
+    )
     add_signing_arguments(parser)
 
 

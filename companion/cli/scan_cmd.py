@@ -19,6 +19,7 @@ from typing import Any, Literal, cast
 
 import numpy as np
 
+from companion.cli.argtypes import non_negative_seconds, positive_seconds
 from companion.errors import ConfigError
 from drivers.lms2xx.client import Lms2xxClient, SensorInfo
 from drivers.lms2xx.client_options import Lms2xxOptions
@@ -76,14 +77,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--angle", type=int, choices=(100, 180), default=180, help="degrees")
     parser.add_argument(
         "--timeout",
-        type=float,
+        type=positive_seconds,
         default=None,
         metavar="S",
         help="seconds without a scan before reconnecting (default: from the baud rate)",
     )
     parser.add_argument(
         "--host-latency",
-        type=float,
+        type=non_negative_seconds,
         default=0.05,
         metavar="S",
         help="slack added to every protocol timeout for a busy host or a USB adapter [0.05]",

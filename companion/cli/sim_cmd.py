@@ -112,6 +112,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # -- one flight ----------------------------------------------------------------------------------
+def make_workdir(path: Path) -> None:
+    """Create ``path`` (and its parents) for a flight's files; a file in the way, or a folder
+    that cannot be made, is a ConfigError naming it (it was a NotADirectoryError traceback)."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError as exc:
+        raise ConfigError(f"--workdir: {path} exists and is not a directory") from exc
+    except OSError as exc:
+        raise ConfigError(f"--workdir: cannot make {path}: {exc.strerror or exc}") from exc
+
+
 def fly(
     scenario_name: str,
     *,
@@ -132,7 +143,7 @@ def fly(
     protection = {"escapes": escapes} if escapes is not None else None
 
     scenario = load_scenario(scenario_name)
-    workdir.mkdir(parents=True, exist_ok=True)
+    make_workdir(workdir)
     if fast:
         from companion.daemon.sim_fast import FastRun, fly_fast
 
@@ -348,6 +359,9 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.duration is not None and not (0 < args.duration < math.inf):
         raise ConfigError(f"--duration must be a number of seconds > 0, got {args.duration}")
+    if args.workdir is not None:
+        # before the kernels' minute of compiling, as the scenario below
+        make_workdir(args.workdir)
     if args.suite is not None:
         if not args.suite.is_dir():
             raise ConfigError(f"--suite {args.suite}: not a directory (give the folder of *.toml)")
@@ -403,7 +417,7 @@ def run(args: argparse.Namespace) -> int:
         if args.plot is not None:
             from companion.daemon.sim_plot import plot_outcomes
 
-            plot_outcomes(outcomes, args.plot)
+            plot_file = plot_outcomes(outcomes, args.plot)
         if tmp is not None:
             for o in outcomes:
                 o.recording = None  # in a temporary folder, removed below: not kept
@@ -417,7 +431,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             _print_outcomes(outcomes)
             if args.plot is not None:
-                print(f"plot: {args.plot}")
+                print(f"plot: {plot_file}")  # (matplotlib adds .png to a name without one)
             if args.workdir is not None:
                 print(f"files: {base}")
         protected = [o for o in outcomes if o.protect]

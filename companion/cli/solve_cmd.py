@@ -216,13 +216,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         base = ProtectionConfig.from_mapping(CLI_DEFAULTS)
     if args.plot:
-        from companion.protection.plot import draw_fig4
+        from companion.protection.plot import draw_fig4, png_path
 
         # Fig. 4 uses the service's radii (robot 0.5 m + margin 1 m) unless the file sets them
         cfg = base if args.config else ProtectionConfig()
         without, with_ = draw_fig4(args.plot, cfg)
         print(
-            f"wrote {args.plot}: closest approach {without:.2f} m without, "
+            f"wrote {png_path(args.plot)}: closest approach {without:.2f} m without, "
             f"{with_:.2f} m with self-protection"
         )
         return 0

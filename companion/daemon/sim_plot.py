@@ -10,6 +10,7 @@ import numpy as np
 
 from companion.daemon.sim_summary import SimOutcome
 from companion.errors import RecordingError
+from companion.protection.plot import png_path
 
 
 def _path(samples: list[dict[str, Any]], key: str) -> np.ndarray:
@@ -106,17 +107,20 @@ def plot_outcomes(outcomes: list[SimOutcome], path: str | Path, *, title: str = 
     # tight_layout does not see the 3D axes' z label, which then ran into the top view's
     # "north [m]": more room between the panels.
     fig.subplots_adjust(wspace=0.32)
-    out = Path(path)
-    save_figure(plt, fig, out)
-    return out
+    return save_figure(plt, fig, Path(path))
 
 
-def save_figure(plt: Any, fig: Any, path: Path) -> None:
-    """Write ``fig`` (a pyplot figure) to ``path`` and close it; an unwritable path is a
-    RecordingError naming it, not a traceback."""
+def save_figure(plt: Any, fig: Any, path: Path) -> Path:
+    """Write ``fig`` (a pyplot figure) to ``path`` and close it; returns the file written
+    (:func:`~companion.protection.plot.png_path`). An unwritable path is a RecordingError
+    naming it, not a traceback."""
+    out = png_path(path)
     try:
-        fig.savefig(path, dpi=110)
+        fig.savefig(out, dpi=110)
     except OSError as exc:
-        raise RecordingError(f"cannot write the plot {path}: {exc.strerror or exc}") from exc
+        raise RecordingError(f"cannot write the plot {out}: {exc.strerror or exc}") from exc
+    except ValueError as exc:  # an extension matplotlib has no writer for
+        raise RecordingError(f"cannot write the plot {out}: {exc}") from exc
     finally:
         plt.close(fig)
+    return out

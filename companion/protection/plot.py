@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +38,13 @@ def head_on_tracks(config: ProtectionConfig) -> tuple[Track, Track]:
             )
         )
     return runs[0], runs[1]
+
+
+def png_path(path: str | Path) -> Path:
+    """The file matplotlib's ``savefig`` writes for ``path``: a name without an extension gets
+    ``.png`` (``/tmp`` is written as ``/tmp.png``), so that is the name to print."""
+    text = str(path)
+    return Path(text if os.path.splitext(text)[1] else f"{text}.png")
 
 
 def draw_fig4(path: str | Path, config: ProtectionConfig | None = None) -> tuple[float, float]:
@@ -117,10 +125,13 @@ def draw_fig4(path: str | Path, config: ProtectionConfig | None = None) -> tuple
         fontsize=12,
     )
     fig.tight_layout()
+    out = png_path(path)
     try:
-        fig.savefig(str(path), dpi=110)
+        fig.savefig(out, dpi=110)
     except OSError as exc:
-        raise SelfProtectError(f"cannot write the plot to {path}: {exc.strerror}") from exc
+        raise SelfProtectError(f"cannot write the plot to {out}: {exc.strerror}") from exc
+    except ValueError as exc:  # an extension matplotlib has no writer for
+        raise SelfProtectError(f"cannot write the plot to {out}: {exc}") from exc
     finally:
         plt.close(fig)
     return float(without.min_distance_m[0]), float(with_.min_distance_m[0])

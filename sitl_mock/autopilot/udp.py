@@ -50,8 +50,11 @@ def parse_endpoint(text: str) -> EndpointSpec:
         port = int(port_text)
     except ValueError as exc:
         raise ConfigError(f"endpoint {text!r}: port {port_text!r} is not a number") from exc
-    if not 0 <= port <= 65535 or (mode == "udpout" and port == 0):
-        raise ConfigError(f"endpoint {text!r}: port {port} out of range (udpout needs 1-65535)")
+    lowest = 1 if mode == "udpout" else 0  # udpin/tcpin on port 0: an ephemeral port
+    if not lowest <= port <= 65535:
+        raise ConfigError(
+            f"endpoint {text!r}: port {port} out of range ({mode} needs {lowest}-65535)"
+        )
     kind: Literal["udpout", "udpin", "tcpin"] = (
         "udpout" if mode == "udpout" else "tcpin" if mode == "tcpin" else "udpin"
     )

@@ -317,6 +317,10 @@ class PtyScannerEndpoint:
                 os.symlink(self.slave_name, tmp)
                 os.replace(tmp, self.link_path)  # atomic: the path never dangles
             except OSError as exc:
+                # the replace can fail after the temporary link was made (the path is a
+                # directory): it must not stay behind, next to the path asked for
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
                 self._close_fds()
                 raise TransportError(
                     f"mock scanner cannot link {self.link_path} -> {self.slave_name}: {exc}"
