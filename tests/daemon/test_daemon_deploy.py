@@ -67,6 +67,7 @@ def test_unit_has_the_required_settings() -> None:
     }
     allowed = [line for line in _unit_lines() if line.startswith("DeviceAllow=")]
     assert any("ttyUSB" in a for a in allowed) and any("ttyAMA" in a for a in allowed)
+    assert "DeviceAllow=char-ttyTHS rw" in allowed  # a Jetson's UARTs (/dev/ttyTHS*)
     assert svc["ExecStart"].split()[0].startswith("/opt/")
 
 
