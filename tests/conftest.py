@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
 
@@ -80,3 +81,43 @@ def fly_with_solver_fault(fails_once: type[FailsOnce]) -> Any:
         )
 
     return fly
+
+
+# -- a small recording written by the Recorder itself: random scanner and MAVLink bytes and a
+# decision every third frame, in small chunks (the reader's and damage tests cut and flip it)
+
+
+def _write_synthetic_recording(
+    path: Path,
+    *,
+    frames: int = 400,
+    seed: int = 1,
+    compression: str = "zstd",
+    metadata: dict[str, str] | None = None,
+) -> Path:
+    from companion.recording.recorder import Recorder
+
+    now = [0.0]
+    rec = Recorder(
+        path,
+        clock=lambda: now[0],
+        chunk_size_bytes=2048,
+        compression=compression,
+        metadata=metadata if metadata is not None else {"config": "{}"},
+    )
+    rng = np.random.default_rng(seed)
+    for i in range(frames):
+        now[0] = i * 0.013
+        rec.raw("/scanner/front/rx", rng.bytes(int(rng.integers(1, 300))), now[0])
+        rec.raw("/mavlink/rx", rng.bytes(40), now[0])
+        if i % 3 == 0:
+            rec.json("/decisions", {"seq": i, "time_s": now[0]}, now[0])
+        rec.tick(now[0], idle=True)
+    rec.close()
+    return path
+
+
+@pytest.fixture
+def synthetic_recording() -> Any:
+    """:func:`_write_synthetic_recording` (path, frames=, seed=, compression=, metadata=)."""
+    return _write_synthetic_recording

@@ -10,15 +10,14 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import Any
 
-import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from companion.errors import RecordingError
 from companion.recording.reader import read_recording
-from companion.recording.recorder import Recorder
 
 
 def _mcap_messages(data: bytes) -> list[tuple[str, float, bytes]]:
@@ -33,31 +32,19 @@ def _ours(path: Path, topics: set[str] | None = None) -> list[tuple[str, float, 
     return [(m.topic, m.time_s, m.data) for m in read_recording(path, topics).messages]
 
 
-def _recorder_file(tmp_path: Path, compression: str = "zstd") -> Path:
+def _recorder_file(make: Any, tmp_path: Path, compression: str = "zstd") -> Path:
+    """The shared synthetic recording (tests/conftest.py), this file's draw of it."""
     path = tmp_path / f"rec-{compression}.mcap"
-    now = [0.0]
-    rec = Recorder(
-        path,
-        clock=lambda: now[0],
-        chunk_size_bytes=2048,
-        compression=compression,
-        metadata={"config": "{}", "k": "v"},
-    )
-    rng = np.random.default_rng(1)
-    for i in range(400):
-        now[0] = i * 0.013
-        rec.raw("/scanner/front/rx", rng.bytes(int(rng.integers(1, 300))), now[0])
-        rec.raw("/mavlink/rx", rng.bytes(40), now[0])
-        if i % 3 == 0:
-            rec.json("/decisions", {"seq": i, "time_s": now[0]}, now[0])
-        rec.tick(now[0], idle=True)
-    rec.close()
-    return path
+    return make(
+        path, frames=400, seed=1, compression=compression, metadata={"config": "{}", "k": "v"}
+    )  # type: ignore[no-any-return]
 
 
 @pytest.mark.parametrize("compression", ["zstd", "none"])
-def test_recorder_files_read_as_mcap_reads_them(tmp_path: Path, compression: str) -> None:
-    path = _recorder_file(tmp_path, compression)
+def test_recorder_files_read_as_mcap_reads_them(
+    synthetic_recording: Any, tmp_path: Path, compression: str
+) -> None:
+    path = _recorder_file(synthetic_recording, tmp_path, compression)
     data = path.read_bytes()
     ref = _mcap_messages(data)
     assert len(ref) > 900
@@ -94,8 +81,8 @@ def test_other_writer_settings(tmp_path: Path, options: dict[str, object]) -> No
     assert _ours(path) == _mcap_messages(buf.getvalue())
 
 
-def test_cut_short_keeps_every_complete_message(tmp_path: Path) -> None:
-    path = _recorder_file(tmp_path)
+def test_cut_short_keeps_every_complete_message(synthetic_recording: Any, tmp_path: Path) -> None:
+    path = _recorder_file(synthetic_recording, tmp_path)
     data = path.read_bytes()
     full = _ours(path)
     cut_path = tmp_path / "cut.mcap"
@@ -114,8 +101,10 @@ def test_cut_short_keeps_every_complete_message(tmp_path: Path) -> None:
     assert seen_partial > 50
 
 
-def test_a_damaged_chunk_ends_the_readable_part(tmp_path: Path) -> None:
-    path = _recorder_file(tmp_path, "none")  # uncompressed: a flipped byte fails the chunk CRC
+def test_a_damaged_chunk_ends_the_readable_part(synthetic_recording: Any, tmp_path: Path) -> None:
+    path = _recorder_file(
+        synthetic_recording, tmp_path, "none"
+    )  # uncompressed: a flipped byte fails the chunk CRC
     data = bytearray(path.read_bytes())
     full = _ours(path)
     i = len(data) // 2

@@ -13,35 +13,21 @@ from __future__ import annotations
 import io
 import struct
 from pathlib import Path
+from typing import Any
 
-import numpy as np
 import pytest
 from mcap.writer import CompressionType, Writer
 
 from companion.recording.reader import Recording, read_recording
-from companion.recording.recorder import Recorder
 
 _HEAD = struct.Struct("<BQ")
 _CHUNK, _FOOTER = 0x06, 0x02
 
 
-def _recorder_file(tmp_path: Path, compression: str = "zstd") -> Path:
+def _recorder_file(make: Any, tmp_path: Path, compression: str = "zstd") -> Path:
+    """The shared synthetic recording (tests/conftest.py), this file's draw of it."""
     path = tmp_path / f"rec-{compression}.mcap"
-    now = [0.0]
-    rec = Recorder(
-        path, clock=lambda: now[0], chunk_size_bytes=2048, compression=compression,
-        metadata={"config": "{}"},
-    )  # fmt: skip
-    rng = np.random.default_rng(7)
-    for i in range(300):
-        now[0] = i * 0.013
-        rec.raw("/scanner/front/rx", rng.bytes(int(rng.integers(1, 300))), now[0])
-        rec.raw("/mavlink/rx", rng.bytes(40), now[0])
-        if i % 3 == 0:
-            rec.json("/decisions", {"seq": i, "time_s": now[0]}, now[0])
-        rec.tick(now[0], idle=True)
-    rec.close()
-    return path
+    return make(path, frames=300, seed=7, compression=compression, metadata={"config": "{}"})  # type: ignore[no-any-return]
 
 
 def _writer_file(tmp_path: Path) -> Path:
@@ -111,9 +97,9 @@ def _messages_before(tmp_path: Path, data: bytes, at: int) -> int:
 )
 @pytest.mark.parametrize("compression", ["zstd", "none"])
 def test_a_damaged_chunk_length_is_damage_not_a_cut(
-    tmp_path: Path, compression: str, damage: object
+    synthetic_recording: Any, tmp_path: Path, compression: str, damage: object
 ) -> None:
-    path = _recorder_file(tmp_path, compression)
+    path = _recorder_file(synthetic_recording, tmp_path, compression)
     data = path.read_bytes()
     whole = read_recording(path)
     c = _middle_chunk(data)
@@ -125,10 +111,12 @@ def test_a_damaged_chunk_length_is_damage_not_a_cut(
 
 
 @pytest.mark.parametrize("opcode", [0x86, 0x16, 0x46, 0x0E, 0x07])
-def test_a_damaged_chunk_opcode_is_damage(tmp_path: Path, opcode: int) -> None:
+def test_a_damaged_chunk_opcode_is_damage(
+    synthetic_recording: Any, tmp_path: Path, opcode: int
+) -> None:
     """0x06 flipped to an opcode the spec lacks (0x86, 0x16, 0x46) or to another record's
     (a summary offset, a message index) whose fields do not make the chunk's length."""
-    path = _recorder_file(tmp_path)
+    path = _recorder_file(synthetic_recording, tmp_path)
     data = path.read_bytes()
     whole = read_recording(path)
     c = _middle_chunk(data)
@@ -165,10 +153,12 @@ def test_another_writers_closed_file_is_checked_against_its_chunk_indexes(
         assert _messages(r) == _messages(whole)[: len(r.messages)]
 
 
-def test_the_closing_magic_cut_or_wrong_loses_nothing(tmp_path: Path) -> None:
+def test_the_closing_magic_cut_or_wrong_loses_nothing(
+    synthetic_recording: Any, tmp_path: Path
+) -> None:
     """Every record, the footer included, was read: not damage (nothing after it is unread),
     and the file is not complete either (other readers reject it)."""
-    path = _recorder_file(tmp_path)
+    path = _recorder_file(synthetic_recording, tmp_path)
     data = path.read_bytes()
     whole = read_recording(path)
     assert whole.complete and not whole.records_complete
@@ -186,12 +176,12 @@ def test_the_closing_magic_cut_or_wrong_loses_nothing(tmp_path: Path) -> None:
         assert r.recovered_error is not None and "closing magic" in r.recovered_error
 
 
-def test_a_cut_anywhere_stays_a_cut(tmp_path: Path) -> None:
+def test_a_cut_anywhere_stays_a_cut(synthetic_recording: Any, tmp_path: Path) -> None:
     """A killed writer's file ends anywhere: inside a record's header or body, on a record's
     boundary, in the summary or the footer, or (a power loss) on a record's boundary followed
     by zero bytes its writer never wrote: never damage, and the messages read are the whole
     ones."""
-    path = _recorder_file(tmp_path, "none")
+    path = _recorder_file(synthetic_recording, tmp_path, "none")
     data = path.read_bytes()
     full = _messages(read_recording(path))
     records = _records(data)
